@@ -1,0 +1,247 @@
+//! Line charts as SVG, rasterised to PNG with resvg. Plot functions take plain data.
+
+use anyhow::Context;
+use std::fmt::Write as _;
+use std::path::Path;
+use std::sync::OnceLock;
+
+const COLORS: [&str; 6] = ["#1f77b4", "#2ca02c", "#d62728", "#9467bd", "#ff7f0e", "#17becf"];
+const WIDTH: f64 = 960.0;
+const PANEL_H: f64 = 240.0;
+const LEFT: f64 = 90.0;
+const RIGHT: f64 = 20.0;
+const TOP: f64 = 50.0;
+const GAP: f64 = 50.0;
+
+/// One line.
+pub struct Series {
+    /// Legend text.
+    pub name: String,
+    /// Points (x, y); non-finite points break the line.
+    pub points: Vec<(f64, f64)>,
+}
+
+/// One panel: axes shared by its series.
+pub struct Panel {
+    /// Y axis label.
+    pub y_label: String,
+    /// Lines.
+    pub series: Vec<Series>,
+    /// Log-scale y (non-positive values are dropped).
+    pub log_y: bool,
+}
+
+/// Panels stacked over a shared x axis.
+pub struct Chart {
+    /// Title at the top.
+    pub title: String,
+    /// X axis label (under the last panel).
+    pub x_label: String,
+    /// The panels.
+    pub panels: Vec<Panel>,
+}
+
+impl Chart {
+    /// Writes `<stem>.svg` and `<stem>.png`; returns their paths.
+    pub fn write(&self, dir: &Path, stem: &str) -> anyhow::Result<[std::path::PathBuf; 2]> {
+        let svg = self.to_svg();
+        let svg_path = dir.join(format!("{stem}.svg"));
+        let png_path = dir.join(format!("{stem}.png"));
+        crate_io::write_atomic(&svg_path, svg.as_bytes())
+            .with_context(|| format!("writing {}", svg_path.display()))?;
+        let png = rasterise(&svg).context("rendering the plot to PNG")?;
+        crate_io::write_atomic(&png_path, &png)
+            .with_context(|| format!("writing {}", png_path.display()))?;
+        Ok([svg_path, png_path])
+    }
+
+    /// The chart as an SVG document.
+    pub fn to_svg(&self) -> String {
+        let height = TOP + self.panels.len() as f64 * (PANEL_H + GAP) + 10.0;
+        let mut s = String::new();
+        let _ = write!(
+            s,
+            r#"<svg xmlns="http://www.w3.org/2000/svg" width="{WIDTH}" height="{height}" viewBox="0 0 {WIDTH} {height}" font-family="DejaVu Sans, Arial, sans-serif" font-size="12">"#
+        );
+        let _ = write!(
+            s,
+            r#"<rect width="100%" height="100%" fill="white"/><text x="{}" y="28" font-size="16" text-anchor="middle">{}</text>"#,
+            WIDTH / 2.0,
+            esc(&self.title)
+        );
+        let (x_min, x_max) = range(self.panels.iter().flat_map(|p| p.series.iter()).flat_map(|s| s.points.iter().map(|p| p.0)));
+        for (i, panel) in self.panels.iter().enumerate() {
+            let top = TOP + i as f64 * (PANEL_H + GAP);
+            let last = i + 1 == self.panels.len();
+            draw_panel(&mut s, panel, top, (x_min, x_max), last.then_some(&self.x_label));
+        }
+        s.push_str("</svg>\n");
+        s
+    }
+}
+
+fn draw_panel(s: &mut String, panel: &Panel, top: f64, (x0, x1): (f64, f64), x_label: Option<&String>) {
+    let w = WIDTH - LEFT - RIGHT;
+    let map_y = |y: f64| if panel.log_y { y.log10() } else { y };
+    let usable = |y: f64| y.is_finite() && (!panel.log_y || y > 0.0);
+    let (mut y0, mut y1) = range(
+        panel
+            .series
+            .iter()
+            .flat_map(|s| s.points.iter().map(|p| p.1))
+            .filter(|y| usable(*y))
+            .map(map_y),
+    );
+    if y0 == y1 {
+        y0 -= 1.0;
+        y1 += 1.0;
+    }
+    let px = |x: f64| LEFT + (x - x0) / (x1 - x0) * w;
+    let py = |y: f64| top + PANEL_H - (y - y0) / (y1 - y0) * PANEL_H;
+    let _ = write!(
+        s,
+        r##"<rect x="{LEFT}" y="{top}" width="{w}" height="{PANEL_H}" fill="none" stroke="#444"/>"##
+    );
+    for t in ticks(y0, y1) {
+        let y = py(t);
+        let label = if panel.log_y { format!("1e{t:.0}") } else { fmt_tick(t) };
+        let _ = write!(
+            s,
+            r##"<line x1="{LEFT}" x2="{}" y1="{y:.1}" y2="{y:.1}" stroke="#ddd"/><text x="{}" y="{:.1}" text-anchor="end">{label}</text>"##,
+            LEFT + w,
+            LEFT - 6.0,
+            y + 4.0
+        );
+    }
+    for t in ticks(x0, x1) {
+        let x = px(t);
+        let _ = write!(
+            s,
+            r##"<line x1="{x:.1}" x2="{x:.1}" y1="{top}" y2="{}" stroke="#eee"/><text x="{x:.1}" y="{}" text-anchor="middle">{}</text>"##,
+            top + PANEL_H,
+            top + PANEL_H + 16.0,
+            fmt_tick(t)
+        );
+    }
+    let _ = write!(
+        s,
+        r#"<text transform="translate(18,{:.1}) rotate(-90)" text-anchor="middle">{}</text>"#,
+        top + PANEL_H / 2.0,
+        esc(&panel.y_label)
+    );
+    if let Some(label) = x_label {
+        let _ = write!(
+            s,
+            r#"<text x="{:.1}" y="{:.1}" text-anchor="middle">{}</text>"#,
+            LEFT + w / 2.0,
+            top + PANEL_H + 34.0,
+            esc(label)
+        );
+    }
+    for (k, series) in panel.series.iter().enumerate() {
+        let color = COLORS[k % COLORS.len()];
+        let mut d = String::new();
+        let mut pen_down = false;
+        for &(x, y) in &series.points {
+            if !x.is_finite() || !usable(y) {
+                pen_down = false;
+                continue;
+            }
+            let (sx, sy) = (px(x), py(map_y(y)));
+            let _ = write!(d, "{}{sx:.2},{sy:.2} ", if pen_down { "L" } else { "M" });
+            pen_down = true;
+        }
+        let _ = write!(
+            s,
+            r#"<path d="{d}" fill="none" stroke="{color}" stroke-width="1.5"/>"#
+        );
+        let lx = LEFT + w - 200.0;
+        let ly = top + 16.0 + 16.0 * k as f64;
+        let _ = write!(
+            s,
+            r#"<line x1="{lx}" x2="{}" y1="{ly}" y2="{ly}" stroke="{color}" stroke-width="2"/><text x="{}" y="{}">{}</text>"#,
+            lx + 20.0,
+            lx + 26.0,
+            ly + 4.0,
+            esc(&series.name)
+        );
+    }
+}
+
+fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (lo, hi) = values
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
+    if lo.is_finite() {
+        (lo, hi)
+    } else {
+        (0.0, 1.0)
+    }
+}
+
+/// About six round tick values covering [lo, hi].
+fn ticks(lo: f64, hi: f64) -> Vec<f64> {
+    let span = hi - lo;
+    if !(span > 0.0) || !span.is_finite() {
+        return vec![lo];
+    }
+    let raw = span / 6.0;
+    let mag = 10f64.powf(raw.log10().floor());
+    let step = [1.0, 2.0, 5.0, 10.0]
+        .iter()
+        .map(|m| m * mag)
+        .find(|s| *s >= raw)
+        .unwrap_or(10.0 * mag);
+    let start = (lo / step).ceil() as i64;
+    let end = (hi / step).floor() as i64;
+    (start..=end).map(|i| i as f64 * step).collect()
+}
+
+fn fmt_tick(v: f64) -> String {
+    let a = v.abs();
+    if a != 0.0 && !(1e-3..1e5).contains(&a) {
+        format!("{v:.1e}")
+    } else {
+        let s = format!("{v:.4}");
+        let s = s.trim_end_matches('0').trim_end_matches('.');
+        if s == "-0" { "0".into() } else { s.to_string() }
+    }
+}
+
+fn esc(text: &str) -> String {
+    text.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+}
+
+fn rasterise(svg: &str) -> anyhow::Result<Vec<u8>> {
+    use resvg::{tiny_skia, usvg};
+    static FONTS: OnceLock<std::sync::Arc<usvg::fontdb::Database>> = OnceLock::new();
+    let fonts = FONTS.get_or_init(|| {
+        let mut db = usvg::fontdb::Database::new();
+        db.load_system_fonts();
+        std::sync::Arc::new(db)
+    });
+    let options = usvg::Options {
+        fontdb: fonts.clone(),
+        ..usvg::Options::default()
+    };
+    let tree = usvg::Tree::from_str(svg, &options)?;
+    let size = tree.size().to_int_size();
+    let mut pixmap = tiny_skia::Pixmap::new(size.width(), size.height())
+        .ok_or_else(|| anyhow::anyhow!("the plot has no area"))?;
+    resvg::render(&tree, tiny_skia::Transform::default(), &mut pixmap.as_mut());
+    Ok(pixmap.encode_png()?)
+}
+
+use nxtbal::io as crate_io;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ticks_are_round_and_cover_the_range() {
+        assert_eq!(ticks(0.0, 10.0), vec![0.0, 2.0, 4.0, 6.0, 8.0, 10.0]);
+        let t = ticks(-0.013, 0.052);
+        assert!(t.first().unwrap() >= &-0.013 && t.last().unwrap() <= &0.052 && t.len() >= 4);
+    }
+}

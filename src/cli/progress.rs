@@ -1,0 +1,39 @@
+//! indicatif adapters for the library's progress observers.
+
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use nxtbal::optim::{HistoryPoint, Observer};
+
+/// A bar over the evaluation budget; hidden when stderr is not a terminal or with `--quiet`.
+pub struct SwarmBar {
+    bar: ProgressBar,
+}
+
+impl SwarmBar {
+    /// A bar for `budget` evaluations.
+    pub fn new(budget: u64, quiet: bool) -> SwarmBar {
+        let bar = ProgressBar::with_draw_target(Some(budget), ProgressDrawTarget::stderr());
+        if quiet {
+            bar.set_draw_target(ProgressDrawTarget::hidden());
+        }
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{spinner} tuning [{bar:30}] {pos}/{len} evaluations, best cost {msg} ({elapsed})",
+            )
+            .expect("a valid template")
+            .progress_chars("=> "),
+        );
+        SwarmBar { bar }
+    }
+
+    /// Removes the bar.
+    pub fn finish(&self) {
+        self.bar.finish_and_clear();
+    }
+}
+
+impl Observer for SwarmBar {
+    fn on_iter(&mut self, point: &HistoryPoint, _budget: u64) {
+        self.bar.set_position(point.evaluations);
+        self.bar.set_message(format!("{:.3e}", point.best_cost));
+    }
+}

@@ -1,0 +1,169 @@
+//! `nxtbal tune`: find state-feedback gains by the configured method.
+
+use super::plot::{Chart, Panel, Series};
+use super::progress::SwarmBar;
+use super::simulate::{print_files, write_response};
+use super::{out_dir, ConfigArgs};
+use anyhow::Context;
+use clap::{Args, ValueEnum};
+use nxtbal::control::tune::{closed_loop_poles, tune, TuneOutcome};
+use nxtbal::io::config::{Config, Method};
+use nxtbal::io::result::TuneRecord;
+use nxtbal::model::{simulate, SimSetup};
+use std::path::PathBuf;
+
+/// Tuning methods on the command line.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum MethodArg {
+    /// Particle swarm optimisation with Pedersen's parameters
+    Pso,
+    /// Many Optimizing Liaisons (PSO without the personal best)
+    Mol,
+    /// Ziegler-Nichols from [tune.zn]
+    Zn,
+    /// Pole placement (Ackermann) at [tune.place] poles
+    Place,
+    /// Linear-quadratic regulator with [tune.lqr] weights
+    Lqr,
+}
+
+/// Tune state-feedback gains on the plant/actuator simulator.
+#[derive(Debug, Args)]
+pub struct TuneArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// Seed of the optimiser (overrides tune.seed)
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Tuning method (overrides tune.method)
+    #[arg(long, value_enum)]
+    method: Option<MethodArg>,
+    /// Output folder [default: ./nxtbal-out/tune-<timestamp>/]
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Print one JSON object on stdout instead of text
+    #[arg(long)]
+    json: bool,
+    /// No progress bar
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+/// Runs the subcommand.
+pub fn run(args: &TuneArgs) -> anyhow::Result<()> {
+    let mut config = args.config.load()?;
+    if let Some(seed) = args.seed {
+        config.tune.seed = seed;
+    }
+    if let Some(m) = args.method {
+        config.tune.method = match m {
+            MethodArg::Pso => Method::Pso,
+            MethodArg::Mol => Method::Mol,
+            MethodArg::Zn => Method::Zn,
+            MethodArg::Place => Method::Place,
+            MethodArg::Lqr => Method::Lqr,
+        };
+    }
+    if !args.json {
+        println!(
+            "nxtbal tune: method {}, cost {}, seed {}, config {} (sha256 {})",
+            config.tune.method.name(),
+            config.tune.cost.name(),
+            config.tune.seed,
+            args.config.origin(),
+            &config.hash_hex()[..12]
+        );
+    }
+    let mut bar = SwarmBar::new(config.tune.evaluations, args.quiet || args.json);
+    let outcome = tune(&config, &mut bar);
+    bar.finish();
+    let outcome = outcome.context("tuning")?;
+    let dir = out_dir(&args.out, "tune")?;
+    let files = write_outputs(&dir, &config, &outcome)?;
+    let setup = SimSetup::from_config(&config);
+    let poles = closed_loop_poles(&setup, outcome.gains);
+    let stable = poles.iter().all(|p| p[0] < 0.0);
+    if args.json {
+        let json = serde_json::json!({
+            "method": outcome.method.name(),
+            "cost_kind": outcome.cost_kind.name(),
+            "gains": [outcome.gains.k1, outcome.gains.k2],
+            "integral_gain": outcome.gains.ki,
+            "cost": outcome.cost,
+            "evaluations": outcome.evaluations,
+            "seed": config.tune.seed,
+            "wall_s": outcome.wall_s,
+            "config_hash": config.hash_hex(),
+            "closed_loop_poles": poles,
+            "linear_loop_stable": stable,
+            "pid": outcome.pid,
+            "swarm": outcome.swarm.map(|(row, p)| serde_json::json!({"table_row": row, "params": p})),
+            "termination": outcome.termination,
+            "out_dir": dir,
+        });
+        println!("{json}");
+        return Ok(());
+    }
+    if let Some((row, p)) = outcome.swarm {
+        println!(
+            "swarm        Pedersen's {}-dim/{}-evaluation set {}: S = {}, omega = {}, phi_p = {}, phi_g = {}",
+            row.dims, row.evaluations, row.variant, p.swarm_size, p.omega, p.phi_p, p.phi_g
+        );
+    }
+    if let Some(pid) = outcome.pid {
+        println!("pid          Kp = {}, Ki = {} 1/s, Kd = {} s", pid.kp, pid.ki, pid.kd);
+    }
+    println!("gains        K = [{}, {}]", outcome.gains.k1, outcome.gains.k2);
+    if outcome.gains.ki != 0.0 {
+        println!("             integral gain on theta: {}", outcome.gains.ki);
+    }
+    println!("cost         {} = {:.6e}", outcome.cost_kind.name(), outcome.cost);
+    println!("evaluations  {} in {:.3} s", outcome.evaluations, outcome.wall_s);
+    println!(
+        "linear loop  poles {} ({})",
+        poles
+            .iter()
+            .map(|p| if p[1] == 0.0 { format!("{:.4}", p[0]) } else { format!("{:.4}{:+.4}j", p[0], p[1]) })
+            .collect::<Vec<_>>()
+            .join(", "),
+        if stable { "stable" } else { "UNSTABLE: K1 must exceed a21/b2" }
+    );
+    print_files(&files);
+    Ok(())
+}
+
+fn write_outputs(dir: &std::path::Path, config: &Config, outcome: &TuneOutcome) -> anyhow::Result<Vec<PathBuf>> {
+    let record = TuneRecord::new(outcome, config);
+    let result_path = dir.join("result.toml");
+    nxtbal::io::write_atomic(&result_path, record.to_toml_string().as_bytes())
+        .with_context(|| format!("writing {}", result_path.display()))?;
+    let mut files = vec![result_path];
+    let setup = SimSetup::from_config(config);
+    let response = simulate(&setup, outcome.gains);
+    files.extend(write_response(
+        dir,
+        &response,
+        &format!("{} gains K = [{:.6}, {:.6}]", outcome.method.name(), outcome.gains.k1, outcome.gains.k2),
+    )?);
+    if !outcome.history.is_empty() {
+        let conv = dir.join("convergence.csv");
+        nxtbal::io::write_csv(&conv, &outcome.history).with_context(|| format!("writing {}", conv.display()))?;
+        files.push(conv);
+        let chart = Chart {
+            title: format!("Convergence ({} cost, seed {})", outcome.cost_kind.name(), config.tune.seed),
+            x_label: "evaluations".into(),
+            panels: vec![Panel {
+                y_label: "best cost (log)".into(),
+                series: vec![Series {
+                    name: "best cost".into(),
+                    points: outcome.history.iter().map(|h| (h.evaluations as f64, h.best_cost)).collect(),
+                }],
+                log_y: true,
+            }],
+        };
+        let [svg, png] = chart.write(dir, "convergence")?;
+        files.push(png);
+        files.push(svg);
+    }
+    Ok(files)
+}

@@ -1,0 +1,241 @@
+//! Cost functions over a simulated run, evaluated in batches for the tuner.
+//!
+//! Every cost is finite or `+inf`: a run that goes non-finite, or (for the settling time) never
+//! settles, ranks worst and never produces NaN.
+
+use crate::io::config::{Config, CostKind};
+use crate::model::sim::{run_lanes, Lanes, Observer, Signals};
+use crate::model::{Gains, SimSetup};
+use rayon::prelude::*;
+
+/// Runs simulated side by side in one batch.
+pub const LANES: usize = 8;
+
+/// A cost with its weights, ready to evaluate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Cost {
+    /// Which cost.
+    pub kind: CostKind,
+    /// Q's diagonal for `quadratic`.
+    pub q: [f64; 2],
+    /// R for `quadratic`.
+    pub r: f64,
+}
+
+impl Cost {
+    /// The cost named in `[tune]`, with `[tune.lqr]`'s weights.
+    pub fn from_config(config: &Config) -> Cost {
+        Cost::with_kind(config, config.tune.cost)
+    }
+
+    /// Another cost kind with the config's weights.
+    pub fn with_kind(config: &Config, kind: CostKind) -> Cost {
+        Cost {
+            kind,
+            q: [config.tune.lqr.q[0], config.tune.lqr.q[1]],
+            r: config.tune.lqr.r,
+        }
+    }
+}
+
+/// Makes any NaN or infinity rank worst.
+#[inline]
+pub fn rank_safe(cost: f64) -> f64 {
+    if cost.is_finite() {
+        cost
+    } else {
+        f64::INFINITY
+    }
+}
+
+/// The cost of one gain set.
+pub fn evaluate(setup: &SimSetup, cost: &Cost, gains: Gains) -> f64 {
+    let mut out = [0.0];
+    evaluate_batch(setup, cost, &[gains], &mut out);
+    out[0]
+}
+
+/// Costs of many gain sets, in parallel on rayon's pool. `out[i]` is the cost of `gains[i]`; the
+/// result does not depend on the number of threads.
+pub fn evaluate_batch(setup: &SimSetup, cost: &Cost, gains: &[Gains], out: &mut [f64]) {
+    assert_eq!(gains.len(), out.len(), "one output per gain set");
+    out.par_chunks_mut(LANES)
+        .zip(gains.par_chunks(LANES))
+        .for_each(|(o, g)| evaluate_chunk(setup, cost, g, o));
+}
+
+fn evaluate_chunk(setup: &SimSetup, cost: &Cost, gains: &[Gains], out: &mut [f64]) {
+    // Pad a short chunk with copies of its last member; the padding's costs are dropped.
+    let mut lanes = [gains[gains.len() - 1]; LANES];
+    lanes[..gains.len()].copy_from_slice(gains);
+    let costs = match cost.kind {
+        CostKind::FinalAbs => run(setup, &lanes, FinalAbs::default()),
+        CostKind::Ise => run(
+            setup,
+            &lanes,
+            Integral {
+                acc: [0.0; LANES],
+                f: |_t, th, _om, _u| th * th,
+            },
+        ),
+        CostKind::Itae => run(
+            setup,
+            &lanes,
+            Integral {
+                acc: [0.0; LANES],
+                f: |t, th: f64, _om, _u| t * th.abs(),
+            },
+        ),
+        CostKind::Quadratic => {
+            let (q1, q2, r) = (cost.q[0], cost.q[1], cost.r);
+            run(
+                setup,
+                &lanes,
+                Integral {
+                    acc: [0.0; LANES],
+                    f: move |_t, th, om, u| q1 * th * th + q2 * om * om + r * u * u,
+                },
+            )
+        }
+        CostKind::SettlingTime => run(setup, &lanes, Settling::new(setup.logs + 1)),
+    };
+    for (o, c) in out.iter_mut().zip(costs) {
+        *o = rank_safe(c);
+    }
+}
+
+trait Finish<const L: usize>: Observer<L> {
+    fn finish(self, setup: &SimSetup) -> [f64; L];
+}
+
+fn run<O: Finish<LANES>>(setup: &SimSetup, gains: &[Gains; LANES], mut obs: O) -> [f64; LANES] {
+    run_lanes::<LANES, O>(setup, gains, &mut obs);
+    obs.finish(setup)
+}
+
+/// |theta| at the last logged sample (the seed's `abs(simout.Data(501,1))`).
+#[derive(Default)]
+struct FinalAbs {
+    last: [f64; LANES],
+}
+
+impl Observer<LANES> for FinalAbs {
+    const WANTS_STEPS: bool = false;
+    fn step(&mut self, _: f64, _: f64, _: &Lanes<LANES>, _: &Signals<LANES>) {}
+    fn log(&mut self, _: usize, _: f64, s: &Lanes<LANES>, _: &Signals<LANES>) {
+        self.last = s.theta.map(f64::abs);
+    }
+}
+
+impl Finish<LANES> for FinalAbs {
+    fn finish(self, _: &SimSetup) -> [f64; LANES] {
+        self.last
+    }
+}
+
+/// A trapezoid integral over every integration step of `f(t, theta, theta_dot, u)`.
+struct Integral<F> {
+    acc: [f64; LANES],
+    f: F,
+}
+
+impl<F: Fn(f64, f64, f64, f64) -> f64> Observer<LANES> for Integral<F> {
+    const WANTS_STEPS: bool = true;
+    #[inline(always)]
+    fn step(&mut self, t: f64, w: f64, s: &Lanes<LANES>, sig: &Signals<LANES>) {
+        for i in 0..LANES {
+            self.acc[i] += w * (self.f)(t, s.theta[i], s.theta_dot[i], sig.u[i]);
+        }
+    }
+    fn log(&mut self, _: usize, _: f64, _: &Lanes<LANES>, _: &Signals<LANES>) {}
+}
+
+impl<F: Fn(f64, f64, f64, f64) -> f64> Finish<LANES> for Integral<F> {
+    fn finish(self, _: &SimSetup) -> [f64; LANES] {
+        self.acc
+    }
+}
+
+/// Settling time as MATLAB's stepinfo defines it, on the logged theta.
+struct Settling {
+    theta: Vec<[f64; LANES]>,
+}
+
+impl Settling {
+    fn new(samples: usize) -> Settling {
+        Settling {
+            theta: Vec::with_capacity(samples),
+        }
+    }
+}
+
+impl Observer<LANES> for Settling {
+    const WANTS_STEPS: bool = false;
+    fn step(&mut self, _: f64, _: f64, _: &Lanes<LANES>, _: &Signals<LANES>) {}
+    fn log(&mut self, _: usize, _: f64, s: &Lanes<LANES>, _: &Signals<LANES>) {
+        self.theta.push(s.theta);
+    }
+}
+
+impl Finish<LANES> for Settling {
+    fn finish(self, setup: &SimSetup) -> [f64; LANES] {
+        let period = setup.log_period_s();
+        std::array::from_fn(|lane| {
+            let y: Vec<f64> = self.theta.iter().map(|row| row[lane]).collect();
+            settling_time(&y, period).unwrap_or(f64::INFINITY)
+        })
+    }
+}
+
+/// Settling time of a sampled response `y` (sample `k` at `k·period_s`), MATLAB stepinfo style:
+/// the first time after which `|y - y_final|` stays within 2 % of its peak. `y_final` is the last
+/// sample. Returns `None` when the response is not finite or has not converged (its last sample is
+/// no smaller than its first, or the error is still outside the band one sample before the end).
+pub fn settling_time(y: &[f64], period_s: f64) -> Option<f64> {
+    let (first, last) = (*y.first()?, *y.last()?);
+    if y.iter().any(|v| !v.is_finite()) {
+        return None;
+    }
+    if first != 0.0 && last.abs() >= first.abs() {
+        return None;
+    }
+    let peak = y.iter().map(|v| (v - last).abs()).fold(0.0, f64::max);
+    if peak == 0.0 {
+        return Some(0.0);
+    }
+    let band = 0.02 * peak;
+    let last_outside = y.iter().rposition(|v| (v - last).abs() > band)?;
+    if last_outside + 1 >= y.len() - 1 {
+        return None;
+    }
+    Some((last_outside + 1) as f64 * period_s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn settling_time_of_a_sampled_exponential() {
+        // y = e^{-t}: the error to y_final ~ 0 falls below 2 % of its peak (1) at t = ln 50.
+        let period = 0.001;
+        let y: Vec<f64> = (0..=20_000).map(|k| (-(k as f64) * period).exp()).collect();
+        let ts = settling_time(&y, period).unwrap();
+        let band_crossing = (50.0f64).ln();
+        assert!((ts - band_crossing).abs() < 2.0 * period, "{ts}");
+    }
+
+    #[test]
+    fn settling_time_rejects_growth_and_nan() {
+        let grow: Vec<f64> = (0..100).map(|k| (k as f64 * 0.1).exp()).collect();
+        assert_eq!(settling_time(&grow, 0.1), None);
+        assert_eq!(settling_time(&[1.0, f64::NAN, 0.0], 0.1), None);
+    }
+
+    #[test]
+    fn rank_safe_maps_nan_to_infinity() {
+        assert_eq!(rank_safe(f64::NAN), f64::INFINITY);
+        assert_eq!(rank_safe(f64::NEG_INFINITY), f64::INFINITY);
+        assert_eq!(rank_safe(2.0), 2.0);
+    }
+}

@@ -1,0 +1,6 @@
+//! Control: cost functions over simulated runs, classical designs (Ziegler–Nichols, pole
+//! placement, LQR) and the `tune` workflow that ties them to the optimiser.
+
+pub mod cost;
+pub mod design;
+pub mod tune;

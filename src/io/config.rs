@@ -1,0 +1,636 @@
+//! The TOML configuration: schema, `--set` overrides, validation and derived quantities.
+//!
+//! A config holds what a person measured, in the units they measured it in (the unit is in each key
+//! name). Everything derived from it (the state-space matrices, `deg2m`, the limits in SI units)
+//! is computed by [`crate::model`], never typed in. Unknown keys are rejected by their dotted name,
+//! and every value is checked by [`Config::validate`], whose [`ConfigError`] names the key, the
+//! value and the rule it broke.
+
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use std::fmt;
+use std::path::Path;
+
+/// The seed's SimpleBalance config, embedded so `nxtbal tune` works with no file at all.
+pub const SEED_CONFIG_TOML: &str = include_str!("../../data/simplebalance.toml");
+
+/// A whole nxtbal configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// Physical constants of the robot.
+    pub physical: Physical,
+    /// Actuator saturations (from `motor-test`).
+    pub actuator: Actuator,
+    /// Fixed-step simulation settings.
+    pub sim: Sim,
+    /// Gain tuning settings.
+    pub tune: Tune,
+}
+
+/// Physical constants, as in the seed's simplebalance_env.m.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Physical {
+    /// Acceleration due to gravity, m/s².
+    pub gravity_m_s2: f64,
+    /// Length of the moment arm from the axle to the point mass, m.
+    pub arm_length_m: f64,
+    /// Mass of the point (the body), g.
+    pub point_mass_g: f64,
+    /// Mass of the base, g.
+    pub base_mass_g: f64,
+    /// Wheel diameter, mm.
+    pub wheel_diameter_mm: f64,
+}
+
+/// Actuator limits in wheel degrees, as the motor test measures them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Actuator {
+    /// Largest wheel speed, deg/s.
+    pub max_velocity_deg_s: f64,
+    /// Largest wheel acceleration, deg/s².
+    pub max_accel_deg_s2: f64,
+    /// Apply the saturations (`false` gives the ideal actuator).
+    #[serde(default = "yes")]
+    pub saturation: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+/// Fixed-step integration method.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Integrator {
+    /// Forward Euler.
+    Euler,
+    /// Classical 4th-order Runge–Kutta.
+    Rk4,
+}
+
+/// Simulation settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Sim {
+    /// Simulated time, s.
+    pub duration_s: f64,
+    /// Time between logged samples, s (a whole multiple of `step_s`).
+    pub log_period_s: f64,
+    /// Integration step, s.
+    pub step_s: f64,
+    /// Integration method.
+    pub integrator: Integrator,
+    /// Initial state `[theta_rad, theta_dot_rad_s]`.
+    pub initial_state: Vec<f64>,
+}
+
+/// How gains are found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// Particle swarm optimisation (Pedersen's parameters).
+    Pso,
+    /// Many Optimizing Liaisons (PSO without the personal best).
+    Mol,
+    /// Ziegler–Nichols from the ultimate gain and period.
+    Zn,
+    /// Pole placement (Ackermann).
+    Place,
+    /// Linear-quadratic regulator (continuous Riccati equation).
+    Lqr,
+}
+
+impl Method {
+    /// The name used in configs and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Pso => "pso",
+            Method::Mol => "mol",
+            Method::Zn => "zn",
+            Method::Place => "place",
+            Method::Lqr => "lqr",
+        }
+    }
+}
+
+/// The cost a tuner minimises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CostKind {
+    /// |theta| at the end of the run (the seed's cost).
+    FinalAbs,
+    /// Settling time to 2 % of the peak error (MATLAB stepinfo), s.
+    SettlingTime,
+    /// Integral of theta², rad²·s.
+    Ise,
+    /// Integral of t·|theta|, rad·s².
+    Itae,
+    /// Integral of x'Qx + u'Ru with `[tune.lqr]` Q and R.
+    Quadratic,
+}
+
+impl CostKind {
+    /// The name used in configs and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            CostKind::FinalAbs => "final-abs",
+            CostKind::SettlingTime => "settling-time",
+            CostKind::Ise => "ise",
+            CostKind::Itae => "itae",
+            CostKind::Quadratic => "quadratic",
+        }
+    }
+}
+
+/// Pedersen parameter-set variant for budgets that have more than one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Variant {
+    /// The first set of the table.
+    A,
+    /// The second set of the table.
+    B,
+}
+
+/// Tuning settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Tune {
+    /// Tuning method.
+    pub method: Method,
+    /// Cost to minimise (PSO and MOL; reported for the others).
+    pub cost: CostKind,
+    /// Seed of the optimiser's random stream.
+    pub seed: u64,
+    /// Evaluation budget, counting the initial swarm.
+    pub evaluations: u64,
+    /// Pedersen parameter-set variant.
+    #[serde(default = "variant_a")]
+    pub variant: Variant,
+    /// Swarm size, overriding Pedersen's table.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub swarm_size: Option<usize>,
+    /// Lower corner of the initial swarm.
+    pub init_min: Vec<f64>,
+    /// Upper corner of the initial swarm.
+    pub init_max: Vec<f64>,
+    /// Optional lower search bound.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bounds_min: Option<Vec<f64>>,
+    /// Optional upper search bound.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bounds_max: Option<Vec<f64>>,
+    /// Stop once the best cost is at or below this.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target_cost: Option<f64>,
+    /// LQR weights (also the `quadratic` cost's).
+    pub lqr: Lqr,
+    /// Pole-placement targets.
+    pub place: Place,
+    /// Ziegler–Nichols settings.
+    pub zn: Zn,
+}
+
+fn variant_a() -> Variant {
+    Variant::A
+}
+
+/// LQR weights.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Lqr {
+    /// Diagonal of Q.
+    pub q: Vec<f64>,
+    /// Weight R on the (single) input.
+    pub r: f64,
+}
+
+/// A closed-loop pole: a real number or `[re, im]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Pole {
+    /// A real pole, rad/s.
+    Real(f64),
+    /// A complex pole `[re, im]`, rad/s.
+    Complex([f64; 2]),
+}
+
+impl Pole {
+    /// Real and imaginary parts.
+    pub fn parts(self) -> (f64, f64) {
+        match self {
+            Pole::Real(re) => (re, 0.0),
+            Pole::Complex([re, im]) => (re, im),
+        }
+    }
+}
+
+/// Pole-placement targets.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Place {
+    /// Desired closed-loop poles (complex ones in conjugate pairs).
+    pub poles: Vec<Pole>,
+}
+
+/// Ziegler–Nichols tuning rule (ultimate-gain method).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ZnRule {
+    /// P: Kp = 0.5 Ku.
+    P,
+    /// PI: Kp = 0.45 Ku, Ti = Tu / 1.2 (the seed's choice).
+    Pi,
+    /// PD: Kp = 0.8 Ku, Td = Tu / 8.
+    Pd,
+    /// Classic PID: Kp = 0.6 Ku, Ti = Tu / 2, Td = Tu / 8.
+    Pid,
+    /// Pessen integral rule: 0.7 Ku, 0.4 Tu, 0.15 Tu.
+    Pessen,
+    /// Some overshoot: 0.33 Ku, 0.5 Tu, 0.33 Tu.
+    SomeOvershoot,
+    /// No overshoot: 0.2 Ku, 0.5 Tu, 0.33 Tu.
+    NoOvershoot,
+}
+
+/// Ziegler–Nichols settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Zn {
+    /// Ultimate (critical) gain Ku.
+    pub ultimate_gain: f64,
+    /// Ultimate oscillation period Tu, s.
+    pub ultimate_period_s: f64,
+    /// Which row of the table.
+    pub rule: ZnRule,
+}
+
+/// A config that could not be read or broke a rule. Names the key, the value and the rule.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConfigError {
+    /// TOML syntax error.
+    #[error("{origin}: not valid TOML: {message}")]
+    Syntax {
+        /// Where the text came from.
+        origin: String,
+        /// The parser's message (with line and column).
+        message: String,
+    },
+    /// A key the schema does not have, a missing key, or a value of the wrong type.
+    #[error("{origin}: key `{key}`: {message}")]
+    Schema {
+        /// Where the text came from.
+        origin: String,
+        /// The dotted key.
+        key: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// A value that breaks a rule.
+    #[error("`{key}` = {value} is invalid: {rule}")]
+    Invalid {
+        /// The dotted key.
+        key: String,
+        /// The value found.
+        value: String,
+        /// The rule it broke.
+        rule: String,
+    },
+    /// A malformed `--set` argument.
+    #[error("--set {arg}: {message}")]
+    Override {
+        /// The whole argument.
+        arg: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+fn invalid(key: &str, value: impl fmt::Debug, rule: &str) -> ConfigError {
+    ConfigError::Invalid {
+        key: key.to_string(),
+        value: format!("{value:?}"),
+        rule: rule.to_string(),
+    }
+}
+
+impl Config {
+    /// The seed's config (embedded copy of `data/simplebalance.toml`).
+    pub fn seed() -> Config {
+        Config::from_toml_str(SEED_CONFIG_TOML, "embedded simplebalance.toml", &[])
+            .expect("the embedded seed config is valid")
+    }
+
+    /// Reads a config file and applies `--set key=value` overrides, then validates it.
+    pub fn load(path: &Path, overrides: &[String]) -> Result<Config, ConfigError> {
+        let origin = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Syntax {
+            origin: origin.clone(),
+            message: format!("cannot read the file: {e}"),
+        })?;
+        Config::from_toml_str(&text, &origin, overrides)
+    }
+
+    /// Parses TOML text, applies overrides (`dotted.key=TOML_VALUE`) and validates.
+    pub fn from_toml_str(
+        text: &str,
+        origin: &str,
+        overrides: &[String],
+    ) -> Result<Config, ConfigError> {
+        let mut table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+            ConfigError::Syntax {
+                origin: origin.to_string(),
+                message: e.to_string().trim().to_string(),
+            }
+        })?;
+        // The file must be valid by itself, so a bad key is blamed on the file, not on --set.
+        let mut config = from_table(&table, origin)?;
+        for arg in overrides {
+            apply_override(&mut table, arg)?;
+            config = from_table(&table, &format!("--set {arg}"))?;
+        }
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// The config as TOML text (all keys, resolved).
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string(self).expect("a config always serialises")
+    }
+
+    /// SHA-256 of the resolved config's TOML, in hex: identifies the exact inputs of a run.
+    pub fn hash_hex(&self) -> String {
+        let digest = Sha256::digest(self.to_toml_string().as_bytes());
+        digest.iter().map(|b| format!("{b:02x}")).collect()
+    }
+
+    /// Checks every value against its rule.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let p = &self.physical;
+        positive("physical.gravity_m_s2", p.gravity_m_s2)?;
+        positive("physical.arm_length_m", p.arm_length_m)?;
+        positive("physical.point_mass_g", p.point_mass_g)?;
+        positive("physical.base_mass_g", p.base_mass_g)?;
+        positive("physical.wheel_diameter_mm", p.wheel_diameter_mm)?;
+        positive("actuator.max_velocity_deg_s", self.actuator.max_velocity_deg_s)?;
+        positive("actuator.max_accel_deg_s2", self.actuator.max_accel_deg_s2)?;
+
+        let s = &self.sim;
+        positive("sim.duration_s", s.duration_s)?;
+        positive("sim.log_period_s", s.log_period_s)?;
+        positive("sim.step_s", s.step_s)?;
+        if s.step_s > s.log_period_s {
+            return Err(invalid(
+                "sim.step_s",
+                s.step_s,
+                &format!(
+                    "must not be longer than sim.log_period_s ({})",
+                    s.log_period_s
+                ),
+            ));
+        }
+        if s.log_period_s > s.duration_s {
+            return Err(invalid(
+                "sim.log_period_s",
+                s.log_period_s,
+                &format!("must not be longer than sim.duration_s ({})", s.duration_s),
+            ));
+        }
+        whole_multiple("sim.log_period_s", s.log_period_s, "sim.step_s", s.step_s)?;
+        whole_multiple(
+            "sim.duration_s",
+            s.duration_s,
+            "sim.log_period_s",
+            s.log_period_s,
+        )?;
+        if s.duration_s / s.step_s > 1e9 {
+            return Err(invalid(
+                "sim.step_s",
+                s.step_s,
+                "gives more than 1e9 steps over sim.duration_s; use a longer step",
+            ));
+        }
+        finite_vec("sim.initial_state", &s.initial_state, 2)?;
+
+        let t = &self.tune;
+        if t.evaluations == 0 {
+            return Err(invalid("tune.evaluations", 0, "must be at least 1"));
+        }
+        if t.swarm_size == Some(0) {
+            return Err(invalid("tune.swarm_size", 0, "must be at least 1"));
+        }
+        finite_vec("tune.init_min", &t.init_min, 2)?;
+        finite_vec("tune.init_max", &t.init_max, 2)?;
+        ordered("tune.init_max", &t.init_min, &t.init_max, "tune.init_min")?;
+        match (&t.bounds_min, &t.bounds_max) {
+            (None, None) => {}
+            (Some(lo), Some(hi)) => {
+                finite_vec("tune.bounds_min", lo, 2)?;
+                finite_vec("tune.bounds_max", hi, 2)?;
+                ordered("tune.bounds_max", lo, hi, "tune.bounds_min")?;
+            }
+            (Some(lo), None) => {
+                return Err(invalid(
+                    "tune.bounds_min",
+                    lo,
+                    "needs tune.bounds_max as well",
+                ))
+            }
+            (None, Some(hi)) => {
+                return Err(invalid(
+                    "tune.bounds_max",
+                    hi,
+                    "needs tune.bounds_min as well",
+                ))
+            }
+        }
+        if let Some(target) = t.target_cost {
+            if target.is_nan() {
+                return Err(invalid("tune.target_cost", target, "must be a number"));
+            }
+        }
+        finite_vec("tune.lqr.q", &t.lqr.q, 2)?;
+        if let Some(q) = t.lqr.q.iter().find(|q| **q < 0.0) {
+            return Err(invalid("tune.lqr.q", q, "weights must be >= 0"));
+        }
+        positive("tune.lqr.r", t.lqr.r)?;
+        validate_poles(&t.place.poles)?;
+        positive("tune.zn.ultimate_gain", t.zn.ultimate_gain)?;
+        positive("tune.zn.ultimate_period_s", t.zn.ultimate_period_s)?;
+        Ok(())
+    }
+}
+
+fn from_table(table: &toml::Table, origin: &str) -> Result<Config, ConfigError> {
+    let value = toml::Value::Table(table.clone());
+    serde_path_to_error::deserialize(value).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner().to_string();
+        let message = inner.trim().to_string();
+        // For an unknown field the path names its parent; add the field itself.
+        let key = match unknown_field_name(&message) {
+            Some(field) if path == "." || path.is_empty() => field,
+            Some(field) => format!("{path}.{field}"),
+            None => path,
+        };
+        ConfigError::Schema {
+            origin: origin.to_string(),
+            key,
+            message,
+        }
+    })
+}
+
+fn unknown_field_name(message: &str) -> Option<String> {
+    let rest = message.strip_prefix("unknown field `")?;
+    Some(rest.split('`').next()?.to_string())
+}
+
+fn apply_override(table: &mut toml::Table, arg: &str) -> Result<(), ConfigError> {
+    let fail = |message: String| ConfigError::Override {
+        arg: arg.to_string(),
+        message,
+    };
+    let (key, raw) = arg
+        .split_once('=')
+        .ok_or_else(|| fail("expected dotted.key=TOML_VALUE, e.g. sim.step_s=0.001".into()))?;
+    let key = key.trim();
+    let parts: Vec<&str> = key.split('.').collect();
+    if key.is_empty() || parts.iter().any(|p| p.is_empty()) {
+        return Err(fail(format!("`{key}` is not a dotted key")));
+    }
+    let value: toml::Value = {
+        let doc: toml::Table = format!("v = {}", raw.trim()).parse().map_err(|_| {
+            fail(format!(
+                "`{}` is not a TOML value (quote strings: key=\"text\")",
+                raw.trim()
+            ))
+        })?;
+        doc["v"].clone()
+    };
+    let mut node = table;
+    for part in &parts[..parts.len() - 1] {
+        let entry = node
+            .entry(part.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        node = entry
+            .as_table_mut()
+            .ok_or_else(|| fail(format!("`{part}` is a value, not a section")))?;
+    }
+    node.insert(parts[parts.len() - 1].to_string(), value);
+    Ok(())
+}
+
+fn positive(key: &str, value: f64) -> Result<(), ConfigError> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(key, value, "must be a finite number > 0"))
+    }
+}
+
+fn finite_vec(key: &str, values: &[f64], len: usize) -> Result<(), ConfigError> {
+    if values.len() != len {
+        return Err(invalid(
+            key,
+            values,
+            &format!("must have {len} entries, one per state"),
+        ));
+    }
+    if let Some(v) = values.iter().find(|v| !v.is_finite()) {
+        return Err(invalid(key, v, "entries must be finite numbers"));
+    }
+    Ok(())
+}
+
+fn ordered(key: &str, lo: &[f64], hi: &[f64], lo_key: &str) -> Result<(), ConfigError> {
+    if lo.iter().zip(hi).any(|(l, h)| h <= l) {
+        return Err(invalid(
+            key,
+            hi,
+            &format!("every entry must be greater than {lo_key}'s ({lo:?})"),
+        ));
+    }
+    Ok(())
+}
+
+fn whole_multiple(key: &str, value: f64, of_key: &str, of: f64) -> Result<(), ConfigError> {
+    let ratio = value / of;
+    if (ratio - ratio.round()).abs() > 1e-6 * ratio.max(1.0) {
+        return Err(invalid(
+            key,
+            value,
+            &format!("must be a whole multiple of {of_key} ({of})"),
+        ));
+    }
+    Ok(())
+}
+
+fn validate_poles(poles: &[Pole]) -> Result<(), ConfigError> {
+    let key = "tune.place.poles";
+    if poles.len() != 2 {
+        return Err(invalid(key, poles, "must list 2 poles, one per state"));
+    }
+    for p in poles {
+        let (re, im) = p.parts();
+        if !re.is_finite() || !im.is_finite() {
+            return Err(invalid(key, p, "poles must be finite"));
+        }
+    }
+    // Complex poles must come as conjugate pairs so the gains are real.
+    let mut unmatched: Vec<(f64, f64)> = poles
+        .iter()
+        .map(|p| p.parts())
+        .filter(|(_, im)| *im != 0.0)
+        .collect();
+    while let Some((re, im)) = unmatched.pop() {
+        match unmatched
+            .iter()
+            .position(|(r, i)| (*r - re).abs() <= 1e-12 * re.abs().max(1.0) && (*i + im).abs() <= 1e-12 * im.abs())
+        {
+            Some(i) => {
+                unmatched.swap_remove(i);
+            }
+            None => {
+                return Err(invalid(
+                    key,
+                    [re, im],
+                    "a complex pole needs its conjugate [re, -im] in the list",
+                ))
+            }
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn seed_config_parses_and_round_trips() {
+        let c = Config::seed();
+        let again = Config::from_toml_str(&c.to_toml_string(), "round trip", &[]).unwrap();
+        assert_eq!(c, again);
+        assert_eq!(c.hash_hex(), again.hash_hex());
+    }
+
+    #[test]
+    fn override_replaces_a_value() {
+        let c = Config::from_toml_str(SEED_CONFIG_TOML, "seed", &["sim.step_s=0.001".into()])
+            .unwrap();
+        assert_eq!(c.sim.step_s, 0.001);
+    }
+
+    #[test]
+    fn override_of_unknown_key_names_it() {
+        let e = Config::from_toml_str(SEED_CONFIG_TOML, "seed", &["sim.stepp_s=0.001".into()])
+            .unwrap_err();
+        match e {
+            ConfigError::Schema { key, .. } => assert_eq!(key, "sim.stepp_s"),
+            other => panic!("unexpected {other:?}"),
+        }
+    }
+}

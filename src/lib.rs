@@ -1,0 +1,26 @@
+//! nxtbal: tune, deploy and run self-balancing LEGO MINDSTORMS NXT robots.
+//!
+//! The library holds all the work; the `nxtbal` binary is a thin shell over it. Modules, bottom
+//! up:
+//!
+//! - [`io`]: the TOML config (schema, `--set` overrides, validation), CSV records, result files.
+//! - [`model`]: the seed's plant and actuator and the batched fixed-step simulator.
+//! - [`optim`]: a seeded particle swarm (and MOL) with Pedersen's parameter table.
+//! - [`control`]: cost functions, classical designs (Ziegler–Nichols, pole placement, LQR) and
+//!   the `tune` workflow.
+//!
+//! ```
+//! use nxtbal::io::config::Config;
+//! use nxtbal::model::{simulate, Gains, SimSetup};
+//!
+//! // The seed's gains keep its model upright: |theta(10 s)| is vanishingly small.
+//! let setup = SimSetup::from_config(&Config::seed());
+//! let response = simulate(&setup, Gains::state_feedback(19800.0, 630.0));
+//! assert!(response.final_abs_theta() < 1e-12);
+//! ```
+#![warn(missing_docs)]
+
+pub mod control;
+pub mod io;
+pub mod model;
+pub mod optim;
