@@ -8,8 +8,19 @@ use crate::model::sim::{run_lanes, Lanes, Observer, Signals};
 use crate::model::{Gains, SimSetup};
 use rayon::prelude::*;
 
-/// Runs simulated side by side in one batch.
-pub const LANES: usize = 8;
+/// Runs simulated side by side in one batch on CPUs with AVX-512 (32 registers of 8 doubles).
+pub const WIDE_LANES: usize = 32;
+/// Runs simulated side by side in one batch elsewhere (fewer registers: more lanes would spill).
+pub const LANES: usize = 16;
+
+/// The batch width for this CPU. The cost of a particle does not depend on it.
+pub fn lanes_for_this_cpu() -> usize {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        return WIDE_LANES;
+    }
+    LANES
+}
 
 /// A cost with its weights, ready to evaluate.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -59,22 +70,26 @@ pub fn evaluate(setup: &SimSetup, cost: &Cost, gains: Gains) -> f64 {
 /// result does not depend on the number of threads.
 pub fn evaluate_batch(setup: &SimSetup, cost: &Cost, gains: &[Gains], out: &mut [f64]) {
     assert_eq!(gains.len(), out.len(), "one output per gain set");
-    out.par_chunks_mut(LANES)
-        .zip(gains.par_chunks(LANES))
-        .for_each(|(o, g)| evaluate_chunk(setup, cost, g, o));
+    let lanes = lanes_for_this_cpu();
+    let chunks = out.par_chunks_mut(lanes).zip(gains.par_chunks(lanes));
+    if lanes == WIDE_LANES {
+        chunks.for_each(|(o, g)| evaluate_chunk::<WIDE_LANES>(setup, cost, g, o));
+    } else {
+        chunks.for_each(|(o, g)| evaluate_chunk::<LANES>(setup, cost, g, o));
+    }
 }
 
-fn evaluate_chunk(setup: &SimSetup, cost: &Cost, gains: &[Gains], out: &mut [f64]) {
+fn evaluate_chunk<const L: usize>(setup: &SimSetup, cost: &Cost, gains: &[Gains], out: &mut [f64]) {
     // Pad a short chunk with copies of its last member; the padding's costs are dropped.
-    let mut lanes = [gains[gains.len() - 1]; LANES];
+    let mut lanes = [gains[gains.len() - 1]; L];
     lanes[..gains.len()].copy_from_slice(gains);
     let costs = match cost.kind {
-        CostKind::FinalAbs => run(setup, &lanes, FinalAbs::default()),
+        CostKind::FinalAbs => run(setup, &lanes, FinalAbs { last: [0.0; L] }),
         CostKind::Ise => run(
             setup,
             &lanes,
             Integral {
-                acc: [0.0; LANES],
+                acc: [0.0; L],
                 f: |_t, th, _om, _u| th * th,
             },
         ),
@@ -82,7 +97,7 @@ fn evaluate_chunk(setup: &SimSetup, cost: &Cost, gains: &[Gains], out: &mut [f64
             setup,
             &lanes,
             Integral {
-                acc: [0.0; LANES],
+                acc: [0.0; L],
                 f: |t, th: f64, _om, _u| t * th.abs(),
             },
         ),
@@ -92,7 +107,7 @@ fn evaluate_chunk(setup: &SimSetup, cost: &Cost, gains: &[Gains], out: &mut [f64
                 setup,
                 &lanes,
                 Integral {
-                    acc: [0.0; LANES],
+                    acc: [0.0; L],
                     f: move |_t, th, om, u| q1 * th * th + q2 * om * om + r * u * u,
                 },
             )
@@ -108,77 +123,76 @@ trait Finish<const L: usize>: Observer<L> {
     fn finish(self, setup: &SimSetup) -> [f64; L];
 }
 
-fn run<O: Finish<LANES>>(setup: &SimSetup, gains: &[Gains; LANES], mut obs: O) -> [f64; LANES] {
-    run_lanes::<LANES, O>(setup, gains, &mut obs);
+fn run<const L: usize, O: Finish<L>>(setup: &SimSetup, gains: &[Gains; L], mut obs: O) -> [f64; L] {
+    run_lanes::<L, O>(setup, gains, &mut obs);
     obs.finish(setup)
 }
 
 /// |theta| at the last logged sample (the seed's `abs(simout.Data(501,1))`).
-#[derive(Default)]
-struct FinalAbs {
-    last: [f64; LANES],
+struct FinalAbs<const L: usize> {
+    last: [f64; L],
 }
 
-impl Observer<LANES> for FinalAbs {
+impl<const L: usize> Observer<L> for FinalAbs<L> {
     const WANTS_STEPS: bool = false;
-    fn step(&mut self, _: f64, _: f64, _: &Lanes<LANES>, _: &Signals<LANES>) {}
-    fn log(&mut self, _: usize, _: f64, s: &Lanes<LANES>, _: &Signals<LANES>) {
+    fn step(&mut self, _: f64, _: f64, _: &Lanes<L>, _: &Signals<L>) {}
+    fn log(&mut self, _: usize, _: f64, s: &Lanes<L>, _: &Signals<L>) {
         self.last = s.theta.map(f64::abs);
     }
 }
 
-impl Finish<LANES> for FinalAbs {
-    fn finish(self, _: &SimSetup) -> [f64; LANES] {
+impl<const L: usize> Finish<L> for FinalAbs<L> {
+    fn finish(self, _: &SimSetup) -> [f64; L] {
         self.last
     }
 }
 
 /// A trapezoid integral over every integration step of `f(t, theta, theta_dot, u)`.
-struct Integral<F> {
-    acc: [f64; LANES],
+struct Integral<const L: usize, F> {
+    acc: [f64; L],
     f: F,
 }
 
-impl<F: Fn(f64, f64, f64, f64) -> f64> Observer<LANES> for Integral<F> {
+impl<const L: usize, F: Fn(f64, f64, f64, f64) -> f64> Observer<L> for Integral<L, F> {
     const WANTS_STEPS: bool = true;
     #[inline(always)]
-    fn step(&mut self, t: f64, w: f64, s: &Lanes<LANES>, sig: &Signals<LANES>) {
-        for i in 0..LANES {
+    fn step(&mut self, t: f64, w: f64, s: &Lanes<L>, sig: &Signals<L>) {
+        for i in 0..L {
             self.acc[i] += w * (self.f)(t, s.theta[i], s.theta_dot[i], sig.u[i]);
         }
     }
-    fn log(&mut self, _: usize, _: f64, _: &Lanes<LANES>, _: &Signals<LANES>) {}
+    fn log(&mut self, _: usize, _: f64, _: &Lanes<L>, _: &Signals<L>) {}
 }
 
-impl<F: Fn(f64, f64, f64, f64) -> f64> Finish<LANES> for Integral<F> {
-    fn finish(self, _: &SimSetup) -> [f64; LANES] {
+impl<const L: usize, F: Fn(f64, f64, f64, f64) -> f64> Finish<L> for Integral<L, F> {
+    fn finish(self, _: &SimSetup) -> [f64; L] {
         self.acc
     }
 }
 
 /// Settling time as MATLAB's stepinfo defines it, on the logged theta.
-struct Settling {
-    theta: Vec<[f64; LANES]>,
+struct Settling<const L: usize> {
+    theta: Vec<[f64; L]>,
 }
 
-impl Settling {
-    fn new(samples: usize) -> Settling {
+impl<const L: usize> Settling<L> {
+    fn new(samples: usize) -> Settling<L> {
         Settling {
             theta: Vec::with_capacity(samples),
         }
     }
 }
 
-impl Observer<LANES> for Settling {
+impl<const L: usize> Observer<L> for Settling<L> {
     const WANTS_STEPS: bool = false;
-    fn step(&mut self, _: f64, _: f64, _: &Lanes<LANES>, _: &Signals<LANES>) {}
-    fn log(&mut self, _: usize, _: f64, s: &Lanes<LANES>, _: &Signals<LANES>) {
+    fn step(&mut self, _: f64, _: f64, _: &Lanes<L>, _: &Signals<L>) {}
+    fn log(&mut self, _: usize, _: f64, s: &Lanes<L>, _: &Signals<L>) {
         self.theta.push(s.theta);
     }
 }
 
-impl Finish<LANES> for Settling {
-    fn finish(self, setup: &SimSetup) -> [f64; LANES] {
+impl<const L: usize> Finish<L> for Settling<L> {
+    fn finish(self, setup: &SimSetup) -> [f64; L] {
         let period = setup.log_period_s();
         std::array::from_fn(|lane| {
             let y: Vec<f64> = self.theta.iter().map(|row| row[lane]).collect();

@@ -51,21 +51,29 @@ struct Coeffs<const L: usize> {
     b2: f64,
     max_accel: f64,
     max_velocity: f64,
-    k1: [f64; L],
-    k2: [f64; L],
-    ki: [f64; L],
+    // dt·a21 and dt·b2, for Euler.
+    dt_a21: f64,
+    dt_b2: f64,
+    // Negated gains, so u = nk1 theta + nk2 theta_dot + nki theta_int.
+    nk1: [f64; L],
+    nk2: [f64; L],
+    nki: [f64; L],
 }
 
 impl<const L: usize> Coeffs<L> {
+    /// The actuator's signals; `I` says whether the integral gain is in use.
     #[inline(always)]
-    fn signals(&self, s: &Lanes<L>) -> Signals<L> {
+    fn signals<const I: bool>(&self, s: &Lanes<L>) -> Signals<L> {
         let mut out = Signals {
             u: [0.0; L],
             accel_sat: [0.0; L],
             accel_out: [0.0; L],
         };
         for i in 0..L {
-            let u = -(self.k1[i] * s.theta[i] + self.k2[i] * s.theta_dot[i] + self.ki[i] * s.theta_int[i]);
+            let mut u = self.nk1[i] * s.theta[i] + self.nk2[i] * s.theta_dot[i];
+            if I {
+                u += self.nki[i] * s.theta_int[i];
+            }
             let a = u.max(-self.max_accel).min(self.max_accel);
             out.u[i] = u;
             out.accel_sat[i] = a;
@@ -80,43 +88,76 @@ impl<const L: usize> Coeffs<L> {
 
     /// The derivative of the state.
     #[inline(always)]
-    fn deriv(&self, s: &Lanes<L>) -> Lanes<L> {
-        let sig = self.signals(s);
+    fn deriv<const I: bool>(&self, s: &Lanes<L>) -> Lanes<L> {
+        let sig = self.signals::<I>(s);
         let mut d = *s;
         for i in 0..L {
             d.theta[i] = s.theta_dot[i];
             d.theta_dot[i] = self.a21 * s.theta[i] + self.b2 * sig.accel_out[i];
             d.velocity[i] = sig.accel_sat[i];
-            d.theta_int[i] = s.theta[i];
+            d.theta_int[i] = if I { s.theta[i] } else { 0.0 };
         }
         d
     }
 }
 
 #[inline(always)]
-fn axpy<const L: usize>(s: &Lanes<L>, h: f64, d: &Lanes<L>) -> Lanes<L> {
+fn axpy<const L: usize, const I: bool>(s: &Lanes<L>, h: f64, d: &Lanes<L>) -> Lanes<L> {
     let mut o = *s;
     for i in 0..L {
         o.theta[i] += h * d.theta[i];
         o.theta_dot[i] += h * d.theta_dot[i];
         o.velocity[i] += h * d.velocity[i];
-        o.theta_int[i] += h * d.theta_int[i];
+        if I {
+            o.theta_int[i] += h * d.theta_int[i];
+        }
     }
     o
 }
 
+/// At each logged instant an angle or rate below this is flushed to zero. Subnormal floats are
+/// about 100 times slower on common CPUs, and the seed's cost drives theta through them
+/// (|theta(10 s)| ~ 1e-271 for its gains), as the seed said: "smaller than what can be stored ...
+/// sufficiently small to be zero". Nothing physical is lost at 1e-200 rad.
+pub const FLUSH_BELOW: f64 = 1e-200;
+
 #[inline(always)]
-fn euler<const L: usize>(c: &Coeffs<L>, s: &mut Lanes<L>, dt: f64) {
-    let d = c.deriv(s);
-    *s = axpy(s, dt, &d);
+fn flush<const L: usize>(s: &mut Lanes<L>) {
+    for i in 0..L {
+        if s.theta[i].abs() < FLUSH_BELOW {
+            s.theta[i] = 0.0;
+        }
+        if s.theta_dot[i].abs() < FLUSH_BELOW {
+            s.theta_dot[i] = 0.0;
+        }
+    }
 }
 
 #[inline(always)]
-fn rk4<const L: usize>(c: &Coeffs<L>, s: &mut Lanes<L>, dt: f64) {
-    let k1 = c.deriv(s);
-    let k2 = c.deriv(&axpy(s, 0.5 * dt, &k1));
-    let k3 = c.deriv(&axpy(s, 0.5 * dt, &k2));
-    let k4 = c.deriv(&axpy(s, dt, &k3));
+fn euler<const L: usize, const I: bool>(c: &Coeffs<L>, s: &mut Lanes<L>, dt: f64) {
+    // `axpy(s, dt, deriv(s))` written out so that it stays in registers.
+    for i in 0..L {
+        let (th, om, v) = (s.theta[i], s.theta_dot[i], s.velocity[i]);
+        let mut u = c.nk1[i] * th + c.nk2[i] * om;
+        if I {
+            u += c.nki[i] * s.theta_int[i];
+            s.theta_int[i] += dt * th;
+        }
+        let a = u.max(-c.max_accel).min(c.max_accel);
+        let a_out = if v.abs() >= c.max_velocity { 0.0 } else { a };
+        s.theta[i] = th + dt * om;
+        // dt·a21 and dt·b2 are folded so that a_out is two operations from the next state.
+        s.theta_dot[i] = (om + c.dt_a21 * th) + c.dt_b2 * a_out;
+        s.velocity[i] = v + dt * a;
+    }
+}
+
+#[inline(always)]
+fn rk4<const L: usize, const I: bool>(c: &Coeffs<L>, s: &mut Lanes<L>, dt: f64) {
+    let k1 = c.deriv::<I>(s);
+    let k2 = c.deriv::<I>(&axpy::<L, I>(s, 0.5 * dt, &k1));
+    let k3 = c.deriv::<I>(&axpy::<L, I>(s, 0.5 * dt, &k2));
+    let k4 = c.deriv::<I>(&axpy::<L, I>(s, dt, &k3));
     let w = dt / 6.0;
     for i in 0..L {
         s.theta[i] += w * (k1.theta[i] + 2.0 * k2.theta[i] + 2.0 * k3.theta[i] + k4.theta[i]);
@@ -124,12 +165,21 @@ fn rk4<const L: usize>(c: &Coeffs<L>, s: &mut Lanes<L>, dt: f64) {
             * (k1.theta_dot[i] + 2.0 * k2.theta_dot[i] + 2.0 * k3.theta_dot[i] + k4.theta_dot[i]);
         s.velocity[i] +=
             w * (k1.velocity[i] + 2.0 * k2.velocity[i] + 2.0 * k3.velocity[i] + k4.velocity[i]);
-        s.theta_int[i] += w
-            * (k1.theta_int[i] + 2.0 * k2.theta_int[i] + 2.0 * k3.theta_int[i] + k4.theta_int[i]);
+        if I {
+            s.theta_int[i] += w
+                * (k1.theta_int[i]
+                    + 2.0 * k2.theta_int[i]
+                    + 2.0 * k3.theta_int[i]
+                    + k4.theta_int[i]);
+        }
     }
 }
 
 /// Runs `L` simulations, one per entry of `gains`, reporting to `observer`.
+///
+/// On x86-64 CPUs with AVX-512 or AVX2 the same code is compiled for wider vectors and chosen at
+/// run time.
+/// Neither path contracts multiplies and adds, so both give bit-identical results.
 pub fn run_lanes<const L: usize, O: Observer<L>>(
     setup: &SimSetup,
     gains: &[Gains; L],
@@ -138,20 +188,62 @@ pub fn run_lanes<const L: usize, O: Observer<L>>(
     let c = Coeffs {
         a21: setup.plant.a21,
         b2: setup.plant.b2,
+        dt_a21: setup.step_s * setup.plant.a21,
+        dt_b2: setup.step_s * setup.plant.b2,
         max_accel: setup.limits.max_accel_m_s2,
         max_velocity: setup.limits.max_velocity_m_s,
-        k1: gains.map(|g| g.k1),
-        k2: gains.map(|g| g.k2),
-        ki: gains.map(|g| g.ki),
+        nk1: gains.map(|g| -g.k1),
+        nk2: gains.map(|g| -g.k2),
+        nki: gains.map(|g| -g.ki),
     };
-    match setup.integrator {
-        Integrator::Euler => run_with(setup, &c, observer, euler::<L>),
-        Integrator::Rk4 => run_with(setup, &c, observer, rk4::<L>),
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU has just been checked to support AVX-512F.
+        unsafe { run_avx512(setup, &c, observer) };
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has just been checked to support AVX2.
+        unsafe { run_avx2(setup, &c, observer) };
+        return;
+    }
+    dispatch(setup, &c, observer);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn run_avx2<const L: usize, O: Observer<L>>(
+    setup: &SimSetup,
+    c: &Coeffs<L>,
+    observer: &mut O,
+) {
+    dispatch(setup, c, observer);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn run_avx512<const L: usize, O: Observer<L>>(
+    setup: &SimSetup,
+    c: &Coeffs<L>,
+    observer: &mut O,
+) {
+    dispatch(setup, c, observer);
+}
+
+#[inline(always)]
+fn dispatch<const L: usize, O: Observer<L>>(setup: &SimSetup, c: &Coeffs<L>, observer: &mut O) {
+    let integral = c.nki.iter().any(|k| *k != 0.0);
+    match (setup.integrator, integral) {
+        (Integrator::Euler, false) => run_with::<L, O, false>(setup, c, observer, euler::<L, false>),
+        (Integrator::Euler, true) => run_with::<L, O, true>(setup, c, observer, euler::<L, true>),
+        (Integrator::Rk4, false) => run_with::<L, O, false>(setup, c, observer, rk4::<L, false>),
+        (Integrator::Rk4, true) => run_with::<L, O, true>(setup, c, observer, rk4::<L, true>),
     }
 }
 
 #[inline(always)]
-fn run_with<const L: usize, O: Observer<L>>(
+fn run_with<const L: usize, O: Observer<L>, const I: bool>(
     setup: &SimSetup,
     c: &Coeffs<L>,
     observer: &mut O,
@@ -165,7 +257,7 @@ fn run_with<const L: usize, O: Observer<L>>(
         theta_int: [0.0; L],
     };
     let steps = setup.steps();
-    let first = c.signals(&s);
+    let first = c.signals::<I>(&s);
     observer.log(0, 0.0, &s, &first);
     if O::WANTS_STEPS {
         observer.step(0.0, 0.5 * dt, &s, &first);
@@ -176,15 +268,16 @@ fn run_with<const L: usize, O: Observer<L>>(
             stepper(c, &mut s, dt);
             k += 1;
             if O::WANTS_STEPS && k < steps {
-                observer.step(k as f64 * dt, dt, &s, &c.signals(&s));
+                observer.step(k as f64 * dt, dt, &s, &c.signals::<I>(&s));
             }
         }
         let t = k as f64 * dt;
-        let sig = c.signals(&s);
+        let sig = c.signals::<I>(&s);
         observer.log(index, t, &s, &sig);
         if O::WANTS_STEPS && k == steps {
             observer.step(t, 0.5 * dt, &s, &sig);
         }
+        flush(&mut s);
     }
 }
 
