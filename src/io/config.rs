@@ -469,11 +469,11 @@ fn from_table(table: &toml::Table, origin: &str) -> Result<Config, ConfigError> 
         let path = e.path().to_string();
         let inner = e.into_inner().to_string();
         let message = inner.trim().to_string();
-        // For an unknown field the path names its parent; add the field itself.
+        // serde_path_to_error names the unknown field itself; make sure of it for any version.
         let key = match unknown_field_name(&message) {
             Some(field) if path == "." || path.is_empty() => field,
-            Some(field) => format!("{path}.{field}"),
-            None => path,
+            Some(field) if !path.ends_with(&field) => format!("{path}.{field}"),
+            _ => path,
         };
         ConfigError::Schema {
             origin: origin.to_string(),
