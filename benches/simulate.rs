@@ -20,8 +20,12 @@ fn benches(c: &mut Criterion) {
 
     let mut g = c.benchmark_group("one_run");
     g.throughput(Throughput::Elements(steps));
-    g.bench_function("simulate_logged", |b| b.iter(|| simulate(&setup, black_box(seed_gains))));
-    g.bench_function("cost_final_abs", |b| b.iter(|| evaluate(&setup, &cost, black_box(seed_gains))));
+    g.bench_function("simulate_logged", |b| {
+        b.iter(|| simulate(&setup, black_box(seed_gains)))
+    });
+    g.bench_function("cost_final_abs", |b| {
+        b.iter(|| evaluate(&setup, &cost, black_box(seed_gains)))
+    });
     g.finish();
 
     // A swarm-like spread of gains: stable, unstable and saturating ones.
@@ -42,7 +46,9 @@ fn benches(c: &mut Criterion) {
     let mut g = c.benchmark_group("tune");
     g.sample_size(10);
     g.throughput(Throughput::Elements(steps * config.tune.evaluations));
-    g.bench_function("seed_pso_4000", |b| b.iter(|| tune(black_box(&config), &mut ()).unwrap()));
+    g.bench_function("seed_pso_4000", |b| {
+        b.iter(|| tune(black_box(&config), &mut ()).unwrap())
+    });
     g.finish();
 }
 

@@ -46,7 +46,10 @@ fn seed_gains_balance_the_saturated_model() {
     let setup = SimSetup::from_config(&Config::seed());
     let r = simulate(&setup, Gains::state_feedback(19800.0, 630.0));
     assert!(r.final_abs_theta() < 1e-12, "{}", r.final_abs_theta());
-    assert!(r.accel_saturated, "the seed's gains drive the actuator into saturation");
+    assert!(
+        r.accel_saturated,
+        "the seed's gains drive the actuator into saturation"
+    );
 }
 
 #[test]
@@ -57,7 +60,11 @@ fn k1_below_the_stability_bound_diverges() {
     for k1 in [0.0, 200.0, bound * 0.99] {
         let gains = Gains::state_feedback(k1, 20.0);
         let r = simulate(&setup, gains);
-        assert!(r.final_abs_theta() > 1e-4, "K1 = {k1}: |theta(10 s)| = {}", r.final_abs_theta());
+        assert!(
+            r.final_abs_theta() > 1e-4,
+            "K1 = {k1}: |theta(10 s)| = {}",
+            r.final_abs_theta()
+        );
         // On the ideal actuator theta grows at the rate of the unstable closed-loop pole.
         let p = closed_loop_poles(&ideal, gains)[1][0];
         assert!(p > 0.0);
@@ -65,7 +72,10 @@ fn k1_below_the_stability_bound_diverges() {
         let n = r.samples.len();
         let (a, b) = (r.samples[n - 51], r.samples[n - 1]);
         let rate = (b.theta_rad / a.theta_rad).ln() / (b.t_s - a.t_s);
-        assert!((rate - p).abs() < 0.01 * p, "K1 = {k1}: growth {rate} vs pole {p}");
+        assert!(
+            (rate - p).abs() < 0.01 * p,
+            "K1 = {k1}: growth {rate} vs pole {p}"
+        );
     }
     // Just above it, the ideal loop converges.
     let r = simulate(&ideal, Gains::state_feedback(bound * 1.2, 20.0));
@@ -76,7 +86,12 @@ fn k1_below_the_stability_bound_diverges() {
 fn unsaturated_response_matches_the_matrix_exponential() {
     let r = reference();
     let case = &r["expm"];
-    let k: Vec<f64> = case["gains"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    let k: Vec<f64> = case["gains"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
     let config = seed_with(&[
         "actuator.saturation=false",
         "sim.integrator=\"rk4\"",
@@ -93,14 +108,29 @@ fn unsaturated_response_matches_the_matrix_exponential() {
     for s in &resp.samples {
         // nalgebra's matrix exponential, an analytic solution independent of the integrator.
         let x = (closed * s.t_s).exp() * nalgebra::Vector2::new(0.1, 0.0);
-        assert!((s.theta_rad - x[0]).abs() < 1e-9, "t = {}: {} vs {}", s.t_s, s.theta_rad, x[0]);
+        assert!(
+            (s.theta_rad - x[0]).abs() < 1e-9,
+            "t = {}: {} vs {}",
+            s.t_s,
+            s.theta_rad,
+            x[0]
+        );
         assert!((s.theta_dot_rad_s - x[1]).abs() < 1e-9);
     }
     // And SciPy's expm at the stored instants.
     for row in case["samples"].as_array().unwrap() {
-        let row: Vec<f64> = row.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let row: Vec<f64> = row
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
         let idx = (row[0] / 0.01).round() as usize;
-        assert!((resp.samples[idx].theta_rad - row[1]).abs() < 1e-9, "t = {}", row[0]);
+        assert!(
+            (resp.samples[idx].theta_rad - row[1]).abs() < 1e-9,
+            "t = {}",
+            row[0]
+        );
         assert!((resp.samples[idx].theta_dot_rad_s - row[2]).abs() < 1e-9);
     }
 }
@@ -110,11 +140,25 @@ fn logged_acceleration_and_velocity_respect_the_limits() {
     let config = Config::seed();
     let setup = SimSetup::from_config(&config);
     let lim = setup.limits;
-    for gains in [(19800.0, 630.0), (300.0, 20.0), (226.0, 1.0), (5000.0, 10.0), (50000.0, 3000.0)] {
+    for gains in [
+        (19800.0, 630.0),
+        (300.0, 20.0),
+        (226.0, 1.0),
+        (5000.0, 10.0),
+        (50000.0, 3000.0),
+    ] {
         let r = simulate(&setup, Gains::state_feedback(gains.0, gains.1));
         for s in &r.samples {
-            assert!(s.accel_m_s2.abs() <= lim.max_accel_m_s2, "{gains:?} at {}", s.t_s);
-            assert!(s.base_velocity_m_s.abs() <= lim.max_velocity_m_s, "{gains:?} at {}", s.t_s);
+            assert!(
+                s.accel_m_s2.abs() <= lim.max_accel_m_s2,
+                "{gains:?} at {}",
+                s.t_s
+            );
+            assert!(
+                s.base_velocity_m_s.abs() <= lim.max_velocity_m_s,
+                "{gains:?} at {}",
+                s.t_s
+            );
             // While the velocity is at its limit, nothing more is passed on.
             if s.base_velocity_m_s.abs() >= lim.max_velocity_m_s {
                 assert_eq!(s.accel_m_s2, 0.0);
@@ -133,7 +177,10 @@ fn seed_tune_reaches_the_seeds_cost() {
     let setup = SimSetup::from_config(&config);
     assert!(outcome.gains.k1 > setup.plant.min_stabilising_k1());
     // The history is the best cost after each sweep and never worsens.
-    assert!(outcome.history.windows(2).all(|w| w[1].best_cost <= w[0].best_cost));
+    assert!(outcome
+        .history
+        .windows(2)
+        .all(|w| w[1].best_cost <= w[0].best_cost));
     assert_eq!(outcome.history.last().unwrap().evaluations, 4000);
 }
 
@@ -152,7 +199,11 @@ fn same_seed_same_gains_with_one_and_two_threads() {
     assert_eq!(one.gains.k2.to_bits(), two.gains.k2.to_bits());
     assert_eq!(one.cost.to_bits(), two.cost.to_bits());
     assert_eq!(one.history, two.history);
-    let other = tune(&seed_with(&["tune.cost=\"ise\"", "sim.step_s=0.001", "tune.seed=7"]), &mut ()).unwrap();
+    let other = tune(
+        &seed_with(&["tune.cost=\"ise\"", "sim.step_s=0.001", "tune.seed=7"]),
+        &mut (),
+    )
+    .unwrap();
     assert_ne!(one.gains, other.gains, "another seed explores differently");
 }
 
@@ -160,7 +211,12 @@ fn same_seed_same_gains_with_one_and_two_threads() {
 fn lqr_matches_python_control() {
     let r = reference();
     for case in r["lqr"].as_array().unwrap() {
-        let q: Vec<f64> = case["q"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let q: Vec<f64> = case["q"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
         let rr = case["r"].as_f64().unwrap();
         let config = seed_with(&[
             "tune.method=\"lqr\"",
@@ -168,10 +224,30 @@ fn lqr_matches_python_control() {
             &format!("tune.lqr.r={rr:?}"),
         ]);
         let out = tune(&config, &mut ()).unwrap();
-        let k: Vec<f64> = case["gains"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
-        assert!(close(out.gains.k1, k[0], 1e-8), "{q:?} {rr}: {} vs {}", out.gains.k1, k[0]);
-        assert!(close(out.gains.k2, k[1], 1e-8), "{q:?} {rr}: {} vs {}", out.gains.k2, k[1]);
-        let p: Vec<f64> = case["riccati"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let k: Vec<f64> = case["gains"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        assert!(
+            close(out.gains.k1, k[0], 1e-8),
+            "{q:?} {rr}: {} vs {}",
+            out.gains.k1,
+            k[0]
+        );
+        assert!(
+            close(out.gains.k2, k[1], 1e-8),
+            "{q:?} {rr}: {} vs {}",
+            out.gains.k2,
+            k[1]
+        );
+        let p: Vec<f64> = case["riccati"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
         for (mine, theirs) in out.riccati.unwrap().iter().zip(&p) {
             assert!(close(*mine, *theirs, 1e-8), "P: {mine} vs {theirs}");
         }
@@ -189,14 +265,23 @@ fn pole_placement_matches_python_control() {
             .map(|p| {
                 let re = p[0].as_f64().unwrap();
                 let im = p[1].as_f64().unwrap();
-                if im == 0.0 { Pole::Real(re) } else { Pole::Complex([re, im]) }
+                if im == 0.0 {
+                    Pole::Real(re)
+                } else {
+                    Pole::Complex([re, im])
+                }
             })
             .collect();
         let mut config = seed_with(&["tune.method=\"place\""]);
         config.tune.place.poles = poles.clone();
         let out = tune(&config, &mut ()).unwrap();
         for key in ["gains_acker", "gains_place"] {
-            let k: Vec<f64> = case[key].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+            let k: Vec<f64> = case[key]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap())
+                .collect();
             assert!(close(out.gains.k1, k[0], 1e-9), "{poles:?} {key}");
             assert!(close(out.gains.k2, k[1], 1e-9), "{poles:?} {key}");
         }
@@ -235,22 +320,43 @@ fn pso_lands_on_the_lqr_optimum_of_the_unsaturated_plant() {
         "tune.init_min=[0.0, 0.0]",
         "tune.init_max=[5000.0, 500.0]",
     ];
-    let lqr = tune(&seed_with(&[&base[..], &["tune.method=\"lqr\""]].concat()), &mut ()).unwrap();
+    let lqr = tune(
+        &seed_with(&[&base[..], &["tune.method=\"lqr\""]].concat()),
+        &mut (),
+    )
+    .unwrap();
     let p = lqr.riccati.unwrap();
     let x0 = [0.1, 0.0];
     let optimum = x0[0] * x0[0] * p[0] + 2.0 * x0[0] * x0[1] * p[1] + x0[1] * x0[1] * p[3];
     let pso = tune(&seed_with(&base), &mut ()).unwrap();
     let gap = (pso.cost - optimum) / optimum;
-    assert!(gap.abs() < 1e-3, "PSO {} vs LQR optimum {optimum}: {gap:e}", pso.cost);
+    assert!(
+        gap.abs() < 1e-3,
+        "PSO {} vs LQR optimum {optimum}: {gap:e}",
+        pso.cost
+    );
     // The LQR gains themselves score the optimum on the simulator (a check of the cost).
     let config = seed_with(&base);
-    let at_lqr = evaluate(&SimSetup::from_config(&config), &Cost::from_config(&config), lqr.gains);
-    assert!(((at_lqr - optimum) / optimum).abs() < 1e-4, "{at_lqr} vs {optimum}");
+    let at_lqr = evaluate(
+        &SimSetup::from_config(&config),
+        &Cost::from_config(&config),
+        lqr.gains,
+    );
+    assert!(
+        ((at_lqr - optimum) / optimum).abs() < 1e-4,
+        "{at_lqr} vs {optimum}"
+    );
 }
 
 #[test]
 fn every_cost_ranks_a_diverging_run_worse_than_a_stabilising_one() {
-    for kind in [CostKind::FinalAbs, CostKind::SettlingTime, CostKind::Ise, CostKind::Itae, CostKind::Quadratic] {
+    for kind in [
+        CostKind::FinalAbs,
+        CostKind::SettlingTime,
+        CostKind::Ise,
+        CostKind::Itae,
+        CostKind::Quadratic,
+    ] {
         let config = Config::seed();
         let setup = SimSetup::from_config(&config);
         let cost = Cost::with_kind(&config, kind);
@@ -291,7 +397,11 @@ fn euler_and_rk4_agree_on_the_seed_model() {
     assert_eq!(rk4.integrator, Integrator::Rk4);
     let g = Gains::state_feedback(1000.0, 100.0);
     let (a, b) = (simulate(&euler, g), simulate(&rk4, g));
-    let peak = a.samples.iter().map(|s| s.theta_rad.abs()).fold(0.0, f64::max);
+    let peak = a
+        .samples
+        .iter()
+        .map(|s| s.theta_rad.abs())
+        .fold(0.0, f64::max);
     for (x, y) in a.samples.iter().zip(&b.samples) {
         assert!((x.theta_rad - y.theta_rad).abs() < 1e-2 * peak);
     }

@@ -78,7 +78,9 @@ impl ConfigArgs {
     pub fn origin(&self) -> String {
         self.config
             .as_ref()
-            .map_or("embedded simplebalance.toml".into(), |p| p.display().to_string())
+            .map_or("embedded simplebalance.toml".into(), |p| {
+                p.display().to_string()
+            })
     }
 }
 
@@ -98,9 +100,12 @@ pub fn not_built(name: &str, issue: u32) -> i32 {
 pub fn out_dir(out: &Option<PathBuf>, kind: &str) -> anyhow::Result<PathBuf> {
     let dir = match out {
         Some(d) => d.clone(),
-        None => PathBuf::from("nxtbal-out").join(format!("{kind}-{}", nxtbal::io::utc_now_compact())),
+        None => {
+            PathBuf::from("nxtbal-out").join(format!("{kind}-{}", nxtbal::io::utc_now_compact()))
+        }
     };
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating the output folder {}", dir.display()))?;
+    std::fs::create_dir_all(&dir)
+        .with_context(|| format!("creating the output folder {}", dir.display()))?;
     Ok(dir)
 }
 
@@ -108,9 +113,17 @@ pub fn out_dir(out: &Option<PathBuf>, kind: &str) -> anyhow::Result<PathBuf> {
 pub fn parse_gains(text: &str) -> Result<nxtbal::model::Gains, String> {
     let parts: Result<Vec<f64>, _> = text.split(',').map(|p| p.trim().parse::<f64>()).collect();
     match parts {
-        Ok(v) if v.iter().any(|x| !x.is_finite()) => Err(format!("`{text}`: gains must be finite numbers")),
+        Ok(v) if v.iter().any(|x| !x.is_finite()) => {
+            Err(format!("`{text}`: gains must be finite numbers"))
+        }
         Ok(v) if v.len() == 2 => Ok(nxtbal::model::Gains::state_feedback(v[0], v[1])),
-        Ok(v) if v.len() == 3 => Ok(nxtbal::model::Gains { k1: v[0], k2: v[1], ki: v[2] }),
-        _ => Err(format!("`{text}`: expected K1,K2 (or K1,K2,KI), e.g. 19800,630")),
+        Ok(v) if v.len() == 3 => Ok(nxtbal::model::Gains {
+            k1: v[0],
+            k2: v[1],
+            ki: v[2],
+        }),
+        _ => Err(format!(
+            "`{text}`: expected K1,K2 (or K1,K2,KI), e.g. 19800,630"
+        )),
     }
 }

@@ -5,7 +5,9 @@ use std::fmt::Write as _;
 use std::path::Path;
 use std::sync::OnceLock;
 
-const COLORS: [&str; 6] = ["#1f77b4", "#2ca02c", "#d62728", "#9467bd", "#ff7f0e", "#17becf"];
+const COLORS: [&str; 6] = [
+    "#1f77b4", "#2ca02c", "#d62728", "#9467bd", "#ff7f0e", "#17becf",
+];
 const WIDTH: f64 = 960.0;
 const PANEL_H: f64 = 240.0;
 const LEFT: f64 = 90.0;
@@ -69,21 +71,44 @@ impl Chart {
             WIDTH / 2.0,
             esc(&self.title)
         );
-        let (x_min, x_max) = range(self.panels.iter().flat_map(|p| p.series.iter()).flat_map(|s| s.points.iter().map(|p| p.0)));
+        let (x_min, x_max) = range(
+            self.panels
+                .iter()
+                .flat_map(|p| p.series.iter())
+                .flat_map(|s| s.points.iter().map(|p| p.0)),
+        );
         for (i, panel) in self.panels.iter().enumerate() {
             let top = TOP + i as f64 * (PANEL_H + GAP);
             let last = i + 1 == self.panels.len();
-            draw_panel(&mut s, panel, top, (x_min, x_max), last.then_some(&self.x_label));
+            draw_panel(
+                &mut s,
+                panel,
+                top,
+                (x_min, x_max),
+                last.then_some(&self.x_label),
+            );
         }
         s.push_str("</svg>\n");
         s
     }
 }
 
-fn draw_panel(s: &mut String, panel: &Panel, top: f64, (x0, x1): (f64, f64), x_label: Option<&String>) {
+fn draw_panel(
+    s: &mut String,
+    panel: &Panel,
+    top: f64,
+    (x0, x1): (f64, f64),
+    x_label: Option<&String>,
+) {
     let w = WIDTH - LEFT - RIGHT;
-    let map_y = |y: f64| if panel.log_y { y.log10() } else { y };
-    let usable = |y: f64| y.is_finite() && (!panel.log_y || y > 0.0);
+    // A log axis needs positive values; with none (a cost that is 0 throughout) fall back to linear.
+    let log_y = panel.log_y
+        && panel
+            .series
+            .iter()
+            .any(|s| s.points.iter().any(|p| p.1.is_finite() && p.1 > 0.0));
+    let map_y = |y: f64| if log_y { y.log10() } else { y };
+    let usable = |y: f64| y.is_finite() && (!log_y || y > 0.0);
     let (mut y0, mut y1) = range(
         panel
             .series
@@ -102,9 +127,30 @@ fn draw_panel(s: &mut String, panel: &Panel, top: f64, (x0, x1): (f64, f64), x_l
         s,
         r##"<rect x="{LEFT}" y="{top}" width="{w}" height="{PANEL_H}" fill="none" stroke="#444"/>"##
     );
-    for t in ticks(y0, y1) {
+    let mut y_ticks = ticks(y0, y1);
+    if log_y {
+        // Whole decades where the range spans a few, else round steps within one decade.
+        let step = y_ticks
+            .windows(2)
+            .map(|w| w[1] - w[0])
+            .next()
+            .unwrap_or(1.0)
+            .max(1.0)
+            .ceil();
+        let decades: Vec<f64> = ((y0 / step).ceil() as i64..=(y1 / step).floor() as i64)
+            .map(|i| i as f64 * step)
+            .collect();
+        if decades.len() >= 2 {
+            y_ticks = decades;
+        }
+    }
+    for t in y_ticks {
         let y = py(t);
-        let label = if panel.log_y { format!("1e{t:.0}") } else { fmt_tick(t) };
+        let label = match log_y {
+            true if t.fract() == 0.0 => format!("1e{t:.0}"),
+            true => format!("{:.2e}", 10f64.powf(t)),
+            false => fmt_tick(t),
+        };
         let _ = write!(
             s,
             r##"<line x1="{LEFT}" x2="{}" y1="{y:.1}" y2="{y:.1}" stroke="#ddd"/><text x="{}" y="{:.1}" text-anchor="end">{label}</text>"##,
@@ -171,7 +217,9 @@ fn draw_panel(s: &mut String, panel: &Panel, top: f64, (x0, x1): (f64, f64), x_l
 fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
     let (lo, hi) = values
         .filter(|v| v.is_finite())
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(v), hi.max(v))
+        });
     if lo.is_finite() {
         (lo, hi)
     } else {
@@ -182,7 +230,7 @@ fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
 /// About six round tick values covering [lo, hi].
 fn ticks(lo: f64, hi: f64) -> Vec<f64> {
     let span = hi - lo;
-    if !(span > 0.0) || !span.is_finite() {
+    if !span.is_finite() || span <= 0.0 {
         return vec![lo];
     }
     let raw = span / 6.0;
@@ -204,12 +252,18 @@ fn fmt_tick(v: f64) -> String {
     } else {
         let s = format!("{v:.4}");
         let s = s.trim_end_matches('0').trim_end_matches('.');
-        if s == "-0" { "0".into() } else { s.to_string() }
+        if s == "-0" {
+            "0".into()
+        } else {
+            s.to_string()
+        }
     }
 }
 
 fn esc(text: &str) -> String {
-    text.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+    text.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
 }
 
 fn rasterise(svg: &str) -> anyhow::Result<Vec<u8>> {

@@ -29,7 +29,11 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
     let setup = SimSetup::from_config(&config);
     let response = simulate(&setup, args.gains);
     let dir = out_dir(&args.out, "simulate")?;
-    let files = write_response(&dir, &response, &format!("Response with K = [{}, {}]", args.gains.k1, args.gains.k2))?;
+    let files = write_response(
+        &dir,
+        &response,
+        &format!("Response with K = [{}, {}]", args.gains.k1, args.gains.k2),
+    )?;
     let final_abs = response.final_abs_theta();
     if args.json {
         let json = serde_json::json!({
@@ -43,16 +47,26 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
         });
         println!("{json}");
     } else {
-        println!("final |theta|       {final_abs:.6e} rad at t = {} s", setup.duration_s());
+        println!(
+            "final |theta|       {final_abs:.6e} rad at t = {} s",
+            setup.duration_s()
+        );
         println!("accel saturated     {}", yes_no(response.accel_saturated));
-        println!("velocity saturated  {}", yes_no(response.velocity_saturated));
+        println!(
+            "velocity saturated  {}",
+            yes_no(response.velocity_saturated)
+        );
         print_files(&files);
     }
     Ok(())
 }
 
 fn yes_no(b: bool) -> &'static str {
-    if b { "yes" } else { "no" }
+    if b {
+        "yes"
+    } else {
+        "no"
+    }
 }
 
 /// Prints the files written.
@@ -64,9 +78,14 @@ pub fn print_files(files: &[PathBuf]) {
 }
 
 /// Writes `response.csv` and the `response` plot into `dir`.
-pub fn write_response(dir: &Path, response: &Response, title: &str) -> anyhow::Result<Vec<PathBuf>> {
+pub fn write_response(
+    dir: &Path,
+    response: &Response,
+    title: &str,
+) -> anyhow::Result<Vec<PathBuf>> {
     let csv_path = dir.join("response.csv");
-    nxtbal::io::write_csv(&csv_path, &response.samples).with_context(|| format!("writing {}", csv_path.display()))?;
+    nxtbal::io::write_csv(&csv_path, &response.samples)
+        .with_context(|| format!("writing {}", csv_path.display()))?;
     let col = |f: fn(&nxtbal::model::Sample) -> f64| -> Vec<(f64, f64)> {
         response.samples.iter().map(|s| (s.t_s, f(s))).collect()
     };
@@ -76,25 +95,40 @@ pub fn write_response(dir: &Path, response: &Response, title: &str) -> anyhow::R
         panels: vec![
             Panel {
                 y_label: "theta (rad)".into(),
-                series: vec![Series { name: "theta".into(), points: col(|s| s.theta_rad) }],
+                series: vec![Series {
+                    name: "theta".into(),
+                    points: col(|s| s.theta_rad),
+                }],
                 log_y: false,
             },
             Panel {
                 y_label: "theta_dot (rad/s)".into(),
-                series: vec![Series { name: "theta_dot".into(), points: col(|s| s.theta_dot_rad_s) }],
+                series: vec![Series {
+                    name: "theta_dot".into(),
+                    points: col(|s| s.theta_dot_rad_s),
+                }],
                 log_y: false,
             },
             Panel {
                 y_label: "acceleration (m/s^2)".into(),
                 series: vec![
-                    Series { name: "u commanded".into(), points: col(|s| s.u_m_s2) },
-                    Series { name: "applied".into(), points: col(|s| s.accel_m_s2) },
+                    Series {
+                        name: "u commanded".into(),
+                        points: col(|s| s.u_m_s2),
+                    },
+                    Series {
+                        name: "applied".into(),
+                        points: col(|s| s.accel_m_s2),
+                    },
                 ],
                 log_y: false,
             },
             Panel {
                 y_label: "base velocity (m/s)".into(),
-                series: vec![Series { name: "base velocity".into(), points: col(|s| s.base_velocity_m_s) }],
+                series: vec![Series {
+                    name: "base velocity".into(),
+                    points: col(|s| s.base_velocity_m_s),
+                }],
                 log_y: false,
             },
         ],

@@ -111,28 +111,53 @@ pub fn run(args: &TuneArgs) -> anyhow::Result<()> {
         );
     }
     if let Some(pid) = outcome.pid {
-        println!("pid          Kp = {}, Ki = {} 1/s, Kd = {} s", pid.kp, pid.ki, pid.kd);
+        println!(
+            "pid          Kp = {}, Ki = {} 1/s, Kd = {} s",
+            pid.kp, pid.ki, pid.kd
+        );
     }
-    println!("gains        K = [{}, {}]", outcome.gains.k1, outcome.gains.k2);
+    println!(
+        "gains        K = [{}, {}]",
+        outcome.gains.k1, outcome.gains.k2
+    );
     if outcome.gains.ki != 0.0 {
         println!("             integral gain on theta: {}", outcome.gains.ki);
     }
-    println!("cost         {} = {:.6e}", outcome.cost_kind.name(), outcome.cost);
-    println!("evaluations  {} in {:.3} s", outcome.evaluations, outcome.wall_s);
+    println!(
+        "cost         {} = {:.6e}",
+        outcome.cost_kind.name(),
+        outcome.cost
+    );
+    println!(
+        "evaluations  {} in {:.3} s",
+        outcome.evaluations, outcome.wall_s
+    );
     println!(
         "linear loop  poles {} ({})",
         poles
             .iter()
-            .map(|p| if p[1] == 0.0 { format!("{:.4}", p[0]) } else { format!("{:.4}{:+.4}j", p[0], p[1]) })
+            .map(|p| if p[1] == 0.0 {
+                format!("{:.4}", p[0])
+            } else {
+                format!("{:.4}{:+.4}j", p[0], p[1])
+            })
             .collect::<Vec<_>>()
             .join(", "),
-        if stable { "stable" } else { "UNSTABLE: K1 must exceed a21/b2" }
+        if stable {
+            "stable"
+        } else {
+            "UNSTABLE: K1 must exceed a21/b2"
+        }
     );
     print_files(&files);
     Ok(())
 }
 
-fn write_outputs(dir: &std::path::Path, config: &Config, outcome: &TuneOutcome) -> anyhow::Result<Vec<PathBuf>> {
+fn write_outputs(
+    dir: &std::path::Path,
+    config: &Config,
+    outcome: &TuneOutcome,
+) -> anyhow::Result<Vec<PathBuf>> {
     let record = TuneRecord::new(outcome, config);
     let result_path = dir.join("result.toml");
     nxtbal::io::write_atomic(&result_path, record.to_toml_string().as_bytes())
@@ -143,20 +168,34 @@ fn write_outputs(dir: &std::path::Path, config: &Config, outcome: &TuneOutcome) 
     files.extend(write_response(
         dir,
         &response,
-        &format!("{} gains K = [{:.6}, {:.6}]", outcome.method.name(), outcome.gains.k1, outcome.gains.k2),
+        &format!(
+            "{} gains K = [{:.6}, {:.6}]",
+            outcome.method.name(),
+            outcome.gains.k1,
+            outcome.gains.k2
+        ),
     )?);
     if !outcome.history.is_empty() {
         let conv = dir.join("convergence.csv");
-        nxtbal::io::write_csv(&conv, &outcome.history).with_context(|| format!("writing {}", conv.display()))?;
+        nxtbal::io::write_csv(&conv, &outcome.history)
+            .with_context(|| format!("writing {}", conv.display()))?;
         files.push(conv);
         let chart = Chart {
-            title: format!("Convergence ({} cost, seed {})", outcome.cost_kind.name(), config.tune.seed),
+            title: format!(
+                "Convergence ({} cost, seed {})",
+                outcome.cost_kind.name(),
+                config.tune.seed
+            ),
             x_label: "evaluations".into(),
             panels: vec![Panel {
                 y_label: "best cost (log)".into(),
                 series: vec![Series {
                     name: "best cost".into(),
-                    points: outcome.history.iter().map(|h| (h.evaluations as f64, h.best_cost)).collect(),
+                    points: outcome
+                        .history
+                        .iter()
+                        .map(|h| (h.evaluations as f64, h.best_cost))
+                        .collect(),
                 }],
                 log_y: true,
             }],

@@ -70,6 +70,10 @@ pub fn evaluate(setup: &SimSetup, cost: &Cost, gains: Gains) -> f64 {
 /// result does not depend on the number of threads.
 pub fn evaluate_batch(setup: &SimSetup, cost: &Cost, gains: &[Gains], out: &mut [f64]) {
     assert_eq!(gains.len(), out.len(), "one output per gain set");
+    if gains.len() == 1 {
+        // One run: no point padding it to a full batch.
+        return evaluate_chunk::<1>(setup, cost, gains, out);
+    }
     let lanes = lanes_for_this_cpu();
     let chunks = out.par_chunks_mut(lanes).zip(gains.par_chunks(lanes));
     if lanes == WIDE_LANES {

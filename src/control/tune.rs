@@ -5,7 +5,9 @@ use super::design::{lqr, place_ackermann, ziegler_nichols, DesignError, Pid};
 use crate::io::config::{Config, CostKind, Method};
 use crate::model::{Gains, SimSetup};
 use crate::optim::pedersen::{self, TableRow};
-use crate::optim::{self, Algorithm, HistoryPoint, Problem, SwarmError, SwarmSettings, Termination};
+use crate::optim::{
+    self, Algorithm, HistoryPoint, Problem, SwarmError, SwarmSettings, Termination,
+};
 use nalgebra::{DMatrix, DVector};
 use std::time::Instant;
 
@@ -102,7 +104,10 @@ pub fn swarm_settings(config: &Config, algorithm: Algorithm) -> (TableRow, Swarm
 }
 
 /// Runs the configured method. `observer` hears the swarm's progress.
-pub fn tune(config: &Config, observer: &mut impl optim::Observer) -> Result<TuneOutcome, TuneError> {
+pub fn tune(
+    config: &Config,
+    observer: &mut impl optim::Observer,
+) -> Result<TuneOutcome, TuneError> {
     let started = Instant::now();
     let setup = SimSetup::from_config(config);
     let cost = Cost::from_config(config);

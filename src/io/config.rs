@@ -339,12 +339,12 @@ impl Config {
         origin: &str,
         overrides: &[String],
     ) -> Result<Config, ConfigError> {
-        let mut table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
-            ConfigError::Syntax {
-                origin: origin.to_string(),
-                message: e.to_string().trim().to_string(),
-            }
-        })?;
+        let mut table: toml::Table =
+            text.parse()
+                .map_err(|e: toml::de::Error| ConfigError::Syntax {
+                    origin: origin.to_string(),
+                    message: e.to_string().trim().to_string(),
+                })?;
         // The file must be valid by itself, so a bad key is blamed on the file, not on --set.
         let mut config = from_table(&table, origin)?;
         for arg in overrides {
@@ -374,7 +374,10 @@ impl Config {
         positive("physical.point_mass_g", p.point_mass_g)?;
         positive("physical.base_mass_g", p.base_mass_g)?;
         positive("physical.wheel_diameter_mm", p.wheel_diameter_mm)?;
-        positive("actuator.max_velocity_deg_s", self.actuator.max_velocity_deg_s)?;
+        positive(
+            "actuator.max_velocity_deg_s",
+            self.actuator.max_velocity_deg_s,
+        )?;
         positive("actuator.max_accel_deg_s2", self.actuator.max_accel_deg_s2)?;
 
         let s = &self.sim;
@@ -468,7 +471,8 @@ fn from_table(table: &toml::Table, origin: &str) -> Result<Config, ConfigError> 
     serde_path_to_error::deserialize(value).map_err(|e| {
         let path = e.path().to_string();
         let inner = e.into_inner().to_string();
-        let message = inner.trim().to_string();
+        // toml appends "in `path`" on a second line; the key is reported separately.
+        let message = inner.lines().next().unwrap_or("").trim().to_string();
         // serde_path_to_error names the unknown field itself; make sure of it for any version.
         let key = match unknown_field_name(&message) {
             Some(field) if path == "." || path.is_empty() => field,
@@ -586,10 +590,9 @@ fn validate_poles(poles: &[Pole]) -> Result<(), ConfigError> {
         .filter(|(_, im)| *im != 0.0)
         .collect();
     while let Some((re, im)) = unmatched.pop() {
-        match unmatched
-            .iter()
-            .position(|(r, i)| (*r - re).abs() <= 1e-12 * re.abs().max(1.0) && (*i + im).abs() <= 1e-12 * im.abs())
-        {
+        match unmatched.iter().position(|(r, i)| {
+            (*r - re).abs() <= 1e-12 * re.abs().max(1.0) && (*i + im).abs() <= 1e-12 * im.abs()
+        }) {
             Some(i) => {
                 unmatched.swap_remove(i);
             }
@@ -619,8 +622,8 @@ mod tests {
 
     #[test]
     fn override_replaces_a_value() {
-        let c = Config::from_toml_str(SEED_CONFIG_TOML, "seed", &["sim.step_s=0.001".into()])
-            .unwrap();
+        let c =
+            Config::from_toml_str(SEED_CONFIG_TOML, "seed", &["sim.step_s=0.001".into()]).unwrap();
         assert_eq!(c.sim.step_s, 0.001);
     }
 

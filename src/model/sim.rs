@@ -161,8 +161,8 @@ fn rk4<const L: usize, const I: bool>(c: &Coeffs<L>, s: &mut Lanes<L>, dt: f64) 
     let w = dt / 6.0;
     for i in 0..L {
         s.theta[i] += w * (k1.theta[i] + 2.0 * k2.theta[i] + 2.0 * k3.theta[i] + k4.theta[i]);
-        s.theta_dot[i] += w
-            * (k1.theta_dot[i] + 2.0 * k2.theta_dot[i] + 2.0 * k3.theta_dot[i] + k4.theta_dot[i]);
+        s.theta_dot[i] +=
+            w * (k1.theta_dot[i] + 2.0 * k2.theta_dot[i] + 2.0 * k3.theta_dot[i] + k4.theta_dot[i]);
         s.velocity[i] +=
             w * (k1.velocity[i] + 2.0 * k2.velocity[i] + 2.0 * k3.velocity[i] + k4.velocity[i]);
         if I {
@@ -235,7 +235,9 @@ unsafe fn run_avx512<const L: usize, O: Observer<L>>(
 fn dispatch<const L: usize, O: Observer<L>>(setup: &SimSetup, c: &Coeffs<L>, observer: &mut O) {
     let integral = c.nki.iter().any(|k| *k != 0.0);
     match (setup.integrator, integral) {
-        (Integrator::Euler, false) => run_with::<L, O, false>(setup, c, observer, euler::<L, false>),
+        (Integrator::Euler, false) => {
+            run_with::<L, O, false>(setup, c, observer, euler::<L, false>)
+        }
         (Integrator::Euler, true) => run_with::<L, O, true>(setup, c, observer, euler::<L, true>),
         (Integrator::Rk4, false) => run_with::<L, O, false>(setup, c, observer, rk4::<L, false>),
         (Integrator::Rk4, true) => run_with::<L, O, true>(setup, c, observer, rk4::<L, true>),

@@ -193,7 +193,11 @@ impl SwarmSettings {
         if let Some((lo, hi)) = &self.bounds {
             dim_check("bounds_min", lo)?;
             dim_check("bounds_max", hi)?;
-            if lo.iter().zip(hi).any(|(l, h)| !(h > l) || !l.is_finite() || !h.is_finite()) {
+            if lo
+                .iter()
+                .zip(hi)
+                .any(|(l, h)| !l.is_finite() || !h.is_finite() || h <= l)
+            {
                 return Err(SwarmError::Invalid {
                     what: "bounds",
                     value: format!("{lo:?}..{hi:?}"),
@@ -205,7 +209,7 @@ impl SwarmSettings {
             .init_min
             .iter()
             .zip(&self.init_max)
-            .any(|(l, h)| !(h > l) || !l.is_finite() || !h.is_finite())
+            .any(|(l, h)| !l.is_finite() || !h.is_finite() || h <= l)
         {
             return Err(SwarmError::Invalid {
                 what: "init range",
@@ -255,7 +259,11 @@ pub fn minimize(
     let (lo_init, hi_init) = (&settings.init_min, &settings.init_max);
     let d: Vec<f64> = match &settings.bounds {
         Some((lo, hi)) => lo.iter().zip(hi).map(|(l, h)| (h - l).abs()).collect(),
-        None => lo_init.iter().zip(hi_init).map(|(l, h)| (h - l).abs()).collect(),
+        None => lo_init
+            .iter()
+            .zip(hi_init)
+            .map(|(l, h)| (h - l).abs())
+            .collect(),
     };
 
     let mut x = vec![0.0; s * n];
@@ -393,11 +401,22 @@ mod tests {
     fn finds_the_minimum_of_a_shifted_sphere() {
         let problem = FnProblem::new(2, |x: &[f64]| (x[0] - 3.0).powi(2) + (x[1] + 1.0).powi(2));
         let row = pedersen::choose(pedersen::PSO_TABLE, 2, 4000, crate::io::config::Variant::A);
-        let r = minimize(&problem, &settings(Algorithm::Pso, row.params, 4000), &mut ()).unwrap();
+        let r = minimize(
+            &problem,
+            &settings(Algorithm::Pso, row.params, 4000),
+            &mut (),
+        )
+        .unwrap();
         assert_eq!(r.evaluations, 4000);
-        assert!((r.best[0] - 3.0).abs() < 1e-4 && (r.best[1] + 1.0).abs() < 1e-4, "{r:?}");
+        assert!(
+            (r.best[0] - 3.0).abs() < 1e-4 && (r.best[1] + 1.0).abs() < 1e-4,
+            "{r:?}"
+        );
         let costs: Vec<f64> = r.history.iter().map(|h| h.best_cost).collect();
-        assert!(costs.windows(2).all(|w| w[1] <= w[0]), "history never worsens");
+        assert!(
+            costs.windows(2).all(|w| w[1] <= w[0]),
+            "history never worsens"
+        );
     }
 
     #[test]
@@ -442,7 +461,10 @@ mod tests {
         s.init_max = vec![1.0];
         assert!(matches!(
             minimize(&problem, &s, &mut ()),
-            Err(SwarmError::Dimension { what: "init_max", .. })
+            Err(SwarmError::Dimension {
+                what: "init_max",
+                ..
+            })
         ));
         let mut s = settings(Algorithm::Pso, row.params, 400);
         s.init_max = vec![-10.0, 10.0];
@@ -454,9 +476,20 @@ mod tests {
 
     #[test]
     fn nan_costs_rank_worst() {
-        let problem = FnProblem::new(2, |x: &[f64]| if x[0] > 0.0 { f64::NAN } else { x[0] * x[0] + x[1] * x[1] });
+        let problem = FnProblem::new(2, |x: &[f64]| {
+            if x[0] > 0.0 {
+                f64::NAN
+            } else {
+                x[0] * x[0] + x[1] * x[1]
+            }
+        });
         let row = pedersen::choose(pedersen::PSO_TABLE, 2, 4000, crate::io::config::Variant::A);
-        let r = minimize(&problem, &settings(Algorithm::Pso, row.params, 4000), &mut ()).unwrap();
+        let r = minimize(
+            &problem,
+            &settings(Algorithm::Pso, row.params, 4000),
+            &mut (),
+        )
+        .unwrap();
         assert!(r.best_cost.is_finite() && r.best[0] <= 0.0);
     }
 }

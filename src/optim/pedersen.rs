@@ -30,7 +30,15 @@ pub struct TableRow {
     pub params: SwarmParams,
 }
 
-const fn row(dims: usize, evaluations: u64, variant: char, s: usize, w: f64, p: f64, g: f64) -> TableRow {
+const fn row(
+    dims: usize,
+    evaluations: u64,
+    variant: char,
+    s: usize,
+    w: f64,
+    p: f64,
+    g: f64,
+) -> TableRow {
     TableRow {
         dims,
         evaluations,
@@ -93,9 +101,7 @@ pub fn choose(table: &[TableRow], dims: usize, evaluations: u64, variant: Varian
     let nearest_dims = table
         .iter()
         .map(|r| r.dims)
-        .min_by(|a, b| {
-            log_gap(*a as f64, dims as f64).total_cmp(&log_gap(*b as f64, dims as f64))
-        })
+        .min_by(|a, b| log_gap(*a as f64, dims as f64).total_cmp(&log_gap(*b as f64, dims as f64)))
         .expect("the table is not empty");
     let nearest_evals = table
         .iter()

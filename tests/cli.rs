@@ -1,0 +1,210 @@
+//! The `nxtbal` binary end to end: help, tune and simulate outputs, and bad configs.
+
+use assert_cmd::Command;
+use predicates::prelude::*;
+use std::path::Path;
+
+fn nxtbal() -> Command {
+    Command::cargo_bin("nxtbal").unwrap()
+}
+
+const SEED: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/data/simplebalance.toml");
+
+#[test]
+fn help_lists_the_six_subcommands() {
+    let out = nxtbal()
+        .arg("--help")
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let text = String::from_utf8(out).unwrap();
+    for sub in [
+        "motor-test",
+        "gyro-idle",
+        "calibrate",
+        "tune",
+        "deploy",
+        "run",
+    ] {
+        assert!(text.contains(sub), "--help lacks {sub}:\n{text}");
+    }
+}
+
+#[test]
+fn unbuilt_subcommands_say_so_and_fail() {
+    for sub in ["motor-test", "gyro-idle", "calibrate", "deploy", "run"] {
+        nxtbal()
+            .args([sub, "--brick", "sim"])
+            .assert()
+            .code(3)
+            .stderr(predicate::str::contains("not built yet"));
+    }
+}
+
+#[test]
+fn tune_json_and_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = nxtbal()
+        .args(["tune", "--config", SEED, "--json", "--out"])
+        .arg(dir.path())
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let json: serde_json::Value = serde_json::from_slice(&out).unwrap();
+    assert_eq!(json["method"], "pso");
+    assert_eq!(json["evaluations"], 4000);
+    assert_eq!(json["seed"], 2012);
+    assert!(json["wall_s"].as_f64().unwrap() > 0.0);
+    let k1 = json["gains"][0].as_f64().unwrap();
+    assert!(k1 > 225.6, "{k1}");
+    assert!(json["cost"].as_f64().unwrap() < 1e-12);
+    for f in [
+        "result.toml",
+        "response.csv",
+        "response.png",
+        "response.svg",
+        "convergence.csv",
+        "convergence.png",
+        "convergence.svg",
+    ] {
+        assert!(dir.path().join(f).is_file(), "{f} missing");
+    }
+    assert_png(&dir.path().join("response.png"));
+
+    // The result file reloads, with the same gains and a matching config hash.
+    let record = nxtbal::io::result::TuneRecord::load(&dir.path().join("result.toml")).unwrap();
+    assert_eq!(record.gains[0], k1);
+    assert_eq!(record.method, "pso");
+    assert_eq!(record.config_hash, json["config_hash"].as_str().unwrap());
+
+    let header = std::fs::read_to_string(dir.path().join("response.csv")).unwrap();
+    assert!(
+        header.starts_with("t_s,theta_rad,theta_dot_rad_s,u_m_s2,accel_m_s2,base_velocity_m_s\n")
+    );
+    assert_eq!(header.lines().count(), 502, "header + 501 samples");
+    let conv = std::fs::read_to_string(dir.path().join("convergence.csv")).unwrap();
+    assert!(conv.starts_with("iteration,evaluations,best_cost\n"));
+}
+
+fn assert_png(path: &Path) {
+    let bytes = std::fs::read(path).unwrap();
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+    assert!(bytes.len() > 5000, "a plot, not an empty image");
+}
+
+#[test]
+fn tune_text_output_and_reproducibility() {
+    let run = |seed: &str| {
+        let dir = tempfile::tempdir().unwrap();
+        let out = nxtbal()
+            .args(["tune", "--quiet", "--seed", seed, "--out"])
+            .arg(dir.path())
+            .assert()
+            .success()
+            .get_output()
+            .stdout
+            .clone();
+        String::from_utf8(out).unwrap()
+    };
+    let a = run("5");
+    assert!(a.contains("gains        K = ["), "{a}");
+    assert!(a.contains("evaluations  4000"), "{a}");
+    let gains = |s: &str| {
+        s.lines()
+            .find(|l| l.starts_with("gains"))
+            .unwrap()
+            .to_string()
+    };
+    assert_eq!(gains(&a), gains(&run("5")));
+}
+
+#[test]
+fn tune_baselines_from_the_command_line() {
+    for method in ["zn", "place", "lqr", "mol"] {
+        let dir = tempfile::tempdir().unwrap();
+        let out = nxtbal()
+            .args(["tune", "--json", "--method", method, "--out"])
+            .arg(dir.path())
+            .assert()
+            .success()
+            .get_output()
+            .stdout
+            .clone();
+        let json: serde_json::Value = serde_json::from_slice(&out).unwrap();
+        assert_eq!(json["method"], method);
+    }
+}
+
+#[test]
+fn simulate_writes_the_response() {
+    let dir = tempfile::tempdir().unwrap();
+    nxtbal()
+        .args(["simulate", "--gains", "19800,630", "--out"])
+        .arg(dir.path())
+        .assert()
+        .success()
+        .stdout(predicate::str::contains("accel saturated     yes"));
+    assert!(dir.path().join("response.csv").is_file());
+    assert_png(&dir.path().join("response.png"));
+    nxtbal()
+        .args(["simulate", "--gains", "19800"])
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("expected K1,K2"));
+}
+
+/// Each class of bad config fails, naming the key.
+#[test]
+fn bad_configs_name_the_key() {
+    let cases: &[(&str, &str)] = &[
+        ("physical.point_mass_g=-1.0", "physical.point_mass_g"),
+        ("sim.step_s=0.0", "sim.step_s"),
+        ("sim.step_s=nan", "sim.step_s"),
+        ("sim.step_s=0.5", "sim.step_s"),
+        ("sim.log_period_s=0.00015", "sim.log_period_s"),
+        ("sim.initial_state=[0.1]", "sim.initial_state"),
+        ("sim.integrator=\"leapfrog\"", "sim.integrator"),
+        ("sim.stepp_s=0.001", "sim.stepp_s"),
+        ("tune.init_max=[-1.0, 10.0]", "tune.init_max"),
+        ("tune.bounds_min=[0.0, 0.0]", "tune.bounds_min"),
+        ("tune.evaluations=0", "tune.evaluations"),
+        ("tune.evaluations=\"many\"", "tune.evaluations"),
+        ("tune.lqr.r=0.0", "tune.lqr.r"),
+        ("tune.place.poles=[[-1.0, 2.0], -3.0]", "tune.place.poles"),
+        ("tune.zn.rule=\"fast\"", "tune.zn.rule"),
+    ];
+    for (set, key) in cases {
+        nxtbal()
+            .args(["tune", "--quiet", "--set", set])
+            .assert()
+            .code(1)
+            .stderr(predicate::str::contains(*key));
+    }
+    // A malformed --set, and an unknown key in a file.
+    nxtbal()
+        .args(["tune", "--set", "sim.step_s"])
+        .assert()
+        .code(1)
+        .stderr(predicate::str::contains("dotted.key=TOML_VALUE"));
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.toml");
+    let text = std::fs::read_to_string(SEED)
+        .unwrap()
+        .replace("[sim]", "[sim]\nwobble = 3");
+    std::fs::write(&bad, text).unwrap();
+    nxtbal()
+        .args(["tune", "--config"])
+        .arg(&bad)
+        .assert()
+        .code(1)
+        .stderr(predicate::str::contains("sim.wobble"));
+    nxtbal()
+        .args(["tune", "--config", "/nonexistent/x.toml"])
+        .assert()
+        .code(1)
+        .stderr(predicate::str::contains("cannot read the file"));
+}
