@@ -23,6 +23,14 @@ fn reference() -> Value {
     serde_json::from_str(&text).unwrap()
 }
 
+fn f64s(v: &Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
+}
+
 fn close(a: f64, b: f64, rel: f64) -> bool {
     (a - b).abs() <= rel * b.abs().max(1e-300)
 }
@@ -86,12 +94,7 @@ fn k1_below_the_stability_bound_diverges() {
 fn unsaturated_response_matches_the_matrix_exponential() {
     let r = reference();
     let case = &r["expm"];
-    let k: Vec<f64> = case["gains"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
+    let k: Vec<f64> = f64s(&case["gains"]);
     let config = seed_with(&[
         "actuator.saturation=false",
         "sim.integrator=\"rk4\"",
@@ -119,12 +122,7 @@ fn unsaturated_response_matches_the_matrix_exponential() {
     }
     // And SciPy's expm at the stored instants.
     for row in case["samples"].as_array().unwrap() {
-        let row: Vec<f64> = row
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_f64().unwrap())
-            .collect();
+        let row: Vec<f64> = f64s(row);
         let idx = (row[0] / 0.01).round() as usize;
         assert!(
             (resp.samples[idx].theta_rad - row[1]).abs() < 1e-9,
@@ -211,12 +209,7 @@ fn same_seed_same_gains_with_one_and_two_threads() {
 fn lqr_matches_python_control() {
     let r = reference();
     for case in r["lqr"].as_array().unwrap() {
-        let q: Vec<f64> = case["q"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_f64().unwrap())
-            .collect();
+        let q: Vec<f64> = f64s(&case["q"]);
         let rr = case["r"].as_f64().unwrap();
         let config = seed_with(&[
             "tune.method=\"lqr\"",
@@ -224,12 +217,7 @@ fn lqr_matches_python_control() {
             &format!("tune.lqr.r={rr:?}"),
         ]);
         let out = tune(&config, &mut ()).unwrap();
-        let k: Vec<f64> = case["gains"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_f64().unwrap())
-            .collect();
+        let k: Vec<f64> = f64s(&case["gains"]);
         assert!(
             close(out.gains.k1, k[0], 1e-8),
             "{q:?} {rr}: {} vs {}",
@@ -242,12 +230,7 @@ fn lqr_matches_python_control() {
             out.gains.k2,
             k[1]
         );
-        let p: Vec<f64> = case["riccati"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_f64().unwrap())
-            .collect();
+        let p: Vec<f64> = f64s(&case["riccati"]);
         for (mine, theirs) in out.riccati.unwrap().iter().zip(&p) {
             assert!(close(*mine, *theirs, 1e-8), "P: {mine} vs {theirs}");
         }
@@ -276,12 +259,7 @@ fn pole_placement_matches_python_control() {
         config.tune.place.poles = poles.clone();
         let out = tune(&config, &mut ()).unwrap();
         for key in ["gains_acker", "gains_place"] {
-            let k: Vec<f64> = case[key]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|v| v.as_f64().unwrap())
-                .collect();
+            let k: Vec<f64> = f64s(&case[key]);
             assert!(close(out.gains.k1, k[0], 1e-9), "{poles:?} {key}");
             assert!(close(out.gains.k2, k[1], 1e-9), "{poles:?} {key}");
         }
