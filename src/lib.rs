@@ -8,6 +8,7 @@
 //! - [`optim`]: a seeded particle swarm (and MOL) with Pedersen's parameter table.
 //! - [`control`]: cost functions, classical designs (Ziegler–Nichols, pole placement, LQR) and
 //!   the `tune` workflow.
+//! - [`nxt`]: the NXT protocol, transports and the typed brick API.
 //!
 //! ```
 //! use nxtbal::io::config::Config;
@@ -23,4 +24,5 @@
 pub mod control;
 pub mod io;
 pub mod model;
+pub mod nxt;
 pub mod optim;

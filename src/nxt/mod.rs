@@ -1,0 +1,4 @@
+//! The NXT link: telegram encoding and decoding, status codes, the [`transport::Transport`] trait
+//! and its USB, Bluetooth-serial and TCP implementations, and the typed `Brick` API.
+
+pub mod transport;

@@ -1,0 +1,59 @@
+//! The byte link to one brick: one trait, one error type.
+
+use std::time::Duration;
+
+/// A byte link to one brick; each call carries one whole telegram (the bytes from the
+/// command-type byte on, without any transport framing).
+pub trait Transport: Send {
+    /// Sends one telegram. Framing (Bluetooth's 2-byte length prefix) is the implementation's job.
+    fn send(&mut self, telegram: &[u8]) -> Result<(), TransportError>;
+    /// Waits up to `timeout` for one reply telegram.
+    fn recv(&mut self, timeout: Duration) -> Result<Vec<u8>, TransportError>;
+    /// The largest telegram this link carries (64 on USB, more on Bluetooth), which sets file
+    /// chunk sizes.
+    fn max_telegram_len(&self) -> usize {
+        64
+    }
+    /// A short description for messages, e.g. `usb:00165301E2CB` or `sim`.
+    fn describe(&self) -> String;
+}
+
+/// What went wrong on the link.
+#[derive(Debug, thiserror::Error)]
+pub enum TransportError {
+    /// No brick was found where one was looked for.
+    #[error("no NXT found: {what}")]
+    NotFound {
+        /// Where it was looked for.
+        what: String,
+    },
+    /// A brick is there but this user may not open it.
+    #[error("permission denied opening {device}")]
+    PermissionDenied {
+        /// The device (e.g. `/dev/bus/usb/001/004`).
+        device: String,
+    },
+    /// No reply within the timeout.
+    #[error("no reply within {after_ms} ms")]
+    Timeout {
+        /// The timeout, ms.
+        after_ms: u64,
+    },
+    /// The link was closed by the other end.
+    #[error("the link was closed")]
+    Disconnected,
+    /// A telegram too long for this link.
+    #[error("telegram of {len} bytes exceeds this link's limit of {max}")]
+    TooLong {
+        /// Its length.
+        len: usize,
+        /// The limit.
+        max: usize,
+    },
+    /// A framing error on the wire (e.g. a bad length prefix).
+    #[error("framing error: {0}")]
+    Framing(String),
+    /// Any other I/O error.
+    #[error("I/O error on the link")]
+    Io(#[source] std::io::Error),
+}
