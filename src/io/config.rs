@@ -26,6 +26,96 @@ pub struct Config {
     pub sim: Sim,
     /// Gain tuning settings.
     pub tune: Tune,
+    /// The virtual brick (`--brick sim`).
+    #[serde(rename = "virtual", default)]
+    pub virtual_brick: VirtualBrick,
+}
+
+/// The virtual brick: its motors, gyro, battery, flash and timing.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VirtualBrick {
+    /// Seed of the brick's noise streams.
+    pub seed: u64,
+    /// Brick name (at most 15 characters).
+    pub name: String,
+    /// Battery voltage, mV.
+    pub battery_mv: u32,
+    /// Simulated time one command round trip takes in process, ms (USB: a few ms).
+    pub command_latency_ms: f64,
+    /// User flash, bytes.
+    pub flash_bytes: u32,
+    /// Sensor port of the HiTechnic gyro, 1..=4 (S1..S4).
+    pub gyro_port: u8,
+    /// Sensor port of the HiTechnic accelerometer, 1..=4.
+    pub accel_port: u8,
+    /// The motors (all three alike).
+    pub motor: VirtualMotor,
+    /// The gyro.
+    pub gyro: VirtualGyro,
+}
+
+impl Default for VirtualBrick {
+    fn default() -> Self {
+        VirtualBrick {
+            seed: 1,
+            name: "NXT".into(),
+            battery_mv: 8200,
+            command_latency_ms: 2.0,
+            flash_bytes: 131_072,
+            gyro_port: 4,
+            accel_port: 1,
+            motor: VirtualMotor::default(),
+            gyro: VirtualGyro::default(),
+        }
+    }
+}
+
+/// A virtual NXT motor: first order.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VirtualMotor {
+    /// Steady speed at power 100, deg/s (the seed measured 900).
+    pub no_load_speed_deg_s: f64,
+    /// Time constant when driven or braked, s.
+    pub time_constant_s: f64,
+    /// Time constant when coasting, s.
+    pub coast_time_constant_s: f64,
+}
+
+impl Default for VirtualMotor {
+    fn default() -> Self {
+        VirtualMotor {
+            no_load_speed_deg_s: 900.0,
+            time_constant_s: 0.1,
+            coast_time_constant_s: 0.5,
+        }
+    }
+}
+
+/// A virtual HiTechnic gyro.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VirtualGyro {
+    /// Output at rest at power-on, counts.
+    pub offset_counts: f64,
+    /// White noise, standard deviation in counts.
+    pub noise_std_counts: f64,
+    /// Drift of the offset, counts per minute.
+    pub drift_counts_per_min: f64,
+    /// Sensitivity, counts per deg/s.
+    pub counts_per_deg_s: f64,
+}
+
+impl Default for VirtualGyro {
+    fn default() -> Self {
+        VirtualGyro {
+            offset_counts: 600.0,
+            noise_std_counts: 0.5,
+            drift_counts_per_min: 1.0,
+            counts_per_deg_s: 1.0,
+        }
+    }
 }
 
 /// Physical constants, as in the seed's simplebalance_env.m.
@@ -462,6 +552,78 @@ impl Config {
         validate_poles(&t.place.poles)?;
         positive("tune.zn.ultimate_gain", t.zn.ultimate_gain)?;
         positive("tune.zn.ultimate_period_s", t.zn.ultimate_period_s)?;
+
+        let v = &self.virtual_brick;
+        if v.name.is_empty()
+            || v.name.len() > 15
+            || !v.name.bytes().all(|b| (0x21..0x7f).contains(&b))
+        {
+            return Err(invalid(
+                "virtual.name",
+                &v.name,
+                "must be 1 to 15 printable ASCII characters without spaces",
+            ));
+        }
+        if v.battery_mv == 0 || v.battery_mv > 65_535 {
+            return Err(invalid(
+                "virtual.battery_mv",
+                v.battery_mv,
+                "must be in 1..=65535",
+            ));
+        }
+        if !(v.command_latency_ms.is_finite() && v.command_latency_ms >= 0.0) {
+            return Err(invalid(
+                "virtual.command_latency_ms",
+                v.command_latency_ms,
+                "must be a finite number >= 0",
+            ));
+        }
+        for (key, port) in [
+            ("virtual.gyro_port", v.gyro_port),
+            ("virtual.accel_port", v.accel_port),
+        ] {
+            if !(1..=4).contains(&port) {
+                return Err(invalid(key, port, "must be a sensor port 1..=4 (S1..S4)"));
+            }
+        }
+        if v.gyro_port == v.accel_port {
+            return Err(invalid(
+                "virtual.accel_port",
+                v.accel_port,
+                "must differ from virtual.gyro_port",
+            ));
+        }
+        positive(
+            "virtual.motor.no_load_speed_deg_s",
+            v.motor.no_load_speed_deg_s,
+        )?;
+        positive("virtual.motor.time_constant_s", v.motor.time_constant_s)?;
+        positive(
+            "virtual.motor.coast_time_constant_s",
+            v.motor.coast_time_constant_s,
+        )?;
+        if !(v.gyro.offset_counts.is_finite() && (0.0..=1023.0).contains(&v.gyro.offset_counts)) {
+            return Err(invalid(
+                "virtual.gyro.offset_counts",
+                v.gyro.offset_counts,
+                "must be in 0..=1023 (the 10-bit ADC)",
+            ));
+        }
+        if !(v.gyro.noise_std_counts.is_finite() && v.gyro.noise_std_counts >= 0.0) {
+            return Err(invalid(
+                "virtual.gyro.noise_std_counts",
+                v.gyro.noise_std_counts,
+                "must be a finite number >= 0",
+            ));
+        }
+        if !v.gyro.drift_counts_per_min.is_finite() {
+            return Err(invalid(
+                "virtual.gyro.drift_counts_per_min",
+                v.gyro.drift_counts_per_min,
+                "must be finite",
+            ));
+        }
+        positive("virtual.gyro.counts_per_deg_s", v.gyro.counts_per_deg_s)?;
         Ok(())
     }
 }

@@ -7,6 +7,8 @@
 //!
 //! [`simulate`] logs one run; [`sim::run_lanes`] is the batched hot path used by the tuner.
 
+pub mod gyro;
+pub mod motor;
 pub mod sim;
 
 use crate::io::config::{Config, Integrator};
