@@ -9,6 +9,7 @@
 //! - [`control`]: cost functions, classical designs (Ziegler–Nichols, pole placement, LQR) and
 //!   the `tune` workflow.
 //! - [`nxt`]: the NXT protocol, transports and the typed brick API.
+//! - [`virtual_brick`]: a brick that answers like the firmware, in process or over TCP.
 //!
 //! ```
 //! use nxtbal::io::config::Config;
@@ -26,3 +27,4 @@ pub mod io;
 pub mod model;
 pub mod nxt;
 pub mod optim;
+pub mod virtual_brick;

@@ -1,0 +1,437 @@
+//! The brick's flash file system as the firmware's loader presents it: NXT name rules, a table of
+//! 16 handles, a capacity, linear files for programs, and the write semantics of §3.1.
+//!
+//! It lives in memory only: nothing here touches the host's file system.
+
+/// A loader status (the firmware's file-system error codes).
+pub type Status = u8;
+
+/// Success.
+pub const OK: Status = 0x00;
+/// No more handles.
+pub const NO_MORE_HANDLES: Status = 0x81;
+/// No space.
+pub const NO_SPACE: Status = 0x82;
+/// End of file.
+pub const END_OF_FILE: Status = 0x85;
+/// File not found (also "no more files" for FIND NEXT).
+pub const FILE_NOT_FOUND: Status = 0x87;
+/// Handle already closed.
+pub const HANDLE_CLOSED: Status = 0x88;
+/// Append not possible.
+pub const APPEND_NOT_POSSIBLE: Status = 0x8D;
+/// File is full.
+pub const FILE_FULL: Status = 0x8E;
+/// File exists.
+pub const FILE_EXISTS: Status = 0x8F;
+/// Illegal file name.
+pub const ILLEGAL_NAME: Status = 0x92;
+/// Illegal handle.
+pub const ILLEGAL_HANDLE: Status = 0x93;
+/// File is busy (open elsewhere).
+pub const FILE_BUSY: Status = 0x8B;
+
+/// How many handles the firmware has.
+pub const MAX_HANDLES: usize = 16;
+
+/// The longest file name, characters (a 20-byte field with its NUL).
+pub const MAX_NAME_LEN: usize = 19;
+
+/// Whether `name` is a legal NXT file name: 1..=19 printable ASCII characters, no wildcards or
+/// path separators.
+pub fn legal_name(name: &str) -> bool {
+    !name.is_empty()
+        && name.len() <= MAX_NAME_LEN
+        && name
+            .bytes()
+            .all(|b| (0x21..0x7f).contains(&b) && !b"*?/\\:\"<>|".contains(&b))
+}
+
+/// Programs must be contiguous in flash: these extensions are always written linear.
+fn is_linear_kind(name: &str) -> bool {
+    let lower = name.to_ascii_lowercase();
+    [".rxe", ".sys", ".rtm"].iter().any(|e| lower.contains(e))
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    Normal,
+    Linear,
+    Data,
+}
+
+#[derive(Debug, Clone)]
+struct File {
+    name: String,
+    data: Vec<u8>,
+    /// Bytes reserved in flash (the declared size).
+    reserved: usize,
+    kind: Kind,
+}
+
+#[derive(Debug, Clone)]
+enum Handle {
+    Read {
+        file: usize,
+        pos: usize,
+    },
+    Write {
+        file: usize,
+        declared: usize,
+        kind: Kind,
+    },
+    Find {
+        pattern: String,
+        next: usize,
+    },
+}
+
+/// A file found by FIND FIRST / FIND NEXT.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Found {
+    /// The handle to pass to FIND NEXT and CLOSE.
+    pub handle: u8,
+    /// The file name.
+    pub name: String,
+    /// Its size, bytes.
+    pub size: u32,
+}
+
+/// The flash and its handle table.
+#[derive(Debug, Clone)]
+pub struct Flash {
+    capacity: usize,
+    files: Vec<Option<File>>,
+    handles: [Option<Handle>; MAX_HANDLES],
+}
+
+impl Flash {
+    /// An empty flash of `capacity` bytes.
+    pub fn new(capacity: usize) -> Flash {
+        Flash {
+            capacity,
+            files: Vec::new(),
+            handles: Default::default(),
+        }
+    }
+
+    /// Bytes of flash not reserved by any file.
+    pub fn free_bytes(&self) -> usize {
+        let used: usize = self.files.iter().flatten().map(|f| f.reserved).sum();
+        self.capacity.saturating_sub(used)
+    }
+
+    fn find(&self, name: &str) -> Option<usize> {
+        self.files.iter().position(|f| {
+            f.as_ref()
+                .is_some_and(|f| f.name.eq_ignore_ascii_case(name))
+        })
+    }
+
+    fn is_open(&self, file: usize) -> bool {
+        self.handles.iter().flatten().any(|h| match h {
+            Handle::Read { file: f, .. } | Handle::Write { file: f, .. } => *f == file,
+            Handle::Find { .. } => false,
+        })
+    }
+
+    fn alloc_handle(&mut self, h: Handle) -> Result<u8, Status> {
+        let slot = self
+            .handles
+            .iter()
+            .position(Option::is_none)
+            .ok_or(NO_MORE_HANDLES)?;
+        self.handles[slot] = Some(h);
+        Ok(slot as u8)
+    }
+
+    /// The contents of a complete file, by name (for tests and on-brick programs).
+    pub fn contents(&self, name: &str) -> Option<&[u8]> {
+        self.find(name)
+            .and_then(|i| self.files[i].as_ref())
+            .map(|f| f.data.as_slice())
+    }
+
+    /// Puts a whole file on the flash directly (as a test or a program on the brick would).
+    pub fn put(&mut self, name: &str, data: &[u8]) -> Result<(), Status> {
+        if !legal_name(name) {
+            return Err(ILLEGAL_NAME);
+        }
+        if let Some(i) = self.find(name) {
+            if self.is_open(i) {
+                return Err(FILE_BUSY);
+            }
+            self.files[i] = None;
+        }
+        if data.len() > self.free_bytes() {
+            return Err(NO_SPACE);
+        }
+        self.files.push(Some(File {
+            name: name.to_string(),
+            data: data.to_vec(),
+            reserved: data.len(),
+            kind: Kind::Data,
+        }));
+        Ok(())
+    }
+
+    /// OPEN READ: the handle and the file's size.
+    pub fn open_read(&mut self, name: &str) -> Result<(u8, u32), Status> {
+        if !legal_name(name) {
+            return Err(ILLEGAL_NAME);
+        }
+        let file = self.find(name).ok_or(FILE_NOT_FOUND)?;
+        let size = self.files[file].as_ref().map_or(0, |f| f.data.len()) as u32;
+        let h = self.alloc_handle(Handle::Read { file, pos: 0 })?;
+        Ok((h, size))
+    }
+
+    /// OPEN WRITE (`linear`: OPEN WRITE LINEAR, `data`: OPEN WRITE DATA).
+    pub fn open_write(
+        &mut self,
+        name: &str,
+        size: u32,
+        linear: bool,
+        data: bool,
+    ) -> Result<u8, Status> {
+        if !legal_name(name) || (data && is_linear_kind(name)) {
+            return Err(ILLEGAL_NAME);
+        }
+        if self.find(name).is_some() {
+            return Err(FILE_EXISTS);
+        }
+        let size = size as usize;
+        if size > self.free_bytes() {
+            return Err(NO_SPACE);
+        }
+        let kind = if data {
+            Kind::Data
+        } else if linear || is_linear_kind(name) {
+            Kind::Linear
+        } else {
+            Kind::Normal
+        };
+        if self.handles.iter().all(Option::is_some) {
+            return Err(NO_MORE_HANDLES);
+        }
+        self.files.push(Some(File {
+            name: name.to_string(),
+            data: Vec::with_capacity(size),
+            reserved: size,
+            kind,
+        }));
+        let file = self.files.len() - 1;
+        self.alloc_handle(Handle::Write {
+            file,
+            declared: size,
+            kind,
+        })
+    }
+
+    /// OPEN APPEND DATA: the handle and the bytes still available.
+    pub fn open_append(&mut self, name: &str) -> Result<(u8, u32), Status> {
+        if !legal_name(name) {
+            return Err(ILLEGAL_NAME);
+        }
+        let file = self.find(name).ok_or(FILE_NOT_FOUND)?;
+        let f = self.files[file].as_ref().expect("found files exist");
+        if f.kind != Kind::Data || f.data.len() >= f.reserved {
+            return Err(APPEND_NOT_POSSIBLE);
+        }
+        let (declared, available) = (f.reserved, (f.reserved - f.data.len()) as u32);
+        let h = self.alloc_handle(Handle::Write {
+            file,
+            declared,
+            kind: Kind::Data,
+        })?;
+        Ok((h, available))
+    }
+
+    /// READ up to `count` bytes: the data (shorter at the end of the file) and the status
+    /// (END_OF_FILE when fewer than `count` bytes were left).
+    pub fn read(&mut self, handle: u8, count: usize) -> Result<(Vec<u8>, Status), Status> {
+        let Some(Some(Handle::Read { file, pos })) = self.handles.get_mut(handle as usize) else {
+            return Err(ILLEGAL_HANDLE);
+        };
+        let data = &self.files[*file].as_ref().expect("open files exist").data;
+        let end = (*pos + count).min(data.len());
+        let chunk = data[*pos..end].to_vec();
+        *pos = end;
+        let status = if chunk.len() < count { END_OF_FILE } else { OK };
+        Ok((chunk, status))
+    }
+
+    /// WRITE: the bytes written (fewer, with FILE_FULL, past the declared size).
+    pub fn write(&mut self, handle: u8, bytes: &[u8]) -> Result<(usize, Status), Status> {
+        let Some(Some(Handle::Write { file, declared, .. })) = self.handles.get(handle as usize)
+        else {
+            return Err(ILLEGAL_HANDLE);
+        };
+        let (file, declared) = (*file, *declared);
+        let f = self.files[file].as_mut().expect("open files exist");
+        let room = declared.saturating_sub(f.data.len());
+        let n = bytes.len().min(room);
+        f.data.extend_from_slice(&bytes[..n]);
+        Ok((n, if n < bytes.len() { FILE_FULL } else { OK }))
+    }
+
+    /// CLOSE. A normal or linear file closed before all its declared bytes were written is
+    /// discarded, as the firmware does; a data file keeps what was written.
+    pub fn close(&mut self, handle: u8) -> Result<(), Status> {
+        let slot = self
+            .handles
+            .get_mut(handle as usize)
+            .ok_or(ILLEGAL_HANDLE)?;
+        let h = slot.take().ok_or(HANDLE_CLOSED)?;
+        if let Handle::Write {
+            file,
+            declared,
+            kind,
+        } = h
+        {
+            let f = self.files[file].as_mut().expect("open files exist");
+            if kind != Kind::Data && f.data.len() < declared {
+                self.files[file] = None;
+            } else if kind == Kind::Data {
+                // A data file keeps its reservation for later appends.
+            }
+        }
+        Ok(())
+    }
+
+    /// DELETE.
+    pub fn delete(&mut self, name: &str) -> Result<(), Status> {
+        if !legal_name(name) {
+            return Err(ILLEGAL_NAME);
+        }
+        let file = self.find(name).ok_or(FILE_NOT_FOUND)?;
+        if self.is_open(file) {
+            return Err(FILE_BUSY);
+        }
+        self.files[file] = None;
+        Ok(())
+    }
+
+    /// Erases every file and closes every handle (DELETE USER FLASH).
+    pub fn erase_all(&mut self) {
+        self.files.clear();
+        self.handles = Default::default();
+    }
+
+    fn matches(pattern: &str, name: &str) -> bool {
+        let p = pattern.to_ascii_lowercase();
+        let n = name.to_ascii_lowercase();
+        if p == "*.*" {
+            return true;
+        }
+        let (pb, pe) = p.rsplit_once('.').unwrap_or((&p, ""));
+        let (nb, ne) = n.rsplit_once('.').unwrap_or((&n, ""));
+        (pb == "*" || pb == nb) && (pe == "*" || pe == ne)
+    }
+
+    fn next_match(&self, pattern: &str, from: usize) -> Option<(usize, &File)> {
+        self.files
+            .iter()
+            .enumerate()
+            .skip(from)
+            .filter_map(|(i, f)| f.as_ref().map(|f| (i, f)))
+            .find(|(_, f)| Flash::matches(pattern, &f.name))
+    }
+
+    /// FIND FIRST. On no match the handle is freed again.
+    pub fn find_first(&mut self, pattern: &str) -> Result<Found, Status> {
+        if pattern.is_empty() || pattern.len() > MAX_NAME_LEN {
+            return Err(ILLEGAL_NAME);
+        }
+        let (i, name, size) = match self.next_match(pattern, 0) {
+            Some((i, f)) => (i, f.name.clone(), f.data.len() as u32),
+            None => return Err(FILE_NOT_FOUND),
+        };
+        let handle = self.alloc_handle(Handle::Find {
+            pattern: pattern.to_string(),
+            next: i + 1,
+        })?;
+        Ok(Found { handle, name, size })
+    }
+
+    /// FIND NEXT. When there are no more files the handle stays open: the client must CLOSE it.
+    pub fn find_next(&mut self, handle: u8) -> Result<Found, Status> {
+        let Some(Some(Handle::Find { pattern, next })) = self.handles.get(handle as usize) else {
+            return Err(ILLEGAL_HANDLE);
+        };
+        let (pattern, next) = (pattern.clone(), *next);
+        let (i, name, size) = match self.next_match(&pattern, next) {
+            Some((i, f)) => (i, f.name.clone(), f.data.len() as u32),
+            None => return Err(FILE_NOT_FOUND),
+        };
+        self.handles[handle as usize] = Some(Handle::Find {
+            pattern,
+            next: i + 1,
+        });
+        Ok(Found { handle, name, size })
+    }
+
+    /// Handles in use (for tests: a listing must close its FIND handle).
+    pub fn open_handles(&self) -> usize {
+        self.handles.iter().flatten().count()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_follow_the_nxt_rules() {
+        assert!(legal_name("balance.rxe") && legal_name("a") && legal_name("gyro_idle.csv"));
+        assert!(!legal_name("") && !legal_name("../x") && !legal_name("a/b") && !legal_name("*.*"));
+        assert!(!legal_name("twenty_chars_long.xx") && !legal_name("sp ace"));
+    }
+
+    #[test]
+    fn write_read_and_the_discard_rule() {
+        let mut f = Flash::new(1000);
+        let h = f.open_write("a.txt", 5, false, false).unwrap();
+        assert_eq!(f.write(h, b"hello!").unwrap(), (5, FILE_FULL));
+        f.close(h).unwrap();
+        let (h, size) = f.open_read("A.TXT").unwrap();
+        assert_eq!(size, 5);
+        assert_eq!(f.read(h, 3).unwrap(), (b"hel".to_vec(), OK));
+        assert_eq!(f.read(h, 3).unwrap(), (b"lo".to_vec(), END_OF_FILE));
+        f.close(h).unwrap();
+        assert_eq!(f.close(h), Err(HANDLE_CLOSED));
+        // Closed before all declared bytes: discarded.
+        let h = f.open_write("b.txt", 10, false, false).unwrap();
+        f.write(h, b"abc").unwrap();
+        f.close(h).unwrap();
+        assert_eq!(f.open_read("b.txt"), Err(FILE_NOT_FOUND));
+        assert_eq!(f.open_write("a.txt", 1, false, false), Err(FILE_EXISTS));
+        assert_eq!(f.open_write("big.txt", 996, false, false), Err(NO_SPACE));
+        assert_eq!(f.open_write("d.rxe", 3, false, true), Err(ILLEGAL_NAME));
+    }
+
+    #[test]
+    fn handles_run_out_and_find_keeps_its_handle() {
+        let mut f = Flash::new(10_000);
+        for i in 0..3 {
+            f.put(&format!("f{i}.log"), b"x").unwrap();
+        }
+        f.put("p.rxe", b"prog").unwrap();
+        let first = f.find_first("*.log").unwrap();
+        assert_eq!(first.name, "f0.log");
+        assert_eq!(f.find_next(first.handle).unwrap().name, "f1.log");
+        assert_eq!(f.find_next(first.handle).unwrap().name, "f2.log");
+        assert_eq!(f.find_next(first.handle), Err(FILE_NOT_FOUND));
+        assert_eq!(f.open_handles(), 1, "FIND NEXT leaves the handle open");
+        f.close(first.handle).unwrap();
+        assert_eq!(f.find_first("p.*").unwrap().name, "p.rxe");
+        assert_eq!(f.find_first("none.*"), Err(FILE_NOT_FOUND));
+        let mut f = Flash::new(10_000);
+        f.put("x.txt", b"1").unwrap();
+        for _ in 0..MAX_HANDLES {
+            f.open_read("x.txt").unwrap();
+        }
+        assert_eq!(f.open_read("x.txt"), Err(NO_MORE_HANDLES));
+        assert_eq!(f.delete("x.txt"), Err(FILE_BUSY));
+    }
+}

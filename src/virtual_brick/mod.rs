@@ -1,0 +1,928 @@
+//! A virtual NXT: it answers telegrams byte for byte as firmware 1.29 does, with simulated motors,
+//! encoders, a HiTechnic gyro and accelerometer, battery, flash, programs and mailboxes.
+//!
+//! [`Firmware`] is the brick itself: `handle(telegram) -> Option<reply>` plus a simulated clock
+//! that advances the motors. [`VirtualBrick`] puts it behind the [`Transport`] trait in process
+//! (on a simulated clock, so runs go faster than real time with the same sample timing), and
+//! [`server`] serves it over TCP with nxt-python's `nxt-server` protocol (in real time).
+//!
+//! The motor shafts and the gyro's rate come from the shared [`crate::model`] layer, through a
+//! [`Body`] that a simulated robot can replace.
+
+pub mod fs;
+pub mod server;
+
+use crate::io::config::VirtualBrick as VirtualConfig;
+use crate::model::gyro::{Gyro, GyroParams};
+use crate::model::motor::{Drive, MotorParams, MotorState};
+use crate::nxt::clock::Clock;
+use crate::nxt::transport::{Transport, TransportError};
+use fs::Flash;
+use std::collections::VecDeque;
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::Duration;
+
+/// Status codes the firmware answers with (see the protocol reference §4).
+pub mod status {
+    /// Success.
+    pub const OK: u8 = 0x00;
+    /// Pending communication transaction in progress.
+    pub const PENDING: u8 = 0x20;
+    /// Specified mailbox queue is empty.
+    pub const MAILBOX_EMPTY: u8 = 0x40;
+    /// Undefined error (also "not allowed over this link").
+    pub const UNDEFINED: u8 = 0x8A;
+    /// Unknown command opcode.
+    pub const UNKNOWN_COMMAND: u8 = 0xBE;
+    /// Insane packet.
+    pub const BAD_PACKET: u8 = 0xBF;
+    /// Data contains out-of-range values.
+    pub const ILLEGAL_VALUE: u8 = 0xC0;
+    /// Communication bus error.
+    pub const BUS_ERROR: u8 = 0xDD;
+    /// Channel not configured or busy.
+    pub const CHANNEL_NOT_READY: u8 = 0xE0;
+    /// No active program.
+    pub const NO_PROGRAM: u8 = 0xEC;
+    /// Illegal size specified.
+    pub const INVALID_SIZE: u8 = 0xED;
+    /// Illegal mailbox queue ID.
+    pub const INVALID_QUEUE: u8 = 0xEE;
+}
+
+/// What moves the sensors: the robot's body. The default, [`Resting`], is a robot held still.
+pub trait Body: Send {
+    /// Advances the body by `dt_s`, given the three motor shaft speeds (deg/s).
+    fn advance(&mut self, dt_s: f64, motor_speeds_deg_s: [f64; 3]);
+    /// The rate the gyro senses, deg/s.
+    fn gyro_rate_deg_s(&self) -> f64;
+    /// The accelerometer's x, y, z in counts (about 200 per g).
+    fn accel_counts(&self) -> [i16; 3];
+}
+
+/// A robot held still and upright: no rotation, 1 g along the accelerometer's x (up) axis.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Resting;
+
+impl Body for Resting {
+    fn advance(&mut self, _: f64, _: [f64; 3]) {}
+    fn gyro_rate_deg_s(&self) -> f64 {
+        0.0
+    }
+    fn accel_counts(&self) -> [i16; 3] {
+        [200, 0, 0]
+    }
+}
+
+/// Output mode bits.
+const MOTORON: u8 = 0x01;
+const BRAKE: u8 = 0x02;
+/// Run state idle.
+const RUN_IDLE: u8 = 0x00;
+
+#[derive(Debug, Clone, Copy, Default)]
+struct Output {
+    power: i8,
+    mode: u8,
+    regulation_mode: u8,
+    turn_ratio: i8,
+    run_state: u8,
+    tacho_limit: u32,
+    motor: MotorState,
+    tacho_zero_deg: f64,
+    block_zero_deg: f64,
+    rotation_zero_deg: f64,
+}
+
+impl Output {
+    fn drive(&self) -> Drive {
+        if self.mode & MOTORON != 0 && self.run_state != RUN_IDLE {
+            Drive::Power(f64::from(self.power))
+        } else if self.mode & BRAKE != 0 {
+            Drive::Brake
+        } else {
+            Drive::Coast
+        }
+    }
+
+    fn count(&self, zero: f64) -> i32 {
+        (self.motor.angle_deg - zero).floor() as i32
+    }
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct Input {
+    sensor_type: u8,
+    mode: u8,
+    valid_at_s: f64,
+}
+
+/// Sensor types that talk I2C.
+const LOWSPEED: u8 = 0x0A;
+const LOWSPEED_9V: u8 = 0x0B;
+
+#[derive(Debug, Clone, Default)]
+struct LowSpeed {
+    /// When the running transaction completes, s.
+    done_at_s: f64,
+    data: Vec<u8>,
+    error: bool,
+}
+
+/// The virtual brick's firmware and hardware.
+pub struct Firmware {
+    now_s: f64,
+    name: String,
+    bt_address: [u8; 6],
+    battery_mv: u16,
+    motor_params: MotorParams,
+    outputs: [Output; 3],
+    inputs: [Input; 4],
+    lowspeed: [LowSpeed; 4],
+    gyro: Gyro,
+    gyro_port: usize,
+    accel_port: usize,
+    body: Box<dyn Body>,
+    /// The flash file system.
+    pub flash: Flash,
+    program: Option<String>,
+    mailboxes: Vec<VecDeque<Vec<u8>>>,
+    tones: Vec<(u16, u16)>,
+}
+
+impl std::fmt::Debug for Firmware {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Firmware")
+            .field("now_s", &self.now_s)
+            .field("name", &self.name)
+            .field("program", &self.program)
+            .finish_non_exhaustive()
+    }
+}
+
+fn le_u16(b: &[u8], at: usize) -> u16 {
+    u16::from_le_bytes([b[at], b[at + 1]])
+}
+
+fn le_u32(b: &[u8], at: usize) -> u32 {
+    u32::from_le_bytes([b[at], b[at + 1], b[at + 2], b[at + 3]])
+}
+
+/// A 20-byte NUL-padded name field as text (up to the first NUL); `None` if not ASCII.
+fn name_field(b: &[u8]) -> Option<String> {
+    let end = b.iter().position(|c| *c == 0).unwrap_or(b.len());
+    let s = &b[..end];
+    s.is_ascii()
+        .then(|| String::from_utf8_lossy(s).into_owned())
+}
+
+fn put_name(out: &mut Vec<u8>, name: &str, width: usize) {
+    let mut field = vec![0u8; width];
+    let n = name.len().min(width - 1);
+    field[..n].copy_from_slice(&name.as_bytes()[..n]);
+    out.extend_from_slice(&field);
+}
+
+/// The firmware's fixed reply payload length for an opcode (after `02 op status`), where fixed.
+fn reply_payload_len(system: bool, op: u8) -> usize {
+    match (system, op) {
+        (false, 0x06) => 22,
+        (false, 0x07) => 13,
+        (false, 0x0B) => 2,
+        (false, 0x0D) => 4,
+        (false, 0x0E) => 1,
+        (false, 0x10) => 17,
+        (false, 0x11) => 20,
+        (false, 0x13) => 61,
+        (true, 0x80) | (true, 0x8C) => 5,
+        (true, 0x81) | (true, 0x84) | (true, 0x89) | (true, 0x8B) | (true, 0x8D) => 1,
+        (true, 0x82) => 3,
+        (true, 0x83) => 3,
+        (true, 0x85) => 20,
+        (true, 0x86) | (true, 0x87) => 25,
+        (true, 0x88) => 4,
+        (true, 0x97) => 4,
+        (true, 0x9A) => 7,
+        (true, 0x9B) => 30,
+        _ => 0,
+    }
+}
+
+/// The shortest request each opcode needs, bytes including type and opcode.
+fn min_request_len(system: bool, op: u8) -> usize {
+    match (system, op) {
+        (false, 0x00) => 22,
+        (false, 0x02) => 23,
+        (false, 0x03) => 6,
+        (false, 0x04) => 12,
+        (false, 0x05) => 5,
+        (false, 0x06..=0x08) | (false, 0x0E) | (false, 0x10) => 3,
+        (false, 0x09) => 4,
+        (false, 0x0A) => 4,
+        (false, 0x0F) => 5,
+        (false, 0x13) => 5,
+        (true, 0x80) | (true, 0x85) | (true, 0x86) | (true, 0x8C) => 22,
+        (true, 0x81) | (true, 0x89) | (true, 0x8B) => 26,
+        (true, 0x82) => 5,
+        (true, 0x83) | (true, 0x84) | (true, 0x87) | (true, 0x8D) => 3,
+        (true, 0x98) => 3,
+        _ => 2,
+    }
+}
+
+/// A failed command: its status, and the payload to send when it is not all zeros.
+struct Fail {
+    status: u8,
+    payload: Option<Vec<u8>>,
+}
+
+impl From<u8> for Fail {
+    fn from(status: u8) -> Fail {
+        Fail {
+            status,
+            payload: None,
+        }
+    }
+}
+
+/// The most data one READ reply carries on a 64-byte link.
+const MAX_READ_DATA: usize = 58;
+
+impl Firmware {
+    /// A brick as `config` describes it, at time 0, holding still.
+    pub fn new(config: &VirtualConfig) -> Firmware {
+        let seed = config.seed;
+        Firmware {
+            now_s: 0.0,
+            name: config.name.clone(),
+            // LEGO's OUI 00:16:53, then three bytes from the seed.
+            bt_address: [
+                0x00,
+                0x16,
+                0x53,
+                (seed >> 16) as u8,
+                (seed >> 8) as u8,
+                seed as u8,
+            ],
+            battery_mv: config.battery_mv.min(u32::from(u16::MAX)) as u16,
+            motor_params: MotorParams {
+                no_load_speed_deg_s: config.motor.no_load_speed_deg_s,
+                time_constant_s: config.motor.time_constant_s,
+                coast_time_constant_s: config.motor.coast_time_constant_s,
+            },
+            outputs: [Output::default(); 3],
+            inputs: [Input::default(); 4],
+            lowspeed: Default::default(),
+            gyro: Gyro::new(
+                GyroParams {
+                    offset_counts: config.gyro.offset_counts,
+                    noise_std_counts: config.gyro.noise_std_counts,
+                    drift_counts_per_min: config.gyro.drift_counts_per_min,
+                    counts_per_deg_s: config.gyro.counts_per_deg_s,
+                },
+                // The gyro's noise has its own stream.
+                seed ^ 0x6779_726f,
+            ),
+            gyro_port: usize::from(config.gyro_port.saturating_sub(1)),
+            accel_port: usize::from(config.accel_port.saturating_sub(1)),
+            body: Box::new(Resting),
+            flash: Flash::new(config.flash_bytes as usize),
+            program: None,
+            mailboxes: vec![VecDeque::new(); 20],
+            tones: Vec::new(),
+        }
+    }
+
+    /// Replaces what moves the sensors (e.g. a simulated pendulum).
+    pub fn set_body(&mut self, body: Box<dyn Body>) {
+        self.body = body;
+    }
+
+    /// The simulated time, s.
+    pub fn now_s(&self) -> f64 {
+        self.now_s
+    }
+
+    /// Tones played so far (frequency Hz, duration ms).
+    pub fn tones(&self) -> &[(u16, u16)] {
+        &self.tones
+    }
+
+    /// The power a motor port is driven at (0 when idle), %.
+    pub fn motor_power(&self, port: usize) -> i8 {
+        let o = &self.outputs[port];
+        match o.drive() {
+            Drive::Power(p) => p as i8,
+            _ => 0,
+        }
+    }
+
+    /// The shaft speed of a motor, deg/s.
+    pub fn motor_speed_deg_s(&self, port: usize) -> f64 {
+        self.outputs[port].motor.speed_deg_s
+    }
+
+    /// The running program's name, if any.
+    pub fn program(&self) -> Option<&str> {
+        self.program.as_deref()
+    }
+
+    /// Advances the simulation to `t_s` in steps of at most 1 ms.
+    pub fn advance_to(&mut self, t_s: f64) {
+        while self.now_s < t_s {
+            let dt = (t_s - self.now_s).min(0.001);
+            for o in &mut self.outputs {
+                o.motor.step(&self.motor_params, o.drive(), dt);
+                if o.tacho_limit != 0
+                    && o.mode & MOTORON != 0
+                    && (o.motor.angle_deg - o.tacho_zero_deg).abs() >= f64::from(o.tacho_limit)
+                {
+                    o.run_state = RUN_IDLE;
+                }
+            }
+            let speeds = self.outputs.map(|o| o.motor.speed_deg_s);
+            self.body.advance(dt, speeds);
+            self.now_s += dt;
+        }
+    }
+
+    /// Handles one telegram as the firmware does; `None` when no reply goes back (a no-reply
+    /// command, an unknown type byte, or a telegram too short to have an opcode).
+    pub fn handle(&mut self, telegram: &[u8]) -> Option<Vec<u8>> {
+        if telegram.len() < 2 {
+            return None;
+        }
+        let (ty, op) = (telegram[0], telegram[1]);
+        let system = match ty & 0x7F {
+            0x00 => false,
+            0x01 => true,
+            _ => return None,
+        };
+        let result = if telegram.len() < min_request_len(system, op) {
+            Err(Fail::from(status::BAD_PACKET))
+        } else if system {
+            self.system(op, telegram)
+        } else {
+            self.direct(op, telegram)
+        };
+        if ty & 0x80 != 0 {
+            return None;
+        }
+        let (status, payload) = match result {
+            Ok(p) => (status::OK, p),
+            // Firmware answers errors with the payload zero-filled to its normal length.
+            Err(Fail { status, payload }) => (
+                status,
+                payload.unwrap_or_else(|| vec![0; reply_payload_len(system, op)]),
+            ),
+        };
+        let mut reply = vec![0x02, op, status];
+        reply.extend_from_slice(&payload);
+        Some(reply)
+    }
+
+    /// An error status whose reply still carries a payload (e.g. LS GET STATUS's byte count).
+    fn with_status(status: u8, payload: Vec<u8>) -> Result<Vec<u8>, Fail> {
+        Err(Fail {
+            status,
+            payload: Some(payload),
+        })
+    }
+
+    fn reset_io(&mut self) {
+        for o in &mut self.outputs {
+            o.power = 0;
+            o.mode = 0;
+            o.run_state = RUN_IDLE;
+            o.tacho_limit = 0;
+        }
+        self.inputs = [Input::default(); 4];
+        self.lowspeed = Default::default();
+    }
+
+    fn port_out(&self, p: u8) -> Result<usize, u8> {
+        if p < 3 {
+            Ok(p as usize)
+        } else {
+            Err(status::ILLEGAL_VALUE)
+        }
+    }
+
+    fn port_in(&self, p: u8) -> Result<usize, u8> {
+        if p < 4 {
+            Ok(p as usize)
+        } else {
+            Err(status::ILLEGAL_VALUE)
+        }
+    }
+
+    fn direct(&mut self, op: u8, t: &[u8]) -> Result<Vec<u8>, Fail> {
+        match op {
+            0x00 => {
+                let name = name_field(&t[2..22]).ok_or(status::ILLEGAL_VALUE)?;
+                if self.flash.contents(&name).is_none() {
+                    return Err(status::ILLEGAL_VALUE.into());
+                }
+                self.reset_io();
+                self.mailboxes.iter_mut().for_each(VecDeque::clear);
+                self.program = Some(name);
+                Ok(vec![])
+            }
+            0x01 => {
+                self.program.take().ok_or(status::NO_PROGRAM)?;
+                self.reset_io();
+                Ok(vec![])
+            }
+            0x02 => {
+                let name = name_field(&t[3..23]).ok_or(status::ILLEGAL_VALUE)?;
+                self.flash.contents(&name).ok_or(status::ILLEGAL_VALUE)?;
+                Ok(vec![])
+            }
+            0x03 => {
+                self.tones.push((le_u16(t, 2), le_u16(t, 4)));
+                Ok(vec![])
+            }
+            0x04 => {
+                let ports: Vec<usize> = if t[2] == 0xFF {
+                    vec![0, 1, 2]
+                } else {
+                    vec![self.port_out(t[2])?]
+                };
+                for p in ports {
+                    let o = &mut self.outputs[p];
+                    o.power = (t[3] as i8).clamp(-100, 100);
+                    o.mode = t[4];
+                    o.regulation_mode = t[5];
+                    o.turn_ratio = t[6] as i8;
+                    o.run_state = t[7];
+                    o.tacho_limit = le_u32(t, 8);
+                    // A new move restarts the tacho count (NXC's OnFwd resets it the same way).
+                    o.tacho_zero_deg = o.motor.angle_deg;
+                }
+                Ok(vec![])
+            }
+            0x05 => {
+                let p = self.port_in(t[2])?;
+                let settle_s = match t[3] {
+                    0x07 | 0x08 => 0.300,
+                    0x0D..=0x11 => 0.400,
+                    _ => 0.020,
+                };
+                self.inputs[p] = Input {
+                    sensor_type: t[3],
+                    mode: t[4],
+                    valid_at_s: self.now_s + settle_s,
+                };
+                self.lowspeed[p] = LowSpeed::default();
+                Ok(vec![])
+            }
+            0x06 => {
+                let p = self.port_out(t[2])?;
+                let o = &self.outputs[p];
+                let mut v = vec![
+                    p as u8,
+                    o.power as u8,
+                    o.mode,
+                    o.regulation_mode,
+                    o.turn_ratio as u8,
+                    o.run_state,
+                ];
+                v.extend_from_slice(&o.tacho_limit.to_le_bytes());
+                v.extend_from_slice(&o.count(o.tacho_zero_deg).to_le_bytes());
+                v.extend_from_slice(&o.count(o.block_zero_deg).to_le_bytes());
+                v.extend_from_slice(&o.count(o.rotation_zero_deg).to_le_bytes());
+                Ok(v)
+            }
+            0x07 => {
+                let p = self.port_in(t[2])?;
+                let input = self.inputs[p];
+                let valid = self.now_s >= input.valid_at_s;
+                let raw = self.raw_adc(p);
+                let normalized = normalize(input.sensor_type, raw);
+                let scaled = scale(input.mode, normalized);
+                let mut v = vec![p as u8, u8::from(valid), 0, input.sensor_type, input.mode];
+                v.extend_from_slice(&raw.to_le_bytes());
+                v.extend_from_slice(&normalized.to_le_bytes());
+                v.extend_from_slice(&scaled.to_le_bytes());
+                v.extend_from_slice(&(normalized as i16).to_le_bytes());
+                Ok(v)
+            }
+            0x08 => {
+                self.port_in(t[2])?;
+                Ok(vec![])
+            }
+            0x09 => {
+                self.program.as_ref().ok_or(status::NO_PROGRAM)?;
+                let (inbox, size) = (t[2] as usize, t[3] as usize);
+                if inbox >= 20 {
+                    return Err(status::INVALID_QUEUE.into());
+                }
+                if !(1..=59).contains(&size) || t.len() < 4 + size || t[3 + size] != 0 {
+                    return Err(status::ILLEGAL_VALUE.into());
+                }
+                let q = &mut self.mailboxes[inbox];
+                if q.len() == 5 {
+                    q.pop_front();
+                }
+                q.push_back(t[4..4 + size].to_vec());
+                Ok(vec![])
+            }
+            0x0A => {
+                let p = self.port_out(t[2])?;
+                let o = &mut self.outputs[p];
+                if t[3] != 0 {
+                    o.block_zero_deg = o.motor.angle_deg;
+                } else {
+                    o.rotation_zero_deg = o.motor.angle_deg;
+                }
+                Ok(vec![])
+            }
+            0x0B => Ok(self.battery_mv.to_le_bytes().to_vec()),
+            0x0C => Ok(vec![]),
+            0x0D => Ok(600_000u32.to_le_bytes().to_vec()),
+            0x0E => {
+                let p = self.lowspeed_port(t[2])?;
+                let ls = &self.lowspeed[p];
+                if self.now_s < ls.done_at_s {
+                    return Firmware::with_status(status::PENDING, vec![0]);
+                }
+                if ls.error {
+                    return Firmware::with_status(status::BUS_ERROR, vec![0]);
+                }
+                Ok(vec![ls.data.len() as u8])
+            }
+            0x0F => {
+                let p = self.lowspeed_port(t[2])?;
+                let (tx_len, rx_len) = (t[3] as usize, t[4] as usize);
+                if tx_len > 16 || rx_len > 16 {
+                    return Err(status::INVALID_SIZE.into());
+                }
+                if t.len() < 5 + tx_len {
+                    return Err(status::BAD_PACKET.into());
+                }
+                let tx = &t[5..5 + tx_len];
+                let response = if p == self.accel_port && tx.first() == Some(&0x02) {
+                    tx.get(1).map(|reg| self.accel_registers(*reg, rx_len))
+                } else {
+                    None
+                };
+                // About a millisecond a byte on the NXT's slow bus.
+                let done_at_s = self.now_s + 0.001 * (tx_len + rx_len) as f64;
+                self.lowspeed[p] = match response {
+                    Some(data) => LowSpeed {
+                        done_at_s,
+                        data,
+                        error: false,
+                    },
+                    None => LowSpeed {
+                        done_at_s,
+                        data: vec![],
+                        error: true,
+                    },
+                };
+                Ok(vec![])
+            }
+            0x10 => {
+                let p = self.lowspeed_port(t[2])?;
+                let ls = &mut self.lowspeed[p];
+                if self.now_s < ls.done_at_s {
+                    return Firmware::with_status(status::PENDING, vec![0; 17]);
+                }
+                if ls.error {
+                    return Firmware::with_status(status::BUS_ERROR, vec![0; 17]);
+                }
+                let data = std::mem::take(&mut ls.data);
+                let mut v = vec![data.len() as u8];
+                v.extend_from_slice(&data);
+                v.resize(17, 0);
+                Ok(v)
+            }
+            0x11 => match &self.program {
+                Some(name) => {
+                    let mut v = Vec::new();
+                    put_name(&mut v, name, 20);
+                    Ok(v)
+                }
+                None => Err(status::NO_PROGRAM.into()),
+            },
+            0x13 => {
+                let (remote, local, remove) = (t[2] as usize, t[3], t[4] != 0);
+                self.program.as_ref().ok_or(status::NO_PROGRAM)?;
+                if remote >= 20 {
+                    return Err(status::INVALID_QUEUE.into());
+                }
+                let q = &mut self.mailboxes[remote];
+                let msg = if remove {
+                    q.pop_front()
+                } else {
+                    q.front().cloned()
+                };
+                match msg {
+                    Some(m) => {
+                        let mut v = vec![local, m.len() as u8];
+                        v.extend_from_slice(&m);
+                        v.resize(61, 0);
+                        Ok(v)
+                    }
+                    None => {
+                        let mut v = vec![local, 0];
+                        v.resize(61, 0);
+                        Firmware::with_status(status::MAILBOX_EMPTY, v)
+                    }
+                }
+            }
+            _ => Err(status::UNKNOWN_COMMAND.into()),
+        }
+    }
+
+    fn lowspeed_port(&self, p: u8) -> Result<usize, u8> {
+        let p = self.port_in(p)?;
+        let input = self.inputs[p];
+        if !matches!(input.sensor_type, LOWSPEED | LOWSPEED_9V) || self.now_s < input.valid_at_s {
+            return Err(status::CHANNEL_NOT_READY.into());
+        }
+        Ok(p)
+    }
+
+    fn raw_adc(&mut self, port: usize) -> u16 {
+        let t = self.inputs[port].sensor_type;
+        if port == self.gyro_port && !matches!(t, LOWSPEED | LOWSPEED_9V) {
+            let rate = self.body.gyro_rate_deg_s();
+            self.gyro.read_raw(self.now_s, rate)
+        } else {
+            // Nothing analog connected: the input is pulled up.
+            1023
+        }
+    }
+
+    /// The HiTechnic accelerometer's register file (I2C address 0x02).
+    fn accel_registers(&self, start: u8, count: usize) -> Vec<u8> {
+        let mut regs = [0u8; 0x50];
+        regs[0x00..0x08].copy_from_slice(b"\xfdV1.1   ");
+        regs[0x08..0x10].copy_from_slice(b"HITECHNC");
+        regs[0x10..0x18].copy_from_slice(b"Accel.  ");
+        for (i, v) in self.body.accel_counts().iter().enumerate() {
+            let v = (*v).clamp(-512, 511);
+            regs[0x42 + i] = (v >> 2) as u8;
+            regs[0x45 + i] = (v & 0x03) as u8;
+        }
+        (0..count)
+            .map(|k| regs.get(start as usize + k).copied().unwrap_or(0))
+            .collect()
+    }
+
+    fn system(&mut self, op: u8, t: &[u8]) -> Result<Vec<u8>, Fail> {
+        let name_at = |at: usize| name_field(&t[at..at + 20]).ok_or(fs::ILLEGAL_NAME);
+        match op {
+            0x80 => {
+                let (h, size) = self.flash.open_read(&name_at(2)?)?;
+                let mut v = vec![h];
+                v.extend_from_slice(&size.to_le_bytes());
+                Ok(v)
+            }
+            0x81 | 0x89 | 0x8B => {
+                let h =
+                    self.flash
+                        .open_write(&name_at(2)?, le_u32(t, 22), op == 0x89, op == 0x8B)?;
+                Ok(vec![h])
+            }
+            0x82 => {
+                let (h, count) = (t[2], le_u16(t, 3) as usize);
+                let want = count.min(MAX_READ_DATA);
+                match self.flash.read(h, want) {
+                    Ok((mut data, st)) => {
+                        data.resize(want, 0);
+                        let mut v = vec![h];
+                        v.extend_from_slice(&(count as u16).to_le_bytes());
+                        v.extend_from_slice(&data);
+                        if st == fs::OK {
+                            Ok(v)
+                        } else {
+                            Firmware::with_status(st, v)
+                        }
+                    }
+                    Err(st) => {
+                        let mut v = vec![h];
+                        v.extend_from_slice(&(count as u16).to_le_bytes());
+                        Firmware::with_status(st, v)
+                    }
+                }
+            }
+            0x83 => {
+                let h = t[2];
+                let (n, st) = self.flash.write(h, &t[3..])?;
+                let mut v = vec![h];
+                v.extend_from_slice(&(n as u16).to_le_bytes());
+                if st == fs::OK {
+                    Ok(v)
+                } else {
+                    Firmware::with_status(st, v)
+                }
+            }
+            0x84 => {
+                let h = t[2];
+                match self.flash.close(h) {
+                    Ok(()) => Ok(vec![h]),
+                    Err(st) => Firmware::with_status(st, vec![h]),
+                }
+            }
+            0x85 => {
+                let name = name_at(2)?;
+                let mut v = Vec::new();
+                put_name(&mut v, &name, 20);
+                match self.flash.delete(&name) {
+                    Ok(()) => Ok(v),
+                    Err(st) => Firmware::with_status(st, v),
+                }
+            }
+            0x86 | 0x87 => {
+                let found = if op == 0x86 {
+                    self.flash.find_first(&name_at(2)?)
+                } else {
+                    self.flash.find_next(t[2])
+                };
+                match found {
+                    Ok(f) => {
+                        let mut v = vec![f.handle];
+                        put_name(&mut v, &f.name, 20);
+                        v.extend_from_slice(&f.size.to_le_bytes());
+                        Ok(v)
+                    }
+                    Err(st) => {
+                        let mut v = vec![if op == 0x87 { t[2] } else { 0 }];
+                        v.resize(25, 0);
+                        Firmware::with_status(st, v)
+                    }
+                }
+            }
+            0x88 => Ok(vec![0x7C, 0x01, 0x1D, 0x01]),
+            0x8C => {
+                let (h, available) = self.flash.open_append(&name_at(2)?)?;
+                let mut v = vec![h];
+                v.extend_from_slice(&available.to_le_bytes());
+                Ok(v)
+            }
+            0x97 => Firmware::with_status(status::UNDEFINED, vec![0; 4]),
+            0x98 => {
+                let field = &t[2..t.len().min(18)];
+                let name = name_field(field).ok_or(status::ILLEGAL_VALUE)?;
+                if name.is_empty() || name.len() > 15 {
+                    return Err(status::ILLEGAL_VALUE.into());
+                }
+                self.name = name;
+                Ok(vec![])
+            }
+            0x9A => {
+                let mut v = self.bt_address.to_vec();
+                v.push(0);
+                Ok(v)
+            }
+            0x9B => {
+                let mut v = Vec::new();
+                put_name(&mut v, &self.name, 15);
+                v.extend_from_slice(&self.bt_address);
+                v.push(0);
+                v.extend_from_slice(&[0, 0, 0, 0]);
+                v.extend_from_slice(&(self.flash.free_bytes() as u32).to_le_bytes());
+                Ok(v)
+            }
+            0xA0 => {
+                self.flash.erase_all();
+                Ok(vec![])
+            }
+            _ => Err(status::UNKNOWN_COMMAND.into()),
+        }
+    }
+}
+
+/// The firmware's normalized value for a sensor type (integer math on the 10-bit ADC).
+pub fn normalize(sensor_type: u8, raw: u16) -> u16 {
+    let full_scale = |min: i32, pct: i32| {
+        let n = ((i32::from(raw) - min) * 100 / pct).clamp(0, 1023);
+        (1023 - n) as u16
+    };
+    match sensor_type {
+        0x05 | 0x06 => full_scale(200, 68),
+        0x07 | 0x08 => full_scale(162, 83),
+        0x03 => full_scale(476, 41),
+        _ => raw,
+    }
+}
+
+/// The firmware's scaled value for a sensor mode.
+pub fn scale(mode: u8, normalized: u16) -> i16 {
+    let n = i32::from(normalized);
+    let v = match mode & 0xE0 {
+        0x00 => n,
+        0x20 => i32::from(n <= 460),
+        0x80 => n * 100 / 1023,
+        0xA0 => n * 900 / 1023 - 200,
+        0xC0 => (n * 900 / 1023 - 200) * 9 / 5 + 320,
+        _ => 0,
+    };
+    v as i16
+}
+
+/// The virtual brick in process: a [`Transport`] on a simulated clock.
+///
+/// Every command costs `[virtual] command_latency_ms` of simulated time, half on the way out and
+/// half on the way back; a [`SimClock`] from [`VirtualBrick::clock`] lets a workflow wait on the
+/// same clock.
+pub struct VirtualBrick {
+    firmware: Arc<Mutex<Firmware>>,
+    latency_s: f64,
+    replies: VecDeque<Vec<u8>>,
+}
+
+impl VirtualBrick {
+    /// A brick as the config's `[virtual]` section describes.
+    pub fn new(config: &VirtualConfig) -> VirtualBrick {
+        VirtualBrick {
+            firmware: Arc::new(Mutex::new(Firmware::new(config))),
+            latency_s: config.command_latency_ms / 1000.0,
+            replies: VecDeque::new(),
+        }
+    }
+
+    /// The firmware, to inspect or stage (e.g. place a file on its flash).
+    pub fn firmware(&self) -> MutexGuard<'_, Firmware> {
+        lock(&self.firmware)
+    }
+
+    /// A shared handle on the firmware (e.g. for a test that watches the motors).
+    pub fn shared(&self) -> Arc<Mutex<Firmware>> {
+        self.firmware.clone()
+    }
+
+    /// The brick's simulated clock.
+    pub fn clock(&self) -> SimClock {
+        SimClock {
+            firmware: self.firmware.clone(),
+        }
+    }
+}
+
+fn lock(m: &Mutex<Firmware>) -> MutexGuard<'_, Firmware> {
+    // A panic while holding the lock leaves a usable brick: its state is plain data.
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+impl Transport for VirtualBrick {
+    fn send(&mut self, telegram: &[u8]) -> Result<(), TransportError> {
+        if telegram.len() > 64 {
+            return Err(TransportError::TooLong {
+                len: telegram.len(),
+                max: 64,
+            });
+        }
+        let mut fw = lock(&self.firmware);
+        let t = fw.now_s() + self.latency_s / 2.0;
+        fw.advance_to(t);
+        if let Some(reply) = fw.handle(telegram) {
+            self.replies.push_back(reply);
+        }
+        Ok(())
+    }
+
+    fn recv(&mut self, timeout: Duration) -> Result<Vec<u8>, TransportError> {
+        match self.replies.pop_front() {
+            Some(reply) => {
+                let mut fw = lock(&self.firmware);
+                let t = fw.now_s() + self.latency_s / 2.0;
+                fw.advance_to(t);
+                Ok(reply)
+            }
+            None => {
+                let mut fw = lock(&self.firmware);
+                let t = fw.now_s() + timeout.as_secs_f64();
+                fw.advance_to(t);
+                Err(TransportError::Timeout {
+                    after_ms: timeout.as_millis() as u64,
+                })
+            }
+        }
+    }
+
+    fn describe(&self) -> String {
+        "sim".into()
+    }
+}
+
+/// The virtual brick's simulated clock.
+#[derive(Clone)]
+pub struct SimClock {
+    firmware: Arc<Mutex<Firmware>>,
+}
+
+impl Clock for SimClock {
+    fn now_s(&self) -> f64 {
+        lock(&self.firmware).now_s()
+    }
+
+    fn sleep_until_s(&self, t_s: f64) {
+        lock(&self.firmware).advance_to(t_s);
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,286 @@
+//! The virtual firmware against the protocol reference's byte layouts and behaviours.
+
+use super::*;
+use crate::io::config::VirtualBrick as VirtualConfig;
+
+fn brick() -> Firmware {
+    let config = VirtualConfig {
+        gyro: crate::io::config::VirtualGyro {
+            noise_std_counts: 0.0,
+            drift_counts_per_min: 0.0,
+            ..Default::default()
+        },
+        ..VirtualConfig::default()
+    };
+    Firmware::new(&config)
+}
+
+fn name20(name: &str) -> Vec<u8> {
+    let mut v = name.as_bytes().to_vec();
+    v.resize(20, 0);
+    v
+}
+
+fn cmd(fw: &mut Firmware, bytes: &[u8]) -> Vec<u8> {
+    fw.handle(bytes).expect("a reply")
+}
+
+#[test]
+fn firmware_version_and_device_info_layouts() {
+    let mut fw = brick();
+    assert_eq!(
+        cmd(&mut fw, &[0x01, 0x88]),
+        vec![0x02, 0x88, 0x00, 0x7C, 0x01, 0x1D, 0x01]
+    );
+    let info = cmd(&mut fw, &[0x01, 0x9B]);
+    assert_eq!(info.len(), 33);
+    assert_eq!(&info[3..6], b"NXT");
+    assert_eq!(&info[18..21], &[0x00, 0x16, 0x53], "LEGO's OUI");
+    assert_eq!(
+        u32::from_le_bytes(info[29..33].try_into().unwrap()),
+        131_072
+    );
+    let batt = cmd(&mut fw, &[0x00, 0x0B]);
+    assert_eq!(batt, vec![0x02, 0x0B, 0x00, 0x08, 0x20]); // 8200 mV
+    assert_eq!(
+        cmd(&mut fw, &[0x00, 0x0D]),
+        vec![0x02, 0x0D, 0x00, 0xC0, 0x27, 0x09, 0x00]
+    );
+}
+
+#[test]
+fn unknown_opcodes_bad_packets_and_no_reply_types() {
+    let mut fw = brick();
+    assert_eq!(cmd(&mut fw, &[0x00, 0x12]), vec![0x02, 0x12, 0xBE]);
+    assert_eq!(
+        cmd(&mut fw, &[0x00, 0x06]),
+        [vec![0x02, 0x06, 0xBF], vec![0; 22]].concat()
+    );
+    assert_eq!(fw.handle(&[0x80, 0x03, 0x2C, 0x01, 0x32, 0x00]), None);
+    assert_eq!(fw.tones(), &[(300, 50)]);
+    assert_eq!(
+        fw.handle(&[0x05, 0x88]),
+        None,
+        "unknown type: no reply at all"
+    );
+    assert_eq!(fw.handle(&[0x00]), None);
+}
+
+#[test]
+fn motor_runs_at_its_first_order_speed_and_counts_degrees() {
+    let mut fw = brick();
+    // Port A, power 100, MOTORON|BRAKE, idle regulation, turn 0, RUNNING, no limit.
+    let set = [0x00, 0x04, 0x00, 100, 0x03, 0x00, 0x00, 0x20, 0, 0, 0, 0];
+    assert_eq!(cmd(&mut fw, &set), vec![0x02, 0x04, 0x00]);
+    fw.advance_to(1.0);
+    let st = cmd(&mut fw, &[0x00, 0x06, 0x00]);
+    assert_eq!(st.len(), 25);
+    assert_eq!(&st[3..9], &[0, 100, 0x03, 0, 0, 0x20]);
+    let tacho = i32::from_le_bytes(st[13..17].try_into().unwrap());
+    // theta(1 s) = 900 (1 - 0.1 (1 - e^-10)) deg
+    let expected = 900.0 * (1.0 - 0.1 * (1.0 - (-10.0f64).exp()));
+    assert_eq!(tacho, expected.floor() as i32);
+    // Block reset zeroes the block count only; a new SET OUTPUT STATE restarts the tacho count.
+    cmd(&mut fw, &[0x00, 0x0A, 0x00, 0x01]);
+    let st = cmd(&mut fw, &[0x00, 0x06, 0x00]);
+    assert_eq!(i32::from_le_bytes(st[17..21].try_into().unwrap()), 0);
+    assert_eq!(i32::from_le_bytes(st[21..25].try_into().unwrap()), tacho);
+    cmd(&mut fw, &set);
+    let st = cmd(&mut fw, &[0x00, 0x06, 0x00]);
+    assert_eq!(i32::from_le_bytes(st[13..17].try_into().unwrap()), 0);
+    // Bad port.
+    assert_eq!(cmd(&mut fw, &[0x00, 0x06, 0x05])[2], 0xC0);
+}
+
+#[test]
+fn tacho_limit_stops_the_motor() {
+    let mut fw = brick();
+    let mut set = vec![0x00, 0x04, 0x01, 50, 0x03, 0x00, 0x00, 0x20];
+    set.extend_from_slice(&360u32.to_le_bytes());
+    cmd(&mut fw, &set);
+    fw.advance_to(3.0);
+    let st = cmd(&mut fw, &[0x00, 0x06, 0x01]);
+    assert_eq!(st[8], 0x00, "idle after the limit");
+    let tacho = i32::from_le_bytes(st[13..17].try_into().unwrap());
+    // Braking from 450 deg/s with tau = 0.1 s runs on 450 * 0.1 = 45 deg past the limit.
+    assert!((tacho - 405).abs() <= 2, "{tacho}");
+    assert!(fw.motor_speed_deg_s(1).abs() < 1.0, "braked");
+}
+
+#[test]
+fn gyro_reads_its_offset_after_the_settle_time() {
+    let mut fw = brick();
+    // S4 as LIGHT_INACTIVE + RAW, as NXC's SetSensorHTGyro does.
+    assert_eq!(
+        cmd(&mut fw, &[0x00, 0x05, 0x03, 0x06, 0x00]),
+        vec![0x02, 0x05, 0x00]
+    );
+    let r = cmd(&mut fw, &[0x00, 0x07, 0x03]);
+    assert_eq!(r.len(), 16);
+    assert_eq!(r[4], 0, "not valid straight after SET INPUT MODE");
+    fw.advance_to(0.05);
+    let r = cmd(&mut fw, &[0x00, 0x07, 0x03]);
+    assert_eq!((r[4], r[6], r[7]), (1, 0x06, 0x00));
+    assert_eq!(u16::from_le_bytes([r[8], r[9]]), 600);
+    // Normalized on a light type is inverted, as the firmware does: (600 - 200) * 100 / 68 = 588.
+    assert_eq!(u16::from_le_bytes([r[10], r[11]]), 1023 - 588);
+}
+
+#[test]
+fn sensor_scaling_matches_the_reference_vectors() {
+    assert_eq!(normalize(0x05, 726), 250);
+    assert_eq!(normalize(0x05, 823), 107);
+    assert_eq!(normalize(0x07, 999), 15);
+    assert_eq!(scale(0x20, normalize(0x01, 1023)), 0);
+    assert_eq!(scale(0x20, normalize(0x01, 183)), 1);
+}
+
+#[test]
+fn accelerometer_over_i2c() {
+    let mut fw = brick();
+    // LS on an unconfigured port: not ready.
+    assert_eq!(
+        cmd(&mut fw, &[0x00, 0x0E, 0x00]),
+        vec![0x02, 0x0E, 0xE0, 0x00]
+    );
+    cmd(&mut fw, &[0x00, 0x05, 0x00, 0x0B, 0x00]);
+    fw.advance_to(0.1);
+    assert_eq!(
+        cmd(&mut fw, &[0x00, 0x0F, 0x00, 0x02, 0x06, 0x02, 0x42]),
+        vec![0x02, 0x0F, 0x00]
+    );
+    assert_eq!(cmd(&mut fw, &[0x00, 0x0E, 0x00])[2], 0x20, "pending");
+    fw.advance_to(0.2);
+    assert_eq!(
+        cmd(&mut fw, &[0x00, 0x0E, 0x00]),
+        vec![0x02, 0x0E, 0x00, 0x06]
+    );
+    let r = cmd(&mut fw, &[0x00, 0x10, 0x00]);
+    assert_eq!(r.len(), 20);
+    // x = 200 counts: upper 200 >> 2 = 50, lower 0.
+    assert_eq!(&r[3..10], &[6, 50, 0, 0, 0, 0, 0]);
+    // Identification registers.
+    cmd(&mut fw, &[0x00, 0x0F, 0x00, 0x02, 0x08, 0x02, 0x08]);
+    fw.advance_to(0.3);
+    assert_eq!(&cmd(&mut fw, &[0x00, 0x10, 0x00])[4..12], b"HITECHNC");
+    // Wrong device address: bus error.
+    cmd(&mut fw, &[0x00, 0x0F, 0x00, 0x02, 0x01, 0x04, 0x42]);
+    fw.advance_to(0.4);
+    assert_eq!(cmd(&mut fw, &[0x00, 0x0E, 0x00])[2], 0xDD);
+    assert_eq!(cmd(&mut fw, &[0x00, 0x0F, 0x00, 17, 0x01])[2], 0xED);
+}
+
+#[test]
+fn files_over_system_commands() {
+    let mut fw = brick();
+    let mut open = vec![0x01, 0x81];
+    open.extend(name20("hello.txt"));
+    open.extend_from_slice(&5u32.to_le_bytes());
+    assert_eq!(cmd(&mut fw, &open), vec![0x02, 0x81, 0x00, 0x00]);
+    assert_eq!(
+        cmd(&mut fw, &[0x01, 0x83, 0x00, b'h', b'e', b'l', b'l', b'o']),
+        vec![0x02, 0x83, 0x00, 0x00, 0x05, 0x00]
+    );
+    assert_eq!(
+        cmd(&mut fw, &[0x01, 0x84, 0x00]),
+        vec![0x02, 0x84, 0x00, 0x00]
+    );
+    assert_eq!(
+        cmd(&mut fw, &[0x01, 0x84, 0x00]),
+        vec![0x02, 0x84, 0x88, 0x00]
+    );
+    assert_eq!(cmd(&mut fw, &open)[2], 0x8F, "exists");
+
+    let mut find = vec![0x01, 0x86];
+    find.extend(name20("*.*"));
+    let r = cmd(&mut fw, &find);
+    assert_eq!(r.len(), 28);
+    assert_eq!(&r[4..13], b"hello.txt");
+    assert_eq!(u32::from_le_bytes(r[24..28].try_into().unwrap()), 5);
+    let h = r[3];
+    assert_eq!(cmd(&mut fw, &[0x01, 0x87, h])[2], 0x87);
+    assert_eq!(fw.flash.open_handles(), 1);
+    cmd(&mut fw, &[0x01, 0x84, h]);
+
+    let mut read = vec![0x01, 0x80];
+    read.extend(name20("HELLO.TXT"));
+    let r = cmd(&mut fw, &read);
+    assert_eq!(r, vec![0x02, 0x80, 0x00, 0x00, 0x05, 0x00, 0x00, 0x00]);
+    // READ past the end: status 0x85, the requested count echoed, data zero-padded.
+    let r = cmd(&mut fw, &[0x01, 0x82, 0x00, 0x08, 0x00]);
+    assert_eq!(
+        r,
+        vec![0x02, 0x82, 0x85, 0x00, 0x08, 0x00, b'h', b'e', b'l', b'l', b'o', 0, 0, 0]
+    );
+    cmd(&mut fw, &[0x01, 0x84, 0x00]);
+
+    let mut del = vec![0x01, 0x85];
+    del.extend(name20("hello.txt"));
+    assert_eq!(
+        cmd(&mut fw, &del),
+        [vec![0x02, 0x85, 0x00], name20("hello.txt")].concat()
+    );
+    assert_eq!(cmd(&mut fw, &del)[2], 0x87);
+    let mut bad = vec![0x01, 0x80];
+    bad.extend(name20("../etc"));
+    assert_eq!(cmd(&mut fw, &bad)[2], 0x92);
+}
+
+#[test]
+fn programs_and_mailboxes() {
+    let mut fw = brick();
+    let mut start = vec![0x00, 0x00];
+    start.extend(name20("balance.rxe"));
+    assert_eq!(cmd(&mut fw, &start)[2], 0xC0, "missing file");
+    assert_eq!(cmd(&mut fw, &[0x00, 0x01])[2], 0xEC);
+    assert_eq!(
+        cmd(&mut fw, &[0x00, 0x09, 0, 2, b'a', 0])[2],
+        0xEC,
+        "needs a program"
+    );
+    fw.flash.put("balance.rxe", b"MindstormsNXT").unwrap();
+    assert_eq!(cmd(&mut fw, &start), vec![0x02, 0x00, 0x00]);
+    let name = cmd(&mut fw, &[0x00, 0x11]);
+    assert_eq!(&name[3..14], b"balance.rxe");
+    for i in 0..6u8 {
+        assert_eq!(cmd(&mut fw, &[0x00, 0x09, 1, 2, b'0' + i, 0])[2], 0x00);
+    }
+    assert_eq!(cmd(&mut fw, &[0x00, 0x09, 20, 2, b'a', 0])[2], 0xEE);
+    assert_eq!(
+        cmd(&mut fw, &[0x00, 0x09, 1, 2, b'a', 1])[2],
+        0xC0,
+        "not NUL-terminated"
+    );
+    let r = cmd(&mut fw, &[0x00, 0x13, 1, 1, 1]);
+    assert_eq!(r.len(), 64);
+    assert_eq!(&r[3..7], &[1, 2, b'1', 0], "the oldest of six was dropped");
+    assert_eq!(cmd(&mut fw, &[0x00, 0x13, 2, 0, 1])[2], 0x40);
+    assert_eq!(cmd(&mut fw, &[0x00, 0x01]), vec![0x02, 0x01, 0x00]);
+    assert_eq!(cmd(&mut fw, &[0x00, 0x11])[2], 0xEC);
+}
+
+#[test]
+fn in_process_transport_runs_on_simulated_time() {
+    let mut vb = VirtualBrick::new(&VirtualConfig::default());
+    vb.send(&[0x00, 0x0B]).unwrap();
+    assert_eq!(
+        vb.recv(Duration::from_millis(100)).unwrap(),
+        vec![0x02, 0x0B, 0x00, 0x08, 0x20]
+    );
+    assert!(
+        (vb.clock().now_s() - 0.002).abs() < 1e-9,
+        "one round trip = 2 ms of simulated time"
+    );
+    vb.send(&[0x80, 0x03, 0x2C, 0x01, 0x32, 0x00]).unwrap();
+    assert!(matches!(
+        vb.recv(Duration::from_millis(5)),
+        Err(TransportError::Timeout { after_ms: 5 })
+    ));
+    let clock = vb.clock();
+    clock.sleep_until_s(10.0);
+    assert!((vb.firmware().now_s() - 10.0).abs() < 1e-9);
+    assert!(matches!(
+        vb.send(&[0u8; 65]),
+        Err(TransportError::TooLong { .. })
+    ));
+}
