@@ -53,6 +53,13 @@ pub enum TransportError {
     /// A framing error on the wire (e.g. a bad length prefix).
     #[error("framing error: {0}")]
     Framing(String),
+    /// This machine has no usable USB subsystem (libusb cannot start, or there is no
+    /// `/dev/bus/usb`), as in many containers and sandboxes.
+    #[error("no USB subsystem on this machine: {reason}")]
+    NoUsbSubsystem {
+        /// Why USB is unavailable.
+        reason: String,
+    },
     /// Any other I/O error.
     #[error("I/O error on the link")]
     Io(#[source] std::io::Error),
