@@ -59,6 +59,16 @@ pub(crate) fn map_io_error(err: io::Error, device: &str, after_ms: u64) -> Trans
     }
 }
 
+/// The longest wait any transport accepts: one day. Longer timeouts are cut to it, so deadlines
+/// never overflow and no driver mistakes a huge value for "forever".
+pub const MAX_TIMEOUT: Duration = Duration::from_secs(24 * 3600);
+
+/// A timeout every stream accepts: between 1 ms (zero means "block forever" to some) and
+/// [`MAX_TIMEOUT`].
+pub(crate) fn clamp_timeout(timeout: Duration) -> Duration {
+    timeout.clamp(Duration::from_millis(1), MAX_TIMEOUT)
+}
+
 /// Milliseconds in a duration, saturating.
 pub(crate) fn duration_ms(d: Duration) -> u64 {
     u64::try_from(d.as_millis()).unwrap_or(u64::MAX)
@@ -141,8 +151,9 @@ impl<S: Read + Write + SetTimeout> Framed<S> {
     /// [`TransportError::Disconnected`] on end of stream, and [`TransportError::Framing`] on a
     /// zero or oversize length prefix (the partial reply is then dropped).
     pub fn recv(&mut self, timeout: Duration) -> Result<Vec<u8>, TransportError> {
+        let timeout = clamp_timeout(timeout);
         let after_ms = duration_ms(timeout);
-        let deadline = Instant::now().checked_add(timeout);
+        let deadline = Instant::now() + timeout;
         loop {
             let need = match self.rx.get(..2) {
                 None => 2,
@@ -162,16 +173,12 @@ impl<S: Read + Write + SetTimeout> Framed<S> {
                 self.rx.clear();
                 return Ok(telegram);
             }
-            let remaining = match deadline {
-                Some(d) => d.saturating_duration_since(Instant::now()),
-                None => Duration::MAX,
-            };
+            let remaining = deadline.saturating_duration_since(Instant::now());
             if remaining.is_zero() {
                 return Err(TransportError::Timeout { after_ms });
             }
-            // Zero means "block forever" to some streams.
             self.stream
-                .set_timeout(remaining.max(Duration::from_millis(1)))
+                .set_timeout(clamp_timeout(remaining))
                 .map_err(|e| map_io_error(e, &self.name, after_ms))?;
             // Read no further than this reply, so a following one stays in the stream.
             let mut buf = [0u8; 2 + MAX_REPLY_LEN];
@@ -468,6 +475,14 @@ mod tests {
             got = f.recv(Duration::from_millis(20));
         }
         assert_eq!(got.unwrap(), [0x02, 0x0B, 0x00]);
+    }
+
+    #[test]
+    fn huge_timeout_does_not_overflow() {
+        let mut f = framed(vec![Step::Data(vec![0x01, 0x00, 0x02])]);
+        assert_eq!(f.recv(Duration::MAX).unwrap(), [0x02]);
+        assert_eq!(clamp_timeout(Duration::ZERO), Duration::from_millis(1));
+        assert_eq!(clamp_timeout(Duration::MAX), MAX_TIMEOUT);
     }
 
     #[test]

@@ -14,7 +14,7 @@ use std::net::{Ipv6Addr, Shutdown, TcpStream, ToSocketAddrs};
 use std::str::FromStr;
 use std::time::{Duration, Instant};
 
-use super::serial::{duration_ms, map_io_error};
+use super::serial::{clamp_timeout, duration_ms, map_io_error};
 use super::transport::{Transport, TransportError};
 
 /// nxt-server's default port.
@@ -130,11 +130,6 @@ fn forwarded_type(type_byte: u8) -> bool {
     matches!(type_byte, 0x00 | 0x01 | 0x02 | 0x80 | 0x81)
 }
 
-/// A timeout the socket accepts: at least 1 ms, since zero is an error there.
-fn socket_timeout(timeout: Duration) -> Duration {
-    timeout.max(Duration::from_millis(1))
-}
-
 /// A client session with an nxt-server; see the [module docs](self).
 #[derive(Debug)]
 pub struct TcpTransport {
@@ -150,7 +145,7 @@ impl TcpTransport {
     /// there, [`TransportError::Timeout`] when the connection or the handshake reply does not
     /// come in time, and [`TransportError::Framing`] when the reply is not a known link type.
     pub fn connect(addr: &TcpAddr, timeout: Duration) -> Result<TcpTransport, TransportError> {
-        let timeout = socket_timeout(timeout);
+        let timeout = clamp_timeout(timeout);
         let timeout_ms = duration_ms(timeout);
         let sockets = (addr.host.as_str(), addr.port)
             .to_socket_addrs()
@@ -220,7 +215,7 @@ impl TcpTransport {
             }
             let mut buf = [0u8; 16];
             self.stream
-                .set_read_timeout(Some(socket_timeout(remaining)))
+                .set_read_timeout(Some(clamp_timeout(remaining)))
                 .map_err(|e| map_io_error(e, &name, after_ms))?;
             match self.stream.read(&mut buf) {
                 Ok(0) => return Err(TransportError::Disconnected),
@@ -273,7 +268,7 @@ impl Transport for TcpTransport {
     /// Waits up to `timeout` for one reply: whatever one read returns, as nxt-python does. The
     /// server sends each reply (at most 64 bytes) with one write, so one read gets all of it.
     fn recv(&mut self, timeout: Duration) -> Result<Vec<u8>, TransportError> {
-        let timeout = socket_timeout(timeout);
+        let timeout = clamp_timeout(timeout);
         let after_ms = duration_ms(timeout);
         let name = self.addr.to_string();
         let deadline = Instant::now() + timeout;
@@ -284,7 +279,7 @@ impl Transport for TcpTransport {
                 return Err(TransportError::Timeout { after_ms });
             }
             self.stream
-                .set_read_timeout(Some(socket_timeout(remaining)))
+                .set_read_timeout(Some(clamp_timeout(remaining)))
                 .map_err(|e| map_io_error(e, &name, after_ms))?;
             match self.stream.read(&mut buf) {
                 Ok(0) => return Err(TransportError::Disconnected),
@@ -497,6 +492,16 @@ mod tests {
         assert!(started.elapsed() < Duration::from_secs(2));
         drop(t);
         assert_eq!(server.join().unwrap(), [HANDSHAKE, 0x00, 0x0B, END_SESSION]);
+    }
+
+    #[test]
+    fn huge_timeout_does_not_panic() {
+        let (addr, server) = spawn_server(Mode::Echo, b"usb");
+        let mut t = TcpTransport::connect(&addr, Duration::MAX).unwrap();
+        t.send(&[0x01, 0x9B]).unwrap();
+        assert_eq!(t.recv(Duration::MAX).unwrap(), REPLY);
+        drop(t);
+        server.join().unwrap();
     }
 
     #[test]

@@ -257,9 +257,10 @@ pub fn map_usb_error(err: rusb::Error, device: &str, after_ms: u64) -> Transport
     }
 }
 
-/// A libusb timeout for `timeout`, at least 1 ms: libusb reads 0 as "wait forever".
+/// A libusb timeout for `timeout`: at least 1 ms, since libusb reads 0 as "wait forever", and at
+/// most [`super::serial::MAX_TIMEOUT`], so the milliseconds fit libusb's `unsigned int`.
 fn usb_timeout(timeout: Duration) -> Duration {
-    timeout.max(Duration::from_millis(1))
+    super::serial::clamp_timeout(timeout)
 }
 
 /// Starts a private libusb context (never the global one), or explains why there is no USB.
@@ -471,7 +472,7 @@ impl Transport for UsbTransport {
 
     fn recv(&mut self, timeout: Duration) -> Result<Vec<u8>, TransportError> {
         let timeout = usb_timeout(timeout);
-        let after_ms = u64::try_from(timeout.as_millis()).unwrap_or(u64::MAX);
+        let after_ms = super::serial::duration_ms(timeout);
         let mut buf = [0u8; MAX_TELEGRAM_LEN];
         let n = self
             .handle
@@ -675,6 +676,7 @@ mod tests {
             usb_timeout(Duration::from_millis(300)),
             Duration::from_millis(300)
         );
+        assert!(usb_timeout(Duration::MAX).as_millis() < u128::from(u32::MAX));
     }
 
     #[test]
