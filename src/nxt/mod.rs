@@ -2,4 +2,7 @@
 //! and its USB, Bluetooth-serial and TCP implementations, and the typed `Brick` API.
 
 pub mod clock;
+pub mod serial;
+pub mod tcp;
 pub mod transport;
+pub mod usb;
