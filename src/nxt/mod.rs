@@ -2,6 +2,7 @@
 //! and its USB, Bluetooth-serial and TCP implementations, and the typed `Brick` API.
 
 pub mod clock;
+pub mod select;
 pub mod serial;
 pub mod tcp;
 pub mod transport;

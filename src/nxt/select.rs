@@ -1,0 +1,209 @@
+//! Which brick to talk to: `--brick usb | usb:SERIAL | bt:PATH | tcp:HOST:PORT | sim`.
+//!
+//! The default looks for a brick on USB. When none is usable the error carries the USB
+//! [`Diagnosis`]; nothing ever falls back to the virtual brick silently.
+
+use super::clock::{Clock, RealClock};
+use super::serial::SerialTransport;
+use super::tcp::{TcpAddr, TcpTransport};
+use super::transport::{Transport, TransportError};
+use super::usb::{self, Diagnosis};
+use crate::io::config::Config;
+use crate::virtual_brick::VirtualBrick;
+use std::fmt;
+use std::str::FromStr;
+use std::time::Duration;
+
+/// A brick to connect to.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum BrickSpec {
+    /// The first NXT on USB, or the one with this serial number (its Bluetooth address).
+    Usb(Option<String>),
+    /// A Bluetooth serial device node (e.g. `/dev/rfcomm0`).
+    Bluetooth(String),
+    /// An `nxt-server` (or `nxtbal brick serve`) over TCP.
+    Tcp(TcpAddr),
+    /// The in-process virtual brick.
+    Sim,
+}
+
+impl Default for BrickSpec {
+    fn default() -> Self {
+        BrickSpec::Usb(None)
+    }
+}
+
+/// A `--brick` value that is not one of the forms.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("`{input}` is not a brick: {reason}; use usb, usb:SERIAL, bt:PATH, tcp:HOST:PORT or sim")]
+pub struct BrickSpecError {
+    input: String,
+    reason: String,
+}
+
+impl FromStr for BrickSpec {
+    type Err = BrickSpecError;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let fail = |reason: &str| BrickSpecError {
+            input: s.to_string(),
+            reason: reason.to_string(),
+        };
+        let (kind, rest) = match s.split_once(':') {
+            Some((k, r)) => (k, Some(r)),
+            None => (s, None),
+        };
+        match (kind, rest) {
+            ("usb", None) => Ok(BrickSpec::Usb(None)),
+            ("usb", Some(serial)) if !serial.is_empty() && serial.chars().all(|c| c.is_ascii_hexdigit()) => {
+                Ok(BrickSpec::Usb(Some(serial.to_ascii_uppercase())))
+            }
+            ("usb", Some(_)) => Err(fail("a USB serial is the brick's Bluetooth address in hex, e.g. usb:00165301E2CB")),
+            ("bt", Some(path)) if !path.is_empty() => Ok(BrickSpec::Bluetooth(path.to_string())),
+            ("bt", _) => Err(fail("give the serial device, e.g. bt:/dev/rfcomm0")),
+            ("tcp", Some(_)) => s.parse::<TcpAddr>().map(BrickSpec::Tcp).map_err(|e| fail(&e.to_string())),
+            ("tcp", None) => Err(fail("give the server, e.g. tcp:127.0.0.1:2727")),
+            ("sim", None) => Ok(BrickSpec::Sim),
+            _ => Err(fail("unknown kind")),
+        }
+    }
+}
+
+impl fmt::Display for BrickSpec {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            BrickSpec::Usb(None) => write!(f, "usb"),
+            BrickSpec::Usb(Some(s)) => write!(f, "usb:{s}"),
+            BrickSpec::Bluetooth(p) => write!(f, "bt:{p}"),
+            BrickSpec::Tcp(a) => write!(f, "tcp:{a}"),
+            BrickSpec::Sim => write!(f, "sim"),
+        }
+    }
+}
+
+/// An open link and the clock that goes with it (simulated for `sim`, the wall clock otherwise).
+pub struct Connection {
+    /// The link.
+    pub transport: Box<dyn Transport>,
+    /// Its clock.
+    pub clock: Box<dyn Clock + Send>,
+    /// The virtual brick, when `sim` (to stage files or inspect motors).
+    pub virtual_brick: Option<std::sync::Arc<std::sync::Mutex<crate::virtual_brick::Firmware>>>,
+}
+
+/// Why no brick could be opened.
+#[derive(Debug, thiserror::Error)]
+pub enum OpenError {
+    /// USB was asked for (or was the default) and no usable brick is there.
+    #[error("{}", .diagnosis.summary())]
+    NoUsbBrick {
+        /// What was found on USB, and what to do.
+        diagnosis: Diagnosis,
+    },
+    /// The link could not be opened.
+    #[error("cannot open the brick at {spec}")]
+    Transport {
+        /// The brick asked for.
+        spec: String,
+        /// Why.
+        #[source]
+        source: TransportError,
+    },
+}
+
+/// Opens the brick `spec` names. `config` describes the virtual brick.
+pub fn open(spec: &BrickSpec, config: &Config) -> Result<Connection, OpenError> {
+    let wall = || Box::new(RealClock::new()) as Box<dyn Clock + Send>;
+    let transport_err = |source| OpenError::Transport {
+        spec: spec.to_string(),
+        source,
+    };
+    match spec {
+        BrickSpec::Sim => {
+            let vb = VirtualBrick::new(&config.virtual_brick);
+            let clock = Box::new(vb.clock());
+            let shared = vb.shared();
+            Ok(Connection {
+                transport: Box::new(vb),
+                clock,
+                virtual_brick: Some(shared),
+            })
+        }
+        BrickSpec::Usb(serial) => {
+            let listing = usb::list();
+            let usable = match &listing {
+                Ok(found) => usb::select(found, serial.as_deref())
+                    .is_some_and(|f| f.kind == usb::FoundKind::Nxt && f.access == usb::Access::Accessible),
+                Err(_) => false,
+            };
+            if !usable {
+                let diagnosis = usb::diagnose_listing(&listing).unwrap_or(Diagnosis::NoNxt);
+                // A listing that shows a usable brick but not the serial asked for: say "no NXT".
+                let diagnosis = match diagnosis {
+                    Diagnosis::Ready { .. } => Diagnosis::NoNxt,
+                    d => d,
+                };
+                return Err(OpenError::NoUsbBrick { diagnosis });
+            }
+            let t = usb::open(serial.as_deref()).map_err(transport_err)?;
+            Ok(Connection {
+                transport: Box::new(t),
+                clock: wall(),
+                virtual_brick: None,
+            })
+        }
+        BrickSpec::Bluetooth(path) => {
+            let t = SerialTransport::open(path).map_err(transport_err)?;
+            Ok(Connection {
+                transport: Box::new(t),
+                clock: wall(),
+                virtual_brick: None,
+            })
+        }
+        BrickSpec::Tcp(addr) => {
+            let t = TcpTransport::connect(addr, Duration::from_secs(3)).map_err(transport_err)?;
+            Ok(Connection {
+                transport: Box::new(t),
+                clock: wall(),
+                virtual_brick: None,
+            })
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_every_form() {
+        assert_eq!("usb".parse::<BrickSpec>().unwrap(), BrickSpec::Usb(None));
+        assert_eq!(
+            "usb:00165301e2cb".parse::<BrickSpec>().unwrap(),
+            BrickSpec::Usb(Some("00165301E2CB".into()))
+        );
+        assert_eq!(
+            "bt:/dev/rfcomm0".parse::<BrickSpec>().unwrap(),
+            BrickSpec::Bluetooth("/dev/rfcomm0".into())
+        );
+        let tcp: BrickSpec = "tcp:127.0.0.1:2727".parse().unwrap();
+        assert_eq!(tcp.to_string(), "tcp:127.0.0.1:2727");
+        assert_eq!("sim".parse::<BrickSpec>().unwrap(), BrickSpec::Sim);
+        for bad in ["", "usb:xyz!", "bt:", "tcp", "serial:/dev/x", "sim:1"] {
+            let e = bad.parse::<BrickSpec>().unwrap_err();
+            assert!(e.to_string().contains("use usb, usb:SERIAL"), "{bad}: {e}");
+        }
+    }
+
+    #[test]
+    fn the_default_never_falls_back_to_the_simulator() {
+        // This machine has no NXT on USB: the default must fail with a diagnosis.
+        match open(&BrickSpec::default(), &Config::seed()) {
+            Err(OpenError::NoUsbBrick { diagnosis }) => {
+                assert!(!diagnosis.hint().is_empty());
+            }
+            Err(other) => panic!("unexpected {other}"),
+            Ok(c) => assert_ne!(c.transport.describe(), "sim"),
+        }
+    }
+}
