@@ -157,7 +157,13 @@ impl Brick {
                 return Err(e.into());
             }
         };
-        protocol::check_reply(command.opcode(), &reply)?;
+        if let Err(e) = protocol::check_reply(command.opcode(), &reply) {
+            if matches!(e, ProtocolError::WrongOpcode { .. }) {
+                // Probably a stale reply; ours may still come.
+                self.maybe_stale = true;
+            }
+            return Err(e.into());
+        }
         Ok(reply)
     }
 

@@ -263,6 +263,15 @@ pub enum ProtocolError {
         /// What it has to satisfy.
         rule: &'static str,
     },
+    /// A request telegram with a type byte or opcode this module does not know (a virtual brick
+    /// answers 0xBE, or nothing for a bad type byte).
+    #[error("unknown request: type 0x{command_type:02X}, opcode 0x{opcode:02X}")]
+    UnknownCommand {
+        /// The type byte.
+        command_type: u8,
+        /// The opcode.
+        opcode: u8,
+    },
 }
 
 fn bad_arg(field: &'static str, value: impl fmt::Display, rule: &'static str) -> ProtocolError {
@@ -974,6 +983,265 @@ impl Command {
             }
         }
         Ok(out)
+    }
+}
+
+impl Command {
+    /// Parses a request telegram (the brick side, for virtual bricks): returns the command and
+    /// whether a reply is wanted. Lengths must match the opcode exactly (a WRITE carries its data
+    /// length implicitly), the type byte must fit the opcode's family, and the arguments are
+    /// checked like [`Command::encode`] checks them, so `decode_request(encode(c)) == c`.
+    pub fn decode_request(telegram: &[u8]) -> Result<(Command, bool), ProtocolError> {
+        use crate::nxt::protocol::opcode as op;
+        if telegram.len() < 2 {
+            return Err(ProtocolError::Malformed {
+                expected_len: 2,
+                got_len: telegram.len(),
+            });
+        }
+        let (ty, code) = (telegram[0], telegram[1]);
+        let family = ty & !NO_REPLY_FLAG;
+        let reply_wanted = ty & NO_REPLY_FLAG == 0;
+        let system = code >= 0x80;
+        if family != if system { TYPE_SYSTEM } else { TYPE_DIRECT } {
+            return Err(ProtocolError::UnknownCommand {
+                command_type: ty,
+                opcode: code,
+            });
+        }
+        let b = telegram;
+        let need = |n: usize| -> Result<(), ProtocolError> {
+            if b.len() == n {
+                Ok(())
+            } else {
+                Err(ProtocolError::Malformed {
+                    expected_len: n,
+                    got_len: b.len(),
+                })
+            }
+        };
+        let name = |from: usize| name_at(&b[from..from + FILENAME_FIELD_LEN]);
+        let cmd = match code {
+            op::START_PROGRAM => {
+                need(22)?;
+                Command::StartProgram { name: name(2) }
+            }
+            op::STOP_PROGRAM => {
+                need(2)?;
+                Command::StopProgram
+            }
+            op::PLAY_SOUND_FILE => {
+                need(23)?;
+                Command::PlaySoundFile {
+                    looping: b[2] != 0,
+                    name: name(3),
+                }
+            }
+            op::PLAY_TONE => {
+                need(6)?;
+                Command::PlayTone {
+                    frequency_hz: u16_at(b, 2),
+                    duration_ms: u16_at(b, 4),
+                }
+            }
+            op::SET_OUTPUT_STATE => {
+                need(12)?;
+                Command::SetOutputState(OutputSettings {
+                    port: b[2],
+                    power_pct: b[3] as i8,
+                    mode: OutputMode(b[4]),
+                    regulation_mode: RegulationMode::from_byte(b[5]),
+                    turn_ratio_pct: b[6] as i8,
+                    run_state: RunState::from_byte(b[7]),
+                    tacho_limit_deg: u32_at(b, 8),
+                })
+            }
+            op::SET_INPUT_MODE => {
+                need(5)?;
+                Command::SetInputMode {
+                    port: b[2],
+                    sensor_type: SensorType::from_byte(b[3]),
+                    sensor_mode: SensorMode::from_byte(b[4]),
+                    slope: b[4] & 0x1F,
+                }
+            }
+            op::GET_OUTPUT_STATE => {
+                need(3)?;
+                Command::GetOutputState { port: b[2] }
+            }
+            op::GET_INPUT_VALUES => {
+                need(3)?;
+                Command::GetInputValues { port: b[2] }
+            }
+            op::RESET_INPUT_SCALED_VALUE => {
+                need(3)?;
+                Command::ResetInputScaledValue { port: b[2] }
+            }
+            op::MESSAGE_WRITE => {
+                let size = usize::from(*b.get(3).unwrap_or(&0));
+                need(4 + size)?;
+                if size == 0 || b[b.len() - 1] != 0 {
+                    return Err(bad_arg(
+                        "message",
+                        format!("{size} bytes"),
+                        "must end with a NUL byte counted in its size",
+                    ));
+                }
+                Command::MessageWrite {
+                    inbox: b[2],
+                    message: b[4..b.len() - 1].to_vec(),
+                }
+            }
+            op::RESET_MOTOR_POSITION => {
+                need(4)?;
+                Command::ResetMotorPosition {
+                    port: b[2],
+                    relative: b[3] != 0,
+                }
+            }
+            op::GET_BATTERY_LEVEL => {
+                need(2)?;
+                Command::GetBatteryLevel
+            }
+            op::STOP_SOUND_PLAYBACK => {
+                need(2)?;
+                Command::StopSoundPlayback
+            }
+            op::KEEP_ALIVE => {
+                need(2)?;
+                Command::KeepAlive
+            }
+            op::LS_GET_STATUS => {
+                need(3)?;
+                Command::LsGetStatus { port: b[2] }
+            }
+            op::LS_WRITE => {
+                let tx_len = usize::from(*b.get(3).unwrap_or(&0));
+                need(5 + tx_len)?;
+                Command::LsWrite {
+                    port: b[2],
+                    tx: b[5..].to_vec(),
+                    rx_len: b[4],
+                }
+            }
+            op::LS_READ => {
+                need(3)?;
+                Command::LsRead { port: b[2] }
+            }
+            op::GET_CURRENT_PROGRAM_NAME => {
+                need(2)?;
+                Command::GetCurrentProgramName
+            }
+            op::MESSAGE_READ => {
+                need(5)?;
+                Command::MessageRead {
+                    remote_inbox: b[2],
+                    local_inbox: b[3],
+                    remove: b[4] != 0,
+                }
+            }
+            op::OPEN_READ => {
+                need(22)?;
+                Command::OpenRead { name: name(2) }
+            }
+            op::OPEN_WRITE => {
+                need(26)?;
+                Command::OpenWrite {
+                    name: name(2),
+                    size_bytes: u32_at(b, 22),
+                }
+            }
+            op::READ => {
+                need(5)?;
+                Command::Read {
+                    handle: b[2],
+                    count: u16_at(b, 3),
+                }
+            }
+            op::WRITE => {
+                if b.len() < 4 {
+                    return Err(ProtocolError::Malformed {
+                        expected_len: 4,
+                        got_len: b.len(),
+                    });
+                }
+                Command::Write {
+                    handle: b[2],
+                    data: b[3..].to_vec(),
+                }
+            }
+            op::CLOSE => {
+                need(3)?;
+                Command::Close { handle: b[2] }
+            }
+            op::DELETE => {
+                need(22)?;
+                Command::Delete { name: name(2) }
+            }
+            op::FIND_FIRST => {
+                need(22)?;
+                Command::FindFirst { pattern: name(2) }
+            }
+            op::FIND_NEXT => {
+                need(3)?;
+                Command::FindNext { handle: b[2] }
+            }
+            op::GET_FIRMWARE_VERSION => {
+                need(2)?;
+                Command::GetFirmwareVersion
+            }
+            op::OPEN_WRITE_LINEAR => {
+                need(26)?;
+                Command::OpenWriteLinear {
+                    name: name(2),
+                    size_bytes: u32_at(b, 22),
+                }
+            }
+            op::OPEN_WRITE_DATA => {
+                need(26)?;
+                Command::OpenWriteData {
+                    name: name(2),
+                    size_bytes: u32_at(b, 22),
+                }
+            }
+            op::OPEN_APPEND_DATA => {
+                need(22)?;
+                Command::OpenAppendData { name: name(2) }
+            }
+            op::SET_BRICK_NAME => {
+                // nxtbal sends a 16-byte field; nxt-python sends 15 bytes. Accept both.
+                if b.len() != 2 + BRICK_NAME_FIELD_LEN && b.len() != 1 + BRICK_NAME_FIELD_LEN {
+                    return Err(ProtocolError::Malformed {
+                        expected_len: 2 + BRICK_NAME_FIELD_LEN,
+                        got_len: b.len(),
+                    });
+                }
+                Command::SetBrickName {
+                    name: name_at(&b[2..]),
+                }
+            }
+            op::GET_BT_ADDRESS => {
+                need(2)?;
+                Command::GetBtAddress
+            }
+            op::GET_DEVICE_INFO => {
+                need(2)?;
+                Command::GetDeviceInfo
+            }
+            op::DELETE_USER_FLASH => {
+                need(2)?;
+                Command::DeleteUserFlash
+            }
+            _ => {
+                return Err(ProtocolError::UnknownCommand {
+                    command_type: ty,
+                    opcode: code,
+                })
+            }
+        };
+        // The same argument rules as for sending (ports, ranges, names).
+        cmd.encode(reply_wanted)?;
+        Ok((cmd, reply_wanted))
     }
 }
 
@@ -2348,6 +2616,144 @@ mod tests {
         assert!(!wants_reply(&[0x81, 0x83]));
         assert!(!wants_reply(&[0x02, 0x13]));
         assert!(!wants_reply(&[]));
+    }
+
+    #[test]
+    fn requests_decode_back_to_commands() {
+        let cmds = vec![
+            Command::StartProgram {
+                name: "b.rxe".into(),
+            },
+            Command::StopProgram,
+            Command::PlaySoundFile {
+                looping: false,
+                name: "s.rso".into(),
+            },
+            Command::PlayTone {
+                frequency_hz: 300,
+                duration_ms: 50,
+            },
+            Command::SetOutputState(OutputSettings::brake(ALL_OUTPUTS)),
+            Command::SetInputMode {
+                port: 3,
+                sensor_type: SensorType::Custom,
+                sensor_mode: SensorMode::Raw,
+                slope: 0,
+            },
+            Command::GetOutputState { port: 2 },
+            Command::GetInputValues { port: 1 },
+            Command::ResetInputScaledValue { port: 0 },
+            Command::MessageWrite {
+                inbox: 5,
+                message: b"go".to_vec(),
+            },
+            Command::ResetMotorPosition {
+                port: 0,
+                relative: false,
+            },
+            Command::GetBatteryLevel,
+            Command::StopSoundPlayback,
+            Command::KeepAlive,
+            Command::LsGetStatus { port: 0 },
+            Command::LsWrite {
+                port: 0,
+                tx: vec![2, 0x42],
+                rx_len: 6,
+            },
+            Command::LsRead { port: 0 },
+            Command::GetCurrentProgramName,
+            Command::MessageRead {
+                remote_inbox: 12,
+                local_inbox: 2,
+                remove: true,
+            },
+            Command::OpenRead { name: "a".into() },
+            Command::OpenWrite {
+                name: "a".into(),
+                size_bytes: 9,
+            },
+            Command::Read {
+                handle: 1,
+                count: 58,
+            },
+            Command::Write {
+                handle: 1,
+                data: vec![1, 2],
+            },
+            Command::Close { handle: 1 },
+            Command::Delete { name: "a".into() },
+            Command::FindFirst {
+                pattern: "*.*".into(),
+            },
+            Command::FindNext { handle: 1 },
+            Command::GetFirmwareVersion,
+            Command::OpenWriteLinear {
+                name: "a".into(),
+                size_bytes: 9,
+            },
+            Command::OpenWriteData {
+                name: "a".into(),
+                size_bytes: 9,
+            },
+            Command::OpenAppendData { name: "a".into() },
+            Command::SetBrickName { name: "NXT".into() },
+            Command::GetBtAddress,
+            Command::GetDeviceInfo,
+            Command::DeleteUserFlash,
+        ];
+        for cmd in cmds {
+            for reply_wanted in [true, false] {
+                let t = cmd.encode(reply_wanted).unwrap();
+                assert_eq!(
+                    Command::decode_request(&t).unwrap(),
+                    (cmd.clone(), reply_wanted),
+                    "{t:02X?}"
+                );
+            }
+        }
+        // nxt-python's 15-byte brick-name field.
+        let mut t = vec![0x01, 0x98];
+        t.extend_from_slice(b"abc\0\0\0\0\0\0\0\0\0\0\0\0");
+        assert_eq!(
+            Command::decode_request(&t).unwrap().0,
+            Command::SetBrickName { name: "abc".into() }
+        );
+    }
+
+    #[test]
+    fn bad_requests_are_refused() {
+        assert!(matches!(
+            Command::decode_request(&[0x00, 0x12]),
+            Err(ProtocolError::UnknownCommand { opcode: 0x12, .. })
+        ));
+        assert!(matches!(
+            Command::decode_request(&[0x01, 0x0B]),
+            Err(ProtocolError::UnknownCommand { .. })
+        ));
+        assert!(matches!(
+            Command::decode_request(&[0x05, 0x0B]),
+            Err(ProtocolError::UnknownCommand { .. })
+        ));
+        assert_eq!(
+            Command::decode_request(&[0x00, 0x03, 1, 2, 3]),
+            Err(ProtocolError::Malformed {
+                expected_len: 6,
+                got_len: 5
+            })
+        );
+        assert!(Command::decode_request(&[0x00]).is_err());
+        assert!(matches!(
+            Command::decode_request(&[0x00, 0x06, 7]),
+            Err(ProtocolError::BadArgument { field: "port", .. })
+        ));
+        assert!(matches!(
+            Command::decode_request(&[0x00, 0x09, 0, 2, b'x', b'y']),
+            Err(ProtocolError::BadArgument {
+                field: "message",
+                ..
+            })
+        ));
+        assert!(Command::decode_request(&[0x01, 0x83, 1]).is_err());
     }
 
     #[test]
