@@ -48,6 +48,14 @@ pub enum BrickError {
         /// What went wrong.
         reason: &'static str,
     },
+    /// An I2C read whose bytes were not ready after the allowed number of LS GET STATUS polls.
+    #[error("I2C data on input port {port} not ready after {polls} polls")]
+    I2cNotReady {
+        /// The input port, 0..=3.
+        port: u8,
+        /// Polls made.
+        polls: usize,
+    },
     /// A file too big for the protocol's 32-bit size field.
     #[error("file {name:?} of {len_bytes} bytes is too big for the brick")]
     TooBig {
@@ -338,6 +346,59 @@ impl Brick {
     pub fn ls_read(&mut self, port: u8) -> Result<Vec<u8>, BrickError> {
         let r = self.request(&Command::LsRead { port })?;
         Ok(protocol::decode_ls_read(&r)?)
+    }
+
+    /// Reads `rx_len` (1..=16) bytes from `register` of the I2C device at 8-bit `address` (e.g.
+    /// 0x02 for HiTechnic sensors) on input `port`: LS WRITE `[address, register]`, then LS GET
+    /// STATUS until the bytes are ready (up to `max_polls` polls while the brick says 0x20
+    /// "pending" or fewer bytes are ready), then LS READ. The port must already be set to a
+    /// LOWSPEED type.
+    pub fn i2c_read(
+        &mut self,
+        port: u8,
+        address: u8,
+        register: u8,
+        rx_len: u8,
+        max_polls: usize,
+    ) -> Result<Vec<u8>, BrickError> {
+        self.ls_write(port, &[address, register], rx_len)?;
+        let mut polls = 0;
+        loop {
+            polls += 1;
+            match self.ls_get_status(port) {
+                Ok(ready) if ready >= rx_len => break,
+                Ok(_) => {}
+                Err(e) if e.status() == Some(BrickStatus::Pending) => {}
+                Err(e) => return Err(e),
+            }
+            if polls >= max_polls {
+                return Err(BrickError::I2cNotReady { port, polls });
+            }
+        }
+        let data = self.ls_read(port)?;
+        if data.len() < usize::from(rx_len) {
+            return Err(BrickError::Transfer {
+                name: format!("i2c port {port} register 0x{register:02X}"),
+                done_bytes: data.len(),
+                total_bytes: usize::from(rx_len),
+                reason: "LS READ returned fewer bytes than asked",
+            });
+        }
+        Ok(data)
+    }
+
+    /// Writes `values` to `register` of the I2C device at `address` on input `port` (LS WRITE
+    /// `[address, register, values…]`, nothing read back; at most 14 values).
+    pub fn i2c_write(
+        &mut self,
+        port: u8,
+        address: u8,
+        register: u8,
+        values: &[u8],
+    ) -> Result<(), BrickError> {
+        let mut tx = vec![address, register];
+        tx.extend_from_slice(values);
+        self.ls_write(port, &tx, 0)
     }
 
     /// MESSAGE WRITE of `message` (≤ 58 bytes, the NUL is added) to mailbox `inbox` (0..=19).
@@ -1149,6 +1210,48 @@ mod tests {
         assert_eq!(brick.current_program_name().unwrap(), None);
         brick.ls_write(0, &[0x02, 0x42], 6).unwrap();
         assert_eq!(brick.keep_alive().unwrap(), 1_800_000);
+        s.assert_done();
+    }
+
+    #[test]
+    fn accelerometer_i2c_read_polls_until_ready() {
+        let s = Script::new();
+        let mut data = vec![0x02, 0x10, 0x00, 0x06, 0x12, 0x23, 0xCE, 0x03, 0x00, 0x02];
+        data.resize(20, 0);
+        s.expect(
+            &[0x00, 0x0F, 0x01, 0x02, 0x06, 0x02, 0x42],
+            &[0x02, 0x0F, 0x00],
+        )
+        .expect(&[0x00, 0x0E, 0x01], &[0x02, 0x0E, 0x20, 0x00])
+        .expect(&[0x00, 0x0E, 0x01], &[0x02, 0x0E, 0x00, 0x06])
+        .expect(&[0x00, 0x10, 0x01], &data);
+        let mut brick = s.brick(64);
+        let got = brick.i2c_read(1, 0x02, 0x42, 6, 30).unwrap();
+        assert_eq!(got, vec![0x12, 0x23, 0xCE, 0x03, 0x00, 0x02]);
+        s.assert_done();
+
+        let s = Script::new();
+        s.expect(
+            &[0x00, 0x0F, 0x00, 0x02, 0x06, 0x02, 0x42],
+            &[0x02, 0x0F, 0x00],
+        )
+        .expect(&[0x00, 0x0E, 0x00], &[0x02, 0x0E, 0x20, 0x00])
+        .expect(&[0x00, 0x0E, 0x00], &[0x02, 0x0E, 0x00, 0x02]);
+        let mut brick = s.brick(64);
+        assert!(matches!(
+            brick.i2c_read(0, 0x02, 0x42, 6, 2),
+            Err(BrickError::I2cNotReady { port: 0, polls: 2 })
+        ));
+        s.assert_done();
+
+        let s = Script::new();
+        s.expect(
+            &[0x00, 0x0F, 0x00, 0x02, 0x06, 0x02, 0x42],
+            &[0x02, 0x0F, 0xE0],
+        );
+        let mut brick = s.brick(64);
+        let err = brick.i2c_read(0, 0x02, 0x42, 6, 2).unwrap_err();
+        assert_eq!(err.status(), Some(BrickStatus::ChannelNotReady));
         s.assert_done();
     }
 
