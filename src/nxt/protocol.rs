@@ -836,6 +836,13 @@ impl Command {
     /// The request telegram: type byte 0x00/0x80 (direct) or 0x01/0x81 (system), the opcode,
     /// then the parameters. Fails with [`ProtocolError::BadArgument`] naming the field when an
     /// argument is out of range.
+    ///
+    /// ```
+    /// use nxtbal::nxt::protocol::Command;
+    ///
+    /// let tone = Command::PlayTone { frequency_hz: 440, duration_ms: 100 };
+    /// assert_eq!(tone.encode(false).unwrap(), [0x80, 0x03, 0xB8, 0x01, 0x64, 0x00]);
+    /// ```
     pub fn encode(&self, reply_wanted: bool) -> Result<Vec<u8>, ProtocolError> {
         let mut ty = if self.is_system() {
             TYPE_SYSTEM
@@ -1333,6 +1340,16 @@ pub const READ_REPLY_HEADER_LEN: usize = 6;
 /// the status is 0x00 and the length is what the opcode's reply needs (at least 6 for READ).
 /// Returns the telegram on success. The status is checked before the length, so an error reply
 /// that the firmware sent short still reports its status.
+///
+/// ```
+/// use nxtbal::nxt::protocol::{check_reply, BrickStatus, ProtocolError};
+///
+/// assert!(check_reply(0x0B, &[0x02, 0x0B, 0x00, 0x2C, 0x1F]).is_ok());
+/// assert_eq!(
+///     check_reply(0x80, &[0x02, 0x80, 0x87, 0, 0, 0, 0, 0]),
+///     Err(ProtocolError::Status(BrickStatus::FileNotFound))
+/// );
+/// ```
 pub fn check_reply(opcode: u8, reply: &[u8]) -> Result<&[u8], ProtocolError> {
     let expected = expected_reply_len(opcode).unwrap_or(READ_REPLY_HEADER_LEN);
     if reply.len() < 3 {
