@@ -10,6 +10,7 @@ fn main() {
     let result = match &cli.command {
         Command::Tune(args) => cli::tune::run(args),
         Command::Simulate(args) => cli::simulate::run(args),
+        Command::Brick(args) => cli::brick::run(args),
         Command::MotorTest(_) => std::process::exit(cli::not_built("motor-test", 4)),
         Command::GyroIdle(_) => std::process::exit(cli::not_built("gyro-idle", 4)),
         Command::Calibrate(_) => std::process::exit(cli::not_built("calibrate", 4)),

@@ -119,10 +119,20 @@ enum BrickSub {
 pub fn run(cmd: &BrickCommand) -> anyhow::Result<()> {
     match &cmd.command {
         BrickSub::List => list(),
-        BrickSub::Info { config, brick, json } => info(config, brick, *json),
-        BrickSub::Ls { config, brick, pattern } => {
+        BrickSub::Info {
+            config,
+            brick,
+            json,
+        } => info(config, brick, *json),
+        BrickSub::Ls {
+            config,
+            brick,
+            pattern,
+        } => {
             let mut b = connect(config, brick)?;
-            let files = b.list_files(pattern).with_context(|| format!("listing {pattern}"))?;
+            let files = b
+                .list_files(pattern)
+                .with_context(|| format!("listing {pattern}"))?;
             let width = files.iter().map(|f| f.name.len()).max().unwrap_or(0);
             for f in &files {
                 println!("{:<width$}  {}", f.name, f.size_bytes);
@@ -132,15 +142,26 @@ pub fn run(cmd: &BrickCommand) -> anyhow::Result<()> {
             }
             Ok(())
         }
-        BrickSub::Push { config, brick, file, name } => {
-            let bytes = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
+        BrickSub::Push {
+            config,
+            brick,
+            file,
+            name,
+        } => {
+            let bytes =
+                std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
             let name = match name {
                 Some(n) => n.clone(),
                 None => file
                     .file_name()
                     .and_then(|n| n.to_str())
                     .map(str::to_string)
-                    .ok_or_else(|| anyhow::anyhow!("{} has no usable file name; give one with --as", file.display()))?,
+                    .ok_or_else(|| {
+                        anyhow::anyhow!(
+                            "{} has no usable file name; give one with --as",
+                            file.display()
+                        )
+                    })?,
             };
             let mut b = connect(config, brick)?;
             let bar = transfer_bar(bytes.len() as u64, &format!("uploading {name}"));
@@ -150,8 +171,14 @@ pub fn run(cmd: &BrickCommand) -> anyhow::Result<()> {
             println!("uploaded {name} ({} bytes)", bytes.len());
             Ok(())
         }
-        BrickSub::Pull { config, brick, name, to } => {
-            let local = safe_local_name(name).with_context(|| format!("the brick's name {name:?}"))?;
+        BrickSub::Pull {
+            config,
+            brick,
+            name,
+            to,
+        } => {
+            let local =
+                safe_local_name(name).with_context(|| format!("the brick's name {name:?}"))?;
             let mut b = connect(config, brick)?;
             let bar = transfer_bar(0, &format!("downloading {name}"));
             let result = b.download(name, &mut |done, total| {
@@ -161,17 +188,30 @@ pub fn run(cmd: &BrickCommand) -> anyhow::Result<()> {
             bar.finish_and_clear();
             let bytes = result.with_context(|| format!("downloading {name}"))?;
             let path = to.join(local);
-            nxtbal::io::write_atomic(&path, &bytes).with_context(|| format!("writing {}", path.display()))?;
-            println!("downloaded {name} to {} ({} bytes)", path.display(), bytes.len());
+            nxtbal::io::write_atomic(&path, &bytes)
+                .with_context(|| format!("writing {}", path.display()))?;
+            println!(
+                "downloaded {name} to {} ({} bytes)",
+                path.display(),
+                bytes.len()
+            );
             Ok(())
         }
-        BrickSub::Rm { config, brick, name } => {
+        BrickSub::Rm {
+            config,
+            brick,
+            name,
+        } => {
             let mut b = connect(config, brick)?;
             b.delete(name).with_context(|| format!("deleting {name}"))?;
             println!("deleted {name}");
             Ok(())
         }
-        BrickSub::Serve { config, sim, listen } => serve(config, *sim, listen),
+        BrickSub::Serve {
+            config,
+            sim,
+            listen,
+        } => serve(config, *sim, listen),
     }
 }
 
@@ -226,8 +266,12 @@ fn info(config: &ConfigArgs, brick: &BrickArgs, json: bool) -> anyhow::Result<()
     let mut b = connect(config, brick)?;
     let link = b.describe();
     let dev = b.device_info().context("reading the device info")?;
-    let fw = b.firmware_version().context("reading the firmware version")?;
-    let battery_mv = b.get_battery_level_mv().context("reading the battery level")?;
+    let fw = b
+        .firmware_version()
+        .context("reading the firmware version")?;
+    let battery_mv = b
+        .get_battery_level_mv()
+        .context("reading the battery level")?;
     let address = format_bt_address(&dev.bluetooth_address);
     let firmware = format!("{}.{}", fw.firmware_major, fw.firmware_minor);
     let protocol = format!("{}.{}", fw.protocol_major, fw.protocol_minor);
@@ -265,11 +309,9 @@ fn serve(config: &ConfigArgs, sim: bool, listen: &str) -> anyhow::Result<()> {
     println!("serving the virtual brick on {addr} (nxt-server protocol; Ctrl-C stops)");
     let _ = std::io::stdout().flush();
     let stop = Arc::new(AtomicBool::new(false));
-    server::serve(listener, firmware, stop, |event| {
-        match event {
-            Event::Connected(peer) => eprintln!("client {peer} connected"),
-            Event::Ended(peer, end) => eprintln!("client {peer}: session ended ({end:?})"),
-        }
+    server::serve(listener, firmware, stop, |event| match event {
+        Event::Connected(peer) => eprintln!("client {peer} connected"),
+        Event::Ended(peer, end) => eprintln!("client {peer}: session ended ({end:?})"),
     })?;
     Ok(())
 }

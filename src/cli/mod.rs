@@ -1,6 +1,7 @@
 //! The command line: one file per subcommand. Each builds library values, makes one library call
 //! and prints the result.
 
+pub mod brick;
 pub mod plot;
 pub mod progress;
 pub mod simulate;
@@ -39,6 +40,8 @@ pub enum Command {
     Run(NotBuilt),
     /// Simulate the seed's model with given gains
     Simulate(simulate::SimulateArgs),
+    /// Find, inspect and manage a brick; serve the virtual brick over TCP
+    Brick(brick::BrickCommand),
 }
 
 /// Arguments of a subcommand that is not built yet (all are accepted and ignored).
@@ -91,7 +94,7 @@ pub const EXIT_NOT_BUILT: i32 = 3;
 pub fn not_built(name: &str, issue: u32) -> i32 {
     eprintln!(
         "nxtbal {name} is not built yet (tracked in issue {issue}); nothing was done.\n\
-         Built today: `nxtbal tune` and `nxtbal simulate`."
+         Built today: `nxtbal tune`, `nxtbal simulate` and `nxtbal brick`."
     );
     EXIT_NOT_BUILT
 }

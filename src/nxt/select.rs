@@ -55,13 +55,20 @@ impl FromStr for BrickSpec {
         };
         match (kind, rest) {
             ("usb", None) => Ok(BrickSpec::Usb(None)),
-            ("usb", Some(serial)) if !serial.is_empty() && serial.chars().all(|c| c.is_ascii_hexdigit()) => {
+            ("usb", Some(serial))
+                if !serial.is_empty() && serial.chars().all(|c| c.is_ascii_hexdigit()) =>
+            {
                 Ok(BrickSpec::Usb(Some(serial.to_ascii_uppercase())))
             }
-            ("usb", Some(_)) => Err(fail("a USB serial is the brick's Bluetooth address in hex, e.g. usb:00165301E2CB")),
+            ("usb", Some(_)) => Err(fail(
+                "a USB serial is the brick's Bluetooth address in hex, e.g. usb:00165301E2CB",
+            )),
             ("bt", Some(path)) if !path.is_empty() => Ok(BrickSpec::Bluetooth(path.to_string())),
             ("bt", _) => Err(fail("give the serial device, e.g. bt:/dev/rfcomm0")),
-            ("tcp", Some(_)) => s.parse::<TcpAddr>().map(BrickSpec::Tcp).map_err(|e| fail(&e.to_string())),
+            ("tcp", Some(_)) => s
+                .parse::<TcpAddr>()
+                .map(BrickSpec::Tcp)
+                .map_err(|e| fail(&e.to_string())),
             ("tcp", None) => Err(fail("give the server, e.g. tcp:127.0.0.1:2727")),
             ("sim", None) => Ok(BrickSpec::Sim),
             _ => Err(fail("unknown kind")),
@@ -132,8 +139,9 @@ pub fn open(spec: &BrickSpec, config: &Config) -> Result<Connection, OpenError> 
         BrickSpec::Usb(serial) => {
             let listing = usb::list();
             let usable = match &listing {
-                Ok(found) => usb::select(found, serial.as_deref())
-                    .is_some_and(|f| f.kind == usb::FoundKind::Nxt && f.access == usb::Access::Accessible),
+                Ok(found) => usb::select(found, serial.as_deref()).is_some_and(|f| {
+                    f.kind == usb::FoundKind::Nxt && f.access == usb::Access::Accessible
+                }),
                 Err(_) => false,
             };
             if !usable {
