@@ -350,7 +350,7 @@ impl Brick {
 
     /// Reads `rx_len` (1..=16) bytes from `register` of the I2C device at 8-bit `address` (e.g.
     /// 0x02 for HiTechnic sensors) on input `port`: LS WRITE `[address, register]`, then LS GET
-    /// STATUS until the bytes are ready (up to `max_polls` polls while the brick says 0x20
+    /// STATUS until the bytes are ready (up to `max_polls` polls 1 ms apart while the brick says 0x20
     /// "pending" or fewer bytes are ready), then LS READ. The port must already be set to a
     /// LOWSPEED type.
     pub fn i2c_read(
@@ -374,6 +374,8 @@ impl Brick {
             if polls >= max_polls {
                 return Err(BrickError::I2cNotReady { port, polls });
             }
+            // The NXT's I2C bus moves about a byte a millisecond: give it that between polls.
+            std::thread::sleep(Duration::from_millis(1));
         }
         let data = self.ls_read(port)?;
         if data.len() < usize::from(rx_len) {

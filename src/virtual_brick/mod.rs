@@ -639,7 +639,7 @@ impl Firmware {
         let p = self.port_in(p)?;
         let input = self.inputs[p];
         if !matches!(input.sensor_type, LOWSPEED | LOWSPEED_9V) || self.now_s < input.valid_at_s {
-            return Err(status::CHANNEL_NOT_READY.into());
+            return Err(status::CHANNEL_NOT_READY);
         }
         Ok(p)
     }

@@ -1,8 +1,8 @@
 //! The virtual brick over TCP, speaking nxt-python's `nxt-server` protocol, in real time.
 //!
 //! A client connects, sends `0x98` and is told the link type (`usb`); then every telegram goes
-//! raw, one per write, and a reply-wanted one gets one reply write. `0x99` ends the session. As
-//! `nxt-server`, one client is served at a time.
+//! raw, one per write, and a reply-wanted one gets one reply write. `0x99` ends the session.
+//! Unlike `nxt-server`, several clients may be connected at once (they share the one brick).
 //!
 //! The reader splits coalesced telegrams by the firmware's request lengths, answers a telegram cut
 //! short (no more bytes for [`TRUNCATED_AFTER`]) with "insane packet", and closes a session that
@@ -114,7 +114,11 @@ fn next_telegram(buf: &[u8]) -> Next {
     }
 }
 
-/// Serves `firmware` on `listener` until `stop` is set, one client at a time.
+/// Most clients served at once; more are turned away (closed) until one leaves.
+pub const MAX_SESSIONS: usize = 8;
+
+/// Serves `firmware` on `listener` until `stop` is set. Each client gets its own thread, so a
+/// client that stays connected and silent does not lock the others out; they share one brick.
 pub fn serve(
     listener: TcpListener,
     firmware: Arc<Mutex<Firmware>>,
@@ -124,20 +128,38 @@ pub fn serve(
     listener.set_nonblocking(true)?;
     let start = Instant::now();
     let t0 = lock(&firmware).now_s();
+    let (tx, rx) = std::sync::mpsc::channel::<Event>();
+    let mut sessions: Vec<std::thread::JoinHandle<()>> = Vec::new();
     while !stop.load(Ordering::Relaxed) {
+        while let Ok(e) = rx.try_recv() {
+            on_event(e);
+        }
+        sessions.retain(|h| !h.is_finished());
         match listener.accept() {
             Ok((stream, peer)) => {
+                if sessions.len() >= MAX_SESSIONS {
+                    drop(stream);
+                    continue;
+                }
                 on_event(Event::Connected(peer));
-                let end = session(stream, &firmware, &stop, start, t0);
-                on_event(Event::Ended(peer, end));
+                let (fw, st, tx) = (firmware.clone(), stop.clone(), tx.clone());
+                sessions.push(std::thread::spawn(move || {
+                    let end = session(stream, &fw, &st, start, t0);
+                    let _ = tx.send(Event::Ended(peer, end));
+                }));
             }
             Err(e) if e.kind() == ErrorKind::WouldBlock => {
-                std::thread::sleep(Duration::from_millis(20));
+                std::thread::sleep(Duration::from_millis(10));
             }
-            Err(e) if e.kind() == ErrorKind::Interrupted => {}
             // A failed accept (e.g. the client gave up) does not stop the server.
-            Err(_) => std::thread::sleep(Duration::from_millis(20)),
+            Err(_) => std::thread::sleep(Duration::from_millis(10)),
         }
+    }
+    for h in sessions {
+        let _ = h.join();
+    }
+    while let Ok(e) = rx.try_recv() {
+        on_event(e);
     }
     Ok(())
 }
