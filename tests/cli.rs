@@ -208,3 +208,126 @@ fn bad_configs_name_the_key() {
         .code(1)
         .stderr(predicate::str::contains("cannot read the file"));
 }
+
+#[test]
+fn brick_info_on_the_virtual_brick() {
+    let out = nxtbal()
+        .args(["brick", "info", "--brick", "sim", "--json"])
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let json: serde_json::Value = serde_json::from_slice(&out).unwrap();
+    assert_eq!(json["name"], "NXT");
+    assert_eq!(json["bluetooth_address"], "00:16:53:00:00:01");
+    assert_eq!(json["firmware_version"], "1.29");
+    assert_eq!(json["protocol_version"], "1.124");
+    assert_eq!(json["battery_mv"], 8200);
+    assert_eq!(json["free_flash_bytes"], 131072);
+    nxtbal()
+        .args([
+            "brick",
+            "info",
+            "--brick",
+            "sim",
+            "--set",
+            "virtual.battery_mv=7100",
+            "--json",
+        ])
+        .assert()
+        .success()
+        .stdout(predicate::str::contains("\"battery_mv\":7100"));
+}
+
+#[test]
+fn no_usb_brick_is_diagnosed_and_never_falls_back() {
+    // This machine has no NXT on USB (usually no USB at all): the default fails and says why.
+    nxtbal()
+        .args(["brick", "info"])
+        .assert()
+        .code(1)
+        .stderr(predicate::str::contains("--brick sim"));
+    nxtbal()
+        .args(["brick", "info", "--brick", "serial:/dev/x"])
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains(
+            "use usb, usb:SERIAL, bt:PATH, tcp:HOST:PORT or sim",
+        ));
+    nxtbal()
+        .args(["brick", "serve"])
+        .assert()
+        .code(1)
+        .stderr(predicate::str::contains("--sim"));
+}
+
+#[test]
+fn brick_files_through_the_served_virtual_brick() {
+    use std::io::BufRead;
+    struct KillOnDrop(std::process::Child);
+    impl Drop for KillOnDrop {
+        fn drop(&mut self) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+    let mut server = std::process::Command::new(assert_cmd::cargo::cargo_bin("nxtbal"))
+        .args(["brick", "serve", "--sim", "--listen", "127.0.0.1:0"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let stdout = server.stdout.take().unwrap();
+    let _server = KillOnDrop(server);
+    let mut line = String::new();
+    std::io::BufReader::new(stdout)
+        .read_line(&mut line)
+        .unwrap();
+    let addr = line
+        .split_whitespace()
+        .find(|w| w.starts_with("127.0.0.1:"))
+        .unwrap()
+        .to_string();
+    let brick = format!("tcp:{addr}");
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("notes.txt");
+    let text: String = (0..50).map(|i| format!("line {i}\n")).collect();
+    std::fs::write(&file, &text).unwrap();
+    let run = |args: &[&str]| nxtbal().args(args).args(["--brick", &brick]).assert();
+    run(&["brick", "push", file.to_str().unwrap()]).success();
+    run(&["brick", "ls"])
+        .success()
+        .stdout(predicate::str::contains(format!(
+            "notes.txt  {}",
+            text.len()
+        )));
+    let out = dir.path().join("out");
+    std::fs::create_dir(&out).unwrap();
+    run(&["brick", "pull", "notes.txt", "--to", out.to_str().unwrap()]).success();
+    assert_eq!(
+        std::fs::read_to_string(out.join("notes.txt")).unwrap(),
+        text
+    );
+    run(&[
+        "brick",
+        "pull",
+        "../escape.txt",
+        "--to",
+        out.to_str().unwrap(),
+    ])
+    .code(1);
+    run(&["brick", "rm", "notes.txt"]).success();
+    run(&["brick", "rm", "notes.txt"])
+        .code(1)
+        .stderr(predicate::str::contains("file not found"));
+    run(&[
+        "brick",
+        "push",
+        file.to_str().unwrap(),
+        "--as",
+        "a_name_that_is_far_too_long.txt",
+    ])
+    .code(1)
+    .stderr(predicate::str::contains("a_name_that_is_far_too_long.txt"));
+}
