@@ -4,6 +4,7 @@
 //! up:
 //!
 //! - [`io`]: the TOML config (schema, `--set` overrides, validation), CSV records, result files.
+//! - [`analysis`]: motor fits, gyro statistics, drift and Allan deviation.
 //! - [`model`]: the seed's plant and actuator and the batched fixed-step simulator.
 //! - [`optim`]: a seeded particle swarm (and MOL) with Pedersen's parameter table.
 //! - [`control`]: cost functions, classical designs (Ziegler–Nichols, pole placement, LQR) and
@@ -22,6 +23,7 @@
 //! ```
 #![warn(missing_docs)]
 
+pub mod analysis;
 pub mod control;
 pub mod io;
 pub mod model;
