@@ -10,6 +10,7 @@
 //! - [`control`]: cost functions, classical designs (Ziegler–Nichols, pole placement, LQR) and
 //!   the `tune` workflow.
 //! - [`nxt`]: the NXT protocol, transports and the typed brick API.
+//! - [`workflows`]: the bench experiments (motor-test, gyro-idle, calibrate).
 //! - [`virtual_brick`]: a brick that answers like the firmware, in process or over TCP.
 //!
 //! ```
@@ -30,3 +31,4 @@ pub mod model;
 pub mod nxt;
 pub mod optim;
 pub mod virtual_brick;
+pub mod workflows;

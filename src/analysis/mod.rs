@@ -9,7 +9,11 @@ pub fn differences(t_s: &[f64], x: &[f64]) -> Vec<f64> {
     let mut out = vec![0.0; x.len()];
     for k in 1..x.len() {
         let dt = t_s[k] - t_s[k - 1];
-        out[k] = if dt > 0.0 { (x[k] - x[k - 1]) / dt } else { 0.0 };
+        out[k] = if dt > 0.0 {
+            (x[k] - x[k - 1]) / dt
+        } else {
+            0.0
+        };
     }
     out
 }
@@ -124,7 +128,11 @@ pub fn fit_first_order(t_s: &[f64], angle_deg: &[f64], steps: &[PowerStep]) -> O
             return (f64::INFINITY, 0.0);
         }
         let w = g.iter().zip(&y).map(|(a, b)| a * b).sum::<f64>() / gg;
-        let r = g.iter().zip(&y).map(|(a, b)| (b - w * a).powi(2)).sum::<f64>();
+        let r = g
+            .iter()
+            .zip(&y)
+            .map(|(a, b)| (b - w * a).powi(2))
+            .sum::<f64>();
         (r, w)
     };
     let (mut lo, mut hi) = (0.001f64.ln(), 10f64.ln());
@@ -204,7 +212,10 @@ pub fn angle_random_walk(curve: &[AllanPoint]) -> Option<f64> {
 
 /// Bias instability: the curve's minimum divided by sqrt(2 ln 2 / π) ≈ 0.664, counts.
 pub fn bias_instability(curve: &[AllanPoint]) -> Option<f64> {
-    let min = curve.iter().map(|p| p.adev_counts).fold(f64::INFINITY, f64::min);
+    let min = curve
+        .iter()
+        .map(|p| p.adev_counts)
+        .fold(f64::INFINITY, f64::min);
     min.is_finite()
         .then(|| min / (2.0 * std::f64::consts::LN_2 / std::f64::consts::PI).sqrt())
 }
@@ -215,10 +226,16 @@ pub fn bias_instability(curve: &[AllanPoint]) -> Option<f64> {
 /// An EMA with time constant T passes noise of variance `σ² dt / (2T)` into the offset and lags a
 /// drift by `r T`. The total squared error is least at `T = (σ² dt / (4 r²))^(1/3)`; T is kept in
 /// 1..=600 s, and the weight is `dt / T`.
-pub fn recommended_ema_weight(noise_std_counts: f64, drift_counts_per_s: f64, loop_period_s: f64) -> f64 {
+pub fn recommended_ema_weight(
+    noise_std_counts: f64,
+    drift_counts_per_s: f64,
+    loop_period_s: f64,
+) -> f64 {
     let sigma2 = noise_std_counts.max(0.05).powi(2);
     let r2 = drift_counts_per_s.powi(2).max(1e-12);
-    let t = (sigma2 * loop_period_s / (4.0 * r2)).cbrt().clamp(1.0, 600.0);
+    let t = (sigma2 * loop_period_s / (4.0 * r2))
+        .cbrt()
+        .clamp(1.0, 600.0);
     loop_period_s / t
 }
 
@@ -249,18 +266,35 @@ mod tests {
 
     #[test]
     fn fit_recovers_a_known_motor() {
-        let p = MotorParams { no_load_speed_deg_s: 850.0, time_constant_s: 0.08, coast_time_constant_s: 0.08 };
+        let p = MotorParams {
+            no_load_speed_deg_s: 850.0,
+            time_constant_s: 0.08,
+            coast_time_constant_s: 0.08,
+        };
         let steps = [
-            PowerStep { t_s: 0.0, power_pct: 100.0 },
-            PowerStep { t_s: 2.0, power_pct: -100.0 },
-            PowerStep { t_s: 4.0, power_pct: 0.0 },
+            PowerStep {
+                t_s: 0.0,
+                power_pct: 100.0,
+            },
+            PowerStep {
+                t_s: 2.0,
+                power_pct: -100.0,
+            },
+            PowerStep {
+                t_s: 4.0,
+                power_pct: 0.0,
+            },
         ];
         let t: Vec<f64> = (0..600).map(|k| k as f64 * 0.01).collect();
         let mut m = MotorState::default();
         let mut angles = Vec::new();
         let mut now = 0.0;
         for &tk in &t {
-            let power = steps.iter().rev().find(|s| s.t_s <= now).map_or(0.0, |s| s.power_pct);
+            let power = steps
+                .iter()
+                .rev()
+                .find(|s| s.t_s <= now)
+                .map_or(0.0, |s| s.power_pct);
             m.step(&p, Drive::Power(power), tk - now);
             now = tk;
             angles.push(m.angle_deg.floor());
@@ -276,7 +310,9 @@ mod tests {
         let mut s: u64 = 12345;
         let rate: Vec<f64> = (0..20_000)
             .map(|_| {
-                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
                 ((s >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 12f64.sqrt()
             })
             .collect();

@@ -1,0 +1,143 @@
+//! The seed's gyro drift study: raw HiTechnic gyro readings at rest (513 of them, 20 ms apart),
+//! then their mean, spread, linear drift, Allan deviation and the EMA offset weight that suits a
+//! control loop.
+
+use super::{setup_gyro, CaptureError};
+use crate::analysis::{self, AllanPoint};
+use crate::nxt::brick::Brick;
+use crate::nxt::clock::Clock;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// How to log.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GyroIdleOptions {
+    /// Sensor port, 0..=3 for S1..S4.
+    pub port: u8,
+    /// Readings to take (the seed: 513).
+    pub samples: usize,
+    /// Time between readings, s (the seed: 20 ms).
+    pub period_s: f64,
+}
+
+impl Default for GyroIdleOptions {
+    fn default() -> Self {
+        GyroIdleOptions {
+            port: 3,
+            samples: 513,
+            period_s: 0.020,
+        }
+    }
+}
+
+/// One reading, as in the seed's gyro_idle.csv.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct GyroRecord {
+    /// Milliseconds since the start.
+    pub tick_ms: u64,
+    /// Raw ADC value, counts.
+    pub raw_counts: u16,
+}
+
+/// The analysis.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct GyroIdleReport {
+    /// Readings.
+    pub samples: usize,
+    /// Mean period achieved, ms.
+    pub period_ms_mean: f64,
+    /// Its standard deviation, ms.
+    pub period_ms_jitter: f64,
+    /// Mean raw value, counts.
+    pub mean_counts: f64,
+    /// Standard deviation, counts.
+    pub std_counts: f64,
+    /// The drift line's value at the start, counts (the offset the gyro started from).
+    pub offset_counts_at_start: f64,
+    /// Slope of the drift line, counts per minute.
+    pub drift_counts_per_min: f64,
+    /// Standard deviation around the drift line (the white noise), counts.
+    pub noise_std_counts: f64,
+    /// Overlapping Allan deviation.
+    pub allan: Vec<AllanPoint>,
+    /// Angle random walk, counts·√s (≈ deg/√s).
+    pub angle_random_walk: Option<f64>,
+    /// Bias instability, counts (≈ deg/s).
+    pub bias_instability_counts: Option<f64>,
+    /// Control-loop period the EMA weight is for, ms.
+    pub loop_period_ms: f64,
+    /// Recommended EMA offset weight (HTWay's EMAOFFSET) for that loop.
+    pub recommended_ema_weight: f64,
+}
+
+/// Logs the readings, handing each to `on_record` as it is taken.
+pub fn capture(
+    brick: &mut Brick,
+    clock: &dyn Clock,
+    options: &GyroIdleOptions,
+    stop: &AtomicBool,
+    on_record: &mut dyn FnMut(&GyroRecord) -> std::io::Result<()>,
+) -> Result<Vec<GyroRecord>, CaptureError> {
+    setup_gyro(brick, clock, options.port)?;
+    let t0 = clock.now_s();
+    let mut out: Vec<GyroRecord> = Vec::with_capacity(options.samples);
+    for k in 0..options.samples {
+        if stop.load(Ordering::Relaxed) {
+            return Err(CaptureError::Interrupted {
+                samples: out.len(),
+                at_s: clock.now_s() - t0,
+            });
+        }
+        clock.sleep_until_s(t0 + k as f64 * options.period_s);
+        let tick_ms = ((clock.now_s() - t0) * 1000.0).round() as u64;
+        let v = brick
+            .get_input_values(options.port)
+            .map_err(|source| CaptureError::Link {
+                samples: out.len(),
+                at_s: clock.now_s() - t0,
+                source,
+            })?;
+        let record = GyroRecord {
+            tick_ms,
+            raw_counts: v.raw_adc,
+        };
+        on_record(&record).map_err(|source| CaptureError::Record {
+            samples: out.len(),
+            source,
+        })?;
+        out.push(record);
+    }
+    Ok(out)
+}
+
+/// Analyses readings for a control loop of `loop_period_s`.
+pub fn analyse(records: &[GyroRecord], loop_period_s: f64) -> GyroIdleReport {
+    let t: Vec<f64> = records.iter().map(|r| r.tick_ms as f64 / 1000.0).collect();
+    let raw: Vec<f64> = records.iter().map(|r| f64::from(r.raw_counts)).collect();
+    let (mean, std) = analysis::mean_std(&raw);
+    let (intercept, slope_per_s) = analysis::linear_fit(&t, &raw);
+    let detrended: Vec<f64> = t
+        .iter()
+        .zip(&raw)
+        .map(|(t, y)| y - (intercept + slope_per_s * t))
+        .collect();
+    let (_, noise) = analysis::mean_std(&detrended);
+    let (period_ms_mean, period_ms_jitter) = analysis::period_stats_ms(&t);
+    // A constant does not change the Allan deviation; removing the mean keeps the integral small.
+    let centred: Vec<f64> = raw.iter().map(|v| v - mean).collect();
+    let allan = analysis::allan_deviation(&centred, period_ms_mean / 1000.0);
+    GyroIdleReport {
+        samples: records.len(),
+        period_ms_mean,
+        period_ms_jitter,
+        mean_counts: mean,
+        std_counts: std,
+        offset_counts_at_start: intercept,
+        drift_counts_per_min: slope_per_s * 60.0,
+        noise_std_counts: noise,
+        angle_random_walk: analysis::angle_random_walk(&allan),
+        bias_instability_counts: analysis::bias_instability(&allan),
+        allan,
+        loop_period_ms: loop_period_s * 1000.0,
+        recommended_ema_weight: analysis::recommended_ema_weight(noise, slope_per_s, loop_period_s),
+    }
+}

@@ -1,0 +1,156 @@
+//! The seed's bench experiments as library functions: `motor-test`, `gyro-idle` and `calibrate`.
+//!
+//! Each takes a [`Brick`], a [`Clock`] (the wall clock, or the virtual brick's simulated one), a
+//! stop flag (set by Ctrl-C) and a record sink that the caller writes to disk as records arrive.
+//! Anything that moves a motor holds a [`MotorGuard`], which stops the motors when it is dropped:
+//! at the end, on an error, on a panic, and after a stop request.
+
+pub mod calibrate;
+pub mod gyro_idle;
+pub mod motor_test;
+
+use crate::nxt::brick::{Brick, BrickError};
+use crate::nxt::clock::Clock;
+use crate::nxt::protocol::{OutputSettings, SensorMode, SensorType};
+use std::ops::{Deref, DerefMut};
+
+/// Why a capture ended early. Whatever was recorded before stays recorded.
+#[derive(Debug, thiserror::Error)]
+pub enum CaptureError {
+    /// The user asked to stop (Ctrl-C).
+    #[error("stopped by the user after {samples} samples ({at_s:.3} s)")]
+    Interrupted {
+        /// Samples captured.
+        samples: usize,
+        /// Time of the stop, s.
+        at_s: f64,
+    },
+    /// The link or the brick failed.
+    #[error("the link failed after {samples} samples ({at_s:.3} s)")]
+    Link {
+        /// Samples captured.
+        samples: usize,
+        /// Time of the failure, s.
+        at_s: f64,
+        /// What failed.
+        #[source]
+        source: BrickError,
+    },
+    /// A record could not be stored.
+    #[error("cannot store sample {samples}")]
+    Record {
+        /// Samples stored before it.
+        samples: usize,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A sensor never reported a valid value after SET INPUT MODE.
+    #[error("sensor port S{port} never became valid; is the sensor plugged in?")]
+    SensorNotValid {
+        /// The port, 1-based.
+        port: u8,
+    },
+}
+
+impl CaptureError {
+    /// How many samples were captured before the capture ended.
+    pub fn samples(&self) -> usize {
+        match self {
+            CaptureError::Interrupted { samples, .. }
+            | CaptureError::Link { samples, .. }
+            | CaptureError::Record { samples, .. } => *samples,
+            CaptureError::SensorNotValid { .. } => 0,
+        }
+    }
+}
+
+/// Holds a brick whose motors it stops (coast, idle) when dropped.
+pub struct MotorGuard<'a> {
+    brick: &'a mut Brick,
+    ports: Vec<u8>,
+}
+
+impl<'a> MotorGuard<'a> {
+    /// Guards the motors on `ports` (0..=2 for A..C).
+    pub fn new(brick: &'a mut Brick, ports: &[u8]) -> MotorGuard<'a> {
+        MotorGuard {
+            brick,
+            ports: ports.to_vec(),
+        }
+    }
+}
+
+impl Deref for MotorGuard<'_> {
+    type Target = Brick;
+    fn deref(&self) -> &Brick {
+        self.brick
+    }
+}
+
+impl DerefMut for MotorGuard<'_> {
+    fn deref_mut(&mut self) -> &mut Brick {
+        self.brick
+    }
+}
+
+impl Drop for MotorGuard<'_> {
+    fn drop(&mut self) {
+        for &p in &self.ports {
+            // Best effort: on a dead link there is nothing more to do.
+            let _ = self.brick.set_output_state(&OutputSettings::coast(p));
+        }
+    }
+}
+
+/// Sets an input port up for the HiTechnic gyro (LIGHT_INACTIVE + RAW, as NXC's SetSensorHTGyro)
+/// and waits, on `clock`, until its values are valid.
+pub fn setup_gyro(brick: &mut Brick, clock: &dyn Clock, port: u8) -> Result<(), CaptureError> {
+    let link = |source| CaptureError::Link {
+        samples: 0,
+        at_s: clock.now_s(),
+        source,
+    };
+    brick
+        .set_input_mode(port, SensorType::LightInactive, SensorMode::Raw)
+        .map_err(link)?;
+    for _ in 0..100 {
+        if brick.get_input_values(port).map_err(link)?.valid {
+            return Ok(());
+        }
+        clock.sleep_until_s(clock.now_s() + 0.01);
+    }
+    Err(CaptureError::SensorNotValid { port: port + 1 })
+}
+
+/// Parses a motor port: `A`, `B` or `C` (any case) to 0..=2.
+pub fn parse_motor_port(s: &str) -> Result<u8, String> {
+    match s.to_ascii_uppercase().as_str() {
+        "A" => Ok(0),
+        "B" => Ok(1),
+        "C" => Ok(2),
+        _ => Err(format!("`{s}` is not a motor port: use A, B or C")),
+    }
+}
+
+/// Parses a sensor port: `S1`..`S4` or `1`..`4` to 0..=3.
+pub fn parse_sensor_port(s: &str) -> Result<u8, String> {
+    let digits = s.strip_prefix(['S', 's']).unwrap_or(s);
+    match digits.parse::<u8>() {
+        Ok(n @ 1..=4) => Ok(n - 1),
+        _ => Err(format!("`{s}` is not a sensor port: use S1, S2, S3 or S4")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ports_parse() {
+        assert_eq!(parse_motor_port("a"), Ok(0));
+        assert_eq!(parse_sensor_port("S4"), Ok(3));
+        assert_eq!(parse_sensor_port("2"), Ok(1));
+        assert!(parse_motor_port("D").is_err() && parse_sensor_port("S5").is_err());
+    }
+}
