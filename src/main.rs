@@ -11,14 +11,17 @@ fn main() {
         Command::Tune(args) => cli::tune::run(args),
         Command::Simulate(args) => cli::simulate::run(args),
         Command::Brick(args) => cli::brick::run(args),
-        Command::MotorTest(_) => std::process::exit(cli::not_built("motor-test", 4)),
-        Command::GyroIdle(_) => std::process::exit(cli::not_built("gyro-idle", 4)),
-        Command::Calibrate(_) => std::process::exit(cli::not_built("calibrate", 4)),
+        Command::MotorTest(args) => cli::experiments::motor_test(args),
+        Command::GyroIdle(args) => cli::experiments::gyro_idle(args),
+        Command::Calibrate(args) => cli::experiments::calibrate_cmd(args),
         Command::Deploy(_) => std::process::exit(cli::not_built("deploy", 5)),
         Command::Run(_) => std::process::exit(cli::not_built("run", 7)),
     };
     if let Err(err) = result {
         eprintln!("error: {err}");
+        if let Some(exit) = err.downcast_ref::<cli::Exit>() {
+            std::process::exit(exit.code);
+        }
         for cause in err.chain().skip(1) {
             eprintln!("  caused by: {cause}");
         }

@@ -34,7 +34,7 @@ fn help_lists_the_six_subcommands() {
 
 #[test]
 fn unbuilt_subcommands_say_so_and_fail() {
-    for sub in ["motor-test", "gyro-idle", "calibrate", "deploy", "run"] {
+    for sub in ["deploy", "run"] {
         nxtbal()
             .args([sub, "--brick", "sim"])
             .assert()

@@ -2,6 +2,7 @@
 //! and prints the result.
 
 pub mod brick;
+pub mod experiments;
 pub mod plot;
 pub mod progress;
 pub mod simulate;
@@ -26,12 +27,12 @@ pub struct Cli {
 /// The subcommands, in the order of the seed's workflow.
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Drive a motor full forward and reverse and measure its saturations [not built yet]
-    MotorTest(NotBuilt),
-    /// Log raw gyro readings at rest to study its drift [not built yet]
-    GyroIdle(NotBuilt),
-    /// Find the gyro offset as HTWay does [not built yet]
-    Calibrate(NotBuilt),
+    /// Drive a motor full forward and reverse and measure its saturations
+    MotorTest(experiments::MotorTestArgs),
+    /// Log raw gyro readings at rest to study its drift
+    GyroIdle(experiments::GyroIdleArgs),
+    /// Find the gyro offset as HTWay does
+    Calibrate(experiments::CalibrateArgs),
     /// Tune state-feedback gains on the plant/actuator simulator
     Tune(tune::TuneArgs),
     /// Generate, compile and upload the balancing NXC program [not built yet]
@@ -87,6 +88,23 @@ impl ConfigArgs {
     }
 }
 
+/// An error with its own exit code (e.g. 130 after Ctrl-C); `main` prints the message.
+#[derive(Debug)]
+pub struct Exit {
+    /// The process exit code.
+    pub code: i32,
+    /// What to tell the user.
+    pub message: String,
+}
+
+impl std::fmt::Display for Exit {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.message)
+    }
+}
+
+impl std::error::Error for Exit {}
+
 /// The exit code of a subcommand that is not built yet.
 pub const EXIT_NOT_BUILT: i32 = 3;
 
@@ -94,7 +112,7 @@ pub const EXIT_NOT_BUILT: i32 = 3;
 pub fn not_built(name: &str, issue: u32) -> i32 {
     eprintln!(
         "nxtbal {name} is not built yet (tracked in issue {issue}); nothing was done.\n\
-         Built today: `nxtbal tune`, `nxtbal simulate` and `nxtbal brick`."
+         Built today: motor-test, gyro-idle, calibrate, tune, simulate and brick."
     );
     EXIT_NOT_BUILT
 }

@@ -39,6 +39,8 @@ pub struct Chart {
     pub title: String,
     /// X axis label (under the last panel).
     pub x_label: String,
+    /// Log-scale x (non-positive values are dropped).
+    pub log_x: bool,
     /// The panels.
     pub panels: Vec<Panel>,
 }
@@ -71,11 +73,14 @@ impl Chart {
             WIDTH / 2.0,
             esc(&self.title)
         );
+        let map_x = |x: f64| if self.log_x { x.log10() } else { x };
         let (x_min, x_max) = range(
             self.panels
                 .iter()
                 .flat_map(|p| p.series.iter())
-                .flat_map(|s| s.points.iter().map(|p| p.0)),
+                .flat_map(|s| s.points.iter().map(|p| p.0))
+                .filter(|x| !self.log_x || *x > 0.0)
+                .map(map_x),
         );
         for (i, panel) in self.panels.iter().enumerate() {
             let top = TOP + i as f64 * (PANEL_H + GAP);
@@ -86,6 +91,7 @@ impl Chart {
                 top,
                 (x_min, x_max),
                 last.then_some(&self.x_label),
+                self.log_x,
             );
         }
         s.push_str("</svg>\n");
@@ -99,7 +105,9 @@ fn draw_panel(
     top: f64,
     (x0, x1): (f64, f64),
     x_label: Option<&String>,
+    log_x: bool,
 ) {
+    let map_x = |x: f64| if log_x { x.log10() } else { x };
     let w = WIDTH - LEFT - RIGHT;
     // A log axis needs positive values; with none (a cost that is 0 throughout) fall back to linear.
     let log_y = panel.log_y
@@ -121,7 +129,8 @@ fn draw_panel(
         y0 -= 1.0;
         y1 += 1.0;
     }
-    let px = |x: f64| LEFT + (x - x0) / (x1 - x0) * w;
+    let span_x = if x1 > x0 { x1 - x0 } else { 1.0 };
+    let px = |x: f64| LEFT + (x - x0) / span_x * w;
     let py = |y: f64| top + PANEL_H - (y - y0) / (y1 - y0) * PANEL_H;
     let _ = write!(
         s,
@@ -166,7 +175,11 @@ fn draw_panel(
             r##"<line x1="{x:.1}" x2="{x:.1}" y1="{top}" y2="{}" stroke="#eee"/><text x="{x:.1}" y="{}" text-anchor="middle">{}</text>"##,
             top + PANEL_H,
             top + PANEL_H + 16.0,
-            fmt_tick(t)
+            if log_x {
+                fmt_tick(10f64.powf(t))
+            } else {
+                fmt_tick(t)
+            }
         );
     }
     let _ = write!(
@@ -189,11 +202,11 @@ fn draw_panel(
         let mut d = String::new();
         let mut pen_down = false;
         for &(x, y) in &series.points {
-            if !x.is_finite() || !usable(y) {
+            if !x.is_finite() || (log_x && x <= 0.0) || !usable(y) {
                 pen_down = false;
                 continue;
             }
-            let (sx, sy) = (px(x), py(map_y(y)));
+            let (sx, sy) = (px(map_x(x)), py(map_y(y)));
             let _ = write!(d, "{}{sx:.2},{sy:.2} ", if pen_down { "L" } else { "M" });
             pen_down = true;
         }

@@ -92,6 +92,7 @@ pub fn write_response(
     let chart = Chart {
         title: title.to_string(),
         x_label: "time (s)".into(),
+        log_x: false,
         panels: vec![
             Panel {
                 y_label: "theta (rad)".into(),

@@ -187,6 +187,7 @@ fn write_outputs(
                 config.tune.seed
             ),
             x_label: "evaluations".into(),
+            log_x: false,
             panels: vec![Panel {
                 y_label: "best cost (log)".into(),
                 series: vec![Series {

@@ -29,6 +29,24 @@ pub struct Config {
     /// The virtual brick (`--brick sim`).
     #[serde(rename = "virtual", default)]
     pub virtual_brick: VirtualBrick,
+    /// Gyro figures measured on the robot (`calibrate`, `gyro-idle --write-config`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gyro: Option<MeasuredGyro>,
+}
+
+/// Gyro figures measured on the real robot.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MeasuredGyro {
+    /// Offset found by `calibrate`, counts.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub offset_counts: Option<f64>,
+    /// White noise from `gyro-idle`, counts.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise_std_counts: Option<f64>,
+    /// Drift from `gyro-idle`, counts per minute.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub drift_counts_per_min: Option<f64>,
 }
 
 /// The virtual brick: its motors, gyro, battery, flash and timing.
@@ -110,8 +128,8 @@ pub struct VirtualGyro {
 impl Default for VirtualGyro {
     fn default() -> Self {
         VirtualGyro {
-            offset_counts: 600.0,
-            noise_std_counts: 0.5,
+            offset_counts: 599.6,
+            noise_std_counts: 0.2,
             drift_counts_per_min: 1.0,
             counts_per_deg_s: 1.0,
         }
@@ -624,6 +642,31 @@ impl Config {
             ));
         }
         positive("virtual.gyro.counts_per_deg_s", v.gyro.counts_per_deg_s)?;
+        if let Some(g) = &self.gyro {
+            if let Some(o) = g.offset_counts {
+                if !(o.is_finite() && (0.0..=1023.0).contains(&o)) {
+                    return Err(invalid(
+                        "gyro.offset_counts",
+                        o,
+                        "must be in 0..=1023 (the 10-bit ADC)",
+                    ));
+                }
+            }
+            if let Some(n) = g.noise_std_counts {
+                if !(n.is_finite() && n >= 0.0) {
+                    return Err(invalid(
+                        "gyro.noise_std_counts",
+                        n,
+                        "must be a finite number >= 0",
+                    ));
+                }
+            }
+            if let Some(d) = g.drift_counts_per_min {
+                if !d.is_finite() {
+                    return Err(invalid("gyro.drift_counts_per_min", d, "must be finite"));
+                }
+            }
+        }
         Ok(())
     }
 }

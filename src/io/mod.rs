@@ -2,6 +2,7 @@
 //! atomically (a temporary file, then a rename), so a crash never leaves half a file.
 
 pub mod config;
+pub mod edit;
 pub mod result;
 
 use std::io::Write;

@@ -131,11 +131,8 @@ pub fn capture(
         clock.sleep_until_s(t0 + due);
         while next_segment < schedule.len() && schedule[next_segment].0 <= due + 1e-9 {
             power = schedule[next_segment].1;
-            let settings = if power == 0 {
-                OutputSettings::coast(port)
-            } else {
-                OutputSettings::run(port, power)
-            };
+            // Power 0 with the brake on is the seed's "stopped"; the guard coasts at the end.
+            let settings = OutputSettings::run(port, power);
             let sent_at = clock.now_s() - t0;
             brick
                 .set_output_state(&settings)

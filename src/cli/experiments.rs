@@ -1,0 +1,451 @@
+//! `nxtbal motor-test`, `gyro-idle` and `calibrate`: the seed's bench experiments on any brick.
+
+use super::brick::BrickArgs;
+use super::plot::{Chart, Panel, Series};
+use super::simulate::print_files;
+use super::{out_dir, ConfigArgs, Exit};
+use anyhow::Context;
+use clap::{Args, ValueEnum};
+use nxtbal::io::edit::{update_config, Setting};
+use nxtbal::nxt::brick::Brick;
+use nxtbal::workflows::calibrate::{calibrate, CalibrateOptions};
+use nxtbal::workflows::gyro_idle::{self, GyroIdleOptions, GyroRecord};
+use nxtbal::workflows::motor_test::{self, MotorRecord, MotorTestOptions};
+use nxtbal::workflows::{parse_motor_port, parse_sensor_port, CaptureError};
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::OnceLock;
+
+/// The Ctrl-C flag: set by the handler, checked before every sample.
+fn stop_flag() -> &'static AtomicBool {
+    static STOP: OnceLock<&'static AtomicBool> = OnceLock::new();
+    STOP.get_or_init(|| {
+        let flag: &'static AtomicBool = Box::leak(Box::new(AtomicBool::new(false)));
+        // If a handler cannot be installed, Ctrl-C ends the process the default way.
+        let _ = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed));
+        flag
+    })
+}
+
+/// A CSV file written record by record, flushed after each, so a fault keeps what was captured.
+struct CsvSink {
+    path: PathBuf,
+    writer: csv::Writer<File>,
+}
+
+impl CsvSink {
+    fn create(path: PathBuf) -> anyhow::Result<CsvSink> {
+        let writer = csv::Writer::from_path(&path)
+            .with_context(|| format!("creating {}", path.display()))?;
+        Ok(CsvSink { path, writer })
+    }
+
+    fn push<T: serde::Serialize>(&mut self, record: &T) -> std::io::Result<()> {
+        self.writer
+            .serialize(record)
+            .map_err(std::io::Error::other)?;
+        self.writer.flush()
+    }
+}
+
+/// Turns a capture that ended early into the message and exit code a user needs.
+fn capture_failed(err: CaptureError, csv: &Path) -> anyhow::Error {
+    let kept = err.samples();
+    let code = if matches!(err, CaptureError::Interrupted { .. }) {
+        130
+    } else {
+        1
+    };
+    let mut message = err.to_string();
+    if let Some(source) = std::error::Error::source(&err) {
+        message.push_str(&format!(": {source}"));
+    }
+    anyhow::Error::new(Exit {
+        code,
+        message: format!(
+            "{message}. The motors were stopped; {kept} records are kept in {}",
+            csv.display()
+        ),
+    })
+}
+
+/// Which measurement `--write-config` stores.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum SaturationFrom {
+    /// The first-order fit (robust to encoder quantisation)
+    Fit,
+    /// The maxima of the differences (the seed's method)
+    Differences,
+}
+
+/// Drive a motor full forward and reverse and measure its saturations.
+#[derive(Debug, Args)]
+pub struct MotorTestArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    #[command(flatten)]
+    brick: BrickArgs,
+    /// Motor port
+    #[arg(long, default_value = "A", value_parser = parse_motor_port)]
+    port: u8,
+    /// Output folder [default: ./nxtbal-out/motor-test-<timestamp>/]
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Print one JSON object on stdout
+    #[arg(long)]
+    json: bool,
+    /// Store the measured saturations in this config's [actuator] section (comments are kept)
+    #[arg(long, value_name = "FILE")]
+    write_config: Option<PathBuf>,
+    /// Which measurement --write-config stores
+    #[arg(long, value_enum, default_value = "fit")]
+    saturation_from: SaturationFrom,
+}
+
+/// Runs `motor-test`.
+pub fn motor_test(args: &MotorTestArgs) -> anyhow::Result<()> {
+    let config = args.config.load()?;
+    let dir = out_dir(&args.out, "motor-test")?;
+    let csv_path = dir.join("motor_test.csv");
+    let mut sink = CsvSink::create(csv_path.clone())?;
+    let stop = stop_flag();
+    let conn = args.brick.open(&config)?;
+    let mut brick = Brick::new(conn.transport);
+    let options = MotorTestOptions {
+        port: args.port,
+        ..MotorTestOptions::default()
+    };
+    if !args.json {
+        eprintln!(
+            "motor-test on port {} of {}: full forward / reverse, 2 s each, twice, then stop ({} s); Ctrl-C stops",
+            (b'A' + args.port) as char,
+            brick.describe(),
+            options.duration_s()
+        );
+    }
+    let capture = motor_test::capture(
+        &mut brick,
+        conn.clock.as_ref(),
+        &options,
+        stop,
+        &mut |r: &MotorRecord| sink.push(r),
+    )
+    .map_err(|e| capture_failed(e, &sink.path))?;
+    let report = motor_test::analyse(&capture, &options);
+    let t: Vec<f64> = capture.records.iter().map(|r| r.t_s).collect();
+    let series = |name: &str, f: fn(&MotorRecord) -> f64| Series {
+        name: name.into(),
+        points: t
+            .iter()
+            .copied()
+            .zip(capture.records.iter().map(f))
+            .collect(),
+    };
+    let chart = Chart {
+        title: format!("Motor test, port {}", (b'A' + args.port) as char),
+        x_label: "time (s)".into(),
+        log_x: false,
+        panels: vec![
+            Panel {
+                y_label: "rotation (deg)".into(),
+                series: vec![series("rotation", |r| r.rotation_deg)],
+                log_y: false,
+            },
+            Panel {
+                y_label: "velocity (deg/s)".into(),
+                series: vec![series("velocity", |r| r.velocity_deg_s)],
+                log_y: false,
+            },
+            Panel {
+                y_label: "acceleration (deg/s^2)".into(),
+                series: vec![series("acceleration", |r| r.accel_deg_s2)],
+                log_y: false,
+            },
+        ],
+    };
+    let [svg, png] = chart.write(&dir, "motor_test")?;
+    if let Some(path) = &args.write_config {
+        let (speed, accel) = match args.saturation_from {
+            SaturationFrom::Fit => (report.fitted_speed_deg_s, report.fitted_max_accel_deg_s2),
+            SaturationFrom::Differences => (report.max_velocity_deg_s, report.max_accel_deg_s2),
+        };
+        update_config(
+            path,
+            &[
+                Setting {
+                    section: "actuator",
+                    key: "max_velocity_deg_s",
+                    value: speed.round(),
+                },
+                Setting {
+                    section: "actuator",
+                    key: "max_accel_deg_s2",
+                    value: accel.round(),
+                },
+            ],
+        )?;
+    }
+    if args.json {
+        let mut j = serde_json::to_value(&report)?;
+        j["out_dir"] = serde_json::json!(dir);
+        println!("{j}");
+        return Ok(());
+    }
+    for w in &report.warnings {
+        eprintln!("warning: {w}");
+    }
+    println!(
+        "samples           {} at {:.2} ms (jitter {:.2} ms)",
+        report.samples, report.period_ms_mean, report.period_ms_jitter
+    );
+    println!(
+        "by differences    max velocity {:.0} deg/s, max acceleration {:.0} deg/s^2",
+        report.max_velocity_deg_s, report.max_accel_deg_s2
+    );
+    println!(
+        "first-order fit   speed {:.1} deg/s, time constant {:.4} s, max acceleration {:.0} deg/s^2 (rms residual {:.2} deg)",
+        report.fitted_speed_deg_s, report.fitted_time_constant_s, report.fitted_max_accel_deg_s2, report.fit_rms_residual_deg
+    );
+    if let Some(path) = &args.write_config {
+        println!("stored the saturations in {} [actuator]", path.display());
+    }
+    print_files(&[csv_path, png, svg]);
+    Ok(())
+}
+
+/// Log raw gyro readings at rest to study its drift.
+#[derive(Debug, Args)]
+pub struct GyroIdleArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    #[command(flatten)]
+    brick: BrickArgs,
+    /// Gyro port
+    #[arg(long, default_value = "S4", value_parser = parse_sensor_port)]
+    port: u8,
+    /// Readings to take
+    #[arg(long, default_value_t = 513)]
+    samples: usize,
+    /// Time between readings, ms
+    #[arg(long, default_value_t = 20.0)]
+    period_ms: f64,
+    /// Control-loop period the recommended EMA offset weight is for, ms
+    #[arg(long, default_value_t = 10.0)]
+    loop_period_ms: f64,
+    /// Output folder [default: ./nxtbal-out/gyro-idle-<timestamp>/]
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Print one JSON object on stdout
+    #[arg(long)]
+    json: bool,
+    /// Store the measured noise and drift in this config's [gyro] section
+    #[arg(long, value_name = "FILE")]
+    write_config: Option<PathBuf>,
+}
+
+/// Runs `gyro-idle`.
+pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
+    if args.samples < 3
+        || !(args.period_ms.is_finite() && args.period_ms > 0.0)
+        || !(args.loop_period_ms.is_finite() && args.loop_period_ms > 0.0)
+    {
+        anyhow::bail!("--samples must be at least 3 and --period-ms and --loop-period-ms positive");
+    }
+    let config = args.config.load()?;
+    let dir = out_dir(&args.out, "gyro-idle")?;
+    let csv_path = dir.join("gyro_idle.csv");
+    let mut sink = CsvSink::create(csv_path.clone())?;
+    let conn = args.brick.open(&config)?;
+    let mut brick = Brick::new(conn.transport);
+    let options = GyroIdleOptions {
+        port: args.port,
+        samples: args.samples,
+        period_s: args.period_ms / 1000.0,
+    };
+    if !args.json {
+        eprintln!(
+            "gyro-idle on S{} of {}: {} readings {} ms apart; keep the gyro still; Ctrl-C stops",
+            args.port + 1,
+            brick.describe(),
+            args.samples,
+            args.period_ms
+        );
+    }
+    let records = gyro_idle::capture(
+        &mut brick,
+        conn.clock.as_ref(),
+        &options,
+        stop_flag(),
+        &mut |r: &GyroRecord| sink.push(r),
+    )
+    .map_err(|e| capture_failed(e, &sink.path))?;
+    let report = gyro_idle::analyse(&records, args.loop_period_ms / 1000.0);
+    let raw = Chart {
+        title: format!("Raw gyro at rest, S{}", args.port + 1),
+        x_label: "time (s)".into(),
+        log_x: false,
+        panels: vec![Panel {
+            y_label: "raw (counts)".into(),
+            series: vec![
+                Series {
+                    name: "raw".into(),
+                    points: records
+                        .iter()
+                        .map(|r| (r.tick_ms as f64 / 1000.0, f64::from(r.raw_counts)))
+                        .collect(),
+                },
+                Series {
+                    name: format!("drift {:+.2} counts/min", report.drift_counts_per_min),
+                    points: records
+                        .iter()
+                        .map(|r| {
+                            let t = r.tick_ms as f64 / 1000.0;
+                            (
+                                t,
+                                report.offset_counts_at_start
+                                    + report.drift_counts_per_min / 60.0 * t,
+                            )
+                        })
+                        .collect(),
+                },
+            ],
+            log_y: false,
+        }],
+    };
+    let allan = Chart {
+        title: "Overlapping Allan deviation".into(),
+        x_label: "averaging time tau (s)".into(),
+        log_x: true,
+        panels: vec![Panel {
+            y_label: "Allan deviation (counts)".into(),
+            series: vec![Series {
+                name: "ADEV".into(),
+                points: report
+                    .allan
+                    .iter()
+                    .map(|p| (p.tau_s, p.adev_counts))
+                    .collect(),
+            }],
+            log_y: true,
+        }],
+    };
+    let [svg1, png1] = raw.write(&dir, "gyro_idle")?;
+    let [svg2, png2] = allan.write(&dir, "allan")?;
+    if let Some(path) = &args.write_config {
+        update_config(
+            path,
+            &[
+                Setting {
+                    section: "gyro",
+                    key: "noise_std_counts",
+                    value: (report.noise_std_counts * 1000.0).round() / 1000.0,
+                },
+                Setting {
+                    section: "gyro",
+                    key: "drift_counts_per_min",
+                    value: (report.drift_counts_per_min * 1000.0).round() / 1000.0,
+                },
+            ],
+        )?;
+    }
+    if args.json {
+        let mut j = serde_json::to_value(&report)?;
+        j["out_dir"] = serde_json::json!(dir);
+        println!("{j}");
+        return Ok(());
+    }
+    let wanted = args.period_ms;
+    if report.period_ms_mean > wanted * 1.1 {
+        eprintln!(
+            "warning: the link could not keep {wanted} ms: the mean period was {:.1} ms",
+            report.period_ms_mean
+        );
+    }
+    println!(
+        "samples        {} at {:.2} ms (jitter {:.2} ms)",
+        report.samples, report.period_ms_mean, report.period_ms_jitter
+    );
+    println!(
+        "mean           {:.3} counts, std {:.3} counts",
+        report.mean_counts, report.std_counts
+    );
+    println!(
+        "drift          {:+.3} counts/min from {:.2} counts; noise around it {:.3} counts",
+        report.drift_counts_per_min, report.offset_counts_at_start, report.noise_std_counts
+    );
+    if let (Some(arw), Some(b)) = (report.angle_random_walk, report.bias_instability_counts) {
+        println!("allan          angle random walk {arw:.4} counts*sqrt(s), bias instability {b:.4} counts");
+    }
+    println!(
+        "ema weight     {:.6} per {} ms loop (HTWay's EMAOFFSET; HTWay ships 0.0005)",
+        report.recommended_ema_weight, args.loop_period_ms
+    );
+    print_files(&[csv_path, png1, svg1, png2, svg2]);
+    Ok(())
+}
+
+/// Find the gyro offset as HTWay does.
+#[derive(Debug, Args)]
+pub struct CalibrateArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    #[command(flatten)]
+    brick: BrickArgs,
+    /// Gyro port
+    #[arg(long, default_value = "S4", value_parser = parse_sensor_port)]
+    port: u8,
+    /// Attempts before giving up
+    #[arg(long, default_value_t = 10)]
+    max_attempts: usize,
+    /// Print one JSON object on stdout
+    #[arg(long)]
+    json: bool,
+    /// Store the offset in this config's [gyro] section
+    #[arg(long, value_name = "FILE")]
+    write_config: Option<PathBuf>,
+}
+
+/// Runs `calibrate`.
+pub fn calibrate_cmd(args: &CalibrateArgs) -> anyhow::Result<()> {
+    let config = args.config.load()?;
+    let conn = args.brick.open(&config)?;
+    let mut brick = Brick::new(conn.transport);
+    let options = CalibrateOptions {
+        port: args.port,
+        max_attempts: args.max_attempts.max(1),
+        ..CalibrateOptions::default()
+    };
+    let cal =
+        calibrate(&mut brick, conn.clock.as_ref(), &options, stop_flag()).map_err(|e| match e {
+            nxtbal::workflows::calibrate::CalibrateError::Capture(
+                c @ CaptureError::Interrupted { .. },
+            ) => anyhow::Error::new(Exit {
+                code: 130,
+                message: c.to_string(),
+            }),
+            other => anyhow::Error::new(other),
+        })?;
+    if let Some(path) = &args.write_config {
+        update_config(
+            path,
+            &[Setting {
+                section: "gyro",
+                key: "offset_counts",
+                value: cal.offset_counts,
+            }],
+        )?;
+    }
+    if args.json {
+        println!("{}", serde_json::to_value(cal)?);
+    } else {
+        println!(
+            "offset {:.2} counts (range {} count, attempt {} of at most {})",
+            cal.offset_counts, cal.range_counts, cal.attempts, options.max_attempts
+        );
+        if let Some(path) = &args.write_config {
+            println!("stored it in {} [gyro] offset_counts", path.display());
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,206 @@
+//! motor-test, gyro-idle and calibrate from the command line, on the virtual brick, in process and
+//! served over TCP (where Ctrl-C is tried for real).
+
+use assert_cmd::Command;
+use predicates::prelude::*;
+use std::io::BufRead;
+use std::time::Duration;
+
+fn nxtbal() -> Command {
+    Command::cargo_bin("nxtbal").unwrap()
+}
+
+struct KillOnDrop(std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn json_of(out: &[u8]) -> serde_json::Value {
+    serde_json::from_slice(out).unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(out)))
+}
+
+#[test]
+fn motor_test_json_csv_plot_and_write_config() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("robot.toml");
+    std::fs::copy(
+        concat!(env!("CARGO_MANIFEST_DIR"), "/data/simplebalance.toml"),
+        &cfg,
+    )
+    .unwrap();
+    let out = nxtbal()
+        .args([
+            "motor-test",
+            "--brick",
+            "sim",
+            "--json",
+            "--set",
+            "virtual.motor.no_load_speed_deg_s=640.0",
+            "--out",
+        ])
+        .arg(dir.path().join("mt"))
+        .arg("--write-config")
+        .arg(&cfg)
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let j = json_of(&out);
+    for key in [
+        "samples",
+        "period_ms_mean",
+        "max_velocity_deg_s",
+        "max_accel_deg_s2",
+        "fitted_speed_deg_s",
+        "fitted_time_constant_s",
+        "fitted_max_accel_deg_s2",
+    ] {
+        assert!(j[key].is_number(), "{key} missing: {j}");
+    }
+    assert_eq!(j["samples"], 1001);
+    let speed = j["fitted_speed_deg_s"].as_f64().unwrap();
+    assert!((speed - 640.0).abs() < 0.05 * 640.0, "{speed}");
+    let csv = std::fs::read_to_string(dir.path().join("mt/motor_test.csv")).unwrap();
+    assert!(csv.starts_with("t_s,rotation_deg,velocity_deg_s,accel_deg_s2,power\n"));
+    assert_eq!(csv.lines().count(), 1002);
+    assert!(
+        dir.path().join("mt/motor_test.png").is_file()
+            && dir.path().join("mt/motor_test.svg").is_file()
+    );
+    // The config got the fitted saturations and kept its comments.
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    assert!(
+        text.contains(&format!("max_velocity_deg_s = {}", speed.round())),
+        "{text}"
+    );
+    assert!(text.contains("# velo_top, at full battery"));
+}
+
+#[test]
+fn gyro_idle_and_calibrate_json() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = nxtbal()
+        .args([
+            "gyro-idle",
+            "--brick",
+            "sim",
+            "--json",
+            "--samples",
+            "200",
+            "--period-ms",
+            "10",
+            "--out",
+        ])
+        .arg(dir.path())
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let j = json_of(&out);
+    for key in [
+        "samples",
+        "period_ms_mean",
+        "mean_counts",
+        "std_counts",
+        "drift_counts_per_min",
+    ] {
+        assert!(j[key].is_number(), "{key} missing: {j}");
+    }
+    assert_eq!(j["samples"], 200);
+    assert!((j["period_ms_mean"].as_f64().unwrap() - 10.0).abs() < 0.1);
+    let csv = std::fs::read_to_string(dir.path().join("gyro_idle.csv")).unwrap();
+    assert!(csv.starts_with("tick_ms,raw_counts\n"));
+    for f in ["gyro_idle.png", "allan.png"] {
+        assert!(dir.path().join(f).is_file(), "{f}");
+    }
+
+    let out = nxtbal()
+        .args(["calibrate", "--brick", "sim", "--json"])
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let j = json_of(&out);
+    assert!(
+        (j["offset_counts"].as_f64().unwrap() - 599.6).abs() < 0.5,
+        "{j}"
+    );
+    assert_eq!(j["attempts"], 1);
+    nxtbal()
+        .args([
+            "calibrate",
+            "--brick",
+            "sim",
+            "--set",
+            "virtual.gyro.noise_std_counts=3.0",
+        ])
+        .assert()
+        .code(1)
+        .stderr(predicate::str::contains("the gyro did not hold still"));
+    nxtbal()
+        .args(["motor-test", "--port", "D", "--brick", "sim"])
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("use A, B or C"));
+}
+
+#[test]
+fn ctrl_c_during_motor_test_leaves_the_motor_idle_and_the_records_on_disk() {
+    let mut server = std::process::Command::new(assert_cmd::cargo::cargo_bin("nxtbal"))
+        .args(["brick", "serve", "--sim", "--listen", "127.0.0.1:0"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let stdout = server.stdout.take().unwrap();
+    let _server = KillOnDrop(server);
+    let mut line = String::new();
+    std::io::BufReader::new(stdout)
+        .read_line(&mut line)
+        .unwrap();
+    let addr = line
+        .split_whitespace()
+        .find(|w| w.starts_with("127.0.0.1:"))
+        .unwrap()
+        .to_string();
+
+    let dir = tempfile::tempdir().unwrap();
+    let test = std::process::Command::new(assert_cmd::cargo::cargo_bin("nxtbal"))
+        .args(["motor-test", "--brick", &format!("tcp:{addr}"), "--out"])
+        .arg(dir.path())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let pid = test.id();
+    let mut test = KillOnDrop(test);
+    std::thread::sleep(Duration::from_millis(1500));
+    let status = std::process::Command::new("kill")
+        .args(["-INT", &pid.to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let status = test.0.wait().unwrap();
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(test.0.stderr.as_mut().unwrap(), &mut stderr).unwrap();
+    assert_eq!(status.code(), Some(130), "{stderr}");
+    assert!(stderr.contains("stopped by the user"), "{stderr}");
+    let csv = std::fs::read_to_string(dir.path().join("motor_test.csv")).unwrap();
+    let rows = csv.lines().count() - 1;
+    assert!(rows > 50 && rows < 1001, "{rows} records kept");
+
+    // Ask the brick itself: motor A is idle.
+    let tcp: nxtbal::nxt::tcp::TcpAddr = addr.parse().unwrap();
+    let transport = nxtbal::nxt::tcp::TcpTransport::connect(&tcp, Duration::from_secs(2)).unwrap();
+    let mut brick = nxtbal::nxt::brick::Brick::new(Box::new(transport));
+    let state = brick.get_output_state(0).unwrap();
+    assert_eq!(state.power_pct, 0);
+    assert_eq!(state.run_state, nxtbal::nxt::protocol::RunState::Idle);
+}
