@@ -15,7 +15,7 @@ fn main() {
         Command::GyroIdle(args) => cli::experiments::gyro_idle(args),
         Command::Calibrate(args) => cli::experiments::calibrate_cmd(args),
         Command::Deploy(_) => std::process::exit(cli::not_built("deploy", 5)),
-        Command::Run(_) => std::process::exit(cli::not_built("run", 7)),
+        Command::Run(args) => cli::run::run(args),
     };
     if let Err(err) = result {
         eprintln!("error: {err}");

@@ -33,14 +33,37 @@ fn help_lists_the_six_subcommands() {
 }
 
 #[test]
-fn unbuilt_subcommands_say_so_and_fail() {
-    for sub in ["deploy", "run"] {
-        nxtbal()
-            .args([sub, "--brick", "sim"])
-            .assert()
-            .code(3)
-            .stderr(predicate::str::contains("not built yet"));
+fn unbuilt_parts_say_so_and_fail() {
+    nxtbal()
+        .args(["run", "--gains", "1,1"])
+        .assert()
+        .code(1)
+        .stderr(predicate::str::contains("not built yet").and(predicate::str::contains("--sim")));
+}
+
+#[test]
+fn run_sim_reports_the_seeds_failure() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = nxtbal()
+        .args(["run", "--sim", "--gains", "19800,630", "--json", "--out"])
+        .arg(dir.path())
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let j: serde_json::Value = serde_json::from_slice(&out).unwrap();
+    assert_eq!(j["stayed_up"], false);
+    assert!(j["fell_at_s"].as_f64().unwrap() > 0.0);
+    for key in ["duration_s", "rms_pitch_deg", "max_power"] {
+        assert!(j[key].is_number(), "{key}: {j}");
     }
+    assert!(dir.path().join("run.csv").is_file() && dir.path().join("run.png").is_file());
+    nxtbal()
+        .args(["run", "--sim"])
+        .assert()
+        .code(1)
+        .stderr(predicate::str::contains("--gains"));
 }
 
 #[test]

@@ -5,6 +5,7 @@ pub mod brick;
 pub mod experiments;
 pub mod plot;
 pub mod progress;
+pub mod run;
 pub mod simulate;
 pub mod tune;
 
@@ -37,8 +38,8 @@ pub enum Command {
     Tune(tune::TuneArgs),
     /// Generate, compile and upload the balancing NXC program [not built yet]
     Deploy(NotBuilt),
-    /// Run the controller on a brick or a simulated robot [not built yet]
-    Run(NotBuilt),
+    /// Run the controller on a simulated robot and record what happens
+    Run(run::RunArgs),
     /// Simulate the seed's model with given gains
     Simulate(simulate::SimulateArgs),
     /// Find, inspect and manage a brick; serve the virtual brick over TCP

@@ -29,9 +29,49 @@ pub struct Config {
     /// The virtual brick (`--brick sim`).
     #[serde(rename = "virtual", default)]
     pub virtual_brick: VirtualBrick,
+    /// The deployed loop as `run --sim` simulates it.
+    #[serde(default)]
+    pub run: RunSettings,
     /// Gyro figures measured on the robot (`calibrate`, `gyro-idle --write-config`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gyro: Option<MeasuredGyro>,
+}
+
+/// The deployed balancing loop, as `run --sim` runs it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunSettings {
+    /// The program's wait per loop, ms.
+    pub loop_wait_ms: f64,
+    /// Sensor reading and computing per loop, ms (the seed measured about 16).
+    pub overhead_ms: f64,
+    /// EMA weight of the gyro offset tracking per loop (HTWay 0.0005; the seed 0.01).
+    pub ema_weight: f64,
+    /// Power per deg/s of wheel speed (the seed: 1/9, so 900 deg/s is power 100).
+    pub power_gain: f64,
+    /// The program's motor sign (the seed's motors are mounted backwards: -1).
+    pub motor_sign: f64,
+    /// |pitch| above this is a fall, deg.
+    pub fall_angle_deg: f64,
+    /// Pitch at the start, deg.
+    pub initial_pitch_deg: f64,
+    /// Size of `--push`: a sudden change of the pitch rate, deg/s.
+    pub push_rate_deg_s: f64,
+}
+
+impl Default for RunSettings {
+    fn default() -> Self {
+        RunSettings {
+            loop_wait_ms: 4.0,
+            overhead_ms: 16.0,
+            ema_weight: 0.01,
+            power_gain: 1.0 / 9.0,
+            motor_sign: -1.0,
+            fall_angle_deg: 30.0,
+            initial_pitch_deg: 1.0,
+            push_rate_deg_s: 20.0,
+        }
+    }
 }
 
 /// Gyro figures measured on the real robot.
@@ -642,6 +682,51 @@ impl Config {
             ));
         }
         positive("virtual.gyro.counts_per_deg_s", v.gyro.counts_per_deg_s)?;
+        let r = &self.run;
+        if !(r.loop_wait_ms.is_finite() && r.loop_wait_ms >= 0.0) {
+            return Err(invalid(
+                "run.loop_wait_ms",
+                r.loop_wait_ms,
+                "must be a finite number >= 0",
+            ));
+        }
+        if !(r.overhead_ms.is_finite() && r.overhead_ms >= 0.0)
+            || r.loop_wait_ms + r.overhead_ms < 1.0
+        {
+            return Err(invalid(
+                "run.overhead_ms",
+                r.overhead_ms,
+                "must be >= 0, with run.loop_wait_ms + run.overhead_ms at least 1 ms",
+            ));
+        }
+        if !(r.ema_weight.is_finite() && (0.0..=1.0).contains(&r.ema_weight)) {
+            return Err(invalid("run.ema_weight", r.ema_weight, "must be in 0..=1"));
+        }
+        positive("run.power_gain", r.power_gain)?;
+        if r.motor_sign != 1.0 && r.motor_sign != -1.0 {
+            return Err(invalid("run.motor_sign", r.motor_sign, "must be 1 or -1"));
+        }
+        if !(r.fall_angle_deg > 0.0 && r.fall_angle_deg < 90.0) {
+            return Err(invalid(
+                "run.fall_angle_deg",
+                r.fall_angle_deg,
+                "must be between 0 and 90",
+            ));
+        }
+        if !(r.initial_pitch_deg.is_finite() && r.initial_pitch_deg.abs() < r.fall_angle_deg) {
+            return Err(invalid(
+                "run.initial_pitch_deg",
+                r.initial_pitch_deg,
+                "must be finite and within run.fall_angle_deg",
+            ));
+        }
+        if !r.push_rate_deg_s.is_finite() {
+            return Err(invalid(
+                "run.push_rate_deg_s",
+                r.push_rate_deg_s,
+                "must be finite",
+            ));
+        }
         if let Some(g) = &self.gyro {
             if let Some(o) = g.offset_counts {
                 if !(o.is_finite() && (0.0..=1023.0).contains(&o)) {

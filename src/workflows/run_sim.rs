@@ -1,0 +1,277 @@
+//! `run --sim`: the balancing controller as the seed deployed it, in closed loop with a simulated
+//! robot.
+//!
+//! Every loop of period `wait + overhead` the program reads the gyro (offset, noise, drift and
+//! quantisation from `[virtual.gyro]`) and the encoders (whole degrees), tracks the gyro offset
+//! with an EMA, integrates the rate into an angle, computes `u = -K x`, and maps it to a motor power
+//! as the seed's hardware model does: m/s² → deg/s² (÷ deg2m), plus the mean encoder speed, times
+//! the power gain and the motor sign, rounded and bounded to ±100. The power takes effect after the
+//! loop's overhead. The motors are the first-order model of `[virtual.motor]`; they drive the
+//! seed's pendulum ([`SeedRobot`]), whose motors are mounted backwards (hence the program's sign).
+
+use crate::io::config::{Config, RunSettings};
+use crate::model::gyro::{Gyro, GyroParams};
+use crate::model::motor::{Drive, MotorParams, MotorState};
+use crate::model::robot::SeedRobot;
+use crate::model::{deg2m, Gains, SeedPlant};
+
+/// The motors are mounted backwards: a positive power drives the base backwards.
+const MOUNT_SIGN: f64 = -1.0;
+/// Physics step, s.
+const PHYSICS_DT_S: f64 = 0.001;
+
+/// How to run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunSimOptions {
+    /// The controller gains (`u = -(k1 theta + k2 theta_dot)`, theta in rad).
+    pub gains: Gains,
+    /// Simulated time, s.
+    pub duration_s: f64,
+    /// `[run]` settings: loop timing, EMA, power mapping, fall angle, push size.
+    pub settings: RunSettings,
+    /// A push (a sudden change of the pitch rate) at this time, s.
+    pub push_at_s: Option<f64>,
+    /// Hold the body upright by hand (the blog's test), so only the wheels move.
+    pub held: bool,
+}
+
+/// One loop of the program, as written to `run.csv`.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct RunSample {
+    /// Time, s.
+    pub t_s: f64,
+    /// True pitch, deg.
+    pub pitch_deg: f64,
+    /// The program's pitch estimate, deg.
+    pub pitch_est_deg: f64,
+    /// True pitch rate, deg/s.
+    pub rate_deg_s: f64,
+    /// Raw gyro reading, counts.
+    pub gyro_raw: u16,
+    /// The program's offset estimate, counts.
+    pub offset_est_counts: f64,
+    /// Motor power set this loop, %.
+    pub power: i32,
+    /// Wheel speed, deg/s.
+    pub wheel_speed_deg_s: f64,
+    /// Encoder count, deg.
+    pub encoder_deg: i64,
+}
+
+/// What happened.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct RunReport {
+    /// |pitch| stayed below the fall angle for the whole run.
+    pub stayed_up: bool,
+    /// Simulated time, s.
+    pub duration_s: f64,
+    /// When it fell, s (None if it stayed up).
+    pub fell_at_s: Option<f64>,
+    /// RMS of the true pitch while up, deg.
+    pub rms_pitch_deg: f64,
+    /// Largest |power|, %.
+    pub max_power: i32,
+    /// Share of loops at full power (bang-bang, "jerky"), 0..1.
+    pub saturated_fraction: f64,
+    /// Reversals of the power's sign per second.
+    pub power_reversals_per_s: f64,
+    /// The estimate's error at the end (estimated − true pitch), deg.
+    pub angle_drift_deg: f64,
+    /// Wheel speed at the end, deg/s.
+    pub final_wheel_speed_deg_s: f64,
+    /// The loop period, ms.
+    pub loop_period_ms: f64,
+    /// Why the run went as it did, in words.
+    pub verdict: String,
+}
+
+/// Runs the deployed controller on the simulated robot, handing each loop's sample to `on_sample`.
+pub fn run_sim(
+    config: &Config,
+    options: &RunSimOptions,
+    on_sample: &mut dyn FnMut(&RunSample),
+) -> RunReport {
+    let s = &options.settings;
+    let v = &config.virtual_brick;
+    let k = deg2m(config.physical.wheel_diameter_mm);
+    let mut robot = SeedRobot::new(
+        SeedPlant::from_config(config),
+        k,
+        s.initial_pitch_deg.to_radians(),
+    );
+    robot.held = options.held;
+    let motor = MotorParams {
+        no_load_speed_deg_s: v.motor.no_load_speed_deg_s,
+        time_constant_s: v.motor.time_constant_s,
+        coast_time_constant_s: v.motor.coast_time_constant_s,
+    };
+    let mut shaft = MotorState::default();
+    let mut gyro = Gyro::new(
+        GyroParams {
+            offset_counts: v.gyro.offset_counts,
+            noise_std_counts: v.gyro.noise_std_counts,
+            drift_counts_per_min: v.gyro.drift_counts_per_min,
+            counts_per_deg_s: v.gyro.counts_per_deg_s,
+        },
+        v.seed ^ 0x7275_6e00,
+    );
+    // HTWay's calibration with the robot held still: 100 readings 5 ms apart before the start.
+    let calibration: f64 = (0..100)
+        .map(|i| f64::from(gyro.read_raw(i as f64 * 0.005, 0.0)))
+        .sum::<f64>()
+        / 100.0;
+    let t_start = 0.5;
+
+    let period_s = (s.loop_wait_ms + s.overhead_ms) / 1000.0;
+    let overhead_s = s.overhead_ms / 1000.0;
+    let mut offset = calibration;
+    let mut angle_est_deg = 0.0;
+    let mut power = 0i32;
+    let mut pending: Option<(f64, i32)> = None;
+    let mut last_encoder = 0i64;
+    let mut t = 0.0;
+    let mut next_loop = 0.0;
+    let mut pushed = false;
+    let (mut sum_sq, mut n_up) = (0.0, 0usize);
+    let (mut max_power, mut saturated, mut loops, mut reversals) = (0i32, 0usize, 0usize, 0usize);
+    let mut last_sign = 0i32;
+    let mut fell_at = None;
+    let mut last_est = 0.0;
+    while t < options.duration_s {
+        if t + 1e-12 >= next_loop {
+            // The program's loop: read the sensors, compute, set the power after the overhead.
+            let rate_deg_s = robot.pitch_rate_rad_s.to_degrees();
+            let raw = gyro.read_raw(t_start + t, rate_deg_s);
+            let encoder = shaft.angle_deg.floor() as i64;
+            offset = s.ema_weight * f64::from(raw) + (1.0 - s.ema_weight) * offset;
+            let rate_est = f64::from(raw) - offset;
+            angle_est_deg += rate_est * period_s;
+            let x = [angle_est_deg.to_radians(), rate_est.to_radians()];
+            let u_m_s2 = -(options.gains.k1 * x[0] + options.gains.k2 * x[1]);
+            let encoder_speed = (encoder - last_encoder) as f64 / period_s;
+            last_encoder = encoder;
+            let wheel_speed_est = s.motor_sign * encoder_speed;
+            let speed = wheel_speed_est + u_m_s2 / k * period_s;
+            let p = (s.motor_sign * speed * s.power_gain)
+                .round()
+                .clamp(-100.0, 100.0) as i32;
+            pending = Some((t + overhead_s, p));
+            loops += 1;
+            max_power = max_power.max(p.abs());
+            saturated += usize::from(p.abs() == 100);
+            if p != 0 {
+                if last_sign != 0 && p.signum() != last_sign {
+                    reversals += 1;
+                }
+                last_sign = p.signum();
+            }
+            last_est = angle_est_deg;
+            on_sample(&RunSample {
+                t_s: t,
+                pitch_deg: robot.pitch_rad.to_degrees(),
+                pitch_est_deg: angle_est_deg,
+                rate_deg_s,
+                gyro_raw: raw,
+                offset_est_counts: offset,
+                power: p,
+                wheel_speed_deg_s: MOUNT_SIGN * shaft.speed_deg_s,
+                encoder_deg: encoder,
+            });
+            next_loop += period_s;
+        }
+        if let Some((at, p)) = pending {
+            if t + 1e-12 >= at {
+                power = p;
+                pending = None;
+            }
+        }
+        if let Some(push_at) = options.push_at_s {
+            if !pushed && t >= push_at {
+                robot.push(s.push_rate_deg_s.to_radians());
+                pushed = true;
+            }
+        }
+        shaft.step(&motor, Drive::Power(f64::from(power)), PHYSICS_DT_S);
+        robot.advance(PHYSICS_DT_S, MOUNT_SIGN * shaft.speed_deg_s);
+        t += PHYSICS_DT_S;
+        let pitch_deg = robot.pitch_rad.to_degrees();
+        sum_sq += pitch_deg * pitch_deg;
+        n_up += 1;
+        if pitch_deg.abs() > s.fall_angle_deg {
+            fell_at = Some(t);
+            break;
+        }
+    }
+    let ran_s = t;
+    let saturated_fraction = saturated as f64 / loops.max(1) as f64;
+    let angle_drift_deg = last_est - robot.pitch_rad.to_degrees();
+    let final_wheel = MOUNT_SIGN * shaft.speed_deg_s;
+    let verdict = verdict(
+        fell_at,
+        saturated_fraction,
+        angle_drift_deg,
+        final_wheel,
+        &motor,
+        options.held,
+    );
+    RunReport {
+        stayed_up: fell_at.is_none(),
+        duration_s: options.duration_s,
+        fell_at_s: fell_at,
+        rms_pitch_deg: (sum_sq / n_up.max(1) as f64).sqrt(),
+        max_power,
+        saturated_fraction,
+        power_reversals_per_s: reversals as f64 / ran_s.max(1e-9),
+        angle_drift_deg,
+        final_wheel_speed_deg_s: final_wheel,
+        loop_period_ms: period_s * 1000.0,
+        verdict,
+    }
+}
+
+fn verdict(
+    fell_at: Option<f64>,
+    saturated_fraction: f64,
+    drift_deg: f64,
+    final_wheel_deg_s: f64,
+    motor: &MotorParams,
+    held: bool,
+) -> String {
+    let mut parts = Vec::new();
+    if saturated_fraction > 0.3 {
+        parts.push(format!(
+            "the power was at ±100 in {:.0} % of the loops: bang-bang control, the jerky motion the seed saw",
+            saturated_fraction * 100.0
+        ));
+    }
+    if drift_deg.abs() > 2.0 {
+        parts.push(format!(
+            "the gyro's drift walked the angle estimate {drift_deg:+.1} deg away from the truth, so the \
+             controller balanced around the wrong angle"
+        ));
+    }
+    if final_wheel_deg_s.abs() > 0.8 * motor.no_load_speed_deg_s {
+        parts
+            .push("the wheels ran up to full speed, leaving nothing to catch the body with".into());
+    }
+    match (fell_at, held) {
+        (Some(t), _) => format!(
+            "fell at {t:.2} s: {}",
+            if parts.is_empty() {
+                "the loop could not hold it".to_string()
+            } else {
+                parts.join("; ")
+            }
+        ),
+        (None, true) => format!(
+            "held by hand: {}",
+            if parts.is_empty() {
+                "the wheels stayed calm".to_string()
+            } else {
+                parts.join("; ")
+            }
+        ),
+        (None, false) if parts.is_empty() => "stayed up".into(),
+        (None, false) => format!("stayed up, but {}", parts.join("; ")),
+    }
+}
