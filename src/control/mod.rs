@@ -2,5 +2,6 @@
 //! placement, LQR) and the `tune` workflow that ties them to the optimiser.
 
 pub mod cost;
+pub mod deployed;
 pub mod design;
 pub mod tune;

@@ -9,6 +9,7 @@
 //! loop's overhead. The motors are the first-order model of `[virtual.motor]`; they drive the
 //! seed's pendulum ([`SeedRobot`]), whose motors are mounted backwards (hence the program's sign).
 
+use crate::control::deployed::SeedController;
 use crate::io::config::{Config, RunSettings};
 use crate::model::gyro::{Gyro, GyroParams};
 use crate::model::motor::{Drive, MotorParams, MotorState};
@@ -124,11 +125,9 @@ pub fn run_sim(
 
     let period_s = (s.loop_wait_ms + s.overhead_ms) / 1000.0;
     let overhead_s = s.overhead_ms / 1000.0;
-    let mut offset = calibration;
-    let mut angle_est_deg = 0.0;
+    let mut controller = SeedController::new(options.gains, k, s.clone(), calibration);
     let mut power = 0i32;
     let mut pending: Option<(f64, i32)> = None;
-    let mut last_encoder = 0i64;
     let mut t = 0.0;
     let mut next_loop = 0.0;
     let mut pushed = false;
@@ -143,18 +142,8 @@ pub fn run_sim(
             let rate_deg_s = robot.pitch_rate_rad_s.to_degrees();
             let raw = gyro.read_raw(t_start + t, rate_deg_s);
             let encoder = shaft.angle_deg.floor() as i64;
-            offset = s.ema_weight * f64::from(raw) + (1.0 - s.ema_weight) * offset;
-            let rate_est = f64::from(raw) - offset;
-            angle_est_deg += rate_est * period_s;
-            let x = [angle_est_deg.to_radians(), rate_est.to_radians()];
-            let u_m_s2 = -(options.gains.k1 * x[0] + options.gains.k2 * x[1]);
-            let encoder_speed = (encoder - last_encoder) as f64 / period_s;
-            last_encoder = encoder;
-            let wheel_speed_est = s.motor_sign * encoder_speed;
-            let speed = wheel_speed_est + u_m_s2 / k * period_s;
-            let p = (s.motor_sign * speed * s.power_gain)
-                .round()
-                .clamp(-100.0, 100.0) as i32;
+            let out = controller.step(raw, encoder, period_s);
+            let p = out.power;
             pending = Some((t + overhead_s, p));
             loops += 1;
             max_power = max_power.max(p.abs());
@@ -165,14 +154,14 @@ pub fn run_sim(
                 }
                 last_sign = p.signum();
             }
-            last_est = angle_est_deg;
+            last_est = out.angle_est_deg;
             on_sample(&RunSample {
                 t_s: t,
                 pitch_deg: robot.pitch_rad.to_degrees(),
-                pitch_est_deg: angle_est_deg,
+                pitch_est_deg: out.angle_est_deg,
                 rate_deg_s,
                 gyro_raw: raw,
-                offset_est_counts: offset,
+                offset_est_counts: out.offset_counts,
                 power: p,
                 wheel_speed_deg_s: MOUNT_SIGN * shaft.speed_deg_s,
                 encoder_deg: encoder,

@@ -1,0 +1,103 @@
+//! The seed's balancing program as it runs on the brick, one loop at a time: EMA tracking of the
+//! gyro offset, integration of the rate into an angle, `u = -K x`, and the seed's hardware mapping
+//! from acceleration to motor power. `run --sim` and `run --host-loop` both run this one piece.
+
+use crate::io::config::RunSettings;
+use crate::model::Gains;
+
+/// What one loop computed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoopOutput {
+    /// Power to set, % (whole, bounded to ±100).
+    pub power: i32,
+    /// The angle estimate, deg.
+    pub angle_est_deg: f64,
+    /// The rate estimate, deg/s.
+    pub rate_est_deg_s: f64,
+    /// The offset estimate, counts.
+    pub offset_counts: f64,
+}
+
+/// The deployed program's state.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SeedController {
+    gains: Gains,
+    deg2m: f64,
+    settings: RunSettings,
+    offset: f64,
+    angle_est_deg: f64,
+    last_encoder: Option<i64>,
+}
+
+impl SeedController {
+    /// A controller starting from a calibrated gyro offset (counts) at angle 0.
+    pub fn new(
+        gains: Gains,
+        deg2m: f64,
+        settings: RunSettings,
+        offset_counts: f64,
+    ) -> SeedController {
+        SeedController {
+            gains,
+            deg2m,
+            settings,
+            offset: offset_counts,
+            angle_est_deg: 0.0,
+            last_encoder: None,
+        }
+    }
+
+    /// One loop: the raw gyro, the mean encoder count (deg) and the time since the last loop (s).
+    pub fn step(&mut self, gyro_raw: u16, encoder_deg: i64, dt_s: f64) -> LoopOutput {
+        let s = &self.settings;
+        let raw = f64::from(gyro_raw);
+        self.offset = s.ema_weight * raw + (1.0 - s.ema_weight) * self.offset;
+        let rate = raw - self.offset;
+        self.angle_est_deg += rate * dt_s;
+        let u_m_s2 =
+            -(self.gains.k1 * self.angle_est_deg.to_radians() + self.gains.k2 * rate.to_radians());
+        let encoder_speed = match self.last_encoder {
+            Some(last) if dt_s > 0.0 => (encoder_deg - last) as f64 / dt_s,
+            _ => 0.0,
+        };
+        self.last_encoder = Some(encoder_deg);
+        // The seed: acceleration in deg/s², added to the wheels' speed (motor sign: the motors are
+        // mounted backwards), times the power gain, back through the sign, bounded.
+        let speed = s.motor_sign * encoder_speed + u_m_s2 / self.deg2m * dt_s;
+        let power = (s.motor_sign * speed * s.power_gain)
+            .round()
+            .clamp(-100.0, 100.0) as i32;
+        LoopOutput {
+            power,
+            angle_est_deg: self.angle_est_deg,
+            rate_est_deg_s: rate,
+            offset_counts: self.offset,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn maps_acceleration_to_power_as_the_seed() {
+        let settings = RunSettings {
+            ema_weight: 0.0,
+            ..RunSettings::default()
+        };
+        // K1 only; a 1 deg/s reading over 20 ms gives angle 0.02 deg.
+        let mut c =
+            SeedController::new(Gains::state_feedback(1000.0, 0.0), 7.12e-4, settings, 600.0);
+        let out = c.step(601, 0, 0.02);
+        assert!((out.angle_est_deg - 0.02).abs() < 1e-12);
+        let u = -1000.0 * 0.02f64.to_radians();
+        let expected = (-1.0 * (u / 7.12e-4 * 0.02) / 9.0).round() as i32;
+        assert_eq!(out.power, expected);
+        // At standstill the encoders add nothing; moving, their speed is carried over.
+        let mut c = SeedController::new(Gains::default(), 7.12e-4, RunSettings::default(), 600.0);
+        c.step(600, 0, 0.02);
+        let out = c.step(600, -18, 0.02); // shaft -900 deg/s: wheels +900 (mounted backwards)
+        assert_eq!(out.power, -100);
+    }
+}
