@@ -10,6 +10,7 @@
 //!   the `tune` workflow.
 //! - [`nxt`]: the NXT protocol, transports and the typed brick API.
 //! - [`virtual_brick`]: a brick that answers like the firmware, in process or over TCP.
+//! - [`nxc`]: NXC program generation, the `nbc` compiler and safe upload to a brick.
 //!
 //! ```
 //! use nxtbal::io::config::Config;
@@ -25,6 +26,7 @@
 pub mod control;
 pub mod io;
 pub mod model;
+pub mod nxc;
 pub mod nxt;
 pub mod optim;
 pub mod virtual_brick;

@@ -29,6 +29,159 @@ pub struct Config {
     /// The virtual brick (`--brick sim`).
     #[serde(rename = "virtual", default)]
     pub virtual_brick: VirtualBrick,
+    /// The balancing program `deploy` generates, compiles and uploads. Left out of the TOML
+    /// (and so of the config hash) while it holds the defaults, so older results still load.
+    #[serde(default, skip_serializing_if = "Deploy::is_default")]
+    pub deploy: Deploy,
+}
+
+/// Which NXC template `deploy` fills.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum TemplateKind {
+    /// The seed's final controller: u = -K x on [angle, rate], mapped to motor power.
+    #[default]
+    Seed,
+    /// HiTechnic's HTWay 4-gain law (gyro angle and speed, motor position and speed).
+    Htway,
+}
+
+impl TemplateKind {
+    /// The name used in the config and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            TemplateKind::Seed => "seed",
+            TemplateKind::Htway => "htway",
+        }
+    }
+}
+
+/// The balancing program: compiler, on-brick name, timing, ports and the hardware mapping.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Deploy {
+    /// Path to the `nbc` compiler; empty means "find nbc on PATH".
+    pub nbc_path: String,
+    /// Name of the program on the brick (NXT rules: at most 19 characters with ".rxe").
+    pub program: String,
+    /// Default template when `--template` is not given.
+    pub template: TemplateKind,
+    /// Control loop period, ms.
+    pub loop_period_ms: u32,
+    /// Sensor port of the HiTechnic gyro, 1..=4 (S1..S4).
+    pub gyro_port: u8,
+    /// Output port of the left motor: "A", "B" or "C".
+    pub left_motor_port: String,
+    /// Output port of the right motor: "A", "B" or "C".
+    pub right_motor_port: String,
+    /// Weight of the newest raw reading in the gyro offset's exponential moving average, per loop
+    /// (HTWay 0.0005; the seed tried 0.01 in a faster loop).
+    pub gyro_ema_weight: f64,
+    /// Power saturated (|power| = 100) for longer than this means the robot fell: motors stop and
+    /// the brick beeps, ms.
+    pub fall_time_ms: u32,
+    /// Motor power per deg/s of commanded wheel speed (the seed's 1/9: 900 deg/s is power 100).
+    pub power_per_deg_s: f64,
+    /// +1, or -1 when the motors are mounted backwards (the seed's robot).
+    pub motor_sign: i8,
+    /// HTWay gains [KGYROANGLE, KGYROSPEED, KPOS, KSPEED] for the `htway` template.
+    pub htway_gains: [f64; 4],
+}
+
+impl Default for Deploy {
+    fn default() -> Self {
+        Deploy {
+            nbc_path: String::new(),
+            program: "nxtbal.rxe".into(),
+            template: TemplateKind::Seed,
+            loop_period_ms: 10,
+            gyro_port: 4,
+            left_motor_port: "B".into(),
+            right_motor_port: "C".into(),
+            gyro_ema_weight: 0.0005,
+            fall_time_ms: 1000,
+            power_per_deg_s: 1.0 / 9.0,
+            motor_sign: -1,
+            htway_gains: [7.5, 1.15, 0.07, 0.1],
+        }
+    }
+}
+
+impl Deploy {
+    /// Whether every value is the default (then the section is left out of the TOML).
+    pub fn is_default(&self) -> bool {
+        *self == Deploy::default()
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        if !crate::nxc::valid_program_name(&self.program) {
+            return Err(invalid(
+                "deploy.program",
+                &self.program,
+                "must end in .rxe and be at most 19 printable ASCII characters without spaces, \
+                 wildcards or path characters (/ \\ : * ? \" < > |)",
+            ));
+        }
+        if !(1..=1000).contains(&self.loop_period_ms) {
+            return Err(invalid(
+                "deploy.loop_period_ms",
+                self.loop_period_ms,
+                "must be in 1..=1000",
+            ));
+        }
+        if !(1..=4).contains(&self.gyro_port) {
+            return Err(invalid(
+                "deploy.gyro_port",
+                self.gyro_port,
+                "must be 1..=4 (S1..S4)",
+            ));
+        }
+        for (key, port) in [
+            ("deploy.left_motor_port", &self.left_motor_port),
+            ("deploy.right_motor_port", &self.right_motor_port),
+        ] {
+            if !["A", "B", "C"].contains(&port.as_str()) {
+                return Err(invalid(key, port, "must be \"A\", \"B\" or \"C\""));
+            }
+        }
+        if self.left_motor_port == self.right_motor_port {
+            return Err(invalid(
+                "deploy.right_motor_port",
+                &self.right_motor_port,
+                "must differ from deploy.left_motor_port",
+            ));
+        }
+        if !(self.gyro_ema_weight.is_finite() && (0.0..1.0).contains(&self.gyro_ema_weight)) {
+            return Err(invalid(
+                "deploy.gyro_ema_weight",
+                self.gyro_ema_weight,
+                "must be in [0, 1) (0 freezes the calibrated offset)",
+            ));
+        }
+        if self.fall_time_ms == 0 || self.fall_time_ms > 60_000 {
+            return Err(invalid(
+                "deploy.fall_time_ms",
+                self.fall_time_ms,
+                "must be in 1..=60000",
+            ));
+        }
+        positive("deploy.power_per_deg_s", self.power_per_deg_s)?;
+        if self.motor_sign != 1 && self.motor_sign != -1 {
+            return Err(invalid(
+                "deploy.motor_sign",
+                self.motor_sign,
+                "must be 1 or -1 (-1 when the motors are mounted backwards)",
+            ));
+        }
+        if let Some(v) = self.htway_gains.iter().find(|v| !v.is_finite()) {
+            return Err(invalid(
+                "deploy.htway_gains",
+                v,
+                "entries must be finite numbers",
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// The virtual brick: its motors, gyro, battery, flash and timing.
@@ -624,6 +777,7 @@ impl Config {
             ));
         }
         positive("virtual.gyro.counts_per_deg_s", v.gyro.counts_per_deg_s)?;
+        self.deploy.validate()?;
         Ok(())
     }
 }

@@ -1,0 +1,569 @@
+//! NXC sources from the templates under `data/nxc/`, filled from gains and the config.
+//!
+//! Templates hold `@NAME@` placeholders; every one must be filled, so a template edit that adds
+//! a placeholder without a value is an error, not a program with a hole in it. Every number goes
+//! through [`brick_float`], so it reaches the brick's 32-bit floats exactly and the header says
+//! what the brick holds.
+
+use super::literal::{brick_float, float_literal, BrickFloat, LiteralError};
+use crate::io::config::{Config, TemplateKind};
+
+/// Constants and tasks shared by the balancing templates.
+pub const COMMON_TEMPLATE: &str = include_str!("../../data/nxc/common.nxc");
+/// The seed's controller.
+pub const SEED_TEMPLATE: &str = include_str!("../../data/nxc/seed.nxc");
+/// HTWay's 4-gain law.
+pub const HTWAY_TEMPLATE: &str = include_str!("../../data/nxc/htway.nxc");
+/// The on-brick gyro logger.
+pub const GYRO_IDLE_TEMPLATE: &str = include_str!("../../data/nxc/gyro_idle.nxc");
+/// The on-brick motor test.
+pub const MOTOR_TEST_TEMPLATE: &str = include_str!("../../data/nxc/motor_test.nxc");
+
+/// Where the gains came from, for the program's provenance header.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum GainSource {
+    /// A tune result file.
+    ResultFile {
+        /// Its path as given.
+        path: String,
+        /// SHA-256 of the file's bytes, hex.
+        sha256: String,
+        /// The hash of the config it records.
+        config_hash: String,
+    },
+    /// `--gains` on the command line.
+    CommandLine,
+    /// The config's `deploy.htway_gains`.
+    Config,
+}
+
+impl GainSource {
+    fn describe(&self) -> String {
+        match self {
+            GainSource::ResultFile {
+                path,
+                sha256,
+                config_hash,
+            } => format!("result {path} (sha256 {sha256}, config hash {config_hash})"),
+            GainSource::CommandLine => "--gains".into(),
+            GainSource::Config => "the config's deploy.htway_gains".into(),
+        }
+    }
+}
+
+/// A generated program, ready for [`crate::nxc::nbc::Nbc::compile`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Program {
+    /// What it is: `seed`, `htway`, `gyro_idle` or `motor_test`.
+    pub kind: &'static str,
+    /// The NXC source.
+    pub source: String,
+    /// Every numeric constant it sets, by its NXC name, as the brick holds it.
+    pub constants: Vec<(String, BrickFloat)>,
+}
+
+impl Program {
+    /// The constant named `name`, if the program has it.
+    pub fn constant(&self, name: &str) -> Option<&BrickFloat> {
+        self.constants
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, c)| c)
+    }
+}
+
+/// Why a program could not be generated.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GenerateError {
+    /// The template takes another number of gains.
+    #[error("the {template} template takes {expected} gains ({names}), got {got}")]
+    GainCount {
+        /// The template.
+        template: &'static str,
+        /// How many it takes.
+        expected: usize,
+        /// Their names.
+        names: &'static str,
+        /// How many were given.
+        got: usize,
+    },
+    /// A number the brick cannot hold.
+    #[error(transparent)]
+    Literal(#[from] LiteralError),
+    /// A parameter out of range.
+    #[error("{what} = {value} is invalid: {rule}")]
+    Parameter {
+        /// Which parameter.
+        what: &'static str,
+        /// Its value.
+        value: String,
+        /// The rule.
+        rule: &'static str,
+    },
+    /// A placeholder left unfilled (a template bug).
+    #[error("the {template} template has a placeholder @{name}@ that nxtbal does not fill")]
+    Unfilled {
+        /// The template.
+        template: &'static str,
+        /// The placeholder.
+        name: String,
+    },
+}
+
+fn fill(
+    template_name: &'static str,
+    template: &str,
+    values: &[(&str, String)],
+) -> Result<String, GenerateError> {
+    let mut out = template.to_string();
+    for (name, value) in values {
+        out = out.replace(&format!("@{name}@"), value);
+    }
+    // Any @WORD@ left is a placeholder nobody filled.
+    let mut rest = out.as_str();
+    while let Some(start) = rest.find('@') {
+        let after = &rest[start + 1..];
+        if let Some(end) = after.find('@') {
+            let word = &after[..end];
+            if !word.is_empty() && word.chars().all(|c| c.is_ascii_uppercase() || c == '_') {
+                return Err(GenerateError::Unfilled {
+                    template: template_name,
+                    name: word.to_string(),
+                });
+            }
+        }
+        rest = after;
+    }
+    Ok(out)
+}
+
+fn sensor_port(port: u8) -> Result<String, GenerateError> {
+    if (1..=4).contains(&port) {
+        Ok(format!("S{port}"))
+    } else {
+        Err(GenerateError::Parameter {
+            what: "gyro port",
+            value: port.to_string(),
+            rule: "must be 1..=4 (S1..S4)",
+        })
+    }
+}
+
+fn output_port(port: &str) -> Result<String, GenerateError> {
+    match port {
+        "A" | "B" | "C" => Ok(format!("OUT_{port}")),
+        _ => Err(GenerateError::Parameter {
+            what: "motor port",
+            value: format!("{port:?}"),
+            rule: "must be \"A\", \"B\" or \"C\"",
+        }),
+    }
+}
+
+/// One line per constant: `  NAME = expr;   // given ..., on the brick ...`.
+fn constant_lines(constants: &[(String, BrickFloat, &str)]) -> (String, String) {
+    let mut decls = String::new();
+    let mut assigns = String::new();
+    for (name, c, meaning) in constants {
+        if !matches!(name.as_str(), "EMA_WEIGHT" | "MOTOR_SIGN") {
+            decls.push_str(&format!("float {name};   // {meaning}\n"));
+        }
+        let given = float_literal(c.given).unwrap_or_default();
+        let note = if c.is_exact() {
+            format!("exactly {given}")
+        } else {
+            format!(
+                "given {given}; the nearest 32-bit float is {}",
+                float_literal(f64::from(c.on_brick)).unwrap_or_default()
+            )
+        };
+        assigns.push_str(&format!("  {name} = {};   // {note}\n", c.expression));
+    }
+    (decls.trim_end().to_string(), assigns.trim_end().to_string())
+}
+
+fn header(title: &str, lines: &[String], created_utc: &str) -> String {
+    let mut h = format!(
+        "// {title}\n// Generated by nxtbal {} on {created_utc} (UTC). Regenerate rather than edit.\n",
+        env!("CARGO_PKG_VERSION")
+    );
+    for l in lines {
+        h.push_str(&format!("// {l}\n"));
+    }
+    h.push_str(
+        "// Targets the standard NXT firmware (1.28 or later; no enhanced-firmware features).",
+    );
+    h
+}
+
+/// The balancing program for `kind` with `gains` (seed: `[K1, K2]`; htway: `[KGYROANGLE,
+/// KGYROSPEED, KPOS, KSPEED]`), the config's `[deploy]` and wheel diameter, and a provenance
+/// header naming `source` and `created_utc`.
+pub fn balance_program(
+    kind: TemplateKind,
+    gains: &[f64],
+    source: &GainSource,
+    config: &Config,
+    created_utc: &str,
+) -> Result<Program, GenerateError> {
+    let d = &config.deploy;
+    let (template, names, expected): (&str, &[&str], usize) = match kind {
+        TemplateKind::Seed => (SEED_TEMPLATE, &["K1", "K2"], 2),
+        TemplateKind::Htway => (
+            HTWAY_TEMPLATE,
+            &["KGYROANGLE", "KGYROSPEED", "KPOS", "KSPEED"],
+            4,
+        ),
+    };
+    if gains.len() != expected {
+        return Err(GenerateError::GainCount {
+            template: kind.name(),
+            expected,
+            names: match kind {
+                TemplateKind::Seed => "K1,K2",
+                TemplateKind::Htway => "KGYROANGLE,KGYROSPEED,KPOS,KSPEED",
+            },
+            got: gains.len(),
+        });
+    }
+    let mut constants: Vec<(String, BrickFloat, &str)> = Vec::new();
+    let meanings: &[&str] = match kind {
+        TemplateKind::Seed => &["(m/s^2) per rad of tilt", "(m/s^2) per rad/s of tilt rate"],
+        TemplateKind::Htway => &[
+            "power per deg of gyro angle",
+            "power per deg/s of gyro speed",
+            "power per deg of motor position",
+            "power per deg/s of motor speed",
+        ],
+    };
+    for ((name, g), meaning) in names.iter().zip(gains).zip(meanings) {
+        constants.push((name.to_string(), brick_float(name, *g)?, meaning));
+    }
+    let wheel_mm = config.physical.wheel_diameter_mm;
+    match kind {
+        TemplateKind::Seed => {
+            let deg2m = crate::model::deg2m(wheel_mm);
+            constants.push((
+                "DEG2M_M_PER_DEG".into(),
+                brick_float("deg2m", deg2m)?,
+                "m of wheel travel per wheel degree",
+            ));
+            constants.push((
+                "POWER_PER_DEG_S".into(),
+                brick_float("deploy.power_per_deg_s", d.power_per_deg_s)?,
+                "motor power per deg/s",
+            ));
+        }
+        TemplateKind::Htway => {
+            // leJOS's ratioWheel: the wheel diameter over the NXT 1.0 wheel's 56 mm.
+            constants.push((
+                "RATIO_WHEEL".into(),
+                brick_float("wheel ratio", wheel_mm / 56.0)?,
+                "wheel diameter / 56 mm",
+            ));
+        }
+    }
+    constants.push((
+        "EMA_WEIGHT".into(),
+        brick_float("deploy.gyro_ema_weight", d.gyro_ema_weight)?,
+        "",
+    ));
+    constants.push((
+        "MOTOR_SIGN".into(),
+        brick_float("deploy.motor_sign", f64::from(d.motor_sign))?,
+        "",
+    ));
+    let (decls, assigns) = constant_lines(&constants);
+    let gain_text: Vec<String> = names
+        .iter()
+        .zip(gains)
+        .map(|(n, g)| format!("{n} = {}", float_literal(*g).unwrap_or_default()))
+        .collect();
+    let head = header(
+        &format!("{}: self-balancing controller, template \"{}\"", d.program, kind.name()),
+        &[
+            format!("Gains from {}: {}", source.describe(), gain_text.join(", ")),
+            format!(
+                "Config hash {}; wheel {} mm; loop {} ms; gyro S{}; motors {} (left) and {} (right).",
+                config.hash_hex(),
+                float_literal(wheel_mm).unwrap_or_default(),
+                d.loop_period_ms,
+                d.gyro_port,
+                d.left_motor_port,
+                d.right_motor_port
+            ),
+        ],
+        created_utc,
+    );
+    let common = fill(
+        "common",
+        COMMON_TEMPLATE,
+        &[
+            ("GYRO_PORT", sensor_port(d.gyro_port)?),
+            ("LEFT_MOTOR", output_port(&d.left_motor_port)?),
+            ("RIGHT_MOTOR", output_port(&d.right_motor_port)?),
+            ("LOOP_PERIOD_MS", d.loop_period_ms.to_string()),
+            ("FALL_TIME_MS", d.fall_time_ms.to_string()),
+            ("CONSTANT_DECLARATIONS", decls),
+            ("CONSTANT_ASSIGNMENTS", assigns),
+        ],
+    )?;
+    let source = fill(
+        kind.name(),
+        template,
+        &[("HEADER", head), ("COMMON", common)],
+    )?;
+    Ok(Program {
+        kind: kind.name(),
+        source,
+        constants: constants.into_iter().map(|(n, c, _)| (n, c)).collect(),
+    })
+}
+
+/// The on-brick gyro logger: `samples` readings `period_ms` apart into `csv_name`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct GyroIdleSpec {
+    /// Readings to take (the seed: 513).
+    pub samples: u32,
+    /// Time between readings, ms (the seed: 20).
+    pub period_ms: u32,
+    /// Sensor port of the gyro, 1..=4.
+    pub gyro_port: u8,
+    /// The CSV's name on the brick.
+    pub csv_name: String,
+}
+
+impl Default for GyroIdleSpec {
+    fn default() -> Self {
+        GyroIdleSpec {
+            samples: 513,
+            period_ms: 20,
+            gyro_port: 4,
+            csv_name: "gyro_idle.csv".into(),
+        }
+    }
+}
+
+/// The on-brick motor test: full forward and reverse, 2 s each, twice, logging every
+/// `period_ms` for `duration_ms`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct MotorTestSpec {
+    /// Output port: "A", "B" or "C".
+    pub port: String,
+    /// Time between records, ms (the seed: 10).
+    pub period_ms: u32,
+    /// Length of the run, ms (the seed: 10 000).
+    pub duration_ms: u32,
+    /// The CSV's name on the brick.
+    pub csv_name: String,
+}
+
+impl Default for MotorTestSpec {
+    fn default() -> Self {
+        MotorTestSpec {
+            port: "A".into(),
+            period_ms: 10,
+            duration_ms: 10_000,
+            csv_name: "motor_test.csv".into(),
+        }
+    }
+}
+
+/// Bytes to reserve for a CSV of `lines` lines of at most `line_bytes` bytes (the NXT's files
+/// have a fixed size chosen at creation).
+fn csv_bytes(lines: u32, line_bytes: u32) -> u32 {
+    lines.saturating_add(1).saturating_mul(line_bytes).max(64)
+}
+
+fn check_csv_name(name: &str) -> Result<(), GenerateError> {
+    if super::brick_name_problem(name).is_some() {
+        return Err(GenerateError::Parameter {
+            what: "CSV name",
+            value: format!("{name:?}"),
+            rule: "must be 1..=19 printable ASCII characters without spaces, wildcards or path characters",
+        });
+    }
+    Ok(())
+}
+
+/// The gyro logger program.
+pub fn gyro_idle_program(spec: &GyroIdleSpec, created_utc: &str) -> Result<Program, GenerateError> {
+    check_csv_name(&spec.csv_name)?;
+    if !(1..=10_000).contains(&spec.samples) {
+        return Err(GenerateError::Parameter {
+            what: "samples",
+            value: spec.samples.to_string(),
+            rule: "must be in 1..=10000",
+        });
+    }
+    if !(1..=60_000).contains(&spec.period_ms) {
+        return Err(GenerateError::Parameter {
+            what: "period_ms",
+            value: spec.period_ms.to_string(),
+            rule: "must be in 1..=60000",
+        });
+    }
+    let head = header(
+        "gyro_idle: raw gyro readings at rest, logged on the brick",
+        &[],
+        created_utc,
+    );
+    let source = fill(
+        "gyro_idle",
+        GYRO_IDLE_TEMPLATE,
+        &[
+            ("HEADER", head),
+            ("GYRO_PORT", sensor_port(spec.gyro_port)?),
+            ("SAMPLES", spec.samples.to_string()),
+            ("PERIOD_MS", spec.period_ms.to_string()),
+            ("CSV", spec.csv_name.clone()),
+            // "tick,raw" is at most 11 + 1 + 5 characters plus CR LF.
+            ("CSV_BYTES", csv_bytes(spec.samples, 20).to_string()),
+        ],
+    )?;
+    Ok(Program {
+        kind: "gyro_idle",
+        source,
+        constants: Vec::new(),
+    })
+}
+
+/// The motor test program.
+pub fn motor_test_program(
+    spec: &MotorTestSpec,
+    created_utc: &str,
+) -> Result<Program, GenerateError> {
+    check_csv_name(&spec.csv_name)?;
+    let motor = output_port(&spec.port)?;
+    if !(1..=1000).contains(&spec.period_ms) {
+        return Err(GenerateError::Parameter {
+            what: "period_ms",
+            value: spec.period_ms.to_string(),
+            rule: "must be in 1..=1000",
+        });
+    }
+    if !(1..=120_000).contains(&spec.duration_ms) {
+        return Err(GenerateError::Parameter {
+            what: "duration_ms",
+            value: spec.duration_ms.to_string(),
+            rule: "must be in 1..=120000",
+        });
+    }
+    let lines = spec.duration_ms / spec.period_ms + 1;
+    let head = header(
+        "motor_test: full forward and reverse, encoder logged on the brick",
+        &[],
+        created_utc,
+    );
+    let source = fill(
+        "motor_test",
+        MOTOR_TEST_TEMPLATE,
+        &[
+            ("HEADER", head),
+            ("MOTOR", motor),
+            ("PORT_NAME", spec.port.clone()),
+            ("PERIOD_MS", spec.period_ms.to_string()),
+            ("DURATION_MS", spec.duration_ms.to_string()),
+            ("CSV", spec.csv_name.clone()),
+            // "tick,rotation": two longs and a comma plus CR LF.
+            ("CSV_BYTES", csv_bytes(lines, 26).to_string()),
+        ],
+    )?;
+    Ok(Program {
+        kind: "motor_test",
+        source,
+        constants: Vec::new(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const NOW: &str = "2024-05-01T12:00:00Z";
+
+    #[test]
+    fn seed_program_carries_gains_and_provenance() {
+        let c = Config::seed();
+        let p = balance_program(
+            TemplateKind::Seed,
+            &[19800.0, -630.5],
+            &GainSource::CommandLine,
+            &c,
+            NOW,
+        )
+        .unwrap();
+        assert!(p.source.contains("K1 = 19800.0;"), "{}", p.source);
+        assert!(p.source.contains("K2 = -630.5;"));
+        assert!(p
+            .source
+            .contains("Gains from --gains: K1 = 19800.0, K2 = -630.5"));
+        assert!(p.source.contains(NOW));
+        assert!(p.source.contains(&c.hash_hex()));
+        assert!(!p.source.contains('@'), "unfilled placeholder");
+        let deg2m = p.constant("DEG2M_M_PER_DEG").unwrap();
+        assert_eq!(deg2m.on_brick, crate::model::deg2m(81.6) as f32);
+        assert_eq!(p.constant("MOTOR_SIGN").unwrap().on_brick, -1.0);
+    }
+
+    #[test]
+    fn htway_takes_four_gains() {
+        let c = Config::seed();
+        let e = balance_program(
+            TemplateKind::Htway,
+            &[1.0, 2.0],
+            &GainSource::CommandLine,
+            &c,
+            NOW,
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("takes 4 gains"), "{e}");
+        let p = balance_program(
+            TemplateKind::Htway,
+            &c.deploy.htway_gains,
+            &GainSource::Config,
+            &c,
+            NOW,
+        )
+        .unwrap();
+        assert!(p.source.contains("KGYROANGLE = 7.5;"));
+        assert_eq!(p.constant("KGYROSPEED").unwrap().on_brick, 1.15f32);
+    }
+
+    #[test]
+    fn unrepresentable_gains_are_refused_by_name() {
+        let e = balance_program(
+            TemplateKind::Seed,
+            &[1e39, 1.0],
+            &GainSource::CommandLine,
+            &Config::seed(),
+            NOW,
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("K1"), "{e}");
+    }
+
+    #[test]
+    fn logging_programs_fill_every_placeholder() {
+        let g = gyro_idle_program(&GyroIdleSpec::default(), NOW).unwrap();
+        assert!(g.source.contains("\"gyro_idle.csv\""));
+        assert!(g.source.contains("#define SAMPLES   513"));
+        let m = motor_test_program(&MotorTestSpec::default(), NOW).unwrap();
+        assert!(m.source.contains("OUT_A"));
+        let bad = GyroIdleSpec {
+            csv_name: "a/b.csv".into(),
+            ..GyroIdleSpec::default()
+        };
+        assert!(gyro_idle_program(&bad, NOW).is_err());
+    }
+
+    #[test]
+    fn an_unfilled_placeholder_is_an_error() {
+        let e = fill("t", "x @MISSING@ y", &[]).unwrap_err();
+        assert!(e.to_string().contains("@MISSING@"));
+        assert_eq!(
+            fill("t", "mail a@b.c @X@", &[("X", "1".into())]).unwrap(),
+            "mail a@b.c 1"
+        );
+    }
+}

@@ -1,0 +1,411 @@
+//! Putting a compiled program on a brick safely, and running a logging program to completion.
+//!
+//! [`install`] checks the name and the free flash (GET DEVICE INFO) before touching the brick,
+//! uploads, reads the file back and compares it byte for byte; a copy that does not match is
+//! deleted. [`run_capture`] installs a logging program, runs it, waits on a [`Clock`] until the
+//! brick reports no active program, downloads its CSV and removes both from the brick.
+
+use crate::nxt::brick::{Brick, BrickError};
+use crate::nxt::clock::Clock;
+use crate::nxt::protocol::BrickStatus;
+
+/// What [`install`] did.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Installed {
+    /// The program's name on the brick.
+    pub program: String,
+    /// Its size, bytes.
+    pub bytes: usize,
+    /// Whether the read-back matched byte for byte (always true on success).
+    pub verified: bool,
+    /// Free flash before the upload, bytes.
+    pub free_flash_before_bytes: u32,
+}
+
+/// Which step of a transfer a progress report is about.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Phase {
+    /// Writing to the brick.
+    Upload,
+    /// Reading back to verify.
+    Verify,
+    /// Downloading a capture's CSV.
+    Download,
+}
+
+/// Why a program could not be installed or run.
+#[derive(Debug, thiserror::Error)]
+pub enum InstallError {
+    /// The on-brick name breaks the NXT rules.
+    #[error("{0}")]
+    BadName(String),
+    /// Not enough free flash.
+    #[error(
+        "{program} needs {needed_bytes} bytes but the brick has only {free_bytes} bytes of flash \
+         free; delete files with `nxtbal brick rm NAME` (see `nxtbal brick ls`) and try again"
+    )]
+    NoSpace {
+        /// The program.
+        program: String,
+        /// Its size, bytes.
+        needed_bytes: usize,
+        /// Free flash (plus the old copy it would replace), bytes.
+        free_bytes: u64,
+    },
+    /// A step failed on the brick or the link.
+    #[error("{step}")]
+    Brick {
+        /// What was being done.
+        step: String,
+        /// Why it failed.
+        #[source]
+        source: BrickError,
+    },
+    /// The upload failed part way.
+    #[error(
+        "uploading {program} stopped after {done_bytes} of {total_bytes} bytes; nxtbal removed \
+         the partial copy if the link allowed it: check the connection and deploy again (it \
+         replaces the file)"
+    )]
+    Upload {
+        /// The program.
+        program: String,
+        /// Bytes acknowledged before it stopped.
+        done_bytes: usize,
+        /// Its size.
+        total_bytes: usize,
+        /// Why.
+        #[source]
+        source: BrickError,
+    },
+    /// The read-back differs.
+    #[error(
+        "verification of {program} failed: the copy on the brick differs from the compiled \
+         program {detail}; the bad copy {cleanup}. Check the link and deploy again"
+    )]
+    Mismatch {
+        /// The program.
+        program: String,
+        /// Where it differs.
+        detail: String,
+        /// "was deleted" or why it could not be.
+        cleanup: String,
+    },
+    /// A capture program did not finish in time.
+    #[error(
+        "{program} was still running after {waited_s:.1} s (timeout); nxtbal stopped it. \
+         Is the sensor or motor connected?"
+    )]
+    Timeout {
+        /// The program.
+        program: String,
+        /// How long it waited, s.
+        waited_s: f64,
+    },
+}
+
+fn brick_step(step: impl Into<String>) -> impl FnOnce(BrickError) -> InstallError {
+    let step = step.into();
+    move |source| InstallError::Brick { step, source }
+}
+
+/// Installs `rxe` as `name`: checks the name, checks free flash (counting the copy it replaces),
+/// uploads, reads back and compares. `progress(phase, done_bytes, total_bytes)` follows both
+/// transfers. A mismatching copy is deleted before the error returns.
+pub fn install(
+    brick: &mut Brick,
+    name: &str,
+    rxe: &[u8],
+    progress: &mut dyn FnMut(Phase, usize, usize),
+) -> Result<Installed, InstallError> {
+    super::check_program_name(name).map_err(InstallError::BadName)?;
+    let info = brick
+        .device_info()
+        .map_err(brick_step("reading the free flash (GET DEVICE INFO)"))?;
+    let old_bytes = match brick.list_files(name) {
+        Ok(files) => files
+            .iter()
+            .find(|f| f.name.eq_ignore_ascii_case(name))
+            .map_or(0, |f| u64::from(f.size_bytes)),
+        Err(e) if e.status() == Some(BrickStatus::FileNotFound) => 0,
+        Err(e) => return Err(brick_step(format!("looking for an old {name}"))(e)),
+    };
+    let free = u64::from(info.free_flash_bytes) + old_bytes;
+    if rxe.len() as u64 > free {
+        return Err(InstallError::NoSpace {
+            program: name.into(),
+            needed_bytes: rxe.len(),
+            free_bytes: free,
+        });
+    }
+    let mut done_bytes = 0;
+    brick
+        .upload(name, rxe, &mut |done, total| {
+            done_bytes = done;
+            progress(Phase::Upload, done, total);
+        })
+        .map_err(|source| InstallError::Upload {
+            program: name.into(),
+            done_bytes,
+            total_bytes: rxe.len(),
+            source,
+        })?;
+    let back = brick
+        .download(name, &mut |done, total| {
+            progress(Phase::Verify, done, total)
+        })
+        .map_err(brick_step(format!("reading {name} back to verify it")))?;
+    if back != rxe {
+        let detail = match back.iter().zip(rxe).position(|(a, b)| a != b) {
+            Some(i) => format!("at byte {i}"),
+            None => format!("in length ({} bytes, expected {})", back.len(), rxe.len()),
+        };
+        let cleanup = match brick.delete(name) {
+            Ok(()) => "was deleted".to_string(),
+            Err(e) => {
+                format!("could not be deleted ({e}); remove it with `nxtbal brick rm {name}`")
+            }
+        };
+        return Err(InstallError::Mismatch {
+            program: name.into(),
+            detail,
+            cleanup,
+        });
+    }
+    Ok(Installed {
+        program: name.into(),
+        bytes: rxe.len(),
+        verified: true,
+        free_flash_before_bytes: info.free_flash_bytes,
+    })
+}
+
+/// A logging program to run on the brick.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Capture<'a> {
+    /// Its name on the brick (e.g. `nxtbal_gyro.rxe`).
+    pub program: &'a str,
+    /// The compiled program.
+    pub rxe: &'a [u8],
+    /// The CSV it writes on the brick.
+    pub csv_name: &'a str,
+    /// Longest time to wait for it to finish, s.
+    pub timeout_s: f64,
+    /// Time between GET CURRENT PROGRAM NAME polls, s.
+    pub poll_period_s: f64,
+}
+
+/// Installs and runs `capture`, waits on `clock` until the brick reports no active program
+/// (status 0xEC) or the timeout passes, downloads the CSV, and deletes the program and the CSV
+/// from the brick. Returns the CSV's bytes.
+pub fn run_capture(
+    brick: &mut Brick,
+    clock: &dyn Clock,
+    capture: &Capture<'_>,
+    progress: &mut dyn FnMut(Phase, usize, usize),
+) -> Result<Vec<u8>, InstallError> {
+    if let Some(problem) = super::brick_name_problem(capture.csv_name) {
+        return Err(InstallError::BadName(format!(
+            "{:?} cannot be a file name on the NXT: {problem}",
+            capture.csv_name
+        )));
+    }
+    install(brick, capture.program, capture.rxe, progress)?;
+    let result = run_and_fetch(brick, clock, capture, progress);
+    // Clean up whatever happened; the first error wins.
+    let _ = brick.delete(capture.program);
+    let _ = brick.delete(capture.csv_name);
+    result
+}
+
+fn run_and_fetch(
+    brick: &mut Brick,
+    clock: &dyn Clock,
+    capture: &Capture<'_>,
+    progress: &mut dyn FnMut(Phase, usize, usize),
+) -> Result<Vec<u8>, InstallError> {
+    match brick.delete(capture.csv_name) {
+        Ok(()) => {}
+        Err(e) if e.status() == Some(BrickStatus::FileNotFound) => {}
+        Err(e) => {
+            return Err(brick_step(format!("deleting an old {}", capture.csv_name))(
+                e,
+            ))
+        }
+    }
+    brick
+        .start_program(capture.program)
+        .map_err(brick_step(format!("starting {}", capture.program)))?;
+    let start_s = clock.now_s();
+    let poll_s = capture.poll_period_s.max(0.001);
+    loop {
+        let running = brick
+            .current_program_name()
+            .map_err(brick_step("asking which program runs"))?;
+        if running.is_none() {
+            break;
+        }
+        let waited_s = clock.now_s() - start_s;
+        if waited_s >= capture.timeout_s {
+            let _ = brick.stop_program();
+            return Err(InstallError::Timeout {
+                program: capture.program.into(),
+                waited_s,
+            });
+        }
+        clock.sleep_until_s(clock.now_s() + poll_s);
+    }
+    brick
+        .download(capture.csv_name, &mut |done, total| {
+            progress(Phase::Download, done, total)
+        })
+        .map_err(brick_step(format!(
+            "downloading {} (did the program write it?)",
+            capture.csv_name
+        )))
+}
+
+/// A CSV line that is not two integers.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("line {line} of the brick's CSV is {text:?}, not two whole numbers separated by a comma")]
+pub struct CsvError {
+    /// 1-based line number.
+    pub line: usize,
+    /// The line.
+    pub text: String,
+}
+
+/// Parses `a,b` integer lines (CR LF or LF; blank lines and a trailing NUL padding ignored).
+pub fn parse_pairs(csv: &[u8]) -> Result<Vec<(i64, i64)>, CsvError> {
+    let text = String::from_utf8_lossy(csv);
+    let mut out = Vec::new();
+    for (i, raw) in text.lines().enumerate() {
+        let line = raw.trim_matches(|c: char| c.is_whitespace() || c == '\0');
+        if line.is_empty() {
+            continue;
+        }
+        let bad = || CsvError {
+            line: i + 1,
+            text: raw.chars().take(80).collect(),
+        };
+        let (a, b) = line.split_once(',').ok_or_else(bad)?;
+        let a = a.trim().parse().map_err(|_| bad())?;
+        let b = b.trim().parse().map_err(|_| bad())?;
+        out.push((a, b));
+    }
+    Ok(out)
+}
+
+/// One on-brick gyro reading.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GyroIdleSample {
+    /// Brick tick since the first reading, ms.
+    pub tick_ms: i64,
+    /// Raw HiTechnic gyro value, counts.
+    pub raw_counts: i64,
+}
+
+/// One on-brick motor test record.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MotorTestSample {
+    /// Brick tick since the start, ms.
+    pub tick_ms: i64,
+    /// Encoder rotation count, deg.
+    pub rotation_deg: i64,
+}
+
+/// Parses the gyro logger's CSV.
+pub fn parse_gyro_idle_csv(csv: &[u8]) -> Result<Vec<GyroIdleSample>, CsvError> {
+    Ok(parse_pairs(csv)?
+        .into_iter()
+        .map(|(tick_ms, raw_counts)| GyroIdleSample {
+            tick_ms,
+            raw_counts,
+        })
+        .collect())
+}
+
+/// Parses the motor test's CSV.
+pub fn parse_motor_test_csv(csv: &[u8]) -> Result<Vec<MotorTestSample>, CsvError> {
+    Ok(parse_pairs(csv)?
+        .into_iter()
+        .map(|(tick_ms, rotation_deg)| MotorTestSample {
+            tick_ms,
+            rotation_deg,
+        })
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::io::config::Config;
+    use crate::virtual_brick::VirtualBrick;
+
+    fn rxe(len: usize) -> Vec<u8> {
+        let mut b = b"MindstormsNXT\0\x00\x06".to_vec();
+        b.extend((0..len.saturating_sub(16)).map(|i| (i * 7 % 251) as u8));
+        b
+    }
+
+    #[test]
+    fn installs_and_verifies_on_the_virtual_brick() {
+        let vb = VirtualBrick::new(&Config::seed().virtual_brick);
+        let fw = vb.shared();
+        let mut brick = Brick::new(Box::new(vb));
+        let program = rxe(3000);
+        let mut last = (Phase::Upload, 0, 0);
+        let done = install(&mut brick, "nxtbal.rxe", &program, &mut |p, d, t| {
+            last = (p, d, t)
+        })
+        .unwrap();
+        assert!(done.verified);
+        assert_eq!(done.bytes, 3000);
+        assert_eq!(last, (Phase::Verify, 3000, 3000));
+        assert_eq!(
+            fw.lock().unwrap().flash.contents("nxtbal.rxe").unwrap(),
+            &program[..]
+        );
+        // Again over the old copy: its space counts as free.
+        install(&mut brick, "nxtbal.rxe", &program, &mut |_, _, _| {}).unwrap();
+    }
+
+    #[test]
+    fn refuses_bad_names_and_full_flash_before_writing() {
+        let mut config = Config::seed().virtual_brick;
+        config.flash_bytes = 2000;
+        let vb = VirtualBrick::new(&config);
+        let fw = vb.shared();
+        let mut brick = Brick::new(Box::new(vb));
+        let e = install(
+            &mut brick,
+            "a_very_long_name_x.rxe",
+            &rxe(100),
+            &mut |_, _, _| {},
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("19 characters"), "{e}");
+        let e = install(&mut brick, "big.rxe", &rxe(3000), &mut |_, _, _| {}).unwrap_err();
+        let msg = e.to_string();
+        assert!(
+            msg.contains("needs 3000 bytes") && msg.contains("only 2000 bytes"),
+            "{msg}"
+        );
+        assert!(fw.lock().unwrap().flash.contents("big.rxe").is_none());
+    }
+
+    #[test]
+    fn parses_brick_csvs() {
+        let rows = parse_gyro_idle_csv(b"0,600\r\n20,601\r\n40,-1\r\n\0\0").unwrap();
+        assert_eq!(rows.len(), 3);
+        assert_eq!(
+            rows[2],
+            GyroIdleSample {
+                tick_ms: 40,
+                raw_counts: -1
+            }
+        );
+        let e = parse_motor_test_csv(b"0,0\nnot,a number\n").unwrap_err();
+        assert_eq!(e.line, 2);
+    }
+}
