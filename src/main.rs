@@ -11,10 +11,10 @@ fn main() {
         Command::Tune(args) => cli::tune::run(args),
         Command::Simulate(args) => cli::simulate::run(args),
         Command::Brick(args) => cli::brick::run(args),
+        Command::Deploy(args) => cli::deploy::run(args),
         Command::MotorTest(_) => std::process::exit(cli::not_built("motor-test", 4)),
         Command::GyroIdle(_) => std::process::exit(cli::not_built("gyro-idle", 4)),
         Command::Calibrate(_) => std::process::exit(cli::not_built("calibrate", 4)),
-        Command::Deploy(_) => std::process::exit(cli::not_built("deploy", 5)),
         Command::Run(_) => std::process::exit(cli::not_built("run", 7)),
     };
     if let Err(err) = result {

@@ -2,6 +2,7 @@
 //! and prints the result.
 
 pub mod brick;
+pub mod deploy;
 pub mod plot;
 pub mod progress;
 pub mod simulate;
@@ -34,8 +35,8 @@ pub enum Command {
     Calibrate(NotBuilt),
     /// Tune state-feedback gains on the plant/actuator simulator
     Tune(tune::TuneArgs),
-    /// Generate, compile and upload the balancing NXC program [not built yet]
-    Deploy(NotBuilt),
+    /// Generate, compile, upload and verify the balancing NXC program
+    Deploy(deploy::DeployArgs),
     /// Run the controller on a brick or a simulated robot [not built yet]
     Run(NotBuilt),
     /// Simulate the seed's model with given gains

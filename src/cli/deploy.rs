@@ -1,0 +1,271 @@
+//! `nxtbal deploy`: generate the balancing NXC program, compile it with nbc, upload and verify it.
+
+use super::brick::BrickArgs;
+use super::ConfigArgs;
+use anyhow::{bail, Context};
+use clap::{Args, ValueEnum};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use nxtbal::io::config::TemplateKind;
+use nxtbal::io::result::TuneRecord;
+use nxtbal::nxc::generate::{balance_program, GainSource};
+use nxtbal::nxc::nbc::{Nbc, NbcError};
+use nxtbal::nxc::upload::{install, Phase};
+use nxtbal::nxt::brick::Brick;
+use sha2::{Digest, Sha256};
+use std::path::PathBuf;
+
+/// The `--template` values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum TemplateArg {
+    /// The seed's controller: u = -K x with the seed's power mapping (2 gains)
+    Seed,
+    /// HiTechnic's HTWay law (4 gains; HTWay's published gains by default)
+    Htway,
+}
+
+/// Generate the balancing NXC program, compile it with nbc, upload and verify it
+#[derive(Debug, Args)]
+pub struct DeployArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    #[command(flatten)]
+    brick: BrickArgs,
+    /// Gains from a tune result (result.toml)
+    #[arg(long, value_name = "FILE", conflicts_with = "gains")]
+    result: Option<PathBuf>,
+    /// Gains on the command line: K1,K2 (seed) or KGYROANGLE,KGYROSPEED,KPOS,KSPEED (htway)
+    #[arg(long, value_name = "LIST", allow_hyphen_values = true)]
+    gains: Option<String>,
+    /// The template [default: deploy.template, "seed"]
+    #[arg(long, value_enum)]
+    template: Option<TemplateArg>,
+    /// Name on the brick [default: deploy.program, "nxtbal.rxe"]
+    #[arg(long, value_name = "NAME")]
+    name: Option<String>,
+    /// Start the program once it is verified
+    #[arg(long)]
+    run: bool,
+    /// Only generate and compile; do not touch a brick
+    #[arg(long)]
+    dry_run: bool,
+    /// Keep the .nxc and .rxe in this folder
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Print one JSON object (program, bytes, verified, ...)
+    #[arg(long)]
+    json: bool,
+    /// No progress bar
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn parse_list(text: &str) -> anyhow::Result<Vec<f64>> {
+    let values: Result<Vec<f64>, _> = text.split(',').map(|p| p.trim().parse::<f64>()).collect();
+    match values {
+        Ok(v) if v.iter().all(|x| x.is_finite()) && !v.is_empty() => Ok(v),
+        _ => bail!("--gains {text}: expected finite numbers separated by commas, e.g. 19800,630"),
+    }
+}
+
+/// Runs `nxtbal deploy`.
+pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
+    let mut config = args.config.load()?;
+    if let Some(name) = &args.name {
+        nxtbal::nxc::check_program_name(name).map_err(anyhow::Error::msg)?;
+        config.deploy.program = name.clone();
+    }
+    let kind = match args.template {
+        Some(TemplateArg::Seed) => TemplateKind::Seed,
+        Some(TemplateArg::Htway) => TemplateKind::Htway,
+        None => config.deploy.template,
+    };
+    let (gains, source) = match (&args.result, &args.gains, kind) {
+        (Some(path), _, TemplateKind::Seed) => {
+            let record = TuneRecord::load(path)
+                .with_context(|| format!("loading the tune result {}", path.display()))?;
+            let bytes = std::fs::read(path)?;
+            let sha256: String = Sha256::digest(&bytes)
+                .iter()
+                .map(|b| format!("{b:02x}"))
+                .collect();
+            if record.integral_gain != 0.0 {
+                eprintln!(
+                    "note: {} has an integral gain {} that the seed template does not use",
+                    path.display(),
+                    record.integral_gain
+                );
+            }
+            (
+                record.gains.to_vec(),
+                GainSource::ResultFile {
+                    path: path.display().to_string(),
+                    sha256,
+                    config_hash: record.config_hash.clone(),
+                },
+            )
+        }
+        (Some(_), _, TemplateKind::Htway) => bail!(
+            "--result holds the seed model's 2 gains; the htway template takes 4: use --gains \
+             KGYROANGLE,KGYROSPEED,KPOS,KSPEED or deploy.htway_gains"
+        ),
+        (None, Some(text), _) => (parse_list(text)?, GainSource::CommandLine),
+        (None, None, TemplateKind::Htway) => {
+            (config.deploy.htway_gains.to_vec(), GainSource::Config)
+        }
+        (None, None, TemplateKind::Seed) => {
+            bail!("give the gains: --result result.toml (from nxtbal tune) or --gains K1,K2")
+        }
+    };
+    let program = balance_program(kind, &gains, &source, &config, &nxtbal::io::utc_now_iso())
+        .context("generating the NXC program")?;
+    let name = config.deploy.program.clone();
+    let stem = name
+        .rsplit_once('.')
+        .map_or(name.as_str(), |(s, _)| s)
+        .to_string();
+    let nxc_name = format!("{stem}.nxc");
+
+    if let Some(dir) = &args.out {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("creating the output folder {}", dir.display()))?;
+        let path = dir.join(&nxc_name);
+        nxtbal::io::write_atomic(&path, program.source.as_bytes())
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    let nbc = Nbc::locate(&config.deploy.nbc_path)?;
+    let compiled = nbc
+        .compile(&program.source, &nxc_name)
+        .map_err(|e| compile_error(e, args.out.as_ref(), &nxc_name))?;
+    for w in &compiled.warnings {
+        eprintln!("nbc warning: {w}");
+    }
+    if let Some(dir) = &args.out {
+        let path = dir.join(format!("{stem}.rxe"));
+        nxtbal::io::write_atomic(&path, &compiled.rxe)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    let inexact: Vec<String> = program
+        .constants
+        .iter()
+        .filter(|(n, c)| !c.is_exact() && gains_names(kind).contains(&n.as_str()))
+        .map(|(n, c)| {
+            format!(
+                "{n} = {} becomes {}",
+                nxtbal::nxc::literal::float_literal(c.given).unwrap_or_default(),
+                nxtbal::nxc::literal::float_literal(f64::from(c.on_brick)).unwrap_or_default()
+            )
+        })
+        .collect();
+    if !inexact.is_empty() && !args.json {
+        eprintln!(
+            "note: the brick computes in 32-bit floats: {}",
+            inexact.join(", ")
+        );
+    }
+
+    let bytes = compiled.rxe.len();
+    let mut summary = serde_json::json!({
+        "program": name,
+        "template": kind.name(),
+        "gains": gains,
+        "gains_on_brick": program.constants.iter()
+            .filter(|(n, _)| gains_names(kind).contains(&n.as_str()))
+            .map(|(_, c)| f64::from(c.on_brick)).collect::<Vec<_>>(),
+        "bytes": bytes,
+        "rxe_version": format!("{}.{}", compiled.version.major, compiled.version.minor),
+        "dry_run": args.dry_run,
+        "verified": false,
+        "started": false,
+    });
+    if let Some(dir) = &args.out {
+        summary["out"] = serde_json::json!(dir.display().to_string());
+    }
+    if args.dry_run {
+        if args.json {
+            println!("{summary}");
+        } else {
+            println!(
+                "compiled {name} ({bytes} bytes, template {}); --dry-run: nothing uploaded",
+                kind.name()
+            );
+        }
+        return Ok(());
+    }
+
+    let conn = args.brick.open(&config)?;
+    let mut brick = Brick::new(conn.transport);
+    let bar = ProgressBar::with_draw_target(Some(bytes as u64), ProgressDrawTarget::stderr());
+    if args.quiet || args.json {
+        bar.set_draw_target(ProgressDrawTarget::hidden());
+    }
+    bar.set_style(
+        ProgressStyle::with_template("{msg} [{bar:30}] {bytes}/{total_bytes}")
+            .expect("a valid template")
+            .progress_chars("=> "),
+    );
+    let mut phase_shown = None;
+    let result = install(
+        &mut brick,
+        &name,
+        &compiled.rxe,
+        &mut |phase, done, total| {
+            if phase_shown != Some(phase) {
+                phase_shown = Some(phase);
+                bar.set_length(total as u64);
+                bar.set_message(match phase {
+                    Phase::Upload => format!("uploading {name}"),
+                    Phase::Verify => format!("verifying {name}"),
+                    Phase::Download => format!("downloading {name}"),
+                });
+            }
+            bar.set_position(done as u64);
+        },
+    );
+    bar.finish_and_clear();
+    let installed = result.with_context(|| format!("deploying {name} to {}", brick.describe()))?;
+    summary["verified"] = serde_json::json!(installed.verified);
+    summary["free_flash_before_bytes"] = serde_json::json!(installed.free_flash_before_bytes);
+    summary["brick"] = serde_json::json!(brick.describe());
+    if args.run {
+        brick
+            .start_program(&name)
+            .with_context(|| format!("starting {name}"))?;
+        summary["started"] = serde_json::json!(true);
+    }
+    if args.json {
+        println!("{summary}");
+    } else {
+        println!(
+            "deployed {name} ({bytes} bytes, template {}) to {}: verified byte for byte{}",
+            kind.name(),
+            brick.describe(),
+            if args.run { "; started" } else { "" }
+        );
+    }
+    Ok(())
+}
+
+fn gains_names(kind: TemplateKind) -> &'static [&'static str] {
+    match kind {
+        TemplateKind::Seed => &["K1", "K2"],
+        TemplateKind::Htway => &["KGYROANGLE", "KGYROSPEED", "KPOS", "KSPEED"],
+    }
+}
+
+fn compile_error(e: NbcError, out: Option<&PathBuf>, nxc_name: &str) -> anyhow::Error {
+    if let NbcError::Compile { errors, .. } = &e {
+        let mut text = String::from("nbc could not compile the generated program:");
+        for d in errors {
+            text.push_str(&format!("\n  {d}"));
+        }
+        match out {
+            Some(dir) => text.push_str(&format!(
+                "\nThe source is in {}.",
+                dir.join(nxc_name).display()
+            )),
+            None => text.push_str("\nRun again with --out DIR to keep the source."),
+        }
+        return anyhow::anyhow!(text);
+    }
+    anyhow::Error::new(e)
+}
