@@ -1,0 +1,458 @@
+//! `deploy` end to end: generation, the real nbc, upload to the virtual brick, and the failure
+//! paths (missing nbc, full flash, compile errors, link faults, bad read-back), plus the on-brick
+//! capture pieces.
+//!
+//! Tests that need nbc print "SKIPPED: nbc not installed (apt-get install nbc)" when it is
+//! missing, except under CI (env var CI set), where a missing nbc fails them.
+
+use assert_cmd::Command;
+use nxtbal::io::config::{Config, TemplateKind};
+use nxtbal::nxc::generate::{
+    balance_program, gyro_idle_program, motor_test_program, GainSource, GyroIdleSpec, MotorTestSpec,
+};
+use nxtbal::nxc::nbc::{check_rxe, Nbc, NbcError};
+use nxtbal::nxc::upload::{install, parse_gyro_idle_csv, run_capture, Capture, InstallError};
+use nxtbal::nxt::brick::Brick;
+use nxtbal::nxt::clock::Clock;
+use nxtbal::nxt::transport::{Transport, TransportError};
+use nxtbal::virtual_brick::{Firmware, VirtualBrick};
+use predicates::prelude::*;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+const NOW: &str = "2024-05-01T12:00:00Z";
+
+fn nbc_or_skip() -> Option<Nbc> {
+    match Nbc::locate("") {
+        Ok(n) => Some(n),
+        Err(e) => {
+            if std::env::var_os("CI").is_some() {
+                panic!("CI must have nbc: {e}");
+            }
+            eprintln!("SKIPPED: nbc not installed (apt-get install nbc)");
+            None
+        }
+    }
+}
+
+fn nxtbal() -> Command {
+    Command::cargo_bin("nxtbal").unwrap()
+}
+
+fn compile_balance(nbc: &Nbc, kind: TemplateKind, gains: &[f64]) -> Vec<u8> {
+    let p = balance_program(kind, gains, &GainSource::CommandLine, &Config::seed(), NOW)
+        .unwrap_or_else(|e| panic!("{kind:?} {gains:?}: {e}"));
+    let c = nbc
+        .compile(&p.source, "test.nxc")
+        .unwrap_or_else(|e| panic!("{kind:?} {gains:?}: {e}\n{}", p.source));
+    check_rxe(&c.rxe).unwrap();
+    c.rxe
+}
+
+#[test]
+fn both_templates_compile_for_several_gain_sets() {
+    let Some(nbc) = nbc_or_skip() else { return };
+    for gains in [
+        [19800.0, 630.0],
+        [-1e20, 1e-20],
+        [300.25, -20.125],
+        [0.1, 1.0 / 3.0],
+        [1234567.891, 0.000123],
+    ] {
+        compile_balance(&nbc, TemplateKind::Seed, &gains);
+    }
+    for gains in [
+        [7.5, 1.15, 0.07, 0.1],
+        [15.0, 0.8, 0.12, 0.08],
+        [-1e20, 1e-30, -0.5, 3.0e38],
+    ] {
+        compile_balance(&nbc, TemplateKind::Htway, &gains);
+    }
+}
+
+#[test]
+fn the_logging_programs_compile() {
+    let Some(nbc) = nbc_or_skip() else { return };
+    let g = gyro_idle_program(&GyroIdleSpec::default(), NOW).unwrap();
+    check_rxe(&nbc.compile(&g.source, "gyro_idle.nxc").unwrap().rxe).unwrap();
+    let m = motor_test_program(&MotorTestSpec::default(), NOW).unwrap();
+    check_rxe(&nbc.compile(&m.source, "motor_test.nxc").unwrap().rxe).unwrap();
+}
+
+#[test]
+fn compile_errors_come_back_with_their_line() {
+    let Some(nbc) = nbc_or_skip() else { return };
+    let broken = "task main() {\n  int x = 1;\n  x = y + 2;\n  Wait(10);\n  foo(;\n}\n";
+    let e = nbc.compile(broken, "broken.nxc").unwrap_err();
+    let errors = e.diagnostics();
+    assert!(matches!(e, NbcError::Compile { .. }), "{e}");
+    assert_eq!(errors[0].line, Some(3), "{errors:?}");
+    assert!(
+        errors[0].message.contains("Undefined Identifier y"),
+        "{errors:?}"
+    );
+    assert_eq!(errors[0].file, "broken.nxc");
+    assert!(errors.iter().any(|d| d.line == Some(5)), "{errors:?}");
+    let msg = e.to_string();
+    assert!(msg.contains("broken.nxc line 3"), "{msg}");
+}
+
+#[test]
+fn upload_to_the_virtual_brick_reads_back_identical() {
+    let Some(nbc) = nbc_or_skip() else { return };
+    let rxe = compile_balance(&nbc, TemplateKind::Seed, &[19800.0, 630.0]);
+    let vb = VirtualBrick::new(&Config::seed().virtual_brick);
+    let fw = vb.shared();
+    let mut brick = Brick::new(Box::new(vb));
+    let done = install(&mut brick, "nxtbal.rxe", &rxe, &mut |_, _, _| {}).unwrap();
+    assert!(done.verified);
+    assert_eq!(done.bytes, rxe.len());
+    assert_eq!(
+        fw.lock().unwrap().flash.contents("nxtbal.rxe").unwrap(),
+        &rxe[..]
+    );
+    let back = brick.download("nxtbal.rxe", &mut |_, _| {}).unwrap();
+    assert_eq!(back, rxe);
+}
+
+#[test]
+fn cli_deploys_to_the_virtual_brick_and_keeps_its_files() {
+    if nbc_or_skip().is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let out = nxtbal()
+        .args([
+            "deploy",
+            "--gains",
+            "19800,630",
+            "--brick",
+            "sim",
+            "--json",
+            "--run",
+        ])
+        .arg("--out")
+        .arg(dir.path())
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let j: serde_json::Value = serde_json::from_slice(&out).unwrap();
+    assert_eq!(j["program"], "nxtbal.rxe");
+    assert_eq!(j["verified"], true);
+    assert_eq!(j["started"], true);
+    let rxe = std::fs::read(dir.path().join("nxtbal.rxe")).unwrap();
+    assert_eq!(j["bytes"].as_u64().unwrap() as usize, rxe.len());
+    let nxc = std::fs::read_to_string(dir.path().join("nxtbal.nxc")).unwrap();
+    assert!(nxc.contains("K1 = 19800.0;") && nxc.contains("Gains from --gains"));
+}
+
+#[test]
+fn cli_deploys_a_tune_result_with_its_hash() {
+    if nbc_or_skip().is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    nxtbal()
+        .args(["tune", "--quiet", "--set", "tune.evaluations=200", "--out"])
+        .arg(dir.path())
+        .assert()
+        .success();
+    let result = dir.path().join("result.toml");
+    nxtbal()
+        .args(["deploy", "--dry-run", "--name", "bal.rxe", "--result"])
+        .arg(&result)
+        .arg("--out")
+        .arg(dir.path())
+        .assert()
+        .success();
+    let nxc = std::fs::read_to_string(dir.path().join("bal.nxc")).unwrap();
+    assert!(
+        nxc.contains("Gains from result") && nxc.contains("sha256"),
+        "{nxc}"
+    );
+}
+
+#[test]
+fn a_missing_nbc_names_the_package() {
+    nxtbal()
+        .args(["deploy", "--gains", "19800,630", "--dry-run", "--set"])
+        .arg("deploy.nbc_path=\"/nonexistent/bin/nbc\"")
+        .assert()
+        .failure()
+        .stderr(predicate::str::contains("apt-get install nbc"))
+        .stderr(predicate::str::contains("/nonexistent/bin/nbc"));
+}
+
+#[test]
+fn cli_rejects_bad_names_and_gain_counts() {
+    nxtbal()
+        .args([
+            "deploy",
+            "--gains",
+            "1,2",
+            "--dry-run",
+            "--name",
+            "far_too_long_name.rxe",
+        ])
+        .assert()
+        .failure()
+        .stderr(predicate::str::contains("19 characters"));
+    nxtbal()
+        .args([
+            "deploy",
+            "--gains",
+            "1,2",
+            "--template",
+            "htway",
+            "--dry-run",
+        ])
+        .assert()
+        .failure()
+        .stderr(predicate::str::contains("takes 4 gains"));
+    nxtbal()
+        .args(["deploy", "--dry-run"])
+        .assert()
+        .failure()
+        .stderr(predicate::str::contains("--gains K1,K2"));
+}
+
+#[test]
+fn cli_full_flash_says_bytes_needed_and_free() {
+    if nbc_or_skip().is_none() {
+        return;
+    }
+    nxtbal()
+        .args(["deploy", "--gains", "19800,630", "--brick", "sim"])
+        .args(["--set", "virtual.flash_bytes=1000"])
+        .assert()
+        .failure()
+        .stderr(
+            predicate::str::is_match(r"needs \d+ bytes but the brick has only 1000 bytes").unwrap(),
+        );
+}
+
+#[test]
+fn full_flash_leaves_nothing_half_written() {
+    let Some(nbc) = nbc_or_skip() else { return };
+    let rxe = compile_balance(&nbc, TemplateKind::Seed, &[19800.0, 630.0]);
+    let mut config = Config::seed().virtual_brick;
+    config.flash_bytes = (rxe.len() + 100) as u32;
+    let vb = VirtualBrick::new(&config);
+    let fw = vb.shared();
+    // An older, smaller program under the same name and a file that fills the flash.
+    fw.lock().unwrap().flash.put("nxtbal.rxe", b"old").unwrap();
+    fw.lock()
+        .unwrap()
+        .flash
+        .put("data.csv", &[0u8; 600])
+        .unwrap();
+    let mut brick = Brick::new(Box::new(vb));
+    let e = install(&mut brick, "nxtbal.rxe", &rxe, &mut |_, _, _| {}).unwrap_err();
+    assert!(matches!(e, InstallError::NoSpace { .. }), "{e}");
+    assert!(
+        e.to_string()
+            .contains(&format!("needs {} bytes", rxe.len())),
+        "{e}"
+    );
+    // Nothing was touched: the old copy is still whole.
+    assert_eq!(
+        fw.lock().unwrap().flash.contents("nxtbal.rxe").unwrap(),
+        b"old"
+    );
+}
+
+/// Passes telegrams to the virtual brick; from telegram `fail_from` on, the link is dead.
+struct DroppingLink {
+    inner: VirtualBrick,
+    sent: usize,
+    fail_from: usize,
+}
+
+impl Transport for DroppingLink {
+    fn send(&mut self, telegram: &[u8]) -> Result<(), TransportError> {
+        self.sent += 1;
+        if self.sent > self.fail_from {
+            return Err(TransportError::Disconnected);
+        }
+        self.inner.send(telegram)
+    }
+    fn recv(&mut self, timeout: Duration) -> Result<Vec<u8>, TransportError> {
+        if self.sent > self.fail_from {
+            return Err(TransportError::Disconnected);
+        }
+        self.inner.recv(timeout)
+    }
+    fn describe(&self) -> String {
+        "dropping".into()
+    }
+}
+
+/// Flips one data byte in the first READ reply.
+struct CorruptingLink {
+    inner: VirtualBrick,
+    corrupted: bool,
+}
+
+impl Transport for CorruptingLink {
+    fn send(&mut self, telegram: &[u8]) -> Result<(), TransportError> {
+        self.inner.send(telegram)
+    }
+    fn recv(&mut self, timeout: Duration) -> Result<Vec<u8>, TransportError> {
+        let mut r = self.inner.recv(timeout)?;
+        // READ reply: 0x02 0x82 status handle len_lo len_hi data...
+        if !self.corrupted && r.len() > 10 && r[0] == 0x02 && r[1] == 0x82 && r[2] == 0 {
+            r[10] ^= 0xFF;
+            self.corrupted = true;
+        }
+        Ok(r)
+    }
+    fn describe(&self) -> String {
+        "corrupting".into()
+    }
+}
+
+fn test_rxe(len: usize) -> Vec<u8> {
+    let mut b = b"MindstormsNXT\0\x00\x06".to_vec();
+    b.extend((0..len - 16).map(|i| (i * 13 % 256) as u8));
+    b
+}
+
+#[test]
+fn a_link_that_drops_mid_upload_gives_a_clear_error() {
+    let rxe = test_rxe(2000);
+    // GET DEVICE INFO, FIND FIRST, DELETE, OPEN WRITE, then ten 61-byte WRITEs.
+    let vb = VirtualBrick::new(&Config::seed().virtual_brick);
+    let mut brick = Brick::new(Box::new(DroppingLink {
+        inner: vb,
+        sent: 0,
+        fail_from: 14,
+    }));
+    let e = install(&mut brick, "nxtbal.rxe", &rxe, &mut |_, _, _| {}).unwrap_err();
+    match &e {
+        InstallError::Upload {
+            done_bytes,
+            total_bytes,
+            ..
+        } => {
+            assert_eq!(*total_bytes, 2000);
+            assert!(*done_bytes > 0 && *done_bytes < 2000, "{done_bytes}");
+        }
+        other => panic!("unexpected {other}"),
+    }
+    let msg = e.to_string();
+    assert!(
+        msg.contains("of 2000 bytes") && msg.contains("deploy again"),
+        "{msg}"
+    );
+    // Every fault point gives an error, never a panic or a false success.
+    for n in 0..20 {
+        let vb = VirtualBrick::new(&Config::seed().virtual_brick);
+        let mut brick = Brick::new(Box::new(DroppingLink {
+            inner: vb,
+            sent: 0,
+            fail_from: n,
+        }));
+        assert!(install(&mut brick, "nxtbal.rxe", &rxe, &mut |_, _, _| {}).is_err());
+    }
+}
+
+#[test]
+fn a_failed_verification_deletes_the_bad_copy() {
+    let rxe = test_rxe(1500);
+    let vb = VirtualBrick::new(&Config::seed().virtual_brick);
+    let fw = vb.shared();
+    let mut brick = Brick::new(Box::new(CorruptingLink {
+        inner: vb,
+        corrupted: false,
+    }));
+    let e = install(&mut brick, "nxtbal.rxe", &rxe, &mut |_, _, _| {}).unwrap_err();
+    let msg = e.to_string();
+    assert!(matches!(e, InstallError::Mismatch { .. }), "{msg}");
+    assert!(
+        msg.contains("at byte 4") && msg.contains("was deleted"),
+        "{msg}"
+    );
+    assert!(fw.lock().unwrap().flash.contents("nxtbal.rxe").is_none());
+}
+
+/// A clock on the virtual brick that plays the part of the NXC program: after `polls` waits it
+/// writes the CSV and ends the program, as the real program would.
+struct ProgramEnds {
+    firmware: Arc<Mutex<Firmware>>,
+    inner: nxtbal::virtual_brick::SimClock,
+    waits: Mutex<u32>,
+    polls: u32,
+    csv: &'static [u8],
+}
+
+impl Clock for ProgramEnds {
+    fn now_s(&self) -> f64 {
+        self.inner.now_s()
+    }
+    fn sleep_until_s(&self, t_s: f64) {
+        self.inner.sleep_until_s(t_s);
+        let mut w = self.waits.lock().unwrap();
+        *w += 1;
+        if *w == self.polls {
+            let mut fw = self.firmware.lock().unwrap();
+            fw.flash.put("gyro_idle.csv", self.csv).unwrap();
+            // STOP PROGRAM, no reply.
+            fw.handle(&[0x80, 0x01]);
+        }
+    }
+}
+
+#[test]
+fn a_capture_runs_waits_downloads_and_cleans_up() {
+    let vb = VirtualBrick::new(&Config::seed().virtual_brick);
+    let fw = vb.shared();
+    let clock = ProgramEnds {
+        firmware: fw.clone(),
+        inner: vb.clock(),
+        waits: Mutex::new(0),
+        polls: 3,
+        csv: b"0,600\r\n20,601\r\n40,599\r\n",
+    };
+    let mut brick = Brick::new(Box::new(vb));
+    let rxe = test_rxe(500);
+    let capture = Capture {
+        program: "nxtbal_gyro.rxe",
+        rxe: &rxe,
+        csv_name: "gyro_idle.csv",
+        timeout_s: 30.0,
+        poll_period_s: 0.5,
+    };
+    let csv = run_capture(&mut brick, &clock, &capture, &mut |_, _, _| {}).unwrap();
+    let rows = parse_gyro_idle_csv(&csv).unwrap();
+    assert_eq!(rows.len(), 3);
+    assert_eq!(rows[1].tick_ms, 20);
+    assert_eq!(rows[1].raw_counts, 601);
+    let fw = fw.lock().unwrap();
+    assert!(fw.flash.contents("nxtbal_gyro.rxe").is_none());
+    assert!(fw.flash.contents("gyro_idle.csv").is_none());
+    assert!(fw.program().is_none());
+}
+
+#[test]
+fn a_capture_that_never_ends_times_out_and_is_stopped() {
+    let vb = VirtualBrick::new(&Config::seed().virtual_brick);
+    let fw = vb.shared();
+    let clock = vb.clock();
+    let mut brick = Brick::new(Box::new(vb));
+    let rxe = test_rxe(500);
+    let capture = Capture {
+        program: "nxtbal_gyro.rxe",
+        rxe: &rxe,
+        csv_name: "gyro_idle.csv",
+        timeout_s: 5.0,
+        poll_period_s: 0.5,
+    };
+    let e = run_capture(&mut brick, &clock, &capture, &mut |_, _, _| {}).unwrap_err();
+    assert!(matches!(e, InstallError::Timeout { .. }), "{e}");
+    assert!(e.to_string().contains("still running"), "{e}");
+    let fw = fw.lock().unwrap();
+    assert!(fw.program().is_none());
+    assert!(fw.flash.contents("nxtbal_gyro.rxe").is_none());
+}
