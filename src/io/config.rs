@@ -952,4 +952,39 @@ mod tests {
             other => panic!("unexpected {other:?}"),
         }
     }
+
+    #[test]
+    fn deploy_section_is_validated_by_key_and_hidden_when_default() {
+        let c = Config::seed();
+        assert!(!c.to_toml_string().contains("[deploy]"));
+        for (arg, key) in [
+            ("deploy.motor_sign=2", "deploy.motor_sign"),
+            (
+                "deploy.program=\"far_too_long_a_name.rxe\"",
+                "deploy.program",
+            ),
+            ("deploy.right_motor_port=\"B\"", "deploy.right_motor_port"),
+            ("deploy.gyro_ema_weight=1.5", "deploy.gyro_ema_weight"),
+        ] {
+            match Config::from_toml_str(SEED_CONFIG_TOML, "seed", &[arg.into()]).unwrap_err() {
+                ConfigError::Invalid { key: k, .. } => assert_eq!(k, key, "{arg}"),
+                other => panic!("{arg}: unexpected {other:?}"),
+            }
+        }
+        let e = Config::from_toml_str(SEED_CONFIG_TOML, "seed", &["deploy.nbcpath=\"x\"".into()])
+            .unwrap_err();
+        assert!(
+            matches!(e, ConfigError::Schema { ref key, .. } if key == "deploy.nbcpath"),
+            "{e:?}"
+        );
+        let set = Config::from_toml_str(
+            SEED_CONFIG_TOML,
+            "seed",
+            &["deploy.loop_period_ms=8".into()],
+        )
+        .unwrap();
+        assert_eq!(set.deploy.loop_period_ms, 8);
+        assert!(set.to_toml_string().contains("[deploy]"));
+        assert_ne!(set.hash_hex(), c.hash_hex());
+    }
 }
