@@ -115,17 +115,17 @@ fn fill(
     template: &str,
     values: &[(&str, String)],
 ) -> Result<String, GenerateError> {
-    let mut out = template.to_string();
-    for (name, value) in values {
-        out = out.replace(&format!("@{name}@"), value);
-    }
-    // Any @WORD@ left is a placeholder nobody filled.
-    let mut rest = out.as_str();
+    // Every @WORD@ in the template must have a value (checked on the template, so values that
+    // happen to contain '@' cannot confuse it).
+    let mut rest = template;
     while let Some(start) = rest.find('@') {
         let after = &rest[start + 1..];
         if let Some(end) = after.find('@') {
             let word = &after[..end];
-            if !word.is_empty() && word.chars().all(|c| c.is_ascii_uppercase() || c == '_') {
+            if !word.is_empty()
+                && word.chars().all(|c| c.is_ascii_uppercase() || c == '_')
+                && !values.iter().any(|(n, _)| *n == word)
+            {
                 return Err(GenerateError::Unfilled {
                     template: template_name,
                     name: word.to_string(),
@@ -133,6 +133,10 @@ fn fill(
             }
         }
         rest = after;
+    }
+    let mut out = template.to_string();
+    for (name, value) in values {
+        out = out.replace(&format!("@{name}@"), value);
     }
     Ok(out)
 }
