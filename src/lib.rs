@@ -12,6 +12,7 @@
 //! - [`nxt`]: the NXT protocol, transports and the typed brick API.
 //! - [`workflows`]: the bench experiments (motor-test, gyro-idle, calibrate).
 //! - [`virtual_brick`]: a brick that answers like the firmware, in process or over TCP.
+//! - [`nxc`]: NXC program generation, the `nbc` compiler and safe upload to a brick.
 //!
 //! ```
 //! use nxtbal::io::config::Config;
@@ -28,6 +29,7 @@ pub mod analysis;
 pub mod control;
 pub mod io;
 pub mod model;
+pub mod nxc;
 pub mod nxt;
 pub mod optim;
 pub mod virtual_brick;

@@ -14,7 +14,7 @@ fn main() {
         Command::MotorTest(args) => cli::experiments::motor_test(args),
         Command::GyroIdle(args) => cli::experiments::gyro_idle(args),
         Command::Calibrate(args) => cli::experiments::calibrate_cmd(args),
-        Command::Deploy(_) => std::process::exit(cli::not_built("deploy", 5)),
+        Command::Deploy(args) => cli::deploy::run(args),
         Command::Run(args) => cli::run::run(args),
     };
     if let Err(err) = result {

@@ -53,7 +53,7 @@ fn held_upright_with_drift_the_estimate_walks_off_as_the_integrated_drift() {
     config.virtual_brick.gyro.offset_counts = 600.0;
     config.virtual_brick.gyro.noise_std_counts = 0.6;
     config.virtual_brick.gyro.drift_counts_per_min = 6.0;
-    config.run.ema_weight = 0.0;
+    config.deploy.gyro_ema_weight = 0.0;
     let mut opts = options(&config, Gains::state_feedback(19800.0, 630.0), 20.0);
     opts.held = true;
     let mut last = None;

@@ -2,6 +2,7 @@
 //! and prints the result.
 
 pub mod brick;
+pub mod deploy;
 pub mod experiments;
 pub mod plot;
 pub mod progress;
@@ -36,21 +37,14 @@ pub enum Command {
     Calibrate(experiments::CalibrateArgs),
     /// Tune state-feedback gains on the plant/actuator simulator
     Tune(tune::TuneArgs),
-    /// Generate, compile and upload the balancing NXC program [not built yet]
-    Deploy(NotBuilt),
+    /// Generate, compile, upload and verify the balancing NXC program
+    Deploy(deploy::DeployArgs),
     /// Run the controller on a simulated robot and record what happens
     Run(run::RunArgs),
     /// Simulate the seed's model with given gains
     Simulate(simulate::SimulateArgs),
     /// Find, inspect and manage a brick; serve the virtual brick over TCP
     Brick(brick::BrickCommand),
-}
-
-/// Arguments of a subcommand that is not built yet (all are accepted and ignored).
-#[derive(Debug, Args)]
-pub struct NotBuilt {
-    #[arg(trailing_var_arg = true, allow_hyphen_values = true, hide = true)]
-    args: Vec<String>,
 }
 
 /// `--config FILE` and `--set key=value`, shared by every subcommand.
@@ -105,18 +99,6 @@ impl std::fmt::Display for Exit {
 }
 
 impl std::error::Error for Exit {}
-
-/// The exit code of a subcommand that is not built yet.
-pub const EXIT_NOT_BUILT: i32 = 3;
-
-/// Says plainly that a subcommand is not built yet.
-pub fn not_built(name: &str, issue: u32) -> i32 {
-    eprintln!(
-        "nxtbal {name} is not built yet (tracked in issue {issue}); nothing was done.\n\
-         Built today: motor-test, gyro-idle, calibrate, tune, simulate and brick."
-    );
-    EXIT_NOT_BUILT
-}
 
 /// Where outputs go: `--out`, or `./nxtbal-out/<kind>-<timestamp>/`.
 pub fn out_dir(out: &Option<PathBuf>, kind: &str) -> anyhow::Result<PathBuf> {

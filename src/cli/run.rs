@@ -67,6 +67,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
             // Run settings and the virtual robot may be overridden; the model comes from the result.
             let overrides = args.config.load()?;
             config.run = overrides.run;
+            config.deploy = overrides.deploy;
             config.virtual_brick = overrides.virtual_brick;
             (
                 config,
@@ -175,11 +176,11 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         gains.k1, gains.k2
     );
     println!(
-        "loop          {:.1} ms (wait {} + overhead {} ms), EMA weight {}",
+        "loop          {:.1} ms (deploy.loop_period_ms {}, overhead {} ms), EMA weight {}",
         report.loop_period_ms,
-        config.run.loop_wait_ms,
+        config.deploy.loop_period_ms,
         config.run.overhead_ms,
-        config.run.ema_weight
+        config.deploy.gyro_ema_weight
     );
     match report.fell_at_s {
         Some(t) => println!("result        FELL at {t:.2} s"),

@@ -29,6 +29,10 @@ pub struct Config {
     /// The virtual brick (`--brick sim`).
     #[serde(rename = "virtual", default)]
     pub virtual_brick: VirtualBrick,
+    /// The balancing program `deploy` generates, compiles and uploads. Left out of the TOML
+    /// (and so of the config hash) while it holds the defaults, so older results still load.
+    #[serde(default, skip_serializing_if = "Deploy::is_default")]
+    pub deploy: Deploy,
     /// The deployed loop as `run --sim` simulates it.
     #[serde(default)]
     pub run: RunSettings,
@@ -37,20 +41,14 @@ pub struct Config {
     pub gyro: Option<MeasuredGyro>,
 }
 
-/// The deployed balancing loop, as `run --sim` runs it.
+/// What `run --sim` adds to the deployed program (whose loop period, EMA weight, power gain
+/// and motor sign come from `[deploy]`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RunSettings {
-    /// The program's wait per loop, ms.
-    pub loop_wait_ms: f64,
-    /// Sensor reading and computing per loop, ms (the seed measured about 16).
+    /// Sensor reading and computing per loop, ms (the seed measured about 16); a loop never runs
+    /// faster than this, whatever `deploy.loop_period_ms` asks.
     pub overhead_ms: f64,
-    /// EMA weight of the gyro offset tracking per loop (HTWay 0.0005; the seed 0.01).
-    pub ema_weight: f64,
-    /// Power per deg/s of wheel speed (the seed: 1/9, so 900 deg/s is power 100).
-    pub power_gain: f64,
-    /// The program's motor sign (the seed's motors are mounted backwards: -1).
-    pub motor_sign: f64,
     /// |pitch| above this is a fall, deg.
     pub fall_angle_deg: f64,
     /// Pitch at the start, deg.
@@ -62,11 +60,7 @@ pub struct RunSettings {
 impl Default for RunSettings {
     fn default() -> Self {
         RunSettings {
-            loop_wait_ms: 4.0,
             overhead_ms: 16.0,
-            ema_weight: 0.01,
-            power_gain: 1.0 / 9.0,
-            motor_sign: -1.0,
             fall_angle_deg: 30.0,
             initial_pitch_deg: 1.0,
             push_rate_deg_s: 20.0,
@@ -87,6 +81,155 @@ pub struct MeasuredGyro {
     /// Drift from `gyro-idle`, counts per minute.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub drift_counts_per_min: Option<f64>,
+}
+
+/// Which NXC template `deploy` fills.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum TemplateKind {
+    /// The seed's final controller: u = -K x on [angle, rate], mapped to motor power.
+    #[default]
+    Seed,
+    /// HiTechnic's HTWay 4-gain law (gyro angle and speed, motor position and speed).
+    Htway,
+}
+
+impl TemplateKind {
+    /// The name used in the config and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            TemplateKind::Seed => "seed",
+            TemplateKind::Htway => "htway",
+        }
+    }
+}
+
+/// The balancing program: compiler, on-brick name, timing, ports and the hardware mapping.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Deploy {
+    /// Path to the `nbc` compiler; empty means "find nbc on PATH".
+    pub nbc_path: String,
+    /// Name of the program on the brick (NXT rules: at most 19 characters with ".rxe").
+    pub program: String,
+    /// Default template when `--template` is not given.
+    pub template: TemplateKind,
+    /// Control loop period, ms.
+    pub loop_period_ms: u32,
+    /// Sensor port of the HiTechnic gyro, 1..=4 (S1..S4).
+    pub gyro_port: u8,
+    /// Output port of the left motor: "A", "B" or "C".
+    pub left_motor_port: String,
+    /// Output port of the right motor: "A", "B" or "C".
+    pub right_motor_port: String,
+    /// Weight of the newest raw reading in the gyro offset's exponential moving average, per loop
+    /// (HTWay 0.0005; the seed tried 0.01 in a faster loop).
+    pub gyro_ema_weight: f64,
+    /// Power saturated (|power| = 100) for longer than this means the robot fell: motors stop and
+    /// the brick beeps, ms.
+    pub fall_time_ms: u32,
+    /// Motor power per deg/s of commanded wheel speed (the seed's 1/9: 900 deg/s is power 100).
+    pub power_per_deg_s: f64,
+    /// +1, or -1 when the motors are mounted backwards (the seed's robot).
+    pub motor_sign: i8,
+    /// HTWay gains [KGYROANGLE, KGYROSPEED, KPOS, KSPEED] for the `htway` template.
+    pub htway_gains: [f64; 4],
+}
+
+impl Default for Deploy {
+    fn default() -> Self {
+        Deploy {
+            nbc_path: String::new(),
+            program: "nxtbal.rxe".into(),
+            template: TemplateKind::Seed,
+            loop_period_ms: 10,
+            gyro_port: 4,
+            left_motor_port: "B".into(),
+            right_motor_port: "C".into(),
+            gyro_ema_weight: 0.0005,
+            fall_time_ms: 1000,
+            power_per_deg_s: 1.0 / 9.0,
+            motor_sign: -1,
+            htway_gains: [7.5, 1.15, 0.07, 0.1],
+        }
+    }
+}
+
+impl Deploy {
+    /// Whether every value is the default (then the section is left out of the TOML).
+    pub fn is_default(&self) -> bool {
+        *self == Deploy::default()
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        if !crate::nxc::valid_program_name(&self.program) {
+            return Err(invalid(
+                "deploy.program",
+                &self.program,
+                "must end in .rxe and be at most 19 printable ASCII characters without spaces, \
+                 wildcards or path characters (/ \\ : * ? \" < > |)",
+            ));
+        }
+        if !(1..=1000).contains(&self.loop_period_ms) {
+            return Err(invalid(
+                "deploy.loop_period_ms",
+                self.loop_period_ms,
+                "must be in 1..=1000",
+            ));
+        }
+        if !(1..=4).contains(&self.gyro_port) {
+            return Err(invalid(
+                "deploy.gyro_port",
+                self.gyro_port,
+                "must be 1..=4 (S1..S4)",
+            ));
+        }
+        for (key, port) in [
+            ("deploy.left_motor_port", &self.left_motor_port),
+            ("deploy.right_motor_port", &self.right_motor_port),
+        ] {
+            if !["A", "B", "C"].contains(&port.as_str()) {
+                return Err(invalid(key, port, "must be \"A\", \"B\" or \"C\""));
+            }
+        }
+        if self.left_motor_port == self.right_motor_port {
+            return Err(invalid(
+                "deploy.right_motor_port",
+                &self.right_motor_port,
+                "must differ from deploy.left_motor_port",
+            ));
+        }
+        if !(self.gyro_ema_weight.is_finite() && (0.0..1.0).contains(&self.gyro_ema_weight)) {
+            return Err(invalid(
+                "deploy.gyro_ema_weight",
+                self.gyro_ema_weight,
+                "must be in [0, 1) (0 freezes the calibrated offset)",
+            ));
+        }
+        if self.fall_time_ms == 0 || self.fall_time_ms > 60_000 {
+            return Err(invalid(
+                "deploy.fall_time_ms",
+                self.fall_time_ms,
+                "must be in 1..=60000",
+            ));
+        }
+        positive("deploy.power_per_deg_s", self.power_per_deg_s)?;
+        if self.motor_sign != 1 && self.motor_sign != -1 {
+            return Err(invalid(
+                "deploy.motor_sign",
+                self.motor_sign,
+                "must be 1 or -1 (-1 when the motors are mounted backwards)",
+            ));
+        }
+        if let Some(v) = self.htway_gains.iter().find(|v| !v.is_finite()) {
+            return Err(invalid(
+                "deploy.htway_gains",
+                v,
+                "entries must be finite numbers",
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// The virtual brick: its motors, gyro, battery, flash and timing.
@@ -682,29 +825,14 @@ impl Config {
             ));
         }
         positive("virtual.gyro.counts_per_deg_s", v.gyro.counts_per_deg_s)?;
+        self.deploy.validate()?;
         let r = &self.run;
-        if !(r.loop_wait_ms.is_finite() && r.loop_wait_ms >= 0.0) {
-            return Err(invalid(
-                "run.loop_wait_ms",
-                r.loop_wait_ms,
-                "must be a finite number >= 0",
-            ));
-        }
-        if !(r.overhead_ms.is_finite() && r.overhead_ms >= 0.0)
-            || r.loop_wait_ms + r.overhead_ms < 1.0
-        {
+        if !(r.overhead_ms.is_finite() && r.overhead_ms >= 0.0) {
             return Err(invalid(
                 "run.overhead_ms",
                 r.overhead_ms,
-                "must be >= 0, with run.loop_wait_ms + run.overhead_ms at least 1 ms",
+                "must be a finite number >= 0",
             ));
-        }
-        if !(r.ema_weight.is_finite() && (0.0..=1.0).contains(&r.ema_weight)) {
-            return Err(invalid("run.ema_weight", r.ema_weight, "must be in 0..=1"));
-        }
-        positive("run.power_gain", r.power_gain)?;
-        if r.motor_sign != 1.0 && r.motor_sign != -1.0 {
-            return Err(invalid("run.motor_sign", r.motor_sign, "must be 1 or -1"));
         }
         if !(r.fall_angle_deg > 0.0 && r.fall_angle_deg < 90.0) {
             return Err(invalid(
@@ -925,5 +1053,40 @@ mod tests {
             ConfigError::Schema { key, .. } => assert_eq!(key, "sim.stepp_s"),
             other => panic!("unexpected {other:?}"),
         }
+    }
+
+    #[test]
+    fn deploy_section_is_validated_by_key_and_hidden_when_default() {
+        let c = Config::seed();
+        assert!(!c.to_toml_string().contains("[deploy]"));
+        for (arg, key) in [
+            ("deploy.motor_sign=2", "deploy.motor_sign"),
+            (
+                "deploy.program=\"far_too_long_a_name.rxe\"",
+                "deploy.program",
+            ),
+            ("deploy.right_motor_port=\"B\"", "deploy.right_motor_port"),
+            ("deploy.gyro_ema_weight=1.5", "deploy.gyro_ema_weight"),
+        ] {
+            match Config::from_toml_str(SEED_CONFIG_TOML, "seed", &[arg.into()]).unwrap_err() {
+                ConfigError::Invalid { key: k, .. } => assert_eq!(k, key, "{arg}"),
+                other => panic!("{arg}: unexpected {other:?}"),
+            }
+        }
+        let e = Config::from_toml_str(SEED_CONFIG_TOML, "seed", &["deploy.nbcpath=\"x\"".into()])
+            .unwrap_err();
+        assert!(
+            matches!(e, ConfigError::Schema { ref key, .. } if key == "deploy.nbcpath"),
+            "{e:?}"
+        );
+        let set = Config::from_toml_str(
+            SEED_CONFIG_TOML,
+            "seed",
+            &["deploy.loop_period_ms=8".into()],
+        )
+        .unwrap();
+        assert_eq!(set.deploy.loop_period_ms, 8);
+        assert!(set.to_toml_string().contains("[deploy]"));
+        assert_ne!(set.hash_hex(), c.hash_hex());
     }
 }

@@ -1,12 +1,12 @@
 //! `run --sim`: the balancing controller as the seed deployed it, in closed loop with a simulated
 //! robot.
 //!
-//! Every loop of period `wait + overhead` the program reads the gyro (offset, noise, drift and
+//! Every loop (of `deploy.loop_period_ms`, but never shorter than `run.overhead_ms`) the program reads the gyro (offset, noise, drift and
 //! quantisation from `[virtual.gyro]`) and the encoders (whole degrees), tracks the gyro offset
 //! with an EMA, integrates the rate into an angle, computes `u = -K x`, and maps it to a motor power
 //! as the seed's hardware model does: m/s² → deg/s² (÷ deg2m), plus the mean encoder speed, times
 //! the power gain and the motor sign, rounded and bounded to ±100. The power takes effect after the
-//! loop's overhead. The motors are the first-order model of `[virtual.motor]`; they drive the
+//! loop's overhead. The program's settings come from `[deploy]`, as `nxtbal deploy` builds it. The motors are the first-order model of `[virtual.motor]`; they drive the
 //! seed's pendulum ([`SeedRobot`]), whose motors are mounted backwards (hence the program's sign).
 
 use crate::control::deployed::SeedController;
@@ -123,9 +123,10 @@ pub fn run_sim(
         / 100.0;
     let t_start = 0.5;
 
-    let period_s = (s.loop_wait_ms + s.overhead_ms) / 1000.0;
-    let overhead_s = s.overhead_ms / 1000.0;
-    let mut controller = SeedController::new(options.gains, k, s.clone(), calibration);
+    let program = &config.deploy;
+    let period_s = f64::from(program.loop_period_ms).max(s.overhead_ms) / 1000.0;
+    let overhead_s = s.overhead_ms.min(period_s * 1000.0) / 1000.0;
+    let mut controller = SeedController::new(options.gains, k, program, calibration);
     let mut power = 0i32;
     let mut pending: Option<(f64, i32)> = None;
     let mut t = 0.0;
