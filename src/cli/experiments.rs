@@ -70,6 +70,67 @@ fn capture_failed(err: CaptureError, csv: &Path) -> anyhow::Error {
     })
 }
 
+/// Runs a logging program on the brick (generated, compiled with nbc, uploaded), waits for it,
+/// downloads its CSV and cleans the brick up.
+fn capture_on_brick(
+    config: &nxtbal::io::config::Config,
+    conn: &nxtbal::nxt::select::Connection,
+    brick: &mut Brick,
+    program: nxtbal::nxc::generate::Program,
+    csv_name: &str,
+    timeout_s: f64,
+) -> anyhow::Result<Vec<u8>> {
+    if conn.virtual_brick.is_some() {
+        anyhow::bail!(
+            "the virtual brick cannot run NXC programs yet, so --on-brick needs a real brick \
+             (--brick usb, bt:PATH, or tcp:HOST:PORT to an nxt-server); drop --on-brick to poll over the link"
+        );
+    }
+    let name = format!("nxtbal_{}.rxe", program.kind);
+    let nbc = nxtbal::nxc::nbc::Nbc::locate(&config.deploy.nbc_path)?;
+    let compiled = nbc
+        .compile(&program.source, &format!("nxtbal_{}.nxc", program.kind))
+        .context("compiling the logging program")?;
+    let bar = indicatif::ProgressBar::new(0);
+    let capture = nxtbal::nxc::upload::Capture {
+        program: &name,
+        rxe: &compiled.rxe,
+        csv_name,
+        timeout_s,
+        poll_period_s: 0.25,
+    };
+    let csv = nxtbal::nxc::upload::run_capture(
+        brick,
+        conn.clock.as_ref(),
+        &capture,
+        &mut |phase, done, total| {
+            bar.set_message(format!("{phase:?}"));
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+        },
+    );
+    bar.finish_and_clear();
+    csv.with_context(|| format!("running {name} on the brick"))
+}
+
+/// Stands in for a transport that has been handed to a `Brick`.
+struct Unplugged;
+
+impl nxtbal::nxt::transport::Transport for Unplugged {
+    fn send(&mut self, _: &[u8]) -> Result<(), nxtbal::nxt::transport::TransportError> {
+        Err(nxtbal::nxt::transport::TransportError::Disconnected)
+    }
+    fn recv(
+        &mut self,
+        _: std::time::Duration,
+    ) -> Result<Vec<u8>, nxtbal::nxt::transport::TransportError> {
+        Err(nxtbal::nxt::transport::TransportError::Disconnected)
+    }
+    fn describe(&self) -> String {
+        "none".into()
+    }
+}
+
 /// Which measurement `--write-config` stores.
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum SaturationFrom {
@@ -101,6 +162,9 @@ pub struct MotorTestArgs {
     /// Which measurement --write-config stores
     #[arg(long, value_enum, default_value = "fit")]
     saturation_from: SaturationFrom,
+    /// Log on the brick itself (exact 10 ms timing): generate, compile and run a logging program
+    #[arg(long)]
+    on_brick: bool,
 }
 
 /// Runs `motor-test`.
@@ -110,8 +174,8 @@ pub fn motor_test(args: &MotorTestArgs) -> anyhow::Result<()> {
     let csv_path = dir.join("motor_test.csv");
     let mut sink = CsvSink::create(csv_path.clone())?;
     let stop = stop_flag();
-    let conn = args.brick.open(&config)?;
-    let mut brick = Brick::new(conn.transport);
+    let mut conn = args.brick.open(&config)?;
+    let mut brick = Brick::new(std::mem::replace(&mut conn.transport, Box::new(Unplugged)));
     let options = MotorTestOptions {
         port: args.port,
         ..MotorTestOptions::default()
@@ -124,14 +188,33 @@ pub fn motor_test(args: &MotorTestArgs) -> anyhow::Result<()> {
             options.duration_s()
         );
     }
-    let capture = motor_test::capture(
-        &mut brick,
-        conn.clock.as_ref(),
-        &options,
-        stop,
-        &mut |r: &MotorRecord| sink.push(r),
-    )
-    .map_err(|e| capture_failed(e, &sink.path))?;
+    let capture = if args.on_brick {
+        let spec = nxtbal::nxc::generate::MotorTestSpec {
+            port: ((b'A' + args.port) as char).to_string(),
+            ..Default::default()
+        };
+        let program = nxtbal::nxc::generate::motor_test_program(&spec, &nxtbal::io::utc_now_iso())?;
+        let csv = capture_on_brick(&config, &conn, &mut brick, program, &spec.csv_name, 60.0)?;
+        let rows = nxtbal::nxc::upload::parse_motor_test_csv(&csv)?;
+        let log: Vec<(f64, f64)> = rows
+            .iter()
+            .map(|r| (r.tick_ms as f64 / 1000.0, r.rotation_deg as f64))
+            .collect();
+        let capture = motor_test::from_log(&log, &options);
+        for r in &capture.records {
+            sink.push(r)?;
+        }
+        capture
+    } else {
+        motor_test::capture(
+            &mut brick,
+            conn.clock.as_ref(),
+            &options,
+            stop,
+            &mut |r: &MotorRecord| sink.push(r),
+        )
+        .map_err(|e| capture_failed(e, &sink.path))?
+    };
     let report = motor_test::analyse(&capture, &options);
     let t: Vec<f64> = capture.records.iter().map(|r| r.t_s).collect();
     let series = |name: &str, f: fn(&MotorRecord) -> f64| Series {
@@ -242,6 +325,9 @@ pub struct GyroIdleArgs {
     /// Store the measured noise and drift in this config's [gyro] section
     #[arg(long, value_name = "FILE")]
     write_config: Option<PathBuf>,
+    /// Log on the brick itself (exact timing), as the seed did: generate, compile and run a program
+    #[arg(long)]
+    on_brick: bool,
 }
 
 /// Runs `gyro-idle`.
@@ -256,8 +342,8 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
     let dir = out_dir(&args.out, "gyro-idle")?;
     let csv_path = dir.join("gyro_idle.csv");
     let mut sink = CsvSink::create(csv_path.clone())?;
-    let conn = args.brick.open(&config)?;
-    let mut brick = Brick::new(conn.transport);
+    let mut conn = args.brick.open(&config)?;
+    let mut brick = Brick::new(std::mem::replace(&mut conn.transport, Box::new(Unplugged)));
     let options = GyroIdleOptions {
         port: args.port,
         samples: args.samples,
@@ -272,14 +358,52 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
             args.period_ms
         );
     }
-    let records = gyro_idle::capture(
-        &mut brick,
-        conn.clock.as_ref(),
-        &options,
-        stop_flag(),
-        &mut |r: &GyroRecord| sink.push(r),
-    )
-    .map_err(|e| capture_failed(e, &sink.path))?;
+    let records = if args.on_brick {
+        let spec = nxtbal::nxc::generate::GyroIdleSpec {
+            samples: args.samples as u32,
+            period_ms: args.period_ms.round() as u32,
+            gyro_port: args.port + 1,
+            csv_name: "gyro_idle.csv".into(),
+        };
+        let program = nxtbal::nxc::generate::gyro_idle_program(&spec, &nxtbal::io::utc_now_iso())?;
+        let timeout_s = 30.0 + args.samples as f64 * args.period_ms / 1000.0 * 2.0;
+        let csv = capture_on_brick(
+            &config,
+            &conn,
+            &mut brick,
+            program,
+            &spec.csv_name,
+            timeout_s,
+        )?;
+        let mut records = Vec::new();
+        for r in nxtbal::nxc::upload::parse_gyro_idle_csv(&csv)? {
+            let (Ok(tick_ms), Ok(raw_counts)) =
+                (u64::try_from(r.tick_ms), u16::try_from(r.raw_counts))
+            else {
+                anyhow::bail!(
+                    "the brick's gyro_idle.csv has an impossible row: {} ms, {} counts",
+                    r.tick_ms,
+                    r.raw_counts
+                );
+            };
+            let record = GyroRecord {
+                tick_ms,
+                raw_counts,
+            };
+            sink.push(&record)?;
+            records.push(record);
+        }
+        records
+    } else {
+        gyro_idle::capture(
+            &mut brick,
+            conn.clock.as_ref(),
+            &options,
+            stop_flag(),
+            &mut |r: &GyroRecord| sink.push(r),
+        )
+        .map_err(|e| capture_failed(e, &sink.path))?
+    };
     let report = gyro_idle::analyse(&records, args.loop_period_ms / 1000.0);
     let raw = Chart {
         title: format!("Raw gyro at rest, S{}", args.port + 1),

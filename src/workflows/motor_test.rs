@@ -146,20 +146,7 @@ pub fn capture(
         let t = clock.now_s() - t0;
         let state = brick.get_output_state(port).map_err(|e| fail(&out, e))?;
         let rotation = f64::from(state.rotation_count_deg);
-        let (velocity, accel) = match out.records.last() {
-            Some(prev) if t > prev.t_s => {
-                let v = (rotation - prev.rotation_deg) / (t - prev.t_s);
-                (v, (v - prev.velocity_deg_s) / (t - prev.t_s))
-            }
-            _ => (0.0, 0.0),
-        };
-        let record = MotorRecord {
-            t_s: t,
-            rotation_deg: rotation,
-            velocity_deg_s: velocity,
-            accel_deg_s2: if out.records.len() >= 2 { accel } else { 0.0 },
-            power,
-        };
+        let record = next_record(&out.records, t, rotation, power);
         on_record(&record).map_err(|source| CaptureError::Record {
             samples: out.records.len(),
             source,
@@ -167,6 +154,51 @@ pub fn capture(
         out.records.push(record);
     }
     Ok(out)
+}
+
+/// A capture from a log of `(t_s, rotation_deg)` pairs taken on the brick itself, which applied
+/// the schedule at its exact times: differences as [`capture`] computes them.
+pub fn from_log(log: &[(f64, f64)], options: &MotorTestOptions) -> MotorCapture {
+    let schedule = options.schedule();
+    let mut out = MotorCapture {
+        records: Vec::with_capacity(log.len()),
+        steps: schedule
+            .iter()
+            .map(|&(t_s, p)| PowerStep {
+                t_s,
+                power_pct: f64::from(p),
+            })
+            .collect(),
+    };
+    for &(t, rotation) in log {
+        let power = schedule
+            .iter()
+            .rev()
+            .find(|(start, _)| *start <= t)
+            .map_or(0, |s| s.1);
+        let record = next_record(&out.records, t, rotation, power);
+        out.records.push(record);
+    }
+    out
+}
+
+/// The record after `previous`: velocity and acceleration by first and second differences over
+/// the real timestamps (0 until there are enough samples).
+fn next_record(previous: &[MotorRecord], t_s: f64, rotation_deg: f64, power: i8) -> MotorRecord {
+    let (velocity, accel) = match previous.last() {
+        Some(prev) if t_s > prev.t_s => {
+            let v = (rotation_deg - prev.rotation_deg) / (t_s - prev.t_s);
+            (v, (v - prev.velocity_deg_s) / (t_s - prev.t_s))
+        }
+        _ => (0.0, 0.0),
+    };
+    MotorRecord {
+        t_s,
+        rotation_deg,
+        velocity_deg_s: velocity,
+        accel_deg_s2: if previous.len() >= 2 { accel } else { 0.0 },
+        power,
+    }
 }
 
 /// Analyses a capture: differences and maxima, the first-order fit, the timing achieved.
