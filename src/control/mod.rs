@@ -3,4 +3,5 @@
 
 pub mod cost;
 pub mod design;
+pub mod servo;
 pub mod tune;

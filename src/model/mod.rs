@@ -9,6 +9,7 @@
 
 pub mod gyro;
 pub mod motor;
+pub mod nxtway;
 pub mod sim;
 
 use crate::io::config::{Config, Integrator};

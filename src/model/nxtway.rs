@@ -1,0 +1,725 @@
+//! The NXTway-GS two-wheeled inverted pendulum (Yamamoto, 2008), driven by motor voltages.
+//!
+//! This is the realistic robot model: two DC motors with back-EMF and friction, the wheels, and
+//! the body as a pendulum on the axle. Control-reference §3 gives the parameters and the
+//! linearisation; this module holds
+//!
+//! - [`NxtwayParams`]: the physical parameters, with units in every name, and their validation;
+//! - [`coefficients`] and [`linear_model`]: the matrices E, F, G, H and the linearised pitch/wheel
+//!   state space `x' = A x + B u`, plus the yaw subsystem [`yaw_model`];
+//! - [`derivatives`], [`derivatives_with_yaw`] and [`step`]: the nonlinear equations (sin/cos of
+//!   the pitch), so that a fall is a fall, with a fixed-step RK4 integrator;
+//! - [`pwm_to_voltage`] / [`voltage_to_pwm`]: the battery-dependent PWM mapping, saturated at ±100 %;
+//! - [`simulate_zoh`]: a sampled loop with a zero-order hold at the control period and whole-period
+//!   sensor and actuator delays, for any controller;
+//! - [`RobotConfig`]: the `[robot]` TOML schema of `data/nxtway-gs.toml` and
+//!   `data/simplebalance-full.toml`.
+//!
+//! States are `x = [theta, psi, theta_dot, psi_dot]`: theta is the mean wheel angle (rad, relative
+//! to the floor) and psi the body pitch (rad, 0 upright, positive leaning forward). The input is
+//! `u = [vl, vr]`, the left and right motor voltages (V). The yaw subsystem adds `[phi, phi_dot]`.
+//!
+//! ```
+//! use nxtbal::model::nxtway::{linear_model, NxtwayParams};
+//!
+//! let (a, b) = linear_model(&NxtwayParams::nxtway_gs());
+//! assert!((a[(2, 1)] + 409.718).abs() < 1e-3);
+//! assert!((b[(2, 0)] - 157.580).abs() < 1e-3);
+//! ```
+
+use crate::control::servo::ServoLqrSettings;
+use crate::io::config::ConfigError;
+use nalgebra::{DMatrix, Matrix2};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Volts of full-scale PWM per millivolt of battery, in the NXTway-GS balancer's mapping
+/// `pwm% = 100 V / (0.001089 VB_mV - 0.625)`.
+pub const PWM_SCALE_V_PER_MV: f64 = 0.001089;
+
+/// Volts lost at full-scale PWM in the same mapping (the 0.625 of `0.001089 VB_mV - 0.625`).
+pub const PWM_OFFSET_V: f64 = 0.625;
+
+/// The default pitch beyond which the robot counts as fallen, rad (about 57°; no controller with
+/// the NXT's motors recovers from there, and the body reaches the floor near π/2).
+pub const DEFAULT_FALLEN_PITCH_RAD: f64 = 1.0;
+
+fn default_battery_mv() -> f64 {
+    8000.0
+}
+
+fn default_pwm_scale() -> f64 {
+    PWM_SCALE_V_PER_MV
+}
+
+fn default_pwm_offset() -> f64 {
+    PWM_OFFSET_V
+}
+
+/// Physical parameters of a two-wheeled NXT robot in the NXTway-GS model (SI units).
+///
+/// The moments of inertia are derived, as in `param_nxtway_gs.m`: a wheel is a uniform disc
+/// (`Jw = m R²/2`), the body a rod about its centre of mass for pitch (`Jpsi = M L²/3`) and a
+/// cuboid for yaw (`Jphi = M (W² + D²)/12`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NxtwayParams {
+    /// m, the mass of one wheel, kg.
+    pub wheel_mass_kg: f64,
+    /// R, the wheel radius, m.
+    pub wheel_radius_m: f64,
+    /// M, the body mass (everything that pitches), kg.
+    pub body_mass_kg: f64,
+    /// W, the body width (the track between the wheels), m.
+    pub body_width_m: f64,
+    /// D, the body depth, m.
+    pub body_depth_m: f64,
+    /// H, the body height, m.
+    pub body_height_m: f64,
+    /// L, the distance from the axle to the body's centre of mass, m. `None` means H/2.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub com_to_axle_m: Option<f64>,
+    /// Jm, the motor's rotor inertia, kg m².
+    pub motor_inertia_kg_m2: f64,
+    /// Rm, the motor's armature resistance, ohm.
+    pub motor_resistance_ohm: f64,
+    /// Kb, the back-EMF constant, V s/rad.
+    pub back_emf_v_s_rad: f64,
+    /// Kt, the torque constant, N m/A.
+    pub torque_constant_n_m_a: f64,
+    /// n, the gear ratio between motor and wheel (1 when Kt and Kb are taken at the output shaft).
+    pub gear_ratio: f64,
+    /// fm, the friction coefficient between body and motor, N m s/rad.
+    pub friction_body_motor: f64,
+    /// fw, the friction coefficient between wheel and floor, N m s/rad.
+    pub friction_wheel_floor: f64,
+    /// g, the gravitational acceleration, m/s².
+    pub gravity_m_s2: f64,
+    /// The battery voltage the motors see, mV (default 8000 mV, a loaded set of six AA cells).
+    #[serde(default = "default_battery_mv")]
+    pub battery_mv: f64,
+    /// The PWM mapping's scale, V of full-scale drive per mV of battery (default 0.001089).
+    #[serde(default = "default_pwm_scale")]
+    pub pwm_scale_v_per_mv: f64,
+    /// The PWM mapping's offset, V (default 0.625).
+    #[serde(default = "default_pwm_offset")]
+    pub pwm_offset_v: f64,
+}
+
+impl NxtwayParams {
+    /// The published NXTway-GS parameters (control-reference §3a), with an 8000 mV battery.
+    pub fn nxtway_gs() -> NxtwayParams {
+        NxtwayParams {
+            wheel_mass_kg: 0.03,
+            wheel_radius_m: 0.04,
+            body_mass_kg: 0.6,
+            body_width_m: 0.14,
+            body_depth_m: 0.04,
+            body_height_m: 0.144,
+            com_to_axle_m: None,
+            motor_inertia_kg_m2: 1e-5,
+            motor_resistance_ohm: 6.69,
+            back_emf_v_s_rad: 0.468,
+            torque_constant_n_m_a: 0.317,
+            gear_ratio: 1.0,
+            friction_body_motor: 0.0022,
+            friction_wheel_floor: 0.0,
+            gravity_m_s2: 9.81,
+            battery_mv: default_battery_mv(),
+            pwm_scale_v_per_mv: PWM_SCALE_V_PER_MV,
+            pwm_offset_v: PWM_OFFSET_V,
+        }
+    }
+
+    /// L, m: `com_to_axle_m`, or H/2 when it is not given.
+    pub fn com_to_axle(&self) -> f64 {
+        self.com_to_axle_m.unwrap_or(self.body_height_m / 2.0)
+    }
+
+    /// Jw = m R²/2, one wheel's inertia about the axle, kg m².
+    pub fn wheel_inertia_kg_m2(&self) -> f64 {
+        self.wheel_mass_kg * self.wheel_radius_m.powi(2) / 2.0
+    }
+
+    /// Jpsi = M L²/3, the body's pitch inertia, kg m².
+    pub fn body_pitch_inertia_kg_m2(&self) -> f64 {
+        self.body_mass_kg * self.com_to_axle().powi(2) / 3.0
+    }
+
+    /// Jphi = M (W² + D²)/12, the body's yaw inertia, kg m².
+    pub fn body_yaw_inertia_kg_m2(&self) -> f64 {
+        self.body_mass_kg * (self.body_width_m.powi(2) + self.body_depth_m.powi(2)) / 12.0
+    }
+
+    /// The largest voltage the motors get at ±100 % PWM at `battery_mv`, V (never negative).
+    pub fn max_voltage_v(&self) -> f64 {
+        max_voltage_with(self.battery_mv, self.pwm_scale_v_per_mv, self.pwm_offset_v)
+    }
+
+    /// Checks every value; errors name the key as `robot.<field>`.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let positives = [
+            ("wheel_mass_kg", self.wheel_mass_kg),
+            ("wheel_radius_m", self.wheel_radius_m),
+            ("body_mass_kg", self.body_mass_kg),
+            ("body_width_m", self.body_width_m),
+            ("body_depth_m", self.body_depth_m),
+            ("body_height_m", self.body_height_m),
+            ("motor_resistance_ohm", self.motor_resistance_ohm),
+            ("back_emf_v_s_rad", self.back_emf_v_s_rad),
+            ("torque_constant_n_m_a", self.torque_constant_n_m_a),
+            ("gear_ratio", self.gear_ratio),
+            ("gravity_m_s2", self.gravity_m_s2),
+            ("battery_mv", self.battery_mv),
+            ("pwm_scale_v_per_mv", self.pwm_scale_v_per_mv),
+        ];
+        for (key, value) in positives {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(invalid(key, value, "must be a finite number > 0"));
+            }
+        }
+        if let Some(l) = self.com_to_axle_m {
+            if !(l.is_finite() && l > 0.0) {
+                return Err(invalid("com_to_axle_m", l, "must be a finite number > 0"));
+            }
+        }
+        let non_negatives = [
+            ("motor_inertia_kg_m2", self.motor_inertia_kg_m2),
+            ("friction_body_motor", self.friction_body_motor),
+            ("friction_wheel_floor", self.friction_wheel_floor),
+            ("pwm_offset_v", self.pwm_offset_v),
+        ];
+        for (key, value) in non_negatives {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(invalid(key, value, "must be a finite number >= 0"));
+            }
+        }
+        if self.max_voltage_v() <= 0.0 {
+            return Err(invalid(
+                "battery_mv",
+                self.battery_mv,
+                "must give a positive motor voltage: battery_mv * pwm_scale_v_per_mv > pwm_offset_v",
+            ));
+        }
+        Ok(())
+    }
+}
+
+fn invalid(field: &str, value: f64, rule: &str) -> ConfigError {
+    ConfigError::Invalid {
+        key: format!("robot.{field}"),
+        value: format!("{value:?}"),
+        rule: rule.to_string(),
+    }
+}
+
+fn max_voltage_with(battery_mv: f64, scale_v_per_mv: f64, offset_v: f64) -> f64 {
+    let v = scale_v_per_mv * battery_mv - offset_v;
+    if v > 0.0 {
+        v
+    } else {
+        0.0
+    }
+}
+
+/// The motor voltage, V, that `pwm_pct` (saturated to ±100 %) gives at `battery_mv`, by the
+/// NXTway-GS mapping `V = pwm%/100 · (0.001089 VB_mV − 0.625)`. A battery too flat to drive
+/// (below about 574 mV) gives 0 V.
+pub fn pwm_to_voltage(pwm_pct: f64, battery_mv: f64) -> f64 {
+    pwm_pct.clamp(-100.0, 100.0) / 100.0
+        * max_voltage_with(battery_mv, PWM_SCALE_V_PER_MV, PWM_OFFSET_V)
+}
+
+/// The PWM, %, that asks for `voltage_v` at `battery_mv`, saturated to ±100 %: the inverse of
+/// [`pwm_to_voltage`], `pwm% = 100 V / (0.001089 VB_mV − 0.625)`. With a flat battery any
+/// non-zero request saturates.
+pub fn voltage_to_pwm(voltage_v: f64, battery_mv: f64) -> f64 {
+    voltage_to_pwm_with(
+        voltage_v,
+        max_voltage_with(battery_mv, PWM_SCALE_V_PER_MV, PWM_OFFSET_V),
+    )
+}
+
+fn voltage_to_pwm_with(voltage_v: f64, max_v: f64) -> f64 {
+    if max_v > 0.0 {
+        (100.0 * voltage_v / max_v).clamp(-100.0, 100.0)
+    } else if voltage_v == 0.0 {
+        0.0
+    } else {
+        100.0 * voltage_v.signum()
+    }
+}
+
+/// The constants of the NXTway-GS equations (control-reference §3b), SI units.
+///
+/// Pitch/wheel: `E [th'' psi''] + F [th' psi'] + G [th psi] = H [vl vr]`.
+/// Yaw: `I phi'' + J phi' = K (vr - vl)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Coefficients {
+    /// alpha = n Kt / Rm, N m/V.
+    pub alpha: f64,
+    /// beta = n Kt Kb / Rm + fm, N m s/rad.
+    pub beta: f64,
+    /// E, the (upright) inertia matrix, kg m².
+    pub e: Matrix2<f64>,
+    /// F, the damping matrix, N m s/rad.
+    pub f: Matrix2<f64>,
+    /// G, the gravity (stiffness) matrix, N m/rad.
+    pub g: Matrix2<f64>,
+    /// H, the input matrix, N m/V.
+    pub h: Matrix2<f64>,
+    /// I, the yaw inertia, kg m².
+    pub yaw_i: f64,
+    /// J, the yaw damping, N m s/rad.
+    pub yaw_j: f64,
+    /// K, the yaw input gain, N m/V.
+    pub yaw_k: f64,
+}
+
+/// Computes alpha, beta, E, F, G, H and the yaw I, J, K from the parameters.
+pub fn coefficients(p: &NxtwayParams) -> Coefficients {
+    let (m, r, big_m, w) = (
+        p.wheel_mass_kg,
+        p.wheel_radius_m,
+        p.body_mass_kg,
+        p.body_width_m,
+    );
+    let l = p.com_to_axle();
+    let (jw, jpsi, jphi) = (
+        p.wheel_inertia_kg_m2(),
+        p.body_pitch_inertia_kg_m2(),
+        p.body_yaw_inertia_kg_m2(),
+    );
+    let n2jm = p.gear_ratio.powi(2) * p.motor_inertia_kg_m2;
+    let alpha = p.gear_ratio * p.torque_constant_n_m_a / p.motor_resistance_ohm;
+    let beta = p.gear_ratio * p.torque_constant_n_m_a * p.back_emf_v_s_rad / p.motor_resistance_ohm
+        + p.friction_body_motor;
+    let fw = p.friction_wheel_floor;
+    let e11 = (2.0 * m + big_m) * r * r + 2.0 * jw + 2.0 * n2jm;
+    let e12 = big_m * l * r - 2.0 * n2jm;
+    let e22 = big_m * l * l + jpsi + 2.0 * n2jm;
+    Coefficients {
+        alpha,
+        beta,
+        e: Matrix2::new(e11, e12, e12, e22),
+        f: Matrix2::new(2.0 * (beta + fw), -2.0 * beta, -2.0 * beta, 2.0 * beta),
+        g: Matrix2::new(0.0, 0.0, 0.0, -big_m * p.gravity_m_s2 * l),
+        h: Matrix2::new(alpha, alpha, -alpha, -alpha),
+        yaw_i: m * w * w / 2.0 + jphi + w * w * (jw + n2jm) / (2.0 * r * r),
+        yaw_j: w * w * (beta + fw) / (2.0 * r * r),
+        yaw_k: w * alpha / (2.0 * r),
+    }
+}
+
+/// The linearised pitch/wheel model about upright: `x' = A x + B u` with
+/// `x = [theta, psi, theta_dot, psi_dot]`, `u = [vl, vr]`:
+/// `A = [0 I; -E⁻¹G -E⁻¹F]` (4×4), `B = [0; E⁻¹H]` (4×2).
+///
+/// E is positive definite for any parameters that pass [`NxtwayParams::validate`]; if it is
+/// singular anyway, A and B are filled with NaN rather than panicking.
+pub fn linear_model(p: &NxtwayParams) -> (DMatrix<f64>, DMatrix<f64>) {
+    let c = coefficients(p);
+    let e_inv =
+        c.e.try_inverse()
+            .unwrap_or_else(|| Matrix2::repeat(f64::NAN));
+    let lower_a = [-(e_inv * c.g), -(e_inv * c.f)];
+    let lower_b = e_inv * c.h;
+    let mut a = DMatrix::zeros(4, 4);
+    a[(0, 2)] = 1.0;
+    a[(1, 3)] = 1.0;
+    let mut b = DMatrix::zeros(4, 2);
+    for i in 0..2 {
+        for j in 0..2 {
+            a[(2 + i, j)] = lower_a[0][(i, j)];
+            a[(2 + i, 2 + j)] = lower_a[1][(i, j)];
+            b[(2 + i, j)] = lower_b[(i, j)];
+        }
+    }
+    (a, b)
+}
+
+/// The yaw subsystem `[phi, phi_dot]' = A2 [phi, phi_dot] + B2 [vl, vr]`:
+/// `A2 = [[0, 1], [0, -J/I]]`, `B2 = [[0, 0], [-K/I, K/I]]`.
+pub fn yaw_model(p: &NxtwayParams) -> (DMatrix<f64>, DMatrix<f64>) {
+    let c = coefficients(p);
+    let a = DMatrix::from_row_slice(2, 2, &[0.0, 1.0, 0.0, -c.yaw_j / c.yaw_i]);
+    let k = c.yaw_k / c.yaw_i;
+    let b = DMatrix::from_row_slice(2, 2, &[0.0, 0.0, -k, k]);
+    (a, b)
+}
+
+/// The nonlinear pitch/wheel equations without yaw (`phi_dot = 0`): `x'` for
+/// `x = [theta, psi, theta_dot, psi_dot]` and voltages `[vl, vr]` (V, applied as given; saturate
+/// them first, e.g. with [`voltage_to_pwm`]).
+///
+/// Yamamoto's equations of motion (the Lagrangian of wheels, body and motor rotors):
+///
+/// ```text
+/// E11 th'' + (M L R cos psi - 2 n² Jm) psi'' - M L R psi'² sin psi = F_th
+/// (M L R cos psi - 2 n² Jm) th'' + E22 psi'' - M g L sin psi - M L² phi'² sin psi cos psi = F_psi
+/// F_th  =  alpha (vl + vr) - 2 (beta + fw) th' + 2 beta psi'
+/// F_psi = -alpha (vl + vr) + 2 beta th' - 2 beta psi'
+/// ```
+///
+/// Linearised about `psi = 0` these are [`linear_model`]'s. The pitch can go anywhere, so an
+/// unstabilised robot falls to |psi| near π/2 and beyond (the floor is not modelled; see
+/// [`is_fallen`]).
+pub fn derivatives(p: &NxtwayParams, state: &[f64; 4], voltages: [f64; 2]) -> [f64; 4] {
+    let full = [state[0], state[1], state[2], state[3], 0.0, 0.0];
+    let d = derivatives_with_yaw(p, &full, voltages);
+    [d[0], d[1], d[2], d[3]]
+}
+
+/// The nonlinear equations with yaw: `x'` for `x = [theta, psi, theta_dot, psi_dot, phi,
+/// phi_dot]`. Adds to [`derivatives`] the centrifugal term `M L² phi'² sin psi cos psi` in the
+/// pitch equation and the yaw equation
+/// `(I + M L² sin² psi) phi'' + 2 M L² psi' phi' sin psi cos psi = K (vr - vl) - J phi'`.
+pub fn derivatives_with_yaw(p: &NxtwayParams, state: &[f64; 6], voltages: [f64; 2]) -> [f64; 6] {
+    let c = coefficients(p);
+    let [_, psi, th_d, psi_d, _, phi_d] = *state;
+    let [vl, vr] = voltages;
+    let (m_big, r, l) = (p.body_mass_kg, p.wheel_radius_m, p.com_to_axle());
+    let n2jm = p.gear_ratio.powi(2) * p.motor_inertia_kg_m2;
+    let (s, co) = psi.sin_cos();
+    let fw = p.friction_wheel_floor;
+    let f_th = c.alpha * (vl + vr) - 2.0 * (c.beta + fw) * th_d + 2.0 * c.beta * psi_d;
+    let f_psi = -c.alpha * (vl + vr) + 2.0 * c.beta * th_d - 2.0 * c.beta * psi_d;
+    let e11 = c.e[(0, 0)];
+    let e22 = c.e[(1, 1)];
+    let e12 = m_big * l * r * co - 2.0 * n2jm;
+    let rhs1 = f_th + m_big * l * r * psi_d * psi_d * s;
+    let rhs2 = f_psi + m_big * p.gravity_m_s2 * l * s + m_big * l * l * phi_d * phi_d * s * co;
+    let det = e11 * e22 - e12 * e12;
+    let th_dd = (e22 * rhs1 - e12 * rhs2) / det;
+    let psi_dd = (e11 * rhs2 - e12 * rhs1) / det;
+    let ml2 = m_big * l * l;
+    let f_phi = c.yaw_k * (vr - vl) - c.yaw_j * phi_d;
+    let phi_dd = (f_phi - 2.0 * ml2 * psi_d * phi_d * s * co) / (c.yaw_i + ml2 * s * s);
+    [th_d, psi_d, th_dd, psi_dd, phi_d, phi_dd]
+}
+
+/// One classical RK4 step of [`derivatives`] over `dt_s` with the voltages held.
+pub fn step(p: &NxtwayParams, state: &[f64; 4], voltages: [f64; 2], dt_s: f64) -> [f64; 4] {
+    rk4(|x| derivatives(p, x, voltages), state, dt_s)
+}
+
+/// One classical RK4 step of [`derivatives_with_yaw`] over `dt_s` with the voltages held.
+pub fn step_with_yaw(
+    p: &NxtwayParams,
+    state: &[f64; 6],
+    voltages: [f64; 2],
+    dt_s: f64,
+) -> [f64; 6] {
+    rk4(|x| derivatives_with_yaw(p, x, voltages), state, dt_s)
+}
+
+fn rk4<const N: usize>(f: impl Fn(&[f64; N]) -> [f64; N], x: &[f64; N], h: f64) -> [f64; N] {
+    let add = |a: &[f64; N], k: &[f64; N], s: f64| -> [f64; N] {
+        let mut out = *a;
+        for i in 0..N {
+            out[i] += s * k[i];
+        }
+        out
+    };
+    let k1 = f(x);
+    let k2 = f(&add(x, &k1, h / 2.0));
+    let k3 = f(&add(x, &k2, h / 2.0));
+    let k4 = f(&add(x, &k3, h));
+    let mut out = *x;
+    for i in 0..N {
+        out[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+    }
+    out
+}
+
+/// Whether the pitch of `state = [theta, psi, ...]` is beyond `threshold_rad` (or not finite).
+pub fn is_fallen(state: &[f64; 4], threshold_rad: f64) -> bool {
+    !(state[1].abs() <= threshold_rad)
+}
+
+/// When and how a run fell.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Fall {
+    /// Time of the first control period that found |psi| beyond the threshold, s.
+    pub t_s: f64,
+    /// The pitch then, rad.
+    pub psi_rad: f64,
+}
+
+/// A sampled loop: the controller runs every `control_period_s` and its voltages are held (zero-
+/// order hold) while the nonlinear model is integrated in `substeps` RK4 steps.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ZohSetup {
+    /// The control period, s (NXTway-GS: 0.004).
+    pub control_period_s: f64,
+    /// RK4 steps per control period.
+    pub substeps: usize,
+    /// Simulated time, s (rounded to whole control periods).
+    pub duration_s: f64,
+    /// Whole control periods between measuring the state and the controller seeing it.
+    pub sensor_delay_periods: usize,
+    /// Whole control periods between the controller's output and the motors applying it.
+    pub actuator_delay_periods: usize,
+    /// |psi| beyond which the run counts as fallen and stops, rad.
+    pub fallen_pitch_rad: f64,
+}
+
+impl Default for ZohSetup {
+    /// 4 ms period, 4 RK4 substeps, 10 s, no delays, fallen beyond [`DEFAULT_FALLEN_PITCH_RAD`].
+    fn default() -> ZohSetup {
+        ZohSetup {
+            control_period_s: 0.004,
+            substeps: 4,
+            duration_s: 10.0,
+            sensor_delay_periods: 0,
+            actuator_delay_periods: 0,
+            fallen_pitch_rad: DEFAULT_FALLEN_PITCH_RAD,
+        }
+    }
+}
+
+/// One control period of a [`simulate_zoh`] run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ZohSample {
+    /// Time at the start of the period, s.
+    pub t_s: f64,
+    /// The true state `[theta, psi, theta_dot, psi_dot]` then.
+    pub state: [f64; 4],
+    /// The voltages applied over the period after saturation, V.
+    pub voltages_v: [f64; 2],
+    /// The PWM those voltages need at the battery voltage, %.
+    pub pwm_pct: [f64; 2],
+}
+
+/// A [`simulate_zoh`] run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ZohRun {
+    /// One sample per control period, from t = 0; a final sample holds the last state.
+    pub samples: Vec<ZohSample>,
+    /// The fall, if the run fell (the run stops there).
+    pub fall: Option<Fall>,
+    /// Control periods in which a motor's PWM saturated at ±100 %.
+    pub saturated_periods: usize,
+}
+
+impl ZohRun {
+    /// The last state.
+    pub fn final_state(&self) -> [f64; 4] {
+        self.samples.last().map_or([f64::NAN; 4], |s| s.state)
+    }
+}
+
+/// Runs `controller(t_s, seen_state) -> [vl, vr]` (V, before saturation) against the nonlinear
+/// model from `initial`, with a zero-order hold at the control period, the configured delays,
+/// and the PWM saturation of ±100 % at the battery voltage of `p`. Delayed outputs start at 0 V
+/// and delayed measurements at `initial`.
+pub fn simulate_zoh(
+    p: &NxtwayParams,
+    initial: [f64; 4],
+    setup: &ZohSetup,
+    mut controller: impl FnMut(f64, &[f64; 4]) -> [f64; 2],
+) -> ZohRun {
+    let period = setup.control_period_s;
+    let periods = if period > 0.0 && setup.duration_s.is_finite() {
+        (setup.duration_s / period).round().max(0.0) as usize
+    } else {
+        0
+    };
+    let substeps = setup.substeps.max(1);
+    let h = period / substeps as f64;
+    let max_v = p.max_voltage_v();
+    let mut seen = std::collections::VecDeque::from(vec![initial; setup.sensor_delay_periods]);
+    let mut out = std::collections::VecDeque::from(vec![[0.0; 2]; setup.actuator_delay_periods]);
+    let mut samples = Vec::with_capacity(periods + 1);
+    let mut x = initial;
+    let mut fall = None;
+    let mut saturated_periods = 0;
+    for k in 0..periods {
+        let t = k as f64 * period;
+        if is_fallen(&x, setup.fallen_pitch_rad) {
+            fall = Some(Fall {
+                t_s: t,
+                psi_rad: x[1],
+            });
+            break;
+        }
+        seen.push_back(x);
+        let measured = seen.pop_front().unwrap_or(x);
+        out.push_back(controller(t, &measured));
+        let command = out.pop_front().unwrap_or([0.0; 2]);
+        let pwm = command.map(|v| voltage_to_pwm_with(v, max_v));
+        if pwm.iter().any(|d| d.abs() >= 100.0) {
+            saturated_periods += 1;
+        }
+        let volts = pwm.map(|d| d / 100.0 * max_v);
+        samples.push(ZohSample {
+            t_s: t,
+            state: x,
+            voltages_v: volts,
+            pwm_pct: pwm,
+        });
+        for _ in 0..substeps {
+            x = step(p, &x, volts, h);
+        }
+    }
+    let t_end = samples.len() as f64 * period;
+    if fall.is_none() && is_fallen(&x, setup.fallen_pitch_rad) {
+        fall = Some(Fall {
+            t_s: t_end,
+            psi_rad: x[1],
+        });
+    }
+    samples.push(ZohSample {
+        t_s: t_end,
+        state: x,
+        voltages_v: [0.0; 2],
+        pwm_pct: [0.0; 2],
+    });
+    ZohRun {
+        samples,
+        fall,
+        saturated_periods,
+    }
+}
+
+/// A robot file: the `[robot]` table holds [`NxtwayParams`]' keys and an optional
+/// `[robot.lqr]` table ([`ServoLqrSettings`], defaulting to the published NXTway-GS design).
+///
+/// This is its own schema, separate from the seed's [`crate::io::config::Config`]: unknown keys
+/// are rejected and every value is validated, with errors naming the dotted key
+/// (`robot.wheel_radius_m`, `robot.lqr.q`).
+///
+/// ```toml
+/// [robot]
+/// wheel_mass_kg = 0.03
+/// # ... every NxtwayParams key ...
+/// [robot.lqr]
+/// q = [1.0, 6.0e5, 1.0, 1.0, 400.0]
+/// r = 1000.0
+/// speed_gain_scale = 0.85
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobotConfig {
+    /// The physical parameters.
+    pub params: NxtwayParams,
+    /// The servo LQR settings.
+    pub lqr: ServoLqrSettings,
+}
+
+impl RobotConfig {
+    /// Reads and validates a robot file.
+    pub fn load(path: &Path) -> Result<RobotConfig, ConfigError> {
+        let origin = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Syntax {
+            origin: origin.clone(),
+            message: format!("cannot read the file: {e}"),
+        })?;
+        RobotConfig::from_toml_str(&text, &origin)
+    }
+
+    /// Parses and validates robot TOML; `origin` names the text in errors.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<RobotConfig, ConfigError> {
+        let mut top: toml::Table =
+            text.parse()
+                .map_err(|e: toml::de::Error| ConfigError::Syntax {
+                    origin: origin.to_string(),
+                    message: e.to_string().trim().to_string(),
+                })?;
+        let schema = |key: &str, message: &str| ConfigError::Schema {
+            origin: origin.to_string(),
+            key: key.to_string(),
+            message: message.to_string(),
+        };
+        if let Some(key) = top.keys().find(|k| k.as_str() != "robot") {
+            return Err(schema(
+                key,
+                "unknown key; a robot file has only a [robot] table",
+            ));
+        }
+        let mut robot = match top.remove("robot") {
+            Some(toml::Value::Table(t)) => t,
+            Some(_) => return Err(schema("robot", "must be a table")),
+            None => return Err(schema("robot", "missing table [robot]")),
+        };
+        let lqr = match robot.remove("lqr") {
+            Some(value) => typed::<ServoLqrSettings>(value, "robot.lqr", origin)?,
+            None => ServoLqrSettings::default(),
+        };
+        let params = typed::<NxtwayParams>(toml::Value::Table(robot), "robot", origin)?;
+        params.validate()?;
+        lqr.validate()?;
+        Ok(RobotConfig { params, lqr })
+    }
+}
+
+fn typed<T: serde::de::DeserializeOwned>(
+    value: toml::Value,
+    prefix: &str,
+    origin: &str,
+) -> Result<T, ConfigError> {
+    serde_path_to_error::deserialize(value).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner().to_string();
+        let message = inner.lines().next().unwrap_or("").trim().to_string();
+        let field = message
+            .strip_prefix("unknown field `")
+            .and_then(|rest| rest.split('`').next())
+            .map(str::to_string);
+        let mut key = prefix.to_string();
+        if !(path.is_empty() || path == ".") {
+            key = format!("{key}.{path}");
+        }
+        if let Some(field) = field {
+            if !key.ends_with(&field) {
+                key = format!("{key}.{field}");
+            }
+        }
+        if let Some(field) = message
+            .strip_prefix("missing field `")
+            .and_then(|rest| rest.split('`').next())
+        {
+            key = format!("{key}.{field}");
+        }
+        ConfigError::Schema {
+            origin: origin.to_string(),
+            key,
+            message,
+        }
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nxtway_gs_coefficients_match_the_published_numbers() {
+        let c = coefficients(&NxtwayParams::nxtway_gs());
+        assert!((c.alpha - 0.047384).abs() < 5e-7, "{}", c.alpha);
+        assert!((c.beta - 0.024376).abs() < 5e-7, "{}", c.beta);
+        assert!((c.e[(0, 0)] - 1.124e-3).abs() < 5e-7);
+        assert!((c.e[(0, 1)] - 1.708e-3).abs() < 5e-7);
+        assert!((c.e[(1, 1)] - 4.1672e-3).abs() < 5e-8);
+    }
+
+    #[test]
+    fn pwm_mapping_round_trips_and_saturates() {
+        let vmax = 0.001089 * 8000.0 - 0.625;
+        assert!((pwm_to_voltage(100.0, 8000.0) - vmax).abs() < 1e-12);
+        assert!((pwm_to_voltage(250.0, 8000.0) - vmax).abs() < 1e-12);
+        assert!((voltage_to_pwm(vmax / 2.0, 8000.0) - 50.0).abs() < 1e-12);
+        assert_eq!(voltage_to_pwm(-100.0, 8000.0), -100.0);
+        assert_eq!(pwm_to_voltage(50.0, 100.0), 0.0);
+        assert_eq!(voltage_to_pwm(1.0, 100.0), 100.0);
+        assert_eq!(voltage_to_pwm(0.0, 100.0), 0.0);
+    }
+
+    #[test]
+    fn upright_at_rest_is_an_equilibrium() {
+        let p = NxtwayParams::nxtway_gs();
+        assert_eq!(derivatives(&p, &[0.3, 0.0, 0.0, 0.0], [0.0; 2]), [0.0; 4]);
+        assert!(!is_fallen(&[0.0, 0.5, 0.0, 0.0], 1.0));
+        assert!(is_fallen(&[0.0, -1.2, 0.0, 0.0], 1.0));
+        assert!(is_fallen(&[0.0, f64::NAN, 0.0, 0.0], 1.0));
+    }
+}
