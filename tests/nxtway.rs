@@ -1,0 +1,299 @@
+//! The NXTway-GS model and its servo LQR against the published numbers (control-reference §3):
+//! the gain KK, the linearised A and B, the yaw subsystem, small-angle agreement of the nonlinear
+//! and linear models, falls, a sampled closed loop, and the robot config files.
+
+use nxtbal::control::servo::{
+    closed_loop_eigenvalues, servo_lqr, ServoController, ServoLqrSettings, NXTWAY_GS_Q, NXTWAY_GS_R,
+};
+use nxtbal::io::config::ConfigError;
+use nxtbal::model::nxtway::{
+    coefficients, is_fallen, linear_model, simulate_zoh, step, yaw_model, NxtwayParams,
+    RobotConfig, ZohSetup,
+};
+
+fn data(name: &str) -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("data")
+        .join(name)
+}
+
+/// |got - want| within half a unit of the last printed digit of `want` with `decimals` decimals.
+fn printed(got: f64, want: f64, decimals: i32) -> bool {
+    (got - want).abs() <= 0.5 * 10f64.powi(-decimals) + 1e-12
+}
+
+/// Same to `sig` significant figures.
+fn sig_figs(got: f64, want: f64, sig: i32) -> bool {
+    let exponent = want.abs().log10().floor() as i32;
+    printed(got, want, sig - 1 - exponent)
+}
+
+#[test]
+fn the_published_servo_gain_is_reproduced_to_4_significant_figures() {
+    let p = NxtwayParams::nxtway_gs();
+    let gains = servo_lqr(&p, &NXTWAY_GS_Q, NXTWAY_GS_R).unwrap();
+    // Published for u = -KK [x; ∫theta] (MATLAB / python-control convention), before the 0.85.
+    let published = [-0.8351, -34.1896, -1.2935, -2.8141, -0.4472];
+    let got = gains.vector();
+    for (g, w) in got.iter().zip(published) {
+        assert!(sig_figs(*g, w, 4), "KK = {got:?}, published {published:?}");
+        // In fact to the printed 4 decimals.
+        assert!(printed(*g, w, 4), "KK = {got:?}, published {published:?}");
+    }
+    // Both motors get the same law: the rows of KK are equal.
+    assert_eq!(gains.kk.shape(), (2, 5));
+    for j in 0..5 {
+        assert!((gains.kk[(0, j)] - gains.kk[(1, j)]).abs() < 1e-9 * gains.kk[(0, j)].abs());
+    }
+    // The published closed-loop eigenvalues: -241.07, -14.34, -3.39, -0.649 ± 0.667j.
+    let eig = closed_loop_eigenvalues(&p, &gains);
+    assert_eq!(eig.len(), 5);
+    let want = [
+        (-241.07, 0.0),
+        (-14.34, 0.0),
+        (-3.39, 0.0),
+        (-0.649, -0.667),
+        (-0.649, 0.667),
+    ];
+    for (e, (re, im)) in eig.iter().zip(want) {
+        let d = 10f64
+            .powi(-(format!("{re}").len() as i32 - format!("{re}").find('.').unwrap() as i32 - 1));
+        assert!((e.re - re).abs() <= 0.5 * d + 1e-9, "{eig:?}");
+        assert!((e.im - im).abs() <= 5e-4, "{eig:?}");
+    }
+    // The 0.85 scaling is a separate step on the wheel-speed gain only.
+    let scaled = gains.clone().with_speed_gain_scale(0.85);
+    assert_eq!(scaled.k_f[2], gains.k_f[2] * 0.85);
+    assert_eq!(
+        [scaled.k_f[0], scaled.k_f[1], scaled.k_f[3]],
+        [gains.k_f[0], gains.k_f[1], gains.k_f[3]]
+    );
+    assert_eq!(scaled.k_i, gains.k_i);
+    assert_eq!(scaled.kk, gains.kk);
+}
+
+#[test]
+fn the_linearised_model_matches_the_published_a_and_b() {
+    let p = NxtwayParams::nxtway_gs();
+    let c = coefficients(&p);
+    assert!(printed(c.alpha, 0.047384, 6), "{}", c.alpha);
+    assert!(printed(c.beta, 0.024376, 6), "{}", c.beta);
+    assert!(sig_figs(c.e[(0, 0)], 1.124e-3, 4));
+    assert!(sig_figs(c.e[(0, 1)], 1.708e-3, 4));
+    assert!(sig_figs(c.e[(1, 1)], 4.1672e-3, 5));
+    assert!(sig_figs(c.yaw_i, 1.5623e-3, 5), "{}", c.yaw_i);
+    assert!(sig_figs(c.yaw_j, 0.14930, 5), "{}", c.yaw_j);
+    assert!(sig_figs(c.yaw_k, 0.082922, 5), "{}", c.yaw_k);
+
+    let (a, b) = linear_model(&p);
+    assert_eq!(a.shape(), (4, 4));
+    assert_eq!(b.shape(), (4, 2));
+    let a_top = [[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+    let a_bottom = [
+        [0.0, -409.718, -162.127, 162.127],
+        [0.0, 269.627, 78.150, -78.150],
+    ];
+    let b_bottom = [[157.580, 157.580], [-75.958, -75.958]];
+    for i in 0..2 {
+        for j in 0..4 {
+            assert_eq!(a[(i, j)], a_top[i][j]);
+            assert!(printed(a[(2 + i, j)], a_bottom[i][j], 3), "A =\n{a}");
+        }
+        for j in 0..2 {
+            assert_eq!(b[(i, j)], 0.0);
+            assert!(printed(b[(2 + i, j)], b_bottom[i][j], 3), "B =\n{b}");
+        }
+    }
+    let (a2, b2) = yaw_model(&p);
+    assert!(printed(a2[(1, 1)], -95.568, 3), "A2 =\n{a2}");
+    assert_eq!((a2[(0, 0)], a2[(0, 1)], a2[(1, 0)]), (0.0, 1.0, 0.0));
+    assert!(
+        printed(b2[(1, 0)], -53.079, 3) && printed(b2[(1, 1)], 53.079, 3),
+        "B2 =\n{b2}"
+    );
+}
+
+fn linear_rk4(
+    a: &nalgebra::DMatrix<f64>,
+    b: &nalgebra::DMatrix<f64>,
+    x: [f64; 4],
+    u: [f64; 2],
+    h: f64,
+) -> [f64; 4] {
+    let f = |x: &[f64; 4]| -> [f64; 4] {
+        let mut d = [0.0; 4];
+        for (i, di) in d.iter_mut().enumerate() {
+            *di = (0..4).map(|j| a[(i, j)] * x[j]).sum::<f64>()
+                + (0..2).map(|j| b[(i, j)] * u[j]).sum::<f64>();
+        }
+        d
+    };
+    let add =
+        |x: &[f64; 4], k: &[f64; 4], s: f64| std::array::from_fn::<f64, 4, _>(|i| x[i] + s * k[i]);
+    let k1 = f(&x);
+    let k2 = f(&add(&x, &k1, h / 2.0));
+    let k3 = f(&add(&x, &k2, h / 2.0));
+    let k4 = f(&add(&x, &k3, h));
+    std::array::from_fn(|i| x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]))
+}
+
+#[test]
+fn the_nonlinear_model_agrees_with_the_linear_one_for_small_angles() {
+    let p = NxtwayParams::nxtway_gs();
+    let (a, b) = linear_model(&p);
+    let h = 0.001;
+    let u = [0.05, 0.05];
+    let mut nl = [0.0, 0.01, 0.0, 0.0];
+    let mut lin = nl;
+    let mut largest_psi: f64 = 0.0;
+    let mut largest_gap: f64 = 0.0;
+    for _ in 0..200 {
+        nl = step(&p, &nl, u, h);
+        lin = linear_rk4(&a, &b, lin, u, h);
+        largest_psi = largest_psi.max(lin[1].abs());
+        largest_gap = largest_gap
+            .max((nl[1] - lin[1]).abs())
+            .max((nl[0] - lin[0]).abs() * 0.1);
+    }
+    // The pitch has moved (the robot is falling), and the two models agree to well under 1 %.
+    assert!(largest_psi > 0.015, "psi stayed near 0.01: {largest_psi}");
+    assert!(
+        largest_gap < 1e-3 * largest_psi,
+        "gap {largest_gap} vs psi {largest_psi}"
+    );
+}
+
+#[test]
+fn the_robot_falls_open_loop_from_a_small_tilt() {
+    let p = NxtwayParams::nxtway_gs();
+    let setup = ZohSetup {
+        duration_s: 5.0,
+        ..ZohSetup::default()
+    };
+    let run = simulate_zoh(&p, [0.0, 0.01, 0.0, 0.0], &setup, |_, _| [0.0, 0.0]);
+    let fall = run.fall.expect("an unpowered robot falls");
+    assert!(fall.psi_rad > 1.0, "{fall:?}"); // forward, the way it leaned
+    assert!(fall.t_s > 0.1 && fall.t_s < 5.0, "{fall:?}");
+    assert!(is_fallen(&run.final_state(), 1.0));
+    // Without the threshold the pendulum passes π/2: the nonlinear model is not the linear one.
+    let mut x = [0.0, 0.01, 0.0, 0.0];
+    let mut max_psi: f64 = 0.0;
+    for _ in 0..5000 {
+        x = step(&p, &x, [0.0, 0.0], 0.001);
+        max_psi = max_psi.max(x[1]);
+    }
+    assert!(max_psi > std::f64::consts::FRAC_PI_2, "{max_psi}");
+    assert!(x.iter().all(|v| v.is_finite()));
+}
+
+#[test]
+fn the_lqr_loop_returns_the_nonlinear_robot_upright_from_0_05_rad() {
+    let p = NxtwayParams::nxtway_gs();
+    let gains = ServoLqrSettings::default().design(&p).unwrap();
+    let setup = ZohSetup {
+        duration_s: 10.0,
+        ..ZohSetup::default()
+    };
+    let mut controller = ServoController::new(&gains, setup.control_period_s);
+    let run = simulate_zoh(&p, [0.0, 0.05, 0.0, 0.0], &setup, |_, x| {
+        controller.output(x)
+    });
+    assert!(run.fall.is_none(), "fell: {:?}", run.fall);
+    let end = run.final_state();
+    assert!(
+        end[1].abs() < 1e-3 && end[3].abs() < 1e-2,
+        "not upright at 10 s: {end:?}"
+    );
+    assert!(
+        end[0].abs() < 0.05 && end[2].abs() < 0.05,
+        "wheels not back: {end:?}"
+    );
+    let max_pwm = run
+        .samples
+        .iter()
+        .flat_map(|s| s.pwm_pct)
+        .fold(0.0f64, |m, d| m.max(d.abs()));
+    assert!(max_pwm > 10.0 && max_pwm <= 100.0, "{max_pwm}");
+    // With a 4 ms sensor delay as well, it still recovers.
+    let delayed = ZohSetup {
+        sensor_delay_periods: 1,
+        ..setup
+    };
+    let mut controller = ServoController::new(&gains, setup.control_period_s);
+    let run = simulate_zoh(&p, [0.0, 0.05, 0.0, 0.0], &delayed, |_, x| {
+        controller.output(x)
+    });
+    assert!(run.fall.is_none() && run.final_state()[1].abs() < 1e-3);
+}
+
+#[test]
+fn both_robot_files_load_and_design() {
+    let gs = RobotConfig::load(&data("nxtway-gs.toml")).unwrap();
+    let mut published = NxtwayParams::nxtway_gs();
+    published.com_to_axle_m = Some(0.072);
+    assert_eq!(gs.params, published);
+    assert_eq!(gs.lqr, ServoLqrSettings::default());
+    let seed = RobotConfig::load(&data("simplebalance-full.toml")).unwrap();
+    assert_eq!(seed.params.body_mass_kg, 0.652039032);
+    assert_eq!(seed.params.com_to_axle(), 0.11125);
+    for robot in [gs, seed] {
+        let gains = robot.lqr.design(&robot.params).unwrap();
+        assert!(closed_loop_eigenvalues(&robot.params, &gains)
+            .iter()
+            .all(|e| e.re < 0.0));
+    }
+}
+
+fn gs_text() -> String {
+    std::fs::read_to_string(data("nxtway-gs.toml")).unwrap()
+}
+
+#[test]
+fn robot_config_rejects_an_unknown_key_naming_it() {
+    let text = gs_text().replace(
+        "wheel_mass_kg = 0.03",
+        "wheel_mass_kg = 0.03\nwheel_mas_kg = 0.03",
+    );
+    match RobotConfig::from_toml_str(&text, "test") {
+        Err(ConfigError::Schema { key, .. }) => assert_eq!(key, "robot.wheel_mas_kg"),
+        other => panic!("unexpected {other:?}"),
+    }
+    let text = gs_text().replace("r = 1000.0", "r = 1000.0\nrr = 1.0");
+    match RobotConfig::from_toml_str(&text, "test") {
+        Err(ConfigError::Schema { key, .. }) => assert_eq!(key, "robot.lqr.rr"),
+        other => panic!("unexpected {other:?}"),
+    }
+    match RobotConfig::from_toml_str(&format!("{}\n[extra]\na = 1\n", gs_text()), "test") {
+        Err(ConfigError::Schema { key, .. }) => assert_eq!(key, "extra"),
+        other => panic!("unexpected {other:?}"),
+    }
+    let text = gs_text().replace("body_mass_kg = 0.6 ", "");
+    match RobotConfig::from_toml_str(&text, "test") {
+        Err(ConfigError::Schema { key, .. }) => assert_eq!(key, "robot.body_mass_kg"),
+        other => panic!("unexpected {other:?}"),
+    }
+}
+
+#[test]
+fn robot_config_rejects_a_negative_mass_naming_the_key() {
+    let text = gs_text().replace("body_mass_kg = 0.6 ", "body_mass_kg = -0.6 ");
+    let err = RobotConfig::from_toml_str(&text, "test").unwrap_err();
+    match &err {
+        ConfigError::Invalid { key, value, .. } => {
+            assert_eq!(key, "robot.body_mass_kg");
+            assert_eq!(value, "-0.6");
+        }
+        other => panic!("unexpected {other:?}"),
+    }
+    assert!(err.to_string().contains("robot.body_mass_kg"), "{err}");
+    let text = gs_text().replace("q = [1.0, 6.0e5,", "q = [-1.0, 6.0e5,");
+    match RobotConfig::from_toml_str(&text, "test") {
+        Err(ConfigError::Invalid { key, .. }) => assert_eq!(key, "robot.lqr.q"),
+        other => panic!("unexpected {other:?}"),
+    }
+    let text = gs_text().replace("battery_mv = 8000.0", "battery_mv = 500.0");
+    match RobotConfig::from_toml_str(&text, "test") {
+        Err(ConfigError::Invalid { key, .. }) => assert_eq!(key, "robot.battery_mv"),
+        other => panic!("unexpected {other:?}"),
+    }
+}
