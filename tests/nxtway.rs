@@ -48,18 +48,19 @@ fn the_published_servo_gain_is_reproduced_to_4_significant_figures() {
     // The published closed-loop eigenvalues: -241.07, -14.34, -3.39, -0.649 ± 0.667j.
     let eig = closed_loop_eigenvalues(&p, &gains);
     assert_eq!(eig.len(), 5);
+    // Each to its printed decimals: (re, im, half a unit of the last printed digit).
     let want = [
-        (-241.07, 0.0),
-        (-14.34, 0.0),
-        (-3.39, 0.0),
-        (-0.649, -0.667),
-        (-0.649, 0.667),
+        (-241.07, 0.0, 5e-3),
+        (-14.34, 0.0, 5e-3),
+        (-3.39, 0.0, 5e-3),
+        (-0.649, -0.667, 5e-4),
+        (-0.649, 0.667, 5e-4),
     ];
-    for (e, (re, im)) in eig.iter().zip(want) {
-        let d = 10f64
-            .powi(-(format!("{re}").len() as i32 - format!("{re}").find('.').unwrap() as i32 - 1));
-        assert!((e.re - re).abs() <= 0.5 * d + 1e-9, "{eig:?}");
-        assert!((e.im - im).abs() <= 5e-4, "{eig:?}");
+    for (e, (re, im, tol)) in eig.iter().zip(want) {
+        assert!(
+            (e.re - re).abs() <= tol && (e.im - im).abs() <= tol,
+            "{eig:?}"
+        );
     }
     // The 0.85 scaling is a separate step on the wheel-speed gain only.
     let scaled = gains.clone().with_speed_gain_scale(0.85);
@@ -81,6 +82,7 @@ fn the_linearised_model_matches_the_published_a_and_b() {
     assert!(sig_figs(c.e[(0, 0)], 1.124e-3, 4));
     assert!(sig_figs(c.e[(0, 1)], 1.708e-3, 4));
     assert!(sig_figs(c.e[(1, 1)], 4.1672e-3, 5));
+    // I = 1.56225e-3 exactly: the published 1.5623e-3 rounds the half up.
     assert!(sig_figs(c.yaw_i, 1.5623e-3, 5), "{}", c.yaw_i);
     assert!(sig_figs(c.yaw_j, 0.14930, 5), "{}", c.yaw_j);
     assert!(sig_figs(c.yaw_k, 0.082922, 5), "{}", c.yaw_k);

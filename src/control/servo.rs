@@ -207,10 +207,10 @@ impl ServoController {
     /// One control period: the voltages `[vl, vr]` for the measured state, then the integral
     /// update.
     pub fn output(&mut self, x: &[f64; 4]) -> [f64; 2] {
-        let mut u = -self.k_i * self.integral_rad_s;
-        for i in 0..4 {
-            u -= self.k_f[i] * (x[i] - self.reference[i]);
-        }
+        let feedback: f64 = (0..4)
+            .map(|i| self.k_f[i] * (x[i] - self.reference[i]))
+            .sum();
+        let u = -feedback - self.k_i * self.integral_rad_s;
         self.integral_rad_s += (x[0] - self.reference[0]) * self.period_s;
         [u, u]
     }

@@ -434,7 +434,8 @@ fn rk4<const N: usize>(f: impl Fn(&[f64; N]) -> [f64; N], x: &[f64; N], h: f64) 
 
 /// Whether the pitch of `state = [theta, psi, ...]` is beyond `threshold_rad` (or not finite).
 pub fn is_fallen(state: &[f64; 4], threshold_rad: f64) -> bool {
-    !(state[1].abs() <= threshold_rad)
+    let psi = state[1].abs();
+    psi.is_nan() || psi > threshold_rad
 }
 
 /// When and how a run fell.
