@@ -7,8 +7,8 @@ use nxtbal::control::servo::{
 };
 use nxtbal::io::config::ConfigError;
 use nxtbal::model::nxtway::{
-    coefficients, is_fallen, linear_model, simulate_zoh, step, yaw_model, NxtwayParams,
-    RobotConfig, ZohSetup,
+    coefficients, derivatives, is_fallen, linear_model, simulate_zoh, step, yaw_model,
+    NxtwayParams, RobotConfig, ZohSetup,
 };
 
 fn data(name: &str) -> std::path::PathBuf {
@@ -243,6 +243,16 @@ fn both_robot_files_load_and_design() {
         assert!(closed_loop_eigenvalues(&robot.params, &gains)
             .iter()
             .all(|e| e.re < 0.0));
+        // The design balances its own robot in the sampled nonlinear loop.
+        let setup = ZohSetup {
+            duration_s: 5.0,
+            ..ZohSetup::default()
+        };
+        let mut controller = ServoController::new(&gains, setup.control_period_s);
+        let run = simulate_zoh(&robot.params, [0.0, 0.05, 0.0, 0.0], &setup, |_, x| {
+            controller.output(x)
+        });
+        assert!(run.fall.is_none() && run.final_state()[1].abs() < 1e-2);
     }
 }
 
@@ -297,5 +307,39 @@ fn robot_config_rejects_a_negative_mass_naming_the_key() {
     match RobotConfig::from_toml_str(&text, "test") {
         Err(ConfigError::Invalid { key, .. }) => assert_eq!(key, "robot.battery_mv"),
         other => panic!("unexpected {other:?}"),
+    }
+}
+
+#[test]
+fn the_jacobian_of_the_nonlinear_model_at_upright_is_the_linear_model() {
+    for p in [
+        NxtwayParams::nxtway_gs(),
+        RobotConfig::load(&data("simplebalance-full.toml"))
+            .unwrap()
+            .params,
+    ] {
+        let (a, b) = linear_model(&p);
+        let h = 1e-6;
+        for j in 0..6 {
+            let (mut xp, mut xm) = ([0.0; 4], [0.0; 4]);
+            let (mut up, mut um) = ([0.0; 2], [0.0; 2]);
+            if j < 4 {
+                xp[j] = h;
+                xm[j] = -h;
+            } else {
+                up[j - 4] = h;
+                um[j - 4] = -h;
+            }
+            let dp = derivatives(&p, &xp, up);
+            let dm = derivatives(&p, &xm, um);
+            for i in 0..4 {
+                let fd = (dp[i] - dm[i]) / (2.0 * h);
+                let want = if j < 4 { a[(i, j)] } else { b[(i, j - 4)] };
+                assert!(
+                    (fd - want).abs() < 1e-5 * (1.0 + want.abs()),
+                    "({i},{j}): {fd} vs {want}"
+                );
+            }
+        }
     }
 }
