@@ -156,6 +156,18 @@ impl NxtwayParams {
         max_voltage_with(self.battery_mv, self.pwm_scale_v_per_mv, self.pwm_offset_v)
     }
 
+    /// The motor voltage, V, for `pwm_pct` (saturated to ±100 %) with this robot's battery and
+    /// PWM mapping (see [`pwm_to_voltage`] for the published one).
+    pub fn pwm_to_voltage(&self, pwm_pct: f64) -> f64 {
+        pwm_pct.clamp(-100.0, 100.0) / 100.0 * self.max_voltage_v()
+    }
+
+    /// The PWM, %, saturated to ±100 %, that asks for `voltage_v` with this robot's battery and
+    /// PWM mapping (see [`voltage_to_pwm`] for the published one).
+    pub fn voltage_to_pwm(&self, voltage_v: f64) -> f64 {
+        voltage_to_pwm_with(voltage_v, self.max_voltage_v())
+    }
+
     /// Checks every value; errors name the key as `robot.<field>`.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let positives = [
@@ -713,6 +725,9 @@ mod tests {
         assert_eq!(pwm_to_voltage(50.0, 100.0), 0.0);
         assert_eq!(voltage_to_pwm(1.0, 100.0), 100.0);
         assert_eq!(voltage_to_pwm(0.0, 100.0), 0.0);
+        let p = NxtwayParams::nxtway_gs();
+        assert_eq!(p.pwm_to_voltage(40.0), pwm_to_voltage(40.0, 8000.0));
+        assert_eq!(p.voltage_to_pwm(3.0), voltage_to_pwm(3.0, 8000.0));
     }
 
     #[test]
