@@ -4,4 +4,5 @@
 pub mod cost;
 pub mod deployed;
 pub mod design;
+pub mod servo;
 pub mod tune;
