@@ -2,19 +2,36 @@
 
 use super::plot::{Chart, Panel, Series};
 use super::simulate::print_files;
-use super::{out_dir, parse_gains, ConfigArgs};
+use super::{out_dir, ConfigArgs};
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
 use nxtbal::io::result::TuneRecord;
 use nxtbal::model::Gains;
-use nxtbal::workflows::run_sim::{run_sim, RunSample, RunSimOptions};
+use nxtbal::workflows::run_nxtway::{run_robot, Program, RobotRunOptions};
+use nxtbal::workflows::run_sim::{run_sim, RunReport, RunSample, RunSimOptions};
 use std::path::PathBuf;
 
 /// Program templates.
-#[derive(Debug, Clone, Copy, ValueEnum)]
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
 enum Template {
-    /// The seed's controller: u = -K x from the gyro angle and rate
+    /// The seed's controller: u = -K x from the gyro angle and rate (2 gains)
     Seed,
+    /// The NXTway-GS servo law in volts (5 gains; needs --robot)
+    Servo,
+}
+
+/// A comma-separated list of gains.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GainList(Vec<f64>);
+
+fn parse_list(text: &str) -> Result<GainList, String> {
+    let v: Result<Vec<f64>, _> = text.split(',').map(|p| p.trim().parse::<f64>()).collect();
+    match v {
+        Ok(v) if !v.is_empty() && v.iter().all(|x| x.is_finite()) => Ok(GainList(v)),
+        _ => Err(format!(
+            "`{text}`: expected comma-separated numbers, e.g. 19800,630"
+        )),
+    }
 }
 
 /// Run the controller on a simulated robot (--sim) and record what happens.
@@ -28,9 +45,14 @@ pub struct RunArgs {
     /// Gains from a tune result
     #[arg(long, value_name = "FILE", conflicts_with = "gains")]
     result: Option<PathBuf>,
-    /// Gains K1,K2 (e.g. the seed's 19800,630)
-    #[arg(long, value_parser = parse_gains, allow_hyphen_values = true)]
-    gains: Option<Gains>,
+    /// Gains: K1,K2 for the seed template (e.g. the seed's 19800,630); k1,k2,k3,k4,ki for servo
+    /// [default for servo: the LQR design of the robot's [robot.lqr]]
+    #[arg(long, value_parser = parse_list, allow_hyphen_values = true)]
+    gains: Option<GainList>,
+    /// Run on the realistic NXTway-GS robot described by this file (data/nxtway-gs.toml,
+    /// data/simplebalance-full.toml) instead of the seed's pendulum
+    #[arg(long, value_name = "FILE")]
+    robot: Option<PathBuf>,
     /// Simulated time, s
     #[arg(long, default_value_t = 20.0)]
     duration: f64,
@@ -59,7 +81,13 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     if !(args.duration.is_finite() && args.duration > 0.0 && args.duration <= 3600.0) {
         bail!("--duration {} must be in (0, 3600] s", args.duration);
     }
-    let (config, gains, origin) = match (&args.result, args.gains) {
+    if let Some(robot) = &args.robot {
+        return run_on_robot(args, robot);
+    }
+    if args.template == Template::Servo {
+        bail!("--template servo runs on the NXTway-GS robot: add --robot data/nxtway-gs.toml");
+    }
+    let (config, gains, origin) = match (&args.result, args.gains.clone()) {
         (Some(path), _) => {
             let record =
                 TuneRecord::load(path).with_context(|| format!("loading {}", path.display()))?;
@@ -75,12 +103,11 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
                 format!("{} ({})", path.display(), &record.config_hash[..12]),
             )
         }
-        (None, Some(g)) => (args.config.load()?, g, "--gains".to_string()),
+        (None, Some(g)) => (args.config.load()?, seed_gains(g.0)?, "--gains".to_string()),
         (None, None) => {
             bail!("give the gains: --result result.toml (from nxtbal tune) or --gains K1,K2")
         }
     };
-    let Template::Seed = args.template;
     let options = RunSimOptions {
         gains,
         duration_s: args.duration,
@@ -88,13 +115,128 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         push_at_s: args.push,
         held: args.hold,
     };
+    let (samples, report) = record(args, |sink| run_sim(&config, &options, sink))?;
+    let loop_note = format!(
+        "deploy.loop_period_ms {}, overhead {} ms, EMA weight {}",
+        config.deploy.loop_period_ms, config.run.overhead_ms, config.deploy.gyro_ema_weight
+    );
+    show(
+        args,
+        &samples,
+        &report,
+        &format!("K = [{}, {}]", gains.k1, gains.k2),
+        &origin,
+        &loop_note,
+    )
+}
+
+fn seed_gains(g: Vec<f64>) -> anyhow::Result<Gains> {
+    match g.as_slice() {
+        [k1, k2] => Ok(Gains::state_feedback(*k1, *k2)),
+        [k1, k2, ki] => Ok(Gains { k1: *k1, k2: *k2, ki: *ki }),
+        _ => bail!("the seed template takes 2 gains K1,K2 (got {}); 5 gains are for --template servo --robot FILE", g.len()),
+    }
+}
+
+/// The realistic robot: the servo law or the seed's program on an NXTway-GS model.
+fn run_on_robot(args: &RunArgs, robot_path: &std::path::Path) -> anyhow::Result<()> {
+    let robot = nxtbal::model::nxtway::RobotConfig::load(robot_path)
+        .with_context(|| format!("loading the robot {}", robot_path.display()))?;
+    let mut config = args.config.load()?;
+    if args.template == Template::Servo {
+        // NXTway-GS's program: a 4 ms loop with little overhead, unless the user says otherwise.
+        let set = |key: &str| {
+            args.config
+                .overrides
+                .iter()
+                .any(|o| o.trim_start().starts_with(key))
+        };
+        if !set("deploy.loop_period_ms") {
+            config.deploy.loop_period_ms = 4;
+        }
+        if !set("run.overhead_ms") {
+            config.run.overhead_ms = 1.0;
+        }
+    }
+    if args.result.is_some() {
+        bail!("--result holds the seed model's gains; with --robot give --gains (or none for the LQR design)");
+    }
+    let (program, label, origin) = match args.template {
+        Template::Servo => {
+            let gains = match &args.gains {
+                Some(GainList(g)) if g.len() == 5 => nxtbal::control::servo::ServoGains {
+                    k_f: [g[0], g[1], g[2], g[3]],
+                    k_i: g[4],
+                    kk: nalgebra::DMatrix::from_row_slice(1, 5, g),
+                },
+                Some(GainList(g)) => bail!(
+                    "--template servo takes 5 gains k1,k2,k3,k4,ki (got {})",
+                    g.len()
+                ),
+                None => robot
+                    .lqr
+                    .design(&robot.params)
+                    .context("designing the servo LQR")?,
+            };
+            let v = gains.vector();
+            let label = format!(
+                "K = [{:.4}, {:.4}, {:.4}, {:.4}], ki = {:.4}",
+                v[0], v[1], v[2], v[3], v[4]
+            );
+            let origin = if args.gains.is_some() {
+                "--gains".to_string()
+            } else {
+                format!("the LQR design of {}", robot_path.display())
+            };
+            (Program::Servo(gains), label, origin)
+        }
+        Template::Seed => {
+            let g = seed_gains(
+                args.gains
+                    .clone()
+                    .ok_or_else(|| anyhow::anyhow!("give the seed's gains: --gains K1,K2"))?
+                    .0,
+            )?;
+            (
+                Program::Seed(g),
+                format!("seed program, K = [{}, {}]", g.k1, g.k2),
+                "--gains".to_string(),
+            )
+        }
+    };
+    if args.hold {
+        bail!("--hold is for the seed's pendulum; drop --robot to use it");
+    }
+    let options = RobotRunOptions {
+        program,
+        duration_s: args.duration,
+        push_at_s: args.push,
+    };
+    let (samples, report) = record(args, |sink| {
+        run_robot(&robot.params, &config, &options, sink)
+    })?;
+    let loop_note = format!(
+        "deploy.loop_period_ms {}, overhead {} ms, EMA weight {}, robot {}",
+        config.deploy.loop_period_ms,
+        config.run.overhead_ms,
+        config.deploy.gyro_ema_weight,
+        robot_path.display()
+    );
+    show(args, &samples, &report, &label, &origin, &loop_note)
+}
+
+/// Runs a simulation, writing `run.csv` as the loops come.
+fn record(
+    args: &RunArgs,
+    simulate: impl FnOnce(&mut dyn FnMut(&RunSample)) -> RunReport,
+) -> anyhow::Result<(Vec<RunSample>, RunReport)> {
     let dir = out_dir(&args.out, "run")?;
     let csv_path = dir.join("run.csv");
     let mut writer = csv::Writer::from_path(&csv_path)
         .with_context(|| format!("creating {}", csv_path.display()))?;
     let mut samples = Vec::new();
     let mut write_error = None;
-    let report = run_sim(&config, &options, &mut |s: &RunSample| {
+    let report = simulate(&mut |s: &RunSample| {
         if write_error.is_none() {
             if let Err(e) = writer.serialize(s) {
                 write_error = Some(e);
@@ -106,14 +248,26 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     if let Some(e) = write_error {
         return Err(e).with_context(|| format!("writing {}", csv_path.display()));
     }
+    Ok((samples, report))
+}
+
+/// Plots and prints a run.
+fn show(
+    args: &RunArgs,
+    samples: &[RunSample],
+    report: &RunReport,
+    label: &str,
+    origin: &str,
+    loop_note: &str,
+) -> anyhow::Result<()> {
+    let dir = out_dir(&args.out, "run")?;
+    let csv_path = dir.join("run.csv");
     let col = |f: fn(&RunSample) -> f64| -> Vec<(f64, f64)> {
         samples.iter().map(|s| (s.t_s, f(s))).collect()
     };
     let chart = Chart {
         title: format!(
-            "run --sim, K = [{}, {}]: {}",
-            gains.k1,
-            gains.k2,
+            "run --sim, {label}: {}",
             if report.stayed_up {
                 "stayed up"
             } else {
@@ -166,21 +320,15 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     let [svg, png] = chart.write(&dir, "run")?;
     if args.json {
         let mut j = serde_json::to_value(&report)?;
-        j["gains"] = serde_json::json!([gains.k1, gains.k2]);
+        j["gains"] = serde_json::json!(label);
         j["out_dir"] = serde_json::json!(dir);
         println!("{j}");
         return Ok(());
     }
+    println!("gains         {label} from {origin}");
     println!(
-        "gains         K = [{}, {}] from {origin}",
-        gains.k1, gains.k2
-    );
-    println!(
-        "loop          {:.1} ms (deploy.loop_period_ms {}, overhead {} ms), EMA weight {}",
-        report.loop_period_ms,
-        config.deploy.loop_period_ms,
-        config.run.overhead_ms,
-        config.deploy.gyro_ema_weight
+        "loop          {:.1} ms ({loop_note})",
+        report.loop_period_ms
     );
     match report.fell_at_s {
         Some(t) => println!("result        FELL at {t:.2} s"),

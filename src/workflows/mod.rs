@@ -8,6 +8,7 @@
 pub mod calibrate;
 pub mod gyro_idle;
 pub mod motor_test;
+pub mod run_nxtway;
 pub mod run_sim;
 
 use crate::nxt::brick::{Brick, BrickError};

@@ -125,27 +125,42 @@ pub fn run_sim(
 
     let program = &config.deploy;
     let period_s = f64::from(program.loop_period_ms).max(s.overhead_ms) / 1000.0;
-    let overhead_s = s.overhead_ms.min(period_s * 1000.0) / 1000.0;
+    // Time runs in whole physics steps (1 ms), so the loop and its overhead never drift apart.
+    let period_ticks = ((period_s / PHYSICS_DT_S).round() as u64).max(1);
+    let overhead_ticks = ((s.overhead_ms.min(period_s * 1000.0) / 1000.0 / PHYSICS_DT_S).round()
+        as u64)
+        .min(period_ticks);
+    let total_ticks = (options.duration_s / PHYSICS_DT_S).round() as u64;
     let mut controller = SeedController::new(options.gains, k, program, calibration);
     let mut power = 0i32;
-    let mut pending: Option<(f64, i32)> = None;
+    let mut pending: Option<(u64, i32)> = None;
     let mut t = 0.0;
-    let mut next_loop = 0.0;
     let mut pushed = false;
     let (mut sum_sq, mut n_up) = (0.0, 0usize);
     let (mut max_power, mut saturated, mut loops, mut reversals) = (0i32, 0usize, 0usize, 0usize);
     let mut last_sign = 0i32;
     let mut fell_at = None;
     let mut last_est = 0.0;
-    while t < options.duration_s {
-        if t + 1e-12 >= next_loop {
+    for tick in 0..total_ticks {
+        t = tick as f64 * PHYSICS_DT_S;
+        if let Some((at, p)) = pending {
+            if tick >= at {
+                power = p;
+                pending = None;
+            }
+        }
+        if tick % period_ticks == 0 {
             // The program's loop: read the sensors, compute, set the power after the overhead.
             let rate_deg_s = robot.pitch_rate_rad_s.to_degrees();
             let raw = gyro.read_raw(t_start + t, rate_deg_s);
             let encoder = shaft.angle_deg.floor() as i64;
             let out = controller.step(raw, encoder, period_s);
             let p = out.power;
-            pending = Some((t + overhead_s, p));
+            pending = Some((tick + overhead_ticks, p));
+            if overhead_ticks == 0 {
+                power = p;
+                pending = None;
+            }
             loops += 1;
             max_power = max_power.max(p.abs());
             saturated += usize::from(p.abs() == 100);
@@ -167,13 +182,6 @@ pub fn run_sim(
                 wheel_speed_deg_s: MOUNT_SIGN * shaft.speed_deg_s,
                 encoder_deg: encoder,
             });
-            next_loop += period_s;
-        }
-        if let Some((at, p)) = pending {
-            if t + 1e-12 >= at {
-                power = p;
-                pending = None;
-            }
         }
         if let Some(push_at) = options.push_at_s {
             if !pushed && t >= push_at {
@@ -183,7 +191,7 @@ pub fn run_sim(
         }
         shaft.step(&motor, Drive::Power(f64::from(power)), PHYSICS_DT_S);
         robot.advance(PHYSICS_DT_S, MOUNT_SIGN * shaft.speed_deg_s);
-        t += PHYSICS_DT_S;
+        t = (tick + 1) as f64 * PHYSICS_DT_S;
         let pitch_deg = robot.pitch_rad.to_degrees();
         sum_sq += pitch_deg * pitch_deg;
         n_up += 1;

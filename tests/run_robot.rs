@@ -1,0 +1,105 @@
+//! `run --sim` on the realistic NXTway-GS robot.
+
+use nxtbal::control::servo::ServoLqrSettings;
+use nxtbal::io::config::Config;
+use nxtbal::model::nxtway::RobotConfig;
+use nxtbal::model::Gains;
+use nxtbal::workflows::run_nxtway::{run_robot, Program, RobotRunOptions};
+
+fn robot(file: &str) -> RobotConfig {
+    RobotConfig::load(std::path::Path::new(&format!(
+        "{}/data/{file}",
+        env!("CARGO_MANIFEST_DIR")
+    )))
+    .unwrap()
+}
+
+fn servo_config() -> Config {
+    let mut c = Config::seed();
+    c.deploy.loop_period_ms = 4;
+    c.run.overhead_ms = 1.0;
+    c
+}
+
+#[test]
+fn the_lqr_servo_stays_up_for_a_minute_with_the_default_gyro_and_survives_a_push() {
+    for file in ["nxtway-gs.toml", "simplebalance-full.toml"] {
+        let r = robot(file);
+        let gains = ServoLqrSettings::default().design(&r.params).unwrap();
+        let config = servo_config();
+        let opts = RobotRunOptions {
+            program: Program::Servo(gains.clone()),
+            duration_s: 60.0,
+            push_at_s: Some(30.0),
+        };
+        let report = run_robot(&r.params, &config, &opts, &mut |_| {});
+        assert!(report.stayed_up, "{file}: {report:?}");
+        assert!(report.rms_pitch_deg < 3.0, "{file}: {report:?}");
+    }
+}
+
+#[test]
+fn the_seeds_gains_on_the_seeds_robot_fail() {
+    let r = robot("simplebalance-full.toml");
+    let config = Config::seed();
+    let opts = RobotRunOptions {
+        program: Program::Seed(Gains::state_feedback(19800.0, 630.0)),
+        duration_s: 60.0,
+        push_at_s: None,
+    };
+    let report = run_robot(&r.params, &config, &opts, &mut |_| {});
+    // The seed's huge gains saturate the power (bang-bang, the "jerky" motion) and lose the robot.
+    assert!(!report.stayed_up, "{report:?}");
+    assert!(
+        report.saturated_fraction > 0.9 && report.power_reversals_per_s > 2.0,
+        "{report:?}"
+    );
+}
+
+#[test]
+fn run_sim_on_the_robot_from_the_command_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let robot = concat!(env!("CARGO_MANIFEST_DIR"), "/data/nxtway-gs.toml");
+    let out = assert_cmd::Command::cargo_bin("nxtbal")
+        .unwrap()
+        .args([
+            "run",
+            "--sim",
+            "--robot",
+            robot,
+            "--template",
+            "servo",
+            "--duration",
+            "20",
+            "--push",
+            "10",
+            "--json",
+            "--out",
+        ])
+        .arg(dir.path())
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let j: serde_json::Value = serde_json::from_slice(&out).unwrap();
+    assert_eq!(j["stayed_up"], true, "{j}");
+    assert!(j["fell_at_s"].is_null());
+    assert_eq!(j["loop_period_ms"], 4.0);
+    assert!(dir.path().join("run.csv").is_file());
+    assert_cmd::Command::cargo_bin("nxtbal")
+        .unwrap()
+        .args([
+            "run",
+            "--sim",
+            "--robot",
+            robot,
+            "--template",
+            "servo",
+            "--gains",
+            "1,2,3",
+        ])
+        .assert()
+        .code(1)
+        .stderr(predicates::str::contains("5 gains"));
+}
