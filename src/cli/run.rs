@@ -319,7 +319,7 @@ fn show(
     };
     let [svg, png] = chart.write(&dir, "run")?;
     if args.json {
-        let mut j = serde_json::to_value(&report)?;
+        let mut j = serde_json::to_value(report)?;
         j["gains"] = serde_json::json!(label);
         j["out_dir"] = serde_json::json!(dir);
         println!("{j}");
