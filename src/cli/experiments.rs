@@ -18,7 +18,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::OnceLock;
 
 /// The Ctrl-C flag: set by the handler, checked before every sample.
-fn stop_flag() -> &'static AtomicBool {
+pub fn stop_flag() -> &'static AtomicBool {
     static STOP: OnceLock<&'static AtomicBool> = OnceLock::new();
     STOP.get_or_init(|| {
         let flag: &'static AtomicBool = Box::leak(Box::new(AtomicBool::new(false)));
@@ -50,7 +50,7 @@ impl CsvSink {
 }
 
 /// Turns a capture that ended early into the message and exit code a user needs.
-fn capture_failed(err: CaptureError, csv: &Path) -> anyhow::Error {
+pub fn capture_failed(err: CaptureError, csv: &Path) -> anyhow::Error {
     let kept = err.samples();
     let code = if matches!(err, CaptureError::Interrupted { .. }) {
         130

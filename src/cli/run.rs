@@ -39,9 +39,17 @@ fn parse_list(text: &str) -> Result<GainList, String> {
 pub struct RunArgs {
     #[command(flatten)]
     config: ConfigArgs,
-    /// Run on the simulated robot (running on a brick is not built yet)
+    /// Run on the simulated robot (without it: on the brick given by --brick)
     #[arg(long)]
     sim: bool,
+    #[command(flatten)]
+    brick: super::brick::BrickArgs,
+    /// On a brick: compute the control law on the host each period, over direct commands
+    #[arg(long)]
+    host_loop: bool,
+    /// On a brick without --host-loop: the deployed program to start [default: deploy.program]
+    #[arg(long, value_name = "NAME")]
+    program: Option<String>,
     /// Gains from a tune result
     #[arg(long, value_name = "FILE", conflicts_with = "gains")]
     result: Option<PathBuf>,
@@ -76,7 +84,7 @@ pub struct RunArgs {
 /// Runs the subcommand.
 pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     if !args.sim {
-        bail!("running on a brick is not built yet (issue 7); use --sim for the simulated robot");
+        return run_brick(args);
     }
     if !(args.duration.is_finite() && args.duration > 0.0 && args.duration <= 3600.0) {
         bail!("--duration {} must be in (0, 3600] s", args.duration);
@@ -136,6 +144,107 @@ fn seed_gains(g: Vec<f64>) -> anyhow::Result<Gains> {
         [k1, k2, ki] => Ok(Gains { k1: *k1, k2: *k2, ki: *ki }),
         _ => bail!("the seed template takes 2 gains K1,K2 (got {}); 5 gains are for --template servo --robot FILE", g.len()),
     }
+}
+
+/// On a brick: the deployed program, or the host loop.
+fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
+    use nxtbal::workflows::run_brick::{run_on_brick, BrickRunOptions, BrickSample, Mode};
+    if !(args.duration.is_finite() && args.duration > 0.0) {
+        bail!("--duration {} must be positive", args.duration);
+    }
+    let config = args.config.load()?;
+    let mode = if args.host_loop {
+        let g = args
+            .gains
+            .clone()
+            .ok_or_else(|| anyhow::anyhow!("--host-loop needs the gains: --gains K1,K2"))?;
+        Mode::HostLoop(seed_gains(g.0)?)
+    } else {
+        Mode::Program(
+            args.program
+                .clone()
+                .unwrap_or_else(|| config.deploy.program.clone()),
+        )
+    };
+    let port = |name: &str, key: &str| {
+        nxtbal::workflows::parse_motor_port(name).map_err(|e| anyhow::anyhow!("deploy.{key}: {e}"))
+    };
+    let options = BrickRunOptions {
+        mode: mode.clone(),
+        duration_s: args.duration,
+        period_s: if args.host_loop {
+            f64::from(config.deploy.loop_period_ms) / 1000.0
+        } else {
+            0.05
+        },
+        gyro_port: config.deploy.gyro_port.saturating_sub(1),
+        motor_ports: [
+            port(&config.deploy.left_motor_port, "left_motor_port")?,
+            port(&config.deploy.right_motor_port, "right_motor_port")?,
+        ],
+        wheel_diameter_mm: config.physical.wheel_diameter_mm,
+        program: config.deploy.clone(),
+    };
+    let conn = args.brick.open(&config)?;
+    let mut brick = nxtbal::nxt::brick::Brick::new(conn.transport);
+    let dir = out_dir(&args.out, "run")?;
+    let csv_path = dir.join("run.csv");
+    let mut writer = csv::Writer::from_path(&csv_path)
+        .with_context(|| format!("creating {}", csv_path.display()))?;
+    let status = indicatif::ProgressBar::new_spinner();
+    let stop = super::experiments::stop_flag();
+    let result = run_on_brick(
+        &mut brick,
+        conn.clock.as_ref(),
+        &options,
+        stop,
+        &mut |s: &BrickSample| {
+            status.set_message(format!(
+                "t {:6.2} s  power {:4}  gyro {:4}  A {:6} C {:6}  battery {} mV  {}",
+                s.t_s,
+                s.power,
+                s.gyro_raw,
+                s.rotation_a_deg,
+                s.rotation_b_deg,
+                s.battery_mv,
+                s.program_state
+            ));
+            status.tick();
+            writer.serialize(s).map_err(std::io::Error::other)?;
+            writer.flush()
+        },
+    );
+    status.finish_and_clear();
+    let report = result.map_err(|e| super::experiments::capture_failed(e, &csv_path))?;
+    if args.json {
+        let mut j = serde_json::to_value(&report)?;
+        j["out_dir"] = serde_json::json!(dir);
+        println!("{j}");
+        return Ok(());
+    }
+    println!(
+        "{} on {}: {} records",
+        match &mode {
+            Mode::HostLoop(_) => "host loop".to_string(),
+            Mode::Program(p) => format!("program {p}"),
+        },
+        brick.describe(),
+        report.samples
+    );
+    println!(
+        "period        {:.2} ms mean (asked {:.1}, tolerance ±{:.1}: {}), jitter {:.2} ms, longest {:.2} ms",
+        report.period_ms_mean,
+        report.period_ms,
+        report.period_tolerance_ms,
+        if report.within_tolerance { "held" } else { "NOT held" },
+        report.period_ms_jitter,
+        report.period_ms_max
+    );
+    if report.program_ended {
+        println!("the program ended by itself");
+    }
+    print_files(&[csv_path]);
+    Ok(())
 }
 
 /// The realistic robot: the servo law or the seed's program on an NXTway-GS model.

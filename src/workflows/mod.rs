@@ -8,6 +8,7 @@
 pub mod calibrate;
 pub mod gyro_idle;
 pub mod motor_test;
+pub mod run_brick;
 pub mod run_nxtway;
 pub mod run_sim;
 
@@ -47,6 +48,9 @@ pub enum CaptureError {
         #[source]
         source: std::io::Error,
     },
+    /// The gyro could not be calibrated before the run.
+    #[error("cannot start: {0}")]
+    Calibration(String),
     /// A sensor never reported a valid value after SET INPUT MODE.
     #[error("sensor port S{port} never became valid; is the sensor plugged in?")]
     SensorNotValid {
@@ -62,7 +66,7 @@ impl CaptureError {
             CaptureError::Interrupted { samples, .. }
             | CaptureError::Link { samples, .. }
             | CaptureError::Record { samples, .. } => *samples,
-            CaptureError::SensorNotValid { .. } => 0,
+            CaptureError::SensorNotValid { .. } | CaptureError::Calibration(_) => 0,
         }
     }
 }

@@ -1,0 +1,244 @@
+//! `run --brick`: the controller on a brick, recorded as it runs.
+//!
+//! Two ways: start the deployed program and stream its telemetry (motor rotation counts, the raw
+//! gyro, battery, program state) over direct commands; or `--host-loop`, where the host computes
+//! the seed's control law each period (like Simulink's external mode): GET INPUT VALUES for the
+//! gyro, GET OUTPUT STATE for both motors, then SET OUTPUT STATE (no reply) for both. Whatever
+//! ends the run (its duration, Ctrl-C, a link fault, a panic), the program and the motors are
+//! stopped and the records kept.
+
+use super::calibrate::{calibrate, CalibrateError, CalibrateOptions};
+use super::{CaptureError, MotorGuard};
+use crate::analysis;
+use crate::control::deployed::SeedController;
+use crate::model::Gains;
+use crate::nxt::brick::Brick;
+use crate::nxt::clock::Clock;
+use crate::nxt::protocol::{BrickStatus, OutputSettings};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// What runs.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Mode {
+    /// The host runs the seed's law with these gains.
+    HostLoop(Gains),
+    /// The program of this name, already on the brick (see `nxtbal deploy`).
+    Program(String),
+}
+
+/// How to run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BrickRunOptions {
+    /// What runs.
+    pub mode: Mode,
+    /// How long, s.
+    pub duration_s: f64,
+    /// Loop (host loop) or telemetry (program) period, s.
+    pub period_s: f64,
+    /// Gyro port, 0..=3.
+    pub gyro_port: u8,
+    /// The two motor ports, 0..=2.
+    pub motor_ports: [u8; 2],
+    /// Wheel diameter, mm (for the seed's deg2m).
+    pub wheel_diameter_mm: f64,
+    /// The program's settings (EMA weight, power gain, motor sign).
+    pub program: crate::io::config::Deploy,
+}
+
+/// One telemetry record, as written to `run.csv`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct BrickSample {
+    /// Time since the start, s.
+    pub t_s: f64,
+    /// First motor's rotation count, deg.
+    pub rotation_a_deg: i32,
+    /// Second motor's rotation count, deg.
+    pub rotation_b_deg: i32,
+    /// Raw gyro, counts.
+    pub gyro_raw: u16,
+    /// Battery, mV (read once a second; the last reading otherwise).
+    pub battery_mv: u16,
+    /// Power set (host loop) or reported by the first motor (program), %.
+    pub power: i32,
+    /// `host-loop`, the running program's name, or `stopped`.
+    pub program_state: String,
+}
+
+/// The timing achieved.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct BrickRunReport {
+    /// Records taken.
+    pub samples: usize,
+    /// Period asked for, ms.
+    pub period_ms: f64,
+    /// Mean period achieved, ms.
+    pub period_ms_mean: f64,
+    /// Its standard deviation, ms.
+    pub period_ms_jitter: f64,
+    /// The longest period, ms.
+    pub period_ms_max: f64,
+    /// The tolerance the mean is held to: 10 % of the period, at least 1 ms.
+    pub period_tolerance_ms: f64,
+    /// Whether the mean period stayed within the tolerance.
+    pub within_tolerance: bool,
+    /// Whether the program ended by itself (program mode).
+    pub program_ended: bool,
+}
+
+/// Runs on the brick. The motors (and the program) are stopped on every way out.
+pub fn run_on_brick(
+    brick: &mut Brick,
+    clock: &dyn Clock,
+    options: &BrickRunOptions,
+    stop: &AtomicBool,
+    on_sample: &mut dyn FnMut(&BrickSample) -> std::io::Result<()>,
+) -> Result<BrickRunReport, CaptureError> {
+    let [pa, pb] = options.motor_ports;
+    let mut controller = match &options.mode {
+        Mode::HostLoop(gains) => {
+            // HTWay's calibration first, with the robot held still.
+            let cal = calibrate(
+                brick,
+                clock,
+                &CalibrateOptions {
+                    port: options.gyro_port,
+                    ..CalibrateOptions::default()
+                },
+                stop,
+            )
+            .map_err(|e| match e {
+                CalibrateError::Capture(c) => c,
+                other => CaptureError::Calibration(other.to_string()),
+            })?;
+            Some(SeedController::new(
+                *gains,
+                crate::model::deg2m(options.wheel_diameter_mm),
+                &options.program,
+                cal.offset_counts,
+            ))
+        }
+        Mode::Program(_) => None,
+    };
+    let mut guard = RunGuard {
+        brick: MotorGuard::new(brick, &[pa, pb]),
+        program: matches!(options.mode, Mode::Program(_)),
+    };
+    let t0 = clock.now_s();
+    let mut times = Vec::new();
+    let mut samples = 0usize;
+    let fail = |samples: usize, source| CaptureError::Link {
+        samples,
+        at_s: clock.now_s() - t0,
+        source,
+    };
+    if let Mode::Program(name) = &options.mode {
+        guard.brick.start_program(name).map_err(|e| fail(0, e))?;
+    }
+    let mut battery_mv = guard.brick.get_battery_level_mv().map_err(|e| fail(0, e))?;
+    let mut last_battery_s = 0.0;
+    let mut program_ended = false;
+    let mut k = 0u64;
+    loop {
+        let due = k as f64 * options.period_s;
+        if due > options.duration_s {
+            break;
+        }
+        if stop.load(Ordering::Relaxed) {
+            return Err(CaptureError::Interrupted {
+                samples,
+                at_s: clock.now_s() - t0,
+            });
+        }
+        clock.sleep_until_s(t0 + due);
+        let t = clock.now_s() - t0;
+        times.push(t);
+        let b = &mut *guard.brick;
+        let gyro = b
+            .get_input_values(options.gyro_port)
+            .map_err(|e| fail(samples, e))?;
+        let a = b.get_output_state(pa).map_err(|e| fail(samples, e))?;
+        let c = b.get_output_state(pb).map_err(|e| fail(samples, e))?;
+        if t - last_battery_s >= 1.0 {
+            battery_mv = b.get_battery_level_mv().map_err(|e| fail(samples, e))?;
+            last_battery_s = t;
+        }
+        let (power, state) = match controller.as_mut() {
+            Some(ctl) => {
+                let mean = (i64::from(a.rotation_count_deg) + i64::from(c.rotation_count_deg)) / 2;
+                let dt = times
+                    .len()
+                    .checked_sub(2)
+                    .map_or(options.period_s, |i| t - times[i]);
+                let out = ctl.step(gyro.raw_adc, mean, dt);
+                let p = out.power.clamp(-100, 100) as i8;
+                for port in [pa, pb] {
+                    b.set_output_state_no_reply(&OutputSettings::run(port, p))
+                        .map_err(|e| fail(samples, e))?;
+                }
+                (out.power, "host-loop".to_string())
+            }
+            None => {
+                let state = match b.current_program_name() {
+                    Ok(Some(name)) => name,
+                    Ok(None) => {
+                        program_ended = true;
+                        "stopped".into()
+                    }
+                    Err(e) if e.status() == Some(BrickStatus::NoActiveProgram) => {
+                        program_ended = true;
+                        "stopped".into()
+                    }
+                    Err(e) => return Err(fail(samples, e)),
+                };
+                (i32::from(a.power_pct), state)
+            }
+        };
+        let sample = BrickSample {
+            t_s: t,
+            rotation_a_deg: a.rotation_count_deg,
+            rotation_b_deg: c.rotation_count_deg,
+            gyro_raw: gyro.raw_adc,
+            battery_mv,
+            power,
+            program_state: state,
+        };
+        on_sample(&sample).map_err(|source| CaptureError::Record { samples, source })?;
+        samples += 1;
+        k += 1;
+        if program_ended {
+            break;
+        }
+    }
+    let (mean, jitter) = analysis::period_stats_ms(&times);
+    let max = times
+        .windows(2)
+        .map(|w| (w[1] - w[0]) * 1000.0)
+        .fold(0.0, f64::max);
+    let period_ms = options.period_s * 1000.0;
+    let tolerance = (0.1 * period_ms).max(1.0);
+    Ok(BrickRunReport {
+        samples,
+        period_ms,
+        period_ms_mean: mean,
+        period_ms_jitter: jitter,
+        period_ms_max: max,
+        period_tolerance_ms: tolerance,
+        within_tolerance: (mean - period_ms).abs() <= tolerance,
+        program_ended,
+    })
+}
+
+/// Stops the program (if one was started) and then the motors, on every way out.
+struct RunGuard<'a> {
+    brick: MotorGuard<'a>,
+    program: bool,
+}
+
+impl Drop for RunGuard<'_> {
+    fn drop(&mut self) {
+        if self.program {
+            // 0xEC (no program running) is fine: it ended by itself.
+            let _ = self.brick.stop_program();
+        }
+    }
+}
