@@ -5,9 +5,11 @@ use super::ConfigArgs;
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use nxtbal::control::servo::ServoLqrSettings;
 use nxtbal::io::config::TemplateKind;
+use nxtbal::model::nxtway::NxtwayParams;
 use nxtbal::io::result::TuneRecord;
-use nxtbal::nxc::generate::{balance_program, GainSource};
+use nxtbal::nxc::generate::{balance_program, gain_names, GainSource};
 use nxtbal::nxc::nbc::{Nbc, NbcError};
 use nxtbal::nxc::upload::{install, Phase};
 use nxtbal::nxt::brick::Brick;
@@ -21,6 +23,9 @@ pub enum TemplateArg {
     Seed,
     /// HiTechnic's HTWay law (4 gains; HTWay's published gains by default)
     Htway,
+    /// The NXTway-GS servo controller: 4 state gains and an integral gain, in volts, with battery
+    /// compensation (the NXTway-GS servo LQR design by default)
+    Servo,
 }
 
 /// Generate the balancing NXC program, compile it with nbc, upload and verify it
@@ -33,7 +38,9 @@ pub struct DeployArgs {
     /// Gains from a tune result (result.toml)
     #[arg(long, value_name = "FILE", conflicts_with = "gains")]
     result: Option<PathBuf>,
-    /// Gains on the command line: K1,K2 (seed) or KGYROANGLE,KGYROSPEED,KPOS,KSPEED (htway)
+    /// Gains on the command line: K1,K2 (seed), KGYROANGLE,KGYROSPEED,KPOS,KSPEED (htway) or
+    /// K_THETA,K_PSI,K_THETA_DOT,K_PSI_DOT,K_I (servo, V per rad, rad, rad/s, rad/s, rad s, for
+    /// u = -(k_f x + k_i ∫theta); without --gains, servo designs the NXTway-GS servo LQR)
     #[arg(long, value_name = "LIST", allow_hyphen_values = true)]
     gains: Option<String>,
     /// The template [default: deploy.template, "seed"]
@@ -77,6 +84,7 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
     let kind = match args.template {
         Some(TemplateArg::Seed) => TemplateKind::Seed,
         Some(TemplateArg::Htway) => TemplateKind::Htway,
+        Some(TemplateArg::Servo) => TemplateKind::Servo,
         None => config.deploy.template,
     };
     let (gains, source) = match (&args.result, &args.gains, kind) {
@@ -108,7 +116,17 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
             "--result holds the seed model's 2 gains; the htway template takes 4: use --gains \
              KGYROANGLE,KGYROSPEED,KPOS,KSPEED or deploy.htway_gains"
         ),
+        (Some(_), _, TemplateKind::Servo) => bail!(
+            "--result holds the seed model's 2 gains; the servo template takes 5: use --gains \
+             K_THETA,K_PSI,K_THETA_DOT,K_PSI_DOT,K_I, or neither for the NXTway-GS design"
+        ),
         (None, Some(text), _) => (parse_list(text)?, GainSource::CommandLine),
+        (None, None, TemplateKind::Servo) => {
+            let gains = ServoLqrSettings::default()
+                .design(&NxtwayParams::nxtway_gs())
+                .context("designing the NXTway-GS servo LQR")?;
+            (gains.vector().to_vec(), GainSource::ServoDesign)
+        }
         (None, None, TemplateKind::Htway) => {
             (config.deploy.htway_gains.to_vec(), GainSource::Config)
         }
@@ -118,6 +136,13 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
     };
     let program = balance_program(kind, &gains, &source, &config, &nxtbal::io::utc_now_iso())
         .context("generating the NXC program")?;
+    if kind == TemplateKind::Servo && config.deploy.loop_period_ms != 4 && !args.json {
+        eprintln!(
+            "note: NXTway-GS runs its servo loop every 4 ms; deploy.loop_period_ms is {} \
+             (--set deploy.loop_period_ms=4)",
+            config.deploy.loop_period_ms
+        );
+    }
     let name = config.deploy.program.clone();
     let stem = name
         .rsplit_once('.')
@@ -147,7 +172,7 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
     let inexact: Vec<String> = program
         .constants
         .iter()
-        .filter(|(n, c)| !c.is_exact() && gains_names(kind).contains(&n.as_str()))
+        .filter(|(n, c)| !c.is_exact() && gain_names(kind).contains(&n.as_str()))
         .map(|(n, c)| {
             format!(
                 "{n} = {} becomes {}",
@@ -169,7 +194,7 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
         "template": kind.name(),
         "gains": gains,
         "gains_on_brick": program.constants.iter()
-            .filter(|(n, _)| gains_names(kind).contains(&n.as_str()))
+            .filter(|(n, _)| gain_names(kind).contains(&n.as_str()))
             .map(|(_, c)| f64::from(c.on_brick)).collect::<Vec<_>>(),
         "bytes": bytes,
         "rxe_version": format!("{}.{}", compiled.version.major, compiled.version.minor),
@@ -243,13 +268,6 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
-}
-
-fn gains_names(kind: TemplateKind) -> &'static [&'static str] {
-    match kind {
-        TemplateKind::Seed => &["K1", "K2"],
-        TemplateKind::Htway => &["KGYROANGLE", "KGYROSPEED", "KPOS", "KSPEED"],
-    }
 }
 
 fn compile_error(e: NbcError, out: Option<&PathBuf>, nxc_name: &str) -> anyhow::Error {

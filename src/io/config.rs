@@ -92,6 +92,9 @@ pub enum TemplateKind {
     Seed,
     /// HiTechnic's HTWay 4-gain law (gyro angle and speed, motor position and speed).
     Htway,
+    /// The NXTway-GS servo controller: u = -(k_f x + k_i ∫theta) in volts on x = [theta, psi,
+    /// theta_dot, psi_dot], battery-compensated into PWM (control-reference §3c).
+    Servo,
 }
 
 impl TemplateKind {
@@ -100,6 +103,7 @@ impl TemplateKind {
         match self {
             TemplateKind::Seed => "seed",
             TemplateKind::Htway => "htway",
+            TemplateKind::Servo => "servo",
         }
     }
 }

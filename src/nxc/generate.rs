@@ -14,6 +14,25 @@ pub const COMMON_TEMPLATE: &str = include_str!("../../data/nxc/common.nxc");
 pub const SEED_TEMPLATE: &str = include_str!("../../data/nxc/seed.nxc");
 /// HTWay's 4-gain law.
 pub const HTWAY_TEMPLATE: &str = include_str!("../../data/nxc/htway.nxc");
+/// The NXTway-GS servo controller (state feedback plus the integral of theta, in volts).
+pub const SERVO_TEMPLATE: &str = include_str!("../../data/nxc/servo.nxc");
+
+/// The servo template's battery low-pass: weight of the old value per loop (nxtOSEK's a_b).
+pub const SERVO_BATTERY_FILTER: f64 = 0.8;
+/// The servo template's wheel-speed low-pass: weight of the old value per loop (nxtOSEK's a_d).
+pub const SERVO_THETA_DOT_FILTER: f64 = 0.8;
+/// The servo template's floor on the full-scale motor voltage, V: a battery too flat to give it
+/// saturates the output (and fall detection stops the motors) instead of dividing by ~0.
+pub const SERVO_VMAX_FLOOR_V: f64 = 0.1;
+
+/// The gain names `kind` takes, in `--gains` order.
+pub fn gain_names(kind: TemplateKind) -> &'static [&'static str] {
+    match kind {
+        TemplateKind::Seed => &["K1", "K2"],
+        TemplateKind::Htway => &["KGYROANGLE", "KGYROSPEED", "KPOS", "KSPEED"],
+        TemplateKind::Servo => &["K_THETA", "K_PSI", "K_THETA_DOT", "K_PSI_DOT", "K_I"],
+    }
+}
 /// The on-brick gyro logger.
 pub const GYRO_IDLE_TEMPLATE: &str = include_str!("../../data/nxc/gyro_idle.nxc");
 /// The on-brick motor test.
@@ -35,6 +54,10 @@ pub enum GainSource {
     CommandLine,
     /// The config's `deploy.htway_gains`.
     Config,
+    /// The NXTway-GS servo LQR with the published parameters and weights
+    /// ([`crate::control::servo::ServoLqrSettings::default`] on
+    /// [`crate::model::nxtway::NxtwayParams::nxtway_gs`]).
+    ServoDesign,
 }
 
 impl GainSource {
@@ -47,6 +70,9 @@ impl GainSource {
             } => format!("result {path} (sha256 {sha256}, config hash {config_hash})"),
             GainSource::CommandLine => "--gains".into(),
             GainSource::Config => "the config's deploy.htway_gains".into(),
+            GainSource::ServoDesign => "the NXTway-GS servo LQR (published parameters; Q = \
+                 diag(1, 600000, 1, 1, 400), R = 1000 I2; theta_dot gain x 0.85)"
+                .into(),
         }
     }
 }
@@ -54,7 +80,7 @@ impl GainSource {
 /// A generated program, ready for [`crate::nxc::nbc::Nbc::compile`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct Program {
-    /// What it is: `seed`, `htway`, `gyro_idle` or `motor_test`.
+    /// What it is: `seed`, `htway`, `servo`, `gyro_idle` or `motor_test`.
     pub kind: &'static str,
     /// The NXC source.
     pub source: String,
@@ -201,8 +227,9 @@ fn header(title: &str, lines: &[String], created_utc: &str) -> String {
 }
 
 /// The balancing program for `kind` with `gains` (seed: `[K1, K2]`; htway: `[KGYROANGLE,
-/// KGYROSPEED, KPOS, KSPEED]`), the config's `[deploy]` and wheel diameter, and a provenance
-/// header naming `source` and `created_utc`.
+/// KGYROSPEED, KPOS, KSPEED]`; servo: `[K_THETA, K_PSI, K_THETA_DOT, K_PSI_DOT, K_I]` in V per
+/// rad, rad, rad/s, rad/s and rad s, see [`gain_names`]), the config's `[deploy]` and wheel
+/// diameter, and a provenance header naming `source` and `created_utc`.
 pub fn balance_program(
     kind: TemplateKind,
     gains: &[f64],
@@ -211,21 +238,20 @@ pub fn balance_program(
     created_utc: &str,
 ) -> Result<Program, GenerateError> {
     let d = &config.deploy;
-    let (template, names, expected): (&str, &[&str], usize) = match kind {
-        TemplateKind::Seed => (SEED_TEMPLATE, &["K1", "K2"], 2),
-        TemplateKind::Htway => (
-            HTWAY_TEMPLATE,
-            &["KGYROANGLE", "KGYROSPEED", "KPOS", "KSPEED"],
-            4,
-        ),
+    let template = match kind {
+        TemplateKind::Seed => SEED_TEMPLATE,
+        TemplateKind::Htway => HTWAY_TEMPLATE,
+        TemplateKind::Servo => SERVO_TEMPLATE,
     };
-    if gains.len() != expected {
+    let names = gain_names(kind);
+    if gains.len() != names.len() {
         return Err(GenerateError::GainCount {
             template: kind.name(),
-            expected,
+            expected: names.len(),
             names: match kind {
                 TemplateKind::Seed => "K1,K2",
                 TemplateKind::Htway => "KGYROANGLE,KGYROSPEED,KPOS,KSPEED",
+                TemplateKind::Servo => "K_THETA,K_PSI,K_THETA_DOT,K_PSI_DOT,K_I",
             },
             got: gains.len(),
         });
@@ -238,6 +264,13 @@ pub fn balance_program(
             "power per deg/s of gyro speed",
             "power per deg of motor position",
             "power per deg/s of motor speed",
+        ],
+        TemplateKind::Servo => &[
+            "V per rad of wheel angle theta",
+            "V per rad of body pitch psi",
+            "V per rad/s of wheel speed",
+            "V per rad/s of pitch rate",
+            "V per rad s of the integral of theta",
         ],
     };
     for ((name, g), meaning) in names.iter().zip(gains).zip(meanings) {
@@ -265,6 +298,50 @@ pub fn balance_program(
                 brick_float("wheel ratio", wheel_mm / 56.0)?,
                 "wheel diameter / 56 mm",
             ));
+        }
+        TemplateKind::Servo => {
+            use crate::model::nxtway::{PWM_OFFSET_V, PWM_SCALE_V_PER_MV};
+            let servo_constants: [(&str, &str, f64, &'static str); 6] = [
+                (
+                    "RAD_PER_DEG",
+                    "rad per deg",
+                    std::f64::consts::PI / 180.0,
+                    "rad per degree",
+                ),
+                (
+                    "THETA_DOT_FILTER",
+                    "theta_dot filter",
+                    SERVO_THETA_DOT_FILTER,
+                    "wheel-speed low-pass, weight of the old value",
+                ),
+                (
+                    "BATTERY_FILTER",
+                    "battery filter",
+                    SERVO_BATTERY_FILTER,
+                    "battery low-pass, weight of the old value",
+                ),
+                (
+                    "PWM_SCALE_V_PER_MV",
+                    "PWM scale",
+                    PWM_SCALE_V_PER_MV,
+                    "V of full-scale drive per mV of battery",
+                ),
+                (
+                    "PWM_OFFSET_V",
+                    "PWM offset",
+                    PWM_OFFSET_V,
+                    "V lost at full-scale drive",
+                ),
+                (
+                    "VMAX_FLOOR_V",
+                    "full-scale voltage floor",
+                    SERVO_VMAX_FLOOR_V,
+                    "smallest full-scale voltage used, V",
+                ),
+            ];
+            for (name, what, value, meaning) in servo_constants {
+                constants.push((name.into(), brick_float(what, value)?, meaning));
+            }
         }
     }
     constants.push((
@@ -532,6 +609,47 @@ mod tests {
         .unwrap();
         assert!(p.source.contains("KGYROANGLE = 7.5;"));
         assert_eq!(p.constant("KGYROSPEED").unwrap().on_brick, 1.15f32);
+    }
+
+    #[test]
+    fn servo_takes_five_gains_and_the_battery_constants() {
+        let c = Config::seed();
+        let e = balance_program(
+            TemplateKind::Servo,
+            &[1.0, 2.0, 3.0, 4.0],
+            &GainSource::CommandLine,
+            &c,
+            NOW,
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("takes 5 gains"), "{e}");
+        assert!(e.to_string().contains("K_THETA,K_PSI"), "{e}");
+        let p = balance_program(
+            TemplateKind::Servo,
+            &[-0.8351, -34.1896, -1.2935, -2.8141, -0.4472],
+            &GainSource::ServoDesign,
+            &c,
+            NOW,
+        )
+        .unwrap();
+        assert_eq!(p.kind, "servo");
+        assert!(!p.source.contains('@'), "unfilled placeholder");
+        assert!(p.source.contains("NXTway-GS servo LQR"));
+        assert_eq!(p.constant("K_PSI").unwrap().on_brick, -34.1896f32);
+        assert_eq!(p.constant("PWM_SCALE_V_PER_MV").unwrap().on_brick, 0.001089f32);
+        assert_eq!(p.constant("PWM_OFFSET_V").unwrap().on_brick, 0.625f32);
+        assert_eq!(p.constant("BATTERY_FILTER").unwrap().on_brick, 0.8f32);
+        assert!(p.source.contains("BatteryLevel()"));
+        assert!(!p.source.contains("Precedes(gyro"));
+        let e = balance_program(
+            TemplateKind::Servo,
+            &[0.0, f64::NAN, 0.0, 0.0, 0.0],
+            &GainSource::CommandLine,
+            &c,
+            NOW,
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("K_PSI"), "{e}");
     }
 
     #[test]

@@ -2,7 +2,7 @@
 //! result on a brick safely.
 //!
 //! - [`literal`]: exact float literals and the exact 32-bit encoding of every constant.
-//! - [`generate`]: the balancing programs (`seed`, `htway`) and two small logging programs
+//! - [`generate`]: the balancing programs (`seed`, `htway`, `servo`) and two small logging programs
 //!   (`gyro_idle`, `motor_test`) from the templates under `data/nxc/`.
 //! - [`nbc`]: finding and running `nbc`, its diagnostics with NXC line numbers, the `.rxe` header.
 //! - [`upload`]: free-flash check, upload, byte-for-byte read-back, and running a logging program
