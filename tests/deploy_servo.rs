@@ -95,13 +95,21 @@ fn servo_compiles_at_4_ms_with_the_other_motor_sign() {
         NOW,
     )
     .unwrap();
-    assert!(p.source.contains("#define LOOP_PERIOD_MS 4 "), "{}", p.source);
+    assert!(
+        p.source.contains("#define LOOP_PERIOD_MS 4 "),
+        "{}",
+        p.source
+    );
     check_rxe(&nbc.compile(&p.source, "servo.nxc").unwrap().rxe).unwrap();
 }
 
 #[test]
 fn servo_rejects_a_wrong_gain_count() {
-    for gains in [&NXTWAY_GS_KK[..4], &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0][..], &[][..]] {
+    for gains in [
+        &NXTWAY_GS_KK[..4],
+        &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0][..],
+        &[][..],
+    ] {
         let e = servo(gains).unwrap_err();
         let text = e.to_string();
         assert!(
@@ -157,7 +165,10 @@ fn cli_deploys_servo_with_the_design_gains_or_given_ones() {
     let gains: Vec<f64> = serde_json::from_value(v["gains"].clone()).unwrap();
     assert_eq!(gains.len(), 5);
     // The NXTway-GS design with the 0.85 scale on the theta_dot gain.
-    for (g, want) in gains.iter().zip([-0.8351, -34.1896, -1.2935 * 0.85, -2.8141, -0.4472]) {
+    for (g, want) in gains
+        .iter()
+        .zip([-0.8351, -34.1896, -1.2935 * 0.85, -2.8141, -0.4472])
+    {
         assert!((g - want).abs() < 1e-3, "{gains:?}");
     }
     assert_eq!(v["gains_on_brick"].as_array().unwrap().len(), 5);
@@ -173,11 +184,21 @@ fn cli_deploys_servo_with_the_design_gains_or_given_ones() {
         .success()
         .stderr(predicate::str::contains("4 ms"));
     let source = std::fs::read_to_string(dir.path().join("nxtbal.nxc")).unwrap();
-    assert!(source.contains("Gains from --gains: K_THETA = -0.8351"), "{source}");
+    assert!(
+        source.contains("Gains from --gains: K_THETA = -0.8351"),
+        "{source}"
+    );
 
     Command::cargo_bin("nxtbal")
         .unwrap()
-        .args(["deploy", "--template", "servo", "--dry-run", "--gains", "1,2,3,4"])
+        .args([
+            "deploy",
+            "--template",
+            "servo",
+            "--dry-run",
+            "--gains",
+            "1,2,3,4",
+        ])
         .assert()
         .failure()
         .stderr(predicate::str::contains("takes 5 gains"));

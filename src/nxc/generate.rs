@@ -636,7 +636,10 @@ mod tests {
         assert!(!p.source.contains('@'), "unfilled placeholder");
         assert!(p.source.contains("NXTway-GS servo LQR"));
         assert_eq!(p.constant("K_PSI").unwrap().on_brick, -34.1896f32);
-        assert_eq!(p.constant("PWM_SCALE_V_PER_MV").unwrap().on_brick, 0.001089f32);
+        assert_eq!(
+            p.constant("PWM_SCALE_V_PER_MV").unwrap().on_brick,
+            0.001089f32
+        );
         assert_eq!(p.constant("PWM_OFFSET_V").unwrap().on_brick, 0.625f32);
         assert_eq!(p.constant("BATTERY_FILTER").unwrap().on_brick, 0.8f32);
         assert!(p.source.contains("BatteryLevel()"));
