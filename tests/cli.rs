@@ -33,12 +33,29 @@ fn help_lists_the_six_subcommands() {
 }
 
 #[test]
-fn unbuilt_parts_say_so_and_fail() {
+fn run_on_a_brick_without_one_says_what_to_do() {
     nxtbal()
-        .args(["run", "--gains", "1,1"])
+        .args(["run", "--host-loop", "--gains", "1,1"])
         .assert()
         .code(1)
-        .stderr(predicate::str::contains("not built yet").and(predicate::str::contains("--sim")));
+        .stderr(predicate::str::contains("--brick sim"));
+    nxtbal()
+        .args([
+            "run",
+            "--host-loop",
+            "--brick",
+            "sim",
+            "--duration",
+            "0.5",
+            "--json",
+            "--gains",
+            "3,0.3",
+            "--out",
+        ])
+        .arg(tempfile::tempdir().unwrap().path())
+        .assert()
+        .success()
+        .stdout(predicate::str::contains("\"within_tolerance\":true"));
 }
 
 #[test]
