@@ -284,3 +284,41 @@ fn in_process_transport_runs_on_simulated_time() {
         Err(TransportError::TooLong { .. })
     ));
 }
+
+#[test]
+fn random_telegrams_never_panic_and_replies_are_well_formed() {
+    // Deterministic pseudo-random telegrams of every length, biased to real type bytes/opcodes.
+    let mut fw = brick();
+    fw.flash.put("a.rxe", b"x").unwrap();
+    let mut s: u64 = 0x9E37_79B9_7F4A_7C15;
+    let mut next = || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        s
+    };
+    for i in 0..200_000u32 {
+        let len = (next() % 70) as usize;
+        let mut t: Vec<u8> = (0..len).map(|_| next() as u8).collect();
+        if len > 0 {
+            t[0] = [0x00, 0x01, 0x80, 0x81, 0x02, (next() as u8)][(next() % 6) as usize];
+        }
+        if len > 1 && i % 2 == 0 {
+            t[1] = if t[0] & 0x01 == 0 {
+                (next() % 0x14) as u8
+            } else {
+                0x80 + (next() % 0x25) as u8
+            };
+        }
+        if let Some(reply) = fw.handle(&t) {
+            assert!(
+                reply.len() >= 3 && reply.len() <= 64,
+                "{t:02x?} -> {reply:02x?}"
+            );
+            assert_eq!((reply[0], reply[1]), (0x02, t[1]));
+        }
+        if i % 1000 == 0 {
+            fw.advance_to(fw.now_s() + 0.01);
+        }
+    }
+}
