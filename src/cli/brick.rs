@@ -48,7 +48,10 @@ pub struct BrickCommand {
 #[derive(Debug, Subcommand)]
 enum BrickSub {
     /// List NXT bricks on USB (and say why none is usable)
-    List,
+    List {
+        #[command(flatten)]
+        config: ConfigArgs,
+    },
     /// Show a brick's name, address, firmware, battery and free flash
     Info {
         #[command(flatten)]
@@ -118,7 +121,11 @@ enum BrickSub {
 /// Runs the subcommand.
 pub fn run(cmd: &BrickCommand) -> anyhow::Result<()> {
     match &cmd.command {
-        BrickSub::List => list(),
+        BrickSub::List { config } => {
+            // The config is checked like every subcommand's, though listing needs nothing from it.
+            config.load()?;
+            list()
+        }
         BrickSub::Info {
             config,
             brick,
