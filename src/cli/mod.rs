@@ -9,6 +9,7 @@ pub mod progress;
 pub mod run;
 pub mod simulate;
 pub mod tune;
+pub mod tune_robot;
 
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};

@@ -47,10 +47,23 @@ pub struct TuneArgs {
     /// No progress bar
     #[arg(long, short)]
     quiet: bool,
+    /// Robot files: minimise the cost over the drawn scenarios of [robot.tune] (with --method pso)
+    #[arg(long)]
+    robust: bool,
 }
 
 /// Runs the subcommand.
 pub fn run(args: &TuneArgs) -> anyhow::Result<()> {
+    if let Some(path) = &args.config.config {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading the config {}", path.display()))?;
+        if super::tune_robot::is_robot_file(&text) {
+            return run_robot(args, path, &text);
+        }
+    }
+    if args.robust {
+        anyhow::bail!("--robust needs a robot file (a config with a [robot] table)");
+    }
     let mut config = args.config.load()?;
     if let Some(seed) = args.seed {
         config.tune.seed = seed;
@@ -151,6 +164,32 @@ pub fn run(args: &TuneArgs) -> anyhow::Result<()> {
     );
     print_files(&files);
     Ok(())
+}
+
+fn run_robot(args: &TuneArgs, path: &std::path::Path, text: &str) -> anyhow::Result<()> {
+    use nxtbal::control::robust::RobotMethod;
+    if !args.config.overrides.is_empty() {
+        anyhow::bail!("--set is not supported for robot files; edit {}", path.display());
+    }
+    let method = match args.method {
+        None => None,
+        Some(MethodArg::Lqr) => Some(RobotMethod::Lqr),
+        Some(MethodArg::Pso) => Some(RobotMethod::Pso),
+        Some(other) => anyhow::bail!(
+            "--method {} is not available for robot files; use --method lqr or --method pso",
+            format!("{other:?}").to_lowercase()
+        ),
+    };
+    super::tune_robot::run(&super::tune_robot::RobotArgs {
+        path,
+        text,
+        method,
+        robust: args.robust,
+        seed: args.seed,
+        out: &args.out,
+        json: args.json,
+        quiet: args.quiet,
+    })
 }
 
 fn write_outputs(

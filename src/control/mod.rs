@@ -4,5 +4,6 @@
 pub mod cost;
 pub mod deployed;
 pub mod design;
+pub mod robust;
 pub mod servo;
 pub mod tune;

@@ -610,6 +610,8 @@ pub fn simulate_zoh(
 /// q = [1.0, 6.0e5, 1.0, 1.0, 400.0]
 /// r = 1000.0
 /// speed_gain_scale = 0.85
+/// [robot.tune]   # optional: cost, scenarios and swarm of `tune --method pso`
+/// scenarios = 24
 /// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RobotConfig {
@@ -617,6 +619,8 @@ pub struct RobotConfig {
     pub params: NxtwayParams,
     /// The servo LQR settings.
     pub lqr: ServoLqrSettings,
+    /// The `[robot.tune]` settings of the swarm tuning (all defaulted when the table is absent).
+    pub tune: crate::control::robust::RobustSettings,
 }
 
 impl RobotConfig {
@@ -658,10 +662,17 @@ impl RobotConfig {
             Some(value) => typed::<ServoLqrSettings>(value, "robot.lqr", origin)?,
             None => ServoLqrSettings::default(),
         };
+        let tune = match robot.remove("tune") {
+            Some(value) => {
+                typed::<crate::control::robust::RobustSettings>(value, "robot.tune", origin)?
+            }
+            None => Default::default(),
+        };
         let params = typed::<NxtwayParams>(toml::Value::Table(robot), "robot", origin)?;
         params.validate()?;
         lqr.validate()?;
-        Ok(RobotConfig { params, lqr })
+        tune.validate()?;
+        Ok(RobotConfig { params, lqr, tune })
     }
 }
 

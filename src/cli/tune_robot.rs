@@ -1,0 +1,245 @@
+//! `nxtbal tune --config ROBOT.toml`: the servo gains of a `[robot]` file (the NXTway-GS model),
+//! by the servo LQR or by (robust) particle swarm.
+
+use super::plot::{Chart, Panel, Series};
+use super::progress::SwarmBar;
+use super::simulate::print_files;
+use super::out_dir;
+use anyhow::Context;
+use nxtbal::control::robust::{tune_robot, RobotMethod, RobotTuneOutcome};
+use nxtbal::model::nxtway::RobotConfig;
+use serde::Serialize;
+use sha2::{Digest, Sha256};
+use std::path::{Path, PathBuf};
+
+/// What `tune` passes on for a robot file.
+pub struct RobotArgs<'a> {
+    /// The robot file.
+    pub path: &'a Path,
+    /// Its text.
+    pub text: &'a str,
+    /// `--method` (lqr when omitted).
+    pub method: Option<RobotMethod>,
+    /// `--robust`.
+    pub robust: bool,
+    /// `--seed`.
+    pub seed: Option<u64>,
+    /// `--out`.
+    pub out: &'a Option<PathBuf>,
+    /// `--json`.
+    pub json: bool,
+    /// `--quiet`.
+    pub quiet: bool,
+}
+
+/// Whether TOML text is a robot file: it parses and has a `[robot]` table.
+pub fn is_robot_file(text: &str) -> bool {
+    text.parse::<toml::Table>()
+        .map(|t| t.contains_key("robot"))
+        .unwrap_or(false)
+}
+
+/// The `result.toml` of a robot tuning.
+#[derive(Serialize)]
+struct RobotTuneRecord<'a> {
+    method: &'static str,
+    robust: bool,
+    aggregate: &'static str,
+    seed: u64,
+    config: String,
+    config_hash: String,
+    k_f: [f64; 4],
+    k_i: f64,
+    lqr_gains: [f64; 5],
+    cost: f64,
+    nominal_cost: f64,
+    robust_cost: f64,
+    worst_cost: f64,
+    falls: usize,
+    scenarios: usize,
+    evaluations: u64,
+    max_push_deg_s: f64,
+    max_drift_counts_per_min: f64,
+    margin_duration_s: f64,
+    wall_s: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    swarm: Option<&'a nxtbal::optim::pedersen::TableRow>,
+}
+
+/// Runs `tune` on a robot file.
+pub fn run(args: &RobotArgs<'_>) -> anyhow::Result<()> {
+    let origin = args.path.display().to_string();
+    let mut config = RobotConfig::from_toml_str(args.text, &origin)
+        .with_context(|| format!("loading the robot file {origin}"))?;
+    if let Some(seed) = args.seed {
+        config.tune.seed = seed;
+    }
+    let method = args.method.unwrap_or(RobotMethod::Lqr);
+    if args.robust && method != RobotMethod::Pso {
+        anyhow::bail!("--robust needs --method pso (the LQR design has nothing to search)");
+    }
+    let hash: String = Sha256::digest(args.text.as_bytes())
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    if !args.json {
+        println!(
+            "nxtbal tune: method {}{}, seed {}, robot {} (sha256 {})",
+            method.name(),
+            if args.robust {
+                format!(
+                    ", robust ({} over {} scenarios)",
+                    config.tune.aggregate.name(),
+                    config.tune.scenarios
+                )
+            } else {
+                String::new()
+            },
+            config.tune.seed,
+            origin,
+            &hash[..12]
+        );
+    }
+    let budget = if method == RobotMethod::Pso {
+        config.tune.evaluations
+    } else {
+        1
+    };
+    let mut bar = SwarmBar::new(budget, args.quiet || args.json || method == RobotMethod::Lqr);
+    let outcome = tune_robot(&config, method, args.robust, &mut bar);
+    bar.finish();
+    let outcome = outcome.context("tuning")?;
+    let dir = out_dir(args.out, "tune")?;
+    let files = write_outputs(&dir, &origin, &hash, &outcome)?;
+    let m = &outcome.margins;
+    if args.json {
+        let json = serde_json::json!({
+            "method": method.name(),
+            "robust": outcome.robust,
+            "aggregate": outcome.aggregate.name(),
+            "gains": outcome.gains(),
+            "k_f": outcome.k_f,
+            "k_i": outcome.k_i,
+            "lqr_gains": outcome.lqr_gains,
+            "cost": outcome.cost,
+            "nominal_cost": outcome.nominal_cost,
+            "robust_cost": outcome.robust_cost,
+            "worst_cost": outcome.worst_cost,
+            "falls": outcome.falls,
+            "scenarios": outcome.scenarios,
+            "max_push_deg_s": m.max_push_deg_s,
+            "max_drift_counts_per_min": m.max_drift_counts_per_min,
+            "margin_duration_s": m.duration_s,
+            "evaluations": outcome.evaluations,
+            "seed": outcome.seed,
+            "wall_s": outcome.wall_s,
+            "config_hash": hash,
+            "swarm": outcome.swarm,
+            "out_dir": dir,
+        });
+        println!("{json}");
+        return Ok(());
+    }
+    if let Some(row) = outcome.swarm {
+        let p = row.params;
+        println!(
+            "swarm        Pedersen's {}-dim/{}-evaluation set {}: S = {}, omega = {}, phi_p = {}, phi_g = {}",
+            row.dims, row.evaluations, row.variant, p.swarm_size, p.omega, p.phi_p, p.phi_g
+        );
+    }
+    let g = outcome.gains();
+    println!(
+        "gains        k_f = [{:.4}, {:.4}, {:.4}, {:.4}], k_i = {:.4} (u = -(k_f x + k_i ∫theta), V)",
+        g[0], g[1], g[2], g[3], g[4]
+    );
+    println!(
+        "cost         nominal {:.6e}; over {} scenarios: {} {:.6e}, worst {:.6e}, {} fell",
+        outcome.nominal_cost,
+        outcome.scenarios,
+        outcome.aggregate.name(),
+        outcome.robust_cost,
+        outcome.worst_cost,
+        outcome.falls
+    );
+    println!(
+        "margins      survives a push of {:.1} deg/s and a gyro drift of {:.1} counts/min ({} s runs)",
+        m.max_push_deg_s, m.max_drift_counts_per_min, m.duration_s
+    );
+    println!(
+        "evaluations  {} in {:.3} s",
+        outcome.evaluations, outcome.wall_s
+    );
+    print_files(&files);
+    Ok(())
+}
+
+fn write_outputs(
+    dir: &Path,
+    origin: &str,
+    hash: &str,
+    outcome: &RobotTuneOutcome,
+) -> anyhow::Result<Vec<PathBuf>> {
+    let record = RobotTuneRecord {
+        method: outcome.method.name(),
+        robust: outcome.robust,
+        aggregate: outcome.aggregate.name(),
+        seed: outcome.seed,
+        config: origin.to_string(),
+        config_hash: hash.to_string(),
+        k_f: outcome.k_f,
+        k_i: outcome.k_i,
+        lqr_gains: outcome.lqr_gains,
+        cost: outcome.cost,
+        nominal_cost: outcome.nominal_cost,
+        robust_cost: outcome.robust_cost,
+        worst_cost: outcome.worst_cost,
+        falls: outcome.falls,
+        scenarios: outcome.scenarios,
+        evaluations: outcome.evaluations,
+        max_push_deg_s: outcome.margins.max_push_deg_s,
+        max_drift_counts_per_min: outcome.margins.max_drift_counts_per_min,
+        margin_duration_s: outcome.margins.duration_s,
+        wall_s: outcome.wall_s,
+        swarm: outcome.swarm.as_ref(),
+    };
+    let text = toml::to_string(&record).context("formatting result.toml")?;
+    let result_path = dir.join("result.toml");
+    nxtbal::io::write_atomic(&result_path, text.as_bytes())
+        .with_context(|| format!("writing {}", result_path.display()))?;
+    let mut files = vec![result_path];
+    if !outcome.history.is_empty() {
+        let conv = dir.join("convergence.csv");
+        nxtbal::io::write_csv(&conv, &outcome.history)
+            .with_context(|| format!("writing {}", conv.display()))?;
+        files.push(conv);
+        let chart = Chart {
+            title: format!(
+                "Convergence ({} cost, seed {})",
+                if outcome.robust {
+                    outcome.aggregate.name()
+                } else {
+                    "nominal"
+                },
+                outcome.seed
+            ),
+            x_label: "evaluations".into(),
+            log_x: false,
+            panels: vec![Panel {
+                y_label: "best cost (log)".into(),
+                series: vec![Series {
+                    name: "best cost".into(),
+                    points: outcome
+                        .history
+                        .iter()
+                        .map(|h| (h.evaluations as f64, h.best_cost))
+                        .collect(),
+                }],
+                log_y: true,
+            }],
+        };
+        let [svg, png] = chart.write(dir, "convergence")?;
+        files.push(png);
+        files.push(svg);
+    }
+    Ok(files)
+}
