@@ -169,7 +169,10 @@ pub fn run(args: &TuneArgs) -> anyhow::Result<()> {
 fn run_robot(args: &TuneArgs, path: &std::path::Path, text: &str) -> anyhow::Result<()> {
     use nxtbal::control::robust::RobotMethod;
     if !args.config.overrides.is_empty() {
-        anyhow::bail!("--set is not supported for robot files; edit {}", path.display());
+        anyhow::bail!(
+            "--set is not supported for robot files; edit {}",
+            path.display()
+        );
     }
     let method = match args.method {
         None => None,

@@ -1,10 +1,10 @@
 //! `nxtbal tune --config ROBOT.toml`: the servo gains of a `[robot]` file (the NXTway-GS model),
 //! by the servo LQR or by (robust) particle swarm.
 
+use super::out_dir;
 use super::plot::{Chart, Panel, Series};
 use super::progress::SwarmBar;
 use super::simulate::print_files;
-use super::out_dir;
 use anyhow::Context;
 use nxtbal::control::robust::{tune_robot, RobotMethod, RobotTuneOutcome};
 use nxtbal::model::nxtway::RobotConfig;
@@ -105,7 +105,10 @@ pub fn run(args: &RobotArgs<'_>) -> anyhow::Result<()> {
     } else {
         1
     };
-    let mut bar = SwarmBar::new(budget, args.quiet || args.json || method == RobotMethod::Lqr);
+    let mut bar = SwarmBar::new(
+        budget,
+        args.quiet || args.json || method == RobotMethod::Lqr,
+    );
     let outcome = tune_robot(&config, method, args.robust, &mut bar);
     bar.finish();
     let outcome = outcome.context("tuning")?;

@@ -241,7 +241,10 @@ impl RobustSettings {
             ("init_scale_min", self.init_scale_min),
             ("margin_push_time_s", self.margin_push_time_s),
             ("spread.gyro_offset_counts", s.gyro_offset_counts),
-            ("spread.gyro_drift_counts_per_min", s.gyro_drift_counts_per_min),
+            (
+                "spread.gyro_drift_counts_per_min",
+                s.gyro_drift_counts_per_min,
+            ),
             ("spread.initial_tilt_deg", s.initial_tilt_deg),
             ("spread.push_deg_s", s.push_deg_s),
             ("spread.push_min_s", s.push_min_s),
@@ -439,7 +442,8 @@ impl FastModel {
     pub fn derivatives(&self, x: &[f64; 4], v_sum: f64) -> [f64; 4] {
         let [_, psi, th_d, psi_d] = *x;
         let (s, co) = psi.sin_cos();
-        let f_th = self.alpha * v_sum - 2.0 * (self.beta + self.fw) * th_d + 2.0 * self.beta * psi_d;
+        let f_th =
+            self.alpha * v_sum - 2.0 * (self.beta + self.fw) * th_d + 2.0 * self.beta * psi_d;
         let f_psi = -self.alpha * v_sum + 2.0 * self.beta * th_d - 2.0 * self.beta * psi_d;
         let e12 = self.mlr * co - 2.0 * self.n2jm;
         let rhs1 = f_th + self.mlr * psi_d * psi_d * s;
@@ -455,7 +459,12 @@ impl FastModel {
 
     fn rk4(&self, x: &[f64; 4], v_sum: f64, h: f64) -> [f64; 4] {
         let add = |a: &[f64; 4], k: &[f64; 4], s: f64| {
-            [a[0] + s * k[0], a[1] + s * k[1], a[2] + s * k[2], a[3] + s * k[3]]
+            [
+                a[0] + s * k[0],
+                a[1] + s * k[1],
+                a[2] + s * k[2],
+                a[3] + s * k[3],
+            ]
         };
         let k1 = self.derivatives(x, v_sum);
         let k2 = self.derivatives(&add(x, &k1, h / 2.0), v_sum);
@@ -853,8 +862,16 @@ impl RobotTuneOutcome {
 /// The swarm settings for a robot: Pedersen's 5-dimension row for the budget, the initial swarm
 /// at `lqr` times `[init_scale_min, init_scale_max]` and bounds at `[0, bound_scale_max]` times
 /// it, signs kept (a zero gain gets ±1 V per unit).
-pub fn robot_swarm_settings(settings: &RobustSettings, lqr: &[f64; 5]) -> (TableRow, SwarmSettings) {
-    let row = pedersen::choose(pedersen::PSO_TABLE, 5, settings.evaluations, settings.variant);
+pub fn robot_swarm_settings(
+    settings: &RobustSettings,
+    lqr: &[f64; 5],
+) -> (TableRow, SwarmSettings) {
+    let row = pedersen::choose(
+        pedersen::PSO_TABLE,
+        5,
+        settings.evaluations,
+        settings.variant,
+    );
     let span = |lo: f64, hi: f64| -> (Vec<f64>, Vec<f64>) {
         lqr.iter()
             .map(|g| {
@@ -967,7 +984,10 @@ mod tests {
         let a = m.derivatives(&x, 2.0 * 1.5);
         let b = derivatives(&p, &x, [1.5, 1.5]);
         for i in 0..4 {
-            assert!((a[i] - b[i]).abs() <= 1e-12 * b[i].abs().max(1.0), "{a:?} {b:?}");
+            assert!(
+                (a[i] - b[i]).abs() <= 1e-12 * b[i].abs().max(1.0),
+                "{a:?} {b:?}"
+            );
         }
     }
 

@@ -1,0 +1,207 @@
+//! Robust tuning of the NXTway-GS servo gains: robust PSO against nominal PSO on scenarios it
+//! never saw, reproducibility across thread counts, the LQR baseline, and the CLI.
+
+use assert_cmd::Command;
+use nxtbal::control::robust::{
+    draw_scenarios, margins, run_scenario, tune_robot, Aggregate, CostSetup, FastModel,
+    RobotMethod, RobustProblem, Scenario,
+};
+use nxtbal::model::nxtway::RobotConfig;
+use serde_json::Value;
+use std::path::PathBuf;
+
+fn data(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("data")
+        .join(name)
+}
+
+/// The NXTway-GS robot with a small budget for tests.
+fn small_config(evaluations: u64, scenarios: usize, seed: u64) -> RobotConfig {
+    let mut c = RobotConfig::load(&data("nxtway-gs.toml")).unwrap();
+    c.tune.evaluations = evaluations;
+    c.tune.scenarios = scenarios;
+    c.tune.seed = seed;
+    c
+}
+
+#[test]
+fn robust_pso_beats_nominal_pso_on_unseen_worst_case_scenarios() {
+    let mut config = small_config(600, 12, 7);
+    config.tune.aggregate = Aggregate::Mean;
+    let nominal = tune_robot(&config, RobotMethod::Pso, false, &mut ()).unwrap();
+    let robust = tune_robot(&config, RobotMethod::Pso, true, &mut ()).unwrap();
+    // A held-out set: another seed, more scenarios.
+    let held_out = draw_scenarios(&config.params, &config.tune.spread, 40, 12345);
+    let problem = RobustProblem::new(CostSetup::from_robot(&config), &held_out, Aggregate::Worst);
+    let worst_nominal = problem.cost(&nominal.gains());
+    let worst_robust = problem.cost(&robust.gains());
+    assert!(
+        worst_robust < worst_nominal,
+        "robust worst {worst_robust} vs nominal worst {worst_nominal}"
+    );
+    eprintln!(
+        "held-out worst: robust {worst_robust:.1}, nominal {worst_nominal:.1}; nominal cost: robust {:.1}, nominal {:.1}",
+        robust.nominal_cost, nominal.nominal_cost
+    );
+}
+
+#[test]
+fn robust_tuning_is_reproducible_for_a_seed_on_any_thread_count() {
+    let config = small_config(150, 6, 3);
+    let run = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| tune_robot(&config, RobotMethod::Pso, true, &mut ()).unwrap())
+    };
+    let one = run(1);
+    let two = run(2);
+    let bits = |g: [f64; 5]| g.map(f64::to_bits);
+    assert_eq!(bits(one.gains()), bits(two.gains()));
+    assert_eq!(one.cost.to_bits(), two.cost.to_bits());
+    assert_eq!(one.history, two.history);
+    let again = run(2);
+    assert_eq!(bits(again.gains()), bits(one.gains()));
+    // Another seed draws other scenarios and another swarm.
+    let other = tune_robot(&small_config(150, 6, 4), RobotMethod::Pso, true, &mut ()).unwrap();
+    assert_ne!(bits(other.gains()), bits(one.gains()));
+}
+
+#[test]
+fn lqr_gain_has_a_finite_nominal_cost_and_survives_a_push() {
+    let config = RobotConfig::load(&data("nxtway-gs.toml")).unwrap();
+    let lqr = tune_robot(&config, RobotMethod::Lqr, false, &mut ()).unwrap();
+    assert!(lqr.nominal_cost.is_finite() && lqr.nominal_cost > 0.0);
+    assert!(lqr.nominal_cost < config.tune.fall_penalty);
+    let setup = CostSetup::from_robot(&config);
+    let push = Scenario {
+        push_deg_s: 50.0,
+        push_time_s: 1.0,
+        ..Scenario::nominal(&config.params, 0.0)
+    };
+    let run = run_scenario(
+        &setup,
+        &FastModel::new(&config.params),
+        &push,
+        &lqr.gains(),
+        5.0,
+    );
+    assert_eq!(run.fall_s, None);
+    let m = margins(&config.params, &setup, &config.tune, &lqr.gains());
+    assert!(m.max_push_deg_s > 50.0, "{m:?}");
+    assert!(m.max_drift_counts_per_min > 0.0, "{m:?}");
+    // No gain at all falls, and costs more than any upright run.
+    let none = run_scenario(
+        &setup,
+        &FastModel::new(&config.params),
+        &push,
+        &[0.0; 5],
+        5.0,
+    );
+    assert!(none.fall_s.is_some() && none.cost > lqr.nominal_cost);
+}
+
+#[test]
+fn robot_files_without_a_tune_table_load_and_bad_values_name_their_key() {
+    let text = std::fs::read_to_string(data("nxtway-gs.toml")).unwrap();
+    let c = RobotConfig::from_toml_str(&text, "gs").unwrap();
+    assert_eq!(c.tune, Default::default());
+    let bad = format!("{text}\n[robot.tune]\nscenarios = 0\n");
+    let err = RobotConfig::from_toml_str(&bad, "gs")
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("robot.tune.scenarios"), "{err}");
+    let bad = format!("{text}\n[robot.tune.spread]\nmass_rel = 2.0\n");
+    let err = RobotConfig::from_toml_str(&bad, "gs")
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("robot.tune.spread.mass_rel"), "{err}");
+    let bad = format!("{text}\n[robot.tune]\nscenarioz = 3\n");
+    let err = RobotConfig::from_toml_str(&bad, "gs")
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("scenarioz"), "{err}");
+}
+
+#[test]
+fn cli_tune_lqr_json_prints_the_published_gain() {
+    let out = tempfile::tempdir().unwrap();
+    let output = Command::cargo_bin("nxtbal")
+        .unwrap()
+        .args(["tune", "--config"])
+        .arg(data("nxtway-gs.toml"))
+        .args(["--method", "lqr", "--json", "--out"])
+        .arg(out.path())
+        .output()
+        .unwrap();
+    assert!(output.status.success(), "{output:?}");
+    let json: Value = serde_json::from_slice(&output.stdout).unwrap();
+    assert_eq!(json["method"], "lqr");
+    let gains: Vec<f64> = json["gains"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    // The published KK, with the wheel-speed gain scaled by 0.85 as NXTway-GS deploys it.
+    let published = [-0.8351, -34.1896, -1.2935 * 0.85, -2.8141, -0.4472];
+    for (g, p) in gains.iter().zip(published) {
+        assert!((g - p).abs() <= 1e-4 * p.abs().max(1.0), "{gains:?}");
+    }
+    for key in [
+        "cost",
+        "nominal_cost",
+        "worst_cost",
+        "max_push_deg_s",
+        "max_drift_counts_per_min",
+        "evaluations",
+        "seed",
+        "wall_s",
+    ] {
+        assert!(json[key].is_number(), "{key}: {json}");
+    }
+    assert!(out.path().join("result.toml").exists());
+}
+
+#[test]
+fn cli_tune_pso_on_the_seed_robot_writes_convergence() {
+    let dir = tempfile::tempdir().unwrap();
+    let robot = dir.path().join("robot.toml");
+    let text = std::fs::read_to_string(data("simplebalance-full.toml")).unwrap();
+    std::fs::write(
+        &robot,
+        format!("{text}\n[robot.tune]\nevaluations = 120\nscenarios = 4\n"),
+    )
+    .unwrap();
+    let out = dir.path().join("out");
+    let output = Command::cargo_bin("nxtbal")
+        .unwrap()
+        .args(["tune", "--config"])
+        .arg(&robot)
+        .args([
+            "--method", "pso", "--robust", "--seed", "5", "--json", "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(output.status.success(), "{output:?}");
+    let json: Value = serde_json::from_slice(&output.stdout).unwrap();
+    assert_eq!(json["seed"], 5);
+    assert_eq!(json["robust"], true);
+    assert!(out.join("convergence.csv").exists());
+    let record = std::fs::read_to_string(out.join("result.toml")).unwrap();
+    assert!(record.contains("config_hash") && record.contains("max_push_deg_s"));
+    // A seed-model method is refused for a robot file, naming the method.
+    let output = Command::cargo_bin("nxtbal")
+        .unwrap()
+        .args(["tune", "--config"])
+        .arg(&robot)
+        .args(["--method", "zn", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    assert!(String::from_utf8_lossy(&output.stderr).contains("--method zn"));
+}
