@@ -535,6 +535,11 @@ pub struct ScenarioOutcome {
     pub fall_s: Option<f64>,
 }
 
+/// Beyond the threshold, or not finite.
+fn fallen(x: &[f64; 4], threshold_rad: f64) -> bool {
+    x.iter().any(|v| !v.is_finite()) || x[1].abs() > threshold_rad
+}
+
 /// Runs `gains = [k_f(4), k_i]` on one scenario for `duration_s`.
 pub fn run_scenario(
     setup: &CostSetup,
@@ -565,7 +570,7 @@ pub fn run_scenario(
         if k == push_period && scenario.push_deg_s != 0.0 {
             x[3] += scenario.push_deg_s * deg;
         }
-        if !(x[1].abs() <= setup.fallen_pitch_rad) {
+        if fallen(&x, setup.fallen_pitch_rad) {
             fall = Some(t);
             break;
         }
@@ -603,7 +608,7 @@ pub fn run_scenario(
         }
         z += x[0] * period;
     }
-    if fall.is_none() && !(x[1].abs() <= setup.fallen_pitch_rad) {
+    if fall.is_none() && fallen(&x, setup.fallen_pitch_rad) {
         fall = Some(periods as f64 * period);
     }
     let saturated_s = saturated as f64 * period;
