@@ -54,11 +54,13 @@ pub struct TuneArgs {
 
 /// Runs the subcommand.
 pub fn run(args: &TuneArgs) -> anyhow::Result<()> {
+    // A file with a [robot] table is a robot file; anything else (an unreadable file too, whose
+    // error the seed's loader reports) takes the seed's path.
     if let Some(path) = &args.config.config {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("reading the config {}", path.display()))?;
-        if super::tune_robot::is_robot_file(&text) {
-            return run_robot(args, path, &text);
+        if let Ok(text) = std::fs::read_to_string(path) {
+            if super::tune_robot::is_robot_file(&text) {
+                return run_robot(args, path, &text);
+            }
         }
     }
     if args.robust {
