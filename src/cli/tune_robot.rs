@@ -18,7 +18,7 @@ pub struct RobotArgs<'a> {
     pub path: &'a Path,
     /// Its text.
     pub text: &'a str,
-    /// `--method` (lqr when omitted).
+    /// `--method` (lqr when omitted, pso with `--robust`).
     pub method: Option<RobotMethod>,
     /// `--robust`.
     pub robust: bool,
@@ -74,7 +74,12 @@ pub fn run(args: &RobotArgs<'_>) -> anyhow::Result<()> {
     if let Some(seed) = args.seed {
         config.tune.seed = seed;
     }
-    let method = args.method.unwrap_or(RobotMethod::Lqr);
+    // `--robust` alone means the robust swarm; otherwise the LQR design is the default.
+    let method = args.method.unwrap_or(if args.robust {
+        RobotMethod::Pso
+    } else {
+        RobotMethod::Lqr
+    });
     if args.robust && method != RobotMethod::Pso {
         anyhow::bail!("--robust needs --method pso (the LQR design has nothing to search)");
     }

@@ -15,6 +15,33 @@
 //! [`RobustProblem`] takes the mean or the worst cost over a scenario set ([`Aggregate`]);
 //! [`tune_robot`] runs the LQR design or the swarm and reports the nominal and worst-case costs
 //! and the [`Margins`]: the largest push and the worst gyro drift the gains survive.
+//!
+//! The settings come from an optional `[robot.tune]` table of the robot file
+//! ([`RobustSettings`]; every key has a default):
+//!
+//! ```toml
+//! [robot.tune]
+//! scenarios = 24              # drawn scenarios for --robust
+//! aggregate = "mean"          # or "worst"
+//! evaluations = 2000          # swarm budget (each evaluation runs every scenario)
+//! seed = 1
+//! duration_s = 4.0            # tuning runs
+//! fall_penalty = 1.0e7        # a fall costs 1e7..2e7, any upright run less than 1e7
+//! saturation_penalty_per_s = 1.0e5
+//! # q = [1.0, 6.0e5, 1.0, 1.0, 400.0]   # default: [robot.lqr].q, and r likewise
+//! [robot.tune.spread]
+//! battery_min_mv = 6500.0
+//! battery_max_mv = 8400.0
+//! mass_rel = 0.15             # ±15 %
+//! gyro_offset_counts = 1.0    # ±1 count (≈ deg/s) of offset error
+//! gyro_drift_counts_per_min = 30.0
+//! initial_tilt_deg = 5.0
+//! push_deg_s = 120.0          # a push of up to ±120 deg/s on the pitch rate
+//! ```
+//!
+//! The gyro errors act as on the robot, which integrates the gyro for the pitch: the measured
+//! pitch rate is off by `offset + drift·t`, and the pitch by its integral. The initial tilt is
+//! known to the controller (the robot is released from a measured lean).
 
 use crate::control::servo::ServoGains;
 use crate::io::config::{ConfigError, Variant};
