@@ -768,7 +768,7 @@ fn bisect(limit: f64, mut ok: impl FnMut(f64) -> bool) -> f64 {
         } else {
             hi = mid;
         }
-        if hi - lo <= 1e-3 * limit.max(1.0) * 1e-3 {
+        if hi - lo <= 1e-6 * limit {
             break;
         }
     }
