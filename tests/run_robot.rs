@@ -103,3 +103,38 @@ fn run_sim_on_the_robot_from_the_command_line() {
         .code(1)
         .stderr(predicates::str::contains("5 gains"));
 }
+
+#[test]
+fn robust_pso_gains_stay_up_in_run_sim_on_both_robots() {
+    use nxtbal::control::robust::{tune_robot, RobotMethod};
+    for file in ["nxtway-gs.toml", "simplebalance-full.toml"] {
+        let mut r = robot(file);
+        // A small budget keeps the test quick; the CLI's default is larger.
+        r.tune.evaluations = 300;
+        r.tune.scenarios = 6;
+        let tuned = tune_robot(&r, RobotMethod::Pso, true, &mut ()).unwrap();
+        let gains = nxtbal::control::servo::ServoGains {
+            k_f: tuned.k_f,
+            k_i: tuned.k_i,
+            kk: nalgebra::DMatrix::from_row_slice(
+                1,
+                5,
+                &[
+                    tuned.k_f[0],
+                    tuned.k_f[1],
+                    tuned.k_f[2],
+                    tuned.k_f[3],
+                    tuned.k_i,
+                ],
+            ),
+        };
+        let config = servo_config();
+        let opts = RobotRunOptions {
+            program: Program::Servo(gains),
+            duration_s: 60.0,
+            push_at_s: Some(30.0),
+        };
+        let report = run_robot(&r.params, &config, &opts, &mut |_| {});
+        assert!(report.stayed_up, "{file}: {report:?}");
+    }
+}
