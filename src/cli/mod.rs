@@ -40,7 +40,7 @@ pub enum Command {
     Tune(tune::TuneArgs),
     /// Generate, compile, upload and verify the balancing NXC program
     Deploy(deploy::DeployArgs),
-    /// Run the controller on a simulated robot and record what happens
+    /// Run the controller on a brick, or on a simulated robot (--sim), and record what happens
     Run(run::RunArgs),
     /// Simulate the seed's model with given gains
     Simulate(simulate::SimulateArgs),

@@ -34,7 +34,7 @@ fn parse_list(text: &str) -> Result<GainList, String> {
     }
 }
 
-/// Run the controller on a simulated robot (--sim) and record what happens.
+/// Run the controller on a brick, or on a simulated robot (--sim), and record what happens.
 #[derive(Debug, Args)]
 pub struct RunArgs {
     #[command(flatten)]
