@@ -138,3 +138,24 @@ fn robust_pso_gains_stay_up_in_run_sim_on_both_robots() {
         assert!(report.stayed_up, "{file}: {report:?}");
     }
 }
+
+#[test]
+fn htway_with_its_published_gains_runs_on_the_robot() {
+    let r = robot("nxtway-gs.toml");
+    let mut config = servo_config();
+    config.deploy.loop_period_ms = 8;
+    let opts = RobotRunOptions {
+        program: Program::Htway(config.deploy.htway_gains),
+        duration_s: 20.0,
+        push_at_s: None,
+    };
+    let report = run_robot(&r.params, &config, &opts, &mut |_| {});
+    assert!(report.stayed_up, "{report:?}");
+    // Zero gains: nothing holds it.
+    let opts = RobotRunOptions {
+        program: Program::Htway([0.0; 4]),
+        duration_s: 20.0,
+        push_at_s: None,
+    };
+    assert!(!run_robot(&r.params, &config, &opts, &mut |_| {}).stayed_up);
+}

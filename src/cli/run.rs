@@ -18,6 +18,9 @@ enum Template {
     Seed,
     /// The NXTway-GS servo law in volts (5 gains; needs --robot)
     Servo,
+    /// HiTechnic's HTWay law (4 gains KGYROANGLE,KGYROSPEED,KPOS,KSPEED; default
+    /// deploy.htway_gains; needs --robot)
+    Htway,
 }
 
 /// A comma-separated list of gains.
@@ -92,8 +95,8 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     if let Some(robot) = &args.robot {
         return run_on_robot(args, robot);
     }
-    if args.template == Template::Servo {
-        bail!("--template servo runs on the NXTway-GS robot: add --robot data/nxtway-gs.toml");
+    if args.template != Template::Seed {
+        bail!("--template servo and htway run on the NXTway-GS robot: add --robot data/simplebalance-full.toml");
     }
     let (config, gains, origin) = match (&args.result, args.gains.clone()) {
         (Some(path), _) => {
@@ -252,8 +255,9 @@ fn run_on_robot(args: &RunArgs, robot_path: &std::path::Path) -> anyhow::Result<
     let robot = nxtbal::model::nxtway::RobotConfig::load(robot_path)
         .with_context(|| format!("loading the robot {}", robot_path.display()))?;
     let mut config = args.config.load()?;
-    if args.template == Template::Servo {
-        // NXTway-GS's program: a 4 ms loop with little overhead, unless the user says otherwise.
+    if args.template != Template::Seed {
+        // NXTway-GS's and HTWay's programs: a short loop with little overhead, unless the user
+        // says otherwise (HTWay waits 8 ms a loop; NXTway-GS runs at 4 ms).
         let set = |key: &str| {
             args.config
                 .overrides
@@ -261,7 +265,11 @@ fn run_on_robot(args: &RunArgs, robot_path: &std::path::Path) -> anyhow::Result<
                 .any(|o| o.trim_start().starts_with(key))
         };
         if !set("deploy.loop_period_ms") {
-            config.deploy.loop_period_ms = 4;
+            config.deploy.loop_period_ms = if args.template == Template::Htway {
+                8
+            } else {
+                4
+            };
         }
         if !set("run.overhead_ms") {
             config.run.overhead_ms = 1.0;
@@ -298,6 +306,26 @@ fn run_on_robot(args: &RunArgs, robot_path: &std::path::Path) -> anyhow::Result<
                 format!("the LQR design of {}", robot_path.display())
             };
             (Program::Servo(gains), label, origin)
+        }
+        Template::Htway => {
+            let k = match &args.gains {
+                Some(GainList(g)) if g.len() == 4 => [g[0], g[1], g[2], g[3]],
+                Some(GainList(g)) => bail!(
+                    "--template htway takes 4 gains KGYROANGLE,KGYROSPEED,KPOS,KSPEED (got {})",
+                    g.len()
+                ),
+                None => config.deploy.htway_gains,
+            };
+            let origin = if args.gains.is_some() {
+                "--gains"
+            } else {
+                "deploy.htway_gains"
+            };
+            (
+                Program::Htway(k),
+                format!("HTWay gains {k:?}"),
+                origin.to_string(),
+            )
         }
         Template::Seed => {
             let g = seed_gains(

@@ -8,9 +8,10 @@
 //! - a loop of `deploy.loop_period_ms` (never shorter than `run.overhead_ms`), a zero-order hold
 //!   on the power, which takes effect after the loop's overhead, and whole percent of PWM.
 //!
-//! Two programs can run: `servo`, the NXTway-GS servo law `u = -(k_f x + k_i ∫theta)` in volts
-//! with battery compensation; and `seed`, the seed's program ([`SeedController`]), with the gyro
-//! and motors mounted as the seed's were, which maps its gains onto this robot.
+//! Three programs can run, each as its template in `data/nxc/` does it: `servo`, the NXTway-GS
+//! servo law `u = -(k_f x + k_i ∫theta)` in volts with battery compensation; `htway`, HiTechnic's
+//! 4-gain law; and `seed`, the seed's program ([`SeedController`]), which maps the seed's gains
+//! onto this robot. The motors are mounted as `deploy.motor_sign` says.
 
 use super::run_sim::{RunReport, RunSample};
 use crate::control::deployed::SeedController;
@@ -29,6 +30,8 @@ pub enum Program {
     Servo(ServoGains),
     /// The seed's program with its gains.
     Seed(Gains),
+    /// HiTechnic's HTWay law with `[KGYROANGLE, KGYROSPEED, KPOS, KSPEED]` (as `deploy.htway_gains`).
+    Htway([f64; 4]),
 }
 
 /// How to run.
@@ -73,11 +76,16 @@ pub fn run_robot(
         .min(period_ticks);
     let total_ticks = (options.duration_s / PHYSICS_DT_S).round() as u64;
     let ema = config.deploy.gyro_ema_weight;
-    // The seed's robot has its motors and gyro mounted the other way round.
-    let mount = match options.program {
+    // The motors are mounted as the program's motor sign says (the seed's: backwards), so the
+    // program's sign and the mount cancel. The seed's angle convention is the gyro's reverse.
+    let mount = f64::from(config.deploy.motor_sign);
+    let program_sign = mount;
+    let gyro_sign = match options.program {
         Program::Seed(_) => -1.0,
-        Program::Servo(_) => 1.0,
+        _ => 1.0,
     };
+    let ratio_wheel = robot.wheel_radius_m * 2000.0 / 56.0;
+    let (mut motor_pos_deg, mut last_sum_deg, mut deltas) = (0.0f64, None::<f64>, [0.0f64; 3]);
     let mut seed = match &options.program {
         Program::Seed(g) => Some(SeedController::new(
             *g,
@@ -85,7 +93,7 @@ pub fn run_robot(
             &config.deploy,
             calibration,
         )),
-        Program::Servo(_) => None,
+        _ => None,
     };
 
     // State [theta, psi, theta_dot, psi_dot].
@@ -110,7 +118,7 @@ pub fn run_robot(
         }
         if tick % period_ticks == 0 {
             let rate_deg_s = x[3].to_degrees();
-            let raw = gyro.read_raw(t_start + t, mount * rate_deg_s);
+            let raw = gyro.read_raw(t_start + t, gyro_sign * rate_deg_s);
             // The encoders count whole degrees of the shaft relative to the body.
             let encoder = (mount * (x[0] - x[1]).to_degrees()).floor() as i64;
             let (power, est_deg, offset_now) = match &options.program {
@@ -119,13 +127,31 @@ pub fn run_robot(
                         .as_mut()
                         .expect("seed program")
                         .step(raw, encoder, period_s);
-                    (out.power, mount * out.angle_est_deg, out.offset_counts)
+                    (out.power, gyro_sign * out.angle_est_deg, out.offset_counts)
+                }
+                Program::Htway(k) => {
+                    offset = ema * f64::from(raw) + (1.0 - ema) * offset;
+                    let gyro_speed = f64::from(raw) - offset;
+                    psi_est += gyro_speed.to_radians() * period_s;
+                    // data/nxc/htway.nxc: the encoder sum in the robot's frame, its change, and
+                    // the mean of the last four changes per second.
+                    let sum_deg = 2.0 * program_sign * encoder as f64;
+                    let diff = last_sum_deg.map_or(0.0, |last| sum_deg - last);
+                    last_sum_deg = Some(sum_deg);
+                    motor_pos_deg += diff;
+                    let motor_speed = (diff + deltas.iter().sum::<f64>()) / (4.0 * period_s);
+                    deltas = [diff, deltas[0], deltas[1]];
+                    let power = (k[1] * gyro_speed + k[0] * psi_est.to_degrees()) / ratio_wheel
+                        + k[2] * motor_pos_deg
+                        + k[3] * motor_speed;
+                    let p = (program_sign * power).round().clamp(-100.0, 100.0) as i32;
+                    (p, psi_est.to_degrees(), offset)
                 }
                 Program::Servo(g) => {
                     offset = ema * f64::from(raw) + (1.0 - ema) * offset;
                     let psi_dot = (f64::from(raw) - offset).to_radians();
                     psi_est += psi_dot * period_s;
-                    let theta_est = (encoder as f64).to_radians() + psi_est;
+                    let theta_est = (program_sign * encoder as f64).to_radians() + psi_est;
                     if let Some(last) = last_theta_est {
                         // nxtOSEK's wheel-speed low-pass, a_d = 0.8.
                         theta_dot_est = 0.8 * theta_dot_est + 0.2 * (theta_est - last) / period_s;
@@ -134,7 +160,9 @@ pub fn run_robot(
                     z += theta_est * period_s;
                     let xs = [theta_est, psi_est, theta_dot_est, psi_dot];
                     let u_v = -(g.k_f.iter().zip(&xs).map(|(k, v)| k * v).sum::<f64>() + g.k_i * z);
-                    let pwm = robot.voltage_to_pwm(u_v).round().clamp(-100.0, 100.0) as i32;
+                    let pwm = (program_sign * robot.voltage_to_pwm(u_v))
+                        .round()
+                        .clamp(-100.0, 100.0) as i32;
                     (pwm, psi_est.to_degrees(), offset)
                 }
             };
