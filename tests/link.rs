@@ -375,3 +375,33 @@ fn unmodified_nxt_python_talks_to_the_server() {
         payload
     );
 }
+
+#[test]
+fn a_client_that_vanishes_does_not_leak_file_handles() {
+    let server = Server::start();
+    server
+        .firmware
+        .lock()
+        .unwrap()
+        .flash
+        .put("x.txt", b"data")
+        .unwrap();
+    for _ in 0..20 {
+        let mut s = server.raw();
+        s.write_all(&[0x98]).unwrap();
+        let mut kind = [0u8; 3];
+        s.read_exact(&mut kind).unwrap();
+        let mut open = vec![0x01, 0x80];
+        let mut name = b"x.txt".to_vec();
+        name.resize(20, 0);
+        open.extend(name);
+        s.write_all(&open).unwrap();
+        let mut reply = [0u8; 8];
+        s.read_exact(&mut reply).unwrap();
+        assert_eq!(reply[2], 0x00, "OPEN READ succeeds: handles do not run out");
+        drop(s); // gone without CLOSE
+        std::thread::sleep(Duration::from_millis(30));
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    assert_eq!(server.firmware.lock().unwrap().flash.open_handles(), 0);
+}

@@ -91,11 +91,16 @@ mod tests {
         let mut c = SeedController::new(Gains::state_feedback(10.0, 0.0), 7.12e-4, &program, 600.0);
         let out = c.step(601, 0, 0.02);
         assert!((out.angle_est_deg - 0.02).abs() < 1e-12);
-        let u = -10.0 * 0.02f64.to_radians();
-        // motor sign -1: power = -(u / deg2m) / 9
-        let expected = (-(u / 7.12e-4) / 9.0).round() as i32;
-        assert_eq!(out.power, expected);
-        assert_ne!(expected, 0);
+        // By hand: u = -10 * 0.02 deg = -3.4907e-3 m/s^2; / 7.12e-4 m/deg = -4.9026 deg/s^2;
+        // speed 0 + that; power = (-1) * (-4.9026) / 9 = 0.545, rounded: 1.
+        assert_eq!(out.power, 1);
+        let mut c =
+            SeedController::new(Gains::state_feedback(100.0, 0.0), 7.12e-4, &program, 600.0);
+        // Ten times the gain: 5.45, rounded 5; a negative reading, the other way.
+        assert_eq!(c.step(601, 0, 0.02).power, 5);
+        let mut c =
+            SeedController::new(Gains::state_feedback(100.0, 0.0), 7.12e-4, &program, 600.0);
+        assert_eq!(c.step(599, 0, 0.02).power, -5);
         // At standstill the encoders add nothing; moving, their speed is carried over.
         let mut c = SeedController::new(Gains::default(), 7.12e-4, &Deploy::default(), 600.0);
         c.step(600, 0, 0.02);

@@ -723,6 +723,11 @@ impl Problem for RobustProblem {
     fn evaluate(&self, xs: &[f64], out: &mut [f64]) {
         use rayon::prelude::*;
         let n = self.scenarios.len();
+        if n == 0 {
+            // No scenario, no evidence: every point ranks worst.
+            out.iter_mut().for_each(|o| *o = f64::INFINITY);
+            return;
+        }
         let mut all = vec![0.0; out.len() * n];
         all.par_iter_mut().enumerate().for_each(|(i, c)| {
             let p = &xs[(i / n) * 5..(i / n) * 5 + 5];

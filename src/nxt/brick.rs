@@ -166,8 +166,11 @@ impl Brick {
             }
         };
         if let Err(e) = protocol::check_reply(command.opcode(), &reply) {
-            if matches!(e, ProtocolError::WrongOpcode { .. }) {
-                // Probably a stale reply; ours may still come.
+            if matches!(
+                e,
+                ProtocolError::WrongOpcode { .. } | ProtocolError::Malformed { .. }
+            ) {
+                // Probably a stale reply (alone, or glued to ours by TCP); ours may still come.
                 self.maybe_stale = true;
             }
             return Err(e.into());
@@ -703,7 +706,8 @@ impl Brick {
         chunk: usize,
         progress: &mut dyn FnMut(usize, usize),
     ) -> Result<Vec<u8>, BrickError> {
-        let mut data = Vec::with_capacity(total);
+        // The size comes from the brick: don't let a bad one reserve gigabytes up front.
+        let mut data = Vec::with_capacity(total.min(1 << 20));
         while data.len() < total {
             let want = (total - data.len()).min(chunk);
             let reply = self.read(handle, want as u16)?;

@@ -37,14 +37,14 @@ pub const MAX_HANDLES: usize = 16;
 /// The longest file name, characters (a 20-byte field with its NUL).
 pub const MAX_NAME_LEN: usize = 19;
 
-/// Whether `name` is a legal NXT file name: 1..=19 printable ASCII characters, no wildcards or
-/// path separators.
+/// Whether `name` is a legal NXT file name: 1..=19 printable ASCII characters (spaces allowed),
+/// no wildcards or path separators.
 pub fn legal_name(name: &str) -> bool {
     !name.is_empty()
         && name.len() <= MAX_NAME_LEN
         && name
             .bytes()
-            .all(|b| (0x21..0x7f).contains(&b) && !b"*?/\\:\"<>|".contains(&b))
+            .all(|b| (0x20..0x7f).contains(&b) && !b"*?/\\:\"<>|".contains(&b))
 }
 
 /// Programs must be contiguous in flash: these extensions are always written linear.
@@ -135,6 +135,13 @@ impl Flash {
         })
     }
 
+    fn is_writing(&self, file: usize) -> bool {
+        self.handles
+            .iter()
+            .flatten()
+            .any(|h| matches!(h, Handle::Write { file: f, .. } if *f == file))
+    }
+
     fn alloc_handle(&mut self, h: Handle) -> Result<u8, Status> {
         let slot = self
             .handles
@@ -157,14 +164,18 @@ impl Flash {
         if !legal_name(name) {
             return Err(ILLEGAL_NAME);
         }
-        if let Some(i) = self.find(name) {
-            if self.is_open(i) {
-                return Err(FILE_BUSY);
-            }
-            self.files[i] = None;
-        }
-        if data.len() > self.free_bytes() {
+        let old = self.find(name);
+        let old_reserved = match old {
+            Some(i) if self.is_open(i) => return Err(FILE_BUSY),
+            Some(i) => self.files[i].as_ref().map_or(0, |f| f.reserved),
+            None => 0,
+        };
+        // Check the space before removing the old copy, so a failed put keeps it.
+        if data.len() > self.free_bytes() + old_reserved {
             return Err(NO_SPACE);
+        }
+        if let Some(i) = old {
+            self.files[i] = None;
         }
         self.files.push(Some(File {
             name: name.to_string(),
@@ -181,6 +192,9 @@ impl Flash {
             return Err(ILLEGAL_NAME);
         }
         let file = self.find(name).ok_or(FILE_NOT_FOUND)?;
+        if self.is_writing(file) {
+            return Err(FILE_BUSY);
+        }
         let size = self.files[file].as_ref().map_or(0, |f| f.data.len()) as u32;
         let h = self.alloc_handle(Handle::Read { file, pos: 0 })?;
         Ok((h, size))
@@ -234,7 +248,10 @@ impl Flash {
             return Err(ILLEGAL_NAME);
         }
         let file = self.find(name).ok_or(FILE_NOT_FOUND)?;
-        let f = self.files[file].as_ref().expect("found files exist");
+        if self.is_open(file) {
+            return Err(FILE_BUSY);
+        }
+        let f = self.files[file].as_ref().ok_or(FILE_NOT_FOUND)?;
         if f.kind != Kind::Data || f.data.len() >= f.reserved {
             return Err(APPEND_NOT_POSSIBLE);
         }
@@ -253,7 +270,7 @@ impl Flash {
         let Some(Some(Handle::Read { file, pos })) = self.handles.get_mut(handle as usize) else {
             return Err(ILLEGAL_HANDLE);
         };
-        let data = &self.files[*file].as_ref().expect("open files exist").data;
+        let data = &self.files[*file].as_ref().ok_or(ILLEGAL_HANDLE)?.data;
         let end = (*pos + count).min(data.len());
         let chunk = data[*pos..end].to_vec();
         *pos = end;
@@ -268,7 +285,7 @@ impl Flash {
             return Err(ILLEGAL_HANDLE);
         };
         let (file, declared) = (*file, *declared);
-        let f = self.files[file].as_mut().expect("open files exist");
+        let f = self.files[file].as_mut().ok_or(ILLEGAL_HANDLE)?;
         let room = declared.saturating_sub(f.data.len());
         let n = bytes.len().min(room);
         f.data.extend_from_slice(&bytes[..n]);
@@ -385,7 +402,7 @@ mod tests {
     fn names_follow_the_nxt_rules() {
         assert!(legal_name("balance.rxe") && legal_name("a") && legal_name("gyro_idle.csv"));
         assert!(!legal_name("") && !legal_name("../x") && !legal_name("a/b") && !legal_name("*.*"));
-        assert!(!legal_name("twenty_chars_long.xx") && !legal_name("sp ace"));
+        assert!(!legal_name("twenty_chars_long.xx") && legal_name("Gyro Log.txt"));
     }
 
     #[test]
@@ -433,5 +450,18 @@ mod tests {
         }
         assert_eq!(f.open_read("x.txt"), Err(NO_MORE_HANDLES));
         assert_eq!(f.delete("x.txt"), Err(FILE_BUSY));
+    }
+
+    #[test]
+    fn reading_a_file_being_written_is_refused_and_a_failed_put_keeps_the_old_copy() {
+        let mut f = Flash::new(100);
+        let w = f.open_write("a.txt", 10, false, false).unwrap();
+        assert_eq!(f.open_read("a.txt"), Err(FILE_BUSY));
+        f.close(w).unwrap(); // short: discarded
+        assert_eq!(f.open_read("a.txt"), Err(FILE_NOT_FOUND));
+        f.put("b.txt", b"old").unwrap();
+        assert_eq!(f.put("b.txt", &[0; 200]), Err(NO_SPACE));
+        assert_eq!(f.contents("b.txt"), Some(&b"old"[..]));
+        f.put("b.txt", &[1; 99]).unwrap();
     }
 }

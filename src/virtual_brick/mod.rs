@@ -327,8 +327,13 @@ impl Firmware {
         self.program.as_deref()
     }
 
-    /// Advances the simulation to `t_s` in steps of at most 1 ms.
+    /// Advances the simulation to `t_s` in steps of at most 1 ms (at most a day at a time;
+    /// a non-finite time is ignored).
     pub fn advance_to(&mut self, t_s: f64) {
+        if !t_s.is_finite() {
+            return;
+        }
+        let t_s = t_s.min(self.now_s + 86_400.0);
         while self.now_s < t_s {
             let dt = (t_s - self.now_s).min(0.001);
             for o in &mut self.outputs {
@@ -894,7 +899,8 @@ impl Transport for VirtualBrick {
             }
             None => {
                 let mut fw = lock(&self.firmware);
-                let t = fw.now_s() + timeout.as_secs_f64();
+                // A long timeout on an empty queue need not simulate a day of nothing.
+                let t = fw.now_s() + timeout.as_secs_f64().min(60.0);
                 fw.advance_to(t);
                 Err(TransportError::Timeout {
                     after_ms: timeout.as_millis() as u64,

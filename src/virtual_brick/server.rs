@@ -168,12 +168,45 @@ fn lock(m: &Mutex<Firmware>) -> std::sync::MutexGuard<'_, Firmware> {
     m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
+/// Serves one client; when it leaves, the file handles it left open are closed, as the firmware
+/// closes a USB host's handles when the cable is pulled.
 fn session(
+    stream: TcpStream,
+    firmware: &Mutex<Firmware>,
+    stop: &AtomicBool,
+    start: Instant,
+    t0: f64,
+) -> SessionEnd {
+    let mut handles = Vec::new();
+    let end = serve_client(stream, firmware, stop, start, t0, &mut handles);
+    let mut fw = lock(firmware);
+    for h in handles {
+        let _ = fw.flash.close(h);
+    }
+    end
+}
+
+/// Notes the handles a system command opened or closed.
+fn track_handles(telegram: &[u8], reply: Option<&[u8]>, handles: &mut Vec<u8>) {
+    if telegram.len() < 3 || telegram[0] & 0x7F != 0x01 {
+        return;
+    }
+    match (telegram[1], reply) {
+        (0x80 | 0x81 | 0x86 | 0x89 | 0x8B | 0x8C, Some(r)) if r.len() > 3 && r[2] == 0 => {
+            handles.push(r[3]);
+        }
+        (0x84, _) => handles.retain(|h| *h != telegram[2]),
+        _ => {}
+    }
+}
+
+fn serve_client(
     mut stream: TcpStream,
     firmware: &Mutex<Firmware>,
     stop: &AtomicBool,
     start: Instant,
     t0: f64,
+    handles: &mut Vec<u8>,
 ) -> SessionEnd {
     if stream.set_nonblocking(false).is_err()
         || stream.set_nodelay(true).is_err()
@@ -206,6 +239,7 @@ fn session(
                         fw.advance_to(t0 + start.elapsed().as_secs_f64());
                         fw.handle(&telegram)
                     };
+                    track_handles(&telegram, reply.as_deref(), handles);
                     if let Some(reply) = reply {
                         if stream.write_all(&reply).is_err() {
                             return SessionEnd::Disconnected;

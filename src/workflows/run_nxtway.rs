@@ -75,6 +75,8 @@ pub fn run_robot(
         as u64)
         .min(period_ticks);
     let total_ticks = (options.duration_s / PHYSICS_DT_S).round() as u64;
+    // The loop runs every whole number of ticks; that is the dt the program sees.
+    let period_s = period_ticks as f64 * PHYSICS_DT_S;
     let ema = config.deploy.gyro_ema_weight;
     // The motors are mounted as the program's motor sign says (the seed's: backwards), so the
     // program's sign and the mount cancel. The seed's angle convention is the gyro's reverse.
@@ -89,7 +91,8 @@ pub fn run_robot(
     let mut seed = match &options.program {
         Program::Seed(g) => Some(SeedController::new(
             *g,
-            crate::model::deg2m(robot.wheel_radius_m * 2000.0),
+            // The deployed program's deg2m comes from the config's wheel, as `deploy` writes it.
+            crate::model::deg2m(config.physical.wheel_diameter_mm),
             &config.deploy,
             calibration,
         )),
@@ -153,13 +156,16 @@ pub fn run_robot(
                     psi_est += psi_dot * period_s;
                     let theta_est = (program_sign * encoder as f64).to_radians() + psi_est;
                     if let Some(last) = last_theta_est {
-                        // nxtOSEK's wheel-speed low-pass, a_d = 0.8.
-                        theta_dot_est = 0.8 * theta_dot_est + 0.2 * (theta_est - last) / period_s;
+                        // nxtOSEK's wheel-speed low-pass, as the template's.
+                        let a = crate::nxc::generate::SERVO_THETA_DOT_FILTER;
+                        theta_dot_est =
+                            a * theta_dot_est + (1.0 - a) * (theta_est - last) / period_s;
                     }
                     last_theta_est = Some(theta_est);
-                    z += theta_est * period_s;
                     let xs = [theta_est, psi_est, theta_dot_est, psi_dot];
+                    // The integral is updated after u, as data/nxc/servo.nxc does.
                     let u_v = -(g.k_f.iter().zip(&xs).map(|(k, v)| k * v).sum::<f64>() + g.k_i * z);
+                    z += theta_est * period_s;
                     let pwm = (program_sign * robot.voltage_to_pwm(u_v))
                         .round()
                         .clamp(-100.0, 100.0) as i32;

@@ -131,6 +131,8 @@ pub fn run_sim(
         as u64)
         .min(period_ticks);
     let total_ticks = (options.duration_s / PHYSICS_DT_S).round() as u64;
+    // The loop runs every whole number of ticks; that is the dt the program sees.
+    let period_s = period_ticks as f64 * PHYSICS_DT_S;
     let mut controller = SeedController::new(options.gains, k, program, calibration);
     let mut power = 0i32;
     let mut pending: Option<(u64, i32)> = None;
@@ -195,7 +197,7 @@ pub fn run_sim(
         let pitch_deg = robot.pitch_rad.to_degrees();
         sum_sq += pitch_deg * pitch_deg;
         n_up += 1;
-        if pitch_deg.abs() > s.fall_angle_deg {
+        if !pitch_deg.is_finite() || pitch_deg.abs() > s.fall_angle_deg {
             fell_at = Some(t);
             break;
         }
