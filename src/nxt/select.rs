@@ -205,13 +205,12 @@ mod tests {
 
     #[test]
     fn the_default_never_falls_back_to_the_simulator() {
-        // This machine has no NXT on USB: the default must fail with a diagnosis.
+        // Whatever this machine has on USB, the default must never hand out the virtual brick:
+        // no usable NXT is a diagnosis, a busy one a transport error, a real one not "sim".
         match open(&BrickSpec::default(), &Config::seed()) {
-            Err(OpenError::NoUsbBrick { diagnosis }) => {
-                assert!(!diagnosis.hint().is_empty());
-            }
-            Err(other) => panic!("unexpected {other}"),
-            Ok(c) => assert_ne!(c.transport.describe(), "sim"),
+            Err(OpenError::NoUsbBrick { diagnosis }) => assert!(!diagnosis.hint().is_empty()),
+            Err(OpenError::Transport { spec, .. }) => assert_eq!(spec, "usb"),
+            Ok(c) => assert!(c.virtual_brick.is_none() && c.transport.describe().starts_with("usb")),
         }
     }
 }
