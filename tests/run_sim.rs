@@ -91,3 +91,24 @@ fn the_seeds_gains_on_the_seeds_robot_are_jerky_then_lost() {
     assert!(report.saturated_fraction > 0.5, "bang-bang: {report:?}");
     assert!(report.verdict.contains("jerky"), "{}", report.verdict);
 }
+
+#[test]
+fn measured_gyro_figures_replace_the_virtual_ones() {
+    let mut config = Config::seed();
+    config.virtual_brick.gyro.drift_counts_per_min = 0.0;
+    config.virtual_brick.gyro.offset_counts = 600.0;
+    config.virtual_brick.gyro.noise_std_counts = 0.6;
+    config.deploy.gyro_ema_weight = 0.0;
+    let mut opts = options(&config, Gains::state_feedback(19800.0, 630.0), 20.0);
+    opts.held = true;
+    let still = run_sim(&config, &opts, &mut |_| {});
+    assert_eq!(still.gyro_source, "[virtual.gyro]");
+    assert!(still.angle_drift_deg.abs() < 2.0, "{still:?}");
+    config.gyro = Some(nxtbal::io::config::MeasuredGyro {
+        drift_counts_per_min: Some(6.0),
+        ..Default::default()
+    });
+    let measured = run_sim(&config, &opts, &mut |_| {});
+    assert!(measured.gyro_source.starts_with("[gyro] as measured"));
+    assert!(measured.angle_drift_deg > 15.0, "{measured:?}");
+}

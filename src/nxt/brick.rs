@@ -986,13 +986,16 @@ mod tests {
             &req(&[0x01, 0x81], "d.dat", &200u32.to_le_bytes()),
             &[0x02, 0x81, 0x00, 1],
         );
-        for piece in data.chunks(125) {
+        // The serial link's limit: 126-byte telegrams, so 123 data bytes a WRITE.
+        let max = crate::nxt::serial::MAX_TELEGRAM_LEN;
+        assert_eq!(max, 126);
+        for piece in data.chunks(123) {
             let mut w = vec![0x01, 0x83, 1];
             w.extend_from_slice(piece);
             s.expect(&w, &[0x02, 0x83, 0x00, 1, piece.len() as u8, 0]);
         }
         s.expect(&[0x01, 0x84, 1], &[0x02, 0x84, 0x00, 1]);
-        let mut brick = s.brick(128);
+        let mut brick = s.brick(max);
         brick.upload("d.dat", &data, &mut |_, _| {}).unwrap();
         s.assert_done();
     }

@@ -210,7 +210,9 @@ mod tests {
         match open(&BrickSpec::default(), &Config::seed()) {
             Err(OpenError::NoUsbBrick { diagnosis }) => assert!(!diagnosis.hint().is_empty()),
             Err(OpenError::Transport { spec, .. }) => assert_eq!(spec, "usb"),
-            Ok(c) => assert!(c.virtual_brick.is_none() && c.transport.describe().starts_with("usb")),
+            Ok(c) => {
+                assert!(c.virtual_brick.is_none() && c.transport.describe().starts_with("usb"))
+            }
         }
     }
 }

@@ -274,12 +274,7 @@ impl Firmware {
             inputs: [Input::default(); 4],
             lowspeed: Default::default(),
             gyro: Gyro::new(
-                GyroParams {
-                    offset_counts: config.gyro.offset_counts,
-                    noise_std_counts: config.gyro.noise_std_counts,
-                    drift_counts_per_min: config.gyro.drift_counts_per_min,
-                    counts_per_deg_s: config.gyro.counts_per_deg_s,
-                },
+                GyroParams::from_virtual(&config.gyro),
                 // The gyro's noise has its own stream.
                 seed ^ 0x6779_726f,
             ),

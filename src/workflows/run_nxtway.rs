@@ -54,15 +54,8 @@ pub fn run_robot(
 ) -> RunReport {
     let s = &config.run;
     let v = &config.virtual_brick;
-    let mut gyro = Gyro::new(
-        GyroParams {
-            offset_counts: v.gyro.offset_counts,
-            noise_std_counts: v.gyro.noise_std_counts,
-            drift_counts_per_min: v.gyro.drift_counts_per_min,
-            counts_per_deg_s: v.gyro.counts_per_deg_s,
-        },
-        v.seed ^ 0x6e78_7477,
-    );
+    let (gyro_params, gyro_source) = GyroParams::for_run(config);
+    let mut gyro = Gyro::new(gyro_params, v.seed ^ 0x6e78_7477);
     let calibration: f64 = (0..100)
         .map(|i| f64::from(gyro.read_raw(i as f64 * 0.005, 0.0)))
         .sum::<f64>()
@@ -254,5 +247,6 @@ pub fn run_robot(
         final_wheel_speed_deg_s: x[2].to_degrees(),
         loop_period_ms: period_s * 1000.0,
         verdict,
+        gyro_source: gyro_source.to_string(),
     }
 }

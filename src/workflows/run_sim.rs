@@ -84,6 +84,8 @@ pub struct RunReport {
     pub loop_period_ms: f64,
     /// Why the run went as it did, in words.
     pub verdict: String,
+    /// Where the simulated gyro's figures came from.
+    pub gyro_source: String,
 }
 
 /// Runs the deployed controller on the simulated robot, handing each loop's sample to `on_sample`.
@@ -107,15 +109,8 @@ pub fn run_sim(
         coast_time_constant_s: v.motor.coast_time_constant_s,
     };
     let mut shaft = MotorState::default();
-    let mut gyro = Gyro::new(
-        GyroParams {
-            offset_counts: v.gyro.offset_counts,
-            noise_std_counts: v.gyro.noise_std_counts,
-            drift_counts_per_min: v.gyro.drift_counts_per_min,
-            counts_per_deg_s: v.gyro.counts_per_deg_s,
-        },
-        v.seed ^ 0x7275_6e00,
-    );
+    let (gyro_params, gyro_source) = GyroParams::for_run(config);
+    let mut gyro = Gyro::new(gyro_params, v.seed ^ 0x7275_6e00);
     // HTWay's calibration with the robot held still: 100 readings 5 ms apart before the start.
     let calibration: f64 = (0..100)
         .map(|i| f64::from(gyro.read_raw(i as f64 * 0.005, 0.0)))
@@ -226,6 +221,7 @@ pub fn run_sim(
         final_wheel_speed_deg_s: final_wheel,
         loop_period_ms: period_s * 1000.0,
         verdict,
+        gyro_source: gyro_source.to_string(),
     }
 }
 
