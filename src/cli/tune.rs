@@ -219,35 +219,45 @@ fn write_outputs(
             outcome.gains.k2
         ),
     )?);
-    if !outcome.history.is_empty() {
-        let conv = dir.join("convergence.csv");
-        nxtbal::io::write_csv(&conv, &outcome.history)
-            .with_context(|| format!("writing {}", conv.display()))?;
-        files.push(conv);
-        let chart = Chart {
-            title: format!(
-                "Convergence ({} cost, seed {})",
-                outcome.cost_kind.name(),
-                config.tune.seed
-            ),
-            x_label: "evaluations".into(),
-            log_x: false,
-            panels: vec![Panel {
-                y_label: "best cost (log)".into(),
-                series: vec![Series {
-                    name: "best cost".into(),
-                    points: outcome
-                        .history
-                        .iter()
-                        .map(|h| (h.evaluations as f64, h.best_cost))
-                        .collect(),
-                }],
-                log_y: true,
-            }],
-        };
-        let [svg, png] = chart.write(dir, "convergence")?;
-        files.push(png);
-        files.push(svg);
-    }
+    files.extend(write_convergence(
+        dir,
+        &outcome.history,
+        &format!(
+            "{} cost, seed {}",
+            outcome.cost_kind.name(),
+            config.tune.seed
+        ),
+    )?);
     Ok(files)
+}
+
+/// Writes `convergence.csv` and its plot (nothing for a method without a history).
+pub fn write_convergence(
+    dir: &std::path::Path,
+    history: &[nxtbal::optim::HistoryPoint],
+    what: &str,
+) -> anyhow::Result<Vec<PathBuf>> {
+    if history.is_empty() {
+        return Ok(Vec::new());
+    }
+    let conv = dir.join("convergence.csv");
+    nxtbal::io::write_csv(&conv, history).with_context(|| format!("writing {}", conv.display()))?;
+    let chart = Chart {
+        title: format!("Convergence ({what})"),
+        x_label: "evaluations".into(),
+        log_x: false,
+        panels: vec![Panel {
+            y_label: "best cost (log)".into(),
+            series: vec![Series {
+                name: "best cost".into(),
+                points: history
+                    .iter()
+                    .map(|h| (h.evaluations as f64, h.best_cost))
+                    .collect(),
+            }],
+            log_y: true,
+        }],
+    };
+    let [svg, png] = chart.write(dir, "convergence")?;
+    Ok(vec![conv, png, svg])
 }

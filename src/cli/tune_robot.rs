@@ -2,7 +2,6 @@
 //! by the servo LQR or by (robust) particle swarm.
 
 use super::out_dir;
-use super::plot::{Chart, Panel, Series};
 use super::progress::SwarmBar;
 use super::simulate::print_files;
 use anyhow::Context;
@@ -215,39 +214,19 @@ fn write_outputs(
     nxtbal::io::write_atomic(&result_path, text.as_bytes())
         .with_context(|| format!("writing {}", result_path.display()))?;
     let mut files = vec![result_path];
-    if !outcome.history.is_empty() {
-        let conv = dir.join("convergence.csv");
-        nxtbal::io::write_csv(&conv, &outcome.history)
-            .with_context(|| format!("writing {}", conv.display()))?;
-        files.push(conv);
-        let chart = Chart {
-            title: format!(
-                "Convergence ({} cost, seed {})",
-                if outcome.robust {
-                    outcome.aggregate.name()
-                } else {
-                    "nominal"
-                },
-                outcome.seed
-            ),
-            x_label: "evaluations".into(),
-            log_x: false,
-            panels: vec![Panel {
-                y_label: "best cost (log)".into(),
-                series: vec![Series {
-                    name: "best cost".into(),
-                    points: outcome
-                        .history
-                        .iter()
-                        .map(|h| (h.evaluations as f64, h.best_cost))
-                        .collect(),
-                }],
-                log_y: true,
-            }],
-        };
-        let [svg, png] = chart.write(dir, "convergence")?;
-        files.push(png);
-        files.push(svg);
-    }
+    let what = format!(
+        "{} cost, seed {}",
+        if outcome.robust {
+            outcome.aggregate.name()
+        } else {
+            "nominal"
+        },
+        outcome.seed
+    );
+    files.extend(super::tune::write_convergence(
+        dir,
+        &outcome.history,
+        &what,
+    )?);
     Ok(files)
 }

@@ -13,7 +13,7 @@
 //! 4-gain law; and `seed`, the seed's program ([`SeedController`]), which maps the seed's gains
 //! onto this robot. The motors are mounted as `deploy.motor_sign` says.
 
-use super::run_sim::{RunReport, RunSample};
+use super::run_sim::{PowerStats, RunReport, RunSample};
 use crate::control::deployed::SeedController;
 use crate::control::servo::ServoGains;
 use crate::io::config::Config;
@@ -101,8 +101,7 @@ pub fn run_robot(
     let mut pending: Option<(u64, f64)> = None;
     let (mut t, mut pushed) = (0.0f64, false);
     let (mut sum_sq, mut n) = (0.0, 0usize);
-    let (mut max_power, mut saturated, mut loops, mut reversals, mut last_sign) =
-        (0i32, 0usize, 0usize, 0usize, 0i32);
+    let mut stats = PowerStats::default();
     let (mut fell_at, mut last_est) = (None, 0.0);
     for tick in 0..total_ticks {
         t = tick as f64 * PHYSICS_DT_S;
@@ -171,15 +170,7 @@ pub fn run_robot(
                 voltage = applied;
                 pending = None;
             }
-            loops += 1;
-            max_power = max_power.max(power.abs());
-            saturated += usize::from(power.abs() == 100);
-            if power != 0 {
-                if last_sign != 0 && power.signum() != last_sign {
-                    reversals += 1;
-                }
-                last_sign = power.signum();
-            }
+            stats.add(power);
             last_est = est_deg;
             on_sample(&RunSample {
                 t_s: t,
@@ -209,7 +200,7 @@ pub fn run_robot(
             break;
         }
     }
-    let saturated_fraction = saturated as f64 / loops.max(1) as f64;
+    let saturated_fraction = stats.saturated_fraction();
     let drift = last_est - x[1].to_degrees();
     let mut parts = Vec::new();
     if saturated_fraction > 0.3 {
@@ -240,9 +231,9 @@ pub fn run_robot(
         duration_s: options.duration_s,
         fell_at_s: fell_at,
         rms_pitch_deg: (sum_sq / n.max(1) as f64).sqrt(),
-        max_power,
+        max_power: stats.max_power,
         saturated_fraction,
-        power_reversals_per_s: reversals as f64 / t.max(1e-9),
+        power_reversals_per_s: stats.reversals_per_s(t),
         angle_drift_deg: drift,
         final_wheel_speed_deg_s: x[2].to_degrees(),
         loop_period_ms: period_s * 1000.0,

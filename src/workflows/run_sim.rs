@@ -88,6 +88,42 @@ pub struct RunReport {
     pub gyro_source: String,
 }
 
+/// Tallies of the power a run's loops set: peak, time at full power, reversals.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct PowerStats {
+    loops: usize,
+    /// Largest |power|, %.
+    pub(crate) max_power: i32,
+    saturated: usize,
+    reversals: usize,
+    last_sign: i32,
+}
+
+impl PowerStats {
+    /// Counts one loop's power.
+    pub(crate) fn add(&mut self, power: i32) {
+        self.loops += 1;
+        self.max_power = self.max_power.max(power.abs());
+        self.saturated += usize::from(power.abs() == 100);
+        if power != 0 {
+            if self.last_sign != 0 && power.signum() != self.last_sign {
+                self.reversals += 1;
+            }
+            self.last_sign = power.signum();
+        }
+    }
+
+    /// Share of the loops at ±100.
+    pub(crate) fn saturated_fraction(&self) -> f64 {
+        self.saturated as f64 / self.loops.max(1) as f64
+    }
+
+    /// Sign reversals per second over `ran_s`.
+    pub(crate) fn reversals_per_s(&self, ran_s: f64) -> f64 {
+        self.reversals as f64 / ran_s.max(1e-9)
+    }
+}
+
 /// Runs the deployed controller on the simulated robot, handing each loop's sample to `on_sample`.
 pub fn run_sim(
     config: &Config,
@@ -134,8 +170,7 @@ pub fn run_sim(
     let mut t = 0.0;
     let mut pushed = false;
     let (mut sum_sq, mut n_up) = (0.0, 0usize);
-    let (mut max_power, mut saturated, mut loops, mut reversals) = (0i32, 0usize, 0usize, 0usize);
-    let mut last_sign = 0i32;
+    let mut stats = PowerStats::default();
     let mut fell_at = None;
     let mut last_est = 0.0;
     for tick in 0..total_ticks {
@@ -158,15 +193,7 @@ pub fn run_sim(
                 power = p;
                 pending = None;
             }
-            loops += 1;
-            max_power = max_power.max(p.abs());
-            saturated += usize::from(p.abs() == 100);
-            if p != 0 {
-                if last_sign != 0 && p.signum() != last_sign {
-                    reversals += 1;
-                }
-                last_sign = p.signum();
-            }
+            stats.add(p);
             last_est = out.angle_est_deg;
             on_sample(&RunSample {
                 t_s: t,
@@ -198,7 +225,7 @@ pub fn run_sim(
         }
     }
     let ran_s = t;
-    let saturated_fraction = saturated as f64 / loops.max(1) as f64;
+    let saturated_fraction = stats.saturated_fraction();
     let angle_drift_deg = last_est - robot.pitch_rad.to_degrees();
     let final_wheel = MOUNT_SIGN * shaft.speed_deg_s;
     let verdict = verdict(
@@ -214,9 +241,9 @@ pub fn run_sim(
         duration_s: options.duration_s,
         fell_at_s: fell_at,
         rms_pitch_deg: (sum_sq / n_up.max(1) as f64).sqrt(),
-        max_power,
+        max_power: stats.max_power,
         saturated_fraction,
-        power_reversals_per_s: reversals as f64 / ran_s.max(1e-9),
+        power_reversals_per_s: stats.reversals_per_s(ran_s),
         angle_drift_deg,
         final_wheel_speed_deg_s: final_wheel,
         loop_period_ms: period_s * 1000.0,
