@@ -92,6 +92,9 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     if !(args.duration.is_finite() && args.duration > 0.0 && args.duration <= 3600.0) {
         bail!("--duration {} must be in (0, 3600] s", args.duration);
     }
+    if args.push.is_some_and(|t| !(t.is_finite() && t >= 0.0)) {
+        bail!("--push {} must be a time in seconds >= 0", args.push.unwrap_or_default());
+    }
     if let Some(robot) = &args.robot {
         return run_on_robot(args, robot);
     }
@@ -108,6 +111,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
             config.run = overrides.run;
             config.deploy = overrides.deploy;
             config.virtual_brick = overrides.virtual_brick;
+            config.gyro = overrides.gyro.or(config.gyro);
             (
                 config,
                 record.gains(),
