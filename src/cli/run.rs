@@ -93,7 +93,10 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         bail!("--duration {} must be in (0, 3600] s", args.duration);
     }
     if args.push.is_some_and(|t| !(t.is_finite() && t >= 0.0)) {
-        bail!("--push {} must be a time in seconds >= 0", args.push.unwrap_or_default());
+        bail!(
+            "--push {} must be a time in seconds >= 0",
+            args.push.unwrap_or_default()
+        );
     }
     if let Some(robot) = &args.robot {
         return run_on_robot(args, robot);

@@ -1307,8 +1307,15 @@ mod tests {
     }
 
     #[test]
-    fn reply_builder_matches_decoder() {
+    fn reply_builder_matches_the_documented_layout() {
+        // GET BATTERY LEVEL's reply as the protocol reference lays it out: 02 0B status mV(LE).
         let r = reply_telegram(0x0B, BrickStatus::Success, &[0x2C, 0x1F]);
-        assert_eq!(protocol::decode_battery_mv(&r).unwrap(), 0x1F2C);
+        assert_eq!(r, vec![0x02, 0x0B, 0x00, 0x2C, 0x1F]);
+        assert_eq!(
+            protocol::decode_battery_mv(&[0x02, 0x0B, 0x00, 0x2C, 0x1F]).unwrap(),
+            7980
+        );
+        let e = reply_telegram(0x0B, BrickStatus::UnknownCommand, &[]);
+        assert_eq!(e, vec![0x02, 0x0B, 0xBE]);
     }
 }
