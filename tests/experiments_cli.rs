@@ -204,3 +204,15 @@ fn ctrl_c_during_motor_test_leaves_the_motor_idle_and_the_records_on_disk() {
     assert_eq!(state.power_pct, 0);
     assert_eq!(state.run_state, nxtbal::nxt::protocol::RunState::Idle);
 }
+
+#[test]
+fn on_brick_capture_is_refused_on_the_virtual_brick_with_a_reason() {
+    for sub in ["motor-test", "gyro-idle"] {
+        nxtbal()
+            .args([sub, "--brick", "sim", "--on-brick", "--out"])
+            .arg(tempfile::tempdir().unwrap().path())
+            .assert()
+            .code(1)
+            .stderr(predicate::str::contains("cannot run NXC programs"));
+    }
+}
