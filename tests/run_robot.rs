@@ -159,3 +159,43 @@ fn htway_with_its_published_gains_runs_on_the_robot() {
     };
     assert!(!run_robot(&r.params, &config, &opts, &mut |_| {}).stayed_up);
 }
+
+#[test]
+fn run_sim_takes_the_gains_of_a_robot_tune() {
+    let dir = tempfile::tempdir().unwrap();
+    let robot = concat!(env!("CARGO_MANIFEST_DIR"), "/data/nxtway-gs.toml");
+    let tune = dir.path().join("tune");
+    assert_cmd::Command::cargo_bin("nxtbal")
+        .unwrap()
+        .args([
+            "tune", "--config", robot, "--method", "lqr", "--quiet", "--out",
+        ])
+        .arg(&tune)
+        .assert()
+        .success();
+    let out = assert_cmd::Command::cargo_bin("nxtbal")
+        .unwrap()
+        .args([
+            "run",
+            "--sim",
+            "--robot",
+            robot,
+            "--template",
+            "servo",
+            "--duration",
+            "10",
+            "--json",
+            "--result",
+        ])
+        .arg(tune.join("result.toml"))
+        .arg("--out")
+        .arg(dir.path().join("run"))
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let j: serde_json::Value = serde_json::from_slice(&out).unwrap();
+    assert_eq!(j["stayed_up"], true, "{j}");
+    assert!(j["gains"].as_str().unwrap().contains("-34.1896"), "{j}");
+}

@@ -282,12 +282,17 @@ fn run_on_robot(args: &RunArgs, robot_path: &std::path::Path) -> anyhow::Result<
             config.run.overhead_ms = 1.0;
         }
     }
-    if args.result.is_some() {
-        bail!("--result holds the seed model's gains; with --robot give --gains (or none for the LQR design)");
+    if args.result.is_some() && args.template != Template::Servo {
+        bail!("with --robot, --result is for --template servo (a result of `nxtbal tune --config data/nxtway-gs.toml`)");
     }
     let (program, label, origin) = match args.template {
         Template::Servo => {
+            let from_result = match &args.result {
+                Some(path) => Some(servo_result(path)?),
+                None => None,
+            };
             let gains = match &args.gains {
+                _ if from_result.is_some() => from_result.clone().expect("checked"),
                 Some(GainList(g)) if g.len() == 5 => nxtbal::control::servo::ServoGains {
                     k_f: [g[0], g[1], g[2], g[3]],
                     k_i: g[4],
@@ -307,10 +312,10 @@ fn run_on_robot(args: &RunArgs, robot_path: &std::path::Path) -> anyhow::Result<
                 "K = [{:.4}, {:.4}, {:.4}, {:.4}], ki = {:.4}",
                 v[0], v[1], v[2], v[3], v[4]
             );
-            let origin = if args.gains.is_some() {
-                "--gains".to_string()
-            } else {
-                format!("the LQR design of {}", robot_path.display())
+            let origin = match (&args.result, &args.gains) {
+                (Some(r), _) => r.display().to_string(),
+                (None, Some(_)) => "--gains".to_string(),
+                (None, None) => format!("the LQR design of {}", robot_path.display()),
             };
             (Program::Servo(gains), label, origin)
         }
@@ -367,6 +372,34 @@ fn run_on_robot(args: &RunArgs, robot_path: &std::path::Path) -> anyhow::Result<
         robot_path.display()
     );
     show(args, &samples, &report, &label, &origin, &loop_note)
+}
+
+/// The servo gains of a robot tune's `result.toml` (`k_f` and `k_i`).
+fn servo_result(path: &std::path::Path) -> anyhow::Result<nxtbal::control::servo::ServoGains> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let table: toml::Table = text
+        .parse()
+        .with_context(|| format!("{} is not TOML", path.display()))?;
+    let k_f: Vec<f64> = table
+        .get("k_f")
+        .and_then(|v| v.as_array())
+        .map(|a| a.iter().filter_map(|x| x.as_float()).collect())
+        .unwrap_or_default();
+    let k_i = table.get("k_i").and_then(|v| v.as_float());
+    match (k_f.as_slice(), k_i) {
+        ([a, b, c, d], Some(ki)) if [*a, *b, *c, *d, ki].iter().all(|v| v.is_finite()) => {
+            Ok(nxtbal::control::servo::ServoGains {
+                k_f: [*a, *b, *c, *d],
+                k_i: ki,
+                kk: nalgebra::DMatrix::from_row_slice(1, 5, &[*a, *b, *c, *d, ki]),
+            })
+        }
+        _ => bail!(
+            "{} has no servo gains (`k_f` = 4 numbers and `k_i`): is it a result of `nxtbal tune --config data/nxtway-gs.toml`?",
+            path.display()
+        ),
+    }
 }
 
 /// Runs a simulation, writing `run.csv` as the loops come.
