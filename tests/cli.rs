@@ -4,6 +4,8 @@ use assert_cmd::Command;
 use predicates::prelude::*;
 use std::path::Path;
 
+mod common;
+
 fn nxtbal() -> Command {
     Command::cargo_bin("nxtbal").unwrap()
 }
@@ -304,31 +306,7 @@ fn no_usb_brick_is_diagnosed_and_never_falls_back() {
 
 #[test]
 fn brick_files_through_the_served_virtual_brick() {
-    use std::io::BufRead;
-    struct KillOnDrop(std::process::Child);
-    impl Drop for KillOnDrop {
-        fn drop(&mut self) {
-            let _ = self.0.kill();
-            let _ = self.0.wait();
-        }
-    }
-    let mut server = std::process::Command::new(assert_cmd::cargo::cargo_bin("nxtbal"))
-        .args(["brick", "serve", "--sim", "--listen", "127.0.0.1:0"])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let stdout = server.stdout.take().unwrap();
-    let _server = KillOnDrop(server);
-    let mut line = String::new();
-    std::io::BufReader::new(stdout)
-        .read_line(&mut line)
-        .unwrap();
-    let addr = line
-        .split_whitespace()
-        .find(|w| w.starts_with("127.0.0.1:"))
-        .unwrap()
-        .to_string();
+    let (_server, addr) = common::serve_virtual_brick();
     let brick = format!("tcp:{addr}");
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("notes.txt");

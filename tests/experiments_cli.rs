@@ -3,21 +3,14 @@
 
 use assert_cmd::Command;
 use predicates::prelude::*;
-use std::io::BufRead;
 use std::time::Duration;
 
 fn nxtbal() -> Command {
     Command::cargo_bin("nxtbal").unwrap()
 }
 
-struct KillOnDrop(std::process::Child);
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
+mod common;
+use common::KillOnDrop;
 
 fn json_of(out: &[u8]) -> serde_json::Value {
     serde_json::from_slice(out).unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(out)))
@@ -153,23 +146,7 @@ fn gyro_idle_and_calibrate_json() {
 
 #[test]
 fn ctrl_c_during_motor_test_leaves_the_motor_idle_and_the_records_on_disk() {
-    let mut server = std::process::Command::new(assert_cmd::cargo::cargo_bin("nxtbal"))
-        .args(["brick", "serve", "--sim", "--listen", "127.0.0.1:0"])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let stdout = server.stdout.take().unwrap();
-    let _server = KillOnDrop(server);
-    let mut line = String::new();
-    std::io::BufReader::new(stdout)
-        .read_line(&mut line)
-        .unwrap();
-    let addr = line
-        .split_whitespace()
-        .find(|w| w.starts_with("127.0.0.1:"))
-        .unwrap()
-        .to_string();
+    let (_server, addr) = common::serve_virtual_brick();
 
     let dir = tempfile::tempdir().unwrap();
     let test = std::process::Command::new(assert_cmd::cargo::cargo_bin("nxtbal"))

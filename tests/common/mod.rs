@@ -1,0 +1,37 @@
+//! Helpers shared by the CLI tests.
+
+#![allow(dead_code)]
+
+use std::io::BufRead;
+
+/// A child process killed when dropped (also when a test fails).
+pub struct KillOnDrop(pub std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Starts `nxtbal brick serve --sim` on a free loopback port; returns it and its `HOST:PORT`.
+pub fn serve_virtual_brick() -> (KillOnDrop, String) {
+    let mut server = std::process::Command::new(assert_cmd::cargo::cargo_bin("nxtbal"))
+        .args(["brick", "serve", "--sim", "--listen", "127.0.0.1:0"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("nxtbal starts");
+    let stdout = server.stdout.take().expect("piped stdout");
+    let server = KillOnDrop(server);
+    let mut line = String::new();
+    std::io::BufReader::new(stdout)
+        .read_line(&mut line)
+        .expect("the server says where it listens");
+    let addr = line
+        .split_whitespace()
+        .find(|w| w.starts_with("127.0.0.1:"))
+        .unwrap_or_else(|| panic!("no address in {line:?}"))
+        .to_string();
+    (server, addr)
+}
