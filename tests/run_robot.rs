@@ -113,21 +113,13 @@ fn robust_pso_gains_stay_up_in_run_sim_on_both_robots() {
         r.tune.evaluations = 300;
         r.tune.scenarios = 6;
         let tuned = tune_robot(&r, RobotMethod::Pso, true, &mut ()).unwrap();
-        let gains = nxtbal::control::servo::ServoGains {
-            k_f: tuned.k_f,
-            k_i: tuned.k_i,
-            kk: nalgebra::DMatrix::from_row_slice(
-                1,
-                5,
-                &[
-                    tuned.k_f[0],
-                    tuned.k_f[1],
-                    tuned.k_f[2],
-                    tuned.k_f[3],
-                    tuned.k_i,
-                ],
-            ),
-        };
+        let gains = nxtbal::control::servo::ServoGains::from_vector([
+            tuned.k_f[0],
+            tuned.k_f[1],
+            tuned.k_f[2],
+            tuned.k_f[3],
+            tuned.k_i,
+        ]);
         let config = servo_config();
         let opts = RobotRunOptions {
             program: Program::Servo(gains),

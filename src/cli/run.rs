@@ -293,11 +293,9 @@ fn run_on_robot(args: &RunArgs, robot_path: &std::path::Path) -> anyhow::Result<
             };
             let gains = match &args.gains {
                 _ if from_result.is_some() => from_result.clone().expect("checked"),
-                Some(GainList(g)) if g.len() == 5 => nxtbal::control::servo::ServoGains {
-                    k_f: [g[0], g[1], g[2], g[3]],
-                    k_i: g[4],
-                    kk: nalgebra::DMatrix::from_row_slice(1, 5, g),
-                },
+                Some(GainList(g)) if g.len() == 5 => {
+                    nxtbal::control::servo::ServoGains::from_vector([g[0], g[1], g[2], g[3], g[4]])
+                }
                 Some(GainList(g)) => bail!(
                     "--template servo takes 5 gains k1,k2,k3,k4,ki (got {})",
                     g.len()
@@ -389,11 +387,7 @@ fn servo_result(path: &std::path::Path) -> anyhow::Result<nxtbal::control::servo
     let k_i = table.get("k_i").and_then(|v| v.as_float());
     match (k_f.as_slice(), k_i) {
         ([a, b, c, d], Some(ki)) if [*a, *b, *c, *d, ki].iter().all(|v| v.is_finite()) => {
-            Ok(nxtbal::control::servo::ServoGains {
-                k_f: [*a, *b, *c, *d],
-                k_i: ki,
-                kk: nalgebra::DMatrix::from_row_slice(1, 5, &[*a, *b, *c, *d, ki]),
-            })
+            Ok(nxtbal::control::servo::ServoGains::from_vector([*a, *b, *c, *d, ki]))
         }
         _ => bail!(
             "{} has no servo gains (`k_f` = 4 numbers and `k_i`): is it a result of `nxtbal tune --config data/nxtway-gs.toml`?",

@@ -119,6 +119,16 @@ impl ServoGains {
         self
     }
 
+    /// Gains given as one vector `[k_f, k_i]` (e.g. from `--gains` or a tune result); `kk` is that
+    /// one row.
+    pub fn from_vector(v: [f64; 5]) -> ServoGains {
+        ServoGains {
+            k_f: [v[0], v[1], v[2], v[3]],
+            k_i: v[4],
+            kk: DMatrix::from_row_slice(1, 5, &v),
+        }
+    }
+
     /// The 5 gains `[k_f, k_i]` as one vector.
     pub fn vector(&self) -> [f64; 5] {
         [self.k_f[0], self.k_f[1], self.k_f[2], self.k_f[3], self.k_i]
