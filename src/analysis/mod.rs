@@ -1,6 +1,9 @@
 //! Analysis of bench measurements: differences and maxima (the seed's method), a first-order motor
 //! fit, statistics and drift of the gyro, the overlapping Allan deviation, the EMA offset weight
 //! for a control loop, and HTWay's calibration acceptance rule. Plain functions on plain data.
+//! [`dc_motor`] identifies the DC motor's constants from power steps and coast-downs.
+
+pub mod dc_motor;
 
 use crate::model::motor::{Drive, MotorParams, MotorState};
 
@@ -56,11 +59,11 @@ pub fn period_stats_ms(t_s: &[f64]) -> (f64, f64) {
 
 /// A command the motor received at a time.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct PowerStep {
+pub struct DriveStep {
     /// When it took effect, s.
     pub t_s: f64,
-    /// Power, %.
-    pub power_pct: f64,
+    /// What the motor was told to do.
+    pub drive: Drive,
 }
 
 /// A first-order fit: steady speed at power 100 and time constant.
@@ -81,19 +84,15 @@ impl MotorFit {
     }
 }
 
-/// The angle response of a unit-speed first-order motor to `steps`, sampled at `t_s`.
-fn unit_response(t_s: &[f64], steps: &[PowerStep], tau_s: f64) -> Vec<f64> {
-    let params = MotorParams {
-        no_load_speed_deg_s: 1.0,
-        time_constant_s: tau_s,
-        coast_time_constant_s: tau_s,
-    };
-    let power_at = |t: f64| {
+/// The angle response (deg, from 0) of the first-order motor `params` to `steps`, sampled at
+/// `t_s` (exact between commands, however far apart the samples are).
+pub fn motor_response(t_s: &[f64], steps: &[DriveStep], params: &MotorParams) -> Vec<f64> {
+    let drive_at = |t: f64| {
         steps
             .iter()
             .rev()
             .find(|s| s.t_s <= t)
-            .map_or(0.0, |s| s.power_pct)
+            .map_or(Drive::Power(0.0), |s| s.drive)
     };
     let mut m = MotorState::default();
     let mut now = t_s.first().copied().unwrap_or(0.0);
@@ -102,61 +101,77 @@ fn unit_response(t_s: &[f64], steps: &[PowerStep], tau_s: f64) -> Vec<f64> {
         // Split the interval at every command inside it.
         let mut cursor = now;
         for s in steps.iter().filter(|s| s.t_s > now && s.t_s < t) {
-            m.step(&params, Drive::Power(power_at(cursor)), s.t_s - cursor);
+            m.step(params, drive_at(cursor), s.t_s - cursor);
             cursor = s.t_s;
         }
-        m.step(&params, Drive::Power(power_at(cursor)), t - cursor);
+        m.step(params, drive_at(cursor), t - cursor);
         now = t;
         out.push(m.angle_deg);
     }
     out
 }
 
-/// Fits a first-order motor (speed and time constant) to angles `angle_deg` sampled at `t_s`
-/// under the power `steps`. For a given time constant the angle is linear in the speed, so the
-/// speed is solved exactly and the time constant found by golden-section search on its logarithm
-/// (1 ms to 10 s).
-pub fn fit_first_order(t_s: &[f64], angle_deg: &[f64], steps: &[PowerStep]) -> Option<MotorFit> {
-    if t_s.len() < 4 || t_s.len() != angle_deg.len() {
-        return None;
+/// The least-squares weight `w` of `y ≈ w g` and the residual sum of squares.
+fn scale_fit(g: &[f64], y: &[f64]) -> (f64, f64) {
+    let gg: f64 = g.iter().map(|v| v * v).sum();
+    if !(gg > 0.0) {
+        return (0.0, f64::INFINITY);
     }
-    let y: Vec<f64> = angle_deg.iter().map(|a| a - angle_deg[0]).collect();
-    let residual = |log_tau: f64| -> (f64, f64) {
-        let g = unit_response(t_s, steps, log_tau.exp());
-        let gg: f64 = g.iter().map(|v| v * v).sum();
-        if gg <= 0.0 {
-            return (f64::INFINITY, 0.0);
-        }
-        let w = g.iter().zip(&y).map(|(a, b)| a * b).sum::<f64>() / gg;
-        let r = g
-            .iter()
-            .zip(&y)
-            .map(|(a, b)| (b - w * a).powi(2))
-            .sum::<f64>();
-        (r, w)
-    };
-    let (mut lo, mut hi) = (0.001f64.ln(), 10f64.ln());
+    let w = g.iter().zip(y).map(|(a, b)| a * b).sum::<f64>() / gg;
+    let r = g.iter().zip(y).map(|(a, b)| (b - w * a).powi(2)).sum();
+    (w, r)
+}
+
+/// The minimum of a unimodal `f` on `[lo, hi]` by golden-section search: `(x, f(x))`.
+fn golden_min(
+    mut f: impl FnMut(f64) -> f64,
+    mut lo: f64,
+    mut hi: f64,
+    iterations: usize,
+) -> (f64, f64) {
     let phi = (5f64.sqrt() - 1.0) / 2.0;
     let mut x1 = hi - phi * (hi - lo);
     let mut x2 = lo + phi * (hi - lo);
-    let (mut f1, mut f2) = (residual(x1).0, residual(x2).0);
-    for _ in 0..80 {
+    let (mut f1, mut f2) = (f(x1), f(x2));
+    for _ in 0..iterations {
         if f1 < f2 {
             hi = x2;
             x2 = x1;
             f2 = f1;
             x1 = hi - phi * (hi - lo);
-            f1 = residual(x1).0;
+            f1 = f(x1);
         } else {
             lo = x1;
             x1 = x2;
             f1 = f2;
             x2 = lo + phi * (hi - lo);
-            f2 = residual(x2).0;
+            f2 = f(x2);
         }
     }
-    let log_tau = (lo + hi) / 2.0;
-    let (r, w) = residual(log_tau);
+    let x = (lo + hi) / 2.0;
+    (x, f(x))
+}
+
+/// Fits a first-order motor (speed and time constant) to angles `angle_deg` sampled at `t_s`
+/// under the power `steps`. For a given time constant the angle is linear in the speed, so the
+/// speed is solved exactly and the time constant found by golden-section search on its logarithm
+/// (1 ms to 10 s).
+pub fn fit_first_order(t_s: &[f64], angle_deg: &[f64], steps: &[DriveStep]) -> Option<MotorFit> {
+    if t_s.len() < 4 || t_s.len() != angle_deg.len() {
+        return None;
+    }
+    let y: Vec<f64> = angle_deg.iter().map(|a| a - angle_deg[0]).collect();
+    let residual = |log_tau: f64| -> (f64, f64) {
+        let tau = log_tau.exp();
+        let unit = MotorParams {
+            no_load_speed_deg_s: 1.0,
+            time_constant_s: tau,
+            coast_time_constant_s: tau,
+        };
+        scale_fit(&motor_response(t_s, steps, &unit), &y)
+    };
+    let (log_tau, _) = golden_min(|x| residual(x).1, 0.001f64.ln(), 10f64.ln(), 80);
+    let (w, r) = residual(log_tau);
     Some(MotorFit {
         speed_deg_s: w,
         time_constant_s: log_tau.exp(),
@@ -271,20 +286,10 @@ mod tests {
             time_constant_s: 0.08,
             coast_time_constant_s: 0.08,
         };
-        let steps = [
-            PowerStep {
-                t_s: 0.0,
-                power_pct: 100.0,
-            },
-            PowerStep {
-                t_s: 2.0,
-                power_pct: -100.0,
-            },
-            PowerStep {
-                t_s: 4.0,
-                power_pct: 0.0,
-            },
-        ];
+        let steps = [(0.0, 100.0), (2.0, -100.0), (4.0, 0.0)].map(|(t_s, p)| DriveStep {
+            t_s,
+            drive: Drive::Power(p),
+        });
         let t: Vec<f64> = (0..600).map(|k| k as f64 * 0.01).collect();
         let mut m = MotorState::default();
         let mut angles = Vec::new();
@@ -294,8 +299,8 @@ mod tests {
                 .iter()
                 .rev()
                 .find(|s| s.t_s <= now)
-                .map_or(0.0, |s| s.power_pct);
-            m.step(&p, Drive::Power(power), tk - now);
+                .map_or(Drive::Power(0.0), |s| s.drive);
+            m.step(&p, power, tk - now);
             now = tk;
             angles.push(m.angle_deg.floor());
         }

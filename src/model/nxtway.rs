@@ -303,9 +303,9 @@ pub fn coefficients(p: &NxtwayParams) -> Coefficients {
         p.body_yaw_inertia_kg_m2(),
     );
     let n2jm = p.gear_ratio.powi(2) * p.motor_inertia_kg_m2;
-    let alpha = p.gear_ratio * p.torque_constant_n_m_a / p.motor_resistance_ohm;
-    let beta = p.gear_ratio * p.torque_constant_n_m_a * p.back_emf_v_s_rad / p.motor_resistance_ohm
-        + p.friction_body_motor;
+    // One DC motor model: the robot's alpha and beta are the bench motor's.
+    let motor = crate::model::motor::DcMotorParams::from_nxtway(p);
+    let (alpha, beta) = (motor.alpha(), motor.beta());
     let fw = p.friction_wheel_floor;
     let e11 = (2.0 * m + big_m) * r * r + 2.0 * jw + 2.0 * n2jm;
     let e12 = big_m * l * r - 2.0 * n2jm;

@@ -14,7 +14,7 @@ pub mod server;
 
 use crate::io::config::VirtualBrick as VirtualConfig;
 use crate::model::gyro::{Gyro, GyroParams};
-use crate::model::motor::{Drive, MotorParams, MotorState};
+use crate::model::motor::{Drive, MotorModel, MotorParams, MotorState};
 use crate::nxt::clock::Clock;
 use crate::nxt::transport::{Transport, TransportError};
 use fs::Flash;
@@ -135,6 +135,8 @@ pub struct Firmware {
     name: String,
     bt_address: [u8; 6],
     battery_mv: u16,
+    motor_model: MotorModel,
+    /// `motor_model` at `battery_mv`.
     motor_params: MotorParams,
     outputs: [Output; 3],
     inputs: [Input; 4],
@@ -249,9 +251,22 @@ impl From<u8> for Fail {
 const MAX_READ_DATA: usize = 58;
 
 impl Firmware {
-    /// A brick as `config` describes it, at time 0, holding still.
+    /// A brick as `config` describes it, at time 0, holding still, with the first-order motors of
+    /// its `[virtual.motor]`.
     pub fn new(config: &VirtualConfig) -> Firmware {
+        let motors = MotorModel::FirstOrder(MotorParams {
+            no_load_speed_deg_s: config.motor.no_load_speed_deg_s,
+            time_constant_s: config.motor.time_constant_s,
+            coast_time_constant_s: config.motor.coast_time_constant_s,
+        });
+        Firmware::with_motors(config, motors)
+    }
+
+    /// A brick as `config` describes it whose three motors are `motors` (e.g. the robot's DC
+    /// motors instead of `[virtual.motor]`).
+    pub fn with_motors(config: &VirtualConfig, motors: MotorModel) -> Firmware {
         let seed = config.seed;
+        let battery_mv = config.battery_mv.min(u32::from(u16::MAX)) as u16;
         Firmware {
             now_s: 0.0,
             name: config.name.clone(),
@@ -264,12 +279,9 @@ impl Firmware {
                 (seed >> 8) as u8,
                 seed as u8,
             ],
-            battery_mv: config.battery_mv.min(u32::from(u16::MAX)) as u16,
-            motor_params: MotorParams {
-                no_load_speed_deg_s: config.motor.no_load_speed_deg_s,
-                time_constant_s: config.motor.time_constant_s,
-                coast_time_constant_s: config.motor.coast_time_constant_s,
-            },
+            battery_mv,
+            motor_model: motors,
+            motor_params: motors.at_battery(f64::from(battery_mv)),
             outputs: [Output::default(); 3],
             inputs: [Input::default(); 4],
             lowspeed: Default::default(),
@@ -291,6 +303,23 @@ impl Firmware {
     /// Replaces what moves the sensors (e.g. a simulated pendulum).
     pub fn set_body(&mut self, body: Box<dyn Body>) {
         self.body = body;
+    }
+
+    /// The motor model of the three ports.
+    pub fn motor_model(&self) -> &MotorModel {
+        &self.motor_model
+    }
+
+    /// The battery voltage GET BATTERY LEVEL reports, mV.
+    pub fn battery_mv(&self) -> u16 {
+        self.battery_mv
+    }
+
+    /// Changes the battery voltage: what GET BATTERY LEVEL reports and, for DC motors, what
+    /// drives them from now on.
+    pub fn set_battery_mv(&mut self, battery_mv: u16) {
+        self.battery_mv = battery_mv;
+        self.motor_params = self.motor_model.at_battery(f64::from(battery_mv));
     }
 
     /// The simulated time, s.
@@ -837,8 +866,17 @@ pub struct VirtualBrick {
 impl VirtualBrick {
     /// A brick as the config's `[virtual]` section describes.
     pub fn new(config: &VirtualConfig) -> VirtualBrick {
+        VirtualBrick::from_firmware(Firmware::new(config), config)
+    }
+
+    /// A brick as `[virtual]` describes whose motors are `motors` (see [`Firmware::with_motors`]).
+    pub fn with_motors(config: &VirtualConfig, motors: MotorModel) -> VirtualBrick {
+        VirtualBrick::from_firmware(Firmware::with_motors(config, motors), config)
+    }
+
+    fn from_firmware(firmware: Firmware, config: &VirtualConfig) -> VirtualBrick {
         VirtualBrick {
-            firmware: Arc::new(Mutex::new(Firmware::new(config))),
+            firmware: Arc::new(Mutex::new(firmware)),
             latency_s: config.command_latency_ms / 1000.0,
             replies: VecDeque::new(),
         }

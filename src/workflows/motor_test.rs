@@ -3,7 +3,9 @@
 //! and a first-order fit, whose speed and largest acceleration are robust to encoder quantisation.
 
 use super::{CaptureError, MotorGuard};
-use crate::analysis::{self, MotorFit, PowerStep};
+use crate::analysis::dc_motor::{self, DcAssumptions, DcFit, DcIdentified};
+use crate::analysis::{self, DriveStep, MotorFit};
+use crate::model::motor::{DcMotorParams, Drive};
 use crate::nxt::brick::Brick;
 use crate::nxt::clock::Clock;
 use crate::nxt::protocol::OutputSettings;
@@ -66,8 +68,10 @@ pub struct MotorRecord {
 pub struct MotorCapture {
     /// The samples.
     pub records: Vec<MotorRecord>,
-    /// The power commands, with the time each was sent.
-    pub steps: Vec<PowerStep>,
+    /// The commands, with the time each was sent.
+    pub steps: Vec<DriveStep>,
+    /// The battery level read before the test, mV (0 when not read).
+    pub battery_mv: u16,
 }
 
 /// The test's results.
@@ -104,9 +108,195 @@ pub fn capture(
     stop: &AtomicBool,
     on_record: &mut dyn FnMut(&MotorRecord) -> std::io::Result<()>,
 ) -> Result<MotorCapture, CaptureError> {
-    let port = options.port;
+    let schedule: Vec<(f64, Drive)> = options
+        .schedule()
+        .iter()
+        .map(|&(t, p)| (t, Drive::Power(f64::from(p))))
+        .collect();
+    let plan = Plan {
+        port: options.port,
+        period_s: options.period_s,
+        duration_s: options.duration_s(),
+        schedule: &schedule,
+    };
+    capture_plan(brick, clock, &plan, stop, on_record)
+}
+
+/// How to identify a DC motor: a power step at each level, each followed by a coast-down.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IdentifyOptions {
+    /// Motor port, 0..=2 for A..C.
+    pub port: u8,
+    /// Sampling period, s.
+    pub period_s: f64,
+    /// The power levels, %, in order.
+    pub levels: Vec<i8>,
+    /// How long each level is held, s.
+    pub drive_s: f64,
+    /// How long the motor then coasts, s.
+    pub coast_s: f64,
+}
+
+impl Default for IdentifyOptions {
+    fn default() -> Self {
+        IdentifyOptions {
+            port: 0,
+            period_s: 0.010,
+            levels: vec![100, -100, 60, -60, 30, -30],
+            drive_s: 0.6,
+            coast_s: 1.0,
+        }
+    }
+}
+
+impl IdentifyOptions {
+    /// The commands: for each level, drive at it, then coast.
+    pub fn schedule(&self) -> Vec<(f64, Drive)> {
+        let segment = self.drive_s + self.coast_s;
+        self.levels
+            .iter()
+            .enumerate()
+            .flat_map(|(k, p)| {
+                let t = k as f64 * segment;
+                [
+                    (t, Drive::Power(f64::from(*p))),
+                    (t + self.drive_s, Drive::Coast),
+                ]
+            })
+            .collect()
+    }
+
+    /// Total length, s.
+    pub fn duration_s(&self) -> f64 {
+        self.levels.len() as f64 * (self.drive_s + self.coast_s)
+    }
+}
+
+/// Runs the identification schedule, as [`capture`] runs the seed's.
+pub fn capture_identify(
+    brick: &mut Brick,
+    clock: &dyn Clock,
+    options: &IdentifyOptions,
+    stop: &AtomicBool,
+    on_record: &mut dyn FnMut(&MotorRecord) -> std::io::Result<()>,
+) -> Result<MotorCapture, CaptureError> {
+    let schedule = options.schedule();
+    let plan = Plan {
+        port: options.port,
+        period_s: options.period_s,
+        duration_s: options.duration_s(),
+        schedule: &schedule,
+    };
+    capture_plan(brick, clock, &plan, stop, on_record)
+}
+
+/// The DC motor's constants from an identification capture.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct DcReport {
+    /// The battery level the brick reported, mV.
+    pub battery_mv: u16,
+    /// The motor voltage at full power on that battery, by the config's PWM mapping, V.
+    pub max_voltage_v: f64,
+    /// What the identification assumed (from the config).
+    pub assumptions: DcAssumptions,
+    /// The fit, with its quality.
+    pub fit: Option<DcFit>,
+    /// The constants, when the fit gives a motor.
+    pub identified: Option<DcIdentified>,
+    /// Why there are no constants, when there are none.
+    pub error: Option<String>,
+    /// Things the user should know (e.g. a time constant too short for the sampling period).
+    pub warnings: Vec<String>,
+}
+
+impl DcReport {
+    /// The constants when they can be trusted: identified and without a warning.
+    pub fn trusted(&self) -> Option<&DcIdentified> {
+        self.identified
+            .as_ref()
+            .filter(|_| self.warnings.is_empty())
+    }
+}
+
+/// Identifies the motor of `capture` (taken with [`capture_identify`]); `config_motor` gives the
+/// PWM mapping and the assumptions (inertia and Kt/Kb).
+pub fn identify(capture: &MotorCapture, config_motor: &DcMotorParams) -> DcReport {
+    let t: Vec<f64> = capture.records.iter().map(|r| r.t_s).collect();
+    let angle: Vec<f64> = capture.records.iter().map(|r| r.rotation_deg).collect();
+    let max_voltage_v = config_motor.max_voltage_v(f64::from(capture.battery_mv));
+    let assumptions = DcAssumptions {
+        inertia_kg_m2: config_motor.inertia_kg_m2,
+        torque_per_back_emf: config_motor.torque_constant_n_m_a / config_motor.back_emf_v_s_rad,
+        gear_ratio: config_motor.gear_ratio,
+    };
+    let mut report = DcReport {
+        battery_mv: capture.battery_mv,
+        max_voltage_v,
+        assumptions,
+        fit: None,
+        identified: None,
+        error: None,
+        warnings: Vec::new(),
+    };
+    let Some(fit) = dc_motor::fit_dc(&t, &angle, &capture.steps, max_voltage_v) else {
+        report.error = Some(format!(
+            "no DC fit: {} samples, {} commands, {:.2} V at full power on {} mV (a record needs at least 8 samples, a driven step and a battery above about 0.6 V)",
+            t.len(),
+            capture.steps.len(),
+            max_voltage_v,
+            capture.battery_mv
+        ));
+        return report;
+    };
+    let (period_ms, _) = analysis::period_stats_ms(&t);
+    if fit.drive_time_constant_s * 1000.0 < 2.0 * period_ms {
+        report.warnings.push(format!(
+            "the driven time constant ({:.1} ms) is shorter than two sampling periods ({:.1} ms):              the resistance, which only it separates from the back-EMF, is not measured. It assumes              an inertia of {:.3e} kg m^2 (robot.motor_inertia_kg_m2 through the gears plus the wheel);              if your motor's is larger, set it and test again",
+            fit.drive_time_constant_s * 1000.0,
+            period_ms,
+            config_motor.inertia_kg_m2
+        ));
+    }
+    if fit.steady_rms_pct > 5.0 {
+        report.warnings.push(format!(
+            "the steady speeds stray {:.1} % from a straight line through 0 in the voltage:              the motor is not the linear DC motor of the model (a load, a stall, or a wheel touching the floor?)",
+            fit.steady_rms_pct
+        ));
+    }
+    match dc_motor::identify_dc(&fit, &assumptions) {
+        Ok(id) => report.identified = Some(id),
+        Err(e) => report.error = Some(e.to_string()),
+    }
+    report.fit = Some(fit);
+    report
+}
+
+/// A schedule of commands on one port, sampled at a period.
+struct Plan<'a> {
+    port: u8,
+    period_s: f64,
+    duration_s: f64,
+    schedule: &'a [(f64, Drive)],
+}
+
+fn capture_plan(
+    brick: &mut Brick,
+    clock: &dyn Clock,
+    plan: &Plan,
+    stop: &AtomicBool,
+    on_record: &mut dyn FnMut(&MotorRecord) -> std::io::Result<()>,
+) -> Result<MotorCapture, CaptureError> {
+    let port = plan.port;
     let mut brick = MotorGuard::new(brick, &[port]);
     let mut out = MotorCapture::default();
+    // The battery the motor runs on (the PWM is a share of it), read before the clock starts.
+    out.battery_mv = brick
+        .get_battery_level_mv()
+        .map_err(|source| CaptureError::Link {
+            samples: 0,
+            at_s: 0.0,
+            source,
+        })?;
     let t0 = clock.now_s();
     let fail = |out: &MotorCapture, source| CaptureError::Link {
         samples: out.records.len(),
@@ -116,10 +306,10 @@ pub fn capture(
     brick
         .reset_motor_position(port, false)
         .map_err(|e| fail(&out, e))?;
-    let schedule = options.schedule();
+    let schedule = plan.schedule;
     let mut next_segment = 0;
     let mut power = 0i8;
-    let samples = (options.duration_s() / options.period_s).round() as usize + 1;
+    let samples = (plan.duration_s / plan.period_s).round() as usize + 1;
     for k in 0..samples {
         if stop.load(Ordering::Relaxed) {
             return Err(CaptureError::Interrupted {
@@ -127,19 +317,32 @@ pub fn capture(
                 at_s: clock.now_s() - t0,
             });
         }
-        let due = k as f64 * options.period_s;
+        let due = k as f64 * plan.period_s;
         clock.sleep_until_s(t0 + due);
         while next_segment < schedule.len() && schedule[next_segment].0 <= due + 1e-9 {
-            power = schedule[next_segment].1;
+            let drive = schedule[next_segment].1;
             // Power 0 with the brake on is the seed's "stopped"; the guard coasts at the end.
-            let settings = OutputSettings::run(port, power);
+            let settings = match drive {
+                Drive::Power(p) => {
+                    power = p.round().clamp(-100.0, 100.0) as i8;
+                    OutputSettings::run(port, power)
+                }
+                Drive::Brake => {
+                    power = 0;
+                    OutputSettings::brake(port)
+                }
+                Drive::Coast => {
+                    power = 0;
+                    OutputSettings::coast(port)
+                }
+            };
             let sent_at = clock.now_s() - t0;
             brick
                 .set_output_state(&settings)
                 .map_err(|e| fail(&out, e))?;
-            out.steps.push(PowerStep {
+            out.steps.push(DriveStep {
                 t_s: sent_at,
-                power_pct: f64::from(power),
+                drive,
             });
             next_segment += 1;
         }
@@ -164,11 +367,12 @@ pub fn from_log(log: &[(f64, f64)], options: &MotorTestOptions) -> MotorCapture 
         records: Vec::with_capacity(log.len()),
         steps: schedule
             .iter()
-            .map(|&(t_s, p)| PowerStep {
+            .map(|&(t_s, p)| DriveStep {
                 t_s,
-                power_pct: f64::from(p),
+                drive: Drive::Power(f64::from(p)),
             })
             .collect(),
+        battery_mv: 0,
     };
     for &(t, rotation) in log {
         let power = schedule
