@@ -4,8 +4,8 @@
 //! Driven at a voltage `V` the shaft follows `J ω' = α V − β ω`, coasting `J ω' = −fm ω`. The
 //! encoder alone gives three numbers: the steady speed per volt `G = α / β`, the driven time
 //! constant `τd = J / β` and the coast-down time constant `τc = J / fm`. [`fit_dc`] finds them by
-//! least squares on the whole angle record (for fixed time constants the angle is linear in `G`,
-//! so `G` is solved exactly and the two time constants found by nested golden-section searches).
+//! least squares on the whole angle record (for fixed time constants the angle is linear in `G`
+//! and an offset, so both are solved exactly and the two time constants found by nested golden-section searches).
 //!
 //! Five constants (Kb, Kt, Rm, fm, J) from three numbers need two assumptions, which
 //! [`DcAssumptions`] states: the inertia `J` the shaft turns, and the ratio `Kt / Kb` (a stronger
@@ -13,7 +13,7 @@
 //! `fm = J / τc`, `β = J / τd`, `α = G β`, `Kb = (β − fm) / α = (1 − τd / τc) / G`,
 //! `Kt = (Kt/Kb) Kb`, `Rm = n Kt / α`. Kb does not depend on `J`; fm and Rm scale with it.
 
-use super::{golden_min, linear_fit, motor_response, scale_fit, DriveStep};
+use super::{golden_min, linear_fit, motor_response, offset_scale_fit, DriveStep};
 use crate::model::motor::{Drive, MotorParams};
 
 /// The three numbers the encoder gives, and how well they explain it.
@@ -70,7 +70,9 @@ pub fn fit_dc(
             time_constant_s: log_tau_d.exp(),
             coast_time_constant_s: log_tau_c.exp(),
         };
-        scale_fit(&motor_response(t_s, steps, &unit), &y)
+        // The offset absorbs the whole-degree encoder's mean truncation.
+        let (_, w, r) = offset_scale_fit(&motor_response(t_s, steps, &unit), &y);
+        (w, r)
     };
     let (lo_d, hi_d) = (0.0002f64.ln(), 10f64.ln());
     let (lo_c, hi_c) = (0.001f64.ln(), 100f64.ln());

@@ -122,6 +122,16 @@ fn scale_fit(g: &[f64], y: &[f64]) -> (f64, f64) {
     (w, r)
 }
 
+/// The least-squares `y ≈ c + w g`: `(c, w, residual sum of squares)`.
+fn offset_scale_fit(g: &[f64], y: &[f64]) -> (f64, f64, f64) {
+    let (c, w) = linear_fit(g, y);
+    if g.is_empty() || !w.is_finite() {
+        return (0.0, 0.0, f64::INFINITY);
+    }
+    let r = g.iter().zip(y).map(|(a, b)| (b - c - w * a).powi(2)).sum();
+    (c, w, r)
+}
+
 /// The minimum of a unimodal `f` on `[lo, hi]` by golden-section search: `(x, f(x))`.
 fn golden_min(
     mut f: impl FnMut(f64) -> f64,
@@ -177,6 +187,13 @@ pub fn fit_first_order(t_s: &[f64], angle_deg: &[f64], steps: &[DriveStep]) -> O
         time_constant_s: log_tau.exp(),
         rms_residual_deg: (r / y.len() as f64).sqrt(),
     })
+}
+
+/// The rail value (1023 or 0) when every reading is exactly it: an analog port with nothing
+/// plugged in (pulled up to 1023) or shorted (0). A sensor, even a quiet one, reads in between.
+pub fn rail_value(raw: &[u16]) -> Option<u16> {
+    let first = *raw.first()?;
+    (matches!(first, 0 | 1023) && raw.iter().all(|v| *v == first)).then_some(first)
 }
 
 /// One point of an Allan deviation curve.
@@ -307,6 +324,19 @@ mod tests {
         let fit = fit_first_order(&t, &angles, &steps).unwrap();
         assert!((fit.speed_deg_s - 850.0).abs() < 850.0 * 0.01, "{fit:?}");
         assert!((fit.time_constant_s - 0.08).abs() < 0.08 * 0.05, "{fit:?}");
+    }
+
+    #[test]
+    fn only_a_constant_rail_reads_as_unplugged() {
+        assert_eq!(rail_value(&[1023; 10]), Some(1023));
+        assert_eq!(rail_value(&[0; 10]), Some(0));
+        assert_eq!(rail_value(&[600; 10]), None, "a quiet gyro");
+        assert_eq!(
+            rail_value(&[1023, 1023, 1022]),
+            None,
+            "a sensor at full scale"
+        );
+        assert_eq!(rail_value(&[]), None);
     }
 
     #[test]

@@ -313,16 +313,18 @@ pub struct GyroIdleArgs {
     /// Time between readings, ms
     #[arg(long, default_value_t = 20.0)]
     period_ms: f64,
-    /// Control-loop period the recommended EMA offset weight is for, ms
-    #[arg(long, default_value_t = 10.0)]
-    loop_period_ms: f64,
+    /// Control-loop period the recommended EMA offset weight is for, ms [default: the config's
+    /// deploy.loop_period_ms]
+    #[arg(long)]
+    loop_period_ms: Option<f64>,
     /// Output folder [default: ./nxtbal-out/gyro-idle-<timestamp>/]
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
     /// Print one JSON object on stdout
     #[arg(long)]
     json: bool,
-    /// Store the measured noise and drift in this config's [gyro] section
+    /// Store the measured noise and drift in this config's [gyro] section and the recommended EMA
+    /// weight in its [deploy] gyro_ema_weight (comments are kept)
     #[arg(long, value_name = "FILE")]
     write_config: Option<PathBuf>,
     /// Log on the brick itself (exact timing), as the seed did: generate, compile and run a program
@@ -332,13 +334,16 @@ pub struct GyroIdleArgs {
 
 /// Runs `gyro-idle`.
 pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
+    let config = args.config.load()?;
+    let loop_period_ms = args
+        .loop_period_ms
+        .unwrap_or(f64::from(config.deploy.loop_period_ms));
     if args.samples < 3
         || !(args.period_ms.is_finite() && args.period_ms > 0.0)
-        || !(args.loop_period_ms.is_finite() && args.loop_period_ms > 0.0)
+        || !(loop_period_ms.is_finite() && loop_period_ms > 0.0)
     {
         anyhow::bail!("--samples must be at least 3 and --period-ms and --loop-period-ms positive");
     }
-    let config = args.config.load()?;
     let dir = out_dir(&args.out, "gyro-idle")?;
     let csv_path = dir.join("gyro_idle.csv");
     let mut sink = CsvSink::create(csv_path.clone())?;
@@ -404,7 +409,7 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
         )
         .map_err(|e| capture_failed(e, &sink.path))?
     };
-    let report = gyro_idle::analyse(&records, args.loop_period_ms / 1000.0);
+    let report = gyro_idle::analyse(&records, loop_period_ms / 1000.0);
     let raw = Chart {
         title: format!("Raw gyro at rest, S{}", args.port + 1),
         x_label: "time (s)".into(),
@@ -456,6 +461,10 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
     };
     let [svg1, png1] = raw.write(&dir, "gyro_idle")?;
     let [svg2, png2] = allan.write(&dir, "allan")?;
+    // What is printed is what is stored.
+    let noise = (report.noise_std_counts * 1000.0).round() / 1000.0;
+    let drift = (report.drift_counts_per_min * 1000.0).round() / 1000.0;
+    let ema: f64 = format!("{:.4e}", report.recommended_ema_weight).parse()?;
     if let Some(path) = &args.write_config {
         update_config(
             path,
@@ -463,12 +472,17 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
                 Setting {
                     section: "gyro",
                     key: "noise_std_counts",
-                    value: (report.noise_std_counts * 1000.0).round() / 1000.0,
+                    value: noise,
                 },
                 Setting {
                     section: "gyro",
                     key: "drift_counts_per_min",
-                    value: (report.drift_counts_per_min * 1000.0).round() / 1000.0,
+                    value: drift,
+                },
+                Setting {
+                    section: "deploy",
+                    key: "gyro_ema_weight",
+                    value: ema,
                 },
             ],
         )?;
@@ -495,16 +509,21 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
         report.mean_counts, report.std_counts
     );
     println!(
-        "drift          {:+.3} counts/min from {:.2} counts; noise around it {:.3} counts",
-        report.drift_counts_per_min, report.offset_counts_at_start, report.noise_std_counts
+        "drift          {drift:+} counts/min from {:.2} counts; noise around it {noise} counts",
+        report.offset_counts_at_start
     );
     if let (Some(arw), Some(b)) = (report.angle_random_walk, report.bias_instability_counts) {
         println!("allan          angle random walk {arw:.4} counts*sqrt(s), bias instability {b:.4} counts");
     }
     println!(
-        "ema weight     {:.6} per {} ms loop (HTWay's EMAOFFSET; HTWay ships 0.0005)",
-        report.recommended_ema_weight, args.loop_period_ms
+        "ema weight     {ema} per {loop_period_ms} ms loop (HTWay's EMAOFFSET; HTWay ships 0.0005)"
     );
+    if let Some(path) = &args.write_config {
+        println!(
+            "stored them in {} ([gyro] noise_std_counts, drift_counts_per_min; [deploy] gyro_ema_weight)",
+            path.display()
+        );
+    }
     print_files(&[csv_path, png1, svg1, png2, svg2]);
     Ok(())
 }

@@ -51,6 +51,21 @@ pub enum CaptureError {
     /// The gyro could not be calibrated before the run.
     #[error("cannot start: {0}")]
     Calibration(String),
+    /// An analog port read the same rail value every time: nothing is plugged in (1023, pulled
+    /// up) or it is shorted (0).
+    #[error(
+        "nothing seems plugged into S{port}: every reading is {raw} ({readings} readings, no noise); \
+         an empty analog port reads 1023 and a shorted one 0. Plug the gyro into S{port}, or give \
+         the port it is on with --port"
+    )]
+    NothingPlugged {
+        /// The port, 1-based.
+        port: u8,
+        /// The value every reading had.
+        raw: u16,
+        /// Readings taken.
+        readings: usize,
+    },
     /// A sensor never reported a valid value after SET INPUT MODE.
     #[error("sensor port S{port} never became valid; is the sensor plugged in?")]
     SensorNotValid {
@@ -66,7 +81,9 @@ impl CaptureError {
             CaptureError::Interrupted { samples, .. }
             | CaptureError::Link { samples, .. }
             | CaptureError::Record { samples, .. } => *samples,
-            CaptureError::SensorNotValid { .. } | CaptureError::Calibration(_) => 0,
+            CaptureError::SensorNotValid { .. }
+            | CaptureError::NothingPlugged { .. }
+            | CaptureError::Calibration(_) => 0,
         }
     }
 }
@@ -109,8 +126,12 @@ impl Drop for MotorGuard<'_> {
     }
 }
 
-/// Sets an input port up for the HiTechnic gyro (LIGHT_INACTIVE + RAW, as NXC's SetSensorHTGyro)
-/// and waits, on `clock`, until its values are valid.
+/// Readings [`setup_gyro`] takes to tell an empty port from a gyro, and their spacing, s.
+const PLUGGED_CHECK: (usize, f64) = (10, 0.005);
+
+/// Sets an input port up for the HiTechnic gyro (LIGHT_INACTIVE + RAW, as NXC's SetSensorHTGyro),
+/// waits, on `clock`, until its values are valid, and refuses a port with nothing plugged in
+/// (every one of a few readings at the same rail value, see [`crate::analysis::rail_value`]).
 pub fn setup_gyro(brick: &mut Brick, clock: &dyn Clock, port: u8) -> Result<(), CaptureError> {
     let link = |source| CaptureError::Link {
         samples: 0,
@@ -122,7 +143,20 @@ pub fn setup_gyro(brick: &mut Brick, clock: &dyn Clock, port: u8) -> Result<(), 
         .map_err(link)?;
     for _ in 0..100 {
         if brick.get_input_values(port).map_err(link)?.valid {
-            return Ok(());
+            let (readings, spacing_s) = PLUGGED_CHECK;
+            let mut raw = Vec::with_capacity(readings);
+            for _ in 0..readings {
+                clock.sleep_until_s(clock.now_s() + spacing_s);
+                raw.push(brick.get_input_values(port).map_err(link)?.raw_adc);
+            }
+            return match crate::analysis::rail_value(&raw) {
+                Some(value) => Err(CaptureError::NothingPlugged {
+                    port: port + 1,
+                    raw: value,
+                    readings,
+                }),
+                None => Ok(()),
+            };
         }
         clock.sleep_until_s(clock.now_s() + 0.01);
     }

@@ -141,7 +141,7 @@ impl Default for IdentifyOptions {
     fn default() -> Self {
         IdentifyOptions {
             port: 0,
-            period_s: 0.010,
+            period_s: 0.005,
             levels: vec![100, -100, 60, -60, 30, -30],
             drive_s: 0.6,
             coast_s: 1.0,
@@ -249,9 +249,12 @@ pub fn identify(capture: &MotorCapture, config_motor: &DcMotorParams) -> DcRepor
         return report;
     };
     let (period_ms, _) = analysis::period_stats_ms(&t);
-    if fit.drive_time_constant_s * 1000.0 < 2.0 * period_ms {
+    if fit.drive_time_constant_s * 1000.0 < 1.5 * period_ms {
         report.warnings.push(format!(
-            "the driven time constant ({:.1} ms) is shorter than two sampling periods ({:.1} ms):              the resistance, which only it separates from the back-EMF, is not measured. It assumes              an inertia of {:.3e} kg m^2 (robot.motor_inertia_kg_m2 through the gears plus the wheel);              if your motor's is larger, set it and test again",
+            "the driven time constant ({:.1} ms) is shorter than 1.5 sampling periods ({:.1} ms): \
+             the resistance, which only it separates from the back-EMF, is not measured. It assumes \
+             an inertia of {:.3e} kg m^2 (robot.motor_inertia_kg_m2 through the gears plus the wheel); \
+             if your motor's is larger, set it and test again",
             fit.drive_time_constant_s * 1000.0,
             period_ms,
             config_motor.inertia_kg_m2
@@ -259,7 +262,8 @@ pub fn identify(capture: &MotorCapture, config_motor: &DcMotorParams) -> DcRepor
     }
     if fit.steady_rms_pct > 5.0 {
         report.warnings.push(format!(
-            "the steady speeds stray {:.1} % from a straight line through 0 in the voltage:              the motor is not the linear DC motor of the model (a load, a stall, or a wheel touching the floor?)",
+            "the steady speeds stray {:.1} % from a straight line through 0 in the voltage: \
+             the motor is not the linear DC motor of the model (a load, a stall, or a wheel touching the floor?)",
             fit.steady_rms_pct
         ));
     }

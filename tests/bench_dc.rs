@@ -1,0 +1,208 @@
+//! The bench on a robot file: the virtual brick's motors are DC motors with constants hidden from
+//! motor-test, which must identify them; an empty sensor port is refused.
+
+use nxtbal::io::config::Config;
+use nxtbal::model::motor::{DcMotorParams, MotorModel};
+use nxtbal::model::nxtway::NxtwayParams;
+use nxtbal::nxt::brick::Brick;
+use nxtbal::virtual_brick::VirtualBrick;
+use nxtbal::workflows::calibrate::{calibrate, CalibrateError, CalibrateOptions};
+use nxtbal::workflows::gyro_idle::{self, GyroIdleOptions};
+use nxtbal::workflows::motor_test::{self, IdentifyOptions};
+use nxtbal::workflows::CaptureError;
+use std::sync::atomic::AtomicBool;
+
+/// The robot the user's file describes: the published NXTway-GS with a rotor inertia large enough
+/// for the driven time constant to be sampled (the published 1e-5 kg m² gives about 1.4 ms).
+fn robot_file() -> NxtwayParams {
+    NxtwayParams {
+        motor_inertia_kg_m2: 6e-4,
+        ..NxtwayParams::nxtway_gs()
+    }
+}
+
+/// The robot the brick really has: another motor, same inertia (which motor-test assumes).
+fn hidden(kb_kt_scale: f64, rm_scale: f64, fm_scale: f64) -> NxtwayParams {
+    let p = robot_file();
+    NxtwayParams {
+        back_emf_v_s_rad: p.back_emf_v_s_rad * kb_kt_scale,
+        torque_constant_n_m_a: p.torque_constant_n_m_a * kb_kt_scale,
+        motor_resistance_ohm: p.motor_resistance_ohm * rm_scale,
+        friction_body_motor: p.friction_body_motor * fm_scale,
+        ..p
+    }
+}
+
+fn within(got: f64, want: f64, rel: f64) -> bool {
+    (got - want).abs() <= rel * want.abs()
+}
+
+#[test]
+fn motor_test_identifies_hidden_dc_motors_at_the_battery_it_reads() {
+    // A stronger motor on a fuller battery, a weaker one on a flatter battery.
+    for (scale, rm, fm, battery_mv) in [(1.15, 0.82, 1.3, 8100), (0.85, 1.12, 0.75, 7300)] {
+        let truth = hidden(scale, rm, fm);
+        let mut config = Config::seed();
+        config.virtual_brick.battery_mv = battery_mv;
+        let vb = VirtualBrick::with_motors(
+            &config.virtual_brick,
+            MotorModel::Dc(DcMotorParams::from_nxtway(&truth)),
+        );
+        let clock = vb.clock();
+        let fw = vb.shared();
+        let mut brick = Brick::new(Box::new(vb));
+        let options = IdentifyOptions::default();
+        let capture = motor_test::capture_identify(
+            &mut brick,
+            &clock,
+            &options,
+            &AtomicBool::new(false),
+            &mut |_| Ok(()),
+        )
+        .unwrap();
+        assert_eq!(capture.battery_mv, battery_mv as u16);
+        let report = motor_test::identify(&capture, &DcMotorParams::from_nxtway(&robot_file()));
+        let id = report.trusted().unwrap_or_else(|| panic!("{report:#?}"));
+        assert!(
+            within(id.back_emf_v_s_rad, truth.back_emf_v_s_rad, 0.10),
+            "Kb {id:?} vs {truth:?}"
+        );
+        assert!(
+            within(id.torque_constant_n_m_a, truth.torque_constant_n_m_a, 0.10),
+            "Kt {id:?}"
+        );
+        assert!(
+            within(id.motor_resistance_ohm, truth.motor_resistance_ohm, 0.10),
+            "Rm {id:?} vs {}",
+            truth.motor_resistance_ohm
+        );
+        assert!(
+            within(id.friction_body_motor, truth.friction_body_motor, 0.10),
+            "fm {id:?} vs {}",
+            truth.friction_body_motor
+        );
+        let fit = report.fit.as_ref().unwrap();
+        assert_eq!(fit.levels.len(), options.levels.len());
+        assert!(fit.rms_residual_deg < 2.0, "{fit:?}");
+        assert_eq!(fw.lock().unwrap().motor_power(0), 0, "motor stopped");
+    }
+}
+
+#[test]
+fn the_published_inertia_is_too_small_to_sample_and_motor_test_says_so() {
+    let truth = NxtwayParams::nxtway_gs();
+    let config = Config::seed();
+    let vb = VirtualBrick::with_motors(
+        &config.virtual_brick,
+        MotorModel::Dc(DcMotorParams::from_nxtway(&truth)),
+    );
+    let clock = vb.clock();
+    let mut brick = Brick::new(Box::new(vb));
+    let capture = motor_test::capture_identify(
+        &mut brick,
+        &clock,
+        &IdentifyOptions::default(),
+        &AtomicBool::new(false),
+        &mut |_| Ok(()),
+    )
+    .unwrap();
+    let report = motor_test::identify(&capture, &DcMotorParams::from_nxtway(&truth));
+    assert!(report.trusted().is_none(), "{report:#?}");
+    assert!(
+        report
+            .warnings
+            .iter()
+            .any(|w| w.contains("motor_inertia_kg_m2")),
+        "{:?}",
+        report.warnings
+    );
+}
+
+#[test]
+fn the_brick_reports_the_battery_its_dc_motors_run_on() {
+    let truth = robot_file();
+    let dc = DcMotorParams::from_nxtway(&truth);
+    let mut config = Config::seed();
+    config.virtual_brick.battery_mv = 8000;
+    let vb = VirtualBrick::with_motors(&config.virtual_brick, MotorModel::Dc(dc));
+    let fw = vb.shared();
+    let clock = vb.clock();
+    let mut brick = Brick::new(Box::new(vb));
+    let speed_at = |brick: &mut Brick, mv: u16| {
+        fw.lock().unwrap().set_battery_mv(mv);
+        assert_eq!(brick.get_battery_level_mv().unwrap(), mv);
+        brick
+            .set_output_state(&nxtbal::nxt::protocol::OutputSettings::run(0, 100))
+            .unwrap();
+        let t = nxtbal::nxt::clock::Clock::now_s(&clock);
+        nxtbal::nxt::clock::Clock::sleep_until_s(&clock, t + 1.0);
+        fw.lock().unwrap().motor_speed_deg_s(0)
+    };
+    let full = speed_at(&mut brick, 8000);
+    let flat = speed_at(&mut brick, 6500);
+    // Steady speed alpha V / beta with V = 0.001089 mV - 0.625 (the robot's PWM mapping).
+    let v = |mv: f64| 0.001089 * mv - 0.625;
+    let alpha = truth.torque_constant_n_m_a / truth.motor_resistance_ohm;
+    let beta = alpha * truth.back_emf_v_s_rad + truth.friction_body_motor;
+    let want = (alpha * v(8000.0) / beta).to_degrees();
+    assert!(within(full, want, 0.001), "{full} vs {want}");
+    assert!(within(flat / full, v(6500.0) / v(8000.0), 0.001));
+}
+
+#[test]
+fn calibrate_and_gyro_idle_refuse_an_empty_port() {
+    // The gyro is on S2; S4 has nothing on it.
+    let mut config = Config::seed();
+    config.virtual_brick.gyro_port = 2;
+    config.validate().unwrap();
+    let vb = VirtualBrick::new(&config.virtual_brick);
+    let clock = vb.clock();
+    let mut brick = Brick::new(Box::new(vb));
+    let err = calibrate(
+        &mut brick,
+        &clock,
+        &CalibrateOptions::default(),
+        &AtomicBool::new(false),
+    )
+    .unwrap_err();
+    assert!(
+        matches!(
+            err,
+            CalibrateError::Capture(CaptureError::NothingPlugged {
+                port: 4,
+                raw: 1023,
+                ..
+            })
+        ),
+        "{err:?}"
+    );
+    let text = err.to_string();
+    assert!(
+        text.contains("nothing seems plugged into S4: every reading is 1023"),
+        "{text}"
+    );
+    let mut kept = 0;
+    let err = gyro_idle::capture(
+        &mut brick,
+        &clock,
+        &GyroIdleOptions::default(),
+        &AtomicBool::new(false),
+        &mut |_| {
+            kept += 1;
+            Ok(())
+        },
+    )
+    .unwrap_err();
+    assert!(
+        matches!(err, CaptureError::NothingPlugged { port: 4, .. }),
+        "{err:?}"
+    );
+    assert_eq!(kept, 0, "refused before logging");
+    // The port the gyro is on still calibrates.
+    let options = CalibrateOptions {
+        port: 1,
+        ..CalibrateOptions::default()
+    };
+    let cal = calibrate(&mut brick, &clock, &options, &AtomicBool::new(false)).unwrap();
+    assert!((cal.offset_counts - 599.6).abs() < 1.0, "{cal:?}");
+}
