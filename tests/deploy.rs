@@ -2,8 +2,8 @@
 //! paths (missing nbc, full flash, compile errors, link faults, bad read-back), plus the on-brick
 //! capture pieces.
 //!
-//! Tests that need nbc print "SKIPPED: nbc not installed (apt-get install nbc)" when it is
-//! missing, except under CI (env var CI set), where a missing nbc fails them.
+//! Tests that need nbc are `#[ignore = "needs nbc (apt-get install nbc)"]`: a plain `cargo test`
+//! lists them as ignored; `cargo test -- --include-ignored` runs them.
 
 use assert_cmd::Command;
 use nxtbal::io::config::{Config, TemplateKind};
@@ -17,23 +17,13 @@ use nxtbal::nxt::clock::Clock;
 use nxtbal::nxt::transport::{Transport, TransportError};
 use nxtbal::virtual_brick::{Firmware, VirtualBrick};
 use predicates::prelude::*;
+
+mod common;
+use common::nbc;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 const NOW: &str = "2024-05-01T12:00:00Z";
-
-fn nbc_or_skip() -> Option<Nbc> {
-    match Nbc::locate("") {
-        Ok(n) => Some(n),
-        Err(e) => {
-            if std::env::var_os("CI").is_some() {
-                panic!("CI must have nbc: {e}");
-            }
-            eprintln!("SKIPPED: nbc not installed (apt-get install nbc)");
-            None
-        }
-    }
-}
 
 fn nxtbal() -> Command {
     Command::cargo_bin("nxtbal").unwrap()
@@ -50,8 +40,9 @@ fn compile_balance(nbc: &Nbc, kind: TemplateKind, gains: &[f64]) -> Vec<u8> {
 }
 
 #[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
 fn both_templates_compile_for_several_gain_sets() {
-    let Some(nbc) = nbc_or_skip() else { return };
+    let nbc = nbc();
     for gains in [
         [19800.0, 630.0],
         [-1e20, 1e-20],
@@ -71,8 +62,9 @@ fn both_templates_compile_for_several_gain_sets() {
 }
 
 #[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
 fn the_logging_programs_compile() {
-    let Some(nbc) = nbc_or_skip() else { return };
+    let nbc = nbc();
     let g = gyro_idle_program(&GyroIdleSpec::default(), NOW).unwrap();
     check_rxe(&nbc.compile(&g.source, "gyro_idle.nxc").unwrap().rxe).unwrap();
     let m = motor_test_program(&MotorTestSpec::default(), NOW).unwrap();
@@ -80,8 +72,9 @@ fn the_logging_programs_compile() {
 }
 
 #[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
 fn compile_errors_come_back_with_their_line() {
-    let Some(nbc) = nbc_or_skip() else { return };
+    let nbc = nbc();
     let broken = "task main() {\n  int x = 1;\n  x = y + 2;\n  Wait(10);\n  foo(;\n}\n";
     let e = nbc.compile(broken, "broken.nxc").unwrap_err();
     let errors = e.diagnostics();
@@ -98,8 +91,9 @@ fn compile_errors_come_back_with_their_line() {
 }
 
 #[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
 fn upload_to_the_virtual_brick_reads_back_identical() {
-    let Some(nbc) = nbc_or_skip() else { return };
+    let nbc = nbc();
     let rxe = compile_balance(&nbc, TemplateKind::Seed, &[19800.0, 630.0]);
     let vb = VirtualBrick::new(&Config::seed().virtual_brick);
     let fw = vb.shared();
@@ -116,10 +110,8 @@ fn upload_to_the_virtual_brick_reads_back_identical() {
 }
 
 #[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
 fn cli_deploys_to_the_virtual_brick_and_keeps_its_files() {
-    if nbc_or_skip().is_none() {
-        return;
-    }
     let dir = tempfile::tempdir().unwrap();
     let out = nxtbal()
         .args([
@@ -149,10 +141,8 @@ fn cli_deploys_to_the_virtual_brick_and_keeps_its_files() {
 }
 
 #[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
 fn cli_deploys_a_tune_result_with_its_hash() {
-    if nbc_or_skip().is_none() {
-        return;
-    }
     let dir = tempfile::tempdir().unwrap();
     nxtbal()
         .args(["tune", "--quiet", "--set", "tune.evaluations=200", "--out"])
@@ -219,10 +209,8 @@ fn cli_rejects_bad_names_and_gain_counts() {
 }
 
 #[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
 fn cli_full_flash_says_bytes_needed_and_free() {
-    if nbc_or_skip().is_none() {
-        return;
-    }
     nxtbal()
         .args(["deploy", "--gains", "19800,630", "--brick", "sim"])
         .args(["--set", "virtual.flash_bytes=1000"])
@@ -234,8 +222,9 @@ fn cli_full_flash_says_bytes_needed_and_free() {
 }
 
 #[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
 fn full_flash_leaves_nothing_half_written() {
-    let Some(nbc) = nbc_or_skip() else { return };
+    let nbc = nbc();
     let rxe = compile_balance(&nbc, TemplateKind::Seed, &[19800.0, 630.0]);
     let mut config = Config::seed().virtual_brick;
     config.flash_bytes = (rxe.len() + 100) as u32;

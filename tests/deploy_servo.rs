@@ -1,32 +1,22 @@
 //! The `servo` template (NXTway-GS servo controller): it compiles with the real nbc for several
 //! gain sets, takes exactly 5 gains, and writes each gain as its exact 32-bit value.
 //!
-//! Tests that need nbc print "SKIPPED: nbc not installed (apt-get install nbc)" when it is
-//! missing, except under CI (env var CI set), where a missing nbc fails them.
+//! Tests that need nbc are `#[ignore = "needs nbc (apt-get install nbc)"]`: a plain `cargo test`
+//! lists them as ignored; `cargo test -- --include-ignored` runs them.
 
 use assert_cmd::Command;
 use nxtbal::io::config::{Config, TemplateKind};
 use nxtbal::nxc::generate::{balance_program, gain_names, GainSource, GenerateError, Program};
-use nxtbal::nxc::nbc::{check_rxe, Nbc};
+use nxtbal::nxc::nbc::check_rxe;
 use predicates::prelude::*;
+
+mod common;
+use common::nbc;
 
 const NOW: &str = "2024-05-01T12:00:00Z";
 
 /// The published NXTway-GS servo gain KK (control-reference §3c).
 const NXTWAY_GS_KK: [f64; 5] = [-0.8351, -34.1896, -1.2935, -2.8141, -0.4472];
-
-fn nbc_or_skip() -> Option<Nbc> {
-    match Nbc::locate("") {
-        Ok(n) => Some(n),
-        Err(e) => {
-            if std::env::var_os("CI").is_some() {
-                panic!("CI must have nbc: {e}");
-            }
-            eprintln!("SKIPPED: nbc not installed (apt-get install nbc)");
-            None
-        }
-    }
-}
 
 fn servo(gains: &[f64]) -> Result<Program, GenerateError> {
     balance_program(
@@ -68,8 +58,9 @@ const GAIN_SETS: [[f64; 5]; 6] = [
 ];
 
 #[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
 fn servo_compiles_for_several_gain_sets() {
-    let Some(nbc) = nbc_or_skip() else { return };
+    let nbc = nbc();
     for gains in GAIN_SETS {
         let p = servo(&gains).unwrap_or_else(|e| panic!("{gains:?}: {e}"));
         let c = nbc
@@ -81,8 +72,9 @@ fn servo_compiles_for_several_gain_sets() {
 }
 
 #[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
 fn servo_compiles_at_4_ms_with_the_other_motor_sign() {
-    let Some(nbc) = nbc_or_skip() else { return };
+    let nbc = nbc();
     let mut config = Config::seed();
     config.deploy.loop_period_ms = 4;
     config.deploy.motor_sign = 1;
@@ -150,8 +142,8 @@ fn servo_source_holds_each_gain_exactly() {
 }
 
 #[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
 fn cli_deploys_servo_with_the_design_gains_or_given_ones() {
-    let Some(_) = nbc_or_skip() else { return };
     let out = Command::cargo_bin("nxtbal")
         .unwrap()
         .args(["deploy", "--template", "servo", "--dry-run", "--json"])

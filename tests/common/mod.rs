@@ -35,3 +35,9 @@ pub fn serve_virtual_brick() -> (KillOnDrop, String) {
         .to_string();
     (server, addr)
 }
+
+/// The nbc on PATH. Tests that call this are `#[ignore = "needs nbc (apt-get install nbc)"]`, so
+/// it is there when they run; if not, they fail saying so.
+pub fn nbc() -> nxtbal::nxc::nbc::Nbc {
+    nxtbal::nxc::nbc::Nbc::locate("").unwrap_or_else(|e| panic!("{e}"))
+}
