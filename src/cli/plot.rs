@@ -65,7 +65,7 @@ impl Chart {
         let mut s = String::new();
         let _ = write!(
             s,
-            r#"<svg xmlns="http://www.w3.org/2000/svg" width="{WIDTH}" height="{height}" viewBox="0 0 {WIDTH} {height}" font-family="DejaVu Sans, Arial, sans-serif" font-size="12">"#
+            r#"<svg xmlns="http://www.w3.org/2000/svg" width="{WIDTH}" height="{height}" viewBox="0 0 {WIDTH} {height}" font-family="{FONT_FAMILY}" font-size="12">"#
         );
         let _ = write!(
             s,
@@ -279,16 +279,25 @@ fn esc(text: &str) -> String {
         .replace('>', "&gt;")
 }
 
-fn rasterise(svg: &str) -> anyhow::Result<Vec<u8>> {
+/// The family of the embedded font, the only one the renderer knows.
+pub const FONT_FAMILY: &str = "DejaVu Sans";
+
+/// DejaVu Sans (Bitstream Vera licence, `data/fonts/LICENSE-DejaVu`), embedded so that every plot
+/// has its text on a machine without fonts.
+static FONT: &[u8] = include_bytes!("../../data/fonts/DejaVuSans.ttf");
+
+fn render(svg: &str) -> anyhow::Result<resvg::tiny_skia::Pixmap> {
     use resvg::{tiny_skia, usvg};
     static FONTS: OnceLock<std::sync::Arc<usvg::fontdb::Database>> = OnceLock::new();
     let fonts = FONTS.get_or_init(|| {
         let mut db = usvg::fontdb::Database::new();
-        db.load_system_fonts();
+        db.load_font_data(FONT.to_vec());
+        db.set_sans_serif_family(FONT_FAMILY);
         std::sync::Arc::new(db)
     });
     let options = usvg::Options {
         fontdb: fonts.clone(),
+        font_family: FONT_FAMILY.to_string(),
         ..usvg::Options::default()
     };
     let tree = usvg::Tree::from_str(svg, &options)?;
@@ -296,7 +305,11 @@ fn rasterise(svg: &str) -> anyhow::Result<Vec<u8>> {
     let mut pixmap = tiny_skia::Pixmap::new(size.width(), size.height())
         .ok_or_else(|| anyhow::anyhow!("the plot has no area"))?;
     resvg::render(&tree, tiny_skia::Transform::default(), &mut pixmap.as_mut());
-    Ok(pixmap.encode_png()?)
+    Ok(pixmap)
+}
+
+fn rasterise(svg: &str) -> anyhow::Result<Vec<u8>> {
+    Ok(render(svg)?.encode_png()?)
 }
 
 use nxtbal::io as crate_io;
@@ -310,5 +323,76 @@ mod tests {
         assert_eq!(ticks(0.0, 10.0), vec![0.0, 2.0, 4.0, 6.0, 8.0, 10.0]);
         let t = ticks(-0.013, 0.052);
         assert!(t.first().unwrap() >= &-0.013 && t.last().unwrap() <= &0.052 && t.len() == 3);
+    }
+
+    fn chart(title: &str) -> Chart {
+        Chart {
+            title: title.into(),
+            x_label: "time (s)".into(),
+            log_x: false,
+            panels: vec![Panel {
+                y_label: "theta (deg)".into(),
+                series: vec![Series {
+                    name: "theta".into(),
+                    points: vec![(0.0, 0.0), (1.0, 1.0)],
+                }],
+                log_y: false,
+            }],
+        }
+    }
+
+    /// Dark pixels (all channels under 100) in rows `y0..y1`.
+    fn dark_pixels(p: &resvg::tiny_skia::Pixmap, y0: u32, y1: u32) -> usize {
+        (y0..y1)
+            .flat_map(|y| (0..p.width()).map(move |x| (x, y)))
+            .filter(|&(x, y)| {
+                let c = p.pixel(x, y).unwrap();
+                c.red() < 100 && c.green() < 100 && c.blue() < 100
+            })
+            .count()
+    }
+
+    #[test]
+    fn the_title_is_drawn_with_the_embedded_font_alone() {
+        // The renderer loads no system fonts: a title strip with text has ink, one without has none.
+        let with = render(&chart("Response of the seed").to_svg()).unwrap();
+        let without = render(&chart("").to_svg()).unwrap();
+        assert_eq!(dark_pixels(&without, 10, 34), 0);
+        let ink = dark_pixels(&with, 10, 34);
+        // 20 glyphs at 16 px: a few hundred dark pixels, all within the centred title's width.
+        assert!(ink > 200, "{ink} dark pixels in the title strip");
+        // The axis labels and ticks are there too: the panel area has more ink with text than
+        // the bare frame, line and grid would give (same chart, text stripped).
+        let svg = chart("").to_svg();
+        let no_text = strip_text(&svg);
+        let bare = render(&no_text).unwrap();
+        assert!(
+            dark_pixels(&without, 34, without.height())
+                > dark_pixels(&bare, 34, bare.height()) + 100
+        );
+    }
+
+    /// The SVG with every `<text>` element removed.
+    fn strip_text(svg: &str) -> String {
+        let mut out = String::new();
+        let mut rest = svg;
+        while let Some(i) = rest.find("<text") {
+            out.push_str(&rest[..i]);
+            let end = rest[i..].find("</text>").unwrap() + i + "</text>".len();
+            rest = &rest[end..];
+        }
+        out.push_str(rest);
+        out
+    }
+
+    #[test]
+    fn the_svg_names_the_embedded_family() {
+        let svg = chart("t").to_svg();
+        assert!(svg.contains(r#"font-family="DejaVu Sans""#), "{svg}");
+        // The embedded font really is that family.
+        let mut db = resvg::usvg::fontdb::Database::new();
+        db.load_font_data(FONT.to_vec());
+        let face = db.faces().next().unwrap();
+        assert!(face.families.iter().any(|(name, _)| name == FONT_FAMILY));
     }
 }
