@@ -312,7 +312,7 @@ fn serve(config: &ConfigArgs, sim: bool, listen: &str) -> anyhow::Result<()> {
     let config = config.load()?;
     let listener = TcpListener::bind(listen).with_context(|| format!("listening on {listen}"))?;
     let addr = listener.local_addr()?;
-    let firmware = Arc::new(Mutex::new(Firmware::new(&config.virtual_brick)));
+    let firmware = Arc::new(Mutex::new(Firmware::from_config(&config)));
     println!("serving the virtual brick on {addr} (nxt-server protocol; Ctrl-C stops)");
     let _ = std::io::stdout().flush();
     let stop = Arc::new(AtomicBool::new(false));

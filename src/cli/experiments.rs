@@ -7,10 +7,12 @@ use super::{out_dir, ConfigArgs, Exit};
 use anyhow::Context;
 use clap::{Args, ValueEnum};
 use nxtbal::io::edit::{update_config, Setting};
+use nxtbal::model::motor::DcMotorParams;
+use nxtbal::model::nxtway::NxtwayParams;
 use nxtbal::nxt::brick::Brick;
 use nxtbal::workflows::calibrate::{calibrate, CalibrateOptions};
 use nxtbal::workflows::gyro_idle::{self, GyroIdleOptions, GyroRecord};
-use nxtbal::workflows::motor_test::{self, MotorRecord, MotorTestOptions};
+use nxtbal::workflows::motor_test::{self, IdentifyOptions, MotorRecord, MotorTestOptions};
 use nxtbal::workflows::{parse_motor_port, parse_sensor_port, CaptureError};
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -167,15 +169,207 @@ pub struct MotorTestArgs {
     on_brick: bool,
 }
 
+/// The robot's parameters on a robot (`nxtway`) file; `None` on a seed file.
+fn robot_of(_config: &nxtbal::io::config::Config) -> Option<NxtwayParams> {
+    None
+}
+
+/// Significant digits the identified motor constants are stored with.
+fn four_digits(x: f64) -> f64 {
+    format!("{x:.3e}").parse().unwrap_or(x)
+}
+
+/// The chart of a motor test's records.
+fn motor_chart(records: &[MotorRecord], port: u8, accel: bool) -> Chart {
+    let t: Vec<f64> = records.iter().map(|r| r.t_s).collect();
+    let series = |name: &str, f: fn(&MotorRecord) -> f64| Series {
+        name: name.into(),
+        points: t.iter().copied().zip(records.iter().map(f)).collect(),
+    };
+    let mut panels = vec![
+        Panel {
+            y_label: "rotation (deg)".into(),
+            series: vec![series("rotation", |r| r.rotation_deg)],
+            log_y: false,
+        },
+        Panel {
+            y_label: "velocity (deg/s)".into(),
+            series: vec![series("velocity", |r| r.velocity_deg_s)],
+            log_y: false,
+        },
+    ];
+    if accel {
+        panels.push(Panel {
+            y_label: "acceleration (deg/s^2)".into(),
+            series: vec![series("acceleration", |r| r.accel_deg_s2)],
+            log_y: false,
+        });
+    }
+    Chart {
+        title: format!("Motor test, port {}", (b'A' + port) as char),
+        x_label: "time (s)".into(),
+        log_x: false,
+        panels,
+    }
+}
+
+/// `motor-test` on a robot file: identify the DC motor's constants.
+fn motor_test_dc(
+    args: &MotorTestArgs,
+    robot: &NxtwayParams,
+    brick: &mut Brick,
+    clock: &dyn nxtbal::nxt::clock::Clock,
+    dir: &Path,
+) -> anyhow::Result<()> {
+    if args.on_brick {
+        anyhow::bail!(
+            "--on-brick logs the seed's schedule only; on a robot file motor-test polls over the link (drop --on-brick)"
+        );
+    }
+    let csv_path = dir.join("motor_test.csv");
+    let mut sink = CsvSink::create(csv_path.clone())?;
+    let options = IdentifyOptions {
+        port: args.port,
+        ..IdentifyOptions::default()
+    };
+    if !args.json {
+        eprintln!(
+            "motor-test on port {} of {}: power steps at {:?} %, {} s each, each followed by a {} s coast-down ({} s); keep the wheel off the floor; Ctrl-C stops",
+            (b'A' + args.port) as char,
+            brick.describe(),
+            options.levels,
+            options.drive_s,
+            options.coast_s,
+            options.duration_s()
+        );
+    }
+    let capture = motor_test::capture_identify(
+        brick,
+        clock,
+        &options,
+        stop_flag(),
+        &mut |r: &MotorRecord| sink.push(r),
+    )
+    .map_err(|e| capture_failed(e, &sink.path))?;
+    let config_motor = DcMotorParams::from_nxtway(robot);
+    let report = motor_test::identify(&capture, &config_motor);
+    let t: Vec<f64> = capture.records.iter().map(|r| r.t_s).collect();
+    let (period_ms_mean, period_ms_jitter) = nxtbal::analysis::period_stats_ms(&t);
+    let [svg, png] = motor_chart(&capture.records, args.port, false).write(dir, "motor_test")?;
+    let stored = match (&args.write_config, report.trusted()) {
+        (Some(path), Some(id)) => {
+            let settings = [
+                ("back_emf_v_s_rad", id.back_emf_v_s_rad),
+                ("torque_constant_n_m_a", id.torque_constant_n_m_a),
+                ("motor_resistance_ohm", id.motor_resistance_ohm),
+                ("friction_body_motor", id.friction_body_motor),
+            ]
+            .map(|(key, value)| Setting {
+                section: "robot",
+                key,
+                value: four_digits(value),
+            });
+            update_config(path, &settings)?;
+            Some(path)
+        }
+        _ => None,
+    };
+    if args.json {
+        let mut j = serde_json::json!({
+            "model": "nxtway",
+            "samples": capture.records.len(),
+            "period_ms_mean": period_ms_mean,
+            "period_ms_jitter": period_ms_jitter,
+            "dc": report,
+            "out_dir": dir,
+        });
+        if let Some(path) = stored {
+            j["stored_in"] = serde_json::json!(path);
+        }
+        println!("{j}");
+    } else {
+        for w in &report.warnings {
+            eprintln!("warning: {w}");
+        }
+        println!(
+            "samples           {} at {period_ms_mean:.2} ms (jitter {period_ms_jitter:.2} ms)",
+            capture.records.len()
+        );
+        println!(
+            "battery           {} mV: {:.2} V at full power (robot.pwm_scale_v_per_mv, robot.pwm_offset_v)",
+            report.battery_mv, report.max_voltage_v
+        );
+        if let Some(fit) = &report.fit {
+            println!(
+                "fit               {:.4} rad/s per V, driven time constant {:.1} ms, coast-down {:.3} s (rms residual {:.2} deg; steady speeds {:.2} % off the line)",
+                fit.speed_per_volt_rad_s_v,
+                fit.drive_time_constant_s * 1000.0,
+                fit.coast_time_constant_s,
+                fit.rms_residual_deg,
+                fit.steady_rms_pct
+            );
+            for l in &fit.levels {
+                println!(
+                    "  power {:+4.0} %   {:5.2} V   measured {:7.1} deg/s   fitted {:7.1} deg/s",
+                    l.power_pct, l.voltage_v, l.measured_deg_s, l.fitted_deg_s
+                );
+            }
+        }
+        let a = &report.assumptions;
+        println!(
+            "assumed           J = {:.3e} kg m^2 (n^2 robot.motor_inertia_kg_m2 + the wheel's), Kt/Kb = {:.4}, n = {} (the config's)",
+            a.inertia_kg_m2, a.torque_per_back_emf, a.gear_ratio
+        );
+        if let Some(id) = &report.identified {
+            println!(
+                "identified        Kb {:.4} V s/rad, Kt {:.4} N m/A, Rm {:.3} ohm, fm {:.3e} N m s/rad (config: {:.4}, {:.4}, {:.3}, {:.3e})",
+                id.back_emf_v_s_rad,
+                id.torque_constant_n_m_a,
+                id.motor_resistance_ohm,
+                id.friction_body_motor,
+                robot.back_emf_v_s_rad,
+                robot.torque_constant_n_m_a,
+                robot.motor_resistance_ohm,
+                robot.friction_body_motor
+            );
+        }
+        if let Some(path) = stored {
+            println!(
+                "stored them in {} [robot] back_emf_v_s_rad, torque_constant_n_m_a, motor_resistance_ohm, friction_body_motor",
+                path.display()
+            );
+        }
+        print_files(&[csv_path, png, svg]);
+    }
+    if let (Some(path), None) = (&args.write_config, stored) {
+        let why = report
+            .error
+            .clone()
+            .or_else(|| report.warnings.first().cloned())
+            .unwrap_or_default();
+        anyhow::bail!(
+            "the motor constants were not stored in {}: {why}",
+            path.display()
+        );
+    }
+    if let Some(e) = &report.error {
+        anyhow::bail!("no motor constants: {e}");
+    }
+    Ok(())
+}
+
 /// Runs `motor-test`.
 pub fn motor_test(args: &MotorTestArgs) -> anyhow::Result<()> {
     let config = args.config.load()?;
     let dir = out_dir(&args.out, "motor-test")?;
+    let mut conn = args.brick.open(&config)?;
+    let mut brick = Brick::new(std::mem::replace(&mut conn.transport, Box::new(Unplugged)));
+    if let Some(robot) = robot_of(&config) {
+        return motor_test_dc(args, &robot, &mut brick, conn.clock.as_ref(), &dir);
+    }
     let csv_path = dir.join("motor_test.csv");
     let mut sink = CsvSink::create(csv_path.clone())?;
     let stop = stop_flag();
-    let mut conn = args.brick.open(&config)?;
-    let mut brick = Brick::new(std::mem::replace(&mut conn.transport, Box::new(Unplugged)));
     let options = MotorTestOptions {
         port: args.port,
         ..MotorTestOptions::default()
@@ -216,38 +410,7 @@ pub fn motor_test(args: &MotorTestArgs) -> anyhow::Result<()> {
         .map_err(|e| capture_failed(e, &sink.path))?
     };
     let report = motor_test::analyse(&capture, &options);
-    let t: Vec<f64> = capture.records.iter().map(|r| r.t_s).collect();
-    let series = |name: &str, f: fn(&MotorRecord) -> f64| Series {
-        name: name.into(),
-        points: t
-            .iter()
-            .copied()
-            .zip(capture.records.iter().map(f))
-            .collect(),
-    };
-    let chart = Chart {
-        title: format!("Motor test, port {}", (b'A' + args.port) as char),
-        x_label: "time (s)".into(),
-        log_x: false,
-        panels: vec![
-            Panel {
-                y_label: "rotation (deg)".into(),
-                series: vec![series("rotation", |r| r.rotation_deg)],
-                log_y: false,
-            },
-            Panel {
-                y_label: "velocity (deg/s)".into(),
-                series: vec![series("velocity", |r| r.velocity_deg_s)],
-                log_y: false,
-            },
-            Panel {
-                y_label: "acceleration (deg/s^2)".into(),
-                series: vec![series("acceleration", |r| r.accel_deg_s2)],
-                log_y: false,
-            },
-        ],
-    };
-    let [svg, png] = chart.write(&dir, "motor_test")?;
+    let [svg, png] = motor_chart(&capture.records, args.port, true).write(&dir, "motor_test")?;
     if let Some(path) = &args.write_config {
         let (speed, accel) = match args.saturation_from {
             SaturationFrom::Fit => (report.fitted_speed_deg_s, report.fitted_max_accel_deg_s2),

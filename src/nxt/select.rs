@@ -127,7 +127,7 @@ pub fn open(spec: &BrickSpec, config: &Config) -> Result<Connection, OpenError> 
     };
     match spec {
         BrickSpec::Sim => {
-            let vb = VirtualBrick::new(&config.virtual_brick);
+            let vb = VirtualBrick::from_config(config);
             let clock = Box::new(vb.clock());
             let shared = vb.shared();
             Ok(Connection {

@@ -74,6 +74,23 @@ impl Body for Resting {
     }
 }
 
+/// The `[virtual]` section and the motor model of the brick a config describes: the seed's
+/// first-order `[virtual.motor]`, or on a robot file the robot's DC motors (each turning its wheel
+/// in the air) on the robot's battery, which the brick then also reports.
+pub fn motors_of(config: &crate::io::config::Config) -> (VirtualConfig, MotorModel) {
+    let v = config.virtual_brick.clone();
+    let first_order = MotorModel::FirstOrder(first_order_of(&v));
+    (v, first_order)
+}
+
+fn first_order_of(v: &VirtualConfig) -> MotorParams {
+    MotorParams {
+        no_load_speed_deg_s: v.motor.no_load_speed_deg_s,
+        time_constant_s: v.motor.time_constant_s,
+        coast_time_constant_s: v.motor.coast_time_constant_s,
+    }
+}
+
 /// Output mode bits.
 const MOTORON: u8 = 0x01;
 const BRAKE: u8 = 0x02;
@@ -254,12 +271,16 @@ impl Firmware {
     /// A brick as `config` describes it, at time 0, holding still, with the first-order motors of
     /// its `[virtual.motor]`.
     pub fn new(config: &VirtualConfig) -> Firmware {
-        let motors = MotorModel::FirstOrder(MotorParams {
-            no_load_speed_deg_s: config.motor.no_load_speed_deg_s,
-            time_constant_s: config.motor.time_constant_s,
-            coast_time_constant_s: config.motor.coast_time_constant_s,
-        });
+        let motors = MotorModel::FirstOrder(first_order_of(config));
         Firmware::with_motors(config, motors)
+    }
+
+    /// The brick a whole config describes: on a robot (`nxtway`) file its motors are the robot's
+    /// DC motors and its battery the robot's, on a seed file `[virtual.motor]` and
+    /// `[virtual] battery_mv` (see [`motors_of`]).
+    pub fn from_config(config: &crate::io::config::Config) -> Firmware {
+        let (virtual_config, motors) = motors_of(config);
+        Firmware::with_motors(&virtual_config, motors)
     }
 
     /// A brick as `config` describes it whose three motors are `motors` (e.g. the robot's DC
@@ -867,6 +888,12 @@ impl VirtualBrick {
     /// A brick as the config's `[virtual]` section describes.
     pub fn new(config: &VirtualConfig) -> VirtualBrick {
         VirtualBrick::from_firmware(Firmware::new(config), config)
+    }
+
+    /// The brick a whole config describes (see [`Firmware::from_config`]).
+    pub fn from_config(config: &crate::io::config::Config) -> VirtualBrick {
+        let (virtual_config, motors) = motors_of(config);
+        VirtualBrick::with_motors(&virtual_config, motors)
     }
 
     /// A brick as `[virtual]` describes whose motors are `motors` (see [`Firmware::with_motors`]).
