@@ -13,6 +13,8 @@
 //! - [`workflows`]: the bench experiments (motor-test, gyro-idle, calibrate).
 //! - [`virtual_brick`]: a brick that answers like the firmware, in process or over TCP.
 //! - [`nxc`]: NXC program generation, the `nbc` compiler and safe upload to a brick.
+//! - [`vm`]: the NXT bytecode VM: RXE loader, dataspace, interpreter and scheduler behind an
+//!   IO-map trait.
 //!
 //! ```
 //! use nxtbal::io::config::Config;
@@ -33,4 +35,5 @@ pub mod nxc;
 pub mod nxt;
 pub mod optim;
 pub mod virtual_brick;
+pub mod vm;
 pub mod workflows;

@@ -16,6 +16,7 @@ fn main() {
         Command::Calibrate(args) => cli::experiments::calibrate_cmd(args),
         Command::Deploy(args) => cli::deploy::run(args),
         Command::Run(args) => cli::run::run(args),
+        Command::Vm(args) => cli::vm::run(args),
     };
     if let Err(err) = result {
         eprintln!("error: {err}");

@@ -10,6 +10,7 @@ pub mod run;
 pub mod simulate;
 pub mod tune;
 pub mod tune_robot;
+pub mod vm;
 
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
@@ -46,6 +47,8 @@ pub enum Command {
     Simulate(simulate::SimulateArgs),
     /// Find, inspect and manage a brick; serve the virtual brick over TCP
     Brick(brick::BrickCommand),
+    /// Disassemble or run an .rxe program on nxtbal's NXT bytecode VM
+    Vm(vm::VmCommand),
 }
 
 /// `--config FILE` and `--set key=value`, shared by every subcommand.

@@ -1,0 +1,340 @@
+//! System calls: `SYSCALL id, cluster`, the cluster's top-level members passed by position.
+//! nxtbal implements those that balancing programs and the golden tests use; any other id of
+//! the firmware's 48 ends the program with a fault that names it.
+
+use super::dataspace::Place;
+use super::io::file_status;
+use super::rxe::TypeCode;
+use super::{Fault, FaultKind, Io, Vm, MAILBOXES, MESSAGES_PER_MAILBOX};
+
+/// The firmware's system-call names, by id (LEGO 1.29, `SysCallFuncs`).
+pub const SYSCALL_NAMES: [&str; 48] = [
+    "FileOpenRead",
+    "FileOpenWrite",
+    "FileOpenAppend",
+    "FileRead",
+    "FileWrite",
+    "FileClose",
+    "FileResolveHandle",
+    "FileRename",
+    "FileDelete",
+    "SoundPlayFile",
+    "SoundPlayTone",
+    "SoundGetState",
+    "SoundSetState",
+    "DrawText",
+    "DrawPoint",
+    "DrawLine",
+    "DrawCircle",
+    "DrawRect",
+    "DrawGraphic",
+    "SetScreenMode",
+    "ReadButton",
+    "CommLSWrite",
+    "CommLSRead",
+    "CommLSCheckStatus",
+    "RandomNumber",
+    "GetStartTick",
+    "MessageWrite",
+    "MessageRead",
+    "CommBTCheckStatus",
+    "CommBTWrite",
+    "CommBTRead",
+    "KeepAlive",
+    "IOMapRead",
+    "IOMapWrite",
+    "ColorSensorRead",
+    "CommBTOnOff",
+    "CommBTConnection",
+    "CommHSWrite",
+    "CommHSRead",
+    "CommHSCheckStatus",
+    "ReadSemData",
+    "WriteSemData",
+    "ComputeCalibValue",
+    "UpdateCalibCacheInfo",
+    "DatalogWrite",
+    "DatalogGetTimes",
+    "SetSleepTimeout",
+    "ListFiles",
+];
+
+const STAT_MSG_EMPTY_MAILBOX: i8 = 64;
+const ERR_INVALID_QUEUE: i8 = -18;
+const ERR_INVALID_SIZE: i8 = -19;
+const ERR_INVALID_PORT: i8 = -16;
+const ERR_COMM_BUS_ERR: i8 = -35;
+const ERR_INVALID_FIELD: i8 = -17;
+const MAX_MESSAGE_SIZE: usize = 59;
+
+impl<I: Io> Vm<I> {
+    pub(super) fn syscall(&mut self, id: u16, cluster: u16) -> Result<(), Fault> {
+        let args = self.syscall_args(cluster)?;
+        let name = SYSCALL_NAMES.get(id as usize).copied().ok_or_else(|| {
+            Fault::new(
+                FaultKind::Instr,
+                format!("syscall {id}: the firmware has 48 (0..=47)"),
+            )
+        })?;
+        let need = |n: usize| -> Result<(), Fault> {
+            if args.len() < n {
+                Err(Fault::new(
+                    FaultKind::Arg,
+                    format!(
+                        "syscall {name} needs {n} arguments, its cluster has {}",
+                        args.len()
+                    ),
+                ))
+            } else {
+                Ok(())
+            }
+        };
+        let ds = &mut self.ds;
+        match id {
+            0 | 2 => {
+                need(4)?;
+                let file = ds.string(args[2])?;
+                let r = if id == 0 {
+                    self.io.file_open_read(&file)
+                } else {
+                    self.io.file_open_append(&file)
+                };
+                let (status, handle, len) = match r {
+                    Ok((h, n)) => (file_status::SUCCESS, h, n),
+                    Err(s) => (s, 0, 0),
+                };
+                self.ds.set(args[0], status as u32)?;
+                self.ds.set(args[1], handle as u32)?;
+                self.ds.set(args[3], len)?;
+            }
+            1 => {
+                need(4)?;
+                let file = ds.string(args[2])?;
+                let size = ds.get(args[3])?;
+                let (status, handle) = match self.io.file_open_write(&file, size) {
+                    Ok(h) => (file_status::SUCCESS, h),
+                    Err(s) => (s, 0),
+                };
+                self.ds.set(args[0], status as u32)?;
+                self.ds.set(args[1], handle as u32)?;
+            }
+            3 => {
+                need(4)?;
+                let handle = ds.get(args[1])? as u8;
+                let len = ds.get(args[3])?;
+                let (status, bytes) = self.io.file_read(handle, len);
+                let mut buf = bytes.clone();
+                buf.push(0);
+                self.ds.set_bytes(args[2], &buf)?;
+                self.ds.set(args[3], bytes.len() as u32)?;
+                self.ds.set(args[0], status as u32)?;
+            }
+            4 => {
+                need(4)?;
+                let handle = ds.get(args[1])? as u8;
+                let data = ds.array_bytes(args[2])?;
+                let len = (ds.get(args[3])? as usize).min(data.len());
+                let data = data[..len].to_vec();
+                let (status, written) = self.io.file_write(handle, &data);
+                self.ds.set(args[3], written)?;
+                self.ds.set(args[0], status as u32)?;
+            }
+            5 => {
+                need(2)?;
+                let handle = ds.get(args[1])? as u8;
+                let status = self.io.file_close(handle);
+                self.ds.set(args[0], status as u32)?;
+            }
+            8 => {
+                need(2)?;
+                let file = ds.string(args[1])?;
+                let status = self.io.file_delete(&file);
+                self.ds.set(args[0], status as u32)?;
+            }
+            10 => {
+                need(5)?;
+                let freq = ds.get(args[1])? as u16;
+                let dur = ds.get(args[2])? as u16;
+                let vol = ds.get(args[4])? as u8;
+                let tick = self.tick();
+                self.io.play_tone(tick, freq, dur, vol);
+                self.ds.set(args[0], 0)?;
+            }
+            11 => {
+                need(2)?;
+                // Sound state: idle (tones are not timed in the headless world).
+                ds.set(args[0], 0)?;
+                ds.set(args[1], 0)?;
+            }
+            12 => {
+                need(1)?;
+                ds.set(args[0], 0)?;
+            }
+            13 => {
+                need(4)?;
+                let (x, y) = self.point(args[1])?;
+                let text = self.ds.string(args[2])?;
+                let options = self.ds.get(args[3])?;
+                self.io.draw_text(x, y, &text, options & 0x3 != 0);
+                self.ds.set(args[0], 0)?;
+            }
+            14..=18 => {
+                need(1)?;
+                // Drawing is not captured; the clear-screen option is.
+                let options = match args.last() {
+                    Some(&p) if args.len() >= 3 => self.ds.get(p)?,
+                    _ => 0,
+                };
+                if options & 0x3 != 0 {
+                    self.io.clear_screen();
+                }
+                self.ds.set(args[0], 0)?;
+            }
+            19 => {
+                need(1)?;
+                ds.set(args[0], 0)?;
+            }
+            20 => {
+                need(5)?;
+                let index = ds.get(args[1])?;
+                if index < 4 {
+                    let reset = ds.get(args[4])? != 0;
+                    let (pressed, count) = self.io.button(index as u8, reset);
+                    self.ds.set(args[2], pressed as u32)?;
+                    self.ds.set(args[3], count as u32)?;
+                    self.ds.set(args[0], 0)?;
+                } else {
+                    ds.set(args[0], ERR_INVALID_PORT as u32)?;
+                    ds.set(args[2], 0)?;
+                    ds.set(args[3], 0)?;
+                }
+            }
+            21..=23 => {
+                need(1)?;
+                // No low-speed (I2C) device is attached in this world: a bus error.
+                ds.set(args[0], ERR_COMM_BUS_ERR as u8 as u32)?;
+            }
+            24 => {
+                need(1)?;
+                let r = self.random_i16();
+                self.ds.set(args[0], r as u16 as u32)?;
+            }
+            25 => {
+                need(1)?;
+                let t = self.start_tick_ms;
+                ds.set(args[0], t)?;
+            }
+            26 => {
+                need(3)?;
+                let q = ds.get(args[1])? as usize;
+                let msg = ds.array_bytes(args[2])?.to_vec();
+                let status = if q >= MAILBOXES {
+                    ERR_INVALID_QUEUE
+                } else if msg.len() > MAX_MESSAGE_SIZE {
+                    ERR_INVALID_SIZE
+                } else {
+                    let mb = &mut self.mailboxes[q];
+                    if mb.len() == MESSAGES_PER_MAILBOX {
+                        mb.pop_front();
+                    }
+                    mb.push_back(msg);
+                    0
+                };
+                self.ds.set(args[0], status as u8 as u32)?;
+            }
+            27 => {
+                need(4)?;
+                let q = ds.get(args[1])? as usize;
+                let remove = ds.get(args[2])? != 0;
+                let status = if q >= MAILBOXES {
+                    self.ds.set_bytes(args[3], &[0])?;
+                    ERR_INVALID_QUEUE
+                } else {
+                    let msg = if remove {
+                        self.mailboxes[q].pop_front()
+                    } else {
+                        self.mailboxes[q].front().cloned()
+                    };
+                    match msg {
+                        Some(m) if !m.is_empty() => {
+                            self.ds.set_bytes(args[3], &m)?;
+                            0
+                        }
+                        _ => {
+                            self.ds.set_bytes(args[3], &[0])?;
+                            STAT_MSG_EMPTY_MAILBOX
+                        }
+                    }
+                };
+                self.ds.set(args[0], status as u8 as u32)?;
+            }
+            31 => {
+                need(1)?;
+                // KeepAlive answers the sleep timeout in ms; the headless brick never sleeps.
+                ds.set(args[0], 0)?;
+            }
+            32 => {
+                need(5)?;
+                let module = ds.string(args[1])?;
+                let offset = ds.get(args[2])?;
+                let count = ds.get(args[3])?;
+                // The UI module's BatteryVoltage (UWORD at offset 4) is what NXC's BatteryLevel
+                // reads; nothing else of any module is modelled.
+                if module.eq_ignore_ascii_case("Ui.mod") && offset == 4 && count == 2 {
+                    let mv = self.io.battery_mv().to_le_bytes();
+                    self.ds.set_bytes(args[4], &mv)?;
+                    self.ds.set(args[0], 0)?;
+                } else {
+                    self.ds.set_bytes(args[4], &[])?;
+                    self.ds.set(args[0], ERR_INVALID_FIELD as u8 as u32)?;
+                }
+            }
+            _ => {
+                return Err(Fault::new(
+                    FaultKind::Instr,
+                    format!("syscall {id} ({name}) is not supported by nxtbal's VM"),
+                ))
+            }
+        }
+        Ok(())
+    }
+
+    /// The top-level members of a syscall's argument cluster.
+    fn syscall_args(&self, cluster: u16) -> Result<Vec<Place>, Fault> {
+        if self.ds.type_of(cluster)? != TypeCode::Cluster {
+            return Err(Fault::new(
+                FaultKind::Arg,
+                format!("syscall argument {cluster} is not a cluster"),
+            ));
+        }
+        let n = self.ds.cluster_count(cluster);
+        if n > 16 {
+            return Err(Fault::new(
+                FaultKind::Instr,
+                format!("syscall cluster has {n} members, more than the firmware's 16"),
+            ));
+        }
+        let mut out = Vec::with_capacity(n as usize);
+        let mut m = cluster + 1;
+        for _ in 0..n {
+            self.ds.type_of(m)?;
+            out.push(Place::top(m));
+            m = self.ds.next_id(m);
+        }
+        Ok(out)
+    }
+
+    /// An IMG_PT cluster {X s16, Y s16}.
+    fn point(&self, p: Place) -> Result<(i16, i16), Fault> {
+        if self.ds.type_of(p.id)? != TypeCode::Cluster || self.ds.cluster_count(p.id) < 2 {
+            return Err(Fault::new(
+                FaultKind::Arg,
+                "a drawing location must be a cluster {X, Y}".into(),
+            ));
+        }
+        let x = Place::top(p.id + 1);
+        let y = Place::top(self.ds.next_id(p.id + 1));
+        self.ds.type_of(y.id)?;
+        Ok((self.ds.get(x)? as i16, self.ds.get(y)? as i16))
+    }
+}
