@@ -15,6 +15,7 @@ use std::net::TcpListener;
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
+use std::time::Duration;
 
 /// `--brick`, shared by every subcommand that talks to a brick.
 #[derive(Debug, Args)]
@@ -316,9 +317,17 @@ fn serve(config: &ConfigArgs, sim: bool, listen: &str) -> anyhow::Result<()> {
     println!("serving the virtual brick on {addr} (nxt-server protocol; Ctrl-C stops)");
     let _ = std::io::stdout().flush();
     let stop = Arc::new(AtomicBool::new(false));
-    server::serve(listener, firmware, stop, |event| match event {
+    let options = server::ServeOptions {
+        idle_timeout: Duration::from_secs_f64(config.virtual_brick.server.idle_timeout_s),
+        ..server::ServeOptions::default()
+    };
+    server::serve_with(listener, firmware, stop, &options, |event| match event {
         Event::Connected(peer) => eprintln!("client {peer} connected"),
         Event::Ended(peer, end) => eprintln!("client {peer}: session ended ({end:?})"),
+        Event::Refused(peer) => eprintln!(
+            "client {peer} refused: all {} sessions are in use",
+            options.max_sessions
+        ),
     })?;
     Ok(())
 }

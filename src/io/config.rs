@@ -258,6 +258,24 @@ pub struct VirtualBrick {
     pub motor: VirtualMotor,
     /// The gyro.
     pub gyro: VirtualGyro,
+    /// How `nxtbal brick serve --sim` treats its clients.
+    pub server: VirtualServer,
+}
+
+/// The served virtual brick's session rules.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VirtualServer {
+    /// A session that sends nothing for this long is closed, s.
+    pub idle_timeout_s: f64,
+}
+
+impl Default for VirtualServer {
+    fn default() -> Self {
+        VirtualServer {
+            idle_timeout_s: 30.0,
+        }
+    }
 }
 
 impl Default for VirtualBrick {
@@ -272,6 +290,7 @@ impl Default for VirtualBrick {
             accel_port: 1,
             motor: VirtualMotor::default(),
             gyro: VirtualGyro::default(),
+            server: VirtualServer::default(),
         }
     }
 }
@@ -781,6 +800,16 @@ impl Config {
                 "virtual.command_latency_ms",
                 v.command_latency_ms,
                 "must be a finite number >= 0",
+            ));
+        }
+        if !(v.server.idle_timeout_s.is_finite()
+            && v.server.idle_timeout_s > 0.0
+            && v.server.idle_timeout_s <= 86_400.0)
+        {
+            return Err(invalid(
+                "virtual.server.idle_timeout_s",
+                v.server.idle_timeout_s,
+                "must be in (0, 86400] seconds",
             ));
         }
         for (key, port) in [

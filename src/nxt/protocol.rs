@@ -1759,8 +1759,29 @@ impl MessageReadReply {
 
 /// A handle reply: OPEN WRITE, OPEN WRITE LINEAR, OPEN WRITE DATA or CLOSE (4 bytes).
 pub fn decode_handle(opcode: u8, reply: &[u8]) -> Result<u8, ProtocolError> {
+    use crate::nxt::protocol::opcode as op;
+    only_opcodes(
+        opcode,
+        &[
+            op::OPEN_WRITE,
+            op::OPEN_WRITE_LINEAR,
+            op::OPEN_WRITE_DATA,
+            op::CLOSE,
+        ],
+        "OPEN WRITE, OPEN WRITE LINEAR, OPEN WRITE DATA or CLOSE (0x81, 0x89, 0x8B, 0x84)",
+    )?;
     let b = check_reply(opcode, reply)?;
     Ok(b[3])
+}
+
+/// Refuses a decoder's `opcode` outside the ones whose reply layout it knows, so no input can
+/// make it index past a reply of another length.
+fn only_opcodes(opcode: u8, allowed: &[u8], rule: &'static str) -> Result<(), ProtocolError> {
+    if allowed.contains(&opcode) {
+        Ok(())
+    } else {
+        Err(bad_arg("opcode", format!("0x{opcode:02X}"), rule))
+    }
 }
 
 /// The reply to OPEN READ, or (with `size_bytes` = space left) OPEN APPEND DATA.
@@ -1775,6 +1796,11 @@ pub struct OpenReply {
 impl OpenReply {
     /// Decodes an OPEN READ or OPEN APPEND DATA reply (8 bytes).
     pub fn decode_reply(opcode: u8, reply: &[u8]) -> Result<OpenReply, ProtocolError> {
+        only_opcodes(
+            opcode,
+            &[opcode::OPEN_READ, opcode::OPEN_APPEND_DATA],
+            "OPEN READ or OPEN APPEND DATA (0x80, 0x8C)",
+        )?;
         let b = check_reply(opcode, reply)?;
         Ok(OpenReply {
             handle: b[3],
@@ -1844,6 +1870,11 @@ pub struct FindResult {
 impl FindResult {
     /// Decodes a FIND FIRST or FIND NEXT reply (28 bytes).
     pub fn decode_reply(opcode: u8, reply: &[u8]) -> Result<FindResult, ProtocolError> {
+        only_opcodes(
+            opcode,
+            &[opcode::FIND_FIRST, opcode::FIND_NEXT],
+            "FIND FIRST or FIND NEXT (0x86, 0x87)",
+        )?;
         let b = check_reply(opcode, reply)?;
         Ok(FindResult {
             handle: b[3],

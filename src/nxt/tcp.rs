@@ -23,6 +23,11 @@ pub const DEFAULT_PORT: u16 = 2727;
 pub const HANDSHAKE: u8 = 0x98;
 /// The byte that ends the session.
 pub const END_SESSION: u8 = 0x99;
+/// What nxtbal's server sends instead of a link type when every session is in use, followed by
+/// ` N\n` (N: its session limit); then it closes the connection.
+pub const BUSY: &[u8] = b"busy";
+/// The longest busy message read, bytes.
+const BUSY_MAX_LEN: usize = 32;
 /// The largest reply read at once, bytes, as nxt-python's `recv(1024)`.
 const RECV_BUF_LEN: usize = 1024;
 /// Timeout for writing one telegram, ms.
@@ -124,6 +129,15 @@ impl fmt::Display for TcpAddr {
     }
 }
 
+/// The error for a busy message `busy N\n` (N unreadable: 0).
+fn busy_error(got: &[u8]) -> TransportError {
+    let sessions = String::from_utf8_lossy(&got[BUSY.len()..])
+        .trim()
+        .parse()
+        .unwrap_or(0);
+    TransportError::Busy { sessions }
+}
+
 /// Whether nxt-server forwards a telegram with this command-type byte; anything else ends the
 /// session ("Bad protocol") or, for 0x98/0x99, means something to the server itself.
 fn forwarded_type(type_byte: u8) -> bool {
@@ -203,7 +217,14 @@ impl TcpTransport {
             if let Some(kind) = LINK_KINDS.iter().find(|k| k.as_bytes() == got.as_slice()) {
                 return Ok((*kind).to_string());
             }
-            if !LINK_KINDS.iter().any(|k| k.as_bytes().starts_with(&got)) {
+            let busy = got.starts_with(BUSY);
+            if busy && (got.ends_with(b"\n") || got.len() >= BUSY_MAX_LEN) {
+                return Err(busy_error(&got));
+            }
+            if !busy
+                && !BUSY.starts_with(&got)
+                && !LINK_KINDS.iter().any(|k| k.as_bytes().starts_with(&got))
+            {
                 return Err(TransportError::Framing(format!(
                     "nxt-server handshake reply {:?} is neither \"usb\" nor \"bluetooth\"",
                     String::from_utf8_lossy(&got)
@@ -218,6 +239,7 @@ impl TcpTransport {
                 .set_read_timeout(Some(clamp_timeout(remaining)))
                 .map_err(|e| map_io_error(e, &name, after_ms))?;
             match self.stream.read(&mut buf) {
+                Ok(0) if busy => return Err(busy_error(&got)),
                 Ok(0) => return Err(TransportError::Disconnected),
                 Ok(n) => got.extend_from_slice(&buf[..n]),
                 Err(e) if e.kind() == io::ErrorKind::Interrupted => {}

@@ -42,6 +42,12 @@ pub enum TransportError {
     /// The link was closed by the other end.
     #[error("the link was closed")]
     Disconnected,
+    /// An nxt-server (nxtbal's) refused the connection because all its sessions are in use.
+    #[error("the server is busy ({sessions} sessions); try again when a client disconnects")]
+    Busy {
+        /// How many sessions the server serves at once.
+        sessions: usize,
+    },
     /// A telegram too long for this link.
     #[error("telegram of {len} bytes exceeds this link's limit of {max}")]
     TooLong {

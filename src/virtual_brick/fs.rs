@@ -142,6 +142,26 @@ impl Flash {
             .any(|h| matches!(h, Handle::Write { file: f, .. } if *f == file))
     }
 
+    /// Puts a new file in the first free slot, so create/delete churn reuses slots instead of
+    /// growing the table (and every lookup's time) without bound.
+    fn store(&mut self, file: File) -> usize {
+        match self.files.iter().position(Option::is_none) {
+            Some(i) => {
+                self.files[i] = Some(file);
+                i
+            }
+            None => {
+                self.files.push(Some(file));
+                self.files.len() - 1
+            }
+        }
+    }
+
+    /// Slots in the file table, used or free (for tests: churn must not grow it).
+    pub fn file_slots(&self) -> usize {
+        self.files.len()
+    }
+
     fn alloc_handle(&mut self, h: Handle) -> Result<u8, Status> {
         let slot = self
             .handles
@@ -177,12 +197,12 @@ impl Flash {
         if let Some(i) = old {
             self.files[i] = None;
         }
-        self.files.push(Some(File {
+        self.store(File {
             name: name.to_string(),
             data: data.to_vec(),
             reserved: data.len(),
             kind: Kind::Data,
-        }));
+        });
         Ok(())
     }
 
@@ -228,13 +248,13 @@ impl Flash {
         if self.handles.iter().all(Option::is_some) {
             return Err(NO_MORE_HANDLES);
         }
-        self.files.push(Some(File {
+        // The declared size comes from the client: the data grows as it is written.
+        let file = self.store(File {
             name: name.to_string(),
-            data: Vec::with_capacity(size),
+            data: Vec::with_capacity(size.min(4096)),
             reserved: size,
             kind,
-        }));
-        let file = self.files.len() - 1;
+        });
         self.alloc_handle(Handle::Write {
             file,
             declared: size,
@@ -306,11 +326,12 @@ impl Flash {
             kind,
         } = h
         {
-            let f = self.files[file].as_mut().expect("open files exist");
-            if kind != Kind::Data && f.data.len() < declared {
+            // A data file keeps its reservation for later appends.
+            let short = self.files[file]
+                .as_ref()
+                .is_some_and(|f| kind != Kind::Data && f.data.len() < declared);
+            if short {
                 self.files[file] = None;
-            } else if kind == Kind::Data {
-                // A data file keeps its reservation for later appends.
             }
         }
         Ok(())

@@ -184,7 +184,7 @@ fn put_name(out: &mut Vec<u8>, name: &str, width: usize) {
 }
 
 /// The firmware's fixed reply payload length for an opcode (after `02 op status`), where fixed.
-fn reply_payload_len(system: bool, op: u8) -> usize {
+pub(crate) fn reply_payload_len(system: bool, op: u8) -> usize {
     match (system, op) {
         (false, 0x06) => 22,
         (false, 0x07) => 13,
@@ -349,6 +349,14 @@ impl Firmware {
     /// Handles one telegram as the firmware does; `None` when no reply goes back (a no-reply
     /// command, an unknown type byte, or a telegram too short to have an opcode).
     pub fn handle(&mut self, telegram: &[u8]) -> Option<Vec<u8>> {
+        let reply = self.respond(telegram)?;
+        (telegram[0] & 0x80 == 0).then_some(reply)
+    }
+
+    /// Handles one telegram and returns the reply the firmware would send if one had been
+    /// asked for, also for a no-reply telegram (the server needs the handle an OPEN got);
+    /// `None` for an unknown type byte or a telegram too short to have an opcode.
+    pub fn respond(&mut self, telegram: &[u8]) -> Option<Vec<u8>> {
         if telegram.len() < 2 {
             return None;
         }
@@ -365,9 +373,6 @@ impl Firmware {
         } else {
             self.direct(op, telegram)
         };
-        if ty & 0x80 != 0 {
-            return None;
-        }
         let (status, payload) = match result {
             Ok(p) => (status::OK, p),
             // Firmware answers errors with the payload zero-filled to its normal length.

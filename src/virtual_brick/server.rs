@@ -8,11 +8,25 @@
 //! short (no more bytes for [`TRUNCATED_AFTER`]) with "insane packet", and closes a session that
 //! sends a byte no telegram starts with, or more than [`MAX_BUFFERED`] bytes at once. A client that
 //! vanishes only ends its own session. Nothing here touches the host's file system.
+//!
+//! No client can break the brick for the others:
+//! - every file handle a session opens is its own, whether or not the OPEN asked for a reply;
+//!   READ, WRITE, CLOSE and FIND NEXT on a handle another session owns are answered "illegal
+//!   handle", and whatever a session left open is closed when it ends;
+//! - a session that sends nothing for [`ServeOptions::idle_timeout`]
+//!   (`virtual.server.idle_timeout_s`) is closed;
+//! - when [`ServeOptions::max_sessions`] clients are connected, a new one is sent
+//!   [`BUSY`]` N\n` (N: the session limit) and closed, which nxtbal's client reports as "the server
+//!   is busy (N sessions)";
+//! - the simulation catches up with real time in steps of at most [`CATCH_UP_STEP_S`] simulated
+//!   seconds, releasing the lock between steps, so a long idle never stalls the other sessions.
 
-use super::{status, Firmware};
+use super::fs::{ILLEGAL_HANDLE, MAX_HANDLES};
+use super::{reply_payload_len, status, Firmware};
+pub use crate::nxt::tcp::BUSY;
 use std::io::{ErrorKind, Read, Write};
-use std::net::{SocketAddr, TcpListener, TcpStream};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::net::{Shutdown, SocketAddr, TcpListener, TcpStream};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -41,6 +55,8 @@ pub enum SessionEnd {
     Oversize,
     /// The server was asked to stop.
     Stopped,
+    /// The client sent nothing for the idle timeout.
+    IdleTimeout,
 }
 
 /// What the server tells its owner (the CLI prints these; the library never prints).
@@ -50,6 +66,8 @@ pub enum Event {
     Connected(SocketAddr),
     /// A session ended.
     Ended(SocketAddr, SessionEnd),
+    /// A client was turned away because every session was in use.
+    Refused(SocketAddr),
 }
 
 /// How the next telegram in a buffer looks.
@@ -114,20 +132,73 @@ fn next_telegram(buf: &[u8]) -> Next {
     }
 }
 
-/// Most clients served at once; more are turned away (closed) until one leaves.
+/// Most clients served at once by default; more are told [`BUSY`] and closed until one leaves.
 pub const MAX_SESSIONS: usize = 8;
+/// The default idle timeout (`virtual.server.idle_timeout_s`).
+pub const DEFAULT_IDLE_TIMEOUT: Duration = Duration::from_secs(30);
+/// The most simulated time one lock hold advances the brick by, s.
+pub const CATCH_UP_STEP_S: f64 = 0.25;
+/// At most this many refusals are being written at once; beyond, a client is just closed.
+const MAX_REFUSING: usize = 16;
 
-/// Serves `firmware` on `listener` until `stop` is set. Each client gets its own thread, so a
-/// client that stays connected and silent does not lock the others out; they share one brick.
+/// How the server treats its clients.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ServeOptions {
+    /// Most clients served at once.
+    pub max_sessions: usize,
+    /// A session that sends nothing for this long is closed.
+    pub idle_timeout: Duration,
+}
+
+impl Default for ServeOptions {
+    fn default() -> Self {
+        ServeOptions {
+            max_sessions: MAX_SESSIONS,
+            idle_timeout: DEFAULT_IDLE_TIMEOUT,
+        }
+    }
+}
+
+/// What the sessions share: the brick, which session owns each file handle (0: none), and the
+/// real time the brick's clock follows.
+struct Shared {
+    firmware: Arc<Mutex<Firmware>>,
+    owners: Mutex<[u64; MAX_HANDLES]>,
+    start: Instant,
+    t0: f64,
+    idle_timeout: Duration,
+}
+
+/// Serves `firmware` on `listener` until `stop` is set, with the default [`ServeOptions`].
 pub fn serve(
     listener: TcpListener,
     firmware: Arc<Mutex<Firmware>>,
     stop: Arc<AtomicBool>,
+    on_event: impl FnMut(Event),
+) -> std::io::Result<()> {
+    serve_with(listener, firmware, stop, &ServeOptions::default(), on_event)
+}
+
+/// Serves `firmware` on `listener` until `stop` is set. Each client gets its own thread, so a
+/// client that stays connected and silent does not lock the others out; they share one brick.
+pub fn serve_with(
+    listener: TcpListener,
+    firmware: Arc<Mutex<Firmware>>,
+    stop: Arc<AtomicBool>,
+    options: &ServeOptions,
     mut on_event: impl FnMut(Event),
 ) -> std::io::Result<()> {
     listener.set_nonblocking(true)?;
-    let start = Instant::now();
     let t0 = lock(&firmware).now_s();
+    let shared = Arc::new(Shared {
+        firmware,
+        owners: Mutex::new([0; MAX_HANDLES]),
+        start: Instant::now(),
+        t0,
+        idle_timeout: options.idle_timeout,
+    });
+    let next_id = AtomicU64::new(1);
+    let refusing = Arc::new(AtomicUsize::new(0));
     let (tx, rx) = std::sync::mpsc::channel::<Event>();
     let mut sessions: Vec<std::thread::JoinHandle<()>> = Vec::new();
     while !stop.load(Ordering::Relaxed) {
@@ -137,14 +208,16 @@ pub fn serve(
         sessions.retain(|h| !h.is_finished());
         match listener.accept() {
             Ok((stream, peer)) => {
-                if sessions.len() >= MAX_SESSIONS {
-                    drop(stream);
+                if sessions.len() >= options.max_sessions {
+                    on_event(Event::Refused(peer));
+                    refuse(stream, options.max_sessions, &refusing);
                     continue;
                 }
                 on_event(Event::Connected(peer));
-                let (fw, st, tx) = (firmware.clone(), stop.clone(), tx.clone());
+                let (sh, st, tx) = (shared.clone(), stop.clone(), tx.clone());
+                let id = next_id.fetch_add(1, Ordering::Relaxed);
                 sessions.push(std::thread::spawn(move || {
-                    let end = session(stream, &fw, &st, start, t0);
+                    let end = session(stream, &sh, &st, id);
                     let _ = tx.send(Event::Ended(peer, end));
                 }));
             }
@@ -164,50 +237,123 @@ pub fn serve(
     Ok(())
 }
 
-fn lock(m: &Mutex<Firmware>) -> std::sync::MutexGuard<'_, Firmware> {
+/// Tells a client that every session is in use, then closes, on a short-lived thread: the
+/// client's handshake byte is read before closing so the kernel does not reset the connection
+/// and throw the message away.
+fn refuse(stream: TcpStream, sessions: usize, refusing: &Arc<AtomicUsize>) {
+    if refusing.fetch_add(1, Ordering::SeqCst) >= MAX_REFUSING {
+        refusing.fetch_sub(1, Ordering::SeqCst);
+        return;
+    }
+    let refusing = refusing.clone();
+    std::thread::spawn(move || {
+        let mut stream = stream;
+        let message = format!("{} {sessions}\n", String::from_utf8_lossy(BUSY));
+        if stream.set_nonblocking(false).is_ok()
+            && stream
+                .set_write_timeout(Some(Duration::from_millis(500)))
+                .is_ok()
+            && stream.write_all(message.as_bytes()).is_ok()
+        {
+            let _ = stream.shutdown(Shutdown::Write);
+            let _ = stream.set_read_timeout(Some(Duration::from_millis(200)));
+            let mut sink = [0u8; 64];
+            for _ in 0..5 {
+                match stream.read(&mut sink) {
+                    Ok(n) if n > 0 => {}
+                    _ => break,
+                }
+            }
+        }
+        refusing.fetch_sub(1, Ordering::SeqCst);
+    });
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// Serves one client; when it leaves, the file handles it left open are closed, as the firmware
+/// Serves one client; when it leaves, the file handles it owns are closed, as the firmware
 /// closes a USB host's handles when the cable is pulled.
-fn session(
-    stream: TcpStream,
-    firmware: &Mutex<Firmware>,
-    stop: &AtomicBool,
-    start: Instant,
-    t0: f64,
-) -> SessionEnd {
-    let mut handles = Vec::new();
-    let end = serve_client(stream, firmware, stop, start, t0, &mut handles);
-    let mut fw = lock(firmware);
-    for h in handles {
-        let _ = fw.flash.close(h);
+fn session(stream: TcpStream, shared: &Shared, stop: &AtomicBool, id: u64) -> SessionEnd {
+    let end = serve_client(stream, shared, stop, id);
+    let mut fw = lock(&shared.firmware);
+    let mut owners = lock(&shared.owners);
+    for (h, owner) in owners.iter_mut().enumerate() {
+        if *owner == id {
+            let _ = fw.flash.close(h as u8);
+            *owner = 0;
+        }
     }
     end
 }
 
-/// Notes the handles a system command opened or closed.
-fn track_handles(telegram: &[u8], reply: Option<&[u8]>, handles: &mut Vec<u8>) {
-    if telegram.len() < 3 || telegram[0] & 0x7F != 0x01 {
-        return;
-    }
-    match (telegram[1], reply) {
-        (0x80 | 0x81 | 0x86 | 0x89 | 0x8B | 0x8C, Some(r)) if r.len() > 3 && r[2] == 0 => {
-            handles.push(r[3]);
+/// Brings the brick's clock up to real time in bounded steps, releasing the lock in between.
+fn catch_up(shared: &Shared) {
+    let target = shared.t0 + shared.start.elapsed().as_secs_f64();
+    loop {
+        let mut fw = lock(&shared.firmware);
+        let now = fw.now_s();
+        if now >= target {
+            return;
         }
-        (0x84, _) => handles.retain(|h| *h != telegram[2]),
-        _ => {}
+        fw.advance_to(target.min(now + CATCH_UP_STEP_S));
     }
 }
 
-fn serve_client(
-    mut stream: TcpStream,
-    firmware: &Mutex<Firmware>,
-    stop: &AtomicBool,
-    start: Instant,
-    t0: f64,
-    handles: &mut Vec<u8>,
-) -> SessionEnd {
+/// Whether a telegram is a system command on a file handle (byte 2): READ, WRITE, CLOSE or
+/// FIND NEXT.
+fn handle_operand(telegram: &[u8]) -> Option<u8> {
+    if telegram.len() >= 3 && telegram[0] & 0x7F == 0x01 {
+        if let 0x82 | 0x83 | 0x84 | 0x87 = telegram[1] {
+            return Some(telegram[2]);
+        }
+    }
+    None
+}
+
+/// Handles one telegram for session `id` under the brick's lock, keeping the handle owners in
+/// step; returns the reply to send, if one was asked for.
+fn answer(shared: &Shared, id: u64, telegram: &[u8]) -> Option<Vec<u8>> {
+    catch_up(shared);
+    let mut fw = lock(&shared.firmware);
+    let mut owners = lock(&shared.owners);
+    let wants_reply = telegram[0] & 0x80 == 0;
+    if let Some(h) = handle_operand(telegram) {
+        if owners
+            .get(usize::from(h))
+            .is_some_and(|o| *o != id && *o != 0)
+        {
+            // Another session's handle: this one may not touch it.
+            let op = telegram[1];
+            let mut reply = vec![0x02, op, ILLEGAL_HANDLE];
+            reply.resize(3 + reply_payload_len(true, op), 0);
+            return wants_reply.then_some(reply);
+        }
+    }
+    // Served over TCP the brick runs in real time.
+    let reply = fw.respond(telegram)?;
+    if telegram[0] & 0x7F == 0x01 && reply.len() > 3 && reply[2] == status::OK {
+        match telegram[1] {
+            0x80 | 0x81 | 0x86 | 0x89 | 0x8B | 0x8C => {
+                if let Some(o) = owners.get_mut(usize::from(reply[3])) {
+                    *o = id;
+                }
+            }
+            0x84 => {
+                if let Some(o) = owners.get_mut(usize::from(telegram[2])) {
+                    *o = 0;
+                }
+            }
+            // DELETE USER FLASH closes every handle.
+            0xA0 => *owners = [0; MAX_HANDLES],
+            _ => {}
+        }
+    }
+    wants_reply.then_some(reply)
+}
+
+fn serve_client(mut stream: TcpStream, shared: &Shared, stop: &AtomicBool, id: u64) -> SessionEnd {
     if stream.set_nonblocking(false).is_err()
         || stream.set_nodelay(true).is_err()
         || stream
@@ -233,14 +379,7 @@ fn serve_client(
                 Next::Garbage(b) => return SessionEnd::BadProtocol(b),
                 Next::Telegram(n) => {
                     let telegram: Vec<u8> = buf.drain(..n).collect();
-                    let reply = {
-                        let mut fw = lock(firmware);
-                        // Served over TCP the brick runs in real time.
-                        fw.advance_to(t0 + start.elapsed().as_secs_f64());
-                        fw.handle(&telegram)
-                    };
-                    track_handles(&telegram, reply.as_deref(), handles);
-                    if let Some(reply) = reply {
+                    if let Some(reply) = answer(shared, id, &telegram) {
                         if stream.write_all(&reply).is_err() {
                             return SessionEnd::Disconnected;
                         }
@@ -251,6 +390,9 @@ fn serve_client(
         }
         if stop.load(Ordering::Relaxed) {
             return SessionEnd::Stopped;
+        }
+        if last_data.elapsed() >= shared.idle_timeout {
+            return SessionEnd::IdleTimeout;
         }
         match stream.read(&mut chunk) {
             Ok(0) => return SessionEnd::Disconnected,
