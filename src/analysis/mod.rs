@@ -79,6 +79,15 @@ impl MotorFit {
     pub fn max_accel_deg_s2(&self) -> f64 {
         self.speed_deg_s / self.time_constant_s
     }
+
+    /// The fitted model's angle under the power `steps` at `t_s`, from 0 at the first sample (the
+    /// curve that was fitted, to draw over the measured one).
+    pub fn angles_deg(&self, t_s: &[f64], steps: &[PowerStep]) -> Vec<f64> {
+        unit_response(t_s, steps, self.time_constant_s)
+            .into_iter()
+            .map(|a| a * self.speed_deg_s)
+            .collect()
+    }
 }
 
 /// The angle response of a unit-speed first-order motor to `steps`, sampled at `t_s`.

@@ -1,7 +1,7 @@
 //! `nxtbal motor-test`, `gyro-idle` and `calibrate`: the seed's bench experiments on any brick.
 
 use super::brick::BrickArgs;
-use super::plot::{Chart, Panel, Series};
+use super::plot::{Chart, Mark, Panel, Series};
 use super::simulate::print_files;
 use super::{out_dir, ConfigArgs, Exit};
 use anyhow::Context;
@@ -225,6 +225,32 @@ pub fn motor_test(args: &MotorTestArgs) -> anyhow::Result<()> {
             .zip(capture.records.iter().map(f))
             .collect(),
     };
+    // The fitted first-order motor, drawn over the measurement (angle, and its velocity by the
+    // same differences as the measured one).
+    let fit = nxtbal::analysis::MotorFit {
+        speed_deg_s: report.fitted_speed_deg_s,
+        time_constant_s: report.fitted_time_constant_s,
+        rms_residual_deg: report.fit_rms_residual_deg,
+    };
+    let start_deg = capture.records.first().map_or(0.0, |r| r.rotation_deg);
+    let fitted: Vec<(f64, f64)> = t
+        .iter()
+        .copied()
+        .zip(
+            fit.angles_deg(&t, &capture.steps)
+                .iter()
+                .map(|a| a + start_deg),
+        )
+        .collect();
+    let fitted_velocity: Vec<(f64, f64)> = fitted
+        .windows(2)
+        .map(|w| (w[1].0, (w[1].1 - w[0].1) / (w[1].0 - w[0].0)))
+        .collect();
+    let fit_name = format!(
+        "first-order fit: {:.0} deg/s, tau {:.0} ms",
+        fit.speed_deg_s,
+        fit.time_constant_s * 1000.0
+    );
     let chart = Chart {
         title: format!("Motor test, port {}", (b'A' + args.port) as char),
         x_label: "time (s)".into(),
@@ -232,18 +258,39 @@ pub fn motor_test(args: &MotorTestArgs) -> anyhow::Result<()> {
         panels: vec![
             Panel {
                 y_label: "rotation (deg)".into(),
-                series: vec![series("rotation", |r| r.rotation_deg)],
+                series: vec![
+                    series("rotation", |r| r.rotation_deg),
+                    Series {
+                        name: fit_name.clone(),
+                        points: fitted,
+                    },
+                ],
                 log_y: false,
+                ..Default::default()
             },
             Panel {
                 y_label: "velocity (deg/s)".into(),
-                series: vec![series("velocity", |r| r.velocity_deg_s)],
+                series: vec![
+                    series("velocity", |r| r.velocity_deg_s),
+                    Series {
+                        name: fit_name,
+                        points: fitted_velocity,
+                    },
+                ],
                 log_y: false,
+                ..Default::default()
+            },
+            Panel {
+                y_label: "commanded power (%)".into(),
+                series: vec![series("power", |r| f64::from(r.power))],
+                log_y: false,
+                ..Default::default()
             },
             Panel {
                 y_label: "acceleration (deg/s^2)".into(),
                 series: vec![series("acceleration", |r| r.accel_deg_s2)],
                 log_y: false,
+                ..Default::default()
             },
         ],
     };
@@ -405,6 +452,7 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
         .map_err(|e| capture_failed(e, &sink.path))?
     };
     let report = gyro_idle::analyse(&records, args.loop_period_ms / 1000.0);
+    let window = ((1000.0 / args.period_ms).round() as usize).clamp(1, records.len().max(1));
     let raw = Chart {
         title: format!("Raw gyro at rest, S{}", args.port + 1),
         x_label: "time (s)".into(),
@@ -418,6 +466,10 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
                         .iter()
                         .map(|r| (r.tick_ms as f64 / 1000.0, f64::from(r.raw_counts)))
                         .collect(),
+                },
+                Series {
+                    name: format!("1 s moving average ({} samples)", window),
+                    points: moving_average(&records, window),
                 },
                 Series {
                     name: format!("drift {:+.2} counts/min", report.drift_counts_per_min),
@@ -435,6 +487,7 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
                 },
             ],
             log_y: false,
+            ..Default::default()
         }],
     };
     let allan = Chart {
@@ -452,6 +505,8 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
                     .collect(),
             }],
             log_y: true,
+            marks: allan_marks(&report),
+            ..Default::default()
         }],
     };
     let [svg1, png1] = raw.write(&dir, "gyro_idle")?;
@@ -572,4 +627,43 @@ pub fn calibrate_cmd(args: &CalibrateArgs) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// The centred moving average of the raw readings over `window` samples, at each reading's time.
+fn moving_average(records: &[GyroRecord], window: usize) -> Vec<(f64, f64)> {
+    let half = window / 2;
+    let mut prefix = vec![0.0];
+    for r in records {
+        prefix.push(prefix.last().copied().unwrap_or(0.0) + f64::from(r.raw_counts));
+    }
+    (0..records.len())
+        .map(|i| {
+            let (lo, hi) = (i.saturating_sub(half), (i + half + 1).min(records.len()));
+            (
+                records[i].tick_ms as f64 / 1000.0,
+                (prefix[hi] - prefix[lo]) / (hi - lo) as f64,
+            )
+        })
+        .collect()
+}
+
+/// Marks on the Allan plot: the angle random walk read at tau = 1 s and the bias instability at
+/// the curve's minimum.
+fn allan_marks(report: &gyro_idle::GyroIdleReport) -> Vec<Mark> {
+    let arw = report.angle_random_walk.map(|arw| Mark {
+        x: 1.0,
+        label: format!("angle random walk {arw:.3} counts·√s (at τ = 1 s)"),
+    });
+    let floor = report
+        .allan
+        .iter()
+        .min_by(|a, b| a.adev_counts.total_cmp(&b.adev_counts));
+    let bias = report
+        .bias_instability_counts
+        .zip(floor)
+        .map(|(b, p)| Mark {
+            x: p.tau_s,
+            label: format!("bias instability {b:.3} counts (τ = {:.3} s)", p.tau_s),
+        });
+    arw.into_iter().chain(bias).collect()
 }

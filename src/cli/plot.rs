@@ -12,7 +12,7 @@ const WIDTH: f64 = 960.0;
 const PANEL_H: f64 = 240.0;
 const LEFT: f64 = 90.0;
 const RIGHT: f64 = 20.0;
-const TOP: f64 = 50.0;
+const TOP: f64 = 70.0;
 const GAP: f64 = 50.0;
 
 /// One line.
@@ -23,7 +23,16 @@ pub struct Series {
     pub points: Vec<(f64, f64)>,
 }
 
+/// A vertical line across a panel at `x`, labelled (a push, a fall, a characteristic time).
+pub struct Mark {
+    /// Where, in the chart's x units.
+    pub x: f64,
+    /// Text beside the line.
+    pub label: String,
+}
+
 /// One panel: axes shared by its series.
+#[derive(Default)]
 pub struct Panel {
     /// Y axis label.
     pub y_label: String,
@@ -31,6 +40,10 @@ pub struct Panel {
     pub series: Vec<Series>,
     /// Log-scale y (non-positive values are dropped).
     pub log_y: bool,
+    /// Vertical marks.
+    pub marks: Vec<Mark>,
+    /// A sentence written in the panel (what a reader should know about it, e.g. that it is flat).
+    pub note: Option<String>,
 }
 
 /// Panels stacked over a shared x axis.
@@ -79,6 +92,7 @@ impl Chart {
                 .iter()
                 .flat_map(|p| p.series.iter())
                 .flat_map(|s| s.points.iter().map(|p| p.0))
+                .chain(self.panels.iter().flat_map(|p| p.marks.iter().map(|m| m.x)))
                 .filter(|x| !self.log_x || *x > 0.0)
                 .map(map_x),
         );
@@ -136,29 +150,17 @@ fn draw_panel(
         s,
         r##"<rect x="{LEFT}" y="{top}" width="{w}" height="{PANEL_H}" fill="none" stroke="#444"/>"##
     );
-    let mut y_ticks = ticks(y0, y1);
-    if log_y {
-        // Whole decades where the range spans a few, else round steps within one decade.
-        let step = y_ticks
-            .windows(2)
-            .map(|w| w[1] - w[0])
-            .next()
-            .unwrap_or(1.0)
-            .max(1.0)
-            .ceil();
-        let decades: Vec<f64> = ((y0 / step).ceil() as i64..=(y1 / step).floor() as i64)
-            .map(|i| i as f64 * step)
-            .collect();
-        if decades.len() >= 2 {
-            y_ticks = decades;
-        }
-    }
+    let y_ticks = if log_y {
+        log_ticks(y0, y1)
+    } else {
+        ticks(y0, y1)
+    };
     for t in y_ticks {
         let y = py(t);
-        let label = match log_y {
-            true if t.fract() == 0.0 => format!("1e{t:.0}"),
-            true => format!("{:.2e}", 10f64.powf(t)),
-            false => fmt_tick(t),
+        let label = if log_y {
+            fmt_tick(10f64.powf(t))
+        } else {
+            fmt_tick(t)
         };
         let _ = write!(
             s,
@@ -168,7 +170,12 @@ fn draw_panel(
             y + 4.0
         );
     }
-    for t in ticks(x0, x1) {
+    let x_ticks = if log_x {
+        log_ticks(x0, x1)
+    } else {
+        ticks(x0, x1)
+    };
+    for t in x_ticks {
         let x = px(t);
         let _ = write!(
             s,
@@ -197,6 +204,8 @@ fn draw_panel(
             esc(label)
         );
     }
+    // The legend runs along the top edge, above the panel, so that it never hides the data.
+    let mut legend_x = LEFT;
     for (k, series) in panel.series.iter().enumerate() {
         let color = COLORS[k % COLORS.len()];
         let mut d = String::new();
@@ -214,15 +223,48 @@ fn draw_panel(
             s,
             r#"<path d="{d}" fill="none" stroke="{color}" stroke-width="1.5"/>"#
         );
-        let lx = LEFT + w - 200.0;
-        let ly = top + 16.0 + 16.0 * k as f64;
+        let ly = top - 8.0;
         let _ = write!(
             s,
-            r#"<line x1="{lx}" x2="{}" y1="{ly}" y2="{ly}" stroke="{color}" stroke-width="2"/><text x="{}" y="{}">{}</text>"#,
-            lx + 20.0,
-            lx + 26.0,
+            r#"<line x1="{legend_x}" x2="{}" y1="{ly}" y2="{ly}" stroke="{color}" stroke-width="2"/><text x="{}" y="{}">{}</text>"#,
+            legend_x + 20.0,
+            legend_x + 26.0,
             ly + 4.0,
             esc(&series.name)
+        );
+        // About 7 px a character at 12 px DejaVu Sans.
+        legend_x += 26.0 + 7.0 * series.name.chars().count() as f64 + 24.0;
+    }
+    for (k, mark) in panel.marks.iter().enumerate() {
+        if !mark.x.is_finite() || (log_x && mark.x <= 0.0) {
+            continue;
+        }
+        let x = px(map_x(mark.x));
+        if !(LEFT - 0.5..=LEFT + w + 0.5).contains(&x) {
+            continue;
+        }
+        // The label reads leftwards from the line when the line is in the right half; each mark's
+        // label has its own row, so that marks close together stay readable.
+        let (anchor, tx) = if x > LEFT + w / 2.0 {
+            ("end", x - 4.0)
+        } else {
+            ("start", x + 4.0)
+        };
+        let _ = write!(
+            s,
+            r##"<line x1="{x:.1}" x2="{x:.1}" y1="{top}" y2="{}" stroke="#555" stroke-dasharray="5,4"/><text x="{tx:.1}" y="{}" text-anchor="{anchor}" fill="#333">{}</text>"##,
+            top + PANEL_H,
+            top + 16.0 + 16.0 * k as f64,
+            esc(&mark.label)
+        );
+    }
+    if let Some(note) = &panel.note {
+        let _ = write!(
+            s,
+            r##"<text x="{:.1}" y="{:.1}" text-anchor="middle" font-size="14" fill="#900">{}</text>"##,
+            LEFT + w / 2.0,
+            top + PANEL_H / 2.0 - 10.0,
+            esc(note)
         );
     }
 }
@@ -256,6 +298,38 @@ fn ticks(lo: f64, hi: f64) -> Vec<f64> {
     let start = (lo / step).ceil() as i64;
     let end = (hi / step).floor() as i64;
     (start..=end).map(|i| i as f64 * step).collect()
+}
+
+/// Ticks for a log axis spanning decades `lo..hi` (log10 values): whole decades when there are
+/// at least two, else 1-2-5 steps, else every whole multiple; returned as log10 values, so that
+/// each label is a round number.
+fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
+    let within = |mantissas: &[f64]| -> Vec<f64> {
+        (lo.floor() as i64..=hi.ceil() as i64)
+            .flat_map(|d| {
+                mantissas
+                    .iter()
+                    .map(move |m| (m * 10f64.powi(d as i32)).log10())
+            })
+            .filter(|t| (lo - 1e-9..=hi + 1e-9).contains(t))
+            .collect()
+    };
+    if !(lo.is_finite() && hi.is_finite()) || hi - lo > 60.0 {
+        return ticks(lo, hi);
+    }
+    for mantissas in [
+        &[1.0][..],
+        &[1.0, 2.0, 5.0],
+        &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0],
+    ] {
+        let t = within(mantissas);
+        if t.len() >= 2 {
+            // Many decades: keep about six.
+            let every = t.len().div_ceil(7);
+            return t.into_iter().step_by(every).collect();
+        }
+    }
+    ticks(lo, hi)
 }
 
 fn fmt_tick(v: f64) -> String {
@@ -325,6 +399,22 @@ mod tests {
         assert!(t.first().unwrap() >= &-0.013 && t.last().unwrap() <= &0.052 && t.len() == 3);
     }
 
+    #[test]
+    fn log_ticks_are_round_numbers() {
+        let labels = |lo: f64, hi: f64| -> Vec<String> {
+            log_ticks(lo.log10(), hi.log10())
+                .into_iter()
+                .map(|t| fmt_tick(10f64.powf(t)))
+                .collect()
+        };
+        assert_eq!(labels(0.01, 10.0), ["0.01", "0.1", "1", "10"]);
+        assert_eq!(labels(0.039, 0.41), ["0.05", "0.1", "0.2"]);
+        assert_eq!(
+            labels(0.031, 0.095),
+            ["0.04", "0.05", "0.06", "0.07", "0.08", "0.09"]
+        );
+    }
+
     fn chart(title: &str) -> Chart {
         Chart {
             title: title.into(),
@@ -337,6 +427,7 @@ mod tests {
                     points: vec![(0.0, 0.0), (1.0, 1.0)],
                 }],
                 log_y: false,
+                ..Default::default()
             }],
         }
     }

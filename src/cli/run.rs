@@ -1,6 +1,6 @@
 //! `nxtbal run`: the balancing controller in closed loop, on a simulated robot.
 
-use super::plot::{Chart, Panel, Series};
+use super::plot::{Chart, Mark, Panel, Series};
 use super::simulate::print_files;
 use super::{out_dir, ConfigArgs};
 use anyhow::{bail, Context};
@@ -436,15 +436,24 @@ fn show(
     let col = |f: fn(&RunSample) -> f64| -> Vec<(f64, f64)> {
         samples.iter().map(|s| (s.t_s, f(s))).collect()
     };
+    let outcome = match (args.hold, report.fell_at_s) {
+        (true, _) => "held by hand".to_string(),
+        (false, Some(t)) => format!("fell at {t:.2} s"),
+        (false, None) => "stayed up".to_string(),
+    };
+    let marks = || -> Vec<Mark> {
+        let push = args.push.map(|t| Mark {
+            x: t,
+            label: "push".into(),
+        });
+        let fall = report.fell_at_s.map(|t| Mark {
+            x: t,
+            label: "fell".into(),
+        });
+        push.into_iter().chain(fall).collect()
+    };
     let chart = Chart {
-        title: format!(
-            "run --sim, {label}: {}",
-            if report.stayed_up {
-                "stayed up"
-            } else {
-                "fell"
-            }
-        ),
+        title: format!("run --sim, {label}: {outcome}"),
         x_label: "time (s)".into(),
         log_x: false,
         panels: vec![
@@ -461,6 +470,8 @@ fn show(
                     },
                 ],
                 log_y: false,
+                marks: marks(),
+                ..Default::default()
             },
             Panel {
                 y_label: "power (%)".into(),
@@ -469,6 +480,8 @@ fn show(
                     points: col(|s| f64::from(s.power)),
                 }],
                 log_y: false,
+                marks: marks(),
+                ..Default::default()
             },
             Panel {
                 y_label: "wheel speed (deg/s)".into(),
@@ -477,6 +490,7 @@ fn show(
                     points: col(|s| s.wheel_speed_deg_s),
                 }],
                 log_y: false,
+                ..Default::default()
             },
             Panel {
                 y_label: "gyro offset (counts)".into(),
@@ -485,6 +499,7 @@ fn show(
                     points: col(|s| s.offset_est_counts),
                 }],
                 log_y: false,
+                ..Default::default()
             },
         ],
     };

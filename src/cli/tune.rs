@@ -242,12 +242,15 @@ pub fn write_convergence(
     }
     let conv = dir.join("convergence.csv");
     nxtbal::io::write_csv(&conv, history).with_context(|| format!("writing {}", conv.display()))?;
+    let flat = history
+        .iter()
+        .all(|h| h.best_cost.to_bits() == history[0].best_cost.to_bits());
     let chart = Chart {
         title: format!("Convergence ({what})"),
         x_label: "evaluations".into(),
         log_x: false,
         panels: vec![Panel {
-            y_label: "best cost (log)".into(),
+            y_label: if flat { "best cost" } else { "best cost (log)" }.into(),
             series: vec![Series {
                 name: "best cost".into(),
                 points: history
@@ -255,7 +258,14 @@ pub fn write_convergence(
                     .map(|h| (h.evaluations as f64, h.best_cost))
                     .collect(),
             }],
-            log_y: true,
+            log_y: !flat,
+            note: flat.then(|| {
+                format!(
+                    "flat: the best cost is {:e} from the first evaluation on, nothing to converge",
+                    history[0].best_cost
+                )
+            }),
+            ..Default::default()
         }],
     };
     let [svg, png] = chart.write(dir, "convergence")?;
