@@ -2,13 +2,17 @@
 //! the gain KK, the linearised A and B, the yaw subsystem, small-angle agreement of the nonlinear
 //! and linear models, falls, a sampled closed loop, and the robot config files.
 
+mod common;
+
+use common::{load_robot, parse_robot};
 use nxtbal::control::servo::{
-    closed_loop_eigenvalues, servo_lqr, ServoController, ServoLqrSettings, NXTWAY_GS_Q, NXTWAY_GS_R,
+    closed_loop_eigenvalues, servo_lqr, LqrDesign, ServoController, ServoLqrSettings, NXTWAY_GS_Q,
+    NXTWAY_GS_R,
 };
 use nxtbal::io::config::ConfigError;
 use nxtbal::model::nxtway::{
     coefficients, derivatives, is_fallen, linear_model, simulate_zoh, step, yaw_model,
-    NxtwayParams, RobotConfig, ZohSetup,
+    NxtwayParams, ZohSetup,
 };
 
 fn data(name: &str) -> std::path::PathBuf {
@@ -230,12 +234,12 @@ fn the_lqr_loop_returns_the_nonlinear_robot_upright_from_0_05_rad() {
 
 #[test]
 fn both_robot_files_load_and_design() {
-    let gs = RobotConfig::load(&data("nxtway-gs.toml")).unwrap();
+    let gs = load_robot(&data("nxtway-gs.toml")).unwrap();
     let mut published = NxtwayParams::nxtway_gs();
     published.com_to_axle_m = Some(0.072);
     assert_eq!(gs.params, published);
     assert_eq!(gs.lqr, ServoLqrSettings::default());
-    let seed = RobotConfig::load(&data("simplebalance-full.toml")).unwrap();
+    let seed = load_robot(&data("simplebalance-full.toml")).unwrap();
     assert_eq!(seed.params.body_mass_kg, 0.652039032);
     assert_eq!(seed.params.com_to_axle(), 0.11125);
     for robot in [gs, seed] {
@@ -266,21 +270,21 @@ fn robot_config_rejects_an_unknown_key_naming_it() {
         "wheel_mass_kg = 0.03",
         "wheel_mass_kg = 0.03\nwheel_mas_kg = 0.03",
     );
-    match RobotConfig::from_toml_str(&text, "test") {
+    match parse_robot(&text, "test") {
         Err(ConfigError::Schema { key, .. }) => assert_eq!(key, "robot.wheel_mas_kg"),
         other => panic!("unexpected {other:?}"),
     }
     let text = gs_text().replace("r = 1000.0", "r = 1000.0\nrr = 1.0");
-    match RobotConfig::from_toml_str(&text, "test") {
+    match parse_robot(&text, "test") {
         Err(ConfigError::Schema { key, .. }) => assert_eq!(key, "robot.lqr.rr"),
         other => panic!("unexpected {other:?}"),
     }
-    match RobotConfig::from_toml_str(&format!("{}\n[extra]\na = 1\n", gs_text()), "test") {
+    match parse_robot(&format!("{}\n[extra]\na = 1\n", gs_text()), "test") {
         Err(ConfigError::Schema { key, .. }) => assert_eq!(key, "extra"),
         other => panic!("unexpected {other:?}"),
     }
     let text = gs_text().replace("body_mass_kg = 0.6 ", "");
-    match RobotConfig::from_toml_str(&text, "test") {
+    match parse_robot(&text, "test") {
         Err(ConfigError::Schema { key, .. }) => assert_eq!(key, "robot.body_mass_kg"),
         other => panic!("unexpected {other:?}"),
     }
@@ -289,7 +293,7 @@ fn robot_config_rejects_an_unknown_key_naming_it() {
 #[test]
 fn robot_config_rejects_a_negative_mass_naming_the_key() {
     let text = gs_text().replace("body_mass_kg = 0.6 ", "body_mass_kg = -0.6 ");
-    let err = RobotConfig::from_toml_str(&text, "test").unwrap_err();
+    let err = parse_robot(&text, "test").unwrap_err();
     match &err {
         ConfigError::Invalid { key, value, .. } => {
             assert_eq!(key, "robot.body_mass_kg");
@@ -299,12 +303,12 @@ fn robot_config_rejects_a_negative_mass_naming_the_key() {
     }
     assert!(err.to_string().contains("robot.body_mass_kg"), "{err}");
     let text = gs_text().replace("q = [1.0, 6.0e5,", "q = [-1.0, 6.0e5,");
-    match RobotConfig::from_toml_str(&text, "test") {
+    match parse_robot(&text, "test") {
         Err(ConfigError::Invalid { key, .. }) => assert_eq!(key, "robot.lqr.q"),
         other => panic!("unexpected {other:?}"),
     }
     let text = gs_text().replace("battery_mv = 8000.0", "battery_mv = 500.0");
-    match RobotConfig::from_toml_str(&text, "test") {
+    match parse_robot(&text, "test") {
         Err(ConfigError::Invalid { key, .. }) => assert_eq!(key, "robot.battery_mv"),
         other => panic!("unexpected {other:?}"),
     }
@@ -314,9 +318,7 @@ fn robot_config_rejects_a_negative_mass_naming_the_key() {
 fn the_jacobian_of_the_nonlinear_model_at_upright_is_the_linear_model() {
     for p in [
         NxtwayParams::nxtway_gs(),
-        RobotConfig::load(&data("simplebalance-full.toml"))
-            .unwrap()
-            .params,
+        load_robot(&data("simplebalance-full.toml")).unwrap().params,
     ] {
         let (a, b) = linear_model(&p);
         let h = 1e-6;

@@ -1,7 +1,10 @@
 //! Robust tuning of the NXTway-GS servo gains: robust PSO against nominal PSO on scenarios it
 //! never saw, reproducibility across thread counts, the LQR baseline, and the CLI.
 
+mod common;
+
 use assert_cmd::Command;
+use common::{load_robot, parse_robot};
 use nxtbal::control::robust::{
     draw_scenarios, margins, run_scenario, tune_robot, Aggregate, CostSetup, FastModel,
     RobotMethod, RobustProblem, Scenario,
@@ -18,7 +21,7 @@ fn data(name: &str) -> PathBuf {
 
 /// The NXTway-GS robot with a small budget for tests.
 fn small_config(evaluations: u64, scenarios: usize, seed: u64) -> RobotConfig {
-    let mut c = RobotConfig::load(&data("nxtway-gs.toml")).unwrap();
+    let mut c = load_robot(&data("nxtway-gs.toml")).unwrap();
     c.tune.evaluations = evaluations;
     c.tune.scenarios = scenarios;
     c.tune.seed = seed;
@@ -71,7 +74,7 @@ fn robust_tuning_is_reproducible_for_a_seed_on_any_thread_count() {
 
 #[test]
 fn lqr_gain_has_a_finite_nominal_cost_and_survives_a_push() {
-    let config = RobotConfig::load(&data("nxtway-gs.toml")).unwrap();
+    let config = load_robot(&data("nxtway-gs.toml")).unwrap();
     let lqr = tune_robot(&config, RobotMethod::Lqr, false, &mut ()).unwrap();
     assert!(lqr.nominal_cost.is_finite() && lqr.nominal_cost > 0.0);
     assert!(lqr.nominal_cost < config.tune.fall_penalty);
@@ -106,22 +109,16 @@ fn lqr_gain_has_a_finite_nominal_cost_and_survives_a_push() {
 #[test]
 fn robot_files_without_a_tune_table_load_and_bad_values_name_their_key() {
     let text = std::fs::read_to_string(data("nxtway-gs.toml")).unwrap();
-    let c = RobotConfig::from_toml_str(&text, "gs").unwrap();
+    let c = parse_robot(&text, "gs").unwrap();
     assert_eq!(c.tune, Default::default());
     let bad = format!("{text}\n[robot.tune]\nscenarios = 0\n");
-    let err = RobotConfig::from_toml_str(&bad, "gs")
-        .unwrap_err()
-        .to_string();
+    let err = parse_robot(&bad, "gs").unwrap_err().to_string();
     assert!(err.contains("robot.tune.scenarios"), "{err}");
     let bad = format!("{text}\n[robot.tune.spread]\nmass_rel = 2.0\n");
-    let err = RobotConfig::from_toml_str(&bad, "gs")
-        .unwrap_err()
-        .to_string();
+    let err = parse_robot(&bad, "gs").unwrap_err().to_string();
     assert!(err.contains("robot.tune.spread.mass_rel"), "{err}");
     let bad = format!("{text}\n[robot.tune]\nscenarioz = 3\n");
-    let err = RobotConfig::from_toml_str(&bad, "gs")
-        .unwrap_err()
-        .to_string();
+    let err = parse_robot(&bad, "gs").unwrap_err().to_string();
     assert!(err.contains("scenarioz"), "{err}");
 }
 

@@ -1,13 +1,16 @@
 //! `run --sim` on the realistic NXTway-GS robot.
 
-use nxtbal::control::servo::ServoLqrSettings;
+mod common;
+
+use common::load_robot;
+use nxtbal::control::servo::{LqrDesign, ServoLqrSettings};
 use nxtbal::io::config::Config;
 use nxtbal::model::nxtway::RobotConfig;
 use nxtbal::model::Gains;
 use nxtbal::workflows::run_nxtway::{run_robot, Program, RobotRunOptions};
 
 fn robot(file: &str) -> RobotConfig {
-    RobotConfig::load(std::path::Path::new(&format!(
+    load_robot(std::path::Path::new(&format!(
         "{}/data/{file}",
         env!("CARGO_MANIFEST_DIR")
     )))
@@ -65,10 +68,8 @@ fn run_sim_on_the_robot_from_the_command_line() {
         .args([
             "run",
             "--sim",
-            "--robot",
+            "--config",
             robot,
-            "--template",
-            "servo",
             "--duration",
             "20",
             "--push",
@@ -89,16 +90,7 @@ fn run_sim_on_the_robot_from_the_command_line() {
     assert!(dir.path().join("run.csv").is_file());
     assert_cmd::Command::cargo_bin("nxtbal")
         .unwrap()
-        .args([
-            "run",
-            "--sim",
-            "--robot",
-            robot,
-            "--template",
-            "servo",
-            "--gains",
-            "1,2,3",
-        ])
+        .args(["run", "--sim", "--config", robot, "--gains", "1,2,3"])
         .assert()
         .code(1)
         .stderr(predicates::str::contains("5 gains"));
@@ -170,10 +162,8 @@ fn run_sim_takes_the_gains_of_a_robot_tune() {
         .args([
             "run",
             "--sim",
-            "--robot",
+            "--config",
             robot,
-            "--template",
-            "servo",
             "--duration",
             "10",
             "--json",

@@ -5,10 +5,10 @@ use super::ConfigArgs;
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use nxtbal::control::servo::ServoLqrSettings;
+use nxtbal::control::servo::{LqrDesign, ServoLqrSettings};
 use nxtbal::io::config::TemplateKind;
 use nxtbal::io::result::TuneRecord;
-use nxtbal::model::nxtway::NxtwayParams;
+use nxtbal::model::nxtway::{NxtwayParams, RobotConfig};
 use nxtbal::nxc::generate::{balance_program, gain_names, GainSource};
 use nxtbal::nxc::nbc::{Nbc, NbcError};
 use nxtbal::nxc::upload::{install, Phase};
@@ -122,9 +122,16 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
         ),
         (None, Some(text), _) => (parse_list(text)?, GainSource::CommandLine),
         (None, None, TemplateKind::Servo) => {
-            let gains = ServoLqrSettings::default()
-                .design(&NxtwayParams::nxtway_gs())
-                .context("designing the NXTway-GS servo LQR")?;
+            // The robot file's own robot and weights; the published NXTway-GS on a seed file.
+            let robot = RobotConfig::from_config(&config).unwrap_or(RobotConfig {
+                params: NxtwayParams::nxtway_gs(),
+                lqr: ServoLqrSettings::default(),
+                tune: Default::default(),
+            });
+            let gains = robot
+                .lqr
+                .design(&robot.params)
+                .context("designing the servo LQR")?;
             (gains.vector().to_vec(), GainSource::ServoDesign)
         }
         (None, None, TemplateKind::Htway) => {

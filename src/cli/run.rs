@@ -5,7 +5,10 @@ use super::simulate::print_files;
 use super::{out_dir, ConfigArgs};
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
+use nxtbal::control::servo::LqrDesign;
+use nxtbal::io::config::{Config, ModelKind, TemplateKind};
 use nxtbal::io::result::TuneRecord;
+use nxtbal::model::nxtway::RobotConfig;
 use nxtbal::model::Gains;
 use nxtbal::workflows::run_nxtway::{run_robot, Program, RobotRunOptions};
 use nxtbal::workflows::run_sim::{run_sim, RunReport, RunSample, RunSimOptions};
@@ -16,10 +19,10 @@ use std::path::PathBuf;
 enum Template {
     /// The seed's controller: u = -K x from the gyro angle and rate (2 gains)
     Seed,
-    /// The NXTway-GS servo law in volts (5 gains; needs --robot)
+    /// The NXTway-GS servo law in volts (5 gains; needs a robot file, model.kind = "nxtway")
     Servo,
     /// HiTechnic's HTWay law (4 gains KGYROANGLE,KGYROSPEED,KPOS,KSPEED; default
-    /// deploy.htway_gains; needs --robot)
+    /// deploy.htway_gains; needs a robot file)
     Htway,
 }
 
@@ -60,10 +63,6 @@ pub struct RunArgs {
     /// [default for servo: the LQR design of the robot's [robot.lqr]]
     #[arg(long, value_parser = parse_list, allow_hyphen_values = true)]
     gains: Option<GainList>,
-    /// Run on the realistic NXTway-GS robot described by this file (data/nxtway-gs.toml,
-    /// data/simplebalance-full.toml) instead of the seed's pendulum
-    #[arg(long, value_name = "FILE")]
-    robot: Option<PathBuf>,
     /// Simulated time, s
     #[arg(long, default_value_t = 20.0)]
     duration: f64,
@@ -73,9 +72,9 @@ pub struct RunArgs {
     /// Hold the body upright by hand, as the blog did, and watch the wheels
     #[arg(long)]
     hold: bool,
-    /// The deployed program
-    #[arg(long, value_enum, default_value = "seed")]
-    template: Template,
+    /// The deployed program [default: deploy.template]
+    #[arg(long, value_enum)]
+    template: Option<Template>,
     /// Output folder [default: ./nxtbal-out/run-<timestamp>/]
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
@@ -98,11 +97,23 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
             args.push.unwrap_or_default()
         );
     }
-    if let Some(robot) = &args.robot {
-        return run_on_robot(args, robot);
+    let loaded = args.config.load()?;
+    let template = match args.template {
+        Some(t) => t,
+        None => match loaded.deploy.template {
+            TemplateKind::Seed => Template::Seed,
+            TemplateKind::Htway => Template::Htway,
+            TemplateKind::Servo => Template::Servo,
+        },
+    };
+    if loaded.kind() == ModelKind::Nxtway {
+        return run_on_robot(args, loaded, template);
     }
-    if args.template != Template::Seed {
-        bail!("--template servo and htway run on the NXTway-GS robot: add --robot data/simplebalance-full.toml");
+    if template != Template::Seed {
+        bail!(
+            "--template servo and htway run on the NXTway-GS robot: give a robot file \
+             (--config data/simplebalance-full.toml, or `nxtbal init --model nxtway`)"
+        );
     }
     let (config, gains, origin) = match (&args.result, args.gains.clone()) {
         (Some(path), _) => {
@@ -110,7 +121,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
                 TuneRecord::load(path).with_context(|| format!("loading {}", path.display()))?;
             let mut config = record.config.clone();
             // Run settings and the virtual robot may be overridden; the model comes from the result.
-            let overrides = args.config.load()?;
+            let overrides = loaded;
             config.run = overrides.run;
             config.deploy = overrides.deploy;
             config.virtual_brick = overrides.virtual_brick;
@@ -121,7 +132,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
                 format!("{} ({})", path.display(), &record.config_hash[..12]),
             )
         }
-        (None, Some(g)) => (args.config.load()?, seed_gains(g.0)?, "--gains".to_string()),
+        (None, Some(g)) => (loaded, seed_gains(g.0)?, "--gains".to_string()),
         (None, None) => {
             bail!("give the gains: --result result.toml (from nxtbal tune) or --gains K1,K2")
         }
@@ -152,7 +163,7 @@ fn seed_gains(g: Vec<f64>) -> anyhow::Result<Gains> {
     match g.as_slice() {
         [k1, k2] => Ok(Gains::state_feedback(*k1, *k2)),
         [k1, k2, ki] => Ok(Gains { k1: *k1, k2: *k2, ki: *ki }),
-        _ => bail!("the seed template takes 2 gains K1,K2 (got {}); 5 gains are for --template servo --robot FILE", g.len()),
+        _ => bail!("the seed template takes 2 gains K1,K2 (got {}); 5 gains are for --template servo on a robot file", g.len()),
     }
 }
 
@@ -192,7 +203,7 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
             port(&config.deploy.left_motor_port, "left_motor_port")?,
             port(&config.deploy.right_motor_port, "right_motor_port")?,
         ],
-        wheel_diameter_mm: config.physical.wheel_diameter_mm,
+        wheel_diameter_mm: config.wheel_diameter_mm(),
         program: config.deploy.clone(),
     };
     let conn = args.brick.open(&config)?;
@@ -257,35 +268,14 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The realistic robot: the servo law or the seed's program on an NXTway-GS model.
-fn run_on_robot(args: &RunArgs, robot_path: &std::path::Path) -> anyhow::Result<()> {
-    let robot = nxtbal::model::nxtway::RobotConfig::load(robot_path)
-        .with_context(|| format!("loading the robot {}", robot_path.display()))?;
-    let mut config = args.config.load()?;
-    if args.template != Template::Seed {
-        // NXTway-GS's and HTWay's programs: a short loop with little overhead, unless the user
-        // says otherwise (HTWay waits 8 ms a loop; NXTway-GS runs at 4 ms).
-        let set = |key: &str| {
-            args.config
-                .overrides
-                .iter()
-                .any(|o| o.trim_start().starts_with(key))
-        };
-        if !set("deploy.loop_period_ms") {
-            config.deploy.loop_period_ms = if args.template == Template::Htway {
-                8
-            } else {
-                4
-            };
-        }
-        if !set("run.overhead_ms") {
-            config.run.overhead_ms = 1.0;
-        }
+/// The realistic robot: the servo law or the seed's program on an NXTway-GS model, with the
+/// loop period and overhead the config says (`deploy.loop_period_ms`, `run.overhead_ms`).
+fn run_on_robot(args: &RunArgs, config: Config, template: Template) -> anyhow::Result<()> {
+    let robot = RobotConfig::from_config(&config)?;
+    if args.result.is_some() && template != Template::Servo {
+        bail!("on a robot file, --result is for --template servo (a result of `nxtbal tune --config data/nxtway-gs.toml`)");
     }
-    if args.result.is_some() && args.template != Template::Servo {
-        bail!("with --robot, --result is for --template servo (a result of `nxtbal tune --config data/nxtway-gs.toml`)");
-    }
-    let (program, label, origin) = match args.template {
+    let (program, label, origin) = match template {
         Template::Servo => {
             let from_result = match &args.result {
                 Some(path) => Some(servo_result(path)?),
@@ -313,7 +303,7 @@ fn run_on_robot(args: &RunArgs, robot_path: &std::path::Path) -> anyhow::Result<
             let origin = match (&args.result, &args.gains) {
                 (Some(r), _) => r.display().to_string(),
                 (None, Some(_)) => "--gains".to_string(),
-                (None, None) => format!("the LQR design of {}", robot_path.display()),
+                (None, None) => format!("the LQR design of {}", args.config.origin()),
             };
             (Program::Servo(gains), label, origin)
         }
@@ -352,7 +342,7 @@ fn run_on_robot(args: &RunArgs, robot_path: &std::path::Path) -> anyhow::Result<
         }
     };
     if args.hold {
-        bail!("--hold is for the seed's pendulum; drop --robot to use it");
+        bail!("--hold is for the seed's pendulum (a seed config); this is a robot file");
     }
     let options = RobotRunOptions {
         program,
@@ -367,7 +357,7 @@ fn run_on_robot(args: &RunArgs, robot_path: &std::path::Path) -> anyhow::Result<
         config.deploy.loop_period_ms,
         config.run.overhead_ms,
         config.deploy.gyro_ema_weight,
-        robot_path.display()
+        args.config.origin()
     );
     show(args, &samples, &report, &label, &origin, &loop_note)
 }

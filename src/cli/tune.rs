@@ -7,7 +7,7 @@ use super::{out_dir, ConfigArgs};
 use anyhow::Context;
 use clap::{Args, ValueEnum};
 use nxtbal::control::tune::{closed_loop_poles, tune, TuneOutcome};
-use nxtbal::io::config::{Config, Method};
+use nxtbal::io::config::{Config, Method, ModelKind};
 use nxtbal::io::result::TuneRecord;
 use nxtbal::model::{simulate, SimSetup};
 use std::path::PathBuf;
@@ -54,19 +54,16 @@ pub struct TuneArgs {
 
 /// Runs the subcommand.
 pub fn run(args: &TuneArgs) -> anyhow::Result<()> {
-    // A file with a [robot] table is a robot file; anything else (an unreadable file too, whose
-    // error the seed's loader reports) takes the seed's path.
-    if let Some(path) = &args.config.config {
-        if let Ok(text) = std::fs::read_to_string(path) {
-            if super::tune_robot::is_robot_file(&text) {
-                return run_robot(args, path, &text);
-            }
-        }
+    let mut config = args.config.load()?;
+    if config.kind() == ModelKind::Nxtway {
+        return run_robot(args, config);
     }
     if args.robust {
-        anyhow::bail!("--robust needs a robot file (a config with a [robot] table)");
+        anyhow::bail!(
+            "--robust tunes the NXTway-GS robot: give a robot file (model.kind = \"nxtway\"; \
+             `nxtbal init --model nxtway` writes one)"
+        );
     }
-    let mut config = args.config.load()?;
     if let Some(seed) = args.seed {
         config.tune.seed = seed;
     }
@@ -168,14 +165,8 @@ pub fn run(args: &TuneArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn run_robot(args: &TuneArgs, path: &std::path::Path, text: &str) -> anyhow::Result<()> {
+fn run_robot(args: &TuneArgs, config: Config) -> anyhow::Result<()> {
     use nxtbal::control::robust::RobotMethod;
-    if !args.config.overrides.is_empty() {
-        anyhow::bail!(
-            "--set is not supported for robot files; edit {}",
-            path.display()
-        );
-    }
     let method = match args.method {
         None => None,
         Some(MethodArg::Lqr) => Some(RobotMethod::Lqr),
@@ -186,8 +177,8 @@ fn run_robot(args: &TuneArgs, path: &std::path::Path, text: &str) -> anyhow::Res
         ),
     };
     super::tune_robot::run(&super::tune_robot::RobotArgs {
-        path,
-        text,
+        config,
+        origin: args.config.origin(),
         method,
         robust: args.robust,
         seed: args.seed,

@@ -6,17 +6,17 @@ use super::progress::SwarmBar;
 use super::simulate::print_files;
 use anyhow::Context;
 use nxtbal::control::robust::{tune_robot, RobotMethod, RobotTuneOutcome};
+use nxtbal::io::config::Config;
 use nxtbal::model::nxtway::RobotConfig;
 use serde::Serialize;
-use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 
 /// What `tune` passes on for a robot file.
 pub struct RobotArgs<'a> {
-    /// The robot file.
-    pub path: &'a Path,
-    /// Its text.
-    pub text: &'a str,
+    /// The loaded robot file (`model.kind = "nxtway"`).
+    pub config: Config,
+    /// Where it came from.
+    pub origin: String,
     /// `--method` (lqr when omitted, pso with `--robust`).
     pub method: Option<RobotMethod>,
     /// `--robust`.
@@ -29,13 +29,6 @@ pub struct RobotArgs<'a> {
     pub json: bool,
     /// `--quiet`.
     pub quiet: bool,
-}
-
-/// Whether TOML text is a robot file: it parses and has a `[robot]` table.
-pub fn is_robot_file(text: &str) -> bool {
-    text.parse::<toml::Table>()
-        .map(|t| t.contains_key("robot"))
-        .unwrap_or(false)
 }
 
 /// The `result.toml` of a robot tuning.
@@ -67,9 +60,8 @@ struct RobotTuneRecord<'a> {
 
 /// Runs `tune` on a robot file.
 pub fn run(args: &RobotArgs<'_>) -> anyhow::Result<()> {
-    let origin = args.path.display().to_string();
-    let mut config = RobotConfig::from_toml_str(args.text, &origin)
-        .with_context(|| format!("loading the robot file {origin}"))?;
+    let origin = args.origin.as_str();
+    let mut config = RobotConfig::from_config(&args.config)?;
     if let Some(seed) = args.seed {
         config.tune.seed = seed;
     }
@@ -82,10 +74,7 @@ pub fn run(args: &RobotArgs<'_>) -> anyhow::Result<()> {
     if args.robust && method != RobotMethod::Pso {
         anyhow::bail!("--robust needs --method pso (the LQR design has nothing to search)");
     }
-    let hash: String = Sha256::digest(args.text.as_bytes())
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect();
+    let hash = args.config.hash_hex();
     if !args.json {
         println!(
             "nxtbal tune: method {}{}, seed {}, robot {} (sha256 {})",
@@ -117,7 +106,7 @@ pub fn run(args: &RobotArgs<'_>) -> anyhow::Result<()> {
     bar.finish();
     let outcome = outcome.context("tuning")?;
     let dir = out_dir(args.out, "tune")?;
-    let files = write_outputs(&dir, &origin, &hash, &outcome)?;
+    let files = write_outputs(&dir, origin, &hash, &outcome)?;
     let m = &outcome.margins;
     if args.json {
         let json = serde_json::json!({

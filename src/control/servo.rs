@@ -22,79 +22,21 @@
 //! [`ServoGains::with_speed_gain_scale`], so the pure LQR result stays available.
 
 use crate::control::design::{lqr, DesignError};
-use crate::io::config::ConfigError;
 use crate::model::nxtway::{linear_model, NxtwayParams};
 use nalgebra::{Complex, DMatrix};
-use serde::{Deserialize, Serialize};
 
-/// The published NXTway-GS state weights: Q = diag(1, 6e5, 1, 1, 400) on `[theta, psi,
-/// theta_dot, psi_dot, ∫theta]`.
-pub const NXTWAY_GS_Q: [f64; 5] = [1.0, 6e5, 1.0, 1.0, 400.0];
+pub use crate::io::config::{
+    ServoLqrSettings, NXTWAY_GS_Q, NXTWAY_GS_R, NXTWAY_GS_SPEED_GAIN_SCALE,
+};
 
-/// The published NXTway-GS input weight: R = 1e3·I2 on `[vl, vr]` (V²).
-pub const NXTWAY_GS_R: f64 = 1e3;
-
-/// The published NXTway-GS scale on the wheel-speed gain `k_f[2]`.
-pub const NXTWAY_GS_SPEED_GAIN_SCALE: f64 = 0.85;
-
-/// The `[robot.lqr]` settings of a robot file.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ServoLqrSettings {
-    /// Diagonal of Q for `[theta_rad, psi_rad, theta_dot_rad_s, psi_dot_rad_s, int_theta_rad_s]`.
-    pub q: [f64; 5],
-    /// R = r·I2, the weight on each motor voltage, per V².
-    pub r: f64,
-    /// The factor applied to the wheel-speed gain `k_f[2]` after the design.
-    pub speed_gain_scale: f64,
-}
-
-impl Default for ServoLqrSettings {
-    /// The published NXTway-GS design: [`NXTWAY_GS_Q`], [`NXTWAY_GS_R`],
-    /// [`NXTWAY_GS_SPEED_GAIN_SCALE`].
-    fn default() -> ServoLqrSettings {
-        ServoLqrSettings {
-            q: NXTWAY_GS_Q,
-            r: NXTWAY_GS_R,
-            speed_gain_scale: NXTWAY_GS_SPEED_GAIN_SCALE,
-        }
-    }
-}
-
-impl ServoLqrSettings {
-    /// Checks the weights; errors name the key as `robot.lqr.<field>`.
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        let bad = |field: &str, value: String, rule: &str| ConfigError::Invalid {
-            key: format!("robot.lqr.{field}"),
-            value,
-            rule: rule.to_string(),
-        };
-        if self.q.iter().any(|q| !(q.is_finite() && *q >= 0.0)) {
-            return Err(bad(
-                "q",
-                format!("{:?}", self.q),
-                "every weight must be a finite number >= 0",
-            ));
-        }
-        if !(self.r.is_finite() && self.r > 0.0) {
-            return Err(bad(
-                "r",
-                format!("{:?}", self.r),
-                "must be a finite number > 0",
-            ));
-        }
-        if !(self.speed_gain_scale.is_finite() && self.speed_gain_scale >= 0.0) {
-            return Err(bad(
-                "speed_gain_scale",
-                format!("{:?}", self.speed_gain_scale),
-                "must be a finite number >= 0",
-            ));
-        }
-        Ok(())
-    }
-
+/// The servo LQR design of a robot file's `[robot.lqr]` settings.
+pub trait LqrDesign {
     /// Designs with these weights and applies the speed-gain scale.
-    pub fn design(&self, params: &NxtwayParams) -> Result<ServoGains, DesignError> {
+    fn design(&self, params: &NxtwayParams) -> Result<ServoGains, DesignError>;
+}
+
+impl LqrDesign for ServoLqrSettings {
+    fn design(&self, params: &NxtwayParams) -> Result<ServoGains, DesignError> {
         Ok(servo_lqr(params, &self.q, self.r)?.with_speed_gain_scale(self.speed_gain_scale))
     }
 }

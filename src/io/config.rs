@@ -1,5 +1,11 @@
 //! The TOML configuration: schema, `--set` overrides, validation and derived quantities.
 //!
+//! One schema serves both models. `model.kind` says which (`"seed"`, the default, so the seed's
+//! `data/simplebalance.toml` loads as it is, or `"nxtway"`). A seed file needs `[physical]`,
+//! `[actuator]`, `[sim]` and `[tune]`; an `nxtway` file needs `[robot]` ([`Robot`]) and leaves
+//! the seed's sections out. A key of the other model is refused, saying which model it belongs
+//! to. `[deploy]`, `[run]`, `[virtual]` and `[gyro]` serve both, and have defaults.
+//!
 //! A config holds what a person measured, in the units they measured it in (the unit is in each key
 //! name). Everything derived from it (the state-space matrices, `deg2m`, the limits in SI units)
 //! is computed by [`crate::model`], never typed in. Unknown keys are rejected by their dotted name,
@@ -11,13 +17,83 @@ use sha2::{Digest, Sha256};
 use std::fmt;
 use std::path::Path;
 
+mod robot;
+
+pub use robot::{
+    Aggregate, Robot, RobustSettings, ServoLqrSettings, Spread, DEFAULT_FALLEN_PITCH_RAD,
+    NXTWAY_GS_Q, NXTWAY_GS_R, NXTWAY_GS_SPEED_GAIN_SCALE, PWM_OFFSET_V, PWM_SCALE_V_PER_MV,
+};
+
 /// The seed's SimpleBalance config, embedded so `nxtbal tune` works with no file at all.
 pub const SEED_CONFIG_TOML: &str = include_str!("../../data/simplebalance.toml");
 
+/// The NXTway-GS robot file (`model.kind = "nxtway"`), embedded for `nxtbal init --model nxtway`.
+pub const NXTWAY_CONFIG_TOML: &str = include_str!("../../data/nxtway-gs.toml");
+
+/// Which model a config describes (`[model] kind`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum ModelKind {
+    /// The seed's pendulum on a moving base (`[physical]`, `[actuator]`, `[sim]`, `[tune]`).
+    #[default]
+    Seed,
+    /// The NXTway-GS robot with DC motors (`[robot]`).
+    Nxtway,
+}
+
+impl ModelKind {
+    /// The name used in the config and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            ModelKind::Seed => "seed",
+            ModelKind::Nxtway => "nxtway",
+        }
+    }
+
+    /// The commented template robot file of this model (the embedded `data/` file).
+    pub fn template(self) -> &'static str {
+        match self {
+            ModelKind::Seed => SEED_CONFIG_TOML,
+            ModelKind::Nxtway => NXTWAY_CONFIG_TOML,
+        }
+    }
+}
+
+/// The sections only one model has, and that model.
+const MODEL_SECTIONS: [(&str, ModelKind); 5] = [
+    ("physical", ModelKind::Seed),
+    ("actuator", ModelKind::Seed),
+    ("sim", ModelKind::Seed),
+    ("tune", ModelKind::Seed),
+    ("robot", ModelKind::Nxtway),
+];
+
+/// The `[model]` table.
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Model {
+    /// `"seed"` (the default) or `"nxtway"`.
+    pub kind: ModelKind,
+}
+
+impl Model {
+    /// Whether this is the default (seed) model, left out of the TOML.
+    pub fn is_default(&self) -> bool {
+        self.kind == ModelKind::Seed
+    }
+}
+
 /// A whole nxtbal configuration.
+///
+/// On an `nxtway` config the seed's sections (`physical`, `actuator`, `sim`, `tune`) hold the
+/// seed's values, are never written out and cannot be set; `robot` is `Some` exactly when
+/// `model.kind` is `"nxtway"`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
+    /// Which model the file describes.
+    #[serde(default, skip_serializing_if = "Model::is_default")]
+    pub model: Model,
     /// Physical constants of the robot.
     pub physical: Physical,
     /// Actuator saturations (from `motor-test`).
@@ -39,6 +115,9 @@ pub struct Config {
     /// Gyro figures measured on the robot (`calibrate`, `gyro-idle --write-config`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gyro: Option<MeasuredGyro>,
+    /// The NXTway-GS robot (`model.kind = "nxtway"` only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robot: Option<Robot>,
 }
 
 /// What `run --sim` adds to the deployed program (whose loop period, EMA weight, power gain
@@ -166,7 +245,7 @@ impl Deploy {
     }
 
     fn validate(&self) -> Result<(), ConfigError> {
-        if !crate::nxc::valid_program_name(&self.program) {
+        if !super::names::valid_program_name(&self.program) {
             return Err(invalid(
                 "deploy.program",
                 &self.program,
@@ -618,6 +697,38 @@ impl Config {
             .expect("the embedded seed config is valid")
     }
 
+    /// The NXTway-GS robot file (embedded copy of `data/nxtway-gs.toml`).
+    pub fn nxtway() -> Config {
+        Config::from_toml_str(NXTWAY_CONFIG_TOML, "embedded nxtway-gs.toml", &[])
+            .expect("the embedded NXTway-GS config is valid")
+    }
+
+    /// The model this config describes.
+    pub fn kind(&self) -> ModelKind {
+        self.model.kind
+    }
+
+    /// The `[robot]` section, or an error naming what is missing on a seed config.
+    pub fn robot(&self) -> Result<&Robot, ConfigError> {
+        self.robot.as_ref().ok_or_else(|| ConfigError::Schema {
+            origin: "the config".into(),
+            key: "model.kind".into(),
+            message:
+                "is \"seed\": this needs a robot file (model.kind = \"nxtway\" with a [robot] \
+                      table; `nxtbal init --model nxtway` writes one)"
+                    .into(),
+        })
+    }
+
+    /// The wheel diameter, mm: `physical.wheel_diameter_mm` on the seed, `2 robot.wheel_radius_m`
+    /// on the NXTway-GS robot.
+    pub fn wheel_diameter_mm(&self) -> f64 {
+        match &self.robot {
+            Some(r) => r.wheel_radius_m * 2000.0,
+            None => self.physical.wheel_diameter_mm,
+        }
+    }
+
     /// Reads a config file and applies `--set key=value` overrides, then validates it.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Config, ConfigError> {
         let origin = path.display().to_string();
@@ -650,9 +761,18 @@ impl Config {
         Ok(config)
     }
 
-    /// The config as TOML text (all keys, resolved).
+    /// The config as TOML text (all keys of its model, resolved).
     pub fn to_toml_string(&self) -> String {
-        toml::to_string(self).expect("a config always serialises")
+        if self.kind() == ModelKind::Seed {
+            return toml::to_string(self).expect("a config always serialises");
+        }
+        let mut table = toml::Table::try_from(self).expect("a config always serialises");
+        for (section, owner) in MODEL_SECTIONS {
+            if owner != self.kind() {
+                table.remove(section);
+            }
+        }
+        toml::to_string(&table).expect("a config always serialises")
     }
 
     /// SHA-256 of the resolved config's TOML, in hex: identifies the exact inputs of a run.
@@ -663,6 +783,18 @@ impl Config {
 
     /// Checks every value against its rule.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        match (self.kind(), &self.robot) {
+            (ModelKind::Nxtway, Some(robot)) => robot.validate()?,
+            (ModelKind::Nxtway, None) => return Err(missing_robot("the config")),
+            (ModelKind::Seed, Some(_)) => {
+                return Err(ConfigError::Schema {
+                    origin: "the config".into(),
+                    key: "robot".into(),
+                    message: belongs_to(ModelKind::Nxtway, ModelKind::Seed),
+                })
+            }
+            (ModelKind::Seed, None) => {}
+        }
         let p = &self.physical;
         positive("physical.gravity_m_s2", p.gravity_m_s2)?;
         positive("physical.arm_length_m", p.arm_length_m)?;
@@ -888,16 +1020,107 @@ impl Config {
     }
 }
 
+/// The model a config table says it is (`model.kind`, seed when absent).
+fn model_kind(table: &toml::Table, origin: &str) -> Result<ModelKind, ConfigError> {
+    let schema = |key: &str, message: &str| ConfigError::Schema {
+        origin: origin.to_string(),
+        key: key.to_string(),
+        message: message.to_string(),
+    };
+    let kind = match table.get("model") {
+        None => return Ok(ModelKind::Seed),
+        Some(toml::Value::Table(model)) => match model.get("kind") {
+            None => return Ok(ModelKind::Seed),
+            Some(kind) => kind,
+        },
+        Some(_) => {
+            return Err(schema(
+                "model",
+                "must be a table ([model] kind = \"nxtway\")",
+            ))
+        }
+    };
+    ModelKind::deserialize(kind.clone()).map_err(|_| {
+        schema(
+            "model.kind",
+            &format!("{kind} is not a model: use \"seed\" or \"nxtway\""),
+        )
+    })
+}
+
+fn belongs_to(owner: ModelKind, kind: ModelKind) -> String {
+    let hint = match owner {
+        ModelKind::Nxtway => {
+            "; put `[model] kind = \"nxtway\"` at the top to describe the NXTway-GS robot \
+             (`nxtbal init --model nxtway` writes a whole robot file)"
+        }
+        ModelKind::Seed => "; the NXTway-GS robot is described by [robot] alone",
+    };
+    format!(
+        "belongs to model.kind = \"{}\", and this config is model.kind = \"{}\"{hint}",
+        owner.name(),
+        kind.name()
+    )
+}
+
+fn missing_robot(origin: &str) -> ConfigError {
+    ConfigError::Schema {
+        origin: origin.to_string(),
+        key: "robot".into(),
+        message: "missing table [robot]: model.kind = \"nxtway\" needs the robot's parameters \
+                  (see data/nxtway-gs.toml, or `nxtbal init --model nxtway`)"
+            .into(),
+    }
+}
+
+/// The first dotted key under `prefix` in `value` (the section itself when it is empty).
+fn first_leaf(prefix: &str, value: &toml::Value) -> String {
+    match value {
+        toml::Value::Table(t) => match t.iter().next() {
+            Some((k, v)) => first_leaf(&format!("{prefix}.{k}"), v),
+            None => prefix.to_string(),
+        },
+        _ => prefix.to_string(),
+    }
+}
+
 fn from_table(table: &toml::Table, origin: &str) -> Result<Config, ConfigError> {
-    let value = toml::Value::Table(table.clone());
+    let kind = model_kind(table, origin)?;
+    let mut table = table.clone();
+    for (section, owner) in MODEL_SECTIONS {
+        if let (true, Some(value)) = (owner != kind, table.get(section)) {
+            return Err(ConfigError::Schema {
+                origin: origin.to_string(),
+                key: first_leaf(section, value),
+                message: belongs_to(owner, kind),
+            });
+        }
+    }
+    if kind == ModelKind::Nxtway {
+        if !table.contains_key("robot") {
+            return Err(missing_robot(origin));
+        }
+        // The seed's sections keep the seed's values (for code that reads them unconditionally);
+        // they are never written out.
+        let seed: toml::Table = SEED_CONFIG_TOML
+            .parse()
+            .expect("the embedded seed config is TOML");
+        for (section, owner) in MODEL_SECTIONS {
+            if owner == ModelKind::Seed {
+                table.insert(section.to_string(), seed[section].clone());
+            }
+        }
+    }
+    let value = toml::Value::Table(table);
     serde_path_to_error::deserialize(value).map_err(|e| {
         let path = e.path().to_string();
         let inner = e.into_inner().to_string();
         // toml appends "in `path`" on a second line; the key is reported separately.
         let message = inner.lines().next().unwrap_or("").trim().to_string();
         // serde_path_to_error names the unknown field itself; make sure of it for any version.
-        let key = match unknown_field_name(&message) {
-            Some(field) if path == "." || path.is_empty() => field,
+        let top = path == "." || path.is_empty();
+        let key = match unknown_field_name(&message).or_else(|| missing_field_name(&message)) {
+            Some(field) if top => field,
             Some(field) if !path.ends_with(&field) => format!("{path}.{field}"),
             _ => path,
         };
@@ -911,6 +1134,11 @@ fn from_table(table: &toml::Table, origin: &str) -> Result<Config, ConfigError> 
 
 fn unknown_field_name(message: &str) -> Option<String> {
     let rest = message.strip_prefix("unknown field `")?;
+    Some(rest.split('`').next()?.to_string())
+}
+
+fn missing_field_name(message: &str) -> Option<String> {
+    let rest = message.strip_prefix("missing field `")?;
     Some(rest.split('`').next()?.to_string())
 }
 
@@ -1092,5 +1320,125 @@ mod tests {
         assert_eq!(set.deploy.loop_period_ms, 8);
         assert!(set.to_toml_string().contains("[deploy]"));
         assert_ne!(set.hash_hex(), c.hash_hex());
+    }
+
+    fn schema_key(e: ConfigError) -> (String, String) {
+        match e {
+            ConfigError::Schema { key, message, .. } => (key, message),
+            other => panic!("expected a schema error, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn the_seed_file_is_a_seed_config_written_as_before() {
+        let c = Config::seed();
+        assert_eq!(c.kind(), ModelKind::Seed);
+        assert!(c.robot.is_none());
+        let text = c.to_toml_string();
+        assert!(
+            !text.contains("[model]") && !text.contains("[robot"),
+            "{text}"
+        );
+        assert!(text.contains("[physical]"));
+    }
+
+    #[test]
+    fn the_nxtway_file_loads_its_robot_and_writes_only_its_own_sections() {
+        let c = Config::nxtway();
+        assert_eq!(c.kind(), ModelKind::Nxtway);
+        let robot = c.robot().unwrap();
+        // The published NXTway-GS numbers (control-reference §3a).
+        assert_eq!(robot.body_mass_kg, 0.6);
+        assert_eq!(robot.motor_resistance_ohm, 6.69);
+        assert_eq!(robot.lqr, ServoLqrSettings::default());
+        assert_eq!(c.deploy.template, TemplateKind::Servo);
+        assert_eq!(c.wheel_diameter_mm(), 80.0);
+        let text = c.to_toml_string();
+        for seed_only in ["[physical]", "[actuator]", "[sim]", "[tune"] {
+            assert!(!text.contains(seed_only), "{seed_only} in {text}");
+        }
+        let again = Config::from_toml_str(&text, "round trip", &[]).unwrap();
+        assert_eq!(again, c);
+        assert!(Config::seed().robot().is_err());
+    }
+
+    #[test]
+    fn a_key_of_the_other_model_says_which_model_it_belongs_to() {
+        let e = Config::from_toml_str(
+            SEED_CONFIG_TOML,
+            "seed",
+            &["robot.battery_mv=7000.0".into()],
+        )
+        .unwrap_err();
+        let (key, message) = schema_key(e);
+        assert_eq!(key, "robot.battery_mv");
+        assert!(
+            message.starts_with("belongs to model.kind = \"nxtway\""),
+            "{message}"
+        );
+        let text = format!("{NXTWAY_CONFIG_TOML}\n[physical]\ngravity_m_s2 = 9.81\n");
+        let (key, message) = schema_key(Config::from_toml_str(&text, "gs", &[]).unwrap_err());
+        assert_eq!(key, "physical.gravity_m_s2");
+        assert!(
+            message.starts_with("belongs to model.kind = \"seed\""),
+            "{message}"
+        );
+        let e =
+            Config::from_toml_str(NXTWAY_CONFIG_TOML, "gs", &["tune.seed=3".into()]).unwrap_err();
+        assert_eq!(schema_key(e).0, "tune.seed");
+    }
+
+    #[test]
+    fn unknown_and_missing_robot_keys_are_named() {
+        let e = Config::from_toml_str(NXTWAY_CONFIG_TOML, "gs", &["robot.body_mas_kg=0.7".into()])
+            .unwrap_err();
+        assert_eq!(schema_key(e).0, "robot.body_mas_kg");
+        let e = Config::from_toml_str(
+            NXTWAY_CONFIG_TOML,
+            "gs",
+            &["robot.tune.spread.mas_rel=0.1".into()],
+        )
+        .unwrap_err();
+        assert_eq!(schema_key(e).0, "robot.tune.spread.mas_rel");
+        let without = NXTWAY_CONFIG_TOML.replace("gear_ratio = 1.0 ", "");
+        let e = Config::from_toml_str(&without, "gs", &[]).unwrap_err();
+        assert_eq!(schema_key(e).0, "robot.gear_ratio");
+        let e = Config::from_toml_str("[model]\nkind = \"nxtway\"\n", "empty", &[]).unwrap_err();
+        assert_eq!(schema_key(e).0, "robot");
+        let e = Config::from_toml_str(SEED_CONFIG_TOML, "seed", &["model.kind=\"segway\"".into()])
+            .unwrap_err();
+        assert_eq!(schema_key(e).0, "model.kind");
+    }
+
+    #[test]
+    fn set_reaches_every_robot_key_and_bad_values_name_key_value_and_rule() {
+        let c = Config::from_toml_str(
+            NXTWAY_CONFIG_TOML,
+            "gs",
+            &[
+                "robot.body_mass_kg=0.72".into(),
+                "robot.lqr.r=500.0".into(),
+                "robot.tune.scenarios=3".into(),
+            ],
+        )
+        .unwrap();
+        let r = c.robot().unwrap();
+        assert_eq!(
+            (r.body_mass_kg, r.lqr.r, r.tune.scenarios),
+            (0.72, 500.0, 3)
+        );
+        // 500 mV * 0.001089 V/mV is below the 0.625 V offset: no motor voltage at all.
+        let e = Config::from_toml_str(NXTWAY_CONFIG_TOML, "gs", &["robot.battery_mv=500.0".into()])
+            .unwrap_err();
+        match e {
+            ConfigError::Invalid { key, value, rule } => {
+                assert_eq!(
+                    (key.as_str(), value.as_str()),
+                    ("robot.battery_mv", "500.0")
+                );
+                assert!(rule.contains("positive motor voltage"), "{rule}");
+            }
+            other => panic!("unexpected {other:?}"),
+        }
     }
 }

@@ -3,6 +3,7 @@
 
 pub mod config;
 pub mod edit;
+pub mod names;
 pub mod result;
 
 use std::io::Write;

@@ -12,8 +12,8 @@
 //! - [`pwm_to_voltage`] / [`voltage_to_pwm`]: the battery-dependent PWM mapping, saturated at ±100 %;
 //! - [`simulate_zoh`]: a sampled loop with a zero-order hold at the control period and whole-period
 //!   sensor and actuator delays, for any controller;
-//! - [`RobotConfig`]: the `[robot]` TOML schema of `data/nxtway-gs.toml` and
-//!   `data/simplebalance-full.toml`.
+//! - [`NxtwayParams::from_robot`]: the parameters of a robot file's `[robot]` section
+//!   ([`crate::io::config::Robot`], where the file's schema and validation live).
 //!
 //! States are `x = [theta, psi, theta_dot, psi_dot]`: theta is the mean wheel angle (rad, relative
 //! to the floor) and psi the body pitch (rad, 0 upright, positive leaning forward). The input is
@@ -27,42 +27,18 @@
 //! assert!((b[(2, 0)] - 157.580).abs() < 1e-3);
 //! ```
 
-use crate::control::servo::ServoLqrSettings;
-use crate::io::config::ConfigError;
+use crate::io::config::{Config, ConfigError, Robot, RobustSettings, ServoLqrSettings};
 use nalgebra::{DMatrix, Matrix2};
-use serde::{Deserialize, Serialize};
-use std::path::Path;
+use serde::Serialize;
 
-/// Volts of full-scale PWM per millivolt of battery, in the NXTway-GS balancer's mapping
-/// `pwm% = 100 V / (0.001089 VB_mV - 0.625)`.
-pub const PWM_SCALE_V_PER_MV: f64 = 0.001089;
-
-/// Volts lost at full-scale PWM in the same mapping (the 0.625 of `0.001089 VB_mV - 0.625`).
-pub const PWM_OFFSET_V: f64 = 0.625;
-
-/// The default pitch beyond which the robot counts as fallen, rad (about 57°; no controller with
-/// the NXT's motors recovers from there, and the body reaches the floor near π/2).
-pub const DEFAULT_FALLEN_PITCH_RAD: f64 = 1.0;
-
-fn default_battery_mv() -> f64 {
-    8000.0
-}
-
-fn default_pwm_scale() -> f64 {
-    PWM_SCALE_V_PER_MV
-}
-
-fn default_pwm_offset() -> f64 {
-    PWM_OFFSET_V
-}
+pub use crate::io::config::{DEFAULT_FALLEN_PITCH_RAD, PWM_OFFSET_V, PWM_SCALE_V_PER_MV};
 
 /// Physical parameters of a two-wheeled NXT robot in the NXTway-GS model (SI units).
 ///
 /// The moments of inertia are derived, as in `param_nxtway_gs.m`: a wheel is a uniform disc
 /// (`Jw = m R²/2`), the body a rod about its centre of mass for pitch (`Jpsi = M L²/3`) and a
 /// cuboid for yaw (`Jphi = M (W² + D²)/12`).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct NxtwayParams {
     /// m, the mass of one wheel, kg.
     pub wheel_mass_kg: f64,
@@ -77,7 +53,6 @@ pub struct NxtwayParams {
     /// H, the body height, m.
     pub body_height_m: f64,
     /// L, the distance from the axle to the body's centre of mass, m. `None` means H/2.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub com_to_axle_m: Option<f64>,
     /// Jm, the motor's rotor inertia, kg m².
     pub motor_inertia_kg_m2: f64,
@@ -96,13 +71,10 @@ pub struct NxtwayParams {
     /// g, the gravitational acceleration, m/s².
     pub gravity_m_s2: f64,
     /// The battery voltage the motors see, mV (default 8000 mV, a loaded set of six AA cells).
-    #[serde(default = "default_battery_mv")]
     pub battery_mv: f64,
     /// The PWM mapping's scale, V of full-scale drive per mV of battery (default 0.001089).
-    #[serde(default = "default_pwm_scale")]
     pub pwm_scale_v_per_mv: f64,
     /// The PWM mapping's offset, V (default 0.625).
-    #[serde(default = "default_pwm_offset")]
     pub pwm_offset_v: f64,
 }
 
@@ -125,9 +97,34 @@ impl NxtwayParams {
             friction_body_motor: 0.0022,
             friction_wheel_floor: 0.0,
             gravity_m_s2: 9.81,
-            battery_mv: default_battery_mv(),
+            battery_mv: 8000.0,
             pwm_scale_v_per_mv: PWM_SCALE_V_PER_MV,
             pwm_offset_v: PWM_OFFSET_V,
+        }
+    }
+
+    /// The parameters of a robot file's `[robot]` section (validated by
+    /// [`Robot::validate`]).
+    pub fn from_robot(r: &Robot) -> NxtwayParams {
+        NxtwayParams {
+            wheel_mass_kg: r.wheel_mass_kg,
+            wheel_radius_m: r.wheel_radius_m,
+            body_mass_kg: r.body_mass_kg,
+            body_width_m: r.body_width_m,
+            body_depth_m: r.body_depth_m,
+            body_height_m: r.body_height_m,
+            com_to_axle_m: r.com_to_axle_m,
+            motor_inertia_kg_m2: r.motor_inertia_kg_m2,
+            motor_resistance_ohm: r.motor_resistance_ohm,
+            back_emf_v_s_rad: r.back_emf_v_s_rad,
+            torque_constant_n_m_a: r.torque_constant_n_m_a,
+            gear_ratio: r.gear_ratio,
+            friction_body_motor: r.friction_body_motor,
+            friction_wheel_floor: r.friction_wheel_floor,
+            gravity_m_s2: r.gravity_m_s2,
+            battery_mv: r.battery_mv,
+            pwm_scale_v_per_mv: r.pwm_scale_v_per_mv,
+            pwm_offset_v: r.pwm_offset_v,
         }
     }
 
@@ -166,62 +163,6 @@ impl NxtwayParams {
     /// PWM mapping (see [`voltage_to_pwm`] for the published one).
     pub fn voltage_to_pwm(&self, voltage_v: f64) -> f64 {
         voltage_to_pwm_with(voltage_v, self.max_voltage_v())
-    }
-
-    /// Checks every value; errors name the key as `robot.<field>`.
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        let positives = [
-            ("wheel_mass_kg", self.wheel_mass_kg),
-            ("wheel_radius_m", self.wheel_radius_m),
-            ("body_mass_kg", self.body_mass_kg),
-            ("body_width_m", self.body_width_m),
-            ("body_depth_m", self.body_depth_m),
-            ("body_height_m", self.body_height_m),
-            ("motor_resistance_ohm", self.motor_resistance_ohm),
-            ("back_emf_v_s_rad", self.back_emf_v_s_rad),
-            ("torque_constant_n_m_a", self.torque_constant_n_m_a),
-            ("gear_ratio", self.gear_ratio),
-            ("gravity_m_s2", self.gravity_m_s2),
-            ("battery_mv", self.battery_mv),
-            ("pwm_scale_v_per_mv", self.pwm_scale_v_per_mv),
-        ];
-        for (key, value) in positives {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(invalid(key, value, "must be a finite number > 0"));
-            }
-        }
-        if let Some(l) = self.com_to_axle_m {
-            if !(l.is_finite() && l > 0.0) {
-                return Err(invalid("com_to_axle_m", l, "must be a finite number > 0"));
-            }
-        }
-        let non_negatives = [
-            ("motor_inertia_kg_m2", self.motor_inertia_kg_m2),
-            ("friction_body_motor", self.friction_body_motor),
-            ("friction_wheel_floor", self.friction_wheel_floor),
-            ("pwm_offset_v", self.pwm_offset_v),
-        ];
-        for (key, value) in non_negatives {
-            if !(value.is_finite() && value >= 0.0) {
-                return Err(invalid(key, value, "must be a finite number >= 0"));
-            }
-        }
-        if self.max_voltage_v() <= 0.0 {
-            return Err(invalid(
-                "battery_mv",
-                self.battery_mv,
-                "must give a positive motor voltage: battery_mv * pwm_scale_v_per_mv > pwm_offset_v",
-            ));
-        }
-        Ok(())
-    }
-}
-
-fn invalid(field: &str, value: f64, rule: &str) -> ConfigError {
-    ConfigError::Invalid {
-        key: format!("robot.{field}"),
-        value: format!("{value:?}"),
-        rule: rule.to_string(),
     }
 }
 
@@ -327,7 +268,7 @@ pub fn coefficients(p: &NxtwayParams) -> Coefficients {
 /// `x = [theta, psi, theta_dot, psi_dot]`, `u = [vl, vr]`:
 /// `A = [0 I; -E⁻¹G -E⁻¹F]` (4×4), `B = [0; E⁻¹H]` (4×2).
 ///
-/// E is positive definite for any parameters that pass [`NxtwayParams::validate`]; if it is
+/// E is positive definite for any parameters that pass [`Robot::validate`]; if it is
 /// singular anyway, A and B are filled with NaN rather than panicking.
 pub fn linear_model(p: &NxtwayParams) -> (DMatrix<f64>, DMatrix<f64>) {
     let c = coefficients(p);
@@ -595,121 +536,33 @@ pub fn simulate_zoh(
     }
 }
 
-/// A robot file: the `[robot]` table holds [`NxtwayParams`]' keys and an optional
-/// `[robot.lqr]` table ([`ServoLqrSettings`], defaulting to the published NXTway-GS design).
-///
-/// This is its own schema, separate from the seed's [`crate::io::config::Config`]: unknown keys
-/// are rejected and every value is validated, with errors naming the dotted key
-/// (`robot.wheel_radius_m`, `robot.lqr.q`).
-///
-/// ```toml
-/// [robot]
-/// wheel_mass_kg = 0.03
-/// # ... every NxtwayParams key ...
-/// [robot.lqr]
-/// q = [1.0, 6.0e5, 1.0, 1.0, 400.0]
-/// r = 1000.0
-/// speed_gain_scale = 0.85
-/// [robot.tune]   # optional: cost, scenarios and swarm of `tune --method pso`
-/// scenarios = 24
-/// ```
+/// The robot of an `nxtway` config as the designs and tuners take it: the physical parameters,
+/// the `[robot.lqr]` weights and the `[robot.tune]` settings, all typed. The file's schema and
+/// validation are [`Robot`]'s (in the config layer); nothing here reads a file.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RobotConfig {
     /// The physical parameters.
     pub params: NxtwayParams,
     /// The servo LQR settings.
     pub lqr: ServoLqrSettings,
-    /// The `[robot.tune]` settings of the swarm tuning (all defaulted when the table is absent).
-    pub tune: crate::control::robust::RobustSettings,
+    /// The `[robot.tune]` settings of the swarm tuning.
+    pub tune: RobustSettings,
 }
 
 impl RobotConfig {
-    /// Reads and validates a robot file.
-    pub fn load(path: &Path) -> Result<RobotConfig, ConfigError> {
-        let origin = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Syntax {
-            origin: origin.clone(),
-            message: format!("cannot read the file: {e}"),
-        })?;
-        RobotConfig::from_toml_str(&text, &origin)
+    /// The typed robot of a `[robot]` section.
+    pub fn from_robot(robot: &Robot) -> RobotConfig {
+        RobotConfig {
+            params: NxtwayParams::from_robot(robot),
+            lqr: robot.lqr,
+            tune: robot.tune,
+        }
     }
 
-    /// Parses and validates robot TOML; `origin` names the text in errors.
-    pub fn from_toml_str(text: &str, origin: &str) -> Result<RobotConfig, ConfigError> {
-        let mut top: toml::Table =
-            text.parse()
-                .map_err(|e: toml::de::Error| ConfigError::Syntax {
-                    origin: origin.to_string(),
-                    message: e.to_string().trim().to_string(),
-                })?;
-        let schema = |key: &str, message: &str| ConfigError::Schema {
-            origin: origin.to_string(),
-            key: key.to_string(),
-            message: message.to_string(),
-        };
-        if let Some(key) = top.keys().find(|k| k.as_str() != "robot") {
-            return Err(schema(
-                key,
-                "unknown key; a robot file has only a [robot] table",
-            ));
-        }
-        let mut robot = match top.remove("robot") {
-            Some(toml::Value::Table(t)) => t,
-            Some(_) => return Err(schema("robot", "must be a table")),
-            None => return Err(schema("robot", "missing table [robot]")),
-        };
-        let lqr = match robot.remove("lqr") {
-            Some(value) => typed::<ServoLqrSettings>(value, "robot.lqr", origin)?,
-            None => ServoLqrSettings::default(),
-        };
-        let tune = match robot.remove("tune") {
-            Some(value) => {
-                typed::<crate::control::robust::RobustSettings>(value, "robot.tune", origin)?
-            }
-            None => Default::default(),
-        };
-        let params = typed::<NxtwayParams>(toml::Value::Table(robot), "robot", origin)?;
-        params.validate()?;
-        lqr.validate()?;
-        tune.validate()?;
-        Ok(RobotConfig { params, lqr, tune })
+    /// The robot of a config, or an error saying a seed config has none.
+    pub fn from_config(config: &Config) -> Result<RobotConfig, ConfigError> {
+        config.robot().map(RobotConfig::from_robot)
     }
-}
-
-fn typed<T: serde::de::DeserializeOwned>(
-    value: toml::Value,
-    prefix: &str,
-    origin: &str,
-) -> Result<T, ConfigError> {
-    serde_path_to_error::deserialize(value).map_err(|e| {
-        let path = e.path().to_string();
-        let inner = e.into_inner().to_string();
-        let message = inner.lines().next().unwrap_or("").trim().to_string();
-        let field = message
-            .strip_prefix("unknown field `")
-            .and_then(|rest| rest.split('`').next())
-            .map(str::to_string);
-        let mut key = prefix.to_string();
-        if !(path.is_empty() || path == ".") {
-            key = format!("{key}.{path}");
-        }
-        if let Some(field) = field {
-            if !key.ends_with(&field) {
-                key = format!("{key}.{field}");
-            }
-        }
-        if let Some(field) = message
-            .strip_prefix("missing field `")
-            .and_then(|rest| rest.split('`').next())
-        {
-            key = format!("{key}.{field}");
-        }
-        ConfigError::Schema {
-            origin: origin.to_string(),
-            key,
-            message,
-        }
-    })
 }
 
 #[cfg(test)]
@@ -748,5 +601,28 @@ mod tests {
         assert!(!is_fallen(&[0.0, 0.5, 0.0, 0.0], 1.0));
         assert!(is_fallen(&[0.0, -1.2, 0.0, 0.0], 1.0));
         assert!(is_fallen(&[0.0, f64::NAN, 0.0, 0.0], 1.0));
+    }
+
+    #[test]
+    fn a_set_robot_key_reaches_the_built_parameters() {
+        use crate::io::config::NXTWAY_CONFIG_TOML;
+        let c = Config::from_toml_str(
+            NXTWAY_CONFIG_TOML,
+            "gs",
+            &["robot.body_mass_kg=0.72".into()],
+        )
+        .unwrap();
+        let r = RobotConfig::from_config(&c).unwrap();
+        assert_eq!(r.params.body_mass_kg, 0.72);
+        // Jpsi = M L^2 / 3 with L = 0.072 m: 0.72 * 0.005184 / 3, by hand.
+        assert!((r.params.body_pitch_inertia_kg_m2() - 0.00124416).abs() < 1e-15);
+        // Everything else is the published robot (control-reference §3a).
+        let published = NxtwayParams {
+            body_mass_kg: 0.72,
+            com_to_axle_m: Some(0.072),
+            ..NxtwayParams::nxtway_gs()
+        };
+        assert_eq!(r.params, published);
+        assert!(RobotConfig::from_config(&Config::seed()).is_err());
     }
 }

@@ -276,7 +276,7 @@ pub fn balance_program(
     for ((name, g), meaning) in names.iter().zip(gains).zip(meanings) {
         constants.push((name.to_string(), brick_float(name, *g)?, meaning));
     }
-    let wheel_mm = config.physical.wheel_diameter_mm;
+    let wheel_mm = config.wheel_diameter_mm();
     match kind {
         TemplateKind::Seed => {
             let deg2m = crate::model::deg2m(wheel_mm);

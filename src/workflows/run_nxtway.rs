@@ -85,7 +85,7 @@ pub fn run_robot(
         Program::Seed(g) => Some(SeedController::new(
             *g,
             // The deployed program's deg2m comes from the config's wheel, as `deploy` writes it.
-            crate::model::deg2m(config.physical.wheel_diameter_mm),
+            crate::model::deg2m(config.wheel_diameter_mm()),
             &config.deploy,
             calibration,
         )),

@@ -1,0 +1,517 @@
+//! The `[robot]` section of a robot file (`model.kind = "nxtway"`): the NXTway-GS robot's
+//! physical parameters, the servo LQR weights (`[robot.lqr]`) and the robust tuning
+//! (`[robot.tune]`), each with its validation. `crate::model::nxtway::NxtwayParams` is built from
+//! [`Robot`]; nothing below this layer reads a file.
+
+use super::{ConfigError, Variant};
+use serde::{Deserialize, Serialize};
+
+/// The default pitch beyond which the robot counts as fallen, rad (about 57°); the model's
+/// `DEFAULT_FALLEN_PITCH_RAD` is this value.
+pub const DEFAULT_FALLEN_PITCH_RAD: f64 = 1.0;
+
+/// Volts of full-scale PWM per millivolt of battery, in the NXTway-GS balancer's mapping
+/// `pwm% = 100 V / (0.001089 VB_mV - 0.625)` (the default of `robot.pwm_scale_v_per_mv`).
+pub const PWM_SCALE_V_PER_MV: f64 = 0.001089;
+
+/// Volts lost at full-scale PWM in the same mapping (the default of `robot.pwm_offset_v`).
+pub const PWM_OFFSET_V: f64 = 0.625;
+
+fn default_battery_mv() -> f64 {
+    8000.0
+}
+
+fn default_pwm_scale() -> f64 {
+    PWM_SCALE_V_PER_MV
+}
+
+fn default_pwm_offset() -> f64 {
+    PWM_OFFSET_V
+}
+
+/// The `[robot]` table: a two-wheeled NXT robot in the NXTway-GS model, in SI units (the unit is
+/// in each key), with its `[robot.lqr]` and `[robot.tune]` tables.
+///
+/// The moments of inertia are derived by the model, never typed here: a wheel is a uniform disc,
+/// the body a rod about its centre of mass for pitch and a cuboid for yaw.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Robot {
+    /// m, the mass of one wheel, kg.
+    pub wheel_mass_kg: f64,
+    /// R, the wheel radius, m.
+    pub wheel_radius_m: f64,
+    /// M, the body mass (everything that pitches), kg.
+    pub body_mass_kg: f64,
+    /// W, the body width (the track between the wheels), m.
+    pub body_width_m: f64,
+    /// D, the body depth, m.
+    pub body_depth_m: f64,
+    /// H, the body height, m.
+    pub body_height_m: f64,
+    /// L, the distance from the axle to the body's centre of mass, m. `None` means H/2.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub com_to_axle_m: Option<f64>,
+    /// Jm, the motor's rotor inertia, kg m².
+    pub motor_inertia_kg_m2: f64,
+    /// Rm, the motor's armature resistance, ohm.
+    pub motor_resistance_ohm: f64,
+    /// Kb, the back-EMF constant, V s/rad.
+    pub back_emf_v_s_rad: f64,
+    /// Kt, the torque constant, N m/A.
+    pub torque_constant_n_m_a: f64,
+    /// n, the gear ratio between motor and wheel (1 when Kt and Kb are taken at the output shaft).
+    pub gear_ratio: f64,
+    /// fm, the friction coefficient between body and motor, N m s/rad.
+    pub friction_body_motor: f64,
+    /// fw, the friction coefficient between wheel and floor, N m s/rad.
+    pub friction_wheel_floor: f64,
+    /// g, the gravitational acceleration, m/s².
+    pub gravity_m_s2: f64,
+    /// The battery voltage the motors see, mV (default 8000 mV, a loaded set of six AA cells).
+    #[serde(default = "default_battery_mv")]
+    pub battery_mv: f64,
+    /// The PWM mapping's scale, V of full-scale drive per mV of battery (default 0.001089).
+    #[serde(default = "default_pwm_scale")]
+    pub pwm_scale_v_per_mv: f64,
+    /// The PWM mapping's offset, V (default 0.625).
+    #[serde(default = "default_pwm_offset")]
+    pub pwm_offset_v: f64,
+    /// `[robot.lqr]`: the servo LQR weights (default: the published NXTway-GS design).
+    #[serde(default)]
+    pub lqr: ServoLqrSettings,
+    /// `[robot.tune]`: the swarm tuning's cost, scenarios and budget (every key defaulted).
+    #[serde(default)]
+    pub tune: RobustSettings,
+}
+
+impl Robot {
+    /// Checks every value; errors name the key as `robot.<field>`.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let invalid = |field: &str, value: f64, rule: &str| ConfigError::Invalid {
+            key: format!("robot.{field}"),
+            value: format!("{value:?}"),
+            rule: rule.to_string(),
+        };
+        let positives = [
+            ("wheel_mass_kg", self.wheel_mass_kg),
+            ("wheel_radius_m", self.wheel_radius_m),
+            ("body_mass_kg", self.body_mass_kg),
+            ("body_width_m", self.body_width_m),
+            ("body_depth_m", self.body_depth_m),
+            ("body_height_m", self.body_height_m),
+            ("motor_resistance_ohm", self.motor_resistance_ohm),
+            ("back_emf_v_s_rad", self.back_emf_v_s_rad),
+            ("torque_constant_n_m_a", self.torque_constant_n_m_a),
+            ("gear_ratio", self.gear_ratio),
+            ("gravity_m_s2", self.gravity_m_s2),
+            ("battery_mv", self.battery_mv),
+            ("pwm_scale_v_per_mv", self.pwm_scale_v_per_mv),
+        ];
+        for (key, value) in positives {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(invalid(key, value, "must be a finite number > 0"));
+            }
+        }
+        if let Some(l) = self.com_to_axle_m {
+            if !(l.is_finite() && l > 0.0) {
+                return Err(invalid("com_to_axle_m", l, "must be a finite number > 0"));
+            }
+        }
+        let non_negatives = [
+            ("motor_inertia_kg_m2", self.motor_inertia_kg_m2),
+            ("friction_body_motor", self.friction_body_motor),
+            ("friction_wheel_floor", self.friction_wheel_floor),
+            ("pwm_offset_v", self.pwm_offset_v),
+        ];
+        for (key, value) in non_negatives {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(invalid(key, value, "must be a finite number >= 0"));
+            }
+        }
+        if self.battery_mv * self.pwm_scale_v_per_mv <= self.pwm_offset_v {
+            return Err(invalid(
+                "battery_mv",
+                self.battery_mv,
+                "must give a positive motor voltage: battery_mv * pwm_scale_v_per_mv > pwm_offset_v",
+            ));
+        }
+        self.lqr.validate()?;
+        self.tune.validate()
+    }
+}
+
+/// The published NXTway-GS state weights: Q = diag(1, 6e5, 1, 1, 400) on `[theta, psi,
+/// theta_dot, psi_dot, ∫theta]`.
+pub const NXTWAY_GS_Q: [f64; 5] = [1.0, 6e5, 1.0, 1.0, 400.0];
+
+/// The published NXTway-GS input weight: R = 1e3·I2 on `[vl, vr]` (V²).
+pub const NXTWAY_GS_R: f64 = 1e3;
+
+/// The published NXTway-GS scale on the wheel-speed gain `k_f[2]`.
+pub const NXTWAY_GS_SPEED_GAIN_SCALE: f64 = 0.85;
+
+/// The `[robot.lqr]` settings of a robot file.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServoLqrSettings {
+    /// Diagonal of Q for `[theta_rad, psi_rad, theta_dot_rad_s, psi_dot_rad_s, int_theta_rad_s]`.
+    pub q: [f64; 5],
+    /// R = r·I2, the weight on each motor voltage, per V².
+    pub r: f64,
+    /// The factor applied to the wheel-speed gain `k_f[2]` after the design.
+    pub speed_gain_scale: f64,
+}
+
+impl Default for ServoLqrSettings {
+    /// The published NXTway-GS design: [`NXTWAY_GS_Q`], [`NXTWAY_GS_R`],
+    /// [`NXTWAY_GS_SPEED_GAIN_SCALE`].
+    fn default() -> ServoLqrSettings {
+        ServoLqrSettings {
+            q: NXTWAY_GS_Q,
+            r: NXTWAY_GS_R,
+            speed_gain_scale: NXTWAY_GS_SPEED_GAIN_SCALE,
+        }
+    }
+}
+
+impl ServoLqrSettings {
+    /// Checks the weights; errors name the key as `robot.lqr.<field>`.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |field: &str, value: String, rule: &str| ConfigError::Invalid {
+            key: format!("robot.lqr.{field}"),
+            value,
+            rule: rule.to_string(),
+        };
+        if self.q.iter().any(|q| !(q.is_finite() && *q >= 0.0)) {
+            return Err(bad(
+                "q",
+                format!("{:?}", self.q),
+                "every weight must be a finite number >= 0",
+            ));
+        }
+        if !(self.r.is_finite() && self.r > 0.0) {
+            return Err(bad(
+                "r",
+                format!("{:?}", self.r),
+                "must be a finite number > 0",
+            ));
+        }
+        if !(self.speed_gain_scale.is_finite() && self.speed_gain_scale >= 0.0) {
+            return Err(bad(
+                "speed_gain_scale",
+                format!("{:?}", self.speed_gain_scale),
+                "must be a finite number >= 0",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// How the costs of a scenario set combine into one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Aggregate {
+    /// The mean cost over the scenarios.
+    Mean,
+    /// The largest cost over the scenarios.
+    Worst,
+}
+
+impl Aggregate {
+    /// `"mean"` or `"worst"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Aggregate::Mean => "mean",
+            Aggregate::Worst => "worst",
+        }
+    }
+}
+
+/// How far the scenarios spread (the `[robot.tune.spread]` table). Every range is symmetric
+/// about the nominal value except the battery's.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Spread {
+    /// Lowest battery voltage, mV (six flat AA cells: 6500).
+    pub battery_min_mv: f64,
+    /// Highest battery voltage, mV (six fresh AA cells: 8400).
+    pub battery_max_mv: f64,
+    /// Relative spread of the masses (wheel and body), e.g. 0.15 for ±15 %.
+    pub mass_rel: f64,
+    /// Relative spread of the motor inertia Jm.
+    pub motor_inertia_rel: f64,
+    /// Relative spread of the torque and back-EMF constants Kt and Kb (drawn separately).
+    pub motor_constant_rel: f64,
+    /// Relative spread of the armature resistance Rm.
+    pub resistance_rel: f64,
+    /// Relative spread of the body–motor friction fm.
+    pub friction_rel: f64,
+    /// Largest gyro offset error, counts (≈ deg/s): a constant bias in the measured pitch rate.
+    pub gyro_offset_counts: f64,
+    /// Largest gyro drift, counts/min: a bias in the measured pitch rate growing linearly.
+    pub gyro_drift_counts_per_min: f64,
+    /// Largest initial tilt, deg.
+    pub initial_tilt_deg: f64,
+    /// Largest push, deg/s added to the pitch rate at once.
+    pub push_deg_s: f64,
+    /// Earliest push, s.
+    pub push_min_s: f64,
+    /// Latest push, s.
+    pub push_max_s: f64,
+}
+
+impl Default for Spread {
+    fn default() -> Spread {
+        Spread {
+            battery_min_mv: 6500.0,
+            battery_max_mv: 8400.0,
+            mass_rel: 0.15,
+            motor_inertia_rel: 0.2,
+            motor_constant_rel: 0.1,
+            resistance_rel: 0.15,
+            friction_rel: 0.2,
+            gyro_offset_counts: 1.0,
+            gyro_drift_counts_per_min: 30.0,
+            initial_tilt_deg: 5.0,
+            push_deg_s: 120.0,
+            push_min_s: 0.5,
+            push_max_s: 2.0,
+        }
+    }
+}
+
+/// The `[robot.tune]` table of a robot file: the cost, the scenarios and the swarm. Every key
+/// has a default, so robot files without the table load.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobustSettings {
+    /// Diagonal of Q on `[theta_rad, psi_rad, theta_dot_rad_s, psi_dot_rad_s, int_theta_rad_s]`;
+    /// `None` takes `[robot.lqr].q`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub q: Option<[f64; 5]>,
+    /// The weight on each motor voltage, per V²; `None` takes `[robot.lqr].r`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub r: Option<f64>,
+    /// Cost per second during which a motor's PWM is saturated at ±100 %.
+    pub saturation_penalty_per_s: f64,
+    /// Cost of a fall at the end of the run (a fall at t = 0 costs twice this). Upright runs
+    /// always cost less.
+    pub fall_penalty: f64,
+    /// Length of a tuning run, s.
+    pub duration_s: f64,
+    /// The control period, s.
+    pub control_period_s: f64,
+    /// RK4 steps per control period.
+    pub substeps: usize,
+    /// Control periods between measuring the state and the controller seeing it.
+    pub sensor_delay_periods: usize,
+    /// Control periods between the controller's output and the motors applying it.
+    pub actuator_delay_periods: usize,
+    /// |pitch| beyond which the robot has fallen, rad.
+    pub fallen_pitch_rad: f64,
+    /// Initial tilt of the nominal scenario (the robot otherwise unperturbed), deg.
+    pub nominal_tilt_deg: f64,
+    /// Number of drawn scenarios for robust tuning.
+    pub scenarios: usize,
+    /// Mean or worst cost over the scenarios.
+    pub aggregate: Aggregate,
+    /// The scenarios' spread.
+    pub spread: Spread,
+    /// The swarm's evaluation budget (one evaluation = one gain vector on every scenario).
+    pub evaluations: u64,
+    /// Seed of the scenario draws and of the swarm.
+    pub seed: u64,
+    /// Pedersen's parameter set where the budget has two.
+    pub variant: Variant,
+    /// The initial swarm spans the LQR gain times `[init_scale_min, init_scale_max]`, signs kept.
+    pub init_scale_min: f64,
+    /// See `init_scale_min`.
+    pub init_scale_max: f64,
+    /// The search is bounded to the LQR gain times `[0, bound_scale_max]`, signs kept.
+    pub bound_scale_max: f64,
+    /// Length of the margin runs (push and drift bisection), s.
+    pub margin_duration_s: f64,
+    /// When the margin push comes, s.
+    pub margin_push_time_s: f64,
+    /// The largest push the bisection tries, deg/s.
+    pub margin_push_limit_deg_s: f64,
+    /// The largest drift the bisection tries, counts/min.
+    pub margin_drift_limit_counts_per_min: f64,
+}
+
+impl Default for RobustSettings {
+    fn default() -> RobustSettings {
+        RobustSettings {
+            q: None,
+            r: None,
+            saturation_penalty_per_s: 1e5,
+            fall_penalty: 1e7,
+            duration_s: 4.0,
+            control_period_s: 0.004,
+            substeps: 2,
+            sensor_delay_periods: 0,
+            actuator_delay_periods: 1,
+            fallen_pitch_rad: DEFAULT_FALLEN_PITCH_RAD,
+            nominal_tilt_deg: 3.0,
+            scenarios: 24,
+            aggregate: Aggregate::Mean,
+            spread: Spread::default(),
+            evaluations: 2000,
+            seed: 1,
+            variant: Variant::A,
+            init_scale_min: 0.3,
+            init_scale_max: 3.0,
+            bound_scale_max: 10.0,
+            margin_duration_s: 10.0,
+            margin_push_time_s: 1.0,
+            margin_push_limit_deg_s: 3000.0,
+            margin_drift_limit_counts_per_min: 6000.0,
+        }
+    }
+}
+
+fn bad(field: &str, value: String, rule: &str) -> ConfigError {
+    ConfigError::Invalid {
+        key: format!("robot.tune.{field}"),
+        value,
+        rule: rule.to_string(),
+    }
+}
+
+impl RobustSettings {
+    /// Checks every value; errors name the key as `robot.tune.<field>`.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if let Some(q) = self.q {
+            if q.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
+                return Err(bad(
+                    "q",
+                    format!("{q:?}"),
+                    "every weight must be a finite number >= 0",
+                ));
+            }
+        }
+        if let Some(r) = self.r {
+            if !(r.is_finite() && r >= 0.0) {
+                return Err(bad("r", format!("{r:?}"), "must be a finite number >= 0"));
+            }
+        }
+        let positives = [
+            ("fall_penalty", self.fall_penalty),
+            ("duration_s", self.duration_s),
+            ("control_period_s", self.control_period_s),
+            ("fallen_pitch_rad", self.fallen_pitch_rad),
+            ("init_scale_max", self.init_scale_max),
+            ("bound_scale_max", self.bound_scale_max),
+            ("margin_duration_s", self.margin_duration_s),
+            ("margin_push_limit_deg_s", self.margin_push_limit_deg_s),
+            (
+                "margin_drift_limit_counts_per_min",
+                self.margin_drift_limit_counts_per_min,
+            ),
+            ("spread.battery_min_mv", self.spread.battery_min_mv),
+        ];
+        for (key, v) in positives {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(bad(key, format!("{v:?}"), "must be a finite number > 0"));
+            }
+        }
+        let s = &self.spread;
+        let non_negatives = [
+            ("saturation_penalty_per_s", self.saturation_penalty_per_s),
+            ("nominal_tilt_deg", self.nominal_tilt_deg),
+            ("init_scale_min", self.init_scale_min),
+            ("margin_push_time_s", self.margin_push_time_s),
+            ("spread.gyro_offset_counts", s.gyro_offset_counts),
+            (
+                "spread.gyro_drift_counts_per_min",
+                s.gyro_drift_counts_per_min,
+            ),
+            ("spread.initial_tilt_deg", s.initial_tilt_deg),
+            ("spread.push_deg_s", s.push_deg_s),
+            ("spread.push_min_s", s.push_min_s),
+        ];
+        for (key, v) in non_negatives {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(bad(key, format!("{v:?}"), "must be a finite number >= 0"));
+            }
+        }
+        let relatives = [
+            ("spread.mass_rel", s.mass_rel),
+            ("spread.motor_inertia_rel", s.motor_inertia_rel),
+            ("spread.motor_constant_rel", s.motor_constant_rel),
+            ("spread.resistance_rel", s.resistance_rel),
+            ("spread.friction_rel", s.friction_rel),
+        ];
+        for (key, v) in relatives {
+            if !(v.is_finite() && (0.0..0.9).contains(&v)) {
+                return Err(bad(key, format!("{v:?}"), "must be in [0, 0.9)"));
+            }
+        }
+        if !(s.battery_max_mv.is_finite() && s.battery_max_mv >= s.battery_min_mv) {
+            return Err(bad(
+                "spread.battery_max_mv",
+                format!("{:?}", s.battery_max_mv),
+                "must be finite and >= spread.battery_min_mv",
+            ));
+        }
+        if !(s.push_max_s.is_finite() && s.push_max_s >= s.push_min_s) {
+            return Err(bad(
+                "spread.push_max_s",
+                format!("{:?}", s.push_max_s),
+                "must be finite and >= spread.push_min_s",
+            ));
+        }
+        if self.init_scale_max <= self.init_scale_min {
+            return Err(bad(
+                "init_scale_max",
+                format!("{:?}", self.init_scale_max),
+                "must exceed init_scale_min",
+            ));
+        }
+        if self.bound_scale_max < self.init_scale_max {
+            return Err(bad(
+                "bound_scale_max",
+                format!("{:?}", self.bound_scale_max),
+                "must be >= init_scale_max",
+            ));
+        }
+        if !(1..=1000).contains(&self.substeps) {
+            return Err(bad(
+                "substeps",
+                self.substeps.to_string(),
+                "must be 1 to 1000",
+            ));
+        }
+        if self.scenarios == 0 || self.scenarios > 100_000 {
+            return Err(bad(
+                "scenarios",
+                self.scenarios.to_string(),
+                "must be 1 to 100000",
+            ));
+        }
+        if self.evaluations == 0 {
+            return Err(bad("evaluations", "0".into(), "must be at least 1"));
+        }
+        if self.duration_s / self.control_period_s > 1e7
+            || self.margin_duration_s / self.control_period_s > 1e7
+        {
+            return Err(bad(
+                "duration_s",
+                format!("{:?}", self.duration_s.max(self.margin_duration_s)),
+                "runs must have at most 1e7 control periods",
+            ));
+        }
+        if self.sensor_delay_periods > 1000 || self.actuator_delay_periods > 1000 {
+            return Err(bad(
+                "sensor_delay_periods",
+                format!(
+                    "{}/{}",
+                    self.sensor_delay_periods, self.actuator_delay_periods
+                ),
+                "delays must be at most 1000 periods",
+            ));
+        }
+        Ok(())
+    }
+}
