@@ -25,6 +25,8 @@ pub struct DcFit {
     pub drive_time_constant_s: f64,
     /// τc = J / fm, the time constant of a coast-down, s.
     pub coast_time_constant_s: f64,
+    /// The fitted angle's offset (the encoder's truncation), deg.
+    pub offset_deg: f64,
     /// RMS residual of the fitted angle, deg.
     pub rms_residual_deg: f64,
     /// The steady speed of each driven segment against the fitted line.
@@ -71,15 +73,15 @@ pub fn fit_dc(
             coast_time_constant_s: log_tau_c.exp(),
         };
         // The offset absorbs the whole-degree encoder's mean truncation.
-        let (_, w, r) = offset_scale_fit(&motor_response(t_s, steps, &unit), &y);
-        (w, r)
+        let (c, w, r) = offset_scale_fit(&motor_response(t_s, steps, &unit), &y);
+        (w, r, c)
     };
     let (lo_d, hi_d) = (0.0002f64.ln(), 10f64.ln());
     let (lo_c, hi_c) = (0.001f64.ln(), 100f64.ln());
     let best_drive = |log_tau_c: f64| golden_min(|x| residual(x, log_tau_c).1, lo_d, hi_d, 40);
     let (log_tau_c, _) = golden_min(|c| best_drive(c).1, lo_c, hi_c, 40);
     let (log_tau_d, _) = best_drive(log_tau_c);
-    let (w_deg, r) = residual(log_tau_d, log_tau_c);
+    let (w_deg, r, offset_deg) = residual(log_tau_d, log_tau_c);
     let levels = steady_levels(t_s, angle_deg, steps, max_voltage_v, w_deg);
     let top = levels
         .iter()
@@ -97,10 +99,27 @@ pub fn fit_dc(
         speed_per_volt_rad_s_v: w_deg.to_radians(),
         drive_time_constant_s: log_tau_d.exp(),
         coast_time_constant_s: log_tau_c.exp(),
+        offset_deg,
         rms_residual_deg: (r / y.len() as f64).sqrt(),
         levels,
         steady_rms_pct,
     })
+}
+
+impl DcFit {
+    /// The fitted model's angle under `steps` at `t_s`, from 0 at the first sample (to draw over
+    /// the measured one), with full power giving `max_voltage_v`.
+    pub fn angles_deg(&self, t_s: &[f64], steps: &[DriveStep], max_voltage_v: f64) -> Vec<f64> {
+        let params = MotorParams {
+            no_load_speed_deg_s: self.speed_per_volt_rad_s_v.to_degrees() * max_voltage_v,
+            time_constant_s: self.drive_time_constant_s,
+            coast_time_constant_s: self.coast_time_constant_s,
+        };
+        motor_response(t_s, steps, &params)
+            .into_iter()
+            .map(|a| a + self.offset_deg)
+            .collect()
+    }
 }
 
 /// The slope of the angle over the last 40 % of every driven segment.
@@ -322,6 +341,7 @@ mod tests {
             speed_per_volt_rad_s_v: 2.0,
             drive_time_constant_s: 0.5,
             coast_time_constant_s: 0.4,
+            offset_deg: 0.0,
             rms_residual_deg: 0.0,
             levels: vec![],
             steady_rms_pct: 0.0,

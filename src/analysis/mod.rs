@@ -82,6 +82,17 @@ impl MotorFit {
     pub fn max_accel_deg_s2(&self) -> f64 {
         self.speed_deg_s / self.time_constant_s
     }
+
+    /// The fitted model's angle under the power `steps` at `t_s`, from 0 at the first sample (the
+    /// curve that was fitted, to draw over the measured one).
+    pub fn angles_deg(&self, t_s: &[f64], steps: &[DriveStep]) -> Vec<f64> {
+        let params = MotorParams {
+            no_load_speed_deg_s: self.speed_deg_s,
+            time_constant_s: self.time_constant_s,
+            coast_time_constant_s: self.time_constant_s,
+        };
+        motor_response(t_s, steps, &params)
+    }
 }
 
 /// The angle response (deg, from 0) of the first-order motor `params` to `steps`, sampled at

@@ -1,7 +1,7 @@
 //! `nxtbal motor-test`, `gyro-idle` and `calibrate`: the seed's bench experiments on any brick.
 
 use super::brick::BrickArgs;
-use super::plot::{Chart, Panel, Series};
+use super::plot::{Chart, Mark, Panel, Series};
 use super::simulate::print_files;
 use super::{out_dir, ConfigArgs, Exit};
 use anyhow::Context;
@@ -170,8 +170,8 @@ pub struct MotorTestArgs {
 }
 
 /// The robot's parameters on a robot (`nxtway`) file; `None` on a seed file.
-fn robot_of(_config: &nxtbal::io::config::Config) -> Option<NxtwayParams> {
-    None
+fn robot_of(config: &nxtbal::io::config::Config) -> Option<NxtwayParams> {
+    config.robot.as_ref().map(NxtwayParams::from_robot)
 }
 
 /// Significant digits the identified motor constants are stored with.
@@ -179,30 +179,64 @@ fn four_digits(x: f64) -> f64 {
     format!("{x:.3e}").parse().unwrap_or(x)
 }
 
-/// The chart of a motor test's records.
-fn motor_chart(records: &[MotorRecord], port: u8, accel: bool) -> Chart {
+/// A fitted model's angles (from 0 at the first sample) to draw over the measurement.
+struct Fitted {
+    name: String,
+    angles_deg: Vec<f64>,
+}
+
+/// The chart of a motor test's records with a fitted model drawn over the angle and velocity
+/// (its velocity by the same differences as the measured one).
+fn motor_chart(records: &[MotorRecord], port: u8, fit: &Fitted, accel: bool) -> Chart {
     let t: Vec<f64> = records.iter().map(|r| r.t_s).collect();
     let series = |name: &str, f: fn(&MotorRecord) -> f64| Series {
         name: name.into(),
         points: t.iter().copied().zip(records.iter().map(f)).collect(),
     };
+    let start_deg = records.first().map_or(0.0, |r| r.rotation_deg);
+    let fitted: Vec<(f64, f64)> = t
+        .iter()
+        .copied()
+        .zip(fit.angles_deg.iter().map(|a| a + start_deg))
+        .collect();
+    let fitted_velocity: Vec<(f64, f64)> = fitted
+        .windows(2)
+        .map(|w| (w[1].0, (w[1].1 - w[0].1) / (w[1].0 - w[0].0)))
+        .collect();
     let mut panels = vec![
         Panel {
             y_label: "rotation (deg)".into(),
-            series: vec![series("rotation", |r| r.rotation_deg)],
-            log_y: false,
+            series: vec![
+                series("rotation", |r| r.rotation_deg),
+                Series {
+                    name: fit.name.clone(),
+                    points: fitted,
+                },
+            ],
+            ..Default::default()
         },
         Panel {
             y_label: "velocity (deg/s)".into(),
-            series: vec![series("velocity", |r| r.velocity_deg_s)],
-            log_y: false,
+            series: vec![
+                series("velocity", |r| r.velocity_deg_s),
+                Series {
+                    name: fit.name.clone(),
+                    points: fitted_velocity,
+                },
+            ],
+            ..Default::default()
+        },
+        Panel {
+            y_label: "commanded power (%)".into(),
+            series: vec![series("power", |r| f64::from(r.power))],
+            ..Default::default()
         },
     ];
     if accel {
         panels.push(Panel {
             y_label: "acceleration (deg/s^2)".into(),
             series: vec![series("acceleration", |r| r.accel_deg_s2)],
-            log_y: false,
+            ..Default::default()
         });
     }
     Chart {
@@ -255,7 +289,20 @@ fn motor_test_dc(
     let report = motor_test::identify(&capture, &config_motor);
     let t: Vec<f64> = capture.records.iter().map(|r| r.t_s).collect();
     let (period_ms_mean, period_ms_jitter) = nxtbal::analysis::period_stats_ms(&t);
-    let [svg, png] = motor_chart(&capture.records, args.port, false).write(dir, "motor_test")?;
+    let fitted = Fitted {
+        name: report.fit.as_ref().map_or("no DC fit".into(), |f| {
+            format!(
+                "DC fit: tau {:.1} ms driven, {:.2} s coasting",
+                f.drive_time_constant_s * 1000.0,
+                f.coast_time_constant_s
+            )
+        }),
+        angles_deg: report.fit.as_ref().map_or(Vec::new(), |f| {
+            f.angles_deg(&t, &capture.steps, report.max_voltage_v)
+        }),
+    };
+    let [svg, png] =
+        motor_chart(&capture.records, args.port, &fitted, false).write(dir, "motor_test")?;
     let stored = match (&args.write_config, report.trusted()) {
         (Some(path), Some(id)) => {
             let settings = [
@@ -410,7 +457,23 @@ pub fn motor_test(args: &MotorTestArgs) -> anyhow::Result<()> {
         .map_err(|e| capture_failed(e, &sink.path))?
     };
     let report = motor_test::analyse(&capture, &options);
-    let [svg, png] = motor_chart(&capture.records, args.port, true).write(&dir, "motor_test")?;
+    // The fitted first-order motor, drawn over the measurement.
+    let fit = nxtbal::analysis::MotorFit {
+        speed_deg_s: report.fitted_speed_deg_s,
+        time_constant_s: report.fitted_time_constant_s,
+        rms_residual_deg: report.fit_rms_residual_deg,
+    };
+    let t: Vec<f64> = capture.records.iter().map(|r| r.t_s).collect();
+    let fitted = Fitted {
+        name: format!(
+            "first-order fit: {:.0} deg/s, tau {:.0} ms",
+            fit.speed_deg_s,
+            fit.time_constant_s * 1000.0
+        ),
+        angles_deg: fit.angles_deg(&t, &capture.steps),
+    };
+    let [svg, png] =
+        motor_chart(&capture.records, args.port, &fitted, true).write(&dir, "motor_test")?;
     if let Some(path) = &args.write_config {
         let (speed, accel) = match args.saturation_from {
             SaturationFrom::Fit => (report.fitted_speed_deg_s, report.fitted_max_accel_deg_s2),
@@ -573,6 +636,7 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
         .map_err(|e| capture_failed(e, &sink.path))?
     };
     let report = gyro_idle::analyse(&records, loop_period_ms / 1000.0);
+    let window = ((1000.0 / args.period_ms).round() as usize).clamp(1, records.len().max(1));
     let raw = Chart {
         title: format!("Raw gyro at rest, S{}", args.port + 1),
         x_label: "time (s)".into(),
@@ -586,6 +650,10 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
                         .iter()
                         .map(|r| (r.tick_ms as f64 / 1000.0, f64::from(r.raw_counts)))
                         .collect(),
+                },
+                Series {
+                    name: format!("1 s moving average ({} samples)", window),
+                    points: moving_average(&records, window),
                 },
                 Series {
                     name: format!("drift {:+.2} counts/min", report.drift_counts_per_min),
@@ -603,6 +671,7 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
                 },
             ],
             log_y: false,
+            ..Default::default()
         }],
     };
     let allan = Chart {
@@ -620,6 +689,8 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
                     .collect(),
             }],
             log_y: true,
+            marks: allan_marks(&report),
+            ..Default::default()
         }],
     };
     let [svg1, png1] = raw.write(&dir, "gyro_idle")?;
@@ -754,4 +825,43 @@ pub fn calibrate_cmd(args: &CalibrateArgs) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// The centred moving average of the raw readings over `window` samples, at each reading's time.
+fn moving_average(records: &[GyroRecord], window: usize) -> Vec<(f64, f64)> {
+    let half = window / 2;
+    let mut prefix = vec![0.0];
+    for r in records {
+        prefix.push(prefix.last().copied().unwrap_or(0.0) + f64::from(r.raw_counts));
+    }
+    (0..records.len())
+        .map(|i| {
+            let (lo, hi) = (i.saturating_sub(half), (i + half + 1).min(records.len()));
+            (
+                records[i].tick_ms as f64 / 1000.0,
+                (prefix[hi] - prefix[lo]) / (hi - lo) as f64,
+            )
+        })
+        .collect()
+}
+
+/// Marks on the Allan plot: the angle random walk read at tau = 1 s and the bias instability at
+/// the curve's minimum.
+fn allan_marks(report: &gyro_idle::GyroIdleReport) -> Vec<Mark> {
+    let arw = report.angle_random_walk.map(|arw| Mark {
+        x: 1.0,
+        label: format!("angle random walk {arw:.3} counts·√s (at τ = 1 s)"),
+    });
+    let floor = report
+        .allan
+        .iter()
+        .min_by(|a, b| a.adev_counts.total_cmp(&b.adev_counts));
+    let bias = report
+        .bias_instability_counts
+        .zip(floor)
+        .map(|(b, p)| Mark {
+            x: p.tau_s,
+            label: format!("bias instability {b:.3} counts (τ = {:.3} s)", p.tau_s),
+        });
+    arw.into_iter().chain(bias).collect()
 }
