@@ -92,3 +92,92 @@ fn calibrate_and_gyro_idle_refuse_an_empty_port_by_name() {
             ));
     }
 }
+
+mod common;
+
+/// The user's robot file: the shipped NXTway-GS file with the user's rotor inertia (what
+/// motor-test assumes), large enough for the driven time constant to be sampled.
+fn robot_file(dir: &std::path::Path) -> std::path::PathBuf {
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/data/nxtway-gs.toml"))
+        .unwrap();
+    let line = text
+        .lines()
+        .find(|l| l.starts_with("motor_inertia_kg_m2"))
+        .expect("the robot file states Jm");
+    let text = text.replace(line, "motor_inertia_kg_m2 = 6.0e-4      # Jm, this robot's");
+    let path = dir.join("robot.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+#[test]
+fn motor_test_over_tcp_identifies_the_served_robot_and_stores_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = robot_file(dir.path());
+    let file_arg = file.to_str().unwrap();
+    // The served robot's motor: stronger (Kb and Kt +15 %), Rm -18 %, friction +30 %, on a
+    // battery of 7700 mV; motor-test is told none of it.
+    let (kb, kt, rm, fm) = (0.468 * 1.15, 0.317 * 1.15, 6.69 * 0.82, 0.0022 * 1.3);
+    let sets = [
+        format!("robot.back_emf_v_s_rad={kb}"),
+        format!("robot.torque_constant_n_m_a={kt}"),
+        format!("robot.motor_resistance_ohm={rm}"),
+        format!("robot.friction_body_motor={fm}"),
+        "virtual.battery_mv=7700".to_string(),
+    ];
+    let mut args = vec!["--config", file_arg];
+    for s in &sets {
+        args.extend(["--set", s.as_str()]);
+    }
+    let (_server, addr) = common::serve_virtual_brick_with(&args);
+    let stored = dir.path().join("measured.toml");
+    std::fs::copy(&file, &stored).unwrap();
+    let out = nxtbal()
+        .args(["motor-test", "--json", "--config", file_arg, "--brick"])
+        .arg(format!("tcp:{addr}"))
+        .arg("--out")
+        .arg(dir.path().join("out"))
+        .arg("--write-config")
+        .arg(&stored)
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let j: serde_json::Value = serde_json::from_slice(&out).unwrap();
+    assert_eq!(j["dc"]["battery_mv"], 7700, "{j}");
+    let id = &j["dc"]["identified"];
+    let close = |key: &str, want: f64| {
+        let got = id[key].as_f64().unwrap_or_else(|| panic!("{key} in {j}"));
+        assert!(
+            (got - want).abs() < 0.10 * want,
+            "{key}: {got} vs {want}: {j}"
+        );
+        got
+    };
+    let got = [
+        close("back_emf_v_s_rad", kb),
+        close("torque_constant_n_m_a", kt),
+        close("motor_resistance_ohm", rm),
+        close("friction_body_motor", fm),
+    ];
+    assert!(
+        j["dc"]["fit"]["rms_residual_deg"].as_f64().unwrap() < 3.0,
+        "{j}"
+    );
+    // The file holds what was identified (to four digits), and its comments.
+    let text = std::fs::read_to_string(&stored).unwrap();
+    assert!(text.contains("# Kb, at the output shaft"), "{text}");
+    let c = Config::load(&stored, &[]).unwrap();
+    let p =
+        nxtbal::model::nxtway::NxtwayParams::from_robot(c.robot.as_ref().expect("a robot file"));
+    let stored_values = [
+        p.back_emf_v_s_rad,
+        p.torque_constant_n_m_a,
+        p.motor_resistance_ohm,
+        p.friction_body_motor,
+    ];
+    for (s, g) in stored_values.iter().zip(got) {
+        assert!((s - g).abs() < 1e-3 * g, "{s} vs {g}");
+    }
+}

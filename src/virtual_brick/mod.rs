@@ -14,7 +14,8 @@ pub mod server;
 
 use crate::io::config::VirtualBrick as VirtualConfig;
 use crate::model::gyro::{Gyro, GyroParams};
-use crate::model::motor::{Drive, MotorModel, MotorParams, MotorState};
+use crate::model::motor::{DcMotorParams, Drive, MotorModel, MotorParams, MotorState};
+use crate::model::nxtway::NxtwayParams;
 use crate::nxt::clock::Clock;
 use crate::nxt::transport::{Transport, TransportError};
 use fs::Flash;
@@ -74,13 +75,14 @@ impl Body for Resting {
     }
 }
 
-/// The `[virtual]` section and the motor model of the brick a config describes: the seed's
-/// first-order `[virtual.motor]`, or on a robot file the robot's DC motors (each turning its wheel
-/// in the air) on the robot's battery, which the brick then also reports.
-pub fn motors_of(config: &crate::io::config::Config) -> (VirtualConfig, MotorModel) {
-    let v = config.virtual_brick.clone();
-    let first_order = MotorModel::FirstOrder(first_order_of(&v));
-    (v, first_order)
+/// The motors of the brick a config describes: the seed's first-order `[virtual.motor]`, or on a
+/// robot file the robot's DC motors, each turning its wheel in the air. Either way they run on
+/// the battery the brick reports, `[virtual] battery_mv`.
+pub fn motors_of(config: &crate::io::config::Config) -> MotorModel {
+    match &config.robot {
+        Some(robot) => MotorModel::Dc(DcMotorParams::from_nxtway(&NxtwayParams::from_robot(robot))),
+        None => MotorModel::FirstOrder(first_order_of(&config.virtual_brick)),
+    }
 }
 
 fn first_order_of(v: &VirtualConfig) -> MotorParams {
@@ -275,12 +277,9 @@ impl Firmware {
         Firmware::with_motors(config, motors)
     }
 
-    /// The brick a whole config describes: on a robot (`nxtway`) file its motors are the robot's
-    /// DC motors and its battery the robot's, on a seed file `[virtual.motor]` and
-    /// `[virtual] battery_mv` (see [`motors_of`]).
+    /// The brick a whole config describes: `[virtual]`, with the motors [`motors_of`] picks.
     pub fn from_config(config: &crate::io::config::Config) -> Firmware {
-        let (virtual_config, motors) = motors_of(config);
-        Firmware::with_motors(&virtual_config, motors)
+        Firmware::with_motors(&config.virtual_brick, motors_of(config))
     }
 
     /// A brick as `config` describes it whose three motors are `motors` (e.g. the robot's DC
@@ -897,8 +896,7 @@ impl VirtualBrick {
 
     /// The brick a whole config describes (see [`Firmware::from_config`]).
     pub fn from_config(config: &crate::io::config::Config) -> VirtualBrick {
-        let (virtual_config, motors) = motors_of(config);
-        VirtualBrick::with_motors(&virtual_config, motors)
+        VirtualBrick::with_motors(&config.virtual_brick, motors_of(config))
     }
 
     /// A brick as `[virtual]` describes whose motors are `motors` (see [`Firmware::with_motors`]).

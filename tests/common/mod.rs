@@ -16,8 +16,14 @@ impl Drop for KillOnDrop {
 
 /// Starts `nxtbal brick serve --sim` on a free loopback port; returns it and its `HOST:PORT`.
 pub fn serve_virtual_brick() -> (KillOnDrop, String) {
+    serve_virtual_brick_with(&[])
+}
+
+/// As [`serve_virtual_brick`], with more arguments (e.g. `--config F --set robot.…`).
+pub fn serve_virtual_brick_with(args: &[&str]) -> (KillOnDrop, String) {
     let mut server = std::process::Command::new(assert_cmd::cargo::cargo_bin("nxtbal"))
         .args(["brick", "serve", "--sim", "--listen", "127.0.0.1:0"])
+        .args(args)
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::null())
         .spawn()
