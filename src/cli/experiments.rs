@@ -142,7 +142,13 @@ enum SaturationFrom {
     Differences,
 }
 
-/// Drive a motor full forward and reverse and measure its saturations.
+/// Measure a motor: the seed's saturations, or on a robot file its DC motor constants.
+///
+/// On a seed file: full forward and reverse, 2 s each, twice, then stop; the saturations go to
+/// [actuator]. On a robot file (model.kind = "nxtway"): power steps at six levels, each followed
+/// by a coast-down, at the battery level the brick reports; it identifies the back-EMF, torque
+/// constant, resistance and friction, assuming the file's rotor inertia and Kt/Kb, and they go to
+/// [robot].
 #[derive(Debug, Args)]
 pub struct MotorTestArgs {
     #[command(flatten)]
@@ -158,7 +164,9 @@ pub struct MotorTestArgs {
     /// Print one JSON object on stdout
     #[arg(long)]
     json: bool,
-    /// Store the measured saturations in this config's [actuator] section (comments are kept)
+    /// Store what was measured in this config, keeping its comments: the saturations in [actuator]
+    /// (seed file) or back_emf_v_s_rad, torque_constant_n_m_a, motor_resistance_ohm and
+    /// friction_body_motor in [robot] (robot file)
     #[arg(long, value_name = "FILE")]
     write_config: Option<PathBuf>,
     /// Which measurement --write-config stores
@@ -268,7 +276,7 @@ fn motor_test_dc(
     };
     if !args.json {
         eprintln!(
-            "motor-test on port {} of {}: power steps at {:?} %, {} s each, each followed by a {} s coast-down ({} s); keep the wheel off the floor; Ctrl-C stops",
+            "motor-test on port {} of {}: power steps at {:?} %, {} s each, each followed by a {} s coast-down ({:.1} s); keep the wheel off the floor; Ctrl-C stops",
             (b'A' + args.port) as char,
             brick.describe(),
             options.levels,

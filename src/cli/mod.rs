@@ -31,7 +31,7 @@ pub struct Cli {
 /// The subcommands, in the order of the seed's workflow.
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Drive a motor full forward and reverse and measure its saturations
+    /// Measure a motor: the seed's saturations, or a robot file's DC motor constants
     MotorTest(experiments::MotorTestArgs),
     /// Log raw gyro readings at rest to study its drift
     GyroIdle(experiments::GyroIdleArgs),
