@@ -125,7 +125,7 @@ pub fn motor_response(t_s: &[f64], steps: &[DriveStep], params: &MotorParams) ->
 /// The least-squares weight `w` of `y ≈ w g` and the residual sum of squares.
 fn scale_fit(g: &[f64], y: &[f64]) -> (f64, f64) {
     let gg: f64 = g.iter().map(|v| v * v).sum();
-    if !(gg > 0.0) {
+    if gg.is_nan() || gg <= 0.0 {
         return (0.0, f64::INFINITY);
     }
     let w = g.iter().zip(y).map(|(a, b)| a * b).sum::<f64>() / gg;

@@ -292,15 +292,18 @@ fn capture_plan(
 ) -> Result<MotorCapture, CaptureError> {
     let port = plan.port;
     let mut brick = MotorGuard::new(brick, &[port]);
-    let mut out = MotorCapture::default();
     // The battery the motor runs on (the PWM is a share of it), read before the clock starts.
-    out.battery_mv = brick
+    let battery_mv = brick
         .get_battery_level_mv()
         .map_err(|source| CaptureError::Link {
             samples: 0,
             at_s: 0.0,
             source,
         })?;
+    let mut out = MotorCapture {
+        battery_mv,
+        ..MotorCapture::default()
+    };
     let t0 = clock.now_s();
     let fail = |out: &MotorCapture, source| CaptureError::Link {
         samples: out.records.len(),
