@@ -7,6 +7,7 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use nxtbal::nxt::brick::{safe_local_name, Brick};
 use nxtbal::nxt::protocol::format_bt_address;
 use nxtbal::nxt::select::{self, BrickSpec, OpenError};
+use nxtbal::nxt::trace::Traced;
 use nxtbal::nxt::usb;
 use nxtbal::virtual_brick::server::{self, Event};
 use nxtbal::virtual_brick::Firmware;
@@ -16,25 +17,64 @@ use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 
-/// `--brick`, shared by every subcommand that talks to a brick.
+/// `--brick` and `--trace`, shared by every subcommand that talks to a brick.
 #[derive(Debug, Args)]
 pub struct BrickArgs {
     /// The brick: usb, usb:SERIAL, bt:PATH, tcp:HOST:PORT or sim (the virtual brick)
-    #[arg(long, default_value = "usb", value_name = "BRICK")]
-    pub brick: BrickSpec,
+    /// [default: $NXTBAL_BRICK, else the config's brick.default, else usb]
+    #[arg(long, value_name = "BRICK", env = "NXTBAL_BRICK", hide_env = true)]
+    pub brick: Option<BrickSpec>,
+    /// Log every telegram sent and received, timestamped, in hex and decoded, to FILE (- for
+    /// stderr)
+    #[arg(long, value_name = "FILE|-")]
+    pub trace: Option<PathBuf>,
 }
 
 impl BrickArgs {
-    /// Opens the brick, turning "no brick" into the diagnosis and what to do.
+    /// The brick asked for: `--brick` (or `NXTBAL_BRICK`), else the config's `brick.default`,
+    /// else USB.
+    pub fn spec(&self, config: &nxtbal::io::config::Config) -> anyhow::Result<BrickSpec> {
+        if let Some(spec) = &self.brick {
+            return Ok(spec.clone());
+        }
+        let default = &config.brick.default;
+        if default.is_empty() {
+            return Ok(BrickSpec::Usb(None));
+        }
+        default
+            .parse()
+            .with_context(|| format!("config brick.default = {default:?}"))
+    }
+
+    /// Opens the brick, turning "no brick" into the diagnosis and what to do; with `--trace`,
+    /// every telegram is logged.
     pub fn open(&self, config: &nxtbal::io::config::Config) -> anyhow::Result<select::Connection> {
-        select::open(&self.brick, config).map_err(|e| match e {
+        let spec = self.spec(config)?;
+        let mut conn = select::open(&spec, config).map_err(|e| match e {
             OpenError::NoUsbBrick { diagnosis } => anyhow::anyhow!(
                 "{}\n{}\nWithout hardware, use --brick sim (the virtual brick) or --brick tcp:HOST:PORT.",
                 diagnosis.summary(),
                 diagnosis.hint()
             ),
             other => anyhow::Error::new(other),
-        })
+        })?;
+        if let Some(path) = &self.trace {
+            let out: Box<dyn Write + Send> = if path.as_os_str() == "-" {
+                Box::new(std::io::stderr())
+            } else {
+                Box::new(
+                    std::fs::File::create(path)
+                        .with_context(|| format!("creating the --trace file {}", path.display()))?,
+                )
+            };
+            conn.transport = Box::new(Traced::new(conn.transport, out));
+        }
+        Ok(conn)
+    }
+
+    /// Whether the brick is the in-process virtual one.
+    pub fn is_sim(&self, config: &nxtbal::io::config::Config) -> bool {
+        matches!(self.spec(config), Ok(BrickSpec::Sim))
     }
 }
 
@@ -51,7 +91,12 @@ enum BrickSub {
     List {
         #[command(flatten)]
         config: ConfigArgs,
+        /// Print one JSON object
+        #[arg(long)]
+        json: bool,
     },
+    /// Print the udev rule that lets users of the plugdev group open an NXT on USB (Linux)
+    UdevRule,
     /// Show a brick's name, address, firmware, battery and free flash
     Info {
         #[command(flatten)]
@@ -71,6 +116,9 @@ enum BrickSub {
         /// Which files: *.*, name.*, *.ext or a full name
         #[arg(default_value = "*.*")]
         pattern: String,
+        /// Print one JSON array of {name, size_bytes}
+        #[arg(long)]
+        json: bool,
     },
     /// Upload a file to the brick
     Push {
@@ -121,10 +169,14 @@ enum BrickSub {
 /// Runs the subcommand.
 pub fn run(cmd: &BrickCommand) -> anyhow::Result<()> {
     match &cmd.command {
-        BrickSub::List { config } => {
+        BrickSub::List { config, json } => {
             // The config is checked like every subcommand's, though listing needs nothing from it.
             config.load()?;
-            list()
+            list(*json)
+        }
+        BrickSub::UdevRule => {
+            print!("{UDEV_RULE}");
+            Ok(())
         }
         BrickSub::Info {
             config,
@@ -135,11 +187,20 @@ pub fn run(cmd: &BrickCommand) -> anyhow::Result<()> {
             config,
             brick,
             pattern,
+            json,
         } => {
             let mut b = connect(config, brick)?;
             let files = b
                 .list_files(pattern)
                 .with_context(|| format!("listing {pattern}"))?;
+            if *json {
+                let list: Vec<_> = files
+                    .iter()
+                    .map(|f| serde_json::json!({"name": f.name, "size_bytes": f.size_bytes}))
+                    .collect();
+                println!("{}", serde_json::Value::Array(list));
+                return Ok(());
+            }
             let width = files.iter().map(|f| f.name.len()).max().unwrap_or(0);
             for f in &files {
                 println!("{:<width$}  {}", f.name, f.size_bytes);
@@ -176,6 +237,13 @@ pub fn run(cmd: &BrickCommand) -> anyhow::Result<()> {
             bar.finish_and_clear();
             result.with_context(|| format!("uploading {} as {name}", file.display()))?;
             println!("uploaded {name} ({} bytes)", bytes.len());
+            if brick.is_sim(&config.load()?) {
+                eprintln!(
+                    "note: --brick sim is a virtual brick inside this command: its flash, and {name}, \
+                     are gone when it ends. To keep files between commands, run `nxtbal brick serve --sim` \
+                     and use --brick tcp:127.0.0.1:2727."
+                );
+            }
             Ok(())
         }
         BrickSub::Pull {
@@ -239,31 +307,61 @@ fn transfer_bar(len: u64, what: &str) -> ProgressBar {
     bar
 }
 
-fn list() -> anyhow::Result<()> {
+/// The udev rule shipped in `data/udev`, built in for a `cargo install` that has no `data/`.
+pub const UDEV_RULE: &str = include_str!("../../data/udev/70-nxtbal.rules");
+
+fn list(json: bool) -> anyhow::Result<()> {
     let listing = usb::list();
-    if let Ok(found) = &listing {
-        for f in found {
-            println!(
-                "usb {}  {:04x}:{:04x}  {:?}  serial {}  {}",
-                f.device_path(),
-                f.vid,
-                f.pid,
-                f.kind,
-                f.serial.as_deref().unwrap_or("?"),
-                match f.access {
-                    usb::Access::Accessible => "accessible",
-                    usb::Access::PermissionDenied => "PERMISSION DENIED",
-                }
-            );
-        }
+    let problem = match usb::diagnose_listing(&listing) {
+        Some(usb::Diagnosis::Ready { .. }) => None,
+        Some(d) => Some((d.summary(), d.hint())),
+        None => listing
+            .as_ref()
+            .err()
+            .map(|e| (format!("cannot list USB devices: {e}"), String::new())),
+    };
+    let found = listing.as_deref().unwrap_or(&[]);
+    if json {
+        let bricks: Vec<_> = found
+            .iter()
+            .map(|f| {
+                serde_json::json!({
+                    "device": f.device_path(),
+                    "vid": format!("{:04x}", f.vid),
+                    "pid": format!("{:04x}", f.pid),
+                    "kind": format!("{:?}", f.kind),
+                    "serial": f.serial,
+                    "accessible": f.access == usb::Access::Accessible,
+                })
+            })
+            .collect();
+        let j = serde_json::json!({
+            "usb": bricks,
+            "problem": problem.as_ref().map(|p| &p.0),
+            "hint": problem.as_ref().map(|p| &p.1),
+        });
+        println!("{j}");
+        return Ok(());
     }
-    if let Some(d) = usb::diagnose_listing(&listing) {
-        if !matches!(d, usb::Diagnosis::Ready { .. }) {
-            println!("{}", d.summary());
-            println!("{}", d.hint());
+    for f in found {
+        println!(
+            "usb {}  {:04x}:{:04x}  {:?}  serial {}  {}",
+            f.device_path(),
+            f.vid,
+            f.pid,
+            f.kind,
+            f.serial.as_deref().unwrap_or("?"),
+            match f.access {
+                usb::Access::Accessible => "accessible",
+                usb::Access::PermissionDenied => "PERMISSION DENIED",
+            }
+        );
+    }
+    if let Some((summary, hint)) = &problem {
+        println!("{summary}");
+        if !hint.is_empty() {
+            println!("{hint}");
         }
-    } else if let Err(e) = &listing {
-        println!("cannot list USB devices: {e}");
     }
     println!("Other bricks: --brick bt:/dev/rfcomm0 (Bluetooth), --brick tcp:HOST:PORT (nxt-server), --brick sim (virtual)");
     Ok(())

@@ -46,6 +46,29 @@ pub enum Command {
     Simulate(simulate::SimulateArgs),
     /// Find, inspect and manage a brick; serve the virtual brick over TCP
     Brick(brick::BrickCommand),
+    /// Print a shell completion script: nxtbal completions bash > ~/.local/share/bash-completion/completions/nxtbal
+    Completions {
+        /// The shell
+        shell: clap_complete::Shell,
+    },
+    /// Print the man page (roff): nxtbal man | man -l -
+    Man,
+}
+
+/// Prints the completion script for `shell`.
+pub fn completions(shell: clap_complete::Shell) -> anyhow::Result<()> {
+    let mut cmd = <Cli as clap::CommandFactory>::command();
+    clap_complete::generate(shell, &mut cmd, "nxtbal", &mut std::io::stdout());
+    Ok(())
+}
+
+/// Prints the man page.
+pub fn man() -> anyhow::Result<()> {
+    let cmd = <Cli as clap::CommandFactory>::command();
+    let mut out = Vec::new();
+    clap_mangen::Man::new(cmd).render(&mut out)?;
+    std::io::Write::write_all(&mut std::io::stdout(), &out)?;
+    Ok(())
 }
 
 /// `--config FILE` and `--set key=value`, shared by every subcommand.

@@ -39,6 +39,26 @@ pub struct Config {
     /// Gyro figures measured on the robot (`calibrate`, `gyro-idle --write-config`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gyro: Option<MeasuredGyro>,
+    /// Which brick to talk to when `--brick` and `NXTBAL_BRICK` are not given. Left out of the
+    /// TOML (and so of the config hash) while empty.
+    #[serde(default, skip_serializing_if = "BrickDefaults::is_default")]
+    pub brick: BrickDefaults,
+}
+
+/// `[brick]`: the default brick.
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BrickDefaults {
+    /// A `--brick` value (usb, usb:SERIAL, bt:PATH, tcp:HOST:PORT, sim); empty means usb. Checked
+    /// where it is used, by the brick selection.
+    pub default: String,
+}
+
+impl BrickDefaults {
+    /// Whether it is empty (then the section is left out of the TOML).
+    pub fn is_default(&self) -> bool {
+        self.default.is_empty()
+    }
 }
 
 /// What `run --sim` adds to the deployed program (whose loop period, EMA weight, power gain

@@ -7,5 +7,6 @@ pub mod protocol;
 pub mod select;
 pub mod serial;
 pub mod tcp;
+pub mod trace;
 pub mod transport;
 pub mod usb;

@@ -118,8 +118,10 @@ pub enum Diagnosis {
     },
 }
 
-/// The command that installs nxtbal's udev rule, run from the source directory.
-pub const UDEV_INSTALL_COMMAND: &str = "sudo cp data/udev/70-nxtbal.rules /etc/udev/rules.d/ \
+/// The command that installs nxtbal's udev rule (`nxtbal brick udev-rule` prints the rule built
+/// into the binary, so it works after `cargo install` too).
+pub const UDEV_INSTALL_COMMAND: &str =
+    "nxtbal brick udev-rule | sudo tee /etc/udev/rules.d/70-nxtbal.rules \
 && sudo udevadm control --reload && sudo udevadm trigger";
 
 impl Diagnosis {
@@ -630,8 +632,8 @@ mod tests {
             devices: vec!["/dev/bus/usb/001/004".to_string()],
         };
         assert!(denied.hint().contains(
-            "sudo cp data/udev/70-nxtbal.rules /etc/udev/rules.d/ && sudo udevadm control \
-             --reload && sudo udevadm trigger"
+            "nxtbal brick udev-rule | sudo tee /etc/udev/rules.d/70-nxtbal.rules && sudo udevadm \
+             control --reload && sudo udevadm trigger"
         ));
         assert!(denied.hint().contains("plugdev"));
         assert!(denied.summary().contains("/dev/bus/usb/001/004"));
