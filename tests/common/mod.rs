@@ -54,3 +54,9 @@ pub fn parse_robot(
         &[],
     )?)
 }
+
+/// The nbc on PATH. Tests that call this are `#[ignore = "needs nbc (apt-get install nbc)"]`, so
+/// it is there when they run; if not, they fail saying so.
+pub fn nbc() -> nxtbal::nxc::nbc::Nbc {
+    nxtbal::nxc::nbc::Nbc::locate("").unwrap_or_else(|e| panic!("{e}"))
+}
