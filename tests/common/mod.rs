@@ -36,12 +36,6 @@ pub fn serve_virtual_brick() -> (KillOnDrop, String) {
     (server, addr)
 }
 
-/// The nbc on PATH. Tests that call this are `#[ignore = "needs nbc (apt-get install nbc)"]`, so
-/// it is there when they run; if not, they fail saying so.
-pub fn nbc() -> nxtbal::nxc::nbc::Nbc {
-    nxtbal::nxc::nbc::Nbc::locate("").unwrap_or_else(|e| panic!("{e}"))
-}
-
 /// The typed robot of a robot file.
 pub fn load_robot(
     path: &std::path::Path,
@@ -59,4 +53,10 @@ pub fn parse_robot(
         origin,
         &[],
     )?)
+}
+
+/// The nbc on PATH. Tests that call this are `#[ignore = "needs nbc (apt-get install nbc)"]`, so
+/// it is there when they run; if not, they fail saying so.
+pub fn nbc() -> nxtbal::nxc::nbc::Nbc {
+    nxtbal::nxc::nbc::Nbc::locate("").unwrap_or_else(|e| panic!("{e}"))
 }
