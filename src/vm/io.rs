@@ -316,6 +316,11 @@ impl HeadlessIo {
         io
     }
 
+    /// Changes the A/D value a port delivers from the next exchange on.
+    pub fn set_sensor_raw(&mut self, port: usize, raw: u16) {
+        self.settings.sensors[port].raw = raw;
+    }
+
     /// Encoder count of a motor (whole degrees since power-on).
     pub fn encoder(&self, port: usize) -> i64 {
         self.motors[port].state.angle_deg.floor() as i64

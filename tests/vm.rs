@@ -1,0 +1,291 @@
+//! The NXT bytecode VM against golden programs, corrupted files and random mutations.
+//!
+//! Golden programs (`tests/vm/*.nxc`) write their results to `out.txt`; the expected lines
+//! (`tests/vm/*.expected`) come from C references run by gcc (`*_ref.c`) or, for the firmware's
+//! own definitions and the scheduler, from hand-made tables; `tests/vm/make_expected.sh`
+//! regenerates them and the compiled fixtures (`tests/vm/fixtures/*.rxe`, nbc 1.2.1.r4).
+
+use nxtbal::vm::io::{HeadlessIo, HeadlessSettings};
+use nxtbal::vm::opcodes::{self, Symbols};
+use nxtbal::vm::rxe::{LoadError, Program};
+use nxtbal::vm::{run_headless, Status, Vm, VmSettings};
+use std::path::{Path, PathBuf};
+use std::rc::Rc;
+
+const GOLDEN: [&str; 3] = ["arith", "strings", "tasks"];
+
+fn dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/vm")
+}
+
+fn fixture(name: &str) -> Vec<u8> {
+    std::fs::read(dir().join("fixtures").join(format!("{name}.rxe"))).unwrap()
+}
+
+fn expected(name: &str) -> Vec<String> {
+    let text = std::fs::read_to_string(dir().join(format!("{name}.expected"))).unwrap();
+    text.lines()
+        .map(|l| {
+            l.strip_prefix("C ")
+                .or_else(|| l.strip_prefix("FW "))
+                .unwrap_or(l)
+                .to_string()
+        })
+        .collect()
+}
+
+/// Runs a program headless for up to 5 s and returns the lines of its out.txt.
+fn run_golden(bytes: &[u8]) -> Vec<String> {
+    let program = Rc::new(Program::load(bytes).expect("nbc output passes the loader's checks"));
+    let run = run_headless(
+        program,
+        HeadlessSettings::default(),
+        VmSettings::default(),
+        5_000,
+        0,
+    );
+    assert_eq!(run.status, Status::Finished, "the program ends normally");
+    let out = run
+        .io
+        .files
+        .get("out.txt")
+        .expect("the program wrote out.txt");
+    String::from_utf8(out.bytes.clone())
+        .unwrap()
+        .split("\r\n")
+        .filter(|l| !l.is_empty())
+        .map(str::to_string)
+        .collect()
+}
+
+#[test]
+fn golden_fixtures_give_the_expected_values() {
+    for name in GOLDEN {
+        let got = run_golden(&fixture(name));
+        let want = expected(name);
+        assert_eq!(got, want, "{name}: out.txt against {name}.expected");
+    }
+}
+
+#[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
+fn golden_programs_compiled_by_nbc_give_the_expected_values() {
+    let tmp = tempfile::tempdir().unwrap();
+    for name in GOLDEN {
+        let out = tmp.path().join(format!("{name}.rxe"));
+        let status = std::process::Command::new("nbc")
+            .arg("-sm-")
+            .arg(format!("-O={}", out.display()))
+            .arg(dir().join(format!("{name}.nxc")))
+            .status()
+            .expect("nbc runs");
+        assert!(status.success(), "nbc compiles {name}.nxc");
+        let got = run_golden(&std::fs::read(&out).unwrap());
+        assert_eq!(got, expected(name), "{name}");
+    }
+}
+
+#[test]
+fn every_clump_of_every_fixture_decodes_to_its_end() {
+    for name in ["arith", "strings", "tasks", "servo"] {
+        let p = Program::load(&fixture(name)).unwrap();
+        for (i, c) in p.clumps.iter().enumerate() {
+            let mut pc = c.code_start;
+            while pc < c.code_end {
+                let (_, len) = opcodes::decode(&p.code[..c.code_end], pc)
+                    .unwrap_or_else(|e| panic!("{name} clump {i}: {e}"));
+                pc += len;
+            }
+            assert_eq!(
+                pc, c.code_end,
+                "{name} clump {i} ends on an instruction boundary"
+            );
+        }
+    }
+}
+
+#[test]
+fn disassembly_uses_the_symbol_file_names() {
+    let p = Program::load(&fixture("tasks")).unwrap();
+    let sym = Symbols::parse(&std::fs::read_to_string(dir().join("fixtures/tasks.sym")).unwrap());
+    // nbc's symbol file names the clumps; the tasks of tasks.nxc are among them.
+    for task in ["main", "a", "b", "c", "report"] {
+        assert!(
+            sym.clumps.iter().flatten().any(|n| n == task),
+            "clump {task} in tasks.sym"
+        );
+    }
+    let mut lines = Vec::new();
+    for c in &p.clumps {
+        let mut pc = c.code_start;
+        while pc < c.code_end {
+            let (instr, len) = opcodes::decode(&p.code[..c.code_end], pc).unwrap();
+            lines.push(opcodes::format_instr(&instr, pc, &sym));
+            pc += len;
+        }
+    }
+    assert!(lines.iter().any(|l| l == "acquire m"), "{lines:#?}");
+    assert!(lines.iter().any(|l| l == "release m"));
+    assert!(lines.iter().any(|l| l.starts_with("wait2 ")));
+}
+
+/// The header fields of an .rxe (offset, name), each corrupted in turn.
+#[test]
+fn each_corrupted_header_field_is_refused_with_its_check() {
+    let good = fixture("tasks");
+    assert!(Program::load(&good).is_ok());
+    let with = |off: usize, v: u16| {
+        let mut b = good.clone();
+        b[off..off + 2].copy_from_slice(&v.to_le_bytes());
+        Program::load(&b)
+    };
+    let field = |off: usize| u16::from_le_bytes([good[off], good[off + 1]]);
+    let mut bad_format = good.clone();
+    bad_format[0] = b'm';
+    assert_eq!(Program::load(&bad_format).unwrap_err(), LoadError::Format);
+    assert!(matches!(
+        with(14, 0x0002),
+        Err(LoadError::Version { major: 2, .. })
+    ));
+    assert!(matches!(
+        with(14, 0x0300),
+        Err(LoadError::Version { minor: 3, .. })
+    ));
+    // DSCount, DSDefaultsSize: the segments no longer end where the code starts.
+    assert!(matches!(
+        with(0x10, field(0x10) + 1),
+        Err(LoadError::Layout { .. })
+    ));
+    assert!(matches!(
+        with(0x16, field(0x16) + 2),
+        Err(LoadError::Layout { .. })
+    ));
+    // DSSize: zero, or beyond the pool.
+    assert_eq!(with(0x12, 0).unwrap_err(), LoadError::EmptyDataspace);
+    assert!(matches!(
+        with(0x12, 40_000),
+        Err(LoadError::PoolTooSmall { .. })
+    ));
+    // DSStaticSize larger than DSSize.
+    assert!(matches!(
+        with(0x14, field(0x12) + 1),
+        Err(LoadError::OutOfBounds { .. })
+    ));
+    // DynDSDefaultsOffset, DynDSDefaultsSize: the stream no longer adds up.
+    assert!(matches!(
+        with(0x18, field(0x18) + 1),
+        Err(LoadError::Defaults { .. })
+    ));
+    assert!(matches!(
+        with(0x1A, field(0x1A) + 1),
+        Err(LoadError::Defaults { .. })
+    ));
+    // MemMgrHead, MemMgrTail: the dope-vector list is broken.
+    assert!(matches!(with(0x1C, 0x7FFF), Err(LoadError::MemMgr { .. })));
+    assert!(matches!(
+        with(0x1E, field(0x1E) + 1),
+        Err(LoadError::MemMgr { .. })
+    ));
+    // DVArrayOffset: DV[0] no longer describes it.
+    assert!(matches!(
+        with(0x20, field(0x20) + 10),
+        Err(LoadError::DopeVectorArray { .. } | LoadError::OutOfBounds { .. })
+    ));
+    // ClumpCount: zero, 255, or one more (the layout breaks).
+    assert_eq!(with(0x22, 0).unwrap_err(), LoadError::ClumpCount(0));
+    assert_eq!(with(0x22, 255).unwrap_err(), LoadError::ClumpCount(255));
+    assert!(matches!(
+        with(0x22, field(0x22) + 1),
+        Err(LoadError::Layout { .. })
+    ));
+    // CodespaceCount: zero, or one more.
+    assert_eq!(with(0x24, 0).unwrap_err(), LoadError::NoCode);
+    assert!(matches!(
+        with(0x24, field(0x24) + 1),
+        Err(LoadError::Layout { .. })
+    ));
+    // Truncated files.
+    assert!(matches!(
+        Program::load(&good[..20]),
+        Err(LoadError::TooShort { len: 20 })
+    ));
+    assert!(matches!(
+        Program::load(&good[..good.len() - 2]),
+        Err(LoadError::Layout { .. })
+    ));
+    // No clump can start: every fire count raised to 1. The clump records follow the TOC and
+    // the default values, each segment starting on an even offset.
+    let even = |x: usize| x + x % 2;
+    let records = even(even(38 + 4 * field(0x10) as usize) + field(0x16) as usize);
+    let mut b = good.clone();
+    for i in 0..field(0x22) as usize {
+        b[records + 4 * i] = b[records + 4 * i].max(1);
+    }
+    assert_eq!(Program::load(&b).unwrap_err(), LoadError::NothingRunnable);
+}
+
+/// A splitmix64 stream, seeded: the same mutations on every run.
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+}
+
+#[test]
+fn random_mutations_never_panic_and_stay_within_their_budget() {
+    let base = fixture("tasks");
+    let mut rng = Rng(20_261_215);
+    let settings = VmSettings::default();
+    let per_frame = settings.instructions_per_ms as u64;
+    let (mut loaded, mut ran) = (0, 0);
+    for _ in 0..100_000 {
+        let mut b = base.clone();
+        let flips = 1 + rng.next() % 4;
+        for _ in 0..flips {
+            let at = (rng.next() % b.len() as u64) as usize;
+            b[at] = rng.next() as u8;
+        }
+        let Ok(p) = Program::load(&b) else { continue };
+        loaded += 1;
+        let mut vm = Vm::new(
+            Rc::new(p),
+            HeadlessIo::new(HeadlessSettings::default()),
+            settings.clone(),
+        );
+        let budget = 600;
+        vm.run_bounded(40, budget);
+        assert!(vm.instructions() <= budget + per_frame);
+        ran += 1;
+    }
+    assert!(
+        loaded > 1000,
+        "enough mutants load to exercise the interpreter ({loaded})"
+    );
+    assert_eq!(loaded, ran);
+}
+
+#[test]
+fn servo_template_runs_its_loop_and_answers_a_rate_with_power() {
+    let program = Rc::new(Program::load(&fixture("servo")).unwrap());
+    let mut world = HeadlessSettings::default();
+    world.sensors[3].raw = 600; // the gyro on S4, at rest
+    let mut vm = Vm::new(program, HeadlessIo::new(world), VmSettings::default());
+    vm.run_ms(3_000);
+    assert_eq!(*vm.status(), Status::Running);
+    assert_eq!(vm.io.screen[0], "balancing", "calibration is over");
+    assert_eq!(vm.io.applied_power(1), Some(0), "at rest, no power");
+    // A pitch rate of +20 deg/s: the servo law's gains are all negative, so
+    // u = -(K_PSI_DOT psi_dot + ...) is positive; the fixture's MOTOR_SIGN is -1 (the embedded
+    // config's deploy.motor_sign), so both motors get a negative power.
+    vm.io.set_sensor_raw(3, 620);
+    vm.run_ms(100);
+    for port in [1, 2] {
+        let p = vm.io.applied_power(port).expect("motor on");
+        assert!(p < 0, "port {port}: power {p}");
+    }
+}
