@@ -41,8 +41,8 @@ pub struct DeployArgs {
     /// Gains on the command line: K1,K2 (seed), KGYROANGLE,KGYROSPEED,KPOS,KSPEED (htway) or
     /// K_THETA,K_PSI,K_THETA_DOT,K_PSI_DOT,K_I (servo, V per rad, rad, rad/s, rad/s, rad s, for
     /// u = -(k_f x + k_i ∫theta); without --gains, servo designs the NXTway-GS servo LQR)
-    #[arg(long, value_name = "LIST", allow_hyphen_values = true)]
-    gains: Option<String>,
+    #[arg(long, value_name = "LIST", allow_hyphen_values = true, value_parser = super::parse_gain_list)]
+    gains: Option<super::GainList>,
     /// The template [default: deploy.template, "seed"]
     #[arg(long, value_enum)]
     template: Option<TemplateArg>,
@@ -64,14 +64,6 @@ pub struct DeployArgs {
     /// No progress bar
     #[arg(long)]
     quiet: bool,
-}
-
-fn parse_list(text: &str) -> anyhow::Result<Vec<f64>> {
-    let values: Result<Vec<f64>, _> = text.split(',').map(|p| p.trim().parse::<f64>()).collect();
-    match values {
-        Ok(v) if v.iter().all(|x| x.is_finite()) && !v.is_empty() => Ok(v),
-        _ => bail!("--gains {text}: expected finite numbers separated by commas, e.g. 19800,630"),
-    }
 }
 
 /// Runs `nxtbal deploy`.
@@ -120,7 +112,7 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
             "--result holds the seed model's 2 gains; the servo template takes 5: use --gains \
              K_THETA,K_PSI,K_THETA_DOT,K_PSI_DOT,K_I, or neither for the NXTway-GS design"
         ),
-        (None, Some(text), _) => (parse_list(text)?, GainSource::CommandLine),
+        (None, Some(list), _) => (list.0.clone(), GainSource::CommandLine),
         (None, None, TemplateKind::Servo) => {
             let gains = ServoLqrSettings::default()
                 .design(&NxtwayParams::nxtway_gs())

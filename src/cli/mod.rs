@@ -10,6 +10,7 @@ pub mod run;
 pub mod simulate;
 pub mod tune;
 pub mod tune_robot;
+pub mod vm;
 
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
@@ -46,6 +47,8 @@ pub enum Command {
     Simulate(simulate::SimulateArgs),
     /// Find, inspect and manage a brick; serve the virtual brick over TCP
     Brick(brick::BrickCommand),
+    /// Disassemble or run an .rxe program on nxtbal's NXT bytecode VM
+    Vm(vm::VmCommand),
     /// Print a shell completion script: nxtbal completions bash > ~/.local/share/bash-completion/completions/nxtbal
     Completions {
         /// The shell
@@ -152,6 +155,32 @@ pub fn parse_gains(text: &str) -> Result<nxtbal::model::Gains, String> {
         }),
         _ => Err(format!(
             "`{text}`: expected K1,K2 (or K1,K2,KI), e.g. 19800,630"
+        )),
+    }
+}
+
+/// A comma-separated list of gains (`--gains`), checked by clap so a bad one exits with 2.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GainList(pub Vec<f64>);
+
+/// Parses `--gains`: finite numbers separated by commas. How many a template takes is checked
+/// where the template is known.
+pub fn parse_gain_list(text: &str) -> Result<GainList, String> {
+    let v: Result<Vec<f64>, _> = text.split(',').map(|p| p.trim().parse::<f64>()).collect();
+    match v {
+        Ok(v) if !v.is_empty() && v.iter().all(|x| x.is_finite()) => Ok(GainList(v)),
+        _ => Err(format!(
+            "`{text}`: expected finite numbers separated by commas, e.g. 19800,630"
+        )),
+    }
+}
+
+/// Parses a duration in seconds: finite and positive.
+pub fn parse_seconds(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!(
+            "`{text}`: expected a positive number of seconds, e.g. 10"
         )),
     }
 }

@@ -23,19 +23,7 @@ enum Template {
     Htway,
 }
 
-/// A comma-separated list of gains.
-#[derive(Debug, Clone, PartialEq)]
-pub struct GainList(Vec<f64>);
-
-fn parse_list(text: &str) -> Result<GainList, String> {
-    let v: Result<Vec<f64>, _> = text.split(',').map(|p| p.trim().parse::<f64>()).collect();
-    match v {
-        Ok(v) if !v.is_empty() && v.iter().all(|x| x.is_finite()) => Ok(GainList(v)),
-        _ => Err(format!(
-            "`{text}`: expected comma-separated numbers, e.g. 19800,630"
-        )),
-    }
-}
+use super::{parse_gain_list, parse_seconds, GainList};
 
 /// Run the controller on a brick, or on a simulated robot (--sim), and record what happens.
 #[derive(Debug, Args)]
@@ -58,14 +46,14 @@ pub struct RunArgs {
     result: Option<PathBuf>,
     /// Gains: K1,K2 for the seed template (e.g. the seed's 19800,630); k1,k2,k3,k4,ki for servo
     /// [default for servo: the LQR design of the robot's [robot.lqr]]
-    #[arg(long, value_parser = parse_list, allow_hyphen_values = true)]
+    #[arg(long, value_parser = parse_gain_list, allow_hyphen_values = true)]
     gains: Option<GainList>,
     /// Run on the realistic NXTway-GS robot described by this file (data/nxtway-gs.toml,
     /// data/simplebalance-full.toml) instead of the seed's pendulum
     #[arg(long, value_name = "FILE")]
     robot: Option<PathBuf>,
     /// Simulated time, s
-    #[arg(long, default_value_t = 20.0)]
+    #[arg(long, default_value_t = 20.0, value_parser = parse_seconds)]
     duration: f64,
     /// Push the robot at this time, s (size: run.push_rate_deg_s)
     #[arg(long, value_name = "T")]
