@@ -93,7 +93,7 @@ fn bad_values_exit_2_naming_the_argument() {
         ),
         (&["motor-test", "--brick", "sim", "--port", "Z"], "--port"),
         (&["deploy", "--dry-run", "--template", "nope"], "--template"),
-        (&["brick", "info", "--brick", "tcp:nowhere"], "--brick"),
+        (&["brick", "info", "--brick", "usb:zz"], "--brick"),
     ];
     for (args, name) in cases {
         nxtbal()
