@@ -227,3 +227,29 @@ fn the_udev_rule_is_built_in_and_the_push_to_sim_warns() {
         .success()
         .stderr(predicate::str::contains("brick serve --sim"));
 }
+
+#[test]
+fn a_run_on_a_brick_writes_its_plot_and_a_verdict() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = nxtbal()
+        .args(["run", "--brick", "sim", "--host-loop", "--gains", "3,0.3"])
+        .args(["--duration", "0.5", "--json", "--out"])
+        .arg(dir.path())
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let j: serde_json::Value = serde_json::from_slice(&out).unwrap();
+    // The host loop never ends by itself: the verdict says it ran the whole time.
+    assert!(
+        j["verdict"]
+            .as_str()
+            .unwrap()
+            .starts_with("ran the whole 0.5"),
+        "{j}"
+    );
+    assert!(dir.path().join("run.png").is_file());
+    let svg = std::fs::read_to_string(dir.path().join("run.svg")).unwrap();
+    assert!(svg.contains("raw gyro (counts)"), "{svg}");
+}

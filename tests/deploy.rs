@@ -165,6 +165,33 @@ fn cli_deploys_a_tune_result_with_its_hash() {
 }
 
 #[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
+fn a_dry_run_keeps_the_source_and_the_program_and_says_where() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = nxtbal()
+        .current_dir(dir.path())
+        .args(["deploy", "--dry-run", "--gains", "19800,630"])
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let text = String::from_utf8(out).unwrap();
+    let kept = text
+        .lines()
+        .find_map(|l| l.strip_prefix("kept "))
+        .unwrap_or_else(|| panic!("no 'kept' line in {text}"));
+    let (nxc, rxe) = kept.split_once(" and ").unwrap();
+    assert!(
+        nxc.starts_with("nxtbal-out/deploy-") && nxc.ends_with("nxtbal.nxc"),
+        "{kept}"
+    );
+    let source = std::fs::read_to_string(dir.path().join(nxc)).unwrap();
+    assert!(source.contains("K1 = 19800.0;"), "{source}");
+    check_rxe(&std::fs::read(dir.path().join(rxe)).unwrap()).unwrap();
+}
+
+#[test]
 fn a_missing_nbc_names_the_package() {
     nxtbal()
         .args(["deploy", "--gains", "19800,630", "--dry-run", "--set"])

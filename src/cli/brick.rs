@@ -132,6 +132,9 @@ enum BrickSub {
         /// Name on the brick [default: the file's name]
         #[arg(long = "as", value_name = "NAME")]
         name: Option<String>,
+        /// No progress bar
+        #[arg(long, short)]
+        quiet: bool,
     },
     /// Download a file from the brick
     Pull {
@@ -144,6 +147,9 @@ enum BrickSub {
         /// Folder to write into
         #[arg(long, default_value = ".", value_name = "DIR")]
         to: PathBuf,
+        /// No progress bar
+        #[arg(long, short)]
+        quiet: bool,
     },
     /// Delete a file on the brick
     Rm {
@@ -216,6 +222,7 @@ pub fn run(cmd: &BrickCommand) -> anyhow::Result<()> {
             brick,
             file,
             name,
+            quiet,
         } => {
             let bytes =
                 std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
@@ -233,7 +240,7 @@ pub fn run(cmd: &BrickCommand) -> anyhow::Result<()> {
                     })?,
             };
             let mut b = connect(config, brick)?;
-            let bar = transfer_bar(bytes.len() as u64, &format!("uploading {name}"));
+            let bar = transfer_bar(bytes.len() as u64, &format!("uploading {name}"), *quiet);
             let result = b.upload(&name, &bytes, &mut |done, _| bar.set_position(done as u64));
             bar.finish_and_clear();
             result.with_context(|| format!("uploading {} as {name}", file.display()))?;
@@ -252,11 +259,12 @@ pub fn run(cmd: &BrickCommand) -> anyhow::Result<()> {
             brick,
             name,
             to,
+            quiet,
         } => {
             let local =
                 safe_local_name(name).with_context(|| format!("the brick's name {name:?}"))?;
             let mut b = connect(config, brick)?;
-            let bar = transfer_bar(0, &format!("downloading {name}"));
+            let bar = transfer_bar(0, &format!("downloading {name}"), *quiet);
             let result = b.download(name, &mut |done, total| {
                 bar.set_length(total as u64);
                 bar.set_position(done as u64);
@@ -297,8 +305,11 @@ fn connect(config: &ConfigArgs, brick: &BrickArgs) -> anyhow::Result<Brick> {
     Ok(Brick::new(conn.transport))
 }
 
-fn transfer_bar(len: u64, what: &str) -> ProgressBar {
+fn transfer_bar(len: u64, what: &str, quiet: bool) -> ProgressBar {
     let bar = ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::stderr());
+    if quiet {
+        bar.set_draw_target(ProgressDrawTarget::hidden());
+    }
     bar.set_style(
         ProgressStyle::with_template("{msg} [{bar:30}] {bytes}/{total_bytes}")
             .expect("a valid template")

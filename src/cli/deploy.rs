@@ -55,14 +55,14 @@ pub struct DeployArgs {
     /// Only generate and compile; do not touch a brick
     #[arg(long)]
     dry_run: bool,
-    /// Keep the .nxc and .rxe in this folder
+    /// Keep the .nxc and .rxe in this folder [default with --dry-run: ./nxtbal-out/deploy-<timestamp>/]
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
     /// Print one JSON object (program, bytes, verified, ...)
     #[arg(long)]
     json: bool,
     /// No progress bar
-    #[arg(long)]
+    #[arg(long, short)]
     quiet: bool,
 }
 
@@ -142,7 +142,13 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
         .to_string();
     let nxc_name = format!("{stem}.nxc");
 
-    if let Some(dir) = &args.out {
+    // A dry run keeps what it made: in --out, else in ./nxtbal-out/deploy-<timestamp>/.
+    let out = match (&args.out, args.dry_run) {
+        (Some(dir), _) => Some(dir.clone()),
+        (None, true) => Some(super::out_dir(&None, "deploy")?),
+        (None, false) => None,
+    };
+    if let Some(dir) = &out {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("creating the output folder {}", dir.display()))?;
         let path = dir.join(&nxc_name);
@@ -152,11 +158,11 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
     let nbc = Nbc::locate(&config.deploy.nbc_path)?;
     let compiled = nbc
         .compile(&program.source, &nxc_name)
-        .map_err(|e| compile_error(e, args.out.as_ref(), &nxc_name))?;
+        .map_err(|e| compile_error(e, out.as_ref(), &nxc_name))?;
     for w in &compiled.warnings {
         eprintln!("nbc warning: {w}");
     }
-    if let Some(dir) = &args.out {
+    if let Some(dir) = &out {
         let path = dir.join(format!("{stem}.rxe"));
         nxtbal::io::write_atomic(&path, &compiled.rxe)
             .with_context(|| format!("writing {}", path.display()))?;
@@ -194,7 +200,7 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
         "verified": false,
         "started": false,
     });
-    if let Some(dir) = &args.out {
+    if let Some(dir) = &out {
         summary["out"] = serde_json::json!(dir.display().to_string());
     }
     if args.dry_run {
@@ -205,6 +211,13 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
                 "compiled {name} ({bytes} bytes, template {}); --dry-run: nothing uploaded",
                 kind.name()
             );
+            if let Some(dir) = &out {
+                println!(
+                    "kept {} and {}",
+                    dir.join(&nxc_name).display(),
+                    dir.join(format!("{stem}.rxe")).display()
+                );
+            }
         }
         return Ok(());
     }

@@ -165,6 +165,9 @@ pub struct MotorTestArgs {
     /// Log on the brick itself (exact 10 ms timing): generate, compile and run a logging program
     #[arg(long)]
     on_brick: bool,
+    /// No progress bar
+    #[arg(long, short)]
+    quiet: bool,
 }
 
 /// Runs `motor-test`.
@@ -206,14 +209,20 @@ pub fn motor_test(args: &MotorTestArgs) -> anyhow::Result<()> {
         }
         capture
     } else {
-        motor_test::capture(
+        let samples = (options.duration_s() / options.period_s).round() as u64;
+        let bar = super::progress::capture_bar(samples, args.quiet || args.json);
+        let capture = motor_test::capture(
             &mut brick,
             conn.clock.as_ref(),
             &options,
             stop,
-            &mut |r: &MotorRecord| sink.push(r),
-        )
-        .map_err(|e| capture_failed(e, &sink.path))?
+            &mut |r: &MotorRecord| {
+                bar.inc(1);
+                sink.push(r)
+            },
+        );
+        bar.finish_and_clear();
+        capture.map_err(|e| capture_failed(e, &sink.path))?
     };
     let report = motor_test::analyse(&capture, &options);
     let t: Vec<f64> = capture.records.iter().map(|r| r.t_s).collect();
@@ -375,6 +384,9 @@ pub struct GyroIdleArgs {
     /// Log on the brick itself (exact timing), as the seed did: generate, compile and run a program
     #[arg(long)]
     on_brick: bool,
+    /// No progress bar
+    #[arg(long, short)]
+    quiet: bool,
 }
 
 /// Runs `gyro-idle`.
@@ -442,14 +454,19 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
         }
         records
     } else {
-        gyro_idle::capture(
+        let bar = super::progress::capture_bar(args.samples as u64, args.quiet || args.json);
+        let records = gyro_idle::capture(
             &mut brick,
             conn.clock.as_ref(),
             &options,
             stop_flag(),
-            &mut |r: &GyroRecord| sink.push(r),
-        )
-        .map_err(|e| capture_failed(e, &sink.path))?
+            &mut |r: &GyroRecord| {
+                bar.inc(1);
+                sink.push(r)
+            },
+        );
+        bar.finish_and_clear();
+        records.map_err(|e| capture_failed(e, &sink.path))?
     };
     let report = gyro_idle::analyse(&records, args.loop_period_ms / 1000.0);
     let window = ((1000.0 / args.period_ms).round() as usize).clamp(1, records.len().max(1));

@@ -37,3 +37,20 @@ impl Observer for SwarmBar {
         self.bar.set_message(format!("{:.3e}", point.best_cost));
     }
 }
+
+/// A bar over a host-polled capture's samples, with the time left; hidden with `--quiet` or
+/// `--json`, or when stderr is not a terminal.
+pub fn capture_bar(samples: u64, quiet: bool) -> ProgressBar {
+    let bar = ProgressBar::with_draw_target(Some(samples), ProgressDrawTarget::stderr());
+    if quiet {
+        bar.set_draw_target(ProgressDrawTarget::hidden());
+    }
+    bar.set_style(
+        ProgressStyle::with_template(
+            "capturing [{bar:30}] {pos}/{len} samples, {eta} left ({elapsed})",
+        )
+        .expect("a valid template")
+        .progress_chars("=> "),
+    );
+    bar
+}

@@ -61,6 +61,9 @@ pub struct RunArgs {
     /// Hold the body upright by hand, as the blog did, and watch the wheels
     #[arg(long)]
     hold: bool,
+    /// No progress display
+    #[arg(long, short)]
+    quiet: bool,
     /// The deployed program
     #[arg(long, value_enum, default_value = "seed")]
     template: Template,
@@ -190,6 +193,10 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
     let mut writer = csv::Writer::from_path(&csv_path)
         .with_context(|| format!("creating {}", csv_path.display()))?;
     let status = indicatif::ProgressBar::new_spinner();
+    if args.quiet || args.json {
+        status.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let mut taken: Vec<BrickSample> = Vec::new();
     let stop = super::experiments::stop_flag();
     let result = run_on_brick(
         &mut brick,
@@ -208,15 +215,19 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
                 s.program_state
             ));
             status.tick();
+            taken.push(s.clone());
             writer.serialize(s).map_err(std::io::Error::other)?;
             writer.flush()
         },
     );
     status.finish_and_clear();
     let report = result.map_err(|e| super::experiments::capture_failed(e, &csv_path))?;
+    let verdict = brick_verdict(&taken, &report, config.deploy.fall_time_ms);
+    let [svg, png] = brick_chart(&taken, &brick.describe(), &verdict).write(&dir, "run")?;
     if args.json {
         let mut j = serde_json::to_value(&report)?;
         j["out_dir"] = serde_json::json!(dir);
+        j["verdict"] = serde_json::json!(verdict);
         println!("{j}");
         return Ok(());
     }
@@ -238,11 +249,93 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
         report.period_ms_jitter,
         report.period_ms_max
     );
-    if report.program_ended {
-        println!("the program ended by itself");
-    }
-    print_files(&[csv_path]);
+    println!("verdict       {verdict}");
+    print_files(&[csv_path, png, svg]);
     Ok(())
+}
+
+/// What a run on a brick shows, in words: the brick reports no pitch, so this reads the program's
+/// end and the power.
+fn brick_verdict(
+    samples: &[nxtbal::workflows::run_brick::BrickSample],
+    report: &nxtbal::workflows::run_brick::BrickRunReport,
+    fall_time_ms: u32,
+) -> String {
+    let saturated = samples.iter().filter(|s| s.power.abs() >= 100).count();
+    let share = 100.0 * saturated as f64 / samples.len().max(1) as f64;
+    let timing = if report.within_tolerance {
+        String::new()
+    } else {
+        format!(
+            "; the link did not hold the {:.1} ms period (mean {:.1} ms)",
+            report.period_ms, report.period_ms_mean
+        )
+    };
+    let end = samples.last().map_or(0.0, |s| s.t_s);
+    if report.program_ended {
+        format!(
+            "the program ended by itself after {end:.2} s: the balancing programs stop after              {fall_time_ms} ms at full power, so it probably fell ({share:.0} % of records at ±100){timing}"
+        )
+    } else {
+        format!("ran the whole {end:.2} s; power at ±100 in {share:.0} % of records{timing}")
+    }
+}
+
+/// `run.png` for a run on a brick: the raw gyro, the power and the wheels.
+fn brick_chart(
+    samples: &[nxtbal::workflows::run_brick::BrickSample],
+    link: &str,
+    verdict: &str,
+) -> Chart {
+    let col = |f: fn(&nxtbal::workflows::run_brick::BrickSample) -> f64| -> Vec<(f64, f64)> {
+        samples.iter().map(|s| (s.t_s, f(s))).collect()
+    };
+    let ended = samples
+        .iter()
+        .position(|s| s.program_state == "stopped")
+        .map(|i| Mark {
+            x: samples[i].t_s,
+            label: "program ended".into(),
+        });
+    let verdict_short = verdict.split([':', ';']).next().unwrap_or(verdict);
+    Chart {
+        title: format!("run on {link}: {verdict_short}"),
+        x_label: "time (s)".into(),
+        log_x: false,
+        panels: vec![
+            Panel {
+                y_label: "raw gyro (counts)".into(),
+                series: vec![Series {
+                    name: "gyro".into(),
+                    points: col(|s| f64::from(s.gyro_raw)),
+                }],
+                marks: ended.into_iter().collect(),
+                ..Default::default()
+            },
+            Panel {
+                y_label: "power (%)".into(),
+                series: vec![Series {
+                    name: "power".into(),
+                    points: col(|s| f64::from(s.power)),
+                }],
+                ..Default::default()
+            },
+            Panel {
+                y_label: "wheel rotation (deg)".into(),
+                series: vec![
+                    Series {
+                        name: "first motor".into(),
+                        points: col(|s| f64::from(s.rotation_a_deg)),
+                    },
+                    Series {
+                        name: "second motor".into(),
+                        points: col(|s| f64::from(s.rotation_b_deg)),
+                    },
+                ],
+                ..Default::default()
+            },
+        ],
+    }
 }
 
 /// The realistic robot: the servo law or the seed's program on an NXTway-GS model.
