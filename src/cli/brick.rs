@@ -3,7 +3,7 @@
 use super::ConfigArgs;
 use anyhow::{bail, Context};
 use clap::{Args, Subcommand};
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use indicatif::ProgressBar;
 use nxtbal::nxt::brick::{safe_local_name, Brick};
 use nxtbal::nxt::protocol::format_bt_address;
 use nxtbal::nxt::select::{self, BrickSpec, OpenError};
@@ -306,15 +306,7 @@ fn connect(config: &ConfigArgs, brick: &BrickArgs) -> anyhow::Result<Brick> {
 }
 
 fn transfer_bar(len: u64, what: &str, quiet: bool) -> ProgressBar {
-    let bar = ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::stderr());
-    if quiet {
-        bar.set_draw_target(ProgressDrawTarget::hidden());
-    }
-    bar.set_style(
-        ProgressStyle::with_template("{msg} [{bar:30}] {bytes}/{total_bytes}")
-            .expect("a valid template")
-            .progress_chars("=> "),
-    );
+    let bar = super::progress::bar(len, "{msg} [{bar:30}] {bytes}/{total_bytes}", quiet);
     bar.set_message(what.to_string());
     bar
 }

@@ -4,7 +4,6 @@ use super::brick::BrickArgs;
 use super::ConfigArgs;
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use nxtbal::control::servo::ServoLqrSettings;
 use nxtbal::io::config::TemplateKind;
 use nxtbal::io::result::TuneRecord;
@@ -224,14 +223,10 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
 
     let conn = args.brick.open(&config)?;
     let mut brick = Brick::new(conn.transport);
-    let bar = ProgressBar::with_draw_target(Some(bytes as u64), ProgressDrawTarget::stderr());
-    if args.quiet || args.json {
-        bar.set_draw_target(ProgressDrawTarget::hidden());
-    }
-    bar.set_style(
-        ProgressStyle::with_template("{msg} [{bar:30}] {bytes}/{total_bytes}")
-            .expect("a valid template")
-            .progress_chars("=> "),
+    let bar = super::progress::bar(
+        bytes as u64,
+        "{msg} [{bar:30}] {bytes}/{total_bytes}",
+        args.quiet || args.json,
     );
     let mut phase_shown = None;
     let result = install(

@@ -11,18 +11,13 @@ pub struct SwarmBar {
 impl SwarmBar {
     /// A bar for `budget` evaluations.
     pub fn new(budget: u64, quiet: bool) -> SwarmBar {
-        let bar = ProgressBar::with_draw_target(Some(budget), ProgressDrawTarget::stderr());
-        if quiet {
-            bar.set_draw_target(ProgressDrawTarget::hidden());
-        }
-        bar.set_style(
-            ProgressStyle::with_template(
+        SwarmBar {
+            bar: bar(
+                budget,
                 "{spinner} tuning [{bar:30}] {pos}/{len} evaluations, best cost {msg} ({elapsed})",
-            )
-            .expect("a valid template")
-            .progress_chars("=> "),
-        );
-        SwarmBar { bar }
+                quiet,
+            ),
+        }
     }
 
     /// Removes the bar.
@@ -38,19 +33,26 @@ impl Observer for SwarmBar {
     }
 }
 
-/// A bar over a host-polled capture's samples, with the time left; hidden with `--quiet` or
-/// `--json`, or when stderr is not a terminal.
-pub fn capture_bar(samples: u64, quiet: bool) -> ProgressBar {
-    let bar = ProgressBar::with_draw_target(Some(samples), ProgressDrawTarget::stderr());
+/// A bar on stderr over `len` steps drawn with `template`; hidden with `quiet` (and by indicatif
+/// when stderr is not a terminal).
+pub fn bar(len: u64, template: &str, quiet: bool) -> ProgressBar {
+    let bar = ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::stderr());
     if quiet {
         bar.set_draw_target(ProgressDrawTarget::hidden());
     }
     bar.set_style(
-        ProgressStyle::with_template(
-            "capturing [{bar:30}] {pos}/{len} samples, {eta} left ({elapsed})",
-        )
-        .expect("a valid template")
-        .progress_chars("=> "),
+        ProgressStyle::with_template(template)
+            .expect("a valid template")
+            .progress_chars("=> "),
     );
     bar
+}
+
+/// A bar over a host-polled capture's samples, with the time left.
+pub fn capture_bar(samples: u64, quiet: bool) -> ProgressBar {
+    bar(
+        samples,
+        "capturing [{bar:30}] {pos}/{len} samples, {eta} left ({elapsed})",
+        quiet,
+    )
 }
