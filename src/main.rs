@@ -60,8 +60,8 @@ fn dispatch(cli: &Cli) -> anyhow::Result<()> {
         Command::Calibrate(args) => cli::experiments::calibrate_cmd(args),
         Command::Deploy(args) => cli::deploy::run(args),
         Command::Run(args) => cli::run::run(args),
+        Command::Vm(args) => cli::vm::run(args),
         Command::Completions { shell } => cli::completions(*shell),
         Command::Man => cli::man(),
-        Command::Vm(args) => cli::vm::run(args),
     }
 }

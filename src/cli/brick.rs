@@ -3,7 +3,7 @@
 use super::ConfigArgs;
 use anyhow::{bail, Context};
 use clap::{Args, Subcommand};
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use indicatif::ProgressBar;
 use nxtbal::nxt::brick::{safe_local_name, Brick};
 use nxtbal::nxt::protocol::format_bt_address;
 use nxtbal::nxt::select::{self, BrickSpec, OpenError};
@@ -132,6 +132,9 @@ enum BrickSub {
         /// Name on the brick [default: the file's name]
         #[arg(long = "as", value_name = "NAME")]
         name: Option<String>,
+        /// No progress bar
+        #[arg(long, short)]
+        quiet: bool,
     },
     /// Download a file from the brick
     Pull {
@@ -144,6 +147,9 @@ enum BrickSub {
         /// Folder to write into
         #[arg(long, default_value = ".", value_name = "DIR")]
         to: PathBuf,
+        /// No progress bar
+        #[arg(long, short)]
+        quiet: bool,
     },
     /// Delete a file on the brick
     Rm {
@@ -216,6 +222,7 @@ pub fn run(cmd: &BrickCommand) -> anyhow::Result<()> {
             brick,
             file,
             name,
+            quiet,
         } => {
             let bytes =
                 std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
@@ -233,7 +240,7 @@ pub fn run(cmd: &BrickCommand) -> anyhow::Result<()> {
                     })?,
             };
             let mut b = connect(config, brick)?;
-            let bar = transfer_bar(bytes.len() as u64, &format!("uploading {name}"));
+            let bar = transfer_bar(bytes.len() as u64, &format!("uploading {name}"), *quiet);
             let result = b.upload(&name, &bytes, &mut |done, _| bar.set_position(done as u64));
             bar.finish_and_clear();
             result.with_context(|| format!("uploading {} as {name}", file.display()))?;
@@ -252,11 +259,12 @@ pub fn run(cmd: &BrickCommand) -> anyhow::Result<()> {
             brick,
             name,
             to,
+            quiet,
         } => {
             let local =
                 safe_local_name(name).with_context(|| format!("the brick's name {name:?}"))?;
             let mut b = connect(config, brick)?;
-            let bar = transfer_bar(0, &format!("downloading {name}"));
+            let bar = transfer_bar(0, &format!("downloading {name}"), *quiet);
             let result = b.download(name, &mut |done, total| {
                 bar.set_length(total as u64);
                 bar.set_position(done as u64);
@@ -297,13 +305,8 @@ fn connect(config: &ConfigArgs, brick: &BrickArgs) -> anyhow::Result<Brick> {
     Ok(Brick::new(conn.transport))
 }
 
-fn transfer_bar(len: u64, what: &str) -> ProgressBar {
-    let bar = ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::stderr());
-    bar.set_style(
-        ProgressStyle::with_template("{msg} [{bar:30}] {bytes}/{total_bytes}")
-            .expect("a valid template")
-            .progress_chars("=> "),
-    );
+fn transfer_bar(len: u64, what: &str, quiet: bool) -> ProgressBar {
+    let bar = super::progress::bar(len, "{msg} [{bar:30}] {bytes}/{total_bytes}", quiet);
     bar.set_message(what.to_string());
     bar
 }
