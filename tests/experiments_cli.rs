@@ -145,41 +145,58 @@ fn gyro_idle_and_calibrate_json() {
 }
 
 #[test]
-fn ctrl_c_during_motor_test_leaves_the_motor_idle_and_the_records_on_disk() {
+fn signals_during_motor_test_brake_the_motor_and_keep_the_records() {
     let (_server, addr) = common::serve_virtual_brick();
-
-    let dir = tempfile::tempdir().unwrap();
-    let test = std::process::Command::new(assert_cmd::cargo::cargo_bin("nxtbal"))
-        .args(["motor-test", "--brick", &format!("tcp:{addr}"), "--out"])
-        .arg(dir.path())
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let pid = test.id();
-    let mut test = KillOnDrop(test);
-    std::thread::sleep(Duration::from_millis(1500));
-    let status = std::process::Command::new("kill")
-        .args(["-INT", &pid.to_string()])
-        .status()
-        .unwrap();
-    assert!(status.success());
-    let status = test.0.wait().unwrap();
-    let mut stderr = String::new();
-    std::io::Read::read_to_string(test.0.stderr.as_mut().unwrap(), &mut stderr).unwrap();
-    assert_eq!(status.code(), Some(130), "{stderr}");
-    assert!(stderr.contains("stopped by the user"), "{stderr}");
-    let csv = std::fs::read_to_string(dir.path().join("motor_test.csv")).unwrap();
-    let rows = csv.lines().count() - 1;
-    assert!(rows > 50 && rows < 1001, "{rows} records kept");
-
-    // Ask the brick itself: motor A is idle.
     let tcp: nxtbal::nxt::tcp::TcpAddr = addr.parse().unwrap();
-    let transport = nxtbal::nxt::tcp::TcpTransport::connect(&tcp, Duration::from_secs(2)).unwrap();
-    let mut brick = nxtbal::nxt::brick::Brick::new(Box::new(transport));
-    let state = brick.get_output_state(0).unwrap();
-    assert_eq!(state.power_pct, 0);
-    assert_eq!(state.run_state, nxtbal::nxt::protocol::RunState::Idle);
+    for (signal, name) in [
+        (libc::SIGINT, "Ctrl-C"),
+        (libc::SIGTERM, "SIGTERM"),
+        (libc::SIGHUP, "SIGHUP"),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let test = std::process::Command::new(assert_cmd::cargo::cargo_bin("nxtbal"))
+            .args(["motor-test", "--brick", &format!("tcp:{addr}"), "--out"])
+            .arg(dir.path())
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let pid = test.id() as libc::pid_t;
+        let mut test = KillOnDrop(test);
+        // Mid-way through the first full-power segment.
+        std::thread::sleep(Duration::from_millis(1500));
+        // SAFETY: kill(2) on our own child's pid.
+        assert_eq!(unsafe { libc::kill(pid, signal) }, 0);
+        let status = test.0.wait().unwrap();
+        let exited = std::time::Instant::now();
+        let mut stderr = String::new();
+        std::io::Read::read_to_string(test.0.stderr.as_mut().unwrap(), &mut stderr).unwrap();
+        assert_eq!(status.code(), Some(128 + signal), "{name}: {stderr}");
+        assert!(stderr.contains("stopped by the user"), "{stderr}");
+        assert!(stderr.contains(name), "{stderr}");
+        assert!(stderr.contains("nxtbal brick stop"), "{stderr}");
+        let csv = std::fs::read_to_string(dir.path().join("motor_test.csv")).unwrap();
+        let rows = csv.lines().count() - 1;
+        assert!(rows > 50 && rows < 1001, "{name}: {rows} records kept");
+        assert!(
+            stderr.contains(&format!("{rows} records are kept")),
+            "{stderr}"
+        );
+
+        // Ask the brick itself: within 0.5 s of the exit motor A stands still, and it coasts.
+        let transport =
+            nxtbal::nxt::tcp::TcpTransport::connect(&tcp, Duration::from_secs(2)).unwrap();
+        let mut brick = nxtbal::nxt::brick::Brick::new(Box::new(transport));
+        std::thread::sleep(Duration::from_millis(500).saturating_sub(exited.elapsed()));
+        let before = brick.get_output_state(0).unwrap();
+        std::thread::sleep(Duration::from_millis(300));
+        let after = brick.get_output_state(0).unwrap();
+        let moved = (after.rotation_count_deg - before.rotation_count_deg).abs();
+        assert!(moved <= 3, "{name}: motor A still turned {moved} deg");
+        assert_eq!(after.power_pct, 0);
+        assert_eq!(after.run_state, nxtbal::nxt::protocol::RunState::Idle);
+        assert_eq!(after.mode, nxtbal::nxt::protocol::OutputMode::COAST);
+    }
 }
 
 #[test]

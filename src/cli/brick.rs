@@ -4,8 +4,8 @@ use super::ConfigArgs;
 use anyhow::{bail, Context};
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use nxtbal::nxt::brick::{safe_local_name, Brick};
-use nxtbal::nxt::protocol::format_bt_address;
+use nxtbal::nxt::brick::{printable, safe_local_name, Brick, NXT_FLASH_BYTES};
+use nxtbal::nxt::protocol::{format_bt_address, BrickStatus};
 use nxtbal::nxt::select::{self, BrickSpec, OpenError};
 use nxtbal::nxt::usb;
 use nxtbal::virtual_brick::server::{self, Event};
@@ -106,6 +106,14 @@ enum BrickSub {
         /// The name on the brick
         name: String,
     },
+    /// Stop every motor (braked, then coasting) and the running program: the way out when a
+    /// command could not stop them itself (kill -9, a crashed host, a dropped link)
+    Stop {
+        #[command(flatten)]
+        config: ConfigArgs,
+        #[command(flatten)]
+        brick: BrickArgs,
+    },
     /// Serve the virtual brick over TCP with nxt-python's nxt-server protocol
     Serve {
         #[command(flatten)]
@@ -141,12 +149,14 @@ pub fn run(cmd: &BrickCommand) -> anyhow::Result<()> {
             let files = b
                 .list_files(pattern)
                 .with_context(|| format!("listing {pattern}"))?;
-            let width = files.iter().map(|f| f.name.len()).max().unwrap_or(0);
-            for f in &files {
-                println!("{:<width$}  {}", f.name, f.size_bytes);
+            // Names come from the brick: control characters are shown escaped, never sent raw.
+            let names: Vec<String> = files.iter().map(|f| printable(&f.name)).collect();
+            let width = names.iter().map(|n| n.chars().count()).max().unwrap_or(0);
+            for (f, name) in files.iter().zip(&names) {
+                println!("{name:<width$}  {}", f.size_bytes);
             }
             if files.is_empty() {
-                eprintln!("no files match {pattern}");
+                eprintln!("no files match {}", printable(pattern));
             }
             Ok(())
         }
@@ -156,8 +166,8 @@ pub fn run(cmd: &BrickCommand) -> anyhow::Result<()> {
             file,
             name,
         } => {
-            let bytes =
-                std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
+            let bytes = nxtbal::io::read_input_file(file, NXT_FLASH_BYTES as u64)
+                .with_context(|| format!("reading {}", file.display()))?;
             let name = match name {
                 Some(n) => n.clone(),
                 None => file
@@ -215,12 +225,37 @@ pub fn run(cmd: &BrickCommand) -> anyhow::Result<()> {
             println!("deleted {name}");
             Ok(())
         }
+        BrickSub::Stop { config, brick } => stop(config, brick),
         BrickSub::Serve {
             config,
             sim,
             listen,
         } => serve(config, *sim, listen),
     }
+}
+
+/// How a command that moves motors tells the user the way out if it cannot stop them itself.
+pub fn stop_hint(brick: &BrickArgs) -> String {
+    format!(
+        "Ctrl-C stops; if nxtbal is killed, `nxtbal brick stop --brick {}` stops the motors",
+        brick.brick
+    )
+}
+
+/// `brick stop`: the program first (it could drive the motors again), then every motor.
+fn stop(config: &ConfigArgs, brick: &BrickArgs) -> anyhow::Result<()> {
+    let config = config.load()?;
+    let conn = brick.open(&config)?;
+    let mut b = Brick::new(conn.transport);
+    let program = match b.stop_program() {
+        Ok(()) => "the running program was stopped",
+        Err(e) if e.status() == Some(BrickStatus::NoActiveProgram) => "no program was running",
+        Err(e) => return Err(anyhow::Error::new(e).context("stopping the running program")),
+    };
+    nxtbal::workflows::stop_motors(&mut b, &[0, 1, 2], Some(conn.clock.as_ref()))
+        .context("stopping the motors")?;
+    println!("motors A, B and C braked, then left to coast; {program}");
+    Ok(())
 }
 
 fn connect(config: &ConfigArgs, brick: &BrickArgs) -> anyhow::Result<Brick> {

@@ -12,52 +12,86 @@ use nxtbal::workflows::calibrate::{calibrate, CalibrateOptions};
 use nxtbal::workflows::gyro_idle::{self, GyroIdleOptions, GyroRecord};
 use nxtbal::workflows::motor_test::{self, MotorRecord, MotorTestOptions};
 use nxtbal::workflows::{parse_motor_port, parse_sensor_port, CaptureError};
+use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
 use std::fs::File;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::OnceLock;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, OnceLock};
 
-/// The Ctrl-C flag: set by the handler, checked before every sample.
+/// The signal that stopped the command (0: none yet).
+static SIGNAL: AtomicUsize = AtomicUsize::new(0);
+
+/// The stop flag: set by SIGINT (Ctrl-C), SIGTERM (`timeout`, systemd) or SIGHUP (a closing
+/// terminal), checked before every sample. Calling it installs the handlers, so only commands that
+/// check the flag catch these signals; the others end the default way.
 pub fn stop_flag() -> &'static AtomicBool {
     static STOP: OnceLock<&'static AtomicBool> = OnceLock::new();
     STOP.get_or_init(|| {
-        let flag: &'static AtomicBool = Box::leak(Box::new(AtomicBool::new(false)));
-        // If a handler cannot be installed, Ctrl-C ends the process the default way.
-        let _ = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed));
-        flag
+        let flag = Arc::new(AtomicBool::new(false));
+        for sig in [SIGINT, SIGTERM, SIGHUP] {
+            // If a handler cannot be installed, that signal ends the process the default way.
+            let _ = signal_hook::flag::register(sig, flag.clone());
+            // SAFETY: the action only stores to an atomic, which is async-signal-safe.
+            let _ = unsafe {
+                signal_hook::low_level::register(sig, move || {
+                    SIGNAL.store(sig as usize, Ordering::SeqCst)
+                })
+            };
+        }
+        let flag: &'static Arc<AtomicBool> = Box::leak(Box::new(flag));
+        flag.as_ref()
     })
 }
 
-/// A CSV file written record by record, flushed after each, so a fault keeps what was captured.
-struct CsvSink {
-    path: PathBuf,
-    writer: csv::Writer<File>,
+/// The exit status for a command stopped by a signal: 128 + its number (130 for SIGINT, 143 for
+/// SIGTERM, 129 for SIGHUP); 130 when no signal was recorded (a stop flag set otherwise).
+pub fn signal_exit_code() -> i32 {
+    match SIGNAL.load(Ordering::SeqCst) {
+        0 => 128 + SIGINT,
+        n => 128 + n as i32,
+    }
+}
+
+/// What stopped the command, for its message.
+pub fn stopped_by() -> &'static str {
+    match SIGNAL.load(Ordering::SeqCst) as i32 {
+        SIGTERM => "SIGTERM",
+        SIGHUP => "SIGHUP",
+        _ => "Ctrl-C (SIGINT)",
+    }
+}
+
+/// A CSV file written record by record, each flushed whole, so a fault keeps what was captured
+/// and a full disk never leaves a cut-off row.
+pub struct CsvSink {
+    /// Where it is.
+    pub path: PathBuf,
+    writer: nxtbal::io::CsvAppender<File>,
 }
 
 impl CsvSink {
-    fn create(path: PathBuf) -> anyhow::Result<CsvSink> {
-        let writer = csv::Writer::from_path(&path)
+    /// Creates the file.
+    pub fn create(path: PathBuf) -> anyhow::Result<CsvSink> {
+        let writer = nxtbal::io::CsvAppender::create(&path)
             .with_context(|| format!("creating {}", path.display()))?;
         Ok(CsvSink { path, writer })
     }
 
-    fn push<T: serde::Serialize>(&mut self, record: &T) -> std::io::Result<()> {
-        self.writer
-            .serialize(record)
-            .map_err(std::io::Error::other)?;
-        self.writer.flush()
+    /// Appends one record.
+    pub fn push<T: serde::Serialize>(&mut self, record: &T) -> std::io::Result<()> {
+        self.writer.push(record)
     }
 }
 
 /// Turns a capture that ended early into the message and exit code a user needs.
 pub fn capture_failed(err: CaptureError, csv: &Path) -> anyhow::Error {
     let kept = err.samples();
-    let code = if matches!(err, CaptureError::Interrupted { .. }) {
-        130
-    } else {
-        1
-    };
+    let interrupted = matches!(err, CaptureError::Interrupted { .. });
+    let code = if interrupted { signal_exit_code() } else { 1 };
     let mut message = err.to_string();
+    if interrupted {
+        message.push_str(&format!(" ({})", stopped_by()));
+    }
     if let Some(source) = std::error::Error::source(&err) {
         message.push_str(&format!(": {source}"));
     }
@@ -182,10 +216,11 @@ pub fn motor_test(args: &MotorTestArgs) -> anyhow::Result<()> {
     };
     if !args.json {
         eprintln!(
-            "motor-test on port {} of {}: full forward / reverse, 2 s each, twice, then stop ({} s); Ctrl-C stops",
+            "motor-test on port {} of {}: full forward / reverse, 2 s each, twice, then stop ({} s); {}",
             (b'A' + args.port) as char,
             brick.describe(),
-            options.duration_s()
+            options.duration_s(),
+            super::brick::stop_hint(&args.brick)
         );
     }
     let capture = if args.on_brick {
@@ -545,8 +580,8 @@ pub fn calibrate_cmd(args: &CalibrateArgs) -> anyhow::Result<()> {
             nxtbal::workflows::calibrate::CalibrateError::Capture(
                 c @ CaptureError::Interrupted { .. },
             ) => anyhow::Error::new(Exit {
-                code: 130,
-                message: c.to_string(),
+                code: signal_exit_code(),
+                message: format!("{c} ({})", stopped_by()),
             }),
             other => anyhow::Error::new(other),
         })?;

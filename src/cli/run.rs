@@ -199,8 +199,14 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
     let mut brick = nxtbal::nxt::brick::Brick::new(conn.transport);
     let dir = out_dir(&args.out, "run")?;
     let csv_path = dir.join("run.csv");
-    let mut writer = csv::Writer::from_path(&csv_path)
-        .with_context(|| format!("creating {}", csv_path.display()))?;
+    let mut writer = super::experiments::CsvSink::create(csv_path.clone())?;
+    if !args.json {
+        eprintln!(
+            "running on {}; {}",
+            brick.describe(),
+            super::brick::stop_hint(&args.brick)
+        );
+    }
     let status = indicatif::ProgressBar::new_spinner();
     let stop = super::experiments::stop_flag();
     let result = run_on_brick(
@@ -220,8 +226,7 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
                 s.program_state
             ));
             status.tick();
-            writer.serialize(s).map_err(std::io::Error::other)?;
-            writer.flush()
+            writer.push(s)
         },
     );
     status.finish_and_clear();

@@ -640,10 +640,13 @@ impl Config {
     /// Reads a config file and applies `--set key=value` overrides, then validates it.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Config, ConfigError> {
         let origin = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Syntax {
+        let cannot = |e: &dyn fmt::Display| ConfigError::Syntax {
             origin: origin.clone(),
             message: format!("cannot read the file: {e}"),
-        })?;
+        };
+        let bytes =
+            super::read_input_file(path, super::MAX_INPUT_FILE_BYTES).map_err(|e| cannot(&e))?;
+        let text = String::from_utf8(bytes).map_err(|e| cannot(&e))?;
         Config::from_toml_str(&text, &origin, overrides)
     }
 

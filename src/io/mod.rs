@@ -28,6 +28,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     tmp_name.push(name);
     tmp_name.push(format!(".tmp{}-{nonce}-{nanos}", std::process::id()));
     let tmp: PathBuf = dir.map_or_else(|| PathBuf::from(&tmp_name), |d| d.join(&tmp_name));
+    remove_stale_temps(dir.unwrap_or(Path::new(".")));
     let result = (|| {
         let mut f = std::fs::OpenOptions::new()
             .write(true)
@@ -41,6 +42,167 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
         let _ = std::fs::remove_file(&tmp);
     }
     result
+}
+
+/// The process id in a temporary file name of [`write_atomic`] (`.NAME.tmpPID-N-NANOS`).
+fn temp_owner(file_name: &str) -> Option<u32> {
+    let rest = file_name.strip_prefix('.')?;
+    let (_, tail) = rest.rsplit_once(".tmp")?;
+    let mut parts = tail.split('-');
+    let pid = parts.next()?.parse().ok()?;
+    let n_ok = parts.next()?.parse::<u64>().is_ok();
+    let nanos_ok = parts.next()?.parse::<u32>().is_ok();
+    (n_ok && nanos_ok && parts.next().is_none()).then_some(pid)
+}
+
+/// Removes temporary files that an interrupted [`write_atomic`] (e.g. `kill -9`) left in `dir`:
+/// those of processes that no longer run (on systems without `/proc`: older than an hour).
+/// Another running process's temporary files are left alone. Best effort.
+pub fn remove_stale_temps(dir: &Path) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    let have_proc = Path::new("/proc/self").exists();
+    for entry in entries.flatten().take(100_000) {
+        let name = entry.file_name();
+        let Some(pid) = name.to_str().and_then(temp_owner) else {
+            continue;
+        };
+        let stale = if pid == std::process::id() {
+            false
+        } else if have_proc {
+            !Path::new(&format!("/proc/{pid}")).exists()
+        } else {
+            entry
+                .metadata()
+                .and_then(|m| m.modified())
+                .ok()
+                .and_then(|t| t.elapsed().ok())
+                .is_some_and(|age| age.as_secs() > 3600)
+        };
+        if stale && entry.file_type().is_ok_and(|t| t.is_file()) {
+            let _ = std::fs::remove_file(entry.path());
+        }
+    }
+}
+
+/// Largest input file read (a config, a file for `brick push`), bytes.
+pub const MAX_INPUT_FILE_BYTES: u64 = 1 << 20;
+
+/// Reads an input file that must be a regular file of at most `max_bytes`: a device such as
+/// `/dev/zero`, a FIFO or a folder is refused at once, and so is a file too big, with an error
+/// that says which limit it broke.
+pub fn read_input_file(path: &Path, max_bytes: u64) -> std::io::Result<Vec<u8>> {
+    use std::io::{Error, ErrorKind, Read};
+    let meta = std::fs::metadata(path)?;
+    if !meta.is_file() {
+        return Err(Error::new(
+            ErrorKind::InvalidInput,
+            format!(
+                "{} is not a regular file (a device, pipe or folder); give a file",
+                path.display()
+            ),
+        ));
+    }
+    let too_big = |len: u64| {
+        Error::new(
+            ErrorKind::InvalidInput,
+            format!(
+                "{} is {len} bytes or more, above the limit of {max_bytes} bytes",
+                path.display()
+            ),
+        )
+    };
+    if meta.len() > max_bytes {
+        return Err(too_big(meta.len()));
+    }
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)?
+        .take(max_bytes + 1)
+        .read_to_end(&mut bytes)?;
+    if bytes.len() as u64 > max_bytes {
+        return Err(too_big(bytes.len() as u64));
+    }
+    Ok(bytes)
+}
+
+/// A sink that can be cut back to a length (a file: [`std::fs::File::set_len`]).
+pub trait Truncate: std::io::Write {
+    /// Cuts the sink back to `len` bytes, dropping what was written after.
+    fn truncate_to(&mut self, len: u64) -> std::io::Result<()>;
+}
+
+impl Truncate for std::fs::File {
+    fn truncate_to(&mut self, len: u64) -> std::io::Result<()> {
+        use std::io::{Seek, SeekFrom};
+        self.set_len(len)?;
+        self.seek(SeekFrom::Start(len)).map(|_| ())
+    }
+}
+
+/// A CSV file written record by record, each whole record written and flushed before the next,
+/// so a fault keeps what was captured: when a write fails (the disk is full), the file is cut
+/// back to the last whole record and the error says so. It never ends in a cut-off row.
+pub struct CsvAppender<W: Truncate> {
+    out: W,
+    encoder: csv::Writer<Vec<u8>>,
+    /// Bytes of whole records (and the header) in `out`.
+    committed: u64,
+    records: usize,
+}
+
+impl CsvAppender<std::fs::File> {
+    /// Creates (or truncates) the file at `path`.
+    pub fn create(path: &Path) -> std::io::Result<CsvAppender<std::fs::File>> {
+        Ok(CsvAppender::new(std::fs::File::create(path)?))
+    }
+}
+
+impl<W: Truncate> CsvAppender<W> {
+    /// Writes CSV records (with a header from the first record's field names) to `out`.
+    pub fn new(out: W) -> CsvAppender<W> {
+        CsvAppender {
+            out,
+            encoder: csv::Writer::from_writer(Vec::new()),
+            committed: 0,
+            records: 0,
+        }
+    }
+
+    /// Whole records written.
+    pub fn records(&self) -> usize {
+        self.records
+    }
+
+    /// Appends one record (after the header, the first time).
+    pub fn push<T: serde::Serialize>(&mut self, record: &T) -> std::io::Result<()> {
+        self.encoder
+            .serialize(record)
+            .map_err(std::io::Error::other)?;
+        self.encoder.flush()?;
+        let encoder = std::mem::replace(
+            &mut self.encoder,
+            csv::WriterBuilder::new()
+                .has_headers(false)
+                .from_writer(Vec::new()),
+        );
+        let bytes = encoder.into_inner().map_err(|e| e.into_error())?;
+        let written = self.out.write_all(&bytes).and_then(|()| self.out.flush());
+        if let Err(e) = written {
+            let cut = self.out.truncate_to(self.committed);
+            let kept = self.records;
+            let what = match cut {
+                Ok(()) => {
+                    format!("the file was cut back to its last whole record ({kept} records)")
+                }
+                Err(c) => format!("cutting the file back to its last whole record failed too: {c}"),
+            };
+            return Err(std::io::Error::new(e.kind(), format!("{e}; {what}")));
+        }
+        self.committed += bytes.len() as u64;
+        self.records += 1;
+        Ok(())
+    }
 }
 
 /// Serialises `rows` as CSV (with a header from the field names) and writes it atomically.

@@ -16,6 +16,37 @@ use super::transport::{Transport, TransportError};
 /// The default time to wait for a reply, ms.
 pub const DEFAULT_REPLY_TIMEOUT_MS: u64 = 1000;
 
+/// The NXT's whole flash, bytes (256 KiB; user files get less). A size a brick reports above it
+/// cannot be true, so nothing is allocated or transferred for it.
+pub const NXT_FLASH_BYTES: usize = 256 * 1024;
+
+/// More files than any NXT flash can list: a listing that goes on past this does not end.
+pub const MAX_LISTED_FILES: usize = 1024;
+
+/// Every transfer may take this long plus [`TRANSFER_S_PER_KIB`] per KiB, s.
+pub const TRANSFER_BASE_S: f64 = 10.0;
+/// A transfer's deadline grows by this much per KiB (a slow Bluetooth link moves ~2 KiB/s), s.
+pub const TRANSFER_S_PER_KIB: f64 = 0.5;
+
+/// The overall deadline for moving `total_bytes` (besides every reply's own timeout).
+pub fn transfer_deadline(total_bytes: usize) -> Duration {
+    Duration::from_secs_f64(TRANSFER_BASE_S + TRANSFER_S_PER_KIB * total_bytes as f64 / 1024.0)
+}
+
+/// `name` with control characters (escape, CR, BEL…) and other non-printable characters
+/// escaped as `\u{..}`/`\n`-style sequences, for printing names a brick reported.
+pub fn printable(name: &str) -> String {
+    name.chars()
+        .map(|c| {
+            if c.is_control() || c == '\\' {
+                c.escape_default().to_string()
+            } else {
+                c.to_string()
+            }
+        })
+        .collect()
+}
+
 /// Short wait used to drain a late reply after a timeout, ms.
 const DRAIN_TIMEOUT_MS: u64 = 20;
 
@@ -56,8 +87,36 @@ pub enum BrickError {
         /// Polls made.
         polls: usize,
     },
-    /// A file too big for the protocol's 32-bit size field.
-    #[error("file {name:?} of {len_bytes} bytes is too big for the brick")]
+    /// A transfer that did not finish within its overall deadline.
+    #[error("transfer of {name:?} stopped at {done_bytes} of {total_bytes} bytes: it did not finish within its deadline of {deadline_s:.0} s; the link is too slow or the brick stalls")]
+    Deadline {
+        /// The brick file name.
+        name: String,
+        /// Bytes moved before it stopped.
+        done_bytes: usize,
+        /// Bytes expected.
+        total_bytes: usize,
+        /// The deadline, s.
+        deadline_s: f64,
+    },
+    /// A size the brick reported that no NXT can hold.
+    #[error("the brick reports {name:?} as {size_bytes} bytes, more than an NXT's {NXT_FLASH_BYTES}-byte flash can hold; it is misbehaving (nothing was transferred)")]
+    ImpossibleSize {
+        /// The brick file name.
+        name: String,
+        /// The size reported, bytes.
+        size_bytes: u64,
+    },
+    /// A listing that went on past [`MAX_LISTED_FILES`] entries.
+    #[error("the listing of {pattern:?} did not end after {files} files (an NXT holds far fewer); the brick is misbehaving")]
+    EndlessListing {
+        /// The pattern listed.
+        pattern: String,
+        /// Entries received before giving up.
+        files: usize,
+    },
+    /// A file too big for the brick's flash (or the protocol's 32-bit size field).
+    #[error("file {name:?} of {len_bytes} bytes is too big for the brick (an NXT's flash is {NXT_FLASH_BYTES} bytes)")]
     TooBig {
         /// The brick file name.
         name: String,
@@ -575,12 +634,13 @@ impl Brick {
             name: first.name,
             size_bytes: first.size_bytes,
         }];
-        // One handle table has 16 entries and the flash holds far fewer files than this; the
-        // bound only stops a misbehaving brick from keeping us here forever.
-        const MAX_FILES: usize = 10_000;
+        // The flash holds far fewer files than this; a brick that goes on is misbehaving.
         let outcome = loop {
-            if files.len() >= MAX_FILES {
-                break Ok(());
+            if files.len() >= MAX_LISTED_FILES {
+                break Err(BrickError::EndlessListing {
+                    pattern: pattern.to_string(),
+                    files: files.len(),
+                });
             }
             match self.find_next(handle) {
                 Ok(f) => files.push(FileEntry {
@@ -614,10 +674,14 @@ impl Brick {
         progress: &mut dyn FnMut(usize, usize),
     ) -> Result<(), BrickError> {
         let total = bytes.len();
-        let size_bytes = u32::try_from(total).map_err(|_| BrickError::TooBig {
+        let too_big = || BrickError::TooBig {
             name: name.into(),
             len_bytes: total,
-        })?;
+        };
+        if total > NXT_FLASH_BYTES {
+            return Err(too_big());
+        }
+        let size_bytes = u32::try_from(total).map_err(|_| too_big())?;
         let chunk = self.max_telegram_len().saturating_sub(3).max(1);
         match self.delete(name) {
             Ok(()) => {}
@@ -653,7 +717,9 @@ impl Brick {
     ) -> Result<(), BrickError> {
         let total = bytes.len();
         let mut done = 0;
+        let deadline = Deadline::new(name, total);
         for piece in bytes.chunks(chunk) {
+            deadline.check(done)?;
             let written = usize::from(self.write(handle, piece)?);
             if written != piece.len() {
                 return Err(BrickError::Transfer {
@@ -680,6 +746,13 @@ impl Brick {
     ) -> Result<Vec<u8>, BrickError> {
         let opened = self.open_read(name)?;
         let total = opened.size_bytes as usize;
+        if total > NXT_FLASH_BYTES {
+            let _ = self.close(opened.handle);
+            return Err(BrickError::ImpossibleSize {
+                name: name.into(),
+                size_bytes: u64::from(opened.size_bytes),
+            });
+        }
         let chunk = self
             .max_telegram_len()
             .saturating_sub(READ_REPLY_HEADER_LEN)
@@ -707,8 +780,10 @@ impl Brick {
         progress: &mut dyn FnMut(usize, usize),
     ) -> Result<Vec<u8>, BrickError> {
         // The size comes from the brick: don't let a bad one reserve gigabytes up front.
-        let mut data = Vec::with_capacity(total.min(1 << 20));
+        let mut data = Vec::with_capacity(total.min(NXT_FLASH_BYTES));
+        let deadline = Deadline::new(name, total);
         while data.len() < total {
+            deadline.check(data.len())?;
             let want = (total - data.len()).min(chunk);
             let reply = self.read(handle, want as u16)?;
             if reply.data.is_empty() {
@@ -724,6 +799,37 @@ impl Brick {
             progress(data.len(), total);
         }
         Ok(data)
+    }
+}
+
+/// A transfer's overall deadline.
+struct Deadline<'a> {
+    name: &'a str,
+    total: usize,
+    limit: Duration,
+    start: std::time::Instant,
+}
+
+impl<'a> Deadline<'a> {
+    fn new(name: &'a str, total: usize) -> Deadline<'a> {
+        Deadline {
+            name,
+            total,
+            limit: transfer_deadline(total),
+            start: std::time::Instant::now(),
+        }
+    }
+
+    fn check(&self, done: usize) -> Result<(), BrickError> {
+        if self.start.elapsed() <= self.limit {
+            return Ok(());
+        }
+        Err(BrickError::Deadline {
+            name: self.name.into(),
+            done_bytes: done,
+            total_bytes: self.total,
+            deadline_s: self.limit.as_secs_f64(),
+        })
     }
 }
 

@@ -516,6 +516,21 @@ impl OutputSettings {
         }
     }
 
+    /// Stop `port` hard: power 0 with the brake on (MOTORON|BRAKE, regulation idle, running), so
+    /// the firmware shorts the windings instead of letting the wheel run down. Follow it with
+    /// [`OutputSettings::coast`] once the shaft has stopped.
+    pub fn brake_stop(port: u8) -> OutputSettings {
+        OutputSettings {
+            port,
+            power_pct: 0,
+            mode: OutputMode::MOTOR_ON | OutputMode::BRAKE,
+            regulation_mode: RegulationMode::Idle,
+            turn_ratio_pct: 0,
+            run_state: RunState::Running,
+            tacho_limit_deg: 0,
+        }
+    }
+
     /// Hold `port` with the brake (power 0, MOTORON|BRAKE|REGULATED, speed regulation, running).
     pub fn brake(port: u8) -> OutputSettings {
         OutputSettings {

@@ -14,6 +14,7 @@ use std::net::{Ipv6Addr, Shutdown, TcpStream, ToSocketAddrs};
 use std::str::FromStr;
 use std::time::{Duration, Instant};
 
+use super::protocol::READ_REPLY_HEADER_LEN;
 use super::serial::{clamp_timeout, duration_ms, map_io_error};
 use super::transport::{Transport, TransportError};
 
@@ -28,6 +29,8 @@ pub const END_SESSION: u8 = 0x99;
 pub const BUSY: &[u8] = b"busy";
 /// The longest busy message read, bytes.
 const BUSY_MAX_LEN: usize = 32;
+/// How long a READ reply shorter than its count waits for more bytes.
+const READ_GRACE: Duration = Duration::from_millis(50);
 /// The largest reply read at once, bytes, as nxt-python's `recv(1024)`.
 const RECV_BUF_LEN: usize = 1024;
 /// Timeout for writing one telegram, ms.
@@ -129,6 +132,22 @@ impl fmt::Display for TcpAddr {
     }
 }
 
+/// The length of the reply at the start of `bytes`, when it can be known: `Some(n)` once the
+/// opcode (and for READ the count) has arrived, `None` for bytes that do not start a reply
+/// telegram of a known opcode. With fewer than the bytes that decide it, a length past them.
+pub fn reply_len(bytes: &[u8]) -> Option<usize> {
+    use super::protocol::{expected_reply_len, opcode};
+    match bytes {
+        [] | [0x02] => Some(usize::MAX),
+        [0x02, op, ..] if *op == opcode::READ => match bytes.get(4..6) {
+            Some(c) => Some(READ_REPLY_HEADER_LEN + usize::from(u16::from_le_bytes([c[0], c[1]]))),
+            None => Some(READ_REPLY_HEADER_LEN),
+        },
+        [0x02, op, ..] => expected_reply_len(*op),
+        _ => None,
+    }
+}
+
 /// The error for a busy message `busy N\n` (N unreadable: 0).
 fn busy_error(got: &[u8]) -> TransportError {
     let sessions = String::from_utf8_lossy(&got[BUSY.len()..])
@@ -150,6 +169,8 @@ pub struct TcpTransport {
     stream: TcpStream,
     addr: TcpAddr,
     link_kind: String,
+    /// Bytes read past the end of the last reply (the start of the next one).
+    pending: Vec<u8>,
 }
 
 impl TcpTransport {
@@ -198,6 +219,7 @@ impl TcpTransport {
             stream,
             addr: addr.clone(),
             link_kind: String::new(),
+            pending: Vec::new(),
         };
         transport.link_kind = transport.handshake(timeout)?;
         Ok(transport)
@@ -287,8 +309,11 @@ impl Transport for TcpTransport {
             .map_err(|e| map_io_error(e, &name, SEND_TIMEOUT_MS))
     }
 
-    /// Waits up to `timeout` for one reply: whatever one read returns, as nxt-python does. The
-    /// server sends each reply (at most 64 bytes) with one write, so one read gets all of it.
+    /// Waits up to `timeout` for one reply. A reply may arrive split over TCP segments or glued
+    /// to the next: bytes are gathered until the length its opcode implies
+    /// ([`reply_len`]), and what follows is kept for the next call. A reply whose length cannot
+    /// be known (not a reply telegram, an unknown opcode) is whatever one read returned, as
+    /// nxt-python takes it.
     fn recv(&mut self, timeout: Duration) -> Result<Vec<u8>, TransportError> {
         let timeout = clamp_timeout(timeout);
         let after_ms = duration_ms(timeout);
@@ -296,18 +321,55 @@ impl Transport for TcpTransport {
         let deadline = Instant::now() + timeout;
         let mut buf = [0u8; RECV_BUF_LEN];
         loop {
+            match reply_len(&self.pending) {
+                Some(n) if n <= self.pending.len() => {
+                    let rest = self.pending.split_off(n);
+                    return Ok(std::mem::replace(&mut self.pending, rest));
+                }
+                None if !self.pending.is_empty() => return Ok(std::mem::take(&mut self.pending)),
+                _ => {}
+            }
             let remaining = deadline.saturating_duration_since(Instant::now());
             if remaining.is_zero() {
+                // A partial reply is dropped: the next request starts in step.
+                self.pending.clear();
                 return Err(TransportError::Timeout { after_ms });
             }
+            // The firmware echoes READ's requested count, so a READ at the end of a file
+            // carries fewer bytes than its count says: once its header is in, a short pause
+            // with nothing more ends it.
+            let short_read = self.pending.len() >= READ_REPLY_HEADER_LEN
+                && self.pending[..2] == [0x02, super::protocol::opcode::READ];
+            let wait = if short_read {
+                remaining.min(READ_GRACE)
+            } else {
+                remaining
+            };
             self.stream
-                .set_read_timeout(Some(clamp_timeout(remaining)))
+                .set_read_timeout(Some(clamp_timeout(wait)))
                 .map_err(|e| map_io_error(e, &name, after_ms))?;
             match self.stream.read(&mut buf) {
                 Ok(0) => return Err(TransportError::Disconnected),
-                Ok(n) => return Ok(buf[..n].to_vec()),
+                Ok(n) => self.pending.extend_from_slice(&buf[..n]),
                 Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
-                Err(e) => return Err(map_io_error(e, &name, after_ms)),
+                Err(e)
+                    if short_read
+                        && matches!(
+                            e.kind(),
+                            io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
+                        ) =>
+                {
+                    return Ok(std::mem::take(&mut self.pending));
+                }
+                Err(e) => {
+                    if matches!(
+                        e.kind(),
+                        io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
+                    ) {
+                        self.pending.clear();
+                    }
+                    return Err(map_io_error(e, &name, after_ms));
+                }
             }
         }
     }
@@ -411,9 +473,13 @@ mod tests {
         Silent,
         /// Closes the connection right after the handshake.
         CloseAfterHandshake,
+        /// Answers with REPLY split over two writes 30 ms apart.
+        Split,
+        /// Answers the first telegram with REPLY twice in one write, then nothing.
+        Glued,
     }
 
-    const REPLY: &[u8] = &[0x02, 0x9B, 0x00, b'N', b'X', b'T'];
+    const REPLY: &[u8] = &[0x02, 0x9A, 0x00, 1, 2, 3, 4, 5, 6, 0];
 
     /// A one-client nxt-server on 127.0.0.1 that records every byte it receives.
     fn spawn_server(mode: Mode, kind: &'static [u8]) -> (TcpAddr, JoinHandle<Vec<u8>>) {
@@ -455,6 +521,14 @@ mod tests {
                     0x00 | 0x01 if mode == Mode::Echo => {
                         let _ = stream.write_all(REPLY);
                     }
+                    0x00 | 0x01 if mode == Mode::Split => {
+                        let _ = stream.write_all(&REPLY[..4]);
+                        thread::sleep(Duration::from_millis(30));
+                        let _ = stream.write_all(&REPLY[4..]);
+                    }
+                    0x00 | 0x01 if mode == Mode::Glued => {
+                        let _ = stream.write_all(&[REPLY, REPLY].concat());
+                    }
                     END_SESSION => break,
                     _ => {}
                 }
@@ -477,11 +551,38 @@ mod tests {
         assert_eq!(t.link_kind(), "usb");
         assert_eq!(t.max_telegram_len(), 64);
         assert!(t.describe().starts_with("tcp:127.0.0.1:"));
-        t.send(&[0x01, 0x9B]).unwrap();
+        t.send(&[0x01, 0x9A]).unwrap();
         assert_eq!(t.recv(T).unwrap(), REPLY);
         drop(t);
         let log = server.join().unwrap();
-        assert_eq!(log, [HANDSHAKE, 0x01, 0x9B, END_SESSION]);
+        assert_eq!(log, [HANDSHAKE, 0x01, 0x9A, END_SESSION]);
+    }
+
+    #[test]
+    fn split_replies_are_reassembled_and_glued_ones_split() {
+        let (addr, server) = spawn_server(Mode::Split, b"usb");
+        let mut t = TcpTransport::connect(&addr, T).unwrap();
+        t.send(&[0x01, 0x9A]).unwrap();
+        assert_eq!(t.recv(T).unwrap(), REPLY);
+        drop(t);
+        server.join().unwrap();
+        let (addr, server) = spawn_server(Mode::Glued, b"usb");
+        let mut t = TcpTransport::connect(&addr, T).unwrap();
+        t.send(&[0x01, 0x9A]).unwrap();
+        assert_eq!(t.recv(T).unwrap(), REPLY);
+        assert_eq!(t.recv(T).unwrap(), REPLY);
+        drop(t);
+        server.join().unwrap();
+    }
+
+    #[test]
+    fn reply_lengths_come_from_the_opcode() {
+        assert_eq!(reply_len(&[0x02, 0x9A, 0x00]), Some(10));
+        // READ: 6 + the count at bytes 4..6.
+        assert_eq!(reply_len(&[0x02, 0x82, 0x00, 1, 3, 0]), Some(9));
+        assert_eq!(reply_len(&[0x02, 0x82, 0x00]), Some(6));
+        assert_eq!(reply_len(&[0x02, 0x42]), None);
+        assert_eq!(reply_len(&[0x55, 0x00]), None);
     }
 
     #[test]
@@ -520,7 +621,7 @@ mod tests {
     fn huge_timeout_does_not_panic() {
         let (addr, server) = spawn_server(Mode::Echo, b"usb");
         let mut t = TcpTransport::connect(&addr, Duration::MAX).unwrap();
-        t.send(&[0x01, 0x9B]).unwrap();
+        t.send(&[0x01, 0x9A]).unwrap();
         assert_eq!(t.recv(Duration::MAX).unwrap(), REPLY);
         drop(t);
         server.join().unwrap();
@@ -531,7 +632,7 @@ mod tests {
         let (addr, server) = spawn_server(Mode::CloseAfterHandshake, b"usb");
         let mut t = TcpTransport::connect(&addr, T).unwrap();
         server.join().unwrap();
-        let result = t.send(&[0x01, 0x9B]).and_then(|()| t.recv(T));
+        let result = t.send(&[0x01, 0x9A]).and_then(|()| t.recv(T));
         assert!(
             matches!(result, Err(TransportError::Disconnected)),
             "{result:?}"

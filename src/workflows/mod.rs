@@ -71,20 +71,96 @@ impl CaptureError {
     }
 }
 
-/// Holds a brick whose motors it stops (coast, idle) when dropped.
+/// How long the guard waits for braked shafts to stop before letting them coast, s.
+pub const SETTLE_MAX_S: f64 = 1.5;
+/// Time between the guard's rotation readings while the shafts settle, s.
+const SETTLE_POLL_S: f64 = 0.02;
+/// A shaft whose count has not changed for this many readings in a row has stopped.
+const SETTLE_READINGS: usize = 3;
+
+/// Holds a brick whose motors it stops when dropped: braked (power 0, brake on) until the shafts
+/// stand still or [`SETTLE_MAX_S`] passed, then left to coast (idle), so a wheel at full speed
+/// stops at once instead of running down.
 pub struct MotorGuard<'a> {
     brick: &'a mut Brick,
     ports: Vec<u8>,
+    clock: Option<&'a dyn Clock>,
 }
 
 impl<'a> MotorGuard<'a> {
-    /// Guards the motors on `ports` (0..=2 for A..C).
+    /// Guards the motors on `ports` (0..=2 for A..C); the shafts settle on the wall clock.
     pub fn new(brick: &'a mut Brick, ports: &[u8]) -> MotorGuard<'a> {
         MotorGuard {
             brick,
             ports: ports.to_vec(),
+            clock: None,
         }
     }
+
+    /// Guards the motors on `ports`, waiting for the shafts to settle on `clock` (the virtual
+    /// brick's simulated clock in process).
+    pub fn with_clock(brick: &'a mut Brick, ports: &[u8], clock: &'a dyn Clock) -> MotorGuard<'a> {
+        MotorGuard {
+            brick,
+            ports: ports.to_vec(),
+            clock: Some(clock),
+        }
+    }
+}
+
+/// Brakes the motors on `ports`, waits until their rotation counts stop changing (at most
+/// [`SETTLE_MAX_S`] on `clock`, or on the wall clock without one), then lets them coast. Best
+/// effort: returns the first link error, after trying every port.
+pub fn stop_motors(
+    brick: &mut Brick,
+    ports: &[u8],
+    clock: Option<&dyn Clock>,
+) -> Result<(), BrickError> {
+    let mut first_err: Option<BrickError> = None;
+    for &p in ports {
+        if let Err(e) = brick.set_output_state(&OutputSettings::brake_stop(p)) {
+            first_err.get_or_insert(e);
+        }
+    }
+    if first_err.is_none() {
+        let wall = std::time::Instant::now();
+        let now = |wall: &std::time::Instant| match clock {
+            Some(c) => c.now_s(),
+            None => wall.elapsed().as_secs_f64(),
+        };
+        let t0 = now(&wall);
+        let read = |brick: &mut Brick| -> Option<Vec<i32>> {
+            ports
+                .iter()
+                .map(|&p| brick.get_output_state(p).ok().map(|s| s.rotation_count_deg))
+                .collect()
+        };
+        let mut last = read(brick);
+        let mut still = 0;
+        while last.is_some() && now(&wall) - t0 < SETTLE_MAX_S {
+            let next = now(&wall) + SETTLE_POLL_S;
+            match clock {
+                Some(c) => c.sleep_until_s(next),
+                None => std::thread::sleep(std::time::Duration::from_secs_f64(SETTLE_POLL_S)),
+            }
+            let counts = read(brick);
+            match (&last, &counts) {
+                (Some(a), Some(b)) if a == b => still += 1,
+                (Some(_), Some(_)) => still = 0,
+                _ => break,
+            }
+            last = counts;
+            if still >= SETTLE_READINGS {
+                break;
+            }
+        }
+    }
+    for &p in ports {
+        if let Err(e) = brick.set_output_state(&OutputSettings::coast(p)) {
+            first_err.get_or_insert(e);
+        }
+    }
+    first_err.map_or(Ok(()), Err)
 }
 
 impl Deref for MotorGuard<'_> {
@@ -102,10 +178,9 @@ impl DerefMut for MotorGuard<'_> {
 
 impl Drop for MotorGuard<'_> {
     fn drop(&mut self) {
-        for &p in &self.ports {
-            // Best effort: on a dead link there is nothing more to do.
-            let _ = self.brick.set_output_state(&OutputSettings::coast(p));
-        }
+        // Best effort: on a dead link there is nothing more to do (`nxtbal brick stop` is the
+        // way out then).
+        let _ = stop_motors(self.brick, &self.ports, self.clock);
     }
 }
 

@@ -105,7 +105,7 @@ pub fn capture(
     on_record: &mut dyn FnMut(&MotorRecord) -> std::io::Result<()>,
 ) -> Result<MotorCapture, CaptureError> {
     let port = options.port;
-    let mut brick = MotorGuard::new(brick, &[port]);
+    let mut brick = MotorGuard::with_clock(brick, &[port], clock);
     let mut out = MotorCapture::default();
     let t0 = clock.now_s();
     let fail = |out: &MotorCapture, source| CaptureError::Link {

@@ -120,7 +120,7 @@ pub fn run_on_brick(
         Mode::Program(_) => None,
     };
     let mut guard = RunGuard {
-        brick: MotorGuard::new(brick, &[pa, pb]),
+        brick: MotorGuard::with_clock(brick, &[pa, pb], clock),
         program: matches!(options.mode, Mode::Program(_)),
     };
     let t0 = clock.now_s();
