@@ -359,6 +359,44 @@ fn a_link_that_drops_mid_upload_gives_a_clear_error() {
 }
 
 #[test]
+fn a_link_that_drops_before_verification_never_leaves_an_unverified_copy_silently() {
+    let rxe = test_rxe(2000);
+    // GET DEVICE INFO, FIND FIRST, DELETE, OPEN WRITE, 33 WRITEs, CLOSE: the 39th telegram is
+    // the verification's OPEN READ.
+    let link = |vb: &VirtualBrick| DroppingLink {
+        inner: vb.another_link(),
+        sent: 0,
+        fail_from: 38,
+    };
+    let vb = VirtualBrick::new(&Config::seed().virtual_brick);
+    let mut brick = Brick::new(Box::new(link(&vb)));
+    let e = install(&mut brick, "nxtbal.rxe", &rxe, &mut |_, _, _| {}).unwrap_err();
+    let msg = e.to_string();
+    assert!(matches!(e, InstallError::Unverified { .. }), "{msg}");
+    assert!(
+        msg.contains("an unverified copy of nxtbal.rxe remains")
+            && msg.contains("nxtbal brick rm nxtbal.rxe"),
+        "{msg}"
+    );
+    assert_eq!(vb.firmware().flash.contents("nxtbal.rxe"), Some(&rxe[..]));
+
+    // With a way to reconnect, the copy is deleted.
+    let vb = VirtualBrick::new(&Config::seed().virtual_brick);
+    let mut brick = Brick::new(Box::new(link(&vb)));
+    let e = nxtbal::nxc::upload::install_reconnecting(
+        &mut brick,
+        "nxtbal.rxe",
+        &rxe,
+        &mut |_, _, _| {},
+        &mut || Some(Brick::new(Box::new(vb.another_link()))),
+    )
+    .unwrap_err();
+    let msg = e.to_string();
+    assert!(msg.contains("was deleted after reconnecting"), "{msg}");
+    assert_eq!(vb.firmware().flash.contents("nxtbal.rxe"), None);
+}
+
+#[test]
 fn a_failed_verification_deletes_the_bad_copy() {
     let rxe = test_rxe(1500);
     let vb = VirtualBrick::new(&Config::seed().virtual_brick);

@@ -11,7 +11,7 @@ use nxtbal::io::result::TuneRecord;
 use nxtbal::model::nxtway::NxtwayParams;
 use nxtbal::nxc::generate::{balance_program, gain_names, GainSource};
 use nxtbal::nxc::nbc::{Nbc, NbcError};
-use nxtbal::nxc::upload::{install, Phase};
+use nxtbal::nxc::upload::Phase;
 use nxtbal::nxt::brick::Brick;
 use sha2::{Digest, Sha256};
 use std::path::PathBuf;
@@ -229,7 +229,7 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
             .progress_chars("=> "),
     );
     let mut phase_shown = None;
-    let result = install(
+    let result = nxtbal::nxc::upload::install_reconnecting(
         &mut brick,
         &name,
         &compiled.rxe,
@@ -244,6 +244,12 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
                 });
             }
             bar.set_position(done as u64);
+        },
+        &mut || {
+            args.brick
+                .open(&config)
+                .ok()
+                .map(|c| Brick::new(c.transport))
         },
     );
     bar.finish_and_clear();

@@ -63,18 +63,33 @@ pub enum InstallError {
     },
     /// The upload failed part way.
     #[error(
-        "uploading {program} stopped after {done_bytes} of {total_bytes} bytes; nxtbal removed \
-         the partial copy if the link allowed it: check the connection and deploy again (it \
-         replaces the file)"
+        "uploading {program} stopped after {done_bytes} of {total_bytes} bytes; the partial copy \
+         {cleanup}. Check the connection and deploy again (it replaces the file)"
     )]
     Upload {
         /// The program.
         program: String,
+        /// "was deleted", or that an unverified copy remains and how to remove it.
+        cleanup: String,
         /// Bytes acknowledged before it stopped.
         done_bytes: usize,
         /// Its size.
         total_bytes: usize,
         /// Why.
+        #[source]
+        source: BrickError,
+    },
+    /// The copy could not be read back (the link dropped, a reply timed out).
+    #[error(
+        "{program} was written but could not be read back to verify it; the unverified copy \
+         {cleanup}. Check the connection and deploy again"
+    )]
+    Unverified {
+        /// The program.
+        program: String,
+        /// "was deleted", or that an unverified copy remains and how to remove it.
+        cleanup: String,
+        /// Why the read-back failed.
         #[source]
         source: BrickError,
     },
@@ -109,14 +124,57 @@ fn brick_step(step: impl Into<String>) -> impl FnOnce(BrickError) -> InstallErro
     move |source| InstallError::Brick { step, source }
 }
 
-/// Installs `rxe` as `name`: checks the name, checks free flash (counting the copy it replaces),
-/// uploads, reads back and compares. `progress(phase, done_bytes, total_bytes)` follows both
-/// transfers. A mismatching copy is deleted before the error returns.
+/// Installs `rxe` as `name` with no way to reconnect; see [`install_reconnecting`].
 pub fn install(
     brick: &mut Brick,
     name: &str,
     rxe: &[u8],
     progress: &mut dyn FnMut(Phase, usize, usize),
+) -> Result<Installed, InstallError> {
+    install_reconnecting(brick, name, rxe, progress, &mut || None)
+}
+
+/// Deletes a copy of `name` that was not verified, reconnecting once (`reconnect`) if the link
+/// dropped. Says what happened, for the error message.
+fn remove_unverified(
+    brick: &mut Brick,
+    name: &str,
+    reconnect: &mut dyn FnMut() -> Option<Brick>,
+) -> String {
+    let gone = |r: Result<(), BrickError>| match r {
+        Ok(()) => Ok(()),
+        Err(e) if e.status() == Some(BrickStatus::FileNotFound) => Ok(()),
+        Err(e) => Err(e),
+    };
+    let err = match gone(brick.delete(name)) {
+        Ok(()) => return "was deleted".into(),
+        Err(e) => e,
+    };
+    if matches!(err, BrickError::Transport(_)) {
+        if let Some(fresh) = reconnect() {
+            *brick = fresh;
+            if gone(brick.delete(name)).is_ok() {
+                return "was deleted after reconnecting".into();
+            }
+        }
+    }
+    format!(
+        "could not be deleted ({err}): an unverified copy of {name} remains on the brick; \
+         remove it with `nxtbal brick rm {name}` (or deploy again)"
+    )
+}
+
+/// Installs `rxe` as `name`: checks the name, checks free flash (counting the copy it replaces),
+/// uploads, reads back and compares. `progress(phase, done_bytes, total_bytes)` follows both
+/// transfers. On any failure after the first byte is written, the copy is deleted (reconnecting
+/// once with `reconnect` if the link dropped); if it cannot be, the error says that an
+/// unverified copy remains and how to remove it.
+pub fn install_reconnecting(
+    brick: &mut Brick,
+    name: &str,
+    rxe: &[u8],
+    progress: &mut dyn FnMut(Phase, usize, usize),
+    reconnect: &mut dyn FnMut() -> Option<Brick>,
 ) -> Result<Installed, InstallError> {
     super::check_program_name(name).map_err(InstallError::BadName)?;
     let info = brick
@@ -139,33 +197,37 @@ pub fn install(
         });
     }
     let mut done_bytes = 0;
-    brick
-        .upload(name, rxe, &mut |done, total| {
-            done_bytes = done;
-            progress(Phase::Upload, done, total);
-        })
-        .map_err(|source| InstallError::Upload {
+    let uploaded = brick.upload(name, rxe, &mut |done, total| {
+        done_bytes = done;
+        progress(Phase::Upload, done, total);
+    });
+    if let Err(source) = uploaded {
+        return Err(InstallError::Upload {
             program: name.into(),
+            cleanup: remove_unverified(brick, name, reconnect),
             done_bytes,
             total_bytes: rxe.len(),
             source,
-        })?;
-    let back = brick
-        .download(name, &mut |done, total| {
-            progress(Phase::Verify, done, total)
-        })
-        .map_err(brick_step(format!("reading {name} back to verify it")))?;
+        });
+    }
+    let back = match brick.download(name, &mut |done, total| {
+        progress(Phase::Verify, done, total)
+    }) {
+        Ok(back) => back,
+        Err(source) => {
+            return Err(InstallError::Unverified {
+                program: name.into(),
+                cleanup: remove_unverified(brick, name, reconnect),
+                source,
+            })
+        }
+    };
     if back != rxe {
         let detail = match back.iter().zip(rxe).position(|(a, b)| a != b) {
             Some(i) => format!("at byte {i}"),
             None => format!("in length ({} bytes, expected {})", back.len(), rxe.len()),
         };
-        let cleanup = match brick.delete(name) {
-            Ok(()) => "was deleted".to_string(),
-            Err(e) => {
-                format!("could not be deleted ({e}); remove it with `nxtbal brick rm {name}`")
-            }
-        };
+        let cleanup = remove_unverified(brick, name, reconnect);
         return Err(InstallError::Mismatch {
             program: name.into(),
             detail,

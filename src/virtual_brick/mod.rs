@@ -859,6 +859,15 @@ impl VirtualBrick {
         self.firmware.clone()
     }
 
+    /// Another link to the same brick (e.g. to reconnect after this one dropped).
+    pub fn another_link(&self) -> VirtualBrick {
+        VirtualBrick {
+            firmware: self.firmware.clone(),
+            latency_s: self.latency_s,
+            replies: VecDeque::new(),
+        }
+    }
+
     /// The brick's simulated clock.
     pub fn clock(&self) -> SimClock {
         SimClock {
