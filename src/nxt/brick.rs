@@ -28,9 +28,10 @@ pub const TRANSFER_BASE_S: f64 = 10.0;
 /// A transfer's deadline grows by this much per KiB (a slow Bluetooth link moves ~2 KiB/s), s.
 pub const TRANSFER_S_PER_KIB: f64 = 0.5;
 
-/// The overall deadline for moving `total_bytes` (besides every reply's own timeout).
-pub fn transfer_deadline(total_bytes: usize) -> Duration {
-    Duration::from_secs_f64(TRANSFER_BASE_S + TRANSFER_S_PER_KIB * total_bytes as f64 / 1024.0)
+/// The overall deadline for moving `total_bytes` (besides every reply's own timeout), with
+/// `base` for any size.
+pub fn transfer_deadline(base: Duration, total_bytes: usize) -> Duration {
+    base + Duration::from_secs_f64(TRANSFER_S_PER_KIB * total_bytes as f64 / 1024.0)
 }
 
 /// `name` with control characters (escape, CR, BEL…) and other non-printable characters
@@ -149,6 +150,8 @@ pub struct FileEntry {
 pub struct Brick {
     transport: Box<dyn Transport>,
     reply_timeout: Duration,
+    /// The part of every transfer's deadline that does not depend on its size.
+    transfer_base: Duration,
     /// Set after a reply timed out: a late reply may still arrive and must not be taken as the
     /// answer to the next request.
     maybe_stale: bool,
@@ -169,8 +172,15 @@ impl Brick {
         Brick {
             transport,
             reply_timeout: Duration::from_millis(DEFAULT_REPLY_TIMEOUT_MS),
+            transfer_base: Duration::from_secs_f64(TRANSFER_BASE_S),
             maybe_stale: false,
         }
+    }
+
+    /// Sets the size-independent part of every transfer's deadline (default
+    /// [`TRANSFER_BASE_S`]); a transfer also gets [`TRANSFER_S_PER_KIB`] per KiB.
+    pub fn set_transfer_base_deadline(&mut self, base: Duration) {
+        self.transfer_base = base;
     }
 
     /// The same brick with another reply timeout.
@@ -717,7 +727,7 @@ impl Brick {
     ) -> Result<(), BrickError> {
         let total = bytes.len();
         let mut done = 0;
-        let deadline = Deadline::new(name, total);
+        let deadline = Deadline::new(name, total, self.transfer_base);
         for piece in bytes.chunks(chunk) {
             deadline.check(done)?;
             let written = usize::from(self.write(handle, piece)?);
@@ -781,7 +791,7 @@ impl Brick {
     ) -> Result<Vec<u8>, BrickError> {
         // The size comes from the brick: don't let a bad one reserve gigabytes up front.
         let mut data = Vec::with_capacity(total.min(NXT_FLASH_BYTES));
-        let deadline = Deadline::new(name, total);
+        let deadline = Deadline::new(name, total, self.transfer_base);
         while data.len() < total {
             deadline.check(data.len())?;
             let want = (total - data.len()).min(chunk);
@@ -811,11 +821,11 @@ struct Deadline<'a> {
 }
 
 impl<'a> Deadline<'a> {
-    fn new(name: &'a str, total: usize) -> Deadline<'a> {
+    fn new(name: &'a str, total: usize, base: Duration) -> Deadline<'a> {
         Deadline {
             name,
             total,
-            limit: transfer_deadline(total),
+            limit: transfer_deadline(base, total),
             start: std::time::Instant::now(),
         }
     }

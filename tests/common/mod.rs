@@ -16,8 +16,14 @@ impl Drop for KillOnDrop {
 
 /// Starts `nxtbal brick serve --sim` on a free loopback port; returns it and its `HOST:PORT`.
 pub fn serve_virtual_brick() -> (KillOnDrop, String) {
+    serve_virtual_brick_with(&[])
+}
+
+/// As [`serve_virtual_brick`], with more arguments (e.g. `--set KEY=VALUE`).
+pub fn serve_virtual_brick_with(extra: &[&str]) -> (KillOnDrop, String) {
     let mut server = std::process::Command::new(assert_cmd::cargo::cargo_bin("nxtbal"))
         .args(["brick", "serve", "--sim", "--listen", "127.0.0.1:0"])
+        .args(extra)
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::null())
         .spawn()

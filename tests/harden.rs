@@ -1,0 +1,326 @@
+//! Issue 12's findings, each reproduced the way it was found: raw socket clients against the
+//! served virtual brick, and hostile fake bricks written here against nxtbal's client.
+
+use assert_cmd::Command;
+use nxtbal::nxt::brick::{Brick, BrickError};
+use nxtbal::nxt::tcp::{TcpAddr, TcpTransport};
+use predicates::prelude::*;
+use std::io::{Read, Write};
+use std::net::{TcpListener, TcpStream};
+use std::time::{Duration, Instant};
+
+mod common;
+
+fn nxtbal() -> Command {
+    Command::cargo_bin("nxtbal").unwrap()
+}
+
+/// A raw client session: connected, handshake done.
+fn raw_session(addr: &str) -> TcpStream {
+    let mut s = TcpStream::connect(addr).unwrap();
+    s.set_nodelay(true).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
+    s.write_all(&[0x98]).unwrap();
+    let mut kind = [0u8; 3];
+    s.read_exact(&mut kind).unwrap();
+    assert_eq!(&kind, b"usb");
+    s
+}
+
+fn name20(name: &str) -> Vec<u8> {
+    let mut v = name.as_bytes().to_vec();
+    v.resize(20, 0);
+    v
+}
+
+/// OPEN WRITE `name` of `size` bytes; `reply` picks 0x01 or 0x81.
+fn open_write(name: &str, size: u32, reply: bool) -> Vec<u8> {
+    let mut t = vec![if reply { 0x01 } else { 0x81 }, 0x81];
+    t.extend(name20(name));
+    t.extend(size.to_le_bytes());
+    t
+}
+
+fn request(s: &mut TcpStream, telegram: &[u8], reply_len: usize) -> Vec<u8> {
+    s.write_all(telegram).unwrap();
+    let mut r = vec![0u8; reply_len];
+    s.read_exact(&mut r).unwrap();
+    r
+}
+
+#[test]
+fn no_reply_opens_then_a_disconnect_leak_no_handles() {
+    let (_server, addr) = common::serve_virtual_brick();
+    let mut s = raw_session(&addr);
+    for i in 0..16 {
+        s.write_all(&open_write(&format!("leak{i}.txt"), 10, false))
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    // All 16 handles are taken: a 17th open is refused with "no more handles".
+    let r = request(&mut s, &open_write("one_more.txt", 10, true), 4);
+    assert_eq!(r[..3], [0x02, 0x81, 0x81]);
+    drop(s);
+    std::thread::sleep(Duration::from_millis(300));
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("hello.txt");
+    std::fs::write(&file, b"hello brick").unwrap();
+    let brick = format!("tcp:{addr}");
+    nxtbal()
+        .args(["brick", "push", "--brick", &brick])
+        .arg(&file)
+        .assert()
+        .success();
+    nxtbal()
+        .args(["brick", "ls", "--brick", &brick])
+        .assert()
+        .success()
+        .stdout(predicate::str::contains("hello.txt"));
+}
+
+#[test]
+fn a_session_cannot_touch_another_sessions_handle() {
+    let (_server, addr) = common::serve_virtual_brick();
+    let mut a = raw_session(&addr);
+    let mut b = raw_session(&addr);
+    let r = request(&mut a, &open_write("mine.txt", 3, true), 4);
+    assert_eq!(r[..3], [0x02, 0x81, 0x00]);
+    let h = r[3];
+    // B's CLOSE of A's handle: "illegal handle", and A's handle stays open.
+    let r = request(&mut b, &[0x01, 0x84, h], 4);
+    assert_eq!(r, [0x02, 0x84, 0x93, 0x00]);
+    let r = request(&mut a, &[0x01, 0x83, h, b'a', b'b', b'c'], 6);
+    assert_eq!(r, [0x02, 0x83, 0x00, h, 3, 0]);
+    let r = request(&mut a, &[0x01, 0x84, h], 4);
+    assert_eq!(r, [0x02, 0x84, 0x00, h]);
+}
+
+#[test]
+fn silent_sessions_fill_the_server_then_time_out() {
+    let (_server, addr) =
+        common::serve_virtual_brick_with(&["--set", "virtual.server.idle_timeout_s=1.0"]);
+    let brick = format!("tcp:{addr}");
+    let silent: Vec<TcpStream> = (0..8).map(|_| raw_session(&addr)).collect();
+    nxtbal()
+        .args(["brick", "info", "--brick", &brick])
+        .assert()
+        .code(1)
+        .stderr(predicate::str::contains("the server is busy (8 sessions)"));
+    std::thread::sleep(Duration::from_millis(1600));
+    nxtbal()
+        .args(["brick", "info", "--brick", &brick])
+        .assert()
+        .success()
+        .stdout(predicate::str::contains("free flash"));
+    drop(silent);
+}
+
+fn rss_kib(pid: u32) -> u64 {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    let line = status.lines().find(|l| l.starts_with("VmRSS:")).unwrap();
+    line.split_whitespace().nth(1).unwrap().parse().unwrap()
+}
+
+#[test]
+fn create_delete_churn_keeps_the_server_flat() {
+    let (server, addr) = common::serve_virtual_brick();
+    let pid = server.0.id();
+    let mut s = raw_session(&addr);
+    let mut delete = vec![0x01, 0x85];
+    delete.extend(name20("churn.txt"));
+    let mut cycle = |s: &mut TcpStream| {
+        let r = request(s, &open_write("churn.txt", 0, true), 4);
+        assert_eq!(r[2], 0);
+        assert_eq!(request(s, &[0x01, 0x84, r[3]], 4)[2], 0);
+        assert_eq!(request(s, &delete, 23)[2], 0);
+    };
+    for _ in 0..1000 {
+        cycle(&mut s);
+    }
+    let before = rss_kib(pid);
+    for _ in 0..20_000 {
+        cycle(&mut s);
+    }
+    let after = rss_kib(pid);
+    assert!(
+        after < before + 2048,
+        "RSS grew from {before} KiB to {after} KiB"
+    );
+}
+
+/// A fake brick on 127.0.0.1: the handshake, then `answer` for every telegram (one per read;
+/// nxtbal waits for each reply). Returns its `HOST:PORT`.
+fn fake_brick(answer: fn(&[u8]) -> Option<Vec<u8>>) -> String {
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = listener.local_addr().unwrap().to_string();
+    std::thread::spawn(move || {
+        for stream in listener.incoming() {
+            let Ok(mut s) = stream else { return };
+            std::thread::spawn(move || {
+                let _ = s.set_nodelay(true);
+                let mut buf = [0u8; 1024];
+                loop {
+                    let n = match s.read(&mut buf) {
+                        Ok(0) | Err(_) => return,
+                        Ok(n) => n,
+                    };
+                    let reply = match buf[0] {
+                        0x98 => Some(b"usb".to_vec()),
+                        0x99 => return,
+                        _ => answer(&buf[..n]),
+                    };
+                    if let Some(r) = reply {
+                        if s.write_all(&r).is_err() {
+                            return;
+                        }
+                    }
+                }
+            });
+        }
+    });
+    addr
+}
+
+fn reply(op: u8, status: u8, payload: &[u8]) -> Vec<u8> {
+    let mut r = vec![0x02, op, status];
+    r.extend_from_slice(payload);
+    r
+}
+
+fn find_reply(op: u8, name: &[u8]) -> Vec<u8> {
+    let mut p = vec![0u8];
+    let mut field = name.to_vec();
+    field.resize(20, 0);
+    p.extend(field);
+    p.extend(10u32.to_le_bytes());
+    reply(op, 0, &p)
+}
+
+/// Answers what a download needs; OPEN READ claims 4 GiB.
+fn huge_file(t: &[u8]) -> Option<Vec<u8>> {
+    Some(match t[1] {
+        0x80 => reply(0x80, 0, &[0, 0xFF, 0xFF, 0xFF, 0xFF]),
+        0x82 => {
+            let mut p = vec![0, 58, 0];
+            p.extend([0xAA; 58]);
+            reply(0x82, 0, &p)
+        }
+        0x84 => reply(0x84, 0, &[0]),
+        op => reply(op, 0xBE, &[]),
+    })
+}
+
+fn max_rss_of_children_kib() -> i64 {
+    // SAFETY: getrusage fills the struct we pass.
+    unsafe {
+        let mut usage: libc::rusage = std::mem::zeroed();
+        assert_eq!(libc::getrusage(libc::RUSAGE_CHILDREN, &mut usage), 0);
+        usage.ru_maxrss
+    }
+}
+
+#[test]
+fn a_brick_claiming_4_gib_is_refused_at_once() {
+    let addr = fake_brick(huge_file);
+    let dir = tempfile::tempdir().unwrap();
+    let started = Instant::now();
+    nxtbal()
+        .args([
+            "brick",
+            "pull",
+            "big.bin",
+            "--brick",
+            &format!("tcp:{addr}"),
+            "--to",
+        ])
+        .arg(dir.path())
+        .assert()
+        .code(1)
+        .stderr(predicate::str::contains(
+            "more than an NXT's 262144-byte flash",
+        ));
+    assert!(started.elapsed() < Duration::from_secs(5));
+    assert!(max_rss_of_children_kib() < 100 * 1024);
+    assert!(std::fs::read_dir(dir.path()).unwrap().next().is_none());
+}
+
+/// A listing that never ends, with a name full of terminal escapes.
+fn endless_listing(t: &[u8]) -> Option<Vec<u8>> {
+    Some(match t[1] {
+        0x86 | 0x87 => find_reply(t[1], b"\x1b[2Jx\r\x07.txt"),
+        0x84 => reply(0x84, 0, &[0]),
+        op => reply(op, 0xBE, &[]),
+    })
+}
+
+/// One file whose name is full of terminal escapes.
+fn escaped_name(t: &[u8]) -> Option<Vec<u8>> {
+    Some(match t[1] {
+        0x86 => find_reply(0x86, b"\x1b[2Jx\r\x07.txt"),
+        0x87 => reply(0x87, 0x87, &[0; 25]),
+        0x84 => reply(0x84, 0, &[0]),
+        op => reply(op, 0xBE, &[]),
+    })
+}
+
+#[test]
+fn names_are_escaped_and_an_endless_listing_is_an_error() {
+    let brick = format!("tcp:{}", fake_brick(escaped_name));
+    let out = nxtbal()
+        .args(["brick", "ls", "--brick", &brick])
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let out = String::from_utf8(out).unwrap();
+    assert!(out.contains(r"\u{1b}[2Jx\r\u{7}.txt"), "{out:?}");
+    assert!(!out.bytes().any(|b| b == 0x1b || b == b'\r' || b == 0x07));
+    let brick = format!("tcp:{}", fake_brick(endless_listing));
+    nxtbal()
+        .args(["brick", "ls", "--brick", &brick])
+        .assert()
+        .code(1)
+        .stderr(predicate::str::contains("did not end after 1024 files"));
+}
+
+/// A 2 KiB file served at one READ reply every 0.3 s.
+fn slow_file(t: &[u8]) -> Option<Vec<u8>> {
+    Some(match t[1] {
+        0x80 => reply(0x80, 0, &[0, 0x00, 0x08, 0, 0]),
+        0x82 => {
+            std::thread::sleep(Duration::from_millis(300));
+            let mut p = vec![0, 58, 0];
+            p.extend([0x55; 58]);
+            reply(0x82, 0, &p)
+        }
+        0x84 => reply(0x84, 0, &[0]),
+        op => reply(op, 0xBE, &[]),
+    })
+}
+
+#[test]
+fn a_slow_brick_hits_the_transfer_deadline() {
+    let addr: TcpAddr = fake_brick(slow_file).parse().unwrap();
+    let t = TcpTransport::connect(&addr, Duration::from_secs(2)).unwrap();
+    let mut brick = Brick::new(Box::new(t));
+    // 1 s + 0.5 s per KiB: 2 s for 2 KiB, where the brick would take about 11 s.
+    brick.set_transfer_base_deadline(Duration::from_secs(1));
+    let started = Instant::now();
+    let e = brick.download("slow.bin", &mut |_, _| {}).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            BrickError::Deadline {
+                total_bytes: 2048,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    let took = started.elapsed();
+    assert!(
+        took >= Duration::from_secs(2) && took < Duration::from_secs(4),
+        "{took:?}"
+    );
+}
