@@ -262,6 +262,104 @@ fn now_unix_s() -> u64 {
 mod tests {
     use super::*;
 
+    /// A sink that takes `room` bytes, then writes part of a buffer and fails (a full disk).
+    struct FullDisk {
+        data: Vec<u8>,
+        room: usize,
+    }
+
+    impl std::io::Write for FullDisk {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            let n = buf.len().min(self.room - self.data.len());
+            if n == 0 {
+                return Err(std::io::Error::new(
+                    std::io::ErrorKind::StorageFull,
+                    "no space left on device",
+                ));
+            }
+            self.data.extend_from_slice(&buf[..n]);
+            Ok(n)
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    impl Truncate for FullDisk {
+        fn truncate_to(&mut self, len: u64) -> std::io::Result<()> {
+            self.data.truncate(len as usize);
+            Ok(())
+        }
+    }
+
+    #[derive(serde::Serialize)]
+    struct Row {
+        t_s: f64,
+        value: i64,
+    }
+
+    #[test]
+    fn a_full_disk_leaves_only_whole_records() {
+        // "t_s,value\n" is 10 bytes, each row "k.5,-12345\n" 11: room for the header, 3 rows and
+        // half a fourth.
+        let mut csv = CsvAppender::new(FullDisk {
+            data: Vec::new(),
+            room: 10 + 3 * 11 + 5,
+        });
+        let mut err = None;
+        for k in 0..10 {
+            if let Err(e) = csv.push(&Row {
+                t_s: k as f64 + 0.5,
+                value: -12345,
+            }) {
+                err = Some(e);
+                break;
+            }
+        }
+        let err = err.expect("the disk fills");
+        assert!(
+            err.to_string()
+                .contains("cut back to its last whole record (3 records)"),
+            "{err}"
+        );
+        assert_eq!(csv.records(), 3);
+        let text = String::from_utf8(csv.out.data.clone()).unwrap();
+        assert_eq!(text, "t_s,value\n0.5,-12345\n1.5,-12345\n2.5,-12345\n");
+    }
+
+    #[test]
+    fn stale_temp_files_go_and_live_ones_stay() {
+        let dir = tempfile::tempdir().unwrap();
+        // pid_max is at most 2^22, so this process cannot exist.
+        let dead = dir.path().join(".run.csv.tmp99999999-3-12345");
+        let live = dir
+            .path()
+            .join(format!(".run.csv.tmp{}-0-1", std::process::id()));
+        let other = dir.path().join(".notes.tmp-not-ours");
+        for p in [&dead, &live, &other] {
+            std::fs::write(p, b"x").unwrap();
+        }
+        write_atomic(&dir.path().join("result.json"), b"{}").unwrap();
+        assert!(!dead.exists());
+        assert!(live.exists() && other.exists());
+    }
+
+    #[test]
+    fn input_files_must_be_regular_and_small() {
+        let started = std::time::Instant::now();
+        let e = read_input_file(Path::new("/dev/zero"), MAX_INPUT_FILE_BYTES).unwrap_err();
+        assert!(e.to_string().contains("not a regular file"), "{e}");
+        assert!(started.elapsed() < std::time::Duration::from_secs(1));
+        let dir = tempfile::tempdir().unwrap();
+        let e = read_input_file(dir.path(), 10).unwrap_err();
+        assert!(e.to_string().contains("not a regular file"), "{e}");
+        let big = dir.path().join("big.bin");
+        std::fs::write(&big, [0u8; 11]).unwrap();
+        let e = read_input_file(&big, 10).unwrap_err();
+        assert!(e.to_string().contains("above the limit of 10 bytes"), "{e}");
+        assert_eq!(read_input_file(&big, 11).unwrap().len(), 11);
+    }
+
     #[test]
     fn civil_dates() {
         assert_eq!(utc_parts(0), (1970, 1, 1, 0, 0, 0));

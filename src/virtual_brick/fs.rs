@@ -420,6 +420,20 @@ mod tests {
     use super::*;
 
     #[test]
+    fn create_delete_churn_reuses_one_slot() {
+        let mut f = Flash::new(1000);
+        f.put("keep.txt", b"k").unwrap();
+        for _ in 0..20_000 {
+            let h = f.open_write("churn.txt", 1, false, false).unwrap();
+            assert_eq!(f.write(h, b"x").unwrap(), (1, OK));
+            f.close(h).unwrap();
+            f.delete("churn.txt").unwrap();
+        }
+        assert_eq!(f.file_slots(), 2);
+        assert_eq!(f.contents("keep.txt"), Some(&b"k"[..]));
+    }
+
+    #[test]
     fn names_follow_the_nxt_rules() {
         assert!(legal_name("balance.rxe") && legal_name("a") && legal_name("gyro_idle.csv"));
         assert!(!legal_name("") && !legal_name("../x") && !legal_name("a/b") && !legal_name("*.*"));

@@ -430,6 +430,37 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_long_idle_is_caught_up_in_short_lock_holds() {
+        let behind = Duration::from_secs(1500);
+        let Some(start) = Instant::now().checked_sub(behind) else {
+            return; // the machine has not been up that long
+        };
+        let fw = Firmware::new(&crate::io::config::Config::seed().virtual_brick);
+        let shared = Arc::new(Shared {
+            t0: fw.now_s(),
+            firmware: Arc::new(Mutex::new(fw)),
+            owners: Mutex::new([0; MAX_HANDLES]),
+            start,
+            idle_timeout: DEFAULT_IDLE_TIMEOUT,
+        });
+        let worker = {
+            let shared = shared.clone();
+            std::thread::spawn(move || catch_up(&shared))
+        };
+        let mut longest = Duration::ZERO;
+        while !worker.is_finished() {
+            let asked = Instant::now();
+            drop(lock(&shared.firmware));
+            longest = longest.max(asked.elapsed());
+            std::thread::sleep(Duration::from_micros(200));
+        }
+        worker.join().unwrap();
+        assert!(lock(&shared.firmware).now_s() >= behind.as_secs_f64());
+        // 0.25 s of simulation is 250 steps; all 25 min at once took about 115 ms.
+        assert!(longest < Duration::from_millis(50), "{longest:?}");
+    }
+
+    #[test]
     fn coalesced_no_reply_telegrams_split_by_length() {
         // Four PLAY TONEs as nxt-test sends them, merged by Nagle.
         let mut buf = Vec::new();
