@@ -201,8 +201,14 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
     let mut brick = nxtbal::nxt::brick::Brick::new(conn.transport);
     let dir = out_dir(&args.out, "run")?;
     let csv_path = dir.join("run.csv");
-    let mut writer = csv::Writer::from_path(&csv_path)
-        .with_context(|| format!("creating {}", csv_path.display()))?;
+    let mut writer = super::experiments::CsvSink::create(csv_path.clone())?;
+    if !args.json {
+        eprintln!(
+            "running on {}; {}",
+            brick.describe(),
+            super::brick::stop_hint(&args.brick)
+        );
+    }
     let status = indicatif::ProgressBar::new_spinner();
     if args.quiet || args.json {
         status.set_draw_target(indicatif::ProgressDrawTarget::hidden());
@@ -227,8 +233,7 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
             ));
             status.tick();
             taken.push(s.clone());
-            writer.serialize(s).map_err(std::io::Error::other)?;
-            writer.flush()
+            writer.push(s)
         },
     );
     status.finish_and_clear();
