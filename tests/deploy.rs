@@ -165,6 +165,33 @@ fn cli_deploys_a_tune_result_with_its_hash() {
 }
 
 #[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
+fn a_dry_run_keeps_the_source_and_the_program_and_says_where() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = nxtbal()
+        .current_dir(dir.path())
+        .args(["deploy", "--dry-run", "--gains", "19800,630"])
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let text = String::from_utf8(out).unwrap();
+    let kept = text
+        .lines()
+        .find_map(|l| l.strip_prefix("kept "))
+        .unwrap_or_else(|| panic!("no 'kept' line in {text}"));
+    let (nxc, rxe) = kept.split_once(" and ").unwrap();
+    assert!(
+        nxc.starts_with("nxtbal-out/deploy-") && nxc.ends_with("nxtbal.nxc"),
+        "{kept}"
+    );
+    let source = std::fs::read_to_string(dir.path().join(nxc)).unwrap();
+    assert!(source.contains("K1 = 19800.0;"), "{source}");
+    check_rxe(&std::fs::read(dir.path().join(rxe)).unwrap()).unwrap();
+}
+
+#[test]
 fn a_missing_nbc_names_the_package() {
     nxtbal()
         .args(["deploy", "--gains", "19800,630", "--dry-run", "--set"])
@@ -345,6 +372,44 @@ fn a_link_that_drops_mid_upload_gives_a_clear_error() {
         }));
         assert!(install(&mut brick, "nxtbal.rxe", &rxe, &mut |_, _, _| {}).is_err());
     }
+}
+
+#[test]
+fn a_link_that_drops_before_verification_never_leaves_an_unverified_copy_silently() {
+    let rxe = test_rxe(2000);
+    // GET DEVICE INFO, FIND FIRST, DELETE, OPEN WRITE, 33 WRITEs, CLOSE: the 39th telegram is
+    // the verification's OPEN READ.
+    let link = |vb: &VirtualBrick| DroppingLink {
+        inner: vb.another_link(),
+        sent: 0,
+        fail_from: 38,
+    };
+    let vb = VirtualBrick::new(&Config::seed().virtual_brick);
+    let mut brick = Brick::new(Box::new(link(&vb)));
+    let e = install(&mut brick, "nxtbal.rxe", &rxe, &mut |_, _, _| {}).unwrap_err();
+    let msg = e.to_string();
+    assert!(matches!(e, InstallError::Unverified { .. }), "{msg}");
+    assert!(
+        msg.contains("an unverified copy of nxtbal.rxe remains")
+            && msg.contains("nxtbal brick rm nxtbal.rxe"),
+        "{msg}"
+    );
+    assert_eq!(vb.firmware().flash.contents("nxtbal.rxe"), Some(&rxe[..]));
+
+    // With a way to reconnect, the copy is deleted.
+    let vb = VirtualBrick::new(&Config::seed().virtual_brick);
+    let mut brick = Brick::new(Box::new(link(&vb)));
+    let e = nxtbal::nxc::upload::install_reconnecting(
+        &mut brick,
+        "nxtbal.rxe",
+        &rxe,
+        &mut |_, _, _| {},
+        &mut || Some(Brick::new(Box::new(vb.another_link()))),
+    )
+    .unwrap_err();
+    let msg = e.to_string();
+    assert!(msg.contains("was deleted after reconnecting"), "{msg}");
+    assert_eq!(vb.firmware().flash.contents("nxtbal.rxe"), None);
 }
 
 #[test]

@@ -118,6 +118,26 @@ pub struct Config {
     /// The NXTway-GS robot (`model.kind = "nxtway"` only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub robot: Option<Robot>,
+    /// Which brick to talk to when `--brick` and `NXTBAL_BRICK` are not given. Left out of the
+    /// TOML (and so of the config hash) while empty.
+    #[serde(default, skip_serializing_if = "BrickDefaults::is_default")]
+    pub brick: BrickDefaults,
+}
+
+/// `[brick]`: the default brick.
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BrickDefaults {
+    /// A `--brick` value (usb, usb:SERIAL, bt:PATH, tcp:HOST:PORT, sim); empty means usb. Checked
+    /// where it is used, by the brick selection.
+    pub default: String,
+}
+
+impl BrickDefaults {
+    /// Whether it is empty (then the section is left out of the TOML).
+    pub fn is_default(&self) -> bool {
+        self.default.is_empty()
+    }
 }
 
 /// What `run --sim` adds to the deployed program (whose loop period, EMA weight, power gain
@@ -751,10 +771,13 @@ impl Config {
     /// Reads a config file and applies `--set key=value` overrides, then validates it.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Config, ConfigError> {
         let origin = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Syntax {
+        let cannot = |e: &dyn fmt::Display| ConfigError::Syntax {
             origin: origin.clone(),
             message: format!("cannot read the file: {e}"),
-        })?;
+        };
+        let bytes =
+            super::read_input_file(path, super::MAX_INPUT_FILE_BYTES).map_err(|e| cannot(&e))?;
+        let text = String::from_utf8(bytes).map_err(|e| cannot(&e))?;
         Config::from_toml_str(&text, &origin, overrides)
     }
 

@@ -291,7 +291,7 @@ fn capture_plan(
     on_record: &mut dyn FnMut(&MotorRecord) -> std::io::Result<()>,
 ) -> Result<MotorCapture, CaptureError> {
     let port = plan.port;
-    let mut brick = MotorGuard::new(brick, &[port]);
+    let mut brick = MotorGuard::with_clock(brick, &[port], clock);
     // The battery the motor runs on (the PWM is a share of it), read before the clock starts.
     let battery_mv = brick
         .get_battery_level_mv()

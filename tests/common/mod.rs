@@ -19,11 +19,11 @@ pub fn serve_virtual_brick() -> (KillOnDrop, String) {
     serve_virtual_brick_with(&[])
 }
 
-/// As [`serve_virtual_brick`], with more arguments (e.g. `--config F --set robot.…`).
-pub fn serve_virtual_brick_with(args: &[&str]) -> (KillOnDrop, String) {
+/// As [`serve_virtual_brick`], with more arguments (e.g. `--set KEY=VALUE`).
+pub fn serve_virtual_brick_with(extra: &[&str]) -> (KillOnDrop, String) {
     let mut server = std::process::Command::new(assert_cmd::cargo::cargo_bin("nxtbal"))
         .args(["brick", "serve", "--sim", "--listen", "127.0.0.1:0"])
-        .args(args)
+        .args(extra)
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::null())
         .spawn()
@@ -40,12 +40,6 @@ pub fn serve_virtual_brick_with(args: &[&str]) -> (KillOnDrop, String) {
         .unwrap_or_else(|| panic!("no address in {line:?}"))
         .to_string();
     (server, addr)
-}
-
-/// The nbc on PATH. Tests that call this are `#[ignore = "needs nbc (apt-get install nbc)"]`, so
-/// it is there when they run; if not, they fail saying so.
-pub fn nbc() -> nxtbal::nxc::nbc::Nbc {
-    nxtbal::nxc::nbc::Nbc::locate("").unwrap_or_else(|e| panic!("{e}"))
 }
 
 /// The typed robot of a robot file.
@@ -65,4 +59,10 @@ pub fn parse_robot(
         origin,
         &[],
     )?)
+}
+
+/// The nbc on PATH. Tests that call this are `#[ignore = "needs nbc (apt-get install nbc)"]`, so
+/// it is there when they run; if not, they fail saying so.
+pub fn nbc() -> nxtbal::nxc::nbc::Nbc {
+    nxtbal::nxc::nbc::Nbc::locate("").unwrap_or_else(|e| panic!("{e}"))
 }
