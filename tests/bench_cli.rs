@@ -130,8 +130,8 @@ fn motor_test_over_tcp_identifies_the_served_robot_and_stores_it() {
         args.extend(["--set", s.as_str()]);
     }
     let (_server, addr) = common::serve_virtual_brick_with(&args);
+    // A missing file: created from the robot template, with the identified constants.
     let stored = dir.path().join("measured.toml");
-    std::fs::copy(&file, &stored).unwrap();
     let out = nxtbal()
         .args(["motor-test", "--json", "--config", file_arg, "--brick"])
         .arg(format!("tcp:{addr}"))
@@ -165,7 +165,7 @@ fn motor_test_over_tcp_identifies_the_served_robot_and_stores_it() {
         j["dc"]["fit"]["rms_residual_deg"].as_f64().unwrap() < 3.0,
         "{j}"
     );
-    // The file holds what was identified (to four digits), and its comments.
+    // The file holds what was identified (to four digits), and the template's comments.
     let text = std::fs::read_to_string(&stored).unwrap();
     assert!(text.contains("# Kb, at the output shaft"), "{text}");
     let c = Config::load(&stored, &[]).unwrap();
@@ -180,4 +180,19 @@ fn motor_test_over_tcp_identifies_the_served_robot_and_stores_it() {
     for (s, g) in stored_values.iter().zip(got) {
         assert!((s - g).abs() < 1e-3 * g, "{s} vs {g}");
     }
+}
+
+#[test]
+fn an_unwritable_write_config_is_refused_before_the_motor_moves() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    nxtbal()
+        .args(["motor-test", "--brick", "sim", "--write-config"])
+        .arg(dir.path().join("no-such-folder/robot.toml"))
+        .arg("--out")
+        .arg(&out)
+        .assert()
+        .code(1)
+        .stderr(predicate::str::contains("no-such-folder/robot.toml"));
+    assert!(!out.join("motor_test.csv").exists(), "nothing was measured");
 }

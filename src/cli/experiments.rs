@@ -6,7 +6,7 @@ use super::simulate::print_files;
 use super::{out_dir, ConfigArgs, Exit};
 use anyhow::Context;
 use clap::{Args, ValueEnum};
-use nxtbal::io::edit::{update_config, Setting};
+use nxtbal::io::edit::{check_can_write_config, update_or_create_config, Setting};
 use nxtbal::model::motor::DcMotorParams;
 use nxtbal::model::nxtway::NxtwayParams;
 use nxtbal::nxt::brick::Brick;
@@ -295,6 +295,7 @@ fn motor_chart(records: &[MotorRecord], port: u8, fit: &Fitted, accel: bool) -> 
 /// `motor-test` on a robot file: identify the DC motor's constants.
 fn motor_test_dc(
     args: &MotorTestArgs,
+    template: &str,
     robot: &NxtwayParams,
     brick: &mut Brick,
     clock: &dyn nxtbal::nxt::clock::Clock,
@@ -361,7 +362,7 @@ fn motor_test_dc(
                 key,
                 value: four_digits(value),
             });
-            update_config(path, &settings)?;
+            update_or_create_config(path, Some(template), &settings)?;
             Some(path)
         }
         _ => None,
@@ -453,11 +454,23 @@ fn motor_test_dc(
 /// Runs `motor-test`.
 pub fn motor_test(args: &MotorTestArgs) -> anyhow::Result<()> {
     let config = args.config.load()?;
+    if let Some(path) = &args.write_config {
+        // Before anything moves: the results must have somewhere to go.
+        check_can_write_config(path)?;
+    }
+    let template = Some(config.model.kind.template());
     let dir = out_dir(&args.out, "motor-test")?;
     let mut conn = args.brick.open(&config)?;
     let mut brick = Brick::new(std::mem::replace(&mut conn.transport, Box::new(Unplugged)));
     if let Some(robot) = robot_of(&config) {
-        return motor_test_dc(args, &robot, &mut brick, conn.clock.as_ref(), &dir);
+        return motor_test_dc(
+            args,
+            config.model.kind.template(),
+            &robot,
+            &mut brick,
+            conn.clock.as_ref(),
+            &dir,
+        );
     }
     let csv_path = dir.join("motor_test.csv");
     let mut sink = CsvSink::create(csv_path.clone())?;
@@ -531,8 +544,9 @@ pub fn motor_test(args: &MotorTestArgs) -> anyhow::Result<()> {
             SaturationFrom::Fit => (report.fitted_speed_deg_s, report.fitted_max_accel_deg_s2),
             SaturationFrom::Differences => (report.max_velocity_deg_s, report.max_accel_deg_s2),
         };
-        update_config(
+        update_or_create_config(
             path,
+            template,
             &[
                 Setting {
                     section: "actuator",
@@ -616,6 +630,11 @@ pub struct GyroIdleArgs {
 /// Runs `gyro-idle`.
 pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
     let config = args.config.load()?;
+    if let Some(path) = &args.write_config {
+        // Before anything moves: the results must have somewhere to go.
+        check_can_write_config(path)?;
+    }
+    let template = Some(config.model.kind.template());
     let loop_period_ms = args
         .loop_period_ms
         .unwrap_or(f64::from(config.deploy.loop_period_ms));
@@ -760,8 +779,9 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
     let drift = (report.drift_counts_per_min * 1000.0).round() / 1000.0;
     let ema: f64 = format!("{:.4e}", report.recommended_ema_weight).parse()?;
     if let Some(path) = &args.write_config {
-        update_config(
+        update_or_create_config(
             path,
+            template,
             &[
                 Setting {
                     section: "gyro",
@@ -846,6 +866,11 @@ pub struct CalibrateArgs {
 /// Runs `calibrate`.
 pub fn calibrate_cmd(args: &CalibrateArgs) -> anyhow::Result<()> {
     let config = args.config.load()?;
+    if let Some(path) = &args.write_config {
+        // Before anything moves: the results must have somewhere to go.
+        check_can_write_config(path)?;
+    }
+    let template = Some(config.model.kind.template());
     let conn = args.brick.open(&config)?;
     let mut brick = Brick::new(conn.transport);
     let options = CalibrateOptions {
@@ -864,8 +889,9 @@ pub fn calibrate_cmd(args: &CalibrateArgs) -> anyhow::Result<()> {
             other => anyhow::Error::new(other),
         })?;
     if let Some(path) = &args.write_config {
-        update_config(
+        update_or_create_config(
             path,
+            template,
             &[Setting {
                 section: "gyro",
                 key: "offset_counts",

@@ -56,11 +56,59 @@ pub enum EditError {
 /// Sets `settings` in the config file at `path`, keeping its other content and comments, and
 /// writes it back atomically only if the result is still a valid config.
 pub fn update_config(path: &Path, settings: &[Setting<'_>]) -> Result<(), EditError> {
-    let shown = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| EditError::Io {
-        path: shown.clone(),
+    update_or_create_config(path, None, settings)
+}
+
+/// Checks, before an experiment, that `path` can take its results: an existing file must be
+/// writable, a missing one creatable in its folder (which this tries, and cleans up).
+pub fn check_can_write_config(path: &Path) -> Result<(), EditError> {
+    let io = |source| EditError::Io {
+        path: path.display().to_string(),
         source,
-    })?;
+    };
+    if path.exists() {
+        std::fs::OpenOptions::new()
+            .append(true)
+            .open(path)
+            .map_err(io)?;
+        return Ok(());
+    }
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let name = path
+        .file_name()
+        .map_or("config".into(), |n| n.to_string_lossy());
+    let probe = dir.join(format!(".{name}.nxtbal-probe-{}", std::process::id()));
+    std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(&probe)
+        .map_err(io)?;
+    std::fs::remove_file(&probe).map_err(io)
+}
+
+/// As [`update_config`]; a missing file is first created from `template` (the commented robot
+/// file of the config's model) when one is given.
+pub fn update_or_create_config(
+    path: &Path,
+    template: Option<&str>,
+    settings: &[Setting<'_>],
+) -> Result<(), EditError> {
+    let shown = path.display().to_string();
+    let text = match (std::fs::read_to_string(path), template) {
+        (Ok(text), _) => text,
+        (Err(e), Some(template)) if e.kind() == std::io::ErrorKind::NotFound => {
+            template.to_string()
+        }
+        (Err(source), _) => {
+            return Err(EditError::Io {
+                path: shown,
+                source,
+            })
+        }
+    };
     let mut doc: toml_edit::DocumentMut =
         text.parse()
             .map_err(|e: toml_edit::TomlError| EditError::Syntax {
