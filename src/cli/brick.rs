@@ -3,9 +3,9 @@
 use super::ConfigArgs;
 use anyhow::{bail, Context};
 use clap::{Args, Subcommand};
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use nxtbal::nxt::brick::{safe_local_name, Brick};
-use nxtbal::nxt::protocol::format_bt_address;
+use indicatif::ProgressBar;
+use nxtbal::nxt::brick::{printable, safe_local_name, Brick, NXT_FLASH_BYTES};
+use nxtbal::nxt::protocol::{format_bt_address, BrickStatus};
 use nxtbal::nxt::select::{self, BrickSpec, OpenError};
 use nxtbal::nxt::trace::Traced;
 use nxtbal::nxt::usb;
@@ -132,6 +132,9 @@ enum BrickSub {
         /// Name on the brick [default: the file's name]
         #[arg(long = "as", value_name = "NAME")]
         name: Option<String>,
+        /// No progress bar
+        #[arg(long, short)]
+        quiet: bool,
     },
     /// Download a file from the brick
     Pull {
@@ -144,6 +147,9 @@ enum BrickSub {
         /// Folder to write into
         #[arg(long, default_value = ".", value_name = "DIR")]
         to: PathBuf,
+        /// No progress bar
+        #[arg(long, short)]
+        quiet: bool,
     },
     /// Delete a file on the brick
     Rm {
@@ -153,6 +159,14 @@ enum BrickSub {
         brick: BrickArgs,
         /// The name on the brick
         name: String,
+    },
+    /// Stop every motor (braked, then coasting) and the running program: the way out when a
+    /// command could not stop them itself (kill -9, a crashed host, a dropped link)
+    Stop {
+        #[command(flatten)]
+        config: ConfigArgs,
+        #[command(flatten)]
+        brick: BrickArgs,
     },
     /// Serve the virtual brick over TCP with nxt-python's nxt-server protocol
     Serve {
@@ -202,12 +216,14 @@ pub fn run(cmd: &BrickCommand) -> anyhow::Result<()> {
                 println!("{}", serde_json::Value::Array(list));
                 return Ok(());
             }
-            let width = files.iter().map(|f| f.name.len()).max().unwrap_or(0);
-            for f in &files {
-                println!("{:<width$}  {}", f.name, f.size_bytes);
+            // Names come from the brick: control characters are shown escaped, never sent raw.
+            let names: Vec<String> = files.iter().map(|f| printable(&f.name)).collect();
+            let width = names.iter().map(|n| n.chars().count()).max().unwrap_or(0);
+            for (f, name) in files.iter().zip(&names) {
+                println!("{name:<width$}  {}", f.size_bytes);
             }
             if files.is_empty() {
-                eprintln!("no files match {pattern}");
+                eprintln!("no files match {}", printable(pattern));
             }
             Ok(())
         }
@@ -216,9 +232,10 @@ pub fn run(cmd: &BrickCommand) -> anyhow::Result<()> {
             brick,
             file,
             name,
+            quiet,
         } => {
-            let bytes =
-                std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
+            let bytes = nxtbal::io::read_input_file(file, NXT_FLASH_BYTES as u64)
+                .with_context(|| format!("reading {}", file.display()))?;
             let name = match name {
                 Some(n) => n.clone(),
                 None => file
@@ -233,7 +250,7 @@ pub fn run(cmd: &BrickCommand) -> anyhow::Result<()> {
                     })?,
             };
             let mut b = connect(config, brick)?;
-            let bar = transfer_bar(bytes.len() as u64, &format!("uploading {name}"));
+            let bar = transfer_bar(bytes.len() as u64, &format!("uploading {name}"), *quiet);
             let result = b.upload(&name, &bytes, &mut |done, _| bar.set_position(done as u64));
             bar.finish_and_clear();
             result.with_context(|| format!("uploading {} as {name}", file.display()))?;
@@ -252,11 +269,12 @@ pub fn run(cmd: &BrickCommand) -> anyhow::Result<()> {
             brick,
             name,
             to,
+            quiet,
         } => {
             let local =
                 safe_local_name(name).with_context(|| format!("the brick's name {name:?}"))?;
             let mut b = connect(config, brick)?;
-            let bar = transfer_bar(0, &format!("downloading {name}"));
+            let bar = transfer_bar(0, &format!("downloading {name}"), *quiet);
             let result = b.download(name, &mut |done, total| {
                 bar.set_length(total as u64);
                 bar.set_position(done as u64);
@@ -283,6 +301,7 @@ pub fn run(cmd: &BrickCommand) -> anyhow::Result<()> {
             println!("deleted {name}");
             Ok(())
         }
+        BrickSub::Stop { config, brick } => stop(config, brick),
         BrickSub::Serve {
             config,
             sim,
@@ -291,19 +310,40 @@ pub fn run(cmd: &BrickCommand) -> anyhow::Result<()> {
     }
 }
 
+/// How a command that moves motors tells the user the way out if it cannot stop them itself.
+pub fn stop_hint(brick: &BrickArgs) -> String {
+    // With no --brick, `brick stop` finds the same default brick (NXTBAL_BRICK, brick.default).
+    let flag = brick
+        .brick
+        .as_ref()
+        .map_or(String::new(), |b| format!(" --brick {b}"));
+    format!("Ctrl-C stops; if nxtbal is killed, `nxtbal brick stop{flag}` stops the motors")
+}
+
+/// `brick stop`: the program first (it could drive the motors again), then every motor.
+fn stop(config: &ConfigArgs, brick: &BrickArgs) -> anyhow::Result<()> {
+    let config = config.load()?;
+    let conn = brick.open(&config)?;
+    let mut b = Brick::new(conn.transport);
+    let program = match b.stop_program() {
+        Ok(()) => "the running program was stopped",
+        Err(e) if e.status() == Some(BrickStatus::NoActiveProgram) => "no program was running",
+        Err(e) => return Err(anyhow::Error::new(e).context("stopping the running program")),
+    };
+    nxtbal::workflows::stop_motors(&mut b, &[0, 1, 2], Some(conn.clock.as_ref()))
+        .context("stopping the motors")?;
+    println!("motors A, B and C braked, then left to coast; {program}");
+    Ok(())
+}
+
 fn connect(config: &ConfigArgs, brick: &BrickArgs) -> anyhow::Result<Brick> {
     let config = config.load()?;
     let conn = brick.open(&config)?;
     Ok(Brick::new(conn.transport))
 }
 
-fn transfer_bar(len: u64, what: &str) -> ProgressBar {
-    let bar = ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::stderr());
-    bar.set_style(
-        ProgressStyle::with_template("{msg} [{bar:30}] {bytes}/{total_bytes}")
-            .expect("a valid template")
-            .progress_chars("=> "),
-    );
+fn transfer_bar(len: u64, what: &str, quiet: bool) -> ProgressBar {
+    let bar = super::progress::bar(len, "{msg} [{bar:30}] {bytes}/{total_bytes}", quiet);
     bar.set_message(what.to_string());
     bar
 }

@@ -4,14 +4,13 @@ use super::brick::BrickArgs;
 use super::ConfigArgs;
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use nxtbal::control::servo::{LqrDesign, ServoLqrSettings};
 use nxtbal::io::config::TemplateKind;
 use nxtbal::io::result::TuneRecord;
 use nxtbal::model::nxtway::{NxtwayParams, RobotConfig};
 use nxtbal::nxc::generate::{balance_program, gain_names, GainSource};
 use nxtbal::nxc::nbc::{Nbc, NbcError};
-use nxtbal::nxc::upload::{install, Phase};
+use nxtbal::nxc::upload::Phase;
 use nxtbal::nxt::brick::Brick;
 use sha2::{Digest, Sha256};
 use std::path::PathBuf;
@@ -41,8 +40,8 @@ pub struct DeployArgs {
     /// Gains on the command line: K1,K2 (seed), KGYROANGLE,KGYROSPEED,KPOS,KSPEED (htway) or
     /// K_THETA,K_PSI,K_THETA_DOT,K_PSI_DOT,K_I (servo, V per rad, rad, rad/s, rad/s, rad s, for
     /// u = -(k_f x + k_i ∫theta); without --gains, servo designs the NXTway-GS servo LQR)
-    #[arg(long, value_name = "LIST", allow_hyphen_values = true)]
-    gains: Option<String>,
+    #[arg(long, value_name = "LIST", allow_hyphen_values = true, value_parser = super::parse_gain_list)]
+    gains: Option<super::GainList>,
     /// The template [default: deploy.template, "seed"]
     #[arg(long, value_enum)]
     template: Option<TemplateArg>,
@@ -55,23 +54,15 @@ pub struct DeployArgs {
     /// Only generate and compile; do not touch a brick
     #[arg(long)]
     dry_run: bool,
-    /// Keep the .nxc and .rxe in this folder
+    /// Keep the .nxc and .rxe in this folder [default with --dry-run: ./nxtbal-out/deploy-<timestamp>/]
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
     /// Print one JSON object (program, bytes, verified, ...)
     #[arg(long)]
     json: bool,
     /// No progress bar
-    #[arg(long)]
+    #[arg(long, short)]
     quiet: bool,
-}
-
-fn parse_list(text: &str) -> anyhow::Result<Vec<f64>> {
-    let values: Result<Vec<f64>, _> = text.split(',').map(|p| p.trim().parse::<f64>()).collect();
-    match values {
-        Ok(v) if v.iter().all(|x| x.is_finite()) && !v.is_empty() => Ok(v),
-        _ => bail!("--gains {text}: expected finite numbers separated by commas, e.g. 19800,630"),
-    }
 }
 
 /// Runs `nxtbal deploy`.
@@ -120,7 +111,7 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
             "--result holds the seed model's 2 gains; the servo template takes 5: use --gains \
              K_THETA,K_PSI,K_THETA_DOT,K_PSI_DOT,K_I, or neither for the NXTway-GS design"
         ),
-        (None, Some(text), _) => (parse_list(text)?, GainSource::CommandLine),
+        (None, Some(list), _) => (list.0.clone(), GainSource::CommandLine),
         (None, None, TemplateKind::Servo) => {
             // The robot file's own robot and weights; the published NXTway-GS on a seed file.
             let robot = RobotConfig::from_config(&config).unwrap_or(RobotConfig {
@@ -157,7 +148,13 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
         .to_string();
     let nxc_name = format!("{stem}.nxc");
 
-    if let Some(dir) = &args.out {
+    // A dry run keeps what it made: in --out, else in ./nxtbal-out/deploy-<timestamp>/.
+    let out = match (&args.out, args.dry_run) {
+        (Some(dir), _) => Some(dir.clone()),
+        (None, true) => Some(super::out_dir(&None, "deploy")?),
+        (None, false) => None,
+    };
+    if let Some(dir) = &out {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("creating the output folder {}", dir.display()))?;
         let path = dir.join(&nxc_name);
@@ -167,11 +164,11 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
     let nbc = Nbc::locate(&config.deploy.nbc_path)?;
     let compiled = nbc
         .compile(&program.source, &nxc_name)
-        .map_err(|e| compile_error(e, args.out.as_ref(), &nxc_name))?;
+        .map_err(|e| compile_error(e, out.as_ref(), &nxc_name))?;
     for w in &compiled.warnings {
         eprintln!("nbc warning: {w}");
     }
-    if let Some(dir) = &args.out {
+    if let Some(dir) = &out {
         let path = dir.join(format!("{stem}.rxe"));
         nxtbal::io::write_atomic(&path, &compiled.rxe)
             .with_context(|| format!("writing {}", path.display()))?;
@@ -209,7 +206,7 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
         "verified": false,
         "started": false,
     });
-    if let Some(dir) = &args.out {
+    if let Some(dir) = &out {
         summary["out"] = serde_json::json!(dir.display().to_string());
     }
     if args.dry_run {
@@ -220,23 +217,26 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
                 "compiled {name} ({bytes} bytes, template {}); --dry-run: nothing uploaded",
                 kind.name()
             );
+            if let Some(dir) = &out {
+                println!(
+                    "kept {} and {}",
+                    dir.join(&nxc_name).display(),
+                    dir.join(format!("{stem}.rxe")).display()
+                );
+            }
         }
         return Ok(());
     }
 
     let conn = args.brick.open(&config)?;
     let mut brick = Brick::new(conn.transport);
-    let bar = ProgressBar::with_draw_target(Some(bytes as u64), ProgressDrawTarget::stderr());
-    if args.quiet || args.json {
-        bar.set_draw_target(ProgressDrawTarget::hidden());
-    }
-    bar.set_style(
-        ProgressStyle::with_template("{msg} [{bar:30}] {bytes}/{total_bytes}")
-            .expect("a valid template")
-            .progress_chars("=> "),
+    let bar = super::progress::bar(
+        bytes as u64,
+        "{msg} [{bar:30}] {bytes}/{total_bytes}",
+        args.quiet || args.json,
     );
     let mut phase_shown = None;
-    let result = install(
+    let result = nxtbal::nxc::upload::install_reconnecting(
         &mut brick,
         &name,
         &compiled.rxe,
@@ -251,6 +251,12 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
                 });
             }
             bar.set_position(done as u64);
+        },
+        &mut || {
+            args.brick
+                .open(&config)
+                .ok()
+                .map(|c| Brick::new(c.transport))
         },
     );
     bar.finish_and_clear();

@@ -158,3 +158,29 @@ pub fn parse_gains(text: &str) -> Result<nxtbal::model::Gains, String> {
         )),
     }
 }
+
+/// A comma-separated list of gains (`--gains`), checked by clap so a bad one exits with 2.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GainList(pub Vec<f64>);
+
+/// Parses `--gains`: finite numbers separated by commas. How many a template takes is checked
+/// where the template is known.
+pub fn parse_gain_list(text: &str) -> Result<GainList, String> {
+    let v: Result<Vec<f64>, _> = text.split(',').map(|p| p.trim().parse::<f64>()).collect();
+    match v {
+        Ok(v) if !v.is_empty() && v.iter().all(|x| x.is_finite()) => Ok(GainList(v)),
+        _ => Err(format!(
+            "`{text}`: expected finite numbers separated by commas, e.g. 19800,630"
+        )),
+    }
+}
+
+/// Parses a duration in seconds: finite and positive.
+pub fn parse_seconds(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!(
+            "`{text}`: expected a positive number of seconds, e.g. 10"
+        )),
+    }
+}
