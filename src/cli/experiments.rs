@@ -1,7 +1,7 @@
 //! `nxtbal motor-test`, `gyro-idle` and `calibrate`: the seed's bench experiments on any brick.
 
 use super::brick::BrickArgs;
-use super::plot::{Chart, Panel, Series};
+use super::plot::{Chart, Mark, Panel, Series};
 use super::simulate::print_files;
 use super::{out_dir, ConfigArgs, Exit};
 use anyhow::Context;
@@ -12,52 +12,86 @@ use nxtbal::workflows::calibrate::{calibrate, CalibrateOptions};
 use nxtbal::workflows::gyro_idle::{self, GyroIdleOptions, GyroRecord};
 use nxtbal::workflows::motor_test::{self, MotorRecord, MotorTestOptions};
 use nxtbal::workflows::{parse_motor_port, parse_sensor_port, CaptureError};
+use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
 use std::fs::File;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::OnceLock;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, OnceLock};
 
-/// The Ctrl-C flag: set by the handler, checked before every sample.
+/// The signal that stopped the command (0: none yet).
+static SIGNAL: AtomicUsize = AtomicUsize::new(0);
+
+/// The stop flag: set by SIGINT (Ctrl-C), SIGTERM (`timeout`, systemd) or SIGHUP (a closing
+/// terminal), checked before every sample. Calling it installs the handlers, so only commands that
+/// check the flag catch these signals; the others end the default way.
 pub fn stop_flag() -> &'static AtomicBool {
     static STOP: OnceLock<&'static AtomicBool> = OnceLock::new();
     STOP.get_or_init(|| {
-        let flag: &'static AtomicBool = Box::leak(Box::new(AtomicBool::new(false)));
-        // If a handler cannot be installed, Ctrl-C ends the process the default way.
-        let _ = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed));
-        flag
+        let flag = Arc::new(AtomicBool::new(false));
+        for sig in [SIGINT, SIGTERM, SIGHUP] {
+            // If a handler cannot be installed, that signal ends the process the default way.
+            let _ = signal_hook::flag::register(sig, flag.clone());
+            // SAFETY: the action only stores to an atomic, which is async-signal-safe.
+            let _ = unsafe {
+                signal_hook::low_level::register(sig, move || {
+                    SIGNAL.store(sig as usize, Ordering::SeqCst)
+                })
+            };
+        }
+        let flag: &'static Arc<AtomicBool> = Box::leak(Box::new(flag));
+        flag.as_ref()
     })
 }
 
-/// A CSV file written record by record, flushed after each, so a fault keeps what was captured.
-struct CsvSink {
-    path: PathBuf,
-    writer: csv::Writer<File>,
+/// The exit status for a command stopped by a signal: 128 + its number (130 for SIGINT, 143 for
+/// SIGTERM, 129 for SIGHUP); 130 when no signal was recorded (a stop flag set otherwise).
+pub fn signal_exit_code() -> i32 {
+    match SIGNAL.load(Ordering::SeqCst) {
+        0 => 128 + SIGINT,
+        n => 128 + n as i32,
+    }
+}
+
+/// What stopped the command, for its message.
+pub fn stopped_by() -> &'static str {
+    match SIGNAL.load(Ordering::SeqCst) as i32 {
+        SIGTERM => "SIGTERM",
+        SIGHUP => "SIGHUP",
+        _ => "Ctrl-C (SIGINT)",
+    }
+}
+
+/// A CSV file written record by record, each flushed whole, so a fault keeps what was captured
+/// and a full disk never leaves a cut-off row.
+pub struct CsvSink {
+    /// Where it is.
+    pub path: PathBuf,
+    writer: nxtbal::io::CsvAppender<File>,
 }
 
 impl CsvSink {
-    fn create(path: PathBuf) -> anyhow::Result<CsvSink> {
-        let writer = csv::Writer::from_path(&path)
+    /// Creates the file.
+    pub fn create(path: PathBuf) -> anyhow::Result<CsvSink> {
+        let writer = nxtbal::io::CsvAppender::create(&path)
             .with_context(|| format!("creating {}", path.display()))?;
         Ok(CsvSink { path, writer })
     }
 
-    fn push<T: serde::Serialize>(&mut self, record: &T) -> std::io::Result<()> {
-        self.writer
-            .serialize(record)
-            .map_err(std::io::Error::other)?;
-        self.writer.flush()
+    /// Appends one record.
+    pub fn push<T: serde::Serialize>(&mut self, record: &T) -> std::io::Result<()> {
+        self.writer.push(record)
     }
 }
 
 /// Turns a capture that ended early into the message and exit code a user needs.
 pub fn capture_failed(err: CaptureError, csv: &Path) -> anyhow::Error {
     let kept = err.samples();
-    let code = if matches!(err, CaptureError::Interrupted { .. }) {
-        130
-    } else {
-        1
-    };
+    let interrupted = matches!(err, CaptureError::Interrupted { .. });
+    let code = if interrupted { signal_exit_code() } else { 1 };
     let mut message = err.to_string();
+    if interrupted {
+        message.push_str(&format!(" ({})", stopped_by()));
+    }
     if let Some(source) = std::error::Error::source(&err) {
         message.push_str(&format!(": {source}"));
     }
@@ -165,6 +199,9 @@ pub struct MotorTestArgs {
     /// Log on the brick itself (exact 10 ms timing): generate, compile and run a logging program
     #[arg(long)]
     on_brick: bool,
+    /// No progress bar
+    #[arg(long, short)]
+    quiet: bool,
 }
 
 /// Runs `motor-test`.
@@ -182,10 +219,11 @@ pub fn motor_test(args: &MotorTestArgs) -> anyhow::Result<()> {
     };
     if !args.json {
         eprintln!(
-            "motor-test on port {} of {}: full forward / reverse, 2 s each, twice, then stop ({} s); Ctrl-C stops",
+            "motor-test on port {} of {}: full forward / reverse, 2 s each, twice, then stop ({} s); {}",
             (b'A' + args.port) as char,
             brick.describe(),
-            options.duration_s()
+            options.duration_s(),
+            super::brick::stop_hint(&args.brick)
         );
     }
     let capture = if args.on_brick {
@@ -206,14 +244,20 @@ pub fn motor_test(args: &MotorTestArgs) -> anyhow::Result<()> {
         }
         capture
     } else {
-        motor_test::capture(
+        let samples = (options.duration_s() / options.period_s).round() as u64;
+        let bar = super::progress::capture_bar(samples, args.quiet || args.json);
+        let capture = motor_test::capture(
             &mut brick,
             conn.clock.as_ref(),
             &options,
             stop,
-            &mut |r: &MotorRecord| sink.push(r),
-        )
-        .map_err(|e| capture_failed(e, &sink.path))?
+            &mut |r: &MotorRecord| {
+                bar.inc(1);
+                sink.push(r)
+            },
+        );
+        bar.finish_and_clear();
+        capture.map_err(|e| capture_failed(e, &sink.path))?
     };
     let report = motor_test::analyse(&capture, &options);
     let t: Vec<f64> = capture.records.iter().map(|r| r.t_s).collect();
@@ -225,6 +269,32 @@ pub fn motor_test(args: &MotorTestArgs) -> anyhow::Result<()> {
             .zip(capture.records.iter().map(f))
             .collect(),
     };
+    // The fitted first-order motor, drawn over the measurement (angle, and its velocity by the
+    // same differences as the measured one).
+    let fit = nxtbal::analysis::MotorFit {
+        speed_deg_s: report.fitted_speed_deg_s,
+        time_constant_s: report.fitted_time_constant_s,
+        rms_residual_deg: report.fit_rms_residual_deg,
+    };
+    let start_deg = capture.records.first().map_or(0.0, |r| r.rotation_deg);
+    let fitted: Vec<(f64, f64)> = t
+        .iter()
+        .copied()
+        .zip(
+            fit.angles_deg(&t, &capture.steps)
+                .iter()
+                .map(|a| a + start_deg),
+        )
+        .collect();
+    let fitted_velocity: Vec<(f64, f64)> = fitted
+        .windows(2)
+        .map(|w| (w[1].0, (w[1].1 - w[0].1) / (w[1].0 - w[0].0)))
+        .collect();
+    let fit_name = format!(
+        "first-order fit: {:.0} deg/s, tau {:.0} ms",
+        fit.speed_deg_s,
+        fit.time_constant_s * 1000.0
+    );
     let chart = Chart {
         title: format!("Motor test, port {}", (b'A' + args.port) as char),
         x_label: "time (s)".into(),
@@ -232,18 +302,39 @@ pub fn motor_test(args: &MotorTestArgs) -> anyhow::Result<()> {
         panels: vec![
             Panel {
                 y_label: "rotation (deg)".into(),
-                series: vec![series("rotation", |r| r.rotation_deg)],
+                series: vec![
+                    series("rotation", |r| r.rotation_deg),
+                    Series {
+                        name: fit_name.clone(),
+                        points: fitted,
+                    },
+                ],
                 log_y: false,
+                ..Default::default()
             },
             Panel {
                 y_label: "velocity (deg/s)".into(),
-                series: vec![series("velocity", |r| r.velocity_deg_s)],
+                series: vec![
+                    series("velocity", |r| r.velocity_deg_s),
+                    Series {
+                        name: fit_name,
+                        points: fitted_velocity,
+                    },
+                ],
                 log_y: false,
+                ..Default::default()
+            },
+            Panel {
+                y_label: "commanded power (%)".into(),
+                series: vec![series("power", |r| f64::from(r.power))],
+                log_y: false,
+                ..Default::default()
             },
             Panel {
                 y_label: "acceleration (deg/s^2)".into(),
                 series: vec![series("acceleration", |r| r.accel_deg_s2)],
                 log_y: false,
+                ..Default::default()
             },
         ],
     };
@@ -328,6 +419,9 @@ pub struct GyroIdleArgs {
     /// Log on the brick itself (exact timing), as the seed did: generate, compile and run a program
     #[arg(long)]
     on_brick: bool,
+    /// No progress bar
+    #[arg(long, short)]
+    quiet: bool,
 }
 
 /// Runs `gyro-idle`.
@@ -395,16 +489,22 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
         }
         records
     } else {
-        gyro_idle::capture(
+        let bar = super::progress::capture_bar(args.samples as u64, args.quiet || args.json);
+        let records = gyro_idle::capture(
             &mut brick,
             conn.clock.as_ref(),
             &options,
             stop_flag(),
-            &mut |r: &GyroRecord| sink.push(r),
-        )
-        .map_err(|e| capture_failed(e, &sink.path))?
+            &mut |r: &GyroRecord| {
+                bar.inc(1);
+                sink.push(r)
+            },
+        );
+        bar.finish_and_clear();
+        records.map_err(|e| capture_failed(e, &sink.path))?
     };
     let report = gyro_idle::analyse(&records, args.loop_period_ms / 1000.0);
+    let window = ((1000.0 / args.period_ms).round() as usize).clamp(1, records.len().max(1));
     let raw = Chart {
         title: format!("Raw gyro at rest, S{}", args.port + 1),
         x_label: "time (s)".into(),
@@ -418,6 +518,10 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
                         .iter()
                         .map(|r| (r.tick_ms as f64 / 1000.0, f64::from(r.raw_counts)))
                         .collect(),
+                },
+                Series {
+                    name: format!("1 s moving average ({} samples)", window),
+                    points: moving_average(&records, window),
                 },
                 Series {
                     name: format!("drift {:+.2} counts/min", report.drift_counts_per_min),
@@ -435,6 +539,7 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
                 },
             ],
             log_y: false,
+            ..Default::default()
         }],
     };
     let allan = Chart {
@@ -452,6 +557,8 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
                     .collect(),
             }],
             log_y: true,
+            marks: allan_marks(&report),
+            ..Default::default()
         }],
     };
     let [svg1, png1] = raw.write(&dir, "gyro_idle")?;
@@ -545,8 +652,8 @@ pub fn calibrate_cmd(args: &CalibrateArgs) -> anyhow::Result<()> {
             nxtbal::workflows::calibrate::CalibrateError::Capture(
                 c @ CaptureError::Interrupted { .. },
             ) => anyhow::Error::new(Exit {
-                code: 130,
-                message: c.to_string(),
+                code: signal_exit_code(),
+                message: format!("{c} ({})", stopped_by()),
             }),
             other => anyhow::Error::new(other),
         })?;
@@ -572,4 +679,43 @@ pub fn calibrate_cmd(args: &CalibrateArgs) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// The centred moving average of the raw readings over `window` samples, at each reading's time.
+fn moving_average(records: &[GyroRecord], window: usize) -> Vec<(f64, f64)> {
+    let half = window / 2;
+    let mut prefix = vec![0.0];
+    for r in records {
+        prefix.push(prefix.last().copied().unwrap_or(0.0) + f64::from(r.raw_counts));
+    }
+    (0..records.len())
+        .map(|i| {
+            let (lo, hi) = (i.saturating_sub(half), (i + half + 1).min(records.len()));
+            (
+                records[i].tick_ms as f64 / 1000.0,
+                (prefix[hi] - prefix[lo]) / (hi - lo) as f64,
+            )
+        })
+        .collect()
+}
+
+/// Marks on the Allan plot: the angle random walk read at tau = 1 s and the bias instability at
+/// the curve's minimum.
+fn allan_marks(report: &gyro_idle::GyroIdleReport) -> Vec<Mark> {
+    let arw = report.angle_random_walk.map(|arw| Mark {
+        x: 1.0,
+        label: format!("angle random walk {arw:.3} counts·√s (at τ = 1 s)"),
+    });
+    let floor = report
+        .allan
+        .iter()
+        .min_by(|a, b| a.adev_counts.total_cmp(&b.adev_counts));
+    let bias = report
+        .bias_instability_counts
+        .zip(floor)
+        .map(|(b, p)| Mark {
+            x: p.tau_s,
+            label: format!("bias instability {b:.3} counts (τ = {:.3} s)", p.tau_s),
+        });
+    arw.into_iter().chain(bias).collect()
 }

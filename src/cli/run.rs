@@ -1,11 +1,14 @@
 //! `nxtbal run`: the balancing controller in closed loop, on a simulated robot.
 
-use super::plot::{Chart, Panel, Series};
+use super::plot::{Chart, Mark, Panel, Series};
 use super::simulate::print_files;
 use super::{out_dir, ConfigArgs};
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
+use nxtbal::control::servo::LqrDesign;
+use nxtbal::io::config::{Config, ModelKind, TemplateKind};
 use nxtbal::io::result::TuneRecord;
+use nxtbal::model::nxtway::RobotConfig;
 use nxtbal::model::Gains;
 use nxtbal::workflows::run_nxtway::{run_robot, Program, RobotRunOptions};
 use nxtbal::workflows::run_sim::{run_sim, RunReport, RunSample, RunSimOptions};
@@ -16,26 +19,14 @@ use std::path::PathBuf;
 enum Template {
     /// The seed's controller: u = -K x from the gyro angle and rate (2 gains)
     Seed,
-    /// The NXTway-GS servo law in volts (5 gains; needs --robot)
+    /// The NXTway-GS servo law in volts (5 gains; needs a robot file, model.kind = "nxtway")
     Servo,
     /// HiTechnic's HTWay law (4 gains KGYROANGLE,KGYROSPEED,KPOS,KSPEED; default
-    /// deploy.htway_gains; needs --robot)
+    /// deploy.htway_gains; needs a robot file)
     Htway,
 }
 
-/// A comma-separated list of gains.
-#[derive(Debug, Clone, PartialEq)]
-pub struct GainList(Vec<f64>);
-
-fn parse_list(text: &str) -> Result<GainList, String> {
-    let v: Result<Vec<f64>, _> = text.split(',').map(|p| p.trim().parse::<f64>()).collect();
-    match v {
-        Ok(v) if !v.is_empty() && v.iter().all(|x| x.is_finite()) => Ok(GainList(v)),
-        _ => Err(format!(
-            "`{text}`: expected comma-separated numbers, e.g. 19800,630"
-        )),
-    }
-}
+use super::{parse_gain_list, parse_seconds, GainList};
 
 /// Run the controller on a brick, or on a simulated robot (--sim), and record what happens.
 #[derive(Debug, Args)]
@@ -58,14 +49,10 @@ pub struct RunArgs {
     result: Option<PathBuf>,
     /// Gains: K1,K2 for the seed template (e.g. the seed's 19800,630); k1,k2,k3,k4,ki for servo
     /// [default for servo: the LQR design of the robot's [robot.lqr]]
-    #[arg(long, value_parser = parse_list, allow_hyphen_values = true)]
+    #[arg(long, value_parser = parse_gain_list, allow_hyphen_values = true)]
     gains: Option<GainList>,
-    /// Run on the realistic NXTway-GS robot described by this file (data/nxtway-gs.toml,
-    /// data/simplebalance-full.toml) instead of the seed's pendulum
-    #[arg(long, value_name = "FILE")]
-    robot: Option<PathBuf>,
     /// Simulated time, s
-    #[arg(long, default_value_t = 20.0)]
+    #[arg(long, default_value_t = 20.0, value_parser = parse_seconds)]
     duration: f64,
     /// Push the robot at this time, s (size: run.push_rate_deg_s)
     #[arg(long, value_name = "T")]
@@ -73,9 +60,12 @@ pub struct RunArgs {
     /// Hold the body upright by hand, as the blog did, and watch the wheels
     #[arg(long)]
     hold: bool,
-    /// The deployed program
-    #[arg(long, value_enum, default_value = "seed")]
-    template: Template,
+    /// No progress display
+    #[arg(long, short)]
+    quiet: bool,
+    /// The deployed program [default: deploy.template]
+    #[arg(long, value_enum)]
+    template: Option<Template>,
     /// Output folder [default: ./nxtbal-out/run-<timestamp>/]
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
@@ -98,11 +88,23 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
             args.push.unwrap_or_default()
         );
     }
-    if let Some(robot) = &args.robot {
-        return run_on_robot(args, robot);
+    let loaded = args.config.load()?;
+    let template = match args.template {
+        Some(t) => t,
+        None => match loaded.deploy.template {
+            TemplateKind::Seed => Template::Seed,
+            TemplateKind::Htway => Template::Htway,
+            TemplateKind::Servo => Template::Servo,
+        },
+    };
+    if loaded.kind() == ModelKind::Nxtway {
+        return run_on_robot(args, loaded, template);
     }
-    if args.template != Template::Seed {
-        bail!("--template servo and htway run on the NXTway-GS robot: add --robot data/simplebalance-full.toml");
+    if template != Template::Seed {
+        bail!(
+            "--template servo and htway run on the NXTway-GS robot: give a robot file \
+             (--config data/simplebalance-full.toml, or `nxtbal init --model nxtway`)"
+        );
     }
     let (config, gains, origin) = match (&args.result, args.gains.clone()) {
         (Some(path), _) => {
@@ -110,7 +112,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
                 TuneRecord::load(path).with_context(|| format!("loading {}", path.display()))?;
             let mut config = record.config.clone();
             // Run settings and the virtual robot may be overridden; the model comes from the result.
-            let overrides = args.config.load()?;
+            let overrides = loaded;
             config.run = overrides.run;
             config.deploy = overrides.deploy;
             config.virtual_brick = overrides.virtual_brick;
@@ -121,7 +123,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
                 format!("{} ({})", path.display(), &record.config_hash[..12]),
             )
         }
-        (None, Some(g)) => (args.config.load()?, seed_gains(g.0)?, "--gains".to_string()),
+        (None, Some(g)) => (loaded, seed_gains(g.0)?, "--gains".to_string()),
         (None, None) => {
             bail!("give the gains: --result result.toml (from nxtbal tune) or --gains K1,K2")
         }
@@ -152,7 +154,7 @@ fn seed_gains(g: Vec<f64>) -> anyhow::Result<Gains> {
     match g.as_slice() {
         [k1, k2] => Ok(Gains::state_feedback(*k1, *k2)),
         [k1, k2, ki] => Ok(Gains { k1: *k1, k2: *k2, ki: *ki }),
-        _ => bail!("the seed template takes 2 gains K1,K2 (got {}); 5 gains are for --template servo --robot FILE", g.len()),
+        _ => bail!("the seed template takes 2 gains K1,K2 (got {}); 5 gains are for --template servo on a robot file", g.len()),
     }
 }
 
@@ -192,16 +194,26 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
             port(&config.deploy.left_motor_port, "left_motor_port")?,
             port(&config.deploy.right_motor_port, "right_motor_port")?,
         ],
-        wheel_diameter_mm: config.physical.wheel_diameter_mm,
+        wheel_diameter_mm: config.wheel_diameter_mm(),
         program: config.deploy.clone(),
     };
     let conn = args.brick.open(&config)?;
     let mut brick = nxtbal::nxt::brick::Brick::new(conn.transport);
     let dir = out_dir(&args.out, "run")?;
     let csv_path = dir.join("run.csv");
-    let mut writer = csv::Writer::from_path(&csv_path)
-        .with_context(|| format!("creating {}", csv_path.display()))?;
+    let mut writer = super::experiments::CsvSink::create(csv_path.clone())?;
+    if !args.json {
+        eprintln!(
+            "running on {}; {}",
+            brick.describe(),
+            super::brick::stop_hint(&args.brick)
+        );
+    }
     let status = indicatif::ProgressBar::new_spinner();
+    if args.quiet || args.json {
+        status.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let mut taken: Vec<BrickSample> = Vec::new();
     let stop = super::experiments::stop_flag();
     let result = run_on_brick(
         &mut brick,
@@ -220,15 +232,18 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
                 s.program_state
             ));
             status.tick();
-            writer.serialize(s).map_err(std::io::Error::other)?;
-            writer.flush()
+            taken.push(s.clone());
+            writer.push(s)
         },
     );
     status.finish_and_clear();
     let report = result.map_err(|e| super::experiments::capture_failed(e, &csv_path))?;
+    let verdict = brick_verdict(&taken, &report, config.deploy.fall_time_ms);
+    let [svg, png] = brick_chart(&taken, &brick.describe(), &verdict).write(&dir, "run")?;
     if args.json {
         let mut j = serde_json::to_value(&report)?;
         j["out_dir"] = serde_json::json!(dir);
+        j["verdict"] = serde_json::json!(verdict);
         println!("{j}");
         return Ok(());
     }
@@ -250,42 +265,103 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
         report.period_ms_jitter,
         report.period_ms_max
     );
-    if report.program_ended {
-        println!("the program ended by itself");
-    }
-    print_files(&[csv_path]);
+    println!("verdict       {verdict}");
+    print_files(&[csv_path, png, svg]);
     Ok(())
 }
 
-/// The realistic robot: the servo law or the seed's program on an NXTway-GS model.
-fn run_on_robot(args: &RunArgs, robot_path: &std::path::Path) -> anyhow::Result<()> {
-    let robot = nxtbal::model::nxtway::RobotConfig::load(robot_path)
-        .with_context(|| format!("loading the robot {}", robot_path.display()))?;
-    let mut config = args.config.load()?;
-    if args.template != Template::Seed {
-        // NXTway-GS's and HTWay's programs: a short loop with little overhead, unless the user
-        // says otherwise (HTWay waits 8 ms a loop; NXTway-GS runs at 4 ms).
-        let set = |key: &str| {
-            args.config
-                .overrides
-                .iter()
-                .any(|o| o.trim_start().starts_with(key))
-        };
-        if !set("deploy.loop_period_ms") {
-            config.deploy.loop_period_ms = if args.template == Template::Htway {
-                8
-            } else {
-                4
-            };
-        }
-        if !set("run.overhead_ms") {
-            config.run.overhead_ms = 1.0;
-        }
+/// What a run on a brick shows, in words: the brick reports no pitch, so this reads the program's
+/// end and the power.
+fn brick_verdict(
+    samples: &[nxtbal::workflows::run_brick::BrickSample],
+    report: &nxtbal::workflows::run_brick::BrickRunReport,
+    fall_time_ms: u32,
+) -> String {
+    let saturated = samples.iter().filter(|s| s.power.abs() >= 100).count();
+    let share = 100.0 * saturated as f64 / samples.len().max(1) as f64;
+    let timing = if report.within_tolerance {
+        String::new()
+    } else {
+        format!(
+            "; the link did not hold the {:.1} ms period (mean {:.1} ms)",
+            report.period_ms, report.period_ms_mean
+        )
+    };
+    let end = samples.last().map_or(0.0, |s| s.t_s);
+    if report.program_ended {
+        format!(
+            "the program ended by itself after {end:.2} s: the balancing programs stop after              {fall_time_ms} ms at full power, so it probably fell ({share:.0} % of records at ±100){timing}"
+        )
+    } else {
+        format!("ran the whole {end:.2} s; power at ±100 in {share:.0} % of records{timing}")
     }
-    if args.result.is_some() && args.template != Template::Servo {
-        bail!("with --robot, --result is for --template servo (a result of `nxtbal tune --config data/nxtway-gs.toml`)");
+}
+
+/// `run.png` for a run on a brick: the raw gyro, the power and the wheels.
+fn brick_chart(
+    samples: &[nxtbal::workflows::run_brick::BrickSample],
+    link: &str,
+    verdict: &str,
+) -> Chart {
+    let col = |f: fn(&nxtbal::workflows::run_brick::BrickSample) -> f64| -> Vec<(f64, f64)> {
+        samples.iter().map(|s| (s.t_s, f(s))).collect()
+    };
+    let ended = samples
+        .iter()
+        .position(|s| s.program_state == "stopped")
+        .map(|i| Mark {
+            x: samples[i].t_s,
+            label: "program ended".into(),
+        });
+    let verdict_short = verdict.split([':', ';']).next().unwrap_or(verdict);
+    Chart {
+        title: format!("run on {link}: {verdict_short}"),
+        x_label: "time (s)".into(),
+        log_x: false,
+        panels: vec![
+            Panel {
+                y_label: "raw gyro (counts)".into(),
+                series: vec![Series {
+                    name: "gyro".into(),
+                    points: col(|s| f64::from(s.gyro_raw)),
+                }],
+                marks: ended.into_iter().collect(),
+                ..Default::default()
+            },
+            Panel {
+                y_label: "power (%)".into(),
+                series: vec![Series {
+                    name: "power".into(),
+                    points: col(|s| f64::from(s.power)),
+                }],
+                ..Default::default()
+            },
+            Panel {
+                y_label: "wheel rotation (deg)".into(),
+                series: vec![
+                    Series {
+                        name: "first motor".into(),
+                        points: col(|s| f64::from(s.rotation_a_deg)),
+                    },
+                    Series {
+                        name: "second motor".into(),
+                        points: col(|s| f64::from(s.rotation_b_deg)),
+                    },
+                ],
+                ..Default::default()
+            },
+        ],
     }
-    let (program, label, origin) = match args.template {
+}
+
+/// The realistic robot: the servo law or the seed's program on an NXTway-GS model, with the
+/// loop period and overhead the config says (`deploy.loop_period_ms`, `run.overhead_ms`).
+fn run_on_robot(args: &RunArgs, config: Config, template: Template) -> anyhow::Result<()> {
+    let robot = RobotConfig::from_config(&config)?;
+    if args.result.is_some() && template != Template::Servo {
+        bail!("on a robot file, --result is for --template servo (a result of `nxtbal tune --config data/nxtway-gs.toml`)");
+    }
+    let (program, label, origin) = match template {
         Template::Servo => {
             let from_result = match &args.result {
                 Some(path) => Some(servo_result(path)?),
@@ -313,7 +389,7 @@ fn run_on_robot(args: &RunArgs, robot_path: &std::path::Path) -> anyhow::Result<
             let origin = match (&args.result, &args.gains) {
                 (Some(r), _) => r.display().to_string(),
                 (None, Some(_)) => "--gains".to_string(),
-                (None, None) => format!("the LQR design of {}", robot_path.display()),
+                (None, None) => format!("the LQR design of {}", args.config.origin()),
             };
             (Program::Servo(gains), label, origin)
         }
@@ -352,7 +428,7 @@ fn run_on_robot(args: &RunArgs, robot_path: &std::path::Path) -> anyhow::Result<
         }
     };
     if args.hold {
-        bail!("--hold is for the seed's pendulum; drop --robot to use it");
+        bail!("--hold is for the seed's pendulum (a seed config); this is a robot file");
     }
     let options = RobotRunOptions {
         program,
@@ -367,7 +443,7 @@ fn run_on_robot(args: &RunArgs, robot_path: &std::path::Path) -> anyhow::Result<
         config.deploy.loop_period_ms,
         config.run.overhead_ms,
         config.deploy.gyro_ema_weight,
-        robot_path.display()
+        args.config.origin()
     );
     show(args, &samples, &report, &label, &origin, &loop_note)
 }
@@ -436,15 +512,24 @@ fn show(
     let col = |f: fn(&RunSample) -> f64| -> Vec<(f64, f64)> {
         samples.iter().map(|s| (s.t_s, f(s))).collect()
     };
+    let outcome = match (args.hold, report.fell_at_s) {
+        (true, _) => "held by hand".to_string(),
+        (false, Some(t)) => format!("fell at {t:.2} s"),
+        (false, None) => "stayed up".to_string(),
+    };
+    let marks = || -> Vec<Mark> {
+        let push = args.push.map(|t| Mark {
+            x: t,
+            label: "push".into(),
+        });
+        let fall = report.fell_at_s.map(|t| Mark {
+            x: t,
+            label: "fell".into(),
+        });
+        push.into_iter().chain(fall).collect()
+    };
     let chart = Chart {
-        title: format!(
-            "run --sim, {label}: {}",
-            if report.stayed_up {
-                "stayed up"
-            } else {
-                "fell"
-            }
-        ),
+        title: format!("run --sim, {label}: {outcome}"),
         x_label: "time (s)".into(),
         log_x: false,
         panels: vec![
@@ -461,6 +546,8 @@ fn show(
                     },
                 ],
                 log_y: false,
+                marks: marks(),
+                ..Default::default()
             },
             Panel {
                 y_label: "power (%)".into(),
@@ -469,6 +556,8 @@ fn show(
                     points: col(|s| f64::from(s.power)),
                 }],
                 log_y: false,
+                marks: marks(),
+                ..Default::default()
             },
             Panel {
                 y_label: "wheel speed (deg/s)".into(),
@@ -477,6 +566,7 @@ fn show(
                     points: col(|s| s.wheel_speed_deg_s),
                 }],
                 log_y: false,
+                ..Default::default()
             },
             Panel {
                 y_label: "gyro offset (counts)".into(),
@@ -485,6 +575,7 @@ fn show(
                     points: col(|s| s.offset_est_counts),
                 }],
                 log_y: false,
+                ..Default::default()
             },
         ],
     };
