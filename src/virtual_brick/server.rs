@@ -430,6 +430,24 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_splitter_never_panics_or_overruns() {
+        use rand_xoshiro::rand_core::{RngCore, SeedableRng};
+        let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(12);
+        for _ in 0..100_000 {
+            let len = (rng.next_u64() % 80) as usize;
+            let mut buf: Vec<u8> = (0..len).map(|_| rng.next_u64() as u8).collect();
+            if let Some(b) = buf.first_mut() {
+                *b = [0x00, 0x01, 0x80, 0x81, 0x02, *b][(rng.next_u64() % 6) as usize];
+            }
+            match next_telegram(&buf) {
+                Next::Telegram(n) => assert!(n >= 2 && n <= buf.len().min(MAX_TELEGRAM)),
+                Next::Incomplete => assert!(buf.len() < MAX_TELEGRAM + 1 || buf.is_empty()),
+                Next::Handshake | Next::End | Next::Garbage(_) => assert!(!buf.is_empty()),
+            }
+        }
+    }
+
+    #[test]
     fn a_long_idle_is_caught_up_in_short_lock_holds() {
         let behind = Duration::from_secs(1500);
         let Some(start) = Instant::now().checked_sub(behind) else {
