@@ -41,3 +41,28 @@ pub fn serve_virtual_brick_with(extra: &[&str]) -> (KillOnDrop, String) {
         .to_string();
     (server, addr)
 }
+
+/// The typed robot of a robot file.
+pub fn load_robot(
+    path: &std::path::Path,
+) -> Result<nxtbal::model::nxtway::RobotConfig, nxtbal::io::config::ConfigError> {
+    nxtbal::model::nxtway::RobotConfig::from_config(&nxtbal::io::config::Config::load(path, &[])?)
+}
+
+/// The typed robot of robot-file text.
+pub fn parse_robot(
+    text: &str,
+    origin: &str,
+) -> Result<nxtbal::model::nxtway::RobotConfig, nxtbal::io::config::ConfigError> {
+    nxtbal::model::nxtway::RobotConfig::from_config(&nxtbal::io::config::Config::from_toml_str(
+        text,
+        origin,
+        &[],
+    )?)
+}
+
+/// The nbc on PATH. Tests that call this are `#[ignore = "needs nbc (apt-get install nbc)"]`, so
+/// it is there when they run; if not, they fail saying so.
+pub fn nbc() -> nxtbal::nxc::nbc::Nbc {
+    nxtbal::nxc::nbc::Nbc::locate("").unwrap_or_else(|e| panic!("{e}"))
+}
