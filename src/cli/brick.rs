@@ -21,7 +21,7 @@ use std::time::Duration;
 /// `--brick` and `--trace`, shared by every subcommand that talks to a brick.
 #[derive(Debug, Args)]
 pub struct BrickArgs {
-    /// The brick: usb, usb:SERIAL, bt:PATH, tcp:HOST:PORT or sim (the virtual brick)
+    /// The brick: usb, usb:SERIAL, bt:AA:BB:CC:DD:EE:FF (RFCOMM, Linux), bt:PATH (serial port), tcp:HOST:PORT or sim (the virtual brick)
     /// [default: $NXTBAL_BRICK, else the config's brick.default, else usb]
     #[arg(long, value_name = "BRICK", env = "NXTBAL_BRICK", hide_env = true)]
     pub brick: Option<BrickSpec>,
@@ -367,7 +367,7 @@ fn list(json: bool) -> anyhow::Result<()> {
             println!("{hint}");
         }
     }
-    println!("Other bricks: --brick bt:/dev/rfcomm0 (Bluetooth), --brick tcp:HOST:PORT (nxt-server), --brick sim (virtual)");
+    println!("Other bricks: --brick bt:AA:BB:CC:DD:EE:FF or bt:/dev/rfcomm0 (Bluetooth), --brick tcp:HOST:PORT (nxt-server), --brick sim (virtual)");
     Ok(())
 }
 

@@ -4,6 +4,7 @@
 pub mod brick;
 pub mod clock;
 pub mod protocol;
+pub mod rfcomm;
 pub mod select;
 pub mod serial;
 pub mod tcp;

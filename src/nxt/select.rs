@@ -1,4 +1,4 @@
-//! Which brick to talk to: `--brick usb | usb:SERIAL | bt:PATH | tcp:HOST:PORT | sim`.
+//! Which brick to talk to: `--brick usb | usb:SERIAL | bt:ADDRESS | bt:PATH | tcp:HOST:PORT | sim`.
 //!
 //! The default looks for a brick on USB. When none is usable the error carries the USB
 //! [`Diagnosis`]; nothing ever falls back to the virtual brick silently.
@@ -21,6 +21,8 @@ pub enum BrickSpec {
     Usb(Option<String>),
     /// A Bluetooth serial device node (e.g. `/dev/rfcomm0`).
     Bluetooth(String),
+    /// A brick's Bluetooth address, reached over an RFCOMM socket (Linux).
+    Rfcomm([u8; 6]),
     /// An `nxt-server` (or `nxtbal brick serve`) over TCP.
     Tcp(TcpAddr),
     /// The in-process virtual brick.
@@ -35,7 +37,7 @@ impl Default for BrickSpec {
 
 /// A `--brick` value that is not one of the forms.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("`{input}` is not a brick: {reason}; use usb, usb:SERIAL, bt:PATH, tcp:HOST:PORT or sim")]
+#[error("`{input}` is not a brick: {reason}; use usb, usb:SERIAL, bt:AA:BB:CC:DD:EE:FF, bt:PATH, tcp:HOST:PORT or sim")]
 pub struct BrickSpecError {
     input: String,
     reason: String,
@@ -63,8 +65,13 @@ impl FromStr for BrickSpec {
             ("usb", Some(_)) => Err(fail(
                 "a USB serial is the brick's Bluetooth address in hex, e.g. usb:00165301E2CB",
             )),
+            ("bt", Some(rest)) if crate::nxt::rfcomm::parse_address(rest).is_some() => Ok(
+                BrickSpec::Rfcomm(crate::nxt::rfcomm::parse_address(rest).unwrap_or_default()),
+            ),
             ("bt", Some(path)) if !path.is_empty() => Ok(BrickSpec::Bluetooth(path.to_string())),
-            ("bt", _) => Err(fail("give the serial device, e.g. bt:/dev/rfcomm0")),
+            ("bt", _) => Err(fail(
+                "give the brick's address or its serial device, e.g. bt:00:16:53:0A:BC:FF or bt:/dev/rfcomm0",
+            )),
             ("tcp", Some(_)) => s
                 .parse::<TcpAddr>()
                 .map(BrickSpec::Tcp)
@@ -82,6 +89,7 @@ impl fmt::Display for BrickSpec {
             BrickSpec::Usb(None) => write!(f, "usb"),
             BrickSpec::Usb(Some(s)) => write!(f, "usb:{s}"),
             BrickSpec::Bluetooth(p) => write!(f, "bt:{p}"),
+            BrickSpec::Rfcomm(a) => write!(f, "bt:{}", crate::nxt::protocol::format_bt_address(a)),
             BrickSpec::Tcp(a) => write!(f, "tcp:{a}"),
             BrickSpec::Sim => write!(f, "sim"),
         }
@@ -168,6 +176,14 @@ pub fn open(spec: &BrickSpec, config: &Config) -> Result<Connection, OpenError> 
                 virtual_brick: None,
             })
         }
+        BrickSpec::Rfcomm(address) => {
+            let t = crate::nxt::rfcomm::RfcommTransport::connect(address).map_err(transport_err)?;
+            Ok(Connection {
+                transport: Box::new(t),
+                clock: wall(),
+                virtual_brick: None,
+            })
+        }
         BrickSpec::Tcp(addr) => {
             let t = TcpTransport::connect(addr, Duration::from_secs(3)).map_err(transport_err)?;
             Ok(Connection {
@@ -194,6 +210,9 @@ mod tests {
             "bt:/dev/rfcomm0".parse::<BrickSpec>().unwrap(),
             BrickSpec::Bluetooth("/dev/rfcomm0".into())
         );
+        let bt: BrickSpec = "bt:00:16:53:0a:bc:ff".parse().unwrap();
+        assert_eq!(bt, BrickSpec::Rfcomm([0x00, 0x16, 0x53, 0x0A, 0xBC, 0xFF]));
+        assert_eq!(bt.to_string(), "bt:00:16:53:0A:BC:FF");
         let tcp: BrickSpec = "tcp:127.0.0.1:2727".parse().unwrap();
         assert_eq!(tcp.to_string(), "tcp:127.0.0.1:2727");
         assert_eq!("sim".parse::<BrickSpec>().unwrap(), BrickSpec::Sim);
