@@ -135,9 +135,7 @@ impl Nbc {
             };
         }
         let path_var = std::env::var_os("PATH").unwrap_or_default();
-        std::env::split_paths(&path_var)
-            .map(|dir| dir.join("nbc"))
-            .find(|p| p.is_file())
+        find_on_path(&path_var, NBC_FILE_NAME)
             .map(|path| Nbc { path })
             .ok_or(NbcError::NotOnPath)
     }
@@ -145,10 +143,15 @@ impl Nbc {
     /// Compiles `source` for the standard firmware (no `-EF`). `program` names it in messages
     /// and diagnostics (e.g. `nxtbal.nxc`).
     pub fn compile(&self, source: &str, program: &str) -> Result<Compiled, NbcError> {
-        let dir = scratch_dir()?;
-        let result = self.compile_in(&dir, source, program);
-        let _ = std::fs::remove_dir_all(&dir);
-        result
+        // Removed when dropped, on every way out.
+        let dir = tempfile::Builder::new()
+            .prefix("nxtbal-nbc-")
+            .tempdir()
+            .map_err(|source| NbcError::Io {
+                path: std::env::temp_dir(),
+                source,
+            })?;
+        self.compile_in(dir.path(), source, program)
     }
 
     fn compile_in(&self, dir: &Path, source: &str, program: &str) -> Result<Compiled, NbcError> {
@@ -212,19 +215,14 @@ impl Nbc {
     }
 }
 
-fn scratch_dir() -> Result<PathBuf, NbcError> {
-    use std::sync::atomic::{AtomicU64, Ordering};
-    static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.subsec_nanos());
-    let dir = std::env::temp_dir().join(format!("nxtbal-nbc-{}-{n}-{nanos}", std::process::id()));
-    std::fs::create_dir_all(&dir).map_err(|source| NbcError::Io {
-        path: dir.clone(),
-        source,
-    })?;
-    Ok(dir)
+/// The compiler's file name on this platform.
+pub const NBC_FILE_NAME: &str = if cfg!(windows) { "nbc.exe" } else { "nbc" };
+
+/// The first `name` that is a file in the folders of `path_var` (a PATH value).
+pub fn find_on_path(path_var: &std::ffi::OsStr, name: &str) -> Option<PathBuf> {
+    std::env::split_paths(path_var)
+        .map(|dir| dir.join(name))
+        .find(|p| p.is_file())
 }
 
 /// Reads nbc's messages:
@@ -363,6 +361,23 @@ mod tests {
         let mut old = ok.clone();
         old[15] = 3;
         assert!(matches!(check_rxe(&old), Err(RxeError::BadVersion { .. })));
+    }
+
+    #[test]
+    fn nbc_is_found_on_path_by_its_platform_name() {
+        let a = tempfile::tempdir().unwrap();
+        let b = tempfile::tempdir().unwrap();
+        std::fs::write(b.path().join(NBC_FILE_NAME), b"").unwrap();
+        let path = std::env::join_paths([a.path(), b.path()]).unwrap();
+        assert_eq!(
+            find_on_path(&path, NBC_FILE_NAME),
+            Some(b.path().join(NBC_FILE_NAME))
+        );
+        assert_eq!(find_on_path(&path, "no-such-tool"), None);
+        #[cfg(windows)]
+        assert_eq!(NBC_FILE_NAME, "nbc.exe");
+        #[cfg(not(windows))]
+        assert_eq!(NBC_FILE_NAME, "nbc");
     }
 
     #[test]
