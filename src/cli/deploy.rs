@@ -4,13 +4,13 @@ use super::brick::BrickArgs;
 use super::ConfigArgs;
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
-use nxtbal::control::servo::ServoLqrSettings;
+use nxtbal::control::servo::{LqrDesign, ServoLqrSettings};
 use nxtbal::io::config::TemplateKind;
 use nxtbal::io::result::TuneRecord;
-use nxtbal::model::nxtway::NxtwayParams;
+use nxtbal::model::nxtway::{NxtwayParams, RobotConfig};
 use nxtbal::nxc::generate::{balance_program, gain_names, GainSource};
 use nxtbal::nxc::nbc::{Nbc, NbcError};
-use nxtbal::nxc::upload::{install, Phase};
+use nxtbal::nxc::upload::Phase;
 use nxtbal::nxt::brick::Brick;
 use sha2::{Digest, Sha256};
 use std::path::PathBuf;
@@ -113,9 +113,16 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
         ),
         (None, Some(list), _) => (list.0.clone(), GainSource::CommandLine),
         (None, None, TemplateKind::Servo) => {
-            let gains = ServoLqrSettings::default()
-                .design(&NxtwayParams::nxtway_gs())
-                .context("designing the NXTway-GS servo LQR")?;
+            // The robot file's own robot and weights; the published NXTway-GS on a seed file.
+            let robot = RobotConfig::from_config(&config).unwrap_or(RobotConfig {
+                params: NxtwayParams::nxtway_gs(),
+                lqr: ServoLqrSettings::default(),
+                tune: Default::default(),
+            });
+            let gains = robot
+                .lqr
+                .design(&robot.params)
+                .context("designing the servo LQR")?;
             (gains.vector().to_vec(), GainSource::ServoDesign)
         }
         (None, None, TemplateKind::Htway) => {
@@ -229,7 +236,7 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
         args.quiet || args.json,
     );
     let mut phase_shown = None;
-    let result = install(
+    let result = nxtbal::nxc::upload::install_reconnecting(
         &mut brick,
         &name,
         &compiled.rxe,
@@ -244,6 +251,12 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
                 });
             }
             bar.set_position(done as u64);
+        },
+        &mut || {
+            args.brick
+                .open(&config)
+                .ok()
+                .map(|c| Brick::new(c.transport))
         },
     );
     bar.finish_and_clear();

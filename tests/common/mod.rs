@@ -16,8 +16,14 @@ impl Drop for KillOnDrop {
 
 /// Starts `nxtbal brick serve --sim` on a free loopback port; returns it and its `HOST:PORT`.
 pub fn serve_virtual_brick() -> (KillOnDrop, String) {
+    serve_virtual_brick_with(&[])
+}
+
+/// As [`serve_virtual_brick`], with more arguments (e.g. `--set KEY=VALUE`).
+pub fn serve_virtual_brick_with(extra: &[&str]) -> (KillOnDrop, String) {
     let mut server = std::process::Command::new(assert_cmd::cargo::cargo_bin("nxtbal"))
         .args(["brick", "serve", "--sim", "--listen", "127.0.0.1:0"])
+        .args(extra)
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::null())
         .spawn()
@@ -34,6 +40,25 @@ pub fn serve_virtual_brick() -> (KillOnDrop, String) {
         .unwrap_or_else(|| panic!("no address in {line:?}"))
         .to_string();
     (server, addr)
+}
+
+/// The typed robot of a robot file.
+pub fn load_robot(
+    path: &std::path::Path,
+) -> Result<nxtbal::model::nxtway::RobotConfig, nxtbal::io::config::ConfigError> {
+    nxtbal::model::nxtway::RobotConfig::from_config(&nxtbal::io::config::Config::load(path, &[])?)
+}
+
+/// The typed robot of robot-file text.
+pub fn parse_robot(
+    text: &str,
+    origin: &str,
+) -> Result<nxtbal::model::nxtway::RobotConfig, nxtbal::io::config::ConfigError> {
+    nxtbal::model::nxtway::RobotConfig::from_config(&nxtbal::io::config::Config::from_toml_str(
+        text,
+        origin,
+        &[],
+    )?)
 }
 
 /// The nbc on PATH. Tests that call this are `#[ignore = "needs nbc (apt-get install nbc)"]`, so
