@@ -181,3 +181,104 @@ fn run_sim_takes_the_gains_of_a_robot_tune() {
     assert_eq!(j["stayed_up"], true, "{j}");
     assert!(j["gains"].as_str().unwrap().contains("-34.1896"), "{j}");
 }
+
+/// `nxtbal` with `args`, its stdout parsed as JSON and its stderr.
+fn nxtbal_json(args: &[&std::ffi::OsStr]) -> (serde_json::Value, String) {
+    let out = assert_cmd::Command::cargo_bin("nxtbal")
+        .unwrap()
+        .args(args)
+        .assert()
+        .success()
+        .get_output()
+        .clone();
+    (
+        serde_json::from_slice(&out.stdout).unwrap(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// `tune --method lqr` on the robot file `data/<file>` into `dir/tune`; the result's path.
+fn tune_lqr(file: &str, dir: &std::path::Path) -> std::path::PathBuf {
+    let robot = format!("{}/data/{file}", env!("CARGO_MANIFEST_DIR"));
+    let tune = dir.join("tune");
+    let args = [
+        "tune", "--config", &robot, "--method", "lqr", "--json", "--out",
+    ];
+    let mut all: Vec<std::ffi::OsString> = args.iter().map(|a| a.into()).collect();
+    all.push(tune.clone().into_os_string());
+    let refs: Vec<&std::ffi::OsStr> = all.iter().map(|a| a.as_os_str()).collect();
+    nxtbal_json(&refs);
+    tune.join("result.toml")
+}
+
+/// `nxtbal <sub> --json --result R --out dir/<sub><n> <extra...>` on the base arguments `base`.
+fn with_result(
+    base: &[&str],
+    result: &std::path::Path,
+    out: std::path::PathBuf,
+    extra: &[&str],
+) -> (serde_json::Value, String) {
+    let mut args: Vec<std::ffi::OsString> = base.iter().map(|a| a.into()).collect();
+    args.extend([
+        "--json".into(),
+        "--result".into(),
+        result.as_os_str().into(),
+    ]);
+    args.extend(["--out".into(), out.into_os_string()]);
+    args.extend(extra.iter().map(|a| a.into()));
+    let refs: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
+    nxtbal_json(&refs)
+}
+
+#[test]
+fn run_sim_result_runs_the_period_the_result_was_tuned_for_and_names_an_override() {
+    let dir = tempfile::tempdir().unwrap();
+    let result_path = tune_lqr("nxtway-gs.toml", dir.path());
+    let result = nxtbal::io::result::TuneResult::load(&result_path).unwrap();
+    // The robot file asks for a 4 ms loop; the result records it.
+    assert_eq!(result.loop_period_ms, 4);
+    assert_eq!(result.template, nxtbal::io::config::TemplateKind::Servo);
+    assert_eq!(result.gains[1].name, "K_PSI");
+    // The published NXTway-GS gain (control-reference §3c).
+    assert!((result.gains[1].value + 34.1896).abs() < 1e-3);
+    let run = |extra: &[&str]| {
+        let out = dir.path().join(format!("run{}", extra.len()));
+        with_result(
+            &["run", "--sim", "--duration", "2"],
+            &result_path,
+            out,
+            extra,
+        )
+    };
+    let (j, stderr) = run(&[]);
+    assert_eq!(j["loop_period_ms"], 4.0, "{j}");
+    assert!(!stderr.contains("differs"), "{stderr}");
+    let (j, stderr) = run(&["--set", "deploy.loop_period_ms=10"]);
+    assert_eq!(j["loop_period_ms"], 10.0, "{j}");
+    assert!(stderr.contains("deploy.loop_period_ms: 4 → 10"), "{stderr}");
+}
+
+#[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
+fn deploy_result_ships_the_period_the_result_was_tuned_for() {
+    let dir = tempfile::tempdir().unwrap();
+    let result_path = tune_lqr("simplebalance-full.toml", dir.path());
+    let result = nxtbal::io::result::TuneResult::load(&result_path).unwrap();
+    let deploy = |extra: &[&str]| {
+        let out = dir.path().join(format!("deploy{}", extra.len()));
+        with_result(&["deploy", "--dry-run"], &result_path, out, extra)
+    };
+    let (j, _) = deploy(&[]);
+    assert_eq!(j["template"], "servo", "{j}");
+    assert_eq!(j["loop_period_ms"], u64::from(result.loop_period_ms), "{j}");
+    let gains: Vec<f64> = serde_json::from_value(j["gains"].clone()).unwrap();
+    assert_eq!(gains, result.gain_values());
+    assert_eq!(j["differs_from_result"], serde_json::json!([]));
+    let (j, stderr) = deploy(&["--set", "deploy.loop_period_ms=10"]);
+    assert_eq!(j["loop_period_ms"], 10, "{j}");
+    assert_eq!(
+        j["differs_from_result"],
+        serde_json::json!(["deploy.loop_period_ms: 4 → 10"])
+    );
+    assert!(stderr.contains("deploy.loop_period_ms: 4 → 10"), "{stderr}");
+}

@@ -6,7 +6,6 @@ use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
 use nxtbal::control::servo::{LqrDesign, ServoLqrSettings};
 use nxtbal::io::config::TemplateKind;
-use nxtbal::io::result::TuneRecord;
 use nxtbal::model::nxtway::{NxtwayParams, RobotConfig};
 use nxtbal::nxc::generate::{balance_program, gain_names, GainSource};
 use nxtbal::nxc::nbc::{Nbc, NbcError};
@@ -67,7 +66,14 @@ pub struct DeployArgs {
 
 /// Runs `nxtbal deploy`.
 pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
-    let mut config = args.config.load()?;
+    let with_result = match &args.result {
+        Some(path) => Some(args.config.load_with_result(path)?),
+        None => None,
+    };
+    let mut config = match &with_result {
+        Some(w) => w.config.clone(),
+        None => args.config.load()?,
+    };
     if let Some(name) = &args.name {
         nxtbal::nxc::check_program_name(name).map_err(anyhow::Error::msg)?;
         config.deploy.program = name.clone();
@@ -76,43 +82,50 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
         Some(TemplateArg::Seed) => TemplateKind::Seed,
         Some(TemplateArg::Htway) => TemplateKind::Htway,
         Some(TemplateArg::Servo) => TemplateKind::Servo,
-        None => config.deploy.template,
+        None => match &with_result {
+            Some(w) => w.result.template,
+            None => config.deploy.template,
+        },
     };
-    let (gains, source) = match (&args.result, &args.gains, kind) {
-        (Some(path), _, TemplateKind::Seed) => {
-            let record = TuneRecord::load(path)
-                .with_context(|| format!("loading the tune result {}", path.display()))?;
+    let (gains, source) = match (&args.result, &with_result, &args.gains, kind) {
+        (Some(path), Some(w), _, _) => {
+            let r = &w.result;
+            if r.template != kind {
+                bail!(
+                    "{} holds {} gains for the {} template; --template {} takes {}: drop \
+                     --template, or give --gains",
+                    path.display(),
+                    r.gains.len(),
+                    r.template.name(),
+                    kind.name(),
+                    gain_names(kind).len()
+                );
+            }
+            let mut values = r.gain_values();
+            if kind == TemplateKind::Seed && values.len() == 3 {
+                eprintln!(
+                    "note: {} has an integral gain {} that the seed template does not use",
+                    path.display(),
+                    values[2]
+                );
+                values.truncate(2);
+            }
             let bytes = std::fs::read(path)?;
             let sha256: String = Sha256::digest(&bytes)
                 .iter()
                 .map(|b| format!("{b:02x}"))
                 .collect();
-            if record.integral_gain != 0.0 {
-                eprintln!(
-                    "note: {} has an integral gain {} that the seed template does not use",
-                    path.display(),
-                    record.integral_gain
-                );
-            }
             (
-                record.gains.to_vec(),
+                values,
                 GainSource::ResultFile {
                     path: path.display().to_string(),
                     sha256,
-                    config_hash: record.config_hash.clone(),
+                    config_hash: r.config_hash.clone(),
                 },
             )
         }
-        (Some(_), _, TemplateKind::Htway) => bail!(
-            "--result holds the seed model's 2 gains; the htway template takes 4: use --gains \
-             KGYROANGLE,KGYROSPEED,KPOS,KSPEED or deploy.htway_gains"
-        ),
-        (Some(_), _, TemplateKind::Servo) => bail!(
-            "--result holds the seed model's 2 gains; the servo template takes 5: use --gains \
-             K_THETA,K_PSI,K_THETA_DOT,K_PSI_DOT,K_I, or neither for the NXTway-GS design"
-        ),
-        (None, Some(list), _) => (list.0.clone(), GainSource::CommandLine),
-        (None, None, TemplateKind::Servo) => {
+        (_, _, Some(list), _) => (list.0.clone(), GainSource::CommandLine),
+        (_, _, None, TemplateKind::Servo) => {
             // The robot file's own robot and weights; the published NXTway-GS on a seed file.
             let robot = RobotConfig::from_config(&config).unwrap_or(RobotConfig {
                 params: NxtwayParams::nxtway_gs(),
@@ -125,10 +138,10 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
                 .context("designing the servo LQR")?;
             (gains.vector().to_vec(), GainSource::ServoDesign)
         }
-        (None, None, TemplateKind::Htway) => {
+        (_, _, None, TemplateKind::Htway) => {
             (config.deploy.htway_gains.to_vec(), GainSource::Config)
         }
-        (None, None, TemplateKind::Seed) => {
+        (_, _, None, TemplateKind::Seed) => {
             bail!("give the gains: --result result.toml (from nxtbal tune) or --gains K1,K2")
         }
     };
@@ -202,10 +215,14 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
             .map(|(_, c)| f64::from(c.on_brick)).collect::<Vec<_>>(),
         "bytes": bytes,
         "rxe_version": format!("{}.{}", compiled.version.major, compiled.version.minor),
+        "loop_period_ms": config.deploy.loop_period_ms,
         "dry_run": args.dry_run,
         "verified": false,
         "started": false,
     });
+    if let Some(w) = &with_result {
+        summary["differs_from_result"] = serde_json::json!(w.differences);
+    }
     if let Some(dir) = &out {
         summary["out"] = serde_json::json!(dir.display().to_string());
     }

@@ -85,11 +85,23 @@ pub struct ConfigArgs {
     pub overrides: Vec<String>,
 }
 
+/// The robot file every subcommand uses when `--config` is not given and it exists.
+pub const DEFAULT_CONFIG_FILE: &str = "nxtbal.toml";
+
 impl ConfigArgs {
-    /// Loads and validates the config.
+    /// The config file: `--config`, else `./nxtbal.toml` when it exists, else none (embedded).
+    pub fn path(&self) -> Option<PathBuf> {
+        self.config.clone().or_else(|| {
+            let local = PathBuf::from(DEFAULT_CONFIG_FILE);
+            local.is_file().then_some(local)
+        })
+    }
+
+    /// Loads and validates the config, saying on stderr which one it used.
     pub fn load(&self) -> anyhow::Result<Config> {
-        match &self.config {
-            Some(path) => Config::load(path, &self.overrides)
+        eprintln!("config: {}", self.origin());
+        match self.path() {
+            Some(path) => Config::load(&path, &self.overrides)
                 .with_context(|| format!("loading the config {}", path.display())),
             None => Config::from_toml_str(
                 nxtbal::io::config::SEED_CONFIG_TOML,
@@ -102,12 +114,61 @@ impl ConfigArgs {
 
     /// A short name of the config's origin, for headers.
     pub fn origin(&self) -> String {
-        self.config
-            .as_ref()
+        self.path()
             .map_or("embedded simplebalance.toml".into(), |p| {
                 p.display().to_string()
             })
     }
+
+    /// A tune result and the config to use with it: the result's own config with `--set`
+    /// applied, or `--config FILE` (with `--set`) when given, and what differs from the config
+    /// the result was tuned on (`key: tuned → used`).
+    pub fn load_with_result(&self, path: &std::path::Path) -> anyhow::Result<WithResult> {
+        use nxtbal::io::result::{config_differences, TuneResult};
+        let result = TuneResult::load(path)
+            .with_context(|| format!("loading the tune result {}", path.display()))?;
+        let tuned = result.config(&[])?;
+        let config = match &self.config {
+            Some(_) => self.load()?,
+            None => {
+                eprintln!("config: the one stored in {}", path.display());
+                result.config(&self.overrides).with_context(|| {
+                    format!("applying --set to the config of {}", path.display())
+                })?
+            }
+        };
+        if config.kind() != result.model {
+            anyhow::bail!(
+                "{} was tuned on model.kind = {:?}, but the config is model.kind = {:?}: drop \
+                 --config to use the result's own",
+                path.display(),
+                result.model.name(),
+                config.kind().name()
+            );
+        }
+        let differences = config_differences(&tuned, &config);
+        for d in &differences {
+            eprintln!(
+                "note: differs from what {} was tuned for: {d}",
+                path.display()
+            );
+        }
+        Ok(WithResult {
+            result,
+            config,
+            differences,
+        })
+    }
+}
+
+/// A tune result with the config it runs on ([`ConfigArgs::load_with_result`]).
+pub struct WithResult {
+    /// The result.
+    pub result: nxtbal::io::result::TuneResult,
+    /// The config to use.
+    pub config: Config,
+    /// Keys whose values differ from the result's config, `key: tuned → used`.
+    pub differences: Vec<String>,
 }
 
 /// An error with its own exit code (e.g. 130 after Ctrl-C); `main` prints the message.

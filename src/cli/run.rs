@@ -7,7 +7,6 @@ use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
 use nxtbal::control::servo::LqrDesign;
 use nxtbal::io::config::{Config, ModelKind, TemplateKind};
-use nxtbal::io::result::TuneRecord;
 use nxtbal::model::nxtway::RobotConfig;
 use nxtbal::model::Gains;
 use nxtbal::workflows::run_nxtway::{run_robot, Program, RobotRunOptions};
@@ -88,17 +87,34 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
             args.push.unwrap_or_default()
         );
     }
-    let loaded = args.config.load()?;
-    let template = match args.template {
-        Some(t) => t,
-        None => match loaded.deploy.template {
-            TemplateKind::Seed => Template::Seed,
-            TemplateKind::Htway => Template::Htway,
-            TemplateKind::Servo => Template::Servo,
-        },
+    let with_result = match &args.result {
+        Some(path) => Some(args.config.load_with_result(path)?),
+        None => None,
     };
+    let loaded = match &with_result {
+        Some(w) => w.config.clone(),
+        None => args.config.load()?,
+    };
+    let template = match (args.template, &with_result) {
+        (Some(t), _) => t,
+        (None, Some(w)) => template_arg(w.result.template),
+        (None, None) => template_arg(loaded.deploy.template),
+    };
+    if let Some(w) = &with_result {
+        if template_arg(w.result.template) != template {
+            bail!(
+                "{} holds gains for the {} template, not {:?}: drop --template",
+                args.result
+                    .as_deref()
+                    .unwrap_or(std::path::Path::new(""))
+                    .display(),
+                w.result.template.name(),
+                template
+            );
+        }
+    }
     if loaded.kind() == ModelKind::Nxtway {
-        return run_on_robot(args, loaded, template);
+        return run_on_robot(args, loaded, template, with_result.as_ref());
     }
     if template != Template::Seed {
         bail!(
@@ -106,23 +122,19 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
              (--config data/simplebalance-full.toml, or `nxtbal init --model nxtway`)"
         );
     }
-    let (config, gains, origin) = match (&args.result, args.gains.clone()) {
-        (Some(path), _) => {
-            let record =
-                TuneRecord::load(path).with_context(|| format!("loading {}", path.display()))?;
-            let mut config = record.config.clone();
-            // Run settings and the virtual robot may be overridden; the model comes from the result.
-            let overrides = loaded;
-            config.run = overrides.run;
-            config.deploy = overrides.deploy;
-            config.virtual_brick = overrides.virtual_brick;
-            config.gyro = overrides.gyro.or(config.gyro);
-            (
-                config,
-                record.gains(),
-                format!("{} ({})", path.display(), &record.config_hash[..12]),
-            )
-        }
+    let (config, gains, origin) = match (&with_result, args.gains.clone()) {
+        (Some(w), _) => (
+            loaded,
+            seed_gains(w.result.gain_values())?,
+            format!(
+                "{} ({})",
+                args.result
+                    .as_deref()
+                    .unwrap_or(std::path::Path::new(""))
+                    .display(),
+                &w.result.config_hash[..12]
+            ),
+        ),
         (None, Some(g)) => (loaded, seed_gains(g.0)?, "--gains".to_string()),
         (None, None) => {
             bail!("give the gains: --result result.toml (from nxtbal tune) or --gains K1,K2")
@@ -150,6 +162,14 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     )
 }
 
+fn template_arg(kind: TemplateKind) -> Template {
+    match kind {
+        TemplateKind::Seed => Template::Seed,
+        TemplateKind::Htway => Template::Htway,
+        TemplateKind::Servo => Template::Servo,
+    }
+}
+
 fn seed_gains(g: Vec<f64>) -> anyhow::Result<Gains> {
     match g.as_slice() {
         [k1, k2] => Ok(Gains::state_feedback(*k1, *k2)),
@@ -164,7 +184,11 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
     if !(args.duration.is_finite() && args.duration > 0.0) {
         bail!("--duration {} must be positive", args.duration);
     }
-    let config = args.config.load()?;
+    // A result gives the program's settings (its name, ports, period) as it was tuned for.
+    let config = match &args.result {
+        Some(path) => args.config.load_with_result(path)?.config,
+        None => args.config.load()?,
+    };
     let mode = if args.host_loop {
         let g = args
             .gains
@@ -356,17 +380,22 @@ fn brick_chart(
 
 /// The realistic robot: the servo law or the seed's program on an NXTway-GS model, with the
 /// loop period and overhead the config says (`deploy.loop_period_ms`, `run.overhead_ms`).
-fn run_on_robot(args: &RunArgs, config: Config, template: Template) -> anyhow::Result<()> {
+fn run_on_robot(
+    args: &RunArgs,
+    config: Config,
+    template: Template,
+    with_result: Option<&super::WithResult>,
+) -> anyhow::Result<()> {
     let robot = RobotConfig::from_config(&config)?;
     if args.result.is_some() && template != Template::Servo {
         bail!("on a robot file, --result is for --template servo (a result of `nxtbal tune --config data/nxtway-gs.toml`)");
     }
     let (program, label, origin) = match template {
         Template::Servo => {
-            let from_result = match &args.result {
-                Some(path) => Some(servo_result(path)?),
-                None => None,
-            };
+            let from_result = with_result.map(|w| {
+                let v = w.result.gain_values();
+                nxtbal::control::servo::ServoGains::from_vector([v[0], v[1], v[2], v[3], v[4]])
+            });
             let gains = match &args.gains {
                 _ if from_result.is_some() => from_result.clone().expect("checked"),
                 Some(GainList(g)) if g.len() == 5 => {
@@ -446,30 +475,6 @@ fn run_on_robot(args: &RunArgs, config: Config, template: Template) -> anyhow::R
         args.config.origin()
     );
     show(args, &samples, &report, &label, &origin, &loop_note)
-}
-
-/// The servo gains of a robot tune's `result.toml` (`k_f` and `k_i`).
-fn servo_result(path: &std::path::Path) -> anyhow::Result<nxtbal::control::servo::ServoGains> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let table: toml::Table = text
-        .parse()
-        .with_context(|| format!("{} is not TOML", path.display()))?;
-    let k_f: Vec<f64> = table
-        .get("k_f")
-        .and_then(|v| v.as_array())
-        .map(|a| a.iter().filter_map(|x| x.as_float()).collect())
-        .unwrap_or_default();
-    let k_i = table.get("k_i").and_then(|v| v.as_float());
-    match (k_f.as_slice(), k_i) {
-        ([a, b, c, d], Some(ki)) if [*a, *b, *c, *d, ki].iter().all(|v| v.is_finite()) => {
-            Ok(nxtbal::control::servo::ServoGains::from_vector([*a, *b, *c, *d, ki]))
-        }
-        _ => bail!(
-            "{} has no servo gains (`k_f` = 4 numbers and `k_i`): is it a result of `nxtbal tune --config data/nxtway-gs.toml`?",
-            path.display()
-        ),
-    }
 }
 
 /// Runs a simulation, writing `run.csv` as the loops come.

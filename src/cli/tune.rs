@@ -7,8 +7,9 @@ use super::{out_dir, ConfigArgs};
 use anyhow::Context;
 use clap::{Args, ValueEnum};
 use nxtbal::control::tune::{closed_loop_poles, tune, TuneOutcome};
+use nxtbal::io::config::TemplateKind;
 use nxtbal::io::config::{Config, Method, ModelKind};
-use nxtbal::io::result::TuneRecord;
+use nxtbal::io::result::{Costs, Gain, TuneResult};
 use nxtbal::model::{simulate, SimSetup};
 use std::path::PathBuf;
 
@@ -193,7 +194,7 @@ fn write_outputs(
     config: &Config,
     outcome: &TuneOutcome,
 ) -> anyhow::Result<Vec<PathBuf>> {
-    let record = TuneRecord::new(outcome, config);
+    let record = seed_result(outcome, config);
     let result_path = dir.join("result.toml");
     nxtbal::io::write_atomic(&result_path, record.to_toml_string().as_bytes())
         .with_context(|| format!("writing {}", result_path.display()))?;
@@ -220,6 +221,66 @@ fn write_outputs(
         ),
     )?);
     Ok(files)
+}
+
+/// The seed tune's `result.toml`: the seed template's K1, K2 (and KI when a Ziegler–Nichols row
+/// has one), for `u = -K x` in m/s².
+fn seed_result(outcome: &TuneOutcome, config: &Config) -> TuneResult {
+    let gain = |name: &str, value: f64, unit: &str| Gain {
+        name: name.into(),
+        value,
+        unit: unit.into(),
+    };
+    let g = outcome.gains;
+    let mut gains = vec![
+        gain("K1", g.k1, "m/s^2 per rad"),
+        gain("K2", g.k2, "m/s^2 per rad/s"),
+    ];
+    if g.ki != 0.0 {
+        gains.push(gain("KI", g.ki, "m/s^2 per rad s"));
+    }
+    let mut r = TuneResult::on(config, outcome.method.name(), TemplateKind::Seed, gains);
+    r.seed = config.tune.seed;
+    r.evaluations = outcome.evaluations;
+    r.wall_s = outcome.wall_s;
+    r.cost = Costs {
+        kind: outcome.cost_kind.name().into(),
+        nominal: outcome.cost,
+        ..Costs::default()
+    };
+    let mut details = toml::Table::new();
+    if let Some((row, p)) = outcome.swarm {
+        swarm_details(&mut details, &row, p.swarm_size);
+        details.insert("omega".into(), p.omega.into());
+        details.insert("phi_p".into(), p.phi_p.into());
+        details.insert("phi_g".into(), p.phi_g.into());
+        let termination = match outcome.termination {
+            Some(nxtbal::optim::Termination::TargetCost) => "target-cost",
+            _ => "budget",
+        };
+        details.insert("termination".into(), termination.into());
+    }
+    if let Some(pid) = outcome.pid {
+        details.insert("pid_kp".into(), pid.kp.into());
+        details.insert("pid_ki_per_s".into(), pid.ki.into());
+        details.insert("pid_kd_s".into(), pid.kd.into());
+    }
+    r.method_details = (!details.is_empty()).then_some(details);
+    r
+}
+
+/// Records Pedersen's row and the swarm size in a result's `method_details`.
+pub fn swarm_details(
+    details: &mut toml::Table,
+    row: &nxtbal::optim::pedersen::TableRow,
+    swarm_size: usize,
+) {
+    let text = format!(
+        "{} dims / {} evaluations / {}",
+        row.dims, row.evaluations, row.variant
+    );
+    details.insert("table_row".into(), text.into());
+    details.insert("swarm_size".into(), (swarm_size as i64).into());
 }
 
 /// Writes `convergence.csv` and its plot (nothing for a method without a history).

@@ -6,9 +6,10 @@ use super::progress::SwarmBar;
 use super::simulate::print_files;
 use anyhow::Context;
 use nxtbal::control::robust::{tune_robot, RobotMethod, RobotTuneOutcome};
-use nxtbal::io::config::Config;
+use nxtbal::io::config::{Config, TemplateKind};
+use nxtbal::io::result::{Costs, Gain, Margins, TuneResult};
 use nxtbal::model::nxtway::RobotConfig;
-use serde::Serialize;
+use nxtbal::nxc::generate::gain_names;
 use std::path::{Path, PathBuf};
 
 /// What `tune` passes on for a robot file.
@@ -29,33 +30,6 @@ pub struct RobotArgs<'a> {
     pub json: bool,
     /// `--quiet`.
     pub quiet: bool,
-}
-
-/// The `result.toml` of a robot tuning.
-#[derive(Serialize)]
-struct RobotTuneRecord<'a> {
-    method: &'static str,
-    robust: bool,
-    aggregate: &'static str,
-    seed: u64,
-    config: String,
-    config_hash: String,
-    k_f: [f64; 4],
-    k_i: f64,
-    lqr_gains: [f64; 5],
-    cost: f64,
-    nominal_cost: f64,
-    robust_cost: f64,
-    worst_cost: f64,
-    falls: usize,
-    scenarios: usize,
-    evaluations: u64,
-    max_push_deg_s: f64,
-    max_drift_counts_per_min: f64,
-    margin_duration_s: f64,
-    wall_s: f64,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    swarm: Option<&'a nxtbal::optim::pedersen::TableRow>,
 }
 
 /// Runs `tune` on a robot file.
@@ -106,7 +80,7 @@ pub fn run(args: &RobotArgs<'_>) -> anyhow::Result<()> {
     bar.finish();
     let outcome = outcome.context("tuning")?;
     let dir = out_dir(args.out, "tune")?;
-    let files = write_outputs(&dir, origin, &hash, &outcome)?;
+    let files = write_outputs(&dir, &args.config, &outcome)?;
     let m = &outcome.margins;
     if args.json {
         let json = serde_json::json!({
@@ -169,36 +143,61 @@ pub fn run(args: &RobotArgs<'_>) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn write_outputs(
-    dir: &Path,
-    origin: &str,
-    hash: &str,
-    outcome: &RobotTuneOutcome,
-) -> anyhow::Result<Vec<PathBuf>> {
-    let record = RobotTuneRecord {
-        method: outcome.method.name(),
-        robust: outcome.robust,
-        aggregate: outcome.aggregate.name(),
-        seed: outcome.seed,
-        config: origin.to_string(),
-        config_hash: hash.to_string(),
-        k_f: outcome.k_f,
-        k_i: outcome.k_i,
-        lqr_gains: outcome.lqr_gains,
-        cost: outcome.cost,
-        nominal_cost: outcome.nominal_cost,
-        robust_cost: outcome.robust_cost,
-        worst_cost: outcome.worst_cost,
-        falls: outcome.falls,
-        scenarios: outcome.scenarios,
-        evaluations: outcome.evaluations,
+/// The robot tune's `result.toml`: the servo template's five gains.
+fn robot_result(config: &Config, outcome: &RobotTuneOutcome) -> TuneResult {
+    let units = ["V/rad", "V/rad", "V s/rad", "V s/rad", "V/(rad s)"];
+    let gains = gain_names(TemplateKind::Servo)
+        .iter()
+        .zip(outcome.gains())
+        .zip(units)
+        .map(|((name, value), unit)| Gain {
+            name: name.to_string(),
+            value,
+            unit: unit.into(),
+        })
+        .collect();
+    let mut r = TuneResult::on(config, outcome.method.name(), TemplateKind::Servo, gains);
+    r.robust = outcome.robust;
+    r.seed = outcome.seed;
+    r.evaluations = outcome.evaluations;
+    r.wall_s = outcome.wall_s;
+    r.cost = Costs {
+        kind: "quadratic".into(),
+        nominal: outcome.nominal_cost,
+        aggregate: Some(outcome.aggregate.name().into()),
+        over_scenarios: Some(outcome.robust_cost),
+        worst: Some(outcome.worst_cost),
+        scenarios: Some(outcome.scenarios),
+        falls: Some(outcome.falls),
+    };
+    r.margins = Some(Margins {
         max_push_deg_s: outcome.margins.max_push_deg_s,
         max_drift_counts_per_min: outcome.margins.max_drift_counts_per_min,
-        margin_duration_s: outcome.margins.duration_s,
-        wall_s: outcome.wall_s,
-        swarm: outcome.swarm.as_ref(),
-    };
-    let text = toml::to_string(&record).context("formatting result.toml")?;
+        duration_s: outcome.margins.duration_s,
+    });
+    let mut details = toml::Table::new();
+    details.insert(
+        "lqr_gains".into(),
+        outcome
+            .lqr_gains
+            .iter()
+            .map(|g| toml::Value::from(*g))
+            .collect::<Vec<_>>()
+            .into(),
+    );
+    if let Some(row) = &outcome.swarm {
+        super::tune::swarm_details(&mut details, row, row.params.swarm_size);
+    }
+    r.method_details = Some(details);
+    r
+}
+
+fn write_outputs(
+    dir: &Path,
+    config: &Config,
+    outcome: &RobotTuneOutcome,
+) -> anyhow::Result<Vec<PathBuf>> {
+    let text = robot_result(config, outcome).to_toml_string();
     let result_path = dir.join("result.toml");
     nxtbal::io::write_atomic(&result_path, text.as_bytes())
         .with_context(|| format!("writing {}", result_path.display()))?;
