@@ -5,7 +5,7 @@
 //! are signed, x/0 = 0 and x%0 = x; comparisons are unsigned when either type is unsigned. If
 //! any operand or the destination is a float, the operation is done in `f32`.
 
-use super::dataspace::{Base, Place};
+use super::dataspace::Place;
 use super::io::{INPUT_FIELDS, INPUT_PORTS, OUTPUT_FIELDS, OUTPUT_PORTS};
 use super::opcodes::{op, Instr, Short};
 use super::rxe::{TypeCode, NOT_A_DS_ID};
@@ -702,7 +702,10 @@ impl<I: Io> Vm<I> {
         let t = self.ds.type_of(s.id)?;
         if t == TypeCode::Float {
             let x = self.ds.get_f32(s)?;
-            if x > 9_999_999_999_999.99f32 || x < -999_999_999_999.99f32 {
+            if x.is_nan() {
+                return Ok("nan".into()); // C's printf; the range test below is false for NaN
+            }
+            if !(-999_999_999_999.99f32..=9_999_999_999_999.99f32).contains(&x) {
                 return Ok(format_g6(x as f64));
             }
             let two = format!("{:.2}", x as f64);
@@ -1182,11 +1185,6 @@ fn trim_zeros(s: &str) -> &str {
     } else {
         s
     }
-}
-
-#[allow(dead_code)]
-fn _base_is_used(b: Base) -> Base {
-    b
 }
 
 #[cfg(test)]

@@ -303,10 +303,8 @@ impl<I: Io> Vm<I> {
             }
         }
         let mut budget = self.settings.instructions_per_ms.max(1);
-        loop {
-            let Some(&head) = self.run_q.front() else {
-                break; // all asleep (or done)
-            };
+        // Until all are asleep (or done), or the frame's time is used up.
+        while let Some(&head) = self.run_q.front() {
             let result = self.interp_from_clump(head, &mut budget);
             match result {
                 Err(f) => {
