@@ -218,10 +218,10 @@ pub enum LoadError {
         /// DSDefaultsSize.
         total: u16,
     },
-    /// DV[0] does not describe the dope-vector array at DVArrayOffset.
+    /// Dope vector 0 does not describe the dope-vector array at DVArrayOffset.
     #[error("dope vector 0 says the DV array is at {dv0_offset}, but DVArrayOffset (0x20) is {dv_array_offset} (ERR_FILE)")]
     DopeVectorArray {
-        /// DV[0].Offset.
+        /// Offset field of dope vector 0.
         dv0_offset: u16,
         /// DVArrayOffset.
         dv_array_offset: u16,
