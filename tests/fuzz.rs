@@ -314,6 +314,29 @@ fn the_config_loader_with_set_never_panics() {
 }
 
 #[test]
+fn the_rxe_loader_never_panics() {
+    // Mutations of a real program (nbc's output for the servo template) reach past the header.
+    let real = include_bytes!("vm/fixtures/servo.rxe");
+    assert!(nxtbal::vm::rxe::Program::load(real).is_ok());
+    let mut g = Gen::new(7);
+    for _ in 0..N {
+        let mut bytes = real.to_vec();
+        for _ in 0..1 + g.below(4) {
+            let at = g.below(bytes.len());
+            bytes[at] = match g.below(3) {
+                0 => g.byte(),
+                1 => 0xFF,
+                _ => 0,
+            };
+        }
+        if g.below(8) == 0 {
+            bytes.truncate(g.below(bytes.len()));
+        }
+        let _ = nxtbal::vm::rxe::Program::load(&bytes);
+    }
+}
+
+#[test]
 fn the_rxe_check_never_panics() {
     let mut g = Gen::new(6);
     for _ in 0..N {

@@ -28,4 +28,5 @@ fuzz_target!(|data: &[u8]| {
     let _ = ReadReply::decode_reply(r);
     let _ = WriteReply::decode_reply(r);
     let _ = nxtbal::nxc::nbc::check_rxe(data);
+    let _ = nxtbal::vm::rxe::Program::load(data);
 });
