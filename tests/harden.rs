@@ -324,3 +324,55 @@ fn a_slow_brick_hits_the_transfer_deadline() {
         "{took:?}"
     );
 }
+
+#[test]
+fn values_that_would_eat_the_machine_are_refused_with_their_limit() {
+    let cases: &[(&[&str], &str)] = &[
+        (
+            &["tune", "--set", "tune.swarm_size=1000000000"],
+            "tune.swarm_size",
+        ),
+        (
+            &["tune", "--set", "tune.evaluations=1000000000000"],
+            "must be in 1..=5000000",
+        ),
+        (
+            &["gyro-idle", "--brick", "sim", "--samples", "1000000000"],
+            "outside 3..=100000",
+        ),
+        (
+            &["gyro-idle", "--brick", "sim", "--period-ms", "1e308"],
+            "outside (0, 60000] ms",
+        ),
+        (
+            &[
+                "gyro-idle",
+                "--brick",
+                "sim",
+                "--set",
+                "virtual.command_latency_ms=1e8",
+            ],
+            "must be in 0..=1000 ms",
+        ),
+        (
+            &["brick", "info", "--brick", "sim", "--config", "/dev/zero"],
+            "not a regular file",
+        ),
+    ];
+    for (args, says) in cases {
+        let started = Instant::now();
+        nxtbal()
+            .args(*args)
+            .timeout(Duration::from_secs(20))
+            .assert()
+            .failure()
+            .stderr(predicate::str::contains(*says));
+        assert!(started.elapsed() < Duration::from_secs(10), "{args:?}");
+    }
+    nxtbal()
+        .args(["brick", "push", "--brick", "sim", "/dev/zero"])
+        .timeout(Duration::from_secs(20))
+        .assert()
+        .failure()
+        .stderr(predicate::str::contains("not a regular file"));
+}

@@ -424,13 +424,41 @@ pub struct GyroIdleArgs {
     quiet: bool,
 }
 
+/// Most readings `gyro-idle` takes.
+pub const MAX_GYRO_SAMPLES: usize = 100_000;
+/// Longest `gyro-idle` run, s.
+pub const MAX_GYRO_IDLE_S: f64 = 3600.0;
+/// Most calibration attempts.
+pub const MAX_CALIBRATE_ATTEMPTS: usize = 1000;
+
 /// Runs `gyro-idle`.
 pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
-    if args.samples < 3
-        || !(args.period_ms.is_finite() && args.period_ms > 0.0)
-        || !(args.loop_period_ms.is_finite() && args.loop_period_ms > 0.0)
+    if !(3..=MAX_GYRO_SAMPLES).contains(&args.samples) {
+        anyhow::bail!(
+            "--samples {} is outside 3..={MAX_GYRO_SAMPLES}",
+            args.samples
+        );
+    }
+    if !(args.period_ms.is_finite() && args.period_ms > 0.0 && args.period_ms <= 60_000.0) {
+        anyhow::bail!("--period-ms {} is outside (0, 60000] ms", args.period_ms);
+    }
+    if !(args.loop_period_ms.is_finite()
+        && args.loop_period_ms > 0.0
+        && args.loop_period_ms <= 1000.0)
     {
-        anyhow::bail!("--samples must be at least 3 and --period-ms and --loop-period-ms positive");
+        anyhow::bail!(
+            "--loop-period-ms {} is outside (0, 1000] ms",
+            args.loop_period_ms
+        );
+    }
+    let planned_s = args.samples as f64 * args.period_ms / 1000.0;
+    if planned_s > MAX_GYRO_IDLE_S {
+        anyhow::bail!(
+            "--samples {} at --period-ms {} would take {planned_s:.0} s, more than the limit of \
+             {MAX_GYRO_IDLE_S} s; take fewer readings or shorten the period",
+            args.samples,
+            args.period_ms
+        );
     }
     let config = args.config.load()?;
     let dir = out_dir(&args.out, "gyro-idle")?;
@@ -639,6 +667,12 @@ pub struct CalibrateArgs {
 
 /// Runs `calibrate`.
 pub fn calibrate_cmd(args: &CalibrateArgs) -> anyhow::Result<()> {
+    if !(1..=MAX_CALIBRATE_ATTEMPTS).contains(&args.max_attempts) {
+        anyhow::bail!(
+            "--max-attempts {} is outside 1..={MAX_CALIBRATE_ATTEMPTS}",
+            args.max_attempts
+        );
+    }
     let config = args.config.load()?;
     let conn = args.brick.open(&config)?;
     let mut brick = Brick::new(conn.transport);

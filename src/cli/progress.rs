@@ -14,7 +14,7 @@ impl SwarmBar {
         SwarmBar {
             bar: bar(
                 budget,
-                "{spinner} tuning [{bar:30}] {pos}/{len} evaluations, best cost {msg} ({elapsed})",
+                "{spinner} tuning [{bar:30}] {pos}/{len} evaluations, best cost {msg}, {eta} left ({elapsed})",
                 quiet,
             ),
         }

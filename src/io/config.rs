@@ -721,6 +721,15 @@ pub enum ConfigError {
     },
 }
 
+/// Most evaluations a tune may ask for: about 7 minutes at the ~12,000 evaluations/s measured
+/// for the seed's tune on a shared 2-core machine.
+pub const MAX_EVALUATIONS: u64 = 5_000_000;
+/// An NXT's whole flash, bytes (256 KiB): the most a virtual brick has, and the most a real one
+/// can report (`nxt::brick` checks sizes against it).
+pub const NXT_FLASH_BYTES: u32 = 256 * 1024;
+/// Largest swarm (a few MB of particles).
+pub const MAX_SWARM_SIZE: usize = 100_000;
+
 fn invalid(key: &str, value: impl fmt::Debug, rule: &str) -> ConfigError {
     ConfigError::Invalid {
         key: key.to_string(),
@@ -887,11 +896,19 @@ impl Config {
         finite_vec("sim.initial_state", &s.initial_state, 2)?;
 
         let t = &self.tune;
-        if t.evaluations == 0 {
-            return Err(invalid("tune.evaluations", 0, "must be at least 1"));
+        if !(1..=MAX_EVALUATIONS).contains(&t.evaluations) {
+            return Err(invalid(
+                "tune.evaluations",
+                t.evaluations,
+                &format!("must be in 1..={MAX_EVALUATIONS} (the most takes minutes)"),
+            ));
         }
-        if t.swarm_size == Some(0) {
-            return Err(invalid("tune.swarm_size", 0, "must be at least 1"));
+        if let Some(n) = t.swarm_size.filter(|n| !(1..=MAX_SWARM_SIZE).contains(n)) {
+            return Err(invalid(
+                "tune.swarm_size",
+                n,
+                &format!("must be in 1..={MAX_SWARM_SIZE}"),
+            ));
         }
         finite_vec("tune.init_min", &t.init_min, 2)?;
         finite_vec("tune.init_max", &t.init_max, 2)?;
@@ -950,11 +967,18 @@ impl Config {
                 "must be in 1..=65535",
             ));
         }
-        if !(v.command_latency_ms.is_finite() && v.command_latency_ms >= 0.0) {
+        if !(v.command_latency_ms.is_finite() && (0.0..=1000.0).contains(&v.command_latency_ms)) {
             return Err(invalid(
                 "virtual.command_latency_ms",
                 v.command_latency_ms,
-                "must be a finite number >= 0",
+                "must be in 0..=1000 ms",
+            ));
+        }
+        if v.flash_bytes > NXT_FLASH_BYTES {
+            return Err(invalid(
+                "virtual.flash_bytes",
+                v.flash_bytes,
+                &format!("must be at most {NXT_FLASH_BYTES} (an NXT's whole flash)"),
             ));
         }
         if !(v.server.idle_timeout_s.is_finite()
@@ -1015,11 +1039,11 @@ impl Config {
         positive("virtual.gyro.counts_per_deg_s", v.gyro.counts_per_deg_s)?;
         self.deploy.validate()?;
         let r = &self.run;
-        if !(r.overhead_ms.is_finite() && r.overhead_ms >= 0.0) {
+        if !(r.overhead_ms.is_finite() && (0.0..=1000.0).contains(&r.overhead_ms)) {
             return Err(invalid(
                 "run.overhead_ms",
                 r.overhead_ms,
-                "must be a finite number >= 0",
+                "must be in 0..=1000 ms",
             ));
         }
         if !(r.fall_angle_deg > 0.0 && r.fall_angle_deg < 90.0) {
