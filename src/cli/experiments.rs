@@ -627,6 +627,13 @@ pub struct GyroIdleArgs {
     quiet: bool,
 }
 
+/// Most readings `gyro-idle` takes.
+pub const MAX_GYRO_SAMPLES: usize = 100_000;
+/// Longest `gyro-idle` run, s.
+pub const MAX_GYRO_IDLE_S: f64 = 3600.0;
+/// Most calibration attempts.
+pub const MAX_CALIBRATE_ATTEMPTS: usize = 1000;
+
 /// Runs `gyro-idle`.
 pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
     let config = args.config.load()?;
@@ -638,11 +645,29 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
     let loop_period_ms = args
         .loop_period_ms
         .unwrap_or(f64::from(config.deploy.loop_period_ms));
-    if args.samples < 3
-        || !(args.period_ms.is_finite() && args.period_ms > 0.0)
-        || !(loop_period_ms.is_finite() && loop_period_ms > 0.0)
-    {
-        anyhow::bail!("--samples must be at least 3 and --period-ms and --loop-period-ms positive");
+    if !(3..=MAX_GYRO_SAMPLES).contains(&args.samples) {
+        anyhow::bail!(
+            "--samples {} is outside 3..={MAX_GYRO_SAMPLES}",
+            args.samples
+        );
+    }
+    if !(args.period_ms.is_finite() && args.period_ms > 0.0 && args.period_ms <= 60_000.0) {
+        anyhow::bail!("--period-ms {} is outside (0, 60000] ms", args.period_ms);
+    }
+    if !(loop_period_ms.is_finite() && loop_period_ms > 0.0 && loop_period_ms <= 1000.0) {
+        anyhow::bail!(
+            "--loop-period-ms {loop_period_ms} is outside (0, 1000] ms (it defaults to \
+             deploy.loop_period_ms)"
+        );
+    }
+    let planned_s = args.samples as f64 * args.period_ms / 1000.0;
+    if planned_s > MAX_GYRO_IDLE_S {
+        anyhow::bail!(
+            "--samples {} at --period-ms {} would take {planned_s:.0} s, more than the limit of \
+             {MAX_GYRO_IDLE_S} s; take fewer readings or shorten the period",
+            args.samples,
+            args.period_ms
+        );
     }
     let dir = out_dir(&args.out, "gyro-idle")?;
     let csv_path = dir.join("gyro_idle.csv");
@@ -865,6 +890,12 @@ pub struct CalibrateArgs {
 
 /// Runs `calibrate`.
 pub fn calibrate_cmd(args: &CalibrateArgs) -> anyhow::Result<()> {
+    if !(1..=MAX_CALIBRATE_ATTEMPTS).contains(&args.max_attempts) {
+        anyhow::bail!(
+            "--max-attempts {} is outside 1..={MAX_CALIBRATE_ATTEMPTS}",
+            args.max_attempts
+        );
+    }
     let config = args.config.load()?;
     if let Some(path) = &args.write_config {
         // Before anything moves: the results must have somewhere to go.
