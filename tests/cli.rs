@@ -295,7 +295,7 @@ fn no_usb_brick_is_diagnosed_and_never_falls_back() {
         .assert()
         .code(2)
         .stderr(predicate::str::contains(
-            "use usb, usb:SERIAL, bt:PATH, tcp:HOST:PORT or sim",
+            "use usb, usb:SERIAL, bt:AA:BB:CC:DD:EE:FF, bt:PATH, tcp:HOST:PORT or sim",
         ));
     nxtbal()
         .args(["brick", "serve"])
