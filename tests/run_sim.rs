@@ -54,6 +54,9 @@ fn held_upright_with_drift_the_estimate_walks_off_as_the_integrated_drift() {
     config.virtual_brick.gyro.noise_std_counts = 0.6;
     config.virtual_brick.gyro.drift_counts_per_min = 6.0;
     config.deploy.gyro_ema_weight = 0.0;
+    // The deployed program stops the motors after fall_time_ms at full power, which the seed's
+    // gains reach at once; held by hand, keep it running for the whole run.
+    config.deploy.fall_time_ms = 60_000;
     let mut opts = options(&config, Gains::state_feedback(19800.0, 630.0), 20.0);
     opts.held = true;
     let mut last = None;
@@ -99,6 +102,7 @@ fn measured_gyro_figures_replace_the_virtual_ones() {
     config.virtual_brick.gyro.offset_counts = 600.0;
     config.virtual_brick.gyro.noise_std_counts = 0.6;
     config.deploy.gyro_ema_weight = 0.0;
+    config.deploy.fall_time_ms = 60_000; // held: the program's fall detection stays out of it
     let mut opts = options(&config, Gains::state_feedback(19800.0, 630.0), 20.0);
     opts.held = true;
     let still = run_sim(&config, &opts, &mut |_| {});

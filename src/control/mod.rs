@@ -4,6 +4,7 @@
 pub mod cost;
 pub mod deployed;
 pub mod design;
+pub mod driver;
 pub mod robust;
 pub mod servo;
 pub mod tune;

@@ -78,6 +78,11 @@ impl Gyro {
         &self.params
     }
 
+    /// Shifts the offset by `counts` from now on (e.g. the gyro warming up after calibration).
+    pub fn shift_offset(&mut self, counts: f64) {
+        self.params.offset_counts += counts;
+    }
+
     /// The offset (without noise) at time `t_s`, counts.
     pub fn offset_at(&self, t_s: f64) -> f64 {
         self.params.offset_counts + self.params.drift_counts_per_min * t_s / 60.0

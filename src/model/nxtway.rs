@@ -444,6 +444,103 @@ fn rk4<const N: usize>(f: impl Fn(&[f64; N]) -> [f64; N], x: &[f64; N], h: f64) 
     out
 }
 
+/// The nonlinear pitch/wheel model with its constants computed once: the same equations as
+/// [`derivatives`] (no yaw, the same voltage on both motors), cheaper per call. The closed-loop
+/// driver and the tuners integrate this one.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FastModel {
+    alpha: f64,
+    beta: f64,
+    fw: f64,
+    e11: f64,
+    e22: f64,
+    mlr: f64,
+    n2jm: f64,
+    mgl: f64,
+    radius_m: f64,
+    com_m: f64,
+}
+
+impl FastModel {
+    /// Precomputes the constants of `p`.
+    pub fn new(p: &NxtwayParams) -> FastModel {
+        let c = coefficients(p);
+        FastModel {
+            alpha: c.alpha,
+            beta: c.beta,
+            fw: p.friction_wheel_floor,
+            e11: c.e[(0, 0)],
+            e22: c.e[(1, 1)],
+            mlr: p.body_mass_kg * p.com_to_axle() * p.wheel_radius_m,
+            n2jm: p.gear_ratio.powi(2) * p.motor_inertia_kg_m2,
+            mgl: p.body_mass_kg * p.gravity_m_s2 * p.com_to_axle(),
+            radius_m: p.wheel_radius_m,
+            com_m: p.com_to_axle(),
+        }
+    }
+
+    /// `x'` for `x = [theta, psi, theta_dot, psi_dot]` with the same voltage on both motors
+    /// (`v_sum = vl + vr`, V).
+    pub fn derivatives(&self, x: &[f64; 4], v_sum: f64) -> [f64; 4] {
+        let [_, psi, th_d, psi_d] = *x;
+        let (s, co) = psi.sin_cos();
+        let f_th =
+            self.alpha * v_sum - 2.0 * (self.beta + self.fw) * th_d + 2.0 * self.beta * psi_d;
+        let f_psi = -self.alpha * v_sum + 2.0 * self.beta * th_d - 2.0 * self.beta * psi_d;
+        let e12 = self.mlr * co - 2.0 * self.n2jm;
+        let rhs1 = f_th + self.mlr * psi_d * psi_d * s;
+        let rhs2 = f_psi + self.mgl * s;
+        let det = self.e11 * self.e22 - e12 * e12;
+        [
+            th_d,
+            psi_d,
+            (self.e22 * rhs1 - e12 * rhs2) / det,
+            (self.e11 * rhs2 - e12 * rhs1) / det,
+        ]
+    }
+
+    /// One classical RK4 step over `h` s with `v_sum` held.
+    pub fn rk4(&self, x: &[f64; 4], v_sum: f64, h: f64) -> [f64; 4] {
+        rk4(|y| self.derivatives(y, v_sum), x, h)
+    }
+
+    /// The mass matrix `M(psi)` of the generalized coordinates `[theta, psi]`:
+    /// `[[E11, M L R cos psi − 2 n² Jm], [M L R cos psi − 2 n² Jm, E22]]`.
+    pub fn mass_matrix(&self, psi: f64) -> Matrix2<f64> {
+        let e12 = self.mlr * psi.cos() - 2.0 * self.n2jm;
+        Matrix2::new(self.e11, e12, e12, self.e22)
+    }
+
+    /// The change of `[theta_dot, psi_dot]` (rad/s) from a horizontal impulse of `impulse_n_s`
+    /// (N s, positive forward) on the body at its centre of mass, at pitch `psi`.
+    ///
+    /// The centre of mass is at `x = R theta + L sin psi`, so the impulse's Jacobian is
+    /// `J = ∂x/∂[theta, psi] = [R, L cos psi]`, and over an instant (forces finite, so positions
+    /// unchanged) the momentum balance `M Δq' = Jᵀ p` gives `Δq' = M⁻¹ Jᵀ p`. The wheels are free
+    /// to roll, so a push turns them as well as the body.
+    pub fn impulse_velocity_change(&self, psi: f64, impulse_n_s: f64) -> [f64; 2] {
+        let j = nalgebra::Vector2::new(self.radius_m, self.com_m * psi.cos());
+        match self.mass_matrix(psi).try_inverse() {
+            Some(m_inv) => {
+                let d = m_inv * j * impulse_n_s;
+                [d[0], d[1]]
+            }
+            None => [0.0; 2],
+        }
+    }
+
+    /// The impulse, N s, that changes the pitch rate by `pitch_rate_change_rad_s` at `psi`, and
+    /// the `[theta_dot, psi_dot]` change it makes (the wheel rate as the impulse dictates).
+    pub fn push(&self, psi: f64, pitch_rate_change_rad_s: f64) -> (f64, [f64; 2]) {
+        let unit = self.impulse_velocity_change(psi, 1.0);
+        if unit[1].abs() < 1e-12 || !unit[1].is_finite() {
+            return (0.0, [0.0; 2]);
+        }
+        let p = pitch_rate_change_rad_s / unit[1];
+        (p, [unit[0] * p, pitch_rate_change_rad_s])
+    }
+}
+
 /// Whether the pitch of `state = [theta, psi, ...]` is beyond `threshold_rad` (or not finite).
 pub fn is_fallen(state: &[f64; 4], threshold_rad: f64) -> bool {
     let psi = state[1].abs();

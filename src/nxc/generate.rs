@@ -17,13 +17,10 @@ pub const HTWAY_TEMPLATE: &str = include_str!("../../data/nxc/htway.nxc");
 /// The NXTway-GS servo controller (state feedback plus the integral of theta, in volts).
 pub const SERVO_TEMPLATE: &str = include_str!("../../data/nxc/servo.nxc");
 
-/// The servo template's battery low-pass: weight of the old value per loop (nxtOSEK's a_b).
-pub const SERVO_BATTERY_FILTER: f64 = 0.8;
-/// The servo template's wheel-speed low-pass: weight of the old value per loop (nxtOSEK's a_d).
-pub const SERVO_THETA_DOT_FILTER: f64 = 0.8;
-/// The servo template's floor on the full-scale motor voltage, V: a battery too flat to give it
-/// saturates the output (and fall detection stops the motors) instead of dividing by ~0.
-pub const SERVO_VMAX_FLOOR_V: f64 = 0.1;
+/// The servo template's filters and voltage floor live with the law the template runs.
+pub use crate::control::deployed::{
+    SERVO_BATTERY_FILTER, SERVO_THETA_DOT_FILTER, SERVO_VMAX_FLOOR_V,
+};
 
 /// The gain names `kind` takes, in `--gains` order.
 pub fn gain_names(kind: TemplateKind) -> &'static [&'static str] {

@@ -1,0 +1,551 @@
+//! The one closed-loop driver: a deployed program's law ([`crate::control::deployed`]) in closed
+//! loop with a simulated robot, as the program runs on the brick. `run --sim` (every template, both
+//! models) and the tuners' scenarios run this.
+//!
+//! What it simulates, in whole physics steps of 1 ms (so a loop period and its overhead never
+//! drift apart):
+//!
+//! - **Calibration**, as `common.nxc` does it (HTWay's): 100 gyro readings 5 ms apart with the
+//!   robot held still, again while they span more than 1 count (at most 20 tries); the run starts
+//!   when the last try ends. The gyro ([`crate::model::gyro`]) has an offset, white noise, a
+//!   drift and whole counts; a scenario may also shift the offset between calibration and start.
+//! - **The start**: the robot is released at `initial_pitch_deg`, but the program's pitch is the
+//!   integral of its gyro from 0 (the program cannot know the start tilt).
+//! - **The loop**: every `period_ms` (never shorter than `overhead_ms`: a program whose loop takes
+//!   longer simply runs late, as on the brick) the program reads the gyro, the encoders (whole
+//!   degrees of the shaft relative to the body, through the motor mount) and the battery, and
+//!   sets a whole-percent power, which takes effect `overhead_ms` later (the output delay).
+//!   Power held at ±100 longer than `fall_time_ms` stops the program, as `drive_motors` does.
+//! - **The robot**: the nonlinear NXTway-GS model ([`crate::model::nxtway`], DC motors driven by a
+//!   PWM share of the battery, RK4 at 1 ms), or the seed's pendulum on first-order motors
+//!   ([`crate::model::robot`]).
+//! - **A push**: an impulse on the body at its centre of mass, sized by the pitch-rate change it
+//!   makes; on the NXTway-GS robot the wheel rate changes as `M⁻¹ Jᵀ p` dictates
+//!   ([`FastModel::push`]); the seed's pendulum has its base driven by the motors, so only its
+//!   pitch rate changes.
+
+use crate::control::deployed::{
+    DeployedLaw, HtwayController, LoopOutput, ProgramSettings, Readings, SeedController,
+    ServoController,
+};
+use crate::model::gyro::{Gyro, GyroParams};
+use crate::model::motor::{Drive, MotorParams, MotorState};
+use crate::model::nxtway::{FastModel, NxtwayParams};
+use crate::model::robot::SeedRobot;
+use crate::model::{Gains, SeedPlant};
+
+/// The physics step, s.
+pub const PHYSICS_DT_S: f64 = 0.001;
+
+/// The seed's pendulum robot has its motors mounted backwards: a positive power drives the base
+/// backwards.
+pub const PENDULUM_MOUNT_SIGN: f64 = -1.0;
+
+/// The loop's timing, from `[deploy]` and `[run]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoopTiming {
+    /// `deploy.loop_period_ms`, the period the program asks for.
+    pub period_ms: u32,
+    /// `run.overhead_ms`: reading and computing per loop; the power takes effect this late.
+    pub overhead_ms: f64,
+    /// `deploy.fall_time_ms`: power saturated longer than this stops the program.
+    pub fall_time_ms: u32,
+}
+
+impl LoopTiming {
+    /// The period the loop really runs at, in whole physics steps: the asked period, or the
+    /// overhead when the loop takes longer than that.
+    pub fn period_ticks(&self) -> u64 {
+        let ms = f64::from(self.period_ms).max(self.overhead_ms);
+        ((ms / 1000.0 / PHYSICS_DT_S).round() as u64).max(1)
+    }
+
+    /// The output delay in whole physics steps (at most one period).
+    pub fn overhead_ticks(&self) -> u64 {
+        ((self.overhead_ms.max(0.0) / 1000.0 / PHYSICS_DT_S).round() as u64)
+            .min(self.period_ticks())
+    }
+
+    /// The period simulated, ms.
+    pub fn simulated_period_ms(&self) -> f64 {
+        self.period_ticks() as f64 * PHYSICS_DT_S * 1000.0
+    }
+
+    /// Whether the overhead makes the loop slower than asked.
+    pub fn runs_late(&self) -> bool {
+        self.overhead_ms > f64::from(self.period_ms)
+    }
+}
+
+/// Which program runs, with its gains.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Program {
+    /// The seed's program: its gains, deg2m of the deployed wheel and `deploy.power_per_deg_s`.
+    Seed {
+        /// `u = -(k1 theta + k2 theta_dot)`.
+        gains: Gains,
+        /// m per wheel degree, as `deploy` writes it.
+        deg2m: f64,
+        /// Motor power per deg/s.
+        power_per_deg_s: f64,
+    },
+    /// HTWay with `[KGYROANGLE, KGYROSPEED, KPOS, KSPEED]` and RATIO_WHEEL.
+    Htway {
+        /// The four gains.
+        gains: [f64; 4],
+        /// The wheel diameter over 56 mm.
+        ratio_wheel: f64,
+    },
+    /// The NXTway-GS servo law with `[k_f(4), k_i]`.
+    Servo([f64; 5]),
+}
+
+impl Program {
+    fn law(&self, settings: &ProgramSettings, offset: f64) -> Law {
+        match self {
+            Program::Seed {
+                gains,
+                deg2m,
+                power_per_deg_s,
+            } => {
+                let deploy = crate::io::config::Deploy {
+                    gyro_ema_weight: settings.gyro_ema_weight,
+                    power_per_deg_s: *power_per_deg_s,
+                    motor_sign: if settings.motor_sign < 0.0 { -1 } else { 1 },
+                    ..Default::default()
+                };
+                Law::Seed(SeedController::new(*gains, *deg2m, &deploy, offset))
+            }
+            Program::Htway { gains, ratio_wheel } => {
+                Law::Htway(HtwayController::new(*gains, *ratio_wheel, settings, offset))
+            }
+            Program::Servo(g) => Law::Servo(ServoController::new(*g, settings, offset)),
+        }
+    }
+
+    /// Whether the program uses the seed's angle convention (positive pitch leans the way the
+    /// base's acceleration pushes it, the reverse of NXTway-GS's).
+    fn seed_convention(&self) -> bool {
+        matches!(self, Program::Seed { .. })
+    }
+}
+
+/// The laws, statically dispatched (the driver's loop is the tuners' hot path).
+enum Law {
+    Seed(SeedController),
+    Htway(HtwayController),
+    Servo(ServoController),
+}
+
+impl DeployedLaw for Law {
+    fn step(&mut self, r: &Readings) -> LoopOutput {
+        match self {
+            Law::Seed(l) => DeployedLaw::step(l, r),
+            Law::Htway(l) => l.step(r),
+            Law::Servo(l) => l.step(r),
+        }
+    }
+}
+
+/// The simulated robot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Plant {
+    /// The NXTway-GS robot; its motors are mounted as `ProgramSettings::motor_sign` says.
+    Nxtway(NxtwayParams),
+    /// The seed's pendulum on first-order motors, mounted backwards.
+    Pendulum {
+        /// The seed's plant.
+        plant: SeedPlant,
+        /// m per wheel degree.
+        deg2m: f64,
+        /// The motors (`[virtual.motor]`).
+        motor: MotorParams,
+        /// Held upright by hand (the blog's test): only the wheels move.
+        held: bool,
+        /// The battery the brick reports, mV.
+        battery_mv: f64,
+    },
+}
+
+/// A push during the run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Push {
+    /// When, s after the start.
+    pub at_s: f64,
+    /// The pitch-rate change it makes, deg/s (`run.push_rate_deg_s`).
+    pub pitch_rate_deg_s: f64,
+}
+
+/// What the robot meets in one run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Disturbances {
+    /// The true pitch at release, deg.
+    pub initial_pitch_deg: f64,
+    /// A push, if any.
+    pub push: Option<Push>,
+    /// The gyro.
+    pub gyro: GyroParams,
+    /// The seed of the gyro's noise.
+    pub gyro_seed: u64,
+    /// A shift of the gyro's offset between the calibration and the start, counts (e.g. warming
+    /// up).
+    pub offset_shift_counts: f64,
+}
+
+/// One run's settings besides the program.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriveSetup {
+    /// The loop's timing.
+    pub timing: LoopTiming,
+    /// Simulated time after the start, s.
+    pub duration_s: f64,
+    /// |pitch| beyond which the robot has fallen and the run stops, deg.
+    pub fall_angle_deg: f64,
+}
+
+/// One loop, as the driver saw it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoopSample {
+    /// Time since the start, s.
+    pub t_s: f64,
+    /// The true state `[theta, psi, theta_dot, psi_dot]` (rad, rad/s; the pendulum: wheel
+    /// angle and pitch in its own convention).
+    pub state: [f64; 4],
+    /// The raw gyro reading, counts.
+    pub gyro_raw: u16,
+    /// The encoder reading, deg.
+    pub encoder_deg: i64,
+    /// What the program computed (its pitch estimate in the robot's convention).
+    pub output: LoopOutput,
+    /// The motor voltage that power gives (NXTway-GS), V; 0 on the pendulum.
+    pub voltage_v: f64,
+}
+
+/// Tallies of the power a run's loops set: peak, time at full power, reversals.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct PowerStats {
+    /// Loops run.
+    pub loops: usize,
+    /// Largest |power|, %.
+    pub max_power: i32,
+    /// Loops at ±100.
+    pub saturated: usize,
+    /// Sign reversals of the power.
+    pub reversals: usize,
+    last_sign: i32,
+}
+
+impl PowerStats {
+    /// Counts one loop's power.
+    pub fn add(&mut self, power: i32) {
+        self.loops += 1;
+        self.max_power = self.max_power.max(power.abs());
+        self.saturated += usize::from(power.abs() == 100);
+        if power != 0 {
+            if self.last_sign != 0 && power.signum() != self.last_sign {
+                self.reversals += 1;
+            }
+            self.last_sign = power.signum();
+        }
+    }
+
+    /// Share of the loops at ±100.
+    pub fn saturated_fraction(&self) -> f64 {
+        self.saturated as f64 / self.loops.max(1) as f64
+    }
+
+    /// Sign reversals per second over `ran_s`.
+    pub fn reversals_per_s(&self, ran_s: f64) -> f64 {
+        self.reversals as f64 / ran_s.max(1e-9)
+    }
+}
+
+/// What a run did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriveOutcome {
+    /// When |pitch| passed the fall angle, s after the start.
+    pub fell_at_s: Option<f64>,
+    /// When the program stopped itself (power saturated longer than `fall_time_ms`), s.
+    pub program_stopped_at_s: Option<f64>,
+    /// Time simulated, s.
+    pub ran_s: f64,
+    /// The power tallies.
+    pub power: PowerStats,
+    /// RMS of the true pitch over the physics steps, deg.
+    pub rms_pitch_deg: f64,
+    /// The estimate's error at the last loop (estimated − true pitch at the same instant), deg.
+    pub estimate_error_deg: f64,
+    /// The estimate's error at the first loop, deg (minus the start tilt, as the integral starts
+    /// from 0).
+    pub first_estimate_error_deg: f64,
+    /// The true state at the end.
+    pub final_state: [f64; 4],
+    /// The period simulated, ms.
+    pub period_ms: f64,
+    /// The gyro time at the start (the calibration's length), s.
+    pub calibration_s: f64,
+}
+
+/// HTWay's calibration: 100 readings 5 ms apart, again while they span more than 1 count (at
+/// most 20 tries). Returns the mean of the last try and the time it ended, s.
+fn calibrate(gyro: &mut Gyro) -> (f64, f64) {
+    let mut t = 0.0;
+    for attempt in 1..=20 {
+        let (mut sum, mut lo, mut hi) = (0.0, u16::MAX, 0u16);
+        for i in 0..100 {
+            let raw = gyro.read_raw(t + f64::from(i) * 0.005, 0.0);
+            sum += f64::from(raw);
+            lo = lo.min(raw);
+            hi = hi.max(raw);
+        }
+        t += 0.5;
+        if hi - lo <= 1 || attempt == 20 {
+            return (sum / 100.0, t);
+        }
+    }
+    unreachable!("the loop returns on its last try")
+}
+
+/// The robot's state during a run.
+enum Body {
+    Nxtway {
+        model: FastModel,
+        params: NxtwayParams,
+        x: [f64; 4],
+        voltage: f64,
+    },
+    Pendulum {
+        robot: SeedRobot,
+        motor: MotorParams,
+        shaft: MotorState,
+        power: f64,
+    },
+}
+
+/// Runs `program` on `plant` for `setup.duration_s`, handing each loop to `on_loop`.
+pub fn drive(
+    plant: &Plant,
+    program: &Program,
+    settings: &ProgramSettings,
+    disturbances: &Disturbances,
+    setup: &DriveSetup,
+    on_loop: &mut dyn FnMut(&LoopSample),
+) -> DriveOutcome {
+    let mut gyro = Gyro::new(disturbances.gyro, disturbances.gyro_seed);
+    let (calibrated, t_start) = calibrate(&mut gyro);
+    gyro.shift_offset(disturbances.offset_shift_counts);
+    let mut law = program.law(settings, calibrated);
+    let tilt = disturbances.initial_pitch_deg.to_radians();
+    let (mut body, battery_mv, mount) = match *plant {
+        Plant::Nxtway(p) => (
+            Body::Nxtway {
+                model: FastModel::new(&p),
+                params: p,
+                x: [0.0, tilt, 0.0, 0.0],
+                voltage: 0.0,
+            },
+            p.battery_mv,
+            settings.motor_sign,
+        ),
+        Plant::Pendulum {
+            plant,
+            deg2m,
+            motor,
+            held,
+            battery_mv,
+        } => {
+            let mut robot = SeedRobot::new(plant, deg2m, tilt);
+            robot.held = held;
+            (
+                Body::Pendulum {
+                    robot,
+                    motor,
+                    shaft: MotorState::default(),
+                    power: 0.0,
+                },
+                battery_mv,
+                PENDULUM_MOUNT_SIGN,
+            )
+        }
+    };
+    // The gyro reads the body's pitch rate in the program's convention.
+    let pendulum = matches!(plant, Plant::Pendulum { .. });
+    let gyro_sign = if program.seed_convention() == pendulum {
+        1.0
+    } else {
+        -1.0
+    };
+    let timing = &setup.timing;
+    let period_ticks = timing.period_ticks();
+    let overhead_ticks = timing.overhead_ticks();
+    let dt_s = period_ticks as f64 * PHYSICS_DT_S;
+    let total_ticks = (setup.duration_s.max(0.0) / PHYSICS_DT_S).round() as u64;
+    let push_tick = disturbances
+        .push
+        .map(|p| (p.at_s.max(0.0) / PHYSICS_DT_S).round() as u64);
+    let fall_rad = setup.fall_angle_deg.to_radians();
+    let mut pending: Option<(u64, f64)> = None;
+    let mut stats = PowerStats::default();
+    let (mut sum_sq, mut steps) = (0.0, 0usize);
+    let mut outcome = DriveOutcome {
+        fell_at_s: None,
+        program_stopped_at_s: None,
+        ran_s: 0.0,
+        power: stats,
+        rms_pitch_deg: 0.0,
+        estimate_error_deg: 0.0,
+        first_estimate_error_deg: 0.0,
+        final_state: [0.0; 4],
+        period_ms: dt_s * 1000.0,
+        calibration_s: t_start,
+    };
+    let mut saturated_since: Option<u64> = None;
+    let mut running = true;
+    let mut first_loop = true;
+    let mut tick = 0u64;
+    while tick < total_ticks {
+        if let Some((at, drive)) = pending {
+            if tick >= at {
+                body.apply(drive);
+                pending = None;
+            }
+        }
+        if running && tick % period_ticks == 0 {
+            let t = tick as f64 * PHYSICS_DT_S;
+            let state = body.state();
+            let raw = gyro.read_raw(t_start + t, gyro_sign * state[3].to_degrees());
+            let encoder = body.encoder_deg(mount);
+            let mut out = law.step(&Readings {
+                gyro_raw: raw,
+                encoder_deg: encoder,
+                dt_s,
+                battery_mv,
+            });
+            out.angle_est_deg *= gyro_sign;
+            out.rate_est_deg_s *= gyro_sign;
+            let error = out.angle_est_deg - state[1].to_degrees();
+            if first_loop {
+                outcome.first_estimate_error_deg = error;
+            }
+            outcome.estimate_error_deg = error;
+            first_loop = false;
+            stats.add(out.power);
+            let drive = body.drive_for(out.power, mount);
+            // `drive_motors`: saturated longer than fall_time_ms, the program stops the motors.
+            if out.power.abs() >= 100 {
+                let since = *saturated_since.get_or_insert(tick);
+                if (tick - since) as f64 * PHYSICS_DT_S * 1000.0 > f64::from(timing.fall_time_ms) {
+                    running = false;
+                    outcome.program_stopped_at_s = Some(t);
+                }
+            } else {
+                saturated_since = None;
+            }
+            let drive = if running { drive } else { 0.0 };
+            on_loop(&LoopSample {
+                t_s: t,
+                state,
+                gyro_raw: raw,
+                encoder_deg: encoder,
+                output: out,
+                voltage_v: body.voltage_of(drive),
+            });
+            if overhead_ticks == 0 {
+                body.apply(drive);
+            } else {
+                pending = Some((tick + overhead_ticks, drive));
+            }
+        }
+        if push_tick == Some(tick) {
+            if let Some(p) = disturbances.push {
+                body.push(p.pitch_rate_deg_s.to_radians());
+            }
+        }
+        body.advance();
+        tick += 1;
+        let psi = body.state()[1];
+        sum_sq += psi.to_degrees().powi(2);
+        steps += 1;
+        if !psi.is_finite() || psi.abs() > fall_rad {
+            outcome.fell_at_s = Some(tick as f64 * PHYSICS_DT_S);
+            break;
+        }
+    }
+    outcome.ran_s = tick as f64 * PHYSICS_DT_S;
+    outcome.power = stats;
+    outcome.rms_pitch_deg = (sum_sq / steps.max(1) as f64).sqrt();
+    outcome.final_state = body.state();
+    outcome
+}
+
+impl Body {
+    fn state(&self) -> [f64; 4] {
+        match self {
+            Body::Nxtway { x, .. } => *x,
+            Body::Pendulum { robot, shaft, .. } => [
+                (PENDULUM_MOUNT_SIGN * shaft.angle_deg).to_radians(),
+                robot.pitch_rad,
+                (PENDULUM_MOUNT_SIGN * shaft.speed_deg_s).to_radians(),
+                robot.pitch_rate_rad_s,
+            ],
+        }
+    }
+
+    /// The encoders: whole degrees of the shaft (relative to the body) as the motors report it.
+    fn encoder_deg(&self, mount: f64) -> i64 {
+        match self {
+            Body::Nxtway { x, .. } => (mount * (x[0] - x[1]).to_degrees()).floor() as i64,
+            Body::Pendulum { shaft, .. } => shaft.angle_deg.floor() as i64,
+        }
+    }
+
+    /// What a power does: the motor voltage through the mount (NXTway-GS), or the power itself.
+    fn drive_for(&self, power: i32, mount: f64) -> f64 {
+        match self {
+            Body::Nxtway { params, .. } => mount * params.pwm_to_voltage(f64::from(power)),
+            Body::Pendulum { .. } => f64::from(power),
+        }
+    }
+
+    fn voltage_of(&self, drive: f64) -> f64 {
+        match self {
+            Body::Nxtway { .. } => drive,
+            Body::Pendulum { .. } => 0.0,
+        }
+    }
+
+    fn apply(&mut self, drive: f64) {
+        match self {
+            Body::Nxtway { voltage, .. } => *voltage = drive,
+            Body::Pendulum { power, .. } => *power = drive,
+        }
+    }
+
+    fn push(&mut self, pitch_rate_change_rad_s: f64) {
+        match self {
+            Body::Nxtway { model, x, .. } => {
+                let (_, dq) = model.push(x[1], pitch_rate_change_rad_s);
+                x[2] += dq[0];
+                x[3] += dq[1];
+            }
+            Body::Pendulum { robot, .. } => robot.push(pitch_rate_change_rad_s),
+        }
+    }
+
+    fn advance(&mut self) {
+        match self {
+            Body::Nxtway {
+                model, x, voltage, ..
+            } => *x = model.rk4(x, 2.0 * *voltage, PHYSICS_DT_S),
+            Body::Pendulum {
+                robot,
+                motor,
+                shaft,
+                power,
+            } => {
+                shaft.step(motor, Drive::Power(*power), PHYSICS_DT_S);
+                robot.advance(PHYSICS_DT_S, PENDULUM_MOUNT_SIGN * shaft.speed_deg_s);
+            }
+        }
+    }
+}
