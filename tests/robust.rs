@@ -3,8 +3,8 @@
 
 use assert_cmd::Command;
 use nxtbal::control::robust::{
-    draw_scenarios, margins, run_scenario, tune_robot, Aggregate, CostSetup, FastModel,
-    RobotMethod, RobustProblem, Scenario,
+    draw_scenarios, margins, run_scenario, tune_robot, Aggregate, CostSetup, RobotMethod,
+    RobustProblem, Scenario,
 };
 use nxtbal::model::nxtway::RobotConfig;
 use serde_json::Value;
@@ -33,7 +33,12 @@ fn robust_pso_beats_nominal_pso_on_unseen_worst_case_scenarios() {
     let robust = tune_robot(&config, RobotMethod::Pso, true, &mut ()).unwrap();
     // A held-out set: another seed, more scenarios.
     let held_out = draw_scenarios(&config.params, &config.tune.spread, 40, 12345);
-    let problem = RobustProblem::new(CostSetup::from_robot(&config), &held_out, Aggregate::Worst);
+    let problem = RobustProblem::new(
+        CostSetup::from_robot(&config),
+        &held_out,
+        Aggregate::Worst,
+        1.0,
+    );
     let worst_nominal = problem.cost(&nominal.gains());
     let worst_robust = problem.cost(&robust.gains());
     assert!(
@@ -81,25 +86,13 @@ fn lqr_gain_has_a_finite_nominal_cost_and_survives_a_push() {
         push_time_s: 1.0,
         ..Scenario::nominal(&config.params, 0.0)
     };
-    let run = run_scenario(
-        &setup,
-        &FastModel::new(&config.params),
-        &push,
-        &lqr.gains(),
-        5.0,
-    );
+    let run = run_scenario(&setup, &push, &lqr.gains(), 5.0);
     assert_eq!(run.fall_s, None);
     let m = margins(&config.params, &setup, &config.tune, &lqr.gains());
     assert!(m.max_push_deg_s > 50.0, "{m:?}");
     assert!(m.max_drift_counts_per_min > 0.0, "{m:?}");
     // No gain at all falls, and costs more than any upright run.
-    let none = run_scenario(
-        &setup,
-        &FastModel::new(&config.params),
-        &push,
-        &[0.0; 5],
-        5.0,
-    );
+    let none = run_scenario(&setup, &push, &[0.0; 5], 5.0);
     assert!(none.fall_s.is_some() && none.cost > lqr.nominal_cost);
 }
 

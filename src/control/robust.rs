@@ -1,20 +1,26 @@
-//! Robust tuning of the NXTway-GS servo gains `[k_f(4), k_i]` by particle swarm.
+//! Robust tuning of the NXTway-GS servo gains `[k_f(4), k_i]` by particle swarm, in the loop
+//! as deployed.
 //!
 //! A [`Scenario`] is one thing a real robot meets: a battery voltage, its physical parameters
-//! off by a few per cent, a gyro with a constant offset error and a drift, an initial tilt and a
-//! push (an impulse on the pitch rate). [`draw_scenarios`] draws a set with a seeded RNG
+//! off by a few per cent, a gyro whose offset shifts after calibration and drifts, an initial
+//! tilt and a push (an impulse on the body). [`draw_scenarios`] draws a set with a seeded RNG
 //! (xoshiro256++), before the swarm runs, so a seed gives bit-identical gains with any thread
 //! count.
 //!
-//! The cost of gains on one scenario ([`scenario_cost`]) is the quadratic cost
-//! `∫ (x'Qx + u'Ru) dt` of the run on the nonlinear model (ZOH at the control period, PWM
-//! saturation at the scenario's battery), plus a penalty per second of saturated PWM, squashed
-//! below the fall penalty; a fall costs between the fall penalty and twice it, more the earlier
-//! it falls. The cost is never NaN.
+//! Every scenario runs the servo template through the one closed-loop driver
+//! ([`crate::control::driver`]) with the [`DeployedLoop`]: HTWay's calibration, the pitch
+//! integrated from 0 while the robot starts tilted, the EMA offset, whole-degree encoders, the
+//! wheel-speed filter, the loop period and overhead, whole-percent PWM with battery compensation,
+//! the nonlinear robot. The cost of gains on one scenario ([`scenario_cost`]) is the quadratic
+//! cost `∫ (x'Qx + u'Ru) dt` of the true state, plus a penalty per second of saturated PWM,
+//! squashed below the fall penalty; a fall costs between the fall penalty and twice it, more the
+//! earlier it falls. The cost is never NaN.
 //!
-//! [`RobustProblem`] takes the mean or the worst cost over a scenario set ([`Aggregate`]);
-//! [`tune_robot`] runs the LQR design or the swarm and reports the nominal and worst-case costs
-//! and the [`Margins`]: the largest push and the worst gyro drift the gains survive.
+//! [`RobustProblem`] takes the worst cost (the default), a high quantile or the mean over a
+//! scenario set ([`Aggregate`]); [`tune_with`] runs the LQR design or the swarm, reports the
+//! nominal and worst-case costs and the [`Margins`], and checks a robust answer on held-out
+//! scenarios against the LQR baseline ([`HeldOut`]): if it does not beat the baseline, the LQR
+//! gains are kept, so a robust result is never worse than the LQR one.
 //!
 //! The settings come from an optional `[robot.tune]` table of the robot file
 //! ([`RobustSettings`]; every key has a default):
@@ -22,9 +28,10 @@
 //! ```toml
 //! [robot.tune]
 //! scenarios = 24              # drawn scenarios for --robust
-//! aggregate = "mean"          # or "worst"
+//! aggregate = "worst"         # or "quantile" (with quantile = 0.9) or "mean"
 //! evaluations = 2000          # swarm budget (each evaluation runs every scenario)
 //! seed = 1
+//! held_out_scenarios = 12     # the held-out check, drawn with held_out_seed (default: from seed)
 //! duration_s = 4.0            # tuning runs
 //! fall_penalty = 1.0e7        # a fall costs 1e7..2e7, any upright run less than 1e7
 //! saturation_penalty_per_s = 1.0e5
@@ -33,19 +40,18 @@
 //! battery_min_mv = 6500.0
 //! battery_max_mv = 8400.0
 //! mass_rel = 0.15             # ±15 %
-//! gyro_offset_counts = 1.0    # ±1 count (≈ deg/s) of offset error
+//! gyro_offset_counts = 1.0    # ±1 count (≈ deg/s) of offset shift after calibration
 //! gyro_drift_counts_per_min = 30.0
-//! initial_tilt_deg = 5.0
-//! push_deg_s = 120.0          # a push of up to ±120 deg/s on the pitch rate
+//! initial_tilt_deg = 5.0      # the program does not know it: its pitch starts at 0
+//! push_deg_s = 120.0          # a push that changes the pitch rate by up to ±120 deg/s
 //! ```
-//!
-//! The gyro errors act as on the robot, which integrates the gyro for the pitch: the measured
-//! pitch rate is off by `offset + drift·t`, and the pitch by its integral. The initial tilt is
-//! known to the controller (the robot is released from a measured lean).
 
-use crate::control::servo::ServoGains;
+use crate::control::deployed::ProgramSettings;
+use crate::control::driver::{drive, Disturbances, DriveSetup, LoopTiming, Plant, Program, Push};
+use crate::control::servo::{ServoGains, ServoLqrSettings};
 use crate::io::config::{ConfigError, Variant};
-use crate::model::nxtway::{coefficients, NxtwayParams, RobotConfig};
+use crate::model::gyro::GyroParams;
+use crate::model::nxtway::{NxtwayParams, RobotConfig};
 use crate::optim::pedersen::{self, TableRow};
 use crate::optim::{self, Algorithm, HistoryPoint, Problem, SwarmError, SwarmSettings};
 use rand_xoshiro::rand_core::{RngCore, SeedableRng};
@@ -61,6 +67,8 @@ pub enum Aggregate {
     Mean,
     /// The largest cost over the scenarios.
     Worst,
+    /// The `quantile` of the costs (e.g. 0.9: nine in ten scenarios cost no more).
+    Quantile,
 }
 
 impl Aggregate {
@@ -69,6 +77,7 @@ impl Aggregate {
         match self {
             Aggregate::Mean => "mean",
             Aggregate::Worst => "worst",
+            Aggregate::Quantile => "quantile",
         }
     }
 }
@@ -92,7 +101,8 @@ pub struct Spread {
     pub resistance_rel: f64,
     /// Relative spread of the body–motor friction fm.
     pub friction_rel: f64,
-    /// Largest gyro offset error, counts (≈ deg/s): a constant bias in the measured pitch rate.
+    /// Largest shift of the gyro offset between calibration and start, counts (≈ deg/s): a bias
+    /// the calibration did not see.
     pub gyro_offset_counts: f64,
     /// Largest gyro drift, counts/min: a bias in the measured pitch rate growing linearly.
     pub gyro_drift_counts_per_min: f64,
@@ -145,22 +155,21 @@ pub struct RobustSettings {
     pub fall_penalty: f64,
     /// Length of a tuning run, s.
     pub duration_s: f64,
-    /// The control period, s.
-    pub control_period_s: f64,
-    /// RK4 steps per control period.
-    pub substeps: usize,
-    /// Control periods between measuring the state and the controller seeing it.
-    pub sensor_delay_periods: usize,
-    /// Control periods between the controller's output and the motors applying it.
-    pub actuator_delay_periods: usize,
     /// |pitch| beyond which the robot has fallen, rad.
     pub fallen_pitch_rad: f64,
     /// Initial tilt of the nominal scenario (the robot otherwise unperturbed), deg.
     pub nominal_tilt_deg: f64,
     /// Number of drawn scenarios for robust tuning.
     pub scenarios: usize,
-    /// Mean or worst cost over the scenarios.
+    /// How the scenarios' costs combine: the worst (default), a quantile, or the mean.
     pub aggregate: Aggregate,
+    /// The quantile of `aggregate = "quantile"`, in (0, 1].
+    pub quantile: f64,
+    /// Scenarios of the held-out check (drawn with `held_out_seed`).
+    pub held_out_scenarios: usize,
+    /// Seed of the held-out scenarios; `None` derives one from `seed` that differs from it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub held_out_seed: Option<u64>,
     /// The scenarios' spread.
     pub spread: Spread,
     /// The swarm's evaluation budget (one evaluation = one gain vector on every scenario).
@@ -193,14 +202,13 @@ impl Default for RobustSettings {
             saturation_penalty_per_s: 1e5,
             fall_penalty: 1e7,
             duration_s: 4.0,
-            control_period_s: 0.004,
-            substeps: 2,
-            sensor_delay_periods: 0,
-            actuator_delay_periods: 1,
             fallen_pitch_rad: crate::model::nxtway::DEFAULT_FALLEN_PITCH_RAD,
             nominal_tilt_deg: 3.0,
             scenarios: 24,
-            aggregate: Aggregate::Mean,
+            aggregate: Aggregate::Worst,
+            quantile: 0.9,
+            held_out_scenarios: 12,
+            held_out_seed: None,
             spread: Spread::default(),
             evaluations: 2000,
             seed: 1,
@@ -244,7 +252,6 @@ impl RobustSettings {
         let positives = [
             ("fall_penalty", self.fall_penalty),
             ("duration_s", self.duration_s),
-            ("control_period_s", self.control_period_s),
             ("fallen_pitch_rad", self.fallen_pitch_rad),
             ("init_scale_max", self.init_scale_max),
             ("bound_scale_max", self.bound_scale_max),
@@ -321,11 +328,18 @@ impl RobustSettings {
                 "must be >= init_scale_max",
             ));
         }
-        if !(1..=1000).contains(&self.substeps) {
+        if !(self.quantile.is_finite() && self.quantile > 0.0 && self.quantile <= 1.0) {
             return Err(bad(
-                "substeps",
-                self.substeps.to_string(),
-                "must be 1 to 1000",
+                "quantile",
+                format!("{:?}", self.quantile),
+                "must be in (0, 1]",
+            ));
+        }
+        if self.held_out_scenarios > 100_000 {
+            return Err(bad(
+                "held_out_scenarios",
+                self.held_out_scenarios.to_string(),
+                "must be 0 to 100000",
             ));
         }
         if self.scenarios == 0 || self.scenarios > 100_000 {
@@ -338,23 +352,11 @@ impl RobustSettings {
         if self.evaluations == 0 {
             return Err(bad("evaluations", "0".into(), "must be at least 1"));
         }
-        if self.duration_s / self.control_period_s > 1e7
-            || self.margin_duration_s / self.control_period_s > 1e7
-        {
+        if self.duration_s > 3600.0 || self.margin_duration_s > 3600.0 {
             return Err(bad(
                 "duration_s",
                 format!("{:?}", self.duration_s.max(self.margin_duration_s)),
-                "runs must have at most 1e7 control periods",
-            ));
-        }
-        if self.sensor_delay_periods > 1000 || self.actuator_delay_periods > 1000 {
-            return Err(bad(
-                "sensor_delay_periods",
-                format!(
-                    "{}/{}",
-                    self.sensor_delay_periods, self.actuator_delay_periods
-                ),
-                "delays must be at most 1000 periods",
+                "runs must last at most 3600 s",
             ));
         }
         Ok(())
@@ -376,6 +378,8 @@ pub struct Scenario {
     pub push_deg_s: f64,
     /// When the push comes, s.
     pub push_time_s: f64,
+    /// The seed of the gyro's noise in this scenario.
+    pub gyro_seed: u64,
 }
 
 impl Scenario {
@@ -388,6 +392,7 @@ impl Scenario {
             initial_tilt_deg: tilt_deg,
             push_deg_s: 0.0,
             push_time_s: 0.0,
+            gyro_seed: 0x6e78_7477,
         }
     }
 }
@@ -427,85 +432,50 @@ pub fn draw_scenarios(
                 push_deg_s: sym(&mut rng, spread.push_deg_s),
                 push_time_s: spread.push_min_s
                     + uniform(&mut rng) * (spread.push_max_s - spread.push_min_s),
+                gyro_seed: rng.next_u64(),
             }
         })
         .collect()
 }
 
-/// The nonlinear pitch/wheel model with its constants computed once: the same equations as
-/// [`crate::model::nxtway::derivatives`], cheaper per call.
+/// What the deployed loop is, besides the robot: the timing, the program's settings and the
+/// gyro (its noise and drift before a scenario adds its own). The tuner's scenarios run the servo
+/// template through [`crate::control::driver`] with these.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct FastModel {
-    alpha: f64,
-    beta: f64,
-    fw: f64,
-    e11: f64,
-    e22: f64,
-    mlr: f64,
-    n2jm: f64,
-    mgl: f64,
-    max_v: f64,
+pub struct DeployedLoop {
+    /// The loop's timing (`deploy.loop_period_ms`, `run.overhead_ms`, `deploy.fall_time_ms`).
+    pub timing: LoopTiming,
+    /// `deploy.gyro_ema_weight`, `deploy.motor_sign`.
+    pub program: ProgramSettings,
+    /// The gyro the robot carries.
+    pub gyro: GyroParams,
 }
 
-impl FastModel {
-    /// Precomputes the constants of `p`.
-    pub fn new(p: &NxtwayParams) -> FastModel {
-        let c = coefficients(p);
-        FastModel {
-            alpha: c.alpha,
-            beta: c.beta,
-            fw: p.friction_wheel_floor,
-            e11: c.e[(0, 0)],
-            e22: c.e[(1, 1)],
-            mlr: p.body_mass_kg * p.com_to_axle() * p.wheel_radius_m,
-            n2jm: p.gear_ratio.powi(2) * p.motor_inertia_kg_m2,
-            mgl: p.body_mass_kg * p.gravity_m_s2 * p.com_to_axle(),
-            max_v: p.max_voltage_v(),
+impl DeployedLoop {
+    /// The NXTway-GS loop: 4 ms, 1 ms of overhead, fall detection after 1 s at full power, the
+    /// default EMA weight, and a quiet gyro (offset 600, noise 0.2 counts, no drift).
+    pub fn nxtway_gs() -> DeployedLoop {
+        DeployedLoop {
+            timing: LoopTiming {
+                period_ms: 4,
+                overhead_ms: 1.0,
+                fall_time_ms: 1000,
+            },
+            program: ProgramSettings {
+                gyro_ema_weight: 0.0005,
+                motor_sign: 1.0,
+            },
+            gyro: GyroParams {
+                offset_counts: 600.0,
+                noise_std_counts: 0.2,
+                drift_counts_per_min: 0.0,
+                counts_per_deg_s: 1.0,
+            },
         }
-    }
-
-    /// `x'` for `x = [theta, psi, theta_dot, psi_dot]` with the same voltage on both motors
-    /// (`v_sum = vl + vr`, V).
-    pub fn derivatives(&self, x: &[f64; 4], v_sum: f64) -> [f64; 4] {
-        let [_, psi, th_d, psi_d] = *x;
-        let (s, co) = psi.sin_cos();
-        let f_th =
-            self.alpha * v_sum - 2.0 * (self.beta + self.fw) * th_d + 2.0 * self.beta * psi_d;
-        let f_psi = -self.alpha * v_sum + 2.0 * self.beta * th_d - 2.0 * self.beta * psi_d;
-        let e12 = self.mlr * co - 2.0 * self.n2jm;
-        let rhs1 = f_th + self.mlr * psi_d * psi_d * s;
-        let rhs2 = f_psi + self.mgl * s;
-        let det = self.e11 * self.e22 - e12 * e12;
-        [
-            th_d,
-            psi_d,
-            (self.e22 * rhs1 - e12 * rhs2) / det,
-            (self.e11 * rhs2 - e12 * rhs1) / det,
-        ]
-    }
-
-    fn rk4(&self, x: &[f64; 4], v_sum: f64, h: f64) -> [f64; 4] {
-        let add = |a: &[f64; 4], k: &[f64; 4], s: f64| {
-            [
-                a[0] + s * k[0],
-                a[1] + s * k[1],
-                a[2] + s * k[2],
-                a[3] + s * k[3],
-            ]
-        };
-        let k1 = self.derivatives(x, v_sum);
-        let k2 = self.derivatives(&add(x, &k1, h / 2.0), v_sum);
-        let k3 = self.derivatives(&add(x, &k2, h / 2.0), v_sum);
-        let k4 = self.derivatives(&add(x, &k3, h), v_sum);
-        let mut out = *x;
-        for i in 0..4 {
-            out[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
-        }
-        out
     }
 }
 
-/// The simulation and cost constants of a tuning, taken from [`RobustSettings`].
+/// The simulation and cost constants of a tuning.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CostSetup {
     /// Diagonal of Q on `[theta, psi, theta_dot, psi_dot, ∫theta]`.
@@ -518,34 +488,29 @@ pub struct CostSetup {
     pub fall_penalty: f64,
     /// Run length, s.
     pub duration_s: f64,
-    /// Control period, s.
-    pub control_period_s: f64,
-    /// RK4 steps per period.
-    pub substeps: usize,
-    /// Sensor delay, periods.
-    pub sensor_delay_periods: usize,
-    /// Actuator delay, periods.
-    pub actuator_delay_periods: usize,
     /// Fall threshold, rad.
     pub fallen_pitch_rad: f64,
+    /// The deployed loop.
+    pub deployed: DeployedLoop,
 }
 
 impl CostSetup {
-    /// The setup of a robot file (Q and R from `[robot.tune]`, else `[robot.lqr]`).
-    pub fn from_robot(config: &RobotConfig) -> CostSetup {
-        let t = &config.tune;
+    /// The setup of a tuning: Q and R from `[robot.tune]`, else `[robot.lqr]`.
+    pub fn new(lqr: &ServoLqrSettings, t: &RobustSettings, deployed: &DeployedLoop) -> CostSetup {
         CostSetup {
-            q: t.q.unwrap_or(config.lqr.q),
-            r: t.r.unwrap_or(config.lqr.r),
+            q: t.q.unwrap_or(lqr.q),
+            r: t.r.unwrap_or(lqr.r),
             saturation_penalty_per_s: t.saturation_penalty_per_s,
             fall_penalty: t.fall_penalty,
             duration_s: t.duration_s,
-            control_period_s: t.control_period_s,
-            substeps: t.substeps.max(1),
-            sensor_delay_periods: t.sensor_delay_periods,
-            actuator_delay_periods: t.actuator_delay_periods,
             fallen_pitch_rad: t.fallen_pitch_rad,
+            deployed: *deployed,
         }
+    }
+
+    /// The setup of a robot file with the NXTway-GS loop ([`DeployedLoop::nxtway_gs`]).
+    pub fn from_robot(config: &RobotConfig) -> CostSetup {
+        CostSetup::new(&config.lqr, &config.tune, &DeployedLoop::nxtway_gs())
     }
 }
 
@@ -560,88 +525,58 @@ pub struct ScenarioOutcome {
     pub saturated_s: f64,
     /// When it fell, s, if it fell.
     pub fall_s: Option<f64>,
+    /// The estimate's drift at the end (estimated − true pitch, less its error at the start), deg.
+    pub estimate_drift_deg: f64,
 }
 
-/// Beyond the threshold, or not finite.
-fn fallen(x: &[f64; 4], threshold_rad: f64) -> bool {
-    x.iter().any(|v| !v.is_finite()) || x[1].abs() > threshold_rad
-}
-
-/// Runs `gains = [k_f(4), k_i]` on one scenario for `duration_s`.
+/// Runs `gains = [k_f(4), k_i]` (the servo template) on one scenario for `duration_s`, in the
+/// deployed loop.
 pub fn run_scenario(
     setup: &CostSetup,
-    model: &FastModel,
     scenario: &Scenario,
     gains: &[f64; 5],
     duration_s: f64,
 ) -> ScenarioOutcome {
-    let period = setup.control_period_s;
-    let periods = (duration_s / period).round().max(0.0) as usize;
-    let h = period / setup.substeps as f64;
-    let deg = std::f64::consts::PI / 180.0;
-    let offset = scenario.gyro_offset_counts * deg;
-    let drift_per_s = scenario.gyro_drift_counts_per_min / 60.0 * deg;
-    let push_period = (scenario.push_time_s / period).round() as usize;
-    let mut x = [0.0, scenario.initial_tilt_deg * deg, 0.0, 0.0];
-    let mut z = 0.0; // true ∫theta, for the cost
-    let mut z_ctrl = 0.0; // the controller's integral
-    let mut seen = std::collections::VecDeque::with_capacity(setup.sensor_delay_periods + 1);
-    let mut out = std::collections::VecDeque::with_capacity(setup.actuator_delay_periods + 1);
-    out.extend(std::iter::repeat_n(0.0, setup.actuator_delay_periods));
+    let d = &setup.deployed;
+    let mut gyro = d.gyro;
+    gyro.drift_counts_per_min += scenario.gyro_drift_counts_per_min;
+    let disturbances = Disturbances {
+        initial_pitch_deg: scenario.initial_tilt_deg,
+        push: (scenario.push_deg_s != 0.0).then_some(Push {
+            at_s: scenario.push_time_s,
+            pitch_rate_deg_s: scenario.push_deg_s,
+        }),
+        gyro,
+        gyro_seed: scenario.gyro_seed,
+        offset_shift_counts: scenario.gyro_offset_counts,
+    };
+    let drive_setup = DriveSetup {
+        timing: d.timing,
+        duration_s,
+        fall_angle_deg: setup.fallen_pitch_rad.to_degrees(),
+    };
     let (q, r) = (setup.q, setup.r);
-    let mut quad = 0.0;
-    let mut saturated = 0usize;
-    let mut fall = None;
-    for k in 0..periods {
-        let t = k as f64 * period;
-        if k == push_period && scenario.push_deg_s != 0.0 {
-            x[3] += scenario.push_deg_s * deg;
-        }
-        if fallen(&x, setup.fallen_pitch_rad) {
-            fall = Some(t);
-            break;
-        }
-        // The pitch comes from integrating the biased gyro: its error is ∫bias.
-        let measured = [
-            x[0],
-            x[1] + offset * t + drift_per_s * t * t / 2.0,
-            x[2],
-            x[3] + offset + drift_per_s * t,
-        ];
-        seen.push_back(measured);
-        let m = if seen.len() > setup.sensor_delay_periods {
-            seen.pop_front().unwrap_or(measured)
-        } else {
-            *seen.front().unwrap_or(&measured)
-        };
-        let u = -(gains[0] * m[0] + gains[1] * m[1] + gains[2] * m[2] + gains[3] * m[3])
-            - gains[4] * z_ctrl;
-        z_ctrl += m[0] * period;
-        out.push_back(u);
-        let command = out.pop_front().unwrap_or(0.0);
-        let v = if model.max_v > 0.0 {
-            command.clamp(-model.max_v, model.max_v)
-        } else {
-            0.0
-        };
-        if command.abs() >= model.max_v {
-            saturated += 1;
-        }
-        let state_cost =
-            q[0] * x[0] * x[0] + q[1] * x[1] * x[1] + q[2] * x[2] * x[2] + q[3] * x[3] * x[3];
-        quad += (state_cost + q[4] * z * z + 2.0 * r * v * v) * period;
-        for _ in 0..setup.substeps {
-            x = model.rk4(&x, 2.0 * v, h);
-        }
-        z += x[0] * period;
-    }
-    if fall.is_none() && fallen(&x, setup.fallen_pitch_rad) {
-        fall = Some(periods as f64 * period);
-    }
-    let saturated_s = saturated as f64 * period;
+    let dt = d.timing.period_ticks() as f64 * crate::control::driver::PHYSICS_DT_S;
+    let (mut quad, mut z) = (0.0, 0.0);
+    let out = drive(
+        &Plant::Nxtway(scenario.params),
+        &Program::Servo(*gains),
+        &d.program,
+        &disturbances,
+        &drive_setup,
+        &mut |l| {
+            let x = &l.state;
+            let v = l.voltage_v;
+            let state_cost =
+                q[0] * x[0] * x[0] + q[1] * x[1] * x[1] + q[2] * x[2] * x[2] + q[3] * x[3] * x[3];
+            quad += (state_cost + q[4] * z * z + 2.0 * r * v * v) * dt;
+            z += x[0] * dt;
+        },
+    );
+    let saturated_s = out.power.saturated as f64 * dt;
     let big = setup.fall_penalty;
-    let cost = match fall {
-        Some(t) => big * (2.0 - (t / duration_s.max(period)).clamp(0.0, 1.0)),
+    let cost = match out.fell_at_s {
+        Some(t) => big * (2.0 - (t / duration_s.max(dt)).clamp(0.0, 1.0)),
         None => {
             let c = quad + setup.saturation_penalty_per_s * saturated_s;
             if c.is_finite() {
@@ -655,64 +590,75 @@ pub fn run_scenario(
         cost,
         quadratic: if quad.is_nan() { f64::INFINITY } else { quad },
         saturated_s,
-        fall_s: fall,
+        fall_s: out.fell_at_s,
+        estimate_drift_deg: out.estimate_error_deg - out.first_estimate_error_deg,
     }
 }
 
 /// The cost of `gains` on one scenario over the setup's run length.
 pub fn scenario_cost(setup: &CostSetup, scenario: &Scenario, gains: &[f64; 5]) -> f64 {
-    run_scenario(
-        setup,
-        &FastModel::new(&scenario.params),
-        scenario,
-        gains,
-        setup.duration_s,
-    )
-    .cost
+    run_scenario(setup, scenario, gains, setup.duration_s).cost
 }
 
 /// The tuning problem over a fixed scenario set: the aggregate cost of `[k_f(4), k_i]`.
 pub struct RobustProblem {
     setup: CostSetup,
-    scenarios: Vec<(Scenario, FastModel)>,
+    scenarios: Vec<Scenario>,
     aggregate: Aggregate,
+    quantile: f64,
 }
 
 impl RobustProblem {
-    /// The problem over `scenarios`.
-    pub fn new(setup: CostSetup, scenarios: &[Scenario], aggregate: Aggregate) -> RobustProblem {
+    /// The problem over `scenarios` (`quantile` is used by [`Aggregate::Quantile`]).
+    pub fn new(
+        setup: CostSetup,
+        scenarios: &[Scenario],
+        aggregate: Aggregate,
+        quantile: f64,
+    ) -> RobustProblem {
         RobustProblem {
             setup,
-            scenarios: scenarios
-                .iter()
-                .map(|s| (*s, FastModel::new(&s.params)))
-                .collect(),
+            scenarios: scenarios.to_vec(),
             aggregate,
+            quantile,
         }
+    }
+
+    /// Each scenario's run for `gains`, in scenario order (run in parallel).
+    pub fn outcomes(&self, gains: &[f64; 5]) -> Vec<ScenarioOutcome> {
+        use rayon::prelude::*;
+        self.scenarios
+            .par_iter()
+            .map(|s| run_scenario(&self.setup, s, gains, self.setup.duration_s))
+            .collect()
     }
 
     /// The cost of each scenario for `gains`, in scenario order (run in parallel).
     pub fn costs(&self, gains: &[f64; 5]) -> Vec<f64> {
-        use rayon::prelude::*;
-        self.scenarios
-            .par_iter()
-            .map(|(s, m)| run_scenario(&self.setup, m, s, gains, self.setup.duration_s).cost)
-            .collect()
+        self.outcomes(gains).iter().map(|o| o.cost).collect()
     }
 
     /// The aggregate cost of `gains`.
     pub fn cost(&self, gains: &[f64; 5]) -> f64 {
-        aggregate(self.aggregate, &self.costs(gains))
+        aggregate(self.aggregate, self.quantile, &self.costs(gains))
     }
 }
 
-fn aggregate(kind: Aggregate, costs: &[f64]) -> f64 {
+/// Combines costs: the mean, the largest, or the `quantile` (the smallest cost that at least
+/// that share of the scenarios does not exceed).
+pub fn aggregate(kind: Aggregate, quantile: f64, costs: &[f64]) -> f64 {
     if costs.is_empty() {
         return f64::INFINITY;
     }
     match kind {
         Aggregate::Mean => costs.iter().sum::<f64>() / costs.len() as f64,
         Aggregate::Worst => costs.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        Aggregate::Quantile => {
+            let mut sorted = costs.to_vec();
+            sorted.sort_by(f64::total_cmp);
+            let rank = (quantile * sorted.len() as f64).ceil() as usize;
+            sorted[rank.clamp(1, sorted.len()) - 1]
+        }
     }
 }
 
@@ -732,17 +678,17 @@ impl Problem for RobustProblem {
         all.par_iter_mut().enumerate().for_each(|(i, c)| {
             let p = &xs[(i / n) * 5..(i / n) * 5 + 5];
             let g = [p[0], p[1], p[2], p[3], p[4]];
-            let (s, m) = &self.scenarios[i % n];
-            *c = run_scenario(&self.setup, m, s, &g, self.setup.duration_s).cost;
+            let s = &self.scenarios[i % n];
+            *c = run_scenario(&self.setup, s, &g, self.setup.duration_s).cost;
         });
         for (o, chunk) in out.iter_mut().zip(all.chunks(n)) {
-            *o = aggregate(self.aggregate, chunk);
+            *o = aggregate(self.aggregate, self.quantile, chunk);
         }
     }
 }
 
 /// The margins a user understands, on the nominal robot (no tilt, no gyro error).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Margins {
     /// The largest push on the pitch rate survived, deg/s (at `margin_push_time_s`, over
     /// `margin_duration_s`); the limit if the bisection never found a fall, 0 if even no push
@@ -754,11 +700,12 @@ pub struct Margins {
     pub duration_s: f64,
 }
 
-fn survives(setup: &CostSetup, model: &FastModel, s: &Scenario, g: &[f64; 5], dur: f64) -> bool {
-    run_scenario(setup, model, s, g, dur).fall_s.is_none()
+fn survives(setup: &CostSetup, s: &Scenario, g: &[f64; 5], dur: f64) -> bool {
+    run_scenario(setup, s, g, dur).fall_s.is_none()
 }
 
-fn bisect(limit: f64, mut ok: impl FnMut(f64) -> bool) -> f64 {
+/// The largest `x` in `[0, limit]` with `ok(x)`, to within `tolerance` (0 if not even `ok(0)`).
+fn bisect(limit: f64, tolerance: f64, mut ok: impl FnMut(f64) -> bool) -> f64 {
     if !ok(0.0) {
         return 0.0;
     }
@@ -766,18 +713,37 @@ fn bisect(limit: f64, mut ok: impl FnMut(f64) -> bool) -> f64 {
         return limit;
     }
     let (mut lo, mut hi) = (0.0, limit);
-    for _ in 0..30 {
+    while hi - lo > tolerance {
         let mid = (lo + hi) / 2.0;
         if ok(mid) {
             lo = mid;
         } else {
             hi = mid;
         }
-        if hi - lo <= 1e-6 * limit {
-            break;
-        }
     }
     lo
+}
+
+/// The largest push (both signs, at the scenario's push time or `push_time_s`) survived from
+/// `base`, to within 1 deg/s.
+fn max_push(
+    setup: &CostSetup,
+    base: &Scenario,
+    push_time_s: f64,
+    limit: f64,
+    gains: &[f64; 5],
+    dur: f64,
+) -> f64 {
+    bisect(limit, 1.0, |size| {
+        [size, -size].iter().all(|s| {
+            let sc = Scenario {
+                push_deg_s: *s,
+                push_time_s,
+                ..*base
+            };
+            survives(setup, &sc, gains, dur)
+        })
+    })
 }
 
 /// Bisects the largest push and the worst drift (both signs) the gains survive on `params`.
@@ -787,33 +753,146 @@ pub fn margins(
     settings: &RobustSettings,
     gains: &[f64; 5],
 ) -> Margins {
-    let model = FastModel::new(params);
     let dur = settings.margin_duration_s;
     let base = Scenario::nominal(params, 0.0);
-    let push = |size: f64| {
-        [size, -size].iter().all(|s| {
-            let sc = Scenario {
-                push_deg_s: *s,
-                push_time_s: settings.margin_push_time_s,
-                ..base
-            };
-            survives(setup, &model, &sc, gains, dur)
-        })
-    };
     let drift = |size: f64| {
         [size, -size].iter().all(|s| {
             let sc = Scenario {
                 gyro_drift_counts_per_min: *s,
                 ..base
             };
-            survives(setup, &model, &sc, gains, dur)
+            survives(setup, &sc, gains, dur)
         })
     };
+    let limit = settings.margin_drift_limit_counts_per_min;
     Margins {
-        max_push_deg_s: bisect(settings.margin_push_limit_deg_s, push),
-        max_drift_counts_per_min: bisect(settings.margin_drift_limit_counts_per_min, drift),
+        max_push_deg_s: max_push(
+            setup,
+            &base,
+            settings.margin_push_time_s,
+            settings.margin_push_limit_deg_s,
+            gains,
+            dur,
+        ),
+        max_drift_counts_per_min: bisect(limit, 1e-3 * limit, drift),
         duration_s: dur,
     }
+}
+
+/// One gain set on the held-out scenarios.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct HeldOutFigures {
+    /// Held-out scenarios (as drawn, with their push) in which the robot fell.
+    pub falls: usize,
+    /// The worst case over the held-out scenarios of the largest push survived (both signs, at
+    /// the scenario's push time), deg/s.
+    pub worst_max_push_deg_s: f64,
+    /// The largest |drift| of the pitch estimate over the held-out runs, deg.
+    pub worst_estimate_drift_deg: f64,
+    /// The worst gyro drift survived on the nominal robot ([`Margins`]), counts/min.
+    pub max_drift_counts_per_min: f64,
+    /// The lowest battery at which the nominal robot survives the spread's largest push (both
+    /// signs, at `margin_push_time_s`), mV.
+    pub min_battery_mv: f64,
+    /// The largest cost over the held-out scenarios.
+    pub worst_cost: f64,
+}
+
+/// The held-out check of a robust tune: the tuned gains and the LQR baseline on scenarios the
+/// swarm never saw (drawn with another seed).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct HeldOut {
+    /// Held-out scenarios.
+    pub scenarios: usize,
+    /// Their seed.
+    pub seed: u64,
+    /// The swarm's gains.
+    pub tuned: HeldOutFigures,
+    /// The LQR baseline's.
+    pub lqr: HeldOutFigures,
+    /// Whether the swarm's gains are at least as good on falls and worst push and better on
+    /// push, drift or battery.
+    pub tuned_beats_lqr: bool,
+    /// Whether the result keeps the LQR gains because the swarm's did not beat them.
+    pub kept_lqr: bool,
+}
+
+/// The held-out figures of `gains`.
+pub fn held_out_figures(
+    params: &NxtwayParams,
+    setup: &CostSetup,
+    settings: &RobustSettings,
+    scenarios: &[Scenario],
+    gains: &[f64; 5],
+) -> HeldOutFigures {
+    use rayon::prelude::*;
+    let dur = settings.margin_duration_s;
+    let limit = settings.margin_push_limit_deg_s;
+    let runs: Vec<(ScenarioOutcome, f64)> = scenarios
+        .par_iter()
+        .map(|s| {
+            let run = run_scenario(setup, s, gains, dur);
+            let calm = Scenario {
+                push_deg_s: 0.0,
+                ..*s
+            };
+            (
+                run,
+                max_push(setup, &calm, s.push_time_s, limit, gains, dur),
+            )
+        })
+        .collect();
+    let m = margins(params, setup, settings, gains);
+    let push = settings.spread.push_deg_s;
+    let nominal = *params;
+    let battery_ok = |mv: f64| {
+        let mut p = nominal;
+        p.battery_mv = mv;
+        [push, -push].iter().all(|size| {
+            let sc = Scenario {
+                push_deg_s: *size,
+                push_time_s: settings.margin_push_time_s,
+                ..Scenario::nominal(&p, 0.0)
+            };
+            survives(setup, &sc, gains, dur)
+        })
+    };
+    // From the flattest battery that still drives to the nominal one, to within 10 mV.
+    let floor_mv = params.pwm_offset_v / params.pwm_scale_v_per_mv;
+    let span = (params.battery_mv - floor_mv).max(0.0);
+    let min_battery_mv = if battery_ok(floor_mv + 1.0) {
+        floor_mv + 1.0
+    } else if !battery_ok(params.battery_mv) {
+        f64::INFINITY
+    } else {
+        params.battery_mv - bisect(span, 10.0, |down| battery_ok(params.battery_mv - down))
+    };
+    HeldOutFigures {
+        falls: runs.iter().filter(|(r, _)| r.fall_s.is_some()).count(),
+        worst_max_push_deg_s: runs.iter().map(|r| r.1).fold(f64::INFINITY, f64::min),
+        worst_estimate_drift_deg: runs
+            .iter()
+            .map(|(r, _)| r.estimate_drift_deg.abs())
+            .fold(0.0, f64::max),
+        max_drift_counts_per_min: m.max_drift_counts_per_min,
+        min_battery_mv,
+        worst_cost: runs
+            .iter()
+            .map(|(r, _)| r.cost)
+            .fold(f64::NEG_INFINITY, f64::max),
+    }
+}
+
+/// Whether `tuned` is at least as good as `lqr` on falls and the worst push, and better on the
+/// worst push, the drift survived or the battery.
+pub fn beats(tuned: &HeldOutFigures, lqr: &HeldOutFigures) -> bool {
+    let as_good =
+        tuned.falls <= lqr.falls && tuned.worst_max_push_deg_s >= lqr.worst_max_push_deg_s;
+    let better = tuned.worst_max_push_deg_s > lqr.worst_max_push_deg_s + 1.0
+        || tuned.max_drift_counts_per_min > lqr.max_drift_counts_per_min * 1.01
+        || tuned.min_battery_mv < lqr.min_battery_mv - 10.0
+        || tuned.falls < lqr.falls;
+    as_good && better
 }
 
 /// How to find the gains.
@@ -882,6 +961,13 @@ pub struct RobotTuneOutcome {
     pub seed: u64,
     /// Pedersen's row (PSO).
     pub swarm: Option<TableRow>,
+    /// The held-out check of a robust tune (tuned gains against the LQR baseline).
+    pub held_out: Option<HeldOut>,
+    /// Whether the best cost never improved after the first sweep (a flat cost: the answer is
+    /// the best particle of the initial swarm).
+    pub flat_cost: bool,
+    /// The loop period the gains were tuned for, ms.
+    pub loop_period_ms: f64,
     /// Convergence history (PSO).
     #[serde(skip)]
     pub history: Vec<HistoryPoint>,
@@ -935,30 +1021,77 @@ pub fn robot_swarm_settings(
     )
 }
 
-/// Tunes the servo gains of a robot file: the LQR design, or the swarm over the nominal
-/// scenario (`robust = false`) or over `settings.scenarios` drawn scenarios. Either way the
-/// answer is scored on the nominal scenario and the drawn set, and its margins bisected.
+/// Everything a robot tuning takes, typed: the robot, the LQR design, the `[robot.tune]`
+/// settings and the deployed loop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobotTuneInputs {
+    /// The robot.
+    pub params: NxtwayParams,
+    /// The LQR baseline's weights.
+    pub lqr: ServoLqrSettings,
+    /// The tuning's settings.
+    pub settings: RobustSettings,
+    /// The deployed loop the gains must work in.
+    pub deployed: DeployedLoop,
+}
+
+impl RobotTuneInputs {
+    /// The inputs of a robot file, in the NXTway-GS loop ([`DeployedLoop::nxtway_gs`]).
+    pub fn from_robot(config: &RobotConfig) -> RobotTuneInputs {
+        RobotTuneInputs {
+            params: config.params,
+            lqr: config.lqr,
+            settings: config.tune,
+            deployed: DeployedLoop::nxtway_gs(),
+        }
+    }
+
+    /// The seed of the held-out scenarios: `held_out_seed`, or one derived from `seed`.
+    pub fn held_out_seed(&self) -> u64 {
+        let s = &self.settings;
+        s.held_out_seed.unwrap_or(s.seed ^ 0x9e37_79b9_7f4a_7c15)
+    }
+}
+
+/// Tunes the servo gains of a robot file (see [`tune_with`]) in the NXTway-GS loop.
 pub fn tune_robot(
     config: &RobotConfig,
     method: RobotMethod,
     robust: bool,
     observer: &mut impl optim::Observer,
 ) -> Result<RobotTuneOutcome, RobustError> {
+    tune_with(
+        &RobotTuneInputs::from_robot(config),
+        method,
+        robust,
+        observer,
+    )
+}
+
+/// Tunes the servo gains: the LQR design, or the swarm over the nominal scenario (`robust =
+/// false`) or over `settings.scenarios` drawn scenarios, every one simulated in the deployed loop
+/// (the servo template through [`crate::control::driver`]). Either way the answer is scored on
+/// the nominal scenario and the drawn set, and its margins bisected. A robust swarm's gains are
+/// then checked against the LQR baseline on `held_out_scenarios` drawn with another seed; if they
+/// do not beat it, the result keeps the LQR gains ([`HeldOut::kept_lqr`]).
+pub fn tune_with(
+    inputs: &RobotTuneInputs,
+    method: RobotMethod,
+    robust: bool,
+    observer: &mut impl optim::Observer,
+) -> Result<RobotTuneOutcome, RobustError> {
     let started = Instant::now();
-    let settings = &config.tune;
-    let setup = CostSetup::from_robot(config);
-    let lqr: ServoGains = config.lqr.design(&config.params)?;
+    let settings = &inputs.settings;
+    let params = &inputs.params;
+    let setup = CostSetup::new(&inputs.lqr, settings, &inputs.deployed);
+    let lqr: ServoGains = inputs.lqr.design(params)?;
     let lqr_gains = lqr.vector();
-    let nominal = [Scenario::nominal(&config.params, settings.nominal_tilt_deg)];
-    let drawn = draw_scenarios(
-        &config.params,
-        &settings.spread,
-        settings.scenarios,
-        settings.seed,
-    );
-    let nominal_problem = RobustProblem::new(setup, &nominal, Aggregate::Mean);
-    let set_problem = RobustProblem::new(setup, &drawn, settings.aggregate);
-    let (gains, evaluations, swarm, history) = match method {
+    let nominal = [Scenario::nominal(params, settings.nominal_tilt_deg)];
+    // Every scenario is drawn here, on one thread, before the swarm runs.
+    let drawn = draw_scenarios(params, &settings.spread, settings.scenarios, settings.seed);
+    let nominal_problem = RobustProblem::new(setup, &nominal, Aggregate::Mean, 1.0);
+    let set_problem = RobustProblem::new(setup, &drawn, settings.aggregate, settings.quantile);
+    let (mut gains, evaluations, swarm, history) = match method {
         RobotMethod::Lqr => (lqr_gains, 1, None, Vec::new()),
         RobotMethod::Pso => {
             let (row, swarm) = robot_swarm_settings(settings, &lqr_gains);
@@ -976,9 +1109,33 @@ pub fn tune_robot(
             )
         }
     };
+    let flat_cost = history.len() > 1
+        && history
+            .iter()
+            .all(|h| h.best_cost.to_bits() == history[0].best_cost.to_bits());
+    let held_out = if robust && method == RobotMethod::Pso && settings.held_out_scenarios > 0 {
+        let seed = inputs.held_out_seed();
+        let unseen = draw_scenarios(params, &settings.spread, settings.held_out_scenarios, seed);
+        let tuned = held_out_figures(params, &setup, settings, &unseen, &gains);
+        let base = held_out_figures(params, &setup, settings, &unseen, &lqr_gains);
+        let tuned_beats_lqr = beats(&tuned, &base);
+        if !tuned_beats_lqr {
+            gains = lqr_gains;
+        }
+        Some(HeldOut {
+            scenarios: unseen.len(),
+            seed,
+            tuned,
+            lqr: base,
+            tuned_beats_lqr,
+            kept_lqr: !tuned_beats_lqr,
+        })
+    } else {
+        None
+    };
     let costs = set_problem.costs(&gains);
-    let robust_cost = aggregate(settings.aggregate, &costs);
-    let worst_cost = aggregate(Aggregate::Worst, &costs);
+    let robust_cost = aggregate(settings.aggregate, settings.quantile, &costs);
+    let worst_cost = aggregate(Aggregate::Worst, 1.0, &costs);
     let falls = costs.iter().filter(|c| **c >= setup.fall_penalty).count();
     let nominal_cost = nominal_problem.cost(&gains);
     let cost = if robust && method == RobotMethod::Pso {
@@ -998,11 +1155,14 @@ pub fn tune_robot(
         robust_cost,
         worst_cost,
         falls,
-        margins: margins(&config.params, &setup, settings, &gains),
+        margins: margins(params, &setup, settings, &gains),
         evaluations,
         scenarios: drawn.len(),
         seed: settings.seed,
         swarm,
+        held_out,
+        flat_cost,
+        loop_period_ms: inputs.deployed.timing.simulated_period_ms(),
         history,
         wall_s: started.elapsed().as_secs_f64(),
     })
@@ -1011,22 +1171,6 @@ pub fn tune_robot(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::nxtway::derivatives;
-
-    #[test]
-    fn fast_model_is_the_nonlinear_model() {
-        let p = NxtwayParams::nxtway_gs();
-        let m = FastModel::new(&p);
-        let x = [0.3, 0.4, -1.0, 2.0];
-        let a = m.derivatives(&x, 2.0 * 1.5);
-        let b = derivatives(&p, &x, [1.5, 1.5]);
-        for i in 0..4 {
-            assert!(
-                (a[i] - b[i]).abs() <= 1e-12 * b[i].abs().max(1.0),
-                "{a:?} {b:?}"
-            );
-        }
-    }
 
     #[test]
     fn fall_costs_more_than_upright_and_more_when_earlier() {
@@ -1049,5 +1193,15 @@ mod tests {
             .vector();
         let c = scenario_cost(&setup, &s, &lqr);
         assert!(c < setup.fall_penalty, "{c}");
+    }
+
+    #[test]
+    fn quantile_is_the_order_statistic() {
+        let costs = [5.0, 1.0, 4.0, 2.0, 3.0, 10.0, 6.0, 7.0, 9.0, 8.0];
+        assert_eq!(aggregate(Aggregate::Quantile, 0.9, &costs), 9.0);
+        assert_eq!(aggregate(Aggregate::Quantile, 1.0, &costs), 10.0);
+        assert_eq!(aggregate(Aggregate::Quantile, 0.05, &costs), 1.0);
+        assert_eq!(aggregate(Aggregate::Worst, 0.5, &costs), 10.0);
+        assert_eq!(aggregate(Aggregate::Mean, 0.5, &costs), 5.5);
     }
 }
