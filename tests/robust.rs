@@ -22,6 +22,9 @@ fn small_config(evaluations: u64, scenarios: usize, seed: u64) -> RobotConfig {
     c.tune.evaluations = evaluations;
     c.tune.scenarios = scenarios;
     c.tune.seed = seed;
+    c.tune.held_out_scenarios = 6;
+    c.tune.margin_duration_s = 5.0;
+    c.tune.margin_push_limit_deg_s = 1000.0;
     c
 }
 
@@ -197,4 +200,55 @@ fn cli_tune_pso_on_the_seed_robot_writes_convergence() {
         .unwrap();
     assert!(!output.status.success());
     assert!(String::from_utf8_lossy(&output.stderr).contains("--method zn"));
+}
+
+#[test]
+fn a_robust_result_beats_or_equals_lqr_on_held_out_scenarios_on_any_thread_count() {
+    use nxtbal::control::robust::{beats, held_out_figures, RobotTuneInputs};
+    let mut config = small_config(300, 8, 11);
+    config.tune.held_out_scenarios = 8;
+    config.tune.margin_duration_s = 6.0;
+    let run = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| tune_robot(&config, RobotMethod::Pso, true, &mut ()).unwrap())
+    };
+    let one = run(1);
+    let two = run(2);
+    let bits = |g: [f64; 5]| g.map(f64::to_bits);
+    assert_eq!(bits(one.gains()), bits(two.gains()));
+    assert_eq!(one.held_out, two.held_out);
+    let h = one
+        .held_out
+        .expect("a robust tune checks held-out scenarios");
+    eprintln!("{h:#?}");
+    assert_eq!(h.scenarios, 8);
+    assert_ne!(h.seed, config.tune.seed);
+    // Recompute, independently of the tuner's bookkeeping, the figures of the gains it returned
+    // and of the LQR baseline on the same held-out set.
+    let inputs = RobotTuneInputs::from_robot(&config);
+    let setup = CostSetup::from_robot(&config);
+    let unseen = draw_scenarios(&config.params, &config.tune.spread, 8, h.seed);
+    let kept = held_out_figures(&config.params, &setup, &config.tune, &unseen, &one.gains());
+    let lqr = held_out_figures(
+        &config.params,
+        &setup,
+        &config.tune,
+        &unseen,
+        &one.lqr_gains,
+    );
+    assert_eq!(lqr, h.lqr);
+    assert!(kept.falls <= lqr.falls, "{kept:?} vs {lqr:?}");
+    assert!(
+        kept.worst_max_push_deg_s >= lqr.worst_max_push_deg_s,
+        "{kept:?} vs {lqr:?}"
+    );
+    if h.kept_lqr {
+        assert_eq!(bits(one.gains()), bits(one.lqr_gains));
+    } else {
+        assert!(beats(&kept, &lqr));
+    }
+    assert_eq!(inputs.held_out_seed(), h.seed);
 }

@@ -219,7 +219,7 @@ impl Default for RobustSettings {
             margin_duration_s: 10.0,
             margin_push_time_s: 1.0,
             margin_push_limit_deg_s: 3000.0,
-            margin_drift_limit_counts_per_min: 6000.0,
+            margin_drift_limit_counts_per_min: 600.0,
         }
     }
 }
@@ -755,11 +755,15 @@ pub fn margins(
 ) -> Margins {
     let dur = settings.margin_duration_s;
     let base = Scenario::nominal(params, 0.0);
+    // Drift is only a danger to a robot that needs its gyro: the drift runs start at the nominal
+    // tilt (a gyro driven to its rails reads nothing, and an untouched upright robot would stay
+    // up blind).
+    let tilted = Scenario::nominal(params, settings.nominal_tilt_deg);
     let drift = |size: f64| {
         [size, -size].iter().all(|s| {
             let sc = Scenario {
                 gyro_drift_counts_per_min: *s,
-                ..base
+                ..tilted
             };
             survives(setup, &sc, gains, dur)
         })
