@@ -69,6 +69,10 @@ fn run_sim_on_the_robot_from_the_command_line() {
             robot,
             "--template",
             "servo",
+            "--set",
+            "deploy.loop_period_ms=4",
+            "--set",
+            "run.overhead_ms=1.0",
             "--duration",
             "20",
             "--push",
@@ -174,6 +178,10 @@ fn run_sim_takes_the_gains_of_a_robot_tune() {
             robot,
             "--template",
             "servo",
+            "--set",
+            "deploy.loop_period_ms=4",
+            "--set",
+            "run.overhead_ms=1.0",
             "--duration",
             "10",
             "--json",
@@ -190,4 +198,46 @@ fn run_sim_takes_the_gains_of_a_robot_tune() {
     let j: serde_json::Value = serde_json::from_slice(&out).unwrap();
     assert_eq!(j["stayed_up"], true, "{j}");
     assert!(j["gains"].as_str().unwrap().contains("-34.1896"), "{j}");
+}
+
+#[test]
+fn run_sim_simulates_the_loop_period_deploy_ships() {
+    let robot = concat!(env!("CARGO_MANIFEST_DIR"), "/data/nxtway-gs.toml");
+    let run = |period: &str| {
+        let dir = tempfile::tempdir().unwrap();
+        let out = assert_cmd::Command::cargo_bin("nxtbal")
+            .unwrap()
+            .args(["run", "--sim", "--robot", robot, "--template", "servo"])
+            .args(["--set", &format!("deploy.loop_period_ms={period}")])
+            .args([
+                "--set",
+                "run.overhead_ms=1.0",
+                "--duration",
+                "5",
+                "--json",
+                "--out",
+            ])
+            .arg(dir.path())
+            .assert()
+            .success()
+            .get_output()
+            .stdout
+            .clone();
+        let j: serde_json::Value = serde_json::from_slice(&out).unwrap();
+        let rows = std::fs::read_to_string(dir.path().join("run.csv"))
+            .unwrap()
+            .lines()
+            .count();
+        (j, rows)
+    };
+    let (fast, fast_rows) = run("4");
+    let (slow, slow_rows) = run("10");
+    assert_eq!(fast["loop_period_ms"], 4.0, "{fast}");
+    assert_eq!(slow["loop_period_ms"], 10.0, "{slow}");
+    // One CSV row a loop (and a header): 5 s at 4 ms and at 10 ms.
+    assert_eq!(fast_rows, 1 + 1250);
+    assert_eq!(slow_rows, 1 + 500);
+    // The same gains run harder at 10 ms: more of the loops at full power.
+    let sat = |j: &serde_json::Value| j["saturated_fraction"].as_f64().unwrap();
+    assert!(sat(&slow) > sat(&fast), "{slow} vs {fast}");
 }

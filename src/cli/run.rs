@@ -261,27 +261,8 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
 fn run_on_robot(args: &RunArgs, robot_path: &std::path::Path) -> anyhow::Result<()> {
     let robot = nxtbal::model::nxtway::RobotConfig::load(robot_path)
         .with_context(|| format!("loading the robot {}", robot_path.display()))?;
-    let mut config = args.config.load()?;
-    if args.template != Template::Seed {
-        // NXTway-GS's and HTWay's programs: a short loop with little overhead, unless the user
-        // says otherwise (HTWay waits 8 ms a loop; NXTway-GS runs at 4 ms).
-        let set = |key: &str| {
-            args.config
-                .overrides
-                .iter()
-                .any(|o| o.trim_start().starts_with(key))
-        };
-        if !set("deploy.loop_period_ms") {
-            config.deploy.loop_period_ms = if args.template == Template::Htway {
-                8
-            } else {
-                4
-            };
-        }
-        if !set("run.overhead_ms") {
-            config.run.overhead_ms = 1.0;
-        }
-    }
+    // The loop runs at deploy.loop_period_ms, the period `deploy` ships: never changed here.
+    let config = args.config.load()?;
     if args.result.is_some() && args.template != Template::Servo {
         bail!("with --robot, --result is for --template servo (a result of `nxtbal tune --config data/nxtway-gs.toml`)");
     }
@@ -513,7 +494,7 @@ fn show(
         report.power_reversals_per_s
     );
     println!(
-        "angle drift   {:+.2} deg (estimate − truth at the end)",
+        "angle drift   {:+.2} deg (the estimate's drift: estimated − true pitch at the last loop, less its error at the first)",
         report.angle_drift_deg
     );
     println!("verdict       {}", report.verdict);

@@ -61,8 +61,11 @@ struct RobotTuneRecord<'a> {
     max_drift_counts_per_min: f64,
     margin_duration_s: f64,
     wall_s: f64,
+    loop_period_ms: f64,
     #[serde(skip_serializing_if = "Option::is_none")]
     swarm: Option<&'a nxtbal::optim::pedersen::TableRow>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    held_out: Option<&'a nxtbal::control::robust::HeldOut>,
 }
 
 /// Runs `tune` on a robot file.
@@ -142,6 +145,9 @@ pub fn run(args: &RobotArgs<'_>) -> anyhow::Result<()> {
             "wall_s": outcome.wall_s,
             "config_hash": hash,
             "swarm": outcome.swarm,
+            "held_out": outcome.held_out,
+            "flat_cost": outcome.flat_cost,
+            "loop_period_ms": outcome.loop_period_ms,
             "out_dir": dir,
         });
         println!("{json}");
@@ -172,9 +178,18 @@ pub fn run(args: &RobotArgs<'_>) -> anyhow::Result<()> {
         "margins      survives a push of {:.1} deg/s and a gyro drift of {:.1} counts/min ({} s runs)",
         m.max_push_deg_s, m.max_drift_counts_per_min, m.duration_s
     );
+    if outcome.flat_cost {
+        println!(
+            "flat cost    the best cost never improved after the first sweep: these are the best \
+             particle of the initial swarm"
+        );
+    }
+    if let Some(h) = &outcome.held_out {
+        print_held_out(h);
+    }
     println!(
-        "evaluations  {} in {:.3} s",
-        outcome.evaluations, outcome.wall_s
+        "evaluations  {} in {:.3} s, in a {} ms loop",
+        outcome.evaluations, outcome.wall_s, outcome.loop_period_ms
     );
     print_files(&files);
     Ok(())
@@ -207,7 +222,9 @@ fn write_outputs(
         max_drift_counts_per_min: outcome.margins.max_drift_counts_per_min,
         margin_duration_s: outcome.margins.duration_s,
         wall_s: outcome.wall_s,
+        loop_period_ms: outcome.loop_period_ms,
         swarm: outcome.swarm.as_ref(),
+        held_out: outcome.held_out.as_ref(),
     };
     let text = toml::to_string(&record).context("formatting result.toml")?;
     let result_path = dir.join("result.toml");
@@ -229,4 +246,31 @@ fn write_outputs(
         &what,
     )?);
     Ok(files)
+}
+
+/// The held-out comparison, one line per gain set, then what the result keeps.
+fn print_held_out(h: &nxtbal::control::robust::HeldOut) {
+    println!(
+        "held out     {} unseen scenarios (seed {}):",
+        h.scenarios, h.seed
+    );
+    for (name, f) in [("tuned", &h.tuned), ("LQR", &h.lqr)] {
+        println!(
+            "  {name:<6}     {} fell; worst-case push survived {:.1} deg/s; drift survived {:.1} counts/min; \
+             estimate drift up to {:.1} deg; battery down to {:.0} mV",
+            f.falls,
+            f.worst_max_push_deg_s,
+            f.max_drift_counts_per_min,
+            f.worst_estimate_drift_deg,
+            f.min_battery_mv
+        );
+    }
+    if h.kept_lqr {
+        println!(
+            "verdict      the swarm's gains did not beat the LQR baseline on the held-out set: \
+             the result keeps the LQR gains (try more evaluations or scenarios in [robot.tune])"
+        );
+    } else {
+        println!("verdict      the swarm's gains beat the LQR baseline on the held-out set");
+    }
 }
