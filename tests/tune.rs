@@ -384,3 +384,34 @@ fn euler_and_rk4_agree_on_the_seed_model() {
         assert!((x.theta_rad - y.theta_rad).abs() < 1e-2 * peak);
     }
 }
+
+#[test]
+fn seed_tune_says_its_gains_fall_in_the_deployed_loop_and_that_the_cost_is_flat() {
+    let out = tempfile::tempdir().unwrap();
+    let output = assert_cmd::Command::cargo_bin("nxtbal")
+        .unwrap()
+        .args(["tune", "--json", "--out"])
+        .arg(out.path())
+        .output()
+        .unwrap();
+    assert!(output.status.success(), "{output:?}");
+    let j: Value = serde_json::from_slice(&output.stdout).unwrap();
+    // Control reference §0: the seed's cost is effectively zero over a large stabilising region,
+    // so no sweep after the first improves on it.
+    assert_eq!(j["flat_cost"], true, "{j}");
+    // The independent check: no gain on the seed's model catches the deployed robot.
+    let check = &j["deployed_check"];
+    assert_eq!(check["report"]["stayed_up"], false, "{check}");
+    let message = check["message"].as_str().unwrap();
+    assert!(message.contains("in the deployed loop"), "{message}");
+    assert!(message.contains("nxtbal init --model nxtway"), "{message}");
+    let text = assert_cmd::Command::cargo_bin("nxtbal")
+        .unwrap()
+        .args(["tune", "--quiet", "--out"])
+        .arg(out.path().join("text"))
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&text.stdout);
+    assert!(stdout.contains("flat cost") && stdout.contains("first stabilising particle"));
+    assert!(stdout.contains("deployed     fell at"), "{stdout}");
+}

@@ -98,6 +98,8 @@ pub fn run(args: &TuneArgs) -> anyhow::Result<()> {
     let setup = SimSetup::from_config(&config);
     let poles = closed_loop_poles(&setup, outcome.gains);
     let stable = poles.iter().all(|p| p[0] < 0.0);
+    let flat = nxtbal::control::tune::cost_is_flat(&outcome.history);
+    let check = nxtbal::workflows::run_sim::deployed_check(&config, outcome.gains, 10.0);
     if args.json {
         let json = serde_json::json!({
             "method": outcome.method.name(),
@@ -114,6 +116,8 @@ pub fn run(args: &TuneArgs) -> anyhow::Result<()> {
             "pid": outcome.pid,
             "swarm": outcome.swarm.map(|(row, p)| serde_json::json!({"table_row": row, "params": p})),
             "termination": outcome.termination,
+            "flat_cost": flat,
+            "deployed_check": check,
             "out_dir": dir,
         });
         println!("{json}");
@@ -147,6 +151,13 @@ pub fn run(args: &TuneArgs) -> anyhow::Result<()> {
         "evaluations  {} in {:.3} s",
         outcome.evaluations, outcome.wall_s
     );
+    if flat {
+        println!(
+            "flat cost    the best cost never improved after the first sweep: the cost is flat \
+             here, and these are the first stabilising particle's gains (one of many equally good)"
+        );
+    }
+    println!("deployed     {}", check.message);
     println!(
         "linear loop  poles {} ({})",
         poles

@@ -1113,10 +1113,7 @@ pub fn tune_with(
             )
         }
     };
-    let flat_cost = history.len() > 1
-        && history
-            .iter()
-            .all(|h| h.best_cost.to_bits() == history[0].best_cost.to_bits());
+    let flat_cost = crate::control::tune::cost_is_flat(&history);
     let held_out = if robust && method == RobotMethod::Pso && settings.held_out_scenarios > 0 {
         let seed = inputs.held_out_seed();
         let unseen = draw_scenarios(params, &settings.spread, settings.held_out_scenarios, seed);

@@ -22,6 +22,15 @@ pub enum TuneError {
     Design(#[from] DesignError),
 }
 
+/// Whether a swarm's best cost never improved after its first sweep (a flat cost: the answer is
+/// the best particle of the initial swarm, one of many equally good ones).
+pub fn cost_is_flat(history: &[HistoryPoint]) -> bool {
+    history.len() > 1
+        && history
+            .iter()
+            .all(|h| h.best_cost.to_bits() == history[0].best_cost.to_bits())
+}
+
 /// What a tuning found.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TuneOutcome {

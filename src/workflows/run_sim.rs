@@ -271,3 +271,40 @@ fn verdict(
         (None, false) => format!("stayed up, but {}", parts.join("; ")),
     }
 }
+
+/// The seed's tuned gains checked in the deployed loop ([`deployed_check`]).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct DeployedCheck {
+    /// The run on the seed's pendulum, as `run --sim` would do it (no push).
+    pub report: RunReport,
+    /// The verdict in words, with what to do when it fell.
+    pub message: String,
+}
+
+/// Runs the seed's program with `gains` on the seed's robot for `duration_s`, as deployed (the
+/// config's `[deploy]`, `[run]` and gyro), and says what the user should know: the seed's model
+/// tunes gains that a deployed loop cannot hold.
+pub fn deployed_check(config: &Config, gains: Gains, duration_s: f64) -> DeployedCheck {
+    let options = RunSimOptions {
+        gains,
+        duration_s,
+        settings: config.run.clone(),
+        push_at_s: None,
+        held: false,
+    };
+    let report = run_sim(config, &options, &mut |_| {});
+    let message = if report.stayed_up {
+        format!(
+            "stays up for {duration_s} s in the deployed loop ({:.0} ms): {}",
+            report.loop_period_ms, report.verdict
+        )
+    } else {
+        format!(
+            "{}. The seed's model is a faithful reproduction, not a robot: its B is far smaller \
+             than a real base's and its a21 half of g/l, so gains tuned on it do not carry over; \
+             try `nxtbal init --model nxtway`",
+            report.verdict
+        )
+    };
+    DeployedCheck { report, message }
+}
