@@ -5,7 +5,7 @@ use nxtbal::control::deployed::ProgramSettings;
 use nxtbal::control::driver::{
     drive, Disturbances, DriveSetup, LoopSample, LoopTiming, Plant, Program,
 };
-use nxtbal::control::servo::{servo_plant, ServoLqrSettings};
+use nxtbal::control::servo::{servo_plant, LqrDesign, ServoLqrSettings};
 use nxtbal::model::gyro::GyroParams;
 use nxtbal::model::nxtway::{FastModel, NxtwayParams};
 

@@ -29,7 +29,7 @@ impl Program {
     /// The driver's program, with the constants `deploy` writes from `config` (the seed's deg2m
     /// and power gain, HTWay's wheel ratio from `physical.wheel_diameter_mm`).
     pub fn for_driver(&self, config: &Config) -> driver::Program {
-        let wheel_mm = config.physical.wheel_diameter_mm;
+        let wheel_mm = config.wheel_diameter_mm();
         match self {
             Program::Servo(g) => driver::Program::Servo(g.vector()),
             Program::Seed(g) => driver::Program::Seed {

@@ -94,12 +94,22 @@ pub fn loop_timing(config: &Config, settings: &RunSettings) -> LoopTiming {
     }
 }
 
+/// The deployed loop of a config, as the tuners take it: the timing of `[deploy]`/`[run]`, the
+/// program's EMA weight and motor sign, and the gyro `run --sim` uses.
+pub fn deployed_loop(config: &Config) -> crate::control::robust::DeployedLoop {
+    crate::control::robust::DeployedLoop {
+        timing: loop_timing(config, &config.run),
+        program: ProgramSettings::from_deploy(&config.deploy),
+        gyro: GyroParams::for_run(config).0,
+    }
+}
+
 /// The seed's pendulum of a config (`[physical]`, `[virtual.motor]`, the virtual battery).
 pub fn pendulum(config: &Config, held: bool) -> Plant {
     let v = &config.virtual_brick;
     Plant::Pendulum {
         plant: SeedPlant::from_config(config),
-        deg2m: deg2m(config.physical.wheel_diameter_mm),
+        deg2m: deg2m(config.wheel_diameter_mm()),
         motor: MotorParams {
             no_load_speed_deg_s: v.motor.no_load_speed_deg_s,
             time_constant_s: v.motor.time_constant_s,
@@ -192,7 +202,7 @@ pub fn run_sim(
 ) -> RunReport {
     let program = driver::Program::Seed {
         gains: options.gains,
-        deg2m: deg2m(config.physical.wheel_diameter_mm),
+        deg2m: deg2m(config.wheel_diameter_mm()),
         power_per_deg_s: config.deploy.power_per_deg_s,
     };
     run_deployed(
