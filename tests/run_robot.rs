@@ -282,3 +282,45 @@ fn deploy_result_ships_the_period_the_result_was_tuned_for() {
     );
     assert!(stderr.contains("deploy.loop_period_ms: 4 → 10"), "{stderr}");
 }
+
+#[test]
+fn run_sim_simulates_the_loop_period_deploy_ships() {
+    let robot = concat!(env!("CARGO_MANIFEST_DIR"), "/data/nxtway-gs.toml");
+    let run = |period: &str| {
+        let dir = tempfile::tempdir().unwrap();
+        let out = assert_cmd::Command::cargo_bin("nxtbal")
+            .unwrap()
+            .args(["run", "--sim", "--config", robot])
+            .args(["--set", &format!("deploy.loop_period_ms={period}")])
+            .args([
+                "--set",
+                "run.overhead_ms=1.0",
+                "--duration",
+                "5",
+                "--json",
+                "--out",
+            ])
+            .arg(dir.path())
+            .assert()
+            .success()
+            .get_output()
+            .stdout
+            .clone();
+        let j: serde_json::Value = serde_json::from_slice(&out).unwrap();
+        let rows = std::fs::read_to_string(dir.path().join("run.csv"))
+            .unwrap()
+            .lines()
+            .count();
+        (j, rows)
+    };
+    let (fast, fast_rows) = run("4");
+    let (slow, slow_rows) = run("10");
+    assert_eq!(fast["loop_period_ms"], 4.0, "{fast}");
+    assert_eq!(slow["loop_period_ms"], 10.0, "{slow}");
+    // One CSV row a loop (and a header): 5 s at 4 ms and at 10 ms.
+    assert_eq!(fast_rows, 1 + 1250);
+    assert_eq!(slow_rows, 1 + 500);
+    // The same gains run harder at 10 ms: more of the loops at full power.
+    let sat = |j: &serde_json::Value| j["saturated_fraction"].as_f64().unwrap();
+    assert!(sat(&slow) > sat(&fast), "{slow} vs {fast}");
+}

@@ -609,7 +609,7 @@ fn show(
         report.power_reversals_per_s
     );
     println!(
-        "angle drift   {:+.2} deg (estimate − truth at the end)",
+        "angle drift   {:+.2} deg (the estimate's drift: estimated − true pitch at the last loop, less its error at the first)",
         report.angle_drift_deg
     );
     println!("verdict       {}", report.verdict);

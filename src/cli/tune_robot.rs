@@ -5,7 +5,7 @@ use super::out_dir;
 use super::progress::SwarmBar;
 use super::simulate::print_files;
 use anyhow::Context;
-use nxtbal::control::robust::{tune_robot, RobotMethod, RobotTuneOutcome};
+use nxtbal::control::robust::{tune_with, RobotMethod, RobotTuneInputs, RobotTuneOutcome};
 use nxtbal::io::config::{Config, TemplateKind};
 use nxtbal::io::result::{Costs, Gain, Margins, TuneResult};
 use nxtbal::model::nxtway::RobotConfig;
@@ -76,7 +76,12 @@ pub fn run(args: &RobotArgs<'_>) -> anyhow::Result<()> {
         budget,
         args.quiet || args.json || method == RobotMethod::Lqr,
     );
-    let outcome = tune_robot(&config, method, args.robust, &mut bar);
+    // The gains are tuned in the loop this config deploys: its period, overhead, EMA and gyro.
+    let inputs = RobotTuneInputs {
+        deployed: nxtbal::workflows::run_sim::deployed_loop(&args.config),
+        ..RobotTuneInputs::from_robot(&config)
+    };
+    let outcome = tune_with(&inputs, method, args.robust, &mut bar);
     bar.finish();
     let outcome = outcome.context("tuning")?;
     let dir = out_dir(args.out, "tune")?;
@@ -105,6 +110,9 @@ pub fn run(args: &RobotArgs<'_>) -> anyhow::Result<()> {
             "wall_s": outcome.wall_s,
             "config_hash": hash,
             "swarm": outcome.swarm,
+            "held_out": outcome.held_out,
+            "flat_cost": outcome.flat_cost,
+            "loop_period_ms": outcome.loop_period_ms,
             "out_dir": dir,
         });
         println!("{json}");
@@ -135,9 +143,18 @@ pub fn run(args: &RobotArgs<'_>) -> anyhow::Result<()> {
         "margins      survives a push of {:.1} deg/s and a gyro drift of {:.1} counts/min ({} s runs)",
         m.max_push_deg_s, m.max_drift_counts_per_min, m.duration_s
     );
+    if outcome.flat_cost {
+        println!(
+            "flat cost    the best cost never improved after the first sweep: these are the best \
+             particle of the initial swarm"
+        );
+    }
+    if let Some(h) = &outcome.held_out {
+        print_held_out(h);
+    }
     println!(
-        "evaluations  {} in {:.3} s",
-        outcome.evaluations, outcome.wall_s
+        "evaluations  {} in {:.3} s, in a {} ms loop",
+        outcome.evaluations, outcome.wall_s, outcome.loop_period_ms
     );
     print_files(&files);
     Ok(())
@@ -189,6 +206,10 @@ fn robot_result(config: &Config, outcome: &RobotTuneOutcome) -> TuneResult {
         super::tune::swarm_details(&mut details, row, row.params.swarm_size);
     }
     r.method_details = Some(details);
+    r.held_out = outcome
+        .held_out
+        .as_ref()
+        .and_then(|h| toml::Table::try_from(h).ok());
     r
 }
 
@@ -217,4 +238,31 @@ fn write_outputs(
         &what,
     )?);
     Ok(files)
+}
+
+/// The held-out comparison, one line per gain set, then what the result keeps.
+fn print_held_out(h: &nxtbal::control::robust::HeldOut) {
+    println!(
+        "held out     {} unseen scenarios (seed {}):",
+        h.scenarios, h.seed
+    );
+    for (name, f) in [("tuned", &h.tuned), ("LQR", &h.lqr)] {
+        println!(
+            "  {name:<6}     {} fell; worst-case push survived {:.1} deg/s; drift survived {:.1} counts/min; \
+             estimate drift up to {:.1} deg; battery down to {:.0} mV",
+            f.falls,
+            f.worst_max_push_deg_s,
+            f.max_drift_counts_per_min,
+            f.worst_estimate_drift_deg,
+            f.min_battery_mv
+        );
+    }
+    if h.kept_lqr {
+        println!(
+            "verdict      the swarm's gains did not beat the LQR baseline on the held-out set: \
+             the result keeps the LQR gains (try more evaluations or scenarios in [robot.tune])"
+        );
+    } else {
+        println!("verdict      the swarm's gains beat the LQR baseline on the held-out set");
+    }
 }
