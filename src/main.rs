@@ -52,6 +52,7 @@ fn is_broken_pipe(payload: &(dyn std::any::Any + Send)) -> bool {
 
 fn dispatch(cli: &Cli) -> anyhow::Result<()> {
     match &cli.command {
+        Command::Init(args) => cli::init::run(args),
         Command::Tune(args) => cli::tune::run(args),
         Command::Simulate(args) => cli::simulate::run(args),
         Command::Brick(args) => cli::brick::run(args),

@@ -207,6 +207,7 @@ pub struct MotorTestArgs {
 /// Runs `motor-test`.
 pub fn motor_test(args: &MotorTestArgs) -> anyhow::Result<()> {
     let config = args.config.load()?;
+    super::init::prepare_write_config(args.write_config.as_deref(), config.kind())?;
     let dir = out_dir(&args.out, "motor-test")?;
     let csv_path = dir.join("motor_test.csv");
     let mut sink = CsvSink::create(csv_path.clone())?;
@@ -433,6 +434,7 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
         anyhow::bail!("--samples must be at least 3 and --period-ms and --loop-period-ms positive");
     }
     let config = args.config.load()?;
+    super::init::prepare_write_config(args.write_config.as_deref(), config.kind())?;
     let dir = out_dir(&args.out, "gyro-idle")?;
     let csv_path = dir.join("gyro_idle.csv");
     let mut sink = CsvSink::create(csv_path.clone())?;
@@ -640,6 +642,7 @@ pub struct CalibrateArgs {
 /// Runs `calibrate`.
 pub fn calibrate_cmd(args: &CalibrateArgs) -> anyhow::Result<()> {
     let config = args.config.load()?;
+    super::init::prepare_write_config(args.write_config.as_deref(), config.kind())?;
     let conn = args.brick.open(&config)?;
     let mut brick = Brick::new(conn.transport);
     let options = CalibrateOptions {

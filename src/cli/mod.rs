@@ -4,6 +4,7 @@
 pub mod brick;
 pub mod deploy;
 pub mod experiments;
+pub mod init;
 pub mod plot;
 pub mod progress;
 pub mod run;
@@ -19,7 +20,8 @@ use std::path::PathBuf;
 
 /// Tune, deploy and run self-balancing LEGO MINDSTORMS NXT robots.
 ///
-/// The seed's workflow: motor-test -> gyro-idle -> calibrate -> tune -> deploy -> run.
+/// The workflow, on one robot file: init -> motor-test -> gyro-idle -> calibrate -> tune ->
+/// deploy -> run.
 #[derive(Debug, Parser)]
 #[command(name = "nxtbal", version, about, long_about = None)]
 pub struct Cli {
@@ -31,6 +33,8 @@ pub struct Cli {
 /// The subcommands, in the order of the seed's workflow.
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Write a commented robot file (./nxtbal.toml) to start from
+    Init(init::InitArgs),
     /// Drive a motor full forward and reverse and measure its saturations
     MotorTest(experiments::MotorTestArgs),
     /// Log raw gyro readings at rest to study its drift
@@ -77,7 +81,8 @@ pub fn man() -> anyhow::Result<()> {
 /// `--config FILE` and `--set key=value`, shared by every subcommand.
 #[derive(Debug, Args)]
 pub struct ConfigArgs {
-    /// Config file (TOML); the seed's embedded simplebalance.toml when omitted
+    /// Config file (TOML) [default: ./nxtbal.toml if it exists, else the seed's embedded
+    /// simplebalance.toml]
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
     /// Override one config value, e.g. --set sim.step_s=0.001 (repeatable)
