@@ -194,16 +194,47 @@ impl std::fmt::Display for Exit {
 impl std::error::Error for Exit {}
 
 /// Where outputs go: `--out`, or `./nxtbal-out/<kind>-<timestamp>/`.
+///
+/// A timestamped folder is new every time: two runs in the same second get `<kind>-<time>` and
+/// `<kind>-<time>-2` (created with `create_dir`, which fails on an existing folder, so two
+/// processes never share one). Call it once per command.
 pub fn out_dir(out: &Option<PathBuf>, kind: &str) -> anyhow::Result<PathBuf> {
-    let dir = match out {
-        Some(d) => d.clone(),
-        None => {
-            PathBuf::from("nxtbal-out").join(format!("{kind}-{}", nxtbal::io::utc_now_compact()))
+    if let Some(dir) = out {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("creating the output folder {}", dir.display()))?;
+        return Ok(dir.clone());
+    }
+    let parent = PathBuf::from("nxtbal-out");
+    std::fs::create_dir_all(&parent)
+        .with_context(|| format!("creating the output folder {}", parent.display()))?;
+    new_folder(
+        &parent,
+        &format!("{kind}-{}", nxtbal::io::utc_now_compact()),
+    )
+}
+
+/// Creates `parent/stem`, or `parent/stem-2`, `-3`, ... when it exists; returns the new folder.
+pub fn new_folder(parent: &std::path::Path, stem: &str) -> anyhow::Result<PathBuf> {
+    for n in 1..10_000u32 {
+        let name = if n == 1 {
+            stem.to_string()
+        } else {
+            format!("{stem}-{n}")
+        };
+        let dir = parent.join(name);
+        match std::fs::create_dir(&dir) {
+            Ok(()) => return Ok(dir),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(e) => {
+                return Err(e)
+                    .with_context(|| format!("creating the output folder {}", dir.display()))
+            }
         }
-    };
-    std::fs::create_dir_all(&dir)
-        .with_context(|| format!("creating the output folder {}", dir.display()))?;
-    Ok(dir)
+    }
+    anyhow::bail!(
+        "{}: 9999 folders named {stem}-N already; clear some out",
+        parent.display()
+    )
 }
 
 /// Parses `K1,K2` (or `K1,K2,KI`).
@@ -248,5 +279,29 @@ pub fn parse_seconds(text: &str) -> Result<f64, String> {
         _ => Err(format!(
             "`{text}`: expected a positive number of seconds, e.g. 10"
         )),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn output_folders_of_the_same_second_never_collide() {
+        let parent = tempfile::tempdir().unwrap();
+        let made: Vec<_> = (0..3)
+            .map(|_| super::new_folder(parent.path(), "run-20261215-114700").unwrap())
+            .collect();
+        let names: Vec<_> = made
+            .iter()
+            .map(|d| d.file_name().unwrap().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(
+            names,
+            [
+                "run-20261215-114700",
+                "run-20261215-114700-2",
+                "run-20261215-114700-3"
+            ]
+        );
+        assert!(made.iter().all(|d| d.is_dir()));
     }
 }

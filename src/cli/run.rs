@@ -147,13 +147,14 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         push_at_s: args.push,
         held: args.hold,
     };
-    let (samples, report) = record(args, |sink| run_sim(&config, &options, sink))?;
+    let (dir, samples, report) = record(args, |sink| run_sim(&config, &options, sink))?;
     let loop_note = format!(
         "deploy.loop_period_ms {}, overhead {} ms, EMA weight {}",
         config.deploy.loop_period_ms, config.run.overhead_ms, config.deploy.gyro_ema_weight
     );
     show(
         args,
+        &dir,
         &samples,
         &report,
         &format!("K = [{}, {}]", gains.k1, gains.k2),
@@ -464,7 +465,7 @@ fn run_on_robot(
         duration_s: args.duration,
         push_at_s: args.push,
     };
-    let (samples, report) = record(args, |sink| {
+    let (dir, samples, report) = record(args, |sink| {
         run_robot(&robot.params, &config, &options, sink)
     })?;
     let loop_note = format!(
@@ -474,14 +475,14 @@ fn run_on_robot(
         config.deploy.gyro_ema_weight,
         args.config.origin()
     );
-    show(args, &samples, &report, &label, &origin, &loop_note)
+    show(args, &dir, &samples, &report, &label, &origin, &loop_note)
 }
 
 /// Runs a simulation, writing `run.csv` as the loops come.
 fn record(
     args: &RunArgs,
     simulate: impl FnOnce(&mut dyn FnMut(&RunSample)) -> RunReport,
-) -> anyhow::Result<(Vec<RunSample>, RunReport)> {
+) -> anyhow::Result<(PathBuf, Vec<RunSample>, RunReport)> {
     let dir = out_dir(&args.out, "run")?;
     let csv_path = dir.join("run.csv");
     let mut writer = csv::Writer::from_path(&csv_path)
@@ -500,19 +501,19 @@ fn record(
     if let Some(e) = write_error {
         return Err(e).with_context(|| format!("writing {}", csv_path.display()));
     }
-    Ok((samples, report))
+    Ok((dir, samples, report))
 }
 
 /// Plots and prints a run.
 fn show(
     args: &RunArgs,
+    dir: &std::path::Path,
     samples: &[RunSample],
     report: &RunReport,
     label: &str,
     origin: &str,
     loop_note: &str,
 ) -> anyhow::Result<()> {
-    let dir = out_dir(&args.out, "run")?;
     let csv_path = dir.join("run.csv");
     let col = |f: fn(&RunSample) -> f64| -> Vec<(f64, f64)> {
         samples.iter().map(|s| (s.t_s, f(s))).collect()
@@ -584,7 +585,7 @@ fn show(
             },
         ],
     };
-    let [svg, png] = chart.write(&dir, "run")?;
+    let [svg, png] = chart.write(dir, "run")?;
     if args.json {
         let mut j = serde_json::to_value(report)?;
         j["gains"] = serde_json::json!(label);
