@@ -350,3 +350,20 @@ fn brick_files_through_the_served_virtual_brick() {
     .code(1)
     .stderr(predicate::str::contains("a_name_that_is_far_too_long.txt"));
 }
+
+#[test]
+fn run_brick_names_a_missing_program_and_ignored_gains_before_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    // The virtual brick's flash starts empty: nothing was deployed.
+    nxtbal()
+        .args(["run", "--brick", "sim", "--duration", "1", "--gains", "1,2"])
+        .arg("--out")
+        .arg(dir.path().join("run"))
+        .assert()
+        .failure()
+        .stderr(predicate::str::contains("--gains is ignored"))
+        .stderr(predicate::str::contains(
+            "program nxtbal.rxe is not on the brick (deploy it first",
+        ));
+    assert!(!dir.path().join("run").join("run.csv").exists());
+}

@@ -104,6 +104,12 @@ pub fn capture_failed(err: CaptureError, csv: &Path) -> anyhow::Error {
     })
 }
 
+/// The on-brick name of a logging program of `kind` (`motor_test` -> `nxtbal_motor.rxe`): its
+/// first word, so that it fits the NXT's 19 characters.
+fn on_brick_program_name(kind: &str) -> String {
+    format!("nxtbal_{}.rxe", kind.split('_').next().unwrap_or(kind))
+}
+
 /// Runs a logging program on the brick (generated, compiled with nbc, uploaded), waits for it,
 /// downloads its CSV and cleans the brick up.
 fn capture_on_brick(
@@ -120,7 +126,8 @@ fn capture_on_brick(
              (--brick usb, bt:PATH, or tcp:HOST:PORT to an nxt-server); drop --on-brick to poll over the link"
         );
     }
-    let name = format!("nxtbal_{}.rxe", program.kind);
+    let name = on_brick_program_name(program.kind);
+    nxtbal::nxc::check_program_name(&name).map_err(anyhow::Error::msg)?;
     let nbc = nxtbal::nxc::nbc::Nbc::locate(&config.deploy.nbc_path)?;
     let compiled = nbc
         .compile(&program.source, &format!("nxtbal_{}.nxc", program.kind))
@@ -721,4 +728,20 @@ fn allan_marks(report: &gyro_idle::GyroIdleReport) -> Vec<Mark> {
             label: format!("bias instability {b:.3} counts (τ = {:.3} s)", p.tau_s),
         });
     arw.into_iter().chain(bias).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn on_brick_program_names_fit_the_nxt() {
+        for kind in ["motor_test", "gyro_idle"] {
+            let name = super::on_brick_program_name(kind);
+            assert!(name.len() <= nxtbal::nxc::MAX_BRICK_NAME_LEN, "{name}");
+            assert!(nxtbal::nxc::check_program_name(&name).is_ok(), "{name}");
+        }
+        assert_eq!(
+            super::on_brick_program_name("motor_test"),
+            "nxtbal_motor.rxe"
+        );
+    }
 }

@@ -222,8 +222,26 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
         wheel_diameter_mm: config.wheel_diameter_mm(),
         program: config.deploy.clone(),
     };
+    if !args.host_loop && args.gains.is_some() {
+        eprintln!(
+            "note: --gains is ignored: the deployed program runs with the gains it was built with \
+             (add --host-loop to compute the law on the host with these gains, or deploy them)"
+        );
+    }
     let conn = args.brick.open(&config)?;
     let mut brick = nxtbal::nxt::brick::Brick::new(conn.transport);
+    if let Mode::Program(name) = &mode {
+        // Starting a missing program fails with an opaque status; say what is wrong instead.
+        let present = brick
+            .list_files(name)
+            .with_context(|| format!("looking for {name} on {}", brick.describe()))?;
+        if !present.iter().any(|f| f.name.eq_ignore_ascii_case(name)) {
+            bail!(
+                "program {name} is not on the brick (deploy it first: nxtbal deploy --result \
+                 result.toml)"
+            );
+        }
+    }
     let dir = out_dir(&args.out, "run")?;
     let csv_path = dir.join("run.csv");
     let mut writer = super::experiments::CsvSink::create(csv_path.clone())?;
