@@ -147,13 +147,14 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         push_at_s: args.push,
         held: args.hold,
     };
-    let (samples, report) = record(args, |sink| run_sim(&config, &options, sink))?;
+    let (dir, samples, report) = record(args, |sink| run_sim(&config, &options, sink))?;
     let loop_note = format!(
         "deploy.loop_period_ms {}, overhead {} ms, EMA weight {}",
         config.deploy.loop_period_ms, config.run.overhead_ms, config.deploy.gyro_ema_weight
     );
     show(
         args,
+        &dir,
         &samples,
         &report,
         &format!("K = [{}, {}]", gains.k1, gains.k2),
@@ -221,8 +222,26 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
         wheel_diameter_mm: config.wheel_diameter_mm(),
         program: config.deploy.clone(),
     };
+    if !args.host_loop && args.gains.is_some() {
+        eprintln!(
+            "note: --gains is ignored: the deployed program runs with the gains it was built with \
+             (add --host-loop to compute the law on the host with these gains, or deploy them)"
+        );
+    }
     let conn = args.brick.open(&config)?;
     let mut brick = nxtbal::nxt::brick::Brick::new(conn.transport);
+    if let Mode::Program(name) = &mode {
+        // Starting a missing program fails with an opaque status; say what is wrong instead.
+        let present = brick
+            .list_files(name)
+            .with_context(|| format!("looking for {name} on {}", brick.describe()))?;
+        if !present.iter().any(|f| f.name.eq_ignore_ascii_case(name)) {
+            bail!(
+                "program {name} is not on the brick (deploy it first: nxtbal deploy --result \
+                 result.toml)"
+            );
+        }
+    }
     let dir = out_dir(&args.out, "run")?;
     let csv_path = dir.join("run.csv");
     let mut writer = super::experiments::CsvSink::create(csv_path.clone())?;
@@ -464,7 +483,7 @@ fn run_on_robot(
         duration_s: args.duration,
         push_at_s: args.push,
     };
-    let (samples, report) = record(args, |sink| {
+    let (dir, samples, report) = record(args, |sink| {
         run_robot(&robot.params, &config, &options, sink)
     })?;
     let loop_note = format!(
@@ -474,14 +493,14 @@ fn run_on_robot(
         config.deploy.gyro_ema_weight,
         args.config.origin()
     );
-    show(args, &samples, &report, &label, &origin, &loop_note)
+    show(args, &dir, &samples, &report, &label, &origin, &loop_note)
 }
 
 /// Runs a simulation, writing `run.csv` as the loops come.
 fn record(
     args: &RunArgs,
     simulate: impl FnOnce(&mut dyn FnMut(&RunSample)) -> RunReport,
-) -> anyhow::Result<(Vec<RunSample>, RunReport)> {
+) -> anyhow::Result<(PathBuf, Vec<RunSample>, RunReport)> {
     let dir = out_dir(&args.out, "run")?;
     let csv_path = dir.join("run.csv");
     let mut writer = csv::Writer::from_path(&csv_path)
@@ -500,19 +519,19 @@ fn record(
     if let Some(e) = write_error {
         return Err(e).with_context(|| format!("writing {}", csv_path.display()));
     }
-    Ok((samples, report))
+    Ok((dir, samples, report))
 }
 
 /// Plots and prints a run.
 fn show(
     args: &RunArgs,
+    dir: &std::path::Path,
     samples: &[RunSample],
     report: &RunReport,
     label: &str,
     origin: &str,
     loop_note: &str,
 ) -> anyhow::Result<()> {
-    let dir = out_dir(&args.out, "run")?;
     let csv_path = dir.join("run.csv");
     let col = |f: fn(&RunSample) -> f64| -> Vec<(f64, f64)> {
         samples.iter().map(|s| (s.t_s, f(s))).collect()
@@ -584,7 +603,7 @@ fn show(
             },
         ],
     };
-    let [svg, png] = chart.write(&dir, "run")?;
+    let [svg, png] = chart.write(dir, "run")?;
     if args.json {
         let mut j = serde_json::to_value(report)?;
         j["gains"] = serde_json::json!(label);
