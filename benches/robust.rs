@@ -1,0 +1,59 @@
+//! Speed of the robust tune on `data/nxtway-gs.toml`, the main job on a robot file: every
+//! evaluation runs the servo template through the one closed-loop driver on every scenario.
+//!
+//! - `scenario`: one 4 s scenario in the deployed loop (4000 physics steps of 1 ms, RK4).
+//! - `robust_tune`: a test-sized `tune --robust` (200 evaluations × 8 scenarios, 4 held-out
+//!   scenarios, 5 s margin runs), swarm, held-out check and margins included.
+//!
+//! Run on 1 and 2 threads with `RAYON_NUM_THREADS=1 cargo bench --bench robust`.
+
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use nxtbal::control::robust::{
+    draw_scenarios, run_scenario, tune_with, CostSetup, RobotMethod, RobotTuneInputs,
+};
+use nxtbal::control::servo::LqrDesign;
+use nxtbal::io::config::Config;
+use nxtbal::model::nxtway::RobotConfig;
+use nxtbal::workflows::run_sim::deployed_loop;
+use std::hint::black_box;
+
+fn benches(c: &mut Criterion) {
+    let path = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/data/nxtway-gs.toml"));
+    let config = Config::load(path, &[]).expect("data/nxtway-gs.toml loads");
+    let robot = RobotConfig::from_config(&config).expect("an nxtway file");
+    let mut inputs = RobotTuneInputs {
+        deployed: deployed_loop(&config),
+        ..RobotTuneInputs::from_robot(&robot)
+    };
+    let s = &mut inputs.settings;
+    s.evaluations = 200;
+    s.scenarios = 8;
+    s.held_out_scenarios = 4;
+    s.margin_duration_s = 5.0;
+    s.margin_push_limit_deg_s = 1000.0;
+    let setup = CostSetup::new(&inputs.lqr, &inputs.settings, &inputs.deployed);
+    let lqr = inputs.lqr.design(&inputs.params).unwrap().vector();
+    let scenario = draw_scenarios(&inputs.params, &inputs.settings.spread, 1, 1)[0];
+    let steps = (inputs.settings.duration_s * 1000.0).round() as u64;
+
+    let mut g = c.benchmark_group("scenario");
+    g.throughput(Throughput::Elements(steps));
+    g.bench_function("servo_4s", |b| {
+        b.iter(|| run_scenario(&setup, &scenario, black_box(&lqr), 4.0))
+    });
+    g.finish();
+
+    let mut g = c.benchmark_group("robust_tune");
+    g.sample_size(10);
+    // The swarm's share of the physics steps (the bisections add their own).
+    g.throughput(Throughput::Elements(
+        inputs.settings.evaluations * inputs.settings.scenarios as u64 * steps,
+    ));
+    g.bench_function("200x8", |b| {
+        b.iter(|| tune_with(black_box(&inputs), RobotMethod::Pso, true, &mut ()).unwrap())
+    });
+    g.finish();
+}
+
+criterion_group!(robust, benches);
+criterion_main!(robust);
