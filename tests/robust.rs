@@ -6,8 +6,8 @@ mod common;
 use assert_cmd::Command;
 use common::{load_robot, parse_robot};
 use nxtbal::control::robust::{
-    draw_scenarios, margins, run_scenario, tune_robot, Aggregate, CostSetup, FastModel,
-    RobotMethod, RobustProblem, Scenario,
+    draw_scenarios, margins, run_scenario, tune_robot, Aggregate, CostSetup, RobotMethod,
+    RobustProblem, Scenario,
 };
 use nxtbal::model::nxtway::RobotConfig;
 use serde_json::Value;
@@ -25,6 +25,9 @@ fn small_config(evaluations: u64, scenarios: usize, seed: u64) -> RobotConfig {
     c.tune.evaluations = evaluations;
     c.tune.scenarios = scenarios;
     c.tune.seed = seed;
+    c.tune.held_out_scenarios = 6;
+    c.tune.margin_duration_s = 5.0;
+    c.tune.margin_push_limit_deg_s = 1000.0;
     c
 }
 
@@ -36,7 +39,12 @@ fn robust_pso_beats_nominal_pso_on_unseen_worst_case_scenarios() {
     let robust = tune_robot(&config, RobotMethod::Pso, true, &mut ()).unwrap();
     // A held-out set: another seed, more scenarios.
     let held_out = draw_scenarios(&config.params, &config.tune.spread, 40, 12345);
-    let problem = RobustProblem::new(CostSetup::from_robot(&config), &held_out, Aggregate::Worst);
+    let problem = RobustProblem::new(
+        CostSetup::from_robot(&config),
+        &held_out,
+        Aggregate::Worst,
+        1.0,
+    );
     let worst_nominal = problem.cost(&nominal.gains());
     let worst_robust = problem.cost(&robust.gains());
     assert!(
@@ -84,25 +92,13 @@ fn lqr_gain_has_a_finite_nominal_cost_and_survives_a_push() {
         push_time_s: 1.0,
         ..Scenario::nominal(&config.params, 0.0)
     };
-    let run = run_scenario(
-        &setup,
-        &FastModel::new(&config.params),
-        &push,
-        &lqr.gains(),
-        5.0,
-    );
+    let run = run_scenario(&setup, &push, &lqr.gains(), 5.0);
     assert_eq!(run.fall_s, None);
     let m = margins(&config.params, &setup, &config.tune, &lqr.gains());
     assert!(m.max_push_deg_s > 50.0, "{m:?}");
     assert!(m.max_drift_counts_per_min > 0.0, "{m:?}");
     // No gain at all falls, and costs more than any upright run.
-    let none = run_scenario(
-        &setup,
-        &FastModel::new(&config.params),
-        &push,
-        &[0.0; 5],
-        5.0,
-    );
+    let none = run_scenario(&setup, &push, &[0.0; 5], 5.0);
     assert!(none.fall_s.is_some() && none.cost > lqr.nominal_cost);
 }
 
@@ -201,4 +197,55 @@ fn cli_tune_pso_on_the_seed_robot_writes_convergence() {
         .unwrap();
     assert!(!output.status.success());
     assert!(String::from_utf8_lossy(&output.stderr).contains("--method zn"));
+}
+
+#[test]
+fn a_robust_result_beats_or_equals_lqr_on_held_out_scenarios_on_any_thread_count() {
+    use nxtbal::control::robust::{beats, held_out_figures, RobotTuneInputs};
+    let mut config = small_config(300, 8, 11);
+    config.tune.held_out_scenarios = 8;
+    config.tune.margin_duration_s = 6.0;
+    let run = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| tune_robot(&config, RobotMethod::Pso, true, &mut ()).unwrap())
+    };
+    let one = run(1);
+    let two = run(2);
+    let bits = |g: [f64; 5]| g.map(f64::to_bits);
+    assert_eq!(bits(one.gains()), bits(two.gains()));
+    assert_eq!(one.held_out, two.held_out);
+    let h = one
+        .held_out
+        .expect("a robust tune checks held-out scenarios");
+    eprintln!("{h:#?}");
+    assert_eq!(h.scenarios, 8);
+    assert_ne!(h.seed, config.tune.seed);
+    // Recompute, independently of the tuner's bookkeeping, the figures of the gains it returned
+    // and of the LQR baseline on the same held-out set.
+    let inputs = RobotTuneInputs::from_robot(&config);
+    let setup = CostSetup::from_robot(&config);
+    let unseen = draw_scenarios(&config.params, &config.tune.spread, 8, h.seed);
+    let kept = held_out_figures(&config.params, &setup, &config.tune, &unseen, &one.gains());
+    let lqr = held_out_figures(
+        &config.params,
+        &setup,
+        &config.tune,
+        &unseen,
+        &one.lqr_gains,
+    );
+    assert_eq!(lqr, h.lqr);
+    assert!(kept.falls <= lqr.falls, "{kept:?} vs {lqr:?}");
+    assert!(
+        kept.worst_max_push_deg_s >= lqr.worst_max_push_deg_s,
+        "{kept:?} vs {lqr:?}"
+    );
+    if h.kept_lqr {
+        assert_eq!(bits(one.gains()), bits(one.lqr_gains));
+    } else {
+        assert!(beats(&kept, &lqr));
+    }
+    assert_eq!(inputs.held_out_seed(), h.seed);
 }
