@@ -289,3 +289,86 @@ fn servo_template_runs_its_loop_and_answers_a_rate_with_power() {
         assert!(p < 0, "port {port}: power {p}");
     }
 }
+
+#[test]
+fn an_array_past_the_32k_pool_ends_the_program_with_err_mem() {
+    // memory.nxc: 1 000 longs fit, 10 000 (40 000 bytes) cannot.
+    let program = Rc::new(Program::load(&fixture("memory")).unwrap());
+    let run = run_headless(
+        program,
+        HeadlessSettings::default(),
+        VmSettings::default(),
+        1_000,
+        0,
+    );
+    match run.status {
+        Status::Faulted(f) => assert_eq!(f.kind, nxtbal::vm::FaultKind::Memory, "{f}"),
+        other => panic!("expected ERR_MEM, got {other:?}"),
+    }
+    assert_eq!(run.io.screen[0], "small ok");
+    assert_eq!(run.io.screen[1], "", "the second TextOut is never reached");
+}
+
+fn nxtbal() -> assert_cmd::Command {
+    assert_cmd::Command::cargo_bin("nxtbal").unwrap()
+}
+
+#[test]
+fn vm_run_prints_the_screen_and_keeps_the_files() {
+    let out = tempfile::tempdir().unwrap();
+    let fixture = dir().join("fixtures/arith.rxe");
+    let text = nxtbal()
+        .args(["vm", "run"])
+        .arg(&fixture)
+        .args(["--duration", "1", "--json", "--out"])
+        .arg(out.path())
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let v: serde_json::Value = serde_json::from_slice(&text).unwrap();
+    assert_eq!(v["status"], "finished");
+    assert_eq!(v["files"][0]["name"], "out.txt");
+    let written = std::fs::read_to_string(out.path().join("files/out.txt")).unwrap();
+    assert_eq!(written.lines().next(), Some("-32768"));
+    let csv = std::fs::read_to_string(out.path().join("io.csv")).unwrap();
+    assert!(csv.starts_with("t_ms,a_power,"), "{csv}");
+}
+
+#[test]
+fn vm_disasm_lists_every_clump_with_the_symbol_names() {
+    let text = nxtbal()
+        .args(["vm", "disasm"])
+        .arg(dir().join("fixtures/tasks.rxe"))
+        .arg("--symbols")
+        .arg(dir().join("fixtures/tasks.sym"))
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let text = String::from_utf8(text).unwrap();
+    for task in ["main", "a", "b", "c", "report"] {
+        assert!(text.contains(&format!("thread {task} ")), "{text}");
+    }
+    assert!(text.contains("\tacquire m\n"), "{text}");
+    assert!(!text.contains("; word"), "no undecodable word: {text}");
+}
+
+#[test]
+fn vm_run_refuses_a_file_that_is_not_an_rxe_naming_the_check() {
+    let tmp = tempfile::tempdir().unwrap();
+    let bad = tmp.path().join("bad.rxe");
+    std::fs::write(
+        &bad,
+        b"MindstormsNXT\0\x00\x03 and more bytes to pass the length check",
+    )
+    .unwrap();
+    nxtbal()
+        .args(["vm", "run"])
+        .arg(&bad)
+        .assert()
+        .failure()
+        .stderr(predicates::str::contains("file version 0.3"));
+}

@@ -595,3 +595,19 @@ pub fn round_to_i32(f: f32) -> i32 {
     let r = if f >= 0.0 { f + 0.5 } else { f - 0.5 };
     r as i32
 }
+
+#[cfg(test)]
+mod tests {
+    use super::round_to_i32;
+
+    #[test]
+    fn the_generic_getter_rounds_half_away_from_zero_and_saturates() {
+        // schodet's float.expect: -12.9 read by SETOUT is -13.
+        assert_eq!(round_to_i32(-12.9), -13);
+        assert_eq!(round_to_i32(2.5), 3);
+        assert_eq!(round_to_i32(-2.5), -3);
+        assert_eq!(round_to_i32(0.49), 0);
+        assert_eq!(round_to_i32(3.0e9), i32::MAX);
+        assert_eq!(round_to_i32(f32::NAN), 0);
+    }
+}
