@@ -267,6 +267,7 @@ fn random_mutations_never_panic_and_stay_within_their_budget() {
         "enough mutants load to exercise the interpreter ({loaded})"
     );
     assert_eq!(loaded, ran);
+    eprintln!("{loaded} of 100000 mutants loaded and ran");
 }
 
 #[test]
