@@ -118,8 +118,9 @@ fn tune_json_and_files() {
     assert_png(&dir.path().join("response.png"));
 
     // The result file reloads, with the same gains and a matching config hash.
-    let record = nxtbal::io::result::TuneRecord::load(&dir.path().join("result.toml")).unwrap();
-    assert_eq!(record.gains[0], k1);
+    let record = nxtbal::io::result::TuneResult::load(&dir.path().join("result.toml")).unwrap();
+    assert_eq!(record.gains[0].value, k1);
+    assert_eq!(record.gains[0].name, "K1");
     assert_eq!(record.method, "pso");
     assert_eq!(record.config_hash, json["config_hash"].as_str().unwrap());
 
@@ -295,7 +296,7 @@ fn no_usb_brick_is_diagnosed_and_never_falls_back() {
         .assert()
         .code(2)
         .stderr(predicate::str::contains(
-            "use usb, usb:SERIAL, bt:PATH, tcp:HOST:PORT or sim",
+            "use usb, usb:SERIAL, bt:AA:BB:CC:DD:EE:FF, bt:PATH, tcp:HOST:PORT or sim",
         ));
     nxtbal()
         .args(["brick", "serve"])

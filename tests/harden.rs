@@ -128,7 +128,7 @@ fn create_delete_churn_keeps_the_server_flat() {
     let mut s = raw_session(&addr);
     let mut delete = vec![0x01, 0x85];
     delete.extend(name20("churn.txt"));
-    let mut cycle = |s: &mut TcpStream| {
+    let cycle = |s: &mut TcpStream| {
         let r = request(s, &open_write("churn.txt", 0, true), 4);
         assert_eq!(r[2], 0);
         assert_eq!(request(s, &[0x01, 0x84, r[3]], 4)[2], 0);
@@ -323,4 +323,56 @@ fn a_slow_brick_hits_the_transfer_deadline() {
         took >= Duration::from_secs(2) && took < Duration::from_secs(4),
         "{took:?}"
     );
+}
+
+#[test]
+fn values_that_would_eat_the_machine_are_refused_with_their_limit() {
+    let cases: &[(&[&str], &str)] = &[
+        (
+            &["tune", "--set", "tune.swarm_size=1000000000"],
+            "tune.swarm_size",
+        ),
+        (
+            &["tune", "--set", "tune.evaluations=1000000000000"],
+            "must be in 1..=5000000",
+        ),
+        (
+            &["gyro-idle", "--brick", "sim", "--samples", "1000000000"],
+            "outside 3..=100000",
+        ),
+        (
+            &["gyro-idle", "--brick", "sim", "--period-ms", "1e308"],
+            "outside (0, 60000] ms",
+        ),
+        (
+            &[
+                "gyro-idle",
+                "--brick",
+                "sim",
+                "--set",
+                "virtual.command_latency_ms=1e8",
+            ],
+            "must be in 0..=1000 ms",
+        ),
+        (
+            &["brick", "info", "--brick", "sim", "--config", "/dev/zero"],
+            "not a regular file",
+        ),
+    ];
+    for (args, says) in cases {
+        let started = Instant::now();
+        nxtbal()
+            .args(*args)
+            .timeout(Duration::from_secs(20))
+            .assert()
+            .failure()
+            .stderr(predicate::str::contains(*says));
+        assert!(started.elapsed() < Duration::from_secs(10), "{args:?}");
+    }
+    nxtbal()
+        .args(["brick", "push", "--brick", "sim", "/dev/zero"])
+        .timeout(Duration::from_secs(20))
+        .assert()
+        .failure()
+        .stderr(predicate::str::contains("not a regular file"));
 }

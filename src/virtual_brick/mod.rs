@@ -14,7 +14,8 @@ pub mod server;
 
 use crate::io::config::VirtualBrick as VirtualConfig;
 use crate::model::gyro::{Gyro, GyroParams};
-use crate::model::motor::{Drive, MotorParams, MotorState};
+use crate::model::motor::{DcMotorParams, Drive, MotorModel, MotorParams, MotorState};
+use crate::model::nxtway::NxtwayParams;
 use crate::nxt::clock::Clock;
 use crate::nxt::transport::{Transport, TransportError};
 use fs::Flash;
@@ -71,6 +72,24 @@ impl Body for Resting {
     }
     fn accel_counts(&self) -> [i16; 3] {
         [200, 0, 0]
+    }
+}
+
+/// The motors of the brick a config describes: the seed's first-order `[virtual.motor]`, or on a
+/// robot file the robot's DC motors, each turning its wheel in the air. Either way they run on
+/// the battery the brick reports, `[virtual] battery_mv`.
+pub fn motors_of(config: &crate::io::config::Config) -> MotorModel {
+    match &config.robot {
+        Some(robot) => MotorModel::Dc(DcMotorParams::from_nxtway(&NxtwayParams::from_robot(robot))),
+        None => MotorModel::FirstOrder(first_order_of(&config.virtual_brick)),
+    }
+}
+
+fn first_order_of(v: &VirtualConfig) -> MotorParams {
+    MotorParams {
+        no_load_speed_deg_s: v.motor.no_load_speed_deg_s,
+        time_constant_s: v.motor.time_constant_s,
+        coast_time_constant_s: v.motor.coast_time_constant_s,
     }
 }
 
@@ -135,6 +154,8 @@ pub struct Firmware {
     name: String,
     bt_address: [u8; 6],
     battery_mv: u16,
+    motor_model: MotorModel,
+    /// `motor_model` at `battery_mv`.
     motor_params: MotorParams,
     outputs: [Output; 3],
     inputs: [Input; 4],
@@ -249,9 +270,23 @@ impl From<u8> for Fail {
 const MAX_READ_DATA: usize = 58;
 
 impl Firmware {
-    /// A brick as `config` describes it, at time 0, holding still.
+    /// A brick as `config` describes it, at time 0, holding still, with the first-order motors of
+    /// its `[virtual.motor]`.
     pub fn new(config: &VirtualConfig) -> Firmware {
+        let motors = MotorModel::FirstOrder(first_order_of(config));
+        Firmware::with_motors(config, motors)
+    }
+
+    /// The brick a whole config describes: `[virtual]`, with the motors [`motors_of`] picks.
+    pub fn from_config(config: &crate::io::config::Config) -> Firmware {
+        Firmware::with_motors(&config.virtual_brick, motors_of(config))
+    }
+
+    /// A brick as `config` describes it whose three motors are `motors` (e.g. the robot's DC
+    /// motors instead of `[virtual.motor]`).
+    pub fn with_motors(config: &VirtualConfig, motors: MotorModel) -> Firmware {
         let seed = config.seed;
+        let battery_mv = config.battery_mv.min(u32::from(u16::MAX)) as u16;
         Firmware {
             now_s: 0.0,
             name: config.name.clone(),
@@ -264,12 +299,9 @@ impl Firmware {
                 (seed >> 8) as u8,
                 seed as u8,
             ],
-            battery_mv: config.battery_mv.min(u32::from(u16::MAX)) as u16,
-            motor_params: MotorParams {
-                no_load_speed_deg_s: config.motor.no_load_speed_deg_s,
-                time_constant_s: config.motor.time_constant_s,
-                coast_time_constant_s: config.motor.coast_time_constant_s,
-            },
+            battery_mv,
+            motor_model: motors,
+            motor_params: motors.at_battery(f64::from(battery_mv)),
             outputs: [Output::default(); 3],
             inputs: [Input::default(); 4],
             lowspeed: Default::default(),
@@ -291,6 +323,23 @@ impl Firmware {
     /// Replaces what moves the sensors (e.g. a simulated pendulum).
     pub fn set_body(&mut self, body: Box<dyn Body>) {
         self.body = body;
+    }
+
+    /// The motor model of the three ports.
+    pub fn motor_model(&self) -> &MotorModel {
+        &self.motor_model
+    }
+
+    /// The battery voltage GET BATTERY LEVEL reports, mV.
+    pub fn battery_mv(&self) -> u16 {
+        self.battery_mv
+    }
+
+    /// Changes the battery voltage: what GET BATTERY LEVEL reports and, for DC motors, what
+    /// drives them from now on.
+    pub fn set_battery_mv(&mut self, battery_mv: u16) {
+        self.battery_mv = battery_mv;
+        self.motor_params = self.motor_model.at_battery(f64::from(battery_mv));
     }
 
     /// The simulated time, s.
@@ -842,8 +891,22 @@ pub struct VirtualBrick {
 impl VirtualBrick {
     /// A brick as the config's `[virtual]` section describes.
     pub fn new(config: &VirtualConfig) -> VirtualBrick {
+        VirtualBrick::from_firmware(Firmware::new(config), config)
+    }
+
+    /// The brick a whole config describes (see [`Firmware::from_config`]).
+    pub fn from_config(config: &crate::io::config::Config) -> VirtualBrick {
+        VirtualBrick::with_motors(&config.virtual_brick, motors_of(config))
+    }
+
+    /// A brick as `[virtual]` describes whose motors are `motors` (see [`Firmware::with_motors`]).
+    pub fn with_motors(config: &VirtualConfig, motors: MotorModel) -> VirtualBrick {
+        VirtualBrick::from_firmware(Firmware::with_motors(config, motors), config)
+    }
+
+    fn from_firmware(firmware: Firmware, config: &VirtualConfig) -> VirtualBrick {
         VirtualBrick {
-            firmware: Arc::new(Mutex::new(Firmware::new(config))),
+            firmware: Arc::new(Mutex::new(firmware)),
             latency_s: config.command_latency_ms / 1000.0,
             replies: VecDeque::new(),
         }
