@@ -216,6 +216,8 @@ pub enum Aggregate {
     Mean,
     /// The largest cost over the scenarios.
     Worst,
+    /// The `quantile` of the costs (e.g. 0.9: nine in ten scenarios cost no more).
+    Quantile,
 }
 
 impl Aggregate {
@@ -224,6 +226,7 @@ impl Aggregate {
         match self {
             Aggregate::Mean => "mean",
             Aggregate::Worst => "worst",
+            Aggregate::Quantile => "quantile",
         }
     }
 }
@@ -247,7 +250,8 @@ pub struct Spread {
     pub resistance_rel: f64,
     /// Relative spread of the body–motor friction fm.
     pub friction_rel: f64,
-    /// Largest gyro offset error, counts (≈ deg/s): a constant bias in the measured pitch rate.
+    /// Largest shift of the gyro offset between calibration and start, counts (≈ deg/s): a bias
+    /// the calibration did not see.
     pub gyro_offset_counts: f64,
     /// Largest gyro drift, counts/min: a bias in the measured pitch rate growing linearly.
     pub gyro_drift_counts_per_min: f64,
@@ -300,22 +304,21 @@ pub struct RobustSettings {
     pub fall_penalty: f64,
     /// Length of a tuning run, s.
     pub duration_s: f64,
-    /// The control period, s.
-    pub control_period_s: f64,
-    /// RK4 steps per control period.
-    pub substeps: usize,
-    /// Control periods between measuring the state and the controller seeing it.
-    pub sensor_delay_periods: usize,
-    /// Control periods between the controller's output and the motors applying it.
-    pub actuator_delay_periods: usize,
     /// |pitch| beyond which the robot has fallen, rad.
     pub fallen_pitch_rad: f64,
     /// Initial tilt of the nominal scenario (the robot otherwise unperturbed), deg.
     pub nominal_tilt_deg: f64,
     /// Number of drawn scenarios for robust tuning.
     pub scenarios: usize,
-    /// Mean or worst cost over the scenarios.
+    /// How the scenarios' costs combine: the worst (default), a quantile, or the mean.
     pub aggregate: Aggregate,
+    /// The quantile of `aggregate = "quantile"`, in (0, 1].
+    pub quantile: f64,
+    /// Scenarios of the held-out check of `--robust` (drawn with `held_out_seed`).
+    pub held_out_scenarios: usize,
+    /// Seed of the held-out scenarios; `None` derives one from `seed` that differs from it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub held_out_seed: Option<u64>,
     /// The scenarios' spread.
     pub spread: Spread,
     /// The swarm's evaluation budget (one evaluation = one gain vector on every scenario).
@@ -348,14 +351,13 @@ impl Default for RobustSettings {
             saturation_penalty_per_s: 1e5,
             fall_penalty: 1e7,
             duration_s: 4.0,
-            control_period_s: 0.004,
-            substeps: 2,
-            sensor_delay_periods: 0,
-            actuator_delay_periods: 1,
             fallen_pitch_rad: DEFAULT_FALLEN_PITCH_RAD,
             nominal_tilt_deg: 3.0,
             scenarios: 24,
-            aggregate: Aggregate::Mean,
+            aggregate: Aggregate::Worst,
+            quantile: 0.9,
+            held_out_scenarios: 12,
+            held_out_seed: None,
             spread: Spread::default(),
             evaluations: 2000,
             seed: 1,
@@ -366,7 +368,7 @@ impl Default for RobustSettings {
             margin_duration_s: 10.0,
             margin_push_time_s: 1.0,
             margin_push_limit_deg_s: 3000.0,
-            margin_drift_limit_counts_per_min: 6000.0,
+            margin_drift_limit_counts_per_min: 600.0,
         }
     }
 }
@@ -399,7 +401,6 @@ impl RobustSettings {
         let positives = [
             ("fall_penalty", self.fall_penalty),
             ("duration_s", self.duration_s),
-            ("control_period_s", self.control_period_s),
             ("fallen_pitch_rad", self.fallen_pitch_rad),
             ("init_scale_max", self.init_scale_max),
             ("bound_scale_max", self.bound_scale_max),
@@ -476,11 +477,18 @@ impl RobustSettings {
                 "must be >= init_scale_max",
             ));
         }
-        if !(1..=1000).contains(&self.substeps) {
+        if !(self.quantile.is_finite() && self.quantile > 0.0 && self.quantile <= 1.0) {
             return Err(bad(
-                "substeps",
-                self.substeps.to_string(),
-                "must be 1 to 1000",
+                "quantile",
+                format!("{:?}", self.quantile),
+                "must be in (0, 1]",
+            ));
+        }
+        if self.held_out_scenarios > 100_000 {
+            return Err(bad(
+                "held_out_scenarios",
+                self.held_out_scenarios.to_string(),
+                "must be 0 to 100000",
             ));
         }
         if self.scenarios == 0 || self.scenarios > 100_000 {
@@ -493,23 +501,11 @@ impl RobustSettings {
         if self.evaluations == 0 {
             return Err(bad("evaluations", "0".into(), "must be at least 1"));
         }
-        if self.duration_s / self.control_period_s > 1e7
-            || self.margin_duration_s / self.control_period_s > 1e7
-        {
+        if self.duration_s > 3600.0 || self.margin_duration_s > 3600.0 {
             return Err(bad(
                 "duration_s",
                 format!("{:?}", self.duration_s.max(self.margin_duration_s)),
-                "runs must have at most 1e7 control periods",
-            ));
-        }
-        if self.sensor_delay_periods > 1000 || self.actuator_delay_periods > 1000 {
-            return Err(bad(
-                "sensor_delay_periods",
-                format!(
-                    "{}/{}",
-                    self.sensor_delay_periods, self.actuator_delay_periods
-                ),
-                "delays must be at most 1000 periods",
+                "runs must last at most 3600 s",
             ));
         }
         Ok(())
