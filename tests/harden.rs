@@ -128,7 +128,7 @@ fn create_delete_churn_keeps_the_server_flat() {
     let mut s = raw_session(&addr);
     let mut delete = vec![0x01, 0x85];
     delete.extend(name20("churn.txt"));
-    let mut cycle = |s: &mut TcpStream| {
+    let cycle = |s: &mut TcpStream| {
         let r = request(s, &open_write("churn.txt", 0, true), 4);
         assert_eq!(r[2], 0);
         assert_eq!(request(s, &[0x01, 0x84, r[3]], 4)[2], 0);

@@ -77,7 +77,7 @@ pub enum InstallError {
         total_bytes: usize,
         /// Why.
         #[source]
-        source: BrickError,
+        source: Box<BrickError>,
     },
     /// The copy could not be read back (the link dropped, a reply timed out).
     #[error(
@@ -91,7 +91,7 @@ pub enum InstallError {
         cleanup: String,
         /// Why the read-back failed.
         #[source]
-        source: BrickError,
+        source: Box<BrickError>,
     },
     /// The read-back differs.
     #[error(
@@ -207,7 +207,7 @@ pub fn install_reconnecting(
             cleanup: remove_unverified(brick, name, reconnect),
             done_bytes,
             total_bytes: rxe.len(),
-            source,
+            source: Box::new(source),
         });
     }
     let back = match brick.download(name, &mut |done, total| {
@@ -218,7 +218,7 @@ pub fn install_reconnecting(
             return Err(InstallError::Unverified {
                 program: name.into(),
                 cleanup: remove_unverified(brick, name, reconnect),
-                source,
+                source: Box::new(source),
             })
         }
     };
