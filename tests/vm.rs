@@ -288,6 +288,14 @@ fn servo_template_runs_its_loop_and_answers_a_rate_with_power() {
     for port in [1, 2] {
         let p = vm.io.applied_power(port).expect("motor on");
         assert!(p < 0, "port {port}: power {p}");
+        // Battery compensation, by hand: after 0.1 s at 20 deg/s, psi = 0.0349 rad and the
+        // filtered theta_dot is at least 0.89 of 0.349 rad/s, so u >= 34.19 * 0.0349 + 2.814 *
+        // 0.349 + 0.835 * 0.0349 + 1.0995 * 0.31 = 2.5 V; on the 8000 mV battery the full scale
+        // is 0.001089 * 8000 - 0.625 = 8.09 V, so |power| >= 31 %. The headless motors spin free
+        // in the air, and their speed feeds back through theta_dot, so it is more, but far from
+        // the rail. (nbc 1.2.1 compiled the template's first battery filter so that vb_mv fell
+        // to 0.2 mV and every power was ±100: data/nxc/servo.nxc reads the battery on its own.)
+        assert!((31..=90).contains(&-p), "port {port}: power {p}");
     }
 }
 
