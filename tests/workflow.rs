@@ -1,6 +1,7 @@
 //! The whole workflow on one robot file, from an empty folder, against a served virtual brick
 //! whose motor and gyro are not the file's: measure (motor-test, calibrate, gyro-idle, each
-//! `--write-config`), tune robustly, deploy, and run the deployed loop in simulation.
+//! `--write-config`), tune robustly, deploy, and run the deployed loop in simulation. The deploy
+//! step needs nbc, so it is its own (ignored) test.
 
 use assert_cmd::Command;
 use nxtbal::io::config::Config;
@@ -184,7 +185,7 @@ fn measure_tune_and_run_one_robot_file_against_a_hidden_robot() {
 }
 
 #[test]
-#[ignore = "needs nbc (apt-get install nbc); waits for deploy --result on a robot tune (issue 10 item 3)"]
+#[ignore = "needs nbc (apt-get install nbc)"]
 fn deploy_ships_the_loop_period_the_robot_file_was_tuned_for() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
