@@ -6,7 +6,7 @@ use super::simulate::print_files;
 use super::{out_dir, ConfigArgs, Exit};
 use anyhow::Context;
 use clap::{Args, ValueEnum};
-use nxtbal::io::edit::{check_can_write_config, update_or_create_config, Setting};
+use nxtbal::io::edit::{update_or_create_config, Setting};
 use nxtbal::model::motor::DcMotorParams;
 use nxtbal::model::nxtway::NxtwayParams;
 use nxtbal::nxt::brick::Brick;
@@ -106,6 +106,12 @@ pub fn capture_failed(err: CaptureError, csv: &Path) -> anyhow::Error {
     })
 }
 
+/// The on-brick name of a logging program of `kind` (`motor_test` -> `nxtbal_motor.rxe`): its
+/// first word, so that it fits the NXT's 19 characters.
+fn on_brick_program_name(kind: &str) -> String {
+    format!("nxtbal_{}.rxe", kind.split('_').next().unwrap_or(kind))
+}
+
 /// Runs a logging program on the brick (generated, compiled with nbc, uploaded), waits for it,
 /// downloads its CSV and cleans the brick up.
 fn capture_on_brick(
@@ -122,7 +128,8 @@ fn capture_on_brick(
              (--brick usb, bt:PATH, or tcp:HOST:PORT to an nxt-server); drop --on-brick to poll over the link"
         );
     }
-    let name = format!("nxtbal_{}.rxe", program.kind);
+    let name = on_brick_program_name(program.kind);
+    nxtbal::nxc::check_program_name(&name).map_err(anyhow::Error::msg)?;
     let nbc = nxtbal::nxc::nbc::Nbc::locate(&config.deploy.nbc_path)?;
     let compiled = nbc
         .compile(&program.source, &format!("nxtbal_{}.nxc", program.kind))
@@ -454,10 +461,7 @@ fn motor_test_dc(
 /// Runs `motor-test`.
 pub fn motor_test(args: &MotorTestArgs) -> anyhow::Result<()> {
     let config = args.config.load()?;
-    if let Some(path) = &args.write_config {
-        // Before anything moves: the results must have somewhere to go.
-        check_can_write_config(path)?;
-    }
+    super::init::prepare_write_config(args.write_config.as_deref(), config.kind())?;
     let template = Some(config.model.kind.template());
     let dir = out_dir(&args.out, "motor-test")?;
     let mut conn = args.brick.open(&config)?;
@@ -637,10 +641,7 @@ pub const MAX_CALIBRATE_ATTEMPTS: usize = 1000;
 /// Runs `gyro-idle`.
 pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
     let config = args.config.load()?;
-    if let Some(path) = &args.write_config {
-        // Before anything moves: the results must have somewhere to go.
-        check_can_write_config(path)?;
-    }
+    super::init::prepare_write_config(args.write_config.as_deref(), config.kind())?;
     let template = Some(config.model.kind.template());
     let loop_period_ms = args
         .loop_period_ms
@@ -897,10 +898,7 @@ pub fn calibrate_cmd(args: &CalibrateArgs) -> anyhow::Result<()> {
         );
     }
     let config = args.config.load()?;
-    if let Some(path) = &args.write_config {
-        // Before anything moves: the results must have somewhere to go.
-        check_can_write_config(path)?;
-    }
+    super::init::prepare_write_config(args.write_config.as_deref(), config.kind())?;
     let template = Some(config.model.kind.template());
     let conn = args.brick.open(&config)?;
     let mut brick = Brick::new(conn.transport);
@@ -981,4 +979,20 @@ fn allan_marks(report: &gyro_idle::GyroIdleReport) -> Vec<Mark> {
             label: format!("bias instability {b:.3} counts (τ = {:.3} s)", p.tau_s),
         });
     arw.into_iter().chain(bias).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn on_brick_program_names_fit_the_nxt() {
+        for kind in ["motor_test", "gyro_idle"] {
+            let name = super::on_brick_program_name(kind);
+            assert!(name.len() <= nxtbal::nxc::MAX_BRICK_NAME_LEN, "{name}");
+            assert!(nxtbal::nxc::check_program_name(&name).is_ok(), "{name}");
+        }
+        assert_eq!(
+            super::on_brick_program_name("motor_test"),
+            "nxtbal_motor.rxe"
+        );
+    }
 }

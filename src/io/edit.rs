@@ -60,7 +60,7 @@ pub fn update_config(path: &Path, settings: &[Setting<'_>]) -> Result<(), EditEr
 }
 
 /// Checks, before an experiment, that `path` can take its results: an existing file must be
-/// writable, a missing one creatable in its folder (which this tries, and cleans up).
+/// writable and its folder must take a new file (which this tries, and cleans up).
 pub fn check_can_write_config(path: &Path) -> Result<(), EditError> {
     let io = |source| EditError::Io {
         path: path.display().to_string(),
@@ -71,8 +71,9 @@ pub fn check_can_write_config(path: &Path) -> Result<(), EditError> {
             .append(true)
             .open(path)
             .map_err(io)?;
-        return Ok(());
     }
+    // The update is atomic (a temporary file beside F, then a rename): the folder must take a
+    // new file too.
     let dir = path
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
