@@ -7,7 +7,6 @@ use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
 use nxtbal::control::servo::LqrDesign;
 use nxtbal::io::config::{Config, ModelKind, TemplateKind};
-use nxtbal::io::result::TuneRecord;
 use nxtbal::model::nxtway::RobotConfig;
 use nxtbal::model::Gains;
 use nxtbal::workflows::run_nxtway::{run_robot, Program, RobotRunOptions};
@@ -26,19 +25,7 @@ enum Template {
     Htway,
 }
 
-/// A comma-separated list of gains.
-#[derive(Debug, Clone, PartialEq)]
-pub struct GainList(Vec<f64>);
-
-fn parse_list(text: &str) -> Result<GainList, String> {
-    let v: Result<Vec<f64>, _> = text.split(',').map(|p| p.trim().parse::<f64>()).collect();
-    match v {
-        Ok(v) if !v.is_empty() && v.iter().all(|x| x.is_finite()) => Ok(GainList(v)),
-        _ => Err(format!(
-            "`{text}`: expected comma-separated numbers, e.g. 19800,630"
-        )),
-    }
-}
+use super::{parse_gain_list, parse_seconds, GainList};
 
 /// Run the controller on a brick, or on a simulated robot (--sim), and record what happens.
 #[derive(Debug, Args)]
@@ -61,10 +48,10 @@ pub struct RunArgs {
     result: Option<PathBuf>,
     /// Gains: K1,K2 for the seed template (e.g. the seed's 19800,630); k1,k2,k3,k4,ki for servo
     /// [default for servo: the LQR design of the robot's [robot.lqr]]
-    #[arg(long, value_parser = parse_list, allow_hyphen_values = true)]
+    #[arg(long, value_parser = parse_gain_list, allow_hyphen_values = true)]
     gains: Option<GainList>,
     /// Simulated time, s
-    #[arg(long, default_value_t = 20.0)]
+    #[arg(long, default_value_t = 20.0, value_parser = parse_seconds)]
     duration: f64,
     /// Push the robot at this time, s (size: run.push_rate_deg_s)
     #[arg(long, value_name = "T")]
@@ -72,6 +59,9 @@ pub struct RunArgs {
     /// Hold the body upright by hand, as the blog did, and watch the wheels
     #[arg(long)]
     hold: bool,
+    /// No progress display
+    #[arg(long, short)]
+    quiet: bool,
     /// The deployed program [default: deploy.template]
     #[arg(long, value_enum)]
     template: Option<Template>,
@@ -97,17 +87,34 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
             args.push.unwrap_or_default()
         );
     }
-    let loaded = args.config.load()?;
-    let template = match args.template {
-        Some(t) => t,
-        None => match loaded.deploy.template {
-            TemplateKind::Seed => Template::Seed,
-            TemplateKind::Htway => Template::Htway,
-            TemplateKind::Servo => Template::Servo,
-        },
+    let with_result = match &args.result {
+        Some(path) => Some(args.config.load_with_result(path)?),
+        None => None,
     };
+    let loaded = match &with_result {
+        Some(w) => w.config.clone(),
+        None => args.config.load()?,
+    };
+    let template = match (args.template, &with_result) {
+        (Some(t), _) => t,
+        (None, Some(w)) => template_arg(w.result.template),
+        (None, None) => template_arg(loaded.deploy.template),
+    };
+    if let Some(w) = &with_result {
+        if template_arg(w.result.template) != template {
+            bail!(
+                "{} holds gains for the {} template, not {:?}: drop --template",
+                args.result
+                    .as_deref()
+                    .unwrap_or(std::path::Path::new(""))
+                    .display(),
+                w.result.template.name(),
+                template
+            );
+        }
+    }
     if loaded.kind() == ModelKind::Nxtway {
-        return run_on_robot(args, loaded, template);
+        return run_on_robot(args, loaded, template, with_result.as_ref());
     }
     if template != Template::Seed {
         bail!(
@@ -115,23 +122,19 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
              (--config data/simplebalance-full.toml, or `nxtbal init --model nxtway`)"
         );
     }
-    let (config, gains, origin) = match (&args.result, args.gains.clone()) {
-        (Some(path), _) => {
-            let record =
-                TuneRecord::load(path).with_context(|| format!("loading {}", path.display()))?;
-            let mut config = record.config.clone();
-            // Run settings and the virtual robot may be overridden; the model comes from the result.
-            let overrides = loaded;
-            config.run = overrides.run;
-            config.deploy = overrides.deploy;
-            config.virtual_brick = overrides.virtual_brick;
-            config.gyro = overrides.gyro.or(config.gyro);
-            (
-                config,
-                record.gains(),
-                format!("{} ({})", path.display(), &record.config_hash[..12]),
-            )
-        }
+    let (config, gains, origin) = match (&with_result, args.gains.clone()) {
+        (Some(w), _) => (
+            loaded,
+            seed_gains(w.result.gain_values())?,
+            format!(
+                "{} ({})",
+                args.result
+                    .as_deref()
+                    .unwrap_or(std::path::Path::new(""))
+                    .display(),
+                &w.result.config_hash[..12]
+            ),
+        ),
         (None, Some(g)) => (loaded, seed_gains(g.0)?, "--gains".to_string()),
         (None, None) => {
             bail!("give the gains: --result result.toml (from nxtbal tune) or --gains K1,K2")
@@ -159,6 +162,14 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     )
 }
 
+fn template_arg(kind: TemplateKind) -> Template {
+    match kind {
+        TemplateKind::Seed => Template::Seed,
+        TemplateKind::Htway => Template::Htway,
+        TemplateKind::Servo => Template::Servo,
+    }
+}
+
 fn seed_gains(g: Vec<f64>) -> anyhow::Result<Gains> {
     match g.as_slice() {
         [k1, k2] => Ok(Gains::state_feedback(*k1, *k2)),
@@ -173,7 +184,11 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
     if !(args.duration.is_finite() && args.duration > 0.0) {
         bail!("--duration {} must be positive", args.duration);
     }
-    let config = args.config.load()?;
+    // A result gives the program's settings (its name, ports, period) as it was tuned for.
+    let config = match &args.result {
+        Some(path) => args.config.load_with_result(path)?.config,
+        None => args.config.load()?,
+    };
     let mode = if args.host_loop {
         let g = args
             .gains
@@ -210,9 +225,19 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
     let mut brick = nxtbal::nxt::brick::Brick::new(conn.transport);
     let dir = out_dir(&args.out, "run")?;
     let csv_path = dir.join("run.csv");
-    let mut writer = csv::Writer::from_path(&csv_path)
-        .with_context(|| format!("creating {}", csv_path.display()))?;
+    let mut writer = super::experiments::CsvSink::create(csv_path.clone())?;
+    if !args.json {
+        eprintln!(
+            "running on {}; {}",
+            brick.describe(),
+            super::brick::stop_hint(&args.brick)
+        );
+    }
     let status = indicatif::ProgressBar::new_spinner();
+    if args.quiet || args.json {
+        status.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let mut taken: Vec<BrickSample> = Vec::new();
     let stop = super::experiments::stop_flag();
     let result = run_on_brick(
         &mut brick,
@@ -231,15 +256,18 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
                 s.program_state
             ));
             status.tick();
-            writer.serialize(s).map_err(std::io::Error::other)?;
-            writer.flush()
+            taken.push(s.clone());
+            writer.push(s)
         },
     );
     status.finish_and_clear();
     let report = result.map_err(|e| super::experiments::capture_failed(e, &csv_path))?;
+    let verdict = brick_verdict(&taken, &report, config.deploy.fall_time_ms);
+    let [svg, png] = brick_chart(&taken, &brick.describe(), &verdict).write(&dir, "run")?;
     if args.json {
         let mut j = serde_json::to_value(&report)?;
         j["out_dir"] = serde_json::json!(dir);
+        j["verdict"] = serde_json::json!(verdict);
         println!("{j}");
         return Ok(());
     }
@@ -261,26 +289,113 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
         report.period_ms_jitter,
         report.period_ms_max
     );
-    if report.program_ended {
-        println!("the program ended by itself");
-    }
-    print_files(&[csv_path]);
+    println!("verdict       {verdict}");
+    print_files(&[csv_path, png, svg]);
     Ok(())
+}
+
+/// What a run on a brick shows, in words: the brick reports no pitch, so this reads the program's
+/// end and the power.
+fn brick_verdict(
+    samples: &[nxtbal::workflows::run_brick::BrickSample],
+    report: &nxtbal::workflows::run_brick::BrickRunReport,
+    fall_time_ms: u32,
+) -> String {
+    let saturated = samples.iter().filter(|s| s.power.abs() >= 100).count();
+    let share = 100.0 * saturated as f64 / samples.len().max(1) as f64;
+    let timing = if report.within_tolerance {
+        String::new()
+    } else {
+        format!(
+            "; the link did not hold the {:.1} ms period (mean {:.1} ms)",
+            report.period_ms, report.period_ms_mean
+        )
+    };
+    let end = samples.last().map_or(0.0, |s| s.t_s);
+    if report.program_ended {
+        format!(
+            "the program ended by itself after {end:.2} s: the balancing programs stop after              {fall_time_ms} ms at full power, so it probably fell ({share:.0} % of records at ±100){timing}"
+        )
+    } else {
+        format!("ran the whole {end:.2} s; power at ±100 in {share:.0} % of records{timing}")
+    }
+}
+
+/// `run.png` for a run on a brick: the raw gyro, the power and the wheels.
+fn brick_chart(
+    samples: &[nxtbal::workflows::run_brick::BrickSample],
+    link: &str,
+    verdict: &str,
+) -> Chart {
+    let col = |f: fn(&nxtbal::workflows::run_brick::BrickSample) -> f64| -> Vec<(f64, f64)> {
+        samples.iter().map(|s| (s.t_s, f(s))).collect()
+    };
+    let ended = samples
+        .iter()
+        .position(|s| s.program_state == "stopped")
+        .map(|i| Mark {
+            x: samples[i].t_s,
+            label: "program ended".into(),
+        });
+    let verdict_short = verdict.split([':', ';']).next().unwrap_or(verdict);
+    Chart {
+        title: format!("run on {link}: {verdict_short}"),
+        x_label: "time (s)".into(),
+        log_x: false,
+        panels: vec![
+            Panel {
+                y_label: "raw gyro (counts)".into(),
+                series: vec![Series {
+                    name: "gyro".into(),
+                    points: col(|s| f64::from(s.gyro_raw)),
+                }],
+                marks: ended.into_iter().collect(),
+                ..Default::default()
+            },
+            Panel {
+                y_label: "power (%)".into(),
+                series: vec![Series {
+                    name: "power".into(),
+                    points: col(|s| f64::from(s.power)),
+                }],
+                ..Default::default()
+            },
+            Panel {
+                y_label: "wheel rotation (deg)".into(),
+                series: vec![
+                    Series {
+                        name: "first motor".into(),
+                        points: col(|s| f64::from(s.rotation_a_deg)),
+                    },
+                    Series {
+                        name: "second motor".into(),
+                        points: col(|s| f64::from(s.rotation_b_deg)),
+                    },
+                ],
+                ..Default::default()
+            },
+        ],
+    }
 }
 
 /// The realistic robot: the servo law or the seed's program on an NXTway-GS model, with the
 /// loop period and overhead the config says (`deploy.loop_period_ms`, `run.overhead_ms`).
-fn run_on_robot(args: &RunArgs, config: Config, template: Template) -> anyhow::Result<()> {
+fn run_on_robot(
+    args: &RunArgs,
+    config: Config,
+    template: Template,
+    with_result: Option<&super::WithResult>,
+) -> anyhow::Result<()> {
     let robot = RobotConfig::from_config(&config)?;
     if args.result.is_some() && template != Template::Servo {
         bail!("on a robot file, --result is for --template servo (a result of `nxtbal tune --config data/nxtway-gs.toml`)");
     }
     let (program, label, origin) = match template {
         Template::Servo => {
-            let from_result = match &args.result {
-                Some(path) => Some(servo_result(path)?),
-                None => None,
-            };
+            let from_result = with_result.map(|w| {
+                let v = w.result.gain_values();
+                nxtbal::control::servo::ServoGains::from_vector([v[0], v[1], v[2], v[3], v[4]])
+            });
             let gains = match &args.gains {
                 _ if from_result.is_some() => from_result.clone().expect("checked"),
                 Some(GainList(g)) if g.len() == 5 => {
@@ -360,30 +475,6 @@ fn run_on_robot(args: &RunArgs, config: Config, template: Template) -> anyhow::R
         args.config.origin()
     );
     show(args, &samples, &report, &label, &origin, &loop_note)
-}
-
-/// The servo gains of a robot tune's `result.toml` (`k_f` and `k_i`).
-fn servo_result(path: &std::path::Path) -> anyhow::Result<nxtbal::control::servo::ServoGains> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let table: toml::Table = text
-        .parse()
-        .with_context(|| format!("{} is not TOML", path.display()))?;
-    let k_f: Vec<f64> = table
-        .get("k_f")
-        .and_then(|v| v.as_array())
-        .map(|a| a.iter().filter_map(|x| x.as_float()).collect())
-        .unwrap_or_default();
-    let k_i = table.get("k_i").and_then(|v| v.as_float());
-    match (k_f.as_slice(), k_i) {
-        ([a, b, c, d], Some(ki)) if [*a, *b, *c, *d, ki].iter().all(|v| v.is_finite()) => {
-            Ok(nxtbal::control::servo::ServoGains::from_vector([*a, *b, *c, *d, ki]))
-        }
-        _ => bail!(
-            "{} has no servo gains (`k_f` = 4 numbers and `k_i`): is it a result of `nxtbal tune --config data/nxtway-gs.toml`?",
-            path.display()
-        ),
-    }
 }
 
 /// Runs a simulation, writing `run.csv` as the loops come.
