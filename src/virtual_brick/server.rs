@@ -298,6 +298,9 @@ fn catch_up(shared: &Shared) {
             return;
         }
         fw.advance_to(target.min(now + CATCH_UP_STEP_S));
+        drop(fw);
+        // The lock is not fair: give a waiting session the chance to take it.
+        std::thread::yield_now();
     }
 }
 
@@ -474,8 +477,16 @@ mod tests {
         }
         worker.join().unwrap();
         assert!(lock(&shared.firmware).now_s() >= behind.as_secs_f64());
-        // 0.25 s of simulation is 250 steps; all 25 min at once took about 115 ms.
-        assert!(longest < Duration::from_millis(50), "{longest:?}");
+        // The same catch-up in one lock hold, as it was done before (about 115 ms for 25 min):
+        // timed here, so that a loaded machine slows both alike.
+        let mut whole = Firmware::new(&crate::io::config::Config::seed().virtual_brick);
+        let t = Instant::now();
+        whole.advance_to(behind.as_secs_f64());
+        let at_once = t.elapsed();
+        assert!(
+            longest * 4 < at_once,
+            "waited {longest:?}; at once {at_once:?}"
+        );
     }
 
     #[test]

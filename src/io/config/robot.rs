@@ -498,8 +498,12 @@ impl RobustSettings {
                 "must be 1 to 100000",
             ));
         }
-        if self.evaluations == 0 {
-            return Err(bad("evaluations", "0".into(), "must be at least 1"));
+        if !(1..=super::MAX_EVALUATIONS).contains(&self.evaluations) {
+            return Err(bad(
+                "evaluations",
+                self.evaluations.to_string(),
+                &format!("must be in 1..={}", super::MAX_EVALUATIONS),
+            ));
         }
         if self.duration_s > 3600.0 || self.margin_duration_s > 3600.0 {
             return Err(bad(
