@@ -21,7 +21,7 @@ use std::time::Duration;
 /// `--brick` and `--trace`, shared by every subcommand that talks to a brick.
 #[derive(Debug, Args)]
 pub struct BrickArgs {
-    /// The brick: usb, usb:SERIAL, bt:PATH, tcp:HOST:PORT or sim (the virtual brick)
+    /// The brick: usb, usb:SERIAL, bt:AA:BB:CC:DD:EE:FF (RFCOMM, Linux), bt:PATH (serial port), tcp:HOST:PORT or sim (the virtual brick)
     /// [default: $NXTBAL_BRICK, else the config's brick.default, else usb]
     #[arg(long, value_name = "BRICK", env = "NXTBAL_BRICK", hide_env = true)]
     pub brick: Option<BrickSpec>,
@@ -404,7 +404,7 @@ fn list(json: bool) -> anyhow::Result<()> {
             println!("{hint}");
         }
     }
-    println!("Other bricks: --brick bt:/dev/rfcomm0 (Bluetooth), --brick tcp:HOST:PORT (nxt-server), --brick sim (virtual)");
+    println!("Other bricks: --brick bt:AA:BB:CC:DD:EE:FF or bt:/dev/rfcomm0 (Bluetooth), --brick tcp:HOST:PORT (nxt-server), --brick sim (virtual)");
     Ok(())
 }
 
@@ -451,7 +451,7 @@ fn serve(config: &ConfigArgs, sim: bool, listen: &str) -> anyhow::Result<()> {
     let config = config.load()?;
     let listener = TcpListener::bind(listen).with_context(|| format!("listening on {listen}"))?;
     let addr = listener.local_addr()?;
-    let firmware = Arc::new(Mutex::new(Firmware::new(&config.virtual_brick)));
+    let firmware = Arc::new(Mutex::new(Firmware::from_config(&config)));
     println!("serving the virtual brick on {addr} (nxt-server protocol; Ctrl-C stops)");
     let _ = std::io::stdout().flush();
     let stop = Arc::new(AtomicBool::new(false));

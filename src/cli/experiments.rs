@@ -6,11 +6,13 @@ use super::simulate::print_files;
 use super::{out_dir, ConfigArgs, Exit};
 use anyhow::Context;
 use clap::{Args, ValueEnum};
-use nxtbal::io::edit::{update_config, Setting};
+use nxtbal::io::edit::{check_can_write_config, update_or_create_config, Setting};
+use nxtbal::model::motor::DcMotorParams;
+use nxtbal::model::nxtway::NxtwayParams;
 use nxtbal::nxt::brick::Brick;
 use nxtbal::workflows::calibrate::{calibrate, CalibrateOptions};
 use nxtbal::workflows::gyro_idle::{self, GyroIdleOptions, GyroRecord};
-use nxtbal::workflows::motor_test::{self, MotorRecord, MotorTestOptions};
+use nxtbal::workflows::motor_test::{self, IdentifyOptions, MotorRecord, MotorTestOptions};
 use nxtbal::workflows::{parse_motor_port, parse_sensor_port, CaptureError};
 use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
 use std::fs::File;
@@ -181,7 +183,13 @@ enum SaturationFrom {
     Differences,
 }
 
-/// Drive a motor full forward and reverse and measure its saturations.
+/// Measure a motor: the seed's saturations, or on a robot file its DC motor constants.
+///
+/// On a seed file: full forward and reverse, 2 s each, twice, then stop; the saturations go to
+/// [actuator]. On a robot file (model.kind = "nxtway"): power steps at six levels, each followed
+/// by a coast-down, at the battery level the brick reports; it identifies the back-EMF, torque
+/// constant, resistance and friction, assuming the file's rotor inertia and Kt/Kb, and they go to
+/// [robot].
 #[derive(Debug, Args)]
 pub struct MotorTestArgs {
     #[command(flatten)]
@@ -197,7 +205,9 @@ pub struct MotorTestArgs {
     /// Print one JSON object on stdout
     #[arg(long)]
     json: bool,
-    /// Store the measured saturations in this config's [actuator] section (comments are kept)
+    /// Store what was measured in this config, keeping its comments: the saturations in [actuator]
+    /// (seed file) or back_emf_v_s_rad, torque_constant_n_m_a, motor_resistance_ohm and
+    /// friction_body_motor in [robot] (robot file)
     #[arg(long, value_name = "FILE")]
     write_config: Option<PathBuf>,
     /// Which measurement --write-config stores
@@ -211,16 +221,267 @@ pub struct MotorTestArgs {
     quiet: bool,
 }
 
+/// The robot's parameters on a robot (`nxtway`) file; `None` on a seed file.
+fn robot_of(config: &nxtbal::io::config::Config) -> Option<NxtwayParams> {
+    config.robot.as_ref().map(NxtwayParams::from_robot)
+}
+
+/// Significant digits the identified motor constants are stored with.
+fn four_digits(x: f64) -> f64 {
+    format!("{x:.3e}").parse().unwrap_or(x)
+}
+
+/// A fitted model's angles (from 0 at the first sample) to draw over the measurement.
+struct Fitted {
+    name: String,
+    angles_deg: Vec<f64>,
+}
+
+/// The chart of a motor test's records with a fitted model drawn over the angle and velocity
+/// (its velocity by the same differences as the measured one).
+fn motor_chart(records: &[MotorRecord], port: u8, fit: &Fitted, accel: bool) -> Chart {
+    let t: Vec<f64> = records.iter().map(|r| r.t_s).collect();
+    let series = |name: &str, f: fn(&MotorRecord) -> f64| Series {
+        name: name.into(),
+        points: t.iter().copied().zip(records.iter().map(f)).collect(),
+    };
+    let start_deg = records.first().map_or(0.0, |r| r.rotation_deg);
+    let fitted: Vec<(f64, f64)> = t
+        .iter()
+        .copied()
+        .zip(fit.angles_deg.iter().map(|a| a + start_deg))
+        .collect();
+    let fitted_velocity: Vec<(f64, f64)> = fitted
+        .windows(2)
+        .map(|w| (w[1].0, (w[1].1 - w[0].1) / (w[1].0 - w[0].0)))
+        .collect();
+    let mut panels = vec![
+        Panel {
+            y_label: "rotation (deg)".into(),
+            series: vec![
+                series("rotation", |r| r.rotation_deg),
+                Series {
+                    name: fit.name.clone(),
+                    points: fitted,
+                },
+            ],
+            ..Default::default()
+        },
+        Panel {
+            y_label: "velocity (deg/s)".into(),
+            series: vec![
+                series("velocity", |r| r.velocity_deg_s),
+                Series {
+                    name: fit.name.clone(),
+                    points: fitted_velocity,
+                },
+            ],
+            ..Default::default()
+        },
+        Panel {
+            y_label: "commanded power (%)".into(),
+            series: vec![series("power", |r| f64::from(r.power))],
+            ..Default::default()
+        },
+    ];
+    if accel {
+        panels.push(Panel {
+            y_label: "acceleration (deg/s^2)".into(),
+            series: vec![series("acceleration", |r| r.accel_deg_s2)],
+            ..Default::default()
+        });
+    }
+    Chart {
+        title: format!("Motor test, port {}", (b'A' + port) as char),
+        x_label: "time (s)".into(),
+        log_x: false,
+        panels,
+    }
+}
+
+/// `motor-test` on a robot file: identify the DC motor's constants.
+fn motor_test_dc(
+    args: &MotorTestArgs,
+    template: &str,
+    robot: &NxtwayParams,
+    brick: &mut Brick,
+    clock: &dyn nxtbal::nxt::clock::Clock,
+    dir: &Path,
+) -> anyhow::Result<()> {
+    if args.on_brick {
+        anyhow::bail!(
+            "--on-brick logs the seed's schedule only; on a robot file motor-test polls over the link (drop --on-brick)"
+        );
+    }
+    let csv_path = dir.join("motor_test.csv");
+    let mut sink = CsvSink::create(csv_path.clone())?;
+    let options = IdentifyOptions {
+        port: args.port,
+        ..IdentifyOptions::default()
+    };
+    if !args.json {
+        eprintln!(
+            "motor-test on port {} of {}: power steps at {:?} %, {} s each, each followed by a {} s coast-down ({:.1} s); keep the wheel off the floor; Ctrl-C stops",
+            (b'A' + args.port) as char,
+            brick.describe(),
+            options.levels,
+            options.drive_s,
+            options.coast_s,
+            options.duration_s()
+        );
+    }
+    let capture = motor_test::capture_identify(
+        brick,
+        clock,
+        &options,
+        stop_flag(),
+        &mut |r: &MotorRecord| sink.push(r),
+    )
+    .map_err(|e| capture_failed(e, &sink.path))?;
+    let config_motor = DcMotorParams::from_nxtway(robot);
+    let report = motor_test::identify(&capture, &config_motor);
+    let t: Vec<f64> = capture.records.iter().map(|r| r.t_s).collect();
+    let (period_ms_mean, period_ms_jitter) = nxtbal::analysis::period_stats_ms(&t);
+    let fitted = Fitted {
+        name: report.fit.as_ref().map_or("no DC fit".into(), |f| {
+            format!(
+                "DC fit: tau {:.1} ms driven, {:.2} s coasting",
+                f.drive_time_constant_s * 1000.0,
+                f.coast_time_constant_s
+            )
+        }),
+        angles_deg: report.fit.as_ref().map_or(Vec::new(), |f| {
+            f.angles_deg(&t, &capture.steps, report.max_voltage_v)
+        }),
+    };
+    let [svg, png] =
+        motor_chart(&capture.records, args.port, &fitted, false).write(dir, "motor_test")?;
+    let stored = match (&args.write_config, report.trusted()) {
+        (Some(path), Some(id)) => {
+            let settings = [
+                ("back_emf_v_s_rad", id.back_emf_v_s_rad),
+                ("torque_constant_n_m_a", id.torque_constant_n_m_a),
+                ("motor_resistance_ohm", id.motor_resistance_ohm),
+                ("friction_body_motor", id.friction_body_motor),
+            ]
+            .map(|(key, value)| Setting {
+                section: "robot",
+                key,
+                value: four_digits(value),
+            });
+            update_or_create_config(path, Some(template), &settings)?;
+            Some(path)
+        }
+        _ => None,
+    };
+    if args.json {
+        let mut j = serde_json::json!({
+            "model": "nxtway",
+            "samples": capture.records.len(),
+            "period_ms_mean": period_ms_mean,
+            "period_ms_jitter": period_ms_jitter,
+            "dc": report,
+            "out_dir": dir,
+        });
+        if let Some(path) = stored {
+            j["stored_in"] = serde_json::json!(path);
+        }
+        println!("{j}");
+    } else {
+        for w in &report.warnings {
+            eprintln!("warning: {w}");
+        }
+        println!(
+            "samples           {} at {period_ms_mean:.2} ms (jitter {period_ms_jitter:.2} ms)",
+            capture.records.len()
+        );
+        println!(
+            "battery           {} mV: {:.2} V at full power (robot.pwm_scale_v_per_mv, robot.pwm_offset_v)",
+            report.battery_mv, report.max_voltage_v
+        );
+        if let Some(fit) = &report.fit {
+            println!(
+                "fit               {:.4} rad/s per V, driven time constant {:.1} ms, coast-down {:.3} s (rms residual {:.2} deg; steady speeds {:.2} % off the line)",
+                fit.speed_per_volt_rad_s_v,
+                fit.drive_time_constant_s * 1000.0,
+                fit.coast_time_constant_s,
+                fit.rms_residual_deg,
+                fit.steady_rms_pct
+            );
+            for l in &fit.levels {
+                println!(
+                    "  power {:+4.0} %   {:5.2} V   measured {:7.1} deg/s   fitted {:7.1} deg/s",
+                    l.power_pct, l.voltage_v, l.measured_deg_s, l.fitted_deg_s
+                );
+            }
+        }
+        let a = &report.assumptions;
+        println!(
+            "assumed           J = {:.3e} kg m^2 (n^2 robot.motor_inertia_kg_m2 + the wheel's), Kt/Kb = {:.4}, n = {} (the config's)",
+            a.inertia_kg_m2, a.torque_per_back_emf, a.gear_ratio
+        );
+        if let Some(id) = &report.identified {
+            println!(
+                "identified        Kb {:.4} V s/rad, Kt {:.4} N m/A, Rm {:.3} ohm, fm {:.3e} N m s/rad (config: {:.4}, {:.4}, {:.3}, {:.3e})",
+                id.back_emf_v_s_rad,
+                id.torque_constant_n_m_a,
+                id.motor_resistance_ohm,
+                id.friction_body_motor,
+                robot.back_emf_v_s_rad,
+                robot.torque_constant_n_m_a,
+                robot.motor_resistance_ohm,
+                robot.friction_body_motor
+            );
+        }
+        if let Some(path) = stored {
+            println!(
+                "stored them in {} [robot] back_emf_v_s_rad, torque_constant_n_m_a, motor_resistance_ohm, friction_body_motor",
+                path.display()
+            );
+        }
+        print_files(&[csv_path, png, svg]);
+    }
+    if let (Some(path), None) = (&args.write_config, stored) {
+        let why = report
+            .error
+            .clone()
+            .or_else(|| report.warnings.first().cloned())
+            .unwrap_or_default();
+        anyhow::bail!(
+            "the motor constants were not stored in {}: {why}",
+            path.display()
+        );
+    }
+    if let Some(e) = &report.error {
+        anyhow::bail!("no motor constants: {e}");
+    }
+    Ok(())
+}
+
 /// Runs `motor-test`.
 pub fn motor_test(args: &MotorTestArgs) -> anyhow::Result<()> {
     let config = args.config.load()?;
-    super::init::prepare_write_config(args.write_config.as_deref(), config.kind())?;
+    if let Some(path) = &args.write_config {
+        // Before anything moves: the results must have somewhere to go.
+        check_can_write_config(path)?;
+    }
+    let template = Some(config.model.kind.template());
     let dir = out_dir(&args.out, "motor-test")?;
+    let mut conn = args.brick.open(&config)?;
+    let mut brick = Brick::new(std::mem::replace(&mut conn.transport, Box::new(Unplugged)));
+    if let Some(robot) = robot_of(&config) {
+        return motor_test_dc(
+            args,
+            config.model.kind.template(),
+            &robot,
+            &mut brick,
+            conn.clock.as_ref(),
+            &dir,
+        );
+    }
     let csv_path = dir.join("motor_test.csv");
     let mut sink = CsvSink::create(csv_path.clone())?;
     let stop = stop_flag();
-    let mut conn = args.brick.open(&config)?;
-    let mut brick = Brick::new(std::mem::replace(&mut conn.transport, Box::new(Unplugged)));
     let options = MotorTestOptions {
         port: args.port,
         ..MotorTestOptions::default()
@@ -268,92 +529,31 @@ pub fn motor_test(args: &MotorTestArgs) -> anyhow::Result<()> {
         capture.map_err(|e| capture_failed(e, &sink.path))?
     };
     let report = motor_test::analyse(&capture, &options);
-    let t: Vec<f64> = capture.records.iter().map(|r| r.t_s).collect();
-    let series = |name: &str, f: fn(&MotorRecord) -> f64| Series {
-        name: name.into(),
-        points: t
-            .iter()
-            .copied()
-            .zip(capture.records.iter().map(f))
-            .collect(),
-    };
-    // The fitted first-order motor, drawn over the measurement (angle, and its velocity by the
-    // same differences as the measured one).
+    // The fitted first-order motor, drawn over the measurement.
     let fit = nxtbal::analysis::MotorFit {
         speed_deg_s: report.fitted_speed_deg_s,
         time_constant_s: report.fitted_time_constant_s,
         rms_residual_deg: report.fit_rms_residual_deg,
     };
-    let start_deg = capture.records.first().map_or(0.0, |r| r.rotation_deg);
-    let fitted: Vec<(f64, f64)> = t
-        .iter()
-        .copied()
-        .zip(
-            fit.angles_deg(&t, &capture.steps)
-                .iter()
-                .map(|a| a + start_deg),
-        )
-        .collect();
-    let fitted_velocity: Vec<(f64, f64)> = fitted
-        .windows(2)
-        .map(|w| (w[1].0, (w[1].1 - w[0].1) / (w[1].0 - w[0].0)))
-        .collect();
-    let fit_name = format!(
-        "first-order fit: {:.0} deg/s, tau {:.0} ms",
-        fit.speed_deg_s,
-        fit.time_constant_s * 1000.0
-    );
-    let chart = Chart {
-        title: format!("Motor test, port {}", (b'A' + args.port) as char),
-        x_label: "time (s)".into(),
-        log_x: false,
-        panels: vec![
-            Panel {
-                y_label: "rotation (deg)".into(),
-                series: vec![
-                    series("rotation", |r| r.rotation_deg),
-                    Series {
-                        name: fit_name.clone(),
-                        points: fitted,
-                    },
-                ],
-                log_y: false,
-                ..Default::default()
-            },
-            Panel {
-                y_label: "velocity (deg/s)".into(),
-                series: vec![
-                    series("velocity", |r| r.velocity_deg_s),
-                    Series {
-                        name: fit_name,
-                        points: fitted_velocity,
-                    },
-                ],
-                log_y: false,
-                ..Default::default()
-            },
-            Panel {
-                y_label: "commanded power (%)".into(),
-                series: vec![series("power", |r| f64::from(r.power))],
-                log_y: false,
-                ..Default::default()
-            },
-            Panel {
-                y_label: "acceleration (deg/s^2)".into(),
-                series: vec![series("acceleration", |r| r.accel_deg_s2)],
-                log_y: false,
-                ..Default::default()
-            },
-        ],
+    let t: Vec<f64> = capture.records.iter().map(|r| r.t_s).collect();
+    let fitted = Fitted {
+        name: format!(
+            "first-order fit: {:.0} deg/s, tau {:.0} ms",
+            fit.speed_deg_s,
+            fit.time_constant_s * 1000.0
+        ),
+        angles_deg: fit.angles_deg(&t, &capture.steps),
     };
-    let [svg, png] = chart.write(&dir, "motor_test")?;
+    let [svg, png] =
+        motor_chart(&capture.records, args.port, &fitted, true).write(&dir, "motor_test")?;
     if let Some(path) = &args.write_config {
         let (speed, accel) = match args.saturation_from {
             SaturationFrom::Fit => (report.fitted_speed_deg_s, report.fitted_max_accel_deg_s2),
             SaturationFrom::Differences => (report.max_velocity_deg_s, report.max_accel_deg_s2),
         };
-        update_config(
+        update_or_create_config(
             path,
+            template,
             &[
                 Setting {
                     section: "actuator",
@@ -412,16 +612,18 @@ pub struct GyroIdleArgs {
     /// Time between readings, ms
     #[arg(long, default_value_t = 20.0)]
     period_ms: f64,
-    /// Control-loop period the recommended EMA offset weight is for, ms
-    #[arg(long, default_value_t = 10.0)]
-    loop_period_ms: f64,
+    /// Control-loop period the recommended EMA offset weight is for, ms [default: the config's
+    /// deploy.loop_period_ms]
+    #[arg(long)]
+    loop_period_ms: Option<f64>,
     /// Output folder [default: ./nxtbal-out/gyro-idle-<timestamp>/]
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
     /// Print one JSON object on stdout
     #[arg(long)]
     json: bool,
-    /// Store the measured noise and drift in this config's [gyro] section
+    /// Store the measured noise and drift in this config's [gyro] section and the recommended EMA
+    /// weight in its [deploy] gyro_ema_weight (comments are kept)
     #[arg(long, value_name = "FILE")]
     write_config: Option<PathBuf>,
     /// Log on the brick itself (exact timing), as the seed did: generate, compile and run a program
@@ -432,16 +634,48 @@ pub struct GyroIdleArgs {
     quiet: bool,
 }
 
+/// Most readings `gyro-idle` takes.
+pub const MAX_GYRO_SAMPLES: usize = 100_000;
+/// Longest `gyro-idle` run, s.
+pub const MAX_GYRO_IDLE_S: f64 = 3600.0;
+/// Most calibration attempts.
+pub const MAX_CALIBRATE_ATTEMPTS: usize = 1000;
+
 /// Runs `gyro-idle`.
 pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
-    if args.samples < 3
-        || !(args.period_ms.is_finite() && args.period_ms > 0.0)
-        || !(args.loop_period_ms.is_finite() && args.loop_period_ms > 0.0)
-    {
-        anyhow::bail!("--samples must be at least 3 and --period-ms and --loop-period-ms positive");
-    }
     let config = args.config.load()?;
-    super::init::prepare_write_config(args.write_config.as_deref(), config.kind())?;
+    if let Some(path) = &args.write_config {
+        // Before anything moves: the results must have somewhere to go.
+        check_can_write_config(path)?;
+    }
+    let template = Some(config.model.kind.template());
+    let loop_period_ms = args
+        .loop_period_ms
+        .unwrap_or(f64::from(config.deploy.loop_period_ms));
+    if !(3..=MAX_GYRO_SAMPLES).contains(&args.samples) {
+        anyhow::bail!(
+            "--samples {} is outside 3..={MAX_GYRO_SAMPLES}",
+            args.samples
+        );
+    }
+    if !(args.period_ms.is_finite() && args.period_ms > 0.0 && args.period_ms <= 60_000.0) {
+        anyhow::bail!("--period-ms {} is outside (0, 60000] ms", args.period_ms);
+    }
+    if !(loop_period_ms.is_finite() && loop_period_ms > 0.0 && loop_period_ms <= 1000.0) {
+        anyhow::bail!(
+            "--loop-period-ms {loop_period_ms} is outside (0, 1000] ms (it defaults to \
+             deploy.loop_period_ms)"
+        );
+    }
+    let planned_s = args.samples as f64 * args.period_ms / 1000.0;
+    if planned_s > MAX_GYRO_IDLE_S {
+        anyhow::bail!(
+            "--samples {} at --period-ms {} would take {planned_s:.0} s, more than the limit of \
+             {MAX_GYRO_IDLE_S} s; take fewer readings or shorten the period",
+            args.samples,
+            args.period_ms
+        );
+    }
     let dir = out_dir(&args.out, "gyro-idle")?;
     let csv_path = dir.join("gyro_idle.csv");
     let mut sink = CsvSink::create(csv_path.clone())?;
@@ -512,7 +746,7 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
         bar.finish_and_clear();
         records.map_err(|e| capture_failed(e, &sink.path))?
     };
-    let report = gyro_idle::analyse(&records, args.loop_period_ms / 1000.0);
+    let report = gyro_idle::analyse(&records, loop_period_ms / 1000.0);
     let window = ((1000.0 / args.period_ms).round() as usize).clamp(1, records.len().max(1));
     let raw = Chart {
         title: format!("Raw gyro at rest, S{}", args.port + 1),
@@ -572,19 +806,29 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
     };
     let [svg1, png1] = raw.write(&dir, "gyro_idle")?;
     let [svg2, png2] = allan.write(&dir, "allan")?;
+    // What is printed is what is stored.
+    let noise = (report.noise_std_counts * 1000.0).round() / 1000.0;
+    let drift = (report.drift_counts_per_min * 1000.0).round() / 1000.0;
+    let ema: f64 = format!("{:.4e}", report.recommended_ema_weight).parse()?;
     if let Some(path) = &args.write_config {
-        update_config(
+        update_or_create_config(
             path,
+            template,
             &[
                 Setting {
                     section: "gyro",
                     key: "noise_std_counts",
-                    value: (report.noise_std_counts * 1000.0).round() / 1000.0,
+                    value: noise,
                 },
                 Setting {
                     section: "gyro",
                     key: "drift_counts_per_min",
-                    value: (report.drift_counts_per_min * 1000.0).round() / 1000.0,
+                    value: drift,
+                },
+                Setting {
+                    section: "deploy",
+                    key: "gyro_ema_weight",
+                    value: ema,
                 },
             ],
         )?;
@@ -611,16 +855,21 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
         report.mean_counts, report.std_counts
     );
     println!(
-        "drift          {:+.3} counts/min from {:.2} counts; noise around it {:.3} counts",
-        report.drift_counts_per_min, report.offset_counts_at_start, report.noise_std_counts
+        "drift          {drift:+} counts/min from {:.2} counts; noise around it {noise} counts",
+        report.offset_counts_at_start
     );
     if let (Some(arw), Some(b)) = (report.angle_random_walk, report.bias_instability_counts) {
         println!("allan          angle random walk {arw:.4} counts*sqrt(s), bias instability {b:.4} counts");
     }
     println!(
-        "ema weight     {:.6} per {} ms loop (HTWay's EMAOFFSET; HTWay ships 0.0005)",
-        report.recommended_ema_weight, args.loop_period_ms
+        "ema weight     {ema} per {loop_period_ms} ms loop (HTWay's EMAOFFSET; HTWay ships 0.0005)"
     );
+    if let Some(path) = &args.write_config {
+        println!(
+            "stored them in {} ([gyro] noise_std_counts, drift_counts_per_min; [deploy] gyro_ema_weight)",
+            path.display()
+        );
+    }
     print_files(&[csv_path, png1, svg1, png2, svg2]);
     Ok(())
 }
@@ -648,8 +897,18 @@ pub struct CalibrateArgs {
 
 /// Runs `calibrate`.
 pub fn calibrate_cmd(args: &CalibrateArgs) -> anyhow::Result<()> {
+    if !(1..=MAX_CALIBRATE_ATTEMPTS).contains(&args.max_attempts) {
+        anyhow::bail!(
+            "--max-attempts {} is outside 1..={MAX_CALIBRATE_ATTEMPTS}",
+            args.max_attempts
+        );
+    }
     let config = args.config.load()?;
-    super::init::prepare_write_config(args.write_config.as_deref(), config.kind())?;
+    if let Some(path) = &args.write_config {
+        // Before anything moves: the results must have somewhere to go.
+        check_can_write_config(path)?;
+    }
+    let template = Some(config.model.kind.template());
     let conn = args.brick.open(&config)?;
     let mut brick = Brick::new(conn.transport);
     let options = CalibrateOptions {
@@ -668,8 +927,9 @@ pub fn calibrate_cmd(args: &CalibrateArgs) -> anyhow::Result<()> {
             other => anyhow::Error::new(other),
         })?;
     if let Some(path) = &args.write_config {
-        update_config(
+        update_or_create_config(
             path,
+            template,
             &[Setting {
                 section: "gyro",
                 key: "offset_counts",

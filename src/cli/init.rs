@@ -61,41 +61,6 @@ pub fn create_from_template(path: &std::path::Path, kind: ModelKind) -> anyhow::
         .with_context(|| format!("writing {}", path.display()))
 }
 
-/// Before an experiment with `--write-config F`: creates F from the template of `kind` when it
-/// does not exist, and checks that F and its folder can be written (the update is atomic: a
-/// temporary file beside F, then a rename), so that nothing moves before a write would fail.
-pub fn prepare_write_config(path: Option<&std::path::Path>, kind: ModelKind) -> anyhow::Result<()> {
-    let Some(path) = path else { return Ok(()) };
-    if !path.exists() {
-        create_from_template(path, kind)
-            .with_context(|| format!("--write-config {}: cannot create it", path.display()))?;
-        eprintln!(
-            "created {} from the {} template; the measurement will be stored in it",
-            path.display(),
-            kind.name()
-        );
-    }
-    let check = || -> std::io::Result<()> {
-        std::fs::OpenOptions::new().append(true).open(path)?;
-        let dir = path
-            .parent()
-            .filter(|d| !d.as_os_str().is_empty())
-            .unwrap_or(std::path::Path::new("."));
-        let probe = dir.join(format!(".nxtbal-write-check-{}", std::process::id()));
-        std::fs::OpenOptions::new()
-            .write(true)
-            .create_new(true)
-            .open(&probe)?;
-        std::fs::remove_file(&probe)
-    };
-    check().with_context(|| {
-        format!(
-            "--write-config {}: cannot write it (checked before the experiment, so nothing ran)",
-            path.display()
-        )
-    })
-}
-
 /// Runs `nxtbal init`.
 pub fn run(args: &InitArgs) -> anyhow::Result<()> {
     let kind = match args.model {

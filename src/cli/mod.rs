@@ -35,7 +35,7 @@ pub struct Cli {
 pub enum Command {
     /// Write a commented robot file (./nxtbal.toml) to start from
     Init(init::InitArgs),
-    /// Drive a motor full forward and reverse and measure its saturations
+    /// Measure a motor: the seed's saturations, or a robot file's DC motor constants
     MotorTest(experiments::MotorTestArgs),
     /// Log raw gyro readings at rest to study its drift
     GyroIdle(experiments::GyroIdleArgs),
