@@ -162,7 +162,11 @@ fn trace_prints_one_line_per_telegram_with_its_name() {
         .get_output()
         .clone();
     let trace = String::from_utf8(out.stderr).unwrap();
-    let lines: Vec<&str> = trace.lines().collect();
+    // Every subcommand first names its config on stderr; the rest is the trace.
+    let lines: Vec<&str> = trace
+        .lines()
+        .filter(|l| !l.starts_with("config: "))
+        .collect();
     // brick info asks three things (protocol reference §3: 0x9B, 0x88, and direct 0x0B), each a
     // request and a reply.
     let expected = [
