@@ -162,7 +162,7 @@ fn trace_prints_one_line_per_telegram_with_its_name() {
         .get_output()
         .clone();
     let trace = String::from_utf8(out.stderr).unwrap();
-    // Every subcommand first names its config on stderr; the rest is the trace.
+    // Every subcommand first says which config it used; the rest is the trace.
     let lines: Vec<&str> = trace
         .lines()
         .filter(|l| !l.starts_with("config: "))

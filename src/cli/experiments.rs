@@ -6,7 +6,7 @@ use super::simulate::print_files;
 use super::{out_dir, ConfigArgs, Exit};
 use anyhow::Context;
 use clap::{Args, ValueEnum};
-use nxtbal::io::edit::{check_can_write_config, update_or_create_config, Setting};
+use nxtbal::io::edit::{update_or_create_config, Setting};
 use nxtbal::model::motor::DcMotorParams;
 use nxtbal::model::nxtway::NxtwayParams;
 use nxtbal::nxt::brick::Brick;
@@ -461,10 +461,7 @@ fn motor_test_dc(
 /// Runs `motor-test`.
 pub fn motor_test(args: &MotorTestArgs) -> anyhow::Result<()> {
     let config = args.config.load()?;
-    if let Some(path) = &args.write_config {
-        // Before anything moves: the results must have somewhere to go.
-        check_can_write_config(path)?;
-    }
+    super::init::prepare_write_config(args.write_config.as_deref(), config.kind())?;
     let template = Some(config.model.kind.template());
     let dir = out_dir(&args.out, "motor-test")?;
     let mut conn = args.brick.open(&config)?;
@@ -644,10 +641,7 @@ pub const MAX_CALIBRATE_ATTEMPTS: usize = 1000;
 /// Runs `gyro-idle`.
 pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
     let config = args.config.load()?;
-    if let Some(path) = &args.write_config {
-        // Before anything moves: the results must have somewhere to go.
-        check_can_write_config(path)?;
-    }
+    super::init::prepare_write_config(args.write_config.as_deref(), config.kind())?;
     let template = Some(config.model.kind.template());
     let loop_period_ms = args
         .loop_period_ms
@@ -904,10 +898,7 @@ pub fn calibrate_cmd(args: &CalibrateArgs) -> anyhow::Result<()> {
         );
     }
     let config = args.config.load()?;
-    if let Some(path) = &args.write_config {
-        // Before anything moves: the results must have somewhere to go.
-        check_can_write_config(path)?;
-    }
+    super::init::prepare_write_config(args.write_config.as_deref(), config.kind())?;
     let template = Some(config.model.kind.template());
     let conn = args.brick.open(&config)?;
     let mut brick = Brick::new(conn.transport);
