@@ -12,7 +12,7 @@ use nxtbal::nxt::protocol::{
 };
 use nxtbal::nxt::serial::{Framed, SetTimeout};
 use nxtbal::virtual_brick::Firmware;
-use rand_xoshiro::rand_core::{RngCore, SeedableRng};
+use rand_xoshiro::rand_core::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 use std::io::{self, Read, Write};
 use std::time::Duration;

@@ -47,7 +47,7 @@ use crate::control::servo::{LqrDesign, ServoGains};
 use crate::model::nxtway::{coefficients, NxtwayParams, RobotConfig};
 use crate::optim::pedersen::{self, TableRow};
 use crate::optim::{self, Algorithm, HistoryPoint, Problem, SwarmError, SwarmSettings};
-use rand_xoshiro::rand_core::{RngCore, SeedableRng};
+use rand_xoshiro::rand_core::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 use serde::Serialize;
 use std::time::Instant;

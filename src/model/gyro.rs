@@ -1,7 +1,7 @@
 //! The HiTechnic gyro (NGY1044) as the brick's ADC sees it: raw ≈ offset + rate in deg/s, plus a
 //! drift of the offset over time and white noise, quantised to whole counts in 0..=1023.
 
-use rand_xoshiro::rand_core::{RngCore, SeedableRng};
+use rand_xoshiro::rand_core::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 
 /// Gyro constants.

@@ -17,7 +17,7 @@
 pub mod pedersen;
 
 pub use pedersen::SwarmParams;
-use rand_xoshiro::rand_core::{RngCore, SeedableRng};
+use rand_xoshiro::rand_core::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 
 /// A problem the swarm minimises.

@@ -431,7 +431,7 @@ mod tests {
 
     #[test]
     fn the_splitter_never_panics_or_overruns() {
-        use rand_xoshiro::rand_core::{RngCore, SeedableRng};
+        use rand_xoshiro::rand_core::{Rng, SeedableRng};
         let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(12);
         for _ in 0..100_000 {
             let len = (rng.next_u64() % 80) as usize;

@@ -476,7 +476,7 @@ impl<I: Io> Vm<I> {
     }
 
     fn random_i16(&mut self) -> i16 {
-        use rand_xoshiro::rand_core::RngCore;
+        use rand_xoshiro::rand_core::Rng;
         (self.rng.next_u32() >> 16) as u16 as i16
     }
 }
