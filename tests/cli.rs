@@ -118,8 +118,9 @@ fn tune_json_and_files() {
     assert_png(&dir.path().join("response.png"));
 
     // The result file reloads, with the same gains and a matching config hash.
-    let record = nxtbal::io::result::TuneRecord::load(&dir.path().join("result.toml")).unwrap();
-    assert_eq!(record.gains[0], k1);
+    let record = nxtbal::io::result::TuneResult::load(&dir.path().join("result.toml")).unwrap();
+    assert_eq!(record.gains[0].value, k1);
+    assert_eq!(record.gains[0].name, "K1");
     assert_eq!(record.method, "pso");
     assert_eq!(record.config_hash, json["config_hash"].as_str().unwrap());
 
@@ -348,4 +349,21 @@ fn brick_files_through_the_served_virtual_brick() {
     ])
     .code(1)
     .stderr(predicate::str::contains("a_name_that_is_far_too_long.txt"));
+}
+
+#[test]
+fn run_brick_names_a_missing_program_and_ignored_gains_before_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    // The virtual brick's flash starts empty: nothing was deployed.
+    nxtbal()
+        .args(["run", "--brick", "sim", "--duration", "1", "--gains", "1,2"])
+        .arg("--out")
+        .arg(dir.path().join("run"))
+        .assert()
+        .failure()
+        .stderr(predicate::str::contains("--gains is ignored"))
+        .stderr(predicate::str::contains(
+            "program nxtbal.rxe is not on the brick (deploy it first",
+        ));
+    assert!(!dir.path().join("run").join("run.csv").exists());
 }

@@ -4,6 +4,7 @@
 pub mod brick;
 pub mod deploy;
 pub mod experiments;
+pub mod init;
 pub mod plot;
 pub mod progress;
 pub mod run;
@@ -19,7 +20,8 @@ use std::path::PathBuf;
 
 /// Tune, deploy and run self-balancing LEGO MINDSTORMS NXT robots.
 ///
-/// The seed's workflow: motor-test -> gyro-idle -> calibrate -> tune -> deploy -> run.
+/// The workflow, on one robot file: init -> motor-test -> gyro-idle -> calibrate -> tune ->
+/// deploy -> run.
 #[derive(Debug, Parser)]
 #[command(name = "nxtbal", version, about, long_about = None)]
 pub struct Cli {
@@ -31,7 +33,9 @@ pub struct Cli {
 /// The subcommands, in the order of the seed's workflow.
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Drive a motor full forward and reverse and measure its saturations
+    /// Write a commented robot file (./nxtbal.toml) to start from
+    Init(init::InitArgs),
+    /// Measure a motor: the seed's saturations, or a robot file's DC motor constants
     MotorTest(experiments::MotorTestArgs),
     /// Log raw gyro readings at rest to study its drift
     GyroIdle(experiments::GyroIdleArgs),
@@ -77,7 +81,8 @@ pub fn man() -> anyhow::Result<()> {
 /// `--config FILE` and `--set key=value`, shared by every subcommand.
 #[derive(Debug, Args)]
 pub struct ConfigArgs {
-    /// Config file (TOML); the seed's embedded simplebalance.toml when omitted
+    /// Config file (TOML) [default: ./nxtbal.toml if it exists, else the seed's embedded
+    /// simplebalance.toml]
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
     /// Override one config value, e.g. --set sim.step_s=0.001 (repeatable)
@@ -85,11 +90,23 @@ pub struct ConfigArgs {
     pub overrides: Vec<String>,
 }
 
+/// The robot file every subcommand uses when `--config` is not given and it exists.
+pub const DEFAULT_CONFIG_FILE: &str = "nxtbal.toml";
+
 impl ConfigArgs {
-    /// Loads and validates the config.
+    /// The config file: `--config`, else `./nxtbal.toml` when it exists, else none (embedded).
+    pub fn path(&self) -> Option<PathBuf> {
+        self.config.clone().or_else(|| {
+            let local = PathBuf::from(DEFAULT_CONFIG_FILE);
+            local.is_file().then_some(local)
+        })
+    }
+
+    /// Loads and validates the config, saying on stderr which one it used.
     pub fn load(&self) -> anyhow::Result<Config> {
-        match &self.config {
-            Some(path) => Config::load(path, &self.overrides)
+        eprintln!("config: {}", self.origin());
+        match self.path() {
+            Some(path) => Config::load(&path, &self.overrides)
                 .with_context(|| format!("loading the config {}", path.display())),
             None => Config::from_toml_str(
                 nxtbal::io::config::SEED_CONFIG_TOML,
@@ -102,12 +119,61 @@ impl ConfigArgs {
 
     /// A short name of the config's origin, for headers.
     pub fn origin(&self) -> String {
-        self.config
-            .as_ref()
+        self.path()
             .map_or("embedded simplebalance.toml".into(), |p| {
                 p.display().to_string()
             })
     }
+
+    /// A tune result and the config to use with it: the result's own config with `--set`
+    /// applied, or `--config FILE` (with `--set`) when given, and what differs from the config
+    /// the result was tuned on (`key: tuned → used`).
+    pub fn load_with_result(&self, path: &std::path::Path) -> anyhow::Result<WithResult> {
+        use nxtbal::io::result::{config_differences, TuneResult};
+        let result = TuneResult::load(path)
+            .with_context(|| format!("loading the tune result {}", path.display()))?;
+        let tuned = result.config(&[])?;
+        let config = match &self.config {
+            Some(_) => self.load()?,
+            None => {
+                eprintln!("config: the one stored in {}", path.display());
+                result.config(&self.overrides).with_context(|| {
+                    format!("applying --set to the config of {}", path.display())
+                })?
+            }
+        };
+        if config.kind() != result.model {
+            anyhow::bail!(
+                "{} was tuned on model.kind = {:?}, but the config is model.kind = {:?}: drop \
+                 --config to use the result's own",
+                path.display(),
+                result.model.name(),
+                config.kind().name()
+            );
+        }
+        let differences = config_differences(&tuned, &config);
+        for d in &differences {
+            eprintln!(
+                "note: differs from what {} was tuned for: {d}",
+                path.display()
+            );
+        }
+        Ok(WithResult {
+            result,
+            config,
+            differences,
+        })
+    }
+}
+
+/// A tune result with the config it runs on ([`ConfigArgs::load_with_result`]).
+pub struct WithResult {
+    /// The result.
+    pub result: nxtbal::io::result::TuneResult,
+    /// The config to use.
+    pub config: Config,
+    /// Keys whose values differ from the result's config, `key: tuned → used`.
+    pub differences: Vec<String>,
 }
 
 /// An error with its own exit code (e.g. 130 after Ctrl-C); `main` prints the message.
@@ -128,16 +194,47 @@ impl std::fmt::Display for Exit {
 impl std::error::Error for Exit {}
 
 /// Where outputs go: `--out`, or `./nxtbal-out/<kind>-<timestamp>/`.
+///
+/// A timestamped folder is new every time: two runs in the same second get `<kind>-<time>` and
+/// `<kind>-<time>-2` (created with `create_dir`, which fails on an existing folder, so two
+/// processes never share one). Call it once per command.
 pub fn out_dir(out: &Option<PathBuf>, kind: &str) -> anyhow::Result<PathBuf> {
-    let dir = match out {
-        Some(d) => d.clone(),
-        None => {
-            PathBuf::from("nxtbal-out").join(format!("{kind}-{}", nxtbal::io::utc_now_compact()))
+    if let Some(dir) = out {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("creating the output folder {}", dir.display()))?;
+        return Ok(dir.clone());
+    }
+    let parent = PathBuf::from("nxtbal-out");
+    std::fs::create_dir_all(&parent)
+        .with_context(|| format!("creating the output folder {}", parent.display()))?;
+    new_folder(
+        &parent,
+        &format!("{kind}-{}", nxtbal::io::utc_now_compact()),
+    )
+}
+
+/// Creates `parent/stem`, or `parent/stem-2`, `-3`, ... when it exists; returns the new folder.
+pub fn new_folder(parent: &std::path::Path, stem: &str) -> anyhow::Result<PathBuf> {
+    for n in 1..10_000u32 {
+        let name = if n == 1 {
+            stem.to_string()
+        } else {
+            format!("{stem}-{n}")
+        };
+        let dir = parent.join(name);
+        match std::fs::create_dir(&dir) {
+            Ok(()) => return Ok(dir),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(e) => {
+                return Err(e)
+                    .with_context(|| format!("creating the output folder {}", dir.display()))
+            }
         }
-    };
-    std::fs::create_dir_all(&dir)
-        .with_context(|| format!("creating the output folder {}", dir.display()))?;
-    Ok(dir)
+    }
+    anyhow::bail!(
+        "{}: 9999 folders named {stem}-N already; clear some out",
+        parent.display()
+    )
 }
 
 /// Parses `K1,K2` (or `K1,K2,KI`).
@@ -182,5 +279,29 @@ pub fn parse_seconds(text: &str) -> Result<f64, String> {
         _ => Err(format!(
             "`{text}`: expected a positive number of seconds, e.g. 10"
         )),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn output_folders_of_the_same_second_never_collide() {
+        let parent = tempfile::tempdir().unwrap();
+        let made: Vec<_> = (0..3)
+            .map(|_| super::new_folder(parent.path(), "run-20261215-114700").unwrap())
+            .collect();
+        let names: Vec<_> = made
+            .iter()
+            .map(|d| d.file_name().unwrap().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(
+            names,
+            [
+                "run-20261215-114700",
+                "run-20261215-114700-2",
+                "run-20261215-114700-3"
+            ]
+        );
+        assert!(made.iter().all(|d| d.is_dir()));
     }
 }

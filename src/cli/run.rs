@@ -7,7 +7,6 @@ use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
 use nxtbal::control::servo::LqrDesign;
 use nxtbal::io::config::{Config, ModelKind, TemplateKind};
-use nxtbal::io::result::TuneRecord;
 use nxtbal::model::nxtway::RobotConfig;
 use nxtbal::model::Gains;
 use nxtbal::workflows::run_nxtway::{run_robot, Program, RobotRunOptions};
@@ -88,17 +87,34 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
             args.push.unwrap_or_default()
         );
     }
-    let loaded = args.config.load()?;
-    let template = match args.template {
-        Some(t) => t,
-        None => match loaded.deploy.template {
-            TemplateKind::Seed => Template::Seed,
-            TemplateKind::Htway => Template::Htway,
-            TemplateKind::Servo => Template::Servo,
-        },
+    let with_result = match &args.result {
+        Some(path) => Some(args.config.load_with_result(path)?),
+        None => None,
     };
+    let loaded = match &with_result {
+        Some(w) => w.config.clone(),
+        None => args.config.load()?,
+    };
+    let template = match (args.template, &with_result) {
+        (Some(t), _) => t,
+        (None, Some(w)) => template_arg(w.result.template),
+        (None, None) => template_arg(loaded.deploy.template),
+    };
+    if let Some(w) = &with_result {
+        if template_arg(w.result.template) != template {
+            bail!(
+                "{} holds gains for the {} template, not {:?}: drop --template",
+                args.result
+                    .as_deref()
+                    .unwrap_or(std::path::Path::new(""))
+                    .display(),
+                w.result.template.name(),
+                template
+            );
+        }
+    }
     if loaded.kind() == ModelKind::Nxtway {
-        return run_on_robot(args, loaded, template);
+        return run_on_robot(args, loaded, template, with_result.as_ref());
     }
     if template != Template::Seed {
         bail!(
@@ -106,23 +122,19 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
              (--config data/simplebalance-full.toml, or `nxtbal init --model nxtway`)"
         );
     }
-    let (config, gains, origin) = match (&args.result, args.gains.clone()) {
-        (Some(path), _) => {
-            let record =
-                TuneRecord::load(path).with_context(|| format!("loading {}", path.display()))?;
-            let mut config = record.config.clone();
-            // Run settings and the virtual robot may be overridden; the model comes from the result.
-            let overrides = loaded;
-            config.run = overrides.run;
-            config.deploy = overrides.deploy;
-            config.virtual_brick = overrides.virtual_brick;
-            config.gyro = overrides.gyro.or(config.gyro);
-            (
-                config,
-                record.gains(),
-                format!("{} ({})", path.display(), &record.config_hash[..12]),
-            )
-        }
+    let (config, gains, origin) = match (&with_result, args.gains.clone()) {
+        (Some(w), _) => (
+            loaded,
+            seed_gains(w.result.gain_values())?,
+            format!(
+                "{} ({})",
+                args.result
+                    .as_deref()
+                    .unwrap_or(std::path::Path::new(""))
+                    .display(),
+                &w.result.config_hash[..12]
+            ),
+        ),
         (None, Some(g)) => (loaded, seed_gains(g.0)?, "--gains".to_string()),
         (None, None) => {
             bail!("give the gains: --result result.toml (from nxtbal tune) or --gains K1,K2")
@@ -135,19 +147,28 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         push_at_s: args.push,
         held: args.hold,
     };
-    let (samples, report) = record(args, |sink| run_sim(&config, &options, sink))?;
+    let (dir, samples, report) = record(args, |sink| run_sim(&config, &options, sink))?;
     let loop_note = format!(
         "deploy.loop_period_ms {}, overhead {} ms, EMA weight {}",
         config.deploy.loop_period_ms, config.run.overhead_ms, config.deploy.gyro_ema_weight
     );
     show(
         args,
+        &dir,
         &samples,
         &report,
         &format!("K = [{}, {}]", gains.k1, gains.k2),
         &origin,
         &loop_note,
     )
+}
+
+fn template_arg(kind: TemplateKind) -> Template {
+    match kind {
+        TemplateKind::Seed => Template::Seed,
+        TemplateKind::Htway => Template::Htway,
+        TemplateKind::Servo => Template::Servo,
+    }
 }
 
 fn seed_gains(g: Vec<f64>) -> anyhow::Result<Gains> {
@@ -164,7 +185,11 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
     if !(args.duration.is_finite() && args.duration > 0.0) {
         bail!("--duration {} must be positive", args.duration);
     }
-    let config = args.config.load()?;
+    // A result gives the program's settings (its name, ports, period) as it was tuned for.
+    let config = match &args.result {
+        Some(path) => args.config.load_with_result(path)?.config,
+        None => args.config.load()?,
+    };
     let mode = if args.host_loop {
         let g = args
             .gains
@@ -197,8 +222,26 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
         wheel_diameter_mm: config.wheel_diameter_mm(),
         program: config.deploy.clone(),
     };
+    if !args.host_loop && args.gains.is_some() {
+        eprintln!(
+            "note: --gains is ignored: the deployed program runs with the gains it was built with \
+             (add --host-loop to compute the law on the host with these gains, or deploy them)"
+        );
+    }
     let conn = args.brick.open(&config)?;
     let mut brick = nxtbal::nxt::brick::Brick::new(conn.transport);
+    if let Mode::Program(name) = &mode {
+        // Starting a missing program fails with an opaque status; say what is wrong instead.
+        let present = brick
+            .list_files(name)
+            .with_context(|| format!("looking for {name} on {}", brick.describe()))?;
+        if !present.iter().any(|f| f.name.eq_ignore_ascii_case(name)) {
+            bail!(
+                "program {name} is not on the brick (deploy it first: nxtbal deploy --result \
+                 result.toml)"
+            );
+        }
+    }
     let dir = out_dir(&args.out, "run")?;
     let csv_path = dir.join("run.csv");
     let mut writer = super::experiments::CsvSink::create(csv_path.clone())?;
@@ -356,17 +399,22 @@ fn brick_chart(
 
 /// The realistic robot: the servo law or the seed's program on an NXTway-GS model, with the
 /// loop period and overhead the config says (`deploy.loop_period_ms`, `run.overhead_ms`).
-fn run_on_robot(args: &RunArgs, config: Config, template: Template) -> anyhow::Result<()> {
+fn run_on_robot(
+    args: &RunArgs,
+    config: Config,
+    template: Template,
+    with_result: Option<&super::WithResult>,
+) -> anyhow::Result<()> {
     let robot = RobotConfig::from_config(&config)?;
     if args.result.is_some() && template != Template::Servo {
         bail!("on a robot file, --result is for --template servo (a result of `nxtbal tune --config data/nxtway-gs.toml`)");
     }
     let (program, label, origin) = match template {
         Template::Servo => {
-            let from_result = match &args.result {
-                Some(path) => Some(servo_result(path)?),
-                None => None,
-            };
+            let from_result = with_result.map(|w| {
+                let v = w.result.gain_values();
+                nxtbal::control::servo::ServoGains::from_vector([v[0], v[1], v[2], v[3], v[4]])
+            });
             let gains = match &args.gains {
                 _ if from_result.is_some() => from_result.clone().expect("checked"),
                 Some(GainList(g)) if g.len() == 5 => {
@@ -435,7 +483,7 @@ fn run_on_robot(args: &RunArgs, config: Config, template: Template) -> anyhow::R
         duration_s: args.duration,
         push_at_s: args.push,
     };
-    let (samples, report) = record(args, |sink| {
+    let (dir, samples, report) = record(args, |sink| {
         run_robot(&robot.params, &config, &options, sink)
     })?;
     let loop_note = format!(
@@ -445,38 +493,14 @@ fn run_on_robot(args: &RunArgs, config: Config, template: Template) -> anyhow::R
         config.deploy.gyro_ema_weight,
         args.config.origin()
     );
-    show(args, &samples, &report, &label, &origin, &loop_note)
-}
-
-/// The servo gains of a robot tune's `result.toml` (`k_f` and `k_i`).
-fn servo_result(path: &std::path::Path) -> anyhow::Result<nxtbal::control::servo::ServoGains> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let table: toml::Table = text
-        .parse()
-        .with_context(|| format!("{} is not TOML", path.display()))?;
-    let k_f: Vec<f64> = table
-        .get("k_f")
-        .and_then(|v| v.as_array())
-        .map(|a| a.iter().filter_map(|x| x.as_float()).collect())
-        .unwrap_or_default();
-    let k_i = table.get("k_i").and_then(|v| v.as_float());
-    match (k_f.as_slice(), k_i) {
-        ([a, b, c, d], Some(ki)) if [*a, *b, *c, *d, ki].iter().all(|v| v.is_finite()) => {
-            Ok(nxtbal::control::servo::ServoGains::from_vector([*a, *b, *c, *d, ki]))
-        }
-        _ => bail!(
-            "{} has no servo gains (`k_f` = 4 numbers and `k_i`): is it a result of `nxtbal tune --config data/nxtway-gs.toml`?",
-            path.display()
-        ),
-    }
+    show(args, &dir, &samples, &report, &label, &origin, &loop_note)
 }
 
 /// Runs a simulation, writing `run.csv` as the loops come.
 fn record(
     args: &RunArgs,
     simulate: impl FnOnce(&mut dyn FnMut(&RunSample)) -> RunReport,
-) -> anyhow::Result<(Vec<RunSample>, RunReport)> {
+) -> anyhow::Result<(PathBuf, Vec<RunSample>, RunReport)> {
     let dir = out_dir(&args.out, "run")?;
     let csv_path = dir.join("run.csv");
     let mut writer = csv::Writer::from_path(&csv_path)
@@ -495,19 +519,19 @@ fn record(
     if let Some(e) = write_error {
         return Err(e).with_context(|| format!("writing {}", csv_path.display()));
     }
-    Ok((samples, report))
+    Ok((dir, samples, report))
 }
 
 /// Plots and prints a run.
 fn show(
     args: &RunArgs,
+    dir: &std::path::Path,
     samples: &[RunSample],
     report: &RunReport,
     label: &str,
     origin: &str,
     loop_note: &str,
 ) -> anyhow::Result<()> {
-    let dir = out_dir(&args.out, "run")?;
     let csv_path = dir.join("run.csv");
     let col = |f: fn(&RunSample) -> f64| -> Vec<(f64, f64)> {
         samples.iter().map(|s| (s.t_s, f(s))).collect()
@@ -579,7 +603,7 @@ fn show(
             },
         ],
     };
-    let [svg, png] = chart.write(&dir, "run")?;
+    let [svg, png] = chart.write(dir, "run")?;
     if args.json {
         let mut j = serde_json::to_value(report)?;
         j["gains"] = serde_json::json!(label);
@@ -604,7 +628,7 @@ fn show(
         report.power_reversals_per_s
     );
     println!(
-        "angle drift   {:+.2} deg (estimate − truth at the end)",
+        "angle drift   {:+.2} deg (the estimate's drift: estimated − true pitch at the last loop, less its error at the first)",
         report.angle_drift_deg
     );
     println!("verdict       {}", report.verdict);
