@@ -242,8 +242,8 @@ impl DeployedLaw for HtwayController {
     }
 }
 
-/// The NXTway-GS servo law (`data/nxc/servo.nxc`): `u = -(k_f · [theta, psi, theta_dot, psi_dot]
-/// + k_i ∫theta)` in volts from the estimates (theta = encoder + psi; theta_dot low-passed), the
+/// The NXTway-GS servo law (`data/nxc/servo.nxc`):
+/// `u = -(k_f · [theta, psi, theta_dot, psi_dot] + k_i ∫theta)` in volts from the estimates (theta = encoder + psi; theta_dot low-passed), the
 /// integral updated after u, and the volts turned into PWM with the filtered battery voltage and
 /// the published mapping (the program's constants, whatever the robot's motors really do).
 #[derive(Debug, Clone, PartialEq)]

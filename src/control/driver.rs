@@ -410,7 +410,7 @@ pub fn drive(
                 pending = None;
             }
         }
-        if running && tick % period_ticks == 0 {
+        if running && tick.is_multiple_of(period_ticks) {
             let t = tick as f64 * PHYSICS_DT_S;
             let state = body.state();
             let raw = gyro.read_raw(t_start + t, gyro_sign * state[3].to_degrees());

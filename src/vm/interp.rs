@@ -775,7 +775,7 @@ impl<I: Io> Vm<I> {
         let port_arg = args[0];
         self.check_ids(&[port_arg])?;
         let pairs = &args[1..];
-        if pairs.len() % 2 != 0 {
+        if !pairs.len().is_multiple_of(2) {
             return Err(err(
                 FaultKind::Instr,
                 "setout with an odd number of field/source words",

@@ -405,7 +405,7 @@ impl Io for HeadlessIo {
         }
         self.output_module();
         // The AVR exchange: send PWM on even ticks, receive A/D on odd ones.
-        if tick_ms % 2 == 0 {
+        if tick_ms.is_multiple_of(2) {
             for m in &mut self.motors {
                 m.applied = m.pending;
             }

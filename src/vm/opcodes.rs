@@ -349,7 +349,7 @@ pub fn decode(code: &[u16], pc: usize) -> Result<(Instr, usize), DecodeError> {
             }
             let bytes = *code.get(pc + 1).ok_or(truncated(2))? as usize;
             // The size word counts the opcode word, itself and at least the destination.
-            if bytes < 6 || bytes % 2 != 0 {
+            if bytes < 6 || !bytes.is_multiple_of(2) {
                 return Err(illegal);
             }
             (bytes / 2, 2)
