@@ -53,7 +53,7 @@ use crate::model::gyro::GyroParams;
 use crate::model::nxtway::{NxtwayParams, RobotConfig};
 use crate::optim::pedersen::{self, TableRow};
 use crate::optim::{self, Algorithm, HistoryPoint, Problem, SwarmError, SwarmSettings};
-use rand_xoshiro::rand_core::{RngCore, SeedableRng};
+use rand_xoshiro::rand_core::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
