@@ -3,7 +3,7 @@
 use super::brick::BrickArgs;
 use super::ConfigArgs;
 use anyhow::{bail, Context};
-use clap::{Args, ValueEnum};
+use clap::Args;
 use nxtbal::control::servo::{LqrDesign, ServoLqrSettings};
 use nxtbal::io::config::TemplateKind;
 use nxtbal::model::nxtway::{NxtwayParams, RobotConfig};
@@ -13,18 +13,6 @@ use nxtbal::nxc::upload::Phase;
 use nxtbal::nxt::brick::Brick;
 use sha2::{Digest, Sha256};
 use std::path::PathBuf;
-
-/// The `--template` values.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum TemplateArg {
-    /// The seed's controller: u = -K x with the seed's power mapping (2 gains)
-    Seed,
-    /// HiTechnic's HTWay law (4 gains; HTWay's published gains by default)
-    Htway,
-    /// The NXTway-GS servo controller: 4 state gains and an integral gain, in volts, with battery
-    /// compensation (the NXTway-GS servo LQR design by default)
-    Servo,
-}
 
 /// Generate the balancing NXC program, compile it with nbc, upload and verify it
 #[derive(Debug, Args)]
@@ -43,7 +31,7 @@ pub struct DeployArgs {
     gains: Option<super::GainList>,
     /// The template [default: deploy.template, "seed"]
     #[arg(long, value_enum)]
-    template: Option<TemplateArg>,
+    template: Option<super::TemplateArg>,
     /// Name on the brick [default: deploy.program, "nxtbal.rxe"]
     #[arg(long, value_name = "NAME")]
     name: Option<String>,
@@ -79,9 +67,7 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
         config.deploy.program = name.clone();
     }
     let kind = match args.template {
-        Some(TemplateArg::Seed) => TemplateKind::Seed,
-        Some(TemplateArg::Htway) => TemplateKind::Htway,
-        Some(TemplateArg::Servo) => TemplateKind::Servo,
+        Some(super::TemplateArg(kind)) => kind,
         None => match &with_result {
             Some(w) => w.result.template,
             None => config.deploy.template,

@@ -15,7 +15,7 @@ pub mod vm;
 
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
-use nxtbal::io::config::Config;
+use nxtbal::io::config::{Config, TemplateKind};
 use std::path::PathBuf;
 
 /// Tune, deploy and run self-balancing LEGO MINDSTORMS NXT robots.
@@ -269,6 +269,30 @@ pub fn parse_gain_list(text: &str) -> Result<GainList, String> {
         _ => Err(format!(
             "`{text}`: expected finite numbers separated by commas, e.g. 19800,630"
         )),
+    }
+}
+
+/// `--template` of `run` and `deploy`: the program templates of [`TemplateKind`], by their names
+/// in the config (`seed`, `htway`, `servo`), checked by clap so a bad one exits with 2.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TemplateArg(pub TemplateKind);
+
+impl clap::ValueEnum for TemplateArg {
+    fn value_variants<'a>() -> &'a [Self] {
+        &[
+            TemplateArg(TemplateKind::Seed),
+            TemplateArg(TemplateKind::Htway),
+            TemplateArg(TemplateKind::Servo),
+        ]
+    }
+
+    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
+        let help = match self.0 {
+            TemplateKind::Seed => "The seed's controller: u = -K x from the gyro angle and rate, with the seed's power mapping (2 gains)",
+            TemplateKind::Htway => "HiTechnic's HTWay law (4 gains KGYROANGLE,KGYROSPEED,KPOS,KSPEED; default deploy.htway_gains; run --sim needs a robot file)",
+            TemplateKind::Servo => "The NXTway-GS servo law in volts with battery compensation (4 state gains and an integral; the servo LQR design by default; run --sim needs a robot file)",
+        };
+        Some(clap::builder::PossibleValue::new(self.0.name()).help(help))
     }
 }
 

@@ -4,7 +4,7 @@ use super::plot::{Chart, Mark, Panel, Series};
 use super::simulate::print_files;
 use super::{out_dir, ConfigArgs};
 use anyhow::{bail, Context};
-use clap::{Args, ValueEnum};
+use clap::Args;
 use nxtbal::control::servo::LqrDesign;
 use nxtbal::io::config::{Config, ModelKind, TemplateKind};
 use nxtbal::model::nxtway::RobotConfig;
@@ -12,18 +12,6 @@ use nxtbal::model::Gains;
 use nxtbal::workflows::run_nxtway::{run_robot, Program, RobotRunOptions};
 use nxtbal::workflows::run_sim::{run_sim, RunReport, RunSample, RunSimOptions};
 use std::path::PathBuf;
-
-/// Program templates.
-#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
-enum Template {
-    /// The seed's controller: u = -K x from the gyro angle and rate (2 gains)
-    Seed,
-    /// The NXTway-GS servo law in volts (5 gains; needs a robot file, model.kind = "nxtway")
-    Servo,
-    /// HiTechnic's HTWay law (4 gains KGYROANGLE,KGYROSPEED,KPOS,KSPEED; default
-    /// deploy.htway_gains; needs a robot file)
-    Htway,
-}
 
 use super::{parse_gain_list, parse_seconds, GainList};
 
@@ -64,7 +52,7 @@ pub struct RunArgs {
     quiet: bool,
     /// The deployed program [default: deploy.template]
     #[arg(long, value_enum)]
-    template: Option<Template>,
+    template: Option<super::TemplateArg>,
     /// Output folder [default: ./nxtbal-out/run-<timestamp>/]
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
@@ -96,27 +84,27 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         None => args.config.load()?,
     };
     let template = match (args.template, &with_result) {
-        (Some(t), _) => t,
-        (None, Some(w)) => template_arg(w.result.template),
-        (None, None) => template_arg(loaded.deploy.template),
+        (Some(super::TemplateArg(t)), _) => t,
+        (None, Some(w)) => w.result.template,
+        (None, None) => loaded.deploy.template,
     };
     if let Some(w) = &with_result {
-        if template_arg(w.result.template) != template {
+        if w.result.template != template {
             bail!(
-                "{} holds gains for the {} template, not {:?}: drop --template",
+                "{} holds gains for the {} template, not {}: drop --template",
                 args.result
                     .as_deref()
                     .unwrap_or(std::path::Path::new(""))
                     .display(),
                 w.result.template.name(),
-                template
+                template.name()
             );
         }
     }
     if loaded.kind() == ModelKind::Nxtway {
         return run_on_robot(args, loaded, template, with_result.as_ref());
     }
-    if template != Template::Seed {
+    if template != TemplateKind::Seed {
         bail!(
             "--template servo and htway run on the NXTway-GS robot: give a robot file \
              (--config data/simplebalance-full.toml, or `nxtbal init --model nxtway`)"
@@ -161,14 +149,6 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         &origin,
         &loop_note,
     )
-}
-
-fn template_arg(kind: TemplateKind) -> Template {
-    match kind {
-        TemplateKind::Seed => Template::Seed,
-        TemplateKind::Htway => Template::Htway,
-        TemplateKind::Servo => Template::Servo,
-    }
 }
 
 fn seed_gains(g: Vec<f64>) -> anyhow::Result<Gains> {
@@ -402,15 +382,15 @@ fn brick_chart(
 fn run_on_robot(
     args: &RunArgs,
     config: Config,
-    template: Template,
+    template: TemplateKind,
     with_result: Option<&super::WithResult>,
 ) -> anyhow::Result<()> {
     let robot = RobotConfig::from_config(&config)?;
-    if args.result.is_some() && template != Template::Servo {
+    if args.result.is_some() && template != TemplateKind::Servo {
         bail!("on a robot file, --result is for --template servo (a result of `nxtbal tune --config data/nxtway-gs.toml`)");
     }
     let (program, label, origin) = match template {
-        Template::Servo => {
+        TemplateKind::Servo => {
             let from_result = with_result.map(|w| {
                 let v = w.result.gain_values();
                 nxtbal::control::servo::ServoGains::from_vector([v[0], v[1], v[2], v[3], v[4]])
@@ -441,7 +421,7 @@ fn run_on_robot(
             };
             (Program::Servo(gains), label, origin)
         }
-        Template::Htway => {
+        TemplateKind::Htway => {
             let k = match &args.gains {
                 Some(GainList(g)) if g.len() == 4 => [g[0], g[1], g[2], g[3]],
                 Some(GainList(g)) => bail!(
@@ -461,7 +441,7 @@ fn run_on_robot(
                 origin.to_string(),
             )
         }
-        Template::Seed => {
+        TemplateKind::Seed => {
             let g = seed_gains(
                 args.gains
                     .clone()
