@@ -158,6 +158,33 @@ fn cli_tune_lqr_json_prints_the_published_gain() {
     assert!(out.path().join("result.toml").exists());
 }
 
+/// `response.csv` and its plot in `out`: a run of `duration_s` in a `period_s` loop from a
+/// `tilt_deg` tilt that stays up and comes back towards upright.
+fn assert_response(out: &std::path::Path, duration_s: f64, period_s: f64, tilt_deg: f64) {
+    let csv = std::fs::read_to_string(out.join("response.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(
+        lines.next().unwrap(),
+        "t_s,pitch_deg,pitch_est_deg,rate_deg_s,gyro_raw,offset_est_counts,power,wheel_speed_deg_s,encoder_deg"
+    );
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(rows.len(), (duration_s / period_s).round() as usize);
+    for (i, r) in rows.iter().enumerate() {
+        assert!((r[0] - i as f64 * period_s).abs() < 1e-9, "row {i}: {r:?}");
+    }
+    assert!((rows[0][1] - tilt_deg).abs() < 1e-9, "{:?}", rows[0]);
+    let last = rows.last().unwrap();
+    assert!(last[1].abs() < tilt_deg, "{last:?}");
+    let png = std::fs::read(out.join("response.png")).unwrap();
+    assert!(png.starts_with(b"\x89PNG"));
+    let svg = std::fs::read_to_string(out.join("response.svg")).unwrap();
+    for label in ["pitch (deg)", "wheel angle (deg)", "power (%)", "stayed up"] {
+        assert!(svg.contains(label), "{label}");
+    }
+}
+
 #[test]
 fn cli_tune_pso_on_the_seed_robot_writes_convergence() {
     let dir = tempfile::tempdir().unwrap();
@@ -165,7 +192,9 @@ fn cli_tune_pso_on_the_seed_robot_writes_convergence() {
     let text = std::fs::read_to_string(data("simplebalance-full.toml")).unwrap();
     std::fs::write(
         &robot,
-        format!("{text}\n[robot.tune]\nevaluations = 120\nscenarios = 4\n"),
+        format!(
+            "{text}\n[robot.tune]\nevaluations = 120\nscenarios = 4\nduration_s = 2.0\nnominal_tilt_deg = 2.0\n"
+        ),
     )
     .unwrap();
     let out = dir.path().join("out");
@@ -184,6 +213,9 @@ fn cli_tune_pso_on_the_seed_robot_writes_convergence() {
     assert_eq!(json["seed"], 5);
     assert_eq!(json["robust"], true);
     assert!(out.join("convergence.csv").exists());
+    // The response of the tuned gains: the nominal run of [robot.tune] (2 s from a 2 deg tilt)
+    // in the file's 4 ms loop, one row a loop.
+    assert_response(&out, 2.0, 0.004, 2.0);
     let record = std::fs::read_to_string(out.join("result.toml")).unwrap();
     assert!(record.contains("config_hash") && record.contains("max_push_deg_s"));
     // A seed-model method is refused for a robot file, naming the method.

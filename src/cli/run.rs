@@ -502,6 +502,56 @@ fn record(
     Ok((dir, samples, report))
 }
 
+/// One column of a run against time.
+pub(super) fn run_column(samples: &[RunSample], f: fn(&RunSample) -> f64) -> Vec<(f64, f64)> {
+    samples.iter().map(|s| (s.t_s, f(s))).collect()
+}
+
+/// The push and the fall of a run, as marks.
+pub(super) fn run_marks(push_at_s: Option<f64>, fell_at_s: Option<f64>) -> Vec<Mark> {
+    let push = push_at_s.map(|t| Mark {
+        x: t,
+        label: "push".into(),
+    });
+    let fall = fell_at_s.map(|t| Mark {
+        x: t,
+        label: "fell".into(),
+    });
+    push.into_iter().chain(fall).collect()
+}
+
+/// The pitch panel of a run: the true pitch and the program's estimate, deg.
+pub(super) fn pitch_panel(samples: &[RunSample], marks: Vec<Mark>) -> Panel {
+    Panel {
+        y_label: "pitch (deg)".into(),
+        series: vec![
+            Series {
+                name: "true".into(),
+                points: run_column(samples, |s| s.pitch_deg),
+            },
+            Series {
+                name: "estimated".into(),
+                points: run_column(samples, |s| s.pitch_est_deg),
+            },
+        ],
+        marks,
+        ..Default::default()
+    }
+}
+
+/// The power panel of a run, %.
+pub(super) fn power_panel(samples: &[RunSample], marks: Vec<Mark>) -> Panel {
+    Panel {
+        y_label: "power (%)".into(),
+        series: vec![Series {
+            name: "power".into(),
+            points: run_column(samples, |s| f64::from(s.power)),
+        }],
+        marks,
+        ..Default::default()
+    }
+}
+
 /// Plots and prints a run.
 fn show(
     args: &RunArgs,
@@ -513,56 +563,20 @@ fn show(
     loop_note: &str,
 ) -> anyhow::Result<()> {
     let csv_path = dir.join("run.csv");
-    let col = |f: fn(&RunSample) -> f64| -> Vec<(f64, f64)> {
-        samples.iter().map(|s| (s.t_s, f(s))).collect()
-    };
+    let col = |f: fn(&RunSample) -> f64| run_column(samples, f);
     let outcome = match (args.hold, report.fell_at_s) {
         (true, _) => "held by hand".to_string(),
         (false, Some(t)) => format!("fell at {t:.2} s"),
         (false, None) => "stayed up".to_string(),
     };
-    let marks = || -> Vec<Mark> {
-        let push = args.push.map(|t| Mark {
-            x: t,
-            label: "push".into(),
-        });
-        let fall = report.fell_at_s.map(|t| Mark {
-            x: t,
-            label: "fell".into(),
-        });
-        push.into_iter().chain(fall).collect()
-    };
+    let marks = || run_marks(args.push, report.fell_at_s);
     let chart = Chart {
         title: format!("run --sim, {label}: {outcome}"),
         x_label: "time (s)".into(),
         log_x: false,
         panels: vec![
-            Panel {
-                y_label: "pitch (deg)".into(),
-                series: vec![
-                    Series {
-                        name: "true".into(),
-                        points: col(|s| s.pitch_deg),
-                    },
-                    Series {
-                        name: "estimated".into(),
-                        points: col(|s| s.pitch_est_deg),
-                    },
-                ],
-                log_y: false,
-                marks: marks(),
-                ..Default::default()
-            },
-            Panel {
-                y_label: "power (%)".into(),
-                series: vec![Series {
-                    name: "power".into(),
-                    points: col(|s| f64::from(s.power)),
-                }],
-                log_y: false,
-                marks: marks(),
-                ..Default::default()
-            },
+            pitch_panel(samples, marks()),
+            power_panel(samples, marks()),
             Panel {
                 y_label: "wheel speed (deg/s)".into(),
                 series: vec![Series {

@@ -2,14 +2,20 @@
 //! by the servo LQR or by (robust) particle swarm.
 
 use super::out_dir;
+use super::plot::{Chart, Panel, Series};
 use super::progress::SwarmBar;
+use super::run::{pitch_panel, power_panel, run_column, run_marks};
 use super::simulate::print_files;
 use anyhow::Context;
+use nxtbal::control::driver::Plant;
 use nxtbal::control::robust::{tune_with, RobotMethod, RobotTuneInputs, RobotTuneOutcome};
-use nxtbal::io::config::{Config, TemplateKind};
+use nxtbal::control::servo::ServoGains;
+use nxtbal::io::config::{Config, RunSettings, TemplateKind};
 use nxtbal::io::result::{Costs, Gain, Margins, TuneResult};
 use nxtbal::model::nxtway::RobotConfig;
 use nxtbal::nxc::generate::gain_names;
+use nxtbal::workflows::run_nxtway::Program;
+use nxtbal::workflows::run_sim::run_deployed;
 use std::path::{Path, PathBuf};
 
 /// What `tune` passes on for a robot file.
@@ -85,7 +91,7 @@ pub fn run(args: &RobotArgs<'_>) -> anyhow::Result<()> {
     bar.finish();
     let outcome = outcome.context("tuning")?;
     let dir = out_dir(args.out, "tune")?;
-    let files = write_outputs(&dir, &args.config, &outcome)?;
+    let files = write_outputs(&dir, &args.config, &config, &outcome)?;
     let m = &outcome.margins;
     if args.json {
         let json = serde_json::json!({
@@ -216,6 +222,7 @@ fn robot_result(config: &Config, outcome: &RobotTuneOutcome) -> TuneResult {
 fn write_outputs(
     dir: &Path,
     config: &Config,
+    robot: &RobotConfig,
     outcome: &RobotTuneOutcome,
 ) -> anyhow::Result<Vec<PathBuf>> {
     let text = robot_result(config, outcome).to_toml_string();
@@ -232,12 +239,74 @@ fn write_outputs(
         },
         outcome.seed
     );
+    files.extend(write_response(dir, config, robot, outcome)?);
     files.extend(super::tune::write_convergence(
         dir,
         &outcome.history,
         &what,
     )?);
     Ok(files)
+}
+
+/// `response.csv` and the `response` plot: the tuned gains on the nominal robot in the loop this
+/// config deploys (the driver of `run --sim`), from the tuning's nominal tilt, for a tuning run's
+/// length and with its fall angle.
+fn write_response(
+    dir: &Path,
+    config: &Config,
+    robot: &RobotConfig,
+    outcome: &RobotTuneOutcome,
+) -> anyhow::Result<Vec<PathBuf>> {
+    let t = &robot.tune;
+    let settings = RunSettings {
+        initial_pitch_deg: t.nominal_tilt_deg,
+        fall_angle_deg: t.fallen_pitch_rad.to_degrees(),
+        ..config.run.clone()
+    };
+    let program = Program::Servo(ServoGains::from_vector(outcome.gains())).for_driver(config);
+    let mut samples = Vec::new();
+    let report = run_deployed(
+        config,
+        &settings,
+        &Plant::Nxtway(robot.params),
+        &program,
+        t.duration_s,
+        None,
+        &mut |s| samples.push(*s),
+    );
+    let csv_path = dir.join("response.csv");
+    nxtbal::io::write_csv(&csv_path, &samples)
+        .with_context(|| format!("writing {}", csv_path.display()))?;
+    let ended = match report.fell_at_s {
+        Some(fell) => format!("fell at {fell:.2} s"),
+        None => format!("stayed up for {} s", t.duration_s),
+    };
+    let marks = || run_marks(None, report.fell_at_s);
+    let chart = Chart {
+        title: format!(
+            "{} gains on the nominal robot, {} deg tilt, {:.0} ms deployed loop: {ended}",
+            outcome.method.name(),
+            t.nominal_tilt_deg,
+            report.loop_period_ms
+        ),
+        x_label: "time (s)".into(),
+        log_x: false,
+        panels: vec![
+            pitch_panel(&samples, marks()),
+            Panel {
+                y_label: "wheel angle (deg)".into(),
+                series: vec![Series {
+                    name: "encoder".into(),
+                    points: run_column(&samples, |s| s.encoder_deg as f64),
+                }],
+                marks: marks(),
+                ..Default::default()
+            },
+            power_panel(&samples, marks()),
+        ],
+    };
+    let [svg, png] = chart.write(dir, "response")?;
+    Ok(vec![csv_path, png, svg])
 }
 
 /// The held-out comparison, one line per gain set, then what the result keeps.
