@@ -84,7 +84,7 @@ fn the_man_page_is_roff_with_its_title_and_subcommands() {
 
 #[test]
 fn bad_values_exit_2_naming_the_argument() {
-    let cases: [(&[&str], &str); 6] = [
+    let cases: [(&[&str], &str); 7] = [
         (&["run", "--sim", "--gains", "1,x"], "--gains"),
         (&["deploy", "--dry-run", "--gains", "19800,abc"], "--gains"),
         (
@@ -93,6 +93,7 @@ fn bad_values_exit_2_naming_the_argument() {
         ),
         (&["motor-test", "--brick", "sim", "--port", "Z"], "--port"),
         (&["deploy", "--dry-run", "--template", "nope"], "--template"),
+        (&["run", "--sim", "--template", "nope"], "--template"),
         (&["brick", "info", "--brick", "usb:zz"], "--brick"),
     ];
     for (args, name) in cases {
