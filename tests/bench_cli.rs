@@ -104,7 +104,10 @@ fn robot_file(dir: &std::path::Path) -> std::path::PathBuf {
         .lines()
         .find(|l| l.starts_with("motor_inertia_kg_m2"))
         .expect("the robot file states Jm");
-    let text = text.replace(line, "motor_inertia_kg_m2 = 6.0e-4      # Jm, this robot's");
+    // A heavy rotor (with its wheel) keeps the drive time constant (about 40 ms) well above the
+    // 5 ms sampling, so the fit holds over TCP even on a loaded machine (6e-4 gave 17 ms and an
+    // Rm 11 % off once under a load average of 12).
+    let text = text.replace(line, "motor_inertia_kg_m2 = 1.5e-3      # Jm, this robot's");
     let path = dir.join("robot.toml");
     std::fs::write(&path, text).unwrap();
     path

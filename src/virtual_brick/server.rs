@@ -452,13 +452,15 @@ mod tests {
 
     #[test]
     fn a_long_idle_is_caught_up_in_short_lock_holds() {
-        let behind = Duration::from_secs(1500);
-        let Some(start) = Instant::now().checked_sub(behind) else {
-            return; // the machine has not been up that long
-        };
+        // Two minutes behind: 480 steps of CATCH_UP_STEP_S. Every machine has been up that long.
+        let behind = Duration::from_secs(120);
+        let start = Instant::now()
+            .checked_sub(behind)
+            .expect("the machine has been up for two minutes");
         let fw = Firmware::new(&crate::io::config::Config::seed().virtual_brick);
+        let t0 = fw.now_s();
         let shared = Arc::new(Shared {
-            t0: fw.now_s(),
+            t0,
             firmware: Arc::new(Mutex::new(fw)),
             owners: Mutex::new([0; MAX_HANDLES]),
             start,
@@ -468,25 +470,32 @@ mod tests {
             let shared = shared.clone();
             std::thread::spawn(move || catch_up(&shared))
         };
-        let mut longest = Duration::ZERO;
+        // A session taking the lock while the catch-up runs sees the clock part of the way:
+        // the lock was let go between steps, each no longer than CATCH_UP_STEP_S (a count, not
+        // a timing: the machine may be loaded).
+        let mut seen = Vec::new();
         while !worker.is_finished() {
-            let asked = Instant::now();
-            drop(lock(&shared.firmware));
-            longest = longest.max(asked.elapsed());
+            seen.push(lock(&shared.firmware).now_s());
             std::thread::sleep(Duration::from_micros(200));
         }
         worker.join().unwrap();
-        assert!(lock(&shared.firmware).now_s() >= behind.as_secs_f64());
-        // The same catch-up in one lock hold, as it was done before (about 115 ms for 25 min):
-        // timed here, so that a loaded machine slows both alike.
-        let mut whole = Firmware::new(&crate::io::config::Config::seed().virtual_brick);
-        let t = Instant::now();
-        whole.advance_to(behind.as_secs_f64());
-        let at_once = t.elapsed();
+        let end = lock(&shared.firmware).now_s();
+        assert!(end >= t0 + behind.as_secs_f64());
+        let mut midway: Vec<f64> = seen.into_iter().filter(|&t| t > t0 && t < end).collect();
+        midway.dedup();
         assert!(
-            longest * 4 < at_once,
-            "waited {longest:?}; at once {at_once:?}"
+            midway.len() >= 5,
+            "the lock was let go only {} times during the catch-up",
+            midway.len()
         );
+        // Each state seen mid-way is a whole number of steps from the start.
+        for t in &midway {
+            let steps = (t - t0) / CATCH_UP_STEP_S;
+            assert!(
+                (steps - steps.round()).abs() < 1e-6,
+                "{t}: not a step boundary"
+            );
+        }
     }
 
     #[test]
