@@ -477,6 +477,7 @@ fn a_capture_runs_waits_downloads_and_cleans_up() {
         csv_name: "gyro_idle.csv",
         timeout_s: 30.0,
         poll_period_s: 0.5,
+        stop: None,
     };
     let csv = run_capture(&mut brick, &clock, &capture, &mut |_, _, _| {}).unwrap();
     let rows = parse_gyro_idle_csv(&csv).unwrap();
@@ -487,6 +488,60 @@ fn a_capture_runs_waits_downloads_and_cleans_up() {
     assert!(fw.flash.contents("nxtbal_gyro.rxe").is_none());
     assert!(fw.flash.contents("gyro_idle.csv").is_none());
     assert!(fw.program().is_none());
+}
+
+/// A clock on the virtual brick during whose first wait the program logs a record and a signal
+/// arrives (the handler sets the stop flag).
+struct SignalDuringRun<'a> {
+    firmware: Arc<Mutex<Firmware>>,
+    inner: nxtbal::virtual_brick::SimClock,
+    stop: &'a std::sync::atomic::AtomicBool,
+}
+
+impl Clock for SignalDuringRun<'_> {
+    fn now_s(&self) -> f64 {
+        self.inner.now_s()
+    }
+    fn sleep_until_s(&self, t_s: f64) {
+        self.inner.sleep_until_s(t_s);
+        let mut fw = self.firmware.lock().unwrap();
+        if fw.flash.contents("gyro_idle.csv").is_none() {
+            fw.flash.put("gyro_idle.csv", b"0,600\r\n").unwrap();
+        }
+        self.stop.store(true, std::sync::atomic::Ordering::SeqCst);
+    }
+}
+
+#[test]
+fn a_stopped_capture_stops_the_program_and_keeps_its_records_on_the_brick() {
+    let vb = VirtualBrick::new(&Config::seed().virtual_brick);
+    let fw = vb.shared();
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let clock = SignalDuringRun {
+        firmware: fw.clone(),
+        inner: vb.clock(),
+        stop: &stop,
+    };
+    let mut brick = Brick::new(Box::new(vb));
+    let rxe = test_rxe(500);
+    let capture = Capture {
+        program: "nxtbal_gyro.rxe",
+        rxe: &rxe,
+        csv_name: "gyro_idle.csv",
+        timeout_s: 30.0,
+        poll_period_s: 0.5,
+        stop: Some(&stop),
+    };
+    let started = clock.now_s();
+    let e = run_capture(&mut brick, &clock, &capture, &mut |_, _, _| {}).unwrap_err();
+    assert!(matches!(e, InstallError::Interrupted { .. }), "{e}");
+    assert!(e.to_string().contains("brick pull gyro_idle.csv"), "{e}");
+    // At the poll after the signal, not after the 30 s timeout.
+    assert!(clock.now_s() - started < 2.0, "{}", clock.now_s() - started);
+    let fw = fw.lock().unwrap();
+    assert!(fw.program().is_none(), "the program was stopped");
+    assert!(fw.flash.contents("nxtbal_gyro.rxe").is_none());
+    assert_eq!(fw.flash.contents("gyro_idle.csv"), Some(&b"0,600\r\n"[..]));
 }
 
 #[test]
@@ -502,6 +557,7 @@ fn a_capture_that_never_ends_times_out_and_is_stopped() {
         csv_name: "gyro_idle.csv",
         timeout_s: 5.0,
         poll_period_s: 0.5,
+        stop: None,
     };
     let e = run_capture(&mut brick, &clock, &capture, &mut |_, _, _| {}).unwrap_err();
     assert!(matches!(e, InstallError::Timeout { .. }), "{e}");

@@ -141,6 +141,7 @@ fn capture_on_brick(
         csv_name,
         timeout_s,
         poll_period_s: 0.25,
+        stop: Some(stop_flag()),
     };
     let csv = nxtbal::nxc::upload::run_capture(
         brick,
@@ -153,6 +154,18 @@ fn capture_on_brick(
         },
     );
     bar.finish_and_clear();
+    if let Err(e @ nxtbal::nxc::upload::InstallError::Interrupted { .. }) = csv {
+        // The program is stopped; the motors it drove are braked, then left to coast.
+        let stopped = nxtbal::workflows::stop_motors(brick, &[0, 1, 2], Some(conn.clock.as_ref()));
+        let motors = match stopped {
+            Ok(()) => "the motors were stopped".to_string(),
+            Err(err) => format!("stopping the motors failed ({err}): run `nxtbal brick stop`"),
+        };
+        return Err(anyhow::Error::new(Exit {
+            code: signal_exit_code(),
+            message: format!("{e} ({}); {motors}", stopped_by()),
+        }));
+    }
     csv.with_context(|| format!("running {name} on the brick"))
 }
 

@@ -106,6 +106,18 @@ pub enum InstallError {
         /// "was deleted" or why it could not be.
         cleanup: String,
     },
+    /// The capture was stopped (a signal set [`Capture::stop`]): the program was stopped and its
+    /// CSV, with the records so far, left on the brick.
+    #[error(
+        "{program} was stopped before it finished; the records it logged so far are in \
+         {csv_name} on the brick (`nxtbal brick pull {csv_name}`)"
+    )]
+    Interrupted {
+        /// The program.
+        program: String,
+        /// Its CSV on the brick.
+        csv_name: String,
+    },
     /// A capture program did not finish in time.
     #[error(
         "{program} was still running after {waited_s:.1} s (timeout); nxtbal stopped it. \
@@ -243,7 +255,7 @@ pub fn install_reconnecting(
 }
 
 /// A logging program to run on the brick.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct Capture<'a> {
     /// Its name on the brick (e.g. `nxtbal_gyro.rxe`).
     pub program: &'a str,
@@ -255,6 +267,9 @@ pub struct Capture<'a> {
     pub timeout_s: f64,
     /// Time between GET CURRENT PROGRAM NAME polls, s.
     pub poll_period_s: f64,
+    /// Set by a signal handler (Ctrl-C, SIGTERM, SIGHUP): checked at every poll; when set, the
+    /// program is stopped and the capture ends with [`InstallError::Interrupted`].
+    pub stop: Option<&'a std::sync::atomic::AtomicBool>,
 }
 
 /// Installs and runs `capture`, waits on `clock` until the brick reports no active program
@@ -274,9 +289,11 @@ pub fn run_capture(
     }
     install(brick, capture.program, capture.rxe, progress)?;
     let result = run_and_fetch(brick, clock, capture, progress);
-    // Clean up whatever happened; the first error wins.
+    // Clean up whatever happened; the first error wins. A stopped capture keeps its records.
     let _ = brick.delete(capture.program);
-    let _ = brick.delete(capture.csv_name);
+    if !matches!(result, Err(InstallError::Interrupted { .. })) {
+        let _ = brick.delete(capture.csv_name);
+    }
     result
 }
 
@@ -306,6 +323,16 @@ fn run_and_fetch(
             .map_err(brick_step("asking which program runs"))?;
         if running.is_none() {
             break;
+        }
+        if capture
+            .stop
+            .is_some_and(|s| s.load(std::sync::atomic::Ordering::SeqCst))
+        {
+            let _ = brick.stop_program();
+            return Err(InstallError::Interrupted {
+                program: capture.program.into(),
+                csv_name: capture.csv_name.into(),
+            });
         }
         let waited_s = clock.now_s() - start_s;
         if waited_s >= capture.timeout_s {
