@@ -149,6 +149,23 @@ fn motor_test_over_tcp_identifies_the_served_robot_and_stores_it() {
         .clone();
     let j: serde_json::Value = serde_json::from_slice(&out).unwrap();
     assert_eq!(j["dc"]["battery_mv"], 7700, "{j}");
+    // The seed's saturations are still reported. The hidden motor's steady speed at full power,
+    // by hand: V = 0.001089 * 7700 - 0.625 V, and Kt V / (Kt Kb + Rm fm) rad/s.
+    let volts = 0.001089 * 7700.0 - 0.625;
+    let full_deg_s = f64::to_degrees(kt * volts / (kt * kb + rm * fm));
+    let sat = &j["dc"]["saturations"];
+    let fitted = sat["fitted_speed_deg_s"].as_f64().unwrap();
+    assert!(
+        (fitted - full_deg_s).abs() < 0.03 * full_deg_s,
+        "fitted speed {fitted} vs {full_deg_s}"
+    );
+    // By differences (the seed's way) the 1-degree encoder steps and the link's jitter only add
+    // to the largest speed: it is at least the steady one.
+    let by_differences = sat["max_velocity_deg_s"].as_f64().unwrap();
+    assert!(
+        by_differences > 0.95 * full_deg_s,
+        "{by_differences} vs {full_deg_s}"
+    );
     let id = &j["dc"]["identified"];
     let close = |key: &str, want: f64| {
         let got = id[key].as_f64().unwrap_or_else(|| panic!("{key} in {j}"));

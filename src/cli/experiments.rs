@@ -428,6 +428,14 @@ fn motor_test_dc(
                 );
             }
         }
+        let sat = &report.saturations;
+        println!(
+            "seed saturations  {:.0} deg/s, {:.0} deg/s^2 by differences; {:.0} deg/s, {:.0} deg/s^2 by the fit (a robot file has no [actuator]: they are reported, not stored)",
+            sat.max_velocity_deg_s,
+            sat.max_accel_deg_s2,
+            sat.fitted_speed_deg_s,
+            sat.fitted_max_accel_deg_s2
+        );
         let a = &report.assumptions;
         println!(
             "assumed           J = {:.3e} kg m^2 (n^2 robot.motor_inertia_kg_m2 + the wheel's), Kt/Kb = {:.4}, n = {} (the config's)",

@@ -207,6 +207,22 @@ pub struct DcReport {
     pub error: Option<String>,
     /// Things the user should know (e.g. a time constant too short for the sampling period).
     pub warnings: Vec<String>,
+    /// The seed's actuator saturations, from the same capture.
+    pub saturations: Saturations,
+}
+
+/// The seed's actuator saturations (its `[actuator]`), as the seed's motor test gives them, from
+/// a robot file's identification capture.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Saturations {
+    /// Largest |velocity| by differences, deg/s (the seed's method).
+    pub max_velocity_deg_s: f64,
+    /// Largest |acceleration| by differences, deg/s² (the seed's method).
+    pub max_accel_deg_s2: f64,
+    /// The DC fit's steady speed at full power on the battery read, deg/s.
+    pub fitted_speed_deg_s: f64,
+    /// That speed over the driven time constant: the fit's largest acceleration, deg/s².
+    pub fitted_max_accel_deg_s2: f64,
 }
 
 impl DcReport {
@@ -229,6 +245,9 @@ pub fn identify(capture: &MotorCapture, config_motor: &DcMotorParams) -> DcRepor
         torque_per_back_emf: config_motor.torque_constant_n_m_a / config_motor.back_emf_v_s_rad,
         gear_ratio: config_motor.gear_ratio,
     };
+    let by_differences = |f: fn(&MotorRecord) -> f64| {
+        analysis::max_abs(&capture.records.iter().map(f).collect::<Vec<_>>())
+    };
     let mut report = DcReport {
         battery_mv: capture.battery_mv,
         max_voltage_v,
@@ -237,6 +256,12 @@ pub fn identify(capture: &MotorCapture, config_motor: &DcMotorParams) -> DcRepor
         identified: None,
         error: None,
         warnings: Vec::new(),
+        saturations: Saturations {
+            max_velocity_deg_s: by_differences(|r| r.velocity_deg_s),
+            max_accel_deg_s2: by_differences(|r| r.accel_deg_s2),
+            fitted_speed_deg_s: f64::NAN,
+            fitted_max_accel_deg_s2: f64::NAN,
+        },
     };
     let Some(fit) = dc_motor::fit_dc(&t, &angle, &capture.steps, max_voltage_v) else {
         report.error = Some(format!(
@@ -267,6 +292,10 @@ pub fn identify(capture: &MotorCapture, config_motor: &DcMotorParams) -> DcRepor
             fit.steady_rms_pct
         ));
     }
+    let full_speed_deg_s =
+        fit.speed_per_volt_rad_s_v * max_voltage_v * 180.0 / std::f64::consts::PI;
+    report.saturations.fitted_speed_deg_s = full_speed_deg_s;
+    report.saturations.fitted_max_accel_deg_s2 = full_speed_deg_s / fit.drive_time_constant_s;
     match dc_motor::identify_dc(&fit, &assumptions) {
         Ok(id) => report.identified = Some(id),
         Err(e) => report.error = Some(e.to_string()),
