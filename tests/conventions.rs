@@ -59,8 +59,19 @@ fn the_man_page_is_roff_with_its_title_and_subcommands() {
         "{text}"
     );
     assert!(text.contains("motor\\-test") || text.contains("motor-test"));
-    // Rendered by man(1) where it is installed.
-    if let Ok(mut child) = std::process::Command::new("man")
+}
+
+#[test]
+#[ignore = "needs man (apt-get install man-db)"]
+fn man_renders_the_man_page() {
+    let out = nxtbal()
+        .arg("man")
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let mut child = std::process::Command::new("man")
         .args(["-l", "-"])
         .env("MANPAGER", "cat")
         .env("MANWIDTH", "80")
@@ -68,18 +79,12 @@ fn the_man_page_is_roff_with_its_title_and_subcommands() {
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
-    {
-        use std::io::Write;
-        child
-            .stdin
-            .take()
-            .unwrap()
-            .write_all(text.as_bytes())
-            .unwrap();
-        let rendered = child.wait_with_output().unwrap();
-        let page = String::from_utf8_lossy(&rendered.stdout);
-        assert!(page.contains("NAME") && page.contains("SYNOPSIS"), "{page}");
-    }
+        .expect("man is installed (apt-get install man-db)");
+    use std::io::Write;
+    child.stdin.take().unwrap().write_all(&out).unwrap();
+    let rendered = child.wait_with_output().unwrap();
+    let page = String::from_utf8_lossy(&rendered.stdout);
+    assert!(page.contains("NAME") && page.contains("SYNOPSIS"), "{page}");
 }
 
 #[test]
