@@ -35,6 +35,41 @@ fn help_lists_the_six_subcommands() {
 }
 
 #[test]
+fn help_gives_the_workflow_and_lists_its_steps_in_order() {
+    let out = nxtbal()
+        .arg("--help")
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let text = String::from_utf8(out).unwrap();
+    assert!(text.contains("init -> measure"), "{text}");
+    assert!(text.contains("The seed's reproduction"), "{text}");
+    let listed = |sub: &str| {
+        text.find(&format!("\n  {sub} "))
+            .unwrap_or_else(|| panic!("--help does not list {sub}:\n{text}"))
+    };
+    let order = [
+        "init",
+        "motor-test",
+        "gyro-idle",
+        "calibrate",
+        "tune",
+        "deploy",
+        "run",
+    ];
+    for pair in order.windows(2) {
+        assert!(
+            listed(pair[0]) < listed(pair[1]),
+            "{} after {}:\n{text}",
+            pair[0],
+            pair[1]
+        );
+    }
+}
+
+#[test]
 fn run_on_a_brick_without_one_says_what_to_do() {
     nxtbal()
         .args(["run", "--host-loop", "--gains", "1,1"])
@@ -363,7 +398,8 @@ fn run_brick_names_a_missing_program_and_ignored_gains_before_recording() {
         .failure()
         .stderr(predicate::str::contains("--gains is ignored"))
         .stderr(predicate::str::contains(
-            "program nxtbal.rxe is not on the brick (deploy it first",
-        ));
+            "program nxtbal.rxe is not on the brick: the in-process virtual brick",
+        ))
+        .stderr(predicate::str::contains("nxtbal brick serve --sim"));
     assert!(!dir.path().join("run").join("run.csv").exists());
 }

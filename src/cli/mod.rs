@@ -20,17 +20,21 @@ use std::path::PathBuf;
 
 /// Tune, deploy and run self-balancing LEGO MINDSTORMS NXT robots.
 ///
-/// The workflow, on one robot file: init -> motor-test -> gyro-idle -> calibrate -> tune ->
-/// deploy -> run.
+/// The workflow, on one robot file (./nxtbal.toml, the NXTway-GS model): init -> measure
+/// (motor-test, gyro-idle, calibrate with --write-config nxtbal.toml) -> tune --robust -> deploy
+/// --result R -> run --sim --result R, or run --brick ... --result R.
+///
+/// The seed's reproduction: the same steps on the seed's model (the embedded simplebalance.toml,
+/// or init --model seed), which cannot balance: its B is 46x too small.
 #[derive(Debug, Parser)]
-#[command(name = "nxtbal", version, about, long_about = None)]
+#[command(name = "nxtbal", version, about)]
 pub struct Cli {
     /// The subcommand.
     #[command(subcommand)]
     pub command: Command,
 }
 
-/// The subcommands, in the order of the seed's workflow.
+/// The subcommands, in workflow order (init, measure, tune, deploy, run), then the tools.
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Write a commented robot file (./nxtbal.toml) to start from

@@ -9,6 +9,7 @@ use nxtbal::control::servo::LqrDesign;
 use nxtbal::io::config::{Config, ModelKind, TemplateKind};
 use nxtbal::model::nxtway::RobotConfig;
 use nxtbal::model::Gains;
+use nxtbal::nxt::select::BrickSpec;
 use nxtbal::workflows::run_nxtway::{run_robot, Program, RobotRunOptions};
 use nxtbal::workflows::run_sim::{run_sim, RunReport, RunSample, RunSimOptions};
 use std::path::PathBuf;
@@ -236,9 +237,20 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
             .list_files(name)
             .with_context(|| format!("looking for {name} on {}", brick.describe()))?;
         if !present.iter().any(|f| f.name.eq_ignore_ascii_case(name)) {
+            let result = args
+                .result
+                .as_ref()
+                .map_or("result.toml".into(), |p| p.display().to_string());
+            if matches!(args.brick.spec(&config)?, BrickSpec::Sim) {
+                bail!(
+                    "program {name} is not on the brick: the in-process virtual brick (--brick \
+                     sim) forgets its flash when a command ends. Serve it (nxtbal brick serve \
+                     --sim), then deploy and run on --brick tcp:127.0.0.1:2727"
+                );
+            }
             bail!(
                 "program {name} is not on the brick (deploy it first: nxtbal deploy --result \
-                 result.toml)"
+                 {result})"
             );
         }
     }
