@@ -186,6 +186,23 @@ fn cli_tune_pso_on_the_seed_robot_writes_convergence() {
     assert!(out.join("convergence.csv").exists());
     let record = std::fs::read_to_string(out.join("result.toml")).unwrap();
     assert!(record.contains("config_hash") && record.contains("max_push_deg_s"));
+    // The text report: the objective (the worst case by default) once, with the JSON's value.
+    let text = Command::cargo_bin("nxtbal")
+        .unwrap()
+        .args(["tune", "--config"])
+        .arg(&robot)
+        .args(["--robust", "--seed", "5", "--quiet", "--out"])
+        .arg(dir.path().join("text"))
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&text.stdout);
+    let cost = stdout
+        .lines()
+        .find(|l| l.starts_with("cost "))
+        .unwrap_or_else(|| panic!("no cost line:\n{stdout}"));
+    let worst = format!("worst {:.6e}", json["worst_cost"].as_f64().unwrap());
+    assert_eq!(cost.matches("worst").count(), 1, "{cost}");
+    assert!(cost.contains(&worst), "{cost} lacks {worst}");
     // A seed-model method is refused for a robot file, naming the method.
     let output = Command::cargo_bin("nxtbal")
         .unwrap()

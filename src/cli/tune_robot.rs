@@ -6,7 +6,7 @@ use super::progress::SwarmBar;
 use super::simulate::print_files;
 use anyhow::Context;
 use nxtbal::control::robust::{tune_with, RobotMethod, RobotTuneInputs, RobotTuneOutcome};
-use nxtbal::io::config::{Config, TemplateKind};
+use nxtbal::io::config::{Aggregate, Config, TemplateKind};
 use nxtbal::io::result::{Costs, Gain, Margins, TuneResult};
 use nxtbal::model::nxtway::RobotConfig;
 use nxtbal::nxc::generate::gain_names;
@@ -130,13 +130,18 @@ pub fn run(args: &RobotArgs<'_>) -> anyhow::Result<()> {
         "gains        k_f = [{:.4}, {:.4}, {:.4}, {:.4}], k_i = {:.4} (u = -(k_f x + k_i ∫theta), V)",
         g[0], g[1], g[2], g[3], g[4]
     );
+    // The objective, then the worst case unless the objective is the worst case.
+    let worst = if matches!(outcome.aggregate, Aggregate::Worst) {
+        String::new()
+    } else {
+        format!(", worst {:.6e}", outcome.worst_cost)
+    };
     println!(
-        "cost         nominal {:.6e}; over {} scenarios: {} {:.6e}, worst {:.6e}, {} fell",
+        "cost         nominal {:.6e}; over {} scenarios: {} {:.6e}{worst}, {} fell",
         outcome.nominal_cost,
         outcome.scenarios,
         outcome.aggregate.name(),
         outcome.robust_cost,
-        outcome.worst_cost,
         outcome.falls
     );
     println!(
