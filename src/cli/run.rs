@@ -4,7 +4,7 @@ use super::plot::{Chart, Mark, Panel, Series};
 use super::simulate::print_files;
 use super::{out_dir, ConfigArgs};
 use anyhow::{bail, Context};
-use clap::{Args, ValueEnum};
+use clap::Args;
 use nxtbal::control::servo::LqrDesign;
 use nxtbal::io::config::{Config, ModelKind, TemplateKind};
 use nxtbal::model::nxtway::RobotConfig;
@@ -13,18 +13,6 @@ use nxtbal::nxt::select::BrickSpec;
 use nxtbal::workflows::run_nxtway::{run_robot, Program, RobotRunOptions};
 use nxtbal::workflows::run_sim::{run_sim, RunReport, RunSample, RunSimOptions};
 use std::path::PathBuf;
-
-/// Program templates.
-#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
-enum Template {
-    /// The seed's controller: u = -K x from the gyro angle and rate (2 gains)
-    Seed,
-    /// The NXTway-GS servo law in volts (5 gains; needs a robot file, model.kind = "nxtway")
-    Servo,
-    /// HiTechnic's HTWay law (4 gains KGYROANGLE,KGYROSPEED,KPOS,KSPEED; default
-    /// deploy.htway_gains; needs a robot file)
-    Htway,
-}
 
 use super::{parse_gain_list, parse_seconds, GainList};
 
@@ -65,7 +53,7 @@ pub struct RunArgs {
     quiet: bool,
     /// The deployed program [default: deploy.template]
     #[arg(long, value_enum)]
-    template: Option<Template>,
+    template: Option<super::TemplateArg>,
     /// Output folder [default: ./nxtbal-out/run-<timestamp>/]
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
@@ -97,27 +85,27 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         None => args.config.load()?,
     };
     let template = match (args.template, &with_result) {
-        (Some(t), _) => t,
-        (None, Some(w)) => template_arg(w.result.template),
-        (None, None) => template_arg(loaded.deploy.template),
+        (Some(super::TemplateArg(t)), _) => t,
+        (None, Some(w)) => w.result.template,
+        (None, None) => loaded.deploy.template,
     };
     if let Some(w) = &with_result {
-        if template_arg(w.result.template) != template {
+        if w.result.template != template {
             bail!(
-                "{} holds gains for the {} template, not {:?}: drop --template",
+                "{} holds gains for the {} template, not {}: drop --template",
                 args.result
                     .as_deref()
                     .unwrap_or(std::path::Path::new(""))
                     .display(),
                 w.result.template.name(),
-                template
+                template.name()
             );
         }
     }
     if loaded.kind() == ModelKind::Nxtway {
         return run_on_robot(args, loaded, template, with_result.as_ref());
     }
-    if template != Template::Seed {
+    if template != TemplateKind::Seed {
         bail!(
             "--template servo and htway run on the NXTway-GS robot: give a robot file \
              (--config data/simplebalance-full.toml, or `nxtbal init --model nxtway`)"
@@ -162,14 +150,6 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         &origin,
         &loop_note,
     )
-}
-
-fn template_arg(kind: TemplateKind) -> Template {
-    match kind {
-        TemplateKind::Seed => Template::Seed,
-        TemplateKind::Htway => Template::Htway,
-        TemplateKind::Servo => Template::Servo,
-    }
 }
 
 fn seed_gains(g: Vec<f64>) -> anyhow::Result<Gains> {
@@ -414,15 +394,15 @@ fn brick_chart(
 fn run_on_robot(
     args: &RunArgs,
     config: Config,
-    template: Template,
+    template: TemplateKind,
     with_result: Option<&super::WithResult>,
 ) -> anyhow::Result<()> {
     let robot = RobotConfig::from_config(&config)?;
-    if args.result.is_some() && template != Template::Servo {
+    if args.result.is_some() && template != TemplateKind::Servo {
         bail!("on a robot file, --result is for --template servo (a result of `nxtbal tune --config data/nxtway-gs.toml`)");
     }
     let (program, label, origin) = match template {
-        Template::Servo => {
+        TemplateKind::Servo => {
             let from_result = with_result.map(|w| {
                 let v = w.result.gain_values();
                 nxtbal::control::servo::ServoGains::from_vector([v[0], v[1], v[2], v[3], v[4]])
@@ -453,7 +433,7 @@ fn run_on_robot(
             };
             (Program::Servo(gains), label, origin)
         }
-        Template::Htway => {
+        TemplateKind::Htway => {
             let k = match &args.gains {
                 Some(GainList(g)) if g.len() == 4 => [g[0], g[1], g[2], g[3]],
                 Some(GainList(g)) => bail!(
@@ -473,7 +453,7 @@ fn run_on_robot(
                 origin.to_string(),
             )
         }
-        Template::Seed => {
+        TemplateKind::Seed => {
             let g = seed_gains(
                 args.gains
                     .clone()
@@ -534,6 +514,56 @@ fn record(
     Ok((dir, samples, report))
 }
 
+/// One column of a run against time.
+pub(super) fn run_column(samples: &[RunSample], f: fn(&RunSample) -> f64) -> Vec<(f64, f64)> {
+    samples.iter().map(|s| (s.t_s, f(s))).collect()
+}
+
+/// The push and the fall of a run, as marks.
+pub(super) fn run_marks(push_at_s: Option<f64>, fell_at_s: Option<f64>) -> Vec<Mark> {
+    let push = push_at_s.map(|t| Mark {
+        x: t,
+        label: "push".into(),
+    });
+    let fall = fell_at_s.map(|t| Mark {
+        x: t,
+        label: "fell".into(),
+    });
+    push.into_iter().chain(fall).collect()
+}
+
+/// The pitch panel of a run: the true pitch and the program's estimate, deg.
+pub(super) fn pitch_panel(samples: &[RunSample], marks: Vec<Mark>) -> Panel {
+    Panel {
+        y_label: "pitch (deg)".into(),
+        series: vec![
+            Series {
+                name: "true".into(),
+                points: run_column(samples, |s| s.pitch_deg),
+            },
+            Series {
+                name: "estimated".into(),
+                points: run_column(samples, |s| s.pitch_est_deg),
+            },
+        ],
+        marks,
+        ..Default::default()
+    }
+}
+
+/// The power panel of a run, %.
+pub(super) fn power_panel(samples: &[RunSample], marks: Vec<Mark>) -> Panel {
+    Panel {
+        y_label: "power (%)".into(),
+        series: vec![Series {
+            name: "power".into(),
+            points: run_column(samples, |s| f64::from(s.power)),
+        }],
+        marks,
+        ..Default::default()
+    }
+}
+
 /// Plots and prints a run.
 fn show(
     args: &RunArgs,
@@ -545,56 +575,20 @@ fn show(
     loop_note: &str,
 ) -> anyhow::Result<()> {
     let csv_path = dir.join("run.csv");
-    let col = |f: fn(&RunSample) -> f64| -> Vec<(f64, f64)> {
-        samples.iter().map(|s| (s.t_s, f(s))).collect()
-    };
+    let col = |f: fn(&RunSample) -> f64| run_column(samples, f);
     let outcome = match (args.hold, report.fell_at_s) {
         (true, _) => "held by hand".to_string(),
         (false, Some(t)) => format!("fell at {t:.2} s"),
         (false, None) => "stayed up".to_string(),
     };
-    let marks = || -> Vec<Mark> {
-        let push = args.push.map(|t| Mark {
-            x: t,
-            label: "push".into(),
-        });
-        let fall = report.fell_at_s.map(|t| Mark {
-            x: t,
-            label: "fell".into(),
-        });
-        push.into_iter().chain(fall).collect()
-    };
+    let marks = || run_marks(args.push, report.fell_at_s);
     let chart = Chart {
         title: format!("run --sim, {label}: {outcome}"),
         x_label: "time (s)".into(),
         log_x: false,
         panels: vec![
-            Panel {
-                y_label: "pitch (deg)".into(),
-                series: vec![
-                    Series {
-                        name: "true".into(),
-                        points: col(|s| s.pitch_deg),
-                    },
-                    Series {
-                        name: "estimated".into(),
-                        points: col(|s| s.pitch_est_deg),
-                    },
-                ],
-                log_y: false,
-                marks: marks(),
-                ..Default::default()
-            },
-            Panel {
-                y_label: "power (%)".into(),
-                series: vec![Series {
-                    name: "power".into(),
-                    points: col(|s| f64::from(s.power)),
-                }],
-                log_y: false,
-                marks: marks(),
-                ..Default::default()
-            },
+            pitch_panel(samples, marks()),
+            power_panel(samples, marks()),
             Panel {
                 y_label: "wheel speed (deg/s)".into(),
                 series: vec![Series {
