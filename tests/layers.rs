@@ -5,11 +5,7 @@ use std::collections::BTreeSet;
 use std::path::Path;
 
 /// Edges that still point up, each with the reason and who closes it. Keep this list short.
-const ALLOWED_UPWARD: &[(&str, &str)] = &[
-    // TODO(virtual_brick/nxt owners): opening `--brick sim` belongs above virtual_brick (in
-    // workflows, as architecture.md says); nxt::select and nxt::trace's test reach up for it.
-    ("nxt", "virtual_brick"),
-];
+const ALLOWED_UPWARD: &[(&str, &str)] = &[];
 
 /// The layers, bottom up: the first backticked name of each `→`-separated part of the first
 /// paragraph under `## Layers`.

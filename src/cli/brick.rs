@@ -6,11 +6,12 @@ use clap::{Args, Subcommand};
 use indicatif::ProgressBar;
 use nxtbal::nxt::brick::{printable, safe_local_name, Brick, NXT_FLASH_BYTES};
 use nxtbal::nxt::protocol::{format_bt_address, BrickStatus};
-use nxtbal::nxt::select::{self, BrickSpec, OpenError};
+use nxtbal::nxt::select::BrickSpec;
 use nxtbal::nxt::trace::Traced;
 use nxtbal::nxt::usb;
 use nxtbal::virtual_brick::server::{self, Event};
 use nxtbal::virtual_brick::Firmware;
+use nxtbal::workflows::connect::{self, OpenError};
 use std::io::Write;
 use std::net::TcpListener;
 use std::path::PathBuf;
@@ -49,9 +50,9 @@ impl BrickArgs {
 
     /// Opens the brick, turning "no brick" into the diagnosis and what to do; with `--trace`,
     /// every telegram is logged.
-    pub fn open(&self, config: &nxtbal::io::config::Config) -> anyhow::Result<select::Connection> {
+    pub fn open(&self, config: &nxtbal::io::config::Config) -> anyhow::Result<connect::Connection> {
         let spec = self.spec(config)?;
-        let mut conn = select::open(&spec, config).map_err(|e| match e {
+        let mut conn = connect::open(&spec, config).map_err(|e| match e {
             OpenError::NoUsbBrick { diagnosis } => anyhow::anyhow!(
                 "{}\n{}\nWithout hardware, use --brick sim (the virtual brick) or --brick tcp:HOST:PORT.",
                 diagnosis.summary(),

@@ -116,7 +116,7 @@ fn on_brick_program_name(kind: &str) -> String {
 /// downloads its CSV and cleans the brick up.
 fn capture_on_brick(
     config: &nxtbal::io::config::Config,
-    conn: &nxtbal::nxt::select::Connection,
+    conn: &nxtbal::workflows::connect::Connection,
     brick: &mut Brick,
     program: nxtbal::nxc::generate::Program,
     csv_name: &str,

@@ -127,10 +127,27 @@ impl<W: Write + Send> Transport for Traced<W> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::io::config::Config;
     use crate::nxt::brick::Brick;
-    use crate::virtual_brick::VirtualBrick;
+    use crate::nxt::transport::{Transport, TransportError};
     use std::sync::{Arc, Mutex};
+
+    /// A brick that answers GET BATTERY LEVEL (0x00 0x0B) with 7654 mV, as the protocol says:
+    /// 0x02 0x0B, status 0, the millivolts little-endian.
+    struct Battery(bool);
+
+    impl Transport for Battery {
+        fn send(&mut self, telegram: &[u8]) -> Result<(), TransportError> {
+            self.0 = telegram == [0x00, 0x0B];
+            Ok(())
+        }
+        fn recv(&mut self, _: std::time::Duration) -> Result<Vec<u8>, TransportError> {
+            assert!(self.0, "only GET BATTERY LEVEL is asked");
+            Ok(vec![0x02, 0x0B, 0x00, 0xE6, 0x1D])
+        }
+        fn describe(&self) -> String {
+            "a battery".into()
+        }
+    }
 
     /// A writer whose bytes the test can read back.
     #[derive(Clone, Default)]
@@ -149,9 +166,9 @@ mod tests {
     #[test]
     fn each_telegram_is_one_line_with_its_hex_and_name() {
         let log = Shared::default();
-        let vb = VirtualBrick::new(&Config::seed().virtual_brick);
-        let mut brick = Brick::new(Box::new(Traced::new(Box::new(vb), log.clone())));
+        let mut brick = Brick::new(Box::new(Traced::new(Box::new(Battery(false)), log.clone())));
         let mv = brick.get_battery_level_mv().unwrap();
+        assert_eq!(mv, 7654);
         let text = String::from_utf8(log.0.lock().unwrap().clone()).unwrap();
         let lines: Vec<&str> = text.lines().collect();
         assert_eq!(lines.len(), 2, "{text}");

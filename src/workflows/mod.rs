@@ -6,6 +6,7 @@
 //! at the end, on an error, on a panic, and after a stop request.
 
 pub mod calibrate;
+pub mod connect;
 pub mod gyro_idle;
 pub mod motor_test;
 pub mod run_brick;
