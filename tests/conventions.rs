@@ -243,6 +243,7 @@ fn a_run_on_a_brick_writes_its_plot_and_a_verdict() {
     let dir = tempfile::tempdir().unwrap();
     let out = nxtbal()
         .args(["run", "--brick", "sim", "--host-loop", "--gains", "3,0.3"])
+        .args(["--set", "deploy.loop_period_ms=20"])
         .args(["--duration", "0.5", "--json", "--out"])
         .arg(dir.path())
         .assert()
@@ -259,6 +260,8 @@ fn a_run_on_a_brick_writes_its_plot_and_a_verdict() {
             .starts_with("ran the whole 0.5"),
         "{j}"
     );
+    // The period the loop runs at, as the config deploys it (issue 10: `run --json` reports it).
+    assert_eq!(j["loop_period_ms"], 20, "{j}");
     assert!(dir.path().join("run.png").is_file());
     let svg = std::fs::read_to_string(dir.path().join("run.svg")).unwrap();
     assert!(svg.contains("raw gyro (counts)"), "{svg}");

@@ -154,19 +154,23 @@ fn capture_on_brick(
         },
     );
     bar.finish_and_clear();
-    if let Err(e @ nxtbal::nxc::upload::InstallError::Interrupted { .. }) = csv {
-        // The program is stopped; the motors it drove are braked, then left to coast.
-        let stopped = nxtbal::workflows::stop_motors(brick, &[0, 1, 2], Some(conn.clock.as_ref()));
-        let motors = match stopped {
-            Ok(()) => "the motors were stopped".to_string(),
-            Err(err) => format!("stopping the motors failed ({err}): run `nxtbal brick stop`"),
-        };
+    let Err(e) = csv else {
+        return csv.map_err(anyhow::Error::from);
+    };
+    // Whatever ended the capture early, the program is stopped (by run_capture) and the motors it
+    // drove are braked, then left to coast.
+    let stopped = nxtbal::workflows::stop_motors(brick, &[0, 1, 2], Some(conn.clock.as_ref()));
+    let motors = match stopped {
+        Ok(()) => "the motors were stopped".to_string(),
+        Err(err) => format!("stopping the motors failed ({err}): run `nxtbal brick stop`"),
+    };
+    if matches!(e, nxtbal::nxc::upload::InstallError::Interrupted { .. }) {
         return Err(anyhow::Error::new(Exit {
             code: signal_exit_code(),
             message: format!("{e} ({}); {motors}", stopped_by()),
         }));
     }
-    csv.with_context(|| format!("running {name} on the brick"))
+    Err(anyhow::Error::new(e).context(format!("running {name} on the brick ({motors})")))
 }
 
 /// Stands in for a transport that has been handed to a `Brick`.

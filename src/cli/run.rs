@@ -279,6 +279,8 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
         let mut j = serde_json::to_value(&report)?;
         j["out_dir"] = serde_json::json!(dir);
         j["verdict"] = serde_json::json!(verdict);
+        // The period the program (or the host loop) runs at, as deployed.
+        j["loop_period_ms"] = serde_json::json!(config.deploy.loop_period_ms);
         println!("{j}");
         return Ok(());
     }

@@ -289,6 +289,10 @@ pub fn run_capture(
     }
     install(brick, capture.program, capture.rxe, progress)?;
     let result = run_and_fetch(brick, clock, capture, progress);
+    if result.is_err() {
+        // Whatever ended it (a signal, the timeout, a link fault), the program must not go on.
+        let _ = brick.stop_program();
+    }
     // Clean up whatever happened; the first error wins. A stopped capture keeps its records.
     let _ = brick.delete(capture.program);
     if !matches!(result, Err(InstallError::Interrupted { .. })) {

@@ -148,16 +148,25 @@ impl Dataspace {
 
     /// The entry after `id` and its sub-entries.
     pub fn next_id(&self, id: u16) -> u16 {
-        self.next[id as usize]
+        // Past the last entry stays there; an access to it is a bad pointer, never a panic.
+        self.next.get(id as usize).copied().unwrap_or(id)
     }
 
     /// Member count of a cluster.
     pub fn cluster_count(&self, id: u16) -> u16 {
-        self.toc[id as usize].desc
+        self.toc.get(id as usize).map_or(0, |e| e.desc)
     }
 
     fn range(&self, p: Place, size: usize) -> Result<(&[u8], usize), Fault> {
-        let desc = self.toc[p.id as usize].desc as usize;
+        let desc = match self.toc.get(p.id as usize) {
+            Some(e) => e.desc as usize,
+            None => {
+                return Err(fault(
+                    FaultKind::BadPointer,
+                    format!("dataspace id {} is past the TOC's end", p.id),
+                ))
+            }
+        };
         let (bytes, at): (&[u8], usize) = match p.base {
             Base::Static => (&self.stat, desc),
             Base::Elem { dv, offset } => (&self.dv(dv)?.data, offset as usize + desc),

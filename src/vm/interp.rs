@@ -564,7 +564,10 @@ impl<I: Io> Vm<I> {
                         se,
                     )?;
                     dm = self.ds.next_id(dm);
-                    sm = self.ds.next_id(sm);
+                    // An array's elements are reached by index: only a cluster's members walk.
+                    if t2 != TypeCode::Array {
+                        sm = self.ds.next_id(sm);
+                    }
                 }
             }
             _ => return Err(err(FaultKind::Arg, "an aggregate into a scalar")),

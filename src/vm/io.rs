@@ -513,7 +513,10 @@ impl Io for HeadlessIo {
             return Err(file_status::FILE_EXISTS);
         }
         let used: u32 = self.files.values().map(|f| f.capacity).sum();
-        if used + size > HEADLESS_FLASH_BYTES {
+        if used
+            .checked_add(size)
+            .is_none_or(|total| total > HEADLESS_FLASH_BYTES)
+        {
             return Err(file_status::NO_SPACE);
         }
         let slot = self.free_handle()?;
