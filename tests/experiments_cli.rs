@@ -163,8 +163,17 @@ fn signals_during_motor_test_brake_the_motor_and_keep_the_records() {
             .unwrap();
         let pid = test.id() as libc::pid_t;
         let mut test = KillOnDrop(test);
-        // Mid-way through the first full-power segment.
-        std::thread::sleep(Duration::from_millis(1500));
+        // Once more than 50 records are on disk (the handlers are in by then: they go in before
+        // the first sample), at most 20 s on a loaded machine.
+        let csv_path = dir.path().join("motor_test.csv");
+        let deadline = std::time::Instant::now() + Duration::from_secs(20);
+        while std::fs::read_to_string(&csv_path).map_or(0, |t| t.lines().count()) <= 60 {
+            assert!(
+                std::time::Instant::now() < deadline,
+                "{name}: no records after 20 s"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
         // SAFETY: kill(2) on our own child's pid.
         assert_eq!(unsafe { libc::kill(pid, signal) }, 0);
         let status = test.0.wait().unwrap();

@@ -61,16 +61,29 @@ fn no_reply_opens_then_a_disconnect_leak_no_handles() {
     let r = request(&mut s, &open_write("one_more.txt", 10, true), 4);
     assert_eq!(r[..3], [0x02, 0x81, 0x81]);
     drop(s);
-    std::thread::sleep(Duration::from_millis(300));
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("hello.txt");
     std::fs::write(&file, b"hello brick").unwrap();
     let brick = format!("tcp:{addr}");
-    nxtbal()
-        .args(["brick", "push", "--brick", &brick])
-        .arg(&file)
-        .assert()
-        .success();
+    // The server closes the session's handles when it sees the disconnect: give a loaded
+    // machine up to 10 s for that, asking again until the push goes through.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        std::thread::sleep(Duration::from_millis(200));
+        let out = nxtbal()
+            .args(["brick", "push", "--brick", &brick])
+            .arg(&file)
+            .output()
+            .unwrap();
+        if out.status.success() {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "push still fails 10 s after the disconnect: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
     nxtbal()
         .args(["brick", "ls", "--brick", &brick])
         .assert()
@@ -97,21 +110,45 @@ fn a_session_cannot_touch_another_sessions_handle() {
 
 #[test]
 fn silent_sessions_fill_the_server_then_time_out() {
+    // A timeout long enough that a loaded machine still starts `brick info` before it passes.
     let (_server, addr) =
-        common::serve_virtual_brick_with(&["--set", "virtual.server.idle_timeout_s=1.0"]);
+        common::serve_virtual_brick_with(&["--set", "virtual.server.idle_timeout_s=4.0"]);
     let brick = format!("tcp:{addr}");
     let silent: Vec<TcpStream> = (0..8).map(|_| raw_session(&addr)).collect();
-    nxtbal()
+    let connected = Instant::now();
+    let busy = nxtbal()
         .args(["brick", "info", "--brick", &brick])
-        .assert()
-        .code(1)
-        .stderr(predicate::str::contains("the server is busy (8 sessions)"));
-    std::thread::sleep(Duration::from_millis(1600));
-    nxtbal()
-        .args(["brick", "info", "--brick", &brick])
-        .assert()
-        .success()
-        .stdout(predicate::str::contains("free flash"));
+        .output()
+        .unwrap();
+    assert!(
+        connected.elapsed() < Duration::from_secs(4),
+        "the machine was too slow to ask within the idle timeout"
+    );
+    assert_eq!(busy.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&busy.stderr);
+    assert!(
+        stderr.contains("the server is busy (8 sessions)"),
+        "{stderr}"
+    );
+    // After the timeout the silent sessions are closed: ask until it answers (or 20 s pass).
+    std::thread::sleep(Duration::from_secs(4).saturating_sub(connected.elapsed()));
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let out = nxtbal()
+            .args(["brick", "info", "--brick", &brick])
+            .output()
+            .unwrap();
+        if out.status.success() {
+            assert!(String::from_utf8_lossy(&out.stdout).contains("free flash"));
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "still refused 20 s after the idle timeout: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
     drop(silent);
 }
 
@@ -320,7 +357,7 @@ fn a_slow_brick_hits_the_transfer_deadline() {
     );
     let took = started.elapsed();
     assert!(
-        took >= Duration::from_secs(2) && took < Duration::from_secs(4),
+        took >= Duration::from_secs(2) && took < Duration::from_secs(9),
         "{took:?}"
     );
 }

@@ -45,7 +45,9 @@ fn robot_file(dir: &Path, name: &str) {
         .to_string();
     let text = text.replace(
         &line,
-        "motor_inertia_kg_m2 = 6.0e-4      # Jm, this robot's",
+        // Heavy enough (with the wheel) that the drive time constant, about 40 ms, stays well
+        // above the 5 ms sampling over TCP on a loaded machine.
+        "motor_inertia_kg_m2 = 1.5e-3      # Jm, this robot's",
     );
     std::fs::write(dir.join(name), text).unwrap();
 }
