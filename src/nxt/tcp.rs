@@ -338,8 +338,11 @@ impl Transport for TcpTransport {
             // The firmware echoes READ's requested count, so a READ at the end of a file
             // carries fewer bytes than its count says: once its header is in, a short pause
             // with nothing more ends it.
-            let short_read = self.pending.len() >= READ_REPLY_HEADER_LEN
-                && self.pending[..2] == [0x02, super::protocol::opcode::READ];
+            // A server that does not zero-fill an error reply to its full length (the firmware
+            // does) sends only the 3-byte header with its status: the same pause ends it.
+            let short_read = (self.pending.len() >= READ_REPLY_HEADER_LEN
+                && self.pending[..2] == [0x02, super::protocol::opcode::READ])
+                || (self.pending.len() >= 3 && self.pending[0] == 0x02 && self.pending[2] != 0);
             let wait = if short_read {
                 remaining.min(READ_GRACE)
             } else {
@@ -477,6 +480,8 @@ mod tests {
         Split,
         /// Answers the first telegram with REPLY twice in one write, then nothing.
         Glued,
+        /// Answers with only the 3-byte header of an error (0xEC, no active program).
+        ShortError,
     }
 
     const REPLY: &[u8] = &[0x02, 0x9A, 0x00, 1, 2, 3, 4, 5, 6, 0];
@@ -520,6 +525,9 @@ mod tests {
                     }
                     0x00 | 0x01 if mode == Mode::Echo => {
                         let _ = stream.write_all(REPLY);
+                    }
+                    0x00 | 0x01 if mode == Mode::ShortError => {
+                        let _ = stream.write_all(&[0x02, buf[1], 0xEC]);
                     }
                     0x00 | 0x01 if mode == Mode::Split => {
                         let _ = stream.write_all(&REPLY[..4]);
@@ -571,6 +579,22 @@ mod tests {
         t.send(&[0x01, 0x9A]).unwrap();
         assert_eq!(t.recv(T).unwrap(), REPLY);
         assert_eq!(t.recv(T).unwrap(), REPLY);
+        drop(t);
+        server.join().unwrap();
+    }
+
+    #[test]
+    fn a_short_error_reply_is_returned_not_timed_out() {
+        let (addr, server) = spawn_server(Mode::ShortError, b"usb");
+        let mut t = TcpTransport::connect(&addr, T).unwrap();
+        // GET CURRENT PROGRAM NAME: a full reply is 23 bytes; this server sends 3.
+        t.send(&[0x00, 0x11]).unwrap();
+        let started = Instant::now();
+        assert_eq!(t.recv(Duration::from_secs(3)).unwrap(), [0x02, 0x11, 0xEC]);
+        assert!(
+            started.elapsed() < Duration::from_secs(2),
+            "it waited for the rest"
+        );
         drop(t);
         server.join().unwrap();
     }
