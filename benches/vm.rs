@@ -7,13 +7,13 @@ use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use nxtbal::vm::io::{HeadlessIo, HeadlessSettings};
 use nxtbal::vm::rxe::Program;
 use nxtbal::vm::{Status, Vm, VmSettings};
-use std::rc::Rc;
+use std::sync::Arc;
 
 const SIM_MS: u32 = 10_000;
 
 fn benches(c: &mut Criterion) {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/vm/fixtures/servo.rxe");
-    let program = Rc::new(Program::load(&std::fs::read(path).unwrap()).unwrap());
+    let program = Arc::new(Program::load(&std::fs::read(path).unwrap()).unwrap());
     let mut world = HeadlessSettings::default();
     world.sensors[3].raw = 600;
     let mut g = c.benchmark_group("vm");

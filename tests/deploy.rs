@@ -102,7 +102,7 @@ fn upload_to_the_virtual_brick_reads_back_identical() {
     assert!(done.verified);
     assert_eq!(done.bytes, rxe.len());
     assert_eq!(
-        fw.lock().unwrap().flash.contents("nxtbal.rxe").unwrap(),
+        fw.lock().unwrap().flash().contents("nxtbal.rxe").unwrap(),
         &rxe[..]
     );
     let back = brick.download("nxtbal.rxe", &mut |_, _| {}).unwrap();
@@ -258,10 +258,14 @@ fn full_flash_leaves_nothing_half_written() {
     let vb = VirtualBrick::new(&config);
     let fw = vb.shared();
     // An older, smaller program under the same name and a file that fills the flash.
-    fw.lock().unwrap().flash.put("nxtbal.rxe", b"old").unwrap();
     fw.lock()
         .unwrap()
-        .flash
+        .flash_mut()
+        .put("nxtbal.rxe", b"old")
+        .unwrap();
+    fw.lock()
+        .unwrap()
+        .flash_mut()
         .put("data.csv", &[0u8; 600])
         .unwrap();
     let mut brick = Brick::new(Box::new(vb));
@@ -274,7 +278,7 @@ fn full_flash_leaves_nothing_half_written() {
     );
     // Nothing was touched: the old copy is still whole.
     assert_eq!(
-        fw.lock().unwrap().flash.contents("nxtbal.rxe").unwrap(),
+        fw.lock().unwrap().flash().contents("nxtbal.rxe").unwrap(),
         b"old"
     );
 }
@@ -328,6 +332,10 @@ impl Transport for CorruptingLink {
         "corrupting".into()
     }
 }
+
+/// A real program that runs until it is stopped (tests/vm/echo.nxc, compiled by nbc): the
+/// captures below start it and stage what an on-brick program would leave.
+const ECHO_RXE: &[u8] = include_bytes!("vm/fixtures/echo.rxe");
 
 fn test_rxe(len: usize) -> Vec<u8> {
     let mut b = b"MindstormsNXT\0\x00\x06".to_vec();
@@ -394,7 +402,7 @@ fn a_link_that_drops_before_verification_never_leaves_an_unverified_copy_silentl
             && msg.contains("nxtbal brick rm nxtbal.rxe"),
         "{msg}"
     );
-    assert_eq!(vb.firmware().flash.contents("nxtbal.rxe"), Some(&rxe[..]));
+    assert_eq!(vb.firmware().flash().contents("nxtbal.rxe"), Some(&rxe[..]));
 
     // With a way to reconnect, the copy is deleted.
     let vb = VirtualBrick::new(&Config::seed().virtual_brick);
@@ -409,7 +417,7 @@ fn a_link_that_drops_before_verification_never_leaves_an_unverified_copy_silentl
     .unwrap_err();
     let msg = e.to_string();
     assert!(msg.contains("was deleted after reconnecting"), "{msg}");
-    assert_eq!(vb.firmware().flash.contents("nxtbal.rxe"), None);
+    assert_eq!(vb.firmware().flash().contents("nxtbal.rxe"), None);
 }
 
 #[test]
@@ -428,7 +436,7 @@ fn a_failed_verification_deletes_the_bad_copy() {
         msg.contains("at byte 4") && msg.contains("was deleted"),
         "{msg}"
     );
-    assert!(fw.lock().unwrap().flash.contents("nxtbal.rxe").is_none());
+    assert!(fw.lock().unwrap().flash().contents("nxtbal.rxe").is_none());
 }
 
 /// A clock on the virtual brick that plays the part of the NXC program: after `polls` waits it
@@ -451,7 +459,7 @@ impl Clock for ProgramEnds {
         *w += 1;
         if *w == self.polls {
             let mut fw = self.firmware.lock().unwrap();
-            fw.flash.put("gyro_idle.csv", self.csv).unwrap();
+            fw.flash_mut().put("gyro_idle.csv", self.csv).unwrap();
             // STOP PROGRAM, no reply.
             fw.handle(&[0x80, 0x01]);
         }
@@ -470,7 +478,7 @@ fn a_capture_runs_waits_downloads_and_cleans_up() {
         csv: b"0,600\r\n20,601\r\n40,599\r\n",
     };
     let mut brick = Brick::new(Box::new(vb));
-    let rxe = test_rxe(500);
+    let rxe = ECHO_RXE.to_vec();
     let capture = Capture {
         program: "nxtbal_gyro.rxe",
         rxe: &rxe,
@@ -485,8 +493,8 @@ fn a_capture_runs_waits_downloads_and_cleans_up() {
     assert_eq!(rows[1].tick_ms, 20);
     assert_eq!(rows[1].raw_counts, 601);
     let fw = fw.lock().unwrap();
-    assert!(fw.flash.contents("nxtbal_gyro.rxe").is_none());
-    assert!(fw.flash.contents("gyro_idle.csv").is_none());
+    assert!(fw.flash().contents("nxtbal_gyro.rxe").is_none());
+    assert!(fw.flash().contents("gyro_idle.csv").is_none());
     assert!(fw.program().is_none());
 }
 
@@ -505,8 +513,8 @@ impl Clock for SignalDuringRun<'_> {
     fn sleep_until_s(&self, t_s: f64) {
         self.inner.sleep_until_s(t_s);
         let mut fw = self.firmware.lock().unwrap();
-        if fw.flash.contents("gyro_idle.csv").is_none() {
-            fw.flash.put("gyro_idle.csv", b"0,600\r\n").unwrap();
+        if fw.flash().contents("gyro_idle.csv").is_none() {
+            fw.flash_mut().put("gyro_idle.csv", b"0,600\r\n").unwrap();
         }
         self.stop.store(true, std::sync::atomic::Ordering::SeqCst);
     }
@@ -523,7 +531,7 @@ fn a_stopped_capture_stops_the_program_and_keeps_its_records_on_the_brick() {
         stop: &stop,
     };
     let mut brick = Brick::new(Box::new(vb));
-    let rxe = test_rxe(500);
+    let rxe = ECHO_RXE.to_vec();
     let capture = Capture {
         program: "nxtbal_gyro.rxe",
         rxe: &rxe,
@@ -540,8 +548,11 @@ fn a_stopped_capture_stops_the_program_and_keeps_its_records_on_the_brick() {
     assert!(clock.now_s() - started < 2.0, "{}", clock.now_s() - started);
     let fw = fw.lock().unwrap();
     assert!(fw.program().is_none(), "the program was stopped");
-    assert!(fw.flash.contents("nxtbal_gyro.rxe").is_none());
-    assert_eq!(fw.flash.contents("gyro_idle.csv"), Some(&b"0,600\r\n"[..]));
+    assert!(fw.flash().contents("nxtbal_gyro.rxe").is_none());
+    assert_eq!(
+        fw.flash().contents("gyro_idle.csv"),
+        Some(&b"0,600\r\n"[..])
+    );
 }
 
 #[test]
@@ -550,7 +561,7 @@ fn a_capture_that_never_ends_times_out_and_is_stopped() {
     let fw = vb.shared();
     let clock = vb.clock();
     let mut brick = Brick::new(Box::new(vb));
-    let rxe = test_rxe(500);
+    let rxe = ECHO_RXE.to_vec();
     let capture = Capture {
         program: "nxtbal_gyro.rxe",
         rxe: &rxe,
@@ -564,5 +575,5 @@ fn a_capture_that_never_ends_times_out_and_is_stopped() {
     assert!(e.to_string().contains("still running"), "{e}");
     let fw = fw.lock().unwrap();
     assert!(fw.program().is_none());
-    assert!(fw.flash.contents("nxtbal_gyro.rxe").is_none());
+    assert!(fw.flash().contents("nxtbal_gyro.rxe").is_none());
 }

@@ -155,7 +155,11 @@ fn exercise(brick: &mut Brick) {
     // Programs and mailboxes.
     assert_eq!(brick.current_program_name().unwrap(), None);
     brick
-        .upload("prog.rxe", b"MindstormsNXT\0\x00\x05", &mut |_, _| {})
+        .upload(
+            "prog.rxe",
+            include_bytes!("vm/fixtures/echo.rxe"),
+            &mut |_, _| {},
+        )
         .unwrap();
     brick.start_program("prog.rxe").unwrap();
     assert_eq!(
@@ -164,6 +168,19 @@ fn exercise(brick: &mut Brick) {
     );
     brick.message_write(2, b"go").unwrap();
     assert_eq!(brick.message_read(2, 0, true).unwrap().message, b"go");
+    let empty = brick.message_read(2, 0, true).unwrap_err();
+    assert_eq!(empty.status(), Some(BrickStatus::EmptyMailbox));
+    // The program (tests/vm/echo.nxc) answers mailbox 1 on mailbox 11.
+    brick.message_write(1, b"ping").unwrap();
+    let mut reply = Err(empty);
+    for _ in 0..100 {
+        reply = brick.message_read(11, 0, true);
+        if reply.is_ok() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert_eq!(reply.unwrap().message, b"re:ping");
     let empty = brick.message_read(2, 0, true).unwrap_err();
     assert_eq!(empty.status(), Some(BrickStatus::EmptyMailbox));
     brick.stop_program().unwrap();
@@ -176,7 +193,7 @@ fn brick_api_end_to_end_in_process() {
     let mut brick = Brick::new(Box::new(vb));
     exercise(&mut brick);
     assert_eq!(
-        fw.lock().unwrap().flash.open_handles(),
+        fw.lock().unwrap().flash().open_handles(),
         0,
         "no handle left open"
     );
@@ -188,7 +205,7 @@ fn brick_api_end_to_end_over_tcp() {
     let mut brick = server.brick();
     exercise(&mut brick);
     drop(brick);
-    assert_eq!(server.firmware.lock().unwrap().flash.open_handles(), 0);
+    assert_eq!(server.firmware.lock().unwrap().flash().open_handles(), 0);
 }
 
 #[test]
@@ -376,7 +393,7 @@ fn a_client_that_vanishes_does_not_leak_file_handles() {
         .firmware
         .lock()
         .unwrap()
-        .flash
+        .flash_mut()
         .put("x.txt", b"data")
         .unwrap();
     for _ in 0..20 {
@@ -396,5 +413,5 @@ fn a_client_that_vanishes_does_not_leak_file_handles() {
         std::thread::sleep(Duration::from_millis(30));
     }
     std::thread::sleep(Duration::from_millis(200));
-    assert_eq!(server.firmware.lock().unwrap().flash.open_handles(), 0);
+    assert_eq!(server.firmware.lock().unwrap().flash().open_handles(), 0);
 }

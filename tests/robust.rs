@@ -75,9 +75,10 @@ fn robust_tuning_is_reproducible_for_a_seed_on_any_thread_count() {
     assert_eq!(one.history, two.history);
     let again = run(2);
     assert_eq!(bits(again.gains()), bits(one.gains()));
-    // Another seed draws other scenarios and another swarm.
+    // Another seed draws other scenarios and another swarm (its answer may still be the LQR
+    // baseline when neither swarm beats it on the held-out set).
     let other = tune_robot(&small_config(150, 6, 4), RobotMethod::Pso, true, &mut ()).unwrap();
-    assert_ne!(bits(other.gains()), bits(one.gains()));
+    assert_ne!(other.history, one.history);
 }
 
 #[test]

@@ -115,8 +115,8 @@ fn program_mode_streams_telemetry_and_stops_the_program() {
     let (clock, fw) = (vb.clock(), vb.shared());
     fw.lock()
         .unwrap()
-        .flash
-        .put("nxtbal.rxe", b"MindstormsNXT\0\x00\x05")
+        .flash_mut()
+        .put("nxtbal.rxe", include_bytes!("vm/fixtures/echo.rxe"))
         .unwrap();
     let mut brick = Brick::new(Box::new(vb));
     let mut rows = Vec::new();

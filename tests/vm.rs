@@ -10,7 +10,7 @@ use nxtbal::vm::opcodes::{self, Symbols};
 use nxtbal::vm::rxe::{LoadError, Program};
 use nxtbal::vm::{run_headless, Status, Vm, VmSettings};
 use std::path::{Path, PathBuf};
-use std::rc::Rc;
+use std::sync::Arc;
 
 const GOLDEN: [&str; 3] = ["arith", "strings", "tasks"];
 
@@ -36,7 +36,7 @@ fn expected(name: &str) -> Vec<String> {
 
 /// Runs a program headless for up to 5 s and returns the lines of its out.txt.
 fn run_golden(bytes: &[u8]) -> Vec<String> {
-    let program = Rc::new(Program::load(bytes).expect("nbc output passes the loader's checks"));
+    let program = Arc::new(Program::load(bytes).expect("nbc output passes the loader's checks"));
     let run = run_headless(
         program,
         HeadlessSettings::default(),
@@ -253,7 +253,7 @@ fn random_mutations_never_panic_and_stay_within_their_budget() {
         let Ok(p) = Program::load(&b) else { continue };
         loaded += 1;
         let mut vm = Vm::new(
-            Rc::new(p),
+            Arc::new(p),
             HeadlessIo::new(HeadlessSettings::default()),
             settings.clone(),
         );
@@ -272,7 +272,7 @@ fn random_mutations_never_panic_and_stay_within_their_budget() {
 
 #[test]
 fn servo_template_runs_its_loop_and_answers_a_rate_with_power() {
-    let program = Rc::new(Program::load(&fixture("servo")).unwrap());
+    let program = Arc::new(Program::load(&fixture("servo")).unwrap());
     let mut world = HeadlessSettings::default();
     world.sensors[3].raw = 600; // the gyro on S4, at rest
     let mut vm = Vm::new(program, HeadlessIo::new(world), VmSettings::default());
@@ -302,7 +302,7 @@ fn servo_template_runs_its_loop_and_answers_a_rate_with_power() {
 #[test]
 fn an_array_past_the_32k_pool_ends_the_program_with_err_mem() {
     // memory.nxc: 1 000 longs fit, 10 000 (40 000 bytes) cannot.
-    let program = Rc::new(Program::load(&fixture("memory")).unwrap());
+    let program = Arc::new(Program::load(&fixture("memory")).unwrap());
     let run = run_headless(
         program,
         HeadlessSettings::default(),

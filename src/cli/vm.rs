@@ -9,7 +9,7 @@ use nxtbal::vm::rxe::Program;
 use nxtbal::vm::{run_headless, Status, VmSettings};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::rc::Rc;
+use std::sync::Arc;
 
 /// Disassemble or run an .rxe program on nxtbal's NXT VM
 #[derive(Debug, Args)]
@@ -144,7 +144,7 @@ fn run_program(
     if !(duration_s.is_finite() && duration_s > 0.0 && duration_s <= 86_400.0) {
         anyhow::bail!("--duration {duration_s}: give a time in seconds, 0 < S <= 86400");
     }
-    let program = Rc::new(load(path)?);
+    let program = Arc::new(load(path)?);
     let cfg = config.load()?;
     let world = HeadlessSettings::from_config(&cfg.virtual_brick);
     let settings = VmSettings {

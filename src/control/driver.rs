@@ -13,7 +13,8 @@
 //!   integral of its gyro from 0 (the program cannot know the start tilt).
 //! - **The loop**: every `period_ms` (never shorter than `overhead_ms`: a program whose loop takes
 //!   longer simply runs late, as on the brick) the program reads the gyro, the encoders (whole
-//!   degrees of the shaft relative to the body, through the motor mount) and the battery, and
+//!   degrees of the shaft relative to the body, through the motor mount, counted from the held
+//!   start pose where the program reset them) and the battery, and
 //!   sets a whole-percent power, which takes effect `overhead_ms` later (the output delay).
 //!   Power held at ±100 longer than `fall_time_ms` stops the program, as `drive_motors` does.
 //! - **The robot**: the nonlinear NXTway-GS model ([`crate::model::nxtway`], DC motors driven by a
@@ -125,7 +126,7 @@ impl Program {
 
     /// Whether the program uses the seed's angle convention (positive pitch leans the way the
     /// base's acceleration pushes it, the reverse of NXTway-GS's).
-    fn seed_convention(&self) -> bool {
+    pub fn seed_convention(&self) -> bool {
         matches!(self, Program::Seed { .. })
     }
 }
@@ -306,20 +307,81 @@ fn calibrate(gyro: &mut Gyro) -> (f64, f64) {
     unreachable!("the loop returns on its last try")
 }
 
-/// The robot's state during a run.
-enum Body {
+/// The simulated robot's state: what the driver steps, and what the virtual brick's `robot`
+/// world stands on the floor.
+pub enum RobotBody {
+    /// The NXTway-GS robot.
     Nxtway {
+        /// Its fast dynamics.
         model: FastModel,
+        /// Its parameters.
         params: NxtwayParams,
+        /// `[theta, psi, theta_dot, psi_dot]`.
         x: [f64; 4],
+        /// The motor voltage applied (both motors alike), V.
         voltage: f64,
     },
+    /// The seed's pendulum on first-order motors.
     Pendulum {
+        /// The pendulum.
         robot: SeedRobot,
+        /// Its motors.
         motor: MotorParams,
+        /// The (both) motor shafts.
         shaft: MotorState,
+        /// The power applied, %.
         power: f64,
     },
+}
+
+impl RobotBody {
+    /// The robot `plant` released at `tilt_rad`, with the motor mount the program settings say
+    /// (the pendulum's is always backwards) and the battery it runs on, mV.
+    pub fn new(plant: &Plant, tilt_rad: f64, settings: &ProgramSettings) -> (RobotBody, f64, f64) {
+        match *plant {
+            Plant::Nxtway(p) => (
+                RobotBody::Nxtway {
+                    model: FastModel::new(&p),
+                    params: p,
+                    x: [0.0, tilt_rad, 0.0, 0.0],
+                    voltage: 0.0,
+                },
+                p.battery_mv,
+                settings.motor_sign,
+            ),
+            Plant::Pendulum {
+                plant,
+                deg2m,
+                motor,
+                held,
+                battery_mv,
+            } => {
+                let mut robot = SeedRobot::new(plant, deg2m, tilt_rad);
+                robot.held = held;
+                (
+                    RobotBody::Pendulum {
+                        robot,
+                        motor,
+                        shaft: MotorState::default(),
+                        power: 0.0,
+                    },
+                    battery_mv,
+                    PENDULUM_MOUNT_SIGN,
+                )
+            }
+        }
+    }
+
+    /// The sign the gyro reads the body's pitch rate with, in the convention of a program that
+    /// uses the seed's angle convention (`seed_convention`) or NXTway-GS's.
+    pub fn gyro_sign(&self, seed_convention: bool) -> f64 {
+        let pendulum = matches!(self, RobotBody::Pendulum { .. });
+        if seed_convention == pendulum {
+            1.0
+        } else {
+            -1.0
+        }
+    }
 }
 
 /// Runs `program` on `plant` for `setup.duration_s`, handing each loop to `on_loop`.
@@ -336,45 +398,12 @@ pub fn drive(
     gyro.shift_offset(disturbances.offset_shift_counts);
     let mut law = program.law(settings, calibrated);
     let tilt = disturbances.initial_pitch_deg.to_radians();
-    let (mut body, battery_mv, mount) = match *plant {
-        Plant::Nxtway(p) => (
-            Body::Nxtway {
-                model: FastModel::new(&p),
-                params: p,
-                x: [0.0, tilt, 0.0, 0.0],
-                voltage: 0.0,
-            },
-            p.battery_mv,
-            settings.motor_sign,
-        ),
-        Plant::Pendulum {
-            plant,
-            deg2m,
-            motor,
-            held,
-            battery_mv,
-        } => {
-            let mut robot = SeedRobot::new(plant, deg2m, tilt);
-            robot.held = held;
-            (
-                Body::Pendulum {
-                    robot,
-                    motor,
-                    shaft: MotorState::default(),
-                    power: 0.0,
-                },
-                battery_mv,
-                PENDULUM_MOUNT_SIGN,
-            )
-        }
-    };
+    let (mut body, battery_mv, mount) = RobotBody::new(plant, tilt, settings);
     // The gyro reads the body's pitch rate in the program's convention.
-    let pendulum = matches!(plant, Plant::Pendulum { .. });
-    let gyro_sign = if program.seed_convention() == pendulum {
-        1.0
-    } else {
-        -1.0
-    };
+    let gyro_sign = body.gyro_sign(program.seed_convention());
+    // The program resets its rotation counts before it calibrates, with the robot held at the
+    // start tilt: its encoders count from there.
+    let encoder_zero = body.encoder_deg(mount);
     let timing = &setup.timing;
     let period_ticks = timing.period_ticks();
     let overhead_ticks = timing.overhead_ticks();
@@ -414,7 +443,7 @@ pub fn drive(
             let t = tick as f64 * PHYSICS_DT_S;
             let state = body.state();
             let raw = gyro.read_raw(t_start + t, gyro_sign * state[3].to_degrees());
-            let encoder = body.encoder_deg(mount);
+            let encoder = body.encoder_deg(mount) - encoder_zero;
             let mut out = law.step(&Readings {
                 gyro_raw: raw,
                 encoder_deg: encoder,
@@ -478,11 +507,12 @@ pub fn drive(
     outcome
 }
 
-impl Body {
-    fn state(&self) -> [f64; 4] {
+impl RobotBody {
+    /// The true state `[theta, psi, theta_dot, psi_dot]`.
+    pub fn state(&self) -> [f64; 4] {
         match self {
-            Body::Nxtway { x, .. } => *x,
-            Body::Pendulum { robot, shaft, .. } => [
+            RobotBody::Nxtway { x, .. } => *x,
+            RobotBody::Pendulum { robot, shaft, .. } => [
                 (PENDULUM_MOUNT_SIGN * shaft.angle_deg).to_radians(),
                 robot.pitch_rad,
                 (PENDULUM_MOUNT_SIGN * shaft.speed_deg_s).to_radians(),
@@ -492,59 +522,67 @@ impl Body {
     }
 
     /// The encoders: whole degrees of the shaft (relative to the body) as the motors report it.
-    fn encoder_deg(&self, mount: f64) -> i64 {
+    pub fn encoder_deg(&self, mount: f64) -> i64 {
         match self {
-            Body::Nxtway { x, .. } => (mount * (x[0] - x[1]).to_degrees()).floor() as i64,
-            Body::Pendulum { shaft, .. } => shaft.angle_deg.floor() as i64,
+            RobotBody::Nxtway { x, .. } => (mount * (x[0] - x[1]).to_degrees()).floor() as i64,
+            RobotBody::Pendulum { shaft, .. } => shaft.angle_deg.floor() as i64,
         }
     }
 
     /// What a power does: the motor voltage through the mount (NXTway-GS), or the power itself.
-    fn drive_for(&self, power: i32, mount: f64) -> f64 {
+    pub fn drive_for(&self, power: i32, mount: f64) -> f64 {
         match self {
-            Body::Nxtway { params, .. } => mount * params.pwm_to_voltage(f64::from(power)),
-            Body::Pendulum { .. } => f64::from(power),
+            RobotBody::Nxtway { params, .. } => mount * params.pwm_to_voltage(f64::from(power)),
+            RobotBody::Pendulum { .. } => f64::from(power),
         }
     }
 
-    fn voltage_of(&self, drive: f64) -> f64 {
+    /// The motor voltage a drive gives (NXTway-GS), V; 0 on the pendulum.
+    pub fn voltage_of(&self, drive: f64) -> f64 {
         match self {
-            Body::Nxtway { .. } => drive,
-            Body::Pendulum { .. } => 0.0,
+            RobotBody::Nxtway { .. } => drive,
+            RobotBody::Pendulum { .. } => 0.0,
         }
     }
 
-    fn apply(&mut self, drive: f64) {
+    /// Applies a drive from [`RobotBody::drive_for`] from now on.
+    pub fn apply(&mut self, drive: f64) {
         match self {
-            Body::Nxtway { voltage, .. } => *voltage = drive,
-            Body::Pendulum { power, .. } => *power = drive,
+            RobotBody::Nxtway { voltage, .. } => *voltage = drive,
+            RobotBody::Pendulum { power, .. } => *power = drive,
         }
     }
 
-    fn push(&mut self, pitch_rate_change_rad_s: f64) {
+    /// A push that changes the pitch rate by this much (see [`FastModel::push`]).
+    pub fn push(&mut self, pitch_rate_change_rad_s: f64) {
         match self {
-            Body::Nxtway { model, x, .. } => {
+            RobotBody::Nxtway { model, x, .. } => {
                 let (_, dq) = model.push(x[1], pitch_rate_change_rad_s);
                 x[2] += dq[0];
                 x[3] += dq[1];
             }
-            Body::Pendulum { robot, .. } => robot.push(pitch_rate_change_rad_s),
+            RobotBody::Pendulum { robot, .. } => robot.push(pitch_rate_change_rad_s),
         }
     }
 
     fn advance(&mut self) {
+        self.advance_by(PHYSICS_DT_S);
+    }
+
+    /// Advances the robot by `dt_s` (the driver's steps are [`PHYSICS_DT_S`]).
+    pub fn advance_by(&mut self, dt_s: f64) {
         match self {
-            Body::Nxtway {
+            RobotBody::Nxtway {
                 model, x, voltage, ..
-            } => *x = model.rk4(x, 2.0 * *voltage, PHYSICS_DT_S),
-            Body::Pendulum {
+            } => *x = model.rk4(x, 2.0 * *voltage, dt_s),
+            RobotBody::Pendulum {
                 robot,
                 motor,
                 shaft,
                 power,
             } => {
-                shaft.step(motor, Drive::Power(*power), PHYSICS_DT_S);
-                robot.advance(PHYSICS_DT_S, PENDULUM_MOUNT_SIGN * shaft.speed_deg_s);
+                shaft.step(motor, Drive::Power(*power), dt_s);
+                robot.advance(dt_s, PENDULUM_MOUNT_SIGN * shaft.speed_deg_s);
             }
         }
     }

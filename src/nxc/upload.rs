@@ -456,7 +456,7 @@ mod tests {
         assert_eq!(done.bytes, 3000);
         assert_eq!(last, (Phase::Verify, 3000, 3000));
         assert_eq!(
-            fw.lock().unwrap().flash.contents("nxtbal.rxe").unwrap(),
+            fw.lock().unwrap().flash().contents("nxtbal.rxe").unwrap(),
             &program[..]
         );
         // Again over the old copy: its space counts as free.
@@ -484,7 +484,7 @@ mod tests {
             msg.contains("needs 3000 bytes") && msg.contains("only 2000 bytes"),
             "{msg}"
         );
-        assert!(fw.lock().unwrap().flash.contents("big.rxe").is_none());
+        assert!(fw.lock().unwrap().flash().contents("big.rxe").is_none());
     }
 
     #[test]

@@ -10,15 +10,20 @@
 //! [`Body`] that a simulated robot can replace.
 
 pub mod fs;
+pub mod hardware;
 pub mod server;
 
 use crate::io::config::VirtualBrick as VirtualConfig;
 use crate::model::gyro::{Gyro, GyroParams};
-use crate::model::motor::{DcMotorParams, Drive, MotorModel, MotorParams, MotorState};
+use crate::model::motor::{DcMotorParams, Drive, MotorModel, MotorParams};
 use crate::model::nxtway::NxtwayParams;
 use crate::nxt::clock::Clock;
 use crate::nxt::transport::{Transport, TransportError};
+use crate::vm::rxe::Program;
+use crate::vm::{Fault, Status as VmStatus, Vm, VmSettings};
 use fs::Flash;
+use hardware::{Hardware, Input, LowSpeed, Output, World, LOWSPEED, LOWSPEED_9V};
+pub use hardware::{RobotWorld, RobotWorldState};
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
@@ -93,90 +98,59 @@ fn first_order_of(v: &VirtualConfig) -> MotorParams {
     }
 }
 
-/// Output mode bits.
-const MOTORON: u8 = 0x01;
-const BRAKE: u8 = 0x02;
-/// Run state idle.
-const RUN_IDLE: u8 = 0x00;
-
-#[derive(Debug, Clone, Copy, Default)]
-struct Output {
-    power: i8,
-    mode: u8,
-    regulation_mode: u8,
-    turn_ratio: i8,
-    run_state: u8,
-    tacho_limit: u32,
-    motor: MotorState,
-    tacho_zero_deg: f64,
-    block_zero_deg: f64,
-    rotation_zero_deg: f64,
+/// How a program ended on the virtual brick.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ProgramEnd {
+    /// It ran to its end.
+    Finished,
+    /// STOP PROGRAM (or a new START) stopped it.
+    Stopped,
+    /// It faulted: the firmware stops it and shows the error.
+    Faulted(Fault),
+    /// The file is not a program the firmware runs ("File error!" on the brick).
+    NotLoaded(String),
 }
 
-impl Output {
-    fn drive(&self) -> Drive {
-        if self.mode & MOTORON != 0 && self.run_state != RUN_IDLE {
-            Drive::Power(f64::from(self.power))
-        } else if self.mode & BRAKE != 0 {
-            Drive::Brake
-        } else {
-            Drive::Coast
-        }
-    }
-
-    fn count(&self, zero: f64) -> i32 {
-        (self.motor.angle_deg - zero).floor() as i32
-    }
+/// A program that ran on the virtual brick.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ProgramOutcome {
+    /// Its file name.
+    pub name: String,
+    /// Brick time when it started and ended, s.
+    pub started_at_s: f64,
+    /// Brick time when it ended, s.
+    pub ended_at_s: f64,
+    /// How.
+    pub end: ProgramEnd,
 }
 
-#[derive(Debug, Clone, Copy, Default)]
-struct Input {
-    sensor_type: u8,
-    mode: u8,
-    valid_at_s: f64,
-}
-
-/// Sensor types that talk I2C.
-const LOWSPEED: u8 = 0x0A;
-const LOWSPEED_9V: u8 = 0x0B;
-
-#[derive(Debug, Clone, Default)]
-struct LowSpeed {
-    /// When the running transaction completes, s.
-    done_at_s: f64,
-    data: Vec<u8>,
-    error: bool,
+/// The hardware, idle or under a running program's VM.
+enum Machine {
+    Idle(Box<Hardware>),
+    Running(Box<Vm<Hardware>>),
+    /// Only while switching between the two, inside one method.
+    Switching,
 }
 
 /// The virtual brick's firmware and hardware.
 pub struct Firmware {
-    now_s: f64,
     name: String,
     bt_address: [u8; 6],
-    battery_mv: u16,
-    motor_model: MotorModel,
-    /// `motor_model` at `battery_mv`.
-    motor_params: MotorParams,
-    outputs: [Output; 3],
-    inputs: [Input; 4],
-    lowspeed: [LowSpeed; 4],
-    gyro: Gyro,
-    gyro_port: usize,
-    accel_port: usize,
-    body: Box<dyn Body>,
-    /// The flash file system.
-    pub flash: Flash,
-    program: Option<String>,
+    machine: Machine,
+    /// The running program's name and start time.
+    program: Option<(String, f64)>,
+    last_outcome: Option<ProgramOutcome>,
+    vm_settings: VmSettings,
+    /// Mailboxes while no program runs (a running program's VM holds them).
     mailboxes: Vec<VecDeque<Vec<u8>>>,
-    tones: Vec<(u16, u16)>,
 }
 
 impl std::fmt::Debug for Firmware {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Firmware")
-            .field("now_s", &self.now_s)
+            .field("now_s", &self.now_s())
             .field("name", &self.name)
-            .field("program", &self.program)
+            .field("program", &self.program())
             .finish_non_exhaustive()
     }
 }
@@ -287,8 +261,30 @@ impl Firmware {
     pub fn with_motors(config: &VirtualConfig, motors: MotorModel) -> Firmware {
         let seed = config.seed;
         let battery_mv = config.battery_mv.min(u32::from(u16::MAX)) as u16;
-        Firmware {
+        let hardware = Hardware {
             now_s: 0.0,
+            next_frame_ms: 0,
+            battery_mv,
+            motor_model: motors,
+            motor_params: motors.at_battery(f64::from(battery_mv)),
+            outputs: [Output::default(); 3],
+            inputs: [Input::default(); 4],
+            adc: [1023; 4],
+            lowspeed: Default::default(),
+            gyro: Gyro::new(
+                GyroParams::from_virtual(&config.gyro),
+                // The gyro's noise has its own stream.
+                seed ^ 0x6779_726f,
+            ),
+            gyro_port: usize::from(config.gyro_port.saturating_sub(1)),
+            accel_port: usize::from(config.accel_port.saturating_sub(1)),
+            world: World::Bench(Box::new(Resting)),
+            flash: Flash::new(config.flash_bytes as usize),
+            tones: Vec::new(),
+            screen: Default::default(),
+            texts: VecDeque::new(),
+        };
+        Firmware {
             name: config.name.clone(),
             // LEGO's OUI 00:16:53, then three bytes from the seed.
             bt_address: [
@@ -299,63 +295,108 @@ impl Firmware {
                 (seed >> 8) as u8,
                 seed as u8,
             ],
-            battery_mv,
-            motor_model: motors,
-            motor_params: motors.at_battery(f64::from(battery_mv)),
-            outputs: [Output::default(); 3],
-            inputs: [Input::default(); 4],
-            lowspeed: Default::default(),
-            gyro: Gyro::new(
-                GyroParams::from_virtual(&config.gyro),
-                // The gyro's noise has its own stream.
-                seed ^ 0x6779_726f,
-            ),
-            gyro_port: usize::from(config.gyro_port.saturating_sub(1)),
-            accel_port: usize::from(config.accel_port.saturating_sub(1)),
-            body: Box::new(Resting),
-            flash: Flash::new(config.flash_bytes as usize),
+            machine: Machine::Idle(Box::new(hardware)),
             program: None,
+            last_outcome: None,
+            vm_settings: VmSettings {
+                seed,
+                ..VmSettings::default()
+            },
             mailboxes: vec![VecDeque::new(); 20],
-            tones: Vec::new(),
         }
     }
 
-    /// Replaces what moves the sensors (e.g. a simulated pendulum).
+    fn hw(&self) -> &Hardware {
+        match &self.machine {
+            Machine::Idle(h) => h,
+            Machine::Running(vm) => &vm.io,
+            Machine::Switching => unreachable!("the machine is switched within one method"),
+        }
+    }
+
+    fn hw_mut(&mut self) -> &mut Hardware {
+        match &mut self.machine {
+            Machine::Idle(h) => h,
+            Machine::Running(vm) => &mut vm.io,
+            Machine::Switching => unreachable!("the machine is switched within one method"),
+        }
+    }
+
+    /// The flash file system.
+    pub fn flash(&self) -> &Flash {
+        &self.hw().flash
+    }
+
+    /// The flash file system, to stage or inspect files.
+    pub fn flash_mut(&mut self) -> &mut Flash {
+        &mut self.hw_mut().flash
+    }
+
+    /// Replaces what moves the sensors on the bench (e.g. a simulated pendulum); the robot is
+    /// held and its motors spin free.
     pub fn set_body(&mut self, body: Box<dyn Body>) {
-        self.body = body;
+        self.hw_mut().world = World::Bench(body);
+    }
+
+    /// Stands the brick in a robot on the floor (`virtual.world = "robot"`): two of its motors
+    /// are the robot's wheels, its gyro senses the robot's pitch rate, and the battery is the
+    /// robot's.
+    pub fn set_robot(&mut self, robot: RobotWorld, battery_mv: u16) {
+        self.set_battery_mv(battery_mv);
+        self.hw_mut().world = World::Robot(Box::new(robot));
+    }
+
+    /// The robot world's state, when the brick stands in one.
+    pub fn robot_state(&self) -> Option<RobotWorldState> {
+        self.hw().robot_state()
+    }
+
+    /// The settings of the VM that runs programs (its timing estimate, its random seed).
+    pub fn set_vm_settings(&mut self, settings: VmSettings) {
+        self.vm_settings = settings;
+    }
+
+    /// How the last program that ran ended (None while none has ended).
+    pub fn last_outcome(&self) -> Option<&ProgramOutcome> {
+        self.last_outcome.as_ref()
+    }
+
+    /// The screen's 8 text lines (what programs drew).
+    pub fn screen(&self) -> &[String; 8] {
+        &self.hw().screen
     }
 
     /// The motor model of the three ports.
     pub fn motor_model(&self) -> &MotorModel {
-        &self.motor_model
+        &self.hw().motor_model
     }
 
     /// The battery voltage GET BATTERY LEVEL reports, mV.
     pub fn battery_mv(&self) -> u16 {
-        self.battery_mv
+        self.hw().battery_mv
     }
 
     /// Changes the battery voltage: what GET BATTERY LEVEL reports and, for DC motors, what
     /// drives them from now on.
     pub fn set_battery_mv(&mut self, battery_mv: u16) {
-        self.battery_mv = battery_mv;
-        self.motor_params = self.motor_model.at_battery(f64::from(battery_mv));
+        let hw = self.hw_mut();
+        hw.battery_mv = battery_mv;
+        hw.motor_params = hw.motor_model.at_battery(f64::from(battery_mv));
     }
 
     /// The simulated time, s.
     pub fn now_s(&self) -> f64 {
-        self.now_s
+        self.hw().now_s
     }
 
-    /// Tones played so far (frequency Hz, duration ms).
+    /// Tones played so far (frequency Hz, duration ms), by direct commands and programs.
     pub fn tones(&self) -> &[(u16, u16)] {
-        &self.tones
+        &self.hw().tones
     }
 
     /// The power a motor port is driven at (0 when idle), %.
     pub fn motor_power(&self, port: usize) -> i8 {
-        let o = &self.outputs[port];
-        match o.drive() {
+        match self.hw().outputs[port].drive() {
             Drive::Power(p) => p as i8,
             _ => 0,
         }
@@ -363,35 +404,115 @@ impl Firmware {
 
     /// The shaft speed of a motor, deg/s.
     pub fn motor_speed_deg_s(&self, port: usize) -> f64 {
-        self.outputs[port].motor.speed_deg_s
+        self.hw().outputs[port].motor.speed_deg_s
     }
 
     /// The running program's name, if any.
     pub fn program(&self) -> Option<&str> {
-        self.program.as_deref()
+        self.program.as_ref().map(|(n, _)| n.as_str())
     }
 
-    /// Advances the simulation to `t_s` in steps of at most 1 ms (at most a day at a time;
-    /// a non-finite time is ignored).
+    /// Advances the simulation to `t_s` (at most a day at a time; a non-finite time is
+    /// ignored): the physics in steps of at most 1 ms, and at every millisecond the firmware's
+    /// frame: the other modules, then the running program's VM.
     pub fn advance_to(&mut self, t_s: f64) {
         if !t_s.is_finite() {
             return;
         }
-        let t_s = t_s.min(self.now_s + 86_400.0);
-        while self.now_s < t_s {
-            let dt = (t_s - self.now_s).min(0.001);
-            for o in &mut self.outputs {
-                o.motor.step(&self.motor_params, o.drive(), dt);
-                if o.tacho_limit != 0
-                    && o.mode & MOTORON != 0
-                    && (o.motor.angle_deg - o.tacho_zero_deg).abs() >= f64::from(o.tacho_limit)
-                {
-                    o.run_state = RUN_IDLE;
+        let t_s = t_s.min(self.now_s() + 86_400.0);
+        loop {
+            let hw = self.hw_mut();
+            let boundary = hw.next_frame_ms as f64 / 1000.0;
+            if boundary <= hw.now_s + 1e-9 {
+                let tick = hw.next_frame_ms;
+                hw.now_s = hw.now_s.max(boundary);
+                hw.next_frame_ms += 1;
+                self.frame(tick as u32);
+                continue;
+            }
+            if hw.now_s >= t_s {
+                break;
+            }
+            let until = t_s.min(boundary);
+            let dt = until - hw.now_s;
+            hw.physics(dt);
+            hw.now_s = if until == boundary {
+                boundary
+            } else {
+                hw.now_s + dt
+            };
+        }
+    }
+
+    /// One 1 ms frame.
+    fn frame(&mut self, tick_ms: u32) {
+        let ended = match &mut self.machine {
+            Machine::Running(vm) => {
+                vm.frame();
+                match vm.status() {
+                    VmStatus::Running => None,
+                    VmStatus::Finished => Some(ProgramEnd::Finished),
+                    VmStatus::Faulted(f) => Some(ProgramEnd::Faulted(f.clone())),
                 }
             }
-            let speeds = self.outputs.map(|o| o.motor.speed_deg_s);
-            self.body.advance(dt, speeds);
-            self.now_s += dt;
+            Machine::Idle(hw) => {
+                use crate::vm::io::Io;
+                hw.frame(tick_ms);
+                None
+            }
+            Machine::Switching => None,
+        };
+        if let Some(end) = ended {
+            self.end_program(end);
+        }
+    }
+
+    /// Starts `program` (already loaded) on the VM: the devices are reset and the mailboxes
+    /// emptied, as the firmware does.
+    fn start_program(&mut self, name: String, program: Program) {
+        if self.program.is_some() {
+            self.end_program(ProgramEnd::Stopped);
+        }
+        let hw = match std::mem::replace(&mut self.machine, Machine::Switching) {
+            Machine::Idle(h) => h,
+            Machine::Running(vm) => Box::new(vm.into_io()),
+            Machine::Switching => unreachable!("the machine is switched within one method"),
+        };
+        let now = hw.now_s;
+        let settings = VmSettings {
+            start_tick_ms: hw.next_frame_ms as u32,
+            ..self.vm_settings.clone()
+        };
+        let vm = Vm::new(std::sync::Arc::new(program), *hw, settings);
+        self.machine = Machine::Running(Box::new(vm));
+        self.program = Some((name, now));
+    }
+
+    /// Ends the running program (the VM resets the devices) and records how.
+    fn end_program(&mut self, end: ProgramEnd) {
+        let hw = match std::mem::replace(&mut self.machine, Machine::Switching) {
+            Machine::Idle(h) => h,
+            Machine::Running(vm) => Box::new(vm.into_io()),
+            Machine::Switching => unreachable!("the machine is switched within one method"),
+        };
+        let now = hw.now_s;
+        self.machine = Machine::Idle(hw);
+        if let Some((name, started)) = self.program.take() {
+            self.last_outcome = Some(ProgramOutcome {
+                name,
+                started_at_s: started,
+                ended_at_s: now,
+                end,
+            });
+        }
+        self.hw_mut().reset_io();
+    }
+
+    /// The mailboxes the direct commands use: the running program's, or the brick's own.
+    fn mailboxes_mut(&mut self) -> &mut [VecDeque<Vec<u8>>] {
+        match &mut self.machine {
+            Machine::Running(vm) => &mut vm.mailboxes[..],
+            _ => &mut self.mailboxes[..],
         }
     }
 
@@ -443,17 +564,6 @@ impl Firmware {
         })
     }
 
-    fn reset_io(&mut self) {
-        for o in &mut self.outputs {
-            o.power = 0;
-            o.mode = 0;
-            o.run_state = RUN_IDLE;
-            o.tacho_limit = 0;
-        }
-        self.inputs = [Input::default(); 4];
-        self.lowspeed = Default::default();
-    }
-
     fn port_out(&self, p: u8) -> Result<usize, u8> {
         if p < 3 {
             Ok(p as usize)
@@ -474,26 +584,45 @@ impl Firmware {
         match op {
             0x00 => {
                 let name = name_field(&t[2..22]).ok_or(status::ILLEGAL_VALUE)?;
-                if self.flash.contents(&name).is_none() {
+                let Some(bytes) = self.flash().contents(&name) else {
                     return Err(status::ILLEGAL_VALUE.into());
+                };
+                // The firmware replies as soon as the file exists; its UI then loads the
+                // program, or shows "File error!" and runs nothing.
+                match Program::load(bytes) {
+                    Ok(program) => {
+                        self.mailboxes.iter_mut().for_each(VecDeque::clear);
+                        self.start_program(name, program);
+                    }
+                    Err(e) => {
+                        if self.program.is_some() {
+                            self.end_program(ProgramEnd::Stopped);
+                        }
+                        let now = self.now_s();
+                        self.last_outcome = Some(ProgramOutcome {
+                            name,
+                            started_at_s: now,
+                            ended_at_s: now,
+                            end: ProgramEnd::NotLoaded(e.to_string()),
+                        });
+                    }
                 }
-                self.reset_io();
-                self.mailboxes.iter_mut().for_each(VecDeque::clear);
-                self.program = Some(name);
                 Ok(vec![])
             }
             0x01 => {
-                self.program.take().ok_or(status::NO_PROGRAM)?;
-                self.reset_io();
+                if self.program.is_none() {
+                    return Err(status::NO_PROGRAM.into());
+                }
+                self.end_program(ProgramEnd::Stopped);
                 Ok(vec![])
             }
             0x02 => {
                 let name = name_field(&t[3..23]).ok_or(status::ILLEGAL_VALUE)?;
-                self.flash.contents(&name).ok_or(status::ILLEGAL_VALUE)?;
+                self.flash().contents(&name).ok_or(status::ILLEGAL_VALUE)?;
                 Ok(vec![])
             }
             0x03 => {
-                self.tones.push((le_u16(t, 2), le_u16(t, 4)));
+                self.hw_mut().tones.push((le_u16(t, 2), le_u16(t, 4)));
                 Ok(vec![])
             }
             0x04 => {
@@ -503,7 +632,7 @@ impl Firmware {
                     vec![self.port_out(t[2])?]
                 };
                 for p in ports {
-                    let o = &mut self.outputs[p];
+                    let o = &mut self.hw_mut().outputs[p];
                     o.power = (t[3] as i8).clamp(-100, 100);
                     o.mode = t[4];
                     o.regulation_mode = t[5];
@@ -511,28 +640,20 @@ impl Firmware {
                     o.run_state = t[7];
                     o.tacho_limit = le_u32(t, 8);
                     // A new move restarts the tacho count (NXC's OnFwd resets it the same way).
-                    o.tacho_zero_deg = o.motor.angle_deg;
+                    o.tacho_zero_deg = o.published_deg;
                 }
                 Ok(vec![])
             }
             0x05 => {
                 let p = self.port_in(t[2])?;
-                let settle_s = match t[3] {
-                    0x07 | 0x08 => 0.300,
-                    0x0D..=0x11 => 0.400,
-                    _ => 0.020,
-                };
-                self.inputs[p] = Input {
-                    sensor_type: t[3],
-                    mode: t[4],
-                    valid_at_s: self.now_s + settle_s,
-                };
-                self.lowspeed[p] = LowSpeed::default();
+                let hw = self.hw_mut();
+                hw.inputs[p] = Input::configured(t[3], t[4], hw.now_s);
+                hw.lowspeed[p] = LowSpeed::default();
                 Ok(vec![])
             }
             0x06 => {
                 let p = self.port_out(t[2])?;
-                let o = &self.outputs[p];
+                let o = &self.hw().outputs[p];
                 let mut v = vec![
                     p as u8,
                     o.power as u8,
@@ -549,9 +670,10 @@ impl Firmware {
             }
             0x07 => {
                 let p = self.port_in(t[2])?;
-                let input = self.inputs[p];
-                let valid = self.now_s >= input.valid_at_s;
-                let raw = self.raw_adc(p);
+                let hw = self.hw();
+                let input = hw.inputs[p];
+                let valid = hw.input_valid(p);
+                let raw = hw.adc[p];
                 let normalized = normalize(input.sensor_type, raw);
                 let scaled = scale(input.mode, normalized);
                 let mut v = vec![p as u8, u8::from(valid), 0, input.sensor_type, input.mode];
@@ -574,7 +696,7 @@ impl Firmware {
                 if !(1..=59).contains(&size) || t.len() < 4 + size || t[3 + size] != 0 {
                     return Err(status::ILLEGAL_VALUE.into());
                 }
-                let q = &mut self.mailboxes[inbox];
+                let q = &mut self.mailboxes_mut()[inbox];
                 if q.len() == 5 {
                     q.pop_front();
                 }
@@ -583,21 +705,22 @@ impl Firmware {
             }
             0x0A => {
                 let p = self.port_out(t[2])?;
-                let o = &mut self.outputs[p];
+                let o = &mut self.hw_mut().outputs[p];
                 if t[3] != 0 {
-                    o.block_zero_deg = o.motor.angle_deg;
+                    o.block_zero_deg = o.published_deg;
                 } else {
-                    o.rotation_zero_deg = o.motor.angle_deg;
+                    o.rotation_zero_deg = o.published_deg;
                 }
                 Ok(vec![])
             }
-            0x0B => Ok(self.battery_mv.to_le_bytes().to_vec()),
+            0x0B => Ok(self.battery_mv().to_le_bytes().to_vec()),
             0x0C => Ok(vec![]),
             0x0D => Ok(600_000u32.to_le_bytes().to_vec()),
             0x0E => {
                 let p = self.lowspeed_port(t[2])?;
-                let ls = &self.lowspeed[p];
-                if self.now_s < ls.done_at_s {
+                let now = self.now_s();
+                let ls = &self.hw().lowspeed[p];
+                if now < ls.done_at_s {
                     return Firmware::with_status(status::PENDING, vec![0]);
                 }
                 if ls.error {
@@ -615,14 +738,14 @@ impl Firmware {
                     return Err(status::BAD_PACKET.into());
                 }
                 let tx = &t[5..5 + tx_len];
-                let response = if p == self.accel_port && tx.first() == Some(&0x02) {
+                let response = if p == self.hw().accel_port && tx.first() == Some(&0x02) {
                     tx.get(1).map(|reg| self.accel_registers(*reg, rx_len))
                 } else {
                     None
                 };
                 // About a millisecond a byte on the NXT's slow bus.
-                let done_at_s = self.now_s + 0.001 * (tx_len + rx_len) as f64;
-                self.lowspeed[p] = match response {
+                let done_at_s = self.now_s() + 0.001 * (tx_len + rx_len) as f64;
+                self.hw_mut().lowspeed[p] = match response {
                     Some(data) => LowSpeed {
                         done_at_s,
                         data,
@@ -638,8 +761,9 @@ impl Firmware {
             }
             0x10 => {
                 let p = self.lowspeed_port(t[2])?;
-                let ls = &mut self.lowspeed[p];
-                if self.now_s < ls.done_at_s {
+                let now = self.now_s();
+                let ls = &mut self.hw_mut().lowspeed[p];
+                if now < ls.done_at_s {
                     return Firmware::with_status(status::PENDING, vec![0; 17]);
                 }
                 if ls.error {
@@ -651,7 +775,7 @@ impl Firmware {
                 v.resize(17, 0);
                 Ok(v)
             }
-            0x11 => match &self.program {
+            0x11 => match self.program() {
                 Some(name) => {
                     let mut v = Vec::new();
                     put_name(&mut v, name, 20);
@@ -665,7 +789,7 @@ impl Firmware {
                 if remote >= 20 {
                     return Err(status::INVALID_QUEUE.into());
                 }
-                let q = &mut self.mailboxes[remote];
+                let q = &mut self.mailboxes_mut()[remote];
                 let msg = if remove {
                     q.pop_front()
                 } else {
@@ -691,22 +815,11 @@ impl Firmware {
 
     fn lowspeed_port(&self, p: u8) -> Result<usize, u8> {
         let p = self.port_in(p)?;
-        let input = self.inputs[p];
-        if !matches!(input.sensor_type, LOWSPEED | LOWSPEED_9V) || self.now_s < input.valid_at_s {
+        let input = self.hw().inputs[p];
+        if !matches!(input.sensor_type, LOWSPEED | LOWSPEED_9V) || self.now_s() < input.valid_at_s {
             return Err(status::CHANNEL_NOT_READY);
         }
         Ok(p)
-    }
-
-    fn raw_adc(&mut self, port: usize) -> u16 {
-        let t = self.inputs[port].sensor_type;
-        if port == self.gyro_port && !matches!(t, LOWSPEED | LOWSPEED_9V) {
-            let rate = self.body.gyro_rate_deg_s();
-            self.gyro.read_raw(self.now_s, rate)
-        } else {
-            // Nothing analog connected: the input is pulled up.
-            1023
-        }
     }
 
     /// The HiTechnic accelerometer's register file (I2C address 0x02).
@@ -715,7 +828,7 @@ impl Firmware {
         regs[0x00..0x08].copy_from_slice(b"\xfdV1.1   ");
         regs[0x08..0x10].copy_from_slice(b"HITECHNC");
         regs[0x10..0x18].copy_from_slice(b"Accel.  ");
-        for (i, v) in self.body.accel_counts().iter().enumerate() {
+        for (i, v) in self.hw().accel_counts().iter().enumerate() {
             let v = (*v).clamp(-512, 511);
             regs[0x42 + i] = (v >> 2) as u8;
             regs[0x45 + i] = (v & 0x03) as u8;
@@ -729,21 +842,24 @@ impl Firmware {
         let name_at = |at: usize| name_field(&t[at..at + 20]).ok_or(fs::ILLEGAL_NAME);
         match op {
             0x80 => {
-                let (h, size) = self.flash.open_read(&name_at(2)?)?;
+                let (h, size) = self.hw_mut().flash.open_read(&name_at(2)?)?;
                 let mut v = vec![h];
                 v.extend_from_slice(&size.to_le_bytes());
                 Ok(v)
             }
             0x81 | 0x89 | 0x8B => {
-                let h =
-                    self.flash
-                        .open_write(&name_at(2)?, le_u32(t, 22), op == 0x89, op == 0x8B)?;
+                let h = self.hw_mut().flash.open_write(
+                    &name_at(2)?,
+                    le_u32(t, 22),
+                    op == 0x89,
+                    op == 0x8B,
+                )?;
                 Ok(vec![h])
             }
             0x82 => {
                 let (h, count) = (t[2], le_u16(t, 3) as usize);
                 let want = count.min(MAX_READ_DATA);
-                match self.flash.read(h, want) {
+                match self.hw_mut().flash.read(h, want) {
                     Ok((mut data, st)) => {
                         data.resize(want, 0);
                         let mut v = vec![h];
@@ -764,7 +880,7 @@ impl Firmware {
             }
             0x83 => {
                 let h = t[2];
-                let (n, st) = self.flash.write(h, &t[3..])?;
+                let (n, st) = self.hw_mut().flash.write(h, &t[3..])?;
                 let mut v = vec![h];
                 v.extend_from_slice(&(n as u16).to_le_bytes());
                 if st == fs::OK {
@@ -775,7 +891,7 @@ impl Firmware {
             }
             0x84 => {
                 let h = t[2];
-                match self.flash.close(h) {
+                match self.hw_mut().flash.close(h) {
                     Ok(()) => Ok(vec![h]),
                     Err(st) => Firmware::with_status(st, vec![h]),
                 }
@@ -784,16 +900,16 @@ impl Firmware {
                 let name = name_at(2)?;
                 let mut v = Vec::new();
                 put_name(&mut v, &name, 20);
-                match self.flash.delete(&name) {
+                match self.hw_mut().flash.delete(&name) {
                     Ok(()) => Ok(v),
                     Err(st) => Firmware::with_status(st, v),
                 }
             }
             0x86 | 0x87 => {
                 let found = if op == 0x86 {
-                    self.flash.find_first(&name_at(2)?)
+                    self.hw_mut().flash.find_first(&name_at(2)?)
                 } else {
-                    self.flash.find_next(t[2])
+                    self.hw_mut().flash.find_next(t[2])
                 };
                 match found {
                     Ok(f) => {
@@ -811,7 +927,7 @@ impl Firmware {
             }
             0x88 => Ok(vec![0x7C, 0x01, 0x1D, 0x01]),
             0x8C => {
-                let (h, available) = self.flash.open_append(&name_at(2)?)?;
+                let (h, available) = self.hw_mut().flash.open_append(&name_at(2)?)?;
                 let mut v = vec![h];
                 v.extend_from_slice(&available.to_le_bytes());
                 Ok(v)
@@ -837,11 +953,11 @@ impl Firmware {
                 v.extend_from_slice(&self.bt_address);
                 v.push(0);
                 v.extend_from_slice(&[0, 0, 0, 0]);
-                v.extend_from_slice(&(self.flash.free_bytes() as u32).to_le_bytes());
+                v.extend_from_slice(&(self.flash().free_bytes() as u32).to_le_bytes());
                 Ok(v)
             }
             0xA0 => {
-                self.flash.erase_all();
+                self.hw_mut().flash.erase_all();
                 Ok(vec![])
             }
             _ => Err(status::UNKNOWN_COMMAND.into()),

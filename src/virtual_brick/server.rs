@@ -281,7 +281,7 @@ fn session(stream: TcpStream, shared: &Shared, stop: &AtomicBool, id: u64) -> Se
     let mut owners = lock(&shared.owners);
     for (h, owner) in owners.iter_mut().enumerate() {
         if *owner == id {
-            let _ = fw.flash.close(h as u8);
+            let _ = fw.flash_mut().close(h as u8);
             *owner = 0;
         }
     }

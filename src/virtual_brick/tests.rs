@@ -199,7 +199,7 @@ fn files_over_system_commands() {
     assert_eq!(u32::from_le_bytes(r[24..28].try_into().unwrap()), 5);
     let h = r[3];
     assert_eq!(cmd(&mut fw, &[0x01, 0x87, h])[2], 0x87);
-    assert_eq!(fw.flash.open_handles(), 1);
+    assert_eq!(fw.flash().open_handles(), 1);
     cmd(&mut fw, &[0x01, 0x84, h]);
 
     let mut read = vec![0x01, 0x80];
@@ -238,12 +238,30 @@ fn programs_and_mailboxes() {
         0xEC,
         "needs a program"
     );
-    fw.flash.put("balance.rxe", b"MindstormsNXT").unwrap();
+    // A file that is not a program: START answers OK (the file exists), nothing runs.
+    fw.flash_mut().put("balance.rxe", b"MindstormsNXT").unwrap();
     assert_eq!(cmd(&mut fw, &start), vec![0x02, 0x00, 0x00]);
+    assert_eq!(
+        cmd(&mut fw, &[0x00, 0x11])[2],
+        0xEC,
+        "File error!: no program"
+    );
+    assert!(matches!(
+        fw.last_outcome().map(|o| &o.end),
+        Some(ProgramEnd::NotLoaded(_))
+    ));
+    // A real one (tests/vm/echo.nxc, compiled by nbc): it runs until it reads "quit".
+    let mut start = vec![0x00, 0x00];
+    start.extend(name20("echo.rxe"));
+    fw.flash_mut().put("echo.rxe", ECHO_RXE).unwrap();
+    assert_eq!(cmd(&mut fw, &start), vec![0x02, 0x00, 0x00]);
+    fw.advance_to(0.05);
     let name = cmd(&mut fw, &[0x00, 0x11]);
-    assert_eq!(&name[3..14], b"balance.rxe");
+    assert_eq!(&name[3..11], b"echo.rxe");
+    assert_eq!(fw.screen()[0], "echo", "the program drew its text");
+    // Mailbox 2 is not read by the program: a sixth message drops the oldest.
     for i in 0..6u8 {
-        assert_eq!(cmd(&mut fw, &[0x00, 0x09, 1, 2, b'0' + i, 0])[2], 0x00);
+        assert_eq!(cmd(&mut fw, &[0x00, 0x09, 2, 2, b'0' + i, 0])[2], 0x00);
     }
     assert_eq!(cmd(&mut fw, &[0x00, 0x09, 20, 2, b'a', 0])[2], 0xEE);
     assert_eq!(
@@ -251,13 +269,36 @@ fn programs_and_mailboxes() {
         0xC0,
         "not NUL-terminated"
     );
-    let r = cmd(&mut fw, &[0x00, 0x13, 1, 1, 1]);
+    let r = cmd(&mut fw, &[0x00, 0x13, 2, 1, 1]);
     assert_eq!(r.len(), 64);
     assert_eq!(&r[3..7], &[1, 2, b'1', 0], "the oldest of six was dropped");
-    assert_eq!(cmd(&mut fw, &[0x00, 0x13, 2, 0, 1])[2], 0x40);
+    assert_eq!(cmd(&mut fw, &[0x00, 0x13, 3, 0, 1])[2], 0x40);
+    // The program echoes mailbox 1 to mailbox 11 within its 10 ms loop.
+    assert_eq!(cmd(&mut fw, &[0x00, 0x09, 1, 3, b'h', b'i', 0])[2], 0x00);
+    let now = fw.now_s();
+    fw.advance_to(now + 0.03);
+    let r = cmd(&mut fw, &[0x00, 0x13, 11, 0, 1]);
+    assert_eq!(&r[2..10], &[0x00, 0, 6, b'r', b'e', b':', b'h', b'i']);
+    // STOP PROGRAM stops it; a new start runs it afresh, and "quit" ends it by itself.
     assert_eq!(cmd(&mut fw, &[0x00, 0x01]), vec![0x02, 0x01, 0x00]);
     assert_eq!(cmd(&mut fw, &[0x00, 0x11])[2], 0xEC);
+    assert_eq!(fw.last_outcome().unwrap().end, ProgramEnd::Stopped);
+    assert_eq!(cmd(&mut fw, &start), vec![0x02, 0x00, 0x00]);
+    let mut quit = vec![0x00, 0x09, 1, 5];
+    quit.extend(b"quit\0");
+    assert_eq!(cmd(&mut fw, &quit)[2], 0x00);
+    let now = fw.now_s();
+    fw.advance_to(now + 0.05);
+    assert_eq!(cmd(&mut fw, &[0x00, 0x11])[2], 0xEC, "it ended");
+    assert_eq!(fw.last_outcome().unwrap().end, ProgramEnd::Finished);
+    assert!(
+        fw.screen()[0].starts_with("bye"),
+        "TextOut draws over the line"
+    );
 }
+
+/// tests/vm/echo.nxc as nbc 1.2.1.r4 compiled it (tests/vm/make_expected.sh).
+const ECHO_RXE: &[u8] = include_bytes!("../../tests/vm/fixtures/echo.rxe");
 
 #[test]
 fn in_process_transport_runs_on_simulated_time() {
@@ -289,7 +330,7 @@ fn in_process_transport_runs_on_simulated_time() {
 fn random_telegrams_never_panic_and_replies_are_well_formed() {
     // Deterministic pseudo-random telegrams of every length, biased to real type bytes/opcodes.
     let mut fw = brick();
-    fw.flash.put("a.rxe", b"x").unwrap();
+    fw.flash_mut().put("a.rxe", b"x").unwrap();
     let mut s: u64 = 0x9E37_79B9_7F4A_7C15;
     let mut next = || {
         s ^= s << 13;

@@ -486,19 +486,7 @@ impl Io for HeadlessIo {
             self.clear_screen();
         }
         self.texts.push((x, y, text.to_string()));
-        // 8 text lines 8 pixels high; line 0 at y = 56 (LCD_LINE1), 6-pixel characters.
-        if (0..64).contains(&y) && (0..100).contains(&x) {
-            let line = 7 - (y as usize / 8);
-            let col = x as usize / 6;
-            let row = &mut self.screen[line];
-            let mut chars: Vec<char> = format!("{row:<16}").chars().collect();
-            for (i, c) in text.chars().enumerate() {
-                if col + i < 16 {
-                    chars[col + i] = c;
-                }
-            }
-            *row = chars.into_iter().collect::<String>().trim_end().to_string();
-        }
+        place_text(&mut self.screen, x, y, text);
     }
 
     fn clear_screen(&mut self) {
@@ -635,6 +623,24 @@ impl HeadlessIo {
             .iter()
             .position(Option::is_none)
             .ok_or(file_status::NO_MORE_HANDLES)
+    }
+}
+
+/// Draws `text` at pixel (x, y) on a screen of 8 text lines of 16 characters: lines are 8
+/// pixels high, line 0 at y = 56 (LCD_LINE1), characters 6 pixels wide; what falls outside is
+/// clipped.
+pub fn place_text(screen: &mut [String; 8], x: i16, y: i16, text: &str) {
+    if (0..64).contains(&y) && (0..100).contains(&x) {
+        let line = 7 - (y as usize / 8);
+        let col = x as usize / 6;
+        let row = &mut screen[line];
+        let mut chars: Vec<char> = format!("{row:<16}").chars().collect();
+        for (i, c) in text.chars().enumerate() {
+            if col + i < 16 {
+                chars[col + i] = c;
+            }
+        }
+        *row = chars.into_iter().collect::<String>().trim_end().to_string();
     }
 }
 

@@ -30,7 +30,7 @@ use rand_xoshiro::rand_core::SeedableRng;
 use rand_xoshiro::Xoshiro256PlusPlus;
 use rxe::{Program, NOT_A_CLUMP};
 use std::collections::{HashMap, VecDeque};
-use std::rc::Rc;
+use std::sync::Arc;
 
 /// The firmware's fatal status codes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -161,7 +161,7 @@ enum Flow {
     Stop,
 }
 
-type Cached = Result<Rc<(Instr, usize)>, Fault>;
+type Cached = Result<Arc<(Instr, usize)>, Fault>;
 
 /// Mailbox queues shared with the direct commands (20 queues of 5 messages).
 pub const MAILBOXES: usize = 20;
@@ -170,7 +170,7 @@ pub const MESSAGES_PER_MAILBOX: usize = 5;
 
 /// A running program.
 pub struct Vm<I: Io> {
-    program: Rc<Program>,
+    program: Arc<Program>,
     ds: Dataspace,
     clumps: Vec<ClumpState>,
     queued: Vec<Queue>,
@@ -192,7 +192,7 @@ pub struct Vm<I: Io> {
 
 impl<I: Io> Vm<I> {
     /// Activates a program: resets the devices, queues the clumps with fire count 0.
-    pub fn new(program: Rc<Program>, mut io: I, settings: VmSettings) -> Vm<I> {
+    pub fn new(program: Arc<Program>, mut io: I, settings: VmSettings) -> Vm<I> {
         io.reset_devices();
         let clumps: Vec<ClumpState> = program
             .clumps
@@ -259,6 +259,15 @@ impl<I: Io> Vm<I> {
     /// The program.
     pub fn program(&self) -> &Program {
         &self.program
+    }
+
+    /// Ends the VM and gives back its IO (e.g. the brick's hardware after STOP PROGRAM). A
+    /// program still running is stopped as the firmware stops it: its devices are reset.
+    pub fn into_io(mut self) -> I {
+        if self.status == Status::Running {
+            self.io.reset_devices();
+        }
+        self.io
     }
 
     /// Runs frames for `ms` milliseconds or until the program ends.
@@ -420,7 +429,7 @@ impl<I: Io> Vm<I> {
             return c.clone();
         }
         let decoded = opcodes::decode(&self.program.code[..end], pc)
-            .map(Rc::new)
+            .map(Arc::new)
             .map_err(|e| Fault::new(FaultKind::Instr, e.to_string()));
         if pc < self.cache.len() {
             self.cache[pc] = Some(decoded.clone());
@@ -505,7 +514,7 @@ pub struct HeadlessRun {
 /// Runs a program in the headless world for up to `duration_ms`, sampling the IO map every
 /// `sample_ms` (0: never).
 pub fn run_headless(
-    program: Rc<Program>,
+    program: Arc<Program>,
     world: io::HeadlessSettings,
     settings: VmSettings,
     duration_ms: u32,

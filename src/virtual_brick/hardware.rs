@@ -1,0 +1,562 @@
+//! The virtual brick's hardware: the output and input modules' IO map, the AVR exchange, the
+//! motors, the sensors and the world they sit in, the flash, the speaker and the screen. The
+//! direct commands and a running program (through [`Io`]) see the same IO map, as on a brick.
+//!
+//! Timing as the firmware's 1 ms loop runs it ([`Hardware::frame`]): encoders are published
+//! every 1 ms; the output module applies the IO map once a frame, and the PWM reaches the
+//! H-bridges on the next even frame; A/D values are latched on odd frames. So a power set
+//! takes 1–3 ms to act and an analog reading is up to 2 ms old, whether a program or a direct
+//! command set or reads it.
+
+use super::fs::{self, Flash};
+use super::Body;
+use crate::control::driver::RobotBody;
+use crate::model::gyro::Gyro;
+use crate::model::motor::{Drive, MotorModel, MotorParams, MotorState};
+use crate::vm::io::{file_status, in_field, out_field, Io};
+
+/// Output mode bits.
+pub(super) const MOTORON: u8 = 0x01;
+pub(super) const BRAKE: u8 = 0x02;
+/// Run state idle.
+pub(super) const RUN_IDLE: u8 = 0x00;
+
+/// Sensor types that talk I2C.
+pub(super) const LOWSPEED: u8 = 0x0A;
+pub(super) const LOWSPEED_9V: u8 = 0x0B;
+
+/// One output port's IO map fields and its motor.
+#[derive(Debug, Clone, Copy, Default)]
+pub(super) struct Output {
+    pub power: i8,
+    pub mode: u8,
+    pub regulation_mode: u8,
+    pub turn_ratio: i8,
+    pub run_state: u8,
+    pub tacho_limit: u32,
+    pub update_flags: u8,
+    /// The fields the output module stores without acting on them (PID values, options...).
+    pub other: [u32; 18],
+    /// What the output module computed last frame, waiting for the next PWM send.
+    pub pending: Option<Drive>,
+    /// What the H-bridge does now.
+    pub applied: Option<Drive>,
+    pub motor: MotorState,
+    /// The shaft angle the encoders published last, deg.
+    pub published_deg: f64,
+    pub tacho_zero_deg: f64,
+    pub block_zero_deg: f64,
+    pub rotation_zero_deg: f64,
+}
+
+impl Output {
+    /// What the fields ask for now.
+    fn requested(&self) -> Drive {
+        if self.mode & MOTORON != 0 && self.run_state != RUN_IDLE {
+            Drive::Power(f64::from(self.power.clamp(-100, 100)))
+        } else if self.mode & BRAKE != 0 {
+            Drive::Brake
+        } else {
+            Drive::Coast
+        }
+    }
+
+    /// What the H-bridge does.
+    pub fn drive(&self) -> Drive {
+        self.applied.unwrap_or(Drive::Coast)
+    }
+
+    /// A published count since `zero`, whole degrees.
+    pub fn count(&self, zero: f64) -> i32 {
+        (self.published_deg - zero).floor() as i32
+    }
+}
+
+/// One input port's settings.
+#[derive(Debug, Clone, Copy, Default)]
+pub(super) struct Input {
+    pub sensor_type: u8,
+    pub mode: u8,
+    /// When the readings become valid after a type change, s.
+    pub valid_at_s: f64,
+    /// A program set InvalidData: cleared by the input module's next pass.
+    pub invalid: bool,
+}
+
+impl Input {
+    /// The port as SET INPUT MODE (or a program's Type write) leaves it.
+    pub fn configured(sensor_type: u8, mode: u8, now_s: f64) -> Input {
+        let settle_s = match sensor_type {
+            0x07 | 0x08 => 0.300,
+            0x0D..=0x11 => 0.400,
+            _ => 0.020,
+        };
+        Input {
+            sensor_type,
+            mode,
+            valid_at_s: now_s + settle_s,
+            invalid: false,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Default)]
+pub(super) struct LowSpeed {
+    /// When the running transaction completes, s.
+    pub done_at_s: f64,
+    pub data: Vec<u8>,
+    pub error: bool,
+}
+
+/// The robot of a config standing on the floor: its wheels are two of the brick's motors, its
+/// pitch rate is what the gyro senses.
+pub struct RobotWorld {
+    body: RobotBody,
+    /// The wheel ports (0..3).
+    wheel_ports: [usize; 2],
+    /// The motor mount: shaft angle = mount × (wheel − pitch).
+    mount: f64,
+    /// The gyro reads `gyro_sign` × pitch rate.
+    gyro_sign: f64,
+    fall_rad: f64,
+    push: Option<(f64, f64)>,
+    released_at_s: Option<f64>,
+    fell_at_s: Option<f64>,
+    pushed: bool,
+    sum_sq_pitch: f64,
+    steps: u64,
+}
+
+/// What the robot world saw, for a report.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobotWorldState {
+    /// When the program first drove a wheel (the user let go), s of brick time.
+    pub released_at_s: Option<f64>,
+    /// When |pitch| passed the fall angle, s of brick time.
+    pub fell_at_s: Option<f64>,
+    /// The true state `[theta, psi, theta_dot, psi_dot]` (the robot's convention).
+    pub state: [f64; 4],
+    /// RMS of the true pitch since the release, deg.
+    pub rms_pitch_deg: f64,
+}
+
+impl RobotWorld {
+    /// `body` with its wheels on `wheel_ports`, the motor mount sign, the sign the gyro reads
+    /// the pitch rate with, the fall angle (deg) and a push (`(s after the release, pitch-rate
+    /// change deg/s)`). The robot is held still where it stands until the program first drives
+    /// a wheel.
+    pub fn new(
+        body: RobotBody,
+        wheel_ports: [usize; 2],
+        mount: f64,
+        gyro_sign: f64,
+        fall_angle_deg: f64,
+        push: Option<(f64, f64)>,
+    ) -> RobotWorld {
+        RobotWorld {
+            body,
+            wheel_ports: wheel_ports.map(|p| p.min(2)),
+            mount,
+            gyro_sign,
+            fall_rad: fall_angle_deg.to_radians(),
+            push,
+            released_at_s: None,
+            fell_at_s: None,
+            pushed: false,
+            sum_sq_pitch: 0.0,
+            steps: 0,
+        }
+    }
+
+    fn shaft_deg(&self) -> (f64, f64) {
+        let x = self.body.state();
+        match self.body {
+            RobotBody::Nxtway { .. } => (
+                self.mount * (x[0] - x[1]).to_degrees(),
+                self.mount * (x[2] - x[3]).to_degrees(),
+            ),
+            // The pendulum's shaft is its own state.
+            RobotBody::Pendulum { shaft, .. } => (shaft.angle_deg, shaft.speed_deg_s),
+        }
+    }
+
+    fn state_report(&self) -> RobotWorldState {
+        RobotWorldState {
+            released_at_s: self.released_at_s,
+            fell_at_s: self.fell_at_s,
+            state: self.body.state(),
+            rms_pitch_deg: (self.sum_sq_pitch / self.steps.max(1) as f64).sqrt(),
+        }
+    }
+}
+
+/// What the brick's motors and sensors sit in.
+pub enum World {
+    /// Motors spin free, the robot is held (`virtual.world = "bench"`).
+    Bench(Box<dyn Body>),
+    /// The robot stands on the floor (`virtual.world = "robot"`).
+    Robot(Box<RobotWorld>),
+}
+
+/// A text line captured from the screen, at most this many kept.
+const TEXTS_KEPT: usize = 64;
+
+/// The brick's hardware (see the module documentation).
+pub struct Hardware {
+    pub(super) now_s: f64,
+    /// The tick of the next frame, ms since power-on.
+    pub(super) next_frame_ms: u64,
+    pub(super) battery_mv: u16,
+    pub(super) motor_model: MotorModel,
+    /// `motor_model` at `battery_mv`.
+    pub(super) motor_params: MotorParams,
+    pub(super) outputs: [Output; 3],
+    pub(super) inputs: [Input; 4],
+    pub(super) adc: [u16; 4],
+    pub(super) lowspeed: [LowSpeed; 4],
+    pub(super) gyro: Gyro,
+    pub(super) gyro_port: usize,
+    pub(super) accel_port: usize,
+    pub(super) world: World,
+    pub(super) flash: Flash,
+    pub(super) tones: Vec<(u16, u16)>,
+    /// The screen as 8 text lines.
+    pub(super) screen: [String; 8],
+    /// The last texts drawn (x, y, text).
+    pub(super) texts: std::collections::VecDeque<(i16, i16, String)>,
+}
+
+impl Hardware {
+    /// Resets the outputs and inputs as the firmware does when a program starts or stops:
+    /// motors off (coasting), counts zeroed, sensors unconfigured.
+    pub(super) fn reset_io(&mut self) {
+        let now = self.now_s;
+        for o in &mut self.outputs {
+            let angle = o.motor.angle_deg;
+            *o = Output {
+                motor: o.motor,
+                applied: o.applied,
+                published_deg: o.published_deg,
+                tacho_zero_deg: angle,
+                block_zero_deg: angle,
+                rotation_zero_deg: angle,
+                ..Output::default()
+            };
+        }
+        self.inputs = [Input::configured(0, 0, now); 4];
+        self.lowspeed = Default::default();
+    }
+
+    /// Moves the motors and the world on by `dt_s` (within one frame).
+    pub(super) fn physics(&mut self, dt_s: f64) {
+        match &mut self.world {
+            World::Bench(body) => {
+                for o in &mut self.outputs {
+                    o.motor.step(&self.motor_params, o.drive(), dt_s);
+                }
+                let speeds = self.outputs.map(|o| o.motor.speed_deg_s);
+                body.advance(dt_s, speeds);
+            }
+            World::Robot(robot) => {
+                let [l, r] = robot.wheel_ports;
+                for (p, o) in self.outputs.iter_mut().enumerate() {
+                    if p != l && p != r {
+                        o.motor.step(&self.motor_params, o.drive(), dt_s);
+                    }
+                }
+                let power_of = |d: Drive| match d {
+                    Drive::Power(p) => p,
+                    // A shorted motor and, approximately, a free one: no drive voltage.
+                    Drive::Brake | Drive::Coast => 0.0,
+                };
+                let mean =
+                    (power_of(self.outputs[l].drive()) + power_of(self.outputs[r].drive())) / 2.0;
+                let driven = matches!(self.outputs[l].drive(), Drive::Power(_))
+                    || matches!(self.outputs[r].drive(), Drive::Power(_));
+                if robot.released_at_s.is_none() && driven {
+                    robot.released_at_s = Some(self.now_s);
+                }
+                if let (Some(released), None) = (robot.released_at_s, robot.fell_at_s) {
+                    if let Some((at_s, rate)) = robot.push {
+                        if !robot.pushed && self.now_s - released >= at_s {
+                            robot.body.push(rate.to_radians());
+                            robot.pushed = true;
+                        }
+                    }
+                    let drive = robot.body.drive_for(mean.round() as i32, robot.mount);
+                    robot.body.apply(drive);
+                    robot.body.advance_by(dt_s);
+                    let psi = robot.body.state()[1];
+                    robot.sum_sq_pitch += psi.to_degrees().powi(2);
+                    robot.steps += 1;
+                    if !psi.is_finite() || psi.abs() > robot.fall_rad {
+                        robot.fell_at_s = Some(self.now_s + dt_s);
+                    }
+                }
+                let (angle, speed) = robot.shaft_deg();
+                for p in [l, r] {
+                    self.outputs[p].motor = MotorState {
+                        angle_deg: angle,
+                        speed_deg_s: if robot.fell_at_s.is_some() {
+                            0.0
+                        } else {
+                            speed
+                        },
+                    };
+                }
+            }
+        }
+    }
+
+    /// The rate the gyro senses now, deg/s.
+    fn gyro_rate_deg_s(&self) -> f64 {
+        match &self.world {
+            World::Bench(body) => body.gyro_rate_deg_s(),
+            World::Robot(robot) => {
+                if robot.released_at_s.is_none() || robot.fell_at_s.is_some() {
+                    0.0
+                } else {
+                    robot.gyro_sign * robot.body.state()[3].to_degrees()
+                }
+            }
+        }
+    }
+
+    /// The accelerometer's x, y, z in counts (about 200 per g).
+    pub(super) fn accel_counts(&self) -> [i16; 3] {
+        match &self.world {
+            World::Bench(body) => body.accel_counts(),
+            World::Robot(robot) => {
+                let psi = robot.body.state()[1];
+                [(200.0 * psi.cos()) as i16, (200.0 * psi.sin()) as i16, 0]
+            }
+        }
+    }
+
+    /// The robot world's report, if the brick stands in one.
+    pub fn robot_state(&self) -> Option<RobotWorldState> {
+        match &self.world {
+            World::Robot(r) => Some(r.state_report()),
+            World::Bench(_) => None,
+        }
+    }
+
+    /// The other modules' pass of frame `tick_ms`: encoders published, the input module, the
+    /// output module, then the AVR exchange (PWM on even ticks, A/D on odd ones).
+    pub(super) fn modules(&mut self, tick_ms: u32) {
+        let now = self.now_s;
+        for o in &mut self.outputs {
+            o.published_deg = o.motor.angle_deg;
+        }
+        for i in &mut self.inputs {
+            if i.invalid && now >= i.valid_at_s {
+                i.invalid = false;
+            }
+        }
+        for o in &mut self.outputs {
+            let flags = o.update_flags;
+            if flags != 0 {
+                if flags & 0x08 != 0 {
+                    o.tacho_zero_deg = o.published_deg;
+                }
+                if flags & 0x20 != 0 {
+                    o.block_zero_deg = o.published_deg;
+                }
+                if flags & 0x40 != 0 {
+                    o.rotation_zero_deg = o.published_deg;
+                }
+                o.update_flags = 0;
+            }
+            if o.tacho_limit != 0
+                && o.mode & MOTORON != 0
+                && o.run_state != RUN_IDLE
+                && (o.published_deg - o.tacho_zero_deg).abs() >= f64::from(o.tacho_limit)
+            {
+                o.run_state = RUN_IDLE;
+            }
+            o.pending = Some(o.requested());
+        }
+        if tick_ms.is_multiple_of(2) {
+            for o in &mut self.outputs {
+                o.applied = o.pending;
+            }
+        } else {
+            for p in 0..4 {
+                self.adc[p] = self.sample_adc(p);
+            }
+        }
+    }
+
+    /// What the A/D converter reads on a port now.
+    fn sample_adc(&mut self, port: usize) -> u16 {
+        let t = self.inputs[port].sensor_type;
+        if port == self.gyro_port && !matches!(t, LOWSPEED | LOWSPEED_9V) {
+            let rate = self.gyro_rate_deg_s();
+            self.gyro.read_raw(self.now_s, rate)
+        } else {
+            // Nothing analog connected: the input is pulled up.
+            1023
+        }
+    }
+
+    /// Whether a port's readings are valid now.
+    pub(super) fn input_valid(&self, port: usize) -> bool {
+        let i = &self.inputs[port];
+        self.now_s >= i.valid_at_s && !i.invalid
+    }
+
+    fn flash_status(st: fs::Status) -> u16 {
+        u16::from(st) << 8
+    }
+}
+
+impl Io for Hardware {
+    fn frame(&mut self, tick_ms: u32) {
+        self.modules(tick_ms);
+    }
+
+    fn reset_devices(&mut self) {
+        self.reset_io();
+    }
+
+    fn input(&self, port: usize, field: usize) -> u32 {
+        let i = &self.inputs[port];
+        let raw = self.adc[port];
+        let normalized = super::normalize(i.sensor_type, raw);
+        match field {
+            in_field::TYPE => u32::from(i.sensor_type),
+            in_field::MODE => u32::from(i.mode),
+            in_field::RAW => u32::from(raw),
+            in_field::NORMALIZED => u32::from(normalized),
+            in_field::SCALED => super::scale(i.mode, normalized) as u16 as u32,
+            in_field::INVALID => u32::from(!self.input_valid(port)),
+            _ => 0,
+        }
+    }
+
+    fn set_input(&mut self, port: usize, field: usize, value: u32) {
+        let now = self.now_s;
+        let i = &mut self.inputs[port];
+        match field {
+            in_field::TYPE if value as u8 != i.sensor_type => {
+                *i = Input::configured(value as u8, i.mode, now);
+                self.lowspeed[port] = LowSpeed::default();
+            }
+            in_field::MODE => i.mode = value as u8,
+            in_field::INVALID => i.invalid = value != 0,
+            _ => {}
+        }
+    }
+
+    fn output(&self, port: usize, field: usize) -> u32 {
+        let o = &self.outputs[port];
+        match field {
+            out_field::UPDATE_FLAGS => u32::from(o.update_flags),
+            out_field::MODE => u32::from(o.mode),
+            out_field::POWER => o.power as u8 as u32,
+            out_field::ACTUAL_SPEED => {
+                (o.motor.speed_deg_s / 10.0).clamp(-100.0, 100.0) as i8 as u8 as u32
+            }
+            out_field::TACHO_COUNT => o.count(o.tacho_zero_deg) as u32,
+            out_field::TACHO_LIMIT => o.tacho_limit,
+            out_field::RUN_STATE => u32::from(o.run_state),
+            7 => o.turn_ratio as u8 as u32,
+            8 => u32::from(o.regulation_mode),
+            out_field::BLOCK_TACHO_COUNT => o.count(o.block_zero_deg) as u32,
+            out_field::ROTATION_COUNT => o.count(o.rotation_zero_deg) as u32,
+            f => o.other.get(f).copied().unwrap_or(0),
+        }
+    }
+
+    fn set_output(&mut self, port: usize, field: usize, value: u32) {
+        let o = &mut self.outputs[port];
+        match field {
+            out_field::UPDATE_FLAGS => o.update_flags = value as u8,
+            out_field::MODE => o.mode = value as u8,
+            out_field::POWER => o.power = value as u8 as i8,
+            out_field::TACHO_LIMIT => o.tacho_limit = value,
+            out_field::RUN_STATE => o.run_state = value as u8,
+            7 => o.turn_ratio = value as u8 as i8,
+            8 => o.regulation_mode = value as u8,
+            // Counts and the speed are the firmware's to write.
+            out_field::ACTUAL_SPEED
+            | out_field::TACHO_COUNT
+            | out_field::BLOCK_TACHO_COUNT
+            | out_field::ROTATION_COUNT => {}
+            f => {
+                if let Some(slot) = o.other.get_mut(f) {
+                    *slot = value;
+                }
+            }
+        }
+    }
+
+    fn battery_mv(&self) -> u16 {
+        self.battery_mv
+    }
+
+    fn button(&mut self, _index: u8, _reset: bool) -> (bool, u8) {
+        (false, 0)
+    }
+
+    fn play_tone(&mut self, _tick_ms: u32, frequency_hz: u16, duration_ms: u16, _volume: u8) {
+        self.tones.push((frequency_hz, duration_ms));
+    }
+
+    fn draw_text(&mut self, x: i16, y: i16, text: &str, clear: bool) {
+        if clear {
+            self.clear_screen();
+        }
+        crate::vm::io::place_text(&mut self.screen, x, y, text);
+        if self.texts.len() == TEXTS_KEPT {
+            self.texts.pop_front();
+        }
+        self.texts.push_back((x, y, text.to_string()));
+    }
+
+    fn clear_screen(&mut self) {
+        self.screen = Default::default();
+    }
+
+    fn file_open_write(&mut self, name: &str, size: u32) -> Result<u8, u16> {
+        self.flash
+            .open_write(name, size, false, true)
+            .map_err(Hardware::flash_status)
+    }
+
+    fn file_open_read(&mut self, name: &str) -> Result<(u8, u32), u16> {
+        self.flash.open_read(name).map_err(Hardware::flash_status)
+    }
+
+    fn file_open_append(&mut self, name: &str) -> Result<(u8, u32), u16> {
+        self.flash.open_append(name).map_err(Hardware::flash_status)
+    }
+
+    fn file_read(&mut self, handle: u8, len: u32) -> (u16, Vec<u8>) {
+        match self.flash.read(handle, len as usize) {
+            Ok((data, st)) => (Hardware::flash_status(st), data),
+            Err(st) => (Hardware::flash_status(st), Vec::new()),
+        }
+    }
+
+    fn file_write(&mut self, handle: u8, bytes: &[u8]) -> (u16, u32) {
+        match self.flash.write(handle, bytes) {
+            Ok((n, st)) => (Hardware::flash_status(st), n as u32),
+            Err(st) => (Hardware::flash_status(st), 0),
+        }
+    }
+
+    fn file_close(&mut self, handle: u8) -> u16 {
+        match self.flash.close(handle) {
+            Ok(()) => file_status::SUCCESS,
+            Err(st) => Hardware::flash_status(st),
+        }
+    }
+
+    fn file_delete(&mut self, name: &str) -> u16 {
+        match self.flash.delete(name) {
+            Ok(()) => file_status::SUCCESS,
+            Err(st) => Hardware::flash_status(st),
+        }
+    }
+}
