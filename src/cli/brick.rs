@@ -179,6 +179,10 @@ enum BrickSub {
         /// Address to listen on (loopback by default)
         #[arg(long, default_value = "127.0.0.1:2727", value_name = "ADDR")]
         listen: String,
+        /// With virtual.world = "robot": stand the robot a tune result was made for (its config,
+        /// and its template's gyro convention)
+        #[arg(long, value_name = "FILE")]
+        result: Option<std::path::PathBuf>,
     },
 }
 
@@ -307,7 +311,8 @@ pub fn run(cmd: &BrickCommand) -> anyhow::Result<()> {
             config,
             sim,
             listen,
-        } => serve(config, *sim, listen),
+            result,
+        } => serve(config, *sim, listen, result.as_deref()),
     }
 }
 
@@ -445,15 +450,39 @@ fn info(config: &ConfigArgs, brick: &BrickArgs, json: bool) -> anyhow::Result<()
     Ok(())
 }
 
-fn serve(config: &ConfigArgs, sim: bool, listen: &str) -> anyhow::Result<()> {
+fn serve(
+    config: &ConfigArgs,
+    sim: bool,
+    listen: &str,
+    result: Option<&std::path::Path>,
+) -> anyhow::Result<()> {
     if !sim {
         bail!("brick serve only serves the virtual brick: add --sim (to share a real brick, use nxt-python's nxt-server)");
     }
-    let config = config.load()?;
+    let (config, template) = match result {
+        Some(path) => {
+            let w = config.load_with_result(path)?;
+            (w.config, w.result.template)
+        }
+        None => {
+            let c = config.load()?;
+            let t = c.deploy.template;
+            (c, t)
+        }
+    };
     let listener = TcpListener::bind(listen).with_context(|| format!("listening on {listen}"))?;
     let addr = listener.local_addr()?;
-    let firmware = Arc::new(Mutex::new(Firmware::from_config(&config)));
-    println!("serving the virtual brick on {addr} (nxt-server protocol; Ctrl-C stops)");
+    let mut firmware = Firmware::from_config(&config);
+    nxtbal::workflows::world::apply(&mut firmware, &config, template, None)
+        .map_err(|e| anyhow::anyhow!("virtual.world = \"robot\": {e}"))?;
+    let firmware = Arc::new(Mutex::new(firmware));
+    println!(
+        "serving the virtual brick on {addr} (nxt-server protocol; world: {}; Ctrl-C stops)",
+        match config.virtual_brick.world {
+            nxtbal::io::config::WorldKind::Bench => "bench, the robot held",
+            nxtbal::io::config::WorldKind::Robot => "the robot on the floor",
+        }
+    );
     let _ = std::io::stdout().flush();
     let stop = Arc::new(AtomicBool::new(false));
     let options = server::ServeOptions {

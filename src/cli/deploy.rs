@@ -74,42 +74,7 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
         },
     };
     let (gains, source) = match (&args.result, &with_result, &args.gains, kind) {
-        (Some(path), Some(w), _, _) => {
-            let r = &w.result;
-            if r.template != kind {
-                bail!(
-                    "{} holds {} gains for the {} template; --template {} takes {}: drop \
-                     --template, or give --gains",
-                    path.display(),
-                    r.gains.len(),
-                    r.template.name(),
-                    kind.name(),
-                    gain_names(kind).len()
-                );
-            }
-            let mut values = r.gain_values();
-            if kind == TemplateKind::Seed && values.len() == 3 {
-                eprintln!(
-                    "note: {} has an integral gain {} that the seed template does not use",
-                    path.display(),
-                    values[2]
-                );
-                values.truncate(2);
-            }
-            let bytes = std::fs::read(path)?;
-            let sha256: String = Sha256::digest(&bytes)
-                .iter()
-                .map(|b| format!("{b:02x}"))
-                .collect();
-            (
-                values,
-                GainSource::ResultFile {
-                    path: path.display().to_string(),
-                    sha256,
-                    config_hash: r.config_hash.clone(),
-                },
-            )
-        }
+        (Some(path), Some(w), _, _) => result_gains(path, &w.result, kind)?,
         (_, _, Some(list), _) => (list.0.clone(), GainSource::CommandLine),
         (_, _, None, TemplateKind::Servo) => {
             // The robot file's own robot and weights; the published NXTway-GS on a seed file.
@@ -284,6 +249,48 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// The gains a tune result holds for `kind` (a seed result's integral gain dropped, with a
+/// note) and where they come from (the file and its SHA-256).
+pub(super) fn result_gains(
+    path: &std::path::Path,
+    r: &nxtbal::io::result::TuneResult,
+    kind: TemplateKind,
+) -> anyhow::Result<(Vec<f64>, GainSource)> {
+    if r.template != kind {
+        bail!(
+            "{} holds {} gains for the {} template; --template {} takes {}: drop \
+             --template, or give --gains",
+            path.display(),
+            r.gains.len(),
+            r.template.name(),
+            kind.name(),
+            gain_names(kind).len()
+        );
+    }
+    let mut values = r.gain_values();
+    if kind == TemplateKind::Seed && values.len() == 3 {
+        eprintln!(
+            "note: {} has an integral gain {} that the seed template does not use",
+            path.display(),
+            values[2]
+        );
+        values.truncate(2);
+    }
+    let bytes = std::fs::read(path)?;
+    let sha256: String = Sha256::digest(&bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    Ok((
+        values,
+        GainSource::ResultFile {
+            path: path.display().to_string(),
+            sha256,
+            config_hash: r.config_hash.clone(),
+        },
+    ))
 }
 
 fn compile_error(e: NbcError, out: Option<&PathBuf>, nxc_name: &str) -> anyhow::Error {

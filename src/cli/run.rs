@@ -167,8 +167,12 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
         bail!("--duration {} must be positive", args.duration);
     }
     // A result gives the program's settings (its name, ports, period) as it was tuned for.
-    let config = match &args.result {
-        Some(path) => args.config.load_with_result(path)?.config,
+    let with_result = match &args.result {
+        Some(path) => Some(args.config.load_with_result(path)?),
+        None => None,
+    };
+    let config = match &with_result {
+        Some(w) => w.config.clone(),
         None => args.config.load()?,
     };
     let mode = if args.host_loop {
@@ -211,6 +215,49 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
     }
     let conn = args.brick.open(&config)?;
     let mut brick = nxtbal::nxt::brick::Brick::new(conn.transport);
+    let in_process = conn.virtual_brick.clone();
+    if let (Mode::Program(name), Some(fw), Some(w), Some(path)) =
+        (&mode, &in_process, &with_result, &args.result)
+    {
+        // The in-process brick starts empty: deploy R's program to it first, and stand it in
+        // the robot R was tuned for (with --push, pushed).
+        let template = w.result.template;
+        nxtbal::workflows::world::apply(
+            &mut fw.lock().unwrap_or_else(|e| e.into_inner()),
+            &config,
+            template,
+            args.push.map(|t| (t, config.run.push_rate_deg_s)),
+        )
+        .map_err(|e| anyhow::anyhow!("virtual.world = \"robot\": {e}"))?;
+        let (gains, source) = super::deploy::result_gains(path, &w.result, template)?;
+        let program = nxtbal::nxc::generate::balance_program(
+            template,
+            &gains,
+            &source,
+            &config,
+            &nxtbal::io::utc_now_iso(),
+        )
+        .context("generating the NXC program")?;
+        let compiled = nxtbal::nxc::nbc::Nbc::locate(&config.deploy.nbc_path)?
+            .compile(&program.source, "nxtbal_run.nxc")
+            .context("compiling the program")?;
+        nxtbal::nxc::upload::install(&mut brick, name, &compiled.rxe, &mut |_, _, _| {})
+            .with_context(|| format!("deploying {name} to the in-process virtual brick"))?;
+        if !args.json {
+            eprintln!(
+                "deployed {name} ({} template, from {}) to the in-process virtual brick; world: {}",
+                template.name(),
+                path.display(),
+                match config.virtual_brick.world {
+                    nxtbal::io::config::WorldKind::Bench =>
+                        "bench (the robot is held: --set virtual.world='\"robot\"' stands it on the floor)",
+                    nxtbal::io::config::WorldKind::Robot => "the robot on the floor",
+                }
+            );
+        }
+    } else if args.push.is_some() {
+        bail!("--push on a brick: only the in-process virtual brick (--brick sim --result R) can push its robot");
+    }
     if let Mode::Program(name) = &mode {
         // Starting a missing program fails with an opaque status; say what is wrong instead.
         let present = brick
@@ -224,8 +271,9 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
             if matches!(args.brick.spec(&config)?, BrickSpec::Sim) {
                 bail!(
                     "program {name} is not on the brick: the in-process virtual brick (--brick \
-                     sim) forgets its flash when a command ends. Serve it (nxtbal brick serve \
-                     --sim), then deploy and run on --brick tcp:127.0.0.1:2727"
+                     sim) starts empty. Give --result {result} to deploy its program first, or \
+                     serve the brick (nxtbal brick serve --sim), deploy, and run on --brick \
+                     tcp:127.0.0.1:2727"
                 );
             }
             bail!(
@@ -273,14 +321,39 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
     );
     status.finish_and_clear();
     let report = result.map_err(|e| super::experiments::capture_failed(e, &csv_path))?;
+    let world = in_process
+        .as_ref()
+        .and_then(|fw| fw.lock().unwrap_or_else(|e| e.into_inner()).robot_state());
+    let balance = nxtbal::workflows::run_brick::balance_report(&taken, &report, world);
+    let fault = in_process.as_ref().and_then(|fw| {
+        let fw = fw.lock().unwrap_or_else(|e| e.into_inner());
+        match fw.last_outcome().map(|o| o.end.clone()) {
+            Some(nxtbal::virtual_brick::ProgramEnd::Faulted(f)) => Some(f.to_string()),
+            Some(nxtbal::virtual_brick::ProgramEnd::NotLoaded(e)) => Some(e),
+            _ => None,
+        }
+    });
+    if let Some(f) = &fault {
+        eprintln!("the program stopped with an error on the virtual brick: {f}");
+    }
     let verdict = brick_verdict(&taken, &report, config.deploy.fall_time_ms);
     let [svg, png] = brick_chart(&taken, &brick.describe(), &verdict).write(&dir, "run")?;
     if args.json {
         let mut j = serde_json::to_value(&report)?;
         j["out_dir"] = serde_json::json!(dir);
         j["verdict"] = serde_json::json!(verdict);
-        // The period the program (or the host loop) runs at, as deployed.
-        j["loop_period_ms"] = serde_json::json!(config.deploy.loop_period_ms);
+        // The period the program (or the host loop) runs at: as deployed, or as achieved
+        // where the brick can tell.
+        j["loop_period_ms"] = serde_json::json!(balance
+            .achieved_loop_period_ms
+            .unwrap_or(f64::from(config.deploy.loop_period_ms)));
+        j["deployed_loop_period_ms"] = serde_json::json!(config.deploy.loop_period_ms);
+        j["stayed_up"] = serde_json::json!(balance.stayed_up);
+        j["fell_at_s"] = serde_json::json!(balance.fell_at_s);
+        j["rms_pitch_deg"] = serde_json::json!(balance.rms_pitch_deg);
+        j["max_power"] = serde_json::json!(balance.max_power);
+        j["report_source"] = serde_json::json!(balance.source);
+        j["fault"] = serde_json::json!(fault);
         println!("{j}");
         return Ok(());
     }
@@ -303,6 +376,25 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
         report.period_ms_max
     );
     println!("verdict       {verdict}");
+    if matches!(mode, Mode::Program(_)) {
+        println!(
+            "balance       {} ({}): rms pitch {:.2} deg, max power {} %{}",
+            match balance.fell_at_s {
+                Some(t) => format!("fell at {t:.2} s"),
+                None if balance.stayed_up => "stayed up".to_string(),
+                None => "never drove the wheels".to_string(),
+            },
+            balance.source,
+            balance.rms_pitch_deg,
+            balance.max_power,
+            balance
+                .achieved_loop_period_ms
+                .map_or(String::new(), |p| format!(
+                    ", loop period {p:.2} ms (deployed {} ms)",
+                    config.deploy.loop_period_ms
+                ))
+        );
+    }
     print_files(&[csv_path, png, svg]);
     Ok(())
 }

@@ -359,6 +359,21 @@ pub struct VirtualBrick {
     pub gyro: VirtualGyro,
     /// How `nxtbal brick serve --sim` treats its clients.
     pub server: VirtualServer,
+    /// What the brick sits in: `bench` (motors spin free, the robot is held) or `robot` (the
+    /// config's robot stands on the floor and its wheels are motors `deploy.left_motor_port` and
+    /// `deploy.right_motor_port`).
+    pub world: WorldKind,
+}
+
+/// What the virtual brick sits in (`virtual.world`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum WorldKind {
+    /// Motors spin free and the robot is held still: what `motor-test` and `gyro-idle` need.
+    #[default]
+    Bench,
+    /// The robot of the config stands on the floor: a deployed program balances it (or not).
+    Robot,
 }
 
 /// The served virtual brick's session rules.
@@ -390,6 +405,7 @@ impl Default for VirtualBrick {
             motor: VirtualMotor::default(),
             gyro: VirtualGyro::default(),
             server: VirtualServer::default(),
+            world: WorldKind::Bench,
         }
     }
 }

@@ -125,6 +125,10 @@ pub struct RobotWorld {
     pushed: bool,
     sum_sq_pitch: f64,
     steps: u64,
+    max_power: i32,
+    /// The program's writes to the left wheel's output (count, first and last time, s) since
+    /// the release: one a loop.
+    writes: (u64, f64, f64),
 }
 
 /// What the robot world saw, for a report.
@@ -138,6 +142,11 @@ pub struct RobotWorldState {
     pub state: [f64; 4],
     /// RMS of the true pitch since the release, deg.
     pub rms_pitch_deg: f64,
+    /// The largest |power| the wheels were driven at, %.
+    pub max_power: i32,
+    /// The mean interval between the program's writes to the left wheel's output since the
+    /// release (the loop period the program achieves), ms; None before two writes.
+    pub loop_period_ms: Option<f64>,
 }
 
 impl RobotWorld {
@@ -165,6 +174,8 @@ impl RobotWorld {
             pushed: false,
             sum_sq_pitch: 0.0,
             steps: 0,
+            max_power: 0,
+            writes: (0, 0.0, 0.0),
         }
     }
 
@@ -186,6 +197,9 @@ impl RobotWorld {
             fell_at_s: self.fell_at_s,
             state: self.body.state(),
             rms_pitch_deg: (self.sum_sq_pitch / self.steps.max(1) as f64).sqrt(),
+            max_power: self.max_power,
+            loop_period_ms: (self.writes.0 >= 2)
+                .then(|| 1000.0 * (self.writes.2 - self.writes.1) / (self.writes.0 - 1) as f64),
         }
     }
 }
@@ -283,6 +297,7 @@ impl Hardware {
                             robot.pushed = true;
                         }
                     }
+                    robot.max_power = robot.max_power.max(mean.abs().round() as i32);
                     let drive = robot.body.drive_for(mean.round() as i32, robot.mount);
                     robot.body.apply(drive);
                     robot.body.advance_by(dt_s);
@@ -469,6 +484,21 @@ impl Io for Hardware {
     }
 
     fn set_output(&mut self, port: usize, field: usize, value: u32) {
+        if let World::Robot(robot) = &mut self.world {
+            if field == out_field::UPDATE_FLAGS
+                && value != 0
+                && port == robot.wheel_ports[0]
+                && robot.released_at_s.is_some()
+            {
+                let now = self.now_s;
+                let w = &mut robot.writes;
+                if w.0 == 0 {
+                    w.1 = now;
+                }
+                w.0 += 1;
+                w.2 = now;
+            }
+        }
         let o = &mut self.outputs[port];
         match field {
             out_field::UPDATE_FLAGS => o.update_flags = value as u8,

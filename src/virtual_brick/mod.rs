@@ -346,6 +346,11 @@ impl Firmware {
         self.hw_mut().world = World::Robot(Box::new(robot));
     }
 
+    /// Replaces the gyro (e.g. by the one `run --sim` simulates), with the seed of its noise.
+    pub fn set_gyro(&mut self, params: GyroParams, seed: u64) {
+        self.hw_mut().gyro = Gyro::new(params, seed);
+    }
+
     /// The robot world's state, when the brick stands in one.
     pub fn robot_state(&self) -> Option<RobotWorldState> {
         self.hw().robot_state()

@@ -32,6 +32,9 @@ pub enum OpenError {
         /// What was found on USB, and what to do.
         diagnosis: Diagnosis,
     },
+    /// The virtual brick's world does not fit the config.
+    #[error("virtual.world = \"robot\": {0}")]
+    World(String),
     /// The link could not be opened.
     #[error("cannot open the brick at {spec}")]
     Transport {
@@ -53,6 +56,8 @@ pub fn open(spec: &BrickSpec, config: &Config) -> Result<Connection, OpenError> 
     match spec {
         BrickSpec::Sim => {
             let vb = VirtualBrick::from_config(config);
+            super::world::apply(&mut vb.firmware(), config, config.deploy.template, None)
+                .map_err(OpenError::World)?;
             let clock = Box::new(vb.clock());
             let shared = vb.shared();
             Ok(Connection {

@@ -12,6 +12,7 @@ pub mod motor_test;
 pub mod run_brick;
 pub mod run_nxtway;
 pub mod run_sim;
+pub mod world;
 
 use crate::nxt::brick::{Brick, BrickError};
 use crate::nxt::clock::Clock;

@@ -242,3 +242,81 @@ impl Drop for RunGuard<'_> {
         }
     }
 }
+
+/// How a balancing program did, in the terms of `run --sim`'s report.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct BalanceReport {
+    /// Whether the robot stayed up the whole run.
+    pub stayed_up: bool,
+    /// When it fell, s after the program started balancing (the release).
+    pub fell_at_s: Option<f64>,
+    /// RMS pitch while balancing, deg.
+    pub rms_pitch_deg: f64,
+    /// The largest |power| the wheels were driven at, %.
+    pub max_power: i32,
+    /// The loop period the program achieved, ms (None when the brick cannot tell).
+    pub achieved_loop_period_ms: Option<f64>,
+    /// Where the figures come from: `robot world` (the virtual brick's true robot) or
+    /// `telemetry` (estimated from the records: the gyro integrated from its reading at rest,
+    /// the fall from the program's own stop after its motors stayed at full power).
+    pub source: &'static str,
+}
+
+/// The report of a program run from its records, or from the virtual brick's robot world
+/// when the brick stands in one.
+pub fn balance_report(
+    samples: &[BrickSample],
+    report: &BrickRunReport,
+    world: Option<crate::virtual_brick::RobotWorldState>,
+) -> BalanceReport {
+    let max_power = samples.iter().map(|s| s.power.abs()).max().unwrap_or(0);
+    if let Some(w) = world {
+        let fell_at_s = match (w.released_at_s, w.fell_at_s) {
+            (Some(r), Some(f)) => Some(f - r),
+            _ => None,
+        };
+        return BalanceReport {
+            stayed_up: w.released_at_s.is_some() && fell_at_s.is_none(),
+            fell_at_s,
+            rms_pitch_deg: w.rms_pitch_deg,
+            max_power: w.max_power.max(max_power),
+            achieved_loop_period_ms: w.loop_period_ms,
+            source: "robot world",
+        };
+    }
+    // Released when the program first drives the wheels; the gyro's reading at rest before.
+    let release = samples.iter().position(|s| s.power != 0);
+    let (rms, fell) = match release {
+        None => (0.0, None),
+        Some(i) => {
+            let rest = &samples[..i.max(1)];
+            let offset =
+                rest.iter().map(|s| f64::from(s.gyro_raw)).sum::<f64>() / rest.len() as f64;
+            let (mut pitch, mut sum_sq, mut n) = (0.0, 0.0, 0usize);
+            for w in samples[i..].windows(2) {
+                pitch += (f64::from(w[0].gyro_raw) - offset) * (w[1].t_s - w[0].t_s);
+                sum_sq += pitch * pitch;
+                n += 1;
+            }
+            // A program that stopped itself fell when its power last reached ±100.
+            let fell = report.program_ended.then(|| {
+                let run = &samples[i..];
+                let last_unsaturated = run.iter().rposition(|s| s.power.abs() < 100);
+                let at = match last_unsaturated {
+                    Some(k) if k + 1 < run.len() => run[k + 1].t_s,
+                    _ => run.last().map_or(0.0, |s| s.t_s),
+                };
+                at - samples[i].t_s
+            });
+            ((sum_sq / n.max(1) as f64).sqrt(), fell)
+        }
+    };
+    BalanceReport {
+        stayed_up: release.is_some() && fell.is_none(),
+        fell_at_s: fell,
+        rms_pitch_deg: rms,
+        max_power,
+        achieved_loop_period_ms: None,
+        source: "telemetry",
+    }
+}

@@ -1,0 +1,80 @@
+//! The virtual brick's world (`virtual.world`): on the bench, or standing in the config's robot.
+//!
+//! With `"robot"`, the robot that `run --sim` simulates for the config and template (the
+//! NXTway-GS robot of a robot file, the seed's pendulum otherwise) stands on the floor at
+//! `run.initial_pitch_deg`, held still until the program first drives a wheel (the user lets
+//! go when the balancing loop starts); its wheels are `deploy.left_motor_port` and
+//! `deploy.right_motor_port`, its gyro is the one `run --sim` uses, on `virtual.gyro_port`, and
+//! its battery is the robot's.
+
+use crate::control::deployed::ProgramSettings;
+use crate::control::driver::{Plant, RobotBody};
+use crate::io::config::{Config, ModelKind, TemplateKind, WorldKind};
+use crate::model::gyro::GyroParams;
+use crate::model::nxtway::NxtwayParams;
+use crate::virtual_brick::{Firmware, RobotWorld};
+
+/// A push in the robot world: `(s after the release, pitch-rate change deg/s)`.
+pub type WorldPush = (f64, f64);
+
+/// The plant `run --sim` simulates for `config`.
+pub fn plant_of(config: &Config) -> Plant {
+    match (&config.robot, config.kind()) {
+        (Some(robot), ModelKind::Nxtway) => Plant::Nxtway(NxtwayParams::from_robot(robot)),
+        _ => super::run_sim::pendulum(config, false),
+    }
+}
+
+/// Puts `firmware` in the world `config.virtual_brick.world` names, for a program of
+/// `template`, with an optional push.
+pub fn apply(
+    firmware: &mut Firmware,
+    config: &Config,
+    template: TemplateKind,
+    push: Option<WorldPush>,
+) -> Result<(), String> {
+    if config.virtual_brick.world == WorldKind::Bench {
+        return Ok(());
+    }
+    let port = |name: &str, key: &str| {
+        super::parse_motor_port(name)
+            .map(usize::from)
+            .map_err(|e| format!("deploy.{key}: {e}"))
+    };
+    let wheels = [
+        port(&config.deploy.left_motor_port, "left_motor_port")?,
+        port(&config.deploy.right_motor_port, "right_motor_port")?,
+    ];
+    if wheels[0] == wheels[1] {
+        return Err(format!(
+            "deploy.right_motor_port: `{}` is the left motor's port too; a robot has two wheels",
+            config.deploy.right_motor_port
+        ));
+    }
+    if config.deploy.gyro_port != config.virtual_brick.gyro_port {
+        return Err(format!(
+            "virtual.gyro_port = {} but the program reads its gyro on deploy.gyro_port = {}: \
+             make them the same for virtual.world = \"robot\"",
+            config.virtual_brick.gyro_port, config.deploy.gyro_port
+        ));
+    }
+    let plant = plant_of(config);
+    let settings = ProgramSettings::from_deploy(&config.deploy);
+    let (body, battery_mv, mount) =
+        RobotBody::new(&plant, config.run.initial_pitch_deg.to_radians(), &settings);
+    let gyro_sign = body.gyro_sign(template == TemplateKind::Seed);
+    let (gyro, _) = GyroParams::for_run(config);
+    firmware.set_gyro(gyro, config.virtual_brick.seed ^ 0x776f_726c);
+    firmware.set_robot(
+        RobotWorld::new(
+            body,
+            wheels,
+            mount,
+            gyro_sign,
+            config.run.fall_angle_deg,
+            push,
+        ),
+        battery_mv.round().clamp(0.0, f64::from(u16::MAX)) as u16,
+    );
+    Ok(())
+}
