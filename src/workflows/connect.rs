@@ -128,6 +128,7 @@ mod tests {
         match open(&BrickSpec::default(), &Config::seed()) {
             Err(OpenError::NoUsbBrick { diagnosis }) => assert!(!diagnosis.hint().is_empty()),
             Err(OpenError::Transport { spec, .. }) => assert_eq!(spec, "usb"),
+            Err(e @ OpenError::World(_)) => panic!("a USB brick has no virtual world: {e}"),
             Ok(c) => {
                 assert!(c.virtual_brick.is_none() && c.transport.describe().starts_with("usb"))
             }
