@@ -122,12 +122,6 @@ fn capture_on_brick(
     csv_name: &str,
     timeout_s: f64,
 ) -> anyhow::Result<Vec<u8>> {
-    if conn.virtual_brick.is_some() {
-        anyhow::bail!(
-            "the virtual brick cannot run NXC programs yet, so --on-brick needs a real brick \
-             (--brick usb, bt:PATH, or tcp:HOST:PORT to an nxt-server); drop --on-brick to poll over the link"
-        );
-    }
     let name = on_brick_program_name(program.kind);
     nxtbal::nxc::check_program_name(&name).map_err(anyhow::Error::msg)?;
     let nbc = nxtbal::nxc::nbc::Nbc::locate(&config.deploy.nbc_path)?;
