@@ -485,6 +485,17 @@ impl Io for Hardware {
 
     fn set_output(&mut self, port: usize, field: usize, value: u32) {
         if let World::Robot(robot) = &mut self.world {
+            let o = &self.outputs[port];
+            if field == out_field::UPDATE_FLAGS
+                && value != 0
+                && robot.wheel_ports.contains(&port)
+                && robot.released_at_s.is_none()
+                && o.mode & MOTORON != 0
+                && o.run_state != RUN_IDLE
+            {
+                // The program drives a wheel for the first time: the user lets go.
+                robot.released_at_s = Some(self.now_s);
+            }
             if field == out_field::UPDATE_FLAGS
                 && value != 0
                 && port == robot.wheel_ports[0]

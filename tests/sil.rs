@@ -1,0 +1,313 @@
+//! Software in the loop (issue 11, items 5–7): the programs `deploy` ships, compiled by nbc,
+//! running on the virtual brick's VM with `virtual.world = "robot"`, against `run --sim`'s
+//! model of the same program on the same robot. The independent side of each comparison is the
+//! other simulation: the VM runs nbc's bytecode with the firmware's timing and IO latencies,
+//! the driver runs the Rust re-implementation of the template (`control::deployed`).
+
+use nxtbal::control::servo::LqrDesign;
+use nxtbal::io::config::{Config, TemplateKind};
+use nxtbal::model::nxtway::{NxtwayParams, RobotConfig};
+use nxtbal::model::Gains;
+use nxtbal::nxc::generate::{balance_program, GainSource};
+use nxtbal::nxc::nbc::Nbc;
+use nxtbal::virtual_brick::{Firmware, ProgramEnd};
+use nxtbal::workflows::run_nxtway::{run_robot, Program, RobotRunOptions};
+use nxtbal::workflows::run_sim::{run_sim, RunReport, RunSample, RunSimOptions};
+use nxtbal::workflows::world;
+
+fn data(name: &str) -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("data")
+        .join(name)
+}
+
+/// A config file with `overrides`, in the robot world.
+fn config(file: &str, overrides: &[&str]) -> Config {
+    let mut o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+    o.push("virtual.world=\"robot\"".into());
+    Config::load(&data(file), &o).unwrap()
+}
+
+/// The noise-free gyro of the agreement tests: no white noise, no drift, a whole-count offset.
+const QUIET_GYRO: [&str; 4] = [
+    "virtual.gyro.noise_std_counts=0.0",
+    "virtual.gyro.drift_counts_per_min=0.0",
+    "virtual.gyro.offset_counts=600.0",
+    "virtual.gyro.counts_per_deg_s=1.0",
+];
+
+fn compile(config: &Config, kind: TemplateKind, gains: &[f64]) -> Vec<u8> {
+    let program = balance_program(kind, gains, &GainSource::CommandLine, config, "test").unwrap();
+    Nbc::locate("")
+        .expect("nbc is installed")
+        .compile(&program.source, "sil.nxc")
+        .expect("nbc compiles the template")
+        .rxe
+}
+
+/// What the program did in the robot world.
+struct SilRun {
+    /// Pitch (deg) every 1 ms after the release, with its time since the release (s).
+    trace: Vec<(f64, f64)>,
+    state: nxtbal::virtual_brick::RobotWorldState,
+    end: Option<ProgramEnd>,
+}
+
+/// Runs `rxe` on a virtual brick standing in the config's robot for `duration_s` after the
+/// release (or until the program ends), pushed as `push` says.
+fn run_in_world(
+    config: &Config,
+    kind: TemplateKind,
+    rxe: &[u8],
+    duration_s: f64,
+    push: Option<(f64, f64)>,
+) -> SilRun {
+    let mut fw = Firmware::from_config(config);
+    world::apply(&mut fw, config, kind, push).unwrap();
+    fw.flash_mut().put("nxtbal.rxe", rxe).unwrap();
+    let mut start = vec![0x80, 0x00];
+    start.extend(b"nxtbal.rxe");
+    start.resize(22, 0);
+    fw.handle(&start);
+    assert_eq!(fw.program(), Some("nxtbal.rxe"), "{:?}", fw.last_outcome());
+    let mut trace = Vec::new();
+    for ms in 1..((duration_s + 30.0) * 1000.0) as u64 {
+        fw.advance_to(ms as f64 / 1000.0);
+        let s = fw.robot_state().unwrap();
+        if let Some(r) = s.released_at_s {
+            let t = fw.now_s() - r;
+            trace.push((t, s.state[1].to_degrees()));
+            if t >= duration_s {
+                break;
+            }
+        }
+        if fw.program().is_none() {
+            break;
+        }
+    }
+    SilRun {
+        trace,
+        state: fw.robot_state().unwrap(),
+        end: fw.last_outcome().map(|o| o.end.clone()),
+    }
+}
+
+/// `run --sim` of the same program: its report and its loops.
+fn run_model(
+    config: &Config,
+    program: Program,
+    duration_s: f64,
+    push_at_s: Option<f64>,
+) -> (RunReport, Vec<RunSample>) {
+    let mut samples = Vec::new();
+    let report = match (&program, &config.robot) {
+        (Program::Seed(g), None) => run_sim(
+            config,
+            &RunSimOptions {
+                gains: *g,
+                duration_s,
+                settings: config.run.clone(),
+                push_at_s,
+                held: false,
+            },
+            &mut |s: &RunSample| samples.push(s.clone()),
+        ),
+        _ => run_robot(
+            &NxtwayParams::from_robot(config.robot.as_ref().unwrap()),
+            config,
+            &RobotRunOptions {
+                program,
+                duration_s,
+                push_at_s,
+            },
+            &mut |s: &RunSample| samples.push(s.clone()),
+        ),
+    };
+    (report, samples)
+}
+
+/// The largest |difference| of the pitch traces at the model's loop times, deg, and the
+/// model's largest |pitch|.
+fn trace_difference(sil: &SilRun, model: &[RunSample]) -> (f64, f64) {
+    let mut worst: f64 = 0.0;
+    let mut peak: f64 = 0.0;
+    for s in model {
+        let i = (s.t_s * 1000.0).round() as usize;
+        if let Some(&(_, pitch)) = sil.trace.get(i.saturating_sub(1)) {
+            worst = worst.max((pitch - s.pitch_deg).abs());
+            peak = peak.max(s.pitch_deg.abs());
+        }
+    }
+    (worst, peak)
+}
+
+fn servo_gains(config: &Config) -> [f64; 5] {
+    let robot = RobotConfig::from_config(config).unwrap();
+    robot.lqr.design(&robot.params).unwrap().vector()
+}
+
+#[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
+fn the_servo_program_stays_up_for_60_s_and_after_a_push_as_run_sim_predicts() {
+    let config = config("nxtway-gs.toml", &[]);
+    let gains = servo_gains(&config);
+    let rxe = compile(&config, TemplateKind::Servo, &gains);
+    let push_rate = config.run.push_rate_deg_s;
+    let sil = run_in_world(
+        &config,
+        TemplateKind::Servo,
+        &rxe,
+        60.0,
+        Some((30.0, push_rate)),
+    );
+    let g = nxtbal::control::servo::ServoGains::from_vector(gains);
+    let (model, _) = run_model(&config, Program::Servo(g), 60.0, Some(30.0));
+    assert!(model.stayed_up, "run --sim: {model:?}");
+    assert_eq!(sil.state.fell_at_s, None, "{:?}", sil.state);
+    assert!(sil.trace.last().unwrap().0 >= 60.0 - 1e-9);
+    assert!(sil.end.is_none(), "still running: {:?}", sil.end);
+    // The push at 30 s shows in the trace, and the robot recovers from it.
+    let peak = |from: f64, to: f64| {
+        sil.trace
+            .iter()
+            .filter(|(t, _)| (from..to).contains(t))
+            .fold(0.0f64, |m, (_, p)| m.max(p.abs()))
+    };
+    assert!(
+        peak(30.0, 31.0) > 2.0 * peak(29.0, 30.0),
+        "pushed: {} vs {}",
+        peak(30.0, 31.0),
+        peak(29.0, 30.0)
+    );
+    assert!(peak(55.0, 60.0) < peak(30.0, 31.0) / 2.0);
+    // Balancing, not just standing: both keep the pitch within a degree RMS.
+    assert!(sil.state.rms_pitch_deg < 1.0, "{:?}", sil.state);
+    assert!(model.rms_pitch_deg < 1.0, "{model:?}");
+    let period = sil.state.loop_period_ms.unwrap();
+    assert!(
+        (period - f64::from(config.deploy.loop_period_ms)).abs() < 0.05,
+        "the VM runs the 4 ms loop at {period} ms"
+    );
+}
+
+#[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
+fn the_seed_program_falls_on_the_seed_pendulum_as_run_sim_predicts() {
+    let config = config("simplebalance.toml", &[]);
+    let gains = Gains::state_feedback(19_800.0, 630.0);
+    let rxe = compile(&config, TemplateKind::Seed, &[gains.k1, gains.k2]);
+    let sil = run_in_world(&config, TemplateKind::Seed, &rxe, 10.0, None);
+    let (model, _) = run_model(&config, Program::Seed(gains), 10.0, None);
+    let (Some(fell_model), Some(fell_vm)) = (model.fell_at_s, sil.state.fell_at_s) else {
+        panic!("both fall: run --sim {model:?}, VM {:?}", sil.state);
+    };
+    let fell_vm = fell_vm - sil.state.released_at_s.unwrap();
+    assert!(
+        (fell_vm - fell_model).abs() < 0.1,
+        "fell at {fell_vm:.3} s on the VM, {fell_model:.3} s in run --sim"
+    );
+}
+
+#[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
+fn the_htway_program_gives_the_verdict_run_sim_predicts() {
+    let config = config("nxtway-gs.toml", &[]);
+    let k = config.deploy.htway_gains;
+    let rxe = compile(&config, TemplateKind::Htway, &k);
+    let sil = run_in_world(&config, TemplateKind::Htway, &rxe, 10.0, None);
+    let (model, _) = run_model(&config, Program::Htway(k), 10.0, None);
+    assert_eq!(
+        sil.state.fell_at_s.is_none(),
+        model.stayed_up,
+        "VM {:?}, run --sim {model:?}",
+        sil.state
+    );
+}
+
+/// On a noise-free gyro the two simulations of each template agree on the pitch trace.
+#[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
+fn bytecode_and_model_agree_on_the_pitch_trace_for_every_template() {
+    let mut report = Vec::new();
+    for kind in [TemplateKind::Servo, TemplateKind::Htway, TemplateKind::Seed] {
+        let (config, program, gains) = match kind {
+            TemplateKind::Servo => {
+                let c = config("nxtway-gs.toml", &QUIET_GYRO);
+                let g = servo_gains(&c);
+                (
+                    c,
+                    Program::Servo(nxtbal::control::servo::ServoGains::from_vector(g)),
+                    g.to_vec(),
+                )
+            }
+            TemplateKind::Htway => {
+                let c = config("nxtway-gs.toml", &QUIET_GYRO);
+                let k = c.deploy.htway_gains;
+                (c, Program::Htway(k), k.to_vec())
+            }
+            TemplateKind::Seed => {
+                let c = config("simplebalance.toml", &QUIET_GYRO);
+                let g = Gains::state_feedback(19_800.0, 630.0);
+                (c, Program::Seed(g), vec![g.k1, g.k2])
+            }
+        };
+        let rxe = compile(&config, kind, &gains);
+        let duration = 5.0;
+        let sil = run_in_world(&config, kind, &rxe, duration, None);
+        let (model, samples) = run_model(&config, program, duration, None);
+        let (worst, peak) = trace_difference(&sil, &samples);
+        report.push(format!(
+            "{}: max |pitch difference| {worst:.4} deg (peak {peak:.3} deg), VM loop {:?} ms, \
+             run --sim stayed up {}, VM fell {:?}",
+            kind.name(),
+            sil.state.loop_period_ms,
+            model.stayed_up,
+            sil.state.fell_at_s
+        ));
+        assert_eq!(model.stayed_up, sil.state.fell_at_s.is_none(), "{report:?}");
+        // The stated tolerance: a third of the 1 deg start tilt while balancing, 2 % of the
+        // span of a fall. What remains is the whole-count gyro and the whole-percent power
+        // turning the VM's 1-3 ms IO latencies (the AVR exchange) into another limit cycle
+        // around the same upright (seen: servo 0.19, htway 0.29 deg; the seed's 28 deg fall
+        // 0.19 deg).
+        let tolerance = if model.stayed_up {
+            config.run.initial_pitch_deg / 3.0 + 0.05
+        } else {
+            0.02 * peak
+        };
+        assert!(worst <= tolerance, "{} > {tolerance:.3}: {report:?}", worst);
+    }
+    eprintln!("{}", report.join("\n"));
+}
+
+/// Without nbc: the servo template as nbc compiled it (tests/vm/fixtures/servo.rxe, 10 ms loop,
+/// motors mounted backwards, the published NXTway-GS LQR gains) balances the NXTway-GS robot
+/// on the virtual brick for 20 s, as `run --sim` predicts for the same program.
+#[test]
+fn the_committed_servo_program_balances_the_robot_on_the_virtual_brick() {
+    let config = config(
+        "nxtway-gs.toml",
+        &["deploy.loop_period_ms=10", "deploy.motor_sign=-1"],
+    );
+    let rxe = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/vm/fixtures/servo.rxe"
+    ))
+    .unwrap();
+    let sil = run_in_world(&config, TemplateKind::Servo, &rxe, 20.0, None);
+    // The gains the fixture's header states.
+    let gains = nxtbal::control::servo::ServoGains::from_vector([
+        -0.835_081_877_961_307_8,
+        -34.189_581_097_788_28,
+        -1.099_512_515_686_814_4,
+        -2.814_090_052_290_439,
+        -0.447_213_595_500_375_76,
+    ]);
+    let (model, _) = run_model(&config, Program::Servo(gains), 20.0, None);
+    assert!(model.stayed_up, "run --sim: {model:?}");
+    assert_eq!(sil.state.fell_at_s, None, "{:?}", sil.state);
+    assert!(sil.end.is_none(), "{:?}", sil.end);
+    assert!(sil.trace.last().unwrap().0 >= 20.0 - 1e-9);
+    let period = sil.state.loop_period_ms.unwrap();
+    assert!((period - 10.0).abs() < 0.05, "loop period {period} ms");
+}
