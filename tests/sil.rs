@@ -110,7 +110,7 @@ fn run_model(
                 push_at_s,
                 held: false,
             },
-            &mut |s: &RunSample| samples.push(s.clone()),
+            &mut |s: &RunSample| samples.push(*s),
         ),
         _ => run_robot(
             &NxtwayParams::from_robot(config.robot.as_ref().unwrap()),
@@ -120,7 +120,7 @@ fn run_model(
                 duration_s,
                 push_at_s,
             },
-            &mut |s: &RunSample| samples.push(s.clone()),
+            &mut |s: &RunSample| samples.push(*s),
         ),
     };
     (report, samples)
