@@ -1,0 +1,147 @@
+//! The software-in-the-loop workflow from the command line (issue 11 items 5 and 6): a tune
+//! result's program deployed to the virtual brick and run in the robot world, in process and
+//! over TCP; the on-brick captures of motor-test and gyro-idle on the virtual brick, against
+//! the constants hidden in its motors and gyro. They compile with nbc.
+
+use assert_cmd::Command;
+use std::path::Path;
+
+mod common;
+
+fn nxtbal(dir: &Path) -> Command {
+    let mut c = Command::cargo_bin("nxtbal").unwrap();
+    c.current_dir(dir);
+    c
+}
+
+fn run_json(dir: &Path, args: &[&str]) -> serde_json::Value {
+    let out = nxtbal(dir).args(args).assert().success().get_output().clone();
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!(
+            "{e}: {}\n{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        )
+    })
+}
+
+fn robot_file() -> String {
+    concat!(env!("CARGO_MANIFEST_DIR"), "/data/nxtway-gs.toml").to_string()
+}
+
+/// An LQR result for the NXTway-GS robot file (`tune --method lqr`, no swarm), in `dir`.
+fn lqr_result(dir: &Path) -> String {
+    nxtbal(dir)
+        .args(["tune", "--config", &robot_file(), "--method", "lqr", "-q"])
+        .args(["--out", "tuned"])
+        .assert()
+        .success();
+    "tuned/result.toml".into()
+}
+
+#[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
+fn run_brick_sim_deploys_the_result_and_reports_as_run_sim_does() {
+    let dir = tempfile::tempdir().unwrap();
+    let result = lqr_result(dir.path());
+    let world = "virtual.world=\"robot\"";
+    let args = ["--result", &result, "--duration", "10", "--json"];
+    let brick = run_json(
+        dir.path(),
+        &[&["run", "--brick", "sim", "--set", world][..], &args[..]].concat(),
+    );
+    let sim = run_json(dir.path(), &[&["run", "--sim"][..], &args[..]].concat());
+    assert_eq!(brick["report_source"], "robot world", "{brick}");
+    for key in ["stayed_up", "fell_at_s"] {
+        assert_eq!(brick[key], sim[key], "{key}: {brick} vs {sim}");
+    }
+    assert_eq!(brick["stayed_up"], true);
+    let rms = |j: &serde_json::Value| j["rms_pitch_deg"].as_f64().unwrap();
+    assert!(
+        (rms(&brick) - rms(&sim)).abs() < 0.1,
+        "rms pitch {} (VM) vs {} (run --sim)",
+        rms(&brick),
+        rms(&sim)
+    );
+    let power = |j: &serde_json::Value| j["max_power"].as_i64().unwrap();
+    assert!((power(&brick) - power(&sim)).abs() <= 5, "{brick} vs {sim}");
+    assert_eq!(brick["loop_period_ms"].as_f64(), Some(4.0), "{brick}");
+    assert_eq!(brick["deployed_loop_period_ms"], 4);
+    // On the bench (the default world) the robot is held: the program never balances anything.
+    let held = run_json(
+        dir.path(),
+        &[&["run", "--brick", "sim"][..], &args[..]].concat(),
+    );
+    assert_eq!(held["report_source"], "telemetry", "{held}");
+}
+
+#[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
+fn deploy_and_run_over_tcp_against_the_served_robot() {
+    let dir = tempfile::tempdir().unwrap();
+    let result = lqr_result(dir.path());
+    let (_server, addr) = common::serve_virtual_brick_with(&[
+        "--result",
+        &format!("{}/{result}", dir.path().display()),
+        "--set",
+        "virtual.world=\"robot\"",
+    ]);
+    let tcp = format!("tcp:{addr}");
+    let deployed = run_json(
+        dir.path(),
+        &["deploy", "--result", &result, "--brick", &tcp, "--json"],
+    );
+    assert_eq!(deployed["verified"], true, "{deployed}");
+    let run = run_json(
+        dir.path(),
+        &[
+            "run", "--brick", &tcp, "--result", &result, "--duration", "4", "--json",
+        ],
+    );
+    assert_eq!(run["report_source"], "telemetry", "{run}");
+    assert_eq!(run["stayed_up"], true, "{run}");
+    assert!(run["max_power"].as_i64().unwrap() > 0, "{run}");
+    // The pitch from the integrated gyro telemetry: a balancing robot, not a fallen one.
+    assert!(run["rms_pitch_deg"].as_f64().unwrap() < 5.0, "{run}");
+    assert_eq!(run["loop_period_ms"], 4.0);
+}
+
+#[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
+fn on_brick_captures_run_on_the_virtual_brick() {
+    let dir = tempfile::tempdir().unwrap();
+    // Hidden motor and gyro constants, unlike the file's defaults.
+    let hidden = [
+        "virtual.motor.no_load_speed_deg_s=780.0",
+        "virtual.motor.time_constant_s=0.07",
+        "virtual.gyro.offset_counts=612.0",
+        "virtual.gyro.noise_std_counts=0.5",
+    ];
+    let set: Vec<&str> = hidden.iter().flat_map(|h| ["--set", *h]).collect();
+    let motor = run_json(
+        dir.path(),
+        &[
+            &["motor-test", "--brick", "sim", "--on-brick", "--json", "-q"][..],
+            &set[..],
+        ]
+        .concat(),
+    );
+    let speed = motor["fitted_speed_deg_s"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{motor}"));
+    let tau = motor["fitted_time_constant_s"].as_f64().unwrap();
+    assert!((speed - 780.0).abs() < 0.02 * 780.0, "{motor}");
+    assert!((tau - 0.07).abs() < 0.1 * 0.07, "{motor}");
+    let gyro = run_json(
+        dir.path(),
+        &[
+            &["gyro-idle", "--brick", "sim", "--on-brick", "--json", "-q"][..],
+            &set[..],
+        ]
+        .concat(),
+    );
+    let mean = gyro["mean_counts"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{gyro}"));
+    assert!((mean - 612.0).abs() < 0.3, "{gyro}");
+}
