@@ -384,6 +384,60 @@ fn unmodified_nxt_python_talks_to_the_server() {
         brick.download("pushed.bin", &mut |_, _| {}).unwrap(),
         payload
     );
+
+    // A program: nxt-push uploads tests/vm/echo.nxc's .rxe, nxt-python starts it, writes to
+    // its mailbox 1 and reads the reply that the program (running on the VM) sends to 11.
+    std::fs::write(
+        dir.path().join("echo.rxe"),
+        include_bytes!("vm/fixtures/echo.rxe"),
+    )
+    .unwrap();
+    let out = std::process::Command::new(nxt_python_tool("nxt-push"))
+        .args(args)
+        .arg("echo.rxe")
+        .current_dir(dir.path())
+        .env("HOME", home.path())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let script = format!(
+        r#"
+import time, nxt.locator
+from nxt.error import EmptyMailboxError
+b = nxt.locator.find(backends=["socket"], server_host="127.0.0.1", server_port={port})
+b.start_program("echo.rxe")
+time.sleep(0.1)
+print("running", b.get_current_program_name())
+b.message_write(1, b"ping")
+for _ in range(100):
+    try:
+        print("reply", b.message_read(11, 0, True)[1].decode())
+        break
+    except EmptyMailboxError:
+        time.sleep(0.02)
+b.message_write(1, b"quit")
+time.sleep(0.2)
+try:
+    print("after quit", b.get_current_program_name())
+except Exception as e:
+    print("after quit:", type(e).__name__)
+"#
+    );
+    let out = std::process::Command::new("python3")
+        .arg("-c")
+        .arg(&script)
+        .env("HOME", home.path())
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(text.contains("running echo.rxe"), "{text}");
+    assert!(text.contains("reply re:ping"), "{text}");
+    assert!(text.contains("after quit: NoActiveProgramError"), "{text}");
 }
 
 #[test]
