@@ -450,6 +450,47 @@ fn info(config: &ConfigArgs, brick: &BrickArgs, json: bool) -> anyhow::Result<()
     Ok(())
 }
 
+/// Says on stderr when a program starts on the served brick and how it ends (a fault with
+/// the firmware's status), polling the brick every 100 ms.
+fn watch_programs(firmware: Arc<Mutex<Firmware>>) {
+    std::thread::spawn(move || {
+        let (mut running, mut ended) = (None::<String>, None);
+        loop {
+            std::thread::sleep(Duration::from_millis(100));
+            let (now, last) = {
+                let fw = firmware.lock().unwrap_or_else(|e| e.into_inner());
+                (fw.program().map(str::to_string), fw.last_outcome().cloned())
+            };
+            if let Some(o) = &last {
+                if ended.as_ref() != Some(o) {
+                    let how = match &o.end {
+                        nxtbal::virtual_brick::ProgramEnd::Finished => "ended".to_string(),
+                        nxtbal::virtual_brick::ProgramEnd::Stopped => "was stopped".to_string(),
+                        nxtbal::virtual_brick::ProgramEnd::Faulted(f) => {
+                            format!("stopped with an error: {f}")
+                        }
+                        nxtbal::virtual_brick::ProgramEnd::NotLoaded(e) => {
+                            format!("did not run (File error!): {e}")
+                        }
+                    };
+                    eprintln!(
+                        "program {} {how} after {:.2} s",
+                        o.name,
+                        o.ended_at_s - o.started_at_s
+                    );
+                    ended = last.clone();
+                }
+            }
+            if now != running {
+                if let Some(name) = &now {
+                    eprintln!("program {name} started");
+                }
+                running = now;
+            }
+        }
+    });
+}
+
 fn serve(
     config: &ConfigArgs,
     sim: bool,
@@ -485,6 +526,7 @@ fn serve(
     );
     let _ = std::io::stdout().flush();
     let stop = Arc::new(AtomicBool::new(false));
+    watch_programs(firmware.clone());
     let options = server::ServeOptions {
         idle_timeout: Duration::from_secs_f64(config.virtual_brick.server.idle_timeout_s),
         ..server::ServeOptions::default()

@@ -297,6 +297,47 @@ fn programs_and_mailboxes() {
     );
 }
 
+#[test]
+fn a_program_that_faults_is_stopped_and_reported_and_starts_and_stops_reset_the_motors() {
+    let mut fw = brick();
+    // Motor A runs from a direct command...
+    let set = [0x00, 0x04, 0x00, 100, 0x03, 0x00, 0x00, 0x20, 0, 0, 0, 0];
+    cmd(&mut fw, &set);
+    fw.advance_to(0.1);
+    assert_eq!(fw.motor_power(0), 100);
+    // ... until a program starts: the firmware resets the outputs.
+    fw.flash_mut().put("echo.rxe", ECHO_RXE).unwrap();
+    let mut start = vec![0x00, 0x00];
+    start.extend(name20("echo.rxe"));
+    assert_eq!(cmd(&mut fw, &start)[2], 0x00);
+    fw.advance_to(0.11);
+    assert_eq!(fw.motor_power(0), 0, "START PROGRAM stops the motors");
+    // A direct command may drive a motor while the program runs; STOP PROGRAM stops it.
+    cmd(&mut fw, &set);
+    fw.advance_to(0.12);
+    assert_eq!(fw.motor_power(0), 100);
+    assert_eq!(cmd(&mut fw, &[0x00, 0x01])[2], 0x00);
+    fw.advance_to(0.13);
+    assert_eq!(fw.motor_power(0), 0, "STOP PROGRAM stops the motors");
+    // tests/vm/memory.nxc asks for 40 000 bytes of the 32 KB pool: ERR_MEM ends it.
+    fw.flash_mut().put("memory.rxe", MEMORY_RXE).unwrap();
+    let mut start = vec![0x00, 0x00];
+    start.extend(name20("memory.rxe"));
+    assert_eq!(cmd(&mut fw, &start)[2], 0x00);
+    fw.advance_to(0.5);
+    assert_eq!(cmd(&mut fw, &[0x00, 0x11])[2], 0xEC, "the program is gone");
+    let outcome = fw.last_outcome().unwrap();
+    assert_eq!(outcome.name, "memory.rxe");
+    match &outcome.end {
+        ProgramEnd::Faulted(f) => assert_eq!(f.kind, crate::vm::FaultKind::Memory, "{f}"),
+        other => panic!("expected ERR_MEM, got {other:?}"),
+    }
+    assert_eq!(fw.screen()[0], "small ok");
+}
+
+/// tests/vm/memory.nxc as nbc 1.2.1.r4 compiled it.
+const MEMORY_RXE: &[u8] = include_bytes!("../../tests/vm/fixtures/memory.rxe");
+
 /// tests/vm/echo.nxc as nbc 1.2.1.r4 compiled it (tests/vm/make_expected.sh).
 const ECHO_RXE: &[u8] = include_bytes!("../../tests/vm/fixtures/echo.rxe");
 
