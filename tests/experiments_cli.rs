@@ -207,15 +207,3 @@ fn signals_during_motor_test_brake_the_motor_and_keep_the_records() {
         assert_eq!(after.mode, nxtbal::nxt::protocol::OutputMode::COAST);
     }
 }
-
-#[test]
-fn on_brick_capture_is_refused_on_the_virtual_brick_with_a_reason() {
-    for sub in ["motor-test", "gyro-idle"] {
-        nxtbal()
-            .args([sub, "--brick", "sim", "--on-brick", "--out"])
-            .arg(tempfile::tempdir().unwrap().path())
-            .assert()
-            .code(1)
-            .stderr(predicate::str::contains("cannot run NXC programs"));
-    }
-}

@@ -399,7 +399,11 @@ fn unmodified_nxt_python_talks_to_the_server() {
         .env("HOME", home.path())
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let script = format!(
         r#"
 import time, nxt.locator

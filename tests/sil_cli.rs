@@ -15,7 +15,12 @@ fn nxtbal(dir: &Path) -> Command {
 }
 
 fn run_json(dir: &Path, args: &[&str]) -> serde_json::Value {
-    let out = nxtbal(dir).args(args).assert().success().get_output().clone();
+    let out = nxtbal(dir)
+        .args(args)
+        .assert()
+        .success()
+        .get_output()
+        .clone();
     serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
         panic!(
             "{e}: {}\n{}",
@@ -95,7 +100,14 @@ fn deploy_and_run_over_tcp_against_the_served_robot() {
     let run = run_json(
         dir.path(),
         &[
-            "run", "--brick", &tcp, "--result", &result, "--duration", "4", "--json",
+            "run",
+            "--brick",
+            &tcp,
+            "--result",
+            &result,
+            "--duration",
+            "4",
+            "--json",
         ],
     );
     assert_eq!(run["report_source"], "telemetry", "{run}");
@@ -103,7 +115,10 @@ fn deploy_and_run_over_tcp_against_the_served_robot() {
     assert!(run["max_power"].as_i64().unwrap() > 0, "{run}");
     // The pitch from the integrated gyro telemetry: a balancing robot, not a fallen one.
     assert!(run["rms_pitch_deg"].as_f64().unwrap() < 5.0, "{run}");
-    assert_eq!(run["loop_period_ms"], 4.0);
+    assert_eq!(
+        run["loop_period_ms"], 4,
+        "the deployed period: TCP cannot tell the achieved one"
+    );
 }
 
 #[test]

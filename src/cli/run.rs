@@ -344,9 +344,10 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
         j["verdict"] = serde_json::json!(verdict);
         // The period the program (or the host loop) runs at: as deployed, or as achieved
         // where the brick can tell.
-        j["loop_period_ms"] = serde_json::json!(balance
-            .achieved_loop_period_ms
-            .unwrap_or(f64::from(config.deploy.loop_period_ms)));
+        j["loop_period_ms"] = match balance.achieved_loop_period_ms {
+            Some(p) => serde_json::json!(p),
+            None => serde_json::json!(config.deploy.loop_period_ms),
+        };
         j["deployed_loop_period_ms"] = serde_json::json!(config.deploy.loop_period_ms);
         j["stayed_up"] = serde_json::json!(balance.stayed_up);
         j["fell_at_s"] = serde_json::json!(balance.fell_at_s);
