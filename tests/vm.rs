@@ -241,7 +241,7 @@ fn random_mutations_never_panic_and_stay_within_their_budget() {
     let base = fixture("tasks");
     let mut rng = Rng(20_261_215);
     let settings = VmSettings::default();
-    let per_frame = settings.instructions_per_ms as u64;
+    let per_frame = settings.costs.max_instructions_per_frame();
     let (mut loaded, mut ran) = (0, 0);
     for _ in 0..100_000 {
         let mut b = base.clone();

@@ -1,4 +1,5 @@
-//! `nxtbal vm`: the NXT bytecode VM for people: disassemble an .rxe, run it headless.
+//! `nxtbal vm`: the NXT bytecode VM for people: disassemble an .rxe, run it headless, and
+//! calibrate its timing estimate on a real brick (timing-program, fit-timing).
 
 use super::{out_dir, ConfigArgs};
 use anyhow::Context;
@@ -6,12 +7,20 @@ use clap::{Args, Subcommand};
 use nxtbal::vm::io::HeadlessSettings;
 use nxtbal::vm::opcodes::{self, Symbols};
 use nxtbal::vm::rxe::Program;
+use nxtbal::vm::timing::{self, CostTable};
 use nxtbal::vm::{run_headless, Status, VmSettings};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::rc::Rc;
 
-/// Disassemble or run an .rxe program on nxtbal's NXT VM
+/// Disassemble or run an .rxe program on nxtbal's NXT VM; calibrate its timing on a brick
+///
+/// The VM's timing is an estimate: a cost per opcode class, by default derived from the one
+/// published figure (an empty 10 000-iteration NXC loop took about 0.773 s on firmware
+/// 1.29/1.31). To fit it to your brick: `nxtbal vm timing-program --out DIR`, `nxtbal brick push
+/// DIR/timing.rxe`, run "timing" on the brick (about 15 s), `nxtbal brick pull timing.csv`,
+/// `nxtbal vm fit-timing timing.csv --out costs.toml`, then `nxtbal vm run PROG.rxe --costs
+/// costs.toml`.
 #[derive(Debug, Args)]
 pub struct VmCommand {
     #[command(subcommand)]
@@ -41,6 +50,35 @@ enum VmSub {
         /// [default: ./nxtbal-out/vm-run-<timestamp>/]
         #[arg(long, value_name = "DIR")]
         out: Option<PathBuf>,
+        /// The VM's cost table (TOML, as `vm fit-timing --out` writes it) [default: derived
+        /// from the published empty-loop figure]
+        #[arg(long, value_name = "FILE")]
+        costs: Option<PathBuf>,
+        /// Print one JSON object on stdout instead of text
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write the timing calibration program (timing.nxc) and compile it (timing.rxe) to run on
+    /// a brick; it writes timing.csv there
+    TimingProgram {
+        /// Output folder [default: ./nxtbal-out/timing-program-<timestamp>/]
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// Config (for deploy.nbc_path)
+        #[command(flatten)]
+        config: ConfigArgs,
+    },
+    /// Fit the VM's cost table from the timing.csv the calibration program wrote on a brick
+    FitTiming {
+        /// The file (nxtbal brick pull timing.csv)
+        file: PathBuf,
+        /// Write the fitted table here (TOML, for vm run --costs)
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
+        /// The table whose other_modules_us and unmeasured classes the fit keeps [default: the
+        /// default table]
+        #[arg(long, value_name = "FILE")]
+        base: Option<PathBuf>,
         /// Print one JSON object on stdout instead of text
         #[arg(long)]
         json: bool,
@@ -56,9 +94,127 @@ pub fn run(args: &VmCommand) -> anyhow::Result<()> {
             config,
             duration,
             out,
+            costs,
             json,
-        } => run_program(program, config, *duration, out, *json),
+        } => run_program(program, config, *duration, out, costs.as_deref(), *json),
+        VmSub::TimingProgram { out, config } => timing_program(out, config),
+        VmSub::FitTiming {
+            file,
+            out,
+            base,
+            json,
+        } => fit_timing(file, out.as_deref(), base.as_deref(), *json),
     }
+}
+
+/// Reads a cost file, naming it and the line at fault.
+fn load_costs(path: &Path) -> anyhow::Result<CostTable> {
+    let bytes = nxtbal::io::read_input_file(path, nxtbal::io::MAX_INPUT_FILE_BYTES)
+        .with_context(|| format!("reading the cost table {}", path.display()))?;
+    let text = String::from_utf8_lossy(&bytes);
+    CostTable::from_toml(&text).with_context(|| format!("the cost table {}", path.display()))
+}
+
+fn timing_program(out: &Option<PathBuf>, config: &ConfigArgs) -> anyhow::Result<()> {
+    let dir = out_dir(out, "timing-program")?;
+    let source = nxtbal::nxc::generate::TIMING_PROGRAM;
+    let nxc = dir.join("timing.nxc");
+    nxtbal::io::write_atomic(&nxc, source.as_bytes())
+        .with_context(|| format!("writing {}", nxc.display()))?;
+    println!("wrote {}", nxc.display());
+    let cfg = config.load()?;
+    let nbc = nxtbal::nxc::nbc::Nbc::locate(&cfg.deploy.nbc_path)?;
+    let compiled = nbc.compile(source, "timing.nxc")?;
+    let rxe = dir.join("timing.rxe");
+    nxtbal::io::write_atomic(&rxe, &compiled.rxe)
+        .with_context(|| format!("writing {}", rxe.display()))?;
+    println!("wrote {} ({} bytes)", rxe.display(), compiled.rxe.len());
+    println!(
+        "next: nxtbal brick push {}; run \"timing\" on the brick (about 15 s, it shows \"timing \
+         done\"); nxtbal brick pull {}; nxtbal vm fit-timing {} --out costs.toml",
+        rxe.display(),
+        timing::TIMING_CSV_FILE,
+        timing::TIMING_CSV_FILE
+    );
+    Ok(())
+}
+
+fn fit_timing(
+    file: &Path,
+    out: Option<&Path>,
+    base: Option<&Path>,
+    json: bool,
+) -> anyhow::Result<()> {
+    let base = match base {
+        Some(p) => load_costs(p)?,
+        None => CostTable::default(),
+    };
+    let bytes = nxtbal::io::read_input_file(file, nxtbal::io::MAX_INPUT_FILE_BYTES)
+        .with_context(|| format!("reading {}", file.display()))?;
+    let text = String::from_utf8_lossy(&bytes);
+    let fit = timing::fit(&text, &base).with_context(|| format!("fitting {}", file.display()))?;
+    let mut table = fit.table.clone();
+    table.note = format!("fitted from {} by nxtbal vm fit-timing", file.display());
+    if let Some(out) = out {
+        nxtbal::io::write_atomic(out, table.to_toml().as_bytes())
+            .with_context(|| format!("writing {}", out.display()))?;
+    }
+    if json {
+        let costs: serde_json::Map<String, serde_json::Value> = timing::CostClass::ALL
+            .iter()
+            .map(|c| (c.key(), serde_json::json!(table.get(*c))))
+            .collect();
+        let v = serde_json::json!({
+            "file": file.display().to_string(),
+            "other_modules_us": table.other_modules_us,
+            "costs_us": costs,
+            "rows": fit.rows,
+            "empty_loop_s": fit.empty_loop_s,
+            "empty_loop_fitted_s": fit.empty_loop_fitted_s,
+            "published_empty_loop_s": timing::PUBLISHED_EMPTY_LOOP_S,
+            "warnings": fit.warnings,
+            "out": out.map(|p| p.display().to_string()),
+        });
+        println!("{v}");
+        return Ok(());
+    }
+    println!(
+        "{}: {} benches; VM share {:.0} µs of each 1 ms frame (other_modules_us {:.1}, kept)",
+        file.display(),
+        fit.rows.len(),
+        table.frame_budget_us(),
+        table.other_modules_us
+    );
+    println!(
+        "empty loop: {:.3} s per {} iterations measured, {:.3} s from the fitted costs \
+         (published: {} s on LEGO 1.31)",
+        fit.empty_loop_s,
+        timing::PUBLISHED_EMPTY_LOOP_ITERATIONS,
+        fit.empty_loop_fitted_s,
+        timing::PUBLISHED_EMPTY_LOOP_S
+    );
+    println!("{:<14} {:>10} {:>10}", "class", "fitted µs", "default µs");
+    let default = CostTable::default();
+    for c in timing::CostClass::ALL {
+        println!(
+            "{:<14} {:>10.3} {:>10.3}",
+            c.name(),
+            table.get(c),
+            default.get(c)
+        );
+    }
+    for w in &fit.warnings {
+        println!("warning: {w}");
+    }
+    match out {
+        Some(out) => println!(
+            "wrote {} (use it: nxtbal vm run PROG.rxe --costs {})",
+            out.display(),
+            out.display()
+        ),
+        None => println!("(not written: give --out costs.toml)"),
+    }
+    Ok(())
 }
 
 fn load(path: &Path) -> anyhow::Result<Program> {
@@ -139,16 +295,22 @@ fn run_program(
     config: &ConfigArgs,
     duration_s: f64,
     out: &Option<PathBuf>,
+    costs: Option<&Path>,
     json: bool,
 ) -> anyhow::Result<()> {
     if !(duration_s.is_finite() && duration_s > 0.0 && duration_s <= 86_400.0) {
         anyhow::bail!("--duration {duration_s}: give a time in seconds, 0 < S <= 86400");
     }
     let program = Rc::new(load(path)?);
+    let table = match costs {
+        Some(p) => load_costs(p)?,
+        None => CostTable::default(),
+    };
     let cfg = config.load()?;
     let world = HeadlessSettings::from_config(&cfg.virtual_brick);
     let settings = VmSettings {
         seed: cfg.virtual_brick.seed,
+        costs: table.clone(),
         ..VmSettings::default()
     };
     let result = run_headless(
@@ -202,6 +364,9 @@ fn run_program(
             "files": written.iter().map(|(n, b)| serde_json::json!({"name": n, "bytes": b})).collect::<Vec<_>>(),
             "tones": result.io.tones.len(),
             "io_csv": csv_path.display().to_string(),
+            "timing": result.timing,
+            "timing_is_estimate": true,
+            "costs": costs.map_or("default".to_string(), |p| p.display().to_string()),
         });
         println!("{v}");
     } else {
@@ -225,9 +390,17 @@ fn run_program(
             );
         }
         println!("IO map every 10 ms: {}", csv_path.display());
+        let t = &result.timing;
         println!(
-            "(timing is an estimate: {} instructions per ms)",
-            VmSettings::default().instructions_per_ms
+            "timing (an estimate, {} cost table): VM busy {:.0} µs per frame on average, at \
+             most {:.0} of {:.0}; longest busy spell {:.2} ms, mean {:.2} ms over {} spells",
+            costs.map_or("the default".to_string(), |p| p.display().to_string()),
+            t.mean_busy_us_per_frame,
+            t.max_busy_us_per_frame,
+            t.frame_budget_us,
+            t.max_busy_spell_ms,
+            t.mean_busy_spell_ms,
+            t.busy_spells
         );
     }
     if let Status::Faulted(f) = &result.status {

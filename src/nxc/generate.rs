@@ -34,6 +34,10 @@ pub fn gain_names(kind: TemplateKind) -> &'static [&'static str] {
 pub const GYRO_IDLE_TEMPLATE: &str = include_str!("../../data/nxc/gyro_idle.nxc");
 /// The on-brick motor test.
 pub const MOTOR_TEST_TEMPLATE: &str = include_str!("../../data/nxc/motor_test.nxc");
+/// The timing calibration program (`nxtbal vm timing-program`): it times each class of VM
+/// instruction on the brick and writes `timing.csv`, which `nxtbal vm fit-timing` turns into
+/// the VM's cost table (`vm::timing`). Plain NXC, no placeholders.
+pub const TIMING_PROGRAM: &str = include_str!("../../data/nxc/timing.nxc");
 
 /// Where the gains came from, for the program's provenance header.
 #[derive(Debug, Clone, PartialEq, Eq)]

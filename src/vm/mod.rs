@@ -10,8 +10,9 @@
 //! The scheduler is the firmware's (`cCmdCtrl`, `cCmdInterpFromClump`): the system runs in
 //! 1 ms frames; each frame first lets the other modules run ([`io::Io::frame`]), wakes the
 //! sleeping clumps whose time has come, then runs the head of the run queue for up to 20
-//! instructions, rotates it to the tail, and so on until the frame's time is used up. How many
-//! instructions fit in a frame is an **estimate** ([`VmSettings::instructions_per_ms`]).
+//! instructions, rotates it to the tail, and so on until the frame's time is used up. How long
+//! each instruction takes is an **estimate**: a cost per opcode class ([`timing::CostTable`],
+//! [`VmSettings::costs`]); [`Vm::timing`] reports the time a run used.
 //!
 //! The VM depends only on `model` (for the headless motors); the virtual brick uses it, not the
 //! reverse.
@@ -22,6 +23,7 @@ pub mod io;
 pub mod opcodes;
 pub mod rxe;
 mod syscall;
+pub mod timing;
 
 use dataspace::Dataspace;
 use io::Io;
@@ -95,11 +97,12 @@ impl Fault {
 /// Settings of a run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct VmSettings {
-    /// Instructions the VM executes per 1 ms frame: an estimate. The default, 129, is derived
-    /// from the one published figure (an empty 10 000-iteration NXC loop, 10 instructions per
-    /// iteration with nbc 1.2.1.r4 at -Z1, took about 0.773 s on firmware 1.29/1.31); it has not
-    /// been measured per opcode on a brick.
-    pub instructions_per_ms: u32,
+    /// What each instruction costs, by class, and the VM's share of a frame: an estimate. The
+    /// default is derived from the one published figure (an empty 10 000-iteration NXC loop, 10
+    /// instructions per iteration with nbc 1.2.1.r4 at -Z1, took about 0.773 s on firmware
+    /// 1.29/1.31); the classes other than the simple ones are guesses until a table is fitted
+    /// from a brick (`timing::fit`).
+    pub costs: timing::CostTable,
     /// Instructions per slice before the run queue rotates (the firmware's 20).
     pub slice: u32,
     /// The tick (ms since power-on) of the first frame.
@@ -111,7 +114,7 @@ pub struct VmSettings {
 impl Default for VmSettings {
     fn default() -> Self {
         VmSettings {
-            instructions_per_ms: 129,
+            costs: timing::CostTable::default(),
             slice: 20,
             start_tick_ms: 0,
             seed: 1,
@@ -185,6 +188,7 @@ pub struct Vm<I: Io> {
     start_tick_ms: u32,
     status: Status,
     instructions: u64,
+    meter: timing::Meter,
     rng: Xoshiro256PlusPlus,
     /// Mailboxes: 0–9 the PC writes and the program reads, 10–19 the other way.
     pub mailboxes: [VecDeque<Vec<u8>>; MAILBOXES],
@@ -224,6 +228,7 @@ impl<I: Io> Vm<I> {
             start_tick_ms: settings.start_tick_ms,
             status: Status::Running,
             instructions: 0,
+            meter: timing::Meter::new(&settings.costs, program.code.len()),
             rng: Xoshiro256PlusPlus::seed_from_u64(settings.seed),
             settings,
             program,
@@ -249,6 +254,11 @@ impl<I: Io> Vm<I> {
     /// Instructions executed so far.
     pub fn instructions(&self) -> u64 {
         self.instructions
+    }
+
+    /// The time the run used, as the cost table estimates it.
+    pub fn timing(&self) -> timing::TimingReport {
+        self.meter.report()
     }
 
     /// The dataspace (for inspection).
@@ -302,9 +312,13 @@ impl<I: Io> Vm<I> {
                 i += 1;
             }
         }
-        let mut budget = self.settings.instructions_per_ms.max(1);
+        // ns of VM time left in this frame; an overrun of the last one is carried.
+        let mut budget = self.meter.begin_frame();
         // Until all are asleep (or done), or the frame's time is used up.
         while let Some(&head) = self.run_q.front() {
+            if budget <= 0 {
+                break; // still paying for an instruction that overran
+            }
             let result = self.interp_from_clump(head, &mut budget);
             match result {
                 Err(f) => {
@@ -326,10 +340,11 @@ impl<I: Io> Vm<I> {
                 }
                 break;
             }
-            if budget == 0 {
+            if budget <= 0 {
                 break; // TIMES_UP
             }
         }
+        self.meter.end_frame(budget);
         self.tick_ms = tick.wrapping_add(1);
     }
 
@@ -359,7 +374,7 @@ impl<I: Io> Vm<I> {
     /// Runs clump `c` (the run queue's head) for up to one slice or until the budget ends.
     /// Rotation for a full slice is reported as `Flow::Rotate`; a budget that runs out ends
     /// the frame (TIMES_UP, the firmware rotates then too).
-    fn interp_from_clump(&mut self, c: u8, budget: &mut u32) -> Result<Flow, Fault> {
+    fn interp_from_clump(&mut self, c: u8, budget: &mut i64) -> Result<Flow, Fault> {
         let mut left = self.settings.slice.max(1);
         let (start, end) = {
             let r = &self.program.clumps[c as usize];
@@ -373,7 +388,7 @@ impl<I: Io> Vm<I> {
                 f
             })?;
             self.instructions += 1;
-            *budget = budget.saturating_sub(1);
+            *budget -= self.meter.cost_at(pc);
             let advance = |vm: &mut Self, delta: i32| -> Result<(), Fault> {
                 let new = pc as i64 + delta as i64;
                 if new < start as i64 || new >= end as i64 {
@@ -403,7 +418,7 @@ impl<I: Io> Vm<I> {
                 }
                 Flow::Stop => return Ok(flow),
             }
-            if *budget == 0 {
+            if *budget <= 0 {
                 self.rotate();
                 return Ok(Flow::Next(0));
             }
@@ -420,6 +435,7 @@ impl<I: Io> Vm<I> {
             return c.clone();
         }
         let decoded = opcodes::decode(&self.program.code[..end], pc)
+            .inspect(|(instr, _)| self.meter.learn(pc, instr, &self.program.toc))
             .map(Rc::new)
             .map_err(|e| Fault::new(FaultKind::Instr, e.to_string()));
         if pc < self.cache.len() {
@@ -494,6 +510,8 @@ pub struct HeadlessRun {
     pub elapsed_ms: u32,
     /// Instructions executed.
     pub instructions: u64,
+    /// The time the run used, as the cost table estimates it.
+    pub timing: timing::TimingReport,
     /// The world at the end: screen, texts, tones, files.
     pub io: io::HeadlessIo,
     /// The IO map every `sample_ms`.
@@ -527,6 +545,7 @@ pub fn run_headless(
         status: vm.status().clone(),
         elapsed_ms: vm.elapsed_ms(),
         instructions: vm.instructions(),
+        timing: vm.timing(),
         mailboxes: vm
             .mailboxes
             .iter()

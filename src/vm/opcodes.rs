@@ -26,7 +26,9 @@ pub enum Arg {
     Field,
 }
 
-/// The opcode's class, used by the timing estimate and the disassembler's grouping.
+/// The opcode's class: what the timing estimate charges it (`vm::timing`; the cost of each
+/// class is in [`crate::vm::timing::CostTable`]). A math, compare or branch instruction with a
+/// float operand is charged as float arithmetic instead, and a system call by its kind.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Class {
     /// Arithmetic and logic.
@@ -35,14 +37,18 @@ pub enum Class {
     Compare,
     /// Array and string operations.
     Aggregate,
+    /// NUMTOSTRING (the first half of NumOut).
+    NumToStr,
     /// Moves and immediates.
     Move,
     /// Jumps and branches.
     Branch,
     /// Clump control: finish, call, return, mutexes, stop, wait.
     Control,
-    /// IO map access.
+    /// IO map access by one field (GETIN, SETIN, GETOUT) and the tick.
     Io,
+    /// SETOUT: charged per field pair besides its base cost.
+    SetOut,
     /// System calls.
     Syscall,
 }
@@ -110,7 +116,7 @@ pub const OPCODES: &[OpInfo] = &[
     op!(0x1C, "set", sz(2), [Ds, Imm], Move, false),
     op!(0x1D, "flatten", sz(2), [Ds, Ds], Aggregate, false),
     op!(0x1E, "unflatten", sz(4), [Ds, Ds, Ds, Ds], Aggregate, false),
-    op!(0x1F, "numtostr", sz(2), [Ds, Ds], Aggregate, false),
+    op!(0x1F, "numtostr", sz(2), [Ds, Ds], NumToStr, false),
     op!(
         0x20,
         "strtonum",
@@ -135,7 +141,7 @@ pub const OPCODES: &[OpInfo] = &[
     op!(0x2E, "subcall", sz(2), [Clump, Ds], Control, false),
     op!(0x2F, "subret", sz(1), [Ds], Control, false),
     op!(0x30, "setin", sz(3), [Ds, Ds, Field], Io, false),
-    op!(0x31, "setout", Size::Var, [Ds], Io, false),
+    op!(0x31, "setout", Size::Var, [Ds], SetOut, false),
     op!(0x32, "getin", sz(3), [Ds, Ds, Field], Io, false),
     op!(0x33, "getout", sz(3), [Ds, Ds, Field], Io, false),
     op!(0x34, "wait2", sz(2), [Ds, Ds], Control, false),
