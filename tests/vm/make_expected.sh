@@ -16,5 +16,7 @@ done
 for src in *.nxc; do
   nbc -sm- -O="fixtures/${src%.nxc}.rxe" "$src"
 done
+# The timing calibration program, as `nxtbal vm timing-program` compiles it.
+nbc -sm- -O=fixtures/timing.rxe ../../data/nxc/timing.nxc
 # One symbol file, for the disassembler's names.
 nbc -sm- -O=/tmp/tasks.rxe -Y=fixtures/tasks.sym tasks.nxc
