@@ -55,7 +55,7 @@ pub enum Command {
     Simulate(simulate::SimulateArgs),
     /// Find, inspect and manage a brick; serve the virtual brick over TCP
     Brick(brick::BrickCommand),
-    /// Disassemble or run an .rxe program on nxtbal's NXT bytecode VM
+    /// Disassemble or run an .rxe program on nxtbal's NXT bytecode VM; calibrate its timing on a brick
     Vm(vm::VmCommand),
     /// Print a shell completion script: nxtbal completions bash > ~/.local/share/bash-completion/completions/nxtbal
     Completions {

@@ -14,13 +14,6 @@ use std::path::{Path, PathBuf};
 use std::rc::Rc;
 
 /// Disassemble or run an .rxe program on nxtbal's NXT VM; calibrate its timing on a brick
-///
-/// The VM's timing is an estimate: a cost per opcode class, by default derived from the one
-/// published figure (an empty 10 000-iteration NXC loop took about 0.773 s on firmware
-/// 1.29/1.31). To fit it to your brick: `nxtbal vm timing-program --out DIR`, `nxtbal brick push
-/// DIR/timing.rxe`, run "timing" on the brick (about 15 s), `nxtbal brick pull timing.csv`,
-/// `nxtbal vm fit-timing timing.csv --out costs.toml`, then `nxtbal vm run PROG.rxe --costs
-/// costs.toml`.
 #[derive(Debug, Args)]
 pub struct VmCommand {
     #[command(subcommand)]
@@ -60,6 +53,13 @@ enum VmSub {
     },
     /// Write the timing calibration program (timing.nxc) and compile it (timing.rxe) to run on
     /// a brick; it writes timing.csv there
+    ///
+    /// The VM's timing is an estimate: a cost per opcode class, by default derived from the one
+    /// published figure (an empty 10 000-iteration NXC loop took about 0.773 s on firmware
+    /// 1.29/1.31). To fit it to your brick: `nxtbal vm timing-program --out DIR`, `nxtbal brick
+    /// push DIR/timing.rxe`, run "timing" on the brick (about 15 s; the motors do not move),
+    /// `nxtbal brick pull timing.csv`, `nxtbal vm fit-timing timing.csv --out costs.toml`, then
+    /// `nxtbal vm run PROG.rxe --costs costs.toml`.
     TimingProgram {
         /// Output folder [default: ./nxtbal-out/timing-program-<timestamp>/]
         #[arg(long, value_name = "DIR")]
@@ -69,6 +69,19 @@ enum VmSub {
         config: ConfigArgs,
     },
     /// Fit the VM's cost table from the timing.csv the calibration program wrote on a brick
+    ///
+    /// The VM's timing is an estimate: a cost per opcode class, by default derived from the one
+    /// published figure (an empty 10 000-iteration NXC loop took about 0.773 s on firmware
+    /// 1.29/1.31). To fit it to your brick: `nxtbal vm timing-program --out DIR`, `nxtbal brick
+    /// push DIR/timing.rxe`, run "timing" on the brick (about 15 s; the motors do not move),
+    /// `nxtbal brick pull timing.csv`, `nxtbal vm fit-timing timing.csv --out costs.toml`, then
+    /// `nxtbal vm run PROG.rxe --costs costs.toml`.
+    ///
+    /// timing.csv: a header `bench,loops,per_loop,elapsed_ms` and one row per benchmark (lines
+    /// starting with # are comments). Each class costs (elapsed − loops × empty's ms per loop)
+    /// × (1000 − other_modules_us) / (loops × per_loop) µs. The table is TOML: note,
+    /// other_modules_us and <class>_us for move, math, float, compare, branch, control, array,
+    /// numtostr, io, setout, setout_pair, draw_text, file_write, syscall.
     FitTiming {
         /// The file (nxtbal brick pull timing.csv)
         file: PathBuf,
