@@ -381,3 +381,27 @@ fn vm_run_refuses_a_file_that_is_not_an_rxe_naming_the_check() {
         .failure()
         .stderr(predicates::str::contains("file version 0.3"));
 }
+
+#[test]
+fn headless_nothing_answers_on_the_i2c_bus() {
+    // accel.nxc reads a HiTechnic accelerometer over the low-speed syscalls; the headless world
+    // has none, so the transaction ends in a bus error, and NXC's ReadSensorHTAccel then indexes
+    // the empty reply: INDEX out of range ends the program with ERR_ARG, as on a brick with
+    // nothing on the port. (On the virtual brick it reads 200, 0, 0: src/virtual_brick/tests.rs.)
+    let program = Arc::new(Program::load(&fixture("accel")).unwrap());
+    let run = run_headless(
+        program,
+        HeadlessSettings::default(),
+        VmSettings::default(),
+        2_000,
+        0,
+    );
+    match run.status {
+        Status::Faulted(f) => {
+            assert_eq!(f.kind, nxtbal::vm::FaultKind::Arg, "{f}");
+            assert!(f.message.contains("index 3 of an array of 1"), "{f}");
+        }
+        other => panic!("expected ERR_ARG, got {other:?}"),
+    }
+    assert_eq!(run.io.screen[0], "", "neither accel nor fail was drawn");
+}

@@ -420,6 +420,90 @@ impl Hardware {
         self.now_s >= i.valid_at_s && !i.invalid
     }
 
+    /// The port, if it is configured for I2C and settled; else CHANNEL NOT READY.
+    pub(super) fn lowspeed_port(&self, p: usize) -> Result<usize, u8> {
+        let input = self.inputs[p];
+        if !matches!(input.sensor_type, LOWSPEED | LOWSPEED_9V) || self.now_s < input.valid_at_s {
+            return Err(super::status::CHANNEL_NOT_READY);
+        }
+        Ok(p)
+    }
+
+    /// LS WRITE: starts a transaction (a HiTechnic accelerometer at I2C address 0x02 on
+    /// `accel_port` answers register reads; anything else is a bus error when it completes).
+    pub(super) fn ls_start(&mut self, port: usize, tx: &[u8], rx_len: usize) -> Result<(), u8> {
+        let p = self.lowspeed_port(port)?;
+        if tx.len() > 16 || rx_len > 16 {
+            return Err(super::status::INVALID_SIZE);
+        }
+        let response = if p == self.accel_port && tx.first() == Some(&0x02) {
+            tx.get(1).map(|reg| self.accel_registers(*reg, rx_len))
+        } else {
+            None
+        };
+        // About a millisecond a byte on the NXT's slow bus.
+        let done_at_s = self.now_s + 0.001 * (tx.len() + rx_len) as f64;
+        self.lowspeed[p] = match response {
+            Some(data) => LowSpeed {
+                done_at_s,
+                data,
+                error: false,
+            },
+            None => LowSpeed {
+                done_at_s,
+                data: vec![],
+                error: true,
+            },
+        };
+        Ok(())
+    }
+
+    /// LS GET STATUS: the bytes ready, or PENDING / BUS ERROR / CHANNEL NOT READY.
+    pub(super) fn ls_status(&self, port: usize) -> Result<u8, u8> {
+        let p = self.lowspeed_port(port)?;
+        let ls = &self.lowspeed[p];
+        if self.now_s < ls.done_at_s {
+            return Err(super::status::PENDING);
+        }
+        if ls.error {
+            return Err(super::status::BUS_ERROR);
+        }
+        Ok(ls.data.len() as u8)
+    }
+
+    /// LS READ: the bytes the transaction read (taken), or the status of [`Hardware::ls_status`].
+    pub(super) fn ls_take(&mut self, port: usize) -> Result<Vec<u8>, u8> {
+        self.ls_status(port)?;
+        Ok(std::mem::take(&mut self.lowspeed[port].data))
+    }
+
+    /// The HiTechnic accelerometer's register file (I2C address 0x02).
+    pub(super) fn accel_registers(&self, start: u8, count: usize) -> Vec<u8> {
+        let mut regs = [0u8; 0x50];
+        regs[0x00..0x08].copy_from_slice(b"\xfdV1.1   ");
+        regs[0x08..0x10].copy_from_slice(b"HITECHNC");
+        regs[0x10..0x18].copy_from_slice(b"Accel.  ");
+        for (i, v) in self.accel_counts().iter().enumerate() {
+            let v = (*v).clamp(-512, 511);
+            regs[0x42 + i] = (v >> 2) as u8;
+            regs[0x45 + i] = (v & 0x03) as u8;
+        }
+        (0..count)
+            .map(|k| regs.get(start as usize + k).copied().unwrap_or(0))
+            .collect()
+    }
+
+    /// A direct command's low-speed status as a program's result.
+    fn ls_result(status: u8) -> i8 {
+        use crate::vm::io::{LS_BUS_ERROR, LS_CHANNEL_NOT_READY, LS_INVALID_SIZE, LS_PENDING};
+        match status {
+            super::status::PENDING => LS_PENDING,
+            super::status::BUS_ERROR => LS_BUS_ERROR,
+            super::status::INVALID_SIZE => LS_INVALID_SIZE,
+            _ => LS_CHANNEL_NOT_READY,
+        }
+    }
+
     fn flash_status(st: fs::Status) -> u16 {
         u16::from(st) << 8
     }
@@ -598,6 +682,30 @@ impl Io for Hardware {
         match self.flash.delete(name) {
             Ok(()) => file_status::SUCCESS,
             Err(st) => Hardware::flash_status(st),
+        }
+    }
+
+    fn ls_write(&mut self, port: usize, tx: &[u8], rx_len: u8) -> i8 {
+        match self.ls_start(port, tx, usize::from(rx_len)) {
+            Ok(()) => 0,
+            Err(st) => Hardware::ls_result(st),
+        }
+    }
+
+    fn ls_check_status(&mut self, port: usize) -> (i8, u8) {
+        match self.ls_status(port) {
+            Ok(n) => (0, n),
+            Err(st) => (Hardware::ls_result(st), 0),
+        }
+    }
+
+    fn ls_read(&mut self, port: usize, len: u8) -> (i8, Vec<u8>) {
+        match self.ls_take(port) {
+            Ok(mut data) => {
+                data.truncate(usize::from(len));
+                (0, data)
+            }
+            Err(st) => (Hardware::ls_result(st), Vec::new()),
         }
     }
 }

@@ -22,7 +22,7 @@ use crate::nxt::transport::{Transport, TransportError};
 use crate::vm::rxe::Program;
 use crate::vm::{Fault, Status as VmStatus, Vm, VmSettings};
 use fs::Flash;
-use hardware::{Hardware, Input, LowSpeed, Output, World, LOWSPEED, LOWSPEED_9V};
+use hardware::{Hardware, Input, LowSpeed, Output, World};
 pub use hardware::{RobotWorld, RobotWorldState};
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -722,63 +722,36 @@ impl Firmware {
             0x0C => Ok(vec![]),
             0x0D => Ok(600_000u32.to_le_bytes().to_vec()),
             0x0E => {
-                let p = self.lowspeed_port(t[2])?;
-                let now = self.now_s();
-                let ls = &self.hw().lowspeed[p];
-                if now < ls.done_at_s {
-                    return Firmware::with_status(status::PENDING, vec![0]);
+                let p = self.port_in(t[2])?;
+                match self.hw().ls_status(p) {
+                    Ok(n) => Ok(vec![n]),
+                    Err(st) => Firmware::with_status(st, vec![0]),
                 }
-                if ls.error {
-                    return Firmware::with_status(status::BUS_ERROR, vec![0]);
-                }
-                Ok(vec![ls.data.len() as u8])
             }
             0x0F => {
-                let p = self.lowspeed_port(t[2])?;
+                let p = self.port_in(t[2])?;
                 let (tx_len, rx_len) = (t[3] as usize, t[4] as usize);
+                self.hw().lowspeed_port(p)?;
                 if tx_len > 16 || rx_len > 16 {
                     return Err(status::INVALID_SIZE.into());
                 }
                 if t.len() < 5 + tx_len {
                     return Err(status::BAD_PACKET.into());
                 }
-                let tx = &t[5..5 + tx_len];
-                let response = if p == self.hw().accel_port && tx.first() == Some(&0x02) {
-                    tx.get(1).map(|reg| self.accel_registers(*reg, rx_len))
-                } else {
-                    None
-                };
-                // About a millisecond a byte on the NXT's slow bus.
-                let done_at_s = self.now_s() + 0.001 * (tx_len + rx_len) as f64;
-                self.hw_mut().lowspeed[p] = match response {
-                    Some(data) => LowSpeed {
-                        done_at_s,
-                        data,
-                        error: false,
-                    },
-                    None => LowSpeed {
-                        done_at_s,
-                        data: vec![],
-                        error: true,
-                    },
-                };
+                self.hw_mut().ls_start(p, &t[5..5 + tx_len], rx_len)?;
                 Ok(vec![])
             }
             0x10 => {
-                let p = self.lowspeed_port(t[2])?;
-                let now = self.now_s();
-                let ls = &mut self.hw_mut().lowspeed[p];
-                if now < ls.done_at_s {
-                    return Firmware::with_status(status::PENDING, vec![0; 17]);
+                let p = self.port_in(t[2])?;
+                match self.hw_mut().ls_take(p) {
+                    Ok(data) => {
+                        let mut v = vec![data.len() as u8];
+                        v.extend_from_slice(&data);
+                        v.resize(17, 0);
+                        Ok(v)
+                    }
+                    Err(st) => Firmware::with_status(st, vec![0; 17]),
                 }
-                if ls.error {
-                    return Firmware::with_status(status::BUS_ERROR, vec![0; 17]);
-                }
-                let data = std::mem::take(&mut ls.data);
-                let mut v = vec![data.len() as u8];
-                v.extend_from_slice(&data);
-                v.resize(17, 0);
-                Ok(v)
             }
             0x11 => match self.program() {
                 Some(name) => {
@@ -816,31 +789,6 @@ impl Firmware {
             }
             _ => Err(status::UNKNOWN_COMMAND.into()),
         }
-    }
-
-    fn lowspeed_port(&self, p: u8) -> Result<usize, u8> {
-        let p = self.port_in(p)?;
-        let input = self.hw().inputs[p];
-        if !matches!(input.sensor_type, LOWSPEED | LOWSPEED_9V) || self.now_s() < input.valid_at_s {
-            return Err(status::CHANNEL_NOT_READY);
-        }
-        Ok(p)
-    }
-
-    /// The HiTechnic accelerometer's register file (I2C address 0x02).
-    fn accel_registers(&self, start: u8, count: usize) -> Vec<u8> {
-        let mut regs = [0u8; 0x50];
-        regs[0x00..0x08].copy_from_slice(b"\xfdV1.1   ");
-        regs[0x08..0x10].copy_from_slice(b"HITECHNC");
-        regs[0x10..0x18].copy_from_slice(b"Accel.  ");
-        for (i, v) in self.hw().accel_counts().iter().enumerate() {
-            let v = (*v).clamp(-512, 511);
-            regs[0x42 + i] = (v >> 2) as u8;
-            regs[0x45 + i] = (v & 0x03) as u8;
-        }
-        (0..count)
-            .map(|k| regs.get(start as usize + k).copied().unwrap_or(0))
-            .collect()
     }
 
     fn system(&mut self, op: u8, t: &[u8]) -> Result<Vec<u8>, Fail> {

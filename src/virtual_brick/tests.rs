@@ -335,6 +335,24 @@ fn a_program_that_faults_is_stopped_and_reported_and_starts_and_stops_reset_the_
     assert_eq!(fw.screen()[0], "small ok");
 }
 
+#[test]
+fn a_program_reads_the_accelerometer_over_the_low_speed_syscalls() {
+    // tests/vm/accel.nxc: NXC's ReadSensorHTAccel on S1 (the brick's accel_port), held still
+    // and upright: 1 g along x is 200 counts.
+    let mut fw = brick();
+    fw.flash_mut().put("accel.rxe", ACCEL_RXE).unwrap();
+    let mut start = vec![0x00, 0x00];
+    start.extend(name20("accel.rxe"));
+    assert_eq!(cmd(&mut fw, &start)[2], 0x00);
+    fw.advance_to(1.0);
+    assert_eq!(fw.last_outcome().unwrap().end, ProgramEnd::Finished);
+    assert_eq!(fw.screen()[0], "accel");
+    assert_eq!(&fw.screen()[1..4], &["200", "0", "0"]);
+}
+
+/// tests/vm/accel.nxc as nbc 1.2.1.r4 compiled it.
+const ACCEL_RXE: &[u8] = include_bytes!("../../tests/vm/fixtures/accel.rxe");
+
 /// tests/vm/memory.nxc as nbc 1.2.1.r4 compiled it.
 const MEMORY_RXE: &[u8] = include_bytes!("../../tests/vm/fixtures/memory.rxe");
 

@@ -129,7 +129,30 @@ pub trait Io {
     fn file_close(&mut self, handle: u8) -> u16;
     /// Deletes a file.
     fn file_delete(&mut self, name: &str) -> u16;
+    /// CommLSWrite: starts an I2C transaction on a port (bytes to send, bytes to read back);
+    /// the firmware's result (0, or e.g. −32 channel not ready, −19 bad size, −35 bus error).
+    /// The default: nothing answers on the bus.
+    fn ls_write(&mut self, _port: usize, _tx: &[u8], _rx_len: u8) -> i8 {
+        LS_BUS_ERROR
+    }
+    /// CommLSCheckStatus: (0 done, 32 pending, or an error; bytes ready).
+    fn ls_check_status(&mut self, _port: usize) -> (i8, u8) {
+        (LS_BUS_ERROR, 0)
+    }
+    /// CommLSRead: (result, the bytes read, at most `len`).
+    fn ls_read(&mut self, _port: usize, _len: u8) -> (i8, Vec<u8>) {
+        (LS_BUS_ERROR, Vec::new())
+    }
 }
+
+/// The low-speed results of the firmware (`ERR_COMM_*`, `STAT_COMM_PENDING`).
+pub const LS_BUS_ERROR: i8 = -35;
+/// The port is not configured for I2C, or busy.
+pub const LS_CHANNEL_NOT_READY: i8 = -32;
+/// A transaction is still running.
+pub const LS_PENDING: i8 = 32;
+/// More than 16 bytes asked for.
+pub const LS_INVALID_SIZE: i8 = -19;
 
 /// A sensor attached to an input port of the headless world.
 #[derive(Debug, Clone, Copy, PartialEq)]

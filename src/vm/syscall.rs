@@ -63,7 +63,6 @@ const STAT_MSG_EMPTY_MAILBOX: i8 = 64;
 const ERR_INVALID_QUEUE: i8 = -18;
 const ERR_INVALID_SIZE: i8 = -19;
 const ERR_INVALID_PORT: i8 = -16;
-const ERR_COMM_BUS_ERR: i8 = -35;
 const ERR_INVALID_FIELD: i8 = -17;
 const MAX_MESSAGE_SIZE: usize = 59;
 
@@ -209,10 +208,43 @@ impl<I: Io> Vm<I> {
                     ds.set(args[3], 0)?;
                 }
             }
-            21..=23 => {
-                need(1)?;
-                // No low-speed (I2C) device is attached in this world: a bus error.
-                ds.set(args[0], ERR_COMM_BUS_ERR as u8 as u32)?;
+            21 => {
+                need(4)?;
+                let port = ds.get(args[1])? as usize;
+                let tx = ds.array_bytes(args[2])?.to_vec();
+                let rx_len = ds.get(args[3])? as u8;
+                let r = if port < super::io::INPUT_PORTS {
+                    self.io.ls_write(port, &tx, rx_len)
+                } else {
+                    ERR_INVALID_PORT
+                };
+                self.ds.set(args[0], r as u8 as u32)?;
+            }
+            22 => {
+                need(4)?;
+                let port = ds.get(args[1])? as usize;
+                let len = ds.get(args[3])? as u8;
+                let (r, mut data) = if port < super::io::INPUT_PORTS {
+                    self.io.ls_read(port, len)
+                } else {
+                    (ERR_INVALID_PORT, Vec::new())
+                };
+                // The buffer comes back BufferLen long, zeros where nothing was read (also on
+                // an error): nxtbal's choice, not checked against the firmware.
+                data.resize(usize::from(len), 0);
+                self.ds.set_bytes(args[2], &data)?;
+                self.ds.set(args[0], r as u8 as u32)?;
+            }
+            23 => {
+                need(3)?;
+                let port = ds.get(args[1])? as usize;
+                let (r, ready) = if port < super::io::INPUT_PORTS {
+                    self.io.ls_check_status(port)
+                } else {
+                    (ERR_INVALID_PORT, 0)
+                };
+                self.ds.set(args[0], r as u8 as u32)?;
+                self.ds.set(args[2], u32::from(ready))?;
             }
             24 => {
                 need(1)?;

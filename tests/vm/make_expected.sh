@@ -13,7 +13,7 @@ for ref in *_ref.c; do
   gcc -O0 -std=c99 -Wall -o "/tmp/${name}_ref" "$ref" -lm
   "/tmp/${name}_ref" > "${name}.expected"
 done
-for src in *.nxc; do  # echo.nxc: the virtual brick's program tests
+for src in *.nxc; do  # echo.nxc, accel.nxc: the virtual brick's program tests
   nbc -sm- -O="fixtures/${src%.nxc}.rxe" "$src"
 done
 # The timing calibration program, as `nxtbal vm timing-program` compiles it.
