@@ -311,3 +311,32 @@ fn the_committed_servo_program_balances_the_robot_on_the_virtual_brick() {
     let period = sil.state.loop_period_ms.unwrap();
     assert!((period - 10.0).abs() < 0.05, "loop period {period} ms");
 }
+
+/// The loop period the program achieves follows the VM's cost table
+/// (`virtual.vm_costs_file`): with floats 40 times dearer than the default, the committed servo
+/// program's 10 ms loop (about 60 float instructions) cannot keep its period.
+#[test]
+fn a_slower_cost_table_makes_the_deployed_loop_run_late() {
+    let dir = tempfile::tempdir().unwrap();
+    let costs = dir.path().join("costs.toml");
+    std::fs::write(&costs, "float_us = 280.0\n").unwrap();
+    let rxe = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/vm/fixtures/servo.rxe"
+    ))
+    .unwrap();
+    let run = |extra: &[&str]| {
+        let mut o = vec!["deploy.loop_period_ms=10", "deploy.motor_sign=-1"];
+        o.extend_from_slice(extra);
+        let config = config("nxtway-gs.toml", &o);
+        run_in_world(&config, TemplateKind::Servo, &rxe, 3.0, None)
+            .state
+            .loop_period_ms
+            .unwrap()
+    };
+    let fast = run(&[]);
+    let set = format!("virtual.vm_costs_file={:?}", costs.display().to_string());
+    let slow = run(&[&set]);
+    assert!((fast - 10.0).abs() < 0.05, "default table: {fast} ms");
+    assert!(slow > 12.0, "dear floats: {slow} ms");
+}

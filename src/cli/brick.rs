@@ -515,7 +515,7 @@ fn serve(
     let addr = listener.local_addr()?;
     let mut firmware = Firmware::from_config(&config);
     nxtbal::workflows::world::apply(&mut firmware, &config, template, None)
-        .map_err(|e| anyhow::anyhow!("virtual.world = \"robot\": {e}"))?;
+        .map_err(anyhow::Error::msg)?;
     let firmware = Arc::new(Mutex::new(firmware));
     println!(
         "serving the virtual brick on {addr} (nxt-server protocol; world: {}; Ctrl-C stops)",

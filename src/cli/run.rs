@@ -228,7 +228,7 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
             template,
             args.push.map(|t| (t, config.run.push_rate_deg_s)),
         )
-        .map_err(|e| anyhow::anyhow!("virtual.world = \"robot\": {e}"))?;
+        .map_err(anyhow::Error::msg)?;
         let (gains, source) = super::deploy::result_gains(path, &w.result, template)?;
         let program = nxtbal::nxc::generate::balance_program(
             template,

@@ -315,11 +315,15 @@ fn run_program(
         anyhow::bail!("--duration {duration_s}: give a time in seconds, 0 < S <= 86400");
     }
     let program = Arc::new(load(path)?);
+    let cfg = config.load()?;
     let table = match costs {
         Some(p) => load_costs(p)?,
+        None if !cfg.virtual_brick.vm_costs_file.is_empty() => {
+            load_costs(Path::new(&cfg.virtual_brick.vm_costs_file))
+                .context("virtual.vm_costs_file")?
+        }
         None => CostTable::default(),
     };
-    let cfg = config.load()?;
     let world = HeadlessSettings::from_config(&cfg.virtual_brick);
     let settings = VmSettings {
         seed: cfg.virtual_brick.seed,

@@ -363,6 +363,10 @@ pub struct VirtualBrick {
     /// config's robot stands on the floor and its wheels are motors `deploy.left_motor_port` and
     /// `deploy.right_motor_port`).
     pub world: WorldKind,
+    /// The VM's cost table for the programs the brick runs: a file `nxtbal vm fit-timing`
+    /// wrote from a real brick's timing.csv; empty: the default, an estimate derived from one
+    /// published figure.
+    pub vm_costs_file: String,
 }
 
 /// What the virtual brick sits in (`virtual.world`).
@@ -406,6 +410,7 @@ impl Default for VirtualBrick {
             gyro: VirtualGyro::default(),
             server: VirtualServer::default(),
             world: WorldKind::Bench,
+            vm_costs_file: String::new(),
         }
     }
 }

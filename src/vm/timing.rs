@@ -315,7 +315,8 @@ impl CostTable {
     pub fn to_toml(&self) -> String {
         let mut s = String::from(
             "# nxtbal's VM cost table: µs of VM time per instruction, by class; an estimate.\n\
-             # Use it with `nxtbal vm run PROG.rxe --costs FILE`.\n",
+             # Use it with `nxtbal vm run PROG.rxe --costs FILE`, or on the virtual brick with\n\
+             # --set virtual.vm_costs_file='\"FILE\"'.\n",
         );
         let note = self.note.replace('\\', "\\\\").replace('"', "\\\"");
         let _ = writeln!(s, "note = \"{note}\"");

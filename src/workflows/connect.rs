@@ -33,7 +33,7 @@ pub enum OpenError {
         diagnosis: Diagnosis,
     },
     /// The virtual brick's world does not fit the config.
-    #[error("virtual.world = \"robot\": {0}")]
+    #[error("{0}")]
     World(String),
     /// The link could not be opened.
     #[error("cannot open the brick at {spec}")]

@@ -26,16 +26,42 @@ pub fn plant_of(config: &Config) -> Plant {
 }
 
 /// Puts `firmware` in the world `config.virtual_brick.world` names, for a program of
-/// `template`, with an optional push.
+/// `template`, with an optional push, and gives its VM the cost table of
+/// `virtual.vm_costs_file` when one is named.
 pub fn apply(
     firmware: &mut Firmware,
     config: &Config,
     template: TemplateKind,
     push: Option<WorldPush>,
 ) -> Result<(), String> {
+    let costs_file = &config.virtual_brick.vm_costs_file;
+    if !costs_file.is_empty() {
+        let bytes = crate::io::read_input_file(
+            std::path::Path::new(costs_file),
+            crate::io::MAX_INPUT_FILE_BYTES,
+        )
+        .map_err(|e| format!("virtual.vm_costs_file `{costs_file}`: {e}"))?;
+        let costs = crate::vm::timing::CostTable::from_toml(&String::from_utf8_lossy(&bytes))
+            .map_err(|e| format!("virtual.vm_costs_file `{costs_file}`: {e}"))?;
+        firmware.set_vm_settings(crate::vm::VmSettings {
+            seed: config.virtual_brick.seed,
+            costs,
+            ..crate::vm::VmSettings::default()
+        });
+    }
     if config.virtual_brick.world == WorldKind::Bench {
         return Ok(());
     }
+    stand_robot(firmware, config, template, push)
+        .map_err(|e| format!("virtual.world = \"robot\": {e}"))
+}
+
+fn stand_robot(
+    firmware: &mut Firmware,
+    config: &Config,
+    template: TemplateKind,
+    push: Option<WorldPush>,
+) -> Result<(), String> {
     let port = |name: &str, key: &str| {
         super::parse_motor_port(name)
             .map(usize::from)
