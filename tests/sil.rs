@@ -340,3 +340,43 @@ fn a_slower_cost_table_makes_the_deployed_loop_run_late() {
     assert!((fast - 10.0).abs() < 0.05, "default table: {fast} ms");
     assert!(slow > 12.0, "dear floats: {slow} ms");
 }
+
+/// The files a program left open when it is stopped are closed (the firmware closes them when
+/// it ends) and keep what was written: the on-brick gyro logger as `gyro-idle --on-brick`
+/// generates it, stopped after about 0.8 s of its 20 ms records.
+#[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
+fn the_files_a_stopped_program_left_open_are_closed_and_keep_what_was_written() {
+    let spec = nxtbal::nxc::generate::GyroIdleSpec {
+        gyro_port: 4,
+        samples: 1000,
+        period_ms: 20,
+        csv_name: "gyro_idle.csv".into(),
+    };
+    let program = nxtbal::nxc::generate::gyro_idle_program(&spec, "test").unwrap();
+    let rxe = Nbc::locate("")
+        .expect("nbc is installed")
+        .compile(&program.source, "g.nxc")
+        .unwrap()
+        .rxe;
+    let mut fw = Firmware::from_config(&Config::seed());
+    fw.flash_mut().put("g.rxe", &rxe).unwrap();
+    let mut start = vec![0x80, 0x00];
+    start.extend(b"g.rxe");
+    start.resize(22, 0);
+    fw.handle(&start);
+    fw.advance_to(1.0);
+    assert_eq!(fw.flash().open_handles(), 1, "the program writes its log");
+    fw.handle(&[0x80, 0x01]);
+    assert_eq!(
+        fw.flash().open_handles(),
+        0,
+        "STOP closed the program's file"
+    );
+    let csv = fw.flash().contents("gyro_idle.csv").unwrap();
+    let lines = csv.split(|b| *b == b'\n').filter(|l| !l.is_empty()).count();
+    assert!(
+        (30..=50).contains(&lines),
+        "{lines} records of 20 ms in about 0.8 s"
+    );
+}

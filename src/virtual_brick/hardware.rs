@@ -238,6 +238,8 @@ pub struct Hardware {
     pub(super) screen: [String; 8],
     /// The last texts drawn (x, y, text).
     pub(super) texts: std::collections::VecDeque<(i16, i16, String)>,
+    /// The file handles the running program opened: the firmware closes them when it ends.
+    pub(super) program_handles: Vec<u8>,
 }
 
 impl Hardware {
@@ -259,6 +261,18 @@ impl Hardware {
         }
         self.inputs = [Input::configured(0, 0, now); 4];
         self.lowspeed = Default::default();
+    }
+
+    /// Closes the files the program left open (a data file keeps what was written).
+    pub(super) fn close_program_files(&mut self) {
+        for h in std::mem::take(&mut self.program_handles) {
+            let _ = self.flash.close(h);
+        }
+    }
+
+    fn opened(&mut self, handle: u8) -> u8 {
+        self.program_handles.push(handle);
+        handle
     }
 
     /// Moves the motors and the world on by `dt_s` (within one frame).
@@ -644,17 +658,24 @@ impl Io for Hardware {
     }
 
     fn file_open_write(&mut self, name: &str, size: u32) -> Result<u8, u16> {
-        self.flash
+        let h = self
+            .flash
             .open_write(name, size, false, true)
-            .map_err(Hardware::flash_status)
+            .map_err(Hardware::flash_status)?;
+        Ok(self.opened(h))
     }
 
     fn file_open_read(&mut self, name: &str) -> Result<(u8, u32), u16> {
-        self.flash.open_read(name).map_err(Hardware::flash_status)
+        let (h, n) = self.flash.open_read(name).map_err(Hardware::flash_status)?;
+        Ok((self.opened(h), n))
     }
 
     fn file_open_append(&mut self, name: &str) -> Result<(u8, u32), u16> {
-        self.flash.open_append(name).map_err(Hardware::flash_status)
+        let (h, n) = self
+            .flash
+            .open_append(name)
+            .map_err(Hardware::flash_status)?;
+        Ok((self.opened(h), n))
     }
 
     fn file_read(&mut self, handle: u8, len: u32) -> (u16, Vec<u8>) {
@@ -672,6 +693,7 @@ impl Io for Hardware {
     }
 
     fn file_close(&mut self, handle: u8) -> u16 {
+        self.program_handles.retain(|h| *h != handle);
         match self.flash.close(handle) {
             Ok(()) => file_status::SUCCESS,
             Err(st) => Hardware::flash_status(st),

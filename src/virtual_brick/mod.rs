@@ -283,6 +283,7 @@ impl Firmware {
             tones: Vec::new(),
             screen: Default::default(),
             texts: VecDeque::new(),
+            program_handles: Vec::new(),
         };
         Firmware {
             name: config.name.clone(),
@@ -502,6 +503,7 @@ impl Firmware {
         };
         let now = hw.now_s;
         self.machine = Machine::Idle(hw);
+        self.hw_mut().close_program_files();
         if let Some((name, started)) = self.program.take() {
             self.last_outcome = Some(ProgramOutcome {
                 name,
@@ -844,6 +846,9 @@ impl Firmware {
             }
             0x84 => {
                 let h = t[2];
+                // A client may close a handle the program opened (the firmware lets it); the
+                // program then no longer owns it.
+                self.hw_mut().program_handles.retain(|p| *p != h);
                 match self.hw_mut().flash.close(h) {
                     Ok(()) => Ok(vec![h]),
                     Err(st) => Firmware::with_status(st, vec![h]),
@@ -910,6 +915,7 @@ impl Firmware {
                 Ok(v)
             }
             0xA0 => {
+                self.hw_mut().program_handles.clear();
                 self.hw_mut().flash.erase_all();
                 Ok(vec![])
             }
