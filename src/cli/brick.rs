@@ -454,13 +454,28 @@ fn info(config: &ConfigArgs, brick: &BrickArgs, json: bool) -> anyhow::Result<()
 /// the firmware's status), polling the brick every 100 ms.
 fn watch_programs(firmware: Arc<Mutex<Firmware>>) {
     std::thread::spawn(move || {
-        let (mut running, mut ended) = (None::<String>, None);
+        let (mut running, mut ended, mut fell) = (None::<String>, None, None);
         loop {
             std::thread::sleep(Duration::from_millis(100));
-            let (now, last) = {
+            let (now, last, robot) = {
                 let fw = firmware.lock().unwrap_or_else(|e| e.into_inner());
-                (fw.program().map(str::to_string), fw.last_outcome().cloned())
+                (
+                    fw.program().map(str::to_string),
+                    fw.last_outcome().cloned(),
+                    fw.robot_state(),
+                )
             };
+            if let Some(r) = robot {
+                if let (Some(at), Some(released)) = (r.fell_at_s, r.released_at_s) {
+                    if fell != Some(at) {
+                        eprintln!(
+                            "the robot fell {:.2} s after the program let it go (|pitch| past run.fall_angle_deg)",
+                            at - released
+                        );
+                        fell = Some(at);
+                    }
+                }
+            }
             if let Some(o) = &last {
                 if ended.as_ref() != Some(o) {
                     let how = match &o.end {

@@ -258,6 +258,20 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
     } else if args.push.is_some() {
         bail!("--push on a brick: only the in-process virtual brick (--brick sim --result R) can push its robot");
     }
+    if let Some(t) = args.push {
+        if config.virtual_brick.world != nxtbal::io::config::WorldKind::Robot {
+            bail!(
+                "--push {t}: the robot is held on the bench; stand it on the floor with --set \
+                 'virtual.world=\"robot\"'"
+            );
+        }
+        if t >= args.duration {
+            eprintln!(
+                "note: --push {t} s comes after the run's end (--duration {} s): no push",
+                args.duration
+            );
+        }
+    }
     if let Mode::Program(name) = &mode {
         // Starting a missing program fails with an opaque status; say what is wrong instead.
         let present = brick
@@ -324,7 +338,19 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
     let world = in_process
         .as_ref()
         .and_then(|fw| fw.lock().unwrap_or_else(|e| e.into_inner()).robot_state());
-    let balance = nxtbal::workflows::run_brick::balance_report(&taken, &report, world);
+    let counts_per_deg_s = nxtbal::model::gyro::GyroParams::for_run(&config)
+        .0
+        .counts_per_deg_s;
+    let balance =
+        nxtbal::workflows::run_brick::balance_report(&taken, &report, counts_per_deg_s, world);
+    let bench = in_process.is_some() && world.is_none();
+    if !taken.is_empty() && taken.iter().all(|s| s.gyro_raw == 1023) && !args.json {
+        eprintln!(
+            "warning: the gyro port (deploy.gyro_port = {}) read 1023 in every record: nothing is \
+             connected there, so the program balanced on no signal",
+            config.deploy.gyro_port
+        );
+    }
     let fault = in_process.as_ref().and_then(|fw| {
         let fw = fw.lock().unwrap_or_else(|e| e.into_inner());
         match fw.last_outcome().map(|o| o.end.clone()) {
@@ -353,7 +379,11 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
         j["fell_at_s"] = serde_json::json!(balance.fell_at_s);
         j["rms_pitch_deg"] = serde_json::json!(balance.rms_pitch_deg);
         j["max_power"] = serde_json::json!(balance.max_power);
-        j["report_source"] = serde_json::json!(balance.source);
+        j["report_source"] = serde_json::json!(if bench {
+            "telemetry (bench: the robot is held)"
+        } else {
+            balance.source
+        });
         j["fault"] = serde_json::json!(fault);
         println!("{j}");
         return Ok(());
@@ -377,7 +407,12 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
         report.period_ms_max
     );
     println!("verdict       {verdict}");
-    if matches!(mode, Mode::Program(_)) {
+    if matches!(mode, Mode::Program(_)) && bench {
+        println!(
+            "balance       none: the robot is held on the bench (--set 'virtual.world=\"robot\"' \
+             stands it on the floor)"
+        );
+    } else if matches!(mode, Mode::Program(_)) {
         println!(
             "balance       {} ({}): rms pitch {:.2} deg, max power {} %{}",
             match balance.fell_at_s {
@@ -393,6 +428,10 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
                 .map_or(String::new(), |p| format!(
                     ", loop period {p:.2} ms (deployed {} ms)",
                     config.deploy.loop_period_ms
+                ))
+                + &args.push.map_or(String::new(), |t| format!(
+                    ", pushed at {t} s ({} deg/s)",
+                    config.run.push_rate_deg_s
                 ))
         );
     }
@@ -420,7 +459,8 @@ fn brick_verdict(
     let end = samples.last().map_or(0.0, |s| s.t_s);
     if report.program_ended {
         format!(
-            "the program ended by itself after {end:.2} s: the balancing programs stop after              {fall_time_ms} ms at full power, so it probably fell ({share:.0} % of records at ±100){timing}"
+            "the program ended by itself after {end:.2} s: the balancing programs stop after \
+             {fall_time_ms} ms at full power, so it probably fell ({share:.0} % of records at ±100){timing}"
         )
     } else {
         format!("ran the whole {end:.2} s; power at ±100 in {share:.0} % of records{timing}")

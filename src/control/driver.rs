@@ -309,6 +309,7 @@ fn calibrate(gyro: &mut Gyro) -> (f64, f64) {
 
 /// The simulated robot's state: what the driver steps, and what the virtual brick's `robot`
 /// world stands on the floor.
+#[derive(Debug, Clone, Copy)]
 pub enum RobotBody {
     /// The NXTway-GS robot.
     Nxtway {

@@ -20,6 +20,10 @@ pub(super) const MOTORON: u8 = 0x01;
 pub(super) const BRAKE: u8 = 0x02;
 /// Run state idle.
 pub(super) const RUN_IDLE: u8 = 0x00;
+/// Update flags the output module acts on (the counts' resets are 0x08, 0x20, 0x40).
+pub(super) const UPDATE_MODE: u8 = 0x01;
+pub(super) const UPDATE_SPEED: u8 = 0x02;
+pub(super) const UPDATE_TACHO_LIMIT: u8 = 0x04;
 
 /// Sensor types that talk I2C.
 pub(super) const LOWSPEED: u8 = 0x0A;
@@ -35,6 +39,9 @@ pub(super) struct Output {
     pub run_state: u8,
     pub tacho_limit: u32,
     pub update_flags: u8,
+    /// What the output module took from the fields when their update flags asked it to:
+    /// (mode, run state, power, tacho limit).
+    pub active: (u8, u8, i8, u32),
     /// The fields the output module stores without acting on them (PID values, options...).
     pub other: [u32; 18],
     /// What the output module computed last frame, waiting for the next PWM send.
@@ -50,11 +57,12 @@ pub(super) struct Output {
 }
 
 impl Output {
-    /// What the fields ask for now.
+    /// What the fields the output module took ask for.
     fn requested(&self) -> Drive {
-        if self.mode & MOTORON != 0 && self.run_state != RUN_IDLE {
-            Drive::Power(f64::from(self.power.clamp(-100, 100)))
-        } else if self.mode & BRAKE != 0 {
+        let (mode, run_state, power, _) = self.active;
+        if mode & MOTORON != 0 && run_state != RUN_IDLE {
+            Drive::Power(f64::from(power.clamp(-100, 100)))
+        } else if mode & BRAKE != 0 {
             Drive::Brake
         } else {
             Drive::Coast
@@ -112,6 +120,10 @@ pub(super) struct LowSpeed {
 /// pitch rate is what the gyro senses.
 pub struct RobotWorld {
     body: RobotBody,
+    /// The robot as it stands before a program starts (a new program finds it there again).
+    standing: RobotBody,
+    /// No program runs: the world's tallies stop (the robot is picked up).
+    idle: bool,
     /// The wheel ports (0..3).
     wheel_ports: [usize; 2],
     /// The motor mount: shaft angle = mount × (wheel − pitch).
@@ -164,6 +176,8 @@ impl RobotWorld {
     ) -> RobotWorld {
         RobotWorld {
             body,
+            standing: body,
+            idle: false,
             wheel_ports: wheel_ports.map(|p| p.min(2)),
             mount,
             gyro_sign,
@@ -177,6 +191,28 @@ impl RobotWorld {
             max_power: 0,
             writes: (0, 0.0, 0.0),
         }
+    }
+
+    /// A program starts: the robot stands where it stood at first, held, and the tallies
+    /// start again (as a user stands the robot up before starting a program).
+    pub(super) fn restart(&mut self) {
+        *self = RobotWorld {
+            body: self.standing,
+            idle: false,
+            released_at_s: None,
+            fell_at_s: None,
+            pushed: false,
+            sum_sq_pitch: 0.0,
+            steps: 0,
+            max_power: 0,
+            writes: (0, 0.0, 0.0),
+            ..*self
+        };
+    }
+
+    /// The program ended: what happens next is not the program's run.
+    pub(super) fn stop(&mut self) {
+        self.idle = true;
     }
 
     fn shaft_deg(&self) -> (f64, f64) {
@@ -214,6 +250,8 @@ pub enum World {
 
 /// A text line captured from the screen, at most this many kept.
 const TEXTS_KEPT: usize = 64;
+/// Tones kept (a program that beeps in a loop must not grow the brick for ever).
+pub const TONES_KEPT: usize = 256;
 
 /// The brick's hardware (see the module documentation).
 pub struct Hardware {
@@ -243,6 +281,22 @@ pub struct Hardware {
 }
 
 impl Hardware {
+    /// Records a tone (by a program or PLAY TONE), keeping the last [`TONES_KEPT`].
+    pub(super) fn tone(&mut self, frequency_hz: u16, duration_ms: u16) {
+        if self.tones.len() >= TONES_KEPT {
+            self.tones.remove(0);
+        }
+        self.tones.push((frequency_hz, duration_ms));
+    }
+
+    /// The robot world, if the brick stands in one.
+    pub(super) fn robot_mut(&mut self) -> Option<&mut RobotWorld> {
+        match &mut self.world {
+            World::Robot(r) => Some(r),
+            World::Bench(_) => None,
+        }
+    }
+
     /// Resets the outputs and inputs as the firmware does when a program starts or stops:
     /// motors off (coasting), counts zeroed, sensors unconfigured.
     pub(super) fn reset_io(&mut self) {
@@ -301,10 +355,12 @@ impl Hardware {
                     (power_of(self.outputs[l].drive()) + power_of(self.outputs[r].drive())) / 2.0;
                 let driven = matches!(self.outputs[l].drive(), Drive::Power(_))
                     || matches!(self.outputs[r].drive(), Drive::Power(_));
-                if robot.released_at_s.is_none() && driven {
+                if robot.released_at_s.is_none() && driven && !robot.idle {
                     robot.released_at_s = Some(self.now_s);
                 }
-                if let (Some(released), None) = (robot.released_at_s, robot.fell_at_s) {
+                if let (Some(released), None, false) =
+                    (robot.released_at_s, robot.fell_at_s, robot.idle)
+                {
                     if let Some((at_s, rate)) = robot.push {
                         if !robot.pushed && self.now_s - released >= at_s {
                             robot.body.push(rate.to_radians());
@@ -385,6 +441,17 @@ impl Hardware {
         for o in &mut self.outputs {
             let flags = o.update_flags;
             if flags != 0 {
+                // The output module takes a field only when its update flag says so.
+                if flags & UPDATE_MODE != 0 {
+                    o.active.0 = o.mode;
+                    o.active.1 = o.run_state;
+                }
+                if flags & UPDATE_SPEED != 0 {
+                    o.active.2 = o.power;
+                }
+                if flags & UPDATE_TACHO_LIMIT != 0 {
+                    o.active.3 = o.tacho_limit;
+                }
                 if flags & 0x08 != 0 {
                     o.tacho_zero_deg = o.published_deg;
                 }
@@ -396,12 +463,14 @@ impl Hardware {
                 }
                 o.update_flags = 0;
             }
-            if o.tacho_limit != 0
-                && o.mode & MOTORON != 0
-                && o.run_state != RUN_IDLE
-                && (o.published_deg - o.tacho_zero_deg).abs() >= f64::from(o.tacho_limit)
+            let (mode, run_state, _, limit) = o.active;
+            if limit != 0
+                && mode & MOTORON != 0
+                && run_state != RUN_IDLE
+                && (o.published_deg - o.tacho_zero_deg).abs() >= f64::from(limit)
             {
                 o.run_state = RUN_IDLE;
+                o.active.1 = RUN_IDLE;
             }
             o.pending = Some(o.requested());
         }
@@ -567,9 +636,11 @@ impl Io for Hardware {
             out_field::UPDATE_FLAGS => u32::from(o.update_flags),
             out_field::MODE => u32::from(o.mode),
             out_field::POWER => o.power as u8 as u32,
-            out_field::ACTUAL_SPEED => {
-                (o.motor.speed_deg_s / 10.0).clamp(-100.0, 100.0) as i8 as u8 as u32
-            }
+            // Unregulated, the firmware reports the PWM it applies.
+            out_field::ACTUAL_SPEED => match o.drive() {
+                Drive::Power(p) => p as i8 as u8 as u32,
+                _ => 0,
+            },
             out_field::TACHO_COUNT => o.count(o.tacho_zero_deg) as u32,
             out_field::TACHO_LIMIT => o.tacho_limit,
             out_field::RUN_STATE => u32::from(o.run_state),
@@ -588,6 +659,7 @@ impl Io for Hardware {
                 && value != 0
                 && robot.wheel_ports.contains(&port)
                 && robot.released_at_s.is_none()
+                && !robot.idle
                 && o.mode & MOTORON != 0
                 && o.run_state != RUN_IDLE
             {
@@ -639,7 +711,7 @@ impl Io for Hardware {
     }
 
     fn play_tone(&mut self, _tick_ms: u32, frequency_hz: u16, duration_ms: u16, _volume: u8) {
-        self.tones.push((frequency_hz, duration_ms));
+        self.tone(frequency_hz, duration_ms);
     }
 
     fn draw_text(&mut self, x: i16, y: i16, text: &str, clear: bool) {

@@ -395,7 +395,8 @@ impl Firmware {
         self.hw().now_s
     }
 
-    /// Tones played so far (frequency Hz, duration ms), by direct commands and programs.
+    /// The last tones played (frequency Hz, duration ms), by direct commands and programs (at
+    /// most [`hardware::TONES_KEPT`]).
     pub fn tones(&self) -> &[(u16, u16)] {
         &self.hw().tones
     }
@@ -479,11 +480,14 @@ impl Firmware {
         if self.program.is_some() {
             self.end_program(ProgramEnd::Stopped);
         }
-        let hw = match std::mem::replace(&mut self.machine, Machine::Switching) {
+        let mut hw = match std::mem::replace(&mut self.machine, Machine::Switching) {
             Machine::Idle(h) => h,
             Machine::Running(vm) => Box::new(vm.into_io()),
             Machine::Switching => unreachable!("the machine is switched within one method"),
         };
+        if let Some(robot) = hw.robot_mut() {
+            robot.restart();
+        }
         let now = hw.now_s;
         let settings = VmSettings {
             start_tick_ms: hw.next_frame_ms as u32,
@@ -504,6 +508,9 @@ impl Firmware {
         let now = hw.now_s;
         self.machine = Machine::Idle(hw);
         self.hw_mut().close_program_files();
+        if let Some(robot) = self.hw_mut().robot_mut() {
+            robot.stop();
+        }
         if let Some((name, started)) = self.program.take() {
             self.last_outcome = Some(ProgramOutcome {
                 name,
@@ -629,7 +636,7 @@ impl Firmware {
                 Ok(vec![])
             }
             0x03 => {
-                self.hw_mut().tones.push((le_u16(t, 2), le_u16(t, 4)));
+                self.hw_mut().tone(le_u16(t, 2), le_u16(t, 4));
                 Ok(vec![])
             }
             0x04 => {
@@ -646,6 +653,10 @@ impl Firmware {
                     o.turn_ratio = t[6] as i8;
                     o.run_state = t[7];
                     o.tacho_limit = le_u32(t, 8);
+                    // The firmware's SET OUTPUT STATE asks the output module for all three.
+                    o.update_flags |= hardware::UPDATE_MODE
+                        | hardware::UPDATE_SPEED
+                        | hardware::UPDATE_TACHO_LIMIT;
                     // A new move restarts the tacho count (NXC's OnFwd resets it the same way).
                     o.tacho_zero_deg = o.published_deg;
                 }

@@ -18,7 +18,8 @@
 //! - when [`ServeOptions::max_sessions`] clients are connected, a new one is sent
 //!   [`BUSY`]` N\n` (N: the session limit) and closed, which nxtbal's client reports as "the server
 //!   is busy (N sessions)";
-//! - the simulation catches up with real time in steps of at most [`CATCH_UP_STEP_S`] simulated
+//! - the simulation keeps up with real time (the accept loop advances it every 10 ms, so a
+//!   started program runs with no client talking), in steps of at most [`CATCH_UP_STEP_S`] simulated
 //!   seconds, releasing the lock between steps, so a long idle never stalls the other sessions.
 
 use super::fs::{ILLEGAL_HANDLE, MAX_HANDLES};
@@ -205,6 +206,9 @@ pub fn serve_with(
         while let Ok(e) = rx.try_recv() {
             on_event(e);
         }
+        // The brick runs in real time whether or not a client talks to it (a started program
+        // goes on running): the accept loop keeps its clock up, every 10 ms.
+        catch_up(&shared);
         sessions.retain(|h| !h.is_finished());
         match listener.accept() {
             Ok((stream, peer)) => {

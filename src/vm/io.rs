@@ -250,6 +250,9 @@ struct Motor {
     /// What the H-bridge does now.
     applied: DriveState,
     state: MotorState,
+    /// What the output module took from the fields when their update flags asked it to:
+    /// (mode, run state, power, tacho limit).
+    active: (u32, u32, i8, u32),
     /// Encoder count at the last TachoCount / BlockTachoCount / RotationCount reset.
     zero_tacho: i64,
     zero_block: i64,
@@ -363,8 +366,12 @@ impl HeadlessIo {
             m.fields[out_field::TACHO_COUNT] = (enc - m.zero_tacho) as i32 as u32;
             m.fields[out_field::BLOCK_TACHO_COUNT] = (enc - m.zero_block) as i32 as u32;
             m.fields[out_field::ROTATION_COUNT] = (enc - m.zero_rotation) as i32 as u32;
-            let speed = (m.state.speed_deg_s / 10.0).clamp(-100.0, 100.0);
-            m.fields[out_field::ACTUAL_SPEED] = speed as i8 as u8 as u32;
+            // Unregulated, the firmware reports the PWM it applies.
+            let applied = match m.applied {
+                DriveState::Power(p) => p,
+                _ => 0,
+            };
+            m.fields[out_field::ACTUAL_SPEED] = applied as u8 as u32;
         }
     }
 
@@ -373,6 +380,17 @@ impl HeadlessIo {
             let flags = m.fields[out_field::UPDATE_FLAGS];
             let enc = m.state.angle_deg.floor() as i64;
             if flags != 0 {
+                // The output module takes a field only when its update flag says so.
+                if flags & 0x01 != 0 {
+                    m.active.0 = m.fields[out_field::MODE];
+                    m.active.1 = m.fields[out_field::RUN_STATE];
+                }
+                if flags & 0x02 != 0 {
+                    m.active.2 = m.fields[out_field::POWER] as u8 as i8;
+                }
+                if flags & 0x04 != 0 {
+                    m.active.3 = m.fields[out_field::TACHO_LIMIT];
+                }
                 if flags & 0x08 != 0 {
                     m.zero_tacho = enc;
                 }
@@ -384,10 +402,7 @@ impl HeadlessIo {
                 }
                 m.fields[out_field::UPDATE_FLAGS] = 0;
             }
-            let mode = m.fields[out_field::MODE];
-            let run = m.fields[out_field::RUN_STATE];
-            let power = m.fields[out_field::POWER] as u8 as i8;
-            let limit = m.fields[out_field::TACHO_LIMIT];
+            let (mode, run, power, limit) = m.active;
             let tacho = (enc - m.zero_tacho).unsigned_abs();
             let limit_reached = limit != 0 && tacho >= limit as u64;
             m.pending = if mode & 0x01 != 0 && run != 0 && !limit_reached {
@@ -399,6 +414,7 @@ impl HeadlessIo {
             };
             if limit_reached && run != 0 {
                 m.fields[out_field::RUN_STATE] = 0;
+                m.active.1 = 0;
             }
         }
     }
@@ -453,6 +469,7 @@ impl Io for HeadlessIo {
     fn reset_devices(&mut self) {
         for m in &mut self.motors {
             m.fields = [0; 18];
+            m.active = (0, 0, 0, 0);
             m.pending = DriveState::Coast;
             m.applied = DriveState::Coast;
             let enc = m.state.angle_deg.floor() as i64;
@@ -699,6 +716,32 @@ mod tests {
         io.frame(2); // even tick: PWM reaches the H-bridge
         assert_eq!(io.applied_power(0), Some(50));
         assert_eq!(io.output(0, out_field::UPDATE_FLAGS), 0);
+    }
+
+    #[test]
+    fn fields_act_only_when_their_update_flag_says_so() {
+        let mut io = HeadlessIo::new(HeadlessSettings::default());
+        io.set_output(0, out_field::MODE, 1);
+        io.set_output(0, out_field::POWER, 50);
+        io.set_output(0, out_field::RUN_STATE, 0x20);
+        // No update flags: the output module leaves the motor off.
+        for t in 0..4 {
+            io.frame(t);
+        }
+        assert_eq!(io.applied_power(0), None);
+        // UPDATE_MODE only: on, at the power it last took (0).
+        io.set_output(0, out_field::UPDATE_FLAGS, 0x01);
+        for t in 4..8 {
+            io.frame(t);
+        }
+        assert_eq!(io.applied_power(0), Some(0));
+        // UPDATE_SPEED takes the 50.
+        io.set_output(0, out_field::UPDATE_FLAGS, 0x02);
+        for t in 8..12 {
+            io.frame(t);
+        }
+        assert_eq!(io.applied_power(0), Some(50));
+        assert_eq!(io.output(0, out_field::ACTUAL_SPEED), 50, "the applied PWM");
     }
 
     #[test]

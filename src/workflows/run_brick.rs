@@ -267,6 +267,7 @@ pub struct BalanceReport {
 pub fn balance_report(
     samples: &[BrickSample],
     report: &BrickRunReport,
+    counts_per_deg_s: f64,
     world: Option<crate::virtual_brick::RobotWorldState>,
 ) -> BalanceReport {
     let max_power = samples.iter().map(|s| s.power.abs()).max().unwrap_or(0);
@@ -284,29 +285,40 @@ pub fn balance_report(
             source: "robot world",
         };
     }
+    // The records while the program ran (the firmware resets the outputs when it ends).
+    let running = samples
+        .iter()
+        .position(|s| s.program_state == "stopped")
+        .map_or(samples, |k| &samples[..k]);
     // Released when the program first drives the wheels; the gyro's reading at rest before.
-    let release = samples.iter().position(|s| s.power != 0);
+    let release = running.iter().position(|s| s.power != 0);
+    let scale = if counts_per_deg_s > 0.0 {
+        counts_per_deg_s
+    } else {
+        1.0
+    };
     let (rms, fell) = match release {
         None => (0.0, None),
         Some(i) => {
-            let rest = &samples[..i.max(1)];
+            let rest = &running[..i.max(1)];
             let offset =
                 rest.iter().map(|s| f64::from(s.gyro_raw)).sum::<f64>() / rest.len() as f64;
             let (mut pitch, mut sum_sq, mut n) = (0.0, 0.0, 0usize);
-            for w in samples[i..].windows(2) {
-                pitch += (f64::from(w[0].gyro_raw) - offset) * (w[1].t_s - w[0].t_s);
+            for w in running[i..].windows(2) {
+                pitch += (f64::from(w[0].gyro_raw) - offset) / scale * (w[1].t_s - w[0].t_s);
                 sum_sq += pitch * pitch;
                 n += 1;
             }
-            // A program that stopped itself fell when its power last reached ±100.
+            // A program that stopped itself fell when its power reached ±100 for the last time
+            // (the start of its final run at full power).
             let fell = report.program_ended.then(|| {
-                let run = &samples[i..];
-                let last_unsaturated = run.iter().rposition(|s| s.power.abs() < 100);
-                let at = match last_unsaturated {
+                let run = &running[i..];
+                let at = match run.iter().rposition(|s| s.power.abs() < 100) {
                     Some(k) if k + 1 < run.len() => run[k + 1].t_s,
-                    _ => run.last().map_or(0.0, |s| s.t_s),
+                    Some(_) => run.last().map_or(0.0, |s| s.t_s),
+                    None => run[0].t_s,
                 };
-                at - samples[i].t_s
+                at - running[i].t_s
             });
             ((sum_sq / n.max(1) as f64).sqrt(), fell)
         }
@@ -318,5 +330,72 @@ pub fn balance_report(
         max_power,
         achieved_loop_period_ms: None,
         source: "telemetry",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(t_s: f64, gyro_raw: u16, power: i32, state: &str) -> BrickSample {
+        BrickSample {
+            t_s,
+            rotation_a_deg: 0,
+            rotation_b_deg: 0,
+            gyro_raw,
+            battery_mv: 8000,
+            power,
+            program_state: state.into(),
+        }
+    }
+
+    fn report(ended: bool) -> BrickRunReport {
+        BrickRunReport {
+            samples: 0,
+            period_ms: 50.0,
+            period_ms_mean: 50.0,
+            period_ms_jitter: 0.0,
+            period_ms_max: 50.0,
+            period_tolerance_ms: 5.0,
+            within_tolerance: true,
+            program_ended: ended,
+        }
+    }
+
+    #[test]
+    fn the_telemetry_estimate_integrates_the_gyro_and_dates_the_fall() {
+        // Held at rest (600) for 1 s, then a steady 10 deg/s (610) for 1 s, sampled every 50 ms:
+        // the pitch climbs 0.5 deg a record to 10 deg; then full power from 2.0 s until the
+        // program stops at 3.0 s (its last record reports power 0: the outputs reset).
+        let mut s = Vec::new();
+        for k in 0..20 {
+            s.push(sample(k as f64 * 0.05, 600, 0, "p.rxe"));
+        }
+        for k in 20..40 {
+            s.push(sample(k as f64 * 0.05, 610, 5, "p.rxe"));
+        }
+        for k in 40..60 {
+            s.push(sample(k as f64 * 0.05, 600, -100, "p.rxe"));
+        }
+        s.push(sample(3.0, 600, 0, "stopped"));
+        let b = balance_report(&s, &report(true), 1.0, None);
+        assert_eq!(b.source, "telemetry");
+        assert!(!b.stayed_up);
+        assert!((b.fell_at_s.unwrap() - 1.0).abs() < 1e-9, "{b:?}");
+        assert_eq!(b.max_power, 100);
+        // The ramp (20 steps of 0.5 deg), then 10 deg held for the 19 steps to the stop.
+        let expected = (((1..=20).map(|j| (0.5 * j as f64).powi(2)).sum::<f64>() + 19.0 * 100.0)
+            / 39.0)
+            .sqrt();
+        assert!(
+            (b.rms_pitch_deg - expected).abs() < 1e-9,
+            "{b:?} vs {expected}"
+        );
+        // Twice the counts per deg/s: half the pitch.
+        let half = balance_report(&s, &report(true), 2.0, None);
+        assert!((half.rms_pitch_deg - expected / 2.0).abs() < 1e-9);
+        // A program still running at the end stayed up.
+        let up = balance_report(&s[..40], &report(false), 1.0, None);
+        assert!(up.stayed_up && up.fell_at_s.is_none());
     }
 }
