@@ -284,7 +284,7 @@ fn bad_configs_name_the_key() {
         .args(["tune", "--config", "/nonexistent/x.toml"])
         .assert()
         .code(1)
-        .stderr(predicate::str::contains("cannot read the file"));
+        .stderr(predicate::str::contains("cannot read it: No such file"));
 }
 
 #[test]

@@ -77,7 +77,10 @@ fn run_brick_sim_deploys_the_result_and_reports_as_run_sim_does() {
         dir.path(),
         &[&["run", "--brick", "sim"][..], &args[..]].concat(),
     );
-    assert_eq!(held["report_source"], "telemetry", "{held}");
+    assert_eq!(
+        held["report_source"], "telemetry (bench: the robot is held)",
+        "{held}"
+    );
 }
 
 #[test]
@@ -113,8 +116,9 @@ fn deploy_and_run_over_tcp_against_the_served_robot() {
     assert_eq!(run["report_source"], "telemetry", "{run}");
     assert_eq!(run["stayed_up"], true, "{run}");
     assert!(run["max_power"].as_i64().unwrap() > 0, "{run}");
-    // The pitch from the integrated gyro telemetry: a balancing robot, not a fallen one.
-    assert!(run["rms_pitch_deg"].as_f64().unwrap() < 5.0, "{run}");
+    // The pitch from the integrated gyro telemetry, an estimate (in process the robot world
+    // says 0.2 deg; the telemetry about 0.4): a balancing robot, not a fallen one.
+    assert!(run["rms_pitch_deg"].as_f64().unwrap() < 2.0, "{run}");
     assert_eq!(
         run["loop_period_ms"], 4,
         "the deployed period: TCP cannot tell the achieved one"

@@ -197,7 +197,9 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
         period_s: if args.host_loop {
             f64::from(config.deploy.loop_period_ms) / 1000.0
         } else {
-            0.05
+            // Telemetry every 20 ms: fast enough that the gyro integrated from it follows a
+            // balancing robot's wobble (at 50 ms the estimate was 6 times the true RMS).
+            0.02
         },
         gyro_port: config.deploy.gyro_port.saturating_sub(1),
         motor_ports: [

@@ -712,6 +712,14 @@ pub enum ConfigError {
         /// The parser's message (with line and column).
         message: String,
     },
+    /// The file could not be read.
+    #[error("{origin}: cannot read it: {message}")]
+    Unreadable {
+        /// The path.
+        origin: String,
+        /// Why.
+        message: String,
+    },
     /// A key the schema does not have, a missing key, or a value of the wrong type.
     #[error("{origin}: key `{key}`: {message}")]
     Schema {
@@ -801,9 +809,11 @@ impl Config {
     /// Reads a config file and applies `--set key=value` overrides, then validates it.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Config, ConfigError> {
         let origin = path.display().to_string();
-        let cannot = |e: &dyn fmt::Display| ConfigError::Syntax {
+        let cannot = |e: &dyn fmt::Display| ConfigError::Unreadable {
             origin: origin.clone(),
-            message: format!("cannot read the file: {e}"),
+            message: format!(
+                "{e} (`nxtbal init FILE` writes a config; the data/ files are in nxtbal's source)"
+            ),
         };
         let bytes =
             super::read_input_file(path, super::MAX_INPUT_FILE_BYTES).map_err(|e| cannot(&e))?;
@@ -1255,7 +1265,7 @@ fn apply_override(table: &mut toml::Table, arg: &str) -> Result<(), ConfigError>
     let value: toml::Value = {
         let doc: toml::Table = format!("v = {}", raw.trim()).parse().map_err(|_| {
             fail(format!(
-                "`{}` is not a TOML value (quote strings: key=\"text\")",
+                "`{}` is not a TOML value (quote strings, and quote them again for the shell: --set 'key=\"text\"')",
                 raw.trim()
             ))
         })?;

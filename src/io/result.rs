@@ -251,9 +251,9 @@ impl TuneResult {
     /// Reads a result file (see [`TuneResult::from_toml_str`]).
     pub fn load(path: &Path) -> Result<TuneResult, ConfigError> {
         let origin = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Syntax {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Unreadable {
             origin: origin.clone(),
-            message: format!("cannot read the file: {e}"),
+            message: e.to_string(),
         })?;
         TuneResult::from_toml_str(&text, &origin)
     }

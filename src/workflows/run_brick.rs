@@ -258,7 +258,8 @@ pub struct BalanceReport {
     pub achieved_loop_period_ms: Option<f64>,
     /// Where the figures come from: `robot world` (the virtual brick's true robot) or
     /// `telemetry` (estimated from the records: the gyro integrated from its reading at rest,
-    /// the fall from the program's own stop after its motors stayed at full power).
+    /// less its least-squares line, so the wobble and not a lean; the fall from the program's
+    /// own stop after its motors stayed at full power).
     pub source: &'static str,
 }
 
@@ -303,12 +304,30 @@ pub fn balance_report(
             let rest = &running[..i.max(1)];
             let offset =
                 rest.iter().map(|s| f64::from(s.gyro_raw)).sum::<f64>() / rest.len() as f64;
-            let (mut pitch, mut sum_sq, mut n) = (0.0, 0.0, 0usize);
+            // The pitch integrated from the records, less its least-squares line: the gyro's
+            // offset error and drift integrate into a ramp, and a robot that balances keeps no
+            // lean for long, so what is left is its wobble.
+            let mut pitch = 0.0;
+            let mut trace = Vec::with_capacity(running.len() - i);
             for w in running[i..].windows(2) {
                 pitch += (f64::from(w[0].gyro_raw) - offset) / scale * (w[1].t_s - w[0].t_s);
-                sum_sq += pitch * pitch;
-                n += 1;
+                trace.push((w[1].t_s, pitch));
             }
+            let n = trace.len();
+            let sum_sq = if n >= 2 {
+                let nf = n as f64;
+                let mt = trace.iter().map(|p| p.0).sum::<f64>() / nf;
+                let mp = trace.iter().map(|p| p.1).sum::<f64>() / nf;
+                let stt = trace.iter().map(|p| (p.0 - mt).powi(2)).sum::<f64>();
+                let stp = trace.iter().map(|p| (p.0 - mt) * (p.1 - mp)).sum::<f64>();
+                let slope = if stt > 0.0 { stp / stt } else { 0.0 };
+                trace
+                    .iter()
+                    .map(|p| (p.1 - mp - slope * (p.0 - mt)).powi(2))
+                    .sum::<f64>()
+            } else {
+                0.0
+            };
             // A program that stopped itself fell when its power reached ±100 for the last time
             // (the start of its final run at full power).
             let fell = report.program_ended.then(|| {
@@ -364,9 +383,10 @@ mod tests {
 
     #[test]
     fn the_telemetry_estimate_integrates_the_gyro_and_dates_the_fall() {
-        // Held at rest (600) for 1 s, then a steady 10 deg/s (610) for 1 s, sampled every 50 ms:
-        // the pitch climbs 0.5 deg a record to 10 deg; then full power from 2.0 s until the
-        // program stops at 3.0 s (its last record reports power 0: the outputs reset).
+        // Held at rest (600) for 1 s; then released (power 5) with a gyro that reads 10 counts
+        // high throughout (an offset error: the integrated pitch is a ramp, no wobble), for
+        // 1 s; then full power from 2.0 s until the program stops at 3.0 s (its last record
+        // reports power 0: the outputs reset).
         let mut s = Vec::new();
         for k in 0..20 {
             s.push(sample(k as f64 * 0.05, 600, 0, "p.rxe"));
@@ -375,7 +395,7 @@ mod tests {
             s.push(sample(k as f64 * 0.05, 610, 5, "p.rxe"));
         }
         for k in 40..60 {
-            s.push(sample(k as f64 * 0.05, 600, -100, "p.rxe"));
+            s.push(sample(k as f64 * 0.05, 610, -100, "p.rxe"));
         }
         s.push(sample(3.0, 600, 0, "stopped"));
         let b = balance_report(&s, &report(true), 1.0, None);
@@ -383,19 +403,22 @@ mod tests {
         assert!(!b.stayed_up);
         assert!((b.fell_at_s.unwrap() - 1.0).abs() < 1e-9, "{b:?}");
         assert_eq!(b.max_power, 100);
-        // The ramp (20 steps of 0.5 deg), then 10 deg held for the 19 steps to the stop.
-        let expected = (((1..=20).map(|j| (0.5 * j as f64).powi(2)).sum::<f64>() + 19.0 * 100.0)
-            / 39.0)
-            .sqrt();
         assert!(
-            (b.rms_pitch_deg - expected).abs() < 1e-9,
-            "{b:?} vs {expected}"
+            b.rms_pitch_deg < 1e-9,
+            "a ramp is a lean, not a wobble: {b:?}"
         );
+        // A wobble: the gyro alternates ±10 deg/s about its rest reading, so the pitch steps
+        // 0.5 deg up and back every record: a square wave of 0.5 deg, RMS 0.25 about its mean.
+        let mut w: Vec<BrickSample> = s[..20].to_vec();
+        for k in 20..420 {
+            let raw = if k % 2 == 0 { 610 } else { 590 };
+            w.push(sample(k as f64 * 0.05, raw, 5, "p.rxe"));
+        }
+        let b = balance_report(&w, &report(false), 1.0, None);
+        assert!(b.stayed_up && b.fell_at_s.is_none(), "{b:?}");
+        assert!((b.rms_pitch_deg - 0.25).abs() < 0.005, "{b:?}");
         // Twice the counts per deg/s: half the pitch.
-        let half = balance_report(&s, &report(true), 2.0, None);
-        assert!((half.rms_pitch_deg - expected / 2.0).abs() < 1e-9);
-        // A program still running at the end stayed up.
-        let up = balance_report(&s[..40], &report(false), 1.0, None);
-        assert!(up.stayed_up && up.fell_at_s.is_none());
+        let half = balance_report(&w, &report(false), 2.0, None);
+        assert!((half.rms_pitch_deg - 0.125).abs() < 0.003, "{half:?}");
     }
 }

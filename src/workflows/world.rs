@@ -40,7 +40,12 @@ pub fn apply(
             std::path::Path::new(costs_file),
             crate::io::MAX_INPUT_FILE_BYTES,
         )
-        .map_err(|e| format!("virtual.vm_costs_file `{costs_file}`: {e}"))?;
+        .map_err(|e| {
+            format!(
+                "virtual.vm_costs_file `{costs_file}` (relative to the current folder): {e}; \
+                 make one with nxtbal vm fit-timing, or leave the key out for the default table"
+            )
+        })?;
         let costs = crate::vm::timing::CostTable::from_toml(&String::from_utf8_lossy(&bytes))
             .map_err(|e| format!("virtual.vm_costs_file `{costs_file}`: {e}"))?;
         firmware.set_vm_settings(crate::vm::VmSettings {
