@@ -385,9 +385,10 @@ fn vm_run_refuses_a_file_that_is_not_an_rxe_naming_the_check() {
 #[test]
 fn headless_nothing_answers_on_the_i2c_bus() {
     // accel.nxc reads a HiTechnic accelerometer over the low-speed syscalls; the headless world
-    // has none, so the transaction ends in a bus error, and NXC's ReadSensorHTAccel then indexes
-    // the empty reply: INDEX out of range ends the program with ERR_ARG, as on a brick with
-    // nothing on the port. (On the virtual brick it reads 200, 0, 0: src/virtual_brick/tests.rs.)
+    // has none, so the transaction ends in a bus error, CommLSRead empties the buffer (as
+    // cCmdWrapCommLSRead does), and NXC's ReadSensorHTAccel then indexes it anyway: INDEX out of
+    // range is ERR_ARG in the firmware (c_cmd.c), so the program ends as on a brick with nothing
+    // on the port. (On the virtual brick it reads 200, 0, 0: src/virtual_brick/tests.rs.)
     let program = Arc::new(Program::load(&fixture("accel")).unwrap());
     let run = run_headless(
         program,

@@ -13,11 +13,10 @@ use super::Body;
 use crate::control::driver::RobotBody;
 use crate::model::gyro::Gyro;
 use crate::model::motor::{Drive, MotorModel, MotorParams, MotorState};
-use crate::vm::io::{file_status, in_field, out_field, Io};
+use crate::vm::io::{file_status, in_field, out_field, Io, TakenOutput};
 
 /// Output mode bits.
 pub(super) const MOTORON: u8 = 0x01;
-pub(super) const BRAKE: u8 = 0x02;
 /// Run state idle.
 pub(super) const RUN_IDLE: u8 = 0x00;
 /// Update flags the output module acts on (the counts' resets are 0x08, 0x20, 0x40).
@@ -39,9 +38,8 @@ pub(super) struct Output {
     pub run_state: u8,
     pub tacho_limit: u32,
     pub update_flags: u8,
-    /// What the output module took from the fields when their update flags asked it to:
-    /// (mode, run state, power, tacho limit).
-    pub active: (u8, u8, i8, u32),
+    /// What the output module took from the fields.
+    pub taken: TakenOutput,
     /// The fields the output module stores without acting on them (PID values, options...).
     pub other: [u32; 18],
     /// What the output module computed last frame, waiting for the next PWM send.
@@ -57,18 +55,6 @@ pub(super) struct Output {
 }
 
 impl Output {
-    /// What the fields the output module took ask for.
-    fn requested(&self) -> Drive {
-        let (mode, run_state, power, _) = self.active;
-        if mode & MOTORON != 0 && run_state != RUN_IDLE {
-            Drive::Power(f64::from(power.clamp(-100, 100)))
-        } else if mode & BRAKE != 0 {
-            Drive::Brake
-        } else {
-            Drive::Coast
-        }
-    }
-
     /// What the H-bridge does.
     pub fn drive(&self) -> Drive {
         self.applied.unwrap_or(Drive::Coast)
@@ -441,17 +427,8 @@ impl Hardware {
         for o in &mut self.outputs {
             let flags = o.update_flags;
             if flags != 0 {
-                // The output module takes a field only when its update flag says so.
-                if flags & UPDATE_MODE != 0 {
-                    o.active.0 = o.mode;
-                    o.active.1 = o.run_state;
-                }
-                if flags & UPDATE_SPEED != 0 {
-                    o.active.2 = o.power;
-                }
-                if flags & UPDATE_TACHO_LIMIT != 0 {
-                    o.active.3 = o.tacho_limit;
-                }
+                o.taken
+                    .update(flags, o.mode, o.run_state, o.power, o.tacho_limit);
                 if flags & 0x08 != 0 {
                     o.tacho_zero_deg = o.published_deg;
                 }
@@ -463,16 +440,15 @@ impl Hardware {
                 }
                 o.update_flags = 0;
             }
-            let (mode, run_state, _, limit) = o.active;
+            let limit = o.taken.tacho_limit;
             if limit != 0
-                && mode & MOTORON != 0
-                && run_state != RUN_IDLE
+                && o.taken.run_state != RUN_IDLE
                 && (o.published_deg - o.tacho_zero_deg).abs() >= f64::from(limit)
             {
                 o.run_state = RUN_IDLE;
-                o.active.1 = RUN_IDLE;
+                o.taken.run_state = RUN_IDLE;
             }
-            o.pending = Some(o.requested());
+            o.pending = Some(o.taken.drive());
         }
         if tick_ms.is_multiple_of(2) {
             for o in &mut self.outputs {

@@ -64,6 +64,54 @@ pub mod out_field {
     pub const ROTATION_COUNT: usize = 14;
 }
 
+/// What the output module has taken from a port's fields, as `c_output.c` does: UPDATE_SPEED
+/// (0x02) takes the power and run state when the mode has MOTORON; UPDATE_MODE (0x01) takes the
+/// brake bit and, without MOTORON, stops the motor; UPDATE_TACHO_LIMIT (0x04) takes the limit.
+/// Fields written without their flag change nothing. Both IO maps (this headless world and the
+/// virtual brick's) use it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct TakenOutput {
+    /// Brake (rather than float) when not driven.
+    pub brake: bool,
+    /// The run state taken (0: idle).
+    pub run_state: u8,
+    /// The power taken, %.
+    pub power: i8,
+    /// The tacho limit taken (0: none).
+    pub tacho_limit: u32,
+}
+
+impl TakenOutput {
+    /// The output module's pass over one port's update flags.
+    pub fn update(&mut self, flags: u8, mode: u8, run_state: u8, power: i8, tacho_limit: u32) {
+        if flags & 0x02 != 0 && mode & 0x01 != 0 {
+            self.power = power;
+            self.run_state = run_state;
+        }
+        if flags & 0x01 != 0 {
+            self.brake = mode & 0x02 != 0;
+            if mode & 0x01 == 0 {
+                self.power = 0;
+                self.run_state = 0;
+            }
+        }
+        if flags & 0x04 != 0 {
+            self.tacho_limit = tacho_limit;
+        }
+    }
+
+    /// What the H-bridge is asked for: the power while running, else brake or float.
+    pub fn drive(&self) -> Drive {
+        if self.run_state != 0 {
+            Drive::Power(f64::from(self.power.clamp(-100, 100)))
+        } else if self.brake {
+            Drive::Brake
+        } else {
+            Drive::Coast
+        }
+    }
+}
+
 /// Input field ids.
 #[allow(missing_docs)]
 pub mod in_field {
@@ -250,9 +298,8 @@ struct Motor {
     /// What the H-bridge does now.
     applied: DriveState,
     state: MotorState,
-    /// What the output module took from the fields when their update flags asked it to:
-    /// (mode, run state, power, tacho limit).
-    active: (u32, u32, i8, u32),
+    /// What the output module took from the fields.
+    taken: TakenOutput,
     /// Encoder count at the last TachoCount / BlockTachoCount / RotationCount reset.
     zero_tacho: i64,
     zero_block: i64,
@@ -380,17 +427,13 @@ impl HeadlessIo {
             let flags = m.fields[out_field::UPDATE_FLAGS];
             let enc = m.state.angle_deg.floor() as i64;
             if flags != 0 {
-                // The output module takes a field only when its update flag says so.
-                if flags & 0x01 != 0 {
-                    m.active.0 = m.fields[out_field::MODE];
-                    m.active.1 = m.fields[out_field::RUN_STATE];
-                }
-                if flags & 0x02 != 0 {
-                    m.active.2 = m.fields[out_field::POWER] as u8 as i8;
-                }
-                if flags & 0x04 != 0 {
-                    m.active.3 = m.fields[out_field::TACHO_LIMIT];
-                }
+                m.taken.update(
+                    flags as u8,
+                    m.fields[out_field::MODE] as u8,
+                    m.fields[out_field::RUN_STATE] as u8,
+                    m.fields[out_field::POWER] as u8 as i8,
+                    m.fields[out_field::TACHO_LIMIT],
+                );
                 if flags & 0x08 != 0 {
                     m.zero_tacho = enc;
                 }
@@ -402,20 +445,17 @@ impl HeadlessIo {
                 }
                 m.fields[out_field::UPDATE_FLAGS] = 0;
             }
-            let (mode, run, power, limit) = m.active;
+            let limit = m.taken.tacho_limit;
             let tacho = (enc - m.zero_tacho).unsigned_abs();
-            let limit_reached = limit != 0 && tacho >= limit as u64;
-            m.pending = if mode & 0x01 != 0 && run != 0 && !limit_reached {
-                DriveState::Power(power.clamp(-100, 100))
-            } else if mode & 0x02 != 0 {
-                DriveState::Brake
-            } else {
-                DriveState::Coast
-            };
-            if limit_reached && run != 0 {
+            if limit != 0 && tacho >= u64::from(limit) && m.taken.run_state != 0 {
                 m.fields[out_field::RUN_STATE] = 0;
-                m.active.1 = 0;
+                m.taken.run_state = 0;
             }
+            m.pending = match m.taken.drive() {
+                Drive::Power(p) => DriveState::Power(p as i8),
+                Drive::Brake => DriveState::Brake,
+                Drive::Coast => DriveState::Coast,
+            };
         }
     }
 }
@@ -469,7 +509,7 @@ impl Io for HeadlessIo {
     fn reset_devices(&mut self) {
         for m in &mut self.motors {
             m.fields = [0; 18];
-            m.active = (0, 0, 0, 0);
+            m.taken = TakenOutput::default();
             m.pending = DriveState::Coast;
             m.applied = DriveState::Coast;
             let enc = m.state.angle_deg.floor() as i64;
@@ -729,19 +769,27 @@ mod tests {
             io.frame(t);
         }
         assert_eq!(io.applied_power(0), None);
-        // UPDATE_MODE only: on, at the power it last took (0).
+        // UPDATE_MODE takes only the brake bit: still not running.
         io.set_output(0, out_field::UPDATE_FLAGS, 0x01);
         for t in 4..8 {
             io.frame(t);
         }
-        assert_eq!(io.applied_power(0), Some(0));
-        // UPDATE_SPEED takes the 50.
+        assert_eq!(io.applied_power(0), None);
+        // UPDATE_SPEED takes the power and the run state (the mode has MOTORON).
         io.set_output(0, out_field::UPDATE_FLAGS, 0x02);
         for t in 8..12 {
             io.frame(t);
         }
         assert_eq!(io.applied_power(0), Some(50));
         assert_eq!(io.output(0, out_field::ACTUAL_SPEED), 50, "the applied PWM");
+        // A mode without MOTORON, with UPDATE_MODE, stops the motor (braking: BRAKE is set).
+        io.set_output(0, out_field::MODE, 0x02);
+        io.set_output(0, out_field::UPDATE_FLAGS, 0x01);
+        for t in 12..16 {
+            io.frame(t);
+        }
+        assert_eq!(io.applied_power(0), None);
+        assert_eq!(io.output(0, out_field::ACTUAL_SPEED), 0);
     }
 
     #[test]

@@ -224,14 +224,13 @@ impl<I: Io> Vm<I> {
                 need(4)?;
                 let port = ds.get(args[1])? as usize;
                 let len = ds.get(args[3])? as u8;
-                let (r, mut data) = if port < super::io::INPUT_PORTS {
+                // As cCmdWrapCommLSRead: the buffer holds min(BufferLen, bytes ready) bytes,
+                // and is emptied on an error or when nothing is ready.
+                let (r, data) = if port < super::io::INPUT_PORTS {
                     self.io.ls_read(port, len)
                 } else {
                     (ERR_INVALID_PORT, Vec::new())
                 };
-                // The buffer comes back BufferLen long, zeros where nothing was read (also on
-                // an error): nxtbal's choice, not checked against the firmware.
-                data.resize(usize::from(len), 0);
                 self.ds.set_bytes(args[2], &data)?;
                 self.ds.set(args[0], r as u8 as u32)?;
             }
