@@ -323,6 +323,10 @@ pub fn stop_hint(brick: &BrickArgs) -> String {
         .brick
         .as_ref()
         .map_or(String::new(), |b| format!(" --brick {b}"));
+    if brick.brick.as_deref() == Some("sim") {
+        // The in-process brick lives and dies with this command.
+        return "Ctrl-C stops".to_string();
+    }
     format!("Ctrl-C stops; if nxtbal is killed, `nxtbal brick stop{flag}` stops the motors")
 }
 
