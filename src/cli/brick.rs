@@ -323,7 +323,7 @@ pub fn stop_hint(brick: &BrickArgs) -> String {
         .brick
         .as_ref()
         .map_or(String::new(), |b| format!(" --brick {b}"));
-    if brick.brick.as_deref() == Some("sim") {
+    if matches!(brick.brick, Some(nxtbal::nxt::select::BrickSpec::Sim)) {
         // The in-process brick lives and dies with this command.
         return "Ctrl-C stops".to_string();
     }
