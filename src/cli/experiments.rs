@@ -512,6 +512,12 @@ pub fn motor_test(args: &MotorTestArgs) -> anyhow::Result<()> {
         );
     }
     let capture = if args.on_brick {
+        if !args.json {
+            eprintln!(
+                "--on-brick: the brick runs the schedule and logs it itself (nxtbal_motor.rxe); \
+                 nxtbal pulls the log when the program ends"
+            );
+        }
         let spec = nxtbal::nxc::generate::MotorTestSpec {
             port: ((b'A' + args.port) as char).to_string(),
             ..Default::default()
@@ -709,6 +715,12 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
         );
     }
     let records = if args.on_brick {
+        if !args.json {
+            eprintln!(
+                "--on-brick: the brick logs the readings itself (nxtbal_gyro.rxe writes \
+                 gyro_idle.csv); nxtbal pulls the file when the program ends"
+            );
+        }
         let spec = nxtbal::nxc::generate::GyroIdleSpec {
             samples: args.samples as u32,
             period_ms: args.period_ms.round() as u32,
