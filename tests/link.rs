@@ -342,17 +342,24 @@ fn unmodified_nxt_python_talks_to_the_server() {
         &port,
     ];
     let home = tempfile::tempdir().unwrap();
-    let out = std::process::Command::new(nxt_test)
-        .args(args)
-        .env("HOME", home.path())
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "nxt-test failed: {text}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let dir = tempfile::tempdir().unwrap();
+    // Runs an nxt-python tool (or python3) in `dir` with its own HOME; its stdout, once it
+    // succeeded.
+    let run_ok = |cmd: &mut std::process::Command| -> String {
+        let out = cmd
+            .current_dir(dir.path())
+            .env("HOME", home.path())
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&out.stdout).into_owned();
+        assert!(
+            out.status.success(),
+            "{cmd:?} failed: {text}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        text
+    };
+    let text = run_ok(std::process::Command::new(nxt_test).args(args));
     assert!(text.contains("NXT brick name: NXT"), "{text}");
     assert!(text.contains("Protocol version 1.124"), "{text}");
     assert!(text.contains("Firmware version 1.29"), "{text}");
@@ -363,20 +370,12 @@ fn unmodified_nxt_python_talks_to_the_server() {
         "nxt-test's four tones"
     );
 
-    let dir = tempfile::tempdir().unwrap();
     let payload: Vec<u8> = (0..300u32).map(|i| (i % 256) as u8).collect();
     std::fs::write(dir.path().join("pushed.bin"), &payload).unwrap();
-    let out = std::process::Command::new(nxt_push)
-        .args(args)
-        .arg("pushed.bin")
-        .current_dir(dir.path())
-        .env("HOME", home.path())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "nxt-push failed: {}",
-        String::from_utf8_lossy(&out.stderr)
+    run_ok(
+        std::process::Command::new(&nxt_push)
+            .args(args)
+            .arg("pushed.bin"),
     );
     // Read it back with our own TCP client.
     let mut brick = server.brick();
@@ -392,17 +391,10 @@ fn unmodified_nxt_python_talks_to_the_server() {
         include_bytes!("vm/fixtures/echo.rxe"),
     )
     .unwrap();
-    let out = std::process::Command::new(nxt_python_tool("nxt-push"))
-        .args(args)
-        .arg("echo.rxe")
-        .current_dir(dir.path())
-        .env("HOME", home.path())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    run_ok(
+        std::process::Command::new(&nxt_push)
+            .args(args)
+            .arg("echo.rxe"),
     );
     let script = format!(
         r#"
@@ -427,18 +419,7 @@ except Exception as e:
     print("after quit:", type(e).__name__)
 "#
     );
-    let out = std::process::Command::new("python3")
-        .arg("-c")
-        .arg(&script)
-        .env("HOME", home.path())
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{text}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let text = run_ok(std::process::Command::new("python3").arg("-c").arg(&script));
     assert!(text.contains("running echo.rxe"), "{text}");
     assert!(text.contains("reply re:ping"), "{text}");
     assert!(text.contains("after quit: NoActiveProgramError"), "{text}");

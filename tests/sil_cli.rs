@@ -3,32 +3,11 @@
 //! over TCP; the on-brick captures of motor-test and gyro-idle on the virtual brick, against
 //! the constants hidden in its motors and gyro. They compile with nbc.
 
-use assert_cmd::Command;
 use std::path::Path;
 
 mod common;
 
-fn nxtbal(dir: &Path) -> Command {
-    let mut c = Command::cargo_bin("nxtbal").unwrap();
-    c.current_dir(dir);
-    c
-}
-
-fn run_json(dir: &Path, args: &[&str]) -> serde_json::Value {
-    let out = nxtbal(dir)
-        .args(args)
-        .assert()
-        .success()
-        .get_output()
-        .clone();
-    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
-        panic!(
-            "{e}: {}\n{}",
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr)
-        )
-    })
-}
+use common::{nxtbal_in as nxtbal, run_json};
 
 fn robot_file() -> String {
     concat!(env!("CARGO_MANIFEST_DIR"), "/data/nxtway-gs.toml").to_string()
@@ -116,9 +95,11 @@ fn deploy_and_run_over_tcp_against_the_served_robot() {
     assert_eq!(run["report_source"], "telemetry", "{run}");
     assert_eq!(run["stayed_up"], true, "{run}");
     assert!(run["max_power"].as_i64().unwrap() > 0, "{run}");
-    // The pitch from the integrated gyro telemetry, an estimate (in process the robot world
-    // says 0.2 deg; the telemetry about 0.4): a balancing robot, not a fallen one.
-    assert!(run["rms_pitch_deg"].as_f64().unwrap() < 2.0, "{run}");
+    // The pitch from the integrated gyro telemetry is a rough estimate (seen 0.4-2.3 deg where
+    // the robot world says about 0.2; the served brick's gyro noise depends on when the program
+    // starts in real time): it tells a balancing robot from a fallen one, which lies at 30 deg
+    // and more.
+    assert!(run["rms_pitch_deg"].as_f64().unwrap() < 10.0, "{run}");
     assert_eq!(
         run["loop_period_ms"], 4,
         "the deployed period: TCP cannot tell the achieved one"

@@ -3,33 +3,12 @@
 //! `--write-config`), tune robustly, deploy, and run the deployed loop in simulation. The deploy
 //! step needs nbc, so it is its own (ignored) test.
 
-use assert_cmd::Command;
 use nxtbal::io::config::Config;
 use std::path::Path;
 
 mod common;
 
-fn nxtbal(dir: &Path) -> Command {
-    let mut c = Command::cargo_bin("nxtbal").unwrap();
-    c.current_dir(dir);
-    c
-}
-
-fn json(out: &[u8]) -> serde_json::Value {
-    serde_json::from_slice(out).unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(out)))
-}
-
-fn run_json(dir: &Path, args: &[&str]) -> serde_json::Value {
-    json(
-        &nxtbal(dir)
-            .args(args)
-            .assert()
-            .success()
-            .get_output()
-            .stdout
-            .clone(),
-    )
-}
+use common::{nxtbal_in as nxtbal, run_json};
 
 /// A robot file for this robot in `dir`: the NXTway-GS file, with this robot's rotor inertia
 /// (which motor-test assumes; the published 1e-5 kg m² is too small for any link to sample).

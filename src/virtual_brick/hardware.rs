@@ -118,6 +118,13 @@ pub struct RobotWorld {
     gyro_sign: f64,
     fall_rad: f64,
     push: Option<(f64, f64)>,
+    /// What happened since the robot was last stood up.
+    run: Tallies,
+}
+
+/// A run's tallies in the robot world, from the moment the robot is stood up.
+#[derive(Debug, Clone, Copy, Default)]
+struct Tallies {
     released_at_s: Option<f64>,
     fell_at_s: Option<f64>,
     pushed: bool,
@@ -169,31 +176,16 @@ impl RobotWorld {
             gyro_sign,
             fall_rad: fall_angle_deg.to_radians(),
             push,
-            released_at_s: None,
-            fell_at_s: None,
-            pushed: false,
-            sum_sq_pitch: 0.0,
-            steps: 0,
-            max_power: 0,
-            writes: (0, 0.0, 0.0),
+            run: Tallies::default(),
         }
     }
 
     /// A program starts: the robot stands where it stood at first, held, and the tallies
     /// start again (as a user stands the robot up before starting a program).
     pub(super) fn restart(&mut self) {
-        *self = RobotWorld {
-            body: self.standing,
-            idle: false,
-            released_at_s: None,
-            fell_at_s: None,
-            pushed: false,
-            sum_sq_pitch: 0.0,
-            steps: 0,
-            max_power: 0,
-            writes: (0, 0.0, 0.0),
-            ..*self
-        };
+        self.body = self.standing;
+        self.idle = false;
+        self.run = Tallies::default();
     }
 
     /// The program ended: what happens next is not the program's run.
@@ -214,14 +206,15 @@ impl RobotWorld {
     }
 
     fn state_report(&self) -> RobotWorldState {
+        let r = &self.run;
         RobotWorldState {
-            released_at_s: self.released_at_s,
-            fell_at_s: self.fell_at_s,
+            released_at_s: r.released_at_s,
+            fell_at_s: r.fell_at_s,
             state: self.body.state(),
-            rms_pitch_deg: (self.sum_sq_pitch / self.steps.max(1) as f64).sqrt(),
-            max_power: self.max_power,
-            loop_period_ms: (self.writes.0 >= 2)
-                .then(|| 1000.0 * (self.writes.2 - self.writes.1) / (self.writes.0 - 1) as f64),
+            rms_pitch_deg: (r.sum_sq_pitch / r.steps.max(1) as f64).sqrt(),
+            max_power: r.max_power,
+            loop_period_ms: (r.writes.0 >= 2)
+                .then(|| 1000.0 * (r.writes.2 - r.writes.1) / (r.writes.0 - 1) as f64),
         }
     }
 }
@@ -341,34 +334,34 @@ impl Hardware {
                     (power_of(self.outputs[l].drive()) + power_of(self.outputs[r].drive())) / 2.0;
                 let driven = matches!(self.outputs[l].drive(), Drive::Power(_))
                     || matches!(self.outputs[r].drive(), Drive::Power(_));
-                if robot.released_at_s.is_none() && driven && !robot.idle {
-                    robot.released_at_s = Some(self.now_s);
+                if robot.run.released_at_s.is_none() && driven && !robot.idle {
+                    robot.run.released_at_s = Some(self.now_s);
                 }
                 if let (Some(released), None, false) =
-                    (robot.released_at_s, robot.fell_at_s, robot.idle)
+                    (robot.run.released_at_s, robot.run.fell_at_s, robot.idle)
                 {
                     if let Some((at_s, rate)) = robot.push {
-                        if !robot.pushed && self.now_s - released >= at_s {
+                        if !robot.run.pushed && self.now_s - released >= at_s {
                             robot.body.push(rate.to_radians());
-                            robot.pushed = true;
+                            robot.run.pushed = true;
                         }
                     }
-                    robot.max_power = robot.max_power.max(mean.abs().round() as i32);
+                    robot.run.max_power = robot.run.max_power.max(mean.abs().round() as i32);
                     let drive = robot.body.drive_for(mean.round() as i32, robot.mount);
                     robot.body.apply(drive);
                     robot.body.advance_by(dt_s);
                     let psi = robot.body.state()[1];
-                    robot.sum_sq_pitch += psi.to_degrees().powi(2);
-                    robot.steps += 1;
+                    robot.run.sum_sq_pitch += psi.to_degrees().powi(2);
+                    robot.run.steps += 1;
                     if !psi.is_finite() || psi.abs() > robot.fall_rad {
-                        robot.fell_at_s = Some(self.now_s + dt_s);
+                        robot.run.fell_at_s = Some(self.now_s + dt_s);
                     }
                 }
                 let (angle, speed) = robot.shaft_deg();
                 for p in [l, r] {
                     self.outputs[p].motor = MotorState {
                         angle_deg: angle,
-                        speed_deg_s: if robot.fell_at_s.is_some() {
+                        speed_deg_s: if robot.run.fell_at_s.is_some() {
                             0.0
                         } else {
                             speed
@@ -384,7 +377,7 @@ impl Hardware {
         match &self.world {
             World::Bench(body) => body.gyro_rate_deg_s(),
             World::Robot(robot) => {
-                if robot.released_at_s.is_none() || robot.fell_at_s.is_some() {
+                if robot.run.released_at_s.is_none() || robot.run.fell_at_s.is_some() {
                     0.0
                 } else {
                     robot.gyro_sign * robot.body.state()[3].to_degrees()
@@ -634,21 +627,21 @@ impl Io for Hardware {
             if field == out_field::UPDATE_FLAGS
                 && value != 0
                 && robot.wheel_ports.contains(&port)
-                && robot.released_at_s.is_none()
+                && robot.run.released_at_s.is_none()
                 && !robot.idle
                 && o.mode & MOTORON != 0
                 && o.run_state != RUN_IDLE
             {
                 // The program drives a wheel for the first time: the user lets go.
-                robot.released_at_s = Some(self.now_s);
+                robot.run.released_at_s = Some(self.now_s);
             }
             if field == out_field::UPDATE_FLAGS
                 && value != 0
                 && port == robot.wheel_ports[0]
-                && robot.released_at_s.is_some()
+                && robot.run.released_at_s.is_some()
             {
                 let now = self.now_s;
-                let w = &mut robot.writes;
+                let w = &mut robot.run.writes;
                 if w.0 == 0 {
                     w.1 = now;
                 }

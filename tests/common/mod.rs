@@ -14,6 +14,31 @@ impl Drop for KillOnDrop {
     }
 }
 
+/// `nxtbal` to run in `dir`.
+pub fn nxtbal_in(dir: &std::path::Path) -> assert_cmd::Command {
+    let mut c = assert_cmd::Command::cargo_bin("nxtbal").unwrap();
+    c.current_dir(dir);
+    c
+}
+
+/// `nxtbal ARGS` in `dir`, which must succeed: its stdout as JSON (a failure to parse shows
+/// stdout and stderr).
+pub fn run_json(dir: &std::path::Path, args: &[&str]) -> serde_json::Value {
+    let out = nxtbal_in(dir)
+        .args(args)
+        .assert()
+        .success()
+        .get_output()
+        .clone();
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!(
+            "{e}: {}\n{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        )
+    })
+}
+
 /// Starts `nxtbal brick serve --sim` on a free loopback port; returns it and its `HOST:PORT`.
 pub fn serve_virtual_brick() -> (KillOnDrop, String) {
     serve_virtual_brick_with(&[])
