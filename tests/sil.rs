@@ -298,8 +298,11 @@ fn bytecode_and_model_agree_on_the_pitch_trace_for_every_template() {
 }
 
 /// Without nbc: the servo template as nbc compiled it (tests/vm/fixtures/servo.rxe, 10 ms loop,
-/// motors mounted backwards, the published NXTway-GS LQR gains) balances the NXTway-GS robot
-/// on the virtual brick for 20 s, as `run --sim` predicts for the same program.
+/// motors mounted backwards, the published NXTway-GS LQR gains) keeps the NXTway-GS robot up on
+/// the virtual brick for 20 s, as `run --sim` predicts for the same program. At 10 ms these gains
+/// are marginal (issue 10: at full power most of the time): with another noise realization
+/// either simulation may drive off at full power without falling, so only the verdict is
+/// compared here; the agreement of the traces is the 4 ms tests' above.
 #[test]
 fn the_committed_servo_program_balances_the_robot_on_the_virtual_brick() {
     let config = config(
