@@ -464,47 +464,44 @@ impl Problem<'_> {
         r
     }
 
-    fn jacobian(&self, p: &[f64], r0: &[f64]) -> DMatrix<f64> {
-        let n = self.n_params();
-        let mut j = DMatrix::zeros(r0.len(), n);
-        let mut column = |c: usize, pp: &[f64], h: f64| {
-            let r = self.residuals(pp);
-            for (i, (a, b)) in r.iter().zip(r0).enumerate() {
-                j[(i, c)] = (a - b) / h;
-            }
-        };
-        let steps = [1e-4, 1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3];
-        for (c, h) in steps.iter().enumerate() {
-            let mut pp = p.to_vec();
-            pp[c] += h;
-            column(c, &pp, *h);
-        }
-        // The windows are independent: one simulation gives every window's column for a local.
-        let local_h = [1e-3, 1e-4, 1e-4];
-        for (l, h) in local_h.iter().enumerate() {
-            let mut pp = p.to_vec();
-            for wi in 0..self.data.windows.len() {
-                pp[N_GLOBAL + N_LOCAL * wi + l] += h;
-            }
-            let r = self.residuals(&pp);
-            let mut row = 0;
-            for (wi, w) in self.data.windows.iter().enumerate() {
-                if !self.used[wi] {
-                    continue;
+    /// The Jacobian by forward differences, by its nonzeros: a row depends on the globals and its
+    /// own window's locals only.
+    fn jacobian(&self, p: &[f64], r0: &[f64]) -> Vec<[f64; N_GLOBAL + N_LOCAL]> {
+        // Column c < N_GLOBAL moves global c; column N_GLOBAL + l moves local l of every window
+        // at once (the windows are independent, so one simulation gives all their columns).
+        const STEPS: [f64; N_GLOBAL + N_LOCAL] =
+            [1e-4, 1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3, 1e-3, 1e-4, 1e-4];
+        let columns: Vec<Vec<f64>> = (0..N_GLOBAL + N_LOCAL)
+            .into_par_iter()
+            .map(|c| {
+                let h = STEPS[c];
+                let mut pp = p.to_vec();
+                if c < N_GLOBAL {
+                    pp[c] += h;
+                } else {
+                    for wi in 0..self.data.windows.len() {
+                        pp[N_GLOBAL + N_LOCAL * wi + c - N_GLOBAL] += h;
+                    }
                 }
-                let c = N_GLOBAL + N_LOCAL * wi + l;
-                for _ in 0..2 * (w.1 - w.0) {
-                    j[(row, c)] = (r[row] - r0[row]) / h;
-                    row += 1;
-                }
+                let r = self.residuals(&pp);
+                r.iter().zip(r0).map(|(a, b)| (a - b) / h).collect()
+            })
+            .collect();
+        let mut j = vec![[0.0; N_GLOBAL + N_LOCAL]; r0.len()];
+        for (c, column) in columns.iter().enumerate() {
+            for (row, v) in j.iter_mut().zip(column) {
+                row[c] = *v;
             }
         }
         j
     }
 
-    /// `JᵀJ` and `Jᵀr`, using the structure: a row depends on the globals and its own window's
-    /// locals only (a dense product would cost rows × columns², most of the fit's time).
-    fn normal_equations(&self, j: &DMatrix<f64>, r: &[f64]) -> (DMatrix<f64>, DVector<f64>) {
+    /// `JᵀJ` and `Jᵀr` from the Jacobian's nonzeros (a dense product would cost rows × columns²).
+    fn normal_equations(
+        &self,
+        j: &[[f64; N_GLOBAL + N_LOCAL]],
+        r: &[f64],
+    ) -> (DMatrix<f64>, DVector<f64>) {
         let n = self.n_params();
         let mut jtj = DMatrix::zeros(n, n);
         let mut jtr = DVector::zeros(n);
@@ -520,18 +517,28 @@ impl Problem<'_> {
             for l in 0..N_LOCAL {
                 cols[N_GLOBAL + l] = N_GLOBAL + N_LOCAL * wi + l;
             }
+            // This window's block, summed small, then added once.
+            let mut block = [[0.0; N_GLOBAL + N_LOCAL]; N_GLOBAL + N_LOCAL];
+            let mut rhs = [0.0; N_GLOBAL + N_LOCAL];
             for _ in 0..2 * (w.1 - w.0) {
-                for &a in &cols {
-                    let ja = j[(row, a)];
+                let jr = &j[row];
+                for a in 0..N_GLOBAL + N_LOCAL {
+                    let ja = jr[a];
                     if ja == 0.0 {
                         continue;
                     }
-                    jtr[a] += ja * r[row];
-                    for &b in &cols {
-                        jtj[(a, b)] += ja * j[(row, b)];
+                    rhs[a] += ja * r[row];
+                    for b in 0..N_GLOBAL + N_LOCAL {
+                        block[a][b] += ja * jr[b];
                     }
                 }
                 row += 1;
+            }
+            for a in 0..N_GLOBAL + N_LOCAL {
+                jtr[cols[a]] += rhs[a];
+                for b in 0..N_GLOBAL + N_LOCAL {
+                    jtj[(cols[a], cols[b])] += block[a][b];
+                }
             }
         }
         (jtj, jtr)
@@ -573,14 +580,14 @@ impl Problem<'_> {
                     r = rt;
                     c = ct;
                     lambda = (lambda / 3.0).max(1e-9);
-                    improved = gain > 1e-6;
+                    improved = gain > 1e-5;
                     break;
                 }
                 lambda *= 4.0;
             }
+            // Converged: the curvature of the last linearisation serves the intervals (the step
+            // since, if any, changed the cost by less than 1e-5 of itself).
             if !improved {
-                let j = self.jacobian(&p, &r);
-                jtj = self.normal_equations(&j, &r).0;
                 break;
             }
         }
