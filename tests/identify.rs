@@ -96,7 +96,7 @@ fn identify_recovers_the_hidden_robot_from_a_flight_record() {
         config.run.overhead_ms,
         &IdentifySetup {
             motor_sign: f64::from(config.deploy.motor_sign),
-            max_delay_ms: config.deploy.loop_period_ms,
+            max_delay_ms: 2 * config.deploy.loop_period_ms,
             ..IdentifySetup::default()
         },
     )

@@ -155,7 +155,7 @@ impl Default for IdentifySetup {
         IdentifySetup {
             motor_sign: 1.0,
             window_s: 0.3,
-            max_delay_ms: 4,
+            max_delay_ms: 8,
             max_iterations: 16,
         }
     }
@@ -496,15 +496,17 @@ impl Problem<'_> {
         j
     }
 
-    /// `JᵀJ` and `Jᵀr` from the Jacobian's nonzeros (a dense product would cost rows × columns²).
+    /// `JᵀJ`, `Jᵀr` and each used window's share of `Jᵀr` (its score), from the Jacobian's
+    /// nonzeros (a dense product would cost rows × columns²).
     fn normal_equations(
         &self,
         j: &[[f64; N_GLOBAL + N_LOCAL]],
         r: &[f64],
-    ) -> (DMatrix<f64>, DVector<f64>) {
+    ) -> (DMatrix<f64>, DVector<f64>, Vec<DVector<f64>>) {
         let n = self.n_params();
         let mut jtj = DMatrix::zeros(n, n);
         let mut jtr = DVector::zeros(n);
+        let mut scores = Vec::new();
         let mut cols = [0usize; N_GLOBAL + N_LOCAL];
         for (c, slot) in cols.iter_mut().enumerate().take(N_GLOBAL) {
             *slot = c;
@@ -534,14 +536,17 @@ impl Problem<'_> {
                 }
                 row += 1;
             }
+            let mut score = DVector::zeros(n);
             for a in 0..N_GLOBAL + N_LOCAL {
                 jtr[cols[a]] += rhs[a];
+                score[cols[a]] = rhs[a];
                 for b in 0..N_GLOBAL + N_LOCAL {
                     jtj[(cols[a], cols[b])] += block[a][b];
                 }
             }
+            scores.push(score);
         }
-        (jtj, jtr)
+        (jtj, jtr, scores)
     }
 
     /// Levenberg–Marquardt from `p`: the parameters, the cost (Σ r²) and JᵀJ at the end.
@@ -553,7 +558,7 @@ impl Problem<'_> {
         let mut jtj = DMatrix::zeros(0, 0);
         for it in 0..=iterations {
             let j = self.jacobian(&p, &r);
-            let (a, jtr) = self.normal_equations(&j, &r);
+            let (a, jtr, _) = self.normal_equations(&j, &r);
             jtj = a;
             if it == iterations {
                 break;
@@ -677,29 +682,10 @@ pub fn identify(
     for (u, v) in used.iter_mut().zip(&rms) {
         *u = *v <= 4.0 * median;
     }
-    // Every whole-ms delay, warm-started from the first fit.
-    // The fits are independent: in parallel, each its own (the result does not depend on the
-    // thread count).
-    let fits: Vec<(u32, Vec<f64>, f64, DMatrix<f64>)> = (0..=setup.max_delay_ms)
-        .into_par_iter()
-        .map(|d| {
-            let problem = Problem {
-                data: &data,
-                start,
-                delay_ms: i64::from(d),
-                used: used.clone(),
-            };
-            let (p, c, jtj) = problem.solve(p1.clone(), setup.max_iterations);
-            (d, p, c, jtj)
-        })
-        .collect();
-    let best = fits
-        .iter()
-        .enumerate()
-        .min_by(|a, b| a.1 .2.total_cmp(&b.1 .2))
-        .map(|(i, _)| i)
-        .unwrap_or(0);
-    let (delay, p, cost, jtj) = fits[best].clone();
+    // The whole-ms delays around the best, warm-started from the first fit: walk from the
+    // file's delay towards lower costs, then widen until the 95 % likelihood-ratio bound is
+    // crossed on both sides (or the search's ends are reached). Each round's fits are
+    // independent, so they run in parallel and the result does not depend on the thread count.
     let n_res = 2 * data
         .windows
         .iter()
@@ -707,7 +693,56 @@ pub fn identify(
         .filter(|(_, u)| **u)
         .map(|(w, _)| w.1 - w.0)
         .sum::<usize>();
-    let dof = n_res.saturating_sub(p.len()).max(1);
+    let dof = n_res.saturating_sub(p1.len()).max(1);
+    let mut fits: Vec<(u32, Vec<f64>, f64, DMatrix<f64>)> = Vec::new();
+    let mut wanted: Vec<u32> = (d0.saturating_sub(1)..=(d0 + 1).min(setup.max_delay_ms)).collect();
+    while !wanted.is_empty() {
+        let round: Vec<_> = wanted
+            .par_iter()
+            .map(|&d| {
+                let problem = Problem {
+                    data: &data,
+                    start,
+                    delay_ms: i64::from(d),
+                    used: used.clone(),
+                };
+                let (p, c, jtj) = problem.solve(p1.clone(), setup.max_iterations);
+                (d, p, c, jtj)
+            })
+            .collect();
+        fits.extend(round);
+        fits.sort_by_key(|f| f.0);
+        let best = fits
+            .iter()
+            .min_by(|a, b| a.2.total_cmp(&b.2))
+            .map_or(d0, |f| f.0);
+        let best_cost = fits.iter().map(|f| f.2).fold(f64::INFINITY, f64::min);
+        let bound = 3.84 * best_cost / dof as f64;
+        let cost_of = |d: u32| fits.iter().find(|f| f.0 == d).map(|f| f.2);
+        let (lo, hi) = (fits[0].0, fits[fits.len() - 1].0);
+        wanted.clear();
+        // The best's neighbours, then each end while it is still within the bound.
+        for d in [best.checked_sub(1), Some(best + 1)].into_iter().flatten() {
+            if d <= setup.max_delay_ms && cost_of(d).is_none() {
+                wanted.push(d);
+            }
+        }
+        if lo > 0 && cost_of(lo).is_some_and(|c| c - best_cost <= bound) {
+            wanted.push(lo - 1);
+        }
+        if hi < setup.max_delay_ms && cost_of(hi).is_some_and(|c| c - best_cost <= bound) {
+            wanted.push(hi + 1);
+        }
+        wanted.sort_unstable();
+        wanted.dedup();
+    }
+    let best = fits
+        .iter()
+        .enumerate()
+        .min_by(|a, b| a.1 .2.total_cmp(&b.1 .2))
+        .map(|(i, _)| i)
+        .unwrap_or(0);
+    let (delay, p, cost, jtj) = fits[best].clone();
     let s2 = cost / dof as f64;
     let n = jtj.nrows();
     let mut reg = jtj.clone();
@@ -715,10 +750,36 @@ pub fn identify(
     for i in 0..n {
         reg[(i, i)] += 1e-12 * trace.max(1e-300);
     }
-    let cov = reg
+    let inverse = reg
         .try_inverse()
-        .unwrap_or_else(|| DMatrix::from_element(n, n, f64::INFINITY))
-        * s2;
+        .unwrap_or_else(|| DMatrix::from_element(n, n, f64::INFINITY));
+    // Two covariances, and the wider of the two for each parameter: the textbook one, which
+    // takes the residuals as white (s² (JᵀJ)⁻¹), and the windows' sandwich, which lets the
+    // residuals be correlated within a window (the limit cycle, the gyro's whole counts) and
+    // takes the windows' disagreement as the measure: (JᵀJ)⁻¹ (Σ_w g_w g_wᵀ) (JᵀJ)⁻¹ · G/(G−1),
+    // g_w the window's score Jᵀr at the fit.
+    let white = &inverse * s2;
+    let best_problem = Problem {
+        data: &data,
+        start,
+        delay_ms: i64::from(delay),
+        used: used.clone(),
+    };
+    let r = best_problem.residuals(&p);
+    let (_, _, scores) = best_problem.normal_equations(&best_problem.jacobian(&p, &r), &r);
+    let groups = scores.len().max(2) as f64;
+    let mut meat = DMatrix::zeros(n, n);
+    for g in &scores {
+        meat += g * g.transpose();
+    }
+    let sandwich = &inverse * meat * &inverse * (groups / (groups - 1.0));
+    let cov = DMatrix::from_fn(n, n, |i, j| {
+        if sandwich[(i, i)] > white[(i, i)] && sandwich[(j, j)] > white[(j, j)] {
+            sandwich[(i, j)]
+        } else {
+            white[(i, j)]
+        }
+    });
     let sd = |i: usize| cov[(i, i)].max(0.0).sqrt();
     let z = 1.96;
     let params = params_of(start, &p[..N_GLOBAL]);
@@ -775,7 +836,8 @@ pub fn identify(
         f64::from(*within.iter().min().unwrap_or(&delay)),
         f64::from(*within.iter().max().unwrap_or(&delay)),
     );
-    let edge = dlo == 0.0 && delay > 0 || dhi == f64::from(setup.max_delay_ms) && delay == 0;
+    // An interval that reaches the search's top end may go on beyond it (0 is a true bound).
+    let edge = dhi >= f64::from(setup.max_delay_ms);
     let drel = (dhi - dlo) / 2.0 / f64::from(delay).max(1.0);
     estimates.push(ParamEstimate {
         name: DELAY_NAME,

@@ -53,7 +53,7 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
     let setup = IdentifySetup {
         motor_sign: f64::from(config.deploy.motor_sign),
         window_s: args.window,
-        max_delay_ms: config.deploy.loop_period_ms,
+        max_delay_ms: 2 * config.deploy.loop_period_ms,
         ..IdentifySetup::default()
     };
     let fit = identify::identify(&samples, &start, config.run.overhead_ms, &setup)
@@ -245,5 +245,37 @@ fn chart(fit: &Identification) -> Chart {
                 ..Default::default()
             },
         ],
+    }
+}
+
+/// The command that learns the robot from a run's flight record: what `run --brick` suggests
+/// next, with the robot file in force (`--config`, else `./nxtbal.toml`) as the one to update.
+pub(super) fn next_command(flight_csv: &std::path::Path, config: &super::ConfigArgs) -> String {
+    let quote = |p: &std::path::Path| {
+        let s = p.display().to_string();
+        if s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || "-_./+:@".contains(c))
+        {
+            s
+        } else {
+            format!("'{}'", s.replace('\'', r"'\''"))
+        }
+    };
+    match config.path() {
+        Some(robot) if robot == std::path::Path::new(super::DEFAULT_CONFIG_FILE) => format!(
+            "nxtbal identify {} --write-config {}",
+            quote(flight_csv),
+            quote(&robot)
+        ),
+        Some(robot) => format!(
+            "nxtbal identify {} --config {} --write-config {}",
+            quote(flight_csv),
+            quote(&robot),
+            quote(&robot)
+        ),
+        None => format!(
+            "nxtbal identify {} --config ROBOT.toml --write-config ROBOT.toml",
+            quote(flight_csv)
+        ),
     }
 }

@@ -431,6 +431,11 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
             j["saturated_share"] = serde_json::json!(s.saturated_share);
         }
         j["flight_csv"] = serde_json::json!(flight.as_ref().map(|f| f.0.clone()));
+        // What learns the robot from this run (docs/flight-recorder.md, README's one round).
+        j["next_command"] = serde_json::json!(flight
+            .as_ref()
+            .filter(|_| config.kind() == ModelKind::Nxtway && !bench)
+            .map(|f| super::identify::next_command(&f.0, &args.config)));
         // The in-process virtual brick's truth beside the program's belief.
         if let Some(w) = world {
             j["true_rms_pitch_deg"] = serde_json::json!(w.rms_pitch_deg);
@@ -516,6 +521,12 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
             s.phase.name()
         );
         print_files(&[csv_path, path.clone(), png, svg]);
+        if config.kind() == ModelKind::Nxtway && !bench {
+            println!(
+                "next: learn the robot from this run, then tune again:\n  {}",
+                super::identify::next_command(path, &args.config)
+            );
+        }
     } else {
         print_files(&[csv_path, png, svg]);
     }

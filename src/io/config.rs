@@ -432,6 +432,19 @@ pub struct VirtualBrick {
     /// wrote from a real brick's timing.csv; empty: the default, an estimate derived from one
     /// published figure.
     pub vm_costs_file: String,
+    /// The pushes the robot world gives the robot, each `[s after the release, pitch-rate
+    /// change deg/s]` (`run --brick sim --push T` adds one). Empty (the default): none.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub pushes: Vec<[f64; 2]>,
+    /// The robot world's actuator delay beyond the firmware's own, whole ms: the wheels feel a
+    /// power this long after the output module applies it (a slower H-bridge, a real robot's
+    /// unmodelled lag). Part of the truth; 0 (the default): none.
+    #[serde(skip_serializing_if = "is_zero_ms")]
+    pub output_delay_ms: u32,
+}
+
+fn is_zero_ms(n: &u32) -> bool {
+    *n == 0
 }
 
 /// What the virtual brick sits in (`virtual.world`).
@@ -487,6 +500,8 @@ impl Default for VirtualBrick {
             server: VirtualServer::default(),
             world: WorldKind::Bench,
             vm_costs_file: String::new(),
+            pushes: Vec::new(),
+            output_delay_ms: 0,
         }
     }
 }
@@ -1112,6 +1127,31 @@ impl Config {
                 "virtual.bench_load_inertia_kg_m2",
                 load,
                 "must be in 0..=1 kg m^2",
+            ));
+        }
+        if let Some([at, rate]) = v
+            .pushes
+            .iter()
+            .find(|[at, rate]| !(at.is_finite() && *at >= 0.0 && rate.is_finite()))
+        {
+            return Err(invalid(
+                "virtual.pushes",
+                [*at, *rate],
+                "each push is [s after the release >= 0, pitch-rate change deg/s], both finite",
+            ));
+        }
+        if v.pushes.len() > 1000 {
+            return Err(invalid(
+                "virtual.pushes",
+                v.pushes.len(),
+                "at most 1000 pushes",
+            ));
+        }
+        if v.output_delay_ms > 1000 {
+            return Err(invalid(
+                "virtual.output_delay_ms",
+                v.output_delay_ms,
+                "must be in 0..=1000 ms",
             ));
         }
         if v.flash_bytes > NXT_FLASH_BYTES {

@@ -117,7 +117,13 @@ pub struct RobotWorld {
     /// The gyro reads `gyro_sign` × pitch rate.
     gyro_sign: f64,
     fall_rad: f64,
-    push: Option<(f64, f64)>,
+    /// The pushes, `(s after the release, pitch-rate change deg/s)`, in time order.
+    pushes: Vec<(f64, f64)>,
+    /// The actuator delay, s: the wheels feel the mean power of this long ago.
+    output_delay_s: f64,
+    /// The mean powers of the last `output_delay_s` (and the one in force before them), each
+    /// with the time it was applied from, oldest first.
+    delayed: std::collections::VecDeque<(f64, f64)>,
     /// What happened since the robot was last stood up.
     run: Tallies,
 }
@@ -127,7 +133,8 @@ pub struct RobotWorld {
 struct Tallies {
     released_at_s: Option<f64>,
     fell_at_s: Option<f64>,
-    pushed: bool,
+    /// How many of the pushes have been given.
+    pushed: usize,
     sum_sq_pitch: f64,
     steps: u64,
     max_power: i32,
@@ -156,18 +163,23 @@ pub struct RobotWorldState {
 
 impl RobotWorld {
     /// `body` with its wheels on `wheel_ports`, the motor mount sign, the sign the gyro reads
-    /// the pitch rate with, the fall angle (deg) and a push (`(s after the release, pitch-rate
-    /// change deg/s)`). The robot is held still where it stands until the program first drives
-    /// a wheel.
+    /// the pitch rate with, the fall angle (deg), the pushes (`(s after the release, pitch-rate
+    /// change deg/s)`) and the actuator delay beyond the firmware's, ms. The robot is held still
+    /// where it stands until the program first drives a wheel.
     pub fn new(
         body: RobotBody,
         wheel_ports: [usize; 2],
         mount: f64,
         gyro_sign: f64,
         fall_angle_deg: f64,
-        push: Option<(f64, f64)>,
+        mut pushes: Vec<(f64, f64)>,
+        output_delay_ms: u32,
     ) -> RobotWorld {
+        pushes.sort_by(|a, b| a.0.total_cmp(&b.0));
         RobotWorld {
+            pushes,
+            output_delay_s: f64::from(output_delay_ms) / 1000.0,
+            delayed: std::collections::VecDeque::new(),
             body,
             standing: body,
             idle: false,
@@ -175,7 +187,6 @@ impl RobotWorld {
             mount,
             gyro_sign,
             fall_rad: fall_angle_deg.to_radians(),
-            push,
             run: Tallies::default(),
         }
     }
@@ -186,6 +197,7 @@ impl RobotWorld {
         self.body = self.standing;
         self.idle = false;
         self.run = Tallies::default();
+        self.delayed.clear();
     }
 
     /// The program ended: what happens next is not the program's run.
@@ -340,14 +352,29 @@ impl Hardware {
                 if let (Some(released), None, false) =
                     (robot.run.released_at_s, robot.run.fell_at_s, robot.idle)
                 {
-                    if let Some((at_s, rate)) = robot.push {
-                        if !robot.run.pushed && self.now_s - released >= at_s {
-                            robot.body.push(rate.to_radians());
-                            robot.run.pushed = true;
+                    while let Some(&(at_s, rate)) = robot.pushes.get(robot.run.pushed) {
+                        if self.now_s - released < at_s {
+                            break;
                         }
+                        robot.body.push(rate.to_radians());
+                        robot.run.pushed += 1;
                     }
                     robot.run.max_power = robot.run.max_power.max(mean.abs().round() as i32);
-                    let drive = robot.body.drive_for(mean.round() as i32, robot.mount);
+                    // The power the wheels feel: the one applied `output_delay_s` ago (none
+                    // before the release). The physics steps are at most 1 ms but of any
+                    // length, so the delay is kept in time, not in steps.
+                    if robot.delayed.back().is_none_or(|&(_, p)| p != mean) {
+                        robot.delayed.push_back((self.now_s, mean));
+                    }
+                    let felt_at = self.now_s - robot.output_delay_s + 1e-9;
+                    while robot.delayed.len() > 1 && robot.delayed[1].0 <= felt_at {
+                        robot.delayed.pop_front();
+                    }
+                    let felt = match robot.delayed.front() {
+                        Some(&(t, p)) if t <= felt_at => p,
+                        _ => 0.0,
+                    };
+                    let drive = robot.body.drive_for(felt.round() as i32, robot.mount);
                     robot.body.apply(drive);
                     robot.body.advance_by(dt_s);
                     let psi = robot.body.state()[1];

@@ -5,7 +5,8 @@
 //! `run.initial_pitch_deg`, held still until the program first drives a wheel (the user lets
 //! go when the balancing loop starts); its wheels are `deploy.left_motor_port` and
 //! `deploy.right_motor_port`, its gyro is `[virtual.gyro]`, on `virtual.gyro_port`, and its
-//! battery is the robot's. The robot and the gyro are the brick's truth (`[virtual.robot]`,
+//! battery is the robot's. It is pushed as `virtual.pushes` says, and its wheels feel each power
+//! `virtual.output_delay_ms` after the firmware applies it. The robot and the gyro are the brick's truth (`[virtual.robot]`,
 //! `[virtual.gyro]`), never the file's `[robot]` and `[gyro]` beliefs that `run --sim` uses.
 
 use crate::control::deployed::ProgramSettings;
@@ -29,7 +30,7 @@ pub fn true_plant_of(config: &Config) -> Plant {
 }
 
 /// Puts `firmware` in the world `config.virtual_brick.world` names, for a program of
-/// `template`, with an optional push, and gives its VM the cost table of
+/// `template`, with the pushes of `virtual.pushes` and an optional one more, and gives its VM the cost table of
 /// `virtual.vm_costs_file` when one is named.
 pub fn apply(
     firmware: &mut Firmware,
@@ -107,7 +108,14 @@ fn stand_robot(
             mount,
             gyro_sign,
             config.run.fall_angle_deg,
-            push,
+            config
+                .virtual_brick
+                .pushes
+                .iter()
+                .map(|&[at_s, rate]| (at_s, rate))
+                .chain(push)
+                .collect(),
+            config.virtual_brick.output_delay_ms,
         ),
         battery_mv.round().clamp(0.0, f64::from(u16::MAX)) as u16,
     );
