@@ -216,3 +216,64 @@ fn identify_from_the_command_line_writes_the_determined_parameters_and_the_plot(
     let text = std::fs::read_to_string(&robot).unwrap();
     assert!(text.contains("# M"), "the comments are kept:\n{text}");
 }
+
+/// A quiet record (the first 2.5 s, before either push, the robot settling from its 1° start)
+/// moves the body too little to tell its mass from its centre of mass: identify says M L and M
+/// are not determined, and `--write-config` leaves `body_mass_kg` as the file has it while it
+/// stores what the record does determine.
+#[test]
+fn a_quiet_record_leaves_the_body_mass_undetermined_and_unwritten() {
+    let config = robot_file();
+    let (samples, truth, _) = hidden_flight(&config);
+    let quiet = &samples[..625];
+    assert!(quiet.last().unwrap().tick_ms - quiet[0].tick_ms < 6000 - 1000);
+    let dir = tempfile::tempdir().unwrap();
+    let flight = dir.path().join("flight.csv");
+    std::fs::write(&flight, flight_csv(quiet)).unwrap();
+    let robot = dir.path().join("nxtbal.toml");
+    std::fs::copy(
+        concat!(env!("CARGO_MANIFEST_DIR"), "/data/nxtway-gs.toml"),
+        &robot,
+    )
+    .unwrap();
+    let assert = assert_cmd::Command::cargo_bin("nxtbal")
+        .unwrap()
+        .arg("identify")
+        .arg(&flight)
+        .arg("--config")
+        .arg(&robot)
+        .arg("--write-config")
+        .arg(&robot)
+        .arg("--out")
+        .arg(dir.path().join("out"))
+        .arg("--json")
+        .assert()
+        .success();
+    let j: serde_json::Value = serde_json::from_slice(&assert.get_output().stdout).unwrap();
+    let e = |name: &str| {
+        j["estimates"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|e| e["name"] == name)
+            .unwrap()
+            .clone()
+    };
+    for name in [identify::ML_NAME, identify::M_NAME] {
+        assert_eq!(e(name)["determined"], false, "{name}: {j}");
+        assert!(
+            e(name)["relative_ci"].as_f64().unwrap() > identify::DETERMINED_RELATIVE,
+            "{j}"
+        );
+    }
+    assert_eq!(e(identify::JM_NAME)["determined"], true, "{j}");
+    let keys = j["written"]["keys"].as_array().unwrap();
+    assert!(!keys.iter().any(|k| k == "robot.body_mass_kg"), "{j}");
+    assert!(keys.iter().any(|k| k == "robot.motor_inertia_kg_m2"), "{j}");
+    let written = Config::load(&robot, &[]).unwrap();
+    let r = written.robot.as_ref().unwrap();
+    assert_eq!(r.body_mass_kg, 0.6, "the file's mass stays");
+    assert!(
+        (r.motor_inertia_kg_m2 - truth.motor_inertia_kg_m2).abs() < 0.1 * truth.motor_inertia_kg_m2
+    );
+}

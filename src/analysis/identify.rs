@@ -14,16 +14,20 @@
 //! gyro's drift (counts/min, a nuisance) and the pitch at the record's start (a nuisance: the
 //! program starts its integral at 0). Each window adds three nuisance
 //! parameters: its wheel-angle offset (the encoders' whole degrees), wheel rate and pitch rate at
-//! its start. The output delay is whole ms: each delay from 0 to one loop period is fitted and
-//! the best kept; its interval is the delays whose cost is within the 95 % likelihood-ratio bound.
+//! its start. The output delay is whole ms: from the file's delay the search walks to the best
+//! (up to [`IdentifySetup::max_delay_ms`]) and widens until the 95 % likelihood-ratio bound is
+//! crossed on both sides; the delays within the bound are its interval.
 //!
 //! The solver is a Levenberg–Marquardt on forward-difference Jacobians (every window's nuisance
 //! columns from one simulation each, the windows being independent). Windows with a push or a
 //! fall in them predict badly; after a first fit, windows whose RMS residual is over 4× the
-//! median are dropped and the fit repeated. A parameter's 95 % interval comes from
-//! `s² (JᵀJ)⁻¹`; it is *determined* when the interval's half-width is at most half its value
-//! (the gyro offset error: at most 0.5 count). The intervals assume white residuals, so they are
-//! optimistic where the model errs.
+//! median are dropped and the fit repeated. A parameter's 95 % interval comes from the wider of
+//! `s² (JᵀJ)⁻¹` (white residuals) and the windows' sandwich (residuals correlated within a
+//! window; the windows' disagreement as the measure); it is *determined* when the interval's
+//! half-width is at most [`DETERMINED_RELATIVE`] of its value (the delay: of the value, and not
+//! reaching the search's end; the gyro offset error: at most 0.5 count). Where the model errs
+//! the intervals are still optimistic: on the virtual brick a 95 % interval of the motor inertia
+//! (±6 %) was seen to miss the truth by 3 %.
 
 use crate::model::nxtway::{FastModel, NxtwayParams};
 use nalgebra::{DMatrix, DVector};
@@ -254,6 +258,9 @@ pub const DRIFT_NAME: &str = "gyro drift (counts/min, nuisance)";
 /// The start pitch.
 pub const PITCH0_NAME: &str = "start pitch (deg, nuisance)";
 
+/// A parameter is determined when its 95 % interval's half-width is at most this share of its
+/// value: then a record pins it to about ±25 %, which is worth writing into the robot file.
+pub const DETERMINED_RELATIVE: f64 = 0.25;
 const N_GLOBAL: usize = 7;
 const N_LOCAL: usize = 3;
 const SIGMA_ENC_DEG: f64 = 0.5;
@@ -794,7 +801,7 @@ pub fn identify(
             ci_low: lo,
             ci_high: hi,
             relative_ci: rel,
-            determined: rel.is_finite() && rel <= 0.5,
+            determined: rel.is_finite() && rel <= DETERMINED_RELATIVE,
         }
     };
     let ml0 = start.body_mass_kg * start.com_to_axle();
@@ -846,7 +853,7 @@ pub fn identify(
         ci_low: dlo,
         ci_high: dhi,
         relative_ci: drel,
-        determined: drel <= 0.5 && !edge,
+        determined: drel <= DETERMINED_RELATIVE && !edge,
     });
     // The additive terms: their interval's half-width is their own scale.
     for (name, k) in [(GYRO_NAME, 4), (PITCH0_NAME, 5), (DRIFT_NAME, 6)] {

@@ -114,8 +114,8 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
         );
     }
     println!(
-        "  (determined: the interval's half-width is at most half the value; for the gyro, at \
-         most 0.5 count. The intervals assume white residuals.)"
+        "  (determined: the 95 % interval's half-width is at most a quarter of the value; for \
+         the gyro, at most 0.5 count. Parameters not determined are left as the file has them.)"
     );
     if let Some(path) = &args.write_config {
         if settings.is_empty() {
