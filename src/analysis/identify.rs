@@ -422,7 +422,7 @@ fn predict_window(
                 v = data.volts[next];
                 next += 1;
             }
-            x = model.rk4(&x, 2.0 * v, 0.001);
+            x = model.rk4_small_angle(&x, 2.0 * v, 0.001);
             t += 1;
         }
         while next < data.len() && data.tick[next] + delay_ms <= t {
@@ -556,20 +556,16 @@ impl Problem<'_> {
         (jtj, jtr, scores)
     }
 
-    /// Levenberg–Marquardt from `p`: the parameters, the cost (Σ r²) and JᵀJ at the end.
-    fn solve(&self, mut p: Vec<f64>, iterations: usize) -> (Vec<f64>, f64, DMatrix<f64>) {
+    /// Levenberg–Marquardt from `p`, at most `iterations` steps: the parameters and the cost
+    /// (Σ r²).
+    fn solve(&self, mut p: Vec<f64>, iterations: usize) -> (Vec<f64>, f64) {
         let cost = |r: &[f64]| r.iter().map(|v| v * v).sum::<f64>();
         let mut r = self.residuals(&p);
         let mut c = cost(&r);
         let mut lambda = 1e-3;
-        let mut jtj = DMatrix::zeros(0, 0);
-        for it in 0..=iterations {
+        for _ in 0..iterations {
             let j = self.jacobian(&p, &r);
-            let (a, jtr, _) = self.normal_equations(&j, &r);
-            jtj = a;
-            if it == iterations {
-                break;
-            }
+            let (jtj, jtr, _) = self.normal_equations(&j, &r);
             let mut improved = false;
             for _ in 0..10 {
                 let mut a = jtj.clone();
@@ -597,13 +593,12 @@ impl Problem<'_> {
                 }
                 lambda *= 4.0;
             }
-            // Converged: the curvature of the last linearisation serves the intervals (the step
-            // since, if any, changed the cost by less than 1e-5 of itself).
+            // Converged: no step, or one that changed the cost by less than 1e-5 of itself.
             if !improved {
                 break;
             }
         }
-        (p, c, jtj)
+        (p, c)
     }
 
     fn window_rms(&self, p: &[f64]) -> Vec<f64> {
@@ -681,7 +676,8 @@ pub fn identify(
         delay_ms: i64::from(d0),
         used: used.clone(),
     };
-    let (p1, _, _) = first.solve(p0.clone(), setup.max_iterations / 2);
+    // (A rough fit serves to find the windows the model cannot predict.)
+    let (p1, _) = first.solve(p0.clone(), setup.max_iterations / 4);
     let rms = first.window_rms(&p1);
     let mut sorted: Vec<f64> = rms.iter().copied().filter(|v| v.is_finite()).collect();
     sorted.sort_by(f64::total_cmp);
@@ -689,8 +685,25 @@ pub fn identify(
     for (u, v) in used.iter_mut().zip(&rms) {
         *u = *v <= 4.0 * median;
     }
+    // Where to start: one Levenberg–Marquardt step from the first fit at every delay, in
+    // parallel; the walk then starts from the cheapest (a tenth of a full fit each).
+    let start_delay = (0..=setup.max_delay_ms)
+        .into_par_iter()
+        .map(|d| {
+            let problem = Problem {
+                data: &data,
+                start,
+                delay_ms: i64::from(d),
+                used: used.clone(),
+            };
+            (d, problem.solve(p1.clone(), 1).1)
+        })
+        .collect::<Vec<_>>()
+        .into_iter()
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map_or(d0, |(d, _)| d);
     // The whole-ms delays around the best, warm-started from the first fit: walk from the
-    // file's delay towards lower costs, then widen until the 95 % likelihood-ratio bound is
+    // most promising delay towards lower costs, then widen until the 95 % likelihood-ratio bound is
     // crossed on both sides (or the search's ends are reached). Each round's fits are
     // independent, so they run in parallel and the result does not depend on the thread count.
     let n_res = 2 * data
@@ -701,8 +714,10 @@ pub fn identify(
         .map(|(w, _)| w.1 - w.0)
         .sum::<usize>();
     let dof = n_res.saturating_sub(p1.len()).max(1);
-    let mut fits: Vec<(u32, Vec<f64>, f64, DMatrix<f64>)> = Vec::new();
-    let mut wanted: Vec<u32> = (d0.saturating_sub(1)..=(d0 + 1).min(setup.max_delay_ms)).collect();
+    let mut fits: Vec<(u32, Vec<f64>, f64)> = Vec::new();
+    let mut wanted: Vec<u32> = (start_delay.saturating_sub(1)
+        ..=(start_delay + 1).min(setup.max_delay_ms))
+        .collect();
     while !wanted.is_empty() {
         let round: Vec<_> = wanted
             .par_iter()
@@ -713,12 +728,12 @@ pub fn identify(
                     delay_ms: i64::from(d),
                     used: used.clone(),
                 };
-                let (p, c, jtj) = problem.solve(p1.clone(), setup.max_iterations);
-                (d, p, c, jtj)
+                let (p, c) = problem.solve(p1.clone(), setup.max_iterations);
+                (d, p, c)
             })
             .collect();
         fits.extend(round);
-        fits.sort_by_key(|f| f.0);
+            fits.sort_by_key(|f| f.0);
         let best = fits
             .iter()
             .min_by(|a, b| a.2.total_cmp(&b.2))
@@ -749,8 +764,17 @@ pub fn identify(
         .min_by(|a, b| a.1 .2.total_cmp(&b.1 .2))
         .map(|(i, _)| i)
         .unwrap_or(0);
-    let (delay, p, cost, jtj) = fits[best].clone();
+    let (delay, p, cost) = fits[best].clone();
     let s2 = cost / dof as f64;
+    // The linearisation at the fit, for the intervals.
+    let best_problem = Problem {
+        data: &data,
+        start,
+        delay_ms: i64::from(delay),
+        used: used.clone(),
+    };
+    let r = best_problem.residuals(&p);
+    let (jtj, _, scores) = best_problem.normal_equations(&best_problem.jacobian(&p, &r), &r);
     let n = jtj.nrows();
     let mut reg = jtj.clone();
     let trace = (0..n).map(|i| jtj[(i, i)]).sum::<f64>() / n as f64;
@@ -766,14 +790,6 @@ pub fn identify(
     // takes the windows' disagreement as the measure: (JᵀJ)⁻¹ (Σ_w g_w g_wᵀ) (JᵀJ)⁻¹ · G/(G−1),
     // g_w the window's score Jᵀr at the fit.
     let white = &inverse * s2;
-    let best_problem = Problem {
-        data: &data,
-        start,
-        delay_ms: i64::from(delay),
-        used: used.clone(),
-    };
-    let r = best_problem.residuals(&p);
-    let (_, _, scores) = best_problem.normal_equations(&best_problem.jacobian(&p, &r), &r);
     let groups = scores.len().max(2) as f64;
     let mut meat = DMatrix::zeros(n, n);
     for g in &scores {

@@ -385,6 +385,32 @@ fn rk4<const N: usize>(f: impl Fn(&[f64; N]) -> [f64; N], x: &[f64; N], h: f64) 
     out
 }
 
+/// `(sin x, cos x)`: by their Taylor series to x¹³ and x¹⁴ for |x| ≤ 0.35 rad (20°), where the
+/// first term left out is below 2·10⁻¹⁹, and by the library beyond.
+#[inline(always)]
+pub fn small_angle_sin_cos(x: f64) -> (f64, f64) {
+    if x.abs() > 0.35 {
+        return x.sin_cos();
+    }
+    let x2 = x * x;
+    // Horner in x², the coefficients (−1)ᵏ/(2k+1)! and (−1)ᵏ/(2k)!.
+    let s = x
+        * (1.0
+            + x2 * (-1.0 / 6.0
+                + x2 * (1.0 / 120.0
+                    + x2 * (-1.0 / 5040.0
+                        + x2 * (1.0 / 362_880.0
+                            + x2 * (-1.0 / 39_916_800.0 + x2 * (1.0 / 6_227_020_800.0)))))));
+    let c = 1.0
+        + x2 * (-0.5
+            + x2 * (1.0 / 24.0
+                + x2 * (-1.0 / 720.0
+                    + x2 * (1.0 / 40_320.0
+                        + x2 * (-1.0 / 3_628_800.0
+                            + x2 * (1.0 / 479_001_600.0 + x2 * (-1.0 / 87_178_291_200.0)))))));
+    (s, c)
+}
+
 /// The nonlinear pitch/wheel model with its constants computed once: the same equations as
 /// [`derivatives`] (no yaw, the same voltage on both motors), cheaper per call. The closed-loop
 /// driver and the tuners integrate this one.
@@ -423,8 +449,24 @@ impl FastModel {
     /// `x'` for `x = [theta, psi, theta_dot, psi_dot]` with the same voltage on both motors
     /// (`v_sum = vl + vr`, V).
     pub fn derivatives(&self, x: &[f64; 4], v_sum: f64) -> [f64; 4] {
+        self.derivatives_by(x, v_sum, f64::sin_cos)
+    }
+
+    /// [`FastModel::rk4`] with the pitch's sine and cosine by [`small_angle_sin_cos`]: the same
+    /// to a few units in the last place, and about twice as fast where the robot balances.
+    pub fn rk4_small_angle(&self, x: &[f64; 4], v_sum: f64, h: f64) -> [f64; 4] {
+        rk4(|y| self.derivatives_by(y, v_sum, small_angle_sin_cos), x, h)
+    }
+
+    #[inline(always)]
+    fn derivatives_by(
+        &self,
+        x: &[f64; 4],
+        v_sum: f64,
+        sin_cos: impl Fn(f64) -> (f64, f64),
+    ) -> [f64; 4] {
         let [_, psi, th_d, psi_d] = *x;
-        let (s, co) = psi.sin_cos();
+        let (s, co) = sin_cos(psi);
         let f_th =
             self.alpha * v_sum - 2.0 * (self.beta + self.fw) * th_d + 2.0 * self.beta * psi_d;
         let f_psi = -self.alpha * v_sum + 2.0 * self.beta * th_d - 2.0 * self.beta * psi_d;
@@ -665,6 +707,18 @@ impl RobotConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn small_angle_sin_cos_is_the_library_s_to_the_last_places() {
+        // Against the library's sine and cosine (correctly rounded to within an ulp) on a fine
+        // grid to 0.35 rad and past it.
+        for i in -4000..=4000 {
+            let x = f64::from(i) * 1e-4;
+            let (s, c) = small_angle_sin_cos(x);
+            assert!((s - x.sin()).abs() <= 4.0 * f64::EPSILON * x.abs().max(1e-300), "{x}");
+            assert!((c - x.cos()).abs() <= 4.0 * f64::EPSILON, "{x}");
+        }
+    }
 
     #[test]
     fn nxtway_gs_coefficients_match_the_published_numbers() {
