@@ -73,7 +73,7 @@ fn benches(c: &mut Criterion) {
     );
     let setup = IdentifySetup {
         motor_sign: f64::from(config.deploy.motor_sign),
-        max_delay_ms: config.deploy.loop_period_ms,
+        max_delay_ms: 2 * config.deploy.loop_period_ms,
         ..IdentifySetup::default()
     };
     let mut g = c.benchmark_group("identify");

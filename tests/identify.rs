@@ -205,14 +205,14 @@ fn identify_from_the_command_line_writes_the_determined_parameters_and_the_plot(
         .assert()
         .success();
     let j: serde_json::Value = serde_json::from_slice(&assert.get_output().stdout).unwrap();
-    assert_eq!(j["delay_ms"], 3, "{j}");
+    assert!((j["delay_ms"].as_f64().unwrap() - 3.0).abs() <= 0.3, "{j}");
     assert!(out.join("identify.png").is_file() && out.join("identify.svg").is_file());
     let written = Config::load(&robot, &[]).unwrap();
     let keys = j["written"]["keys"].as_array().unwrap();
     assert!(keys.iter().any(|k| k == "robot.motor_inertia_kg_m2"), "{j}");
     let jm = written.robot.as_ref().unwrap().motor_inertia_kg_m2;
     assert!((jm - truth.motor_inertia_kg_m2).abs() < 0.1 * truth.motor_inertia_kg_m2);
-    assert_eq!(written.run.overhead_ms, 3.0);
+    assert!((written.run.overhead_ms - 3.0).abs() <= 0.3);
     let text = std::fs::read_to_string(&robot).unwrap();
     assert!(text.contains("# M"), "the comments are kept:\n{text}");
 }

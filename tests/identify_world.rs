@@ -193,10 +193,10 @@ fn check_against_truth(fit: &serde_json::Value, mass_tolerance: f64) {
 
 /// The output delay the program sees on the VM with no extra delay: the firmware's own (the
 /// read, the computing, the output module and the AVR exchange), from a run of its own.
-fn firmware_delay_ms(dir: &Path) -> i64 {
+fn firmware_delay_ms(dir: &Path) -> f64 {
     run_in_process(dir, "first/result.toml", "run-base", 0);
     let fit = identify(dir, "run-base/flight.csv", "id-base", false);
-    fit["delay_ms"].as_i64().unwrap()
+    fit["delay_ms"].as_f64().unwrap()
 }
 
 /// The largest push (pitch-rate change, deg/s, at 0.5 s) the hidden robot survives with
@@ -253,10 +253,10 @@ fn identify_learns_the_hidden_robot_from_its_flight_record_and_the_new_gains_hol
     );
     let fit = identify(dir, "run-1/flight.csv", "id-1", true);
     check_against_truth(&fit, 0.1);
-    assert_eq!(
-        fit["delay_ms"].as_i64().unwrap(),
-        base_delay + 2,
-        "the hidden 2 ms over the firmware's own {base_delay} ms: {fit}"
+    let delay = fit["delay_ms"].as_f64().unwrap();
+    assert!(
+        (delay - (base_delay + 2.0)).abs() <= 0.2 * 2.0,
+        "{delay} ms: the hidden 2 ms over the firmware's own {base_delay} ms: {fit}"
     );
     let written = fit["written"]["keys"].as_array().unwrap();
     for key in [
@@ -336,7 +336,7 @@ fn identify_learns_the_hidden_robot_served_over_tcp() {
     // brick's), from a run of its own.
     run_over_tcp(dir, 0, "10", "run-tcp-base");
     let base = identify(dir, "run-tcp-base/flight.csv", "id-tcp-base", false);
-    let base_delay = base["delay_ms"].as_i64().unwrap();
+    let base_delay = base["delay_ms"].as_f64().unwrap();
     let run = run_over_tcp(dir, 2, "20", "run-tcp");
     assert_eq!(run["report_source"], "flight", "{run}");
     assert_eq!(run["stayed_up"], true, "{run}");

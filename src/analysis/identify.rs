@@ -215,8 +215,8 @@ pub struct PredictionSample {
 pub struct Identification {
     /// The file's parameters with the identified ones in.
     pub params: NxtwayParams,
-    /// The output delay, whole ms.
-    pub delay_ms: u32,
+    /// The output delay: from a loop's tick to its voltage at the wheels, ms.
+    pub delay_ms: f64,
     /// Each parameter with its interval: M L, L, M, Jm, alpha, the output delay, the gyro offset
     /// error, the start pitch, the gyro's drift (in that order).
     pub estimates: Vec<ParamEstimate>,
@@ -261,7 +261,9 @@ pub const PITCH0_NAME: &str = "start pitch (deg, nuisance)";
 /// A parameter is determined when its 95 % interval's half-width is at most this share of its
 /// value: then a record pins it to about ±25 %, which is worth writing into the robot file.
 pub const DETERMINED_RELATIVE: f64 = 0.25;
-const N_GLOBAL: usize = 7;
+/// The globals: ln(M L), ln L, ln Jm, ln(Kt/Rm) relative to the file, the gyro offset error
+/// (counts), the start pitch (deg), the drift (counts/min) and the output delay (ms).
+const N_GLOBAL: usize = 8;
 const N_LOCAL: usize = 3;
 const SIGMA_ENC_DEG: f64 = 0.5;
 const SIGMA_GYRO_DEG_S: f64 = 0.5;
@@ -385,18 +387,20 @@ fn params_of(start: &NxtwayParams, g: &[f64]) -> NxtwayParams {
     }
 }
 
-/// One window's prediction at its loops: (encoder deg, gyro deg/s, pitch deg).
+/// One window's prediction at its loops: (encoder deg, gyro deg/s, pitch deg). Loop j's
+/// voltage reaches the wheels at `tick_j + g[7]` ms (any fraction of a ms: the step it falls in
+/// is integrated in two parts).
 fn predict_window(
     data: &Data,
     model: &FastModel,
     w: (usize, usize),
     g: &[f64],
     local: &[f64],
-    delay_ms: i64,
     out: &mut Vec<[f64; 3]>,
 ) {
     out.clear();
     let (a, b) = w;
+    let delay = g[7].max(0.0);
     let psi0 = data.pitch_deg(a, g).to_radians();
     let mut x = [
         (data.enc[a] + local[0]).to_radians() + psi0,
@@ -404,30 +408,32 @@ fn predict_window(
         local[1],
         local[2],
     ];
-    // The voltage in force: the last loop j with tick_j + delay <= t.
-    let mut t = data.tick[a];
+    let arrives = |j: usize| data.tick[j] as f64 + delay;
+    // The voltage in force at the window's start: the last loop j that has arrived.
+    let mut t = data.tick[a] as f64;
     let mut j = a;
-    while j > 0 && data.tick[j] + delay_ms > t {
+    while j > 0 && arrives(j) > t {
         j -= 1;
     }
-    let mut v = if data.tick[j] + delay_ms <= t {
-        data.volts[j]
-    } else {
-        0.0
-    };
+    let mut v = if arrives(j) <= t { data.volts[j] } else { 0.0 };
     let mut next = j + 1;
     for k in a..b {
-        while t < data.tick[k] {
-            while next < data.len() && data.tick[next] + delay_ms <= t {
+        let sample = data.tick[k] as f64;
+        while t < sample {
+            let end = (t + 1.0).min(sample);
+            while next < data.len() && arrives(next) <= end {
+                let at = arrives(next);
+                if at > t {
+                    x = model.rk4_small_angle(&x, 2.0 * v, (at - t) / 1000.0);
+                    t = at;
+                }
                 v = data.volts[next];
                 next += 1;
             }
-            x = model.rk4_small_angle(&x, 2.0 * v, 0.001);
-            t += 1;
-        }
-        while next < data.len() && data.tick[next] + delay_ms <= t {
-            v = data.volts[next];
-            next += 1;
+            if end > t {
+                x = model.rk4_small_angle(&x, 2.0 * v, (end - t) / 1000.0);
+            }
+            t = end;
         }
         out.push([
             (x[0] - x[1]).to_degrees(),
@@ -437,11 +443,12 @@ fn predict_window(
     }
 }
 
-/// The fit's state for one delay.
+/// The fit's state.
 struct Problem<'a> {
     data: &'a Data,
     start: &'a NxtwayParams,
-    delay_ms: i64,
+    /// The output delay's range, ms (0..=this).
+    max_delay_ms: f64,
     used: Vec<bool>,
 }
 
@@ -460,7 +467,7 @@ impl Problem<'_> {
                 continue;
             }
             let local = &p[N_GLOBAL + N_LOCAL * wi..N_GLOBAL + N_LOCAL * (wi + 1)];
-            predict_window(self.data, &model, w, g, local, self.delay_ms, &mut buf);
+            predict_window(self.data, &model, w, g, local, &mut buf);
             for (i, k) in (w.0..w.1).enumerate() {
                 let e = (buf[i][0] - self.data.enc[k]) / SIGMA_ENC_DEG;
                 let q = (buf[i][1] - self.data.gyro_deg_s(k, g)) / SIGMA_GYRO_DEG_S;
@@ -476,8 +483,9 @@ impl Problem<'_> {
     fn jacobian(&self, p: &[f64], r0: &[f64]) -> Vec<[f64; N_GLOBAL + N_LOCAL]> {
         // Column c < N_GLOBAL moves global c; column N_GLOBAL + l moves local l of every window
         // at once (the windows are independent, so one simulation gives all their columns).
-        const STEPS: [f64; N_GLOBAL + N_LOCAL] =
-            [1e-4, 1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3, 1e-3, 1e-4, 1e-4];
+        const STEPS: [f64; N_GLOBAL + N_LOCAL] = [
+            1e-4, 1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3, 1e-2, 1e-3, 1e-4, 1e-4,
+        ];
         let columns: Vec<Vec<f64>> = (0..N_GLOBAL + N_LOCAL)
             .into_par_iter()
             .map(|c| {
@@ -580,6 +588,7 @@ impl Problem<'_> {
                 for v in trial.iter_mut().take(4) {
                     *v = v.clamp(-3.0, 3.0);
                 }
+                trial[7] = trial[7].clamp(0.0, self.max_delay_ms);
                 let rt = self.residuals(&trial);
                 let ct = cost(&rt);
                 if ct < c {
@@ -611,7 +620,7 @@ impl Problem<'_> {
             .enumerate()
             .map(|(wi, &w)| {
                 let local = &p[N_GLOBAL + N_LOCAL * wi..N_GLOBAL + N_LOCAL * (wi + 1)];
-                predict_window(self.data, &model, w, g, local, self.delay_ms, &mut buf);
+                predict_window(self.data, &model, w, g, local, &mut buf);
                 let s: f64 = (w.0..w.1)
                     .enumerate()
                     .map(|(i, k)| {
@@ -631,8 +640,9 @@ impl Problem<'_> {
 }
 
 /// The starting vector: globals at the file's values, each window's rates from the record.
-fn initial_vector(data: &Data) -> Vec<f64> {
-    let g = [0.0; N_GLOBAL];
+fn initial_vector(data: &Data, delay_ms: f64) -> Vec<f64> {
+    let mut g = [0.0; N_GLOBAL];
+    g[7] = delay_ms;
     let mut p = g.to_vec();
     for &(a, _) in &data.windows {
         let lo = a.saturating_sub(4);
@@ -666,17 +676,17 @@ pub fn identify(
     if span_s < 2.0 || data.windows.len() < 4 {
         return Err(IdentifyError::TooShort(data.len()));
     }
-    let p0 = initial_vector(&data);
+    let max_delay = f64::from(setup.max_delay_ms);
+    let d0 = start_delay_ms.clamp(0.0, max_delay);
+    let p0 = initial_vector(&data, d0);
     let mut used = vec![true; data.windows.len()];
-    // A first fit at the file's delay, to find the windows the model cannot predict.
-    let d0 = (start_delay_ms.round().max(0.0) as u32).min(setup.max_delay_ms);
+    // A rough first fit from the file's delay, to find the windows the model cannot predict.
     let first = Problem {
         data: &data,
         start,
-        delay_ms: i64::from(d0),
+        max_delay_ms: max_delay,
         used: used.clone(),
     };
-    // (A rough fit serves to find the windows the model cannot predict.)
     let (p1, _) = first.solve(p0.clone(), setup.max_iterations / 4);
     let rms = first.window_rms(&p1);
     let mut sorted: Vec<f64> = rms.iter().copied().filter(|v| v.is_finite()).collect();
@@ -685,27 +695,28 @@ pub fn identify(
     for (u, v) in used.iter_mut().zip(&rms) {
         *u = *v <= 4.0 * median;
     }
-    // Where to start: one Levenberg–Marquardt step from the first fit at every delay, in
-    // parallel; the walk then starts from the cheapest (a tenth of a full fit each).
-    let start_delay = (0..=setup.max_delay_ms)
+    let problem = Problem {
+        data: &data,
+        start,
+        max_delay_ms: max_delay,
+        used: used.clone(),
+    };
+    // The cost is not convex in the delay (a loop period away a delay can look alike), so one
+    // step from the first fit at every whole ms, in parallel, picks where the fit starts; the
+    // result does not depend on the thread count.
+    let (_, p_start) = (0..=setup.max_delay_ms)
         .into_par_iter()
         .map(|d| {
-            let problem = Problem {
-                data: &data,
-                start,
-                delay_ms: i64::from(d),
-                used: used.clone(),
-            };
-            (d, problem.solve(p1.clone(), 1).1)
+            let mut p = p1.clone();
+            p[7] = f64::from(d);
+            let (p, c) = problem.solve(p, 1);
+            (c, p)
         })
         .collect::<Vec<_>>()
         .into_iter()
-        .min_by(|a, b| a.1.total_cmp(&b.1))
-        .map_or(d0, |(d, _)| d);
-    // The whole-ms delays around the best, warm-started from the first fit: walk from the
-    // most promising delay towards lower costs, then widen until the 95 % likelihood-ratio bound is
-    // crossed on both sides (or the search's ends are reached). Each round's fits are
-    // independent, so they run in parallel and the result does not depend on the thread count.
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .unwrap_or((0.0, p1.clone()));
+    let (p, cost) = problem.solve(p_start, setup.max_iterations);
     let n_res = 2 * data
         .windows
         .iter()
@@ -713,68 +724,11 @@ pub fn identify(
         .filter(|(_, u)| **u)
         .map(|(w, _)| w.1 - w.0)
         .sum::<usize>();
-    let dof = n_res.saturating_sub(p1.len()).max(1);
-    let mut fits: Vec<(u32, Vec<f64>, f64)> = Vec::new();
-    let mut wanted: Vec<u32> = (start_delay.saturating_sub(1)
-        ..=(start_delay + 1).min(setup.max_delay_ms))
-        .collect();
-    while !wanted.is_empty() {
-        let round: Vec<_> = wanted
-            .par_iter()
-            .map(|&d| {
-                let problem = Problem {
-                    data: &data,
-                    start,
-                    delay_ms: i64::from(d),
-                    used: used.clone(),
-                };
-                let (p, c) = problem.solve(p1.clone(), setup.max_iterations);
-                (d, p, c)
-            })
-            .collect();
-        fits.extend(round);
-            fits.sort_by_key(|f| f.0);
-        let best = fits
-            .iter()
-            .min_by(|a, b| a.2.total_cmp(&b.2))
-            .map_or(d0, |f| f.0);
-        let best_cost = fits.iter().map(|f| f.2).fold(f64::INFINITY, f64::min);
-        let bound = 3.84 * best_cost / dof as f64;
-        let cost_of = |d: u32| fits.iter().find(|f| f.0 == d).map(|f| f.2);
-        let (lo, hi) = (fits[0].0, fits[fits.len() - 1].0);
-        wanted.clear();
-        // The best's neighbours, then each end while it is still within the bound.
-        for d in [best.checked_sub(1), Some(best + 1)].into_iter().flatten() {
-            if d <= setup.max_delay_ms && cost_of(d).is_none() {
-                wanted.push(d);
-            }
-        }
-        if lo > 0 && cost_of(lo).is_some_and(|c| c - best_cost <= bound) {
-            wanted.push(lo - 1);
-        }
-        if hi < setup.max_delay_ms && cost_of(hi).is_some_and(|c| c - best_cost <= bound) {
-            wanted.push(hi + 1);
-        }
-        wanted.sort_unstable();
-        wanted.dedup();
-    }
-    let best = fits
-        .iter()
-        .enumerate()
-        .min_by(|a, b| a.1 .2.total_cmp(&b.1 .2))
-        .map(|(i, _)| i)
-        .unwrap_or(0);
-    let (delay, p, cost) = fits[best].clone();
+    let dof = n_res.saturating_sub(p.len()).max(1);
     let s2 = cost / dof as f64;
     // The linearisation at the fit, for the intervals.
-    let best_problem = Problem {
-        data: &data,
-        start,
-        delay_ms: i64::from(delay),
-        used: used.clone(),
-    };
-    let r = best_problem.residuals(&p);
-    let (jtj, _, scores) = best_problem.normal_equations(&best_problem.jacobian(&p, &r), &r);
+    let r = problem.residuals(&p);
+    let (jtj, _, scores) = problem.normal_equations(&problem.jacobian(&p, &r), &r);
     let n = jtj.nrows();
     let mut reg = jtj.clone();
     let trace = (0..n).map(|i| jtj[(i, i)]).sum::<f64>() / n as f64;
@@ -849,27 +803,18 @@ pub fn identify(
         alpha(&params),
         sd(3),
     ));
-    // The delay: the whole ms whose cost is within the 95 % likelihood-ratio bound (3.84 s²).
-    let within: Vec<u32> = fits
-        .iter()
-        .filter(|f| (f.2 - cost) / s2 <= 3.84)
-        .map(|f| f.0)
-        .collect();
-    let (dlo, dhi) = (
-        f64::from(*within.iter().min().unwrap_or(&delay)),
-        f64::from(*within.iter().max().unwrap_or(&delay)),
-    );
-    // An interval that reaches the search's top end may go on beyond it (0 is a true bound).
-    let edge = dhi >= f64::from(setup.max_delay_ms);
-    let drel = (dhi - dlo) / 2.0 / f64::from(delay).max(1.0);
+    // The delay: determined when its interval is within a quarter of it or ±0.5 ms, and does
+    // not reach the search's end (0 is a true bound).
+    let (delay, delay_half) = (p[7], z * sd(7));
     estimates.push(ParamEstimate {
         name: DELAY_NAME,
         start: start_delay_ms,
-        value: f64::from(delay),
-        ci_low: dlo,
-        ci_high: dhi,
-        relative_ci: drel,
-        determined: drel <= DETERMINED_RELATIVE && !edge,
+        value: delay,
+        ci_low: (delay - delay_half).max(0.0),
+        ci_high: delay + delay_half,
+        relative_ci: delay_half / delay.max(1e-9),
+        determined: delay_half <= (DETERMINED_RELATIVE * delay).max(0.5)
+            && delay + delay_half < max_delay,
     });
     // The additive terms: their interval's half-width is their own scale.
     for (name, k) in [(GYRO_NAME, 4), (PITCH0_NAME, 5), (DRIFT_NAME, 6)] {
@@ -892,7 +837,7 @@ pub fn identify(
     let mut buf = Vec::new();
     for (wi, &w) in data.windows.iter().enumerate() {
         let local = &p[N_GLOBAL + N_LOCAL * wi..N_GLOBAL + N_LOCAL * (wi + 1)];
-        predict_window(&data, &model, w, g, local, i64::from(delay), &mut buf);
+        predict_window(&data, &model, w, g, local, &mut buf);
         for (i, k) in (w.0..w.1).enumerate() {
             let s = PredictionSample {
                 t_s: (data.tick[k] - data.tick[0]) as f64 / 1000.0,

@@ -165,7 +165,8 @@ fn settings_of(fit: &Identification) -> Vec<Setting<'static>> {
         out.push(Setting {
             section: "run",
             key: "overhead_ms",
-            value: f64::from(fit.delay_ms),
+            // The driver and the tuners take it to the tenth of a ms.
+            value: (fit.delay_ms * 10.0).round() / 10.0,
         });
     }
     out
@@ -212,7 +213,7 @@ fn chart(fit: &Identification) -> Chart {
     };
     Chart {
         title: format!(
-            "identify: the identified model against the flight record (delay {} ms)",
+            "identify: the identified model against the flight record (delay {:.1} ms)",
             fit.delay_ms
         ),
         x_label: "time (s)".into(),

@@ -715,7 +715,10 @@ mod tests {
         for i in -4000..=4000 {
             let x = f64::from(i) * 1e-4;
             let (s, c) = small_angle_sin_cos(x);
-            assert!((s - x.sin()).abs() <= 4.0 * f64::EPSILON * x.abs().max(1e-300), "{x}");
+            assert!(
+                (s - x.sin()).abs() <= 4.0 * f64::EPSILON * x.abs().max(1e-300),
+                "{x}"
+            );
             assert!((c - x.cos()).abs() <= 4.0 * f64::EPSILON, "{x}");
         }
     }
