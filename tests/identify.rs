@@ -140,6 +140,27 @@ fn identify_recovers_the_hidden_robot_from_a_flight_record() {
             );
         }
     }
+    // The gyro: the offset error is the true offset at the record's middle less the program's
+    // mean estimate, and the drift the hidden gyro's own (GyroParams, which identify never sees).
+    let gyro = GyroParams::for_run(&config).0;
+    let t_mid_s = (samples[0].tick_ms + samples[samples.len() - 1].tick_ms) as f64 / 2000.0 - 1.0;
+    let mean_estimate =
+        samples.iter().map(|s| s.gyro_offset_counts).sum::<f64>() / samples.len() as f64;
+    let true_offset_error =
+        gyro.offset_counts + 0.3 + gyro.drift_counts_per_min * t_mid_s / 60.0 - mean_estimate;
+    let offset = fit.estimate(identify::GYRO_NAME).unwrap();
+    assert!(
+        (offset.value - true_offset_error).abs() <= 0.05,
+        "gyro offset error {} against the truth {true_offset_error}\n{report}",
+        offset.value
+    );
+    let drift = fit.estimate(identify::DRIFT_NAME).unwrap();
+    assert!(
+        (drift.value - gyro.drift_counts_per_min).abs() <= 0.25 * gyro.drift_counts_per_min,
+        "gyro drift {} against the truth {}\n{report}",
+        drift.value,
+        gyro.drift_counts_per_min
+    );
     // The record determines the inertias and the delay at least.
     assert!(
         fit.estimate(identify::JM_NAME).unwrap().determined,
