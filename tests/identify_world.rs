@@ -332,23 +332,26 @@ fn identify_learns_the_hidden_robot_served_over_tcp() {
     let _turn = turn();
     let tmp = robot_folder();
     let dir = tmp.path();
-    // The served brick's own output delay (it runs in real time; seen 2 ms above the in-process
-    // brick's), from a run of its own.
-    run_over_tcp(dir, 0, "10", "run-tcp-base");
-    let base = identify(dir, "run-tcp-base/flight.csv", "id-tcp-base", false);
-    let base_delay = base["delay_ms"].as_f64().unwrap();
+    // The firmware's own delay, from an in-process run (deterministic).
+    let base_delay = firmware_delay_ms(dir);
     let run = run_over_tcp(dir, 2, "20", "run-tcp");
     assert_eq!(run["report_source"], "flight", "{run}");
     assert_eq!(run["stayed_up"], true, "{run}");
     let fit = identify(dir, "run-tcp/flight.csv", "id-tcp", false);
-    // The served brick runs in real time, so a busy machine moves its timing: over TCP M L
-    // came out +1.3 % and +6.1 % on a quieter machine and -22.8 % beside three builds, and the
-    // delay moved by more than a millisecond. So M L and M are held to 30 % here and the delay
-    // is only reported; the in-process test holds them to 10 % and the exact delay.
+    // The firmware sends the PWM to the AVR on even ticks only (vm::io, c_ioctrl.c's 2 ms
+    // exchange), so the loop's phase against it, set by when the program starts, decides
+    // whether a loop's power leaves 1 ms or 3 ms after its reads: the firmware's own delay is
+    // about 3.0 or 4.8–5.0 ms. In process the start is always on the same phase; over TCP it
+    // is wherever real time puts it (seen 3.1, 3.1 and 4.8 ms in three served runs; the same
+    // with virtual.command_latency_ms = 1 or 3 in process). Off that phase the delay is not
+    // the same every loop and M L came out −6 to −17 %, so M L and M are held to 30 % here and
+    // the delay to either phase; the in-process test holds them to 10 % and the exact delay.
     check_against_truth(&fit, 0.3);
-    eprintln!(
-        "over TCP: delay {} ms, the served brick's own {base_delay} ms (+2 hidden)",
-        fit["delay_ms"]
+    let delay = fit["delay_ms"].as_f64().unwrap();
+    assert!(
+        delay >= base_delay + 2.0 - 0.4 && delay <= base_delay + 2.0 + 2.0 + 0.4,
+        "{delay} ms: the hidden 2 ms over the firmware's own {base_delay} ms (or 2 ms more, \
+         by the phase): {fit}"
     );
     // Nothing was written without --write-config.
     let text = std::fs::read_to_string(dir.join("nxtbal.toml")).unwrap();
