@@ -314,20 +314,32 @@ fn faults_are_typed_errors() {
     );
 }
 
-/// Finds a tool of nxt-python on PATH; the test that calls this is `#[ignore]`d, so it fails,
-/// naming the package, if the tool is missing when it is asked to run.
+/// Finds a tool of nxt-python (or the python3 it runs on): in `$NXTBAL_NXT_PYTHON_BIN` (a
+/// venv's `bin`, e.g. /opt/nxtbal-venv/bin) when that is set, else on PATH. The test that calls
+/// this is `#[ignore]`d, so it fails, naming the package, if the tool is missing when it is asked
+/// to run.
 fn nxt_python_tool(name: &str) -> std::path::PathBuf {
-    std::env::var_os("PATH")
-        .and_then(|paths| {
-            std::env::split_paths(&paths)
-                .map(|p| p.join(name))
-                .find(|p| p.is_file())
+    let venv = std::env::var_os("NXTBAL_NXT_PYTHON_BIN").map(std::path::PathBuf::from);
+    venv.iter()
+        .cloned()
+        .chain(
+            std::env::var_os("PATH")
+                .into_iter()
+                .flat_map(|paths| std::env::split_paths(&paths).collect::<Vec<_>>()),
+        )
+        .map(|p| p.join(name))
+        .find(|p| p.is_file())
+        .unwrap_or_else(|| {
+            panic!(
+                "{name} is not in $NXTBAL_NXT_PYTHON_BIN or on PATH (python3 -m venv \
+                 /opt/nxtbal-venv && /opt/nxtbal-venv/bin/pip install nxt-python, then put \
+                 /opt/nxtbal-venv/bin on PATH or in NXTBAL_NXT_PYTHON_BIN)"
+            )
         })
-        .unwrap_or_else(|| panic!("{name} is not on PATH (pip install nxt-python)"))
 }
 
 #[test]
-#[ignore = "needs nxt-python (pip install nxt-python)"]
+#[ignore = "needs nxt-python (in a venv: see README, On a fresh machine)"]
 fn unmodified_nxt_python_talks_to_the_server() {
     let nxt_test = nxt_python_tool("nxt-test");
     let nxt_push = nxt_python_tool("nxt-push");
@@ -419,7 +431,11 @@ except Exception as e:
     print("after quit:", type(e).__name__)
 "#
     );
-    let text = run_ok(std::process::Command::new("python3").arg("-c").arg(&script));
+    let text = run_ok(
+        std::process::Command::new(nxt_python_tool("python3"))
+            .arg("-c")
+            .arg(&script),
+    );
     assert!(text.contains("running echo.rxe"), "{text}");
     assert!(text.contains("reply re:ping"), "{text}");
     assert!(text.contains("after quit: NoActiveProgramError"), "{text}");

@@ -62,11 +62,22 @@ pub fn signal_received() -> Option<i32> {
     }
 }
 
+/// What set the stop flag without a signal (the live page's Stop button), if anything did.
+static STOPPED_BY: OnceLock<&'static str> = OnceLock::new();
+
+/// Stops the command as Ctrl-C does (the same flag, the same way out: brake, then coast), on
+/// behalf of `by` (named in the command's message; its exit status is Ctrl-C's, 130).
+pub fn request_stop(by: &'static str) {
+    let _ = STOPPED_BY.set(by);
+    stop_flag().store(true, Ordering::SeqCst);
+}
+
 /// What stopped the command, for its message.
 pub fn stopped_by() -> &'static str {
     match SIGNAL.load(Ordering::SeqCst) as i32 {
         SIGTERM => "SIGTERM",
         SIGHUP => "SIGHUP",
+        0 => STOPPED_BY.get().copied().unwrap_or("Ctrl-C (SIGINT)"),
         _ => "Ctrl-C (SIGINT)",
     }
 }

@@ -14,6 +14,7 @@ pub mod deploy;
 pub mod experiments;
 pub mod identify;
 pub mod init;
+pub mod live;
 pub mod plot;
 pub mod progress;
 pub mod run;
@@ -69,7 +70,9 @@ pub enum Command {
     Brick(brick::BrickCommand),
     /// Disassemble or run an .rxe program on nxtbal's NXT bytecode VM; calibrate its timing on a brick
     Vm(vm::VmCommand),
-    /// Print a shell completion script: nxtbal completions bash > ~/.local/share/bash-completion/completions/nxtbal
+    /// Print a shell completion script (bash: mkdir -p ~/.local/share/bash-completion/completions;
+    /// nxtbal completions bash > ~/.local/share/bash-completion/completions/nxtbal; needs the
+    /// bash-completion package)
     Completions {
         /// The shell
         shell: clap_complete::Shell,

@@ -60,6 +60,89 @@ pub struct RunArgs {
     /// Print one JSON object on stdout
     #[arg(long)]
     json: bool,
+    /// Serve a live scope of the run in the browser on this loopback address and print its URL
+    /// (without ADDR: 127.0.0.1:0, a free port). With --sim, the simulated run is replayed at
+    /// real time (see --speed)
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:0",
+          value_parser = super::live::parse_addr)]
+    live: Option<std::net::SocketAddr>,
+    /// With --live: start the browser on the page ($BROWSER, else the desktop's opener)
+    #[arg(long, requires = "live")]
+    open: bool,
+    /// With --sim --live: replay the simulated run at N times real time [default: 1]
+    #[arg(long, value_name = "N", requires = "live", value_parser = parse_speed)]
+    speed: Option<f64>,
+}
+
+fn parse_speed(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(n) if n.is_finite() && n > 0.0 && n <= 1000.0 => Ok(n),
+        _ => Err(format!(
+            "--speed {text}: give a factor in (0, 1000] (1 is real time, 2 twice as fast)"
+        )),
+    }
+}
+
+/// What a run's live page is told at its end: the outcome in a few words and the report's lines.
+#[derive(Debug, Default)]
+struct LiveEnd {
+    outcome: String,
+    lines: Vec<String>,
+}
+
+impl LiveEnd {
+    /// Prints a line of the report (unless `quiet`: --json) and keeps it for the page.
+    fn say(&mut self, line: String, print: bool) {
+        if print {
+            println!("{line}");
+        }
+        self.lines.push(line);
+    }
+}
+
+/// Starts the live scope of a run, prints its URL on stderr and, with --open, opens it.
+fn start_live(
+    args: &RunArgs,
+    addr: std::net::SocketAddr,
+    layout: super::live::Layout,
+) -> anyhow::Result<super::live::Live> {
+    let live = super::live::Live::start(
+        addr,
+        layout,
+        Box::new(|| super::experiments::request_stop("the live page's Stop button")),
+    )?;
+    eprintln!(
+        "live scope: {} (its Stop button stops the run as Ctrl-C does)",
+        live.url()
+    );
+    if args.open {
+        super::live::open_browser(live.url());
+    }
+    Ok(live)
+}
+
+/// Tells the live page how the run ended (the report, or the error that ended it).
+fn finish_live(live: Option<&super::live::Live>, end: &LiveEnd, result: &anyhow::Result<()>) {
+    let Some(live) = live else { return };
+    if live.dropped() > 0 {
+        eprintln!(
+            "note: the live page dropped {} slow viewer stream(s) (each reconnects from the history)",
+            live.dropped()
+        );
+    }
+    match result {
+        Ok(()) => live.finish(&end.outcome, &end.lines),
+        Err(e) => {
+            let mut lines = end.lines.clone();
+            lines.push(format!("error: {e}"));
+            let outcome = if end.outcome.is_empty() {
+                e.to_string()
+            } else {
+                end.outcome.clone()
+            };
+            live.finish(&outcome, &lines)
+        }
+    }
 }
 
 /// Runs the subcommand.
@@ -67,6 +150,22 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     if !args.sim {
         return run_brick(args);
     }
+    let mut watch = Watch::default();
+    let result = run_sim_watched(args, &mut watch);
+    finish_live(watch.live.as_ref(), &watch.end, &result);
+    result
+}
+
+/// A simulated run's live page, if it has one, and what it is told at the end.
+#[derive(Default)]
+struct Watch {
+    live: Option<super::live::Live>,
+    end: LiveEnd,
+    /// The replay was stopped (the page's Stop button, or Ctrl-C) before the run's end.
+    stopped_at_s: Option<f64>,
+}
+
+fn run_sim_watched(args: &RunArgs, watch: &mut Watch) -> anyhow::Result<()> {
     if !(args.duration.is_finite() && args.duration > 0.0 && args.duration <= 3600.0) {
         usage_bail!("--duration {} must be in (0, 3600] s", args.duration);
     }
@@ -103,7 +202,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         }
     }
     if loaded.kind() == ModelKind::Nxtway {
-        return run_on_robot(args, loaded, template, with_result.as_ref());
+        return run_on_robot(args, watch, loaded, template, with_result.as_ref());
     }
     if template != TemplateKind::Seed {
         bail!(
@@ -136,13 +235,16 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         push_at_s: args.push,
         held: args.hold,
     };
-    let (dir, samples, report) = record(args, |sink| run_sim(&config, &options, sink))?;
+    let (dir, samples, report) = record(args, watch, "run --sim, the seed's program", |sink| {
+        run_sim(&config, &options, sink)
+    })?;
     let loop_note = format!(
         "deploy.loop_period_ms {}, overhead {} ms, EMA weight {}",
         config.deploy.loop_period_ms, config.run.overhead_ms, config.deploy.gyro_ema_weight
     );
     show(
         args,
+        watch,
         &dir,
         &samples,
         &report,
@@ -163,8 +265,49 @@ fn seed_gains(g: Vec<f64>) -> anyhow::Result<Gains> {
 /// The longest run on a brick, s (a day).
 const MAX_BRICK_RUN_S: f64 = 86_400.0;
 
-/// On a brick: the deployed program, or the host loop.
+/// On a brick: the deployed program, or the host loop (with --live, watched in the browser).
 fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
+    if args.speed.is_some() {
+        usage_bail!("--speed is for --sim --live (a brick runs at its own pace)");
+    }
+    let mut live = None;
+    let mut end = LiveEnd::default();
+    let result = run_brick_watched(args, &mut live, &mut end);
+    finish_live(live.as_ref(), &end, &result);
+    result
+}
+
+/// The live page's panels for a run on a brick: the telemetry, each motor on its own trace.
+fn brick_layout(config: &Config, what: &str, link: &str) -> super::live::Layout {
+    use super::live::PanelSpec;
+    let (l, r) = (
+        &config.deploy.left_motor_port,
+        &config.deploy.right_motor_port,
+    );
+    super::live::Layout {
+        title: format!("{what} on {link}"),
+        panels: vec![
+            PanelSpec {
+                label: "raw gyro (counts)".into(),
+                traces: vec!["gyro".into()],
+            },
+            PanelSpec {
+                label: "power (%)".into(),
+                traces: vec![format!("power {l}"), format!("power {r}")],
+            },
+            PanelSpec {
+                label: "wheel rotation (deg)".into(),
+                traces: vec![format!("rotation {l}"), format!("rotation {r}")],
+            },
+        ],
+    }
+}
+
+fn run_brick_watched(
+    args: &RunArgs,
+    live: &mut Option<super::live::Live>,
+    end: &mut LiveEnd,
+) -> anyhow::Result<()> {
     use nxtbal::workflows::run_brick::{run_on_brick, BrickRunOptions, BrickSample, Mode};
     if !(args.duration.is_finite() && args.duration > 0.0 && args.duration <= MAX_BRICK_RUN_S) {
         usage_bail!(
@@ -319,6 +462,18 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
     let dir = out_dir(&args.out, "run")?;
     let csv_path = dir.join("run.csv");
     let mut writer = super::experiments::CsvSink::create(csv_path.clone())?;
+    if let Some(addr) = args.live {
+        let what = match &mode {
+            Mode::HostLoop(_) => "host loop".to_string(),
+            Mode::Program(p) => format!("program {p}"),
+        };
+        *live = Some(start_live(
+            args,
+            addr,
+            brick_layout(&config, &what, &brick.describe()),
+        )?);
+    }
+    let scope = live.as_ref();
     if !args.json {
         eprintln!(
             "running on {}; {}",
@@ -353,6 +508,19 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
                 }
             ));
             status.tick();
+            if let Some(scope) = scope {
+                scope.sample(
+                    s.t_s,
+                    &[
+                        f64::from(s.gyro_raw),
+                        f64::from(s.power),
+                        f64::from(s.power_b),
+                        f64::from(s.rotation_a_deg),
+                        f64::from(s.rotation_b_deg),
+                    ],
+                    s.phase.map(|p| p.name()),
+                );
+            }
             taken.push(s.clone());
             writer.push(s)
         },
@@ -404,6 +572,7 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
         eprintln!("the program stopped with an error on the virtual brick: {f}");
     }
     let verdict = brick_verdict(&taken, &report, config.deploy.fall_time_ms);
+    end.outcome = verdict.clone();
     let [svg, png] = brick_chart(&taken, &brick.describe(), &verdict).write(&dir, "run")?;
     if args.json {
         let mut j = serde_json::to_value(&report)?;
@@ -437,18 +606,23 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
             j["true_loop_period_ms"] = serde_json::json!(w.loop_period_ms);
         }
         println!("{j}");
+        end.lines.push(format!("verdict       {verdict}"));
         return never_balanced(&report, &taken);
     }
-    println!(
-        "{} on {}: {} records",
-        match &mode {
-            Mode::HostLoop(_) => "host loop".to_string(),
-            Mode::Program(p) => format!("program {p}"),
-        },
-        brick.describe(),
-        report.samples
+    end.say(
+        format!(
+            "{} on {}: {} records",
+            match &mode {
+                Mode::HostLoop(_) => "host loop".to_string(),
+                Mode::Program(p) => format!("program {p}"),
+            },
+            brick.describe(),
+            report.samples
+        ),
+        true,
     );
-    println!(
+    end.say(
+        format!(
         "{}{:.2} ms mean (asked {:.1}, tolerance ±{:.1}: {}), jitter {:.2} ms, longest {:.2} ms",
         if matches!(mode, Mode::Program(_)) {
             "telemetry     "
@@ -465,56 +639,67 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
         },
         report.period_ms_jitter,
         report.period_ms_max
+    ),
+        true,
     );
-    println!("verdict       {verdict}");
+    end.say(format!("verdict       {verdict}"), true);
     if matches!(mode, Mode::Program(_)) && bench {
-        println!(
+        end.say(
+            format!(
             "balance       none: the robot is held on the bench (--set 'virtual.world=\"robot\"' \
              stands it on the floor)"
+        ),
+            true,
         );
     } else if matches!(mode, Mode::Program(_)) {
-        println!(
-            "balance       {} ({}): rms pitch {:.2} deg, max power {} %{}",
-            match balance.fell_at_s {
-                Some(t) => format!("fell at {t:.2} s"),
-                None if balance.stayed_up => "stayed up".to_string(),
-                None => "never drove the wheels".to_string(),
-            },
-            balance.source,
-            balance.rms_pitch_deg,
-            balance.max_power,
-            balance.achieved_loop_period_ms.map_or(
-                format!(
-                    ", loop period {} ms as deployed (this link cannot tell the achieved one)",
-                    config.deploy.loop_period_ms
-                ),
-                |p| format!(
-                    ", loop period {p:.2} ms (deployed {} ms)",
-                    config.deploy.loop_period_ms
-                )
-            ) + &args.push.map_or(String::new(), |t| format!(
-                ", pushed at {t} s ({} deg/s)",
-                config.run.push_rate_deg_s
-            ))
+        end.say(
+            format!(
+                "balance       {} ({}): rms pitch {:.2} deg, max power {} %{}",
+                match balance.fell_at_s {
+                    Some(t) => format!("fell at {t:.2} s"),
+                    None if balance.stayed_up => "stayed up".to_string(),
+                    None => "never drove the wheels".to_string(),
+                },
+                balance.source,
+                balance.rms_pitch_deg,
+                balance.max_power,
+                balance.achieved_loop_period_ms.map_or(
+                    format!(
+                        ", loop period {} ms as deployed (this link cannot tell the achieved one)",
+                        config.deploy.loop_period_ms
+                    ),
+                    |p| format!(
+                        ", loop period {p:.2} ms (deployed {} ms)",
+                        config.deploy.loop_period_ms
+                    )
+                ) + &args.push.map_or(String::new(), |t| format!(
+                    ", pushed at {t} s ({} deg/s)",
+                    config.run.push_rate_deg_s
+                ))
+            ),
+            true,
         );
     }
     if let (Some(p), Some(n)) = (report.phase, report.calibration_attempts) {
-        println!(
-            "phase         {} at the end; {n} calibration attempt{} (at most {})",
-            p.name(),
-            if n == 1 { "" } else { "s" },
-            nxtbal::control::deployed::CALIBRATION_MAX_ATTEMPTS
+        end.say(
+            format!(
+                "phase         {} at the end; {n} calibration attempt{} (at most {})",
+                p.name(),
+                if n == 1 { "" } else { "s" },
+                nxtbal::control::deployed::CALIBRATION_MAX_ATTEMPTS
+            ),
+            true,
         );
     }
     if let Some((path, s)) = &flight {
-        println!(
+        end.say(format!(
             "flight        {} loops, period {:.2} ms (longest {:.2}), {:.0} % at full power, {} at the end",
             s.loops,
             s.loop_period_ms,
             s.loop_period_max_ms,
             100.0 * s.saturated_share,
             s.phase.name()
-        );
+        ), true);
         print_files(&[csv_path, path.clone(), png, svg]);
     } else {
         print_files(&[csv_path, png, svg]);
@@ -692,6 +877,7 @@ fn brick_chart(
 /// loop period and overhead the config says (`deploy.loop_period_ms`, `run.overhead_ms`).
 fn run_on_robot(
     args: &RunArgs,
+    watch: &mut Watch,
     config: Config,
     template: TemplateKind,
     with_result: Option<&super::WithResult>,
@@ -776,7 +962,11 @@ fn run_on_robot(
         duration_s: args.duration,
         push_at_s: args.push,
     };
-    let (dir, samples, report) = record(args, |sink| {
+    let title = format!(
+        "run --sim, the {} program on the NXTway-GS robot",
+        template.name()
+    );
+    let (dir, samples, report) = record(args, watch, &title, |sink| {
         run_robot(&robot.params, &config, &options, sink)
     })?;
     let loop_note = format!(
@@ -786,18 +976,58 @@ fn run_on_robot(
         config.deploy.gyro_ema_weight,
         args.config.origin()
     );
-    show(args, &dir, &samples, &report, &label, &origin, &loop_note)
+    show(
+        args, watch, &dir, &samples, &report, &label, &origin, &loop_note,
+    )
 }
 
-/// Runs a simulation, writing `run.csv` as the loops come.
+/// The live page's panels for a simulated run.
+fn sim_layout(title: &str) -> super::live::Layout {
+    use super::live::PanelSpec;
+    super::live::Layout {
+        title: title.to_string(),
+        panels: vec![
+            PanelSpec {
+                label: "pitch (deg)".into(),
+                traces: vec!["true pitch".into(), "estimated pitch".into()],
+            },
+            PanelSpec {
+                label: "raw gyro (counts)".into(),
+                traces: vec!["gyro".into()],
+            },
+            PanelSpec {
+                label: "power (%)".into(),
+                traces: vec!["power".into()],
+            },
+            PanelSpec {
+                label: "wheel speed (deg/s)".into(),
+                traces: vec!["wheels".into()],
+            },
+        ],
+    }
+}
+
+/// Runs a simulation, writing `run.csv` as the loops come; with --live, each loop is also sent
+/// to the page, paced to the wall clock (`--speed` times real time) until the page's Stop button
+/// or Ctrl-C ends the replay.
 fn record(
     args: &RunArgs,
+    watch: &mut Watch,
+    title: &str,
     simulate: impl FnOnce(&mut dyn FnMut(&RunSample)) -> RunReport,
 ) -> anyhow::Result<(PathBuf, Vec<RunSample>, RunReport)> {
     let dir = out_dir(&args.out, "run")?;
     let csv_path = dir.join("run.csv");
     let mut writer = csv::Writer::from_path(&csv_path)
         .with_context(|| format!("creating {}", csv_path.display()))?;
+    if let Some(addr) = args.live {
+        watch.live = Some(start_live(args, addr, sim_layout(title))?);
+    }
+    let speed = args.speed.unwrap_or(1.0);
+    let stop = watch.live.as_ref().map(|_| super::experiments::stop_flag());
+    let start = std::time::Instant::now();
+    let scope = watch.live.as_ref();
+    let mut stopped_at_s = None;
     let mut samples = Vec::new();
     let mut write_error = None;
     let report = simulate(&mut |s: &RunSample| {
@@ -807,7 +1037,29 @@ fn record(
             }
         }
         samples.push(*s);
+        if let (Some(scope), Some(stop), None) = (scope, stop, stopped_at_s) {
+            if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                stopped_at_s = Some(s.t_s);
+                return;
+            }
+            let due = std::time::Duration::from_secs_f64(s.t_s / speed);
+            if let Some(wait) = due.checked_sub(start.elapsed()) {
+                std::thread::sleep(wait);
+            }
+            scope.sample(
+                s.t_s,
+                &[
+                    s.pitch_deg,
+                    s.pitch_est_deg,
+                    f64::from(s.gyro_raw),
+                    f64::from(s.power),
+                    s.wheel_speed_deg_s,
+                ],
+                None,
+            );
+        }
     });
+    watch.stopped_at_s = stopped_at_s;
     writer.flush()?;
     if let Some(e) = write_error {
         return Err(e).with_context(|| format!("writing {}", csv_path.display()));
@@ -866,8 +1118,10 @@ pub(super) fn power_panel(samples: &[RunSample], marks: Vec<Mark>) -> Panel {
 }
 
 /// Plots and prints a run.
+#[allow(clippy::too_many_arguments)]
 fn show(
     args: &RunArgs,
+    watch: &mut Watch,
     dir: &std::path::Path,
     samples: &[RunSample],
     report: &RunReport,
@@ -911,34 +1165,57 @@ fn show(
         ],
     };
     let [svg, png] = chart.write(dir, "run")?;
+    let end = &mut watch.end;
+    end.outcome = outcome.clone();
+    let replay_stopped = watch.stopped_at_s.map(|t| {
+        anyhow::Error::new(super::Exit {
+            code: super::experiments::signal_exit_code(),
+            message: format!(
+                "the live replay was stopped at {t:.2} s by {} (the simulated run is complete: \
+                 its files are in {})",
+                super::experiments::stopped_by(),
+                dir.display()
+            ),
+        })
+    });
     if args.json {
         let mut j = serde_json::to_value(report)?;
         j["gains"] = serde_json::json!(label);
         j["out_dir"] = serde_json::json!(dir);
         println!("{j}");
-        return Ok(());
+        end.lines.push(format!("verdict       {}", report.verdict));
+        return replay_stopped.map_or(Ok(()), Err);
     }
-    println!("gains         {label} from {origin}");
-    println!(
-        "loop          {:.1} ms ({loop_note})",
-        report.loop_period_ms
+    end.say(format!("gains         {label} from {origin}"), true);
+    end.say(
+        format!(
+            "loop          {:.1} ms ({loop_note})",
+            report.loop_period_ms
+        ),
+        true,
     );
     match report.fell_at_s {
-        Some(t) => println!("result        FELL at {t:.2} s"),
-        None => println!("result        stayed up for {} s", report.duration_s),
+        Some(t) => end.say(format!("result        FELL at {t:.2} s"), true),
+        None => end.say(
+            format!("result        stayed up for {} s", report.duration_s),
+            true,
+        ),
     }
-    println!(
-        "rms pitch     {:.3} deg; max power {} ({:.0} % of loops at ±100, {:.1} reversals/s)",
-        report.rms_pitch_deg,
-        report.max_power,
-        report.saturated_fraction * 100.0,
-        report.power_reversals_per_s
+    end.say(
+        format!(
+            "rms pitch     {:.3} deg; max power {} ({:.0} % of loops at ±100, {:.1} reversals/s)",
+            report.rms_pitch_deg,
+            report.max_power,
+            report.saturated_fraction * 100.0,
+            report.power_reversals_per_s
+        ),
+        true,
     );
-    println!(
+    end.say(format!(
         "angle drift   {:+.2} deg (the estimate's drift: estimated − true pitch at the last loop, less its error at the first)",
         report.angle_drift_deg
-    );
-    println!("verdict       {}", report.verdict);
+    ), true);
+    end.say(format!("verdict       {}", report.verdict), true);
     print_files(&[csv_path, png, svg]);
-    Ok(())
+    replay_stopped.map_or(Ok(()), Err)
 }

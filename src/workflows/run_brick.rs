@@ -69,6 +69,9 @@ pub struct BrickSample {
     pub phase: Option<Phase>,
     /// The calibration attempts it last reported (the one under way included).
     pub calibration_attempts: Option<u32>,
+    /// Power set (host loop) or reported by the second motor (program), % (the last column, so
+    /// the older columns keep their places).
+    pub power_b: i32,
 }
 
 /// The timing achieved.
@@ -216,7 +219,7 @@ pub fn run_on_brick(
             battery_mv = b.get_battery_level_mv().map_err(|e| fail(samples, e))?;
             last_battery_s = t;
         }
-        let (power, state) = match controller.as_mut() {
+        let (power, power_b, state) = match controller.as_mut() {
             Some(ctl) => {
                 let mean = (i64::from(a.rotation_count_deg) + i64::from(c.rotation_count_deg)) / 2;
                 let dt = times
@@ -237,7 +240,7 @@ pub fn run_on_brick(
                     })
                     .map_err(|e| fail(samples, e))?;
                 }
-                (out.power, "host-loop".to_string())
+                (out.power, out.power, "host-loop".to_string())
             }
             None => {
                 let state = match b.current_program_name() {
@@ -257,7 +260,7 @@ pub fn run_on_brick(
                         phase = Some(p);
                     }
                 }
-                (i32::from(a.power_pct), state)
+                (i32::from(a.power_pct), i32::from(c.power_pct), state)
             }
         };
         let sample = BrickSample {
@@ -270,6 +273,7 @@ pub fn run_on_brick(
             program_state: state,
             phase: phase.map(|p| p.0),
             calibration_attempts: phase.map(|p| p.1),
+            power_b,
         };
         on_sample(&sample).map_err(|source| CaptureError::Record { samples, source })?;
         samples += 1;
@@ -470,6 +474,7 @@ mod tests {
             program_state: state.into(),
             phase: None,
             calibration_attempts: None,
+            power_b: power,
         }
     }
 
