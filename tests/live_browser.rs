@@ -322,7 +322,7 @@ fn the_live_page_plots_the_served_robot_and_its_stop_button_brakes_the_run() {
     let target = browser.call(
         None,
         "Target.createTarget",
-        serde_json::json!({ "url": url, "width": 1280, "height": 900 }),
+        serde_json::json!({ "url": url }),
     )["targetId"]
         .clone();
     let session = browser.call(
@@ -333,6 +333,8 @@ fn the_live_page_plots_the_served_robot_and_its_stop_button_brakes_the_run() {
         .as_str()
         .unwrap()
         .to_string();
+    // A tab in the background gets no animation frames (the page draws on them).
+    browser.call(Some(&session), "Page.bringToFront", serde_json::json!({}));
 
     // Three seconds of the run's telemetry (its own clock, from the records).
     wait_for("3 s of telemetry in the page", 60, || {
@@ -342,10 +344,23 @@ fn the_live_page_plots_the_served_robot_and_its_stop_button_brakes_the_run() {
             .unwrap_or(0.0)
             >= 3.0
     });
-    let counts = browser.eval(
-        &session,
-        "Object.fromEntries(Object.entries(window.nxtbal.traces).map(([k, v]) => [k, v.length]))",
-    );
+    let count_expr =
+        "Object.fromEntries(Object.entries(window.nxtbal.traces).map(([k, v]) => [k, v.length]))";
+    // Telemetry every 20 ms is 150 records in 3 s; on a loaded machine the link gives fewer (seen
+    // 88 at 3 s with a load of 6 on 2 cores), so the page is given until 6 s of the 8 s run.
+    let mut counts = serde_json::Value::Null;
+    wait_for("100 points per trace", 60, || {
+        counts = browser.eval(&session, count_expr);
+        let t = browser
+            .eval(&session, "window.nxtbal.last_t")
+            .as_f64()
+            .unwrap_or(0.0);
+        let least = counts
+            .as_object()
+            .and_then(|c| c.values().filter_map(|n| n.as_u64()).min())
+            .unwrap_or(0);
+        least >= 100 || t >= 6.0
+    });
     let counts = counts.as_object().unwrap();
     // The served brick's program drives ports B and C (the robot file's deploy ports).
     let names: Vec<&str> = counts.keys().map(String::as_str).collect();
@@ -353,7 +368,7 @@ fn the_live_page_plots_the_served_robot_and_its_stop_button_brakes_the_run() {
     for name in ["gyro", "power B", "power C", "rotation B", "rotation C"] {
         let n = counts[name].as_u64().unwrap_or(0);
         // 3 s of telemetry every 20 ms is 150 records.
-        assert!(n >= 100, "{name}: {n} points after 3 s ({counts:?})");
+        assert!(n >= 100, "{name}: {n} points ({counts:?})");
     }
     let phase = browser.eval(&session, "window.nxtbal.phase");
     assert!(
@@ -381,7 +396,10 @@ fn the_live_page_plots_the_served_robot_and_its_stop_button_brakes_the_run() {
         coloured > 1000,
         "only {coloured} of {total} pixels of the plot area are a trace's colour"
     );
-    std::fs::write(dir.path().join("live.png"), &png_bytes).unwrap();
+    // To look at it: NXTBAL_LIVE_SCREENSHOT=plot.png.
+    if let Some(path) = std::env::var_os("NXTBAL_LIVE_SCREENSHOT") {
+        std::fs::write(path, &png_bytes).unwrap();
+    }
 
     // Press Stop, as a user would: a click at the button's centre.
     let centre = browser.eval(
