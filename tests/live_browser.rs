@@ -481,3 +481,126 @@ fn the_live_page_plots_the_served_robot_and_its_stop_button_brakes_the_run() {
         "the server had to brake the run's motors: {log}"
     );
 }
+
+/// `GET path` on `addr`, read to its end (the server closes an event stream when the run ends).
+fn http_get(addr: &str, path: &str) -> String {
+    let mut s = std::net::TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(120))).unwrap();
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
+    let mut text = String::new();
+    s.read_to_string(&mut text).unwrap();
+    text
+}
+
+#[test]
+fn run_sim_live_replays_every_loop_to_the_page_and_ends_with_the_verdict() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut run = Command::new(assert_cmd::cargo::cargo_bin("nxtbal"))
+        .current_dir(dir.path())
+        .args(["run", "--sim", "--config", &robot_file(), "--duration", "2"])
+        .args(["--live", "--speed", "20", "--out", "run", "--json"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let out = collect(run.stdout.take().unwrap());
+    let err = collect(run.stderr.take().unwrap());
+    let mut run = KillOnDrop(run);
+    let mut addr = String::new();
+    wait_for("the page's URL", 60, || {
+        let text = err.lock().unwrap();
+        match text.find("live scope: http://") {
+            Some(at) => {
+                addr = text[at + "live scope: http://".len()..]
+                    .split('/')
+                    .next()
+                    .unwrap()
+                    .to_string();
+                true
+            }
+            None => false,
+        }
+    });
+    let page = http_get(&addr, "/");
+    assert!(
+        page.starts_with("HTTP/1.1 200") && page.contains("<canvas"),
+        "{page}"
+    );
+    // The replay waits for its first viewer, so this one sees every loop.
+    let events = http_get(&addr, "/events");
+    let status = run.0.wait().unwrap();
+    assert!(status.success(), "{}", err.lock().unwrap());
+    let json: serde_json::Value = serde_json::from_str(&out.lock().unwrap()).unwrap();
+    let rows = std::fs::read_to_string(dir.path().join("run/run.csv"))
+        .unwrap()
+        .lines()
+        .count()
+        - 1;
+    // 2 s of the robot file's 4 ms loop.
+    assert_eq!(rows, 500);
+    assert_eq!(events.matches("event: sample\n").count(), rows);
+    assert!(events.contains("\"traces\":[\"true pitch\",\"estimated pitch\"]"));
+    let end = events
+        .split("event: end\ndata: ")
+        .nth(1)
+        .expect("an end event");
+    let end: serde_json::Value = serde_json::from_str(end.trim()).unwrap();
+    assert_eq!(end["outcome"], "stayed up", "{end}");
+    assert!(
+        end["lines"][0]
+            .as_str()
+            .unwrap()
+            .contains(json["verdict"].as_str().unwrap()),
+        "{end}"
+    );
+}
+
+#[test]
+fn live_takes_only_loopback_addresses_and_speed_needs_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = nxtbal(dir.path())
+        .args([
+            "run",
+            "--sim",
+            "--config",
+            &robot_file(),
+            "--live",
+            "0.0.0.0:8080",
+        ])
+        .assert()
+        .code(2)
+        .get_output()
+        .clone();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("0.0.0.0:8080") && err.contains("loopback"),
+        "{err}"
+    );
+    let out = nxtbal(dir.path())
+        .args(["run", "--sim", "--config", &robot_file(), "--speed", "2"])
+        .assert()
+        .code(2)
+        .get_output()
+        .clone();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--live"), "{err}");
+    // A busy port is named, with the way out.
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = taken.local_addr().unwrap().port();
+    let out = nxtbal(dir.path())
+        .args(["run", "--sim", "--config", &robot_file(), "--duration", "1"])
+        .args(["--live", &format!("127.0.0.1:{port}")])
+        .assert()
+        .failure()
+        .get_output()
+        .clone();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains(&format!("127.0.0.1:{port}")) && err.contains("127.0.0.1:0"),
+        "{err}"
+    );
+}

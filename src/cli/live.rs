@@ -212,6 +212,18 @@ impl Live {
         }
     }
 
+    /// Waits until a viewer is connected, at most `limit`; whether one is.
+    pub fn wait_for_viewer(&self, limit: Duration) -> bool {
+        let deadline = Instant::now() + limit;
+        while self.hub.writers.load(Ordering::SeqCst) == 0 {
+            if Instant::now() >= deadline {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        true
+    }
+
     /// Viewers dropped so far for falling behind.
     pub fn dropped(&self) -> usize {
         self.hub.lock().dropped

@@ -112,8 +112,13 @@ fn start_live(
         Box::new(|| super::experiments::request_stop("the live page's Stop button")),
     )?;
     eprintln!(
-        "live scope: {} (its Stop button stops the run as Ctrl-C does)",
-        live.url()
+        "live scope: {} (its Stop button stops the run as Ctrl-C does){}",
+        live.url(),
+        if args.sim {
+            "; the replay starts when the page is opened"
+        } else {
+            ""
+        }
     );
     if args.open {
         super::live::open_browser(live.url());
@@ -1007,6 +1012,9 @@ fn sim_layout(title: &str) -> super::live::Layout {
     }
 }
 
+/// How long `run --sim --live` waits for the page to be opened before it replays, s.
+const REPLAY_WAIT_S: u64 = 120;
+
 /// Runs a simulation, writing `run.csv` as the loops come; with --live, each loop is also sent
 /// to the page, paced to the wall clock (`--speed` times real time) until the page's Stop button
 /// or Ctrl-C ends the replay.
@@ -1021,7 +1029,12 @@ fn record(
     let mut writer = csv::Writer::from_path(&csv_path)
         .with_context(|| format!("creating {}", csv_path.display()))?;
     if let Some(addr) = args.live {
-        watch.live = Some(start_live(args, addr, sim_layout(title))?);
+        let live = start_live(args, addr, sim_layout(title))?;
+        // A simulated run is over in a moment: the replay waits for its first viewer (a while).
+        if !live.wait_for_viewer(std::time::Duration::from_secs(REPLAY_WAIT_S)) {
+            eprintln!("note: no viewer in {REPLAY_WAIT_S} s; replaying anyway");
+        }
+        watch.live = Some(live);
     }
     let speed = args.speed.unwrap_or(1.0);
     let stop = watch.live.as_ref().map(|_| super::experiments::stop_flag());
