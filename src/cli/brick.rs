@@ -177,7 +177,8 @@ enum BrickSub {
         /// Serve the virtual brick (the only brick this command serves)
         #[arg(long)]
         sim: bool,
-        /// Address to listen on (loopback by default)
+        /// Address to listen on (loopback by default); port 0 takes a free one, printed on the first
+        /// line
         #[arg(long, default_value = "127.0.0.1:2727", value_name = "ADDR")]
         listen: String,
         /// With virtual.world = "robot": stand the robot a tune result was made for (its config,
@@ -550,6 +551,22 @@ fn watch_programs(firmware: Arc<Mutex<Firmware>>, log: BoundedLog) {
     });
 }
 
+/// Why `brick serve` cannot listen on `listen`, with the way out when the port is taken.
+fn listen_error(listen: &str, e: std::io::Error) -> anyhow::Error {
+    if e.kind() == std::io::ErrorKind::AddrInUse {
+        let host = listen
+            .rsplit_once(':')
+            .map_or("127.0.0.1", |(host, _)| host);
+        anyhow::anyhow!(
+            "listening on {listen}: the port is in use (another `brick serve`, or an \
+             nxt-server?). Give another with --listen {host}:PORT, or --listen {host}:0 for a \
+             free one (the first line printed names it)"
+        )
+    } else {
+        anyhow::Error::new(e).context(format!("listening on {listen}"))
+    }
+}
+
 fn serve(
     config: &ConfigArgs,
     sim: bool,
@@ -570,7 +587,7 @@ fn serve(
             (c, t)
         }
     };
-    let listener = TcpListener::bind(listen).with_context(|| format!("listening on {listen}"))?;
+    let listener = TcpListener::bind(listen).map_err(|e| listen_error(listen, e))?;
     let addr = listener.local_addr()?;
     let mut firmware = Firmware::from_config(&config);
     nxtbal::workflows::world::apply(&mut firmware, &config, template, None)

@@ -93,7 +93,10 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
             (config.deploy.htway_gains.to_vec(), GainSource::Config)
         }
         (_, _, None, TemplateKind::Seed) => {
-            bail!("give the gains: --result result.toml (from nxtbal tune) or --gains K1,K2")
+            bail!(
+                "give the gains: --result result.toml (from nxtbal tune) or {}",
+                super::gains_usage(kind)
+            )
         }
     };
     let program = balance_program(kind, &gains, &source, &config, &nxtbal::io::utc_now_iso())

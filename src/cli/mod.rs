@@ -237,6 +237,18 @@ pub struct WithResult {
     pub differences: Vec<String>,
 }
 
+/// How to give `kind`'s gains on the command line, naming how many it takes (e.g. `--gains K1,K2
+/// (the seed template takes 2 gains)`).
+pub fn gains_usage(kind: nxtbal::io::config::TemplateKind) -> String {
+    let names = nxtbal::nxc::generate::gain_names(kind);
+    format!(
+        "--gains {} (the {} template takes {} gains)",
+        names.join(","),
+        kind.name(),
+        names.len()
+    )
+}
+
 /// An error with its own exit code (e.g. 130 after Ctrl-C); `main` prints the message.
 #[derive(Debug)]
 pub struct Exit {

@@ -24,6 +24,7 @@ pub struct Series {
 }
 
 /// A vertical line across a panel at `x`, labelled (a push, a fall, a characteristic time).
+#[derive(Clone)]
 pub struct Mark {
     /// Where, in the chart's x units.
     pub x: f64,
@@ -313,8 +314,9 @@ fn ticks(lo: f64, hi: f64) -> Vec<f64> {
 }
 
 /// Ticks for a log axis spanning decades `lo..hi` (log10 values): whole decades when there are
-/// at least two, else 1-2-5 steps, else every whole multiple; returned as log10 values, so that
-/// each label is a round number.
+/// at least two, else 1-2-5 steps, else every whole multiple, else (a range within one step of
+/// those, e.g. 36000 to 40000) the linear axis's round steps of the values; returned as log10
+/// values, so that each label is a round number.
 fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
     let within = |mantissas: &[f64]| -> Vec<f64> {
         (lo.floor() as i64..=hi.ceil() as i64)
@@ -341,7 +343,17 @@ fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
             return t.into_iter().step_by(every).collect();
         }
     }
-    ticks(lo, hi)
+    // Never the round steps of the log10 values: their labels (10^4.56 = 36307.8055) are not.
+    let values: Vec<f64> = ticks(10f64.powf(lo), 10f64.powf(hi))
+        .into_iter()
+        .filter(|v| *v > 0.0)
+        .map(f64::log10)
+        .collect();
+    if values.is_empty() {
+        vec![lo]
+    } else {
+        values
+    }
 }
 
 fn fmt_tick(v: f64) -> String {
@@ -425,6 +437,10 @@ mod tests {
             labels(0.031, 0.095),
             ["0.04", "0.05", "0.06", "0.07", "0.08", "0.09"]
         );
+        // A narrow range (a swarm's cost converging from 39811 to 36308): the values' own round
+        // steps, 1000 apart, not 10 to the round steps of their logarithms (36307.8055, ...).
+        assert_eq!(labels(36307.8, 39810.7), ["37000", "38000", "39000"]);
+        assert_eq!(labels(1.021, 1.09), ["1.04", "1.06", "1.08"]);
     }
 
     fn chart(title: &str) -> Chart {

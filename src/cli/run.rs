@@ -230,7 +230,10 @@ fn run_sim_watched(args: &RunArgs, watch: &mut Watch) -> anyhow::Result<()> {
         ),
         (None, Some(g)) => (loaded, seed_gains(g.0)?, "--gains".to_string()),
         (None, None) => {
-            usage_bail!("give the gains: --result result.toml (from nxtbal tune) or --gains K1,K2")
+            usage_bail!(
+                "give the gains: --result result.toml (from nxtbal tune) or {}",
+                super::gains_usage(template)
+            )
         }
     };
     let options = RunSimOptions {
@@ -553,7 +556,7 @@ fn run_brick_watched(
         .0
         .counts_per_deg_s;
     let bench = in_process.is_some() && world.is_none();
-    let flight_summary = flight.as_ref().map(|f| f.1.clone());
+    let flight_summary = flight.as_ref().map(|f| f.summary.clone());
     let balance = match &flight_summary {
         Some(s) if !bench => nxtbal::workflows::run_brick::flight_report(s),
         _ => nxtbal::workflows::run_brick::balance_report(&taken, &report, counts_per_deg_s, world),
@@ -578,7 +581,33 @@ fn run_brick_watched(
     }
     let verdict = brick_verdict(&taken, &report, config.deploy.fall_time_ms);
     end.outcome = verdict.clone();
-    let [svg, png] = brick_chart(&taken, &brick.describe(), &verdict).write(&dir, "run")?;
+    let what = match &mode {
+        Mode::HostLoop(_) => "host loop".to_string(),
+        Mode::Program(p) => format!("program {p}"),
+    };
+    let outcome = if matches!(mode, Mode::Program(_)) && !bench {
+        let up = match balance.fell_at_s {
+            Some(t) => format!("fell at {t:.2} s"),
+            None if balance.stayed_up => "stayed up".to_string(),
+            None => "never drove the wheels".to_string(),
+        };
+        format!(
+            "{up}, rms pitch {:.2} deg ({})",
+            balance.rms_pitch_deg, balance.source
+        )
+    } else {
+        verdict
+            .split([':', ';'])
+            .next()
+            .unwrap_or(&verdict)
+            .to_string()
+    };
+    let [svg, png] = brick_chart(
+        &taken,
+        flight.as_ref().map(|f| f.pitch.as_slice()),
+        &format!("run of {what} on {}: {outcome}", brick.describe()),
+    )
+    .write(&dir, "run")?;
     if args.json {
         let mut j = serde_json::to_value(&report)?;
         j["out_dir"] = serde_json::json!(dir);
@@ -604,7 +633,7 @@ fn run_brick_watched(
             j["flight"] = serde_json::to_value(s)?;
             j["saturated_share"] = serde_json::json!(s.saturated_share);
         }
-        j["flight_csv"] = serde_json::json!(flight.as_ref().map(|f| f.0.clone()));
+        j["flight_csv"] = serde_json::json!(flight.as_ref().map(|f| f.path.clone()));
         // The in-process virtual brick's truth beside the program's belief.
         if let Some(w) = world {
             j["true_rms_pitch_deg"] = serde_json::json!(w.rms_pitch_deg);
@@ -696,7 +725,10 @@ fn run_brick_watched(
             true,
         );
     }
-    if let Some((path, s)) = &flight {
+    if let Some(Flight {
+        path, summary: s, ..
+    }) = &flight
+    {
         end.say(format!(
             "flight        {} loops, period {:.2} ms (longest {:.2}), {:.0} % at full power, {} at the end",
             s.loops,
@@ -714,11 +746,19 @@ fn run_brick_watched(
 
 /// Pulls the program's flight record into `dir/flight.csv` and summarizes it; says on stderr
 /// why not when it cannot (and the report falls back to the telemetry).
+/// What a flight record gives the run's report and plot: where it was written, its summary, and
+/// the program's pitch with its phase, loop by loop (`t_s` from the record's first loop).
+struct Flight {
+    path: std::path::PathBuf,
+    summary: nxtbal::nxc::flight::FlightSummary,
+    pitch: Vec<(f64, f64, nxtbal::control::deployed::Phase)>,
+}
+
 fn pull_flight_csv(
     brick: &mut nxtbal::nxt::brick::Brick,
     dir: &std::path::Path,
     quiet: bool,
-) -> Option<(std::path::PathBuf, nxtbal::nxc::flight::FlightSummary)> {
+) -> Option<Flight> {
     let name = nxtbal::io::config::FLIGHT_FILE;
     match nxtbal::workflows::run_brick::pull_flight(brick) {
         Ok(Some((_, log))) => {
@@ -729,7 +769,23 @@ fn pull_flight_csv(
                 eprintln!("warning: could not write {}: {e}", path.display());
                 return None;
             }
-            nxtbal::nxc::flight::summarize(&log).map(|s| (path, s))
+            let t0 = log.records.first().map_or(0, |r| r.tick_ms);
+            let pitch = log
+                .records
+                .iter()
+                .map(|r| {
+                    (
+                        f64::from(r.tick_ms.wrapping_sub(t0)) / 1000.0,
+                        f64::from(r.pitch_deg),
+                        r.phase,
+                    )
+                })
+                .collect();
+            nxtbal::nxc::flight::summarize(&log).map(|summary| Flight {
+                path,
+                summary,
+                pitch,
+            })
         }
         Ok(None) => {
             if !quiet {
@@ -821,60 +877,100 @@ fn brick_verdict(
     }
 }
 
-/// `run.png` for a run on a brick: the raw gyro, the power and the wheels.
+/// `run.png` for a run on a brick: the raw gyro with the program's phases, the program's pitch
+/// (from its flight record, where it keeps one), the power of each motor and the wheels.
 fn brick_chart(
     samples: &[nxtbal::workflows::run_brick::BrickSample],
-    link: &str,
-    verdict: &str,
+    flight_pitch: Option<&[(f64, f64, nxtbal::control::deployed::Phase)]>,
+    title: &str,
 ) -> Chart {
-    let col = |f: fn(&nxtbal::workflows::run_brick::BrickSample) -> f64| -> Vec<(f64, f64)> {
+    use nxtbal::workflows::run_brick::BrickSample;
+    let col = |f: fn(&BrickSample) -> f64| -> Vec<(f64, f64)> {
         samples.iter().map(|s| (s.t_s, f(s))).collect()
     };
-    let ended = samples
-        .iter()
-        .position(|s| s.program_state == "stopped")
-        .map(|i| Mark {
+    // The phases as the telemetry saw them change (the program reports each change).
+    let mut marks: Vec<Mark> = Vec::new();
+    let mut last = None;
+    for s in samples {
+        if s.phase.is_some() && s.phase != last {
+            if let Some(p) = s.phase {
+                marks.push(Mark {
+                    x: s.t_s,
+                    label: p.name().into(),
+                });
+            }
+            last = s.phase;
+        }
+    }
+    if let Some(i) = samples.iter().position(|s| s.program_state == "stopped") {
+        marks.push(Mark {
             x: samples[i].t_s,
             label: "program ended".into(),
         });
-    let verdict_short = verdict.split([':', ';']).next().unwrap_or(verdict);
-    Chart {
-        title: format!("run on {link}: {verdict_short}"),
-        x_label: "time (s)".into(),
-        log_x: false,
-        panels: vec![
-            Panel {
-                y_label: "raw gyro (counts)".into(),
-                series: vec![Series {
-                    name: "gyro".into(),
-                    points: col(|s| f64::from(s.gyro_raw)),
-                }],
-                marks: ended.into_iter().collect(),
-                ..Default::default()
+    }
+    let mut panels = vec![Panel {
+        y_label: "raw gyro (counts)".into(),
+        series: vec![Series {
+            name: "gyro".into(),
+            points: col(|s| f64::from(s.gyro_raw)),
+        }],
+        marks: marks.clone(),
+        ..Default::default()
+    }];
+    if let Some(pitch) = flight_pitch.filter(|p| !p.is_empty()) {
+        // The record's clock starts at its first loop; it is put on the telemetry's by the first
+        // loop in balance, which the telemetry saw within one of its periods.
+        let balancing = nxtbal::control::deployed::Phase::Balancing;
+        let shift = match (
+            pitch.iter().find(|p| p.2 == balancing),
+            samples.iter().find(|s| s.phase == Some(balancing)),
+        ) {
+            (Some(f), Some(s)) => s.t_s - f.0,
+            _ => 0.0,
+        };
+        panels.push(Panel {
+            y_label: "program's pitch (deg)".into(),
+            series: vec![Series {
+                name: "pitch (flight record)".into(),
+                points: pitch.iter().map(|p| (p.0 + shift, p.1)).collect(),
+            }],
+            marks,
+            ..Default::default()
+        });
+    }
+    panels.push(Panel {
+        y_label: "power (%)".into(),
+        series: vec![
+            Series {
+                name: "first motor".into(),
+                points: col(|s| f64::from(s.power)),
             },
-            Panel {
-                y_label: "power (%)".into(),
-                series: vec![Series {
-                    name: "power".into(),
-                    points: col(|s| f64::from(s.power)),
-                }],
-                ..Default::default()
-            },
-            Panel {
-                y_label: "wheel rotation (deg)".into(),
-                series: vec![
-                    Series {
-                        name: "first motor".into(),
-                        points: col(|s| f64::from(s.rotation_a_deg)),
-                    },
-                    Series {
-                        name: "second motor".into(),
-                        points: col(|s| f64::from(s.rotation_b_deg)),
-                    },
-                ],
-                ..Default::default()
+            Series {
+                name: "second motor".into(),
+                points: col(|s| f64::from(s.power_b)),
             },
         ],
+        ..Default::default()
+    });
+    panels.push(Panel {
+        y_label: "wheel rotation (deg)".into(),
+        series: vec![
+            Series {
+                name: "first motor".into(),
+                points: col(|s| f64::from(s.rotation_a_deg)),
+            },
+            Series {
+                name: "second motor".into(),
+                points: col(|s| f64::from(s.rotation_b_deg)),
+            },
+        ],
+        ..Default::default()
+    });
+    Chart {
+        title: title.to_string(),
+        x_label: "time (s)".into(),
+        log_x: false,
+        panels,
     }
 }
 
@@ -948,7 +1044,10 @@ fn run_on_robot(
                 args.gains
                     .clone()
                     .ok_or_else(|| {
-                        super::usage_error("give the seed's gains: --gains K1,K2".into())
+                        super::usage_error(format!(
+                            "give the seed's gains: {}",
+                            super::gains_usage(TemplateKind::Seed)
+                        ))
                     })?
                     .0,
             )?;
