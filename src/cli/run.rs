@@ -679,10 +679,9 @@ fn run_brick_watched(
     end.say(format!("verdict       {verdict}"), true);
     if matches!(mode, Mode::Program(_)) && bench {
         end.say(
-            format!(
             "balance       none: the robot is held on the bench (--set 'virtual.world=\"robot\"' \
              stands it on the floor)"
-        ),
+                .to_string(),
             true,
         );
     } else if matches!(mode, Mode::Program(_)) {
