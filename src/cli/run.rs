@@ -1330,3 +1330,84 @@ fn show(
     print_files(&[csv_path, png, svg]);
     replay_stopped.map_or(Ok(()), Err)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nxtbal::control::deployed::Phase;
+    use nxtbal::workflows::run_brick::BrickSample;
+
+    fn sample(t_s: f64, phase: Option<Phase>) -> BrickSample {
+        BrickSample {
+            t_s,
+            rotation_a_deg: 1,
+            rotation_b_deg: 2,
+            gyro_raw: 600,
+            battery_mv: 8000,
+            power: 5,
+            program_state: "nxtbal.rxe".into(),
+            phase,
+            calibration_attempts: Some(1),
+            power_b: 7,
+        }
+    }
+
+    #[test]
+    fn the_brick_plot_puts_the_flight_records_pitch_on_the_telemetrys_clock() {
+        // Telemetry every 20 ms: calibrating from 0.1 s, balancing seen first at 0.70 s.
+        let samples: Vec<BrickSample> = (0..100)
+            .map(|k| {
+                let t = k as f64 * 0.02;
+                let phase = match t {
+                    t if t < 0.1 => None,
+                    t if t < 0.69 => Some(Phase::Calibrating),
+                    _ => Some(Phase::Balancing),
+                };
+                sample(t, phase)
+            })
+            .collect();
+        // The flight record: its first loop at its own 0 s, in balance from its 0.2 s.
+        let pitch: Vec<(f64, f64, Phase)> = (0..300)
+            .map(|k| {
+                let t = k as f64 * 0.004;
+                let phase = if t < 0.2 {
+                    Phase::Calibrating
+                } else {
+                    Phase::Balancing
+                };
+                (t, t * 2.0, phase)
+            })
+            .collect();
+        let chart = brick_chart(&samples, Some(&pitch), "title");
+        let labels: Vec<&str> = chart.panels.iter().map(|p| p.y_label.as_str()).collect();
+        assert_eq!(
+            labels,
+            [
+                "raw gyro (counts)",
+                "program's pitch (deg)",
+                "power (%)",
+                "wheel rotation (deg)"
+            ]
+        );
+        // Shifted by 0.70 − 0.20 s: the record's first balancing loop at the telemetry's.
+        let p = &chart.panels[1].series[0].points;
+        assert!((p[50].0 - 0.70).abs() < 1e-9, "{:?}", p[50]);
+        assert!((p[0].0 - 0.50).abs() < 1e-9 && p[0].1 == 0.0, "{:?}", p[0]);
+        // The phases as marks where the telemetry saw them change.
+        let marks: Vec<(f64, &str)> = chart.panels[0]
+            .marks
+            .iter()
+            .map(|m| (m.x, m.label.as_str()))
+            .collect();
+        assert_eq!(marks.len(), 2);
+        assert_eq!(marks[0].1, "calibrating");
+        assert!((marks[0].0 - 0.10).abs() < 1e-9);
+        assert_eq!(marks[1].1, "balancing");
+        assert!((marks[1].0 - 0.70).abs() < 1e-9);
+        // Each motor's power.
+        assert_eq!(chart.panels[2].series[1].points[0].1, 7.0);
+        // Without a flight record, no pitch panel.
+        let chart = brick_chart(&samples, None, "title");
+        assert_eq!(chart.panels.len(), 3);
+    }
+}
