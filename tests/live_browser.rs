@@ -499,10 +499,25 @@ fn http_get(addr: &str, path: &str) -> String {
 #[test]
 fn run_sim_live_replays_every_loop_to_the_page_and_ends_with_the_verdict() {
     let dir = tempfile::tempdir().unwrap();
+    // --open starts $BROWSER on the page: here a script that notes the URL it was given.
+    let browser = dir.path().join("browser.sh");
+    std::fs::write(
+        &browser,
+        "#!/bin/sh\necho \"$1\" > opened.tmp && mv opened.tmp opened\n",
+    )
+    .unwrap();
+    std::fs::set_permissions(
+        &browser,
+        std::os::unix::fs::PermissionsExt::from_mode(0o755),
+    )
+    .unwrap();
     let mut run = Command::new(assert_cmd::cargo::cargo_bin("nxtbal"))
         .current_dir(dir.path())
+        .env("BROWSER", &browser)
         .args(["run", "--sim", "--config", &robot_file(), "--duration", "2"])
-        .args(["--live", "--speed", "20", "--out", "run", "--json"])
+        .args([
+            "--live", "--open", "--speed", "20", "--out", "run", "--json",
+        ])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -510,21 +525,20 @@ fn run_sim_live_replays_every_loop_to_the_page_and_ends_with_the_verdict() {
     let out = collect(run.stdout.take().unwrap());
     let err = collect(run.stderr.take().unwrap());
     let mut run = KillOnDrop(run);
-    let mut addr = String::new();
-    wait_for("the page's URL", 60, || {
-        let text = err.lock().unwrap();
-        match text.find("live scope: http://") {
-            Some(at) => {
-                addr = text[at + "live scope: http://".len()..]
-                    .split('/')
-                    .next()
-                    .unwrap()
-                    .to_string();
-                true
-            }
-            None => false,
-        }
-    });
+    let opened = dir.path().join("opened");
+    wait_for("the browser to be started", 60, || opened.is_file());
+    let url = std::fs::read_to_string(&opened).unwrap();
+    assert!(
+        err.lock()
+            .unwrap()
+            .contains(&format!("live scope: {}", url.trim())),
+        "the URL printed is the one opened: {url}"
+    );
+    let addr = url
+        .trim()
+        .trim_start_matches("http://")
+        .trim_end_matches('/')
+        .to_string();
     let page = http_get(&addr, "/");
     assert!(
         page.starts_with("HTTP/1.1 200") && page.contains("<canvas"),
