@@ -14,16 +14,20 @@
 //! gyro's drift (counts/min, a nuisance) and the pitch at the record's start (a nuisance: the
 //! program starts its integral at 0). Each window adds three nuisance
 //! parameters: its wheel-angle offset (the encoders' whole degrees), wheel rate and pitch rate at
-//! its start. The output delay is whole ms: each delay from 0 to one loop period is fitted and
-//! the best kept; its interval is the delays whose cost is within the 95 % likelihood-ratio bound.
+//! its start. The output delay is whole ms: from the file's delay the search walks to the best
+//! (up to [`IdentifySetup::max_delay_ms`]) and widens until the 95 % likelihood-ratio bound is
+//! crossed on both sides; the delays within the bound are its interval.
 //!
 //! The solver is a Levenberg–Marquardt on forward-difference Jacobians (every window's nuisance
 //! columns from one simulation each, the windows being independent). Windows with a push or a
 //! fall in them predict badly; after a first fit, windows whose RMS residual is over 4× the
-//! median are dropped and the fit repeated. A parameter's 95 % interval comes from
-//! `s² (JᵀJ)⁻¹`; it is *determined* when the interval's half-width is at most half its value
-//! (the gyro offset error: at most 0.5 count). The intervals assume white residuals, so they are
-//! optimistic where the model errs.
+//! median are dropped and the fit repeated. A parameter's 95 % interval comes from the wider of
+//! `s² (JᵀJ)⁻¹` (white residuals) and the windows' sandwich (residuals correlated within a
+//! window; the windows' disagreement as the measure); it is *determined* when the interval's
+//! half-width is at most [`DETERMINED_RELATIVE`] of its value (the delay: of the value, and not
+//! reaching the search's end; the gyro offset error: at most 0.5 count). Where the model errs
+//! the intervals are still optimistic: on the virtual brick a 95 % interval of the motor inertia
+//! (±6 %) was seen to miss the truth by 3 %.
 
 use crate::model::nxtway::{FastModel, NxtwayParams};
 use nalgebra::{DMatrix, DVector};
@@ -155,7 +159,7 @@ impl Default for IdentifySetup {
         IdentifySetup {
             motor_sign: 1.0,
             window_s: 0.3,
-            max_delay_ms: 4,
+            max_delay_ms: 8,
             max_iterations: 16,
         }
     }
@@ -254,6 +258,9 @@ pub const DRIFT_NAME: &str = "gyro drift (counts/min, nuisance)";
 /// The start pitch.
 pub const PITCH0_NAME: &str = "start pitch (deg, nuisance)";
 
+/// A parameter is determined when its 95 % interval's half-width is at most this share of its
+/// value: then a record pins it to about ±25 %, which is worth writing into the robot file.
+pub const DETERMINED_RELATIVE: f64 = 0.25;
 const N_GLOBAL: usize = 7;
 const N_LOCAL: usize = 3;
 const SIGMA_ENC_DEG: f64 = 0.5;
@@ -464,50 +471,49 @@ impl Problem<'_> {
         r
     }
 
-    fn jacobian(&self, p: &[f64], r0: &[f64]) -> DMatrix<f64> {
-        let n = self.n_params();
-        let mut j = DMatrix::zeros(r0.len(), n);
-        let mut column = |c: usize, pp: &[f64], h: f64| {
-            let r = self.residuals(pp);
-            for (i, (a, b)) in r.iter().zip(r0).enumerate() {
-                j[(i, c)] = (a - b) / h;
-            }
-        };
-        let steps = [1e-4, 1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3];
-        for (c, h) in steps.iter().enumerate() {
-            let mut pp = p.to_vec();
-            pp[c] += h;
-            column(c, &pp, *h);
-        }
-        // The windows are independent: one simulation gives every window's column for a local.
-        let local_h = [1e-3, 1e-4, 1e-4];
-        for (l, h) in local_h.iter().enumerate() {
-            let mut pp = p.to_vec();
-            for wi in 0..self.data.windows.len() {
-                pp[N_GLOBAL + N_LOCAL * wi + l] += h;
-            }
-            let r = self.residuals(&pp);
-            let mut row = 0;
-            for (wi, w) in self.data.windows.iter().enumerate() {
-                if !self.used[wi] {
-                    continue;
+    /// The Jacobian by forward differences, by its nonzeros: a row depends on the globals and its
+    /// own window's locals only.
+    fn jacobian(&self, p: &[f64], r0: &[f64]) -> Vec<[f64; N_GLOBAL + N_LOCAL]> {
+        // Column c < N_GLOBAL moves global c; column N_GLOBAL + l moves local l of every window
+        // at once (the windows are independent, so one simulation gives all their columns).
+        const STEPS: [f64; N_GLOBAL + N_LOCAL] =
+            [1e-4, 1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3, 1e-3, 1e-4, 1e-4];
+        let columns: Vec<Vec<f64>> = (0..N_GLOBAL + N_LOCAL)
+            .into_par_iter()
+            .map(|c| {
+                let h = STEPS[c];
+                let mut pp = p.to_vec();
+                if c < N_GLOBAL {
+                    pp[c] += h;
+                } else {
+                    for wi in 0..self.data.windows.len() {
+                        pp[N_GLOBAL + N_LOCAL * wi + c - N_GLOBAL] += h;
+                    }
                 }
-                let c = N_GLOBAL + N_LOCAL * wi + l;
-                for _ in 0..2 * (w.1 - w.0) {
-                    j[(row, c)] = (r[row] - r0[row]) / h;
-                    row += 1;
-                }
+                let r = self.residuals(&pp);
+                r.iter().zip(r0).map(|(a, b)| (a - b) / h).collect()
+            })
+            .collect();
+        let mut j = vec![[0.0; N_GLOBAL + N_LOCAL]; r0.len()];
+        for (c, column) in columns.iter().enumerate() {
+            for (row, v) in j.iter_mut().zip(column) {
+                row[c] = *v;
             }
         }
         j
     }
 
-    /// `JᵀJ` and `Jᵀr`, using the structure: a row depends on the globals and its own window's
-    /// locals only (a dense product would cost rows × columns², most of the fit's time).
-    fn normal_equations(&self, j: &DMatrix<f64>, r: &[f64]) -> (DMatrix<f64>, DVector<f64>) {
+    /// `JᵀJ`, `Jᵀr` and each used window's share of `Jᵀr` (its score), from the Jacobian's
+    /// nonzeros (a dense product would cost rows × columns²).
+    fn normal_equations(
+        &self,
+        j: &[[f64; N_GLOBAL + N_LOCAL]],
+        r: &[f64],
+    ) -> (DMatrix<f64>, DVector<f64>, Vec<DVector<f64>>) {
         let n = self.n_params();
         let mut jtj = DMatrix::zeros(n, n);
         let mut jtr = DVector::zeros(n);
+        let mut scores = Vec::new();
         let mut cols = [0usize; N_GLOBAL + N_LOCAL];
         for (c, slot) in cols.iter_mut().enumerate().take(N_GLOBAL) {
             *slot = c;
@@ -520,21 +526,34 @@ impl Problem<'_> {
             for l in 0..N_LOCAL {
                 cols[N_GLOBAL + l] = N_GLOBAL + N_LOCAL * wi + l;
             }
+            // This window's block, summed small, then added once.
+            let mut block = [[0.0; N_GLOBAL + N_LOCAL]; N_GLOBAL + N_LOCAL];
+            let mut rhs = [0.0; N_GLOBAL + N_LOCAL];
             for _ in 0..2 * (w.1 - w.0) {
-                for &a in &cols {
-                    let ja = j[(row, a)];
+                let jr = &j[row];
+                for a in 0..N_GLOBAL + N_LOCAL {
+                    let ja = jr[a];
                     if ja == 0.0 {
                         continue;
                     }
-                    jtr[a] += ja * r[row];
-                    for &b in &cols {
-                        jtj[(a, b)] += ja * j[(row, b)];
+                    rhs[a] += ja * r[row];
+                    for b in 0..N_GLOBAL + N_LOCAL {
+                        block[a][b] += ja * jr[b];
                     }
                 }
                 row += 1;
             }
+            let mut score = DVector::zeros(n);
+            for a in 0..N_GLOBAL + N_LOCAL {
+                jtr[cols[a]] += rhs[a];
+                score[cols[a]] = rhs[a];
+                for b in 0..N_GLOBAL + N_LOCAL {
+                    jtj[(cols[a], cols[b])] += block[a][b];
+                }
+            }
+            scores.push(score);
         }
-        (jtj, jtr)
+        (jtj, jtr, scores)
     }
 
     /// Levenberg–Marquardt from `p`: the parameters, the cost (Σ r²) and JᵀJ at the end.
@@ -546,7 +565,7 @@ impl Problem<'_> {
         let mut jtj = DMatrix::zeros(0, 0);
         for it in 0..=iterations {
             let j = self.jacobian(&p, &r);
-            let (a, jtr) = self.normal_equations(&j, &r);
+            let (a, jtr, _) = self.normal_equations(&j, &r);
             jtj = a;
             if it == iterations {
                 break;
@@ -573,14 +592,14 @@ impl Problem<'_> {
                     r = rt;
                     c = ct;
                     lambda = (lambda / 3.0).max(1e-9);
-                    improved = gain > 1e-6;
+                    improved = gain > 1e-5;
                     break;
                 }
                 lambda *= 4.0;
             }
+            // Converged: the curvature of the last linearisation serves the intervals (the step
+            // since, if any, changed the cost by less than 1e-5 of itself).
             if !improved {
-                let j = self.jacobian(&p, &r);
-                jtj = self.normal_equations(&j, &r).0;
                 break;
             }
         }
@@ -670,29 +689,10 @@ pub fn identify(
     for (u, v) in used.iter_mut().zip(&rms) {
         *u = *v <= 4.0 * median;
     }
-    // Every whole-ms delay, warm-started from the first fit.
-    // The fits are independent: in parallel, each its own (the result does not depend on the
-    // thread count).
-    let fits: Vec<(u32, Vec<f64>, f64, DMatrix<f64>)> = (0..=setup.max_delay_ms)
-        .into_par_iter()
-        .map(|d| {
-            let problem = Problem {
-                data: &data,
-                start,
-                delay_ms: i64::from(d),
-                used: used.clone(),
-            };
-            let (p, c, jtj) = problem.solve(p1.clone(), setup.max_iterations);
-            (d, p, c, jtj)
-        })
-        .collect();
-    let best = fits
-        .iter()
-        .enumerate()
-        .min_by(|a, b| a.1 .2.total_cmp(&b.1 .2))
-        .map(|(i, _)| i)
-        .unwrap_or(0);
-    let (delay, p, cost, jtj) = fits[best].clone();
+    // The whole-ms delays around the best, warm-started from the first fit: walk from the
+    // file's delay towards lower costs, then widen until the 95 % likelihood-ratio bound is
+    // crossed on both sides (or the search's ends are reached). Each round's fits are
+    // independent, so they run in parallel and the result does not depend on the thread count.
     let n_res = 2 * data
         .windows
         .iter()
@@ -700,7 +700,56 @@ pub fn identify(
         .filter(|(_, u)| **u)
         .map(|(w, _)| w.1 - w.0)
         .sum::<usize>();
-    let dof = n_res.saturating_sub(p.len()).max(1);
+    let dof = n_res.saturating_sub(p1.len()).max(1);
+    let mut fits: Vec<(u32, Vec<f64>, f64, DMatrix<f64>)> = Vec::new();
+    let mut wanted: Vec<u32> = (d0.saturating_sub(1)..=(d0 + 1).min(setup.max_delay_ms)).collect();
+    while !wanted.is_empty() {
+        let round: Vec<_> = wanted
+            .par_iter()
+            .map(|&d| {
+                let problem = Problem {
+                    data: &data,
+                    start,
+                    delay_ms: i64::from(d),
+                    used: used.clone(),
+                };
+                let (p, c, jtj) = problem.solve(p1.clone(), setup.max_iterations);
+                (d, p, c, jtj)
+            })
+            .collect();
+        fits.extend(round);
+        fits.sort_by_key(|f| f.0);
+        let best = fits
+            .iter()
+            .min_by(|a, b| a.2.total_cmp(&b.2))
+            .map_or(d0, |f| f.0);
+        let best_cost = fits.iter().map(|f| f.2).fold(f64::INFINITY, f64::min);
+        let bound = 3.84 * best_cost / dof as f64;
+        let cost_of = |d: u32| fits.iter().find(|f| f.0 == d).map(|f| f.2);
+        let (lo, hi) = (fits[0].0, fits[fits.len() - 1].0);
+        wanted.clear();
+        // The best's neighbours, then each end while it is still within the bound.
+        for d in [best.checked_sub(1), Some(best + 1)].into_iter().flatten() {
+            if d <= setup.max_delay_ms && cost_of(d).is_none() {
+                wanted.push(d);
+            }
+        }
+        if lo > 0 && cost_of(lo).is_some_and(|c| c - best_cost <= bound) {
+            wanted.push(lo - 1);
+        }
+        if hi < setup.max_delay_ms && cost_of(hi).is_some_and(|c| c - best_cost <= bound) {
+            wanted.push(hi + 1);
+        }
+        wanted.sort_unstable();
+        wanted.dedup();
+    }
+    let best = fits
+        .iter()
+        .enumerate()
+        .min_by(|a, b| a.1 .2.total_cmp(&b.1 .2))
+        .map(|(i, _)| i)
+        .unwrap_or(0);
+    let (delay, p, cost, jtj) = fits[best].clone();
     let s2 = cost / dof as f64;
     let n = jtj.nrows();
     let mut reg = jtj.clone();
@@ -708,10 +757,36 @@ pub fn identify(
     for i in 0..n {
         reg[(i, i)] += 1e-12 * trace.max(1e-300);
     }
-    let cov = reg
+    let inverse = reg
         .try_inverse()
-        .unwrap_or_else(|| DMatrix::from_element(n, n, f64::INFINITY))
-        * s2;
+        .unwrap_or_else(|| DMatrix::from_element(n, n, f64::INFINITY));
+    // Two covariances, and the wider of the two for each parameter: the textbook one, which
+    // takes the residuals as white (s² (JᵀJ)⁻¹), and the windows' sandwich, which lets the
+    // residuals be correlated within a window (the limit cycle, the gyro's whole counts) and
+    // takes the windows' disagreement as the measure: (JᵀJ)⁻¹ (Σ_w g_w g_wᵀ) (JᵀJ)⁻¹ · G/(G−1),
+    // g_w the window's score Jᵀr at the fit.
+    let white = &inverse * s2;
+    let best_problem = Problem {
+        data: &data,
+        start,
+        delay_ms: i64::from(delay),
+        used: used.clone(),
+    };
+    let r = best_problem.residuals(&p);
+    let (_, _, scores) = best_problem.normal_equations(&best_problem.jacobian(&p, &r), &r);
+    let groups = scores.len().max(2) as f64;
+    let mut meat = DMatrix::zeros(n, n);
+    for g in &scores {
+        meat += g * g.transpose();
+    }
+    let sandwich = &inverse * meat * &inverse * (groups / (groups - 1.0));
+    let cov = DMatrix::from_fn(n, n, |i, j| {
+        if sandwich[(i, i)] > white[(i, i)] && sandwich[(j, j)] > white[(j, j)] {
+            sandwich[(i, j)]
+        } else {
+            white[(i, j)]
+        }
+    });
     let sd = |i: usize| cov[(i, i)].max(0.0).sqrt();
     let z = 1.96;
     let params = params_of(start, &p[..N_GLOBAL]);
@@ -726,7 +801,7 @@ pub fn identify(
             ci_low: lo,
             ci_high: hi,
             relative_ci: rel,
-            determined: rel.is_finite() && rel <= 0.5,
+            determined: rel.is_finite() && rel <= DETERMINED_RELATIVE,
         }
     };
     let ml0 = start.body_mass_kg * start.com_to_axle();
@@ -768,7 +843,8 @@ pub fn identify(
         f64::from(*within.iter().min().unwrap_or(&delay)),
         f64::from(*within.iter().max().unwrap_or(&delay)),
     );
-    let edge = dlo == 0.0 && delay > 0 || dhi == f64::from(setup.max_delay_ms) && delay == 0;
+    // An interval that reaches the search's top end may go on beyond it (0 is a true bound).
+    let edge = dhi >= f64::from(setup.max_delay_ms);
     let drel = (dhi - dlo) / 2.0 / f64::from(delay).max(1.0);
     estimates.push(ParamEstimate {
         name: DELAY_NAME,
@@ -777,7 +853,7 @@ pub fn identify(
         ci_low: dlo,
         ci_high: dhi,
         relative_ci: drel,
-        determined: drel <= 0.5 && !edge,
+        determined: drel <= DETERMINED_RELATIVE && !edge,
     });
     // The additive terms: their interval's half-width is their own scale.
     for (name, k) in [(GYRO_NAME, 4), (PITCH0_NAME, 5), (DRIFT_NAME, 6)] {

@@ -634,6 +634,11 @@ fn run_brick_watched(
             j["saturated_share"] = serde_json::json!(s.saturated_share);
         }
         j["flight_csv"] = serde_json::json!(flight.as_ref().map(|f| f.path.clone()));
+        // What learns the robot from this run (docs/flight-recorder.md, README's one round).
+        j["next_command"] = serde_json::json!(flight
+            .as_ref()
+            .filter(|_| config.kind() == ModelKind::Nxtway && !bench)
+            .map(|f| super::identify::next_command(&f.path, &args.config)));
         // The in-process virtual brick's truth beside the program's belief.
         if let Some(w) = world {
             j["true_rms_pitch_deg"] = serde_json::json!(w.rms_pitch_deg);
@@ -737,14 +742,21 @@ fn run_brick_watched(
             s.phase.name()
         ), true);
         print_files(&[csv_path, path.clone(), png, svg]);
+        if config.kind() == ModelKind::Nxtway && !bench {
+            end.say(
+                format!(
+                    "next: learn the robot from this run, then tune again:\n  {}",
+                    super::identify::next_command(path, &args.config)
+                ),
+                true,
+            );
+        }
     } else {
         print_files(&[csv_path, png, svg]);
     }
     never_balanced(&report, &taken)
 }
 
-/// Pulls the program's flight record into `dir/flight.csv` and summarizes it; says on stderr
-/// why not when it cannot (and the report falls back to the telemetry).
 /// What a flight record gives the run's report and plot: where it was written, its summary, and
 /// the program's pitch with its phase, loop by loop (`t_s` from the record's first loop).
 struct Flight {
@@ -753,6 +765,8 @@ struct Flight {
     pitch: Vec<(f64, f64, nxtbal::control::deployed::Phase)>,
 }
 
+/// Pulls the program's flight record into `dir/flight.csv` and summarizes it; says on stderr
+/// why not when it cannot (and the report falls back to the telemetry).
 fn pull_flight_csv(
     brick: &mut nxtbal::nxt::brick::Brick,
     dir: &std::path::Path,
