@@ -91,3 +91,24 @@ fn the_completions_help_says_to_make_the_folder_and_install_bash_completion() {
         "{text}"
     );
 }
+
+#[test]
+fn a_tcp_brick_is_described_in_words() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_server, addr) = common::serve_virtual_brick_in(dir.path(), &[]);
+    let out = nxtbal(dir.path())
+        .args(["brick", "info", "--brick", &format!("tcp:{addr}")])
+        .assert()
+        .success()
+        .get_output()
+        .clone();
+    let text = String::from_utf8_lossy(&out.stdout);
+    // The virtual brick's server reports a USB link, as nxt-server does for a brick on USB.
+    assert!(
+        text.contains(&format!(
+            "tcp:{addr} (an nxt-server, linked to its brick over USB)"
+        )),
+        "{text}"
+    );
+    assert!(!text.contains("(usb)"), "{text}");
+}

@@ -387,10 +387,15 @@ impl Transport for TcpTransport {
     }
 
     fn describe(&self) -> String {
-        // The link kind is the server's own link to its brick (nxt-server says which).
+        // The link kind is the server's own link to its brick (nxt-server says which), in words.
+        let link = match self.link_kind.as_str() {
+            "usb" => "USB",
+            "bluetooth" => "Bluetooth",
+            other => other,
+        };
         format!(
-            "tcp:{} (the server's brick on {})",
-            self.addr, self.link_kind
+            "tcp:{} (an nxt-server, linked to its brick over {link})",
+            self.addr
         )
     }
 }
