@@ -617,4 +617,8 @@ fn live_takes_only_loopback_addresses_and_speed_needs_it() {
         err.contains(&format!("127.0.0.1:{port}")) && err.contains("127.0.0.1:0"),
         "{err}"
     );
+    assert!(
+        !dir.path().join("nxtbal-out").exists(),
+        "no output folder for a run that never started"
+    );
 }

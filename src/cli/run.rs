@@ -1136,12 +1136,16 @@ fn record(
     title: &str,
     simulate: impl FnOnce(&mut dyn FnMut(&RunSample)) -> RunReport,
 ) -> anyhow::Result<(PathBuf, Vec<RunSample>, RunReport)> {
+    // The page first: a busy --live port leaves no empty output folder behind.
+    let live = match args.live {
+        Some(addr) => Some(start_live(args, addr, sim_layout(title))?),
+        None => None,
+    };
     let dir = out_dir(&args.out, "run")?;
     let csv_path = dir.join("run.csv");
     let mut writer = csv::Writer::from_path(&csv_path)
         .with_context(|| format!("creating {}", csv_path.display()))?;
-    if let Some(addr) = args.live {
-        let live = start_live(args, addr, sim_layout(title))?;
+    if let Some(live) = live {
         // A simulated run is over in a moment: the replay waits for its first viewer (a while).
         if !live.wait_for_viewer(std::time::Duration::from_secs(REPLAY_WAIT_S)) {
             eprintln!("note: no viewer in {REPLAY_WAIT_S} s; replaying anyway");
