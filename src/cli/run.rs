@@ -467,9 +467,6 @@ fn run_brick_watched(
             );
         }
     }
-    let dir = out_dir(&args.out, "run")?;
-    let csv_path = dir.join("run.csv");
-    let mut writer = super::experiments::CsvSink::create(csv_path.clone())?;
     if let Some(addr) = args.live {
         let what = match &mode {
             Mode::HostLoop(_) => "host loop".to_string(),
@@ -481,6 +478,9 @@ fn run_brick_watched(
             brick_layout(&config, &what, &brick.describe()),
         )?);
     }
+    let dir = out_dir(&args.out, "run")?;
+    let csv_path = dir.join("run.csv");
+    let mut writer = super::experiments::CsvSink::create(csv_path.clone())?;
     let scope = live.as_ref();
     if !args.json {
         eprintln!(
