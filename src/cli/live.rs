@@ -157,12 +157,20 @@ impl Live {
         });
         let meta: Arc<str> = event("meta", &serde_json::to_string(&layout)?).into();
         hub.lock().meta = Some(meta);
+        // The Host a browser sends for this page: anything else (a web page that rebound its
+        // own name to this machine's loopback, say) is refused.
+        let hosts = vec![
+            url.trim_start_matches("http://")
+                .trim_end_matches('/')
+                .to_string(),
+            format!("localhost:{}", bound.port()),
+        ];
         let thread = {
             let server = server.clone();
             let hub = hub.clone();
             std::thread::Builder::new()
                 .name("live-scope".into())
-                .spawn(move || serve(&server, &hub))?
+                .spawn(move || serve(&server, &hub, &hosts))?
         };
         Ok(Live {
             url,
@@ -245,10 +253,29 @@ fn event(name: &str, data: &str) -> String {
     format!("event: {name}\ndata: {data}\n\n")
 }
 
-fn serve(server: &tiny_http::Server, hub: &Arc<Hub>) {
+fn serve(server: &tiny_http::Server, hub: &Arc<Hub>, hosts: &[String]) {
     for request in server.incoming_requests() {
         let path = request.url().split('?').next().unwrap_or("").to_string();
         let method = request.method().clone();
+        let host_ok = request
+            .headers()
+            .iter()
+            .find(|h| h.field.equiv("Host"))
+            .is_some_and(|h| {
+                hosts
+                    .iter()
+                    .any(|ok| h.value.as_str().eq_ignore_ascii_case(ok))
+            });
+        if !host_ok {
+            let _ = request.respond(
+                tiny_http::Response::from_string(format!(
+                    "this page is served as http://{}/ only\n",
+                    hosts[0]
+                ))
+                .with_status_code(403),
+            );
+            continue;
+        }
         let result = match (method, path.as_str()) {
             (tiny_http::Method::Get, "/") | (tiny_http::Method::Get, "/index.html") => {
                 let header = tiny_http::Header::from_bytes(
@@ -458,6 +485,8 @@ mod tests {
             assert!(n < 10_000_000, "never dropped");
         }
         assert_eq!(live.dropped(), 1);
+        // Dropped for a full queue (its socket's buffers full first), not for going away.
+        assert!(n > CLIENT_QUEUE, "dropped after {n} samples");
         // The history is bounded too.
         assert!(live.hub.lock().history.len() <= HISTORY);
         // A new viewer still gets the stream.
@@ -506,6 +535,15 @@ mod tests {
         s.read_to_string(&mut reply).unwrap();
         assert!(reply.starts_with("HTTP/1.1 200"), "{reply}");
         assert!(flag.load(Ordering::SeqCst));
+        // A request for another host name (a rebound web page's) is refused, Stop included.
+        let flag_before = flag.load(Ordering::SeqCst);
+        flag.store(false, Ordering::SeqCst);
+        let mut s = std::net::TcpStream::connect(&addr).unwrap();
+        write!(s, "POST /stop HTTP/1.1\r\nHost: evil.example:{}\r\nContent-Length: 0\r\nConnection: close\r\n\r\n", addr.rsplit(':').next().unwrap()).unwrap();
+        let mut reply = String::new();
+        s.read_to_string(&mut reply).unwrap();
+        assert!(reply.starts_with("HTTP/1.1 403"), "{reply}");
+        assert!(flag_before && !flag.load(Ordering::SeqCst));
         let mut page = String::new();
         get(live.url(), "/").read_to_string(&mut page).unwrap_or(0);
         assert!(
