@@ -14,6 +14,7 @@ pub mod deploy;
 pub mod experiments;
 pub mod identify;
 pub mod init;
+pub mod live;
 pub mod plot;
 pub mod progress;
 pub mod run;
@@ -69,7 +70,9 @@ pub enum Command {
     Brick(brick::BrickCommand),
     /// Disassemble or run an .rxe program on nxtbal's NXT bytecode VM; calibrate its timing on a brick
     Vm(vm::VmCommand),
-    /// Print a shell completion script: nxtbal completions bash > ~/.local/share/bash-completion/completions/nxtbal
+    /// Print a shell completion script (bash: mkdir -p ~/.local/share/bash-completion/completions;
+    /// nxtbal completions bash > ~/.local/share/bash-completion/completions/nxtbal; needs the
+    /// bash-completion package)
     Completions {
         /// The shell
         shell: clap_complete::Shell,
@@ -232,6 +235,18 @@ pub struct WithResult {
     pub config: Config,
     /// Keys whose values differ from the result's config, `key: tuned → used`.
     pub differences: Vec<String>,
+}
+
+/// How to give `kind`'s gains on the command line, naming how many it takes (e.g. `--gains K1,K2
+/// (the seed template takes 2 gains)`).
+pub fn gains_usage(kind: nxtbal::io::config::TemplateKind) -> String {
+    let names = nxtbal::nxc::generate::gain_names(kind);
+    format!(
+        "--gains {} (the {} template takes {} gains)",
+        names.join(","),
+        kind.name(),
+        names.len()
+    )
 }
 
 /// An error with its own exit code (e.g. 130 after Ctrl-C); `main` prints the message.

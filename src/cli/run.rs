@@ -60,6 +60,94 @@ pub struct RunArgs {
     /// Print one JSON object on stdout
     #[arg(long)]
     json: bool,
+    /// Serve a live scope of the run in the browser on this loopback address and print its URL
+    /// (without ADDR: 127.0.0.1:0, a free port). With --sim, the simulated run is replayed at
+    /// real time (see --speed)
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:0",
+          value_parser = super::live::parse_addr)]
+    live: Option<std::net::SocketAddr>,
+    /// With --live: start the browser on the page ($BROWSER, else the desktop's opener)
+    #[arg(long, requires = "live")]
+    open: bool,
+    /// With --sim --live: replay the simulated run at N times real time [default: 1]
+    #[arg(long, value_name = "N", requires = "live", value_parser = parse_speed)]
+    speed: Option<f64>,
+}
+
+fn parse_speed(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(n) if n.is_finite() && n > 0.0 && n <= 1000.0 => Ok(n),
+        _ => Err(format!(
+            "--speed {text}: give a factor in (0, 1000] (1 is real time, 2 twice as fast)"
+        )),
+    }
+}
+
+/// What a run's live page is told at its end: the outcome in a few words and the report's lines.
+#[derive(Debug, Default)]
+struct LiveEnd {
+    outcome: String,
+    lines: Vec<String>,
+}
+
+impl LiveEnd {
+    /// Prints a line of the report (unless `quiet`: --json) and keeps it for the page.
+    fn say(&mut self, line: String, print: bool) {
+        if print {
+            println!("{line}");
+        }
+        self.lines.push(line);
+    }
+}
+
+/// Starts the live scope of a run, prints its URL on stderr and, with --open, opens it.
+fn start_live(
+    args: &RunArgs,
+    addr: std::net::SocketAddr,
+    layout: super::live::Layout,
+) -> anyhow::Result<super::live::Live> {
+    let live = super::live::Live::start(
+        addr,
+        layout,
+        Box::new(|| super::experiments::request_stop("the live page's Stop button")),
+    )?;
+    eprintln!(
+        "live scope: {} (its Stop button stops the run as Ctrl-C does){}",
+        live.url(),
+        if args.sim {
+            "; the replay starts when the page is opened"
+        } else {
+            ""
+        }
+    );
+    if args.open {
+        super::live::open_browser(live.url());
+    }
+    Ok(live)
+}
+
+/// Tells the live page how the run ended (the report, or the error that ended it).
+fn finish_live(live: Option<&super::live::Live>, end: &LiveEnd, result: &anyhow::Result<()>) {
+    let Some(live) = live else { return };
+    if live.dropped() > 0 {
+        eprintln!(
+            "note: the live page dropped {} slow viewer stream(s) (each reconnects from the history)",
+            live.dropped()
+        );
+    }
+    match result {
+        Ok(()) => live.finish(&end.outcome, &end.lines),
+        Err(e) => {
+            let mut lines = end.lines.clone();
+            lines.push(format!("error: {e}"));
+            let outcome = if end.outcome.is_empty() {
+                e.to_string()
+            } else {
+                end.outcome.clone()
+            };
+            live.finish(&outcome, &lines)
+        }
+    }
 }
 
 /// Runs the subcommand.
@@ -67,6 +155,22 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     if !args.sim {
         return run_brick(args);
     }
+    let mut watch = Watch::default();
+    let result = run_sim_watched(args, &mut watch);
+    finish_live(watch.live.as_ref(), &watch.end, &result);
+    result
+}
+
+/// A simulated run's live page, if it has one, and what it is told at the end.
+#[derive(Default)]
+struct Watch {
+    live: Option<super::live::Live>,
+    end: LiveEnd,
+    /// The replay was stopped (the page's Stop button, or Ctrl-C) before the run's end.
+    stopped_at_s: Option<f64>,
+}
+
+fn run_sim_watched(args: &RunArgs, watch: &mut Watch) -> anyhow::Result<()> {
     if !(args.duration.is_finite() && args.duration > 0.0 && args.duration <= 3600.0) {
         usage_bail!("--duration {} must be in (0, 3600] s", args.duration);
     }
@@ -103,7 +207,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         }
     }
     if loaded.kind() == ModelKind::Nxtway {
-        return run_on_robot(args, loaded, template, with_result.as_ref());
+        return run_on_robot(args, watch, loaded, template, with_result.as_ref());
     }
     if template != TemplateKind::Seed {
         bail!(
@@ -126,7 +230,10 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         ),
         (None, Some(g)) => (loaded, seed_gains(g.0)?, "--gains".to_string()),
         (None, None) => {
-            usage_bail!("give the gains: --result result.toml (from nxtbal tune) or --gains K1,K2")
+            usage_bail!(
+                "give the gains: --result result.toml (from nxtbal tune) or {}",
+                super::gains_usage(template)
+            )
         }
     };
     let options = RunSimOptions {
@@ -136,13 +243,16 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         push_at_s: args.push,
         held: args.hold,
     };
-    let (dir, samples, report) = record(args, |sink| run_sim(&config, &options, sink))?;
+    let (dir, samples, report) = record(args, watch, "run --sim, the seed's program", |sink| {
+        run_sim(&config, &options, sink)
+    })?;
     let loop_note = format!(
         "deploy.loop_period_ms {}, overhead {} ms, EMA weight {}",
         config.deploy.loop_period_ms, config.run.overhead_ms, config.deploy.gyro_ema_weight
     );
     show(
         args,
+        watch,
         &dir,
         &samples,
         &report,
@@ -163,8 +273,49 @@ fn seed_gains(g: Vec<f64>) -> anyhow::Result<Gains> {
 /// The longest run on a brick, s (a day).
 const MAX_BRICK_RUN_S: f64 = 86_400.0;
 
-/// On a brick: the deployed program, or the host loop.
+/// On a brick: the deployed program, or the host loop (with --live, watched in the browser).
 fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
+    if args.speed.is_some() {
+        usage_bail!("--speed is for --sim --live (a brick runs at its own pace)");
+    }
+    let mut live = None;
+    let mut end = LiveEnd::default();
+    let result = run_brick_watched(args, &mut live, &mut end);
+    finish_live(live.as_ref(), &end, &result);
+    result
+}
+
+/// The live page's panels for a run on a brick: the telemetry, each motor on its own trace.
+fn brick_layout(config: &Config, what: &str, link: &str) -> super::live::Layout {
+    use super::live::PanelSpec;
+    let (l, r) = (
+        &config.deploy.left_motor_port,
+        &config.deploy.right_motor_port,
+    );
+    super::live::Layout {
+        title: format!("{what} on {link}"),
+        panels: vec![
+            PanelSpec {
+                label: "raw gyro (counts)".into(),
+                traces: vec!["gyro".into()],
+            },
+            PanelSpec {
+                label: "power (%)".into(),
+                traces: vec![format!("power {l}"), format!("power {r}")],
+            },
+            PanelSpec {
+                label: "wheel rotation (deg)".into(),
+                traces: vec![format!("rotation {l}"), format!("rotation {r}")],
+            },
+        ],
+    }
+}
+
+fn run_brick_watched(
+    args: &RunArgs,
+    live: &mut Option<super::live::Live>,
+    end: &mut LiveEnd,
+) -> anyhow::Result<()> {
     use nxtbal::workflows::run_brick::{run_on_brick, BrickRunOptions, BrickSample, Mode};
     if !(args.duration.is_finite() && args.duration > 0.0 && args.duration <= MAX_BRICK_RUN_S) {
         usage_bail!(
@@ -316,9 +467,21 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
             );
         }
     }
+    if let Some(addr) = args.live {
+        let what = match &mode {
+            Mode::HostLoop(_) => "host loop".to_string(),
+            Mode::Program(p) => format!("program {p}"),
+        };
+        *live = Some(start_live(
+            args,
+            addr,
+            brick_layout(&config, &what, &brick.describe()),
+        )?);
+    }
     let dir = out_dir(&args.out, "run")?;
     let csv_path = dir.join("run.csv");
     let mut writer = super::experiments::CsvSink::create(csv_path.clone())?;
+    let scope = live.as_ref();
     if !args.json {
         eprintln!(
             "running on {}; {}",
@@ -353,6 +516,19 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
                 }
             ));
             status.tick();
+            if let Some(scope) = scope {
+                scope.sample(
+                    s.t_s,
+                    &[
+                        f64::from(s.gyro_raw),
+                        f64::from(s.power),
+                        f64::from(s.power_b),
+                        f64::from(s.rotation_a_deg),
+                        f64::from(s.rotation_b_deg),
+                    ],
+                    s.phase.map(|p| p.name()),
+                );
+            }
             taken.push(s.clone());
             writer.push(s)
         },
@@ -380,7 +556,7 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
         .0
         .counts_per_deg_s;
     let bench = in_process.is_some() && world.is_none();
-    let flight_summary = flight.as_ref().map(|f| f.1.clone());
+    let flight_summary = flight.as_ref().map(|f| f.summary.clone());
     let balance = match &flight_summary {
         Some(s) if !bench => nxtbal::workflows::run_brick::flight_report(s),
         _ => nxtbal::workflows::run_brick::balance_report(&taken, &report, counts_per_deg_s, world),
@@ -404,7 +580,34 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
         eprintln!("the program stopped with an error on the virtual brick: {f}");
     }
     let verdict = brick_verdict(&taken, &report, config.deploy.fall_time_ms);
-    let [svg, png] = brick_chart(&taken, &brick.describe(), &verdict).write(&dir, "run")?;
+    end.outcome = verdict.clone();
+    let what = match &mode {
+        Mode::HostLoop(_) => "host loop".to_string(),
+        Mode::Program(p) => format!("program {p}"),
+    };
+    let outcome = if matches!(mode, Mode::Program(_)) && !bench {
+        let up = match balance.fell_at_s {
+            Some(t) => format!("fell at {t:.2} s"),
+            None if balance.stayed_up => "stayed up".to_string(),
+            None => "never drove the wheels".to_string(),
+        };
+        format!(
+            "{up}, rms pitch {:.2} deg ({})",
+            balance.rms_pitch_deg, balance.source
+        )
+    } else {
+        verdict
+            .split([':', ';'])
+            .next()
+            .unwrap_or(&verdict)
+            .to_string()
+    };
+    let [svg, png] = brick_chart(
+        &taken,
+        flight.as_ref().map(|f| f.pitch.as_slice()),
+        &format!("run of {what} on {}: {outcome}", brick.describe()),
+    )
+    .write(&dir, "run")?;
     if args.json {
         let mut j = serde_json::to_value(&report)?;
         j["out_dir"] = serde_json::json!(dir);
@@ -430,30 +633,35 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
             j["flight"] = serde_json::to_value(s)?;
             j["saturated_share"] = serde_json::json!(s.saturated_share);
         }
-        j["flight_csv"] = serde_json::json!(flight.as_ref().map(|f| f.0.clone()));
+        j["flight_csv"] = serde_json::json!(flight.as_ref().map(|f| f.path.clone()));
         // What learns the robot from this run (docs/flight-recorder.md, README's one round).
         j["next_command"] = serde_json::json!(flight
             .as_ref()
             .filter(|_| config.kind() == ModelKind::Nxtway && !bench)
-            .map(|f| super::identify::next_command(&f.0, &args.config)));
+            .map(|f| super::identify::next_command(&f.path, &args.config)));
         // The in-process virtual brick's truth beside the program's belief.
         if let Some(w) = world {
             j["true_rms_pitch_deg"] = serde_json::json!(w.rms_pitch_deg);
             j["true_loop_period_ms"] = serde_json::json!(w.loop_period_ms);
         }
         println!("{j}");
+        end.lines.push(format!("verdict       {verdict}"));
         return never_balanced(&report, &taken);
     }
-    println!(
-        "{} on {}: {} records",
-        match &mode {
-            Mode::HostLoop(_) => "host loop".to_string(),
-            Mode::Program(p) => format!("program {p}"),
-        },
-        brick.describe(),
-        report.samples
+    end.say(
+        format!(
+            "{} on {}: {} records",
+            match &mode {
+                Mode::HostLoop(_) => "host loop".to_string(),
+                Mode::Program(p) => format!("program {p}"),
+            },
+            brick.describe(),
+            report.samples
+        ),
+        true,
     );
-    println!(
+    end.say(
+        format!(
         "{}{:.2} ms mean (asked {:.1}, tolerance ±{:.1}: {}), jitter {:.2} ms, longest {:.2} ms",
         if matches!(mode, Mode::Program(_)) {
             "telemetry     "
@@ -470,61 +678,77 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
         },
         report.period_ms_jitter,
         report.period_ms_max
+    ),
+        true,
     );
-    println!("verdict       {verdict}");
+    end.say(format!("verdict       {verdict}"), true);
     if matches!(mode, Mode::Program(_)) && bench {
-        println!(
+        end.say(
             "balance       none: the robot is held on the bench (--set 'virtual.world=\"robot\"' \
              stands it on the floor)"
+                .to_string(),
+            true,
         );
     } else if matches!(mode, Mode::Program(_)) {
-        println!(
-            "balance       {} ({}): rms pitch {:.2} deg, max power {} %{}",
-            match balance.fell_at_s {
-                Some(t) => format!("fell at {t:.2} s"),
-                None if balance.stayed_up => "stayed up".to_string(),
-                None => "never drove the wheels".to_string(),
-            },
-            balance.source,
-            balance.rms_pitch_deg,
-            balance.max_power,
-            balance.achieved_loop_period_ms.map_or(
-                format!(
-                    ", loop period {} ms as deployed (this link cannot tell the achieved one)",
-                    config.deploy.loop_period_ms
-                ),
-                |p| format!(
-                    ", loop period {p:.2} ms (deployed {} ms)",
-                    config.deploy.loop_period_ms
-                )
-            ) + &args.push.map_or(String::new(), |t| format!(
-                ", pushed at {t} s ({} deg/s)",
-                config.run.push_rate_deg_s
-            ))
+        end.say(
+            format!(
+                "balance       {} ({}): rms pitch {:.2} deg, max power {} %{}",
+                match balance.fell_at_s {
+                    Some(t) => format!("fell at {t:.2} s"),
+                    None if balance.stayed_up => "stayed up".to_string(),
+                    None => "never drove the wheels".to_string(),
+                },
+                balance.source,
+                balance.rms_pitch_deg,
+                balance.max_power,
+                balance.achieved_loop_period_ms.map_or(
+                    format!(
+                        ", loop period {} ms as deployed (this link cannot tell the achieved one)",
+                        config.deploy.loop_period_ms
+                    ),
+                    |p| format!(
+                        ", loop period {p:.2} ms (deployed {} ms)",
+                        config.deploy.loop_period_ms
+                    )
+                ) + &args.push.map_or(String::new(), |t| format!(
+                    ", pushed at {t} s ({} deg/s)",
+                    config.run.push_rate_deg_s
+                ))
+            ),
+            true,
         );
     }
     if let (Some(p), Some(n)) = (report.phase, report.calibration_attempts) {
-        println!(
-            "phase         {} at the end; {n} calibration attempt{} (at most {})",
-            p.name(),
-            if n == 1 { "" } else { "s" },
-            nxtbal::control::deployed::CALIBRATION_MAX_ATTEMPTS
+        end.say(
+            format!(
+                "phase         {} at the end; {n} calibration attempt{} (at most {})",
+                p.name(),
+                if n == 1 { "" } else { "s" },
+                nxtbal::control::deployed::CALIBRATION_MAX_ATTEMPTS
+            ),
+            true,
         );
     }
-    if let Some((path, s)) = &flight {
-        println!(
+    if let Some(Flight {
+        path, summary: s, ..
+    }) = &flight
+    {
+        end.say(format!(
             "flight        {} loops, period {:.2} ms (longest {:.2}), {:.0} % at full power, {} at the end",
             s.loops,
             s.loop_period_ms,
             s.loop_period_max_ms,
             100.0 * s.saturated_share,
             s.phase.name()
-        );
+        ), true);
         print_files(&[csv_path, path.clone(), png, svg]);
         if config.kind() == ModelKind::Nxtway && !bench {
-            println!(
-                "next: learn the robot from this run, then tune again:\n  {}",
-                super::identify::next_command(path, &args.config)
+            end.say(
+                format!(
+                    "next: learn the robot from this run, then tune again:\n  {}",
+                    super::identify::next_command(path, &args.config)
+                ),
+                true,
             );
         }
     } else {
@@ -533,13 +757,21 @@ fn run_brick(args: &RunArgs) -> anyhow::Result<()> {
     never_balanced(&report, &taken)
 }
 
+/// What a flight record gives the run's report and plot: where it was written, its summary, and
+/// the program's pitch with its phase, loop by loop (`t_s` from the record's first loop).
+struct Flight {
+    path: std::path::PathBuf,
+    summary: nxtbal::nxc::flight::FlightSummary,
+    pitch: Vec<(f64, f64, nxtbal::control::deployed::Phase)>,
+}
+
 /// Pulls the program's flight record into `dir/flight.csv` and summarizes it; says on stderr
 /// why not when it cannot (and the report falls back to the telemetry).
 fn pull_flight_csv(
     brick: &mut nxtbal::nxt::brick::Brick,
     dir: &std::path::Path,
     quiet: bool,
-) -> Option<(std::path::PathBuf, nxtbal::nxc::flight::FlightSummary)> {
+) -> Option<Flight> {
     let name = nxtbal::io::config::FLIGHT_FILE;
     match nxtbal::workflows::run_brick::pull_flight(brick) {
         Ok(Some((_, log))) => {
@@ -550,7 +782,23 @@ fn pull_flight_csv(
                 eprintln!("warning: could not write {}: {e}", path.display());
                 return None;
             }
-            nxtbal::nxc::flight::summarize(&log).map(|s| (path, s))
+            let t0 = log.records.first().map_or(0, |r| r.tick_ms);
+            let pitch = log
+                .records
+                .iter()
+                .map(|r| {
+                    (
+                        f64::from(r.tick_ms.wrapping_sub(t0)) / 1000.0,
+                        f64::from(r.pitch_deg),
+                        r.phase,
+                    )
+                })
+                .collect();
+            nxtbal::nxc::flight::summarize(&log).map(|summary| Flight {
+                path,
+                summary,
+                pitch,
+            })
         }
         Ok(None) => {
             if !quiet {
@@ -642,60 +890,100 @@ fn brick_verdict(
     }
 }
 
-/// `run.png` for a run on a brick: the raw gyro, the power and the wheels.
+/// `run.png` for a run on a brick: the raw gyro with the program's phases, the program's pitch
+/// (from its flight record, where it keeps one), the power of each motor and the wheels.
 fn brick_chart(
     samples: &[nxtbal::workflows::run_brick::BrickSample],
-    link: &str,
-    verdict: &str,
+    flight_pitch: Option<&[(f64, f64, nxtbal::control::deployed::Phase)]>,
+    title: &str,
 ) -> Chart {
-    let col = |f: fn(&nxtbal::workflows::run_brick::BrickSample) -> f64| -> Vec<(f64, f64)> {
+    use nxtbal::workflows::run_brick::BrickSample;
+    let col = |f: fn(&BrickSample) -> f64| -> Vec<(f64, f64)> {
         samples.iter().map(|s| (s.t_s, f(s))).collect()
     };
-    let ended = samples
-        .iter()
-        .position(|s| s.program_state == "stopped")
-        .map(|i| Mark {
+    // The phases as the telemetry saw them change (the program reports each change).
+    let mut marks: Vec<Mark> = Vec::new();
+    let mut last = None;
+    for s in samples {
+        if s.phase.is_some() && s.phase != last {
+            if let Some(p) = s.phase {
+                marks.push(Mark {
+                    x: s.t_s,
+                    label: p.name().into(),
+                });
+            }
+            last = s.phase;
+        }
+    }
+    if let Some(i) = samples.iter().position(|s| s.program_state == "stopped") {
+        marks.push(Mark {
             x: samples[i].t_s,
             label: "program ended".into(),
         });
-    let verdict_short = verdict.split([':', ';']).next().unwrap_or(verdict);
-    Chart {
-        title: format!("run on {link}: {verdict_short}"),
-        x_label: "time (s)".into(),
-        log_x: false,
-        panels: vec![
-            Panel {
-                y_label: "raw gyro (counts)".into(),
-                series: vec![Series {
-                    name: "gyro".into(),
-                    points: col(|s| f64::from(s.gyro_raw)),
-                }],
-                marks: ended.into_iter().collect(),
-                ..Default::default()
+    }
+    let mut panels = vec![Panel {
+        y_label: "raw gyro (counts)".into(),
+        series: vec![Series {
+            name: "gyro".into(),
+            points: col(|s| f64::from(s.gyro_raw)),
+        }],
+        marks: marks.clone(),
+        ..Default::default()
+    }];
+    if let Some(pitch) = flight_pitch.filter(|p| !p.is_empty()) {
+        // The record's clock starts at its first loop; it is put on the telemetry's by the first
+        // loop in balance, which the telemetry saw within one of its periods.
+        let balancing = nxtbal::control::deployed::Phase::Balancing;
+        let shift = match (
+            pitch.iter().find(|p| p.2 == balancing),
+            samples.iter().find(|s| s.phase == Some(balancing)),
+        ) {
+            (Some(f), Some(s)) => s.t_s - f.0,
+            _ => 0.0,
+        };
+        panels.push(Panel {
+            y_label: "program's pitch (deg)".into(),
+            series: vec![Series {
+                name: "pitch (flight record)".into(),
+                points: pitch.iter().map(|p| (p.0 + shift, p.1)).collect(),
+            }],
+            marks,
+            ..Default::default()
+        });
+    }
+    panels.push(Panel {
+        y_label: "power (%)".into(),
+        series: vec![
+            Series {
+                name: "first motor".into(),
+                points: col(|s| f64::from(s.power)),
             },
-            Panel {
-                y_label: "power (%)".into(),
-                series: vec![Series {
-                    name: "power".into(),
-                    points: col(|s| f64::from(s.power)),
-                }],
-                ..Default::default()
-            },
-            Panel {
-                y_label: "wheel rotation (deg)".into(),
-                series: vec![
-                    Series {
-                        name: "first motor".into(),
-                        points: col(|s| f64::from(s.rotation_a_deg)),
-                    },
-                    Series {
-                        name: "second motor".into(),
-                        points: col(|s| f64::from(s.rotation_b_deg)),
-                    },
-                ],
-                ..Default::default()
+            Series {
+                name: "second motor".into(),
+                points: col(|s| f64::from(s.power_b)),
             },
         ],
+        ..Default::default()
+    });
+    panels.push(Panel {
+        y_label: "wheel rotation (deg)".into(),
+        series: vec![
+            Series {
+                name: "first motor".into(),
+                points: col(|s| f64::from(s.rotation_a_deg)),
+            },
+            Series {
+                name: "second motor".into(),
+                points: col(|s| f64::from(s.rotation_b_deg)),
+            },
+        ],
+        ..Default::default()
+    });
+    Chart {
+        title: title.to_string(),
+        x_label: "time (s)".into(),
+        log_x: false,
+        panels,
     }
 }
 
@@ -703,6 +991,7 @@ fn brick_chart(
 /// loop period and overhead the config says (`deploy.loop_period_ms`, `run.overhead_ms`).
 fn run_on_robot(
     args: &RunArgs,
+    watch: &mut Watch,
     config: Config,
     template: TemplateKind,
     with_result: Option<&super::WithResult>,
@@ -768,7 +1057,10 @@ fn run_on_robot(
                 args.gains
                     .clone()
                     .ok_or_else(|| {
-                        super::usage_error("give the seed's gains: --gains K1,K2".into())
+                        super::usage_error(format!(
+                            "give the seed's gains: {}",
+                            super::gains_usage(TemplateKind::Seed)
+                        ))
                     })?
                     .0,
             )?;
@@ -787,7 +1079,11 @@ fn run_on_robot(
         duration_s: args.duration,
         push_at_s: args.push,
     };
-    let (dir, samples, report) = record(args, |sink| {
+    let title = format!(
+        "run --sim, the {} program on the NXTway-GS robot",
+        template.name()
+    );
+    let (dir, samples, report) = record(args, watch, &title, |sink| {
         run_robot(&robot.params, &config, &options, sink)
     })?;
     let loop_note = format!(
@@ -797,18 +1093,70 @@ fn run_on_robot(
         config.deploy.gyro_ema_weight,
         args.config.origin()
     );
-    show(args, &dir, &samples, &report, &label, &origin, &loop_note)
+    show(
+        args, watch, &dir, &samples, &report, &label, &origin, &loop_note,
+    )
 }
 
-/// Runs a simulation, writing `run.csv` as the loops come.
+/// The live page's panels for a simulated run.
+fn sim_layout(title: &str) -> super::live::Layout {
+    use super::live::PanelSpec;
+    super::live::Layout {
+        title: title.to_string(),
+        panels: vec![
+            PanelSpec {
+                label: "pitch (deg)".into(),
+                traces: vec!["true pitch".into(), "estimated pitch".into()],
+            },
+            PanelSpec {
+                label: "raw gyro (counts)".into(),
+                traces: vec!["gyro".into()],
+            },
+            PanelSpec {
+                label: "power (%)".into(),
+                traces: vec!["power".into()],
+            },
+            PanelSpec {
+                label: "wheel speed (deg/s)".into(),
+                traces: vec!["wheels".into()],
+            },
+        ],
+    }
+}
+
+/// How long `run --sim --live` waits for the page to be opened before it replays, s.
+const REPLAY_WAIT_S: u64 = 120;
+
+/// Runs a simulation, writing `run.csv` as the loops come; with --live, each loop is also sent
+/// to the page, paced to the wall clock (`--speed` times real time) until the page's Stop button
+/// or Ctrl-C ends the replay.
 fn record(
     args: &RunArgs,
+    watch: &mut Watch,
+    title: &str,
     simulate: impl FnOnce(&mut dyn FnMut(&RunSample)) -> RunReport,
 ) -> anyhow::Result<(PathBuf, Vec<RunSample>, RunReport)> {
+    // The page first: a busy --live port leaves no empty output folder behind.
+    let live = match args.live {
+        Some(addr) => Some(start_live(args, addr, sim_layout(title))?),
+        None => None,
+    };
     let dir = out_dir(&args.out, "run")?;
     let csv_path = dir.join("run.csv");
     let mut writer = csv::Writer::from_path(&csv_path)
         .with_context(|| format!("creating {}", csv_path.display()))?;
+    if let Some(live) = live {
+        // A simulated run is over in a moment: the replay waits for its first viewer (a while).
+        if !live.wait_for_viewer(std::time::Duration::from_secs(REPLAY_WAIT_S)) {
+            eprintln!("note: no viewer in {REPLAY_WAIT_S} s; replaying anyway");
+        }
+        watch.live = Some(live);
+    }
+    let speed = args.speed.unwrap_or(1.0);
+    let stop = watch.live.as_ref().map(|_| super::experiments::stop_flag());
+    let start = std::time::Instant::now();
+    let scope = watch.live.as_ref();
+    let mut stopped_at_s = None;
     let mut samples = Vec::new();
     let mut write_error = None;
     let report = simulate(&mut |s: &RunSample| {
@@ -818,7 +1166,29 @@ fn record(
             }
         }
         samples.push(*s);
+        if let (Some(scope), Some(stop), None) = (scope, stop, stopped_at_s) {
+            if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                stopped_at_s = Some(s.t_s);
+                return;
+            }
+            let due = std::time::Duration::from_secs_f64(s.t_s / speed);
+            if let Some(wait) = due.checked_sub(start.elapsed()) {
+                std::thread::sleep(wait);
+            }
+            scope.sample(
+                s.t_s,
+                &[
+                    s.pitch_deg,
+                    s.pitch_est_deg,
+                    f64::from(s.gyro_raw),
+                    f64::from(s.power),
+                    s.wheel_speed_deg_s,
+                ],
+                None,
+            );
+        }
     });
+    watch.stopped_at_s = stopped_at_s;
     writer.flush()?;
     if let Some(e) = write_error {
         return Err(e).with_context(|| format!("writing {}", csv_path.display()));
@@ -877,8 +1247,10 @@ pub(super) fn power_panel(samples: &[RunSample], marks: Vec<Mark>) -> Panel {
 }
 
 /// Plots and prints a run.
+#[allow(clippy::too_many_arguments)]
 fn show(
     args: &RunArgs,
+    watch: &mut Watch,
     dir: &std::path::Path,
     samples: &[RunSample],
     report: &RunReport,
@@ -922,34 +1294,138 @@ fn show(
         ],
     };
     let [svg, png] = chart.write(dir, "run")?;
+    let end = &mut watch.end;
+    end.outcome = outcome.clone();
+    let replay_stopped = watch.stopped_at_s.map(|t| {
+        anyhow::Error::new(super::Exit {
+            code: super::experiments::signal_exit_code(),
+            message: format!(
+                "the live replay was stopped at {t:.2} s by {} (the simulated run is complete: \
+                 its files are in {})",
+                super::experiments::stopped_by(),
+                dir.display()
+            ),
+        })
+    });
     if args.json {
         let mut j = serde_json::to_value(report)?;
         j["gains"] = serde_json::json!(label);
         j["out_dir"] = serde_json::json!(dir);
         println!("{j}");
-        return Ok(());
+        end.lines.push(format!("verdict       {}", report.verdict));
+        return replay_stopped.map_or(Ok(()), Err);
     }
-    println!("gains         {label} from {origin}");
-    println!(
-        "loop          {:.1} ms ({loop_note})",
-        report.loop_period_ms
+    end.say(format!("gains         {label} from {origin}"), true);
+    end.say(
+        format!(
+            "loop          {:.1} ms ({loop_note})",
+            report.loop_period_ms
+        ),
+        true,
     );
     match report.fell_at_s {
-        Some(t) => println!("result        FELL at {t:.2} s"),
-        None => println!("result        stayed up for {} s", report.duration_s),
+        Some(t) => end.say(format!("result        FELL at {t:.2} s"), true),
+        None => end.say(
+            format!("result        stayed up for {} s", report.duration_s),
+            true,
+        ),
     }
-    println!(
-        "rms pitch     {:.3} deg; max power {} ({:.0} % of loops at ±100, {:.1} reversals/s)",
-        report.rms_pitch_deg,
-        report.max_power,
-        report.saturated_fraction * 100.0,
-        report.power_reversals_per_s
+    end.say(
+        format!(
+            "rms pitch     {:.3} deg; max power {} ({:.0} % of loops at ±100, {:.1} reversals/s)",
+            report.rms_pitch_deg,
+            report.max_power,
+            report.saturated_fraction * 100.0,
+            report.power_reversals_per_s
+        ),
+        true,
     );
-    println!(
+    end.say(format!(
         "angle drift   {:+.2} deg (the estimate's drift: estimated − true pitch at the last loop, less its error at the first)",
         report.angle_drift_deg
-    );
-    println!("verdict       {}", report.verdict);
+    ), true);
+    end.say(format!("verdict       {}", report.verdict), true);
     print_files(&[csv_path, png, svg]);
-    Ok(())
+    replay_stopped.map_or(Ok(()), Err)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nxtbal::control::deployed::Phase;
+    use nxtbal::workflows::run_brick::BrickSample;
+
+    fn sample(t_s: f64, phase: Option<Phase>) -> BrickSample {
+        BrickSample {
+            t_s,
+            rotation_a_deg: 1,
+            rotation_b_deg: 2,
+            gyro_raw: 600,
+            battery_mv: 8000,
+            power: 5,
+            program_state: "nxtbal.rxe".into(),
+            phase,
+            calibration_attempts: Some(1),
+            power_b: 7,
+        }
+    }
+
+    #[test]
+    fn the_brick_plot_puts_the_flight_records_pitch_on_the_telemetrys_clock() {
+        // Telemetry every 20 ms: calibrating from 0.1 s, balancing seen first at 0.70 s.
+        let samples: Vec<BrickSample> = (0..100)
+            .map(|k| {
+                let t = k as f64 * 0.02;
+                let phase = match t {
+                    t if t < 0.1 => None,
+                    t if t < 0.69 => Some(Phase::Calibrating),
+                    _ => Some(Phase::Balancing),
+                };
+                sample(t, phase)
+            })
+            .collect();
+        // The flight record: its first loop at its own 0 s, in balance from its 0.2 s.
+        let pitch: Vec<(f64, f64, Phase)> = (0..300)
+            .map(|k| {
+                let t = k as f64 * 0.004;
+                let phase = if t < 0.2 {
+                    Phase::Calibrating
+                } else {
+                    Phase::Balancing
+                };
+                (t, t * 2.0, phase)
+            })
+            .collect();
+        let chart = brick_chart(&samples, Some(&pitch), "title");
+        let labels: Vec<&str> = chart.panels.iter().map(|p| p.y_label.as_str()).collect();
+        assert_eq!(
+            labels,
+            [
+                "raw gyro (counts)",
+                "program's pitch (deg)",
+                "power (%)",
+                "wheel rotation (deg)"
+            ]
+        );
+        // Shifted by 0.70 − 0.20 s: the record's first balancing loop at the telemetry's.
+        let p = &chart.panels[1].series[0].points;
+        assert!((p[50].0 - 0.70).abs() < 1e-9, "{:?}", p[50]);
+        assert!((p[0].0 - 0.50).abs() < 1e-9 && p[0].1 == 0.0, "{:?}", p[0]);
+        // The phases as marks where the telemetry saw them change.
+        let marks: Vec<(f64, &str)> = chart.panels[0]
+            .marks
+            .iter()
+            .map(|m| (m.x, m.label.as_str()))
+            .collect();
+        assert_eq!(marks.len(), 2);
+        assert_eq!(marks[0].1, "calibrating");
+        assert!((marks[0].0 - 0.10).abs() < 1e-9);
+        assert_eq!(marks[1].1, "balancing");
+        assert!((marks[1].0 - 0.70).abs() < 1e-9);
+        // Each motor's power.
+        assert_eq!(chart.panels[2].series[1].points[0].1, 7.0);
+        // Without a flight record, no pitch panel.
+        let chart = brick_chart(&samples, None, "title");
+        assert_eq!(chart.panels.len(), 3);
+    }
 }
