@@ -123,12 +123,38 @@ pub fn update_or_create_config(
             })
         }
     };
-    let mut doc: toml_edit::DocumentMut =
-        text.parse()
+    let parse = |text: &str| {
+        text.parse::<toml_edit::DocumentMut>()
             .map_err(|e: toml_edit::TomlError| EditError::Syntax {
                 path: shown.clone(),
                 message: e.to_string().trim().to_string(),
-            })?;
+            })
+    };
+    let mut doc = parse(&text)?;
+    // A table the settings need and the file lacks, but whose header the file (a template)
+    // holds commented out, `# [gyro]`: that header becomes the live one, so the values land
+    // under it, above its commented hints, rather than in a new table beside a stale block.
+    let mut text = text;
+    let mut revived = false;
+    for s in settings {
+        let top = s.section.split('.').next().unwrap_or_default();
+        if doc.get(top).is_some() {
+            continue;
+        }
+        let commented = format!("# [{top}]");
+        if let Some(at) = text
+            .match_indices(&commented)
+            .map(|(i, _)| i)
+            .find(|&i| i == 0 || text.as_bytes()[i - 1] == b'\n')
+        {
+            // Same width, so a comment after it keeps its column.
+            text.replace_range(at..at + commented.len(), &format!("[{top}]  "));
+            revived = true;
+        }
+    }
+    if revived {
+        doc = parse(&text)?;
+    }
     for s in settings {
         let mut table = doc.as_table_mut();
         for part in s.section.split('.') {
@@ -148,6 +174,7 @@ pub fn update_or_create_config(
             Some(item) => {
                 if let Some(old) = item.as_value() {
                     *value.decor_mut() = old.decor().clone();
+                    keep_comment_column(old, &mut value);
                 }
                 *item = toml_edit::Item::Value(value);
             }
@@ -166,6 +193,30 @@ pub fn update_or_create_config(
         path: shown,
         source,
     })
+}
+
+/// Pads or trims the spaces before `new`'s trailing comment so that the comment stays in the
+/// column it had after `old` (at least one space is kept).
+fn keep_comment_column(old: &toml_edit::Value, new: &mut toml_edit::Value) {
+    let bare = |v: &toml_edit::Value| v.clone().decorated("", "").to_string().chars().count();
+    let (old_len, new_len) = (bare(old), bare(new));
+    let Some(suffix) = new
+        .decor()
+        .suffix()
+        .and_then(|s| s.as_str())
+        .map(str::to_string)
+    else {
+        return;
+    };
+    let comment = suffix.trim_start_matches(' ');
+    if !comment.starts_with('#') {
+        return;
+    }
+    let spaces = (suffix.len() - comment.len() + old_len)
+        .saturating_sub(new_len)
+        .max(1);
+    new.decor_mut()
+        .set_suffix(format!("{}{comment}", " ".repeat(spaces)));
 }
 
 /// Most symlinks followed before giving up (Linux's own limit).
@@ -223,6 +274,61 @@ fn lock_folder_of(path: &Path) -> std::io::Result<std::fs::File> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_trailing_comment_keeps_its_column_and_a_commented_table_header_comes_alive() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("nxtbal.toml");
+        std::fs::write(&path, super::super::config::NXTWAY_CONFIG_TOML).unwrap();
+        let column = |text: &str, key: &str| {
+            let line = text
+                .lines()
+                .find(|l| l.starts_with(&format!("{key} = ")))
+                .unwrap_or_else(|| panic!("no {key} in\n{text}"))
+                .to_string();
+            (line.find('#'), line)
+        };
+        let before = std::fs::read_to_string(&path).unwrap();
+        update_config(
+            &path,
+            &[
+                Setting {
+                    section: "robot",
+                    key: "motor_inertia_kg_m2",
+                    value: 0.001_709_4,
+                },
+                Setting {
+                    section: "robot",
+                    key: "body_mass_kg",
+                    value: 0.7,
+                },
+                Setting {
+                    section: "gyro",
+                    key: "offset_counts",
+                    value: 599.72,
+                },
+            ],
+        )
+        .unwrap();
+        let after = std::fs::read_to_string(&path).unwrap();
+        for key in ["motor_inertia_kg_m2", "body_mass_kg"] {
+            let (was, _) = column(&before, key);
+            let (now, line) = column(&after, key);
+            assert_eq!(now, was, "{line}");
+        }
+        // The template's `# [gyro]` block is where the live table now is: one [gyro] header,
+        // the value under it, the commented hints kept.
+        assert_eq!(after.matches("[gyro]").count(), 1, "{after}");
+        assert!(!after.contains("# [gyro]"), "{after}");
+        let at = after.find("[gyro]").unwrap();
+        assert!(after[at..].contains("offset_counts = 599.72"), "{after}");
+        assert!(after.contains("# noise_std_counts = 0.2"), "{after}");
+        let config = Config::load(&path, &[]).unwrap();
+        assert_eq!(
+            config.gyro.as_ref().map(|g| g.offset_counts),
+            Some(Some(599.72))
+        );
+    }
 
     #[test]
     fn keeps_comments_and_other_keys() {
