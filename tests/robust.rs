@@ -253,7 +253,7 @@ fn cli_tune_pso_on_the_seed_robot_writes_convergence() {
 
 #[test]
 fn a_robust_result_beats_or_equals_lqr_on_held_out_scenarios_on_any_thread_count() {
-    use nxtbal::control::robust::{beats, held_out_figures, RobotTuneInputs};
+    use nxtbal::control::robust::{beats, held_out_figures, held_out_scenarios, RobotTuneInputs};
     let mut config = small_config(300, 8, 11);
     config.tune.held_out_scenarios = 8;
     config.tune.margin_duration_s = 6.0;
@@ -271,6 +271,7 @@ fn a_robust_result_beats_or_equals_lqr_on_held_out_scenarios_on_any_thread_count
     assert_eq!(one.held_out, two.held_out);
     let h = one
         .held_out
+        .clone()
         .expect("a robust tune checks held-out scenarios");
     eprintln!("{h:#?}");
     assert_eq!(h.scenarios, 8);
@@ -279,7 +280,7 @@ fn a_robust_result_beats_or_equals_lqr_on_held_out_scenarios_on_any_thread_count
     // and of the LQR baseline on the same held-out set.
     let inputs = RobotTuneInputs::from_robot(&config);
     let setup = CostSetup::from_robot(&config);
-    let unseen = draw_scenarios(&config.params, &config.tune.spread, 8, h.seed);
+    let unseen = held_out_scenarios(&config.params, &config.tune, h.seed);
     let kept = held_out_figures(&config.params, &setup, &config.tune, &unseen, &one.gains());
     let lqr = held_out_figures(
         &config.params,

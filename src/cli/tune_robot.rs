@@ -111,6 +111,10 @@ pub fn run(args: &RobotArgs<'_>) -> anyhow::Result<()> {
             "max_push_deg_s": m.max_push_deg_s,
             "max_drift_counts_per_min": m.max_drift_counts_per_min,
             "margin_duration_s": m.duration_s,
+            "delay_margin_ms": m.delay_margin_ms,
+            "reversals_per_s": m.reversals_per_s,
+            "peak_power_pct": m.peak_power_pct,
+            "physics_steps": outcome.physics_steps,
             "evaluations": outcome.evaluations,
             "seed": outcome.seed,
             "wall_s": outcome.wall_s,
@@ -166,6 +170,19 @@ pub fn run(args: &RobotArgs<'_>) -> anyhow::Result<()> {
         ),
         m.duration_s
     );
+    println!(
+        "timing       holds an output delay of {}; {:.1} power reversals/s, peak power {:.0} % \
+         (nominal, {} deg tilt)",
+        margin(
+            m.delay_margin_ms,
+            config.tune.delay_margin_limit_ms,
+            "ms",
+            "delay_margin_limit_ms"
+        ),
+        m.reversals_per_s,
+        m.peak_power_pct,
+        config.tune.nominal_tilt_deg
+    );
     if outcome.flat_cost {
         println!(
             "flat cost    the best cost never improved after the first sweep: these are the best \
@@ -176,8 +193,8 @@ pub fn run(args: &RobotArgs<'_>) -> anyhow::Result<()> {
         print_held_out(h, &config.tune);
     }
     println!(
-        "evaluations  {} in {:.3} s, in a {} ms loop",
-        outcome.evaluations, outcome.wall_s, outcome.loop_period_ms
+        "evaluations  {} in {:.3} s ({} physics steps of 1 ms), in a {} ms loop",
+        outcome.evaluations, outcome.wall_s, outcome.physics_steps, outcome.loop_period_ms
     );
     print_files(&files);
     Ok(())
@@ -214,6 +231,9 @@ fn robot_result(config: &Config, outcome: &RobotTuneOutcome) -> TuneResult {
         max_push_deg_s: outcome.margins.max_push_deg_s,
         max_drift_counts_per_min: outcome.margins.max_drift_counts_per_min,
         duration_s: outcome.margins.duration_s,
+        delay_margin_ms: Some(outcome.margins.delay_margin_ms),
+        reversals_per_s: Some(outcome.margins.reversals_per_s),
+        peak_power_pct: Some(outcome.margins.peak_power_pct),
     });
     let mut details = toml::Table::new();
     details.insert(
@@ -342,8 +362,8 @@ fn print_held_out(
     limits: &nxtbal::io::config::RobustSettings,
 ) {
     println!(
-        "held out     {} unseen scenarios (seed {}):",
-        h.scenarios, h.seed
+        "held out     {} unseen scenarios (seed {}, the spread times robot.tune.held_out_spread = {}):",
+        h.scenarios, h.seed, limits.held_out_spread
     );
     for (name, f) in [("tuned", &h.tuned), ("LQR", &h.lqr)] {
         println!(
@@ -365,11 +385,24 @@ fn print_held_out(
             f.worst_estimate_drift_deg,
             f.min_battery_mv
         );
+        println!(
+            "             delay margin {}; up to {:.1} power reversals/s; peak power {:.0} %",
+            margin(
+                f.delay_margin_ms,
+                limits.delay_margin_limit_ms,
+                "ms",
+                "delay_margin_limit_ms"
+            ),
+            f.reversals_per_s,
+            f.peak_power_pct
+        );
     }
     if h.kept_lqr {
         println!(
-            "verdict      the swarm's gains did not beat the LQR baseline on the held-out set: \
-             the result keeps the LQR gains (try more evaluations or scenarios in [robot.tune])"
+            "verdict      the swarm's gains did not beat the LQR baseline on the held-out set \
+             (failed: {}): the result keeps the LQR gains (try more evaluations or scenarios in \
+             [robot.tune])",
+            h.failed_criteria.join(", ")
         );
     } else {
         println!("verdict      the swarm's gains beat the LQR baseline on the held-out set");

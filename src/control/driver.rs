@@ -36,6 +36,7 @@ use crate::model::motor::{Drive, MotorParams, MotorState};
 use crate::model::nxtway::{FastModel, NxtwayParams};
 use crate::model::robot::SeedRobot;
 use crate::model::{Gains, SeedPlant};
+use rand_xoshiro::rand_core::SeedableRng;
 
 /// The physics step, s.
 pub const PHYSICS_DT_S: f64 = 0.001;
@@ -195,6 +196,33 @@ pub struct Disturbances {
     pub offset_shift_counts: f64,
 }
 
+/// How the loop's timing strays from `[deploy]`/`[run]` in one run: a longer output delay, jitter
+/// and occasional overruns (the robust tuner's scenarios draw these; `run --sim` runs without).
+/// The default is none of them, which [`drive`] and [`drive_with_pushes`] take.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct TimingError {
+    /// Output delay added to the overhead's, ms: the power takes effect `overhead_ms` plus this
+    /// after the loop read its sensors, even beyond a period (the driver keeps a queue). A
+    /// fraction of a physics step is simulated by splitting that step.
+    pub extra_delay_ms: f64,
+    /// Each loop's output comes up to this much later still, uniformly drawn per loop, ms.
+    pub jitter_ms: f64,
+    /// The chance that a loop overruns.
+    pub overrun_probability: f64,
+    /// An overrun's length, ms: that loop's output comes this much later and the next loop starts
+    /// this much late (rounded to whole physics steps).
+    pub overrun_ms: f64,
+    /// Seed of the jitter and overrun draws (their own xoshiro256++ stream).
+    pub seed: u64,
+}
+
+impl TimingError {
+    /// Whether any loop is drawn at random.
+    fn random(&self) -> bool {
+        self.jitter_ms > 0.0 || self.overrun_probability > 0.0
+    }
+}
+
 /// One run's settings besides the program.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DriveSetup {
@@ -334,6 +362,12 @@ pub fn calibrate(gyro: &mut Gyro) -> GyroCalibration {
     }
 }
 
+/// Uniform in [0, 1) from the top 53 bits.
+fn unit_draw(rng: &mut rand_xoshiro::Xoshiro256PlusPlus) -> f64 {
+    use rand_xoshiro::rand_core::Rng;
+    (rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
 /// The simulated robot's state: what the driver steps, and what the virtual brick's `robot`
 /// world stands on the floor.
 #[derive(Debug, Clone, Copy)]
@@ -442,6 +476,30 @@ pub fn drive_with_pushes(
     setup: &DriveSetup,
     on_loop: &mut dyn FnMut(&LoopSample),
 ) -> DriveOutcome {
+    drive_timed(
+        plant,
+        program,
+        settings,
+        disturbances,
+        pushes,
+        setup,
+        &TimingError::default(),
+        on_loop,
+    )
+}
+
+/// As [`drive_with_pushes`], with the loop's timing off by `timing_error`.
+#[allow(clippy::too_many_arguments)]
+pub fn drive_timed(
+    plant: &Plant,
+    program: &Program,
+    settings: &ProgramSettings,
+    disturbances: &Disturbances,
+    pushes: &[Push],
+    setup: &DriveSetup,
+    timing_error: &TimingError,
+    on_loop: &mut dyn FnMut(&LoopSample),
+) -> DriveOutcome {
     let mut gyro = Gyro::new(disturbances.gyro, disturbances.gyro_seed);
     let calibration = calibrate(&mut gyro);
     let t_start = calibration.ended_s;
@@ -469,7 +527,16 @@ pub fn drive_with_pushes(
         })
         .collect();
     let fall_rad = setup.fall_angle_deg.to_radians();
-    let mut pending: Option<(u64, f64)> = None;
+    // Outputs on their way to the motors: (when, in physics steps, possibly fractional; drive),
+    // in the order the loops computed them.
+    let mut pending: std::collections::VecDeque<(f64, f64)> = std::collections::VecDeque::new();
+    let ms_to_ticks = |ms: f64| ms.max(0.0) / 1000.0 / PHYSICS_DT_S;
+    let extra_ticks = ms_to_ticks(timing_error.extra_delay_ms);
+    let mut timing_rng = timing_error
+        .random()
+        .then(|| rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(timing_error.seed));
+    let mut next_loop = 0u64;
+    let mut last_at = 0.0f64;
     let mut stats = PowerStats::default();
     let (mut sum_sq, mut steps) = (0.0, 0usize);
     let mut outcome = DriveOutcome {
@@ -490,13 +557,15 @@ pub fn drive_with_pushes(
     let mut first_loop = true;
     let mut tick = 0u64;
     while tick < total_ticks {
-        if let Some((at, drive)) = pending {
-            if tick >= at {
-                body.apply(drive);
-                pending = None;
+        while let Some(&(at, drive)) = pending.front() {
+            if at > tick as f64 {
+                break;
             }
+            body.apply(drive);
+            pending.pop_front();
         }
-        if running && tick.is_multiple_of(period_ticks) {
+        if running && tick == next_loop {
+            next_loop += period_ticks;
             let t = tick as f64 * PHYSICS_DT_S;
             let state = body.state();
             let raw = gyro.read_raw(t_start + t, gyro_sign * state[3].to_degrees());
@@ -536,10 +605,21 @@ pub fn drive_with_pushes(
                 output: out,
                 voltage_v: body.voltage_of(drive),
             });
-            if overhead_ticks == 0 {
+            let mut delay = overhead_ticks as f64 + extra_ticks;
+            if let Some(rng) = timing_rng.as_mut() {
+                delay += ms_to_ticks(timing_error.jitter_ms) * unit_draw(rng);
+                if unit_draw(rng) < timing_error.overrun_probability {
+                    delay += ms_to_ticks(timing_error.overrun_ms);
+                    next_loop += ms_to_ticks(timing_error.overrun_ms).round() as u64;
+                }
+            }
+            // The outputs keep their order: one computed later never overtakes another.
+            let at = (tick as f64 + delay).max(last_at);
+            last_at = at;
+            if at <= tick as f64 {
                 body.apply(drive);
             } else {
-                pending = Some((tick + overhead_ticks, drive));
+                pending.push_back((at, drive));
             }
         }
         for &(at, rate_deg_s) in &push_ticks {
@@ -547,7 +627,23 @@ pub fn drive_with_pushes(
                 body.push(rate_deg_s.to_radians());
             }
         }
-        body.advance();
+        // An output due inside this step splits it (a delay in fractions of a step).
+        let mut done = 0.0;
+        while let Some(&(at, drive)) = pending.front() {
+            let frac = at - tick as f64;
+            if frac >= 1.0 {
+                break;
+            }
+            body.advance_by((frac - done) * PHYSICS_DT_S);
+            body.apply(drive);
+            pending.pop_front();
+            done = frac;
+        }
+        if done == 0.0 {
+            body.advance();
+        } else {
+            body.advance_by((1.0 - done) * PHYSICS_DT_S);
+        }
         tick += 1;
         let psi = body.state()[1];
         sum_sq += psi.to_degrees().powi(2);

@@ -47,7 +47,9 @@
 //! ```
 
 use crate::control::deployed::ProgramSettings;
-use crate::control::driver::{drive, Disturbances, DriveSetup, LoopTiming, Plant, Program, Push};
+use crate::control::driver::{
+    drive_timed, Disturbances, DriveSetup, LoopTiming, Plant, Program, Push, TimingError,
+};
 use crate::control::servo::{LqrDesign, ServoGains, ServoLqrSettings};
 use crate::model::gyro::GyroParams;
 use crate::model::nxtway::{NxtwayParams, RobotConfig};
@@ -77,6 +79,8 @@ pub struct Scenario {
     pub push_time_s: f64,
     /// The seed of the gyro's noise in this scenario.
     pub gyro_seed: u64,
+    /// How the loop's timing strays: output delay beyond `run.overhead_ms`, jitter, overruns.
+    pub timing: TimingError,
 }
 
 impl Scenario {
@@ -90,6 +94,7 @@ impl Scenario {
             push_deg_s: 0.0,
             push_time_s: 0.0,
             gyro_seed: 0x6e78_7477,
+            timing: TimingError::default(),
         }
     }
 }
@@ -99,17 +104,43 @@ fn uniform(rng: &mut Xoshiro256PlusPlus) -> f64 {
     (rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
 }
 
-/// `count` scenarios around `params`, drawn from `seed` in a fixed order.
+/// `count` scenarios around `params`, drawn from `seed` in a fixed order (the training set's
+/// draw).
 pub fn draw_scenarios(
     params: &NxtwayParams,
     spread: &Spread,
     count: usize,
     seed: u64,
 ) -> Vec<Scenario> {
+    draw_scenarios_beyond(params, spread, count, seed, None)
+}
+
+/// The held-out scenarios of a tuning: `held_out_scenarios` drawn with the held-out seed from the
+/// training spread widened by `held_out_spread`; when that is above 1, every third one (the first
+/// included) has an output delay beyond the training range (above `spread.output_delay_max_ms`).
+pub fn held_out_scenarios(
+    params: &NxtwayParams,
+    settings: &RobustSettings,
+    seed: u64,
+) -> Vec<Scenario> {
+    let wide = settings.spread.widened(settings.held_out_spread);
+    let beyond = (settings.held_out_spread > 1.0).then_some(settings.spread.output_delay_max_ms);
+    draw_scenarios_beyond(params, &wide, settings.held_out_scenarios, seed, beyond)
+}
+
+/// As [`draw_scenarios`]; with `beyond = Some(d)`, every third scenario draws its extra output
+/// delay from `(d, spread.output_delay_max_ms]` instead of `[0, spread.output_delay_max_ms)`.
+pub fn draw_scenarios_beyond(
+    params: &NxtwayParams,
+    spread: &Spread,
+    count: usize,
+    seed: u64,
+    beyond: Option<f64>,
+) -> Vec<Scenario> {
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
     let sym = |rng: &mut Xoshiro256PlusPlus, half: f64| (2.0 * uniform(rng) - 1.0) * half;
     (0..count)
-        .map(|_| {
+        .map(|i| {
             let mut p = *params;
             p.battery_mv = spread.battery_min_mv
                 + uniform(&mut rng) * (spread.battery_max_mv - spread.battery_min_mv);
@@ -121,15 +152,38 @@ pub fn draw_scenarios(
             p.back_emf_v_s_rad *= 1.0 + sym(&mut rng, spread.motor_constant_rel);
             p.motor_resistance_ohm *= 1.0 + sym(&mut rng, spread.resistance_rel);
             p.friction_body_motor *= 1.0 + sym(&mut rng, spread.friction_rel);
+            let gyro_offset_counts = sym(&mut rng, spread.gyro_offset_counts);
+            let gyro_drift_counts_per_min = sym(&mut rng, spread.gyro_drift_counts_per_min);
+            let initial_tilt_deg = sym(&mut rng, spread.initial_tilt_deg);
+            let push_deg_s = sym(&mut rng, spread.push_deg_s);
+            let push_time_s =
+                spread.push_min_s + uniform(&mut rng) * (spread.push_max_s - spread.push_min_s);
+            let gyro_seed = rng.next_u64();
+            p.com_to_axle_m = Some(p.com_to_axle() * (1.0 + sym(&mut rng, spread.com_height_rel)));
+            p.pitch_inertia_scale *= 1.0 + sym(&mut rng, spread.pitch_inertia_rel);
+            let max_delay = spread.output_delay_max_ms;
+            let extra_delay_ms = match beyond {
+                Some(d) if i % 3 == 0 && max_delay > d => {
+                    max_delay - uniform(&mut rng) * (max_delay - d)
+                }
+                _ => uniform(&mut rng) * max_delay,
+            };
+            let timing = TimingError {
+                extra_delay_ms,
+                jitter_ms: uniform(&mut rng) * spread.loop_jitter_ms,
+                overrun_probability: uniform(&mut rng) * spread.overrun_probability,
+                overrun_ms: uniform(&mut rng) * spread.overrun_max_ms,
+                seed: rng.next_u64(),
+            };
             Scenario {
                 params: p,
-                gyro_offset_counts: sym(&mut rng, spread.gyro_offset_counts),
-                gyro_drift_counts_per_min: sym(&mut rng, spread.gyro_drift_counts_per_min),
-                initial_tilt_deg: sym(&mut rng, spread.initial_tilt_deg),
-                push_deg_s: sym(&mut rng, spread.push_deg_s),
-                push_time_s: spread.push_min_s
-                    + uniform(&mut rng) * (spread.push_max_s - spread.push_min_s),
-                gyro_seed: rng.next_u64(),
+                gyro_offset_counts,
+                gyro_drift_counts_per_min,
+                initial_tilt_deg,
+                push_deg_s,
+                push_time_s,
+                gyro_seed,
+                timing,
             }
         })
         .collect()
@@ -181,6 +235,8 @@ pub struct CostSetup {
     pub r: f64,
     /// Cost per second of saturated PWM.
     pub saturation_penalty_per_s: f64,
+    /// Cost per (power reversal per second).
+    pub reversal_penalty_per_reversal_per_s: f64,
     /// The fall penalty.
     pub fall_penalty: f64,
     /// Run length, s.
@@ -198,6 +254,7 @@ impl CostSetup {
             q: t.q.unwrap_or(lqr.q),
             r: t.r.unwrap_or(lqr.r),
             saturation_penalty_per_s: t.saturation_penalty_per_s,
+            reversal_penalty_per_reversal_per_s: t.reversal_penalty_per_reversal_per_s,
             fall_penalty: t.fall_penalty,
             duration_s: t.duration_s,
             fallen_pitch_rad: t.fallen_pitch_rad,
@@ -224,6 +281,24 @@ pub struct ScenarioOutcome {
     pub fall_s: Option<f64>,
     /// The estimate's drift at the end (estimated − true pitch, less its error at the start), deg.
     pub estimate_drift_deg: f64,
+    /// Power sign reversals per second of the run (chatter).
+    pub reversals_per_s: f64,
+    /// The largest |power| the program set, %.
+    pub peak_power_pct: f64,
+    /// The largest |pitch| at the loops of the run's last quarter, deg.
+    pub late_peak_pitch_deg: f64,
+    /// Physics steps of 1 ms simulated after the start.
+    pub physics_steps: u64,
+}
+
+/// Physics steps simulated by [`run_scenario`] in this process (every thread), for
+/// `physics_steps`: [`tune_with`] reports the growth over its run, which counts another tune
+/// running at the same time in the process too.
+static PHYSICS_STEPS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// The physics steps [`run_scenario`] has simulated in this process so far.
+pub fn physics_steps_so_far() -> u64 {
+    PHYSICS_STEPS.load(std::sync::atomic::Ordering::Relaxed)
 }
 
 /// Runs `gains = [k_f(4), k_i]` (the servo template) on one scenario for `duration_s`, in the
@@ -255,13 +330,20 @@ pub fn run_scenario(
     let (q, r) = (setup.q, setup.r);
     let dt = d.timing.period_ticks() as f64 * crate::control::driver::PHYSICS_DT_S;
     let (mut quad, mut z) = (0.0, 0.0);
-    let out = drive(
+    let late_from_s = 0.75 * duration_s;
+    let mut late_peak = 0.0f64;
+    let out = drive_timed(
         &Plant::Nxtway(scenario.params),
         &Program::Servo(*gains),
         &d.program,
         &disturbances,
+        disturbances.push.as_slice(),
         &drive_setup,
+        &scenario.timing,
         &mut |l| {
+            if l.t_s >= late_from_s {
+                late_peak = late_peak.max(l.state[1].abs());
+            }
             let x = &l.state;
             let v = l.voltage_v;
             let state_cost =
@@ -271,11 +353,16 @@ pub fn run_scenario(
         },
     );
     let saturated_s = out.power.saturated as f64 * dt;
+    let reversals_per_s = out.power.reversals_per_s(out.ran_s);
+    let physics_steps = (out.ran_s / crate::control::driver::PHYSICS_DT_S).round() as u64;
+    PHYSICS_STEPS.fetch_add(physics_steps, std::sync::atomic::Ordering::Relaxed);
     let big = setup.fall_penalty;
     let cost = match out.fell_at_s {
         Some(t) => big * (2.0 - (t / duration_s.max(dt)).clamp(0.0, 1.0)),
         None => {
-            let c = quad + setup.saturation_penalty_per_s * saturated_s;
+            let c = quad
+                + setup.saturation_penalty_per_s * saturated_s
+                + setup.reversal_penalty_per_reversal_per_s * reversals_per_s;
             if c.is_finite() {
                 big * c / (c + big)
             } else {
@@ -289,6 +376,10 @@ pub fn run_scenario(
         saturated_s,
         fall_s: out.fell_at_s,
         estimate_drift_deg: out.estimate_error_deg - out.first_estimate_error_deg,
+        reversals_per_s,
+        peak_power_pct: f64::from(out.power.max_power),
+        late_peak_pitch_deg: late_peak.to_degrees(),
+        physics_steps,
     }
 }
 
@@ -395,6 +486,63 @@ pub struct Margins {
     pub max_drift_counts_per_min: f64,
     /// The length of the margin runs, s.
     pub duration_s: f64,
+    /// The largest output delay (`run.overhead_ms` plus extra) the gains hold the robot with from
+    /// the nominal tilt, ms, to within [`DELAY_MARGIN_STEP_MS`] ([`delay_margin_ms`]).
+    #[serde(default)]
+    pub delay_margin_ms: f64,
+    /// Power reversals per second on the nominal scenario (the nominal tilt, no push).
+    #[serde(default)]
+    pub reversals_per_s: f64,
+    /// The largest |power| on the nominal scenario, %.
+    #[serde(default)]
+    pub peak_power_pct: f64,
+}
+
+/// The bisection step of the delay margins, ms.
+pub const DELAY_MARGIN_STEP_MS: f64 = 0.25;
+
+/// Whether `gains` hold `base` (run as given but for its extra output delay, `extra_ms`) over
+/// `dur`: no fall, and |pitch| below `delay_margin_settled_pitch_deg` over the last quarter.
+fn holds_with_delay(
+    setup: &CostSetup,
+    settings: &RobustSettings,
+    base: &Scenario,
+    gains: &[f64; 5],
+    extra_ms: f64,
+    dur: f64,
+) -> bool {
+    let sc = Scenario {
+        timing: TimingError {
+            extra_delay_ms: extra_ms,
+            ..base.timing
+        },
+        ..*base
+    };
+    let run = run_scenario(setup, &sc, gains, dur);
+    run.fall_s.is_none() && run.late_peak_pitch_deg < settings.delay_margin_settled_pitch_deg
+}
+
+/// The delay margin of `gains` on `base`: the largest output delay, ms, from the loop's reading
+/// to the power taking effect (the loop's `run.overhead_ms` in whole steps plus an extra delay
+/// found by bisection in the deployed loop, to within [`DELAY_MARGIN_STEP_MS`], up to
+/// `delay_margin_limit_ms`) with which they still hold it ([`holds_with_delay`], over
+/// `margin_duration_s`); 0 if they do not hold it even without extra delay.
+pub fn delay_margin_ms(
+    setup: &CostSetup,
+    settings: &RobustSettings,
+    base: &Scenario,
+    gains: &[f64; 5],
+) -> f64 {
+    let dur = settings.margin_duration_s;
+    let overhead_ms = setup.deployed.timing.overhead_ticks() as f64
+        * crate::control::driver::PHYSICS_DT_S
+        * 1000.0;
+    let limit = (settings.delay_margin_limit_ms - overhead_ms).max(0.0);
+    let holds = |extra: f64| holds_with_delay(setup, settings, base, gains, extra, dur);
+    if !holds(0.0) {
+        return 0.0;
+    }
+    overhead_ms + bisect(limit, DELAY_MARGIN_STEP_MS, holds)
 }
 
 fn survives(setup: &CostSetup, s: &Scenario, g: &[f64; 5], dur: f64) -> bool {
@@ -466,7 +614,11 @@ pub fn margins(
         })
     };
     let limit = settings.margin_drift_limit_counts_per_min;
+    let calm = run_scenario(setup, &tilted, gains, dur);
     Margins {
+        delay_margin_ms: delay_margin_ms(setup, settings, &tilted, gains),
+        reversals_per_s: calm.reversals_per_s,
+        peak_power_pct: calm.peak_power_pct,
         max_push_deg_s: max_push(
             setup,
             &base,
@@ -497,11 +649,25 @@ pub struct HeldOutFigures {
     pub min_battery_mv: f64,
     /// The largest cost over the held-out scenarios.
     pub worst_cost: f64,
+    /// The worst-case push survived over the held-out scenarios, deg/s (the same figure as
+    /// `worst_max_push_deg_s`, under the name the criteria use).
+    #[serde(default)]
+    pub worst_push_deg_s: f64,
+    /// The smallest delay margin over the held-out scenarios (each without its push, its own
+    /// extra delay replaced by the bisection's), ms ([`delay_margin_ms`]).
+    #[serde(default)]
+    pub delay_margin_ms: f64,
+    /// The most power reversals per second over the held-out runs (as drawn), the chatter.
+    #[serde(default)]
+    pub reversals_per_s: f64,
+    /// The largest |power| over the held-out runs, %.
+    #[serde(default)]
+    pub peak_power_pct: f64,
 }
 
 /// The held-out check of a robust tune: the tuned gains and the LQR baseline on scenarios the
 /// swarm never saw (drawn with another seed).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct HeldOut {
     /// Held-out scenarios.
     pub scenarios: usize,
@@ -516,6 +682,9 @@ pub struct HeldOut {
     pub tuned_beats_lqr: bool,
     /// Whether the result keeps the LQR gains because the swarm's did not beat them.
     pub kept_lqr: bool,
+    /// The criteria the swarm's gains failed ([`failed_criteria`]); empty when they were kept.
+    #[serde(default)]
+    pub failed_criteria: Vec<String>,
 }
 
 /// The held-out figures of `gains`.
@@ -529,7 +698,7 @@ pub fn held_out_figures(
     use rayon::prelude::*;
     let dur = settings.margin_duration_s;
     let limit = settings.margin_push_limit_deg_s;
-    let runs: Vec<(ScenarioOutcome, f64)> = scenarios
+    let runs: Vec<(ScenarioOutcome, f64, f64)> = scenarios
         .par_iter()
         .map(|s| {
             let run = run_scenario(setup, s, gains, dur);
@@ -540,9 +709,11 @@ pub fn held_out_figures(
             (
                 run,
                 max_push(setup, &calm, s.push_time_s, limit, gains, dur),
+                delay_margin_ms(setup, settings, &calm, gains),
             )
         })
         .collect();
+    let worst_push = runs.iter().map(|r| r.1).fold(f64::INFINITY, f64::min);
     let m = margins(params, setup, settings, gains);
     let push = settings.spread.push_deg_s;
     let nominal = *params;
@@ -569,31 +740,61 @@ pub fn held_out_figures(
         params.battery_mv - bisect(span, 10.0, |down| battery_ok(params.battery_mv - down))
     };
     HeldOutFigures {
-        falls: runs.iter().filter(|(r, _)| r.fall_s.is_some()).count(),
-        worst_max_push_deg_s: runs.iter().map(|r| r.1).fold(f64::INFINITY, f64::min),
+        falls: runs.iter().filter(|r| r.0.fall_s.is_some()).count(),
+        worst_max_push_deg_s: worst_push,
         worst_estimate_drift_deg: runs
             .iter()
-            .map(|(r, _)| r.estimate_drift_deg.abs())
+            .map(|r| r.0.estimate_drift_deg.abs())
             .fold(0.0, f64::max),
         max_drift_counts_per_min: m.max_drift_counts_per_min,
         min_battery_mv,
         worst_cost: runs
             .iter()
-            .map(|(r, _)| r.cost)
+            .map(|r| r.0.cost)
             .fold(f64::NEG_INFINITY, f64::max),
+        worst_push_deg_s: worst_push,
+        delay_margin_ms: runs.iter().map(|r| r.2).fold(f64::INFINITY, f64::min),
+        reversals_per_s: runs.iter().map(|r| r.0.reversals_per_s).fold(0.0, f64::max),
+        peak_power_pct: runs.iter().map(|r| r.0.peak_power_pct).fold(0.0, f64::max),
     }
 }
 
-/// Whether `tuned` is at least as good as `lqr` on falls and the worst push, and better on the
-/// worst push, the drift survived or the battery.
-pub fn beats(tuned: &HeldOutFigures, lqr: &HeldOutFigures) -> bool {
-    let as_good =
-        tuned.falls <= lqr.falls && tuned.worst_max_push_deg_s >= lqr.worst_max_push_deg_s;
-    let better = tuned.worst_max_push_deg_s > lqr.worst_max_push_deg_s + 1.0
+/// The criteria on which `tuned` loses to `lqr` on the held-out set, by name: `falls` (more
+/// falls), `worst_push_deg_s` (a smaller worst-case push survived), `delay_margin_ms` (a smaller
+/// delay margin), `reversals_per_s` (more chatter); or `no_better` when it loses on none but is
+/// better on none either (better: a worst push more than 1 deg/s larger, a delay margin more
+/// than a bisection step larger, 1 % less chatter, 1 % more drift survived, a battery 10 mV
+/// flatter, or fewer falls). Empty: the swarm's gains are kept.
+pub fn failed_criteria(tuned: &HeldOutFigures, lqr: &HeldOutFigures) -> Vec<String> {
+    let mut failed = Vec::new();
+    if tuned.falls > lqr.falls {
+        failed.push("falls");
+    }
+    if tuned.worst_push_deg_s < lqr.worst_push_deg_s {
+        failed.push("worst_push_deg_s");
+    }
+    if tuned.delay_margin_ms < lqr.delay_margin_ms {
+        failed.push("delay_margin_ms");
+    }
+    if tuned.reversals_per_s > lqr.reversals_per_s {
+        failed.push("reversals_per_s");
+    }
+    let better = tuned.worst_push_deg_s > lqr.worst_push_deg_s + 1.0
+        || tuned.delay_margin_ms > lqr.delay_margin_ms + DELAY_MARGIN_STEP_MS
+        || tuned.reversals_per_s < lqr.reversals_per_s * 0.99
         || tuned.max_drift_counts_per_min > lqr.max_drift_counts_per_min * 1.01
         || tuned.min_battery_mv < lqr.min_battery_mv - 10.0
         || tuned.falls < lqr.falls;
-    as_good && better
+    if failed.is_empty() && !better {
+        failed.push("no_better");
+    }
+    failed.into_iter().map(String::from).collect()
+}
+
+/// Whether the swarm's gains are kept: at least as good as `lqr` on falls, worst-case push,
+/// delay margin and chatter, and better on something ([`failed_criteria`] is empty).
+pub fn beats(tuned: &HeldOutFigures, lqr: &HeldOutFigures) -> bool {
+    failed_criteria(tuned, lqr).is_empty()
 }
 
 /// How to find the gains.
@@ -672,6 +873,9 @@ pub struct RobotTuneOutcome {
     /// Convergence history (PSO).
     #[serde(skip)]
     pub history: Vec<HistoryPoint>,
+    /// Physics steps of 1 ms simulated (swarm, held-out check and margins; see
+    /// [`physics_steps_so_far`]).
+    pub physics_steps: u64,
     /// Wall-clock time, s.
     pub wall_s: f64,
 }
@@ -782,6 +986,7 @@ pub fn tune_with(
     observer: &mut impl optim::Observer,
 ) -> Result<RobotTuneOutcome, RobustError> {
     let started = Instant::now();
+    let steps_before = physics_steps_so_far();
     let settings = &inputs.settings;
     let params = &inputs.params;
     let setup = CostSetup::new(&inputs.lqr, settings, &inputs.deployed);
@@ -813,10 +1018,11 @@ pub fn tune_with(
     let flat_cost = crate::control::tune::cost_is_flat(&history);
     let held_out = if robust && method == RobotMethod::Pso && settings.held_out_scenarios > 0 {
         let seed = inputs.held_out_seed();
-        let unseen = draw_scenarios(params, &settings.spread, settings.held_out_scenarios, seed);
+        let unseen = held_out_scenarios(params, settings, seed);
         let tuned = held_out_figures(params, &setup, settings, &unseen, &gains);
         let base = held_out_figures(params, &setup, settings, &unseen, &lqr_gains);
-        let tuned_beats_lqr = beats(&tuned, &base);
+        let failed = failed_criteria(&tuned, &base);
+        let tuned_beats_lqr = failed.is_empty();
         if !tuned_beats_lqr {
             gains = lqr_gains;
         }
@@ -827,6 +1033,7 @@ pub fn tune_with(
             lqr: base,
             tuned_beats_lqr,
             kept_lqr: !tuned_beats_lqr,
+            failed_criteria: failed,
         })
     } else {
         None
@@ -862,6 +1069,7 @@ pub fn tune_with(
         flat_cost,
         loop_period_ms: inputs.deployed.timing.simulated_period_ms(),
         history,
+        physics_steps: physics_steps_so_far() - steps_before,
         wall_s: started.elapsed().as_secs_f64(),
     })
 }

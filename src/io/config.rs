@@ -170,6 +170,10 @@ pub struct RunSettings {
     pub initial_pitch_deg: f64,
     /// Size of `--push`: a sudden change of the pitch rate, deg/s.
     pub push_rate_deg_s: f64,
+    /// A shift of the gyro's offset between the program's calibration and its start, counts
+    /// (≈ deg/s): the error the calibration leaves (a warming gyro), which the program's EMA
+    /// then has to follow. 0 by default.
+    pub gyro_offset_error_counts: f64,
 }
 
 impl Default for RunSettings {
@@ -179,6 +183,7 @@ impl Default for RunSettings {
             fall_angle_deg: 30.0,
             initial_pitch_deg: 1.0,
             push_rate_deg_s: 20.0,
+            gyro_offset_error_counts: 0.0,
         }
     }
 }
@@ -1263,6 +1268,13 @@ impl Config {
                 "run.push_rate_deg_s",
                 r.push_rate_deg_s,
                 "must be finite",
+            ));
+        }
+        if !(r.gyro_offset_error_counts.is_finite() && r.gyro_offset_error_counts.abs() <= 100.0) {
+            return Err(invalid(
+                "run.gyro_offset_error_counts",
+                r.gyro_offset_error_counts,
+                "must be a finite number of counts in -100..=100",
             ));
         }
         if let Some(g) = &self.gyro {

@@ -62,6 +62,15 @@ pub struct Margins {
     pub max_drift_counts_per_min: f64,
     /// The length of the margin runs, s.
     pub duration_s: f64,
+    /// The largest output delay the gains hold the nominal robot with, ms (robot tunes).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delay_margin_ms: Option<f64>,
+    /// Power reversals per second on the nominal scenario (robot tunes).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reversals_per_s: Option<f64>,
+    /// The largest |power| on the nominal scenario, % (robot tunes).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub peak_power_pct: Option<f64>,
 }
 
 /// A tune result (`result.toml`), schema [`RESULT_SCHEMA`].

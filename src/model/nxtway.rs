@@ -76,6 +76,9 @@ pub struct NxtwayParams {
     pub pwm_scale_v_per_mv: f64,
     /// The PWM mapping's offset, V (default 0.625).
     pub pwm_offset_v: f64,
+    /// The body's pitch inertia relative to the rod's `M L²/3` (1 for every robot file; the
+    /// robust tuner's scenarios draw it to model an error in the belief).
+    pub pitch_inertia_scale: f64,
 }
 
 impl NxtwayParams {
@@ -100,6 +103,7 @@ impl NxtwayParams {
             battery_mv: 8000.0,
             pwm_scale_v_per_mv: PWM_SCALE_V_PER_MV,
             pwm_offset_v: PWM_OFFSET_V,
+            pitch_inertia_scale: 1.0,
         }
     }
 
@@ -125,6 +129,7 @@ impl NxtwayParams {
             battery_mv: r.battery_mv,
             pwm_scale_v_per_mv: r.pwm_scale_v_per_mv,
             pwm_offset_v: r.pwm_offset_v,
+            pitch_inertia_scale: 1.0,
         }
     }
 
@@ -138,9 +143,9 @@ impl NxtwayParams {
         self.wheel_mass_kg * self.wheel_radius_m.powi(2) / 2.0
     }
 
-    /// Jpsi = M L²/3, the body's pitch inertia, kg m².
+    /// Jpsi = M L²/3 (times `pitch_inertia_scale`), the body's pitch inertia, kg m².
     pub fn body_pitch_inertia_kg_m2(&self) -> f64 {
-        self.body_mass_kg * self.com_to_axle().powi(2) / 3.0
+        self.pitch_inertia_scale * self.body_mass_kg * self.com_to_axle().powi(2) / 3.0
     }
 
     /// Jphi = M (W² + D²)/12, the body's yaw inertia, kg m².

@@ -149,7 +149,7 @@ pub fn run_deployed(
         }),
         gyro,
         gyro_seed: config.virtual_brick.seed ^ if pendulum { 0x7275_6e00 } else { 0x6e78_7477 },
-        offset_shift_counts: 0.0,
+        offset_shift_counts: settings.gyro_offset_error_counts,
     };
     let timing = loop_timing(config, settings);
     let setup = DriveSetup {

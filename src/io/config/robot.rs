@@ -263,6 +263,51 @@ pub struct Spread {
     pub push_min_s: f64,
     /// Latest push, s.
     pub push_max_s: f64,
+    /// Relative spread of L, the centre of mass's height above the axle.
+    pub com_height_rel: f64,
+    /// Relative spread of the body's pitch inertia (about the rod's `M L²/3`).
+    pub pitch_inertia_rel: f64,
+    /// Largest output delay added to `run.overhead_ms`, ms (drawn uniformly from 0).
+    pub output_delay_max_ms: f64,
+    /// Largest loop jitter, ms: a scenario draws its jitter from 0 to this, and each loop's
+    /// output then comes up to that much later still.
+    pub loop_jitter_ms: f64,
+    /// Largest chance per loop of an overrun (a scenario draws its chance from 0 to this).
+    pub overrun_probability: f64,
+    /// Largest overrun, ms: that loop's output and the next loop come this much late.
+    pub overrun_max_ms: f64,
+}
+
+impl Spread {
+    /// The spread widened by `factor` (the held-out set's, `held_out_spread`): every half-width
+    /// times `factor` (relative ones kept below 0.9, the chance at most 1), the battery's range
+    /// extended downwards (a flatter battery; the fresh cells' top stays), the push times kept.
+    pub fn widened(&self, factor: f64) -> Spread {
+        let rel = |v: f64| (v * factor).min(0.89);
+        Spread {
+            battery_min_mv: (self.battery_max_mv
+                - factor * (self.battery_max_mv - self.battery_min_mv))
+                .max(1.0),
+            battery_max_mv: self.battery_max_mv,
+            mass_rel: rel(self.mass_rel),
+            motor_inertia_rel: rel(self.motor_inertia_rel),
+            motor_constant_rel: rel(self.motor_constant_rel),
+            resistance_rel: rel(self.resistance_rel),
+            friction_rel: rel(self.friction_rel),
+            gyro_offset_counts: self.gyro_offset_counts * factor,
+            gyro_drift_counts_per_min: self.gyro_drift_counts_per_min * factor,
+            initial_tilt_deg: self.initial_tilt_deg * factor,
+            push_deg_s: self.push_deg_s * factor,
+            push_min_s: self.push_min_s,
+            push_max_s: self.push_max_s,
+            com_height_rel: rel(self.com_height_rel),
+            pitch_inertia_rel: rel(self.pitch_inertia_rel),
+            output_delay_max_ms: self.output_delay_max_ms * factor,
+            loop_jitter_ms: self.loop_jitter_ms * factor,
+            overrun_probability: (self.overrun_probability * factor).min(1.0),
+            overrun_max_ms: self.overrun_max_ms * factor,
+        }
+    }
 }
 
 impl Default for Spread {
@@ -281,6 +326,12 @@ impl Default for Spread {
             push_deg_s: 120.0,
             push_min_s: 0.5,
             push_max_s: 2.0,
+            com_height_rel: 0.1,
+            pitch_inertia_rel: 0.2,
+            output_delay_max_ms: 2.0,
+            loop_jitter_ms: 1.0,
+            overrun_probability: 0.01,
+            overrun_max_ms: 4.0,
         }
     }
 }
@@ -321,6 +372,17 @@ pub struct RobustSettings {
     pub held_out_seed: Option<u64>,
     /// The scenarios' spread.
     pub spread: Spread,
+    /// The held-out set's spread is the training spread times this (at least 1); when above 1,
+    /// every third held-out scenario's output delay lies beyond the training range.
+    pub held_out_spread: f64,
+    /// Cost per (power reversal per second) of a run: chatter, which a real robot's gears and
+    /// battery punish, added to the quadratic cost.
+    pub reversal_penalty_per_reversal_per_s: f64,
+    /// The largest output delay the delay-margin bisection tries, ms.
+    pub delay_margin_limit_ms: f64,
+    /// A delay-margin run holds when it does not fall and |pitch| stays below this over its
+    /// last quarter, deg (a loop made unstable by the delay limit-cycles or falls).
+    pub delay_margin_settled_pitch_deg: f64,
     /// The swarm's evaluation budget (one evaluation = one gain vector on every scenario).
     pub evaluations: u64,
     /// Seed of the scenario draws and of the swarm.
@@ -359,6 +421,10 @@ impl Default for RobustSettings {
             held_out_scenarios: 12,
             held_out_seed: None,
             spread: Spread::default(),
+            held_out_spread: 1.5,
+            reversal_penalty_per_reversal_per_s: 0.0,
+            delay_margin_limit_ms: 40.0,
+            delay_margin_settled_pitch_deg: 2.0,
             evaluations: 2000,
             seed: 1,
             variant: Variant::A,
@@ -411,6 +477,11 @@ impl RobustSettings {
                 self.margin_drift_limit_counts_per_min,
             ),
             ("spread.battery_min_mv", self.spread.battery_min_mv),
+            ("delay_margin_limit_ms", self.delay_margin_limit_ms),
+            (
+                "delay_margin_settled_pitch_deg",
+                self.delay_margin_settled_pitch_deg,
+            ),
         ];
         for (key, v) in positives {
             if !(v.is_finite() && v > 0.0) {
@@ -431,6 +502,13 @@ impl RobustSettings {
             ("spread.initial_tilt_deg", s.initial_tilt_deg),
             ("spread.push_deg_s", s.push_deg_s),
             ("spread.push_min_s", s.push_min_s),
+            ("spread.output_delay_max_ms", s.output_delay_max_ms),
+            ("spread.loop_jitter_ms", s.loop_jitter_ms),
+            ("spread.overrun_max_ms", s.overrun_max_ms),
+            (
+                "reversal_penalty_per_reversal_per_s",
+                self.reversal_penalty_per_reversal_per_s,
+            ),
         ];
         for (key, v) in non_negatives {
             if !(v.is_finite() && v >= 0.0) {
@@ -443,11 +521,34 @@ impl RobustSettings {
             ("spread.motor_constant_rel", s.motor_constant_rel),
             ("spread.resistance_rel", s.resistance_rel),
             ("spread.friction_rel", s.friction_rel),
+            ("spread.com_height_rel", s.com_height_rel),
+            ("spread.pitch_inertia_rel", s.pitch_inertia_rel),
         ];
         for (key, v) in relatives {
             if !(v.is_finite() && (0.0..0.9).contains(&v)) {
                 return Err(bad(key, format!("{v:?}"), "must be in [0, 0.9)"));
             }
+        }
+        if !(s.overrun_probability.is_finite() && (0.0..=1.0).contains(&s.overrun_probability)) {
+            return Err(bad(
+                "spread.overrun_probability",
+                format!("{:?}", s.overrun_probability),
+                "must be in [0, 1]",
+            ));
+        }
+        if !(self.held_out_spread.is_finite() && (1.0..=10.0).contains(&self.held_out_spread)) {
+            return Err(bad(
+                "held_out_spread",
+                format!("{:?}", self.held_out_spread),
+                "must be in [1, 10] (the held-out set is at least as wide as the training set)",
+            ));
+        }
+        if self.delay_margin_limit_ms > 1000.0 {
+            return Err(bad(
+                "delay_margin_limit_ms",
+                format!("{:?}", self.delay_margin_limit_ms),
+                "must be at most 1000 ms",
+            ));
         }
         if !(s.battery_max_mv.is_finite() && s.battery_max_mv >= s.battery_min_mv) {
             return Err(bad(
