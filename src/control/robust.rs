@@ -287,6 +287,8 @@ pub struct ScenarioOutcome {
     pub peak_power_pct: f64,
     /// The largest |pitch| at the loops of the run's last quarter, deg.
     pub late_peak_pitch_deg: f64,
+    /// The largest |power| the program set in the run's last quarter, %.
+    pub late_peak_power_pct: f64,
     /// Physics steps of 1 ms simulated after the start.
     pub physics_steps: u64,
 }
@@ -332,6 +334,7 @@ pub fn run_scenario(
     let (mut quad, mut z) = (0.0, 0.0);
     let late_from_s = 0.75 * duration_s;
     let mut late_peak = 0.0f64;
+    let mut late_power = 0i32;
     let out = drive_timed(
         &Plant::Nxtway(scenario.params),
         &Program::Servo(*gains),
@@ -343,6 +346,7 @@ pub fn run_scenario(
         &mut |l| {
             if l.t_s >= late_from_s {
                 late_peak = late_peak.max(l.state[1].abs());
+                late_power = late_power.max(l.output.power.abs());
             }
             let x = &l.state;
             let v = l.voltage_v;
@@ -379,6 +383,7 @@ pub fn run_scenario(
         reversals_per_s,
         peak_power_pct: f64::from(out.power.max_power),
         late_peak_pitch_deg: late_peak.to_degrees(),
+        late_peak_power_pct: f64::from(late_power),
         physics_steps,
     }
 }
@@ -499,10 +504,12 @@ pub struct Margins {
 }
 
 /// The bisection step of the delay margins, ms.
-pub const DELAY_MARGIN_STEP_MS: f64 = 0.25;
+pub const DELAY_MARGIN_STEP_MS: f64 = 0.5;
 
 /// Whether `gains` hold `base` (run as given but for its extra output delay, `extra_ms`) over
-/// `dur`: no fall, and |pitch| below `delay_margin_settled_pitch_deg` over the last quarter.
+/// `dur`: no fall, and over the last quarter |pitch| below `delay_margin_settled_pitch_deg` and
+/// the power never at ±100 % (a loop the delay made unstable limit-cycles against saturation,
+/// or falls).
 fn holds_with_delay(
     setup: &CostSetup,
     settings: &RobustSettings,
@@ -519,7 +526,9 @@ fn holds_with_delay(
         ..*base
     };
     let run = run_scenario(setup, &sc, gains, dur);
-    run.fall_s.is_none() && run.late_peak_pitch_deg < settings.delay_margin_settled_pitch_deg
+    run.fall_s.is_none()
+        && run.late_peak_pitch_deg < settings.delay_margin_settled_pitch_deg
+        && run.late_peak_power_pct < 100.0
 }
 
 /// The delay margin of `gains` on `base`: the largest output delay, ms, from the loop's reading

@@ -380,8 +380,9 @@ pub struct RobustSettings {
     pub reversal_penalty_per_reversal_per_s: f64,
     /// The largest output delay the delay-margin bisection tries, ms.
     pub delay_margin_limit_ms: f64,
-    /// A delay-margin run holds when it does not fall and |pitch| stays below this over its
-    /// last quarter, deg (a loop made unstable by the delay limit-cycles or falls).
+    /// A delay-margin run holds when it does not fall and, over its last quarter, |pitch| stays
+    /// below this, deg, and the power off ±100 % (a loop made unstable by the delay limit-cycles
+    /// against saturation, or falls).
     pub delay_margin_settled_pitch_deg: f64,
     /// The swarm's evaluation budget (one evaluation = one gain vector on every scenario).
     pub evaluations: u64,
@@ -422,7 +423,7 @@ impl Default for RobustSettings {
             held_out_seed: None,
             spread: Spread::default(),
             held_out_spread: 1.5,
-            reversal_penalty_per_reversal_per_s: 0.0,
+            reversal_penalty_per_reversal_per_s: 3000.0,
             delay_margin_limit_ms: 40.0,
             delay_margin_settled_pitch_deg: 2.0,
             evaluations: 2000,
