@@ -666,7 +666,7 @@ pub struct HeldOutFigures {
     /// extra delay replaced by the bisection's), ms ([`delay_margin_ms`]).
     #[serde(default)]
     pub delay_margin_ms: f64,
-    /// The most power reversals per second over the held-out runs (as drawn), the chatter.
+    /// The mean power reversals per second over the held-out runs (as drawn): the chatter.
     #[serde(default)]
     pub reversals_per_s: f64,
     /// The largest |power| over the held-out runs, %.
@@ -763,7 +763,8 @@ pub fn held_out_figures(
             .fold(f64::NEG_INFINITY, f64::max),
         worst_push_deg_s: worst_push,
         delay_margin_ms: runs.iter().map(|r| r.2).fold(f64::INFINITY, f64::min),
-        reversals_per_s: runs.iter().map(|r| r.0.reversals_per_s).fold(0.0, f64::max),
+        reversals_per_s: runs.iter().map(|r| r.0.reversals_per_s).sum::<f64>()
+            / runs.len().max(1) as f64,
         peak_power_pct: runs.iter().map(|r| r.0.peak_power_pct).fold(0.0, f64::max),
     }
 }
