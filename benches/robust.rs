@@ -5,15 +5,22 @@
 //! - `robust_tune`: a test-sized `tune --robust` (200 evaluations × 8 scenarios, 4 held-out
 //!   scenarios, 5 s margin runs), swarm, held-out check and margins included.
 //!
+//! - `seed_kernel`: the seed's laned kernel on one sweep of 156 particles (the unit: one
+//!   particle advanced one 0.1 ms Euler step), in the same run for comparison with the
+//!   NXTway-GS driver's ns per 1 ms physics step (`scenario`: criterion's elements/s are
+//!   physics steps there, particle-steps here).
+//!
 //! Run on 1 and 2 threads with `RAYON_NUM_THREADS=1 cargo bench --bench robust`.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use nxtbal::control::cost::{evaluate_batch, Cost};
 use nxtbal::control::robust::{
-    draw_scenarios, run_scenario, tune_with, CostSetup, RobotMethod, RobotTuneInputs,
+    draw_scenarios, run_scenario, tune_with, CostSetup, RobotMethod, RobotTuneInputs, Scenario,
 };
 use nxtbal::control::servo::LqrDesign;
 use nxtbal::io::config::Config;
 use nxtbal::model::nxtway::RobotConfig;
+use nxtbal::model::{Gains, SimSetup};
 use nxtbal::workflows::run_sim::deployed_loop;
 use std::hint::black_box;
 
@@ -40,6 +47,33 @@ fn benches(c: &mut Criterion) {
     g.throughput(Throughput::Elements(steps));
     g.bench_function("servo_4s", |b| {
         b.iter(|| run_scenario(&setup, &scenario, black_box(&lqr), 4.0))
+    });
+    // The same robot without the timing errors (delay, jitter, overruns) a scenario draws.
+    let plain = Scenario {
+        timing: Default::default(),
+        ..scenario
+    };
+    g.bench_function("servo_4s_no_timing_error", |b| {
+        b.iter(|| run_scenario(&setup, &plain, black_box(&lqr), 4.0))
+    });
+    g.finish();
+
+    let seed = Config::seed();
+    let seed_setup = SimSetup::from_config(&seed);
+    let seed_cost = Cost::from_config(&seed);
+    let swarm: Vec<Gains> = (0..156)
+        .map(|i| {
+            let f = i as f64 / 155.0;
+            Gains::state_feedback(25000.0 * f, 1000.0 * (1.0 - f))
+        })
+        .collect();
+    let mut out = vec![0.0; swarm.len()];
+    let mut g = c.benchmark_group("seed_kernel");
+    g.throughput(Throughput::Elements(
+        seed_setup.steps() as u64 * swarm.len() as u64,
+    ));
+    g.bench_function("sweep_156_particle_steps", |b| {
+        b.iter(|| evaluate_batch(&seed_setup, &seed_cost, black_box(&swarm), &mut out))
     });
     g.finish();
 

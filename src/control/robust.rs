@@ -2,8 +2,10 @@
 //! as deployed.
 //!
 //! A [`Scenario`] is one thing a real robot meets: a battery voltage, its physical parameters
-//! off by a few per cent, a gyro whose offset shifts after calibration and drifts, an initial
-//! tilt and a push (an impulse on the body). [`draw_scenarios`] draws a set with a seeded RNG
+//! off by a few per cent (masses, Jm, Kt/Kb, Rm, friction, the centre of mass's height, the pitch
+//! inertia), a gyro whose offset shifts after calibration and drifts, an initial tilt, a push (an
+//! impulse on the body), and the loop's timing: an output delay beyond `run.overhead_ms`, jitter
+//! and occasional overruns ([`TimingError`]). [`draw_scenarios`] draws a set with a seeded RNG
 //! (xoshiro256++), before the swarm runs, so a seed gives bit-identical gains with any thread
 //! count.
 //!
@@ -13,14 +15,18 @@
 //! wheel-speed filter, the loop period and overhead, whole-percent PWM with battery compensation,
 //! the nonlinear robot. The cost of gains on one scenario ([`scenario_cost`]) is the quadratic
 //! cost `∫ (x'Qx + u'Ru) dt` of the true state, plus a penalty per second of saturated PWM,
-//! squashed below the fall penalty; a fall costs between the fall penalty and twice it, more the
-//! earlier it falls. The cost is never NaN.
+//! plus `reversal_penalty_per_reversal_per_s` per power reversal per second (chatter), squashed
+//! below the fall penalty; a fall costs between the fall penalty and twice it, more the earlier
+//! it falls. The cost is never NaN.
 //!
 //! [`RobustProblem`] takes the worst cost (the default), a high quantile or the mean over a
 //! scenario set ([`Aggregate`]); [`tune_with`] runs the LQR design or the swarm, reports the
-//! nominal and worst-case costs and the [`Margins`], and checks a robust answer on held-out
-//! scenarios against the LQR baseline ([`HeldOut`]): if it does not beat the baseline, the LQR
-//! gains are kept, so a robust result is never worse than the LQR one.
+//! nominal and worst-case costs and the [`Margins`] (the delay margin among them,
+//! [`delay_margin_ms`]), and checks a robust answer on held-out scenarios, drawn from a spread
+//! `held_out_spread` times wider ([`held_out_scenarios`]), against the LQR baseline
+//! ([`HeldOut`]): unless it is at least as good on falls, worst-case push, delay margin and
+//! chatter and better on something ([`failed_criteria`]), the LQR gains are kept, so a robust
+//! result is never worse than the LQR one on what it reports.
 //!
 //! The settings come from an optional `[robot.tune]` table of the robot file
 //! ([`RobustSettings`]; every key has a default):
@@ -35,6 +41,10 @@
 //! duration_s = 4.0            # tuning runs
 //! fall_penalty = 1.0e7        # a fall costs 1e7..2e7, any upright run less than 1e7
 //! saturation_penalty_per_s = 1.0e5
+//! reversal_penalty_per_reversal_per_s = 3000.0   # chatter
+//! held_out_spread = 1.5       # the held-out set's spread: the training one times this
+//! delay_margin_limit_ms = 40.0
+//! delay_margin_settled_pitch_deg = 2.0
 //! # q = [1.0, 6.0e5, 1.0, 1.0, 400.0]   # default: [robot.lqr].q, and r likewise
 //! [robot.tune.spread]
 //! battery_min_mv = 6500.0
@@ -44,6 +54,12 @@
 //! gyro_drift_counts_per_min = 30.0
 //! initial_tilt_deg = 5.0      # the program does not know it: its pitch starts at 0
 //! push_deg_s = 120.0          # a push that changes the pitch rate by up to ±120 deg/s
+//! com_height_rel = 0.1        # ±10 % of L, the centre of mass's height above the axle
+//! pitch_inertia_rel = 0.2     # ±20 % of the pitch inertia M L²/3
+//! output_delay_max_ms = 2.0   # output delay beyond run.overhead_ms, 0..2 ms
+//! loop_jitter_ms = 1.0        # each loop's output up to a drawn 0..1 ms later still
+//! overrun_probability = 0.01  # a drawn 0..1 % chance per loop of an overrun ...
+//! overrun_max_ms = 4.0        # ... of a drawn 0..4 ms
 //! ```
 
 use crate::control::deployed::ProgramSettings;
