@@ -710,6 +710,9 @@ pub struct HeldOut {
     /// The criteria the swarm's gains failed ([`failed_criteria`]); empty when they were kept.
     #[serde(default)]
     pub failed_criteria: Vec<String>,
+    /// The swarm's gains `[k_f, k_i]`, kept or not.
+    #[serde(default)]
+    pub swarm_gains: [f64; 5],
 }
 
 /// The held-out figures of `gains`.
@@ -1049,6 +1052,7 @@ pub fn tune_with(
         let base = held_out_figures(params, &setup, settings, &unseen, &lqr_gains);
         let failed = failed_criteria(&tuned, &base);
         let tuned_beats_lqr = failed.is_empty();
+        let swarm_gains = gains;
         if !tuned_beats_lqr {
             gains = lqr_gains;
         }
@@ -1060,6 +1064,7 @@ pub fn tune_with(
             tuned_beats_lqr,
             kept_lqr: !tuned_beats_lqr,
             failed_criteria: failed,
+            swarm_gains,
         })
     } else {
         None
