@@ -550,7 +550,7 @@ fn holds_with_delay(
 /// The delay margin of `gains` on `base`: the largest output delay, ms, from the loop's reading
 /// to the power taking effect (the loop's `run.overhead_ms` in whole steps plus an extra delay
 /// found by bisection in the deployed loop, to within [`DELAY_MARGIN_STEP_MS`], up to
-/// `delay_margin_limit_ms`) with which they still hold it ([`holds_with_delay`], over
+/// `delay_margin_limit_ms`) with which they still hold it (no fall, no late saturation, over
 /// `margin_duration_s`); 0 if they do not hold it even without extra delay.
 pub fn delay_margin_ms(
     setup: &CostSetup,
