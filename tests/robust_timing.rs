@@ -367,3 +367,63 @@ fn bad_timing_spreads_name_their_key() {
         assert!(err.contains(key), "{key}: {err}");
     }
 }
+
+#[test]
+fn cli_tune_robust_states_the_criteria_in_json_and_result_toml() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data/nxtway-gs.toml");
+    let config = path.to_str().unwrap();
+    let mut args = vec![
+        "tune", "--robust", "--config", config, "--json", "--out", "t",
+    ];
+    for set in [
+        "robot.tune.evaluations=30",
+        "robot.tune.scenarios=3",
+        "robot.tune.held_out_scenarios=2",
+        "robot.tune.margin_duration_s=2.0",
+        "robot.tune.margin_push_limit_deg_s=400.0",
+    ] {
+        args.extend(["--set", set]);
+    }
+    let json = common::run_json(dir.path(), &args);
+    assert!(
+        json["physics_steps"].as_u64().unwrap() >= 30 * 3 * 4000,
+        "{json}"
+    );
+    assert!(json["wall_s"].as_f64().unwrap() > 0.0);
+    let h = &json["held_out"];
+    for side in ["tuned", "lqr"] {
+        for key in [
+            "worst_push_deg_s",
+            "delay_margin_ms",
+            "reversals_per_s",
+            "peak_power_pct",
+        ] {
+            assert!(h[side][key].is_number(), "held_out.{side}.{key}: {json}");
+        }
+    }
+    let failed = h["failed_criteria"].as_array().unwrap();
+    assert_eq!(
+        h["kept_lqr"].as_bool().unwrap(),
+        !failed.is_empty(),
+        "{json}"
+    );
+    let text = std::fs::read_to_string(dir.path().join("t/result.toml")).unwrap();
+    let result: toml::Table = toml::from_str(&text).unwrap();
+    let held = result["held_out"]
+        .as_table()
+        .expect("result.toml has [held_out]");
+    assert_eq!(
+        held["tuned"]["delay_margin_ms"].as_float(),
+        h["tuned"]["delay_margin_ms"].as_f64()
+    );
+    assert_eq!(
+        held["failed_criteria"].as_array().unwrap().len(),
+        failed.len()
+    );
+    assert_eq!(
+        held["seed"].to_string().trim_matches('"'),
+        h["seed"].to_string()
+    );
+    assert!(result["margins"]["delay_margin_ms"].as_float().is_some());
+}

@@ -249,11 +249,24 @@ fn robot_result(config: &Config, outcome: &RobotTuneOutcome) -> TuneResult {
         super::tune::swarm_details(&mut details, row, row.params.swarm_size);
     }
     r.method_details = Some(details);
-    r.held_out = outcome
-        .held_out
-        .as_ref()
-        .and_then(|h| toml::Table::try_from(h).ok());
+    r.held_out = outcome.held_out.as_ref().map(held_out_table);
     r
+}
+
+/// The held-out check as a `result.toml` table. TOML's integers are i64: a held-out seed above
+/// `i64::MAX` (the one derived from `seed` usually is) is written as a decimal string.
+fn held_out_table(h: &nxtbal::control::robust::HeldOut) -> toml::Table {
+    let mut table = toml::Table::try_from(nxtbal::control::robust::HeldOut {
+        seed: 0,
+        ..h.clone()
+    })
+    .unwrap_or_default();
+    let seed = match i64::try_from(h.seed) {
+        Ok(v) => toml::Value::Integer(v),
+        Err(_) => toml::Value::String(h.seed.to_string()),
+    };
+    table.insert("seed".into(), seed);
+    table
 }
 
 fn write_outputs(
