@@ -63,12 +63,16 @@ fn write_config_creates_a_missing_file_from_the_template_and_keeps_its_comments(
         .assert()
         .success();
     let text = std::fs::read_to_string(dir.path().join("robot.toml")).unwrap();
-    // Every comment line of the template is still there.
+    // Every comment line of the template is still there, but for the commented `# [gyro]`
+    // header, which is now the live table's (with its comment in the same column).
     for line in nxtbal::io::config::NXTWAY_CONFIG_TOML
         .lines()
         .filter(|l| l.starts_with('#'))
     {
-        assert!(text.contains(line), "lost {line:?}");
+        match line.strip_prefix("# [gyro]") {
+            Some(rest) => assert!(text.contains(&format!("[gyro]  {rest}")), "{text}"),
+            None => assert!(text.contains(line), "lost {line:?}"),
+        }
     }
     let c = Config::load(&dir.path().join("robot.toml"), &[]).unwrap();
     let offset = c.gyro.and_then(|g| g.offset_counts).unwrap();
