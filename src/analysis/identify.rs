@@ -4,7 +4,7 @@
 //! The open-loop robot is unstable, so the record is cut into short windows (0.3 s by default).
 //! In each window the NXTway-GS plant ([`crate::model::nxtway::FastModel`], nonlinear, 1 ms RK4)
 //! starts from the logged state — the wheel angle from the encoders, the pitch from the program's
-//! own estimate corrected for the gyro offset error — and is driven by the LOGGED power (through
+//! own estimate corrected for the gyro offset error — and is driven by the logged power (through
 //! the PWM mapping at the logged battery, `output delay` ms late). The predicted encoder angle
 //! (shaft relative to body) and gyro rate are compared with the logged ones.
 //!
@@ -14,9 +14,9 @@
 //! gyro's drift (counts/min, a nuisance) and the pitch at the record's start (a nuisance: the
 //! program starts its integral at 0). Each window adds three nuisance
 //! parameters: its wheel-angle offset (the encoders' whole degrees), wheel rate and pitch rate at
-//! its start. The output delay is whole ms: from the file's delay the search walks to the best
-//! (up to [`IdentifySetup::max_delay_ms`]) and widens until the 95 % likelihood-ratio bound is
-//! crossed on both sides; the delays within the bound are its interval.
+//! its start. The output delay is a global too, of any fraction of a ms (the 1 ms step a loop's
+//! voltage arrives in is integrated in two parts), in 0..=[`IdentifySetup::max_delay_ms`]; its
+//! cost is not convex, so the full fit starts from the best of one step at every whole ms.
 //!
 //! The solver is a Levenberg–Marquardt on forward-difference Jacobians (every window's nuisance
 //! columns from one simulation each, the windows being independent). Windows with a push or a
@@ -24,7 +24,7 @@
 //! median are dropped and the fit repeated. A parameter's 95 % interval comes from the wider of
 //! `s² (JᵀJ)⁻¹` (white residuals) and the windows' sandwich (residuals correlated within a
 //! window; the windows' disagreement as the measure); it is *determined* when the interval's
-//! half-width is at most [`DETERMINED_RELATIVE`] of its value (the delay: of the value, and not
+//! half-width is at most [`DETERMINED_RELATIVE`] of its value (the delay: that or 0.5 ms, and not
 //! reaching the search's end; the gyro offset error: at most 0.5 count). Where the model errs
 //! the intervals are still optimistic: on the virtual brick a 95 % interval of the motor inertia
 //! (±6 %) was seen to miss the truth by 3 %.
