@@ -12,6 +12,9 @@ pub const OK: Status = 0x00;
 pub const NO_MORE_HANDLES: Status = 0x81;
 /// No space.
 pub const NO_SPACE: Status = 0x82;
+/// No more files: the file table is full (`NOMOREFILES`, 0x8300 in firmware 1.29's
+/// `modules.h`, of which the loader replies with the high byte).
+pub const NO_MORE_FILES: Status = 0x83;
 /// End of file.
 pub const END_OF_FILE: Status = 0x85;
 /// File not found (also "no more files" for FIND NEXT).
@@ -33,6 +36,14 @@ pub const FILE_BUSY: Status = 0x8B;
 
 /// How many handles the firmware has.
 pub const MAX_HANDLES: usize = 16;
+
+/// Most files the flash holds at once: LEGO firmware 1.29's `MAX_FILES` (`d_loader.c`,
+/// `FILETABLE_SIZE - 1`, with `FILETABLE_SIZE = (2 * SECTORSIZE) / 4` = 128 pointers in
+/// `d_loader.h`; the last entry holds the file-system version). `dLoaderAvailFileNo` refuses a
+/// new file with `NOMOREFILES` when the table's last file slot (less one per non-data file still
+/// being written) is taken; a file being written counts here from its OPEN WRITE, so the rule
+/// is the same: at most 127 files, those being written included.
+pub const MAX_FILES: usize = 127;
 
 /// The longest file name, characters (a 20-byte field with its NUL).
 pub const MAX_NAME_LEN: usize = 19;
@@ -157,6 +168,11 @@ impl Flash {
         }
     }
 
+    /// Files on the flash, those being written included.
+    pub fn file_count(&self) -> usize {
+        self.files.iter().flatten().count()
+    }
+
     /// Slots in the file table, used or free (for tests: churn must not grow it).
     pub fn file_slots(&self) -> usize {
         self.files.len()
@@ -188,6 +204,7 @@ impl Flash {
         let old_reserved = match old {
             Some(i) if self.is_open(i) => return Err(FILE_BUSY),
             Some(i) => self.files[i].as_ref().map_or(0, |f| f.reserved),
+            None if self.file_count() >= MAX_FILES => return Err(NO_MORE_FILES),
             None => 0,
         };
         // Check the space before removing the old copy, so a failed put keeps it.
@@ -233,6 +250,10 @@ impl Flash {
         }
         if self.find(name).is_some() {
             return Err(FILE_EXISTS);
+        }
+        // The loader checks the table (dLoaderAvailFileNo) before the space.
+        if self.file_count() >= MAX_FILES {
+            return Err(NO_MORE_FILES);
         }
         let size = size as usize;
         if size > self.free_bytes() {
@@ -431,6 +452,40 @@ mod tests {
         }
         assert_eq!(f.file_slots(), 2);
         assert_eq!(f.contents("keep.txt"), Some(&b"k"[..]));
+    }
+
+    #[test]
+    fn the_file_table_holds_what_firmware_1_29_holds() {
+        // MAX_FILES from d_loader.c/d_loader.h (lego-1.29): FILETABLE_SIZE (2 * 256) / 4 = 128
+        // pointers, the last one the version entry.
+        assert_eq!(MAX_FILES, (2 * 256) / 4 - 1);
+        let mut f = Flash::new(1_000_000);
+        for i in 0..MAX_FILES - 1 {
+            f.put(&format!("f{i}.txt"), b"x").unwrap();
+        }
+        // The last slot, taken by a file being written: it counts from its OPEN WRITE.
+        let h = f.open_write("last.rxe", 2, false, false).unwrap();
+        assert_eq!(f.file_count(), MAX_FILES);
+        assert_eq!(
+            f.open_write("one_more.txt", 1, false, false),
+            Err(NO_MORE_FILES)
+        );
+        assert_eq!(
+            f.open_write("one_more.log", 1, false, true),
+            Err(NO_MORE_FILES)
+        );
+        assert_eq!(f.put("one_more.txt", b"y"), Err(NO_MORE_FILES));
+        // Replacing a file that is there needs no new slot; the table's state is unchanged.
+        f.put("f0.txt", b"new").unwrap();
+        assert_eq!(f.contents("f0.txt"), Some(&b"new"[..]));
+        assert_eq!(f.open_handles(), 1);
+        // Closed short, the file being written goes, and its slot is free again.
+        f.close(h).unwrap();
+        assert_eq!(f.file_count(), MAX_FILES - 1);
+        f.put("one_more.txt", b"y").unwrap();
+        assert_eq!(f.put("two_more.txt", b"y"), Err(NO_MORE_FILES));
+        f.delete("f1.txt").unwrap();
+        f.put("two_more.txt", b"y").unwrap();
     }
 
     #[test]

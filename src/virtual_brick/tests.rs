@@ -422,3 +422,21 @@ fn random_telegrams_never_panic_and_replies_are_well_formed() {
         }
     }
 }
+
+#[test]
+fn open_write_past_the_firmwares_file_table_is_no_more_files() {
+    // 127 files (lego-1.29 d_loader.c MAX_FILES), then OPEN WRITE answers 0x83 with the handle
+    // byte zero (the loader's NOMOREFILES, 0x8300 in modules.h), as a client sees it.
+    let mut fw = brick();
+    for i in 0..fs::MAX_FILES {
+        fw.flash_mut().put(&format!("f{i}.txt"), b"x").unwrap();
+    }
+    let open = [&[0x01, 0x81][..], &name20("more.txt"), &4u32.to_le_bytes()].concat();
+    assert_eq!(cmd(&mut fw, &open), vec![0x02, 0x81, 0x83, 0x00]);
+    let linear = [&[0x01, 0x89][..], &name20("more.rxe"), &4u32.to_le_bytes()].concat();
+    assert_eq!(cmd(&mut fw, &linear), vec![0x02, 0x89, 0x83, 0x00]);
+    // DELETE frees a slot.
+    let delete = [&[0x01, 0x85][..], &name20("f3.txt")].concat();
+    assert_eq!(cmd(&mut fw, &delete)[2], 0x00);
+    assert_eq!(cmd(&mut fw, &open)[2], 0x00);
+}
