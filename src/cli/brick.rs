@@ -484,7 +484,7 @@ fn info(config: &ConfigArgs, brick: &BrickArgs, json: bool) -> anyhow::Result<()
         });
         println!("{j}");
     } else {
-        println!("name              {}", dev.name);
+        println!("name              {}", printable(&dev.name));
         println!("bluetooth address {address}");
         println!("firmware          {firmware} (protocol {protocol})");
         println!("battery           {battery_mv} mV");

@@ -410,7 +410,10 @@ fn run_and_fetch(
 
 /// A CSV line that is not two integers.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("line {line} of the brick's CSV is {text:?}, not two whole numbers separated by a comma")]
+#[error(
+    "line {line} of the brick's CSV is \"{}\", not two whole numbers separated by a comma",
+    crate::nxt::brick::printable(.text)
+)]
 pub struct CsvError {
     /// 1-based line number.
     pub line: usize,

@@ -34,18 +34,30 @@ pub fn transfer_deadline(base: Duration, total_bytes: usize) -> Duration {
     base + Duration::from_secs_f64(TRANSFER_S_PER_KIB * total_bytes as f64 / 1024.0)
 }
 
-/// `name` with control characters (escape, CR, BEL…) and other non-printable characters
-/// escaped as `\u{..}`/`\n`-style sequences, for printing names a brick reported.
-pub fn printable(name: &str) -> String {
-    name.chars()
+/// `text` a brick sent (a device, file or program name, mailbox text, a CSV line), made safe to
+/// print: control characters (escape, CR, BEL, C1 controls…), the invisible format characters
+/// that reorder or hide text (bidirectional overrides and isolates, zero-width characters, the
+/// byte-order mark) and the backslash are escaped as `\u{..}`/`\n`-style sequences; everything
+/// else is kept. The one escaping function for whatever a brick sends, wherever it is printed
+/// (text and errors; JSON is escaped by serde).
+pub fn printable(text: &str) -> String {
+    text.chars()
         .map(|c| {
-            if c.is_control() || c == '\\' {
+            if c.is_control() || c == '\\' || is_invisible_format(c) {
                 c.escape_default().to_string()
             } else {
                 c.to_string()
             }
         })
         .collect()
+}
+
+/// Unicode format characters that change how the text around them shows (Trojan-source style).
+fn is_invisible_format(c: char) -> bool {
+    matches!(
+        c,
+        '\u{200B}'..='\u{200F}' | '\u{202A}'..='\u{202E}' | '\u{2060}'..='\u{2069}' | '\u{FEFF}'
+    )
 }
 
 /// Short wait used to drain a late reply after a timeout, ms.
@@ -61,7 +73,7 @@ pub enum BrickError {
     #[error(transparent)]
     Protocol(#[from] ProtocolError),
     /// A name the brick reported cannot be used as a local file name.
-    #[error("unsafe file name {name:?} from the brick: {reason}")]
+    #[error("unsafe file name \"{}\" from the brick: {reason}", printable(.name))]
     UnsafeName {
         /// The name as reported.
         name: String,
@@ -69,7 +81,7 @@ pub enum BrickError {
         reason: &'static str,
     },
     /// A file transfer moved fewer bytes than expected.
-    #[error("transfer of {name:?} stopped at {done_bytes} of {total_bytes} bytes: {reason}")]
+    #[error("transfer of \"{}\" stopped at {done_bytes} of {total_bytes} bytes: {reason}", printable(.name))]
     Transfer {
         /// The brick file name.
         name: String,
@@ -89,7 +101,7 @@ pub enum BrickError {
         polls: usize,
     },
     /// A transfer that did not finish within its overall deadline.
-    #[error("transfer of {name:?} stopped at {done_bytes} of {total_bytes} bytes: it did not finish within its deadline of {deadline_s:.0} s; the link is too slow or the brick stalls")]
+    #[error("transfer of \"{}\" stopped at {done_bytes} of {total_bytes} bytes: it did not finish within its deadline of {deadline_s:.0} s; the link is too slow or the brick stalls", printable(.name))]
     Deadline {
         /// The brick file name.
         name: String,
@@ -101,7 +113,7 @@ pub enum BrickError {
         deadline_s: f64,
     },
     /// A size the brick reported that no NXT can hold.
-    #[error("the brick reports {name:?} as {size_bytes} bytes, more than an NXT's {NXT_FLASH_BYTES}-byte flash can hold; it is misbehaving (nothing was transferred)")]
+    #[error("the brick reports \"{}\" as {size_bytes} bytes, more than an NXT's {NXT_FLASH_BYTES}-byte flash can hold; it is misbehaving (nothing was transferred)", printable(.name))]
     ImpossibleSize {
         /// The brick file name.
         name: String,
@@ -1412,6 +1424,30 @@ mod tests {
         assert!(brick.get_input_values(4).is_err());
         assert!(brick.message_write(0, &[b'x'; 59]).is_err());
         s.assert_done();
+    }
+
+    #[test]
+    fn printable_escapes_what_a_terminal_would_act_on() {
+        // ESC [ 2 J clears the screen, ESC ] 0 ; retitles the window, BEL rings, CR overwrites.
+        assert_eq!(printable("\u{1b}[2Jx"), "\\u{1b}[2Jx");
+        assert_eq!(
+            printable("a\u{1b}]0;pwned\u{7}b"),
+            "a\\u{1b}]0;pwned\\u{7}b"
+        );
+        assert_eq!(printable("ok\r\nfake"), "ok\\r\\nfake");
+        assert_eq!(printable("\u{9b}31m"), "\\u{9b}31m", "the C1 CSI");
+        // Right-to-left override and a zero-width space: invisible, so shown.
+        assert_eq!(printable("a\u{202e}b\u{200b}c"), "a\\u{202e}b\\u{200b}c");
+        // A backslash is escaped too, so an escape in the output is never ambiguous.
+        assert_eq!(printable("a\\u{1b}"), "a\\\\u{1b}");
+        // Plain names, spaces and non-ASCII letters are kept as they are.
+        assert_eq!(printable("Gyro Log.txt"), "Gyro Log.txt");
+        assert_eq!(printable("Größe é"), "Größe é");
+        let e = BrickError::UnsafeName {
+            name: "x\u{1b}[31m".into(),
+            reason: "r",
+        };
+        assert!(!e.to_string().contains('\u{1b}'), "{e}");
     }
 
     #[test]

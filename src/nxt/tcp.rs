@@ -248,8 +248,8 @@ impl TcpTransport {
                 && !LINK_KINDS.iter().any(|k| k.as_bytes().starts_with(&got))
             {
                 return Err(TransportError::Framing(format!(
-                    "nxt-server handshake reply {:?} is neither \"usb\" nor \"bluetooth\"",
-                    String::from_utf8_lossy(&got)
+                    "nxt-server handshake reply \"{}\" is neither \"usb\" nor \"bluetooth\"",
+                    super::brick::printable(&String::from_utf8_lossy(&got))
                 )));
             }
             let remaining = deadline.saturating_duration_since(Instant::now());

@@ -61,7 +61,8 @@ pub struct BrickSample {
     pub battery_mv: u16,
     /// Power set (host loop) or reported by the first motor (program), %.
     pub power: i32,
-    /// `host-loop`, the running program's name, or `stopped`.
+    /// `host-loop`, the running program's name (escaped: [`crate::nxt::brick::printable`]), or
+    /// `stopped`.
     pub program_state: String,
     /// The phase the program last reported (`calibrating`, `balancing`, `fallen`; the host loop:
     /// `balancing`, after the host's calibration); empty while it has reported none (a program
@@ -241,7 +242,8 @@ pub fn run_on_brick(
             }
             None => {
                 let state = match b.current_program_name() {
-                    Ok(Some(name)) => name,
+                    // The brick's text, escaped before the status line or run.csv shows it.
+                    Ok(Some(name)) => crate::nxt::brick::printable(&name),
                     Ok(None) => {
                         program_ended = true;
                         "stopped".into()
