@@ -5,8 +5,17 @@
 //! that make its motor turn impossibly fast or its battery read 65,535 mV.
 
 use assert_cmd::Command;
+use nxtbal::io::config::Config;
+use nxtbal::nxc::upload::{install, InstallError};
+use nxtbal::nxt::brick::{Brick, BrickError};
+use nxtbal::nxt::protocol::BrickStatus;
+use nxtbal::nxt::tcp::{TcpAddr, TcpTransport};
+use nxtbal::nxt::transport::{Transport, TransportError};
+use nxtbal::virtual_brick::{Firmware, VirtualBrick};
 use std::io::{Read, Write};
 use std::net::TcpListener;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 mod common;
@@ -108,4 +117,165 @@ fn brick_info_and_ls_escape_what_the_brick_names() {
         );
     }
     server.join().unwrap();
+}
+
+/// A link that cuts the first OPEN READ reply (the verification's read-back: deploy opens
+/// nothing else for reading) to its first `keep` bytes.
+struct TruncatingLink {
+    inner: Box<dyn Transport>,
+    keep: usize,
+    done: bool,
+}
+
+impl Transport for TruncatingLink {
+    fn send(&mut self, telegram: &[u8]) -> Result<(), TransportError> {
+        self.inner.send(telegram)
+    }
+    fn recv(&mut self, timeout: Duration) -> Result<Vec<u8>, TransportError> {
+        let mut r = self.inner.recv(timeout)?;
+        if !self.done && r.len() == 8 && r[..3] == [0x02, 0x80, 0x00] {
+            r.truncate(self.keep);
+            self.done = true;
+        }
+        Ok(r)
+    }
+    fn max_telegram_len(&self) -> usize {
+        self.inner.max_telegram_len()
+    }
+    fn describe(&self) -> String {
+        "truncating".into()
+    }
+}
+
+/// A program-shaped file (the RXE header, then filler) of `len` bytes.
+fn test_rxe(len: usize) -> Vec<u8> {
+    let mut b = b"MindstormsNXT\0\x00\x06".to_vec();
+    b.extend((0..len - 16).map(|i| (i * 7 % 251) as u8));
+    b
+}
+
+/// `run --brick` starts the program by START PROGRAM, which the brick refuses (0xC0, "data
+/// contains out-of-range values", as the firmware answers a name it cannot find) once the copy
+/// is gone.
+fn can_start(link: Box<dyn Transport>, name: &str) -> Result<(), BrickError> {
+    Brick::new(link).start_program(name)
+}
+
+#[test]
+fn a_truncated_open_read_reply_closes_its_handle_and_the_copy_is_deleted() {
+    let rxe = test_rxe(1200);
+    let vb = VirtualBrick::new(&Config::seed().virtual_brick);
+    let mut brick = Brick::new(Box::new(TruncatingLink {
+        inner: Box::new(vb.another_link()),
+        keep: 4,
+        done: false,
+    }));
+    // No way to reconnect: the handle the cut reply carried is what frees the file.
+    let e = install(&mut brick, "nxtbal.rxe", &rxe, &mut |_, _, _| {}).unwrap_err();
+    let msg = e.to_string();
+    assert!(matches!(e, InstallError::Unverified { .. }), "{msg}");
+    assert!(msg.contains("the unverified copy was deleted"), "{msg}");
+    let fw = vb.firmware();
+    assert_eq!(fw.flash().contents("nxtbal.rxe"), None);
+    assert_eq!(
+        fw.flash().open_handles(),
+        0,
+        "the cut reply's handle is closed"
+    );
+    drop(fw);
+    let e = can_start(Box::new(vb.another_link()), "nxtbal.rxe").unwrap_err();
+    assert_eq!(e.status(), Some(BrickStatus::IllegalValue), "{e}");
+}
+
+/// The served virtual brick on 127.0.0.1, for the tests that need a session to end.
+struct Served {
+    port: u16,
+    firmware: Arc<Mutex<Firmware>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Served {
+    fn start() -> Served {
+        let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+        let port = listener.local_addr().unwrap().port();
+        let firmware = Arc::new(Mutex::new(Firmware::new(&Config::seed().virtual_brick)));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (fw, st) = (firmware.clone(), stop.clone());
+        let thread = std::thread::spawn(move || {
+            nxtbal::virtual_brick::server::serve(listener, fw, st, |_| {}).unwrap();
+        });
+        Served {
+            port,
+            firmware,
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    fn link(&self) -> Box<dyn Transport> {
+        let addr = TcpAddr {
+            host: "127.0.0.1".into(),
+            port: self.port,
+        };
+        Box::new(TcpTransport::connect(&addr, Duration::from_secs(5)).unwrap())
+    }
+}
+
+impl Drop for Served {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+#[test]
+fn a_reply_cut_before_its_handle_is_freed_by_reconnecting_then_deleted() {
+    let rxe = test_rxe(1200);
+    let served = Served::start();
+    let mut brick = Brick::new(Box::new(TruncatingLink {
+        inner: served.link(),
+        keep: 3,
+        done: false,
+    }));
+    // Without a way to reconnect the file stays busy, and the error says how to remove it.
+    let e = install(&mut brick, "nxtbal.rxe", &rxe, &mut |_, _, _| {}).unwrap_err();
+    let msg = e.to_string();
+    assert!(
+        msg.contains("an unverified copy of nxtbal.rxe remains")
+            && msg.contains("nxtbal brick rm nxtbal.rxe"),
+        "{msg}"
+    );
+    drop(brick);
+
+    let served = Served::start();
+    let mut brick = Brick::new(Box::new(TruncatingLink {
+        inner: served.link(),
+        keep: 3,
+        done: false,
+    }));
+    let e = nxtbal::nxc::upload::install_reconnecting(
+        &mut brick,
+        "nxtbal.rxe",
+        &rxe,
+        &mut |_, _, _| {},
+        &mut || Some(Brick::new(served.link())),
+    )
+    .unwrap_err();
+    let msg = e.to_string();
+    assert!(matches!(e, InstallError::Unverified { .. }), "{msg}");
+    assert!(msg.contains("was deleted after reconnecting"), "{msg}");
+    assert_eq!(
+        served
+            .firmware
+            .lock()
+            .unwrap()
+            .flash()
+            .contents("nxtbal.rxe"),
+        None
+    );
+    let e = can_start(served.link(), "nxtbal.rxe").unwrap_err();
+    assert_eq!(e.status(), Some(BrickStatus::IllegalValue), "{e}");
 }

@@ -222,9 +222,11 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
             bar.set_position(done as u64);
         },
         &mut || {
+            // A new in-process brick would be another brick, with an empty flash.
             args.brick
                 .open(&config)
                 .ok()
+                .filter(|c| c.virtual_brick.is_none())
                 .map(|c| Brick::new(c.transport))
         },
     );

@@ -156,6 +156,27 @@ fn brick_step(step: impl Into<String>) -> impl FnOnce(BrickError) -> InstallErro
     move |source| InstallError::Brick { step, source }
 }
 
+/// A link that was closed to reconnect: every call fails as a dropped link does.
+struct Closed(String);
+
+impl crate::nxt::transport::Transport for Closed {
+    fn send(&mut self, _: &[u8]) -> Result<(), crate::nxt::transport::TransportError> {
+        Err(crate::nxt::transport::TransportError::Disconnected)
+    }
+    fn recv(
+        &mut self,
+        _: std::time::Duration,
+    ) -> Result<Vec<u8>, crate::nxt::transport::TransportError> {
+        Err(crate::nxt::transport::TransportError::Disconnected)
+    }
+    fn describe(&self) -> String {
+        self.0.clone()
+    }
+}
+
+/// DELETEs tried after reconnecting while the file is still busy, 100 ms apart.
+const REDELETE_ATTEMPTS: usize = 5;
+
 /// Installs `rxe` as `name` with no way to reconnect; see [`install_reconnecting`].
 pub fn install(
     brick: &mut Brick,
@@ -167,7 +188,10 @@ pub fn install(
 }
 
 /// Deletes a copy of `name` that was not verified, reconnecting once (`reconnect`) if the link
-/// dropped. Says what happened, for the error message.
+/// dropped or the file is busy: a handle this session cannot name holds it open (an OPEN READ
+/// reply cut short before its handle byte), and a brick closes a host's handles when its link
+/// goes (the firmware on a USB disconnect, the served virtual brick when a session ends).
+/// Says what happened, for the error message.
 fn remove_unverified(
     brick: &mut Brick,
     name: &str,
@@ -182,11 +206,24 @@ fn remove_unverified(
         Ok(()) => return "was deleted".into(),
         Err(e) => e,
     };
-    if matches!(err, BrickError::Transport(_)) {
+    if matches!(err, BrickError::Transport(_)) || err.status() == Some(BrickStatus::FileBusy) {
+        // The old link goes first: a USB brick takes one host at a time, and its end is what
+        // closes the handle this session cannot name.
+        let old = std::mem::replace(brick, Brick::new(Box::new(Closed(brick.describe()))));
+        drop(old);
         if let Some(fresh) = reconnect() {
             *brick = fresh;
-            if gone(brick.delete(name)).is_ok() {
-                return "was deleted after reconnecting".into();
+            // The old session's end may reach the brick after the new one's first request.
+            for attempt in 0..REDELETE_ATTEMPTS {
+                match gone(brick.delete(name)) {
+                    Ok(()) => return "was deleted after reconnecting".into(),
+                    Err(e) if e.status() == Some(BrickStatus::FileBusy) => {
+                        if attempt + 1 < REDELETE_ATTEMPTS {
+                            std::thread::sleep(std::time::Duration::from_millis(100));
+                        }
+                    }
+                    Err(_) => break,
+                }
             }
         }
     }

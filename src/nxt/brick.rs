@@ -245,6 +245,27 @@ impl Brick {
     /// Sends `command` wanting a reply, waits for it and checks it (type, opcode echo, status,
     /// length). Returns the whole reply telegram.
     pub fn request(&mut self, command: &Command) -> Result<Vec<u8>, BrickError> {
+        let reply = self.exchange(command)?;
+        self.check(command, reply)
+    }
+
+    /// Checks `reply` to `command` as [`Brick::request`] does.
+    fn check(&mut self, command: &Command, reply: Vec<u8>) -> Result<Vec<u8>, BrickError> {
+        if let Err(e) = protocol::check_reply(command.opcode(), &reply) {
+            if matches!(
+                e,
+                ProtocolError::WrongOpcode { .. } | ProtocolError::Malformed { .. }
+            ) {
+                // Probably a stale reply (alone, or glued to ours by TCP); ours may still come.
+                self.maybe_stale = true;
+            }
+            return Err(e.into());
+        }
+        Ok(reply)
+    }
+
+    /// Sends `command` wanting a reply and returns the reply unchecked.
+    fn exchange(&mut self, command: &Command) -> Result<Vec<u8>, BrickError> {
         let telegram = command.encode(true)?;
         if self.maybe_stale {
             // A reply that missed its timeout may still be queued; drop it so replies stay in
@@ -262,16 +283,6 @@ impl Brick {
                 return Err(e.into());
             }
         };
-        if let Err(e) = protocol::check_reply(command.opcode(), &reply) {
-            if matches!(
-                e,
-                ProtocolError::WrongOpcode { .. } | ProtocolError::Malformed { .. }
-            ) {
-                // Probably a stale reply (alone, or glued to ours by TCP); ours may still come.
-                self.maybe_stale = true;
-            }
-            return Err(e.into());
-        }
         Ok(reply)
     }
 
@@ -572,9 +583,27 @@ impl Brick {
         self.simple(Command::DeleteUserFlash)
     }
 
-    /// OPEN READ: handle and file size.
+    /// OPEN READ: handle and file size. A reply cut short after its handle byte (`02 80 00 h`,
+    /// fewer than 8 bytes) is an error, but the brick did open `h`: it is closed before the
+    /// error returns, so the file is not left busy (a later DELETE would fail).
     pub fn open_read(&mut self, name: &str) -> Result<OpenReply, BrickError> {
-        let r = self.request(&Command::OpenRead { name: name.into() })?;
+        let command = Command::OpenRead { name: name.into() };
+        let raw = self.exchange(&command)?;
+        let carried = match raw.as_slice() {
+            [0x02, op, 0x00, handle, ..] if *op == opcode::OPEN_READ => Some(*handle),
+            _ => None,
+        };
+        let r = match self.check(&command, raw) {
+            Ok(r) => r,
+            Err(e) => {
+                if let (Some(handle), BrickError::Protocol(ProtocolError::Malformed { .. })) =
+                    (carried, &e)
+                {
+                    let _ = self.close(handle);
+                }
+                return Err(e);
+            }
+        };
         Ok(OpenReply::decode_reply(opcode::OPEN_READ, &r)?)
     }
 
