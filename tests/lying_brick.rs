@@ -279,3 +279,176 @@ fn a_reply_cut_before_its_handle_is_freed_by_reconnecting_then_deleted() {
     let e = can_start(served.link(), "nxtbal.rxe").unwrap_err();
     assert_eq!(e.status(), Some(BrickStatus::IllegalValue), "{e}");
 }
+
+/// Runs `args` in `dir` on the in-process virtual brick, `--write-config f.toml` on a file
+/// `nxtbal init` wrote (`model`); returns the output, and checks that the file is untouched.
+fn refused(dir: &std::path::Path, model: &str, args: &[&str]) -> std::process::Output {
+    let file = dir.join("f.toml");
+    nxtbal()
+        .current_dir(dir)
+        .args(["init", "f.toml", "--model", model])
+        .assert()
+        .success();
+    let before = std::fs::read(&file).unwrap();
+    let out = nxtbal()
+        .current_dir(dir)
+        .args(args)
+        .args([
+            "--brick",
+            "sim",
+            "--config",
+            "f.toml",
+            "--write-config",
+            "f.toml",
+        ])
+        .timeout(Duration::from_secs(120))
+        .output()
+        .unwrap();
+    assert_eq!(
+        std::fs::read(&file).unwrap(),
+        before,
+        "{args:?} changed the file: {out:?}"
+    );
+    out
+}
+
+fn stderr(out: &std::process::Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+/// Data rows of a CSV with a header line.
+fn rows(path: &std::path::Path) -> usize {
+    std::fs::read_to_string(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .lines()
+        .count()
+        - 1
+}
+
+#[test]
+fn wild_encoders_are_not_stored_and_the_csv_is_kept() {
+    // The hidden motor turns 100,000 deg/s: 1,000 deg per 10 ms sample, where an NXT motor
+    // turns at most 92 (plausible::MAX_MOTOR_SPEED_DEG_S, 1,500 deg/s, over the sample and
+    // the link's jitter).
+    let dir = tempfile::tempdir().unwrap();
+    let out = refused(
+        dir.path(),
+        "seed",
+        &[
+            "motor-test",
+            "--out",
+            "out",
+            "--set",
+            "virtual.motor.no_load_speed_deg_s=100000",
+        ],
+    );
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("nothing was stored in f.toml")
+            && err.contains("the encoder moved")
+            && err.contains("an NXT motor turns at most 1500 deg/s"),
+        "{err}"
+    );
+    let csv = dir.path().join("out/motor_test.csv");
+    assert!(
+        err.contains("the record is kept in out/motor_test.csv"),
+        "{err}"
+    );
+    // The whole capture: 10 s at 10 ms.
+    assert_eq!(rows(&csv), 1001);
+
+    // A robot file's DC motors with a hidden back-EMF a fiftieth of a real one.
+    let dir = tempfile::tempdir().unwrap();
+    let out = refused(
+        dir.path(),
+        "nxtway",
+        &[
+            "motor-test",
+            "--out",
+            "out",
+            "--set",
+            "virtual.robot.back_emf_v_s_rad=0.01",
+        ],
+    );
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("nothing was stored in f.toml") && err.contains("the encoder moved"),
+        "{err}"
+    );
+    assert!(rows(&dir.path().join("out/motor_test.csv")) > 100);
+}
+
+#[test]
+fn a_65535_mv_battery_is_not_stored() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = refused(
+        dir.path(),
+        "seed",
+        &[
+            "motor-test",
+            "--out",
+            "out",
+            "--set",
+            "virtual.battery_mv=65535",
+        ],
+    );
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("nothing was stored in f.toml")
+            && err.contains("a battery of 65535 mV")
+            && err.contains("3000..=10500 mV"),
+        "{err}"
+    );
+    assert_eq!(rows(&dir.path().join("out/motor_test.csv")), 1001);
+}
+
+#[test]
+fn a_gyro_on_the_adc_rail_is_not_stored() {
+    // A port that reads 1023 every time is refused before the record (gyro-idle's own check
+    // for a port with nothing plugged in); a hidden gyro whose offset sits by the rail reads
+    // 1022 and 1023 at random, passes that check, but not the limit.
+    let on_the_rail = [
+        "--set",
+        "virtual.gyro.offset_counts=1022.6",
+        "--set",
+        "virtual.gyro.noise_std_counts=0.3",
+    ];
+    let dir = tempfile::tempdir().unwrap();
+    let out = refused(
+        dir.path(),
+        "seed",
+        &[
+            &["gyro-idle", "--out", "out", "--samples", "40"][..],
+            &on_the_rail,
+        ]
+        .concat(),
+    );
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("nothing was stored in f.toml")
+            && err.contains(" is 1023 counts: a gyro at rest reads 1..=1022")
+            && err.contains("the record is kept in out/gyro_idle.csv"),
+        "{err}"
+    );
+    assert_eq!(rows(&dir.path().join("out/gyro_idle.csv")), 40);
+
+    // calibrate: HTWay's rule accepts readings one count apart, whose mean is on the rail.
+    let dir = tempfile::tempdir().unwrap();
+    let out = refused(
+        dir.path(),
+        "seed",
+        &[&["calibrate"][..], &on_the_rail].concat(),
+    );
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("nothing was stored in f.toml")
+            && err.contains("the gyro offset is 1022.")
+            && err.contains("a gyro at rest reads 1..=1022"),
+        "{err}"
+    );
+}

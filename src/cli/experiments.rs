@@ -13,6 +13,7 @@ use nxtbal::nxt::brick::Brick;
 use nxtbal::workflows::calibrate::{calibrate, CalibrateOptions};
 use nxtbal::workflows::gyro_idle::{self, GyroIdleOptions, GyroRecord};
 use nxtbal::workflows::motor_test::{self, IdentifyOptions, MotorRecord, MotorTestOptions};
+use nxtbal::workflows::plausible::{self, Implausible};
 use nxtbal::workflows::{parse_motor_port, parse_sensor_port, CaptureError};
 use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
 use std::fs::File;
@@ -113,6 +114,29 @@ pub fn capture_failed(err: CaptureError, csv: &Path, motors: &str) -> anyhow::Er
             csv.display()
         ),
     })
+}
+
+/// What a measurement past its plausibility limit ([`plausible`]) means: with `--write-config`
+/// (`store`), an error (exit 1) saying that nothing was stored, which value broke which limit
+/// and where the captured record is kept (`kept`); without it, a warning.
+fn refuse_implausible(
+    err: &Implausible,
+    store: Option<&Path>,
+    kept: Option<&Path>,
+) -> anyhow::Result<()> {
+    let kept = kept.map_or(String::new(), |p| {
+        format!("; the record is kept in {}", p.display())
+    });
+    match store {
+        Some(path) => anyhow::bail!(
+            "nothing was stored in {}: {err}. The brick or its link is misbehaving{kept}",
+            path.display()
+        ),
+        None => {
+            eprintln!("warning: {err}. The brick or its link is misbehaving{kept}");
+            Ok(())
+        }
+    }
 }
 
 /// The on-brick name of a logging program of `kind` (`motor_test` -> `nxtbal_motor.rxe`): its
@@ -484,6 +508,17 @@ fn motor_test_dc(
     };
     let config_motor = DcMotorParams::from_nxtway(robot);
     let report = motor_test::identify_with(&capture, &config_motor, added.as_ref());
+    // What the brick reported, against what an NXT can: the battery, every encoder step, and
+    // the speed the stored constants give at full power.
+    let implausible = plausible::motor_capture(&capture)
+        .and_then(|()| match report.trusted() {
+            Some(_) => plausible::speed(
+                "the DC fit's steady speed at full power",
+                report.saturations.fitted_speed_deg_s,
+            ),
+            None => Ok(()),
+        })
+        .err();
     let t: Vec<f64> = capture.records.iter().map(|r| r.t_s).collect();
     let (period_ms_mean, period_ms_jitter) = nxtbal::analysis::period_stats_ms(&t);
     let fitted = Fitted {
@@ -501,7 +536,7 @@ fn motor_test_dc(
     let [svg, png] =
         motor_chart(&capture.records, args.port, &fitted, false).write(dir, "motor_test")?;
     let stored = match (&args.write_config, report.trusted()) {
-        (Some(path), Some(id)) => {
+        (Some(path), Some(id)) if implausible.is_none() => {
             let settings: Vec<Setting> = [
                 ("back_emf_v_s_rad", id.back_emf_v_s_rad),
                 ("torque_constant_n_m_a", id.torque_constant_n_m_a),
@@ -664,7 +699,10 @@ fn motor_test_dc(
                     .join(", ")
             );
         }
-        print_files(&[csv_path, json_path, png, svg]);
+        print_files(&[csv_path.clone(), json_path, png, svg]);
+    }
+    if let Some(e) = &implausible {
+        refuse_implausible(e, args.write_config.as_deref(), Some(&csv_path))?;
     }
     if let (Some(path), None) = (&args.write_config, stored) {
         let why = report
@@ -803,11 +841,18 @@ pub fn motor_test(args: &MotorTestArgs) -> anyhow::Result<()> {
     };
     let [svg, png] =
         motor_chart(&capture.records, args.port, &fitted, true).write(&dir, "motor_test")?;
+    let (speed, accel) = match args.saturation_from {
+        SaturationFrom::Fit => (report.fitted_speed_deg_s, report.fitted_max_accel_deg_s2),
+        SaturationFrom::Differences => (report.max_velocity_deg_s, report.max_accel_deg_s2),
+    };
+    // What the brick reported, against what an NXT can: the battery, every encoder step, and
+    // the speed that would be stored.
+    if let Err(e) = plausible::motor_capture(&capture)
+        .and_then(|()| plausible::speed("actuator.max_velocity_deg_s", speed))
+    {
+        refuse_implausible(&e, args.write_config.as_deref(), Some(&csv_path))?;
+    }
     if let Some(path) = &args.write_config {
-        let (speed, accel) = match args.saturation_from {
-            SaturationFrom::Fit => (report.fitted_speed_deg_s, report.fitted_max_accel_deg_s2),
-            SaturationFrom::Differences => (report.max_velocity_deg_s, report.max_accel_deg_s2),
-        };
         update_or_create_config(
             path,
             template,
@@ -1041,6 +1086,13 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
             )
         })?
     };
+    if let Err(e) = plausible::gyro(
+        records
+            .iter()
+            .map(|r| (r.tick_ms as f64 / 1000.0, r.raw_counts)),
+    ) {
+        refuse_implausible(&e, args.write_config.as_deref(), Some(&csv_path))?;
+    }
     let report = gyro_idle::analyse(&records, loop_period_ms / 1000.0);
     // Measured first; only then the in-process virtual brick's own gyro, beside it.
     let truth =
@@ -1297,6 +1349,9 @@ pub fn calibrate_cmd(args: &CalibrateArgs) -> anyhow::Result<()> {
             noise_std_counts: g.noise_std_counts,
             drift_counts_per_min: g.drift_counts_per_min,
         });
+    if let Err(e) = plausible::gyro_offset(cal.offset_counts) {
+        refuse_implausible(&e, args.write_config.as_deref(), None)?;
+    }
     if let Some(path) = &args.write_config {
         update_or_create_config(
             path,

@@ -9,6 +9,7 @@ pub mod calibrate;
 pub mod connect;
 pub mod gyro_idle;
 pub mod motor_test;
+pub mod plausible;
 pub mod run_brick;
 pub mod run_nxtway;
 pub mod run_sim;
