@@ -349,3 +349,248 @@ fn the_rxe_check_never_panics() {
         let _ = nxtbal::nxc::nbc::check_rxe(&bytes);
     }
 }
+
+// --- Issue 20 item 7: the loader with a bounded VM run, the server's splitter, the result file.
+
+/// Most instructions one frame can run: the frame's VM budget over the cheapest class, plus the
+/// instruction that overruns it (`vm::timing`: an overrun is finished and charged to the next
+/// frames).
+fn most_per_frame(costs: &nxtbal::vm::timing::CostTable) -> u64 {
+    let cheapest = costs.costs_us.iter().copied().fold(f64::INFINITY, f64::min);
+    (costs.frame_budget_us() / cheapest).ceil() as u64 + 1
+}
+
+#[test]
+fn mutated_programs_load_or_fail_and_run_bounded() {
+    use nxtbal::vm::{io::HeadlessIo, io::HeadlessSettings, rxe::Program, Status, Vm, VmSettings};
+    use std::sync::Arc;
+    // Real programs from nbc (tests/vm/fixtures), mutated a few bytes at a time so that most
+    // still load and run into what the mutation broke.
+    let seeds: [&[u8]; 4] = [
+        include_bytes!("vm/fixtures/arith.rxe"),
+        include_bytes!("vm/fixtures/tasks.rxe"),
+        include_bytes!("vm/fixtures/strings.rxe"),
+        include_bytes!("vm/fixtures/memory.rxe"),
+    ];
+    const MAX_INSTRUCTIONS: u64 = 2_000;
+    const MAX_MS: u32 = 50;
+    let settings = VmSettings::default();
+    let bound = MAX_INSTRUCTIONS + most_per_frame(&settings.costs);
+    let mut g = Gen::new(20);
+    let (mut loaded, mut ran, mut faulted) = (0, 0u64, 0);
+    for _ in 0..N {
+        let mut bytes = seeds[g.below(seeds.len())].to_vec();
+        for _ in 0..1 + g.below(3) {
+            let at = g.below(bytes.len());
+            bytes[at] = match g.below(4) {
+                0 => g.byte(),
+                1 => 0xFF,
+                2 => bytes[at].wrapping_add(1),
+                _ => 0,
+            };
+        }
+        if g.below(16) == 0 {
+            bytes.truncate(g.below(bytes.len()));
+        }
+        let Ok(program) = Program::load(&bytes) else {
+            continue;
+        };
+        loaded += 1;
+        let mut vm = Vm::new(
+            Arc::new(program),
+            HeadlessIo::new(HeadlessSettings::default()),
+            settings.clone(),
+        );
+        let status = vm.run_bounded(MAX_MS, MAX_INSTRUCTIONS).clone();
+        assert!(
+            vm.instructions() <= bound,
+            "{} instructions past the bound of {bound}",
+            vm.instructions()
+        );
+        assert!(vm.elapsed_ms() <= MAX_MS, "{} ms", vm.elapsed_ms());
+        if let Status::Faulted(f) = status {
+            faulted += 1;
+            assert!(!f.to_string().is_empty());
+        }
+        ran += vm.instructions();
+    }
+    // The mutations mostly miss what the loader checks; some break what the VM checks.
+    assert!(
+        loaded > N / 4,
+        "only {loaded} of {N} mutated programs loaded"
+    );
+    assert!(
+        faulted > 0 && ran > N as u64,
+        "{faulted} faults, {ran} instructions"
+    );
+}
+
+#[test]
+fn the_servers_splitter_resplits_concatenated_telegrams() {
+    use nxtbal::virtual_brick::server::{next_telegram, Next, MAX_TELEGRAM};
+    // Telegrams from the client's own encoder (random telegrams that decode, re-encoded), so
+    // their lengths come from the protocol module, not the splitter. SET BRICK NAME and WRITE
+    // have lengths the splitter cannot know (docs/design.md: it takes what arrived), so they
+    // only come last.
+    let mut g = Gen::new(21);
+    let mut delimited: Vec<Vec<u8>> = Vec::new();
+    let mut implicit: Vec<Vec<u8>> = Vec::new();
+    while delimited.len() < 2_000 {
+        let t = g.telegram(&[0x00, 0x01, 0x80, 0x81]);
+        let Ok((cmd, reply)) = Command::decode_request(&t) else {
+            continue;
+        };
+        let bytes = cmd.encode(reply).expect("a decoded request re-encodes");
+        if bytes.len() > MAX_TELEGRAM {
+            continue;
+        }
+        if bytes[0] & 0x7F == 0x01 && matches!(bytes[1], 0x83 | 0x98) {
+            implicit.push(bytes);
+        } else {
+            delimited.push(bytes);
+        }
+    }
+    assert!(!implicit.is_empty());
+    let mut pairs = 0;
+    for _ in 0..N {
+        let count = 1 + g.below(6);
+        let mut frames: Vec<&[u8]> = (0..count)
+            .map(|_| delimited[g.below(delimited.len())].as_slice())
+            .collect();
+        if g.below(4) == 0 {
+            frames.push(&implicit[g.below(implicit.len())]);
+        }
+        let stream = frames.concat();
+        let mut at = 0;
+        for (i, frame) in frames.iter().enumerate() {
+            match next_telegram(&stream[at..]) {
+                Next::Telegram(n) => {
+                    assert_eq!(&stream[at..at + n], *frame, "frame {i} of {frames:02X?}")
+                }
+                other => panic!("frame {i} of {frames:02X?}: {other:?}"),
+            }
+            at += frame.len();
+            pairs += 1;
+        }
+        assert_eq!(at, stream.len());
+        // A frame cut short is incomplete, never a telegram that reaches past the cut.
+        let last = frames[frames.len() - 1];
+        let cut = stream.len() - 1 - g.below(last.len() - 1);
+        match next_telegram(&stream[stream.len() - last.len()..cut]) {
+            Next::Incomplete => {}
+            Next::Telegram(n) => assert!(n <= cut - (stream.len() - last.len())),
+            other => panic!("{other:?}"),
+        }
+    }
+    assert!(pairs > N);
+}
+
+#[test]
+fn mutated_result_files_load_or_fail_and_what_loads_round_trips() {
+    use nxtbal::io::result::{Gain, TuneResult};
+    let config = Config::seed();
+    let gains = vec![
+        Gain {
+            name: "K1".into(),
+            value: -42.5,
+            unit: "m/s^2 per rad".into(),
+        },
+        Gain {
+            name: "K2".into(),
+            value: -7.25,
+            unit: "m/s^2 per rad/s".into(),
+        },
+    ];
+    let real = TuneResult::on(
+        &config,
+        "pso",
+        nxtbal::io::config::TemplateKind::Seed,
+        gains,
+    )
+    .to_toml_string();
+    let original = TuneResult::from_toml_str(&real, "fuzz").expect("the real result loads");
+    // The result's own lines (the config it carries is fuzzed above); a quarter of the time
+    // a line of the stored config.
+    let lines: Vec<&str> = real.lines().collect();
+    let config_at = lines
+        .iter()
+        .position(|l| l.starts_with("config"))
+        .unwrap_or(lines.len());
+    const TOKENS: &[&str] = &[
+        "",
+        "0",
+        "-1",
+        "1e309",
+        "nan",
+        "\"\"",
+        "[]",
+        "{}",
+        "\"x\"",
+        "true",
+        "=",
+        "[",
+        "\"\"\"",
+        "99999999999999999999",
+        "schema = 1",
+        "schema = 3",
+        "[gains]",
+        "'''",
+    ];
+    let mut g = Gen::new(22);
+    let mut ok = 0;
+    for _ in 0..N {
+        let mut l: Vec<String> = lines.iter().map(|s| s.to_string()).collect();
+        for _ in 0..1 + g.below(2) {
+            let i = if g.below(4) == 0 || config_at == 0 {
+                g.below(l.len())
+            } else {
+                g.below(config_at.min(l.len()))
+            };
+            match g.below(5) {
+                0 => {
+                    l.remove(i);
+                }
+                1 => l.insert(i, g.pick(TOKENS).to_string()),
+                2 => {
+                    // Replace the value after '='.
+                    if let Some(eq) = l[i].find('=') {
+                        let key = l[i][..eq].to_string();
+                        l[i] = format!("{key}= {}", g.pick(TOKENS));
+                    }
+                }
+                3 => {
+                    let line = &mut l[i];
+                    if !line.is_empty() {
+                        let at = g.below(line.len());
+                        if line.is_char_boundary(at) && line.is_char_boundary(at + 1) {
+                            line.replace_range(at..at + 1, g.pick(&["0", "\"", "]", "x", "."]));
+                        }
+                    }
+                }
+                _ => {
+                    let j = g.below(l.len());
+                    l.swap(i, j);
+                }
+            }
+            if l.is_empty() {
+                break;
+            }
+        }
+        let text = l.join("\n");
+        match TuneResult::from_toml_str(&text, "fuzz") {
+            Ok(r) => {
+                ok += 1;
+                // What loads is a result: its config loads, and it writes back to itself.
+                assert!(r.config(&[]).is_ok(), "{text}");
+                let written = r.to_toml_string();
+                let again = TuneResult::from_toml_str(&written, "again")
+                    .unwrap_or_else(|e| panic!("{e}\n{text}"));
+                assert_eq!(again.to_toml_string(), written);
+            }
+            Err(e) => assert!(!e.to_string().is_empty()),
+        }
+    }
+    // Many mutations are harmless (a comment, a reordered key), the rest are refused.
+    assert!(ok > N / 50 && ok < N, "{ok} of {N} mutated results loaded");
+    assert_eq!(original.gain_values(), vec![-42.5, -7.25]);
+}

@@ -47,7 +47,8 @@ pub const LINK_TYPE: &[u8] = b"usb";
 pub const TRUNCATED_AFTER: Duration = Duration::from_millis(500);
 /// A session that piles up more unparsed bytes than this is closed.
 pub const MAX_BUFFERED: usize = 4096;
-const MAX_TELEGRAM: usize = 64;
+/// The longest telegram a client sends (the USB packet size).
+pub const MAX_TELEGRAM: usize = 64;
 
 /// How a session ended.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -83,18 +84,25 @@ pub enum Event {
     MotorsStopped(SocketAddr, Vec<u8>),
 }
 
-/// How the next telegram in a buffer looks.
+/// How the next telegram in a session's buffer looks ([`next_telegram`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Next {
+pub enum Next {
+    /// The nxt-server handshake byte ([`HANDSHAKE`]).
     Handshake,
+    /// The end-of-session byte (0x99).
     End,
+    /// A telegram of this many bytes (at least 2, at most [`MAX_TELEGRAM`]).
     Telegram(usize),
+    /// Not enough bytes yet to tell.
     Incomplete,
+    /// A first byte no telegram starts with.
     Garbage(u8),
 }
 
-/// The length of the telegram at the start of `buf`, by the firmware's request layouts.
-fn next_telegram(buf: &[u8]) -> Next {
+/// The length of the telegram at the start of `buf`, by the firmware's request layouts: the
+/// server's splitter of coalesced telegrams (public for the fuzz targets). Telegrams whose
+/// length is implicit (system WRITE, SET BRICK NAME, unknown opcodes) take what arrived.
+pub fn next_telegram(buf: &[u8]) -> Next {
     let Some(&ty) = buf.first() else {
         return Next::Incomplete;
     };
