@@ -325,56 +325,43 @@ fn rows(path: &std::path::Path) -> usize {
         - 1
 }
 
-#[test]
-fn wild_encoders_are_not_stored_and_the_csv_is_kept() {
-    // The hidden motor turns 100,000 deg/s: 1,000 deg per 10 ms sample, where an NXT motor
-    // turns at most 92 (plausible::MAX_MOTOR_SPEED_DEG_S, 1,500 deg/s, over the sample and
-    // the link's jitter).
+/// `motor-test --out out --set SET` on a fresh `model` file: refused (exit 1, nothing stored);
+/// the folder and the message.
+fn motor_test_refused(model: &str, set: &str) -> (tempfile::TempDir, String) {
     let dir = tempfile::tempdir().unwrap();
     let out = refused(
         dir.path(),
-        "seed",
-        &[
-            "motor-test",
-            "--out",
-            "out",
-            "--set",
-            "virtual.motor.no_load_speed_deg_s=100000",
-        ],
+        model,
+        &["motor-test", "--out", "out", "--set", set],
     );
     let err = stderr(&out);
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(
         err.contains("nothing was stored in f.toml")
-            && err.contains("the encoder moved")
-            && err.contains("an NXT motor turns at most 1500 deg/s"),
+            && err.contains("the record is kept in out/motor_test.csv"),
         "{err}"
     );
-    let csv = dir.path().join("out/motor_test.csv");
+    (dir, err)
+}
+
+#[test]
+fn wild_encoders_are_not_stored_and_the_csv_is_kept() {
+    // The hidden motor turns 100,000 deg/s: 1,000 deg per 10 ms sample, where an NXT motor
+    // turns at most 92 (plausible::MAX_MOTOR_SPEED_DEG_S, 1,500 deg/s, over the sample and
+    // the link's jitter).
+    let (dir, err) = motor_test_refused("seed", "virtual.motor.no_load_speed_deg_s=100000");
     assert!(
-        err.contains("the record is kept in out/motor_test.csv"),
+        err.contains("the encoder moved") && err.contains("an NXT motor turns at most 1500 deg/s"),
         "{err}"
     );
     // The whole capture: 10 s at 10 ms.
-    assert_eq!(rows(&csv), 1001);
+    assert_eq!(rows(&dir.path().join("out/motor_test.csv")), 1001);
 
-    // A robot file's DC motors with a hidden back-EMF a fiftieth of a real one.
-    let dir = tempfile::tempdir().unwrap();
-    let out = refused(
-        dir.path(),
-        "nxtway",
-        &[
-            "motor-test",
-            "--out",
-            "out",
-            "--set",
-            "virtual.robot.back_emf_v_s_rad=0.01",
-        ],
-    );
-    let err = stderr(&out);
-    assert_eq!(out.status.code(), Some(1), "{err}");
+    // A robot file's DC motors with a hidden back-EMF a fiftieth of a real one: each 5 ms step
+    // passes, the 0.5 s spans (2,700 deg/s) do not.
+    let (dir, err) = motor_test_refused("nxtway", "virtual.robot.back_emf_v_s_rad=0.01");
     assert!(
-        err.contains("nothing was stored in f.toml") && err.contains("the encoder moved"),
+        err.contains("the encoder moved") && err.contains(" ms at t = "),
         "{err}"
     );
     assert!(rows(&dir.path().join("out/motor_test.csv")) > 100);
@@ -382,24 +369,9 @@ fn wild_encoders_are_not_stored_and_the_csv_is_kept() {
 
 #[test]
 fn a_65535_mv_battery_is_not_stored() {
-    let dir = tempfile::tempdir().unwrap();
-    let out = refused(
-        dir.path(),
-        "seed",
-        &[
-            "motor-test",
-            "--out",
-            "out",
-            "--set",
-            "virtual.battery_mv=65535",
-        ],
-    );
-    let err = stderr(&out);
-    assert_eq!(out.status.code(), Some(1), "{err}");
+    let (dir, err) = motor_test_refused("seed", "virtual.battery_mv=65535");
     assert!(
-        err.contains("nothing was stored in f.toml")
-            && err.contains("a battery of 65535 mV")
-            && err.contains("3000..=10500 mV"),
+        err.contains("a battery of 65535 mV") && err.contains("3000..=10500 mV"),
         "{err}"
     );
     assert_eq!(rows(&dir.path().join("out/motor_test.csv")), 1001);

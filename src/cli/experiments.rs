@@ -10,6 +10,7 @@ use nxtbal::io::edit::{update_or_create_config, Setting};
 use nxtbal::model::motor::DcMotorParams;
 use nxtbal::model::nxtway::NxtwayParams;
 use nxtbal::nxt::brick::Brick;
+use nxtbal::nxt::transport::Unplugged;
 use nxtbal::workflows::calibrate::{calibrate, CalibrateOptions};
 use nxtbal::workflows::gyro_idle::{self, GyroIdleOptions, GyroRecord};
 use nxtbal::workflows::motor_test::{self, IdentifyOptions, MotorRecord, MotorTestOptions};
@@ -202,24 +203,6 @@ fn capture_on_brick(
         }));
     }
     Err(anyhow::Error::new(e).context(format!("running {name} on the brick ({motors})")))
-}
-
-/// Stands in for a transport that has been handed to a `Brick`.
-struct Unplugged;
-
-impl nxtbal::nxt::transport::Transport for Unplugged {
-    fn send(&mut self, _: &[u8]) -> Result<(), nxtbal::nxt::transport::TransportError> {
-        Err(nxtbal::nxt::transport::TransportError::Disconnected)
-    }
-    fn recv(
-        &mut self,
-        _: std::time::Duration,
-    ) -> Result<Vec<u8>, nxtbal::nxt::transport::TransportError> {
-        Err(nxtbal::nxt::transport::TransportError::Disconnected)
-    }
-    fn describe(&self) -> String {
-        "none".into()
-    }
 }
 
 /// Which measurement `--write-config` stores.
@@ -728,7 +711,10 @@ pub fn motor_test(args: &MotorTestArgs) -> anyhow::Result<()> {
     let template = Some(config.model.kind.template());
     let dir = out_dir(&args.out, "motor-test")?;
     let mut conn = args.brick.open(&config)?;
-    let mut brick = Brick::new(std::mem::replace(&mut conn.transport, Box::new(Unplugged)));
+    let mut brick = Brick::new(std::mem::replace(
+        &mut conn.transport,
+        Box::new(Unplugged("none".into())),
+    ));
     if let Some(robot) = robot_of(&config) {
         // The in-process brick's truth, for the report only (the measurement never reads it).
         let truth = super::truth::dc_motor(&conn.virtual_brick, &config);
@@ -1002,7 +988,10 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
     let csv_path = dir.join("gyro_idle.csv");
     let mut sink = CsvSink::create(csv_path.clone())?;
     let mut conn = args.brick.open(&config)?;
-    let mut brick = Brick::new(std::mem::replace(&mut conn.transport, Box::new(Unplugged)));
+    let mut brick = Brick::new(std::mem::replace(
+        &mut conn.transport,
+        Box::new(Unplugged("none".into())),
+    ));
     let options = GyroIdleOptions {
         port: args.port,
         samples,

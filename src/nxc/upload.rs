@@ -8,6 +8,7 @@
 use crate::nxt::brick::{Brick, BrickError};
 use crate::nxt::clock::Clock;
 use crate::nxt::protocol::BrickStatus;
+use crate::nxt::transport::Unplugged;
 
 /// What [`install`] did.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -156,24 +157,6 @@ fn brick_step(step: impl Into<String>) -> impl FnOnce(BrickError) -> InstallErro
     move |source| InstallError::Brick { step, source }
 }
 
-/// A link that was closed to reconnect: every call fails as a dropped link does.
-struct Closed(String);
-
-impl crate::nxt::transport::Transport for Closed {
-    fn send(&mut self, _: &[u8]) -> Result<(), crate::nxt::transport::TransportError> {
-        Err(crate::nxt::transport::TransportError::Disconnected)
-    }
-    fn recv(
-        &mut self,
-        _: std::time::Duration,
-    ) -> Result<Vec<u8>, crate::nxt::transport::TransportError> {
-        Err(crate::nxt::transport::TransportError::Disconnected)
-    }
-    fn describe(&self) -> String {
-        self.0.clone()
-    }
-}
-
 /// DELETEs tried after reconnecting while the file is still busy, 100 ms apart.
 const REDELETE_ATTEMPTS: usize = 5;
 
@@ -209,7 +192,7 @@ fn remove_unverified(
     if matches!(err, BrickError::Transport(_)) || err.status() == Some(BrickStatus::FileBusy) {
         // The old link goes first: a USB brick takes one host at a time, and its end is what
         // closes the handle this session cannot name.
-        let old = std::mem::replace(brick, Brick::new(Box::new(Closed(brick.describe()))));
+        let old = std::mem::replace(brick, Brick::new(Box::new(Unplugged(brick.describe()))));
         drop(old);
         if let Some(fresh) = reconnect() {
             *brick = fresh;

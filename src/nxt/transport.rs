@@ -18,6 +18,24 @@ pub trait Transport: Send {
     fn describe(&self) -> String;
 }
 
+/// A link that is gone: every call fails as a dropped link does
+/// ([`TransportError::Disconnected`]). It stands in where a transport was handed on or closed;
+/// the string is what [`Transport::describe`] says.
+#[derive(Debug, Clone)]
+pub struct Unplugged(pub String);
+
+impl Transport for Unplugged {
+    fn send(&mut self, _: &[u8]) -> Result<(), TransportError> {
+        Err(TransportError::Disconnected)
+    }
+    fn recv(&mut self, _: Duration) -> Result<Vec<u8>, TransportError> {
+        Err(TransportError::Disconnected)
+    }
+    fn describe(&self) -> String {
+        self.0.clone()
+    }
+}
+
 /// What went wrong on the link.
 #[derive(Debug, thiserror::Error)]
 pub enum TransportError {
