@@ -414,6 +414,7 @@ fn mutated_programs_load_or_fail_and_run_bounded() {
         }
         ran += vm.instructions();
     }
+    eprintln!("{loaded} of {N} mutated programs loaded; {faulted} faulted; {ran} instructions");
     // The mutations mostly miss what the loader checks; some break what the VM checks.
     assert!(
         loaded > N / 4,
@@ -482,6 +483,7 @@ fn the_servers_splitter_resplits_concatenated_telegrams() {
             other => panic!("{other:?}"),
         }
     }
+    eprintln!("{pairs} telegrams re-split from {N} streams");
     assert!(pairs > N);
 }
 
@@ -590,6 +592,7 @@ fn mutated_result_files_load_or_fail_and_what_loads_round_trips() {
             Err(e) => assert!(!e.to_string().is_empty()),
         }
     }
+    eprintln!("{ok} of {N} mutated results loaded");
     // Many mutations are harmless (a comment, a reordered key), the rest are refused.
     assert!(ok > N / 50 && ok < N, "{ok} of {N} mutated results loaded");
     assert_eq!(original.gain_values(), vec![-42.5, -7.25]);
