@@ -219,8 +219,9 @@ fn remove_unverified(
 /// Installs `rxe` as `name`: checks the name, checks free flash (counting the copy it replaces),
 /// uploads, reads back and compares. `progress(phase, done_bytes, total_bytes)` follows both
 /// transfers. On any failure after the first byte is written, the copy is deleted (reconnecting
-/// once with `reconnect` if the link dropped); if it cannot be, the error says that an
-/// unverified copy remains and how to remove it.
+/// once with `reconnect` if the link dropped or the copy is busy: the old link is closed first,
+/// so after such a failure `brick` is the new link, or a closed one when `reconnect` gave none);
+/// if it cannot be, the error says that an unverified copy remains and how to remove it.
 pub fn install_reconnecting(
     brick: &mut Brick,
     name: &str,
