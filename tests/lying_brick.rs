@@ -424,3 +424,63 @@ fn a_gyro_on_the_adc_rail_is_not_stored() {
         "{err}"
     );
 }
+
+/// Passes telegrams to the virtual brick, but the running program's name it reports (GET
+/// CURRENT PROGRAM NAME) is [`HOSTILE`].
+struct HostileNameLink(VirtualBrick);
+
+impl Transport for HostileNameLink {
+    fn send(&mut self, telegram: &[u8]) -> Result<(), TransportError> {
+        self.0.send(telegram)
+    }
+    fn recv(&mut self, timeout: Duration) -> Result<Vec<u8>, TransportError> {
+        let mut r = self.0.recv(timeout)?;
+        if r.len() == 23 && r[..3] == [0x02, 0x11, 0x00] {
+            r[3..23].fill(0);
+            r[3..3 + HOSTILE.len()].copy_from_slice(HOSTILE);
+        }
+        Ok(r)
+    }
+    fn describe(&self) -> String {
+        "hostile name".into()
+    }
+}
+
+#[test]
+fn run_on_a_brick_escapes_the_program_name_it_reports() {
+    use nxtbal::workflows::run_brick::{run_on_brick, BrickRunOptions, Mode};
+    let config = Config::seed();
+    let vb = VirtualBrick::new(&config.virtual_brick);
+    // A real program that runs until it is stopped (tests/vm/echo.nxc, compiled by nbc).
+    vb.firmware()
+        .flash_mut()
+        .put("echo.rxe", include_bytes!("vm/fixtures/echo.rxe"))
+        .unwrap();
+    let clock = vb.clock();
+    let mut brick = Brick::new(Box::new(HostileNameLink(vb)));
+    let mut states = Vec::new();
+    run_on_brick(
+        &mut brick,
+        &clock,
+        &BrickRunOptions {
+            mode: Mode::Program("echo.rxe".into()),
+            duration_s: 0.3,
+            period_s: 0.05,
+            gyro_port: 3,
+            motor_ports: [1, 2],
+            wheel_diameter_mm: config.physical.wheel_diameter_mm,
+            program: config.deploy.clone(),
+        },
+        &AtomicBool::new(false),
+        &mut |s| {
+            states.push(s.program_state.clone());
+            Ok(())
+        },
+    )
+    .unwrap();
+    assert!(states.len() > 3, "{states:?}");
+    for s in &states {
+        // What the status line shows and run.csv stores: escaped, never raw.
+        assert_eq!(s, r"\u{1b}[2J\u{1b}]0;x\u{7}\u{202e}Z");
+    }
+}
