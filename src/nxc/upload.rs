@@ -8,6 +8,7 @@
 use crate::nxt::brick::{Brick, BrickError};
 use crate::nxt::clock::Clock;
 use crate::nxt::protocol::BrickStatus;
+use crate::nxt::transport::Unplugged;
 
 /// What [`install`] did.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -156,6 +157,9 @@ fn brick_step(step: impl Into<String>) -> impl FnOnce(BrickError) -> InstallErro
     move |source| InstallError::Brick { step, source }
 }
 
+/// DELETEs tried after reconnecting while the file is still busy, 100 ms apart.
+const REDELETE_ATTEMPTS: usize = 5;
+
 /// Installs `rxe` as `name` with no way to reconnect; see [`install_reconnecting`].
 pub fn install(
     brick: &mut Brick,
@@ -167,7 +171,10 @@ pub fn install(
 }
 
 /// Deletes a copy of `name` that was not verified, reconnecting once (`reconnect`) if the link
-/// dropped. Says what happened, for the error message.
+/// dropped or the file is busy: a handle this session cannot name holds it open (an OPEN READ
+/// reply cut short before its handle byte), and a brick closes a host's handles when its link
+/// goes (the firmware on a USB disconnect, the served virtual brick when a session ends).
+/// Says what happened, for the error message.
 fn remove_unverified(
     brick: &mut Brick,
     name: &str,
@@ -182,11 +189,24 @@ fn remove_unverified(
         Ok(()) => return "was deleted".into(),
         Err(e) => e,
     };
-    if matches!(err, BrickError::Transport(_)) {
+    if matches!(err, BrickError::Transport(_)) || err.status() == Some(BrickStatus::FileBusy) {
+        // The old link goes first: a USB brick takes one host at a time, and its end is what
+        // closes the handle this session cannot name.
+        let old = std::mem::replace(brick, Brick::new(Box::new(Unplugged(brick.describe()))));
+        drop(old);
         if let Some(fresh) = reconnect() {
             *brick = fresh;
-            if gone(brick.delete(name)).is_ok() {
-                return "was deleted after reconnecting".into();
+            // The old session's end may reach the brick after the new one's first request.
+            for attempt in 0..REDELETE_ATTEMPTS {
+                match gone(brick.delete(name)) {
+                    Ok(()) => return "was deleted after reconnecting".into(),
+                    Err(e) if e.status() == Some(BrickStatus::FileBusy) => {
+                        if attempt + 1 < REDELETE_ATTEMPTS {
+                            std::thread::sleep(std::time::Duration::from_millis(100));
+                        }
+                    }
+                    Err(_) => break,
+                }
             }
         }
     }
@@ -199,8 +219,9 @@ fn remove_unverified(
 /// Installs `rxe` as `name`: checks the name, checks free flash (counting the copy it replaces),
 /// uploads, reads back and compares. `progress(phase, done_bytes, total_bytes)` follows both
 /// transfers. On any failure after the first byte is written, the copy is deleted (reconnecting
-/// once with `reconnect` if the link dropped); if it cannot be, the error says that an
-/// unverified copy remains and how to remove it.
+/// once with `reconnect` if the link dropped or the copy is busy: the old link is closed first,
+/// so after such a failure `brick` is the new link, or a closed one when `reconnect` gave none);
+/// if it cannot be, the error says that an unverified copy remains and how to remove it.
 pub fn install_reconnecting(
     brick: &mut Brick,
     name: &str,
@@ -410,7 +431,10 @@ fn run_and_fetch(
 
 /// A CSV line that is not two integers.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("line {line} of the brick's CSV is {text:?}, not two whole numbers separated by a comma")]
+#[error(
+    "line {line} of the brick's CSV is \"{}\", not two whole numbers separated by a comma",
+    crate::nxt::brick::printable(.text)
+)]
 pub struct CsvError {
     /// 1-based line number.
     pub line: usize,
