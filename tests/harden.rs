@@ -1142,6 +1142,35 @@ fn a_dead_link_mid_capture_is_not_reported_as_stopped_motors() {
     assert!(stderr.contains("records are kept"), "{stderr}");
 }
 
+/// The gyro's on-brick logger drives no motor: when its link dies, the error says what failed
+/// and nothing about motors (it once said "could not confirm the motors stopped").
+#[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
+fn a_dead_link_during_the_gyro_logger_says_nothing_of_motors() {
+    let (server, addr) = common::serve_virtual_brick();
+    let dir = tempfile::tempdir().unwrap();
+    let mut test = std::process::Command::new(assert_cmd::cargo::cargo_bin("nxtbal"))
+        .args(["gyro-idle", "--on-brick", "--samples", "3000", "--brick"])
+        .arg(format!("tcp:{addr}"))
+        .arg("--out")
+        .arg(dir.path())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_secs(3));
+    drop(server);
+    let status = test.wait().unwrap();
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(test.stderr.as_mut().unwrap(), &mut stderr).unwrap();
+    assert_eq!(status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("running nxtbal_gyro.rxe on the brick"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("motors"), "{stderr}");
+}
+
 /// Issue 20 item 6: a signal while the plot is drawn (after the capture) still exits 128 + n.
 #[test]
 fn a_signal_while_plotting_exits_128_plus_n() {

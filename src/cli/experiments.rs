@@ -197,23 +197,27 @@ fn capture_on_brick(
     let Err(e) = csv else {
         return csv.map_err(anyhow::Error::from);
     };
-    // Whatever ended the capture early, the program is stopped (by run_capture) and the motors it
-    // drove are braked, then left to coast.
-    let stopped = nxtbal::workflows::stop_motors(brick, &[0, 1, 2], Some(conn.clock.as_ref()));
-    let motors = match stopped {
-        Ok(()) => "the motors were stopped".to_string(),
-        Err(err) => format!(
-            "{err}; could not confirm the motors stopped: run `{}`",
-            super::brick::stop_command(brick_args)
-        ),
+    // Whatever ended the capture early, the program is stopped (by run_capture) and, for a
+    // program that drives motors, they are braked, then left to coast. (The gyro's logger moves
+    // none, so its errors say nothing of motors.)
+    let motors = if program.kind.starts_with("motor") {
+        match nxtbal::workflows::stop_motors(brick, &[0, 1, 2], Some(conn.clock.as_ref())) {
+            Ok(()) => "; the motors were stopped".to_string(),
+            Err(err) => format!(
+                "; {err}; could not confirm the motors stopped: run `{}`",
+                super::brick::stop_command(brick_args)
+            ),
+        }
+    } else {
+        String::new()
     };
     if matches!(e, nxtbal::nxc::upload::InstallError::Interrupted { .. }) {
         return Err(anyhow::Error::new(Exit {
             code: signal_exit_code(),
-            message: format!("{e} ({}); {motors}", stopped_by()),
+            message: format!("{e} ({}){motors}", stopped_by()),
         }));
     }
-    Err(anyhow::Error::new(e).context(format!("running {name} on the brick ({motors})")))
+    Err(anyhow::Error::new(e).context(format!("running {name} on the brick{motors}")))
 }
 
 /// Which measurement `--write-config` stores.
