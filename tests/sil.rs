@@ -396,7 +396,8 @@ fn the_files_a_stopped_program_left_open_are_closed_and_keep_what_was_written() 
     start.resize(22, 0);
     fw.handle(&start);
     fw.advance_to(1.0);
-    assert_eq!(fw.flash().open_handles(), 1, "the program writes its log");
+    // The program's own file (held open while it runs, c_cmd.c cCmdActivateProgram) and its log.
+    assert_eq!(fw.flash().open_handles(), 2, "the program and its log");
     fw.handle(&[0x80, 0x01]);
     assert_eq!(
         fw.flash().open_handles(),

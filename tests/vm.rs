@@ -406,3 +406,104 @@ fn headless_nothing_answers_on_the_i2c_bus() {
     }
     assert_eq!(run.io.screen[0], "", "neither accel nor fail was drawn");
 }
+
+/// The expectations for tests/vm/fw129.nxc's out.txt, each from the lego-1.29 firmware source
+/// (dlech/nxt-firmware, AT91SAM7S256/Source).
+fn check_fw129(lines: &[String], world: &str) {
+    let n: Vec<i64> = lines
+        .iter()
+        .map(|l| {
+            l.parse()
+                .unwrap_or_else(|_| panic!("{world}: {l:?} is a number"))
+        })
+        .collect();
+    assert_eq!(n.len(), 15, "{world}: 15 lines, got {lines:?}");
+    // c_cmd.c cCmdCtrl: VM_IDLE activates the program in one frame (StartTick = Tick) and waits
+    // out the frame; VM_RUN_FREE interprets from the next, where OP_GETTICK reads
+    // dTimerReadNoPoll(): at least StartTick + 1, so never 0.
+    assert!(n[0] >= 1, "{world}: tick at the first instruction {}", n[0]);
+    assert!(n[1] >= 1, "{world}: ticks since the start tick {}", n[1]);
+    // c_cmd.c cCmdActivateProgram keeps the program's file open (ActiveProgHandle), taken by
+    // d_loader.c dLoaderGetFreeHandle, the lowest FREE handle: 0 on an idle brick, so the
+    // program's first CreateFile gets 1.
+    assert_eq!(n[2], 1, "{world}: the first user file's handle");
+    // c_cmd.c cCmdInterpOther OP_REPLACE on the outer array with an array as the new value
+    // moves each of its elements (scalars) into an element of the outer array (an array):
+    // cCmdInterpPolyUnop2's scalar case sets through SetProcArray[TC_ARRAY] = cCmdSetError,
+    // whose NXT_BREAK is empty in release builds (c_cmd.h): the element stays 0.
+    assert_eq!(n[3], 0, "{world}: grid[1][2] after grid[1][2] = 7");
+    // ... while a 1-D element write goes through cCmdInterpPolyUnop2's scalar MOV.
+    assert_eq!(n[4], 7, "{world}: row[2] after row[2] = 7");
+    // c_cmd.c cCmdIOGetSet OP_GETOUT: field + 3 * IO_OUT_FPP >= IO_OUT_FIELD_COUNT, so
+    // cCmdResolveIODataArg returns NULL and cCmdGetVal(NULL, ..) returns 0.
+    assert_eq!(n[5], 0, "{world}: GetOutput on port 3");
+    // c_cmd.c OP_WAIT: cCmdSleepClump(wait + IOMapCmd.Tick) wraps to Tick - 1 (ULONG), and
+    // cCmdCheckRestQ wakes a clump when awakenTime <= currTime at the next frame's start.
+    assert_eq!(n[6], 1, "{world}: Wait(0xFFFFFFFF) returned");
+    assert_eq!(n[7], 1, "{world}: one frame later");
+    // d_output.c dOutputSetSpeed: MotorTargetSpeed = Speed (an SBYTE);
+    // dOutputTachoLimitControl: MotorActualSpeed = MotorTargetSpeed under REGSTATE_IDLE;
+    // c_output.c cOutputUpdateIomap copies it to ActualSpeed. 200 is stored as the byte 0xC8.
+    assert_eq!(n[8], 120, "{world}: ActualSpeed at power 120");
+    assert_eq!(n[9], 200 - 256, "{world}: ActualSpeed at power 200");
+    assert_eq!(n[10], 2, "{world}: the second user file's handle");
+    // d_loader.c dLoaderWriteData: *pLen cut to the declared DataLength, Handle |= EOFEXSPECTED
+    // (modules.h 0x8400); c_cmd.c cCmdWrapFileWrite returns LOADER_ERR of it.
+    assert_eq!(n[11], 0x8400, "{world}: writing 6 bytes into a 4-byte file");
+    assert_eq!(n[12], 4, "{world}: bytes written up to the file's end");
+    // d_loader.c dLoaderDelete → dLoaderDeleteFilePtr → dLoaderCheckFiles: another BUSY or
+    // DOWNLOADING handle on the file gives FILEISBUSY (modules.h 0x8B00).
+    assert_eq!(n[13], 0x8B00, "{world}: deleting an open file");
+    // ... and SUCCESS once it is closed (a short normal file is dropped at close: then
+    // FILENOTFOUND would do as well, so only "no longer busy" is asserted).
+    assert_ne!(n[14], 0x8B00, "{world}: deleting it once closed");
+}
+
+#[test]
+fn the_firmware_carries_on_and_gives_its_own_numbers_headless() {
+    check_fw129(&run_golden(&fixture("fw129")), "headless");
+}
+
+#[test]
+fn the_firmware_carries_on_and_gives_its_own_numbers_on_the_virtual_brick() {
+    let mut fw = nxtbal::virtual_brick::Firmware::from_config(&nxtbal::io::config::Config::seed());
+    fw.flash_mut().put("fw129.rxe", &fixture("fw129")).unwrap();
+    let mut start = vec![0x80, 0x00];
+    start.extend(b"fw129.rxe");
+    start.resize(22, 0);
+    fw.handle(&start);
+    assert_eq!(fw.program(), Some("fw129.rxe"), "{:?}", fw.last_outcome());
+    fw.advance_to(2.0);
+    assert!(fw.program().is_none(), "{:?}", fw.last_outcome());
+    assert_eq!(
+        fw.flash().open_handles(),
+        0,
+        "the program's own handle is closed"
+    );
+    let out = fw.flash().contents("out.txt").expect("out.txt was written");
+    let lines: Vec<String> = String::from_utf8(out.to_vec())
+        .unwrap()
+        .split("\r\n")
+        .filter(|l| !l.is_empty())
+        .map(str::to_string)
+        .collect();
+    check_fw129(&lines, "virtual brick");
+}
+
+#[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
+fn fw129_compiled_by_nbc_gives_the_firmware_values() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("fw129.rxe");
+    let status = std::process::Command::new("nbc")
+        .arg("-sm-")
+        .arg(format!("-O={}", out.display()))
+        .arg(dir().join("fw129.nxc"))
+        .status()
+        .expect("nbc runs");
+    assert!(status.success(), "nbc compiles fw129.nxc");
+    check_fw129(
+        &run_golden(&std::fs::read(&out).unwrap()),
+        "headless, fresh nbc",
+    );
+}

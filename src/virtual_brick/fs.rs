@@ -12,6 +12,8 @@ pub const OK: Status = 0x00;
 pub const NO_MORE_HANDLES: Status = 0x81;
 /// No space.
 pub const NO_SPACE: Status = 0x82;
+/// End of file expected: a write past the declared size (`d_loader.c` dLoaderWriteData).
+pub const EOF_EXPECTED: Status = 0x84;
 /// End of file.
 pub const END_OF_FILE: Status = 0x85;
 /// File not found (also "no more files" for FIND NEXT).
@@ -298,7 +300,8 @@ impl Flash {
         Ok((chunk, status))
     }
 
-    /// WRITE: the bytes written (fewer, with FILE_FULL, past the declared size).
+    /// WRITE: the bytes written (fewer, with EOF_EXPECTED, past the declared size: `d_loader.c`
+    /// dLoaderWriteData writes up to the size and answers EOFEXSPECTED).
     pub fn write(&mut self, handle: u8, bytes: &[u8]) -> Result<(usize, Status), Status> {
         let Some(Some(Handle::Write { file, declared, .. })) = self.handles.get(handle as usize)
         else {
@@ -309,7 +312,7 @@ impl Flash {
         let room = declared.saturating_sub(f.data.len());
         let n = bytes.len().min(room);
         f.data.extend_from_slice(&bytes[..n]);
-        Ok((n, if n < bytes.len() { FILE_FULL } else { OK }))
+        Ok((n, if n < bytes.len() { EOF_EXPECTED } else { OK }))
     }
 
     /// CLOSE. A normal or linear file closed before all its declared bytes were written is
@@ -444,7 +447,8 @@ mod tests {
     fn write_read_and_the_discard_rule() {
         let mut f = Flash::new(1000);
         let h = f.open_write("a.txt", 5, false, false).unwrap();
-        assert_eq!(f.write(h, b"hello!").unwrap(), (5, FILE_FULL));
+        // d_loader.c dLoaderWriteData: *pLen cut to DataLength, Handle |= EOFEXSPECTED.
+        assert_eq!(f.write(h, b"hello!").unwrap(), (5, EOF_EXPECTED));
         f.close(h).unwrap();
         let (h, size) = f.open_read("A.TXT").unwrap();
         assert_eq!(size, 5);

@@ -632,11 +632,8 @@ impl Io for Hardware {
             out_field::UPDATE_FLAGS => u32::from(o.update_flags),
             out_field::MODE => u32::from(o.mode),
             out_field::POWER => o.power as u8 as u32,
-            // Unregulated, the firmware reports the PWM it applies.
-            out_field::ACTUAL_SPEED => match o.drive() {
-                Drive::Power(p) => p as i8 as u8 as u32,
-                _ => 0,
-            },
+            // Unregulated, the firmware reports the speed byte it runs at, unclamped.
+            out_field::ACTUAL_SPEED => o.taken.actual_speed(matches!(o.drive(), Drive::Power(_))),
             out_field::TACHO_COUNT => o.count(o.tacho_zero_deg) as u32,
             out_field::TACHO_LIMIT => o.tacho_limit,
             out_field::RUN_STATE => u32::from(o.run_state),

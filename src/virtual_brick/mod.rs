@@ -504,6 +504,12 @@ impl Firmware {
         if let Some(robot) = hw.robot_mut() {
             robot.restart();
         }
+        // The firmware holds the program's file open while it runs (`c_cmd.c`
+        // cCmdActivateProgram keeps ActiveProgHandle), on the lowest free handle: 0 on an idle
+        // brick, so the program's first own file gets 1. It is closed when the program ends.
+        if let Ok((h, _)) = hw.flash.open_read(&name) {
+            hw.program_handles.push(h);
+        }
         let now = hw.now_s;
         let settings = VmSettings {
             start_tick_ms: hw.next_frame_ms as u32,

@@ -486,7 +486,10 @@ impl<I: Io> Vm<I> {
         let (t1, t2) = (self.ds.type_of(d.id)?, self.ds.type_of(s.id)?);
         if !t2.is_aggregate() {
             if t1.is_aggregate() {
-                return Err(err(FaultKind::Arg, "a scalar into an aggregate"));
+                // c_cmd.c cCmdInterpPolyUnop2: the scalar case resolves the aggregate's own
+                // entry and sets it through SetProcArray[TC_ARRAY or TC_CLUSTER], which is
+                // cCmdSetError: NXT_BREAK, empty in release builds (c_cmd.h). Nothing changes.
+                return Ok(());
             }
             if t1 == TypeCode::Float || t2 == TypeCode::Float {
                 let x = self.ds.get_f32(s)?;
@@ -732,7 +735,9 @@ impl<I: Io> Vm<I> {
     }
 
     /// GETOUT, SETIN, GETIN (`cCmdIOGetSet`); a port out of range is refused (the firmware
-    /// would touch stray memory).
+    /// would touch stray memory), except GETOUT past the outputs, which reads 0: its field
+    /// index reaches `IO_OUT_FIELD_COUNT`, `cCmdResolveIODataArg` returns NULL and
+    /// `cCmdGetVal(NULL, ..)` returns 0 (`c_cmd.c`).
     fn io_get_set(&mut self, code: u8, a1: u16, a2: u16, field: u16) -> Result<(), Fault> {
         let port = self.ds.get(top(a2))? as usize;
         let f = field as usize;
@@ -741,6 +746,10 @@ impl<I: Io> Vm<I> {
         } else {
             (INPUT_PORTS, INPUT_FIELDS.len())
         };
+        if code == op::GETOUT && f < fields && port >= ports {
+            // c_cmd.c cCmdResolveIODataArg: FieldID >= IO_OUT_FIELD_COUNT gives NULL.
+            return self.ds.set(top(a1), 0);
+        }
         if port >= ports || f >= fields {
             return Err(err(
                 FaultKind::Arg,

@@ -100,6 +100,18 @@ impl TakenOutput {
         }
     }
 
+    /// The ActualSpeed field while the H-bridge is driven (`driven`), else 0: unregulated, the
+    /// stored speed byte itself, not clamped to ±100 (`d_output.c` dOutputSetSpeed sets
+    /// MotorTargetSpeed = Speed, dOutputTachoLimitControl sets MotorActualSpeed =
+    /// MotorTargetSpeed under REGSTATE_IDLE; `c_output.c` cOutputUpdateIomap copies it).
+    pub fn actual_speed(&self, driven: bool) -> u32 {
+        if driven {
+            self.power as u8 as u32
+        } else {
+            0
+        }
+    }
+
     /// What the H-bridge is asked for: the power while running, else brake or float.
     pub fn drive(&self) -> Drive {
         if self.run_state != 0 {
@@ -123,6 +135,9 @@ pub mod in_field {
     pub const INVALID: usize = 5;
 }
 
+/// The handle the running program holds on a brick where nothing else is open.
+pub const PROGRAM_HANDLE: u8 = 0;
+
 /// NXT loader status words for file syscalls (`modules.h`).
 #[allow(missing_docs)]
 pub mod file_status {
@@ -132,6 +147,8 @@ pub mod file_status {
     pub const END_OF_FILE: u16 = 0x8500;
     pub const FILE_NOT_FOUND: u16 = 0x8700;
     pub const HANDLE_ALREADY_CLOSED: u16 = 0x8800;
+    pub const EOF_EXPECTED: u16 = 0x8400;
+    pub const FILE_IS_BUSY: u16 = 0x8B00;
     pub const FILE_IS_FULL: u16 = 0x8E00;
     pub const FILE_EXISTS: u16 = 0x8F00;
     pub const ILLEGAL_FILENAME: u16 = 0x9200;
@@ -413,12 +430,9 @@ impl HeadlessIo {
             m.fields[out_field::TACHO_COUNT] = (enc - m.zero_tacho) as i32 as u32;
             m.fields[out_field::BLOCK_TACHO_COUNT] = (enc - m.zero_block) as i32 as u32;
             m.fields[out_field::ROTATION_COUNT] = (enc - m.zero_rotation) as i32 as u32;
-            // Unregulated, the firmware reports the PWM it applies.
-            let applied = match m.applied {
-                DriveState::Power(p) => p,
-                _ => 0,
-            };
-            m.fields[out_field::ACTUAL_SPEED] = applied as u8 as u32;
+            // Unregulated, the firmware reports the speed byte it runs at.
+            let driven = matches!(m.applied, DriveState::Power(_));
+            m.fields[out_field::ACTUAL_SPEED] = m.taken.actual_speed(driven);
         }
     }
 
@@ -669,7 +683,9 @@ impl Io for HeadlessIo {
         f.bytes.extend_from_slice(&bytes[..n]);
         h.pos += n;
         if n < bytes.len() {
-            (file_status::FILE_IS_FULL, n as u32)
+            // d_loader.c dLoaderWriteData: a write past the declared size writes up to it and
+            // answers EOFEXSPECTED (also for every later write).
+            (file_status::EOF_EXPECTED, n as u32)
         } else {
             (file_status::SUCCESS, n as u32)
         }
@@ -688,7 +704,9 @@ impl Io for HeadlessIo {
 
     fn file_delete(&mut self, name: &str) -> u16 {
         if self.handles.iter().flatten().any(|h| h.name == name) {
-            return file_status::ILLEGAL_HANDLE;
+            // d_loader.c dLoaderDelete → dLoaderDeleteFilePtr → dLoaderCheckFiles: another
+            // handle on the file gives FILEISBUSY.
+            return file_status::FILE_IS_BUSY;
         }
         match self.files.remove(name) {
             Some(_) => file_status::SUCCESS,
@@ -699,9 +717,14 @@ impl Io for HeadlessIo {
 
 impl HeadlessIo {
     fn free_handle(&self) -> Result<usize, u16> {
+        // Handle 0 is the running program's: the firmware opens the program with the lowest
+        // free handle and holds it while it runs (`c_cmd.c` cCmdActivateProgram keeps
+        // ActiveProgHandle; `d_loader.c` dLoaderGetFreeHandle takes the lowest FREE one).
         self.handles
             .iter()
+            .skip(PROGRAM_HANDLE as usize + 1)
             .position(Option::is_none)
+            .map(|i| i + PROGRAM_HANDLE as usize + 1)
             .ok_or(file_status::NO_MORE_HANDLES)
     }
 }

@@ -186,6 +186,10 @@ pub struct Vm<I: Io> {
     settings: VmSettings,
     tick_ms: u32,
     start_tick_ms: u32,
+    /// The activation frame is still to come: the firmware activates a program in one frame
+    /// and runs its first instruction in the next (`c_cmd.c` cCmdCtrl: VM_IDLE sets
+    /// `StartTick = Tick` and waits out the frame; VM_RUN_FREE interprets from the next one).
+    activating: bool,
     status: Status,
     instructions: u64,
     meter: timing::Meter,
@@ -226,6 +230,7 @@ impl<I: Io> Vm<I> {
             io,
             tick_ms: settings.start_tick_ms,
             start_tick_ms: settings.start_tick_ms,
+            activating: true,
             status: Status::Running,
             instructions: 0,
             meter: timing::Meter::new(&settings.costs, program.code.len()),
@@ -310,6 +315,13 @@ impl<I: Io> Vm<I> {
         }
         let tick = self.tick_ms;
         self.io.frame(tick);
+        if self.activating {
+            // The activation frame: the modules run, no instruction does, so the first one
+            // sees a tick at least one past the start tick.
+            self.activating = false;
+            self.tick_ms = tick.wrapping_add(1);
+            return;
+        }
         // Wake the resting clumps whose time has come, in rest-queue order.
         let mut i = 0;
         while i < self.rest_q.len() {
