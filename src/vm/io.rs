@@ -838,7 +838,13 @@ mod tests {
             io.file_open_write("log.txt", 4),
             Err(file_status::FILE_EXISTS)
         );
-        assert_eq!(io.file_write(h, b"abcdef"), (file_status::FILE_IS_FULL, 4));
+        // The running program holds handle 0 (c_cmd.c cCmdActivateProgram).
+        assert_eq!(h, 1, "the first free handle after the program's");
+        // d_loader.c dLoaderWriteData: cut to the size, EOFEXSPECTED, again on a full file.
+        assert_eq!(io.file_write(h, b"abcdef"), (file_status::EOF_EXPECTED, 4));
+        assert_eq!(io.file_write(h, b"g"), (file_status::EOF_EXPECTED, 0));
+        // d_loader.c dLoaderCheckFiles: FILEISBUSY while a handle is open on it.
+        assert_eq!(io.file_delete("log.txt"), file_status::FILE_IS_BUSY);
         assert_eq!(io.file_close(h), file_status::SUCCESS);
         assert_eq!(io.file_close(h), file_status::HANDLE_ALREADY_CLOSED);
         assert_eq!(io.files["log.txt"].bytes, b"abcd");
