@@ -507,3 +507,63 @@ fn fw129_compiled_by_nbc_gives_the_firmware_values() {
         "headless, fresh nbc",
     );
 }
+
+/// tests/vm/sound.nxc's out.txt, from the lego-1.29 source.
+fn check_sound(lines: &[String], world: &str) {
+    // c_cmd.c cCmdWrapIOMapWrite → c_loader.c IOMAPWRITE: SetSoundVolume(3) writes IOMAPSOUND's
+    // Volume (c_sound.iom, offset 29) and reads back through IOMapRead.
+    // c_cmd.c cCmdWrapSoundPlayFile: always NO_ERR; Volume = the call's volume, capped at 4.
+    let want = ["3", "0", "2", "0", "4"];
+    assert_eq!(lines, want, "{world}: volume, play, volume, play, volume");
+}
+
+#[test]
+fn a_program_that_plays_a_sound_file_at_start_up_runs_and_logs_it() {
+    let program = Arc::new(Program::load(&fixture("sound")).unwrap());
+    let run = run_headless(
+        program,
+        HeadlessSettings::default(),
+        VmSettings::default(),
+        1_000,
+        0,
+    );
+    assert_eq!(run.status, Status::Finished);
+    let out = String::from_utf8(run.io.files["out.txt"].bytes.clone()).unwrap();
+    let lines: Vec<String> = out
+        .split("\r\n")
+        .filter(|l| !l.is_empty())
+        .map(str::to_string)
+        .collect();
+    check_sound(&lines, "headless");
+    let played: Vec<(&str, bool, u8)> = run
+        .io
+        .sound_files
+        .iter()
+        .map(|f| (f.name.as_str(), f.looped, f.volume))
+        .collect();
+    assert_eq!(played, [("! Startup.rso", false, 2), ("tune.rmd", true, 4)]);
+
+    let mut fw = nxtbal::virtual_brick::Firmware::from_config(&nxtbal::io::config::Config::seed());
+    fw.flash_mut().put("sound.rxe", &fixture("sound")).unwrap();
+    let mut start = vec![0x80, 0x00];
+    start.extend(b"sound.rxe");
+    start.resize(22, 0);
+    fw.handle(&start);
+    fw.advance_to(1.0);
+    assert!(fw.program().is_none(), "{:?}", fw.last_outcome());
+    let out = fw.flash().contents("out.txt").expect("out.txt was written");
+    let lines: Vec<String> = String::from_utf8(out.to_vec())
+        .unwrap()
+        .split("\r\n")
+        .filter(|l| !l.is_empty())
+        .map(str::to_string)
+        .collect();
+    check_sound(&lines, "virtual brick");
+    assert_eq!(
+        fw.sound_files(),
+        [
+            ("! Startup.rso".to_string(), false, 2),
+            ("tune.rmd".to_string(), true, 4)
+        ]
+    );
+}

@@ -263,6 +263,8 @@ pub struct Hardware {
     pub(super) world: World,
     pub(super) flash: Flash,
     pub(super) tones: Vec<(u16, u16)>,
+    /// The sound files programs asked for (name, looped, volume), the last [`TONES_KEPT`].
+    pub(super) sound_files: Vec<(String, bool, u8)>,
     /// The screen as 8 text lines.
     pub(super) screen: [String; 8],
     /// The last texts drawn (x, y, text).
@@ -701,6 +703,13 @@ impl Io for Hardware {
 
     fn button(&mut self, _index: u8, _reset: bool) -> (bool, u8) {
         (false, 0)
+    }
+
+    fn play_file(&mut self, _tick_ms: u32, name: &str, looped: bool, volume: u8) {
+        if self.sound_files.len() >= TONES_KEPT {
+            self.sound_files.remove(0);
+        }
+        self.sound_files.push((name.to_string(), looped, volume));
     }
 
     fn play_tone(&mut self, _tick_ms: u32, frequency_hz: u16, duration_ms: u16, _volume: u8) {

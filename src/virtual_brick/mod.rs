@@ -292,6 +292,7 @@ impl Firmware {
             world: World::Bench(Box::new(Resting)),
             flash: Flash::new(config.flash_bytes as usize),
             tones: Vec::new(),
+            sound_files: Vec::new(),
             screen: Default::default(),
             texts: VecDeque::new(),
             program_handles: Vec::new(),
@@ -415,6 +416,11 @@ impl Firmware {
     /// most [`hardware::TONES_KEPT`]).
     pub fn tones(&self) -> &[(u16, u16)] {
         &self.hw().tones
+    }
+
+    /// The sound files programs asked to play (name, looped, volume 0..=4), oldest first.
+    pub fn sound_files(&self) -> &[(String, bool, u8)] {
+        &self.hw().sound_files
     }
 
     /// The power a motor port is driven at (0 when idle), %.

@@ -176,6 +176,8 @@ pub trait Io {
     fn button(&mut self, index: u8, reset: bool) -> (bool, u8);
     /// A tone was started.
     fn play_tone(&mut self, tick_ms: u32, frequency_hz: u16, duration_ms: u16, volume: u8);
+    /// A sound file was asked for (SoundPlayFile): what would play, at what volume (0..=4).
+    fn play_file(&mut self, tick_ms: u32, name: &str, looped: bool, volume: u8);
     /// Text drawn at pixel (x, y); `clear` = the clear-screen option.
     fn draw_text(&mut self, x: i16, y: i16, text: &str, clear: bool);
     /// The screen was cleared (DrawPoint/others with the clear option).
@@ -355,6 +357,19 @@ struct Handle {
     pos: usize,
 }
 
+/// A sound file the program asked for (nothing plays: it is logged).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SoundFile {
+    /// When, ms.
+    pub tick_ms: u32,
+    /// The file name as the program gave it.
+    pub name: String,
+    /// Played in a loop.
+    pub looped: bool,
+    /// Volume, 0..=4.
+    pub volume: u8,
+}
+
 /// A tone the program played.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Tone {
@@ -381,6 +396,8 @@ pub struct HeadlessIo {
     pub texts: Vec<(i16, i16, String)>,
     /// Tones played.
     pub tones: Vec<Tone>,
+    /// Sound files that would have played.
+    pub sound_files: Vec<SoundFile>,
     /// Button press counts (exit, right, left, enter).
     pub button_counts: [u8; 4],
 }
@@ -400,6 +417,7 @@ impl HeadlessIo {
             screen: Default::default(),
             texts: Vec::new(),
             tones: Vec::new(),
+            sound_files: Vec::new(),
             button_counts: [0; 4],
         };
         io.reset_devices();
@@ -565,6 +583,15 @@ impl Io for HeadlessIo {
             self.button_counts[i] = 0;
         }
         (false, count)
+    }
+
+    fn play_file(&mut self, tick_ms: u32, name: &str, looped: bool, volume: u8) {
+        self.sound_files.push(SoundFile {
+            tick_ms,
+            name: name.to_string(),
+            looped,
+            volume,
+        });
     }
 
     fn play_tone(&mut self, tick_ms: u32, frequency_hz: u16, duration_ms: u16, _volume: u8) {

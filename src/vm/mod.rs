@@ -190,6 +190,8 @@ pub struct Vm<I: Io> {
     /// and runs its first instruction in the next (`c_cmd.c` cCmdCtrl: VM_IDLE sets
     /// `StartTick = Tick` and waits out the frame; VM_RUN_FREE interprets from the next one).
     activating: bool,
+    /// The sound module's IO map as SoundPlayFile and IOMapWrite leave it (`c_sound.iom`).
+    sound_map: [u8; syscall::SOUND_IOMAP_SIZE],
     status: Status,
     instructions: u64,
     meter: timing::Meter,
@@ -231,6 +233,7 @@ impl<I: Io> Vm<I> {
             tick_ms: settings.start_tick_ms,
             start_tick_ms: settings.start_tick_ms,
             activating: true,
+            sound_map: [0; syscall::SOUND_IOMAP_SIZE],
             status: Status::Running,
             instructions: 0,
             meter: timing::Meter::new(&settings.costs, program.code.len()),

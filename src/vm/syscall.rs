@@ -65,6 +65,13 @@ const ERR_INVALID_SIZE: i8 = -19;
 const ERR_INVALID_PORT: i8 = -16;
 const ERR_INVALID_FIELD: i8 = -17;
 const MAX_MESSAGE_SIZE: usize = 59;
+/// `c_cmd.c` MAX_IOM_BUFFER_SIZE: the most bytes one IOMapRead/IOMapWrite moves.
+const MAX_IOM_BUFFER_SIZE: usize = 64;
+/// sizeof(IOMAPSOUND) (`c_sound.iom`): Freq, Duration, SampleRate (UWORDs), SoundFilename
+/// (20 bytes), Flags, State, Mode, Volume (UBYTEs).
+pub const SOUND_IOMAP_SIZE: usize = 30;
+/// The offset of IOMAPSOUND's Volume.
+pub const SOUND_VOLUME: usize = 29;
 
 impl<I: Io> Vm<I> {
     pub(super) fn syscall(&mut self, id: u16, cluster: u16) -> Result<(), Fault> {
@@ -149,6 +156,18 @@ impl<I: Io> Vm<I> {
                 let file = ds.string(args[1])?;
                 let status = self.io.file_delete(&file);
                 self.ds.set(args[0], status as u32)?;
+            }
+            9 => {
+                // c_cmd.c cCmdWrapSoundPlayFile: name, loop flag, volume capped at 4; it does
+                // not look for the file and always answers NO_ERR. Nothing plays: it is logged.
+                need(4)?;
+                let file = ds.string(args[1])?;
+                let looped = ds.get(args[2])? as u8 != 0;
+                let vol = (ds.get(args[3])? as u8).min(4);
+                let tick = self.tick();
+                self.io.play_file(tick, &file, looped, vol);
+                self.sound_map[SOUND_VOLUME] = vol;
+                self.ds.set(args[0], 0)?;
             }
             10 => {
                 need(5)?;
@@ -315,10 +334,42 @@ impl<I: Io> Vm<I> {
                     let mv = self.io.battery_mv().to_le_bytes();
                     self.ds.set_bytes(args[4], &mv)?;
                     self.ds.set(args[0], 0)?;
+                } else if module.eq_ignore_ascii_case("Sound.mod")
+                    && (count as usize) <= MAX_IOM_BUFFER_SIZE
+                    && offset as usize + count as usize <= SOUND_IOMAP_SIZE
+                {
+                    // The sound module's map as the program's writes left it (c_loader.c
+                    // IOMAPREAD, the same bounds as IOMAPWRITE).
+                    let (o, n) = (offset as usize, count as usize);
+                    let bytes = self.sound_map[o..o + n].to_vec();
+                    self.ds.set_bytes(args[4], &bytes)?;
+                    self.ds.set(args[0], 0)?;
                 } else {
                     self.ds.set_bytes(args[4], &[])?;
                     self.ds.set(args[0], ERR_INVALID_FIELD as u8 as u32)?;
                 }
+            }
+            33 if ds
+                .string(args[1])
+                .is_ok_and(|m| m.eq_ignore_ascii_case("Sound.mod")) =>
+            {
+                // c_cmd.c cCmdWrapIOMapWrite into the sound module (NXC's SetSoundVolume and
+                // the other SetSound* calls): c_loader.c IOMAPWRITE copies the bytes when
+                // offset + count <= the IO map's size, else OUTOFBOUNDERY (modules.h 0x9100);
+                // the result is LOADER_ERR_BYTE of it. More than MAX_IOM_BUFFER_SIZE bytes is
+                // ERR_INVALID_SIZE. The IOMAPSOUND layout is c_sound.iom's.
+                need(4)?;
+                let offset = ds.get(args[2])? as usize;
+                let bytes = ds.array_bytes(args[3])?.to_vec();
+                let status = if bytes.len() > MAX_IOM_BUFFER_SIZE {
+                    ERR_INVALID_SIZE as u8
+                } else if offset + bytes.len() <= SOUND_IOMAP_SIZE {
+                    self.sound_map[offset..offset + bytes.len()].copy_from_slice(&bytes);
+                    0
+                } else {
+                    0x91 // OUTOFBOUNDERY's high byte
+                };
+                self.ds.set(args[0], u32::from(status))?;
             }
             _ => {
                 return Err(Fault::new(
