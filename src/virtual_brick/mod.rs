@@ -292,6 +292,7 @@ impl Firmware {
             world: World::Bench(Box::new(Resting)),
             flash: Flash::new(config.flash_bytes as usize),
             tones: Vec::new(),
+            sound_files: Vec::new(),
             screen: Default::default(),
             texts: VecDeque::new(),
             program_handles: Vec::new(),
@@ -417,6 +418,11 @@ impl Firmware {
         &self.hw().tones
     }
 
+    /// The sound files programs asked to play (name, looped, volume 0..=4), oldest first.
+    pub fn sound_files(&self) -> &[(String, bool, u8)] {
+        &self.hw().sound_files
+    }
+
     /// The power a motor port is driven at (0 when idle), %.
     pub fn motor_power(&self, port: usize) -> i8 {
         match self.hw().outputs[port].drive() {
@@ -503,6 +509,12 @@ impl Firmware {
         };
         if let Some(robot) = hw.robot_mut() {
             robot.restart();
+        }
+        // The firmware holds the program's file open while it runs (`c_cmd.c`
+        // cCmdActivateProgram keeps ActiveProgHandle), on the lowest free handle: 0 on an idle
+        // brick, so the program's first own file gets 1. It is closed when the program ends.
+        if let Ok((h, _)) = hw.flash.open_read(&name) {
+            hw.program_handles.push(h);
         }
         let now = hw.now_s;
         let settings = VmSettings {

@@ -100,6 +100,18 @@ impl TakenOutput {
         }
     }
 
+    /// The ActualSpeed field while the H-bridge is driven (`driven`), else 0: unregulated, the
+    /// stored speed byte itself, not clamped to ±100 (`d_output.c` dOutputSetSpeed sets
+    /// MotorTargetSpeed = Speed, dOutputTachoLimitControl sets MotorActualSpeed =
+    /// MotorTargetSpeed under REGSTATE_IDLE; `c_output.c` cOutputUpdateIomap copies it).
+    pub fn actual_speed(&self, driven: bool) -> u32 {
+        if driven {
+            self.power as u8 as u32
+        } else {
+            0
+        }
+    }
+
     /// What the H-bridge is asked for: the power while running, else brake or float.
     pub fn drive(&self) -> Drive {
         if self.run_state != 0 {
@@ -123,6 +135,9 @@ pub mod in_field {
     pub const INVALID: usize = 5;
 }
 
+/// The handle the running program holds on a brick where nothing else is open.
+pub const PROGRAM_HANDLE: u8 = 0;
+
 /// NXT loader status words for file syscalls (`modules.h`).
 #[allow(missing_docs)]
 pub mod file_status {
@@ -132,6 +147,8 @@ pub mod file_status {
     pub const END_OF_FILE: u16 = 0x8500;
     pub const FILE_NOT_FOUND: u16 = 0x8700;
     pub const HANDLE_ALREADY_CLOSED: u16 = 0x8800;
+    pub const EOF_EXPECTED: u16 = 0x8400;
+    pub const FILE_IS_BUSY: u16 = 0x8B00;
     pub const FILE_IS_FULL: u16 = 0x8E00;
     pub const FILE_EXISTS: u16 = 0x8F00;
     pub const ILLEGAL_FILENAME: u16 = 0x9200;
@@ -159,6 +176,8 @@ pub trait Io {
     fn button(&mut self, index: u8, reset: bool) -> (bool, u8);
     /// A tone was started.
     fn play_tone(&mut self, tick_ms: u32, frequency_hz: u16, duration_ms: u16, volume: u8);
+    /// A sound file was asked for (SoundPlayFile): what would play, at what volume (0..=4).
+    fn play_file(&mut self, tick_ms: u32, name: &str, looped: bool, volume: u8);
     /// Text drawn at pixel (x, y); `clear` = the clear-screen option.
     fn draw_text(&mut self, x: i16, y: i16, text: &str, clear: bool);
     /// The screen was cleared (DrawPoint/others with the clear option).
@@ -338,6 +357,19 @@ struct Handle {
     pos: usize,
 }
 
+/// A sound file the program asked for (nothing plays: it is logged).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SoundFile {
+    /// When, ms.
+    pub tick_ms: u32,
+    /// The file name as the program gave it.
+    pub name: String,
+    /// Played in a loop.
+    pub looped: bool,
+    /// Volume, 0..=4.
+    pub volume: u8,
+}
+
 /// A tone the program played.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Tone {
@@ -364,6 +396,8 @@ pub struct HeadlessIo {
     pub texts: Vec<(i16, i16, String)>,
     /// Tones played.
     pub tones: Vec<Tone>,
+    /// Sound files that would have played.
+    pub sound_files: Vec<SoundFile>,
     /// Button press counts (exit, right, left, enter).
     pub button_counts: [u8; 4],
 }
@@ -383,6 +417,7 @@ impl HeadlessIo {
             screen: Default::default(),
             texts: Vec::new(),
             tones: Vec::new(),
+            sound_files: Vec::new(),
             button_counts: [0; 4],
         };
         io.reset_devices();
@@ -413,12 +448,9 @@ impl HeadlessIo {
             m.fields[out_field::TACHO_COUNT] = (enc - m.zero_tacho) as i32 as u32;
             m.fields[out_field::BLOCK_TACHO_COUNT] = (enc - m.zero_block) as i32 as u32;
             m.fields[out_field::ROTATION_COUNT] = (enc - m.zero_rotation) as i32 as u32;
-            // Unregulated, the firmware reports the PWM it applies.
-            let applied = match m.applied {
-                DriveState::Power(p) => p,
-                _ => 0,
-            };
-            m.fields[out_field::ACTUAL_SPEED] = applied as u8 as u32;
+            // Unregulated, the firmware reports the speed byte it runs at.
+            let driven = matches!(m.applied, DriveState::Power(_));
+            m.fields[out_field::ACTUAL_SPEED] = m.taken.actual_speed(driven);
         }
     }
 
@@ -553,6 +585,15 @@ impl Io for HeadlessIo {
         (false, count)
     }
 
+    fn play_file(&mut self, tick_ms: u32, name: &str, looped: bool, volume: u8) {
+        self.sound_files.push(SoundFile {
+            tick_ms,
+            name: name.to_string(),
+            looped,
+            volume,
+        });
+    }
+
     fn play_tone(&mut self, tick_ms: u32, frequency_hz: u16, duration_ms: u16, _volume: u8) {
         self.tones.push(Tone {
             tick_ms,
@@ -669,7 +710,9 @@ impl Io for HeadlessIo {
         f.bytes.extend_from_slice(&bytes[..n]);
         h.pos += n;
         if n < bytes.len() {
-            (file_status::FILE_IS_FULL, n as u32)
+            // d_loader.c dLoaderWriteData: a write past the declared size writes up to it and
+            // answers EOFEXSPECTED (also for every later write).
+            (file_status::EOF_EXPECTED, n as u32)
         } else {
             (file_status::SUCCESS, n as u32)
         }
@@ -688,7 +731,9 @@ impl Io for HeadlessIo {
 
     fn file_delete(&mut self, name: &str) -> u16 {
         if self.handles.iter().flatten().any(|h| h.name == name) {
-            return file_status::ILLEGAL_HANDLE;
+            // d_loader.c dLoaderDelete → dLoaderDeleteFilePtr → dLoaderCheckFiles: another
+            // handle on the file gives FILEISBUSY.
+            return file_status::FILE_IS_BUSY;
         }
         match self.files.remove(name) {
             Some(_) => file_status::SUCCESS,
@@ -699,9 +744,14 @@ impl Io for HeadlessIo {
 
 impl HeadlessIo {
     fn free_handle(&self) -> Result<usize, u16> {
+        // Handle 0 is the running program's: the firmware opens the program with the lowest
+        // free handle and holds it while it runs (`c_cmd.c` cCmdActivateProgram keeps
+        // ActiveProgHandle; `d_loader.c` dLoaderGetFreeHandle takes the lowest FREE one).
         self.handles
             .iter()
+            .skip(PROGRAM_HANDLE as usize + 1)
             .position(Option::is_none)
+            .map(|i| i + PROGRAM_HANDLE as usize + 1)
             .ok_or(file_status::NO_MORE_HANDLES)
     }
 }
@@ -815,7 +865,13 @@ mod tests {
             io.file_open_write("log.txt", 4),
             Err(file_status::FILE_EXISTS)
         );
-        assert_eq!(io.file_write(h, b"abcdef"), (file_status::FILE_IS_FULL, 4));
+        // The running program holds handle 0 (c_cmd.c cCmdActivateProgram).
+        assert_eq!(h, 1, "the first free handle after the program's");
+        // d_loader.c dLoaderWriteData: cut to the size, EOFEXSPECTED, again on a full file.
+        assert_eq!(io.file_write(h, b"abcdef"), (file_status::EOF_EXPECTED, 4));
+        assert_eq!(io.file_write(h, b"g"), (file_status::EOF_EXPECTED, 0));
+        // d_loader.c dLoaderCheckFiles: FILEISBUSY while a handle is open on it.
+        assert_eq!(io.file_delete("log.txt"), file_status::FILE_IS_BUSY);
         assert_eq!(io.file_close(h), file_status::SUCCESS);
         assert_eq!(io.file_close(h), file_status::HANDLE_ALREADY_CLOSED);
         assert_eq!(io.files["log.txt"].bytes, b"abcd");
