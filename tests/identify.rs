@@ -198,20 +198,19 @@ fn flight_csv(samples: &[FlightSample]) -> String {
     out
 }
 
-#[test]
-fn identify_from_the_command_line_writes_the_determined_parameters_and_the_plot() {
-    let config = robot_file();
-    let (samples, truth, _) = hidden_flight(&config);
+/// `nxtbal identify flight.csv --config nxtbal.toml --write-config nxtbal.toml --out out --json`
+/// in a new folder holding `samples` as `flight.csv` and the shipped robot file: the folder and
+/// the JSON.
+fn identify_cli(samples: &[FlightSample]) -> (tempfile::TempDir, serde_json::Value) {
     let dir = tempfile::tempdir().unwrap();
     let flight = dir.path().join("flight.csv");
-    std::fs::write(&flight, flight_csv(&samples)).unwrap();
+    std::fs::write(&flight, flight_csv(samples)).unwrap();
     let robot = dir.path().join("nxtbal.toml");
     std::fs::copy(
         concat!(env!("CARGO_MANIFEST_DIR"), "/data/nxtway-gs.toml"),
         &robot,
     )
     .unwrap();
-    let out = dir.path().join("out");
     let assert = assert_cmd::Command::cargo_bin("nxtbal")
         .unwrap()
         .arg("identify")
@@ -221,11 +220,20 @@ fn identify_from_the_command_line_writes_the_determined_parameters_and_the_plot(
         .arg("--write-config")
         .arg(&robot)
         .arg("--out")
-        .arg(&out)
+        .arg(dir.path().join("out"))
         .arg("--json")
         .assert()
         .success();
-    let j: serde_json::Value = serde_json::from_slice(&assert.get_output().stdout).unwrap();
+    let j = serde_json::from_slice(&assert.get_output().stdout).unwrap();
+    (dir, j)
+}
+
+#[test]
+fn identify_from_the_command_line_writes_the_determined_parameters_and_the_plot() {
+    let config = robot_file();
+    let (samples, truth, _) = hidden_flight(&config);
+    let (dir, j) = identify_cli(&samples);
+    let (robot, out) = (dir.path().join("nxtbal.toml"), dir.path().join("out"));
     assert!((j["delay_ms"].as_f64().unwrap() - 3.0).abs() <= 0.3, "{j}");
     assert!(out.join("identify.png").is_file() && out.join("identify.svg").is_file());
     let written = Config::load(&robot, &[]).unwrap();
@@ -248,29 +256,8 @@ fn a_quiet_record_leaves_the_body_mass_undetermined_and_unwritten() {
     let (samples, truth, _) = hidden_flight(&config);
     let quiet = &samples[..625];
     assert!(quiet.last().unwrap().tick_ms - quiet[0].tick_ms < 6000 - 1000);
-    let dir = tempfile::tempdir().unwrap();
-    let flight = dir.path().join("flight.csv");
-    std::fs::write(&flight, flight_csv(quiet)).unwrap();
+    let (dir, j) = identify_cli(quiet);
     let robot = dir.path().join("nxtbal.toml");
-    std::fs::copy(
-        concat!(env!("CARGO_MANIFEST_DIR"), "/data/nxtway-gs.toml"),
-        &robot,
-    )
-    .unwrap();
-    let assert = assert_cmd::Command::cargo_bin("nxtbal")
-        .unwrap()
-        .arg("identify")
-        .arg(&flight)
-        .arg("--config")
-        .arg(&robot)
-        .arg("--write-config")
-        .arg(&robot)
-        .arg("--out")
-        .arg(dir.path().join("out"))
-        .arg("--json")
-        .assert()
-        .success();
-    let j: serde_json::Value = serde_json::from_slice(&assert.get_output().stdout).unwrap();
     let e = |name: &str| {
         j["estimates"]
             .as_array()
