@@ -7,10 +7,10 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use nxtbal::analysis::identify::{identify, FlightSample, IdentifySetup};
+use nxtbal::config::Config;
 use nxtbal::control::deployed::ProgramSettings;
 use nxtbal::control::driver::{self, Disturbances, DriveSetup, LoopTiming, Plant, Push};
 use nxtbal::control::servo::LqrDesign;
-use nxtbal::io::config::Config;
 use nxtbal::model::gyro::GyroParams;
 use nxtbal::model::nxtway::RobotConfig;
 use std::hint::black_box;

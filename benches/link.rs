@@ -2,7 +2,7 @@
 //! on the in-process virtual brick and over loopback TCP to `nxtbal brick serve`'s server.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use nxtbal::io::config::Config;
+use nxtbal::config::Config;
 use nxtbal::nxt::brick::Brick;
 use nxtbal::nxt::tcp::{TcpAddr, TcpTransport};
 use nxtbal::virtual_brick::{server, Firmware, VirtualBrick};

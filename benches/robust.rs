@@ -13,12 +13,12 @@
 //! Run on 1 and 2 threads with `RAYON_NUM_THREADS=1 cargo bench --bench robust`.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use nxtbal::config::Config;
 use nxtbal::control::cost::{evaluate_batch, Cost};
 use nxtbal::control::robust::{
     draw_scenarios, run_scenario, tune_with, CostSetup, RobotMethod, RobotTuneInputs, Scenario,
 };
 use nxtbal::control::servo::LqrDesign;
-use nxtbal::io::config::Config;
 use nxtbal::model::nxtway::RobotConfig;
 use nxtbal::model::{Gains, SimSetup};
 use nxtbal::workflows::run_sim::deployed_loop;

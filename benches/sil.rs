@@ -5,7 +5,7 @@
 //! 1000 is the real-time factor on one core.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use nxtbal::io::config::{Config, TemplateKind};
+use nxtbal::config::{Config, TemplateKind};
 use nxtbal::virtual_brick::Firmware;
 
 const SIM_MS: u64 = 10_000;

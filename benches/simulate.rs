@@ -5,9 +5,9 @@
 //! - `tune`: the whole seed tune (4000 evaluations), as `nxtbal tune` runs it.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use nxtbal::config::Config;
 use nxtbal::control::cost::{evaluate, evaluate_batch, Cost};
 use nxtbal::control::tune::tune;
-use nxtbal::io::config::Config;
 use nxtbal::model::{simulate, Gains, SimSetup};
 use std::hint::black_box;
 

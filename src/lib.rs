@@ -17,7 +17,7 @@
 //!   IO-map trait.
 //!
 //! ```
-//! use nxtbal::io::config::Config;
+//! use nxtbal::config::Config;
 //! use nxtbal::model::{simulate, Gains, SimSetup};
 //!
 //! // The seed's gains keep its model upright: |theta(10 s)| is vanishingly small.
@@ -28,6 +28,7 @@
 #![warn(missing_docs)]
 
 pub mod analysis;
+pub mod config;
 pub mod control;
 pub mod io;
 pub mod model;

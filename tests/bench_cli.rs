@@ -2,7 +2,7 @@
 //! constants on a robot file; an empty sensor port is refused from the command line.
 
 use assert_cmd::Command;
-use nxtbal::io::config::Config;
+use nxtbal::config::Config;
 use predicates::prelude::*;
 
 fn nxtbal() -> Command {

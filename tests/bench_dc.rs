@@ -1,7 +1,7 @@
 //! The bench on a robot file: the virtual brick's motors are DC motors with constants hidden from
 //! motor-test, which must identify them; an empty sensor port is refused.
 
-use nxtbal::io::config::Config;
+use nxtbal::config::Config;
 use nxtbal::model::motor::{DcMotorParams, MotorModel};
 use nxtbal::model::nxtway::NxtwayParams;
 use nxtbal::nxt::brick::Brick;

@@ -153,7 +153,7 @@ fn tune_json_and_files() {
     assert_png(&dir.path().join("response.png"));
 
     // The result file reloads, with the same gains and a matching config hash.
-    let record = nxtbal::io::result::TuneResult::load(&dir.path().join("result.toml")).unwrap();
+    let record = nxtbal::config::result::TuneResult::load(&dir.path().join("result.toml")).unwrap();
     assert_eq!(record.gains[0].value, k1);
     assert_eq!(record.gains[0].name, "K1");
     assert_eq!(record.method, "pso");

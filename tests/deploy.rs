@@ -6,7 +6,7 @@
 //! lists them as ignored; `cargo test -- --include-ignored` runs them.
 
 use assert_cmd::Command;
-use nxtbal::io::config::{Config, TemplateKind};
+use nxtbal::config::{Config, TemplateKind};
 use nxtbal::nxc::generate::{
     balance_program, gyro_idle_program, motor_test_program, GainSource, GyroIdleSpec, MotorTestSpec,
 };

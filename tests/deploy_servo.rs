@@ -5,7 +5,7 @@
 //! lists them as ignored; `cargo test -- --include-ignored` runs them.
 
 use assert_cmd::Command;
-use nxtbal::io::config::{Config, TemplateKind};
+use nxtbal::config::{Config, TemplateKind};
 use nxtbal::nxc::generate::{balance_program, gain_names, GainSource, GenerateError, Program};
 use nxtbal::nxc::nbc::check_rxe;
 use predicates::prelude::*;

@@ -1,7 +1,7 @@
 //! The bench experiments on the virtual brick, with its parameters chosen here: each must recover
 //! what the brick was built with.
 
-use nxtbal::io::config::Config;
+use nxtbal::config::Config;
 use nxtbal::nxt::brick::Brick;
 use nxtbal::nxt::clock::Clock;
 use nxtbal::nxt::transport::{Transport, TransportError};

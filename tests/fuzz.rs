@@ -5,7 +5,7 @@
 //! own splitter is fuzzed in `virtual_brick::server`'s unit tests. The cargo-fuzz targets in
 //! `fuzz/` cover the same surfaces without a bound.
 
-use nxtbal::io::config::Config;
+use nxtbal::config::Config;
 use nxtbal::nxt::protocol::{
     self, check_reply, Command, DeviceInfo, FindResult, FirmwareVersion, InputValues,
     MessageReadReply, OpenReply, OutputState, ReadReply, WriteReply,
@@ -489,7 +489,7 @@ fn the_servers_splitter_resplits_concatenated_telegrams() {
 
 #[test]
 fn mutated_result_files_load_or_fail_and_what_loads_round_trips() {
-    use nxtbal::io::result::{Gain, TuneResult};
+    use nxtbal::config::result::{Gain, TuneResult};
     let config = Config::seed();
     let gains = vec![
         Gain {
@@ -503,13 +503,8 @@ fn mutated_result_files_load_or_fail_and_what_loads_round_trips() {
             unit: "m/s^2 per rad/s".into(),
         },
     ];
-    let real = TuneResult::on(
-        &config,
-        "pso",
-        nxtbal::io::config::TemplateKind::Seed,
-        gains,
-    )
-    .to_toml_string();
+    let real =
+        TuneResult::on(&config, "pso", nxtbal::config::TemplateKind::Seed, gains).to_toml_string();
     let original = TuneResult::from_toml_str(&real, "fuzz").expect("the real result loads");
     // The result's own lines (the config it carries is fuzzed above); a quarter of the time
     // a line of the stored config.

@@ -63,7 +63,7 @@ fn gyro_idle_at(
 }
 
 fn config_drift(path: &std::path::Path) -> Option<f64> {
-    nxtbal::io::config::Config::load(path, &[])
+    nxtbal::config::Config::load(path, &[])
         .unwrap()
         .gyro
         .and_then(|g| g.drift_counts_per_min)
@@ -290,7 +290,7 @@ fn write_config_keeps_the_files_drift_when_the_record_cannot_determine_it() {
         "{stdout}"
     );
     // The file came from the template, whose [gyro] drift is commented out: it still is.
-    let config = nxtbal::io::config::Config::load(&dir.path().join("robot.toml"), &[]).unwrap();
+    let config = nxtbal::config::Config::load(&dir.path().join("robot.toml"), &[]).unwrap();
     let gyro = config.gyro.expect("[gyro] written");
     assert_eq!(gyro.drift_counts_per_min, None, "{stdout}");
     // The noise's upper bound is stored (above the truth), and an EMA weight.
@@ -377,7 +377,7 @@ fn write_config_stores_the_underlying_noise() {
         SAMPLES,
         &["--write-config", "robot.toml"],
     );
-    let config = nxtbal::io::config::Config::load(&dir.path().join("robot.toml"), &[]).unwrap();
+    let config = nxtbal::config::Config::load(&dir.path().join("robot.toml"), &[]).unwrap();
     let stored = config
         .gyro
         .and_then(|g| g.noise_std_counts)

@@ -421,7 +421,7 @@ fn values_that_would_eat_the_machine_are_refused_with_their_limit() {
 fn two_processes_writing_one_config_lose_no_update() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("robot.toml");
-    std::fs::write(&path, nxtbal::io::config::SEED_CONFIG_TOML).unwrap();
+    std::fs::write(&path, nxtbal::config::SEED_CONFIG_TOML).unwrap();
     let spawn = |key: &str| {
         std::process::Command::new(std::env::current_exe().unwrap())
             .args(["--exact", "update_loop_child", "--ignored", "--nocapture"])
@@ -435,7 +435,7 @@ fn two_processes_writing_one_config_lose_no_update() {
     let mut b = spawn("max_accel_deg_s2");
     assert!(a.wait().unwrap().success());
     assert!(b.wait().unwrap().success());
-    let c = nxtbal::io::config::Config::load(&path, &[]).unwrap();
+    let c = nxtbal::config::Config::load(&path, &[]).unwrap();
     assert_eq!(c.actuator.max_velocity_deg_s, 100.0 + UPDATE_ROUNDS as f64);
     assert_eq!(c.actuator.max_accel_deg_s2, 100.0 + UPDATE_ROUNDS as f64);
 }
@@ -453,9 +453,9 @@ fn update_loop_child() {
         return;
     };
     for k in 1..=UPDATE_ROUNDS {
-        nxtbal::io::edit::update_config(
+        nxtbal::config::edit::update_config(
             std::path::Path::new(&path),
-            &[nxtbal::io::edit::Setting {
+            &[nxtbal::config::edit::Setting {
                 section: "actuator",
                 key: &key,
                 value: 100.0 + k as f64,
@@ -905,7 +905,7 @@ impl nxtbal::nxt::transport::Transport for Freezes {
 #[test]
 fn a_frozen_link_mid_capture_stops_the_motor_within_the_segment() {
     use nxtbal::workflows::motor_test::{self, IdentifyOptions};
-    let config = nxtbal::io::config::Config::seed();
+    let config = nxtbal::config::Config::seed();
     let vb = nxtbal::virtual_brick::VirtualBrick::new(&config.virtual_brick);
     let clock = vb.clock();
     let watch = vb.another_link();
@@ -1023,7 +1023,7 @@ fn the_served_brick_brakes_the_motors_of_a_session_that_dropped_or_timed_out() {
 #[test]
 fn host_loop_commands_carry_a_tacho_limit_and_a_program_run_stops_every_port() {
     use nxtbal::workflows::run_brick::{run_on_brick, BrickRunOptions, Mode};
-    let config = nxtbal::io::config::Config::seed();
+    let config = nxtbal::config::Config::seed();
     let options = |mode| BrickRunOptions {
         mode,
         duration_s: 0.5,

@@ -3,10 +3,10 @@
 //! delay +2 ms, two pushes, 20 s), fitted from the file's defaults.
 
 use nxtbal::analysis::identify::{self, FlightSample, IdentifySetup};
+use nxtbal::config::Config;
 use nxtbal::control::deployed::ProgramSettings;
 use nxtbal::control::driver::{self, Disturbances, DriveSetup, LoopTiming, Plant, Push};
 use nxtbal::control::servo::LqrDesign;
-use nxtbal::io::config::Config;
 use nxtbal::model::gyro::GyroParams;
 use nxtbal::model::nxtway::RobotConfig;
 use std::path::Path;

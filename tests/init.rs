@@ -1,7 +1,7 @@
 //! `nxtbal init`, `./nxtbal.toml` as the default config, and `--write-config` on a new file.
 
 use assert_cmd::Command;
-use nxtbal::io::config::Config;
+use nxtbal::config::Config;
 
 fn nxtbal_in(dir: &std::path::Path) -> Command {
     let mut c = Command::cargo_bin("nxtbal").unwrap();
@@ -65,7 +65,7 @@ fn write_config_creates_a_missing_file_from_the_template_and_keeps_its_comments(
     let text = std::fs::read_to_string(dir.path().join("robot.toml")).unwrap();
     // Every comment line of the template is still there, but for the commented `# [gyro]`
     // header, which is now the live table's (with its comment in the same column).
-    for line in nxtbal::io::config::NXTWAY_CONFIG_TOML
+    for line in nxtbal::config::NXTWAY_CONFIG_TOML
         .lines()
         .filter(|l| l.starts_with('#'))
     {

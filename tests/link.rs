@@ -1,7 +1,7 @@
 //! The typed Brick API end to end on the virtual brick, in process and over the TCP server, the
 //! server's robustness, and the unmodified nxt-python client against it.
 
-use nxtbal::io::config::Config;
+use nxtbal::config::Config;
 use nxtbal::nxt::brick::{Brick, BrickError};
 use nxtbal::nxt::protocol::{BrickStatus, OutputSettings, ProtocolError, SensorMode, SensorType};
 use nxtbal::nxt::tcp::{TcpAddr, TcpTransport};

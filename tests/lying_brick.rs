@@ -5,7 +5,7 @@
 //! that make its motor turn impossibly fast or its battery read 65,535 mV.
 
 use assert_cmd::Command;
-use nxtbal::io::config::Config;
+use nxtbal::config::Config;
 use nxtbal::nxc::upload::{install, InstallError};
 use nxtbal::nxt::brick::{Brick, BrickError};
 use nxtbal::nxt::protocol::BrickStatus;

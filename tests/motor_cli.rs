@@ -160,7 +160,7 @@ fn forgetting_the_load_names_the_bench_load_key() {
     }
     // Nothing was stored.
     let file = std::fs::read_to_string(dir.join("nxtbal.toml")).unwrap();
-    assert_eq!(file, nxtbal::io::config::NXTWAY_CONFIG_TOML);
+    assert_eq!(file, nxtbal::config::NXTWAY_CONFIG_TOML);
 }
 
 #[test]

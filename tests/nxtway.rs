@@ -5,11 +5,11 @@
 mod common;
 
 use common::{load_robot, parse_robot};
+use nxtbal::config::ConfigError;
 use nxtbal::control::servo::{
     closed_loop_eigenvalues, servo_lqr, LqrDesign, ServoController, ServoLqrSettings, NXTWAY_GS_Q,
     NXTWAY_GS_R,
 };
-use nxtbal::io::config::ConfigError;
 use nxtbal::model::nxtway::{
     coefficients, derivatives, is_fallen, linear_model, simulate_zoh, step, yaw_model,
     NxtwayParams, ZohSetup,

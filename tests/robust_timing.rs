@@ -305,9 +305,9 @@ fn the_swarm_that_loses_on_one_criterion_gives_way_to_lqr_and_says_which() {
 
 #[test]
 fn run_sim_shifts_the_gyro_offset_by_run_gyro_offset_error_counts() {
+    use nxtbal::config::Config;
     use nxtbal::control::driver::Plant;
     use nxtbal::control::servo::ServoGains;
-    use nxtbal::io::config::Config;
     use nxtbal::workflows::run_nxtway::Program;
     use nxtbal::workflows::run_sim::run_deployed;
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data/nxtway-gs.toml");
@@ -316,7 +316,7 @@ fn run_sim_shifts_the_gyro_offset_by_run_gyro_offset_error_counts() {
     let gains = robot.lqr.design(&robot.params).unwrap().vector();
     let program = Program::Servo(ServoGains::from_vector(gains)).for_driver(&config);
     let run = |shift: f64| {
-        let settings = nxtbal::io::config::RunSettings {
+        let settings = nxtbal::config::RunSettings {
             gyro_offset_error_counts: shift,
             ..config.run.clone()
         };
@@ -358,7 +358,7 @@ fn bad_timing_spreads_name_their_key() {
         ("robot.tune.spread.output_delay_max_ms", "-1.0"),
         ("robot.tune.reversal_penalty_per_reversal_per_s", "-3.0"),
     ] {
-        let config = nxtbal::io::config::Config::load(&path, &[format!("{key}={value}")]);
+        let config = nxtbal::config::Config::load(&path, &[format!("{key}={value}")]);
         let err = match config.map(|c| RobotConfig::from_config(&c)) {
             Ok(Ok(_)) => panic!("{key} = {value} was accepted"),
             Ok(Err(e)) => format!("{e:#}"),

@@ -1,7 +1,7 @@
 //! `run --brick` on the virtual brick: the host loop's timing, the deployed program's telemetry,
 //! and stopping the motors and keeping the records whatever ends the run.
 
-use nxtbal::io::config::Config;
+use nxtbal::config::Config;
 use nxtbal::model::Gains;
 use nxtbal::nxt::brick::Brick;
 use nxtbal::nxt::clock::Clock;

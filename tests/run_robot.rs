@@ -3,8 +3,8 @@
 mod common;
 
 use common::load_robot;
+use nxtbal::config::Config;
 use nxtbal::control::servo::{LqrDesign, ServoLqrSettings};
-use nxtbal::io::config::Config;
 use nxtbal::model::nxtway::RobotConfig;
 use nxtbal::model::Gains;
 use nxtbal::workflows::run_nxtway::{run_robot, Program, RobotRunOptions};
@@ -284,10 +284,10 @@ fn with_result(
 fn run_sim_result_runs_the_period_the_result_was_tuned_for_and_names_an_override() {
     let dir = tempfile::tempdir().unwrap();
     let result_path = tune_lqr("nxtway-gs.toml", dir.path());
-    let result = nxtbal::io::result::TuneResult::load(&result_path).unwrap();
+    let result = nxtbal::config::result::TuneResult::load(&result_path).unwrap();
     // The robot file asks for a 4 ms loop; the result records it.
     assert_eq!(result.loop_period_ms, 4);
-    assert_eq!(result.template, nxtbal::io::config::TemplateKind::Servo);
+    assert_eq!(result.template, nxtbal::config::TemplateKind::Servo);
     assert_eq!(result.gains[1].name, "K_PSI");
     // The published NXTway-GS gain (control-reference §3c).
     assert!((result.gains[1].value + 34.1896).abs() < 1e-3);
@@ -313,7 +313,7 @@ fn run_sim_result_runs_the_period_the_result_was_tuned_for_and_names_an_override
 fn deploy_result_ships_the_period_the_result_was_tuned_for() {
     let dir = tempfile::tempdir().unwrap();
     let result_path = tune_lqr("simplebalance-full.toml", dir.path());
-    let result = nxtbal::io::result::TuneResult::load(&result_path).unwrap();
+    let result = nxtbal::config::result::TuneResult::load(&result_path).unwrap();
     let deploy = |extra: &[&str]| {
         let out = dir.path().join(format!("deploy{}", extra.len()));
         with_result(&["deploy", "--dry-run"], &result_path, out, extra)

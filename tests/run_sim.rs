@@ -1,6 +1,6 @@
 //! `run --sim` on the seed's robot: the deployed loop against independent expectations.
 
-use nxtbal::io::config::Config;
+use nxtbal::config::Config;
 use nxtbal::model::{Gains, SeedPlant};
 use nxtbal::workflows::run_sim::{run_sim, RunSimOptions};
 
@@ -51,7 +51,7 @@ fn without_control_it_falls_when_the_pendulum_equation_says() {
 fn held_upright_with_drift_the_estimate_walks_off_as_the_integrated_drift() {
     let mut config = Config::seed();
     // run --sim simulates the gyro the file believes in ([gyro], as measured).
-    config.gyro = Some(nxtbal::io::config::MeasuredGyro {
+    config.gyro = Some(nxtbal::config::MeasuredGyro {
         offset_counts: Some(600.0),
         noise_std_counts: Some(0.6),
         drift_counts_per_min: Some(6.0),
@@ -116,7 +116,7 @@ fn run_sim_believes_the_measured_gyro_never_the_virtual_brick_one() {
     );
     // The typical gyro drifts 1 count/min: over 20 s at most a few degrees of integrated angle.
     assert!(still.angle_drift_deg.abs() < 5.0, "{still:?}");
-    config.gyro = Some(nxtbal::io::config::MeasuredGyro {
+    config.gyro = Some(nxtbal::config::MeasuredGyro {
         drift_counts_per_min: Some(6.0),
         ..Default::default()
     });

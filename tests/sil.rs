@@ -4,8 +4,8 @@
 //! other simulation: the VM runs nbc's bytecode with the firmware's timing and IO latencies,
 //! the driver runs the Rust re-implementation of the template (`control::deployed`).
 
+use nxtbal::config::{Config, TemplateKind};
 use nxtbal::control::servo::LqrDesign;
-use nxtbal::io::config::{Config, TemplateKind};
 use nxtbal::model::nxtway::{NxtwayParams, RobotConfig};
 use nxtbal::model::Gains;
 use nxtbal::nxc::generate::{balance_program, GainSource};
@@ -29,7 +29,7 @@ fn config(file: &str, overrides: &[&str]) -> Config {
     o.push("virtual.world=\"robot\"".into());
     let mut c = Config::load(&data(file), &o).unwrap();
     if let Some(robot) = &c.robot {
-        c.virtual_brick.robot = nxtbal::io::config::VirtualRobot::of(robot);
+        c.virtual_brick.robot = nxtbal::config::VirtualRobot::of(robot);
     }
     c
 }

@@ -62,7 +62,7 @@ fn write_config_never_changes_the_simulated_robot() {
     // Kb does not rest on the assumed inertia: the bench measures the hidden one.
     assert!((kb - 0.61).abs() < 0.03 * 0.61, "stored Kb {kb}: {first}");
     // The file's [virtual.robot] is as init wrote it: the measurement wrote only the belief.
-    let template: toml::Table = toml::from_str(nxtbal::io::config::NXTWAY_CONFIG_TOML).unwrap();
+    let template: toml::Table = toml::from_str(nxtbal::config::NXTWAY_CONFIG_TOML).unwrap();
     assert_eq!(stored["virtual"]["robot"], template["virtual"]["robot"]);
     // The truth reported beside the measurement is the hidden motor, before and after.
     let second = motor_test(dir, &hidden);
@@ -197,7 +197,7 @@ fn a_results_program_runs_in_the_world_of_the_config_in_force() {
 
 #[test]
 fn the_robot_world_stands_the_truth_and_run_sim_simulates_the_belief() {
-    use nxtbal::io::config::{Config, TemplateKind, NXTWAY_CONFIG_TOML};
+    use nxtbal::config::{Config, TemplateKind, NXTWAY_CONFIG_TOML};
     let sets: Vec<String> = [
         "virtual.world=\"robot\"",
         // The belief ...

@@ -3,15 +3,15 @@
 //! reference values stored in data/reference/ with the script that made them.
 
 use nalgebra::Matrix2;
+use nxtbal::config::{Config, CostKind, Integrator, Method, Pole};
 use nxtbal::control::cost::{evaluate, Cost};
 use nxtbal::control::tune::{closed_loop_poles, tune};
-use nxtbal::io::config::{Config, CostKind, Integrator, Method, Pole};
 use nxtbal::model::{simulate, ActuatorLimits, Gains, SimSetup};
 use serde_json::Value;
 
 fn seed_with(overrides: &[&str]) -> Config {
     let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
-    Config::from_toml_str(nxtbal::io::config::SEED_CONFIG_TOML, "seed", &o).unwrap()
+    Config::from_toml_str(nxtbal::config::SEED_CONFIG_TOML, "seed", &o).unwrap()
 }
 
 fn reference() -> Value {

@@ -466,7 +466,7 @@ fn the_firmware_carries_on_and_gives_its_own_numbers_headless() {
 
 #[test]
 fn the_firmware_carries_on_and_gives_its_own_numbers_on_the_virtual_brick() {
-    let mut fw = nxtbal::virtual_brick::Firmware::from_config(&nxtbal::io::config::Config::seed());
+    let mut fw = nxtbal::virtual_brick::Firmware::from_config(&nxtbal::config::Config::seed());
     fw.flash_mut().put("fw129.rxe", &fixture("fw129")).unwrap();
     let mut start = vec![0x80, 0x00];
     start.extend(b"fw129.rxe");
@@ -543,7 +543,7 @@ fn a_program_that_plays_a_sound_file_at_start_up_runs_and_logs_it() {
         .collect();
     assert_eq!(played, [("! Startup.rso", false, 2), ("tune.rmd", true, 4)]);
 
-    let mut fw = nxtbal::virtual_brick::Firmware::from_config(&nxtbal::io::config::Config::seed());
+    let mut fw = nxtbal::virtual_brick::Firmware::from_config(&nxtbal::config::Config::seed());
     fw.flash_mut().put("sound.rxe", &fixture("sound")).unwrap();
     let mut start = vec![0x80, 0x00];
     start.extend(b"sound.rxe");

@@ -390,7 +390,7 @@ fn the_servo_template_loop_fits_in_its_period_on_the_default_table() {
 #[test]
 #[ignore = "needs nbc (apt-get install nbc)"]
 fn the_shipped_templates_busy_time_per_period_is_reported() {
-    use nxtbal::io::config::{Config, TemplateKind};
+    use nxtbal::config::{Config, TemplateKind};
     use nxtbal::nxc::generate::{balance_program, GainSource};
     let config = Config::seed();
     let period = config.deploy.loop_period_ms;

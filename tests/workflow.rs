@@ -5,7 +5,7 @@
 //! the compiled program, on the virtual brick standing the same hidden robot. The steps that need
 //! nbc are their own (ignored) tests.
 
-use nxtbal::io::config::Config;
+use nxtbal::config::Config;
 use std::path::Path;
 
 mod common;
@@ -147,7 +147,7 @@ fn measure_and_tune(dir: &Path) {
     assert_eq!(robot.body_mass_kg, 0.6);
     // No measurement reaches the virtual brick's truth: [virtual.robot] is as init wrote it.
     let template =
-        Config::from_toml_str(nxtbal::io::config::NXTWAY_CONFIG_TOML, "the template", &[]).unwrap();
+        Config::from_toml_str(nxtbal::config::NXTWAY_CONFIG_TOML, "the template", &[]).unwrap();
     assert_eq!(file.virtual_brick, template.virtual_brick);
     let g = file.gyro.as_ref().expect("[gyro] measured");
     assert!(g.offset_counts.is_some() && g.noise_std_counts.is_some());

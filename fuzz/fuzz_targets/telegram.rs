@@ -3,7 +3,7 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use nxtbal::io::config::Config;
+use nxtbal::config::Config;
 use nxtbal::nxt::protocol::Command;
 use nxtbal::virtual_brick::Firmware;
 

@@ -36,7 +36,7 @@ pub struct BrickArgs {
 impl BrickArgs {
     /// The brick asked for: `--brick` (or `NXTBAL_BRICK`), else the config's `brick.default`,
     /// else USB.
-    pub fn spec(&self, config: &nxtbal::io::config::Config) -> anyhow::Result<BrickSpec> {
+    pub fn spec(&self, config: &nxtbal::config::Config) -> anyhow::Result<BrickSpec> {
         if let Some(spec) = &self.brick {
             return Ok(spec.clone());
         }
@@ -51,7 +51,7 @@ impl BrickArgs {
 
     /// Opens the brick, turning "no brick" into the diagnosis and what to do; with `--trace`,
     /// every telegram is logged.
-    pub fn open(&self, config: &nxtbal::io::config::Config) -> anyhow::Result<connect::Connection> {
+    pub fn open(&self, config: &nxtbal::config::Config) -> anyhow::Result<connect::Connection> {
         let spec = self.spec(config)?;
         let mut conn = connect::open(&spec, config).map_err(|e| match e {
             OpenError::NoUsbBrick { diagnosis } => anyhow::anyhow!(
@@ -76,7 +76,7 @@ impl BrickArgs {
     }
 
     /// Whether the brick is the in-process virtual one.
-    pub fn is_sim(&self, config: &nxtbal::io::config::Config) -> bool {
+    pub fn is_sim(&self, config: &nxtbal::config::Config) -> bool {
         matches!(self.spec(config), Ok(BrickSpec::Sim))
     }
 }
@@ -596,8 +596,8 @@ fn serve(
     println!(
         "serving the virtual brick on {addr} (nxt-server protocol; world: {}; Ctrl-C stops)",
         match config.virtual_brick.world {
-            nxtbal::io::config::WorldKind::Bench => "bench, the robot held",
-            nxtbal::io::config::WorldKind::Robot => "the robot on the floor",
+            nxtbal::config::WorldKind::Bench => "bench, the robot held",
+            nxtbal::config::WorldKind::Robot => "the robot on the floor",
         }
     );
     let _ = std::io::stdout().flush();

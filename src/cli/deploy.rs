@@ -4,8 +4,8 @@ use super::brick::BrickArgs;
 use super::ConfigArgs;
 use anyhow::{bail, Context};
 use clap::Args;
+use nxtbal::config::TemplateKind;
 use nxtbal::control::servo::{LqrDesign, ServoLqrSettings};
-use nxtbal::io::config::TemplateKind;
 use nxtbal::model::nxtway::{NxtwayParams, RobotConfig};
 use nxtbal::nxc::generate::{balance_program, gain_names, GainSource};
 use nxtbal::nxc::nbc::{Nbc, NbcError};
@@ -261,7 +261,7 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
 /// note) and where they come from (the file and its SHA-256).
 pub(super) fn result_gains(
     path: &std::path::Path,
-    r: &nxtbal::io::result::TuneResult,
+    r: &nxtbal::config::result::TuneResult,
     kind: TemplateKind,
 ) -> anyhow::Result<(Vec<f64>, GainSource)> {
     if r.template != kind {

@@ -6,7 +6,7 @@ use super::simulate::print_files;
 use super::{out_dir, ConfigArgs, Exit};
 use anyhow::Context;
 use clap::{Args, ValueEnum};
-use nxtbal::io::edit::{update_or_create_config, Setting};
+use nxtbal::config::edit::{update_or_create_config, Setting};
 use nxtbal::model::motor::DcMotorParams;
 use nxtbal::model::nxtway::NxtwayParams;
 use nxtbal::nxt::brick::Brick;
@@ -160,7 +160,7 @@ fn on_brick_program_name(kind: &str) -> String {
 /// Runs a logging program on the brick (generated, compiled with nbc, uploaded), waits for it,
 /// downloads its CSV and cleans the brick up.
 fn capture_on_brick(
-    config: &nxtbal::io::config::Config,
+    config: &nxtbal::config::Config,
     conn: &nxtbal::workflows::connect::Connection,
     brick: &mut Brick,
     program: nxtbal::nxc::generate::Program,
@@ -278,7 +278,7 @@ pub struct MotorTestArgs {
 }
 
 /// The robot's parameters on a robot (`nxtway`) file; `None` on a seed file.
-fn robot_of(config: &nxtbal::io::config::Config) -> Option<NxtwayParams> {
+fn robot_of(config: &nxtbal::config::Config) -> Option<NxtwayParams> {
     config.robot.as_ref().map(NxtwayParams::from_robot)
 }
 
@@ -358,7 +358,7 @@ fn motor_chart(records: &[MotorRecord], port: u8, fit: &Fitted, accel: bool) -> 
 /// `motor-test` on a robot file: identify the DC motor's constants.
 /// What `--on-brick` needs to compile, upload and run the logging program.
 struct OnBrick<'a> {
-    config: &'a nxtbal::io::config::Config,
+    config: &'a nxtbal::config::Config,
     conn: &'a nxtbal::workflows::connect::Connection,
 }
 
@@ -972,8 +972,8 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
     super::init::prepare_write_config(args.write_config.as_deref(), config.kind())?;
     let template = Some(config.model.kind.template());
     let samples = args.samples.unwrap_or(match config.kind() {
-        nxtbal::io::config::ModelKind::Seed => SEED_GYRO_SAMPLES,
-        nxtbal::io::config::ModelKind::Nxtway => ROBOT_GYRO_SAMPLES,
+        nxtbal::config::ModelKind::Seed => SEED_GYRO_SAMPLES,
+        nxtbal::config::ModelKind::Nxtway => ROBOT_GYRO_SAMPLES,
     });
     let loop_period_ms = args
         .loop_period_ms

@@ -7,8 +7,8 @@ use super::{out_dir, ConfigArgs};
 use anyhow::Context;
 use clap::Args;
 use nxtbal::analysis::identify::{self, Identification, IdentifySetup, PredictionSample};
-use nxtbal::io::config::ModelKind;
-use nxtbal::io::edit::{update_or_create_config, Setting};
+use nxtbal::config::edit::{update_or_create_config, Setting};
+use nxtbal::config::ModelKind;
 use nxtbal::model::nxtway::RobotConfig;
 use std::path::PathBuf;
 

@@ -2,7 +2,7 @@
 
 use anyhow::Context;
 use clap::{Args, ValueEnum};
-use nxtbal::io::config::ModelKind;
+use nxtbal::config::ModelKind;
 use std::io::Write;
 use std::path::PathBuf;
 
@@ -75,7 +75,7 @@ pub fn prepare_write_config(path: Option<&std::path::Path>, kind: ModelKind) -> 
             kind.name()
         );
     }
-    nxtbal::io::edit::check_can_write_config(path).with_context(|| {
+    nxtbal::config::edit::check_can_write_config(path).with_context(|| {
         format!(
             "--write-config {}: cannot write it (checked before the experiment, so nothing ran)",
             path.display()

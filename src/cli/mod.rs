@@ -26,7 +26,7 @@ pub mod vm;
 
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
-use nxtbal::io::config::{Config, TemplateKind};
+use nxtbal::config::{Config, TemplateKind};
 use std::path::PathBuf;
 
 /// Tune, deploy and run self-balancing LEGO MINDSTORMS NXT robots.
@@ -128,7 +128,7 @@ impl ConfigArgs {
             Some(path) => Config::load(&path, &self.overrides)
                 .with_context(|| format!("loading the config {}", path.display())),
             None => Config::from_toml_str(
-                nxtbal::io::config::SEED_CONFIG_TOML,
+                nxtbal::config::SEED_CONFIG_TOML,
                 "embedded simplebalance.toml",
                 &self.overrides,
             )
@@ -148,7 +148,7 @@ impl ConfigArgs {
     /// applied, or `--config FILE` (with `--set`) when given, and what differs from the config
     /// the result was tuned on (`key: tuned → used`).
     pub fn load_with_result(&self, path: &std::path::Path) -> anyhow::Result<WithResult> {
-        use nxtbal::io::result::{config_differences, TuneResult};
+        use nxtbal::config::result::{config_differences, TuneResult};
         let result = TuneResult::load(path)
             .with_context(|| format!("loading the tune result {}", path.display()))?;
         let tuned = result.config(&[])?;
@@ -230,7 +230,7 @@ impl ConfigArgs {
 /// A tune result with the config it runs on ([`ConfigArgs::load_with_result`]).
 pub struct WithResult {
     /// The result.
-    pub result: nxtbal::io::result::TuneResult,
+    pub result: nxtbal::config::result::TuneResult,
     /// The config to use.
     pub config: Config,
     /// Keys whose values differ from the result's config, `key: tuned → used`.
@@ -239,7 +239,7 @@ pub struct WithResult {
 
 /// How to give `kind`'s gains on the command line, naming how many it takes (e.g. `--gains K1,K2
 /// (the seed template takes 2 gains)`).
-pub fn gains_usage(kind: nxtbal::io::config::TemplateKind) -> String {
+pub fn gains_usage(kind: nxtbal::config::TemplateKind) -> String {
     let names = nxtbal::nxc::generate::gain_names(kind);
     format!(
         "--gains {} (the {} template takes {} gains)",

@@ -5,8 +5,8 @@ use super::simulate::print_files;
 use super::{out_dir, ConfigArgs};
 use anyhow::{bail, Context};
 use clap::Args;
+use nxtbal::config::{Config, ModelKind, TemplateKind};
 use nxtbal::control::servo::LqrDesign;
-use nxtbal::io::config::{Config, ModelKind, TemplateKind};
 use nxtbal::model::nxtway::RobotConfig;
 use nxtbal::model::Gains;
 use nxtbal::nxt::select::BrickSpec;
@@ -420,9 +420,9 @@ fn run_brick_watched(
                 template.name(),
                 path.display(),
                 match truth.virtual_brick.world {
-                    nxtbal::io::config::WorldKind::Bench =>
+                    nxtbal::config::WorldKind::Bench =>
                         "bench (the robot is held: --set virtual.world='\"robot\"' stands it on the floor)",
-                    nxtbal::io::config::WorldKind::Robot => "the robot on the floor",
+                    nxtbal::config::WorldKind::Robot => "the robot on the floor",
                 }
             );
         }
@@ -430,7 +430,7 @@ fn run_brick_watched(
         usage_bail!("--push on a brick: only the in-process virtual brick (--brick sim --result R) can push its robot");
     }
     if let Some(t) = args.push {
-        if truth.virtual_brick.world != nxtbal::io::config::WorldKind::Robot {
+        if truth.virtual_brick.world != nxtbal::config::WorldKind::Robot {
             usage_bail!(
                 "--push {t}: the robot is held on the bench; stand it on the floor with --set \
                  'virtual.world=\"robot\"'"
@@ -772,7 +772,7 @@ fn pull_flight_csv(
     dir: &std::path::Path,
     quiet: bool,
 ) -> Option<Flight> {
-    let name = nxtbal::io::config::FLIGHT_FILE;
+    let name = nxtbal::config::FLIGHT_FILE;
     match nxtbal::workflows::run_brick::pull_flight(brick) {
         Ok(Some((_, log))) => {
             let path = dir.join("flight.csv");

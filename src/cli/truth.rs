@@ -2,7 +2,7 @@
 //! round trip shows. Only the command line reads it, after the measurement: the workflows and the
 //! analysis never see it. A brick over TCP (`brick serve --sim`) keeps its truth to itself.
 
-use nxtbal::io::config::Config;
+use nxtbal::config::Config;
 use nxtbal::model::motor::MotorModel;
 use serde_json::{json, Value};
 

@@ -6,10 +6,10 @@ use super::simulate::{print_files, write_response};
 use super::{out_dir, ConfigArgs};
 use anyhow::Context;
 use clap::{Args, ValueEnum};
+use nxtbal::config::result::{Costs, Gain, TuneResult};
+use nxtbal::config::TemplateKind;
+use nxtbal::config::{Config, Method, ModelKind};
 use nxtbal::control::tune::{closed_loop_poles, tune, TuneOutcome};
-use nxtbal::io::config::TemplateKind;
-use nxtbal::io::config::{Config, Method, ModelKind};
-use nxtbal::io::result::{Costs, Gain, TuneResult};
 use nxtbal::model::{simulate, SimSetup};
 use std::path::PathBuf;
 

@@ -7,11 +7,11 @@ use super::progress::SwarmBar;
 use super::run::{pitch_panel, power_panel, run_column, run_marks};
 use super::simulate::print_files;
 use anyhow::Context;
+use nxtbal::config::result::{Costs, Gain, Margins, TuneResult};
+use nxtbal::config::{Aggregate, Config, RunSettings, TemplateKind};
 use nxtbal::control::driver::Plant;
 use nxtbal::control::robust::{tune_with, RobotMethod, RobotTuneInputs, RobotTuneOutcome};
 use nxtbal::control::servo::ServoGains;
-use nxtbal::io::config::{Aggregate, Config, RunSettings, TemplateKind};
-use nxtbal::io::result::{Costs, Gain, Margins, TuneResult};
 use nxtbal::model::nxtway::RobotConfig;
 use nxtbal::nxc::generate::gain_names;
 use nxtbal::workflows::run_nxtway::Program;
@@ -370,10 +370,7 @@ fn margin(value: f64, limit: f64, unit: &str, key: &str) -> String {
 }
 
 /// The held-out comparison, one line per gain set, then what the result keeps.
-fn print_held_out(
-    h: &nxtbal::control::robust::HeldOut,
-    limits: &nxtbal::io::config::RobustSettings,
-) {
+fn print_held_out(h: &nxtbal::control::robust::HeldOut, limits: &nxtbal::config::RobustSettings) {
     println!(
         "held out     {} unseen scenarios (seed {}, the spread times robot.tune.held_out_spread = {}):",
         h.scenarios, h.seed, limits.held_out_spread

@@ -3,7 +3,7 @@
 //! Every cost is finite or `+inf`: a run that goes non-finite, or (for the settling time) never
 //! settles, ranks worst and never produces NaN.
 
-use crate::io::config::{Config, CostKind};
+use crate::config::{Config, CostKind};
 use crate::model::sim::{run_lanes, Lanes, Observer, Signals};
 use crate::model::{Gains, SimSetup};
 use rayon::prelude::*;

@@ -179,7 +179,7 @@ pub struct ProgramSettings {
 
 impl ProgramSettings {
     /// The settings of a `[deploy]` table.
-    pub fn from_deploy(d: &crate::io::config::Deploy) -> ProgramSettings {
+    pub fn from_deploy(d: &crate::config::Deploy) -> ProgramSettings {
         ProgramSettings {
             gyro_ema_weight: d.gyro_ema_weight,
             motor_sign: f64::from(d.motor_sign),
@@ -204,7 +204,7 @@ impl SeedController {
     pub fn new(
         gains: Gains,
         deg2m: f64,
-        program: &crate::io::config::Deploy,
+        program: &crate::config::Deploy,
         offset_counts: f64,
     ) -> SeedController {
         SeedController {
@@ -364,7 +364,7 @@ impl DeployedLaw for ServoController {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::io::config::Deploy;
+    use crate::config::Deploy;
 
     #[test]
     fn maps_acceleration_to_power_as_the_seed() {

@@ -1,7 +1,7 @@
 //! Classical designs, the baselines the swarm is compared with: Ziegler–Nichols, pole placement
 //! (Ackermann) and the linear-quadratic regulator (continuous algebraic Riccati equation).
 
-use crate::io::config::{Pole, ZnRule};
+use crate::config::{Pole, ZnRule};
 use nalgebra::{DMatrix, DVector};
 
 /// A design that cannot be made.

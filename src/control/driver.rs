@@ -112,7 +112,7 @@ impl Program {
                 deg2m,
                 power_per_deg_s,
             } => {
-                let deploy = crate::io::config::Deploy {
+                let deploy = crate::config::Deploy {
                     gyro_ema_weight: settings.gyro_ema_weight,
                     power_per_deg_s: *power_per_deg_s,
                     motor_sign: if settings.motor_sign < 0.0 { -1 } else { 1 },

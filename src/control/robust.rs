@@ -76,7 +76,7 @@ use rand_xoshiro::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
-pub use crate::io::config::{Aggregate, RobustSettings, Spread};
+pub use crate::config::{Aggregate, RobustSettings, Spread};
 
 /// One situation the robot meets.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]

@@ -25,9 +25,7 @@ use crate::control::design::{lqr, DesignError};
 use crate::model::nxtway::{linear_model, NxtwayParams};
 use nalgebra::{Complex, DMatrix};
 
-pub use crate::io::config::{
-    ServoLqrSettings, NXTWAY_GS_Q, NXTWAY_GS_R, NXTWAY_GS_SPEED_GAIN_SCALE,
-};
+pub use crate::config::{ServoLqrSettings, NXTWAY_GS_Q, NXTWAY_GS_R, NXTWAY_GS_SPEED_GAIN_SCALE};
 
 /// The servo LQR design of a robot file's `[robot.lqr]` settings.
 pub trait LqrDesign {

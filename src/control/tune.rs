@@ -2,7 +2,7 @@
 
 use super::cost::{evaluate, evaluate_batch, Cost};
 use super::design::{lqr, place_ackermann, ziegler_nichols, DesignError, Pid};
-use crate::io::config::{Config, CostKind, Method};
+use crate::config::{Config, CostKind, Method};
 use crate::model::{Gains, SimSetup};
 use crate::optim::pedersen::{self, TableRow};
 use crate::optim::{

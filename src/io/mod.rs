@@ -1,11 +1,8 @@
 //! Files a person can open: the config, CSV records, result files. Outputs are written
 //! atomically (a temporary file, then a rename), so a crash never leaves half a file.
 
-pub mod config;
-pub mod edit;
 pub mod log;
 pub mod names;
-pub mod result;
 
 use std::io::Write;
 use std::path::{Path, PathBuf};

@@ -19,7 +19,7 @@ pub struct GyroParams {
 
 impl GyroParams {
     /// The virtual gyro of a config's `[virtual.gyro]`.
-    pub fn from_virtual(g: &crate::io::config::VirtualGyro) -> GyroParams {
+    pub fn from_virtual(g: &crate::config::VirtualGyro) -> GyroParams {
         GyroParams {
             offset_counts: g.offset_counts,
             noise_std_counts: g.noise_std_counts,
@@ -30,10 +30,10 @@ impl GyroParams {
 
     /// The gyro `run --sim` and the tuners believe in: what `calibrate` and `gyro-idle
     /// --write-config` measured on the real gyro (`[gyro]`), and for what was not measured a
-    /// typical HiTechnic gyro (the defaults of [`crate::io::config::VirtualGyro`]); never the
+    /// typical HiTechnic gyro (the defaults of [`crate::config::VirtualGyro`]); never the
     /// virtual brick's own `[virtual.gyro]` (its truth). Also says which.
-    pub fn for_run(config: &crate::io::config::Config) -> (GyroParams, &'static str) {
-        let mut p = GyroParams::from_virtual(&crate::io::config::VirtualGyro::default());
+    pub fn for_run(config: &crate::config::Config) -> (GyroParams, &'static str) {
+        let mut p = GyroParams::from_virtual(&crate::config::VirtualGyro::default());
         let Some(m) = &config.gyro else {
             return (p, "a typical HiTechnic gyro (nothing measured in [gyro])");
         };

@@ -13,7 +13,7 @@ pub mod nxtway;
 pub mod robot;
 pub mod sim;
 
-use crate::io::config::{Config, Integrator};
+use crate::config::{Config, Integrator};
 use nalgebra::{Matrix2, Vector2};
 
 /// Metres of wheel travel per wheel degree for a wheel of `diameter_mm`.

@@ -13,7 +13,7 @@
 //! - [`simulate_zoh`]: a sampled loop with a zero-order hold at the control period and whole-period
 //!   sensor and actuator delays, for any controller;
 //! - [`NxtwayParams::from_robot`]: the parameters of a robot file's `[robot]` section
-//!   ([`crate::io::config::Robot`], where the file's schema and validation live).
+//!   ([`crate::config::Robot`], where the file's schema and validation live).
 //!
 //! States are `x = [theta, psi, theta_dot, psi_dot]`: theta is the mean wheel angle (rad, relative
 //! to the floor) and psi the body pitch (rad, 0 upright, positive leaning forward). The input is
@@ -27,11 +27,11 @@
 //! assert!((b[(2, 0)] - 157.580).abs() < 1e-3);
 //! ```
 
-use crate::io::config::{Config, ConfigError, Robot, RobustSettings, ServoLqrSettings};
+use crate::config::{Config, ConfigError, Robot, RobustSettings, ServoLqrSettings};
 use nalgebra::{DMatrix, Matrix2};
 use serde::Serialize;
 
-pub use crate::io::config::{DEFAULT_FALLEN_PITCH_RAD, PWM_OFFSET_V, PWM_SCALE_V_PER_MV};
+pub use crate::config::{DEFAULT_FALLEN_PITCH_RAD, PWM_OFFSET_V, PWM_SCALE_V_PER_MV};
 
 /// Physical parameters of a two-wheeled NXT robot in the NXTway-GS model (SI units).
 ///
@@ -764,7 +764,7 @@ mod tests {
 
     #[test]
     fn a_set_robot_key_reaches_the_built_parameters() {
-        use crate::io::config::NXTWAY_CONFIG_TOML;
+        use crate::config::NXTWAY_CONFIG_TOML;
         let c = Config::from_toml_str(
             NXTWAY_CONFIG_TOML,
             "gs",

@@ -63,7 +63,7 @@ impl SeedRobot {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::io::config::Config;
+    use crate::config::Config;
 
     #[test]
     fn falls_from_a_small_tilt_at_the_open_loop_rate() {

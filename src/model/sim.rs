@@ -7,7 +7,7 @@
 //! particle's cost does not depend on how the swarm was split into batches or threads.
 
 use super::{ActuatorLimits, Gains, Response, Sample, SimSetup};
-use crate::io::config::Integrator;
+use crate::config::Integrator;
 
 /// The state of `L` runs: pendulum angle and rate, the actuator's (unlimited) velocity integrator
 /// and the integral of theta.

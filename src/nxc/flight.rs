@@ -1,5 +1,5 @@
 //! The flight record the balancing programs write on the brick (`deploy.flight_recorder`,
-//! [`crate::io::config::FLIGHT_FILE`]): its decoding, `flight.csv` and the figures a run's report
+//! [`crate::config::FLIGHT_FILE`]): its decoding, `flight.csv` and the figures a run's report
 //! takes from it. The layout is in docs/flight-recorder.md; the writer is common.nxc's
 //! `fr_log`/`task flight_recorder`.
 //!
@@ -10,8 +10,8 @@
 //! deg/s), gyro offset (f32 counts), raw gyro (u16 counts), battery (u16 mV), power (i8 %),
 //! phase (u8).
 
+use crate::config::TemplateKind;
 use crate::control::deployed::Phase;
-use crate::io::config::TemplateKind;
 
 /// Bytes in a block: one flash page (`SECTORSIZE` in the firmware's d_loader.h).
 pub const BLOCK_BYTES: usize = 256;

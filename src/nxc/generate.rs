@@ -6,11 +6,11 @@
 //! what the brick holds.
 
 use super::literal::{brick_float, float_literal, BrickFloat, LiteralError};
+use crate::config::{Config, TemplateKind};
 use crate::control::deployed::{
     CALIBRATION_MAX_ATTEMPTS, CALIBRATION_MAX_RANGE_COUNTS, CALIBRATION_PERIOD_MS,
     CALIBRATION_SAMPLES, PHASE_MAILBOX,
 };
-use crate::io::config::{Config, TemplateKind};
 
 /// Constants and tasks shared by the balancing templates.
 pub const COMMON_TEMPLATE: &str = include_str!("../../data/nxc/common.nxc");
@@ -398,7 +398,7 @@ pub fn balance_program(
             ("CAL_MAX_TRIES", CALIBRATION_MAX_ATTEMPTS.to_string()),
             ("PHASE_MAILBOX", PHASE_MAILBOX.to_string()),
             ("FR_ENABLED", u8::from(d.flight_recorder).to_string()),
-            ("FR_FILE", crate::io::config::FLIGHT_FILE.to_string()),
+            ("FR_FILE", crate::config::FLIGHT_FILE.to_string()),
             (
                 "FR_BLOCKS",
                 (d.flight_recorder_bytes / crate::nxc::flight::BLOCK_BYTES as u32).to_string(),

@@ -9,7 +9,7 @@
 //!   to completion and fetching its CSV.
 //!
 //! ```
-//! use nxtbal::io::config::{Config, TemplateKind};
+//! use nxtbal::config::{Config, TemplateKind};
 //! use nxtbal::nxc::generate::{balance_program, GainSource};
 //!
 //! let config = Config::seed();

@@ -523,7 +523,7 @@ pub fn parse_motor_test_dc_csv(csv: &[u8]) -> Result<Vec<MotorTestSample>, CsvEr
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::io::config::Config;
+    use crate::config::Config;
     use crate::virtual_brick::VirtualBrick;
 
     fn rxe(len: usize) -> Vec<u8> {

@@ -2,7 +2,7 @@
 //! Labs HL1001, 2010, as his SwarmOps library ships them), chosen by problem dimension and
 //! evaluation budget.
 
-use crate::io::config::Variant;
+use crate::config::Variant;
 
 /// One of Pedersen's parameter sets.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]

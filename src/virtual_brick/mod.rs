@@ -13,7 +13,7 @@ pub mod fs;
 pub mod hardware;
 pub mod server;
 
-use crate::io::config::VirtualBrick as VirtualConfig;
+use crate::config::VirtualBrick as VirtualConfig;
 use crate::model::gyro::{Gyro, GyroParams};
 use crate::model::motor::{DcMotorParams, Drive, MotorModel, MotorParams};
 use crate::model::nxtway::NxtwayParams;
@@ -81,10 +81,10 @@ impl Body for Resting {
 }
 
 /// The motors of the brick a config describes: the seed's first-order `[virtual.motor]`, or on a
-/// robot file the DC motors of the brick's own robot ([`crate::io::config::Config::virtual_robot`],
+/// robot file the DC motors of the brick's own robot ([`crate::config::Config::virtual_robot`],
 /// the truth, never the file's `[robot]`), each turning its wheel in the air. Either way they run
 /// on the battery the brick reports, `[virtual] battery_mv`.
-pub fn motors_of(config: &crate::io::config::Config) -> MotorModel {
+pub fn motors_of(config: &crate::config::Config) -> MotorModel {
     match config.virtual_robot() {
         Some(robot) => MotorModel::Dc(DcMotorParams::from_nxtway(&NxtwayParams::from_robot(
             &robot,
@@ -255,7 +255,7 @@ impl Firmware {
     }
 
     /// The brick a whole config describes: `[virtual]`, with the motors [`motors_of`] picks.
-    pub fn from_config(config: &crate::io::config::Config) -> Firmware {
+    pub fn from_config(config: &crate::config::Config) -> Firmware {
         Firmware::with_motors(&config.virtual_brick, motors_of(config))
     }
 
@@ -1009,7 +1009,7 @@ impl VirtualBrick {
     }
 
     /// The brick a whole config describes (see [`Firmware::from_config`]).
-    pub fn from_config(config: &crate::io::config::Config) -> VirtualBrick {
+    pub fn from_config(config: &crate::config::Config) -> VirtualBrick {
         VirtualBrick::with_motors(&config.virtual_brick, motors_of(config))
     }
 

@@ -593,7 +593,7 @@ mod tests {
         let start = Instant::now()
             .checked_sub(behind)
             .expect("the machine has been up for two minutes");
-        let fw = Firmware::new(&crate::io::config::Config::seed().virtual_brick);
+        let fw = Firmware::new(&crate::config::Config::seed().virtual_brick);
         let t0 = fw.now_s();
         let shared = Arc::new(Shared {
             t0,

@@ -1,11 +1,11 @@
 //! The virtual firmware against the protocol reference's byte layouts and behaviours.
 
 use super::*;
-use crate::io::config::VirtualBrick as VirtualConfig;
+use crate::config::VirtualBrick as VirtualConfig;
 
 fn brick() -> Firmware {
     let config = VirtualConfig {
-        gyro: crate::io::config::VirtualGyro {
+        gyro: crate::config::VirtualGyro {
             noise_std_counts: 0.0,
             drift_counts_per_min: 0.0,
             ..Default::default()

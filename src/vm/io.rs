@@ -256,7 +256,7 @@ impl Default for HeadlessSettings {
 impl HeadlessSettings {
     /// The virtual brick's motors and battery from the config, its gyro at rest (the offset,
     /// rounded) on `virtual.gyro_port`; the other ports read 1023 (nothing attached).
-    pub fn from_config(v: &crate::io::config::VirtualBrick) -> HeadlessSettings {
+    pub fn from_config(v: &crate::config::VirtualBrick) -> HeadlessSettings {
         let mut sensors = [SensorConstant { raw: 1023 }; INPUT_PORTS];
         let port = (v.gyro_port as usize).clamp(1, INPUT_PORTS) - 1;
         sensors[port].raw = v.gyro.offset_counts.round().clamp(0.0, 1023.0) as u16;

@@ -3,7 +3,7 @@
 //! `virtual_brick`). When no USB brick is usable the error carries the USB [`Diagnosis`]; nothing
 //! ever falls back to the virtual brick silently.
 
-use crate::io::config::Config;
+use crate::config::Config;
 use crate::nxt::clock::{Clock, RealClock};
 use crate::nxt::select::BrickSpec;
 use crate::nxt::serial::SerialTransport;

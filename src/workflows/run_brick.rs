@@ -43,7 +43,7 @@ pub struct BrickRunOptions {
     /// Wheel diameter, mm (for the seed's deg2m).
     pub wheel_diameter_mm: f64,
     /// The program's settings (EMA weight, power gain, motor sign).
-    pub program: crate::io::config::Deploy,
+    pub program: crate::config::Deploy,
 }
 
 /// One telemetry record, as written to `run.csv`.
@@ -347,7 +347,7 @@ pub struct BalanceReport {
 pub fn pull_flight(
     brick: &mut Brick,
 ) -> Result<Option<(Vec<u8>, crate::nxc::flight::FlightLog)>, String> {
-    let name = crate::io::config::FLIGHT_FILE;
+    let name = crate::config::FLIGHT_FILE;
     match brick.download(name, &mut |_, _| {}) {
         Ok(bytes) => match crate::nxc::flight::decode(&bytes) {
             Ok(log) => Ok(Some((bytes, log))),
@@ -497,7 +497,7 @@ mod tests {
 
     #[test]
     fn the_phase_is_the_last_message_in_the_response_mailbox() {
-        let config = crate::io::config::Config::seed();
+        let config = crate::config::Config::seed();
         let vb = crate::virtual_brick::VirtualBrick::new(&config.virtual_brick);
         vb.shared()
             .lock()

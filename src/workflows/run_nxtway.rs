@@ -8,9 +8,9 @@
 //! `deploy.motor_sign` says; the loop runs at `deploy.loop_period_ms`.
 
 use super::run_sim::{run_deployed, RunReport, RunSample};
+use crate::config::Config;
 use crate::control::driver::{self, Plant};
 use crate::control::servo::ServoGains;
-use crate::io::config::Config;
 use crate::model::nxtway::NxtwayParams;
 use crate::model::Gains;
 

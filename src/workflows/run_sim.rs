@@ -9,11 +9,11 @@
 //! what `calibrate` and `gyro-idle` measured (`[gyro]`), a typical HiTechnic gyro where nothing
 //! was measured; never the virtual brick's `[virtual.gyro]`.
 
+use crate::config::{Config, RunSettings};
 use crate::control::deployed::ProgramSettings;
 use crate::control::driver::{
     self, Disturbances, DriveOutcome, DriveSetup, LoopSample, LoopTiming, Plant, Push,
 };
-use crate::io::config::{Config, RunSettings};
 use crate::model::gyro::GyroParams;
 use crate::model::motor::MotorParams;
 use crate::model::{deg2m, Gains, SeedPlant};

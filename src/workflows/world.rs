@@ -9,9 +9,9 @@
 //! `virtual.output_delay_ms` after the firmware applies it. The robot and the gyro are the brick's truth (`[virtual.robot]`,
 //! `[virtual.gyro]`), never the file's `[robot]` and `[gyro]` beliefs that `run --sim` uses.
 
+use crate::config::{Config, TemplateKind, WorldKind};
 use crate::control::deployed::ProgramSettings;
 use crate::control::driver::{Plant, RobotBody};
-use crate::io::config::{Config, TemplateKind, WorldKind};
 use crate::model::gyro::GyroParams;
 use crate::model::nxtway::NxtwayParams;
 use crate::virtual_brick::{Firmware, RobotWorld};

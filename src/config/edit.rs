@@ -1,6 +1,6 @@
 //! Edits to a user's TOML config that keep everything else in it, comments included.
 
-use super::config::{Config, ConfigError};
+use super::{Config, ConfigError};
 use std::path::Path;
 
 /// A value to set: `section` (dotted for nested tables), `key` and the number.
@@ -106,11 +106,12 @@ pub fn update_or_create_config(
     // target's folder (the file itself is replaced by the rename, so a lock on it would not
     // hold across writers).
     let _lock = lock_folder_of(&target).map_err(io)?;
-    let read = super::read_input_file(&target, super::MAX_INPUT_FILE_BYTES).and_then(|bytes| {
-        String::from_utf8(bytes).map_err(|e| {
-            std::io::Error::new(std::io::ErrorKind::InvalidData, format!("not UTF-8: {e}"))
-        })
-    });
+    let read =
+        crate::io::read_input_file(&target, crate::io::MAX_INPUT_FILE_BYTES).and_then(|bytes| {
+            String::from_utf8(bytes).map_err(|e| {
+                std::io::Error::new(std::io::ErrorKind::InvalidData, format!("not UTF-8: {e}"))
+            })
+        });
     let text = match (read, template) {
         (Ok(text), _) => text,
         (Err(e), Some(template)) if e.kind() == std::io::ErrorKind::NotFound => {
@@ -189,7 +190,7 @@ pub fn update_or_create_config(
         source,
     })?;
     // write_atomic keeps the replaced file's mode.
-    super::write_atomic(&target, new_text.as_bytes()).map_err(|source| EditError::Io {
+    crate::io::write_atomic(&target, new_text.as_bytes()).map_err(|source| EditError::Io {
         path: shown,
         source,
     })
@@ -279,7 +280,7 @@ mod tests {
     fn a_trailing_comment_keeps_its_column_and_a_commented_table_header_comes_alive() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("nxtbal.toml");
-        std::fs::write(&path, super::super::config::NXTWAY_CONFIG_TOML).unwrap();
+        std::fs::write(&path, super::super::NXTWAY_CONFIG_TOML).unwrap();
         let column = |text: &str, key: &str| {
             let line = text
                 .lines()
@@ -334,7 +335,7 @@ mod tests {
     fn keeps_comments_and_other_keys() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("c.toml");
-        std::fs::write(&path, super::super::config::SEED_CONFIG_TOML).unwrap();
+        std::fs::write(&path, super::super::SEED_CONFIG_TOML).unwrap();
         update_config(
             &path,
             &[
@@ -387,7 +388,7 @@ mod tests {
     fn a_comment_above_an_updated_key_stays() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("c.toml");
-        let text = super::super::config::SEED_CONFIG_TOML.replace(
+        let text = super::super::SEED_CONFIG_TOML.replace(
             "max_velocity_deg_s",
             "# measured by hand, keep this note\nmax_velocity_deg_s",
         );
@@ -409,7 +410,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         std::fs::create_dir(dir.path().join("real")).unwrap();
         let target = dir.path().join("real/robot.toml");
-        std::fs::write(&target, super::super::config::SEED_CONFIG_TOML).unwrap();
+        std::fs::write(&target, super::super::SEED_CONFIG_TOML).unwrap();
         std::fs::set_permissions(&target, std::fs::Permissions::from_mode(0o600)).unwrap();
         let link = dir.path().join("robot.toml");
         std::os::unix::fs::symlink("real/robot.toml", &link).unwrap();
@@ -428,7 +429,7 @@ mod tests {
         std::os::unix::fs::symlink("real/new.toml", &dangling).unwrap();
         update_or_create_config(
             &dangling,
-            Some(super::super::config::SEED_CONFIG_TOML),
+            Some(super::super::SEED_CONFIG_TOML),
             &one("actuator", "max_velocity_deg_s", 700.0),
         )
         .unwrap();
@@ -452,7 +453,7 @@ mod tests {
     fn concurrent_writers_lose_no_update() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("c.toml");
-        std::fs::write(&path, super::super::config::SEED_CONFIG_TOML).unwrap();
+        std::fs::write(&path, super::super::SEED_CONFIG_TOML).unwrap();
         const ROUNDS: usize = 150;
         let writers: Vec<_> = [
             ("actuator", "max_velocity_deg_s"),

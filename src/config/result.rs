@@ -7,7 +7,7 @@
 //! key added later with a default does not break an existing result. Files of an older schema
 //! (before `schema = 2`) are recognised and refused with a message saying what to do.
 
-use super::config::{Config, ConfigError, ModelKind, TemplateKind};
+use super::{Config, ConfigError, ModelKind, TemplateKind};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use std::path::Path;
@@ -135,7 +135,7 @@ impl TuneResult {
         TuneResult {
             schema: RESULT_SCHEMA,
             nxtbal_version: env!("CARGO_PKG_VERSION").to_string(),
-            created_utc: super::utc_now_iso(),
+            created_utc: crate::io::utc_now_iso(),
             model: config.kind(),
             method: method.to_string(),
             robust: false,
@@ -264,7 +264,7 @@ impl TuneResult {
             origin: origin.clone(),
             message,
         };
-        let bytes = super::read_input_file(path, super::MAX_INPUT_FILE_BYTES)
+        let bytes = crate::io::read_input_file(path, crate::io::MAX_INPUT_FILE_BYTES)
             .map_err(|e| unreadable(e.to_string()))?;
         let text = String::from_utf8(bytes).map_err(|e| unreadable(format!("not UTF-8: {e}")))?;
         TuneResult::from_toml_str(&text, &origin)
@@ -384,7 +384,7 @@ mod tests {
     fn differences_name_the_key_and_both_values() {
         let a = Config::nxtway();
         let b = Config::from_toml_str(
-            crate::io::config::NXTWAY_CONFIG_TOML,
+            crate::config::NXTWAY_CONFIG_TOML,
             "gs",
             &["deploy.loop_period_ms=10".into()],
         )

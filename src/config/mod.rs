@@ -17,6 +17,8 @@ use sha2::{Digest, Sha256};
 use std::fmt;
 use std::path::Path;
 
+pub mod edit;
+pub mod result;
 mod robot;
 
 pub use robot::{
@@ -316,7 +318,7 @@ impl Deploy {
     }
 
     fn validate(&self) -> Result<(), ConfigError> {
-        if !super::names::valid_program_name(&self.program) {
+        if !crate::io::names::valid_program_name(&self.program) {
             return Err(invalid(
                 "deploy.program",
                 &self.program,
@@ -925,8 +927,8 @@ impl Config {
                 "{e} (`nxtbal init FILE` writes a config; the data/ files are in nxtbal's source)"
             ),
         };
-        let bytes =
-            super::read_input_file(path, super::MAX_INPUT_FILE_BYTES).map_err(|e| cannot(&e))?;
+        let bytes = crate::io::read_input_file(path, crate::io::MAX_INPUT_FILE_BYTES)
+            .map_err(|e| cannot(&e))?;
         let text = String::from_utf8(bytes).map_err(|e| cannot(&e))?;
         Config::from_toml_str(&text, &origin, overrides)
     }

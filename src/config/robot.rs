@@ -716,7 +716,7 @@ mod tests {
     /// physical), and each listed key reaches the robot `over` builds.
     #[test]
     fn every_physical_robot_key_has_its_virtual_key() {
-        let base = *crate::io::config::builtin_robot();
+        let base = *crate::config::builtin_robot();
         let Robot {
             wheel_mass_kg,
             wheel_radius_m,
