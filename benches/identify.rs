@@ -10,9 +10,9 @@ use nxtbal::analysis::identify::{identify, FlightSample, IdentifySetup};
 use nxtbal::config::Config;
 use nxtbal::control::deployed::ProgramSettings;
 use nxtbal::control::driver::{self, Disturbances, DriveSetup, LoopTiming, Plant, Push};
+use nxtbal::control::robust::RobotConfig;
 use nxtbal::control::servo::LqrDesign;
 use nxtbal::model::gyro::GyroParams;
-use nxtbal::model::nxtway::RobotConfig;
 use std::hint::black_box;
 
 fn benches(c: &mut Criterion) {

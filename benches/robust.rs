@@ -15,11 +15,11 @@
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use nxtbal::config::Config;
 use nxtbal::control::cost::{evaluate_batch, Cost};
+use nxtbal::control::robust::RobotConfig;
 use nxtbal::control::robust::{
     draw_scenarios, run_scenario, tune_with, CostSetup, RobotMethod, RobotTuneInputs, Scenario,
 };
 use nxtbal::control::servo::LqrDesign;
-use nxtbal::model::nxtway::RobotConfig;
 use nxtbal::model::{Gains, SimSetup};
 use nxtbal::workflows::run_sim::deployed_loop;
 use std::hint::black_box;

@@ -7,8 +7,8 @@
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use nxtbal::config::Config;
 use nxtbal::control::cost::{evaluate, evaluate_batch, Cost};
-use nxtbal::control::tune::tune;
 use nxtbal::model::{simulate, Gains, SimSetup};
+use nxtbal::workflows::tune::tune;
 use std::hint::black_box;
 
 fn benches(c: &mut Criterion) {

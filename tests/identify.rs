@@ -6,9 +6,9 @@ use nxtbal::analysis::identify::{self, FlightSample, IdentifySetup};
 use nxtbal::config::Config;
 use nxtbal::control::deployed::ProgramSettings;
 use nxtbal::control::driver::{self, Disturbances, DriveSetup, LoopTiming, Plant, Push};
+use nxtbal::control::robust::RobotConfig;
 use nxtbal::control::servo::LqrDesign;
 use nxtbal::model::gyro::GyroParams;
-use nxtbal::model::nxtway::RobotConfig;
 use std::path::Path;
 
 fn robot_file() -> Config {

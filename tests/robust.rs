@@ -5,11 +5,11 @@ mod common;
 
 use assert_cmd::Command;
 use common::{load_robot, parse_robot};
+use nxtbal::control::robust::RobotConfig;
 use nxtbal::control::robust::{
     draw_scenarios, margins, run_scenario, tune_robot, Aggregate, CostSetup, RobotMethod,
     RobustProblem, Scenario,
 };
-use nxtbal::model::nxtway::RobotConfig;
 use serde_json::Value;
 use std::path::PathBuf;
 

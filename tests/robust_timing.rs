@@ -9,12 +9,13 @@ mod common;
 use common::load_robot;
 use nalgebra::DMatrix;
 use nxtbal::control::deployed::SERVO_THETA_DOT_FILTER;
+use nxtbal::control::robust::RobotConfig;
 use nxtbal::control::robust::{
     beats, delay_margin_ms, draw_scenarios, failed_criteria, held_out_scenarios, tune_robot,
     CostSetup, HeldOutFigures, RobotMethod, Scenario, DELAY_MARGIN_STEP_MS,
 };
 use nxtbal::control::servo::LqrDesign;
-use nxtbal::model::nxtway::{linear_model, NxtwayParams, RobotConfig};
+use nxtbal::model::nxtway::{linear_model, NxtwayParams};
 use std::path::PathBuf;
 
 fn robot() -> RobotConfig {

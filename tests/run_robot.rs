@@ -4,8 +4,8 @@ mod common;
 
 use common::load_robot;
 use nxtbal::config::Config;
+use nxtbal::control::robust::RobotConfig;
 use nxtbal::control::servo::{LqrDesign, ServoLqrSettings};
-use nxtbal::model::nxtway::RobotConfig;
 use nxtbal::model::Gains;
 use nxtbal::workflows::run_nxtway::{run_robot, Program, RobotRunOptions};
 

@@ -5,8 +5,9 @@
 //! the driver runs the Rust re-implementation of the template (`control::deployed`).
 
 use nxtbal::config::{Config, TemplateKind};
+use nxtbal::control::robust::RobotConfig;
 use nxtbal::control::servo::LqrDesign;
-use nxtbal::model::nxtway::{NxtwayParams, RobotConfig};
+use nxtbal::model::nxtway::NxtwayParams;
 use nxtbal::model::Gains;
 use nxtbal::nxc::generate::{balance_program, GainSource};
 use nxtbal::nxc::nbc::Nbc;

@@ -5,8 +5,9 @@
 use nalgebra::Matrix2;
 use nxtbal::config::{Config, CostKind, Integrator, Method, Pole};
 use nxtbal::control::cost::{evaluate, Cost};
-use nxtbal::control::tune::{closed_loop_poles, tune};
+use nxtbal::control::tune::closed_loop_poles;
 use nxtbal::model::{simulate, ActuatorLimits, Gains, SimSetup};
+use nxtbal::workflows::tune::tune;
 use serde_json::Value;
 
 fn seed_with(overrides: &[&str]) -> Config {

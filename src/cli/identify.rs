@@ -9,7 +9,7 @@ use clap::Args;
 use nxtbal::analysis::identify::{self, Identification, IdentifySetup, PredictionSample};
 use nxtbal::config::edit::{update_or_create_config, Setting};
 use nxtbal::config::ModelKind;
-use nxtbal::model::nxtway::RobotConfig;
+use nxtbal::control::robust::RobotConfig;
 use std::path::PathBuf;
 
 /// `nxtbal identify`.

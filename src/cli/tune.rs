@@ -9,8 +9,9 @@ use clap::{Args, ValueEnum};
 use nxtbal::config::result::{Costs, Gain, TuneResult};
 use nxtbal::config::TemplateKind;
 use nxtbal::config::{Config, Method, ModelKind};
-use nxtbal::control::tune::{closed_loop_poles, tune, TuneOutcome};
+use nxtbal::control::tune::{closed_loop_poles, TuneOutcome};
 use nxtbal::model::{simulate, SimSetup};
+use nxtbal::workflows::tune::tune;
 use std::path::PathBuf;
 
 /// Tuning methods on the command line.

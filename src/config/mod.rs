@@ -17,9 +17,17 @@ use sha2::{Digest, Sha256};
 use std::fmt;
 use std::path::Path;
 
+mod convert;
 pub mod edit;
 pub mod result;
 mod robot;
+
+pub use crate::control::cost::CostKind;
+pub use crate::control::design::{Pole, ZnRule};
+pub use crate::control::tune::Method;
+pub use crate::model::sim::Integrator;
+pub use crate::nxc::flight::FLIGHT_FILE;
+pub use crate::optim::pedersen::Variant;
 
 pub use robot::{
     Aggregate, Robot, RobustSettings, ServoLqrSettings, Spread, VirtualRobot,
@@ -278,9 +286,6 @@ fn is_true(b: &bool) -> bool {
 fn is_default_flight_bytes(n: &u32) -> bool {
     *n == Deploy::default().flight_recorder_bytes
 }
-
-/// The flight recorder's file on the brick (`deploy.flight_recorder`).
-pub const FLIGHT_FILE: &str = "nxtbal_flight.dat";
 
 impl Default for Deploy {
     fn default() -> Self {
@@ -593,16 +598,6 @@ fn yes() -> bool {
     true
 }
 
-/// Fixed-step integration method.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Integrator {
-    /// Forward Euler.
-    Euler,
-    /// Classical 4th-order Runge–Kutta.
-    Rk4,
-}
-
 /// Simulation settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -617,73 +612,6 @@ pub struct Sim {
     pub integrator: Integrator,
     /// Initial state `[theta_rad, theta_dot_rad_s]`.
     pub initial_state: Vec<f64>,
-}
-
-/// How gains are found.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Method {
-    /// Particle swarm optimisation (Pedersen's parameters).
-    Pso,
-    /// Many Optimizing Liaisons (PSO without the personal best).
-    Mol,
-    /// Ziegler–Nichols from the ultimate gain and period.
-    Zn,
-    /// Pole placement (Ackermann).
-    Place,
-    /// Linear-quadratic regulator (continuous Riccati equation).
-    Lqr,
-}
-
-impl Method {
-    /// The name used in configs and on the command line.
-    pub fn name(self) -> &'static str {
-        match self {
-            Method::Pso => "pso",
-            Method::Mol => "mol",
-            Method::Zn => "zn",
-            Method::Place => "place",
-            Method::Lqr => "lqr",
-        }
-    }
-}
-
-/// The cost a tuner minimises.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum CostKind {
-    /// |theta| at the end of the run (the seed's cost).
-    FinalAbs,
-    /// Settling time to 2 % of the peak error (MATLAB stepinfo), s.
-    SettlingTime,
-    /// Integral of theta², rad²·s.
-    Ise,
-    /// Integral of t·|theta|, rad·s².
-    Itae,
-    /// Integral of x'Qx + u'Ru with `[tune.lqr]` Q and R.
-    Quadratic,
-}
-
-impl CostKind {
-    /// The name used in configs and on the command line.
-    pub fn name(self) -> &'static str {
-        match self {
-            CostKind::FinalAbs => "final-abs",
-            CostKind::SettlingTime => "settling-time",
-            CostKind::Ise => "ise",
-            CostKind::Itae => "itae",
-            CostKind::Quadratic => "quadratic",
-        }
-    }
-}
-
-/// Pedersen parameter-set variant for budgets that have more than one.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub enum Variant {
-    /// The first set of the table.
-    A,
-    /// The second set of the table.
-    B,
 }
 
 /// Tuning settings.
@@ -739,52 +667,12 @@ pub struct Lqr {
     pub r: f64,
 }
 
-/// A closed-loop pole: a real number or `[re, im]`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(untagged)]
-pub enum Pole {
-    /// A real pole, rad/s.
-    Real(f64),
-    /// A complex pole `[re, im]`, rad/s.
-    Complex([f64; 2]),
-}
-
-impl Pole {
-    /// Real and imaginary parts.
-    pub fn parts(self) -> (f64, f64) {
-        match self {
-            Pole::Real(re) => (re, 0.0),
-            Pole::Complex([re, im]) => (re, im),
-        }
-    }
-}
-
 /// Pole-placement targets.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Place {
     /// Desired closed-loop poles (complex ones in conjugate pairs).
     pub poles: Vec<Pole>,
-}
-
-/// Ziegler–Nichols tuning rule (ultimate-gain method).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum ZnRule {
-    /// P: Kp = 0.5 Ku.
-    P,
-    /// PI: Kp = 0.45 Ku, Ti = Tu / 1.2 (the seed's choice).
-    Pi,
-    /// PD: Kp = 0.8 Ku, Td = Tu / 8.
-    Pd,
-    /// Classic PID: Kp = 0.6 Ku, Ti = Tu / 2, Td = Tu / 8.
-    Pid,
-    /// Pessen integral rule: 0.7 Ku, 0.4 Tu, 0.15 Tu.
-    Pessen,
-    /// Some overshoot: 0.33 Ku, 0.5 Tu, 0.33 Tu.
-    SomeOvershoot,
-    /// No overshoot: 0.2 Ku, 0.5 Tu, 0.33 Tu.
-    NoOvershoot,
 }
 
 /// Ziegler–Nichols settings.
@@ -857,7 +745,7 @@ pub const MAX_SIM_SAMPLES: f64 = 1e6;
 pub const MAX_EVALUATIONS: u64 = 5_000_000;
 /// An NXT's whole flash, bytes (256 KiB): the most a virtual brick has, and the most a real one
 /// can report (`nxt::brick` checks sizes against it).
-pub const NXT_FLASH_BYTES: u32 = 256 * 1024;
+pub const NXT_FLASH_BYTES: u32 = crate::nxt::brick::NXT_FLASH_BYTES as u32;
 /// Largest swarm (a few MB of particles).
 pub const MAX_SWARM_SIZE: usize = 100_000;
 

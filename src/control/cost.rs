@@ -3,10 +3,10 @@
 //! Every cost is finite or `+inf`: a run that goes non-finite, or (for the settling time) never
 //! settles, ranks worst and never produces NaN.
 
-use crate::config::{Config, CostKind};
 use crate::model::sim::{run_lanes, Lanes, Observer, Signals};
 use crate::model::{Gains, SimSetup};
 use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
 
 /// Runs simulated side by side in one batch on CPUs with AVX-512 (32 registers of 8 doubles).
 pub const WIDE_LANES: usize = 32;
@@ -31,22 +31,6 @@ pub struct Cost {
     pub q: [f64; 2],
     /// R for `quadratic`.
     pub r: f64,
-}
-
-impl Cost {
-    /// The cost named in `[tune]`, with `[tune.lqr]`'s weights.
-    pub fn from_config(config: &Config) -> Cost {
-        Cost::with_kind(config, config.tune.cost)
-    }
-
-    /// Another cost kind with the config's weights.
-    pub fn with_kind(config: &Config, kind: CostKind) -> Cost {
-        Cost {
-            kind,
-            q: [config.tune.lqr.q[0], config.tune.lqr.q[1]],
-            r: config.tune.lqr.r,
-        }
-    }
 }
 
 /// Makes any NaN or infinity rank worst.
@@ -227,6 +211,35 @@ pub fn settling_time(y: &[f64], period_s: f64) -> Option<f64> {
         return None;
     }
     Some((last_outside + 1) as f64 * period_s)
+}
+
+/// The cost a tuner minimises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CostKind {
+    /// |theta| at the end of the run (the seed's cost).
+    FinalAbs,
+    /// Settling time to 2 % of the peak error (MATLAB stepinfo), s.
+    SettlingTime,
+    /// Integral of theta², rad²·s.
+    Ise,
+    /// Integral of t·|theta|, rad·s².
+    Itae,
+    /// Integral of x'Qx + u'Ru with `[tune.lqr]` Q and R.
+    Quadratic,
+}
+
+impl CostKind {
+    /// The name used in configs and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            CostKind::FinalAbs => "final-abs",
+            CostKind::SettlingTime => "settling-time",
+            CostKind::Ise => "ise",
+            CostKind::Itae => "itae",
+            CostKind::Quadratic => "quadratic",
+        }
+    }
 }
 
 #[cfg(test)]

@@ -177,16 +177,6 @@ pub struct ProgramSettings {
     pub motor_sign: f64,
 }
 
-impl ProgramSettings {
-    /// The settings of a `[deploy]` table.
-    pub fn from_deploy(d: &crate::config::Deploy) -> ProgramSettings {
-        ProgramSettings {
-            gyro_ema_weight: d.gyro_ema_weight,
-            motor_sign: f64::from(d.motor_sign),
-        }
-    }
-}
-
 /// The seed's program.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SeedController {
@@ -199,20 +189,21 @@ pub struct SeedController {
 }
 
 impl SeedController {
-    /// A controller with `[deploy]`'s settings, starting from a calibrated gyro offset (counts)
-    /// at angle 0.
+    /// A controller with `[deploy]`'s settings (`deploy.power_per_deg_s` and the shared ones),
+    /// starting from a calibrated gyro offset (counts) at angle 0.
     pub fn new(
         gains: Gains,
         deg2m: f64,
-        program: &crate::config::Deploy,
+        power_per_deg_s: f64,
+        settings: &ProgramSettings,
         offset_counts: f64,
     ) -> SeedController {
         SeedController {
             gains,
             deg2m,
-            power_gain: program.power_per_deg_s,
-            motor_sign: f64::from(program.motor_sign),
-            gyro: GyroEstimator::new(program.gyro_ema_weight, offset_counts),
+            power_gain: power_per_deg_s,
+            motor_sign: settings.motor_sign,
+            gyro: GyroEstimator::new(settings.gyro_ema_weight, offset_counts),
             last_encoder: None,
         }
     }
@@ -364,30 +355,57 @@ impl DeployedLaw for ServoController {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Deploy;
+
+    /// `[deploy]`'s defaults: power 1/9 per deg/s, the motors mounted backwards.
+    const POWER_PER_DEG_S: f64 = 1.0 / 9.0;
 
     #[test]
     fn maps_acceleration_to_power_as_the_seed() {
-        let program = Deploy {
+        let program = ProgramSettings {
             gyro_ema_weight: 0.0,
-            ..Deploy::default()
+            motor_sign: -1.0,
         };
         // K1 only; a 1 deg/s reading over 20 ms gives angle 0.02 deg.
-        let mut c = SeedController::new(Gains::state_feedback(10.0, 0.0), 7.12e-4, &program, 600.0);
+        let mut c = SeedController::new(
+            Gains::state_feedback(10.0, 0.0),
+            7.12e-4,
+            POWER_PER_DEG_S,
+            &program,
+            600.0,
+        );
         let out = c.step(601, 0, 0.02);
         assert!((out.angle_est_deg - 0.02).abs() < 1e-12);
         // By hand: u = -10 * 0.02 deg = -3.4907e-3 m/s^2; / 7.12e-4 m/deg = -4.9026 deg/s^2;
         // speed 0 + that; power = (-1) * (-4.9026) / 9 = 0.545, rounded: 1.
         assert_eq!(out.power, 1);
-        let mut c =
-            SeedController::new(Gains::state_feedback(100.0, 0.0), 7.12e-4, &program, 600.0);
+        let mut c = SeedController::new(
+            Gains::state_feedback(100.0, 0.0),
+            7.12e-4,
+            POWER_PER_DEG_S,
+            &program,
+            600.0,
+        );
         // Ten times the gain: 5.45, rounded 5; a negative reading, the other way.
         assert_eq!(c.step(601, 0, 0.02).power, 5);
-        let mut c =
-            SeedController::new(Gains::state_feedback(100.0, 0.0), 7.12e-4, &program, 600.0);
+        let mut c = SeedController::new(
+            Gains::state_feedback(100.0, 0.0),
+            7.12e-4,
+            POWER_PER_DEG_S,
+            &program,
+            600.0,
+        );
         assert_eq!(c.step(599, 0, 0.02).power, -5);
         // At standstill the encoders add nothing; moving, their speed is carried over.
-        let mut c = SeedController::new(Gains::default(), 7.12e-4, &Deploy::default(), 600.0);
+        let mut c = SeedController::new(
+            Gains::default(),
+            7.12e-4,
+            POWER_PER_DEG_S,
+            &ProgramSettings {
+                gyro_ema_weight: 0.0005,
+                motor_sign: -1.0,
+            },
+            600.0,
+        );
         c.step(600, 0, 0.02);
         let out = c.step(600, -18, 0.02); // shaft -900 deg/s: wheels +900 (mounted backwards)
         assert_eq!(out.power, -100);

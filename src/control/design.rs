@@ -1,8 +1,8 @@
 //! Classical designs, the baselines the swarm is compared with: Ziegler–Nichols, pole placement
 //! (Ackermann) and the linear-quadratic regulator (continuous algebraic Riccati equation).
 
-use crate::config::{Pole, ZnRule};
 use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
 
 /// A design that cannot be made.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -198,6 +198,46 @@ pub fn lqr(
         .try_inverse()
         .ok_or(DesignError::NoRiccatiSolution)?;
     Ok((r_inv * b.transpose() * &p, p))
+}
+
+/// A closed-loop pole: a real number or `[re, im]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Pole {
+    /// A real pole, rad/s.
+    Real(f64),
+    /// A complex pole `[re, im]`, rad/s.
+    Complex([f64; 2]),
+}
+
+impl Pole {
+    /// Real and imaginary parts.
+    pub fn parts(self) -> (f64, f64) {
+        match self {
+            Pole::Real(re) => (re, 0.0),
+            Pole::Complex([re, im]) => (re, im),
+        }
+    }
+}
+
+/// Ziegler–Nichols tuning rule (ultimate-gain method).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ZnRule {
+    /// P: Kp = 0.5 Ku.
+    P,
+    /// PI: Kp = 0.45 Ku, Ti = Tu / 1.2 (the seed's choice).
+    Pi,
+    /// PD: Kp = 0.8 Ku, Td = Tu / 8.
+    Pd,
+    /// Classic PID: Kp = 0.6 Ku, Ti = Tu / 2, Td = Tu / 8.
+    Pid,
+    /// Pessen integral rule: 0.7 Ku, 0.4 Tu, 0.15 Tu.
+    Pessen,
+    /// Some overshoot: 0.33 Ku, 0.5 Tu, 0.33 Tu.
+    SomeOvershoot,
+    /// No overshoot: 0.2 Ku, 0.5 Tu, 0.33 Tu.
+    NoOvershoot,
 }
 
 #[cfg(test)]

@@ -111,15 +111,13 @@ impl Program {
                 gains,
                 deg2m,
                 power_per_deg_s,
-            } => {
-                let deploy = crate::config::Deploy {
-                    gyro_ema_weight: settings.gyro_ema_weight,
-                    power_per_deg_s: *power_per_deg_s,
-                    motor_sign: if settings.motor_sign < 0.0 { -1 } else { 1 },
-                    ..Default::default()
-                };
-                Law::Seed(SeedController::new(*gains, *deg2m, &deploy, offset))
-            }
+            } => Law::Seed(SeedController::new(
+                *gains,
+                *deg2m,
+                *power_per_deg_s,
+                settings,
+                offset,
+            )),
             Program::Htway { gains, ratio_wheel } => {
                 Law::Htway(HtwayController::new(*gains, *ratio_wheel, settings, offset))
             }

@@ -24,8 +24,7 @@
 use crate::control::design::{lqr, DesignError};
 use crate::model::nxtway::{linear_model, NxtwayParams};
 use nalgebra::{Complex, DMatrix};
-
-pub use crate::config::{ServoLqrSettings, NXTWAY_GS_Q, NXTWAY_GS_R, NXTWAY_GS_SPEED_GAIN_SCALE};
+use serde::{Deserialize, Serialize};
 
 /// The servo LQR design of a robot file's `[robot.lqr]` settings.
 pub trait LqrDesign {
@@ -163,5 +162,39 @@ impl ServoController {
         let u = -feedback - self.k_i * self.integral_rad_s;
         self.integral_rad_s += (x[0] - self.reference[0]) * self.period_s;
         [u, u]
+    }
+}
+
+/// The published NXTway-GS state weights: Q = diag(1, 6e5, 1, 1, 400) on `[theta, psi,
+/// theta_dot, psi_dot, ∫theta]`.
+pub const NXTWAY_GS_Q: [f64; 5] = [1.0, 6e5, 1.0, 1.0, 400.0];
+
+/// The published NXTway-GS input weight: R = 1e3·I2 on `[vl, vr]` (V²).
+pub const NXTWAY_GS_R: f64 = 1e3;
+
+/// The published NXTway-GS scale on the wheel-speed gain `k_f[2]`.
+pub const NXTWAY_GS_SPEED_GAIN_SCALE: f64 = 0.85;
+
+/// The `[robot.lqr]` settings of a robot file.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServoLqrSettings {
+    /// Diagonal of Q for `[theta_rad, psi_rad, theta_dot_rad_s, psi_dot_rad_s, int_theta_rad_s]`.
+    pub q: [f64; 5],
+    /// R = r·I2, the weight on each motor voltage, per V².
+    pub r: f64,
+    /// The factor applied to the wheel-speed gain `k_f[2]` after the design.
+    pub speed_gain_scale: f64,
+}
+
+impl Default for ServoLqrSettings {
+    /// The published NXTway-GS design: [`NXTWAY_GS_Q`], [`NXTWAY_GS_R`],
+    /// [`NXTWAY_GS_SPEED_GAIN_SCALE`].
+    fn default() -> ServoLqrSettings {
+        ServoLqrSettings {
+            q: NXTWAY_GS_Q,
+            r: NXTWAY_GS_R,
+            speed_gain_scale: NXTWAY_GS_SPEED_GAIN_SCALE,
+        }
     }
 }

@@ -17,48 +17,6 @@ pub struct GyroParams {
     pub counts_per_deg_s: f64,
 }
 
-impl GyroParams {
-    /// The virtual gyro of a config's `[virtual.gyro]`.
-    pub fn from_virtual(g: &crate::config::VirtualGyro) -> GyroParams {
-        GyroParams {
-            offset_counts: g.offset_counts,
-            noise_std_counts: g.noise_std_counts,
-            drift_counts_per_min: g.drift_counts_per_min,
-            counts_per_deg_s: g.counts_per_deg_s,
-        }
-    }
-
-    /// The gyro `run --sim` and the tuners believe in: what `calibrate` and `gyro-idle
-    /// --write-config` measured on the real gyro (`[gyro]`), and for what was not measured a
-    /// typical HiTechnic gyro (the defaults of [`crate::config::VirtualGyro`]); never the
-    /// virtual brick's own `[virtual.gyro]` (its truth). Also says which.
-    pub fn for_run(config: &crate::config::Config) -> (GyroParams, &'static str) {
-        let mut p = GyroParams::from_virtual(&crate::config::VirtualGyro::default());
-        let Some(m) = &config.gyro else {
-            return (p, "a typical HiTechnic gyro (nothing measured in [gyro])");
-        };
-        let mut used = false;
-        for (slot, value) in [
-            (&mut p.offset_counts, m.offset_counts),
-            (&mut p.noise_std_counts, m.noise_std_counts),
-            (&mut p.drift_counts_per_min, m.drift_counts_per_min),
-        ] {
-            if let Some(v) = value {
-                *slot = v;
-                used = true;
-            }
-        }
-        (
-            p,
-            if used {
-                "[gyro] as measured, else a typical HiTechnic gyro"
-            } else {
-                "a typical HiTechnic gyro (nothing measured in [gyro])"
-            },
-        )
-    }
-}
-
 /// A gyro with its own seeded noise stream.
 #[derive(Debug, Clone)]
 pub struct Gyro {

@@ -13,8 +13,8 @@ pub mod nxtway;
 pub mod robot;
 pub mod sim;
 
-use crate::config::{Config, Integrator};
 use nalgebra::{Matrix2, Vector2};
+pub use sim::Integrator;
 
 /// Metres of wheel travel per wheel degree for a wheel of `diameter_mm`.
 pub fn deg2m(diameter_mm: f64) -> f64 {
@@ -32,21 +32,6 @@ pub struct SeedPlant {
 }
 
 impl SeedPlant {
-    /// Builds A and B from the physical constants exactly as simplebalance_env.m does.
-    pub fn from_config(config: &Config) -> SeedPlant {
-        let p = &config.physical;
-        let (g, l, m, big_m) = (
-            p.gravity_m_s2,
-            p.arm_length_m,
-            p.point_mass_g,
-            p.base_mass_g,
-        );
-        SeedPlant {
-            a21: m * g * l / (2.0 * m * l * l),
-            b2: big_m * l / (2.0 * m * l * l),
-        }
-    }
-
     /// The state matrix A.
     pub fn a(&self) -> Matrix2<f64> {
         Matrix2::new(0.0, 1.0, self.a21, 0.0)
@@ -72,23 +57,6 @@ pub struct ActuatorLimits {
     pub max_velocity_m_s: f64,
 }
 
-impl ActuatorLimits {
-    /// Converts the measured wheel-degree limits with deg2m.
-    pub fn from_config(config: &Config) -> ActuatorLimits {
-        if !config.actuator.saturation {
-            return ActuatorLimits {
-                max_accel_m_s2: f64::INFINITY,
-                max_velocity_m_s: f64::INFINITY,
-            };
-        }
-        let k = deg2m(config.physical.wheel_diameter_mm);
-        ActuatorLimits {
-            max_accel_m_s2: config.actuator.max_accel_deg_s2 * k,
-            max_velocity_m_s: config.actuator.max_velocity_deg_s * k,
-        }
-    }
-}
-
 /// Everything the simulator needs, derived once from a config.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SimSetup {
@@ -109,20 +77,6 @@ pub struct SimSetup {
 }
 
 impl SimSetup {
-    /// Derives the setup from a validated config.
-    pub fn from_config(config: &Config) -> SimSetup {
-        let s = &config.sim;
-        SimSetup {
-            plant: SeedPlant::from_config(config),
-            limits: ActuatorLimits::from_config(config),
-            step_s: s.step_s,
-            steps_per_log: (s.log_period_s / s.step_s).round() as usize,
-            logs: (s.duration_s / s.log_period_s).round() as usize,
-            integrator: s.integrator,
-            initial_state: [s.initial_state[0], s.initial_state[1]],
-        }
-    }
-
     /// The logging period, s.
     pub fn log_period_s(&self) -> f64 {
         self.step_s * self.steps_per_log as f64

@@ -27,11 +27,8 @@
 //! assert!((b[(2, 0)] - 157.580).abs() < 1e-3);
 //! ```
 
-use crate::config::{Config, ConfigError, Robot, RobustSettings, ServoLqrSettings};
 use nalgebra::{DMatrix, Matrix2};
 use serde::Serialize;
-
-pub use crate::config::{DEFAULT_FALLEN_PITCH_RAD, PWM_OFFSET_V, PWM_SCALE_V_PER_MV};
 
 /// Physical parameters of a two-wheeled NXT robot in the NXTway-GS model (SI units).
 ///
@@ -103,32 +100,6 @@ impl NxtwayParams {
             battery_mv: 8000.0,
             pwm_scale_v_per_mv: PWM_SCALE_V_PER_MV,
             pwm_offset_v: PWM_OFFSET_V,
-            pitch_inertia_scale: 1.0,
-        }
-    }
-
-    /// The parameters of a robot file's `[robot]` section (validated by
-    /// [`Robot::validate`]).
-    pub fn from_robot(r: &Robot) -> NxtwayParams {
-        NxtwayParams {
-            wheel_mass_kg: r.wheel_mass_kg,
-            wheel_radius_m: r.wheel_radius_m,
-            body_mass_kg: r.body_mass_kg,
-            body_width_m: r.body_width_m,
-            body_depth_m: r.body_depth_m,
-            body_height_m: r.body_height_m,
-            com_to_axle_m: r.com_to_axle_m,
-            motor_inertia_kg_m2: r.motor_inertia_kg_m2,
-            motor_resistance_ohm: r.motor_resistance_ohm,
-            back_emf_v_s_rad: r.back_emf_v_s_rad,
-            torque_constant_n_m_a: r.torque_constant_n_m_a,
-            gear_ratio: r.gear_ratio,
-            friction_body_motor: r.friction_body_motor,
-            friction_wheel_floor: r.friction_wheel_floor,
-            gravity_m_s2: r.gravity_m_s2,
-            battery_mv: r.battery_mv,
-            pwm_scale_v_per_mv: r.pwm_scale_v_per_mv,
-            pwm_offset_v: r.pwm_offset_v,
             pitch_inertia_scale: 1.0,
         }
     }
@@ -680,34 +651,16 @@ pub fn simulate_zoh(
     }
 }
 
-/// The robot of an `nxtway` config as the designs and tuners take it: the physical parameters,
-/// the `[robot.lqr]` weights and the `[robot.tune]` settings, all typed. The file's schema and
-/// validation are [`Robot`]'s (in the config layer); nothing here reads a file.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct RobotConfig {
-    /// The physical parameters.
-    pub params: NxtwayParams,
-    /// The servo LQR settings.
-    pub lqr: ServoLqrSettings,
-    /// The `[robot.tune]` settings of the swarm tuning.
-    pub tune: RobustSettings,
-}
+/// The default pitch beyond which the robot counts as fallen, rad (about 57°); the model's
+/// `DEFAULT_FALLEN_PITCH_RAD` is this value.
+pub const DEFAULT_FALLEN_PITCH_RAD: f64 = 1.0;
 
-impl RobotConfig {
-    /// The typed robot of a `[robot]` section.
-    pub fn from_robot(robot: &Robot) -> RobotConfig {
-        RobotConfig {
-            params: NxtwayParams::from_robot(robot),
-            lqr: robot.lqr,
-            tune: robot.tune,
-        }
-    }
+/// Volts of full-scale PWM per millivolt of battery, in the NXTway-GS balancer's mapping
+/// `pwm% = 100 V / (0.001089 VB_mV - 0.625)` (the default of `robot.pwm_scale_v_per_mv`).
+pub const PWM_SCALE_V_PER_MV: f64 = 0.001089;
 
-    /// The robot of a config, or an error saying a seed config has none.
-    pub fn from_config(config: &Config) -> Result<RobotConfig, ConfigError> {
-        config.robot().map(RobotConfig::from_robot)
-    }
-}
+/// Volts lost at full-scale PWM in the same mapping (the default of `robot.pwm_offset_v`).
+pub const PWM_OFFSET_V: f64 = 0.625;
 
 #[cfg(test)]
 mod tests {
@@ -760,30 +713,5 @@ mod tests {
         assert!(!is_fallen(&[0.0, 0.5, 0.0, 0.0], 1.0));
         assert!(is_fallen(&[0.0, -1.2, 0.0, 0.0], 1.0));
         assert!(is_fallen(&[0.0, f64::NAN, 0.0, 0.0], 1.0));
-    }
-
-    #[test]
-    fn a_set_robot_key_reaches_the_built_parameters() {
-        use crate::config::NXTWAY_CONFIG_TOML;
-        let c = Config::from_toml_str(
-            NXTWAY_CONFIG_TOML,
-            "gs",
-            &["robot.body_mass_kg=0.72".into()],
-        )
-        .unwrap();
-        let r = RobotConfig::from_config(&c).unwrap();
-        assert_eq!(r.params.body_mass_kg, 0.72);
-        // Jpsi = M L^2 / 3 with L = 0.072 m: 0.72 * 0.005184 / 3, by hand.
-        assert!((r.params.body_pitch_inertia_kg_m2() - 0.00124416).abs() < 1e-15);
-        // Everything else is the published robot (control-reference §3a), but for the
-        // template's measured-time-constant Jm (the published 1e-5 is its documented alternative).
-        let published = NxtwayParams {
-            body_mass_kg: 0.72,
-            com_to_axle_m: Some(0.072),
-            motor_inertia_kg_m2: 8.8e-4,
-            ..NxtwayParams::nxtway_gs()
-        };
-        assert_eq!(r.params, published);
-        assert!(RobotConfig::from_config(&Config::seed()).is_err());
     }
 }

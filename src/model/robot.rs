@@ -63,11 +63,15 @@ impl SeedRobot {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Config;
 
     #[test]
     fn falls_from_a_small_tilt_at_the_open_loop_rate() {
-        let plant = SeedPlant::from_config(&Config::seed());
+        // The seed's plant: a21 = g / (2 l) with l = 0.11125 m (simplebalance_env.m); b2 plays
+        // no part with no input.
+        let plant = SeedPlant {
+            a21: 9.81 / (2.0 * 0.11125),
+            b2: 1.0,
+        };
         let mut r = SeedRobot::new(plant, crate::model::deg2m(81.6), 1e-4);
         let dt = 1e-4;
         let mut t = 0.0;

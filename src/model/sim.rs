@@ -7,7 +7,7 @@
 //! particle's cost does not depend on how the swarm was split into batches or threads.
 
 use super::{ActuatorLimits, Gains, Response, Sample, SimSetup};
-use crate::config::Integrator;
+use serde::{Deserialize, Serialize};
 
 /// The state of `L` runs: pendulum angle and rate, the actuator's (unlimited) velocity integrator
 /// and the integral of theta.
@@ -340,4 +340,14 @@ impl<const L: usize> Observer<L> for Logger {
             base_velocity_m_s: state.velocity[0].max(-v_max).min(v_max),
         });
     }
+}
+
+/// Fixed-step integration method.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Integrator {
+    /// Forward Euler.
+    Euler,
+    /// Classical 4th-order Runge–Kutta.
+    Rk4,
 }

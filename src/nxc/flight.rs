@@ -282,6 +282,9 @@ pub fn summarize(log: &FlightLog) -> Option<FlightSummary> {
     })
 }
 
+/// The flight recorder's file on the brick (`deploy.flight_recorder`).
+pub const FLIGHT_FILE: &str = "nxtbal_flight.dat";
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -18,7 +18,7 @@ pub const DEFAULT_REPLY_TIMEOUT_MS: u64 = 1000;
 
 /// The NXT's whole flash, bytes (256 KiB; user files get less). A size a brick reports above it
 /// cannot be true, so nothing is allocated or transferred for it.
-pub const NXT_FLASH_BYTES: usize = crate::config::NXT_FLASH_BYTES as usize;
+pub const NXT_FLASH_BYTES: usize = 256 * 1024;
 
 /// More files than any NXT flash can list: a listing that goes on past this does not end.
 pub const MAX_LISTED_FILES: usize = 1024;

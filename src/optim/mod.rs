@@ -400,7 +400,7 @@ mod tests {
     #[test]
     fn finds_the_minimum_of_a_shifted_sphere() {
         let problem = FnProblem::new(2, |x: &[f64]| (x[0] - 3.0).powi(2) + (x[1] + 1.0).powi(2));
-        let row = pedersen::choose(pedersen::PSO_TABLE, 2, 4000, crate::config::Variant::A);
+        let row = pedersen::choose(pedersen::PSO_TABLE, 2, 4000, pedersen::Variant::A);
         let r = minimize(
             &problem,
             &settings(Algorithm::Pso, row.params, 4000),
@@ -427,7 +427,7 @@ mod tests {
             (Algorithm::Pso, pedersen::PSO_TABLE),
             (Algorithm::Mol, pedersen::MOL_TABLE),
         ] {
-            let row = pedersen::choose(table, 2, 4000, crate::config::Variant::B);
+            let row = pedersen::choose(table, 2, 4000, pedersen::Variant::B);
             let mut s = settings(alg, row.params, 20_000);
             s.params.swarm_size = row.params.swarm_size;
             let r = minimize(&problem, &s, &mut ()).unwrap();
@@ -439,7 +439,7 @@ mod tests {
     fn bounds_clip_and_target_stops() {
         // The minimum (3, -1) lies outside the bounds; the answer is the nearest corner.
         let problem = FnProblem::new(2, |x: &[f64]| (x[0] - 3.0).powi(2) + (x[1] + 1.0).powi(2));
-        let row = pedersen::choose(pedersen::PSO_TABLE, 2, 4000, crate::config::Variant::A);
+        let row = pedersen::choose(pedersen::PSO_TABLE, 2, 4000, pedersen::Variant::A);
         let mut s = settings(Algorithm::Pso, row.params, 4000);
         s.init_min = vec![0.0, 0.0];
         s.init_max = vec![1.0, 1.0];
@@ -456,7 +456,7 @@ mod tests {
     #[test]
     fn invalid_settings_are_errors() {
         let problem = FnProblem::new(2, rosenbrock);
-        let row = pedersen::choose(pedersen::PSO_TABLE, 2, 400, crate::config::Variant::A);
+        let row = pedersen::choose(pedersen::PSO_TABLE, 2, 400, pedersen::Variant::A);
         let mut s = settings(Algorithm::Pso, row.params, 400);
         s.init_max = vec![1.0];
         assert!(matches!(
@@ -483,7 +483,7 @@ mod tests {
                 x[0] * x[0] + x[1] * x[1]
             }
         });
-        let row = pedersen::choose(pedersen::PSO_TABLE, 2, 4000, crate::config::Variant::A);
+        let row = pedersen::choose(pedersen::PSO_TABLE, 2, 4000, pedersen::Variant::A);
         let r = minimize(
             &problem,
             &settings(Algorithm::Pso, row.params, 4000),

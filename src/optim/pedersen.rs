@@ -2,7 +2,7 @@
 //! Labs HL1001, 2010, as his SwarmOps library ships them), chosen by problem dimension and
 //! evaluation budget.
 
-use crate::config::Variant;
+use serde::{Deserialize, Serialize};
 
 /// One of Pedersen's parameter sets.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -124,6 +124,15 @@ pub fn choose(table: &[TableRow], dims: usize, evaluations: u64, variant: Varian
         .iter()
         .find(|r| r.variant == wanted)
         .unwrap_or(&rows[0])
+}
+
+/// Pedersen parameter-set variant for budgets that have more than one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Variant {
+    /// The first set of the table.
+    A,
+    /// The second set of the table.
+    B,
 }
 
 #[cfg(test)]

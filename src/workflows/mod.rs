@@ -13,6 +13,7 @@ pub mod plausible;
 pub mod run_brick;
 pub mod run_nxtway;
 pub mod run_sim;
+pub mod tune;
 pub mod world;
 
 use crate::nxt::brick::{Brick, BrickError};

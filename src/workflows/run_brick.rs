@@ -11,7 +11,7 @@
 use super::calibrate::{calibrate, CalibrateError, CalibrateOptions};
 use super::{CaptureError, MotorGuard};
 use crate::analysis;
-use crate::control::deployed::{Phase, SeedController, PHASE_MAILBOX};
+use crate::control::deployed::{Phase, ProgramSettings, SeedController, PHASE_MAILBOX};
 use crate::model::Gains;
 use crate::nxt::brick::Brick;
 use crate::nxt::clock::Clock;
@@ -165,7 +165,8 @@ pub fn run_on_brick(
             Some(SeedController::new(
                 *gains,
                 crate::model::deg2m(options.wheel_diameter_mm),
-                &options.program,
+                options.program.power_per_deg_s,
+                &ProgramSettings::from_deploy(&options.program),
                 cal.offset_counts,
             ))
         }

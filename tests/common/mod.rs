@@ -76,16 +76,16 @@ pub fn serve_virtual_brick_in(dir: &std::path::Path, extra: &[&str]) -> (KillOnD
 /// The typed robot of a robot file.
 pub fn load_robot(
     path: &std::path::Path,
-) -> Result<nxtbal::model::nxtway::RobotConfig, nxtbal::config::ConfigError> {
-    nxtbal::model::nxtway::RobotConfig::from_config(&nxtbal::config::Config::load(path, &[])?)
+) -> Result<nxtbal::control::robust::RobotConfig, nxtbal::config::ConfigError> {
+    nxtbal::control::robust::RobotConfig::from_config(&nxtbal::config::Config::load(path, &[])?)
 }
 
 /// The typed robot of robot-file text.
 pub fn parse_robot(
     text: &str,
     origin: &str,
-) -> Result<nxtbal::model::nxtway::RobotConfig, nxtbal::config::ConfigError> {
-    nxtbal::model::nxtway::RobotConfig::from_config(&nxtbal::config::Config::from_toml_str(
+) -> Result<nxtbal::control::robust::RobotConfig, nxtbal::config::ConfigError> {
+    nxtbal::control::robust::RobotConfig::from_config(&nxtbal::config::Config::from_toml_str(
         text,
         origin,
         &[],
