@@ -21,17 +21,13 @@ use nxtbal::control::robust::{
 };
 use nxtbal::control::servo::LqrDesign;
 use nxtbal::model::{Gains, SimSetup};
-use nxtbal::workflows::run_sim::deployed_loop;
 use std::hint::black_box;
 
 fn benches(c: &mut Criterion) {
     let path = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/data/nxtway-gs.toml"));
     let config = Config::load(path, &[]).expect("data/nxtway-gs.toml loads");
     let robot = RobotConfig::from_config(&config).expect("an nxtway file");
-    let mut inputs = RobotTuneInputs {
-        deployed: deployed_loop(&config),
-        ..RobotTuneInputs::from_robot(&robot)
-    };
+    let mut inputs = RobotTuneInputs::from_robot(&robot);
     let s = &mut inputs.settings;
     s.evaluations = 200;
     s.scenarios = 8;

@@ -1,20 +1,25 @@
 //! nxtbal: tune, deploy and run self-balancing LEGO MINDSTORMS NXT robots.
 //!
 //! The library holds all the work; the `nxtbal` binary is a thin shell over it. Modules, bottom
-//! up:
+//! up (each uses only those before it in this list; `docs/design.md` gives the reasons and
+//! `tests/layers.rs` checks it):
 //!
-//! - [`io`]: the TOML config (schema, `--set` overrides, validation), CSV records, result files.
-//! - [`analysis`]: motor fits, gyro statistics, drift and Allan deviation.
-//! - [`model`]: the seed's plant and actuator and the batched fixed-step simulator.
+//! - [`io`]: files a person opens: atomic writes, bounded reads, CSV records, timestamps.
 //! - [`optim`]: a seeded particle swarm (and MOL) with Pedersen's parameter table.
-//! - [`control`]: cost functions, classical designs (Ziegler–Nichols, pole placement, LQR) and
-//!   the `tune` workflow.
-//! - [`nxt`]: the NXT protocol, transports and the typed brick API.
-//! - [`workflows`]: the bench experiments (motor-test, gyro-idle, calibrate).
-//! - [`virtual_brick`]: a brick that answers like the firmware, in process or over TCP.
-//! - [`nxc`]: NXC program generation, the `nbc` compiler and safe upload to a brick.
+//! - [`model`]: the seed's plant and actuator, the batched fixed-step simulator, the DC motor,
+//!   the gyro and the NXTway-GS robot.
+//! - [`analysis`]: motor fits, gyro statistics, drift, Allan deviation, and `identify`'s fit of
+//!   a flight record.
+//! - [`control`]: costs, classical designs (Ziegler–Nichols, pole placement, LQR), the deployed
+//!   programs' laws, the one closed-loop driver and robust tuning.
+//! - [`nxt`]: the NXT protocol, transports, status codes and the typed brick API.
 //! - [`vm`]: the NXT bytecode VM: RXE loader, dataspace, interpreter and scheduler behind an
 //!   IO-map trait.
+//! - [`virtual_brick`]: a brick that answers like the firmware, in process or over TCP.
+//! - [`nxc`]: NXC program generation, the `nbc` compiler and safe upload to a brick.
+//! - [`config`]: the one robot-file schema (`--set`, validation), the result file, and the
+//!   conversions of its sections into the typed parameters of the layers above.
+//! - [`workflows`]: tune, motor-test, gyro-idle, calibrate, run on a simulation or a brick.
 //!
 //! ```
 //! use nxtbal::config::Config;

@@ -79,15 +79,11 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
         (_, _, Some(list), _) => (list.0.clone(), GainSource::CommandLine),
         (_, _, None, TemplateKind::Servo) => {
             // The robot file's own robot and weights; the published NXTway-GS on a seed file.
-            let robot = RobotConfig::from_config(&config).unwrap_or(RobotConfig {
-                params: NxtwayParams::nxtway_gs(),
-                lqr: ServoLqrSettings::default(),
-                tune: Default::default(),
-            });
-            let gains = robot
-                .lqr
-                .design(&robot.params)
-                .context("designing the servo LQR")?;
+            let (params, lqr) = match RobotConfig::from_config(&config) {
+                Ok(robot) => (robot.params, robot.lqr),
+                Err(_) => (NxtwayParams::nxtway_gs(), ServoLqrSettings::default()),
+            };
+            let gains = lqr.design(&params).context("designing the servo LQR")?;
             (gains.vector().to_vec(), GainSource::ServoDesign)
         }
         (_, _, None, TemplateKind::Htway) => {

@@ -82,9 +82,9 @@ pub fn run(args: &RobotArgs<'_>) -> anyhow::Result<()> {
         budget,
         args.quiet || args.json || method == RobotMethod::Lqr,
     );
-    // The gains are tuned in the loop this config deploys: its period, overhead, EMA and gyro.
+    // The gains are tuned in the loop this config deploys (RobotConfig::deployed): its period,
+    // overhead, EMA and gyro.
     let inputs = RobotTuneInputs {
-        deployed: nxtbal::workflows::run_sim::deployed_loop(&args.config),
         ..RobotTuneInputs::from_robot(&config)
     };
     let outcome = tune_with(&inputs, method, args.robust, &mut bar);

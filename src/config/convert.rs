@@ -3,10 +3,11 @@
 //! types they build (`SimSetup::from_config`, `NxtwayParams::from_robot`), so a caller reads one
 //! name and the layers below never see the config.
 
-use super::{Config, ConfigError, Robot, VirtualGyro};
+use super::{Config, ConfigError, Robot, RunSettings, VirtualGyro};
 use crate::control::cost::{Cost, CostKind};
 use crate::control::deployed::ProgramSettings;
-use crate::control::robust::RobotConfig;
+use crate::control::driver::LoopTiming;
+use crate::control::robust::{DeployedLoop, RobotConfig};
 use crate::control::tune::SeedProblem;
 use crate::model::gyro::GyroParams;
 use crate::model::nxtway::NxtwayParams;
@@ -91,18 +92,40 @@ impl NxtwayParams {
 }
 
 impl RobotConfig {
-    /// The typed robot of a `[robot]` section.
-    pub fn from_robot(robot: &Robot) -> RobotConfig {
-        RobotConfig {
+    /// The robot of a config (`[robot]`, in the loop `[deploy]` and `[run]` describe), or an
+    /// error saying a seed config has none.
+    pub fn from_config(config: &Config) -> Result<RobotConfig, ConfigError> {
+        let robot = config.robot()?;
+        Ok(RobotConfig {
             params: NxtwayParams::from_robot(robot),
             lqr: robot.lqr,
             tune: robot.tune,
+            deployed: DeployedLoop::from_config(config),
+        })
+    }
+}
+
+impl LoopTiming {
+    /// The loop timing of a config: `deploy.loop_period_ms`, `run.overhead_ms` (of `run`, the
+    /// config's `[run]` or one a command changed), `deploy.fall_time_ms`.
+    pub fn from_config(config: &Config, run: &RunSettings) -> LoopTiming {
+        LoopTiming {
+            period_ms: config.deploy.loop_period_ms,
+            overhead_ms: run.overhead_ms,
+            fall_time_ms: config.deploy.fall_time_ms,
         }
     }
+}
 
-    /// The robot of a config, or an error saying a seed config has none.
-    pub fn from_config(config: &Config) -> Result<RobotConfig, ConfigError> {
-        config.robot().map(RobotConfig::from_robot)
+impl DeployedLoop {
+    /// The deployed loop of a config, as the tuners take it: the timing of `[deploy]`/`[run]`,
+    /// the program's EMA weight and motor sign, and the gyro `run --sim` uses.
+    pub fn from_config(config: &Config) -> DeployedLoop {
+        DeployedLoop {
+            timing: LoopTiming::from_config(config, &config.run),
+            program: ProgramSettings::from_deploy(&config.deploy),
+            gyro: GyroParams::for_run(config).0,
+        }
     }
 }
 

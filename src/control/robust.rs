@@ -216,30 +216,6 @@ pub struct DeployedLoop {
     pub gyro: GyroParams,
 }
 
-impl DeployedLoop {
-    /// The NXTway-GS loop: 4 ms, 1 ms of overhead, fall detection after 1 s at full power, the
-    /// default EMA weight, and a quiet gyro (offset 600, noise 0.2 counts, no drift).
-    pub fn nxtway_gs() -> DeployedLoop {
-        DeployedLoop {
-            timing: LoopTiming {
-                period_ms: 4,
-                overhead_ms: 1.0,
-                fall_time_ms: 1000,
-            },
-            program: ProgramSettings {
-                gyro_ema_weight: 0.0005,
-                motor_sign: 1.0,
-            },
-            gyro: GyroParams {
-                offset_counts: 600.0,
-                noise_std_counts: 0.2,
-                drift_counts_per_min: 0.0,
-                counts_per_deg_s: 1.0,
-            },
-        }
-    }
-}
-
 /// The simulation and cost constants of a tuning.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CostSetup {
@@ -276,9 +252,9 @@ impl CostSetup {
         }
     }
 
-    /// The setup of a robot file with the NXTway-GS loop ([`DeployedLoop::nxtway_gs`]).
+    /// The setup of a robot file, in the loop it deploys.
     pub fn from_robot(config: &RobotConfig) -> CostSetup {
-        CostSetup::new(&config.lqr, &config.tune, &DeployedLoop::nxtway_gs())
+        CostSetup::new(&config.lqr, &config.tune, &config.deployed)
     }
 }
 
@@ -968,13 +944,13 @@ pub struct RobotTuneInputs {
 }
 
 impl RobotTuneInputs {
-    /// The inputs of a robot file, in the NXTway-GS loop ([`DeployedLoop::nxtway_gs`]).
+    /// The inputs of a robot file, in the loop it deploys.
     pub fn from_robot(config: &RobotConfig) -> RobotTuneInputs {
         RobotTuneInputs {
             params: config.params,
             lqr: config.lqr,
             settings: config.tune,
-            deployed: DeployedLoop::nxtway_gs(),
+            deployed: config.deployed,
         }
     }
 
@@ -985,7 +961,7 @@ impl RobotTuneInputs {
     }
 }
 
-/// Tunes the servo gains of a robot file (see [`tune_with`]) in the NXTway-GS loop.
+/// Tunes the servo gains of a robot file (see [`tune_with`]) in the loop it deploys.
 pub fn tune_robot(
     config: &RobotConfig,
     method: RobotMethod,
@@ -1336,8 +1312,8 @@ impl Default for RobustSettings {
 }
 
 /// The robot of an `nxtway` config as the designs and tuners take it: the physical parameters,
-/// the `[robot.lqr]` weights and the `[robot.tune]` settings, all typed. The file's schema and
-/// validation are [`Robot`]'s (in the config layer); nothing here reads a file.
+/// the `[robot.lqr]` weights, the `[robot.tune]` settings and the loop the file deploys, all
+/// typed. The file's schema and validation are the config layer's; nothing here reads a file.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RobotConfig {
     /// The physical parameters.
@@ -1346,6 +1322,9 @@ pub struct RobotConfig {
     pub lqr: ServoLqrSettings,
     /// The `[robot.tune]` settings of the swarm tuning.
     pub tune: RobustSettings,
+    /// The loop the gains run in: `[deploy]`'s period and program settings, `run.overhead_ms`,
+    /// the gyro `run --sim` believes in.
+    pub deployed: DeployedLoop,
 }
 
 #[cfg(test)]
@@ -1355,11 +1334,26 @@ mod tests {
     #[test]
     fn fall_costs_more_than_upright_and_more_when_earlier() {
         let p = NxtwayParams::nxtway_gs();
-        let setup = CostSetup::from_robot(&RobotConfig {
-            params: p,
-            lqr: Default::default(),
-            tune: RobustSettings::default(),
-        });
+        // The NXTway-GS loop: 4 ms, 1 ms of overhead, fall detection after 1 s at full power,
+        // HTWay's EMA weight, a quiet gyro.
+        let deployed = DeployedLoop {
+            timing: LoopTiming {
+                period_ms: 4,
+                overhead_ms: 1.0,
+                fall_time_ms: 1000,
+            },
+            program: ProgramSettings {
+                gyro_ema_weight: 0.0005,
+                motor_sign: 1.0,
+            },
+            gyro: GyroParams {
+                offset_counts: 600.0,
+                noise_std_counts: 0.2,
+                drift_counts_per_min: 0.0,
+                counts_per_deg_s: 1.0,
+            },
+        };
+        let setup = CostSetup::new(&Default::default(), &RobustSettings::default(), &deployed);
         let s = Scenario::nominal(&p, 3.0);
         let none = scenario_cost(&setup, &s, &[0.0; 5]);
         assert!(none >= setup.fall_penalty);

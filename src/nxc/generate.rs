@@ -398,7 +398,7 @@ pub fn balance_program(
             ("CAL_MAX_TRIES", CALIBRATION_MAX_ATTEMPTS.to_string()),
             ("PHASE_MAILBOX", PHASE_MAILBOX.to_string()),
             ("FR_ENABLED", u8::from(d.flight_recorder).to_string()),
-            ("FR_FILE", crate::config::FLIGHT_FILE.to_string()),
+            ("FR_FILE", super::flight::FLIGHT_FILE.to_string()),
             (
                 "FR_BLOCKS",
                 (d.flight_recorder_bytes / crate::nxc::flight::BLOCK_BYTES as u32).to_string(),

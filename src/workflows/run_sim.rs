@@ -85,26 +85,6 @@ pub struct RunReport {
     pub gyro_source: String,
 }
 
-/// The loop timing of a config: `deploy.loop_period_ms`, `run.overhead_ms`,
-/// `deploy.fall_time_ms`.
-pub fn loop_timing(config: &Config, settings: &RunSettings) -> LoopTiming {
-    LoopTiming {
-        period_ms: config.deploy.loop_period_ms,
-        overhead_ms: settings.overhead_ms,
-        fall_time_ms: config.deploy.fall_time_ms,
-    }
-}
-
-/// The deployed loop of a config, as the tuners take it: the timing of `[deploy]`/`[run]`, the
-/// program's EMA weight and motor sign, and the gyro `run --sim` uses.
-pub fn deployed_loop(config: &Config) -> crate::control::robust::DeployedLoop {
-    crate::control::robust::DeployedLoop {
-        timing: loop_timing(config, &config.run),
-        program: ProgramSettings::from_deploy(&config.deploy),
-        gyro: GyroParams::for_run(config).0,
-    }
-}
-
 /// The seed's pendulum of a config (`[physical]`, `[virtual.motor]`, the virtual battery).
 pub fn pendulum(config: &Config, held: bool) -> Plant {
     let v = &config.virtual_brick;
@@ -151,7 +131,7 @@ pub fn run_deployed(
         gyro_seed: config.virtual_brick.seed ^ if pendulum { 0x7275_6e00 } else { 0x6e78_7477 },
         offset_shift_counts: settings.gyro_offset_error_counts,
     };
-    let timing = loop_timing(config, settings);
+    let timing = LoopTiming::from_config(config, settings);
     let setup = DriveSetup {
         timing,
         duration_s,
