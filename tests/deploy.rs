@@ -577,3 +577,108 @@ fn a_capture_that_never_ends_times_out_and_is_stopped() {
     assert!(fw.program().is_none());
     assert!(fw.flash().contents("nxtbal_gyro.rxe").is_none());
 }
+
+/// The library's deploy workflow, as `deploy` and `run --brick sim --result R` call it: a
+/// servo program built with nbc, installed with room for its flight record, read back.
+#[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
+fn the_deploy_workflow_builds_and_installs_with_room_for_the_flight_record() {
+    use nxtbal::workflows::deploy;
+    let _ = nbc();
+    let config = Config::nxtway();
+    let gains = [-0.8, -40.1, -1.1, -3.3, -0.45];
+    let program = balance_program(
+        TemplateKind::Servo,
+        &gains,
+        &GainSource::CommandLine,
+        &config,
+        NOW,
+    )
+    .unwrap();
+    let built = deploy::build(&program, "nxtbal.nxc", "").unwrap();
+    check_rxe(&built.rxe).unwrap();
+    assert_eq!(built.nxc, program.source);
+    // The gains as the brick holds them: each the nearest 32-bit float.
+    for (name, g) in ["K_THETA", "K_PSI", "K_THETA_DOT", "K_PSI_DOT", "K_I"]
+        .iter()
+        .zip(gains)
+    {
+        let c = built
+            .constants
+            .iter()
+            .find(|(n, _)| n == name)
+            .unwrap_or_else(|| panic!("{name} in {:?}", built.constants));
+        assert_eq!(f64::from(c.1.on_brick), f64::from(g as f32), "{name}");
+    }
+    let flight = config
+        .deploy
+        .flight_file()
+        .expect("the recorder is on by default");
+    // A flash that holds the program but not its record beside it: refused before any upload.
+    let mut small = config.virtual_brick.clone();
+    small.flash_bytes = built.rxe.len() as u32 + flight.1 / 2;
+    let vb = VirtualBrick::new(&small);
+    let fw = vb.shared();
+    let mut brick = Brick::new(Box::new(vb));
+    let err = deploy::install(
+        &mut brick,
+        "nxtbal.rxe",
+        &built,
+        Some(flight),
+        &mut |_, _, _| {},
+        &mut || None,
+    )
+    .unwrap_err();
+    assert!(
+        matches!(err, InstallError::NoSpaceForFile { file_bytes, .. } if file_bytes == flight.1),
+        "{err}"
+    );
+    assert!(fw.lock().unwrap().flash().contents("nxtbal.rxe").is_none());
+    // Room for both: installed, verified, and on the brick byte for byte.
+    let vb = VirtualBrick::new(&config.virtual_brick);
+    let fw = vb.shared();
+    let mut brick = Brick::new(Box::new(vb));
+    let mut phases = Vec::new();
+    let done = deploy::install(
+        &mut brick,
+        "nxtbal.rxe",
+        &built,
+        Some(flight),
+        &mut |phase, _, _| {
+            if phases.last() != Some(&phase) {
+                phases.push(phase);
+            }
+        },
+        &mut || None,
+    )
+    .unwrap();
+    assert!(done.verified);
+    assert_eq!(done.bytes, built.rxe.len());
+    assert_eq!(
+        phases,
+        [
+            nxtbal::nxc::upload::Phase::Upload,
+            nxtbal::nxc::upload::Phase::Verify
+        ]
+    );
+    assert_eq!(
+        fw.lock().unwrap().flash().contents("nxtbal.rxe").unwrap(),
+        &built.rxe[..]
+    );
+}
+
+#[test]
+fn the_deploy_workflow_names_a_missing_compiler() {
+    let program = balance_program(
+        TemplateKind::Seed,
+        &[19800.0, 630.0],
+        &GainSource::CommandLine,
+        &Config::seed(),
+        NOW,
+    )
+    .unwrap();
+    let err =
+        nxtbal::workflows::deploy::build(&program, "nxtbal.nxc", "/nonexistent/nbc").unwrap_err();
+    assert!(matches!(err, NbcError::NoSuchFile { .. }), "{err}");
+    assert!(err.to_string().contains("/nonexistent/nbc"), "{err}");
+}

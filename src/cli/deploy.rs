@@ -9,9 +9,10 @@ use nxtbal::control::robust::RobotConfig;
 use nxtbal::control::servo::{LqrDesign, ServoLqrSettings};
 use nxtbal::model::nxtway::NxtwayParams;
 use nxtbal::nxc::generate::{balance_program, gain_names, GainSource};
-use nxtbal::nxc::nbc::{Nbc, NbcError};
+use nxtbal::nxc::nbc::NbcError;
 use nxtbal::nxc::upload::Phase;
 use nxtbal::nxt::brick::Brick;
+use nxtbal::workflows::deploy;
 use sha2::{Digest, Sha256};
 use std::path::PathBuf;
 
@@ -125,9 +126,7 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
         nxtbal::io::write_atomic(&path, program.source.as_bytes())
             .with_context(|| format!("writing {}", path.display()))?;
     }
-    let nbc = Nbc::locate(&config.deploy.nbc_path)?;
-    let compiled = nbc
-        .compile(&program.source, &nxc_name)
+    let compiled = deploy::build(&program, &nxc_name, &config.deploy.nbc_path)
         .map_err(|e| compile_error(e, out.as_ref(), &nxc_name))?;
     for w in &compiled.warnings {
         eprintln!("nbc warning: {w}");
@@ -137,7 +136,7 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
         nxtbal::io::write_atomic(&path, &compiled.rxe)
             .with_context(|| format!("writing {}", path.display()))?;
     }
-    let inexact: Vec<String> = program
+    let inexact: Vec<String> = compiled
         .constants
         .iter()
         .filter(|(n, c)| !c.is_exact() && gain_names(kind).contains(&n.as_str()))
@@ -161,7 +160,7 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
         "program": name,
         "template": kind.name(),
         "gains": gains,
-        "gains_on_brick": program.constants.iter()
+        "gains_on_brick": compiled.constants.iter()
             .filter(|(n, _)| gain_names(kind).contains(&n.as_str()))
             .map(|(_, c)| f64::from(c.on_brick)).collect::<Vec<_>>(),
         "bytes": bytes,
@@ -204,10 +203,10 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
         args.quiet || args.json,
     );
     let mut phase_shown = None;
-    let result = nxtbal::nxc::upload::install_with_room(
+    let result = deploy::install(
         &mut brick,
         &name,
-        &compiled.rxe,
+        &compiled,
         config.deploy.flight_file(),
         &mut |phase, done, total| {
             if phase_shown != Some(phase) {

@@ -170,10 +170,12 @@ fn capture_on_brick(
 ) -> anyhow::Result<Vec<u8>> {
     let name = on_brick_program_name(program.kind);
     nxtbal::nxc::check_program_name(&name).map_err(anyhow::Error::msg)?;
-    let nbc = nxtbal::nxc::nbc::Nbc::locate(&config.deploy.nbc_path)?;
-    let compiled = nbc
-        .compile(&program.source, &format!("nxtbal_{}.nxc", program.kind))
-        .context("compiling the logging program")?;
+    let compiled = nxtbal::workflows::deploy::build(
+        &program,
+        &format!("nxtbal_{}.nxc", program.kind),
+        &config.deploy.nbc_path,
+    )
+    .context("compiling the logging program")?;
     let bar = indicatif::ProgressBar::new(0);
     let capture = nxtbal::nxc::upload::Capture {
         program: &name,

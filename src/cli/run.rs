@@ -402,13 +402,13 @@ fn run_brick_watched(
             &nxtbal::io::utc_now_iso(),
         )
         .context("generating the NXC program")?;
-        let compiled = nxtbal::nxc::nbc::Nbc::locate(&config.deploy.nbc_path)?
-            .compile(&program.source, "nxtbal_run.nxc")
-            .context("compiling the program")?;
-        nxtbal::nxc::upload::install_with_room(
+        let built =
+            nxtbal::workflows::deploy::build(&program, "nxtbal_run.nxc", &config.deploy.nbc_path)
+                .context("compiling the program")?;
+        nxtbal::workflows::deploy::install(
             &mut brick,
             name,
-            &compiled.rxe,
+            &built,
             config.deploy.flight_file(),
             &mut |_, _, _| {},
             &mut || None,

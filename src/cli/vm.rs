@@ -136,8 +136,8 @@ fn timing_program(out: &Option<PathBuf>, config: &ConfigArgs) -> anyhow::Result<
         .with_context(|| format!("writing {}", nxc.display()))?;
     println!("wrote {}", nxc.display());
     let cfg = config.load()?;
-    let nbc = nxtbal::nxc::nbc::Nbc::locate(&cfg.deploy.nbc_path)?;
-    let compiled = nbc.compile(source, "timing.nxc")?;
+    let compiled =
+        nxtbal::workflows::deploy::build_source(source, "timing.nxc", &cfg.deploy.nbc_path)?;
     let rxe = dir.join("timing.rxe");
     nxtbal::io::write_atomic(&rxe, &compiled.rxe)
         .with_context(|| format!("writing {}", rxe.display()))?;

@@ -7,6 +7,7 @@
 
 pub mod calibrate;
 pub mod connect;
+pub mod deploy;
 pub mod gyro_idle;
 pub mod motor_test;
 pub mod plausible;
