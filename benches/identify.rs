@@ -28,8 +28,8 @@ fn benches(c: &mut Criterion) {
     let mut samples = Vec::new();
     driver::drive_with_pushes(
         &Plant::Nxtway(truth),
-        &driver::Program::Servo(gains),
-        &ProgramSettings::from_deploy(&config.deploy),
+        &nxtbal::control::program::ProgramGains::Servo(gains),
+        &ProgramSettings::from_deploy(&config.deploy, config.wheel_diameter_mm()),
         &Disturbances {
             initial_pitch_deg: 1.0,
             push: None,

@@ -2,9 +2,8 @@
 //! impulse-momentum balance of a push, and the program's pitch starting from 0.
 
 use nxtbal::control::deployed::ProgramSettings;
-use nxtbal::control::driver::{
-    drive, Disturbances, DriveSetup, LoopSample, LoopTiming, Plant, Program,
-};
+use nxtbal::control::driver::{drive, Disturbances, DriveSetup, LoopSample, LoopTiming, Plant};
+use nxtbal::control::program::ProgramGains;
 use nxtbal::control::servo::{servo_plant, LqrDesign, ServoLqrSettings};
 use nxtbal::model::gyro::GyroParams;
 use nxtbal::model::nxtway::{FastModel, NxtwayParams};
@@ -22,6 +21,8 @@ fn program() -> ProgramSettings {
     ProgramSettings {
         gyro_ema_weight: 0.0,
         motor_sign: 1.0,
+        wheel_diameter_mm: 80.0,
+        power_per_deg_s: 1.0 / 9.0,
     }
 }
 
@@ -36,7 +37,7 @@ fn run(
     let mut samples = Vec::new();
     drive(
         &Plant::Nxtway(*p),
-        &Program::Servo(gains),
+        &ProgramGains::Servo(gains),
         &program(),
         &Disturbances {
             initial_pitch_deg: tilt_deg,

@@ -29,12 +29,12 @@ fn hidden_flight(config: &Config) -> (Vec<FlightSample>, nxtbal::model::nxtway::
     truth.com_to_axle_m = Some(belief.com_to_axle() * 1.15);
     truth.motor_inertia_kg_m2 *= 2.0;
     let true_delay_ms = config.run.overhead_ms + 2.0;
-    let settings = ProgramSettings::from_deploy(&config.deploy);
+    let settings = ProgramSettings::from_deploy(&config.deploy, config.wheel_diameter_mm());
     let gyro = GyroParams::for_run(config).0;
     let mut samples = Vec::new();
     let outcome = driver::drive_with_pushes(
         &Plant::Nxtway(truth),
-        &driver::Program::Servo(gains),
+        &nxtbal::control::program::ProgramGains::Servo(gains),
         &settings,
         &Disturbances {
             initial_pitch_deg: 1.0,

@@ -5,7 +5,12 @@ use std::collections::BTreeSet;
 use std::path::Path;
 
 /// Edges that still point up, each with the reason and who closes it. Keep this list short.
-const ALLOWED_UPWARD: &[(&str, &str)] = &[];
+const ALLOWED_UPWARD: &[(&str, &str)] = &[(
+    "config",
+    "control",
+    // `config` re-exports `control::program::TemplateKind` and reads its gain table; closed by
+    // issue 18 item 2 (the lead), which moves `config` above the core.
+)];
 
 /// The layers, bottom up: the first backticked name of each `→`-separated part of the first
 /// paragraph under `## Layers`.

@@ -307,14 +307,13 @@ fn the_swarm_that_loses_on_one_criterion_gives_way_to_lqr_and_says_which() {
 fn run_sim_shifts_the_gyro_offset_by_run_gyro_offset_error_counts() {
     use nxtbal::config::Config;
     use nxtbal::control::driver::Plant;
-    use nxtbal::control::servo::ServoGains;
-    use nxtbal::workflows::run_nxtway::Program;
+    use nxtbal::control::program::ProgramGains;
     use nxtbal::workflows::run_sim::run_deployed;
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data/nxtway-gs.toml");
     let config = Config::load(&path, &[]).unwrap();
     let robot = RobotConfig::from_config(&config).unwrap();
     let gains = robot.lqr.design(&robot.params).unwrap().vector();
-    let program = Program::Servo(ServoGains::from_vector(gains)).for_driver(&config);
+    let program = ProgramGains::Servo(gains);
     let run = |shift: f64| {
         let settings = nxtbal::config::RunSettings {
             gyro_offset_error_counts: shift,

@@ -4,10 +4,11 @@ mod common;
 
 use common::load_robot;
 use nxtbal::config::Config;
+use nxtbal::control::program::ProgramGains;
 use nxtbal::control::servo::{LqrDesign, ServoLqrSettings};
 use nxtbal::model::nxtway::RobotConfig;
 use nxtbal::model::Gains;
-use nxtbal::workflows::run_nxtway::{run_robot, Program, RobotRunOptions};
+use nxtbal::workflows::run_nxtway::{run_robot, RobotRunOptions};
 
 fn robot(file: &str) -> RobotConfig {
     load_robot(std::path::Path::new(&format!(
@@ -31,7 +32,7 @@ fn the_lqr_servo_stays_up_for_a_minute_with_the_default_gyro_and_survives_a_push
         let gains = ServoLqrSettings::default().design(&r.params).unwrap();
         let config = servo_config();
         let opts = RobotRunOptions {
-            program: Program::Servo(gains.clone()),
+            program: ProgramGains::Servo(gains.vector()),
             duration_s: 60.0,
             push_at_s: Some(30.0),
         };
@@ -46,7 +47,7 @@ fn the_seeds_gains_on_the_seeds_robot_fail() {
     let r = robot("simplebalance-full.toml");
     let config = Config::seed();
     let opts = RobotRunOptions {
-        program: Program::Seed(Gains::state_feedback(19800.0, 630.0)),
+        program: ProgramGains::Seed(Gains::state_feedback(19800.0, 630.0)),
         duration_s: 60.0,
         push_at_s: None,
     };
@@ -105,16 +106,16 @@ fn robust_pso_gains_stay_up_in_run_sim_on_both_robots() {
         r.tune.evaluations = 300;
         r.tune.scenarios = 6;
         let tuned = tune_robot(&r, RobotMethod::Pso, true, &mut ()).unwrap();
-        let gains = nxtbal::control::servo::ServoGains::from_vector([
+        let gains = [
             tuned.k_f[0],
             tuned.k_f[1],
             tuned.k_f[2],
             tuned.k_f[3],
             tuned.k_i,
-        ]);
+        ];
         let config = servo_config();
         let opts = RobotRunOptions {
-            program: Program::Servo(gains),
+            program: ProgramGains::Servo(gains),
             duration_s: 60.0,
             push_at_s: Some(30.0),
         };
@@ -129,7 +130,7 @@ fn htway_with_its_published_gains_runs_on_the_robot() {
     let mut config = servo_config();
     config.deploy.loop_period_ms = 8;
     let opts = RobotRunOptions {
-        program: Program::Htway(config.deploy.htway_gains),
+        program: ProgramGains::Htway(config.deploy.htway_gains),
         duration_s: 20.0,
         push_at_s: None,
     };
@@ -137,7 +138,7 @@ fn htway_with_its_published_gains_runs_on_the_robot() {
     assert!(report.stayed_up, "{report:?}");
     // Zero gains: nothing holds it.
     let opts = RobotRunOptions {
-        program: Program::Htway([0.0; 4]),
+        program: ProgramGains::Htway([0.0; 4]),
         duration_s: 20.0,
         push_at_s: None,
     };
@@ -158,11 +159,11 @@ fn the_realistic_motor_holds_htway_and_the_lqr_servo_from_4_to_12_ms() {
         let mut config = servo_config();
         config.deploy.loop_period_ms = period;
         for program in [
-            Program::Htway(config.deploy.htway_gains),
-            Program::Servo(lqr.clone()),
+            ProgramGains::Htway(config.deploy.htway_gains),
+            ProgramGains::Servo(lqr.vector()),
         ] {
             let opts = RobotRunOptions {
-                program: program.clone(),
+                program,
                 duration_s: 20.0,
                 push_at_s: None,
             };
@@ -179,7 +180,7 @@ fn the_realistic_motor_holds_htway_and_the_lqr_servo_from_4_to_12_ms() {
     let mut config = servo_config();
     config.deploy.loop_period_ms = 10;
     let opts = RobotRunOptions {
-        program: Program::Htway(config.deploy.htway_gains),
+        program: ProgramGains::Htway(config.deploy.htway_gains),
         duration_s: 20.0,
         push_at_s: None,
     };

@@ -5,13 +5,14 @@
 //! the driver runs the Rust re-implementation of the template (`control::deployed`).
 
 use nxtbal::config::{Config, TemplateKind};
+use nxtbal::control::program::ProgramGains;
 use nxtbal::control::servo::LqrDesign;
 use nxtbal::model::nxtway::{NxtwayParams, RobotConfig};
 use nxtbal::model::Gains;
 use nxtbal::nxc::generate::{balance_program, GainSource};
 use nxtbal::nxc::nbc::Nbc;
 use nxtbal::virtual_brick::{Firmware, ProgramEnd};
-use nxtbal::workflows::run_nxtway::{run_robot, Program, RobotRunOptions};
+use nxtbal::workflows::run_nxtway::{run_robot, RobotRunOptions};
 use nxtbal::workflows::run_sim::{run_sim, RunReport, RunSample, RunSimOptions};
 use nxtbal::workflows::world;
 
@@ -105,13 +106,13 @@ fn run_in_world(
 /// `run --sim` of the same program: its report and its loops.
 fn run_model(
     config: &Config,
-    program: Program,
+    program: ProgramGains,
     duration_s: f64,
     push_at_s: Option<f64>,
 ) -> (RunReport, Vec<RunSample>) {
     let mut samples = Vec::new();
     let report = match (&program, &config.robot) {
-        (Program::Seed(g), None) => run_sim(
+        (ProgramGains::Seed(g), None) => run_sim(
             config,
             &RunSimOptions {
                 gains: *g,
@@ -182,8 +183,7 @@ fn the_servo_program_stays_up_for_60_s_and_after_a_push_as_run_sim_predicts() {
         60.0,
         Some((30.0, push_rate)),
     );
-    let g = nxtbal::control::servo::ServoGains::from_vector(gains);
-    let (model, _) = run_model(&config, Program::Servo(g), 60.0, Some(30.0));
+    let (model, _) = run_model(&config, ProgramGains::Servo(gains), 60.0, Some(30.0));
     assert!(model.stayed_up, "run --sim: {model:?}");
     assert_eq!(sil.state.fell_at_s, None, "{:?}", sil.state);
     assert!(sil.trace.last().unwrap().0 >= 60.0 - 1e-9);
@@ -219,7 +219,7 @@ fn the_seed_program_falls_on_the_seed_pendulum_as_run_sim_predicts() {
     let gains = Gains::state_feedback(19_800.0, 630.0);
     let rxe = compile(&config, TemplateKind::Seed, &[gains.k1, gains.k2]);
     let sil = run_in_world(&config, TemplateKind::Seed, &rxe, 10.0, None);
-    let (model, _) = run_model(&config, Program::Seed(gains), 10.0, None);
+    let (model, _) = run_model(&config, ProgramGains::Seed(gains), 10.0, None);
     let (Some(fell_model), Some(fell_vm)) = (model.fell_at_s, sil.state.fell_at_s) else {
         panic!("both fall: run --sim {model:?}, VM {:?}", sil.state);
     };
@@ -237,7 +237,7 @@ fn the_htway_program_gives_the_verdict_run_sim_predicts() {
     let k = config.deploy.htway_gains;
     let rxe = compile(&config, TemplateKind::Htway, &k);
     let sil = run_in_world(&config, TemplateKind::Htway, &rxe, 10.0, None);
-    let (model, _) = run_model(&config, Program::Htway(k), 10.0, None);
+    let (model, _) = run_model(&config, ProgramGains::Htway(k), 10.0, None);
     assert_eq!(
         sil.state.fell_at_s.is_none(),
         model.stayed_up,
@@ -256,21 +256,17 @@ fn bytecode_and_model_agree_on_the_pitch_trace_for_every_template() {
             TemplateKind::Servo => {
                 let c = config("nxtway-gs.toml", &QUIET_GYRO);
                 let g = servo_gains(&c);
-                (
-                    c,
-                    Program::Servo(nxtbal::control::servo::ServoGains::from_vector(g)),
-                    g.to_vec(),
-                )
+                (c, ProgramGains::Servo(g), g.to_vec())
             }
             TemplateKind::Htway => {
                 let c = config("nxtway-gs.toml", &QUIET_GYRO);
                 let k = c.deploy.htway_gains;
-                (c, Program::Htway(k), k.to_vec())
+                (c, ProgramGains::Htway(k), k.to_vec())
             }
             TemplateKind::Seed => {
                 let c = config("simplebalance.toml", &QUIET_GYRO);
                 let g = Gains::state_feedback(19_800.0, 630.0);
-                (c, Program::Seed(g), vec![g.k1, g.k2])
+                (c, ProgramGains::Seed(g), vec![g.k1, g.k2])
             }
         };
         let rxe = compile(&config, kind, &gains);
@@ -326,14 +322,14 @@ fn the_committed_servo_program_balances_the_robot_on_the_virtual_brick() {
     .unwrap();
     let sil = run_in_world(&config, TemplateKind::Servo, &rxe, 20.0, None);
     // The gains the fixture's header states.
-    let gains = nxtbal::control::servo::ServoGains::from_vector([
+    let gains = [
         -0.835_081_877_961_307_8,
         -34.189_581_097_788_28,
         -1.099_512_515_686_814_4,
         -2.814_090_052_290_439,
         -0.447_213_595_500_375_76,
-    ]);
-    let (model, _) = run_model(&config, Program::Servo(gains), 20.0, None);
+    ];
+    let (model, _) = run_model(&config, ProgramGains::Servo(gains), 20.0, None);
     assert!(model.stayed_up, "run --sim: {model:?}");
     assert_eq!(sil.state.fell_at_s, None, "{:?}", sil.state);
     assert!(sil.end.is_none(), "{:?}", sil.end);

@@ -5,9 +5,10 @@ use super::ConfigArgs;
 use anyhow::{bail, Context};
 use clap::Args;
 use nxtbal::config::TemplateKind;
+use nxtbal::control::program::ProgramGains;
 use nxtbal::control::servo::{LqrDesign, ServoLqrSettings};
 use nxtbal::model::nxtway::{NxtwayParams, RobotConfig};
-use nxtbal::nxc::generate::{balance_program, gain_names, GainSource};
+use nxtbal::nxc::generate::{gain_names, program_for, GainSource};
 use nxtbal::nxc::nbc::{Nbc, NbcError};
 use nxtbal::nxc::upload::Phase;
 use nxtbal::nxt::brick::Brick;
@@ -24,14 +25,12 @@ pub struct DeployArgs {
     /// Gains from a tune result (result.toml)
     #[arg(long, value_name = "FILE", conflicts_with = "gains")]
     result: Option<PathBuf>,
-    /// Gains on the command line: K1,K2 (seed), KGYROANGLE,KGYROSPEED,KPOS,KSPEED (htway) or
-    /// K_THETA,K_PSI,K_THETA_DOT,K_PSI_DOT,K_I (servo, V per rad, rad, rad/s, rad/s, rad s, for
-    /// u = -(k_f x + k_i ∫theta); without --gains, servo designs the NXTway-GS servo LQR)
-    #[arg(long, value_name = "LIST", allow_hyphen_values = true, value_parser = super::parse_gain_list)]
+    #[arg(long, value_name = "LIST", allow_hyphen_values = true, value_parser = super::parse_gain_list,
+          help = super::gains_help("default for servo: the NXTway-GS servo LQR; for htway: deploy.htway_gains"))]
     gains: Option<super::GainList>,
     /// The template [default: deploy.template, "seed"]
-    #[arg(long, value_enum)]
-    template: Option<super::TemplateArg>,
+    #[arg(long, value_parser = super::template_parser())]
+    template: Option<TemplateKind>,
     /// Name on the brick [default: deploy.program, "nxtbal.rxe"]
     #[arg(long, value_name = "NAME")]
     name: Option<String>,
@@ -66,17 +65,15 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
         nxtbal::nxc::check_program_name(name).map_err(anyhow::Error::msg)?;
         config.deploy.program = name.clone();
     }
-    let kind = match args.template {
-        Some(super::TemplateArg(kind)) => kind,
-        None => match &with_result {
-            Some(w) => w.result.template,
-            None => config.deploy.template,
-        },
-    };
-    let (gains, source) = match (&args.result, &with_result, &args.gains, kind) {
-        (Some(path), Some(w), _, _) => result_gains(path, &w.result, kind)?,
-        (_, _, Some(list), _) => (list.0.clone(), GainSource::CommandLine),
-        (_, _, None, TemplateKind::Servo) => {
+    let result = args
+        .result
+        .as_deref()
+        .zip(with_result.as_ref().map(|w| &w.result));
+    let kind = super::resolve_template(args.template, result, config.deploy.template)?;
+    let (gains, source) = match (result, &args.gains, kind) {
+        (Some((path, r)), _, _) => result_gains(path, r)?,
+        (None, Some(list), _) => (list.program(kind)?, GainSource::CommandLine),
+        (None, None, TemplateKind::Servo) => {
             // The robot file's own robot and weights; the published NXTway-GS on a seed file.
             let robot = RobotConfig::from_config(&config).unwrap_or(RobotConfig {
                 params: NxtwayParams::nxtway_gs(),
@@ -87,19 +84,31 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
                 .lqr
                 .design(&robot.params)
                 .context("designing the servo LQR")?;
-            (gains.vector().to_vec(), GainSource::ServoDesign)
+            (ProgramGains::Servo(gains.vector()), GainSource::ServoDesign)
         }
-        (_, _, None, TemplateKind::Htway) => {
-            (config.deploy.htway_gains.to_vec(), GainSource::Config)
-        }
-        (_, _, None, TemplateKind::Seed) => {
+        (None, None, TemplateKind::Htway) => (
+            ProgramGains::Htway(config.deploy.htway_gains),
+            GainSource::Config,
+        ),
+        (None, None, TemplateKind::Seed) => {
             bail!(
                 "give the gains: --result result.toml (from nxtbal tune) or {}",
                 super::gains_usage(kind)
             )
         }
     };
-    let program = balance_program(kind, &gains, &source, &config, &nxtbal::io::utc_now_iso())
+    if let Some((spec, value)) = gains.unused() {
+        eprintln!(
+            "note: {} {} = {value} is not in the {} program: it runs without it",
+            match &source {
+                GainSource::ResultFile { path, .. } => path.as_str(),
+                _ => "--gains",
+            },
+            spec.name,
+            kind.name()
+        );
+    }
+    let program = program_for(&gains, &source, &config, &nxtbal::io::utc_now_iso())
         .context("generating the NXC program")?;
     if kind == TemplateKind::Servo && config.deploy.loop_period_ms != 4 && !args.json {
         eprintln!(
@@ -163,7 +172,7 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
     let mut summary = serde_json::json!({
         "program": name,
         "template": kind.name(),
-        "gains": gains,
+        "gains": gains.values(),
         "gains_on_brick": program.constants.iter()
             .filter(|(n, _)| gain_names(kind).contains(&n.as_str()))
             .map(|(_, c)| f64::from(c.on_brick)).collect::<Vec<_>>(),
@@ -259,38 +268,22 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
 
 /// The gains a tune result holds for `kind` (a seed result's integral gain dropped, with a
 /// note) and where they come from (the file and its SHA-256).
+/// The gains of a result (its template's, through the one parser) and their provenance: the
+/// file's path and SHA-256 and the config hash it records.
 pub(super) fn result_gains(
     path: &std::path::Path,
     r: &nxtbal::config::result::TuneResult,
-    kind: TemplateKind,
-) -> anyhow::Result<(Vec<f64>, GainSource)> {
-    if r.template != kind {
-        bail!(
-            "{} holds {} gains for the {} template; --template {} takes {}: drop \
-             --template, or give --gains",
-            path.display(),
-            r.gains.len(),
-            r.template.name(),
-            kind.name(),
-            gain_names(kind).len()
-        );
-    }
-    let mut values = r.gain_values();
-    if kind == TemplateKind::Seed && values.len() == 3 {
-        eprintln!(
-            "note: {} has an integral gain {} that the seed template does not use",
-            path.display(),
-            values[2]
-        );
-        values.truncate(2);
-    }
+) -> anyhow::Result<(ProgramGains, GainSource)> {
+    let gains = r
+        .program_gains()
+        .with_context(|| format!("reading the gains of {}", path.display()))?;
     let bytes = nxtbal::io::read_input_file(path, nxtbal::io::MAX_INPUT_FILE_BYTES)?;
     let sha256: String = Sha256::digest(&bytes)
         .iter()
         .map(|b| format!("{b:02x}"))
         .collect();
     Ok((
-        values,
+        gains,
         GainSource::ResultFile {
             path: path.display().to_string(),
             sha256,

@@ -27,6 +27,7 @@ pub mod vm;
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 use nxtbal::config::{Config, TemplateKind};
+use nxtbal::control::program::ProgramGains;
 use std::path::PathBuf;
 
 /// Tune, deploy and run self-balancing LEGO MINDSTORMS NXT robots.
@@ -239,14 +240,53 @@ pub struct WithResult {
 
 /// How to give `kind`'s gains on the command line, naming how many it takes (e.g. `--gains K1,K2
 /// (the seed template takes 2 gains)`).
-pub fn gains_usage(kind: nxtbal::config::TemplateKind) -> String {
-    let names = nxtbal::nxc::generate::gain_names(kind);
+pub fn gains_usage(kind: TemplateKind) -> String {
     format!(
         "--gains {} (the {} template takes {} gains)",
-        names.join(","),
+        kind.gain_list(),
         kind.name(),
-        names.len()
+        kind.gains().len()
     )
+}
+
+/// `--gains`' help, from the one table: each template's gains in order, with their units.
+pub fn gains_help(default: &str) -> String {
+    let each: Vec<String> = TemplateKind::ALL
+        .iter()
+        .map(|k| {
+            let units: Vec<&str> = k.gains().iter().map(|g| g.unit).collect();
+            format!("{} ({}: {})", k.gain_list(), k.name(), units.join(", "))
+        })
+        .collect();
+    format!(
+        "Gains, in the template's order: {} [{default}]",
+        each.join("; ")
+    )
+}
+
+/// The template a command runs, the same on every subcommand: `--template`, else the result's,
+/// else `deploy.template`. A result that holds another template's gains than `--template` asks
+/// for is refused, naming both.
+pub fn resolve_template(
+    asked: Option<TemplateKind>,
+    result: Option<(&std::path::Path, &nxtbal::config::result::TuneResult)>,
+    default: TemplateKind,
+) -> anyhow::Result<TemplateKind> {
+    match (asked, result) {
+        (Some(asked), Some((path, r))) if asked != r.template => anyhow::bail!(
+            "{} holds {} gains for the {} template, not for --template {} (which takes {}): drop \
+             --template, or give {}",
+            path.display(),
+            r.gains.len(),
+            r.template.name(),
+            asked.name(),
+            asked.gains().len(),
+            gains_usage(asked)
+        ),
+        (Some(asked), _) => Ok(asked),
+        (None, Some((_, r))) => Ok(r.template),
+        (None, None) => Ok(default),
+    }
 }
 
 /// An error with its own exit code (e.g. 130 after Ctrl-C); `main` prints the message.
@@ -348,37 +388,42 @@ pub struct GainList(pub Vec<f64>);
 /// Parses `--gains`: finite numbers separated by commas. How many a template takes is checked
 /// where the template is known.
 pub fn parse_gain_list(text: &str) -> Result<GainList, String> {
-    let v: Result<Vec<f64>, _> = text.split(',').map(|p| p.trim().parse::<f64>()).collect();
-    match v {
-        Ok(v) if !v.is_empty() && v.iter().all(|x| x.is_finite()) => Ok(GainList(v)),
-        _ => Err(format!(
-            "`{text}`: expected finite numbers separated by commas, e.g. 19800,630"
-        )),
+    nxtbal::control::program::parse_gain_values(text)
+        .map(GainList)
+        .map_err(|e| e.to_string())
+}
+
+impl GainList {
+    /// The gains of `kind` (the one parser's count check, naming the template).
+    pub fn program(&self, kind: TemplateKind) -> anyhow::Result<ProgramGains> {
+        Ok(ProgramGains::from_values(kind, &self.0)?)
     }
 }
 
-/// `--template` of `run` and `deploy`: the program templates of [`TemplateKind`], by their names
-/// in the config (`seed`, `htway`, `servo`), checked by clap so a bad one exits with 2.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct TemplateArg(pub TemplateKind);
-
-impl clap::ValueEnum for TemplateArg {
-    fn value_variants<'a>() -> &'a [Self] {
-        &[
-            TemplateArg(TemplateKind::Seed),
-            TemplateArg(TemplateKind::Htway),
-            TemplateArg(TemplateKind::Servo),
-        ]
-    }
-
-    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
-        let help = match self.0 {
-            TemplateKind::Seed => "The seed's controller: u = -K x from the gyro angle and rate, with the seed's power mapping (2 gains)",
-            TemplateKind::Htway => "HiTechnic's HTWay law (4 gains KGYROANGLE,KGYROSPEED,KPOS,KSPEED; default deploy.htway_gains; run --sim needs a robot file)",
-            TemplateKind::Servo => "The NXTway-GS servo law in volts with battery compensation (4 state gains and an integral; the servo LQR design by default; run --sim needs a robot file)",
+/// `--template` of `run` and `deploy`: the templates of [`TemplateKind`] by their names in the
+/// config (`seed`, `htway`, `servo`), each with its law and gains from the one table, checked by
+/// clap so a bad one exits with 2.
+pub fn template_parser() -> impl clap::builder::TypedValueParser<Value = TemplateKind> {
+    let values = TemplateKind::ALL.map(|kind| {
+        let notes = match kind {
+            TemplateKind::Seed => "",
+            TemplateKind::Htway => "; default deploy.htway_gains; run --sim needs a robot file",
+            TemplateKind::Servo => {
+                "; the servo LQR design by default; run --sim needs a robot file"
+            }
         };
-        Some(clap::builder::PossibleValue::new(self.0.name()).help(help))
-    }
+        let help = format!(
+            "{} ({} gains {}{notes})",
+            kind.summary(),
+            kind.gains().len(),
+            kind.gain_list()
+        );
+        clap::builder::PossibleValue::new(kind.name()).help(help)
+    });
+    use clap::builder::TypedValueParser;
+    clap::builder::PossibleValuesParser::new(values).try_map(|name: String| {
+        TemplateKind::from_name(&name).ok_or_else(|| format!("no template `{name}`"))
+    })
 }
 
 /// Parses a duration in seconds: finite and positive.

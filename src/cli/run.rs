@@ -10,11 +10,12 @@ use nxtbal::control::servo::LqrDesign;
 use nxtbal::model::nxtway::RobotConfig;
 use nxtbal::model::Gains;
 use nxtbal::nxt::select::BrickSpec;
-use nxtbal::workflows::run_nxtway::{run_robot, Program, RobotRunOptions};
+use nxtbal::workflows::run_nxtway::{run_robot, RobotRunOptions};
 use nxtbal::workflows::run_sim::{run_sim, RunReport, RunSample, RunSimOptions};
 use std::path::PathBuf;
 
 use super::{parse_gain_list, parse_seconds, GainList};
+use nxtbal::control::program::ProgramGains;
 
 /// Run the controller on a brick, or on a simulated robot (--sim), and record what happens.
 #[derive(Debug, Args)]
@@ -35,9 +36,8 @@ pub struct RunArgs {
     /// Gains from a tune result
     #[arg(long, value_name = "FILE", conflicts_with = "gains")]
     result: Option<PathBuf>,
-    /// Gains: K1,K2 for the seed template (e.g. the seed's 19800,630); k1,k2,k3,k4,ki for servo
-    /// [default for servo: the LQR design of the robot's [robot.lqr]]
-    #[arg(long, value_parser = parse_gain_list, allow_hyphen_values = true)]
+    #[arg(long, value_parser = parse_gain_list, allow_hyphen_values = true,
+          help = super::gains_help("default for servo: the LQR design of the robot's [robot.lqr]; for htway: deploy.htway_gains"))]
     gains: Option<GainList>,
     /// Simulated time, s
     #[arg(long, default_value_t = 20.0, value_parser = parse_seconds)]
@@ -52,8 +52,8 @@ pub struct RunArgs {
     #[arg(long, short)]
     quiet: bool,
     /// The deployed program [default: deploy.template]
-    #[arg(long, value_enum)]
-    template: Option<super::TemplateArg>,
+    #[arg(long, value_parser = super::template_parser())]
+    template: Option<TemplateKind>,
     /// Output folder [default: ./nxtbal-out/run-<timestamp>/]
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
@@ -188,24 +188,11 @@ fn run_sim_watched(args: &RunArgs, watch: &mut Watch) -> anyhow::Result<()> {
         Some(w) => w.config.clone(),
         None => args.config.load()?,
     };
-    let template = match (args.template, &with_result) {
-        (Some(super::TemplateArg(t)), _) => t,
-        (None, Some(w)) => w.result.template,
-        (None, None) => loaded.deploy.template,
-    };
-    if let Some(w) = &with_result {
-        if w.result.template != template {
-            bail!(
-                "{} holds gains for the {} template, not {}: drop --template",
-                args.result
-                    .as_deref()
-                    .unwrap_or(std::path::Path::new(""))
-                    .display(),
-                w.result.template.name(),
-                template.name()
-            );
-        }
-    }
+    let result = args
+        .result
+        .as_deref()
+        .zip(with_result.as_ref().map(|w| &w.result));
+    let template = super::resolve_template(args.template, result, loaded.deploy.template)?;
     if loaded.kind() == ModelKind::Nxtway {
         return run_on_robot(args, watch, loaded, template, with_result.as_ref());
     }
@@ -215,10 +202,10 @@ fn run_sim_watched(args: &RunArgs, watch: &mut Watch) -> anyhow::Result<()> {
              (--config data/simplebalance-full.toml, or `nxtbal init --model nxtway`)"
         );
     }
-    let (config, gains, origin) = match (&with_result, args.gains.clone()) {
+    let (config, gains, origin) = match (&with_result, &args.gains) {
         (Some(w), _) => (
             loaded,
-            seed_gains(w.result.gain_values())?,
+            seed_gains(w.result.program_gains()?)?,
             format!(
                 "{} ({})",
                 args.result
@@ -228,7 +215,11 @@ fn run_sim_watched(args: &RunArgs, watch: &mut Watch) -> anyhow::Result<()> {
                 &w.result.config_hash[..12]
             ),
         ),
-        (None, Some(g)) => (loaded, seed_gains(g.0)?, "--gains".to_string()),
+        (None, Some(g)) => (
+            loaded,
+            seed_gains(g.program(TemplateKind::Seed)?)?,
+            "--gains".to_string(),
+        ),
         (None, None) => {
             usage_bail!(
                 "give the gains: --result result.toml (from nxtbal tune) or {}",
@@ -262,11 +253,15 @@ fn run_sim_watched(args: &RunArgs, watch: &mut Watch) -> anyhow::Result<()> {
     )
 }
 
-fn seed_gains(g: Vec<f64>) -> anyhow::Result<Gains> {
-    match g.as_slice() {
-        [k1, k2] => Ok(Gains::state_feedback(*k1, *k2)),
-        [k1, k2, ki] => Ok(Gains { k1: *k1, k2: *k2, ki: *ki }),
-        _ => bail!("the seed template takes 2 gains K1,K2 (got {}); 5 gains are for --template servo on a robot file", g.len()),
+/// The seed's program's gains (K1, K2 and a tune's KI) of gains parsed for the seed template.
+fn seed_gains(gains: ProgramGains) -> anyhow::Result<Gains> {
+    match gains {
+        ProgramGains::Seed(g) => Ok(g),
+        other => bail!(
+            "the seed's program takes {}; these are gains for the {} template",
+            super::gains_usage(TemplateKind::Seed),
+            other.kind().name()
+        ),
     }
 }
 
@@ -332,12 +327,42 @@ fn run_brick_watched(
         Some(w) => w.config.clone(),
         None => args.config.load()?,
     };
+    let result = args
+        .result
+        .as_deref()
+        .zip(with_result.as_ref().map(|w| &w.result));
     let mode = if args.host_loop {
+        if let Some(t) = args.template.filter(|t| *t != TemplateKind::Seed) {
+            usage_bail!(
+                "--template {}: --host-loop computes the seed's law on the host; deploy the {} \
+                 program (nxtbal deploy --template {}) and run it without --host-loop",
+                t.name(),
+                t.name(),
+                t.name()
+            );
+        }
         let g = args.gains.clone().ok_or_else(|| {
-            super::usage_error("--host-loop needs the gains: --gains K1,K2".into())
+            super::usage_error(format!(
+                "--host-loop needs the gains: {}",
+                super::gains_usage(TemplateKind::Seed)
+            ))
         })?;
-        Mode::HostLoop(seed_gains(g.0)?)
+        Mode::HostLoop(seed_gains(g.program(TemplateKind::Seed)?)?)
     } else {
+        match (args.template, result) {
+            // The program R builds (--brick sim) or was built from: its template, or a clear no.
+            (_, Some(_)) => {
+                super::resolve_template(args.template, result, config.deploy.template)?;
+            }
+            (Some(t), None) => usage_bail!(
+                "--template {}: the program on the brick runs the template it was built with; \
+                 give --result R (the in-process --brick sim deploys R's program first), or \
+                 deploy it with nxtbal deploy --template {} first",
+                t.name(),
+                t.name()
+            ),
+            (None, None) => {}
+        }
         Mode::Program(
             args.program
                 .clone()
@@ -393,9 +418,8 @@ fn run_brick_watched(
             args.push.map(|t| (t, config.run.push_rate_deg_s)),
         )
         .map_err(anyhow::Error::msg)?;
-        let (gains, source) = super::deploy::result_gains(path, &w.result, template)?;
-        let program = nxtbal::nxc::generate::balance_program(
-            template,
+        let (gains, source) = super::deploy::result_gains(path, &w.result)?;
+        let program = nxtbal::nxc::generate::program_for(
             &gains,
             &source,
             &config,
@@ -1000,76 +1024,37 @@ fn run_on_robot(
     if args.result.is_some() && template != TemplateKind::Servo {
         bail!("on a robot file, --result is for --template servo (a result of `nxtbal tune --config data/nxtway-gs.toml`)");
     }
-    let (program, label, origin) = match template {
-        TemplateKind::Servo => {
-            let from_result = with_result.map(|w| {
-                let v = w.result.gain_values();
-                nxtbal::control::servo::ServoGains::from_vector([v[0], v[1], v[2], v[3], v[4]])
-            });
-            let gains = match &args.gains {
-                _ if from_result.is_some() => from_result.clone().expect("checked"),
-                Some(GainList(g)) if g.len() == 5 => {
-                    nxtbal::control::servo::ServoGains::from_vector([g[0], g[1], g[2], g[3], g[4]])
-                }
-                Some(GainList(g)) => bail!(
-                    "--template servo takes 5 gains k1,k2,k3,k4,ki (got {})",
-                    g.len()
-                ),
-                None => robot
-                    .lqr
-                    .design(&robot.params)
-                    .context("designing the servo LQR")?,
-            };
-            let v = gains.vector();
-            let label = format!(
-                "K = [{:.4}, {:.4}, {:.4}, {:.4}], ki = {:.4}",
-                v[0], v[1], v[2], v[3], v[4]
-            );
-            let origin = match (&args.result, &args.gains) {
-                (Some(r), _) => r.display().to_string(),
-                (None, Some(_)) => "--gains".to_string(),
-                (None, None) => format!("the LQR design of {}", args.config.origin()),
-            };
-            (Program::Servo(gains), label, origin)
+    let program = match (with_result, &args.gains, template) {
+        (Some(w), _, _) => w.result.program_gains()?,
+        (None, Some(list), kind) => list.program(kind)?,
+        (None, None, TemplateKind::Servo) => ProgramGains::Servo(
+            robot
+                .lqr
+                .design(&robot.params)
+                .context("designing the servo LQR")?
+                .vector(),
+        ),
+        (None, None, TemplateKind::Htway) => ProgramGains::Htway(config.deploy.htway_gains),
+        (None, None, TemplateKind::Seed) => {
+            return Err(super::usage_error(format!(
+                "give the seed's gains: {}",
+                super::gains_usage(TemplateKind::Seed)
+            )))
         }
-        TemplateKind::Htway => {
-            let k = match &args.gains {
-                Some(GainList(g)) if g.len() == 4 => [g[0], g[1], g[2], g[3]],
-                Some(GainList(g)) => bail!(
-                    "--template htway takes 4 gains KGYROANGLE,KGYROSPEED,KPOS,KSPEED (got {})",
-                    g.len()
-                ),
-                None => config.deploy.htway_gains,
-            };
-            let origin = if args.gains.is_some() {
-                "--gains"
-            } else {
-                "deploy.htway_gains"
-            };
-            (
-                Program::Htway(k),
-                format!("HTWay gains {k:?}"),
-                origin.to_string(),
-            )
-        }
-        TemplateKind::Seed => {
-            let g = seed_gains(
-                args.gains
-                    .clone()
-                    .ok_or_else(|| {
-                        super::usage_error(format!(
-                            "give the seed's gains: {}",
-                            super::gains_usage(TemplateKind::Seed)
-                        ))
-                    })?
-                    .0,
-            )?;
-            (
-                Program::Seed(g),
-                format!("seed program, K = [{}, {}]", g.k1, g.k2),
-                "--gains".to_string(),
-            )
-        }
+    };
+    let label = match &program {
+        ProgramGains::Servo(v) => format!(
+            "K = [{:.4}, {:.4}, {:.4}, {:.4}], ki = {:.4}",
+            v[0], v[1], v[2], v[3], v[4]
+        ),
+        ProgramGains::Htway(k) => format!("HTWay gains {k:?}"),
+        ProgramGains::Seed(g) => format!("seed program, K = [{}, {}]", g.k1, g.k2),
+    };
+    let origin = match (&args.result, &args.gains, template) {
+        (Some(r), _, _) => r.display().to_string(),
+        (None, Some(_), _) => "--gains".to_string(),
+        (None, None, TemplateKind::Htway) => "deploy.htway_gains".to_string(),
+        (None, None, _) => format!("the LQR design of {}", args.config.origin()),
     };
     if args.hold {
         bail!("--hold is for the seed's pendulum (a seed config); this is a robot file");

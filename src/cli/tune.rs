@@ -6,9 +6,10 @@ use super::simulate::{print_files, write_response};
 use super::{out_dir, ConfigArgs};
 use anyhow::Context;
 use clap::{Args, ValueEnum};
-use nxtbal::config::result::{Costs, Gain, TuneResult};
+use nxtbal::config::result::{gains_of, Costs, TuneResult};
 use nxtbal::config::TemplateKind;
 use nxtbal::config::{Config, Method, ModelKind};
+use nxtbal::control::program::ProgramGains;
 use nxtbal::control::tune::{closed_loop_poles, tune, TuneOutcome};
 use nxtbal::model::{simulate, SimSetup};
 use std::path::PathBuf;
@@ -237,19 +238,7 @@ fn write_outputs(
 /// The seed tune's `result.toml`: the seed template's K1, K2 (and KI when a Ziegler–Nichols row
 /// has one), for `u = -K x` in m/s².
 fn seed_result(outcome: &TuneOutcome, config: &Config) -> TuneResult {
-    let gain = |name: &str, value: f64, unit: &str| Gain {
-        name: name.into(),
-        value,
-        unit: unit.into(),
-    };
-    let g = outcome.gains;
-    let mut gains = vec![
-        gain("K1", g.k1, "m/s^2 per rad"),
-        gain("K2", g.k2, "m/s^2 per rad/s"),
-    ];
-    if g.ki != 0.0 {
-        gains.push(gain("KI", g.ki, "m/s^2 per rad s"));
-    }
+    let gains = gains_of(&ProgramGains::Seed(outcome.gains));
     let mut r = TuneResult::on(config, outcome.method.name(), TemplateKind::Seed, gains);
     r.seed = config.tune.seed;
     r.evaluations = outcome.evaluations;

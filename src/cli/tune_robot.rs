@@ -7,14 +7,12 @@ use super::progress::SwarmBar;
 use super::run::{pitch_panel, power_panel, run_column, run_marks};
 use super::simulate::print_files;
 use anyhow::Context;
-use nxtbal::config::result::{Costs, Gain, Margins, TuneResult};
+use nxtbal::config::result::{gains_of, Costs, Margins, TuneResult};
 use nxtbal::config::{Aggregate, Config, RunSettings, TemplateKind};
 use nxtbal::control::driver::Plant;
+use nxtbal::control::program::ProgramGains;
 use nxtbal::control::robust::{tune_with, RobotMethod, RobotTuneInputs, RobotTuneOutcome};
-use nxtbal::control::servo::ServoGains;
 use nxtbal::model::nxtway::RobotConfig;
-use nxtbal::nxc::generate::gain_names;
-use nxtbal::workflows::run_nxtway::Program;
 use nxtbal::workflows::run_sim::run_deployed;
 use std::path::{Path, PathBuf};
 
@@ -202,17 +200,7 @@ pub fn run(args: &RobotArgs<'_>) -> anyhow::Result<()> {
 
 /// The robot tune's `result.toml`: the servo template's five gains.
 fn robot_result(config: &Config, outcome: &RobotTuneOutcome) -> TuneResult {
-    let units = ["V/rad", "V/rad", "V s/rad", "V s/rad", "V/(rad s)"];
-    let gains = gain_names(TemplateKind::Servo)
-        .iter()
-        .zip(outcome.gains())
-        .zip(units)
-        .map(|((name, value), unit)| Gain {
-            name: name.to_string(),
-            value,
-            unit: unit.into(),
-        })
-        .collect();
+    let gains = gains_of(&ProgramGains::Servo(outcome.gains()));
     let mut r = TuneResult::on(config, outcome.method.name(), TemplateKind::Servo, gains);
     r.robust = outcome.robust;
     r.seed = outcome.seed;
@@ -313,7 +301,7 @@ fn write_response(
         fall_angle_deg: t.fallen_pitch_rad.to_degrees(),
         ..config.run.clone()
     };
-    let program = Program::Servo(ServoGains::from_vector(outcome.gains())).for_driver(config);
+    let program = ProgramGains::Servo(outcome.gains());
     let mut samples = Vec::new();
     let report = run_deployed(
         config,

@@ -205,30 +205,9 @@ pub struct MeasuredGyro {
     pub drift_counts_per_min: Option<f64>,
 }
 
-/// Which NXC template `deploy` fills.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "kebab-case")]
-pub enum TemplateKind {
-    /// The seed's final controller: u = -K x on [angle, rate], mapped to motor power.
-    #[default]
-    Seed,
-    /// HiTechnic's HTWay 4-gain law (gyro angle and speed, motor position and speed).
-    Htway,
-    /// The NXTway-GS servo controller: u = -(k_f x + k_i ∫theta) in volts on x = [theta, psi,
-    /// theta_dot, psi_dot], battery-compensated into PWM (control-reference §3c).
-    Servo,
-}
-
-impl TemplateKind {
-    /// The name used in the config and on the command line.
-    pub fn name(self) -> &'static str {
-        match self {
-            TemplateKind::Seed => "seed",
-            TemplateKind::Htway => "htway",
-            TemplateKind::Servo => "servo",
-        }
-    }
-}
+/// Which NXC template `deploy` fills: its one place is [`crate::control::program`], re-exported
+/// here so the schema's `deploy.template` and a result's `template` keep their values.
+pub use crate::control::program::TemplateKind;
 
 /// The balancing program: compiler, on-brick name, timing, ports and the hardware mapping.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

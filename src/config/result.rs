@@ -8,6 +8,7 @@
 //! (before `schema = 2`) are recognised and refused with a message saying what to do.
 
 use super::{Config, ConfigError, ModelKind, TemplateKind};
+use crate::control::program::ProgramGains;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use std::path::Path;
@@ -25,6 +26,28 @@ pub struct Gain {
     pub value: f64,
     /// Its unit (`V/rad`, `m/s^2 per rad`, ...).
     pub unit: String,
+}
+
+/// The result's gains of a program, named and with units from the template's table
+/// ([`crate::control::program::TemplateKind::gains`]); the seed's unused KI too, when it has one.
+pub fn gains_of(program: &ProgramGains) -> Vec<Gain> {
+    let specs = program.kind().gains().iter();
+    let mut gains: Vec<Gain> = specs
+        .zip(program.values())
+        .map(|(spec, value)| Gain {
+            name: spec.name.into(),
+            value,
+            unit: spec.unit.into(),
+        })
+        .collect();
+    if let Some((spec, value)) = program.unused() {
+        gains.push(Gain {
+            name: spec.name.into(),
+            value,
+            unit: spec.unit.into(),
+        });
+    }
+    gains
 }
 
 /// The costs of the gains.
@@ -129,7 +152,8 @@ pub fn sha256_hex(text: &str) -> String {
 
 impl TuneResult {
     /// A result on `config` with everything but the tune's figures filled in: the model, the
-    /// template and loop period of `[deploy]`, the stored config and its hash.
+    /// template and its gains (named by [`gains_of`]), the loop period of `[deploy]`, the stored
+    /// config and its hash.
     pub fn on(config: &Config, method: &str, template: TemplateKind, gains: Vec<Gain>) -> Self {
         let text = config.to_toml_string();
         TuneResult {
@@ -157,6 +181,18 @@ impl TuneResult {
     /// The gain values in order.
     pub fn gain_values(&self) -> Vec<f64> {
         self.gains.iter().map(|g| g.value).collect()
+    }
+
+    /// The program's gains: the values through the one parser of
+    /// [`crate::control::program::ProgramGains`], its count and finiteness checked.
+    pub fn program_gains(&self) -> Result<ProgramGains, ConfigError> {
+        ProgramGains::from_values(self.template, &self.gain_values()).map_err(|e| {
+            ConfigError::Invalid {
+                key: "gains".into(),
+                value: format!("{:?}", self.gain_values()),
+                rule: e.to_string(),
+            }
+        })
     }
 
     /// The result as TOML.
@@ -215,23 +251,7 @@ impl TuneResult {
                     .unwrap_or("")
                     .into(),
             })?;
-        let counts = match result.template {
-            TemplateKind::Seed => 2..=3,
-            TemplateKind::Htway => 4..=4,
-            TemplateKind::Servo => 5..=5,
-        };
-        if !counts.contains(&result.gains.len())
-            || result.gains.iter().any(|g| !g.value.is_finite())
-        {
-            return Err(ConfigError::Invalid {
-                key: "gains".into(),
-                value: format!("{:?}", result.gain_values()),
-                rule: format!(
-                    "the {} template takes {counts:?} finite gains",
-                    result.template.name()
-                ),
-            });
-        }
+        result.program_gains()?;
         let hash = sha256_hex(&result.config);
         if hash != result.config_hash {
             return Err(ConfigError::Invalid {
@@ -317,19 +337,10 @@ mod tests {
     use super::*;
 
     fn sample(config: &Config) -> TuneResult {
-        let count = match config.deploy.template {
-            TemplateKind::Seed => 2,
-            TemplateKind::Htway => 4,
-            TemplateKind::Servo => 5,
-        };
-        let gains = (0..count)
-            .map(|i| Gain {
-                name: format!("K{i}"),
-                value: 1.5 + f64::from(i),
-                unit: "V/rad".into(),
-            })
-            .collect();
-        let mut r = TuneResult::on(config, "lqr", config.deploy.template, gains);
+        let kind = config.deploy.template;
+        let values: Vec<f64> = (0..kind.gains().len()).map(|i| 1.5 + i as f64).collect();
+        let program = ProgramGains::from_values(kind, &values).unwrap();
+        let mut r = TuneResult::on(config, "lqr", kind, gains_of(&program));
         r.cost.kind = "quadratic".into();
         r.cost.nominal = 2.0;
         r

@@ -168,22 +168,38 @@ pub fn whole_power(power: f64) -> i32 {
     power.clamp(-100.0, 100.0).round() as i32
 }
 
-/// The settings every template shares (`[deploy]`).
+/// The settings `deploy` writes into every template (`[deploy]` and the wheel).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ProgramSettings {
     /// `deploy.gyro_ema_weight`.
     pub gyro_ema_weight: f64,
     /// `deploy.motor_sign`: -1 when the motors are mounted backwards.
     pub motor_sign: f64,
+    /// The wheel diameter, mm (the seed's deg2m, HTWay's RATIO_WHEEL).
+    pub wheel_diameter_mm: f64,
+    /// `deploy.power_per_deg_s` (the seed's program).
+    pub power_per_deg_s: f64,
 }
 
 impl ProgramSettings {
-    /// The settings of a `[deploy]` table.
-    pub fn from_deploy(d: &crate::config::Deploy) -> ProgramSettings {
+    /// The settings of a `[deploy]` table and a wheel diameter (mm).
+    pub fn from_deploy(d: &crate::config::Deploy, wheel_diameter_mm: f64) -> ProgramSettings {
         ProgramSettings {
             gyro_ema_weight: d.gyro_ema_weight,
             motor_sign: f64::from(d.motor_sign),
+            wheel_diameter_mm,
+            power_per_deg_s: d.power_per_deg_s,
         }
+    }
+
+    /// m of wheel travel per wheel degree, as the seed's program holds it.
+    pub fn deg2m(&self) -> f64 {
+        crate::model::deg2m(self.wheel_diameter_mm)
+    }
+
+    /// HTWay's RATIO_WHEEL (leJOS's ratioWheel): the wheel diameter over the NXT 1.0 wheel's 56 mm.
+    pub fn ratio_wheel(&self) -> f64 {
+        self.wheel_diameter_mm / 56.0
     }
 }
 
@@ -199,19 +215,14 @@ pub struct SeedController {
 }
 
 impl SeedController {
-    /// A controller with `[deploy]`'s settings, starting from a calibrated gyro offset (counts)
-    /// at angle 0.
-    pub fn new(
-        gains: Gains,
-        deg2m: f64,
-        program: &crate::config::Deploy,
-        offset_counts: f64,
-    ) -> SeedController {
+    /// A controller with the program's settings (its deg2m from the wheel), starting from a
+    /// calibrated gyro offset (counts) at angle 0.
+    pub fn new(gains: Gains, program: &ProgramSettings, offset_counts: f64) -> SeedController {
         SeedController {
             gains,
-            deg2m,
+            deg2m: program.deg2m(),
             power_gain: program.power_per_deg_s,
-            motor_sign: f64::from(program.motor_sign),
+            motor_sign: program.motor_sign,
             gyro: GyroEstimator::new(program.gyro_ema_weight, offset_counts),
             last_encoder: None,
         }
@@ -257,17 +268,12 @@ pub struct HtwayController {
 }
 
 impl HtwayController {
-    /// `[KGYROANGLE, KGYROSPEED, KPOS, KSPEED]`, the wheel diameter over 56 mm, the program's
-    /// settings and the calibrated offset.
-    pub fn new(
-        gains: [f64; 4],
-        ratio_wheel: f64,
-        program: &ProgramSettings,
-        offset_counts: f64,
-    ) -> HtwayController {
+    /// `[KGYROANGLE, KGYROSPEED, KPOS, KSPEED]`, the program's settings (RATIO_WHEEL from the
+    /// wheel) and the calibrated offset.
+    pub fn new(gains: [f64; 4], program: &ProgramSettings, offset_counts: f64) -> HtwayController {
         HtwayController {
             gains,
-            ratio_wheel,
+            ratio_wheel: program.ratio_wheel(),
             motor_sign: program.motor_sign,
             gyro: GyroEstimator::new(program.gyro_ema_weight, offset_counts),
             last_sum_deg: None,
@@ -366,28 +372,33 @@ mod tests {
     use super::*;
     use crate::config::Deploy;
 
+    /// `[deploy]`'s settings on a wheel whose deg2m is 7.12e-4 m per degree.
+    fn seed_settings(d: &Deploy) -> ProgramSettings {
+        ProgramSettings::from_deploy(d, 7.12e-4 * 360_000.0 / std::f64::consts::PI)
+    }
+
     #[test]
     fn maps_acceleration_to_power_as_the_seed() {
-        let program = Deploy {
+        let program = seed_settings(&Deploy {
             gyro_ema_weight: 0.0,
             ..Deploy::default()
-        };
+        });
+        assert!((program.deg2m() - 7.12e-4).abs() < 1e-15);
         // K1 only; a 1 deg/s reading over 20 ms gives angle 0.02 deg.
-        let mut c = SeedController::new(Gains::state_feedback(10.0, 0.0), 7.12e-4, &program, 600.0);
+        let mut c = SeedController::new(Gains::state_feedback(10.0, 0.0), &program, 600.0);
         let out = c.step(601, 0, 0.02);
         assert!((out.angle_est_deg - 0.02).abs() < 1e-12);
         // By hand: u = -10 * 0.02 deg = -3.4907e-3 m/s^2; / 7.12e-4 m/deg = -4.9026 deg/s^2;
         // speed 0 + that; power = (-1) * (-4.9026) / 9 = 0.545, rounded: 1.
         assert_eq!(out.power, 1);
-        let mut c =
-            SeedController::new(Gains::state_feedback(100.0, 0.0), 7.12e-4, &program, 600.0);
+        let mut c = SeedController::new(Gains::state_feedback(100.0, 0.0), &program, 600.0);
         // Ten times the gain: 5.45, rounded 5; a negative reading, the other way.
         assert_eq!(c.step(601, 0, 0.02).power, 5);
-        let mut c =
-            SeedController::new(Gains::state_feedback(100.0, 0.0), 7.12e-4, &program, 600.0);
+        let mut c = SeedController::new(Gains::state_feedback(100.0, 0.0), &program, 600.0);
         assert_eq!(c.step(599, 0, 0.02).power, -5);
         // At standstill the encoders add nothing; moving, their speed is carried over.
-        let mut c = SeedController::new(Gains::default(), 7.12e-4, &Deploy::default(), 600.0);
+        let mut c =
+            SeedController::new(Gains::default(), &seed_settings(&Deploy::default()), 600.0);
         c.step(600, 0, 0.02);
         let out = c.step(600, -18, 0.02); // shaft -900 deg/s: wheels +900 (mounted backwards)
         assert_eq!(out.power, -100);
@@ -398,6 +409,8 @@ mod tests {
         let program = ProgramSettings {
             gyro_ema_weight: 0.0,
             motor_sign: 1.0,
+            wheel_diameter_mm: 81.6,
+            power_per_deg_s: 1.0 / 9.0,
         };
         // Only the pitch gain: a reading 10 counts over the offset for 0.1 s is psi = 1 deg.
         let mut c = ServoController::new([0.0, -30.0, 0.0, 0.0, 0.0], &program, 600.0);

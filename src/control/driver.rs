@@ -27,15 +27,15 @@
 //!   pitch rate changes.
 
 use crate::control::deployed::{
-    DeployedLaw, HtwayController, LoopOutput, ProgramSettings, Readings, SeedController,
-    ServoController, CALIBRATION_MAX_ATTEMPTS, CALIBRATION_MAX_RANGE_COUNTS, CALIBRATION_PERIOD_MS,
-    CALIBRATION_SAMPLES,
+    DeployedLaw, LoopOutput, ProgramSettings, Readings, CALIBRATION_MAX_ATTEMPTS,
+    CALIBRATION_MAX_RANGE_COUNTS, CALIBRATION_PERIOD_MS, CALIBRATION_SAMPLES,
 };
+use crate::control::program::ProgramGains;
 use crate::model::gyro::{Gyro, GyroParams};
 use crate::model::motor::{Drive, MotorParams, MotorState};
 use crate::model::nxtway::{FastModel, NxtwayParams};
 use crate::model::robot::SeedRobot;
-use crate::model::{Gains, SeedPlant};
+use crate::model::SeedPlant;
 use rand_xoshiro::rand_core::SeedableRng;
 
 /// The physics step, s.
@@ -78,76 +78,6 @@ impl LoopTiming {
     /// Whether the overhead makes the loop slower than asked.
     pub fn runs_late(&self) -> bool {
         self.overhead_ms > f64::from(self.period_ms)
-    }
-}
-
-/// Which program runs, with its gains.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Program {
-    /// The seed's program: its gains, deg2m of the deployed wheel and `deploy.power_per_deg_s`.
-    Seed {
-        /// `u = -(k1 theta + k2 theta_dot)`.
-        gains: Gains,
-        /// m per wheel degree, as `deploy` writes it.
-        deg2m: f64,
-        /// Motor power per deg/s.
-        power_per_deg_s: f64,
-    },
-    /// HTWay with `[KGYROANGLE, KGYROSPEED, KPOS, KSPEED]` and RATIO_WHEEL.
-    Htway {
-        /// The four gains.
-        gains: [f64; 4],
-        /// The wheel diameter over 56 mm.
-        ratio_wheel: f64,
-    },
-    /// The NXTway-GS servo law with `[k_f(4), k_i]`.
-    Servo([f64; 5]),
-}
-
-impl Program {
-    fn law(&self, settings: &ProgramSettings, offset: f64) -> Law {
-        match self {
-            Program::Seed {
-                gains,
-                deg2m,
-                power_per_deg_s,
-            } => {
-                let deploy = crate::config::Deploy {
-                    gyro_ema_weight: settings.gyro_ema_weight,
-                    power_per_deg_s: *power_per_deg_s,
-                    motor_sign: if settings.motor_sign < 0.0 { -1 } else { 1 },
-                    ..Default::default()
-                };
-                Law::Seed(SeedController::new(*gains, *deg2m, &deploy, offset))
-            }
-            Program::Htway { gains, ratio_wheel } => {
-                Law::Htway(HtwayController::new(*gains, *ratio_wheel, settings, offset))
-            }
-            Program::Servo(g) => Law::Servo(ServoController::new(*g, settings, offset)),
-        }
-    }
-
-    /// Whether the program uses the seed's angle convention (positive pitch leans the way the
-    /// base's acceleration pushes it, the reverse of NXTway-GS's).
-    pub fn seed_convention(&self) -> bool {
-        matches!(self, Program::Seed { .. })
-    }
-}
-
-/// The laws, statically dispatched (the driver's loop is the tuners' hot path).
-enum Law {
-    Seed(SeedController),
-    Htway(HtwayController),
-    Servo(ServoController),
-}
-
-impl DeployedLaw for Law {
-    fn step(&mut self, r: &Readings) -> LoopOutput {
-        match self {
-            Law::Seed(l) => DeployedLaw::step(l, r),
-            Law::Htway(l) => l.step(r),
-            Law::Servo(l) => l.step(r),
-        }
     }
 }
 
@@ -449,7 +379,7 @@ impl RobotBody {
 /// Runs `program` on `plant` for `setup.duration_s`, handing each loop to `on_loop`.
 pub fn drive(
     plant: &Plant,
-    program: &Program,
+    program: &ProgramGains,
     settings: &ProgramSettings,
     disturbances: &Disturbances,
     setup: &DriveSetup,
@@ -469,7 +399,7 @@ pub fn drive(
 /// As [`drive`], with the pushes `pushes` (in any order) instead of `disturbances.push`.
 pub fn drive_with_pushes(
     plant: &Plant,
-    program: &Program,
+    program: &ProgramGains,
     settings: &ProgramSettings,
     disturbances: &Disturbances,
     pushes: &[Push],
@@ -492,7 +422,7 @@ pub fn drive_with_pushes(
 #[allow(clippy::too_many_arguments)]
 pub fn drive_timed(
     plant: &Plant,
-    program: &Program,
+    program: &ProgramGains,
     settings: &ProgramSettings,
     disturbances: &Disturbances,
     pushes: &[Push],
@@ -508,7 +438,7 @@ pub fn drive_timed(
     let tilt = disturbances.initial_pitch_deg.to_radians();
     let (mut body, battery_mv, mount) = RobotBody::new(plant, tilt, settings);
     // The gyro reads the body's pitch rate in the program's convention.
-    let gyro_sign = body.gyro_sign(program.seed_convention());
+    let gyro_sign = body.gyro_sign(program.kind().seed_convention());
     // The program resets its rotation counts before it calibrates, with the robot held at the
     // start tilt: its encoders count from there.
     let encoder_zero = body.encoder_deg(mount);
@@ -775,13 +705,12 @@ mod tests {
             let mut loops = 0;
             let outcome = drive(
                 &Plant::Nxtway(NxtwayParams::nxtway_gs()),
-                &Program::Htway {
-                    gains: [7.5, 1.15, 0.07, 0.1],
-                    ratio_wheel: 1.0,
-                },
+                &ProgramGains::Htway([7.5, 1.15, 0.07, 0.1]),
                 &ProgramSettings {
                     gyro_ema_weight: 0.0,
                     motor_sign: 1.0,
+                    wheel_diameter_mm: 56.0,
+                    power_per_deg_s: 1.0 / 9.0,
                 },
                 &Disturbances {
                     initial_pitch_deg: 0.0,

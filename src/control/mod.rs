@@ -5,6 +5,7 @@ pub mod cost;
 pub mod deployed;
 pub mod design;
 pub mod driver;
+pub mod program;
 pub mod robust;
 pub mod servo;
 pub mod tune;

@@ -64,8 +64,9 @@
 
 use crate::control::deployed::ProgramSettings;
 use crate::control::driver::{
-    drive_timed, Disturbances, DriveSetup, LoopTiming, Plant, Program, Push, TimingError,
+    drive_timed, Disturbances, DriveSetup, LoopTiming, Plant, Push, TimingError,
 };
+use crate::control::program::ProgramGains;
 use crate::control::servo::{LqrDesign, ServoGains, ServoLqrSettings};
 use crate::model::gyro::GyroParams;
 use crate::model::nxtway::{NxtwayParams, RobotConfig};
@@ -231,6 +232,8 @@ impl DeployedLoop {
             program: ProgramSettings {
                 gyro_ema_weight: 0.0005,
                 motor_sign: 1.0,
+                wheel_diameter_mm: 80.0,
+                power_per_deg_s: 1.0 / 9.0,
             },
             gyro: GyroParams {
                 offset_counts: 600.0,
@@ -353,7 +356,7 @@ pub fn run_scenario(
     let mut late_power = 0i32;
     let out = drive_timed(
         &Plant::Nxtway(scenario.params),
-        &Program::Servo(*gains),
+        &ProgramGains::Servo(*gains),
         &d.program,
         &disturbances,
         disturbances.push.as_slice(),

@@ -11,6 +11,7 @@ use crate::control::deployed::{
     CALIBRATION_MAX_ATTEMPTS, CALIBRATION_MAX_RANGE_COUNTS, CALIBRATION_PERIOD_MS,
     CALIBRATION_SAMPLES, PHASE_MAILBOX,
 };
+use crate::control::program::{GainsError, ProgramGains};
 
 /// Constants and tasks shared by the balancing templates.
 pub const COMMON_TEMPLATE: &str = include_str!("../../data/nxc/common.nxc");
@@ -26,13 +27,9 @@ pub use crate::control::deployed::{
     SERVO_BATTERY_FILTER, SERVO_THETA_DOT_FILTER, SERVO_VMAX_FLOOR_V,
 };
 
-/// The gain names `kind` takes, in `--gains` order.
-pub fn gain_names(kind: TemplateKind) -> &'static [&'static str] {
-    match kind {
-        TemplateKind::Seed => &["K1", "K2"],
-        TemplateKind::Htway => &["KGYROANGLE", "KGYROSPEED", "KPOS", "KSPEED"],
-        TemplateKind::Servo => &["K_THETA", "K_PSI", "K_THETA_DOT", "K_PSI_DOT", "K_I"],
-    }
+/// The gain names `kind` takes, in `--gains` order (the table of [`crate::control::program`]).
+pub fn gain_names(kind: TemplateKind) -> Vec<&'static str> {
+    kind.gain_names()
 }
 /// The on-brick gyro logger.
 pub const GYRO_IDLE_TEMPLATE: &str = include_str!("../../data/nxc/gyro_idle.nxc");
@@ -115,11 +112,14 @@ pub enum GenerateError {
         template: &'static str,
         /// How many it takes.
         expected: usize,
-        /// Their names.
-        names: &'static str,
+        /// Their names, joined by commas.
+        names: String,
         /// How many were given.
         got: usize,
     },
+    /// Gains that are not a program's (not finite).
+    #[error(transparent)]
+    Gains(GainsError),
     /// A number the brick cannot hold.
     #[error(transparent)]
     Literal(#[from] LiteralError),
@@ -141,6 +141,25 @@ pub enum GenerateError {
         /// The placeholder.
         name: String,
     },
+}
+
+impl From<GainsError> for GenerateError {
+    fn from(e: GainsError) -> GenerateError {
+        match e {
+            GainsError::Count {
+                template,
+                expected,
+                names,
+                got,
+            } => GenerateError::GainCount {
+                template,
+                expected,
+                names,
+                got,
+            },
+            other => GenerateError::Gains(other),
+        }
+    }
 }
 
 fn fill(
@@ -233,10 +252,8 @@ fn header(title: &str, lines: &[String], created_utc: &str) -> String {
     h
 }
 
-/// The balancing program for `kind` with `gains` (seed: `[K1, K2]`; htway: `[KGYROANGLE,
-/// KGYROSPEED, KPOS, KSPEED]`; servo: `[K_THETA, K_PSI, K_THETA_DOT, K_PSI_DOT, K_I]` in V per
-/// rad, rad, rad/s, rad/s and rad s, see [`gain_names`]), the config's `[deploy]` and wheel
-/// diameter, and a provenance header naming `source` and `created_utc`.
+/// The balancing program for `kind` with `gains` in the template's order (see
+/// [`ProgramGains::from_values`], which checks them), as [`program_for`] makes it.
 pub fn balance_program(
     kind: TemplateKind,
     gains: &[f64],
@@ -244,44 +261,35 @@ pub fn balance_program(
     config: &Config,
     created_utc: &str,
 ) -> Result<Program, GenerateError> {
+    let gains = ProgramGains::from_values(kind, gains)?;
+    program_for(&gains, source, config, created_utc)
+}
+
+/// The balancing program running `gains` (the template's constants, named and explained by its
+/// table, [`TemplateKind::gains`]), the config's `[deploy]` and wheel diameter, and a provenance
+/// header naming `source` and `created_utc`.
+pub fn program_for(
+    gains: &ProgramGains,
+    source: &GainSource,
+    config: &Config,
+    created_utc: &str,
+) -> Result<Program, GenerateError> {
     let d = &config.deploy;
+    let kind = gains.kind();
     let template = match kind {
         TemplateKind::Seed => SEED_TEMPLATE,
         TemplateKind::Htway => HTWAY_TEMPLATE,
         TemplateKind::Servo => SERVO_TEMPLATE,
     };
-    let names = gain_names(kind);
-    if gains.len() != names.len() {
-        return Err(GenerateError::GainCount {
-            template: kind.name(),
-            expected: names.len(),
-            names: match kind {
-                TemplateKind::Seed => "K1,K2",
-                TemplateKind::Htway => "KGYROANGLE,KGYROSPEED,KPOS,KSPEED",
-                TemplateKind::Servo => "K_THETA,K_PSI,K_THETA_DOT,K_PSI_DOT,K_I",
-            },
-            got: gains.len(),
-        });
-    }
+    let specs = kind.gains();
+    let values = gains.values();
     let mut constants: Vec<(String, BrickFloat, &str)> = Vec::new();
-    let meanings: &[&str] = match kind {
-        TemplateKind::Seed => &["(m/s^2) per rad of tilt", "(m/s^2) per rad/s of tilt rate"],
-        TemplateKind::Htway => &[
-            "power per deg of gyro angle",
-            "power per deg/s of gyro speed",
-            "power per deg of motor position",
-            "power per deg/s of motor speed",
-        ],
-        TemplateKind::Servo => &[
-            "V per rad of wheel angle theta",
-            "V per rad of body pitch psi",
-            "V per rad/s of wheel speed",
-            "V per rad/s of pitch rate",
-            "V per rad s of the integral of theta",
-        ],
-    };
-    for ((name, g), meaning) in names.iter().zip(gains).zip(meanings) {
-        constants.push((name.to_string(), brick_float(name, *g)?, meaning));
+    for (spec, g) in specs.iter().zip(&values) {
+        constants.push((
+            spec.name.to_string(),
+            brick_float(spec.name, *g)?,
+            spec.meaning,
+        ));
     }
     let wheel_mm = config.wheel_diameter_mm();
     match kind {
@@ -362,10 +370,10 @@ pub fn balance_program(
         "",
     ));
     let (decls, assigns) = constant_lines(&constants);
-    let gain_text: Vec<String> = names
+    let gain_text: Vec<String> = specs
         .iter()
-        .zip(gains)
-        .map(|(n, g)| format!("{n} = {}", float_literal(*g).unwrap_or_default()))
+        .zip(&values)
+        .map(|(s, g)| format!("{} = {}", s.name, float_literal(*g).unwrap_or_default()))
         .collect();
     let head = header(
         &format!("{}: self-balancing controller, template \"{}\"", d.program, kind.name()),

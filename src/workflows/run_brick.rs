@@ -11,7 +11,7 @@
 use super::calibrate::{calibrate, CalibrateError, CalibrateOptions};
 use super::{CaptureError, MotorGuard};
 use crate::analysis;
-use crate::control::deployed::{Phase, SeedController, PHASE_MAILBOX};
+use crate::control::deployed::{Phase, ProgramSettings, SeedController, PHASE_MAILBOX};
 use crate::model::Gains;
 use crate::nxt::brick::Brick;
 use crate::nxt::clock::Clock;
@@ -162,12 +162,9 @@ pub fn run_on_brick(
                 other => CaptureError::Calibration(other.to_string()),
             })?;
             phase = Some((Phase::Balancing, cal.attempts as u32));
-            Some(SeedController::new(
-                *gains,
-                crate::model::deg2m(options.wheel_diameter_mm),
-                &options.program,
-                cal.offset_counts,
-            ))
+            let settings =
+                ProgramSettings::from_deploy(&options.program, options.wheel_diameter_mm);
+            Some(SeedController::new(*gains, &settings, cal.offset_counts))
         }
         Mode::Program(_) => None,
     };

@@ -14,6 +14,7 @@ use crate::control::deployed::ProgramSettings;
 use crate::control::driver::{
     self, Disturbances, DriveOutcome, DriveSetup, LoopSample, LoopTiming, Plant, Push,
 };
+use crate::control::program::ProgramGains;
 use crate::model::gyro::GyroParams;
 use crate::model::motor::MotorParams;
 use crate::model::{deg2m, Gains, SeedPlant};
@@ -100,7 +101,7 @@ pub fn loop_timing(config: &Config, settings: &RunSettings) -> LoopTiming {
 pub fn deployed_loop(config: &Config) -> crate::control::robust::DeployedLoop {
     crate::control::robust::DeployedLoop {
         timing: loop_timing(config, &config.run),
-        program: ProgramSettings::from_deploy(&config.deploy),
+        program: ProgramSettings::from_deploy(&config.deploy, config.wheel_diameter_mm()),
         gyro: GyroParams::for_run(config).0,
     }
 }
@@ -127,7 +128,7 @@ pub fn run_deployed(
     config: &Config,
     settings: &RunSettings,
     plant: &Plant,
-    program: &driver::Program,
+    program: &ProgramGains,
     duration_s: f64,
     push_at_s: Option<f64>,
     on_sample: &mut dyn FnMut(&RunSample),
@@ -173,7 +174,7 @@ pub fn run_deployed(
     let out = driver::drive(
         plant,
         program,
-        &ProgramSettings::from_deploy(&config.deploy),
+        &ProgramSettings::from_deploy(&config.deploy, config.wheel_diameter_mm()),
         &disturbances,
         &setup,
         &mut sink,
@@ -201,11 +202,7 @@ pub fn run_sim(
     options: &RunSimOptions,
     on_sample: &mut dyn FnMut(&RunSample),
 ) -> RunReport {
-    let program = driver::Program::Seed {
-        gains: options.gains,
-        deg2m: deg2m(config.wheel_diameter_mm()),
-        power_per_deg_s: config.deploy.power_per_deg_s,
-    };
+    let program = ProgramGains::Seed(options.gains);
     run_deployed(
         config,
         &options.settings,

@@ -94,10 +94,10 @@ fn stand_robot(
         ));
     }
     let plant = true_plant_of(config);
-    let settings = ProgramSettings::from_deploy(&config.deploy);
+    let settings = ProgramSettings::from_deploy(&config.deploy, config.wheel_diameter_mm());
     let (body, battery_mv, mount) =
         RobotBody::new(&plant, config.run.initial_pitch_deg.to_radians(), &settings);
-    let gyro_sign = body.gyro_sign(template == TemplateKind::Seed);
+    let gyro_sign = body.gyro_sign(template.seed_convention());
     // The brick's own gyro (the truth), never the `[gyro]` a measurement stored.
     let gyro = GyroParams::from_virtual(&config.virtual_brick.gyro);
     firmware.set_gyro(gyro, config.virtual_brick.seed ^ 0x776f_726c);
