@@ -1,18 +1,21 @@
 //! The NXTway-GS model and its servo LQR against the published numbers (control-reference §3):
 //! the gain KK, the linearised A and B, the yaw subsystem, small-angle agreement of the nonlinear
-//! and linear models, falls, a sampled closed loop, and the robot config files.
+//! and linear models, falls, the deployed servo loop (the one closed-loop driver), and the robot
+//! config files.
 
 mod common;
 
 use common::{load_robot, parse_robot};
 use nxtbal::config::ConfigError;
+use nxtbal::control::deployed::ProgramSettings;
+use nxtbal::control::driver::{drive, Disturbances, DriveOutcome, DriveSetup, LoopTiming, Plant};
+use nxtbal::control::program::ProgramGains;
 use nxtbal::control::servo::{
-    closed_loop_eigenvalues, servo_lqr, LqrDesign, ServoController, ServoLqrSettings, NXTWAY_GS_Q,
-    NXTWAY_GS_R,
+    closed_loop_eigenvalues, servo_lqr, LqrDesign, ServoLqrSettings, NXTWAY_GS_Q, NXTWAY_GS_R,
 };
+use nxtbal::model::gyro::GyroParams;
 use nxtbal::model::nxtway::{
-    coefficients, derivatives, is_fallen, linear_model, simulate_zoh, step, yaw_model,
-    NxtwayParams, ZohSetup,
+    coefficients, derivatives, is_fallen, linear_model, step, yaw_model, NxtwayParams,
 };
 
 fn data(name: &str) -> std::path::PathBuf {
@@ -169,18 +172,79 @@ fn the_nonlinear_model_agrees_with_the_linear_one_for_small_angles() {
     );
 }
 
+/// The servo template's law with `gains` in the one closed-loop driver, as the program runs it
+/// on the brick, on `p` released at `tilt_rad`: a 4 ms loop (NXTway-GS's), the power taking
+/// effect `output_delay_ms` after the loop read its sensors, a gyro without noise or drift, no
+/// offset EMA, the motors mounted forwards, fallen past 1 rad. Returns the outcome, the largest
+/// |power| (%) and the largest |state| over the last second.
+fn servo_loop(
+    p: &NxtwayParams,
+    gains: [f64; 5],
+    tilt_rad: f64,
+    duration_s: f64,
+    output_delay_ms: f64,
+) -> (DriveOutcome, i32, [f64; 4]) {
+    let (mut peak_power, mut late) = (0, [0.0f64; 4]);
+    let outcome = drive(
+        &Plant::Nxtway(*p),
+        &ProgramGains::Servo(gains),
+        &ProgramSettings {
+            gyro_ema_weight: 0.0,
+            motor_sign: 1.0,
+            wheel_diameter_mm: 2000.0 * p.wheel_radius_m,
+            power_per_deg_s: 1.0 / 9.0,
+        },
+        &Disturbances {
+            initial_pitch_deg: tilt_rad.to_degrees(),
+            push: None,
+            gyro: GyroParams {
+                offset_counts: 600.0,
+                noise_std_counts: 0.0,
+                drift_counts_per_min: 0.0,
+                counts_per_deg_s: 1.0,
+            },
+            gyro_seed: 1,
+            offset_shift_counts: 0.0,
+        },
+        &DriveSetup {
+            timing: LoopTiming {
+                period_ms: 4,
+                overhead_ms: output_delay_ms,
+                fall_time_ms: 600_000,
+            },
+            duration_s,
+            fall_angle_deg: 1.0f64.to_degrees(),
+        },
+        &mut |s| {
+            peak_power = peak_power.max(s.output.power.abs());
+            if s.t_s >= duration_s - 1.0 {
+                for (l, x) in late.iter_mut().zip(s.state) {
+                    *l = l.max(x.abs());
+                }
+            }
+        },
+    );
+    (outcome, peak_power, late)
+}
+
+/// What the deployed law cannot resolve, against the ideal sampled law of the reference: it sets
+/// whole percents of power, one step of which is 1 % of the published full-scale voltage at
+/// 8000 mV (0.001089 V/mV x 8000 mV - 0.625 V = 8.087 V), 0.0809 V; a state whose part of the law
+/// is less than that, `step / |gain|`, is below its resolution. By the published KK: pitch
+/// 0.0809 / 34.1896 = 2.37e-3 rad, pitch rate 0.0809 / 2.8141 = 0.0287 rad/s.
+const ONE_POWER_STEP_V: f64 = (0.001089 * 8000.0 - 0.625) / 100.0;
+
 #[test]
 fn the_robot_falls_open_loop_from_a_small_tilt() {
     let p = NxtwayParams::nxtway_gs();
-    let setup = ZohSetup {
-        duration_s: 5.0,
-        ..ZohSetup::default()
-    };
-    let run = simulate_zoh(&p, [0.0, 0.01, 0.0, 0.0], &setup, |_, _| [0.0, 0.0]);
-    let fall = run.fall.expect("an unpowered robot falls");
-    assert!(fall.psi_rad > 1.0, "{fall:?}"); // forward, the way it leaned
-    assert!(fall.t_s > 0.1 && fall.t_s < 5.0, "{fall:?}");
-    assert!(is_fallen(&run.final_state(), 1.0));
+    // The servo program with every gain 0 sets no power.
+    let (run, peak_power, _) = servo_loop(&p, [0.0; 5], 0.01, 5.0, 0.0);
+    assert_eq!(peak_power, 0);
+    let fell_at = run.fell_at_s.expect("an unpowered robot falls");
+    let psi = run.final_state[1];
+    assert!(psi > 1.0, "{run:?}"); // forward, the way it leaned
+    assert!(fell_at > 0.1 && fell_at < 5.0, "{run:?}");
+    assert!(is_fallen(&run.final_state, 1.0));
     // Without the threshold the pendulum passes π/2: the nonlinear model is not the linear one.
     let mut x = [0.0, 0.01, 0.0, 0.0];
     let mut max_psi: f64 = 0.0;
@@ -195,41 +259,34 @@ fn the_robot_falls_open_loop_from_a_small_tilt() {
 #[test]
 fn the_lqr_loop_returns_the_nonlinear_robot_upright_from_0_05_rad() {
     let p = NxtwayParams::nxtway_gs();
-    let gains = ServoLqrSettings::default().design(&p).unwrap();
-    let setup = ZohSetup {
-        duration_s: 10.0,
-        ..ZohSetup::default()
-    };
-    let mut controller = ServoController::new(&gains, setup.control_period_s);
-    let run = simulate_zoh(&p, [0.0, 0.05, 0.0, 0.0], &setup, |_, x| {
-        controller.output(x)
-    });
-    assert!(run.fall.is_none(), "fell: {:?}", run.fall);
-    let end = run.final_state();
+    let gains = ServoLqrSettings::default().design(&p).unwrap().vector();
+    let (run, peak_power, late) = servo_loop(&p, gains, 0.05, 10.0, 0.0);
+    assert!(run.fell_at_s.is_none(), "fell: {run:?}");
+    let end = run.final_state;
+    // The ideal law's reference: |psi| < 1e-3 rad and |psi_dot| < 1e-2 rad/s at 10 s. Whole
+    // percents of power cannot resolve less than one step (ONE_POWER_STEP_V): the loop ends in
+    // a small limit cycle, 1.8e-3 rad of pitch at 10 s (2.7e-3 at most over the last second),
+    // so each reference widens by the state's one-step resolution.
+    let psi_tol = 1e-3 + ONE_POWER_STEP_V / 34.1896;
+    let psi_dot_tol = 1e-2 + ONE_POWER_STEP_V / 2.8141;
     assert!(
-        end[1].abs() < 1e-3 && end[3].abs() < 1e-2,
+        end[1].abs() < psi_tol && end[3].abs() < psi_dot_tol,
         "not upright at 10 s: {end:?}"
     );
+    assert!(late[1] < psi_tol, "pitch over the last second {late:?}");
     assert!(
         end[0].abs() < 0.05 && end[2].abs() < 0.05,
         "wheels not back: {end:?}"
     );
-    let max_pwm = run
-        .samples
-        .iter()
-        .flat_map(|s| s.pwm_pct)
-        .fold(0.0f64, |m, d| m.max(d.abs()));
-    assert!(max_pwm > 10.0 && max_pwm <= 100.0, "{max_pwm}");
-    // With a 4 ms sensor delay as well, it still recovers.
-    let delayed = ZohSetup {
-        sensor_delay_periods: 1,
-        ..setup
-    };
-    let mut controller = ServoController::new(&gains, setup.control_period_s);
-    let run = simulate_zoh(&p, [0.0, 0.05, 0.0, 0.0], &delayed, |_, x| {
-        controller.output(x)
-    });
-    assert!(run.fall.is_none() && run.final_state()[1].abs() < 1e-3);
+    assert!(peak_power > 10 && peak_power <= 100, "{peak_power}");
+    // With a 4 ms delay in the loop as well (the reference's one period of sensor delay; here
+    // the output's, which the loop cannot tell apart), it still recovers: no fall, and nearer
+    // upright than it started. The ideal law settled below 1e-3 rad; with the template's
+    // wheel-speed filter (its lag on top of the delay) and whole percents the loop rocks in a
+    // limit cycle instead, 1.1e-2 rad at 10 s and 2.5e-2 rad at most over the last second.
+    let (run, _, late) = servo_loop(&p, gains, 0.05, 10.0, 4.0);
+    assert!(run.fell_at_s.is_none(), "fell: {run:?}");
+    assert!(late[1] < 0.05, "pitch over the last second {late:?}");
 }
 
 #[test]
@@ -249,16 +306,9 @@ fn both_robot_files_load_and_design() {
         assert!(closed_loop_eigenvalues(&robot.params, &gains)
             .iter()
             .all(|e| e.re < 0.0));
-        // The design balances its own robot in the sampled nonlinear loop.
-        let setup = ZohSetup {
-            duration_s: 5.0,
-            ..ZohSetup::default()
-        };
-        let mut controller = ServoController::new(&gains, setup.control_period_s);
-        let run = simulate_zoh(&robot.params, [0.0, 0.05, 0.0, 0.0], &setup, |_, x| {
-            controller.output(x)
-        });
-        assert!(run.fall.is_none() && run.final_state()[1].abs() < 1e-2);
+        // The design balances its own robot in the deployed servo loop.
+        let (run, _, _) = servo_loop(&robot.params, gains.vector(), 0.05, 5.0, 0.0);
+        assert!(run.fell_at_s.is_none() && run.final_state[1].abs() < 1e-2);
     }
 }
 
