@@ -403,3 +403,61 @@ fn run_brick_names_a_missing_program_and_ignored_gains_before_recording() {
         .stderr(predicate::str::contains("nxtbal brick serve --sim"));
     assert!(!dir.path().join("run").join("run.csv").exists());
 }
+
+#[test]
+fn template_is_refused_where_it_cannot_apply_naming_both_templates() {
+    let dir = tempfile::tempdir().unwrap();
+    let robot = concat!(env!("CARGO_MANIFEST_DIR"), "/data/nxtway-gs.toml");
+    // An LQR result: the servo template's five gains.
+    nxtbal()
+        .current_dir(dir.path())
+        .args(["tune", "--config", robot, "--method", "lqr", "-q"])
+        .args(["--out", "tuned"])
+        .assert()
+        .success();
+    let result = dir.path().join("tuned").join("result.toml");
+    let result = result.to_str().unwrap();
+    // The same refusal wherever the result's gains meet another --template.
+    for args in [
+        &["run", "--brick", "sim", "--duration", "1"][..],
+        &["run", "--sim", "--duration", "1"][..],
+        &["deploy", "--dry-run"][..],
+    ] {
+        nxtbal()
+            .current_dir(dir.path())
+            .args(args)
+            .args(["--result", result, "--template", "htway"])
+            .assert()
+            .failure()
+            .stderr(predicate::str::contains(
+                "holds 5 gains for the servo template, not for --template htway",
+            ));
+    }
+    // Without a result the program on a brick is whatever was built: --template cannot apply.
+    nxtbal()
+        .current_dir(dir.path())
+        .args([
+            "run",
+            "--brick",
+            "sim",
+            "--duration",
+            "1",
+            "--template",
+            "servo",
+        ])
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains(
+            "--template servo: the program on the brick runs the template it was built with",
+        ));
+    // The host loop computes the seed's law only.
+    nxtbal()
+        .current_dir(dir.path())
+        .args(["run", "--brick", "sim", "--host-loop", "--duration", "1"])
+        .args(["--gains", "1,2,3,4,5", "--template", "servo"])
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains(
+            "--host-loop computes the seed's law on the host",
+        ));
+}

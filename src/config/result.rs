@@ -358,6 +358,28 @@ mod tests {
     }
 
     #[test]
+    fn the_gains_are_named_by_the_table_and_a_wrong_count_is_refused_naming_the_template() {
+        let r = sample(&Config::nxtway());
+        let names: Vec<&str> = r.gains.iter().map(|g| g.name.as_str()).collect();
+        // The servo template's constants in servo.nxc, in its order, with their units.
+        assert_eq!(
+            names,
+            ["K_THETA", "K_PSI", "K_THETA_DOT", "K_PSI_DOT", "K_I"]
+        );
+        assert_eq!(r.gains[4].unit, "V/(rad s)");
+        let mut short = r.clone();
+        short.gains.pop();
+        match TuneResult::from_toml_str(&short.to_toml_string(), "short").unwrap_err() {
+            ConfigError::Invalid { key, rule, .. } => {
+                assert_eq!(key, "gains");
+                assert!(rule.contains("the servo template takes 5 gains"), "{rule}");
+                assert!(rule.contains("got 4"), "{rule}");
+            }
+            other => panic!("unexpected {other:?}"),
+        }
+    }
+
+    #[test]
     fn an_older_schema_is_named_not_dumped() {
         for (old, what) in [
             ("method = \"pso\"\ngains = [1.0, 2.0]\n", "seed tune"),
