@@ -123,7 +123,7 @@ impl DeployedLoop {
     pub fn from_config(config: &Config) -> DeployedLoop {
         DeployedLoop {
             timing: LoopTiming::from_config(config, &config.run),
-            program: ProgramSettings::from_deploy(&config.deploy),
+            program: ProgramSettings::from_deploy(&config.deploy, config.wheel_diameter_mm()),
             gyro: GyroParams::for_run(config).0,
         }
     }
@@ -195,11 +195,13 @@ impl Cost {
 }
 
 impl ProgramSettings {
-    /// The settings of a `[deploy]` table.
-    pub fn from_deploy(d: &super::Deploy) -> ProgramSettings {
+    /// The settings of a `[deploy]` table and a wheel diameter (mm).
+    pub fn from_deploy(d: &super::Deploy, wheel_diameter_mm: f64) -> ProgramSettings {
         ProgramSettings {
             gyro_ema_weight: d.gyro_ema_weight,
             motor_sign: f64::from(d.motor_sign),
+            wheel_diameter_mm,
+            power_per_deg_s: d.power_per_deg_s,
         }
     }
 }

@@ -124,47 +124,6 @@ pub fn closed_loop_eigenvalues(params: &NxtwayParams, gains: &ServoGains) -> Vec
     eig.sort_by(|x, y| x.re.total_cmp(&y.re).then(x.im.total_cmp(&y.im)));
     eig
 }
-
-/// The discrete servo law for a sampled loop: `u = -(k_f · (x - x_ref) + k_i z)` on both motors,
-/// then `z += (theta - theta_ref) · period` (forward Euler, as the balancer integrates).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ServoController {
-    /// State gains.
-    pub k_f: [f64; 4],
-    /// Integral gain.
-    pub k_i: f64,
-    /// The control period, s.
-    pub period_s: f64,
-    /// The reference `[theta_ref, psi_ref, theta_dot_ref, psi_dot_ref]` (0 to stand still).
-    pub reference: [f64; 4],
-    /// The integral of the theta error so far, rad s.
-    pub integral_rad_s: f64,
-}
-
-impl ServoController {
-    /// A controller at rest (zero reference and integral).
-    pub fn new(gains: &ServoGains, period_s: f64) -> ServoController {
-        ServoController {
-            k_f: gains.k_f,
-            k_i: gains.k_i,
-            period_s,
-            reference: [0.0; 4],
-            integral_rad_s: 0.0,
-        }
-    }
-
-    /// One control period: the voltages `[vl, vr]` for the measured state, then the integral
-    /// update.
-    pub fn output(&mut self, x: &[f64; 4]) -> [f64; 2] {
-        let feedback: f64 = (0..4)
-            .map(|i| self.k_f[i] * (x[i] - self.reference[i]))
-            .sum();
-        let u = -feedback - self.k_i * self.integral_rad_s;
-        self.integral_rad_s += (x[0] - self.reference[0]) * self.period_s;
-        [u, u]
-    }
-}
-
 /// The published NXTway-GS state weights: Q = diag(1, 6e5, 1, 1, 400) on `[theta, psi,
 /// theta_dot, psi_dot, ∫theta]`.
 pub const NXTWAY_GS_Q: [f64; 5] = [1.0, 6e5, 1.0, 1.0, 400.0];

@@ -162,13 +162,9 @@ pub fn run_on_brick(
                 other => CaptureError::Calibration(other.to_string()),
             })?;
             phase = Some((Phase::Balancing, cal.attempts as u32));
-            Some(SeedController::new(
-                *gains,
-                crate::model::deg2m(options.wheel_diameter_mm),
-                options.program.power_per_deg_s,
-                &ProgramSettings::from_deploy(&options.program),
-                cal.offset_counts,
-            ))
+            let settings =
+                ProgramSettings::from_deploy(&options.program, options.wheel_diameter_mm);
+            Some(SeedController::new(*gains, &settings, cal.offset_counts))
         }
         Mode::Program(_) => None,
     };

@@ -14,6 +14,7 @@ use crate::control::deployed::ProgramSettings;
 use crate::control::driver::{
     self, Disturbances, DriveOutcome, DriveSetup, LoopSample, LoopTiming, Plant, Push,
 };
+use crate::control::program::ProgramGains;
 use crate::model::gyro::GyroParams;
 use crate::model::motor::MotorParams;
 use crate::model::{deg2m, Gains, SeedPlant};
@@ -107,7 +108,7 @@ pub fn run_deployed(
     config: &Config,
     settings: &RunSettings,
     plant: &Plant,
-    program: &driver::Program,
+    program: &ProgramGains,
     duration_s: f64,
     push_at_s: Option<f64>,
     on_sample: &mut dyn FnMut(&RunSample),
@@ -153,7 +154,7 @@ pub fn run_deployed(
     let out = driver::drive(
         plant,
         program,
-        &ProgramSettings::from_deploy(&config.deploy),
+        &ProgramSettings::from_deploy(&config.deploy, config.wheel_diameter_mm()),
         &disturbances,
         &setup,
         &mut sink,
@@ -181,11 +182,7 @@ pub fn run_sim(
     options: &RunSimOptions,
     on_sample: &mut dyn FnMut(&RunSample),
 ) -> RunReport {
-    let program = driver::Program::Seed {
-        gains: options.gains,
-        deg2m: deg2m(config.wheel_diameter_mm()),
-        power_per_deg_s: config.deploy.power_per_deg_s,
-    };
+    let program = ProgramGains::Seed(options.gains);
     run_deployed(
         config,
         &options.settings,
