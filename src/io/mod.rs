@@ -5,10 +5,13 @@ pub mod log;
 pub mod names;
 
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-/// Writes `bytes` to `path` atomically: a temporary file beside it, then a rename. A regular
-/// file it replaces keeps its mode (a 0600 file stays 0600).
+/// Writes `bytes` to `path` atomically: a temporary file beside it (`.NAME.tmpPID-RANDOM`,
+/// created exclusively by [`tempfile`], so nothing waiting at that name is followed), synced,
+/// then renamed over `path`. A regular file it replaces keeps its mode (a 0600 file stays 0600).
+/// `path` itself is replaced, not written through: a caller that must keep a symlink resolves it
+/// first (`config::edit` does).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let dir = path.parent().filter(|p| !p.as_os_str().is_empty());
     if let Some(dir) = dir {
@@ -17,47 +20,35 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let name = path
         .file_name()
         .ok_or_else(|| std::io::Error::new(std::io::ErrorKind::InvalidInput, "no file name"))?;
-    // A fresh name each time, created exclusively, so nothing (e.g. a symlink) waiting at that
-    // name is followed.
-    static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-    let nonce = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.subsec_nanos());
-    let mut tmp_name = std::ffi::OsString::from(".");
-    tmp_name.push(name);
-    tmp_name.push(format!(".tmp{}-{nonce}-{nanos}", std::process::id()));
-    let tmp: PathBuf = dir.map_or_else(|| PathBuf::from(&tmp_name), |d| d.join(&tmp_name));
-    remove_stale_temps(dir.unwrap_or(Path::new(".")));
-    let result = (|| {
-        let mut f = std::fs::OpenOptions::new()
-            .write(true)
-            .create_new(true)
-            .open(&tmp)?;
-        if let Ok(old) = std::fs::symlink_metadata(path) {
-            if old.is_file() {
-                f.set_permissions(old.permissions())?;
-            }
+    let dir = dir.unwrap_or(Path::new("."));
+    remove_stale_temps(dir);
+    let mut prefix = std::ffi::OsString::from(".");
+    prefix.push(name);
+    prefix.push(format!(".tmp{}-", std::process::id()));
+    let mut builder = tempfile::Builder::new();
+    builder.prefix(&prefix).rand_bytes(8);
+    // tempfile creates 0600; a new output gets the mode a plain create gives (0666 less the umask).
+    #[cfg(unix)]
+    builder.permissions(std::os::unix::fs::PermissionsExt::from_mode(0o666));
+    // Dropped on an error before the rename, the temporary file is removed.
+    let mut tmp = builder.tempfile_in(dir)?;
+    if let Ok(old) = std::fs::symlink_metadata(path) {
+        if old.is_file() {
+            tmp.as_file().set_permissions(old.permissions())?;
         }
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
     }
-    result
+    tmp.write_all(bytes)?;
+    tmp.as_file().sync_all()?;
+    tmp.persist(path).map(drop).map_err(|e| e.error)
 }
 
-/// The process id in a temporary file name of [`write_atomic`] (`.NAME.tmpPID-N-NANOS`).
+/// The process id in a temporary file name of [`write_atomic`] (`.NAME.tmpPID-RANDOM`).
 fn temp_owner(file_name: &str) -> Option<u32> {
     let rest = file_name.strip_prefix('.')?;
     let (_, tail) = rest.rsplit_once(".tmp")?;
-    let mut parts = tail.split('-');
-    let pid = parts.next()?.parse().ok()?;
-    let n_ok = parts.next()?.parse::<u64>().is_ok();
-    let nanos_ok = parts.next()?.parse::<u32>().is_ok();
-    (n_ok && nanos_ok && parts.next().is_none()).then_some(pid)
+    let (pid, random) = tail.split_once('-')?;
+    let random_ok = !random.is_empty() && random.chars().all(|c| c.is_ascii_alphanumeric());
+    random_ok.then(|| pid.parse().ok()).flatten()
 }
 
 /// Removes temporary files that an interrupted [`write_atomic`] (e.g. `kill -9`) left in `dir`:
@@ -336,10 +327,10 @@ mod tests {
     fn stale_temp_files_go_and_live_ones_stay() {
         let dir = tempfile::tempdir().unwrap();
         // pid_max is at most 2^22, so this process cannot exist.
-        let dead = dir.path().join(".run.csv.tmp99999999-3-12345");
+        let dead = dir.path().join(".run.csv.tmp99999999-a1B2c3D4");
         let live = dir
             .path()
-            .join(format!(".run.csv.tmp{}-0-1", std::process::id()));
+            .join(format!(".run.csv.tmp{}-Zz09yY18", std::process::id()));
         let other = dir.path().join(".notes.tmp-not-ours");
         for p in [&dead, &live, &other] {
             std::fs::write(p, b"x").unwrap();
@@ -372,6 +363,25 @@ mod tests {
         assert_eq!(utc_parts(951_827_696), (2000, 2, 29, 12, 34, 56));
         // 2026-12-12 00:00:00 UTC = 1797033600
         assert_eq!(utc_parts(1_797_033_600), (2026, 12, 12, 0, 0, 0));
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn atomic_write_gives_a_new_file_the_umask_mode_and_keeps_an_old_one() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        // What a plain create gives under this process's umask.
+        let plain = dir.path().join("plain.txt");
+        std::fs::write(&plain, b"x").unwrap();
+        let umask_mode = std::fs::metadata(&plain).unwrap().permissions().mode() & 0o777;
+        let p = dir.path().join("new.txt");
+        write_atomic(&p, b"one").unwrap();
+        let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode(&p), umask_mode);
+        std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o600)).unwrap();
+        write_atomic(&p, b"two").unwrap();
+        assert_eq!(mode(&p), 0o600);
+        assert_eq!(std::fs::read(&p).unwrap(), b"two");
     }
 
     #[test]
