@@ -212,46 +212,19 @@ pub fn write_csv<T: serde::Serialize>(path: &Path, rows: &[T]) -> anyhow::Result
     Ok(())
 }
 
-/// Seconds since the Unix epoch as a UTC `(year, month, day, hour, minute, second)`.
-pub fn utc_parts(unix_s: u64) -> (i64, u32, u32, u32, u32, u32) {
-    let days = (unix_s / 86_400) as i64;
-    let secs = unix_s % 86_400;
-    // Howard Hinnant's civil-from-days.
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z.rem_euclid(146_097);
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let day = (doy - (153 * mp + 2) / 5 + 1) as u32;
-    let month = if mp < 10 { mp + 3 } else { mp - 9 } as u32;
-    let year = yoe + era * 400 + i64::from(month <= 2);
-    (
-        year,
-        month,
-        day,
-        (secs / 3600) as u32,
-        (secs / 60 % 60) as u32,
-        (secs % 60) as u32,
-    )
-}
+/// The ISO 8601 form of timestamps in records and generated files, `2026-12-12T13:20:41Z`.
+const ISO_UTC: &str = "%Y-%m-%dT%H:%M:%SZ";
+/// The compact form for folder names, `20261212-132041`.
+const COMPACT_UTC: &str = "%Y%m%d-%H%M%S";
 
 /// Now, as `2026-12-12T13:20:41Z`.
 pub fn utc_now_iso() -> String {
-    let (y, mo, d, h, mi, s) = utc_parts(now_unix_s());
-    format!("{y:04}-{mo:02}-{d:02}T{h:02}:{mi:02}:{s:02}Z")
+    jiff::Timestamp::now().strftime(ISO_UTC).to_string()
 }
 
 /// Now, as `20261212-132041` (for folder names).
 pub fn utc_now_compact() -> String {
-    let (y, mo, d, h, mi, s) = utc_parts(now_unix_s());
-    format!("{y:04}{mo:02}{d:02}-{h:02}{mi:02}{s:02}")
-}
-
-fn now_unix_s() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs())
+    jiff::Timestamp::now().strftime(COMPACT_UTC).to_string()
 }
 
 #[cfg(test)]
@@ -357,12 +330,25 @@ mod tests {
     }
 
     #[test]
-    fn civil_dates() {
-        assert_eq!(utc_parts(0), (1970, 1, 1, 0, 0, 0));
+    fn timestamps_are_utc_in_both_forms() {
+        let at = |unix_s: i64, format: &str| {
+            jiff::Timestamp::from_second(unix_s)
+                .unwrap()
+                .strftime(format)
+                .to_string()
+        };
+        assert_eq!(at(0, ISO_UTC), "1970-01-01T00:00:00Z");
         // 2000-02-29 12:34:56 UTC = 951827696
-        assert_eq!(utc_parts(951_827_696), (2000, 2, 29, 12, 34, 56));
+        assert_eq!(at(951_827_696, ISO_UTC), "2000-02-29T12:34:56Z");
         // 2026-12-12 00:00:00 UTC = 1797033600
-        assert_eq!(utc_parts(1_797_033_600), (2026, 12, 12, 0, 0, 0));
+        assert_eq!(at(1_797_033_600, COMPACT_UTC), "20261212-000000");
+        let now = utc_now_iso();
+        assert_eq!(
+            (now.len(), &now[10..11], &now[19..]),
+            (20, "T", "Z"),
+            "{now}"
+        );
+        assert_eq!(utc_now_compact().len(), 15);
     }
 
     #[cfg(unix)]
