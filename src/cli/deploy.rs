@@ -11,7 +11,6 @@ use nxtbal::nxc::generate::{balance_program, gain_names, GainSource};
 use nxtbal::nxc::nbc::{Nbc, NbcError};
 use nxtbal::nxc::upload::Phase;
 use nxtbal::nxt::brick::Brick;
-use sha2::{Digest, Sha256};
 use std::path::PathBuf;
 
 /// Generate the balancing NXC program, compile it with nbc, upload and verify it
@@ -285,10 +284,7 @@ pub(super) fn result_gains(
         values.truncate(2);
     }
     let bytes = nxtbal::io::read_input_file(path, nxtbal::io::MAX_INPUT_FILE_BYTES)?;
-    let sha256: String = Sha256::digest(&bytes)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect();
+    let sha256 = nxtbal::io::sha256_hex(&bytes);
     Ok((
         values,
         GainSource::ResultFile {

@@ -13,7 +13,6 @@
 //! value and the rule it broke.
 
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 use std::fmt;
 use std::path::Path;
 
@@ -971,8 +970,7 @@ impl Config {
 
     /// SHA-256 of the resolved config's TOML, in hex: identifies the exact inputs of a run.
     pub fn hash_hex(&self) -> String {
-        let digest = Sha256::digest(self.to_toml_string().as_bytes());
-        digest.iter().map(|b| format!("{b:02x}")).collect()
+        crate::io::sha256_hex(self.to_toml_string().as_bytes())
     }
 
     /// Checks every value against its rule.

@@ -9,7 +9,6 @@
 
 use super::{Config, ConfigError, ModelKind, TemplateKind};
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 use std::path::Path;
 
 /// The schema this nxtbal writes and reads.
@@ -121,10 +120,7 @@ pub struct TuneResult {
 
 /// SHA-256 of `text`, in hex.
 pub fn sha256_hex(text: &str) -> String {
-    Sha256::digest(text.as_bytes())
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect()
+    crate::io::sha256_hex(text.as_bytes())
 }
 
 impl TuneResult {

@@ -212,6 +212,16 @@ pub fn write_csv<T: serde::Serialize>(path: &Path, rows: &[T]) -> anyhow::Result
     Ok(())
 }
 
+/// SHA-256 of `bytes`, as 64 lowercase hex digits: how nxtbal names the exact contents of a
+/// config, a result file or an uploaded program.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
 /// The ISO 8601 form of timestamps in records and generated files, `2026-12-12T13:20:41Z`.
 const ISO_UTC: &str = "%Y-%m-%dT%H:%M:%SZ";
 /// The compact form for folder names, `20261212-132041`.
@@ -327,6 +337,15 @@ mod tests {
         let e = read_input_file(&big, 10).unwrap_err();
         assert!(e.to_string().contains("above the limit of 10 bytes"), "{e}");
         assert_eq!(read_input_file(&big, 11).unwrap().len(), 11);
+    }
+
+    #[test]
+    fn sha256_hex_is_the_standard_digest() {
+        // FIPS 180-2, appendix B.1: SHA-256("abc").
+        assert_eq!(
+            sha256_hex(b"abc"),
+            "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+        );
     }
 
     #[test]
