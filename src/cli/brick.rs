@@ -57,7 +57,7 @@ impl BrickArgs {
             OpenError::NoUsbBrick { diagnosis } => anyhow::anyhow!(
                 "{}\n{}\nWithout hardware, use --brick sim (the virtual brick) or --brick tcp:HOST:PORT.",
                 diagnosis.summary(),
-                diagnosis.hint()
+                super::hints::usb(&diagnosis)
             ),
             other => anyhow::Error::new(other),
         })?;
@@ -406,7 +406,7 @@ fn list(json: bool) -> anyhow::Result<()> {
     let listing = usb::list();
     let problem = match usb::diagnose_listing(&listing) {
         Some(usb::Diagnosis::Ready { .. }) => None,
-        Some(d) => Some((d.summary(), d.hint())),
+        Some(d) => Some((d.summary(), super::hints::usb(&d))),
         None => listing
             .as_ref()
             .err()

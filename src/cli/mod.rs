@@ -12,6 +12,7 @@ macro_rules! usage_bail {
 pub mod brick;
 pub mod deploy;
 pub mod experiments;
+pub mod hints;
 pub mod identify;
 pub mod init;
 pub mod live;

@@ -2,7 +2,7 @@
 //! discovery.
 //!
 //! [`list`] reports every NXT-family device with its [`Access`] as data; [`diagnose`] turns a
-//! listing into a [`Diagnosis`] whose [`Diagnosis::hint`] the CLI can print. [`open`] gives a
+//! listing into a [`Diagnosis`], data from which the CLI words what the user should do. [`open`] gives a
 //! [`UsbTransport`]. The pure parts (id classification, usbfs paths, serial matching, diagnosis)
 //! are plain functions; the libusb calls (`usb/libusb.rs`, with the `usb` feature, default on)
 //! are kept thin because they need a brick to test. Built without that feature, [`list`] and
@@ -76,7 +76,7 @@ impl Found {
     }
 }
 
-/// What a USB listing means for the user, with a hint on what to do.
+/// What a USB listing means for the user: data, which the CLI turns into what to do.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Diagnosis {
     /// At least one NXT can be opened.
@@ -102,12 +102,6 @@ pub enum Diagnosis {
     },
 }
 
-/// The command that installs nxtbal's udev rule (`nxtbal brick udev-rule` prints the rule built
-/// into the binary, so it works after `cargo install` too).
-pub const UDEV_INSTALL_COMMAND: &str =
-    "nxtbal brick udev-rule | sudo tee /etc/udev/rules.d/70-nxtbal.rules \
-&& sudo udevadm control --reload && sudo udevadm trigger";
-
 impl Diagnosis {
     /// A one-line statement of what was found.
     pub fn summary(&self) -> String {
@@ -128,32 +122,6 @@ impl Diagnosis {
             Diagnosis::NoUsbSubsystem { reason } => {
                 format!("this machine has no USB subsystem ({reason})")
             }
-        }
-    }
-
-    /// What the user should do about it, as text for the CLI to print; empty when
-    /// [`Diagnosis::Ready`].
-    pub fn hint(&self) -> String {
-        match self {
-            Diagnosis::Ready { .. } => String::new(),
-            Diagnosis::NoNxt => "Plug the NXT in with a USB cable and switch it on; it takes a \
-                second or two after power-on to appear."
-                .to_string(),
-            Diagnosis::PermissionDenied { .. } => format!(
-                "Install nxtbal's udev rule, then unplug and re-plug the brick:\n    {UDEV_INSTALL_COMMAND}\n\
-                 If you are not logged in at the machine's seat (e.g. over SSH), also join the \
-                 plugdev group (`sudo usermod -aG plugdev $USER`) and log in again."
-            ),
-            Diagnosis::SamBa => "Reflash the firmware with the LEGO MINDSTORMS software's \
-                firmware updater or libnxt's `fwflash`, then restart the brick."
-                .to_string(),
-            Diagnosis::AlternativeFirmware => "nxtbal needs the LEGO firmware: reflash it with the \
-                LEGO MINDSTORMS software's firmware updater or libnxt's `fwflash`."
-                .to_string(),
-            Diagnosis::NoUsbSubsystem { .. } => "This machine has no USB: use `--brick sim` for \
-                the virtual brick, or `--brick tcp:HOST:PORT` to reach a brick through an \
-                nxt-server on another machine."
-                .to_string(),
         }
     }
 }
@@ -408,26 +376,16 @@ mod tests {
         });
         let d = diagnose_listing(&no_usb).expect("diagnosed");
         assert!(matches!(d, Diagnosis::NoUsbSubsystem { .. }));
-        assert!(d.hint().contains("--brick sim"));
-        assert!(d.hint().contains("--brick tcp:HOST:PORT"));
         assert!(diagnose_listing(&Err(TransportError::Disconnected)).is_none());
         assert_eq!(diagnose_listing(&Ok(vec![])), Some(Diagnosis::NoNxt));
     }
 
     #[test]
-    fn hints_say_what_to_do() {
+    fn summaries_say_what_was_found() {
         let denied = Diagnosis::PermissionDenied {
             devices: vec!["/dev/bus/usb/001/004".to_string()],
         };
-        assert!(denied.hint().contains(
-            "nxtbal brick udev-rule | sudo tee /etc/udev/rules.d/70-nxtbal.rules && sudo udevadm \
-             control --reload && sudo udevadm trigger"
-        ));
-        assert!(denied.hint().contains("plugdev"));
         assert!(denied.summary().contains("/dev/bus/usb/001/004"));
-        assert!(Diagnosis::NoNxt.hint().contains("switch it on"));
-        assert!(Diagnosis::SamBa.hint().contains("fwflash"));
-        assert!(Diagnosis::Ready { count: 2 }.hint().is_empty());
         assert_eq!(
             Diagnosis::Ready { count: 2 }.summary(),
             "2 NXTs found on USB"

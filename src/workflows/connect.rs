@@ -126,7 +126,12 @@ mod tests {
         // Whatever this machine has on USB, the default must never hand out the virtual brick:
         // no usable NXT is a diagnosis, a busy one a transport error, a real one not "sim".
         match open(&BrickSpec::default(), &Config::seed()) {
-            Err(OpenError::NoUsbBrick { diagnosis }) => assert!(!diagnosis.hint().is_empty()),
+            Err(OpenError::NoUsbBrick { diagnosis }) => {
+                assert!(
+                    !matches!(diagnosis, Diagnosis::Ready { .. }),
+                    "{diagnosis:?}"
+                )
+            }
             Err(OpenError::Transport { spec, .. }) => assert_eq!(spec, "usb"),
             Err(e @ OpenError::World(_)) => panic!("a USB brick has no virtual world: {e}"),
             Ok(c) => {
