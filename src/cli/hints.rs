@@ -2,6 +2,22 @@
 //! [`Diagnosis`]), and only the CLI names its commands and flags.
 
 use nxtbal::nxt::usb::Diagnosis;
+use nxtbal::workflows::Hint;
+
+/// What to do, for a [`Hint`] of the workflows.
+pub fn words(hint: Hint) -> &'static str {
+    match hint {
+        Hint::UseNxtwayModel => "try `nxtbal init --model nxtway`",
+    }
+}
+
+/// `message`, followed by what to do when there is a hint.
+pub fn with_hint(message: &str, hint: Option<Hint>) -> String {
+    match hint {
+        Some(h) => format!("{message}; {}", words(h)),
+        None => message.to_string(),
+    }
+}
 
 /// The command that installs nxtbal's udev rule (`nxtbal brick udev-rule` prints the rule built
 /// into the binary, so it works after `cargo install` too).
@@ -37,6 +53,15 @@ pub fn usb(diagnosis: &Diagnosis) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_hint_follows_its_message() {
+        assert_eq!(
+            with_hint("it fell", Some(Hint::UseNxtwayModel)),
+            "it fell; try `nxtbal init --model nxtway`"
+        );
+        assert_eq!(with_hint("stays up", None), "stays up");
+    }
 
     #[test]
     fn usb_hints_say_what_to_do() {

@@ -98,7 +98,10 @@ pub fn run(args: &TuneArgs) -> anyhow::Result<()> {
     let stable = poles.iter().all(|p| p[0] < 0.0);
     let flat = nxtbal::control::tune::cost_is_flat(&outcome.history);
     let check = nxtbal::workflows::run_sim::deployed_check(&config, outcome.gains, 10.0);
+    let check_message = super::hints::with_hint(&check.message, check.hint);
     if args.json {
+        let mut deployed_check = serde_json::to_value(&check)?;
+        deployed_check["message"] = check_message.into();
         let json = serde_json::json!({
             "method": outcome.method.name(),
             "cost_kind": outcome.cost_kind.name(),
@@ -115,7 +118,7 @@ pub fn run(args: &TuneArgs) -> anyhow::Result<()> {
             "swarm": outcome.swarm.map(|(row, p)| serde_json::json!({"table_row": row, "params": p})),
             "termination": outcome.termination,
             "flat_cost": flat,
-            "deployed_check": check,
+            "deployed_check": deployed_check,
             "out_dir": dir,
         });
         println!("{json}");
@@ -155,7 +158,7 @@ pub fn run(args: &TuneArgs) -> anyhow::Result<()> {
              here, and these are the first stabilising particle's gains (one of many equally good)"
         );
     }
-    println!("deployed     {}", check.message);
+    println!("deployed     {check_message}");
     println!(
         "linear loop  poles {} ({})",
         poles

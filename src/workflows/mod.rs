@@ -20,6 +20,14 @@ use crate::nxt::clock::Clock;
 use crate::nxt::protocol::{OutputSettings, SensorMode, SensorType};
 use std::ops::{Deref, DerefMut};
 
+/// What the user could do next, as data: the CLI words it (`cli::hints`), naming its own
+/// commands and flags, so the library never does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Hint {
+    /// Start over on the NXTway-GS robot file (`nxtbal init --model nxtway`).
+    UseNxtwayModel,
+}
+
 /// Why a capture ended early. Whatever was recorded before stays recorded.
 #[derive(Debug, thiserror::Error)]
 pub enum CaptureError {

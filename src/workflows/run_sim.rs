@@ -288,8 +288,11 @@ fn verdict(
 pub struct DeployedCheck {
     /// The run on the seed's pendulum, as `run --sim` would do it (no push).
     pub report: RunReport,
-    /// The verdict in words, with what to do when it fell.
+    /// The verdict in words, with why when it fell.
     pub message: String,
+    /// What to do when it fell.
+    #[serde(skip)]
+    pub hint: Option<super::Hint>,
 }
 
 /// Runs the seed's program with `gains` on the seed's robot for `duration_s`, as deployed (the
@@ -312,10 +315,14 @@ pub fn deployed_check(config: &Config, gains: Gains, duration_s: f64) -> Deploye
     } else {
         format!(
             "{}. The seed's model is a faithful reproduction, not a robot: its B is far smaller \
-             than a real base's and its a21 half of g/l, so gains tuned on it do not carry over; \
-             try `nxtbal init --model nxtway`",
+             than a real base's and its a21 half of g/l, so gains tuned on it do not carry over",
             report.verdict
         )
     };
-    DeployedCheck { report, message }
+    let hint = (!report.stayed_up).then_some(super::Hint::UseNxtwayModel);
+    DeployedCheck {
+        report,
+        message,
+        hint,
+    }
 }
