@@ -112,7 +112,7 @@ pub fn capture_failed(err: CaptureError, csv: &Path, motors: &str) -> anyhow::Er
     let kept = err.samples();
     let interrupted = matches!(err, CaptureError::Interrupted { .. });
     let code = if interrupted { signal_exit_code() } else { 1 };
-    let mut message = err.to_string();
+    let mut message = super::hints::with_hint(&err.to_string(), err.hint());
     if interrupted {
         message.push_str(&format!(" ({})", stopped_by()));
     }
@@ -1340,6 +1340,9 @@ pub fn calibrate_cmd(args: &CalibrateArgs) -> anyhow::Result<()> {
                 code: signal_exit_code(),
                 message: format!("{c} ({})", stopped_by()),
             }),
+            nxtbal::workflows::calibrate::CalibrateError::Capture(c) if c.hint().is_some() => {
+                anyhow::anyhow!(super::hints::with_hint(&c.to_string(), c.hint()))
+            }
             other => anyhow::Error::new(other),
         })?;
     // The accepted batch was the last: it ended as calibrate returned (within a command's

@@ -4,17 +4,18 @@
 use nxtbal::nxt::usb::Diagnosis;
 use nxtbal::workflows::Hint;
 
-/// What to do, for a [`Hint`] of the workflows.
+/// What to do, for a [`Hint`] of the workflows, as it follows the message it belongs to.
 pub fn words(hint: Hint) -> &'static str {
     match hint {
-        Hint::UseNxtwayModel => "try `nxtbal init --model nxtway`",
+        Hint::UseNxtwayModel => "; try `nxtbal init --model nxtway`",
+        Hint::GiveSensorPort => ", or give the port it is on with --port",
     }
 }
 
 /// `message`, followed by what to do when there is a hint.
 pub fn with_hint(message: &str, hint: Option<Hint>) -> String {
     match hint {
-        Some(h) => format!("{message}; {}", words(h)),
+        Some(h) => format!("{message}{}", words(h)),
         None => message.to_string(),
     }
 }
@@ -61,6 +62,10 @@ mod tests {
             "it fell; try `nxtbal init --model nxtway`"
         );
         assert_eq!(with_hint("stays up", None), "stays up");
+        assert_eq!(
+            with_hint("Plug the gyro into S1", Some(Hint::GiveSensorPort)),
+            "Plug the gyro into S1, or give the port it is on with --port"
+        );
     }
 
     #[test]

@@ -26,6 +26,8 @@ use std::ops::{Deref, DerefMut};
 pub enum Hint {
     /// Start over on the NXTway-GS robot file (`nxtbal init --model nxtway`).
     UseNxtwayModel,
+    /// Name the sensor port the gyro is on (`--port`).
+    GiveSensorPort,
 }
 
 /// Why a capture ended early. Whatever was recorded before stays recorded.
@@ -66,8 +68,7 @@ pub enum CaptureError {
     /// up) or it is shorted (0).
     #[error(
         "nothing seems plugged into S{port}: every reading is {raw} ({readings} readings, no noise); \
-         an empty analog port reads 1023 and a shorted one 0. Plug the gyro into S{port}, or give \
-         the port it is on with --port"
+         an empty analog port reads 1023 and a shorted one 0. Plug the gyro into S{port}"
     )]
     NothingPlugged {
         /// The port, 1-based.
@@ -86,6 +87,11 @@ pub enum CaptureError {
 }
 
 impl CaptureError {
+    /// What else the user could do, beyond what the message says.
+    pub fn hint(&self) -> Option<Hint> {
+        matches!(self, CaptureError::NothingPlugged { .. }).then_some(Hint::GiveSensorPort)
+    }
+
     /// How many samples were captured before the capture ended.
     pub fn samples(&self) -> usize {
         match self {
