@@ -14,7 +14,6 @@ use nxtbal::nxc::nbc::NbcError;
 use nxtbal::nxc::upload::Phase;
 use nxtbal::nxt::brick::Brick;
 use nxtbal::workflows::deploy;
-use sha2::{Digest, Sha256};
 use std::path::PathBuf;
 
 /// Generate the balancing NXC program, compile it with nbc, upload and verify it
@@ -274,10 +273,7 @@ pub(super) fn result_gains(
         .program_gains()
         .with_context(|| format!("reading the gains of {}", path.display()))?;
     let bytes = nxtbal::io::read_input_file(path, nxtbal::io::MAX_INPUT_FILE_BYTES)?;
-    let sha256: String = Sha256::digest(&bytes)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect();
+    let sha256 = nxtbal::io::sha256_hex(&bytes);
     Ok((
         gains,
         GainSource::ResultFile {

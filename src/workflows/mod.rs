@@ -22,6 +22,16 @@ use crate::nxt::clock::Clock;
 use crate::nxt::protocol::{OutputSettings, SensorMode, SensorType};
 use std::ops::{Deref, DerefMut};
 
+/// What the user could do next, as data: the CLI words it (`cli::hints`), naming its own
+/// commands and flags, so the library never does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Hint {
+    /// Start over on the NXTway-GS robot file (`nxtbal init --model nxtway`).
+    UseNxtwayModel,
+    /// Name the sensor port the gyro is on (`--port`).
+    GiveSensorPort,
+}
+
 /// Why a capture ended early. Whatever was recorded before stays recorded.
 #[derive(Debug, thiserror::Error)]
 pub enum CaptureError {
@@ -60,8 +70,7 @@ pub enum CaptureError {
     /// up) or it is shorted (0).
     #[error(
         "nothing seems plugged into S{port}: every reading is {raw} ({readings} readings, no noise); \
-         an empty analog port reads 1023 and a shorted one 0. Plug the gyro into S{port}, or give \
-         the port it is on with --port"
+         an empty analog port reads 1023 and a shorted one 0. Plug the gyro into S{port}"
     )]
     NothingPlugged {
         /// The port, 1-based.
@@ -80,6 +89,11 @@ pub enum CaptureError {
 }
 
 impl CaptureError {
+    /// What else the user could do, beyond what the message says.
+    pub fn hint(&self) -> Option<Hint> {
+        matches!(self, CaptureError::NothingPlugged { .. }).then_some(Hint::GiveSensorPort)
+    }
+
     /// How many samples were captured before the capture ended.
     pub fn samples(&self) -> usize {
         match self {
