@@ -31,80 +31,6 @@ pub const MAILBOX_COUNT: u8 = 20;
 /// Output-port value of SET OUTPUT STATE that addresses all three motors.
 pub const ALL_OUTPUTS: u8 = 0xFF;
 
-/// Opcodes of the direct (< 0x80) and system (≥ 0x80) commands.
-pub mod opcode {
-    /// START PROGRAM.
-    pub const START_PROGRAM: u8 = 0x00;
-    /// STOP PROGRAM.
-    pub const STOP_PROGRAM: u8 = 0x01;
-    /// PLAY SOUND FILE.
-    pub const PLAY_SOUND_FILE: u8 = 0x02;
-    /// PLAY TONE.
-    pub const PLAY_TONE: u8 = 0x03;
-    /// SET OUTPUT STATE.
-    pub const SET_OUTPUT_STATE: u8 = 0x04;
-    /// SET INPUT MODE.
-    pub const SET_INPUT_MODE: u8 = 0x05;
-    /// GET OUTPUT STATE.
-    pub const GET_OUTPUT_STATE: u8 = 0x06;
-    /// GET INPUT VALUES.
-    pub const GET_INPUT_VALUES: u8 = 0x07;
-    /// RESET INPUT SCALED VALUE.
-    pub const RESET_INPUT_SCALED_VALUE: u8 = 0x08;
-    /// MESSAGE WRITE.
-    pub const MESSAGE_WRITE: u8 = 0x09;
-    /// RESET MOTOR POSITION.
-    pub const RESET_MOTOR_POSITION: u8 = 0x0A;
-    /// GET BATTERY LEVEL.
-    pub const GET_BATTERY_LEVEL: u8 = 0x0B;
-    /// STOP SOUND PLAYBACK.
-    pub const STOP_SOUND_PLAYBACK: u8 = 0x0C;
-    /// KEEP ALIVE.
-    pub const KEEP_ALIVE: u8 = 0x0D;
-    /// LS GET STATUS.
-    pub const LS_GET_STATUS: u8 = 0x0E;
-    /// LS WRITE.
-    pub const LS_WRITE: u8 = 0x0F;
-    /// LS READ.
-    pub const LS_READ: u8 = 0x10;
-    /// GET CURRENT PROGRAM NAME.
-    pub const GET_CURRENT_PROGRAM_NAME: u8 = 0x11;
-    /// MESSAGE READ.
-    pub const MESSAGE_READ: u8 = 0x13;
-    /// OPEN READ.
-    pub const OPEN_READ: u8 = 0x80;
-    /// OPEN WRITE.
-    pub const OPEN_WRITE: u8 = 0x81;
-    /// READ.
-    pub const READ: u8 = 0x82;
-    /// WRITE.
-    pub const WRITE: u8 = 0x83;
-    /// CLOSE.
-    pub const CLOSE: u8 = 0x84;
-    /// DELETE.
-    pub const DELETE: u8 = 0x85;
-    /// FIND FIRST.
-    pub const FIND_FIRST: u8 = 0x86;
-    /// FIND NEXT.
-    pub const FIND_NEXT: u8 = 0x87;
-    /// GET FIRMWARE VERSION.
-    pub const GET_FIRMWARE_VERSION: u8 = 0x88;
-    /// OPEN WRITE LINEAR.
-    pub const OPEN_WRITE_LINEAR: u8 = 0x89;
-    /// OPEN WRITE DATA.
-    pub const OPEN_WRITE_DATA: u8 = 0x8B;
-    /// OPEN APPEND DATA.
-    pub const OPEN_APPEND_DATA: u8 = 0x8C;
-    /// SET BRICK NAME.
-    pub const SET_BRICK_NAME: u8 = 0x98;
-    /// GET BT ADDRESS.
-    pub const GET_BT_ADDRESS: u8 = 0x9A;
-    /// GET DEVICE INFO.
-    pub const GET_DEVICE_INFO: u8 = 0x9B;
-    /// DELETE USER FLASH.
-    pub const DELETE_USER_FLASH: u8 = 0xA0;
-}
-
 // ------------------------------------------------------------------------------------------------
 // Status codes and errors
 
@@ -131,7 +57,7 @@ macro_rules! brick_status {
             }
 
             /// The status byte.
-            pub fn code(self) -> u8 {
+            pub const fn code(self) -> u8 {
                 match self {
                     $( BrickStatus::$variant => $code, )*
                     BrickStatus::Unknown(other) => other,
@@ -800,52 +726,341 @@ fn put_name(
     Ok(())
 }
 
+// ------------------------------------------------------------------------------------------------
+// The command table
+
+/// Which family a command belongs to: its type byte (0x00/0x80 direct, 0x01/0x81 system).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Family {
+    /// A direct command (type byte 0x00, or 0x80 without a reply).
+    Direct,
+    /// A system command (type byte 0x01, or 0x81 without a reply).
+    System,
+}
+
+impl Family {
+    /// The type byte of a request in this family that wants a reply (0x00 or 0x01).
+    pub const fn type_byte(self) -> u8 {
+        match self {
+            Family::Direct => TYPE_DIRECT,
+            Family::System => TYPE_SYSTEM,
+        }
+    }
+
+    /// The family a request's type byte names (the no-reply bit ignored); `None` for any other
+    /// type byte (a reply telegram, garbage), which the firmware does not answer.
+    pub const fn of_type_byte(ty: u8) -> Option<Family> {
+        match ty & !NO_REPLY_FLAG {
+            TYPE_DIRECT => Some(Family::Direct),
+            TYPE_SYSTEM => Some(Family::System),
+            _ => None,
+        }
+    }
+}
+
+/// How long a request telegram is (type byte and opcode included).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum RequestLayout {
+    /// This many bytes. The firmware reads its fields and ignores bytes after them.
+    Fixed(usize),
+    /// `base` bytes plus the count in byte `at` (MESSAGE WRITE's size, LS WRITE's tx length).
+    Counted {
+        /// The offset of the count byte.
+        at: usize,
+        /// The length with a count of zero.
+        base: usize,
+    },
+    /// At least `min` bytes; the rest is as long as the telegram (WRITE's data, SET BRICK NAME's
+    /// field, BOOT's text), so only the telegram's end tells where it ends.
+    Open {
+        /// The shortest telegram.
+        min: usize,
+    },
+}
+
+impl RequestLayout {
+    /// The shortest telegram this layout allows before any count is read.
+    pub const fn min_len(self) -> usize {
+        match self {
+            RequestLayout::Fixed(n) => n,
+            RequestLayout::Counted { base, .. } => base,
+            RequestLayout::Open { min } => min,
+        }
+    }
+
+    /// The length of the telegram at the start of `bytes`: `Some(n)` for a fixed or counted
+    /// layout once its count byte is there, `None` when the count byte has not arrived or the
+    /// layout is open (only the telegram's end says).
+    pub fn len_of(self, bytes: &[u8]) -> Option<usize> {
+        match self {
+            RequestLayout::Fixed(n) => Some(n),
+            RequestLayout::Counted { at, base } => bytes.get(at).map(|n| base + usize::from(*n)),
+            RequestLayout::Open { .. } => None,
+        }
+    }
+
+    /// Checks that `telegram` holds every byte its layout says it has (more are allowed, as the
+    /// firmware ignores them); the error names the length needed.
+    pub fn check(self, telegram: &[u8]) -> Result<(), ProtocolError> {
+        let need = match self {
+            RequestLayout::Counted { at, base } => {
+                base + usize::from(telegram.get(at).copied().unwrap_or(0))
+            }
+            other => other.min_len(),
+        };
+        if telegram.len() >= need {
+            Ok(())
+        } else {
+            Err(ProtocolError::Malformed {
+                expected_len: need,
+                got_len: telegram.len(),
+            })
+        }
+    }
+}
+
+/// How long a reply's payload is (the bytes after `02 <opcode> <status>`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ReplyLayout {
+    /// Always this many bytes, also on an error (the firmware zero-fills them).
+    Fixed(usize),
+    /// At least this many (READ's handle and count, then the data).
+    AtLeast(usize),
+}
+
+impl ReplyLayout {
+    /// The payload's fixed or least length: what an error reply is zero-filled to.
+    pub const fn min_payload(self) -> usize {
+        match self {
+            ReplyLayout::Fixed(n) | ReplyLayout::AtLeast(n) => n,
+        }
+    }
+}
+
+/// What a command does with a file handle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Handles {
+    /// Nothing.
+    NoHandle,
+    /// Byte 2 of the request is an open file handle (READ, WRITE, FIND NEXT, CROP DATA FILE).
+    Takes,
+    /// Byte 3 of a successful reply is a newly opened file handle (the OPENs, FIND FIRST).
+    Returns,
+    /// Byte 2 of the request is a handle, which a successful reply has closed (CLOSE).
+    Frees,
+    /// A successful reply has closed every handle (DELETE USER FLASH).
+    FreesAll,
+}
+
+impl Handles {
+    /// Whether byte 2 of the request is a file handle.
+    pub const fn takes_handle(self) -> bool {
+        matches!(self, Handles::Takes | Handles::Frees)
+    }
+}
+
+/// One row of the command table: what the protocol reference (sections 2 and 3.2) says of an
+/// opcode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct CommandSpec {
+    /// The opcode (byte 1).
+    pub opcode: u8,
+    /// Its name as the reference writes it, e.g. `GET BATTERY LEVEL`.
+    pub name: &'static str,
+    /// Direct or system.
+    pub family: Family,
+    /// The request's length.
+    pub request: RequestLayout,
+    /// The reply payload's length.
+    pub reply: ReplyLayout,
+    /// What it does with a file handle.
+    pub handles: Handles,
+    /// Whether [`Command`] has a variant for it (the others are known only by their layout:
+    /// a virtual brick answers them "unknown command").
+    pub decoded: bool,
+}
+
+impl CommandSpec {
+    /// The whole reply's length when fixed (3 + payload).
+    pub const fn reply_len(&self) -> Option<usize> {
+        match self.reply {
+            ReplyLayout::Fixed(n) => Some(3 + n),
+            ReplyLayout::AtLeast(_) => None,
+        }
+    }
+}
+
+macro_rules! nxt_commands {
+    ($( $code:literal => $konst:ident, $text:literal, $family:ident,
+        request $request:expr, reply $reply:expr, $handles:ident $(, $variant:ident)?; )*) => {
+        /// Opcodes of the direct (< 0x80) and system (≥ 0x80) commands, from [`COMMANDS`].
+        pub mod opcode {
+            $(
+                #[doc = concat!($text, " (", stringify!($code), ").")]
+                pub const $konst: u8 = $code;
+            )*
+        }
+
+        /// The command table: one row per opcode nxtbal knows, in opcode order. The opcodes,
+        /// the encoder's and decoder's framing, the request and reply lengths, the trace's names,
+        /// the server's framing and its handle bookkeeping all read it.
+        pub const COMMANDS: &[CommandSpec] = &[
+            $( nxt_commands!(@row $code, $text, $family, $request, $reply, $handles $(, $variant)?), )*
+        ];
+
+        impl Command {
+            /// The table's row for this command.
+            pub fn spec(&self) -> &'static CommandSpec {
+                match self {
+                    $( $( Command::$variant { .. } => {
+                        const ROW: CommandSpec =
+                            nxt_commands!(@row $code, $text, $family, $request, $reply, $handles, $variant);
+                        &ROW
+                    } )? )*
+                }
+            }
+        }
+    };
+    (@row $code:literal, $text:literal, $family:ident, $request:expr, $reply:expr, $handles:ident
+        $(, $variant:ident)?) => {
+        CommandSpec {
+            opcode: $code,
+            name: $text,
+            family: Family::$family,
+            request: {
+                #[allow(unused_imports)]
+                use RequestLayout::*;
+                $request
+            },
+            reply: {
+                #[allow(unused_imports)]
+                use ReplyLayout::*;
+                $reply
+            },
+            handles: Handles::$handles,
+            decoded: nxt_commands!(@decoded $($variant)?),
+        }
+    };
+    (@decoded $variant:ident) => { true };
+    (@decoded) => { false };
+}
+
+nxt_commands! {
+    // Direct commands: the protocol reference §2.
+    0x00 => START_PROGRAM, "START PROGRAM", Direct,
+        request Fixed(22), reply Fixed(0), NoHandle, StartProgram;
+    0x01 => STOP_PROGRAM, "STOP PROGRAM", Direct,
+        request Fixed(2), reply Fixed(0), NoHandle, StopProgram;
+    0x02 => PLAY_SOUND_FILE, "PLAY SOUND FILE", Direct,
+        request Fixed(23), reply Fixed(0), NoHandle, PlaySoundFile;
+    0x03 => PLAY_TONE, "PLAY TONE", Direct,
+        request Fixed(6), reply Fixed(0), NoHandle, PlayTone;
+    0x04 => SET_OUTPUT_STATE, "SET OUTPUT STATE", Direct,
+        request Fixed(12), reply Fixed(0), NoHandle, SetOutputState;
+    0x05 => SET_INPUT_MODE, "SET INPUT MODE", Direct,
+        request Fixed(5), reply Fixed(0), NoHandle, SetInputMode;
+    0x06 => GET_OUTPUT_STATE, "GET OUTPUT STATE", Direct,
+        request Fixed(3), reply Fixed(22), NoHandle, GetOutputState;
+    0x07 => GET_INPUT_VALUES, "GET INPUT VALUES", Direct,
+        request Fixed(3), reply Fixed(13), NoHandle, GetInputValues;
+    0x08 => RESET_INPUT_SCALED_VALUE, "RESET INPUT SCALED VALUE", Direct,
+        request Fixed(3), reply Fixed(0), NoHandle, ResetInputScaledValue;
+    0x09 => MESSAGE_WRITE, "MESSAGE WRITE", Direct,
+        request Counted { at: 3, base: 4 }, reply Fixed(0), NoHandle, MessageWrite;
+    0x0A => RESET_MOTOR_POSITION, "RESET MOTOR POSITION", Direct,
+        request Fixed(4), reply Fixed(0), NoHandle, ResetMotorPosition;
+    0x0B => GET_BATTERY_LEVEL, "GET BATTERY LEVEL", Direct,
+        request Fixed(2), reply Fixed(2), NoHandle, GetBatteryLevel;
+    0x0C => STOP_SOUND_PLAYBACK, "STOP SOUND PLAYBACK", Direct,
+        request Fixed(2), reply Fixed(0), NoHandle, StopSoundPlayback;
+    0x0D => KEEP_ALIVE, "KEEP ALIVE", Direct,
+        request Fixed(2), reply Fixed(4), NoHandle, KeepAlive;
+    0x0E => LS_GET_STATUS, "LS GET STATUS", Direct,
+        request Fixed(3), reply Fixed(1), NoHandle, LsGetStatus;
+    0x0F => LS_WRITE, "LS WRITE", Direct,
+        request Counted { at: 3, base: 5 }, reply Fixed(0), NoHandle, LsWrite;
+    0x10 => LS_READ, "LS READ", Direct,
+        request Fixed(3), reply Fixed(17), NoHandle, LsRead;
+    0x11 => GET_CURRENT_PROGRAM_NAME, "GET CURRENT PROGRAM NAME", Direct,
+        request Fixed(2), reply Fixed(20), NoHandle, GetCurrentProgramName;
+    0x13 => MESSAGE_READ, "MESSAGE READ", Direct,
+        request Fixed(5), reply Fixed(61), NoHandle, MessageRead;
+    // System commands: the protocol reference §3.2.
+    0x80 => OPEN_READ, "OPEN READ", System,
+        request Fixed(22), reply Fixed(5), Returns, OpenRead;
+    0x81 => OPEN_WRITE, "OPEN WRITE", System,
+        request Fixed(26), reply Fixed(1), Returns, OpenWrite;
+    0x82 => READ, "READ", System,
+        request Fixed(5), reply AtLeast(3), Takes, Read;
+    0x83 => WRITE, "WRITE", System,
+        request Open { min: 3 }, reply Fixed(3), Takes, Write;
+    0x84 => CLOSE, "CLOSE", System,
+        request Fixed(3), reply Fixed(1), Frees, Close;
+    0x85 => DELETE, "DELETE", System,
+        request Fixed(22), reply Fixed(20), NoHandle, Delete;
+    0x86 => FIND_FIRST, "FIND FIRST", System,
+        request Fixed(22), reply Fixed(25), Returns, FindFirst;
+    0x87 => FIND_NEXT, "FIND NEXT", System,
+        request Fixed(3), reply Fixed(25), Takes, FindNext;
+    0x88 => GET_FIRMWARE_VERSION, "GET FIRMWARE VERSION", System,
+        request Fixed(2), reply Fixed(4), NoHandle, GetFirmwareVersion;
+    0x89 => OPEN_WRITE_LINEAR, "OPEN WRITE LINEAR", System,
+        request Fixed(26), reply Fixed(1), Returns, OpenWriteLinear;
+    0x8B => OPEN_WRITE_DATA, "OPEN WRITE DATA", System,
+        request Fixed(26), reply Fixed(1), Returns, OpenWriteData;
+    0x8C => OPEN_APPEND_DATA, "OPEN APPEND DATA", System,
+        request Fixed(22), reply Fixed(5), Returns, OpenAppendData;
+    0x8D => CROP_DATA_FILE, "CROP DATA FILE", System,
+        request Fixed(3), reply Fixed(1), Takes;
+    0x90 => FIND_FIRST_MODULE, "FIND FIRST MODULE", System,
+        request Fixed(22), reply Fixed(31), NoHandle;
+    0x91 => FIND_NEXT_MODULE, "FIND NEXT MODULE", System,
+        request Fixed(3), reply Fixed(31), NoHandle;
+    0x92 => CLOSE_MODULE_HANDLE, "CLOSE MODULE HANDLE", System,
+        request Fixed(3), reply Fixed(1), NoHandle;
+    0x94 => IOMAP_READ, "IOMAP READ", System,
+        request Fixed(10), reply AtLeast(6), NoHandle;
+    0x97 => BOOT, "BOOT", System,
+        request Open { min: 2 }, reply Fixed(4), NoHandle;
+    0x98 => SET_BRICK_NAME, "SET BRICK NAME", System,
+        request Open { min: 3 }, reply Fixed(0), NoHandle, SetBrickName;
+    0x9A => GET_BT_ADDRESS, "GET BT ADDRESS", System,
+        request Fixed(2), reply Fixed(7), NoHandle, GetBtAddress;
+    0x9B => GET_DEVICE_INFO, "GET DEVICE INFO", System,
+        request Fixed(2), reply Fixed(30), NoHandle, GetDeviceInfo;
+    0xA0 => DELETE_USER_FLASH, "DELETE USER FLASH", System,
+        request Fixed(2), reply Fixed(0), FreesAll, DeleteUserFlash;
+    0xA1 => POLL_COMMAND_LENGTH, "POLL COMMAND LENGTH", System,
+        request Fixed(3), reply Fixed(2), NoHandle;
+    0xA2 => POLL_COMMAND, "POLL COMMAND", System,
+        request Fixed(4), reply AtLeast(2), NoHandle;
+    0xA4 => BLUETOOTH_FACTORY_RESET, "BLUETOOTH FACTORY RESET", System,
+        request Fixed(2), reply Fixed(0), NoHandle;
+}
+
+/// The table's row for `opcode` in `family`; `None` for an opcode the table does not know there
+/// (a direct opcode sent as a system command, say).
+pub fn command_spec(family: Family, opcode: u8) -> Option<&'static CommandSpec> {
+    COMMANDS
+        .iter()
+        .find(|c| c.opcode == opcode && c.family == family)
+}
+
+/// The row for a request telegram's type byte and opcode, if the table has one.
+pub fn request_spec(telegram: &[u8]) -> Option<&'static CommandSpec> {
+    let family = Family::of_type_byte(*telegram.first()?)?;
+    command_spec(family, *telegram.get(1)?)
+}
+
 impl Command {
     /// The opcode (byte 1).
     pub fn opcode(&self) -> u8 {
-        use opcode as op;
-        match self {
-            Command::StartProgram { .. } => op::START_PROGRAM,
-            Command::StopProgram => op::STOP_PROGRAM,
-            Command::PlaySoundFile { .. } => op::PLAY_SOUND_FILE,
-            Command::PlayTone { .. } => op::PLAY_TONE,
-            Command::SetOutputState(_) => op::SET_OUTPUT_STATE,
-            Command::SetInputMode { .. } => op::SET_INPUT_MODE,
-            Command::GetOutputState { .. } => op::GET_OUTPUT_STATE,
-            Command::GetInputValues { .. } => op::GET_INPUT_VALUES,
-            Command::ResetInputScaledValue { .. } => op::RESET_INPUT_SCALED_VALUE,
-            Command::MessageWrite { .. } => op::MESSAGE_WRITE,
-            Command::ResetMotorPosition { .. } => op::RESET_MOTOR_POSITION,
-            Command::GetBatteryLevel => op::GET_BATTERY_LEVEL,
-            Command::StopSoundPlayback => op::STOP_SOUND_PLAYBACK,
-            Command::KeepAlive => op::KEEP_ALIVE,
-            Command::LsGetStatus { .. } => op::LS_GET_STATUS,
-            Command::LsWrite { .. } => op::LS_WRITE,
-            Command::LsRead { .. } => op::LS_READ,
-            Command::GetCurrentProgramName => op::GET_CURRENT_PROGRAM_NAME,
-            Command::MessageRead { .. } => op::MESSAGE_READ,
-            Command::OpenRead { .. } => op::OPEN_READ,
-            Command::OpenWrite { .. } => op::OPEN_WRITE,
-            Command::Read { .. } => op::READ,
-            Command::Write { .. } => op::WRITE,
-            Command::Close { .. } => op::CLOSE,
-            Command::Delete { .. } => op::DELETE,
-            Command::FindFirst { .. } => op::FIND_FIRST,
-            Command::FindNext { .. } => op::FIND_NEXT,
-            Command::GetFirmwareVersion => op::GET_FIRMWARE_VERSION,
-            Command::OpenWriteLinear { .. } => op::OPEN_WRITE_LINEAR,
-            Command::OpenWriteData { .. } => op::OPEN_WRITE_DATA,
-            Command::OpenAppendData { .. } => op::OPEN_APPEND_DATA,
-            Command::SetBrickName { .. } => op::SET_BRICK_NAME,
-            Command::GetBtAddress => op::GET_BT_ADDRESS,
-            Command::GetDeviceInfo => op::GET_DEVICE_INFO,
-            Command::DeleteUserFlash => op::DELETE_USER_FLASH,
-        }
+        self.spec().opcode
     }
 
     /// Whether this is a system command (opcode ≥ 0x80, type byte 0x01/0x81).
     pub fn is_system(&self) -> bool {
-        self.opcode() >= 0x80
+        self.spec().family == Family::System
     }
 
     /// The request telegram: type byte 0x00/0x80 (direct) or 0x01/0x81 (system), the opcode,
@@ -859,11 +1074,7 @@ impl Command {
     /// assert_eq!(tone.encode(false).unwrap(), [0x80, 0x03, 0xB8, 0x01, 0x64, 0x00]);
     /// ```
     pub fn encode(&self, reply_wanted: bool) -> Result<Vec<u8>, ProtocolError> {
-        let mut ty = if self.is_system() {
-            TYPE_SYSTEM
-        } else {
-            TYPE_DIRECT
-        };
+        let mut ty = self.spec().family.type_byte();
         if !reply_wanted {
             ty |= NO_REPLY_FLAG;
         }
@@ -1010,259 +1221,141 @@ impl Command {
 
 impl Command {
     /// Parses a request telegram (the brick side, for virtual bricks): returns the command and
-    /// whether a reply is wanted. Lengths must match the opcode exactly (a WRITE carries its data
-    /// length implicitly), the type byte must fit the opcode's family, and the arguments are
+    /// whether a reply is wanted. The telegram must hold every byte its row of [`COMMANDS`] says
+    /// (bytes after them are ignored, as the firmware ignores them; a WRITE's data is the rest
+    /// of the telegram), the type byte must fit the opcode's family, and the arguments are
     /// checked like [`Command::encode`] checks them, so `decode_request(encode(c)) == c`.
     pub fn decode_request(telegram: &[u8]) -> Result<(Command, bool), ProtocolError> {
+        let (cmd, reply_wanted) = Command::decode_fields(telegram)?;
+        // The same argument rules as for sending (ports, ranges, names).
+        cmd.encode(reply_wanted)?;
+        Ok((cmd, reply_wanted))
+    }
+
+    /// Reads a request telegram's fields as the firmware reads them, without
+    /// [`Command::decode_request`]'s argument rules: a port, mailbox, power or name out of range
+    /// comes through as sent, for the brick to answer in its own order. Fails on a type byte or
+    /// opcode the table does not decode ([`ProtocolError::UnknownCommand`]), a telegram shorter
+    /// than its layout ([`ProtocolError::Malformed`], naming the length needed), and a MESSAGE
+    /// WRITE whose size is 0, above 59 or whose last byte is not NUL
+    /// ([`ProtocolError::BadArgument`] `message`).
+    pub fn decode_fields(telegram: &[u8]) -> Result<(Command, bool), ProtocolError> {
         use crate::nxt::protocol::opcode as op;
-        if telegram.len() < 2 {
+        let b = telegram;
+        if b.len() < 2 {
             return Err(ProtocolError::Malformed {
                 expected_len: 2,
-                got_len: telegram.len(),
+                got_len: b.len(),
             });
         }
-        let (ty, code) = (telegram[0], telegram[1]);
-        let family = ty & !NO_REPLY_FLAG;
-        let reply_wanted = ty & NO_REPLY_FLAG == 0;
-        let system = code >= 0x80;
-        if family != if system { TYPE_SYSTEM } else { TYPE_DIRECT } {
-            return Err(ProtocolError::UnknownCommand {
-                command_type: ty,
-                opcode: code,
-            });
-        }
-        let b = telegram;
-        let need = |n: usize| -> Result<(), ProtocolError> {
-            if b.len() == n {
-                Ok(())
-            } else {
-                Err(ProtocolError::Malformed {
-                    expected_len: n,
-                    got_len: b.len(),
-                })
-            }
+        let (ty, code) = (b[0], b[1]);
+        let unknown = || ProtocolError::UnknownCommand {
+            command_type: ty,
+            opcode: code,
         };
+        let spec = request_spec(b).filter(|s| s.decoded).ok_or_else(unknown)?;
+        spec.request.check(b)?;
+        let reply_wanted = ty & NO_REPLY_FLAG == 0;
         let name = |from: usize| name_at(&b[from..from + FILENAME_FIELD_LEN]);
         let cmd = match code {
-            op::START_PROGRAM => {
-                need(22)?;
-                Command::StartProgram { name: name(2) }
-            }
-            op::STOP_PROGRAM => {
-                need(2)?;
-                Command::StopProgram
-            }
-            op::PLAY_SOUND_FILE => {
-                need(23)?;
-                Command::PlaySoundFile {
-                    looping: b[2] != 0,
-                    name: name(3),
-                }
-            }
-            op::PLAY_TONE => {
-                need(6)?;
-                Command::PlayTone {
-                    frequency_hz: u16_at(b, 2),
-                    duration_ms: u16_at(b, 4),
-                }
-            }
-            op::SET_OUTPUT_STATE => {
-                need(12)?;
-                Command::SetOutputState(OutputSettings {
-                    port: b[2],
-                    power_pct: b[3] as i8,
-                    mode: OutputMode(b[4]),
-                    regulation_mode: RegulationMode::from_byte(b[5]),
-                    turn_ratio_pct: b[6] as i8,
-                    run_state: RunState::from_byte(b[7]),
-                    tacho_limit_deg: u32_at(b, 8),
-                })
-            }
-            op::SET_INPUT_MODE => {
-                need(5)?;
-                Command::SetInputMode {
-                    port: b[2],
-                    sensor_type: SensorType::from_byte(b[3]),
-                    sensor_mode: SensorMode::from_byte(b[4]),
-                    slope: b[4] & 0x1F,
-                }
-            }
-            op::GET_OUTPUT_STATE => {
-                need(3)?;
-                Command::GetOutputState { port: b[2] }
-            }
-            op::GET_INPUT_VALUES => {
-                need(3)?;
-                Command::GetInputValues { port: b[2] }
-            }
-            op::RESET_INPUT_SCALED_VALUE => {
-                need(3)?;
-                Command::ResetInputScaledValue { port: b[2] }
-            }
+            op::START_PROGRAM => Command::StartProgram { name: name(2) },
+            op::STOP_PROGRAM => Command::StopProgram,
+            op::PLAY_SOUND_FILE => Command::PlaySoundFile {
+                looping: b[2] != 0,
+                name: name(3),
+            },
+            op::PLAY_TONE => Command::PlayTone {
+                frequency_hz: u16_at(b, 2),
+                duration_ms: u16_at(b, 4),
+            },
+            op::SET_OUTPUT_STATE => Command::SetOutputState(OutputSettings {
+                port: b[2],
+                power_pct: b[3] as i8,
+                mode: OutputMode(b[4]),
+                regulation_mode: RegulationMode::from_byte(b[5]),
+                turn_ratio_pct: b[6] as i8,
+                run_state: RunState::from_byte(b[7]),
+                tacho_limit_deg: u32_at(b, 8),
+            }),
+            op::SET_INPUT_MODE => Command::SetInputMode {
+                port: b[2],
+                sensor_type: SensorType::from_byte(b[3]),
+                sensor_mode: SensorMode::from_byte(b[4]),
+                slope: b[4] & 0x1F,
+            },
+            op::GET_OUTPUT_STATE => Command::GetOutputState { port: b[2] },
+            op::GET_INPUT_VALUES => Command::GetInputValues { port: b[2] },
+            op::RESET_INPUT_SCALED_VALUE => Command::ResetInputScaledValue { port: b[2] },
             op::MESSAGE_WRITE => {
-                let size = usize::from(*b.get(3).unwrap_or(&0));
-                need(4 + size)?;
-                if size == 0 || b[b.len() - 1] != 0 {
+                let size = usize::from(b[3]);
+                if size == 0 || size > MAX_MESSAGE_LEN + 1 || b[3 + size] != 0 {
                     return Err(bad_arg(
                         "message",
                         format!("{size} bytes"),
-                        "must end with a NUL byte counted in its size",
+                        "must be 1..=59 bytes ending with a NUL byte counted in its size",
                     ));
                 }
                 Command::MessageWrite {
                     inbox: b[2],
-                    message: b[4..b.len() - 1].to_vec(),
+                    message: b[4..3 + size].to_vec(),
                 }
             }
-            op::RESET_MOTOR_POSITION => {
-                need(4)?;
-                Command::ResetMotorPosition {
-                    port: b[2],
-                    relative: b[3] != 0,
-                }
-            }
-            op::GET_BATTERY_LEVEL => {
-                need(2)?;
-                Command::GetBatteryLevel
-            }
-            op::STOP_SOUND_PLAYBACK => {
-                need(2)?;
-                Command::StopSoundPlayback
-            }
-            op::KEEP_ALIVE => {
-                need(2)?;
-                Command::KeepAlive
-            }
-            op::LS_GET_STATUS => {
-                need(3)?;
-                Command::LsGetStatus { port: b[2] }
-            }
-            op::LS_WRITE => {
-                let tx_len = usize::from(*b.get(3).unwrap_or(&0));
-                need(5 + tx_len)?;
-                Command::LsWrite {
-                    port: b[2],
-                    tx: b[5..].to_vec(),
-                    rx_len: b[4],
-                }
-            }
-            op::LS_READ => {
-                need(3)?;
-                Command::LsRead { port: b[2] }
-            }
-            op::GET_CURRENT_PROGRAM_NAME => {
-                need(2)?;
-                Command::GetCurrentProgramName
-            }
-            op::MESSAGE_READ => {
-                need(5)?;
-                Command::MessageRead {
-                    remote_inbox: b[2],
-                    local_inbox: b[3],
-                    remove: b[4] != 0,
-                }
-            }
-            op::OPEN_READ => {
-                need(22)?;
-                Command::OpenRead { name: name(2) }
-            }
-            op::OPEN_WRITE => {
-                need(26)?;
-                Command::OpenWrite {
-                    name: name(2),
-                    size_bytes: u32_at(b, 22),
-                }
-            }
-            op::READ => {
-                need(5)?;
-                Command::Read {
-                    handle: b[2],
-                    count: u16_at(b, 3),
-                }
-            }
-            op::WRITE => {
-                if b.len() < 4 {
-                    return Err(ProtocolError::Malformed {
-                        expected_len: 4,
-                        got_len: b.len(),
-                    });
-                }
-                Command::Write {
-                    handle: b[2],
-                    data: b[3..].to_vec(),
-                }
-            }
-            op::CLOSE => {
-                need(3)?;
-                Command::Close { handle: b[2] }
-            }
-            op::DELETE => {
-                need(22)?;
-                Command::Delete { name: name(2) }
-            }
-            op::FIND_FIRST => {
-                need(22)?;
-                Command::FindFirst { pattern: name(2) }
-            }
-            op::FIND_NEXT => {
-                need(3)?;
-                Command::FindNext { handle: b[2] }
-            }
-            op::GET_FIRMWARE_VERSION => {
-                need(2)?;
-                Command::GetFirmwareVersion
-            }
-            op::OPEN_WRITE_LINEAR => {
-                need(26)?;
-                Command::OpenWriteLinear {
-                    name: name(2),
-                    size_bytes: u32_at(b, 22),
-                }
-            }
-            op::OPEN_WRITE_DATA => {
-                need(26)?;
-                Command::OpenWriteData {
-                    name: name(2),
-                    size_bytes: u32_at(b, 22),
-                }
-            }
-            op::OPEN_APPEND_DATA => {
-                need(22)?;
-                Command::OpenAppendData { name: name(2) }
-            }
-            op::SET_BRICK_NAME => {
-                // nxtbal sends a 16-byte field; nxt-python sends 15 bytes. Accept both.
-                if b.len() != 2 + BRICK_NAME_FIELD_LEN && b.len() != 1 + BRICK_NAME_FIELD_LEN {
-                    return Err(ProtocolError::Malformed {
-                        expected_len: 2 + BRICK_NAME_FIELD_LEN,
-                        got_len: b.len(),
-                    });
-                }
-                Command::SetBrickName {
-                    name: name_at(&b[2..]),
-                }
-            }
-            op::GET_BT_ADDRESS => {
-                need(2)?;
-                Command::GetBtAddress
-            }
-            op::GET_DEVICE_INFO => {
-                need(2)?;
-                Command::GetDeviceInfo
-            }
-            op::DELETE_USER_FLASH => {
-                need(2)?;
-                Command::DeleteUserFlash
-            }
-            _ => {
-                return Err(ProtocolError::UnknownCommand {
-                    command_type: ty,
-                    opcode: code,
-                })
-            }
+            op::RESET_MOTOR_POSITION => Command::ResetMotorPosition {
+                port: b[2],
+                relative: b[3] != 0,
+            },
+            op::GET_BATTERY_LEVEL => Command::GetBatteryLevel,
+            op::STOP_SOUND_PLAYBACK => Command::StopSoundPlayback,
+            op::KEEP_ALIVE => Command::KeepAlive,
+            op::LS_GET_STATUS => Command::LsGetStatus { port: b[2] },
+            op::LS_WRITE => Command::LsWrite {
+                port: b[2],
+                tx: b[5..5 + usize::from(b[3])].to_vec(),
+                rx_len: b[4],
+            },
+            op::LS_READ => Command::LsRead { port: b[2] },
+            op::GET_CURRENT_PROGRAM_NAME => Command::GetCurrentProgramName,
+            op::MESSAGE_READ => Command::MessageRead {
+                remote_inbox: b[2],
+                local_inbox: b[3],
+                remove: b[4] != 0,
+            },
+            op::OPEN_READ => Command::OpenRead { name: name(2) },
+            op::OPEN_WRITE => Command::OpenWrite {
+                name: name(2),
+                size_bytes: u32_at(b, 22),
+            },
+            op::READ => Command::Read {
+                handle: b[2],
+                count: u16_at(b, 3),
+            },
+            op::WRITE => Command::Write {
+                handle: b[2],
+                data: b[3..].to_vec(),
+            },
+            op::CLOSE => Command::Close { handle: b[2] },
+            op::DELETE => Command::Delete { name: name(2) },
+            op::FIND_FIRST => Command::FindFirst { pattern: name(2) },
+            op::FIND_NEXT => Command::FindNext { handle: b[2] },
+            op::GET_FIRMWARE_VERSION => Command::GetFirmwareVersion,
+            op::OPEN_WRITE_LINEAR => Command::OpenWriteLinear {
+                name: name(2),
+                size_bytes: u32_at(b, 22),
+            },
+            op::OPEN_WRITE_DATA => Command::OpenWriteData {
+                name: name(2),
+                size_bytes: u32_at(b, 22),
+            },
+            op::OPEN_APPEND_DATA => Command::OpenAppendData { name: name(2) },
+            // nxtbal sends a 16-byte field, nxt-python 15 bytes; the firmware reads up to 16.
+            op::SET_BRICK_NAME => Command::SetBrickName {
+                name: name_at(&b[2..b.len().min(2 + BRICK_NAME_FIELD_LEN)]),
+            },
+            op::GET_BT_ADDRESS => Command::GetBtAddress,
+            op::GET_DEVICE_INFO => Command::GetDeviceInfo,
+            op::DELETE_USER_FLASH => Command::DeleteUserFlash,
+            _ => return Err(unknown()),
         };
-        // The same argument rules as for sending (ports, ranges, names).
-        cmd.encode(reply_wanted)?;
         Ok((cmd, reply_wanted))
     }
 }
@@ -1278,74 +1371,25 @@ pub fn wants_reply(telegram: &[u8]) -> bool {
 /// direct command, the opcode is unknown, or too few bytes are there to tell (MESSAGE WRITE and LS
 /// WRITE carry their length in byte 3).
 pub fn direct_request_len(bytes: &[u8]) -> Option<usize> {
-    let ty = *bytes.first()?;
-    if ty & !NO_REPLY_FLAG != TYPE_DIRECT {
+    let spec = request_spec(bytes)?;
+    if spec.family != Family::Direct {
         return None;
     }
-    use opcode as op;
-    let len = match *bytes.get(1)? {
-        op::START_PROGRAM => 22,
-        op::STOP_PROGRAM => 2,
-        op::PLAY_SOUND_FILE => 23,
-        op::PLAY_TONE => 6,
-        op::SET_OUTPUT_STATE => 12,
-        op::SET_INPUT_MODE => 5,
-        op::GET_OUTPUT_STATE
-        | op::GET_INPUT_VALUES
-        | op::RESET_INPUT_SCALED_VALUE
-        | op::LS_GET_STATUS
-        | op::LS_READ => 3,
-        op::RESET_MOTOR_POSITION => 4,
-        op::GET_BATTERY_LEVEL
-        | op::STOP_SOUND_PLAYBACK
-        | op::KEEP_ALIVE
-        | op::GET_CURRENT_PROGRAM_NAME => 2,
-        op::MESSAGE_WRITE => 4 + usize::from(*bytes.get(3)?),
-        op::LS_WRITE => 5 + usize::from(*bytes.get(3)?),
-        op::MESSAGE_READ => 5,
-        _ => return None,
-    };
-    Some(len)
+    spec.request.len_of(bytes)
 }
 
 // ------------------------------------------------------------------------------------------------
 // Replies
 
-/// The total reply length for an opcode; `None` for READ (variable: 6 + n) and unknown opcodes.
+/// The total reply length for an opcode, from [`COMMANDS`]; `None` for the variable-length
+/// replies (READ: 6 + n) and unknown opcodes.
 pub fn expected_reply_len(opcode: u8) -> Option<usize> {
-    use crate::nxt::protocol::opcode as op;
-    Some(match opcode {
-        op::START_PROGRAM
-        | op::STOP_PROGRAM
-        | op::PLAY_SOUND_FILE
-        | op::PLAY_TONE
-        | op::SET_OUTPUT_STATE
-        | op::SET_INPUT_MODE
-        | op::RESET_INPUT_SCALED_VALUE
-        | op::MESSAGE_WRITE
-        | op::RESET_MOTOR_POSITION
-        | op::STOP_SOUND_PLAYBACK
-        | op::LS_WRITE
-        | op::SET_BRICK_NAME
-        | op::DELETE_USER_FLASH => 3,
-        op::GET_OUTPUT_STATE => 25,
-        op::GET_INPUT_VALUES => 16,
-        op::GET_BATTERY_LEVEL => 5,
-        op::KEEP_ALIVE => 7,
-        op::LS_GET_STATUS => 4,
-        op::LS_READ => 20,
-        op::GET_CURRENT_PROGRAM_NAME => 23,
-        op::MESSAGE_READ => 64,
-        op::OPEN_READ | op::OPEN_APPEND_DATA => 8,
-        op::OPEN_WRITE | op::OPEN_WRITE_LINEAR | op::OPEN_WRITE_DATA | op::CLOSE => 4,
-        op::WRITE => 6,
-        op::DELETE => 23,
-        op::FIND_FIRST | op::FIND_NEXT => 28,
-        op::GET_FIRMWARE_VERSION => 7,
-        op::GET_BT_ADDRESS => 10,
-        op::GET_DEVICE_INFO => 33,
-        _ => return None,
-    })
+    reply_spec(opcode)?.reply_len()
+}
+
+/// The row of the command a reply answers: opcodes are unique across the two families.
+fn reply_spec(opcode: u8) -> Option<&'static CommandSpec> {
+    COMMANDS.iter().find(|c| c.opcode == opcode)
 }
 
 /// Minimum length of a READ reply (its header: type, opcode, status, handle, count).
@@ -1366,7 +1410,10 @@ pub const READ_REPLY_HEADER_LEN: usize = 6;
 /// );
 /// ```
 pub fn check_reply(opcode: u8, reply: &[u8]) -> Result<&[u8], ProtocolError> {
-    let expected = expected_reply_len(opcode).unwrap_or(READ_REPLY_HEADER_LEN);
+    // An opcode the table does not know is held to READ's header, the shortest open reply.
+    let layout =
+        reply_spec(opcode).map_or(ReplyLayout::AtLeast(READ_REPLY_HEADER_LEN - 3), |s| s.reply);
+    let expected = 3 + layout.min_payload();
     if reply.len() < 3 {
         return Err(ProtocolError::Malformed {
             expected_len: expected,
@@ -1385,9 +1432,9 @@ pub fn check_reply(opcode: u8, reply: &[u8]) -> Result<&[u8], ProtocolError> {
     if reply[2] != 0 {
         return Err(ProtocolError::Status(BrickStatus::from_byte(reply[2])));
     }
-    let length_ok = match expected_reply_len(opcode) {
-        Some(n) => reply.len() == n,
-        None => reply.len() >= READ_REPLY_HEADER_LEN,
+    let length_ok = match layout {
+        ReplyLayout::Fixed(_) => reply.len() == expected,
+        ReplyLayout::AtLeast(_) => reply.len() >= expected,
     };
     if !length_ok {
         return Err(ProtocolError::Malformed {
@@ -1396,6 +1443,24 @@ pub fn check_reply(opcode: u8, reply: &[u8]) -> Result<&[u8], ProtocolError> {
         });
     }
     Ok(reply)
+}
+
+/// A reply: the opcode it answers, the status and the payload after them.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Reply {
+    /// The opcode of the request it answers.
+    pub opcode: u8,
+    /// The status.
+    pub status: BrickStatus,
+    /// The bytes after the status.
+    pub payload: Vec<u8>,
+}
+
+impl Reply {
+    /// The reply telegram, `02 <opcode> <status> <payload…>`.
+    pub fn to_telegram(&self) -> Vec<u8> {
+        reply_telegram(self.opcode, self.status, &self.payload)
+    }
 }
 
 /// Builds a reply telegram `02 <opcode> <status> <payload…>` (for virtual bricks and tests).

@@ -49,35 +49,16 @@ pub fn hex(bytes: &[u8]) -> String {
         .join(" ")
 }
 
-/// The name of a request's command, e.g. `GET BATTERY LEVEL`, from the protocol's decoder: the
-/// decoded command's variant name in capitals, as the protocol reference writes it.
+/// The name of a request's command, e.g. `GET BATTERY LEVEL`: the command table's name for what
+/// the protocol's decoder reads, as the protocol reference writes it.
 pub fn request_name(telegram: &[u8]) -> String {
     match Command::decode_request(telegram) {
-        Ok((command, _)) => {
-            let debug = format!("{command:?}");
-            let variant = debug
-                .split(|c: char| !c.is_ascii_alphanumeric())
-                .next()
-                .unwrap_or_default();
-            words_in_capitals(variant)
-        }
+        Ok((command, _)) => command.spec().name.to_string(),
         Err(e) => match telegram.get(1) {
             Some(op) => format!("opcode 0x{op:02x} (not decoded: {e})"),
             None => format!("(not decoded: {e})"),
         },
     }
-}
-
-/// `GetBatteryLevel` -> `GET BATTERY LEVEL`.
-fn words_in_capitals(camel: &str) -> String {
-    let mut out = String::new();
-    for (i, c) in camel.chars().enumerate() {
-        if c.is_ascii_uppercase() && i > 0 {
-            out.push(' ');
-        }
-        out.push(c.to_ascii_uppercase());
-    }
-    out
 }
 
 impl<W: Write + Send> Transport for Traced<W> {
@@ -195,6 +176,8 @@ mod tests {
         t.extend(b"a.rxe\0\0\0\0\0\0\0\0\0\0\0\0\0\0\0");
         assert_eq!(request_name(&t), "OPEN READ");
         assert!(request_name(&[0x00, 0x7e]).starts_with("opcode 0x7e"));
-        assert_eq!(words_in_capitals("SetOutputState"), "SET OUTPUT STATE");
+        // SET OUTPUT STATE (0x00 0x04, 12 bytes): port A coasting.
+        let coast = [0x80, 0x04, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0];
+        assert_eq!(request_name(&coast), "SET OUTPUT STATE");
     }
 }

@@ -18,6 +18,11 @@ use crate::model::gyro::{Gyro, GyroParams};
 use crate::model::motor::{DcMotorParams, Drive, MotorModel, MotorParams};
 use crate::model::nxtway::NxtwayParams;
 use crate::nxt::clock::Clock;
+use crate::nxt::protocol::{
+    opcode, request_spec, BrickStatus, Command, Family, OutputSettings, ProtocolError, Reply,
+    ALL_OUTPUTS, BRICK_NAME_FIELD_LEN, FILENAME_FIELD_LEN, MAILBOX_COUNT, MAX_LS_LEN,
+    NO_REPLY_FLAG,
+};
 use crate::nxt::transport::{Transport, TransportError};
 use crate::vm::rxe::Program;
 use crate::vm::{Fault, Status as VmStatus, Vm, VmSettings};
@@ -28,32 +33,34 @@ use std::collections::VecDeque;
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
-/// Status codes the firmware answers with (see the protocol reference §4).
+/// Status codes the firmware answers with, as bytes for the devices' code: names for rows of
+/// [`BrickStatus`], the one status table (the protocol reference §4).
 pub mod status {
+    use crate::nxt::protocol::BrickStatus;
     /// Success.
-    pub const OK: u8 = 0x00;
+    pub const OK: u8 = BrickStatus::Success.code();
     /// Pending communication transaction in progress.
-    pub const PENDING: u8 = 0x20;
+    pub const PENDING: u8 = BrickStatus::Pending.code();
     /// Specified mailbox queue is empty.
-    pub const MAILBOX_EMPTY: u8 = 0x40;
+    pub const MAILBOX_EMPTY: u8 = BrickStatus::EmptyMailbox.code();
     /// Undefined error (also "not allowed over this link").
-    pub const UNDEFINED: u8 = 0x8A;
+    pub const UNDEFINED: u8 = BrickStatus::UndefinedError.code();
     /// Unknown command opcode.
-    pub const UNKNOWN_COMMAND: u8 = 0xBE;
+    pub const UNKNOWN_COMMAND: u8 = BrickStatus::UnknownCommand.code();
     /// Insane packet.
-    pub const BAD_PACKET: u8 = 0xBF;
+    pub const BAD_PACKET: u8 = BrickStatus::InsanePacket.code();
     /// Data contains out-of-range values.
-    pub const ILLEGAL_VALUE: u8 = 0xC0;
+    pub const ILLEGAL_VALUE: u8 = BrickStatus::IllegalValue.code();
     /// Communication bus error.
-    pub const BUS_ERROR: u8 = 0xDD;
+    pub const BUS_ERROR: u8 = BrickStatus::CommBusError.code();
     /// Channel not configured or busy.
-    pub const CHANNEL_NOT_READY: u8 = 0xE0;
+    pub const CHANNEL_NOT_READY: u8 = BrickStatus::ChannelNotReady.code();
     /// No active program.
-    pub const NO_PROGRAM: u8 = 0xEC;
+    pub const NO_PROGRAM: u8 = BrickStatus::NoActiveProgram.code();
     /// Illegal size specified.
-    pub const INVALID_SIZE: u8 = 0xED;
+    pub const INVALID_SIZE: u8 = BrickStatus::IllegalSize.code();
     /// Illegal mailbox queue ID.
-    pub const INVALID_QUEUE: u8 = 0xEE;
+    pub const INVALID_QUEUE: u8 = BrickStatus::IllegalMailbox.code();
 }
 
 /// What moves the sensors: the robot's body. The default, [`Resting`], is a robot held still.
@@ -158,74 +165,11 @@ impl std::fmt::Debug for Firmware {
     }
 }
 
-fn le_u16(b: &[u8], at: usize) -> u16 {
-    u16::from_le_bytes([b[at], b[at + 1]])
-}
-
-fn le_u32(b: &[u8], at: usize) -> u32 {
-    u32::from_le_bytes([b[at], b[at + 1], b[at + 2], b[at + 3]])
-}
-
-/// A 20-byte NUL-padded name field as text (up to the first NUL); `None` if not ASCII.
-fn name_field(b: &[u8]) -> Option<String> {
-    let end = b.iter().position(|c| *c == 0).unwrap_or(b.len());
-    let s = &b[..end];
-    s.is_ascii()
-        .then(|| String::from_utf8_lossy(s).into_owned())
-}
-
 fn put_name(out: &mut Vec<u8>, name: &str, width: usize) {
     let mut field = vec![0u8; width];
     let n = name.len().min(width - 1);
     field[..n].copy_from_slice(&name.as_bytes()[..n]);
     out.extend_from_slice(&field);
-}
-
-/// The firmware's fixed reply payload length for an opcode (after `02 op status`), where fixed.
-pub(crate) fn reply_payload_len(system: bool, op: u8) -> usize {
-    match (system, op) {
-        (false, 0x06) => 22,
-        (false, 0x07) => 13,
-        (false, 0x0B) => 2,
-        (false, 0x0D) => 4,
-        (false, 0x0E) => 1,
-        (false, 0x10) => 17,
-        (false, 0x11) => 20,
-        (false, 0x13) => 61,
-        (true, 0x80) | (true, 0x8C) => 5,
-        (true, 0x81) | (true, 0x84) | (true, 0x89) | (true, 0x8B) | (true, 0x8D) => 1,
-        (true, 0x82) => 3,
-        (true, 0x83) => 3,
-        (true, 0x85) => 20,
-        (true, 0x86) | (true, 0x87) => 25,
-        (true, 0x88) => 4,
-        (true, 0x97) => 4,
-        (true, 0x9A) => 7,
-        (true, 0x9B) => 30,
-        _ => 0,
-    }
-}
-
-/// The shortest request each opcode needs, bytes including type and opcode.
-fn min_request_len(system: bool, op: u8) -> usize {
-    match (system, op) {
-        (false, 0x00) => 22,
-        (false, 0x02) => 23,
-        (false, 0x03) => 6,
-        (false, 0x04) => 12,
-        (false, 0x05) => 5,
-        (false, 0x06..=0x08) | (false, 0x0E) | (false, 0x10) => 3,
-        (false, 0x09) => 4,
-        (false, 0x0A) => 4,
-        (false, 0x0F) => 5,
-        (false, 0x13) => 5,
-        (true, 0x80) | (true, 0x85) | (true, 0x86) | (true, 0x8C) => 22,
-        (true, 0x81) | (true, 0x89) | (true, 0x8B) => 26,
-        (true, 0x82) => 5,
-        (true, 0x83) | (true, 0x84) | (true, 0x87) | (true, 0x8D) => 3,
-        (true, 0x98) => 3,
-        _ => 2,
-    }
 }
 
 /// A failed command: its status, and the payload to send when it is not all zeros.
@@ -562,40 +506,182 @@ impl Firmware {
     /// command, an unknown type byte, or a telegram too short to have an opcode).
     pub fn handle(&mut self, telegram: &[u8]) -> Option<Vec<u8>> {
         let reply = self.respond(telegram)?;
-        (telegram[0] & 0x80 == 0).then_some(reply)
+        (telegram[0] & NO_REPLY_FLAG == 0).then_some(reply)
     }
 
     /// Handles one telegram and returns the reply the firmware would send if one had been
     /// asked for, also for a no-reply telegram (the server needs the handle an OPEN got);
-    /// `None` for an unknown type byte or a telegram too short to have an opcode.
+    /// `None` for an unknown type byte or a telegram too short to have an opcode. The telegram
+    /// is read by the protocol's own decoder ([`Command::decode_fields`]) and carried out by
+    /// [`Firmware::execute`]; what does not decode is answered as the firmware answers it.
     pub fn respond(&mut self, telegram: &[u8]) -> Option<Vec<u8>> {
         if telegram.len() < 2 {
             return None;
         }
-        let (ty, op) = (telegram[0], telegram[1]);
-        let system = match ty & 0x7F {
-            0x00 => false,
-            0x01 => true,
-            _ => return None,
+        Family::of_type_byte(telegram[0])?;
+        let reply = match Command::decode_fields(telegram) {
+            Ok((command, _)) => self.execute(&command),
+            Err(error) => {
+                let result = self.refuse(telegram, &error);
+                let payload = request_spec(telegram).map_or(0, |s| s.reply.min_payload());
+                Firmware::reply(telegram[1], payload, result)
+            }
         };
-        let result = if telegram.len() < min_request_len(system, op) {
-            Err(Fail::from(status::BAD_PACKET))
-        } else if system {
-            self.system(op, telegram)
-        } else {
-            self.direct(op, telegram)
+        Some(reply.to_telegram())
+    }
+
+    /// Carries out one command as the firmware does and returns its reply (which goes back only
+    /// when the telegram asked for one).
+    pub fn execute(&mut self, command: &Command) -> Reply {
+        let spec = command.spec();
+        let result = match command {
+            Command::StartProgram { name } => self.start(name),
+            Command::StopProgram => {
+                if self.program.is_none() {
+                    return Firmware::reply(spec.opcode, 0, Err(status::NO_PROGRAM.into()));
+                }
+                self.end_program(ProgramEnd::Stopped);
+                Ok(vec![])
+            }
+            Command::PlaySoundFile { name, .. } => ascii(name)
+                .and_then(|n| self.flash().contents(n))
+                .map(|_| vec![])
+                .ok_or_else(|| status::ILLEGAL_VALUE.into()),
+            Command::PlayTone {
+                frequency_hz,
+                duration_ms,
+            } => {
+                self.hw_mut().tone(*frequency_hz, *duration_ms);
+                Ok(vec![])
+            }
+            Command::SetOutputState(s) => self.set_output_state(s),
+            Command::SetInputMode {
+                port,
+                sensor_type,
+                sensor_mode,
+                slope,
+            } => self.port_in(*port).map_err(Fail::from).map(|p| {
+                let hw = self.hw_mut();
+                let mode = sensor_mode.to_byte() | slope;
+                hw.inputs[p] = Input::configured(sensor_type.to_byte(), mode, hw.now_s);
+                hw.lowspeed[p] = LowSpeed::default();
+                vec![]
+            }),
+            Command::GetOutputState { port } => self.output_state(*port),
+            Command::GetInputValues { port } => self.input_values(*port),
+            Command::ResetInputScaledValue { port } => {
+                self.port_in(*port).map(|_| vec![]).map_err(Fail::from)
+            }
+            Command::MessageWrite { inbox, message } => {
+                self.message_write_allowed(*inbox).map(|()| {
+                    let q = &mut self.mailboxes_mut()[usize::from(*inbox)];
+                    if q.len() == 5 {
+                        q.pop_front();
+                    }
+                    // The mailbox keeps the message with its NUL, as the telegram carried it.
+                    q.push_back([&message[..], &[0]].concat());
+                    vec![]
+                })
+            }
+            Command::ResetMotorPosition { port, relative } => {
+                self.port_out(*port).map_err(Fail::from).map(|p| {
+                    let o = &mut self.hw_mut().outputs[p];
+                    if *relative {
+                        o.block_zero_deg = o.published_deg;
+                    } else {
+                        o.rotation_zero_deg = o.published_deg;
+                    }
+                    vec![]
+                })
+            }
+            Command::GetBatteryLevel => Ok(self.battery_mv().to_le_bytes().to_vec()),
+            Command::StopSoundPlayback => Ok(vec![]),
+            Command::KeepAlive => Ok(600_000u32.to_le_bytes().to_vec()),
+            Command::LsGetStatus { port } => {
+                self.port_in(*port)
+                    .map_err(Fail::from)
+                    .and_then(|p| match self.hw().ls_status(p) {
+                        Ok(n) => Ok(vec![n]),
+                        Err(st) => Firmware::with_status(st, vec![0]),
+                    })
+            }
+            Command::LsWrite { port, tx, rx_len } => self
+                .ls_write_allowed(*port, tx.len(), usize::from(*rx_len))
+                .and_then(|p| {
+                    self.hw_mut().ls_start(p, tx, usize::from(*rx_len))?;
+                    Ok(vec![])
+                }),
+            Command::LsRead { port } => self.port_in(*port).map_err(Fail::from).and_then(|p| {
+                match self.hw_mut().ls_take(p) {
+                    Ok(data) => {
+                        let mut v = vec![data.len() as u8];
+                        v.extend_from_slice(&data);
+                        v.resize(17, 0);
+                        Ok(v)
+                    }
+                    Err(st) => Firmware::with_status(st, vec![0; 17]),
+                }
+            }),
+            Command::GetCurrentProgramName => match self.program() {
+                Some(name) => {
+                    let mut v = Vec::new();
+                    put_name(&mut v, name, FILENAME_FIELD_LEN);
+                    Ok(v)
+                }
+                None => Err(status::NO_PROGRAM.into()),
+            },
+            Command::MessageRead {
+                remote_inbox,
+                local_inbox,
+                remove,
+            } => self.message_read(*remote_inbox, *local_inbox, *remove),
+            _ => self.system(command),
         };
+        Firmware::reply(spec.opcode, spec.reply.min_payload(), result)
+    }
+
+    /// The reply to `opcode` for what a command gave: an error's payload, unless it carries its
+    /// own, is zero-filled to the command's normal length (`error_payload` bytes), as the
+    /// firmware does.
+    fn reply(opcode: u8, error_payload: usize, result: Result<Vec<u8>, Fail>) -> Reply {
         let (status, payload) = match result {
             Ok(p) => (status::OK, p),
-            // Firmware answers errors with the payload zero-filled to its normal length.
-            Err(Fail { status, payload }) => (
-                status,
-                payload.unwrap_or_else(|| vec![0; reply_payload_len(system, op)]),
-            ),
+            Err(Fail { status, payload }) => {
+                (status, payload.unwrap_or_else(|| vec![0; error_payload]))
+            }
         };
-        let mut reply = vec![0x02, op, status];
-        reply.extend_from_slice(&payload);
-        Some(reply)
+        Reply {
+            opcode,
+            status: BrickStatus::from_byte(status),
+            payload,
+        }
+    }
+
+    /// The firmware's answer to a telegram the decoder refused, in the firmware's order: an
+    /// opcode it does not implement is "unknown command" (BOOT, off USB, "undefined error"); a
+    /// MESSAGE WRITE or LS WRITE whose body is short or wrong first gets the checks that come
+    /// before the body's; any other short telegram is an "insane packet".
+    fn refuse(&mut self, t: &[u8], error: &ProtocolError) -> Result<Vec<u8>, Fail> {
+        let row = request_spec(t).map(|s| (s.family, s.opcode));
+        if let ProtocolError::UnknownCommand { .. } = error {
+            return match row {
+                Some((Family::System, opcode::BOOT)) => {
+                    Firmware::with_status(status::UNDEFINED, vec![0; 4])
+                }
+                _ => Err(status::UNKNOWN_COMMAND.into()),
+            };
+        }
+        match row {
+            Some((Family::Direct, opcode::MESSAGE_WRITE)) if t.len() >= 4 => {
+                self.message_write_allowed(t[2])?;
+                Err(status::ILLEGAL_VALUE.into())
+            }
+            Some((Family::Direct, opcode::LS_WRITE)) if t.len() >= 5 => {
+                self.ls_write_allowed(t[2], usize::from(t[3]), usize::from(t[4]))?;
+                Err(status::BAD_PACKET.into())
+            }
+            _ => Err(status::BAD_PACKET.into()),
+        }
     }
 
     /// An error status whose reply still carries a payload (e.g. LS GET STATUS's byte count).
@@ -622,242 +708,162 @@ impl Firmware {
         }
     }
 
-    fn direct(&mut self, op: u8, t: &[u8]) -> Result<Vec<u8>, Fail> {
-        match op {
-            0x00 => {
-                let name = name_field(&t[2..22]).ok_or(status::ILLEGAL_VALUE)?;
-                let Some(bytes) = self.flash().contents(&name) else {
-                    return Err(status::ILLEGAL_VALUE.into());
-                };
-                // The firmware replies as soon as the file exists; its UI then loads the
-                // program, or shows "File error!" and runs nothing.
-                match Program::load(bytes) {
-                    Ok(program) => {
-                        self.mailboxes.iter_mut().for_each(VecDeque::clear);
-                        self.start_program(name, program);
-                    }
-                    Err(e) => {
-                        if self.program.is_some() {
-                            self.end_program(ProgramEnd::Stopped);
-                        }
-                        let now = self.now_s();
-                        self.last_outcome = Some(ProgramOutcome {
-                            name,
-                            started_at_s: now,
-                            ended_at_s: now,
-                            end: ProgramEnd::NotLoaded(e.to_string()),
-                        });
-                    }
+    /// START PROGRAM: the firmware replies as soon as the file exists; its UI then loads the
+    /// program, or shows "File error!" and runs nothing.
+    fn start(&mut self, name: &str) -> Result<Vec<u8>, Fail> {
+        let Some(bytes) = ascii(name).and_then(|n| self.flash().contents(n)) else {
+            return Err(status::ILLEGAL_VALUE.into());
+        };
+        let name = name.to_string();
+        match Program::load(bytes) {
+            Ok(program) => {
+                self.mailboxes.iter_mut().for_each(VecDeque::clear);
+                self.start_program(name, program);
+            }
+            Err(e) => {
+                if self.program.is_some() {
+                    self.end_program(ProgramEnd::Stopped);
                 }
-                Ok(vec![])
+                let now = self.now_s();
+                self.last_outcome = Some(ProgramOutcome {
+                    name,
+                    started_at_s: now,
+                    ended_at_s: now,
+                    end: ProgramEnd::NotLoaded(e.to_string()),
+                });
             }
-            0x01 => {
-                if self.program.is_none() {
-                    return Err(status::NO_PROGRAM.into());
-                }
-                self.end_program(ProgramEnd::Stopped);
-                Ok(vec![])
-            }
-            0x02 => {
-                let name = name_field(&t[3..23]).ok_or(status::ILLEGAL_VALUE)?;
-                self.flash().contents(&name).ok_or(status::ILLEGAL_VALUE)?;
-                Ok(vec![])
-            }
-            0x03 => {
-                self.hw_mut().tone(le_u16(t, 2), le_u16(t, 4));
-                Ok(vec![])
-            }
-            0x04 => {
-                let ports: Vec<usize> = if t[2] == 0xFF {
-                    vec![0, 1, 2]
-                } else {
-                    vec![self.port_out(t[2])?]
-                };
-                for p in ports {
-                    let o = &mut self.hw_mut().outputs[p];
-                    o.power = (t[3] as i8).clamp(-100, 100);
-                    o.mode = t[4];
-                    o.regulation_mode = t[5];
-                    o.turn_ratio = t[6] as i8;
-                    o.run_state = t[7];
-                    o.tacho_limit = le_u32(t, 8);
-                    // The firmware's SET OUTPUT STATE asks the output module for all three.
-                    o.update_flags |= hardware::UPDATE_MODE
-                        | hardware::UPDATE_SPEED
-                        | hardware::UPDATE_TACHO_LIMIT;
-                    // A new move restarts the tacho count (NXC's OnFwd resets it the same way).
-                    o.tacho_zero_deg = o.published_deg;
-                }
-                Ok(vec![])
-            }
-            0x05 => {
-                let p = self.port_in(t[2])?;
-                let hw = self.hw_mut();
-                hw.inputs[p] = Input::configured(t[3], t[4], hw.now_s);
-                hw.lowspeed[p] = LowSpeed::default();
-                Ok(vec![])
-            }
-            0x06 => {
-                let p = self.port_out(t[2])?;
-                let o = &self.hw().outputs[p];
-                let mut v = vec![
-                    p as u8,
-                    o.power as u8,
-                    o.mode,
-                    o.regulation_mode,
-                    o.turn_ratio as u8,
-                    o.run_state,
-                ];
-                v.extend_from_slice(&o.tacho_limit.to_le_bytes());
-                v.extend_from_slice(&o.count(o.tacho_zero_deg).to_le_bytes());
-                v.extend_from_slice(&o.count(o.block_zero_deg).to_le_bytes());
-                v.extend_from_slice(&o.count(o.rotation_zero_deg).to_le_bytes());
+        }
+        Ok(vec![])
+    }
+
+    fn set_output_state(&mut self, s: &OutputSettings) -> Result<Vec<u8>, Fail> {
+        let ports: Vec<usize> = if s.port == ALL_OUTPUTS {
+            vec![0, 1, 2]
+        } else {
+            vec![self.port_out(s.port)?]
+        };
+        for p in ports {
+            let o = &mut self.hw_mut().outputs[p];
+            o.power = s.power_pct.clamp(-100, 100);
+            o.mode = s.mode.0;
+            o.regulation_mode = s.regulation_mode.to_byte();
+            o.turn_ratio = s.turn_ratio_pct;
+            o.run_state = s.run_state.to_byte();
+            o.tacho_limit = s.tacho_limit_deg;
+            // The firmware's SET OUTPUT STATE asks the output module for all three.
+            o.update_flags |=
+                hardware::UPDATE_MODE | hardware::UPDATE_SPEED | hardware::UPDATE_TACHO_LIMIT;
+            // A new move restarts the tacho count (NXC's OnFwd resets it the same way).
+            o.tacho_zero_deg = o.published_deg;
+        }
+        Ok(vec![])
+    }
+
+    fn output_state(&self, port: u8) -> Result<Vec<u8>, Fail> {
+        let p = self.port_out(port)?;
+        let o = &self.hw().outputs[p];
+        let mut v = vec![
+            p as u8,
+            o.power as u8,
+            o.mode,
+            o.regulation_mode,
+            o.turn_ratio as u8,
+            o.run_state,
+        ];
+        v.extend_from_slice(&o.tacho_limit.to_le_bytes());
+        v.extend_from_slice(&o.count(o.tacho_zero_deg).to_le_bytes());
+        v.extend_from_slice(&o.count(o.block_zero_deg).to_le_bytes());
+        v.extend_from_slice(&o.count(o.rotation_zero_deg).to_le_bytes());
+        Ok(v)
+    }
+
+    fn input_values(&self, port: u8) -> Result<Vec<u8>, Fail> {
+        let p = self.port_in(port)?;
+        let hw = self.hw();
+        let input = hw.inputs[p];
+        let valid = hw.input_valid(p);
+        let raw = hw.adc[p];
+        let normalized = normalize(input.sensor_type, raw);
+        let scaled = scale(input.mode, normalized);
+        let mut v = vec![p as u8, u8::from(valid), 0, input.sensor_type, input.mode];
+        v.extend_from_slice(&raw.to_le_bytes());
+        v.extend_from_slice(&normalized.to_le_bytes());
+        v.extend_from_slice(&scaled.to_le_bytes());
+        v.extend_from_slice(&(normalized as i16).to_le_bytes());
+        Ok(v)
+    }
+
+    /// MESSAGE WRITE's checks before its message's: a program runs, the mailbox is 0..=19.
+    fn message_write_allowed(&self, inbox: u8) -> Result<(), Fail> {
+        self.program.as_ref().ok_or(status::NO_PROGRAM)?;
+        if inbox >= MAILBOX_COUNT {
+            return Err(status::INVALID_QUEUE.into());
+        }
+        Ok(())
+    }
+
+    fn message_read(&mut self, remote: u8, local: u8, remove: bool) -> Result<Vec<u8>, Fail> {
+        self.program.as_ref().ok_or(status::NO_PROGRAM)?;
+        if remote >= MAILBOX_COUNT {
+            return Err(status::INVALID_QUEUE.into());
+        }
+        let q = &mut self.mailboxes_mut()[usize::from(remote)];
+        let msg = if remove {
+            q.pop_front()
+        } else {
+            q.front().cloned()
+        };
+        match msg {
+            Some(m) => {
+                let mut v = vec![local, m.len() as u8];
+                v.extend_from_slice(&m);
+                v.resize(61, 0);
                 Ok(v)
             }
-            0x07 => {
-                let p = self.port_in(t[2])?;
-                let hw = self.hw();
-                let input = hw.inputs[p];
-                let valid = hw.input_valid(p);
-                let raw = hw.adc[p];
-                let normalized = normalize(input.sensor_type, raw);
-                let scaled = scale(input.mode, normalized);
-                let mut v = vec![p as u8, u8::from(valid), 0, input.sensor_type, input.mode];
-                v.extend_from_slice(&raw.to_le_bytes());
-                v.extend_from_slice(&normalized.to_le_bytes());
-                v.extend_from_slice(&scaled.to_le_bytes());
-                v.extend_from_slice(&(normalized as i16).to_le_bytes());
-                Ok(v)
+            None => {
+                let mut v = vec![local, 0];
+                v.resize(61, 0);
+                Firmware::with_status(status::MAILBOX_EMPTY, v)
             }
-            0x08 => {
-                self.port_in(t[2])?;
-                Ok(vec![])
-            }
-            0x09 => {
-                self.program.as_ref().ok_or(status::NO_PROGRAM)?;
-                let (inbox, size) = (t[2] as usize, t[3] as usize);
-                if inbox >= 20 {
-                    return Err(status::INVALID_QUEUE.into());
-                }
-                if !(1..=59).contains(&size) || t.len() < 4 + size || t[3 + size] != 0 {
-                    return Err(status::ILLEGAL_VALUE.into());
-                }
-                let q = &mut self.mailboxes_mut()[inbox];
-                if q.len() == 5 {
-                    q.pop_front();
-                }
-                q.push_back(t[4..4 + size].to_vec());
-                Ok(vec![])
-            }
-            0x0A => {
-                let p = self.port_out(t[2])?;
-                let o = &mut self.hw_mut().outputs[p];
-                if t[3] != 0 {
-                    o.block_zero_deg = o.published_deg;
-                } else {
-                    o.rotation_zero_deg = o.published_deg;
-                }
-                Ok(vec![])
-            }
-            0x0B => Ok(self.battery_mv().to_le_bytes().to_vec()),
-            0x0C => Ok(vec![]),
-            0x0D => Ok(600_000u32.to_le_bytes().to_vec()),
-            0x0E => {
-                let p = self.port_in(t[2])?;
-                match self.hw().ls_status(p) {
-                    Ok(n) => Ok(vec![n]),
-                    Err(st) => Firmware::with_status(st, vec![0]),
-                }
-            }
-            0x0F => {
-                let p = self.port_in(t[2])?;
-                let (tx_len, rx_len) = (t[3] as usize, t[4] as usize);
-                self.hw().lowspeed_port(p)?;
-                if tx_len > 16 || rx_len > 16 {
-                    return Err(status::INVALID_SIZE.into());
-                }
-                if t.len() < 5 + tx_len {
-                    return Err(status::BAD_PACKET.into());
-                }
-                self.hw_mut().ls_start(p, &t[5..5 + tx_len], rx_len)?;
-                Ok(vec![])
-            }
-            0x10 => {
-                let p = self.port_in(t[2])?;
-                match self.hw_mut().ls_take(p) {
-                    Ok(data) => {
-                        let mut v = vec![data.len() as u8];
-                        v.extend_from_slice(&data);
-                        v.resize(17, 0);
-                        Ok(v)
-                    }
-                    Err(st) => Firmware::with_status(st, vec![0; 17]),
-                }
-            }
-            0x11 => match self.program() {
-                Some(name) => {
-                    let mut v = Vec::new();
-                    put_name(&mut v, name, 20);
-                    Ok(v)
-                }
-                None => Err(status::NO_PROGRAM.into()),
-            },
-            0x13 => {
-                let (remote, local, remove) = (t[2] as usize, t[3], t[4] != 0);
-                self.program.as_ref().ok_or(status::NO_PROGRAM)?;
-                if remote >= 20 {
-                    return Err(status::INVALID_QUEUE.into());
-                }
-                let q = &mut self.mailboxes_mut()[remote];
-                let msg = if remove {
-                    q.pop_front()
-                } else {
-                    q.front().cloned()
-                };
-                match msg {
-                    Some(m) => {
-                        let mut v = vec![local, m.len() as u8];
-                        v.extend_from_slice(&m);
-                        v.resize(61, 0);
-                        Ok(v)
-                    }
-                    None => {
-                        let mut v = vec![local, 0];
-                        v.resize(61, 0);
-                        Firmware::with_status(status::MAILBOX_EMPTY, v)
-                    }
-                }
-            }
-            _ => Err(status::UNKNOWN_COMMAND.into()),
         }
     }
 
-    fn system(&mut self, op: u8, t: &[u8]) -> Result<Vec<u8>, Fail> {
-        let name_at = |at: usize| name_field(&t[at..at + 20]).ok_or(fs::ILLEGAL_NAME);
-        match op {
-            0x80 => {
-                let (h, size) = self.hw_mut().flash.open_read(&name_at(2)?)?;
+    /// LS WRITE's checks before its data's: the port, its low-speed setup, the two lengths.
+    fn ls_write_allowed(&self, port: u8, tx_len: usize, rx_len: usize) -> Result<usize, Fail> {
+        let p = self.port_in(port)?;
+        self.hw().lowspeed_port(p)?;
+        if tx_len > MAX_LS_LEN || rx_len > MAX_LS_LEN {
+            return Err(status::INVALID_SIZE.into());
+        }
+        Ok(p)
+    }
+
+    /// The system commands (files, versions, names).
+    fn system(&mut self, command: &Command) -> Result<Vec<u8>, Fail> {
+        match command {
+            Command::OpenRead { name } => {
+                let (h, size) = self.hw_mut().flash.open_read(file_name(name)?)?;
                 let mut v = vec![h];
                 v.extend_from_slice(&size.to_le_bytes());
                 Ok(v)
             }
-            0x81 | 0x89 | 0x8B => {
-                let h = self.hw_mut().flash.open_write(
-                    &name_at(2)?,
-                    le_u32(t, 22),
-                    op == 0x89,
-                    op == 0x8B,
-                )?;
-                Ok(vec![h])
+            Command::OpenWrite { name, size_bytes } => {
+                self.open_write(name, *size_bytes, false, false)
             }
-            0x82 => {
-                let (h, count) = (t[2], le_u16(t, 3) as usize);
-                let want = count.min(MAX_READ_DATA);
+            Command::OpenWriteLinear { name, size_bytes } => {
+                self.open_write(name, *size_bytes, true, false)
+            }
+            Command::OpenWriteData { name, size_bytes } => {
+                self.open_write(name, *size_bytes, false, true)
+            }
+            Command::Read { handle, count } => {
+                let (h, count) = (*handle, *count);
+                let want = usize::from(count).min(MAX_READ_DATA);
+                let mut v = vec![h];
+                v.extend_from_slice(&count.to_le_bytes());
                 match self.hw_mut().flash.read(h, want) {
                     Ok((mut data, st)) => {
                         data.resize(want, 0);
-                        let mut v = vec![h];
-                        v.extend_from_slice(&(count as u16).to_le_bytes());
                         v.extend_from_slice(&data);
                         if st == fs::OK {
                             Ok(v)
@@ -865,16 +871,12 @@ impl Firmware {
                             Firmware::with_status(st, v)
                         }
                     }
-                    Err(st) => {
-                        let mut v = vec![h];
-                        v.extend_from_slice(&(count as u16).to_le_bytes());
-                        Firmware::with_status(st, v)
-                    }
+                    Err(st) => Firmware::with_status(st, v),
                 }
             }
-            0x83 => {
-                let h = t[2];
-                let (n, st) = self.hw_mut().flash.write(h, &t[3..])?;
+            Command::Write { handle, data } => {
+                let h = *handle;
+                let (n, st) = self.hw_mut().flash.write(h, data)?;
                 let mut v = vec![h];
                 v.extend_from_slice(&(n as u16).to_le_bytes());
                 if st == fs::OK {
@@ -883,8 +885,8 @@ impl Firmware {
                     Firmware::with_status(st, v)
                 }
             }
-            0x84 => {
-                let h = t[2];
+            Command::Close { handle } => {
+                let h = *handle;
                 // A client may close a handle the program opened (the firmware lets it); the
                 // program then no longer owns it.
                 self.hw_mut().program_handles.retain(|p| *p != h);
@@ -893,58 +895,43 @@ impl Firmware {
                     Err(st) => Firmware::with_status(st, vec![h]),
                 }
             }
-            0x85 => {
-                let name = name_at(2)?;
+            Command::Delete { name } => {
+                let name = file_name(name)?;
                 let mut v = Vec::new();
-                put_name(&mut v, &name, 20);
-                match self.hw_mut().flash.delete(&name) {
+                put_name(&mut v, name, FILENAME_FIELD_LEN);
+                match self.hw_mut().flash.delete(name) {
                     Ok(()) => Ok(v),
                     Err(st) => Firmware::with_status(st, v),
                 }
             }
-            0x86 | 0x87 => {
-                let found = if op == 0x86 {
-                    self.hw_mut().flash.find_first(&name_at(2)?)
-                } else {
-                    self.hw_mut().flash.find_next(t[2])
-                };
-                match found {
-                    Ok(f) => {
-                        let mut v = vec![f.handle];
-                        put_name(&mut v, &f.name, 20);
-                        v.extend_from_slice(&f.size.to_le_bytes());
-                        Ok(v)
-                    }
-                    Err(st) => {
-                        let mut v = vec![if op == 0x87 { t[2] } else { 0 }];
-                        v.resize(25, 0);
-                        Firmware::with_status(st, v)
-                    }
-                }
+            Command::FindFirst { pattern } => {
+                let found = self.hw_mut().flash.find_first(file_name(pattern)?);
+                Firmware::found(found, 0)
             }
-            0x88 => Ok(vec![0x7C, 0x01, 0x1D, 0x01]),
-            0x8C => {
-                let (h, available) = self.hw_mut().flash.open_append(&name_at(2)?)?;
+            Command::FindNext { handle } => {
+                let found = self.hw_mut().flash.find_next(*handle);
+                Firmware::found(found, *handle)
+            }
+            Command::GetFirmwareVersion => Ok(vec![0x7C, 0x01, 0x1D, 0x01]),
+            Command::OpenAppendData { name } => {
+                let (h, available) = self.hw_mut().flash.open_append(file_name(name)?)?;
                 let mut v = vec![h];
                 v.extend_from_slice(&available.to_le_bytes());
                 Ok(v)
             }
-            0x97 => Firmware::with_status(status::UNDEFINED, vec![0; 4]),
-            0x98 => {
-                let field = &t[2..t.len().min(18)];
-                let name = name_field(field).ok_or(status::ILLEGAL_VALUE)?;
-                if name.is_empty() || name.len() > 15 {
+            Command::SetBrickName { name } => {
+                if name.is_empty() || name.len() > BRICK_NAME_FIELD_LEN - 1 || !name.is_ascii() {
                     return Err(status::ILLEGAL_VALUE.into());
                 }
-                self.name = name;
+                self.name = name.clone();
                 Ok(vec![])
             }
-            0x9A => {
+            Command::GetBtAddress => {
                 let mut v = self.bt_address.to_vec();
                 v.push(0);
                 Ok(v)
             }
-            0x9B => {
+            Command::GetDeviceInfo => {
                 let mut v = Vec::new();
                 put_name(&mut v, &self.name, 15);
                 v.extend_from_slice(&self.bt_address);
@@ -953,14 +940,58 @@ impl Firmware {
                 v.extend_from_slice(&(self.flash().free_bytes() as u32).to_le_bytes());
                 Ok(v)
             }
-            0xA0 => {
+            Command::DeleteUserFlash => {
                 self.hw_mut().program_handles.clear();
                 self.hw_mut().flash.erase_all();
                 Ok(vec![])
             }
+            // The direct commands are carried out by `execute`.
             _ => Err(status::UNKNOWN_COMMAND.into()),
         }
     }
+
+    fn open_write(
+        &mut self,
+        name: &str,
+        size_bytes: u32,
+        linear: bool,
+        data: bool,
+    ) -> Result<Vec<u8>, Fail> {
+        let name = file_name(name)?;
+        let h = self
+            .hw_mut()
+            .flash
+            .open_write(name, size_bytes, linear, data)?;
+        Ok(vec![h])
+    }
+
+    /// FIND FIRST's or FIND NEXT's reply: the file, or the error with the handle byte (FIND
+    /// NEXT's own; 0 for FIND FIRST) and zeros.
+    fn found(found: Result<fs::Found, fs::Status>, handle: u8) -> Result<Vec<u8>, Fail> {
+        match found {
+            Ok(f) => {
+                let mut v = vec![f.handle];
+                put_name(&mut v, &f.name, FILENAME_FIELD_LEN);
+                v.extend_from_slice(&f.size.to_le_bytes());
+                Ok(v)
+            }
+            Err(st) => {
+                let mut v = vec![handle];
+                v.resize(25, 0);
+                Firmware::with_status(st, v)
+            }
+        }
+    }
+}
+
+/// A name the firmware accepts only in ASCII (a decoded name holds U+FFFD for other bytes).
+fn ascii(name: &str) -> Option<&str> {
+    name.is_ascii().then_some(name)
+}
+
+/// A file name for the file system: not ASCII is an illegal file name.
+fn file_name(name: &str) -> Result<&str, u8> {
+    ascii(name).ok_or(fs::ILLEGAL_NAME)
 }
 
 /// The firmware's normalized value for a sensor type (integer math on the 10-bit ADC).

@@ -29,7 +29,12 @@
 //!   seconds, releasing the lock between steps, so a long idle never stalls the other sessions.
 
 use super::fs::{ILLEGAL_HANDLE, MAX_HANDLES, NO_MORE_HANDLES};
-use super::{reply_payload_len, status, Firmware};
+use super::{status, Firmware};
+use crate::nxt::protocol::opcode::SET_OUTPUT_STATE;
+use crate::nxt::protocol::{
+    request_spec, Command, CommandSpec, Family, Handles, OutputSettings, RequestLayout,
+    ALL_OUTPUTS, TYPE_REPLY,
+};
 pub use crate::nxt::tcp::BUSY;
 use std::io::{ErrorKind, Read, Write};
 use std::net::{Shutdown, SocketAddr, TcpListener, TcpStream};
@@ -99,9 +104,10 @@ pub enum Next {
     Garbage(u8),
 }
 
-/// The length of the telegram at the start of `buf`, by the firmware's request layouts: the
-/// server's splitter of coalesced telegrams (public for the fuzz targets). Telegrams whose
-/// length is implicit (system WRITE, SET BRICK NAME, unknown opcodes) take what arrived.
+/// The length of the telegram at the start of `buf`, by the command table's request layouts
+/// ([`crate::nxt::protocol::COMMANDS`]): the server's splitter of coalesced telegrams (public
+/// for the fuzz targets). Telegrams whose length is implicit (system WRITE, SET BRICK NAME,
+/// BOOT, replies, unknown opcodes) take what arrived.
 pub fn next_telegram(buf: &[u8]) -> Next {
     let Some(&ty) = buf.first() else {
         return Next::Incomplete;
@@ -109,40 +115,20 @@ pub fn next_telegram(buf: &[u8]) -> Next {
     match ty {
         HANDSHAKE => return Next::Handshake,
         END_SESSION => return Next::End,
-        0x00 | 0x80 | 0x01 | 0x81 | 0x02 => {}
-        other => return Next::Garbage(other),
+        TYPE_REPLY => {}
+        other if Family::of_type_byte(other).is_none() => return Next::Garbage(other),
+        _ => {}
     }
     if buf.len() < 2 {
         return Next::Incomplete;
     }
-    let op = buf[1];
     let all = buf.len().min(MAX_TELEGRAM);
-    let fixed = |n: usize| Some(n);
-    let with_count = |at: usize, base: usize| buf.get(at).map(|n| base + *n as usize);
-    let len = match (ty & 0x7F, op) {
-        (0x00, 0x00) => fixed(22),
-        (0x00, 0x01) | (0x00, 0x0B) | (0x00, 0x0C) | (0x00, 0x0D) | (0x00, 0x11) => fixed(2),
-        (0x00, 0x02) => fixed(23),
-        (0x00, 0x03) => fixed(6),
-        (0x00, 0x04) => fixed(12),
-        (0x00, 0x05) => fixed(5),
-        (0x00, 0x06..=0x08) | (0x00, 0x0E) | (0x00, 0x10) => fixed(3),
-        (0x00, 0x09) => with_count(3, 4),
-        (0x00, 0x0A) => fixed(4),
-        (0x00, 0x0F) => with_count(3, 5),
-        (0x00, 0x13) => fixed(5),
-        (0x01, 0x80) | (0x01, 0x85) | (0x01, 0x86) | (0x01, 0x8C) | (0x01, 0x90) => fixed(22),
-        (0x01, 0x81) | (0x01, 0x89) | (0x01, 0x8B) => fixed(26),
-        (0x01, 0x82) => fixed(5),
-        (0x01, 0x84) | (0x01, 0x87) | (0x01, 0x8D) | (0x01, 0x91) | (0x01, 0x92) | (0x01, 0xA1) => {
-            fixed(3)
+    // Implicit lengths: a client waits for their reply, so whatever arrived is the telegram.
+    let len = match request_spec(buf).map(|s| s.request) {
+        Some(layout @ (RequestLayout::Fixed(_) | RequestLayout::Counted { .. })) => {
+            layout.len_of(buf)
         }
-        (0x01, 0x88) | (0x01, 0x9A) | (0x01, 0x9B) | (0x01, 0xA0) | (0x01, 0xA4) => fixed(2),
-        (0x01, 0x94) => fixed(10),
-        (0x01, 0xA2) => fixed(4),
-        // Implicit lengths (WRITE, SET BRICK NAME, BOOT, replies, unknown opcodes): a client
-        // waits for their reply, so whatever arrived is the telegram.
-        _ => fixed(all),
+        Some(RequestLayout::Open { .. }) | None => Some(all),
     };
     match len {
         // A declared length beyond a telegram's maximum is not one: let the firmware judge what
@@ -338,9 +324,10 @@ fn session(
         if *driver == id {
             *driver = 0;
             if end != SessionEnd::EndOfSession {
-                // SET OUTPUT STATE, no reply: power 0, MOTORON|BRAKE, idle regulation, running.
-                let brake = [0x80, 0x04, port as u8, 0, 0x03, 0, 0, 0x20, 0, 0, 0, 0];
-                let _ = fw.respond(&brake);
+                // Power 0, MOTORON|BRAKE, idle regulation, running.
+                let _ = fw.execute(&Command::SetOutputState(OutputSettings::brake_stop(
+                    port as u8,
+                )));
                 stopped.push(port as u8);
             }
         }
@@ -367,23 +354,21 @@ fn catch_up(shared: &Shared) -> usize {
     }
 }
 
-/// Whether a telegram is a system command on a file handle (byte 2): READ, WRITE, CLOSE or
-/// FIND NEXT.
-fn handle_operand(telegram: &[u8]) -> Option<u8> {
-    if telegram.len() >= 3 && telegram[0] & 0x7F == 0x01 {
-        if let 0x82 | 0x83 | 0x84 | 0x87 = telegram[1] {
-            return Some(telegram[2]);
-        }
+/// The file handle a telegram works on (byte 2), by its row's [`Handles`]: READ, WRITE, CLOSE,
+/// FIND NEXT, CROP DATA FILE.
+fn handle_operand(spec: &CommandSpec, telegram: &[u8]) -> Option<u8> {
+    if spec.handles.takes_handle() {
+        telegram.get(2).copied()
+    } else {
+        None
     }
-    None
 }
 
-/// Whether a telegram is a system command that opens a handle: OPEN READ, OPEN WRITE, FIND
-/// FIRST, OPEN WRITE LINEAR, OPEN WRITE DATA, OPEN APPEND DATA.
-fn opens_handle(telegram: &[u8]) -> bool {
-    telegram.len() >= 2
-        && telegram[0] & 0x7F == 0x01
-        && matches!(telegram[1], 0x80 | 0x81 | 0x86 | 0x89 | 0x8B | 0x8C)
+/// A reply-less "no" to `spec`'s telegram: `status`, the payload zero-filled to its length.
+fn refusal(spec: &CommandSpec, status: u8) -> Vec<u8> {
+    let mut reply = vec![TYPE_REPLY, spec.opcode, status];
+    reply.resize(3 + spec.reply.min_payload(), 0);
+    reply
 }
 
 /// Handles one telegram for session `id` under the brick's lock, keeping the handle owners in
@@ -393,55 +378,51 @@ fn answer(shared: &Shared, id: u64, telegram: &[u8]) -> Option<Vec<u8>> {
     let mut fw = lock(&shared.firmware);
     let mut owners = lock(&shared.owners);
     let wants_reply = telegram[0] & 0x80 == 0;
-    if let Some(h) = handle_operand(telegram) {
-        if owners
-            .get(usize::from(h))
-            .is_some_and(|o| *o != id && *o != 0)
-        {
-            // Another session's handle: this one may not touch it.
-            let op = telegram[1];
-            let mut reply = vec![0x02, op, ILLEGAL_HANDLE];
-            reply.resize(3 + reply_payload_len(true, op), 0);
-            return wants_reply.then_some(reply);
+    let spec = request_spec(telegram);
+    if let Some(spec) = spec {
+        if let Some(h) = handle_operand(spec, telegram) {
+            if owners
+                .get(usize::from(h))
+                .is_some_and(|o| *o != id && *o != 0)
+            {
+                // Another session's handle: this one may not touch it.
+                return wants_reply.then(|| refusal(spec, ILLEGAL_HANDLE));
+            }
         }
-    }
-    if opens_handle(telegram)
-        && owners.iter().filter(|o| **o == id).count() >= shared.handles_per_session
-    {
-        // The session's quota is used up: the other handles are for the other sessions.
-        let op = telegram[1];
-        let mut reply = vec![0x02, op, NO_MORE_HANDLES];
-        reply.resize(3 + reply_payload_len(true, op), 0);
-        return wants_reply.then_some(reply);
+        if spec.handles == Handles::Returns
+            && owners.iter().filter(|o| **o == id).count() >= shared.handles_per_session
+        {
+            // The session's quota is used up: the other handles are for the other sessions.
+            return wants_reply.then(|| refusal(spec, NO_MORE_HANDLES));
+        }
     }
     // Served over TCP the brick runs in real time.
     let reply = fw.respond(telegram)?;
-    if telegram[0] & 0x7F == 0x01 && reply.len() > 3 && reply[2] == status::OK {
-        match telegram[1] {
-            0x80 | 0x81 | 0x86 | 0x89 | 0x8B | 0x8C => {
+    let took = reply.len() > 2 && reply[2] == status::OK;
+    match spec {
+        Some(spec) if took => match spec.handles {
+            Handles::Returns if reply.len() > 3 => {
                 if let Some(o) = owners.get_mut(usize::from(reply[3])) {
                     *o = id;
                 }
             }
-            0x84 => {
-                if let Some(o) = owners.get_mut(usize::from(telegram[2])) {
+            Handles::Frees => {
+                if let Some(o) =
+                    handle_operand(spec, telegram).and_then(|h| owners.get_mut(usize::from(h)))
+                {
                     *o = 0;
                 }
             }
-            // DELETE USER FLASH closes every handle.
-            0xA0 => *owners = [0; MAX_HANDLES],
+            Handles::FreesAll => *owners = [0; MAX_HANDLES],
             _ => {}
-        }
+        },
+        _ => {}
     }
     // SET OUTPUT STATE that the brick took: this session drives the port (or all three).
-    if telegram[0] & 0x7F == 0x00
-        && telegram[1] == 0x04
-        && reply.len() > 2
-        && reply[2] == status::OK
-    {
+    if took && spec.is_some_and(|s| s.family == Family::Direct && s.opcode == SET_OUTPUT_STATE) {
         let mut drivers = lock(&shared.drivers);
         match telegram.get(2) {
-            Some(0xFF) => *drivers = [id; 3],
+            Some(&ALL_OUTPUTS) => *drivers = [id; 3],
             Some(&p) if usize::from(p) < 3 => drivers[usize::from(p)] = id,
             _ => {}
         }
