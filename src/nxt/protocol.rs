@@ -1,5 +1,6 @@
-//! NXT telegrams, bytes in and bytes out: request encoding for the direct and system commands,
-//! typed reply decoding, the status-code table and [`ProtocolError`].
+//! NXT telegrams, bytes in and bytes out: the command table ([`COMMANDS`]: each opcode's family,
+//! request layout, reply length and handle use), request encoding and decoding for the direct and
+//! system commands, typed reply decoding, the status-code table and [`ProtocolError`].
 //!
 //! No I/O happens here; [`crate::nxt::brick::Brick`] moves the bytes over a transport. A request
 //! telegram is built with [`Command::encode`]; a reply telegram is checked with [`check_reply`]

@@ -1,10 +1,12 @@
 //! A virtual NXT: it answers telegrams byte for byte as firmware 1.29 does, with simulated motors,
 //! encoders, a HiTechnic gyro and accelerometer, battery, flash, programs and mailboxes.
 //!
-//! [`Firmware`] is the brick itself: `handle(telegram) -> Option<reply>` plus a simulated clock
-//! that advances the motors. [`VirtualBrick`] puts it behind the [`Transport`] trait in process
-//! (on a simulated clock, so runs go faster than real time with the same sample timing), and
-//! [`server`] serves it over TCP with nxt-python's `nxt-server` protocol (in real time).
+//! [`Firmware`] is the brick itself: `handle(telegram) -> Option<reply>`, which reads a telegram
+//! with the protocol's own decoder ([`Command::decode_fields`]) and carries out the typed command
+//! ([`Firmware::execute`]), plus a simulated clock that advances the motors. [`VirtualBrick`] puts
+//! it behind the [`Transport`] trait in process (on a simulated clock, so runs go faster than real
+//! time with the same sample timing), and [`server`] serves it over TCP with nxt-python's
+//! `nxt-server` protocol (in real time).
 //!
 //! The motor shafts and the gyro's rate come from the shared [`crate::model`] layer, through a
 //! [`Body`] that a simulated robot can replace.
