@@ -538,10 +538,8 @@ impl Firmware {
         let spec = command.spec();
         let result = match command {
             Command::StartProgram { name } => self.start(name),
+            Command::StopProgram if self.program.is_none() => Err(status::NO_PROGRAM.into()),
             Command::StopProgram => {
-                if self.program.is_none() {
-                    return Firmware::reply(spec.opcode, 0, Err(status::NO_PROGRAM.into()));
-                }
                 self.end_program(ProgramEnd::Stopped);
                 Ok(vec![])
             }
