@@ -30,8 +30,14 @@ fn nxtbal() -> Command {
 }
 
 fn compile_balance(nbc: &Nbc, kind: TemplateKind, gains: &[f64]) -> Vec<u8> {
-    let p = balance_program(kind, gains, &GainSource::CommandLine, &Config::seed(), NOW)
-        .unwrap_or_else(|e| panic!("{kind:?} {gains:?}: {e}"));
+    let p = balance_program(
+        kind,
+        gains,
+        &GainSource::CommandLine,
+        &nxtbal::nxc::generate::ProgramSpec::from_config(&Config::seed()),
+        NOW,
+    )
+    .unwrap_or_else(|e| panic!("{kind:?} {gains:?}: {e}"));
     let c = nbc
         .compile(&p.source, "test.nxc")
         .unwrap_or_else(|e| panic!("{kind:?} {gains:?}: {e}\n{}", p.source));
@@ -591,7 +597,7 @@ fn the_deploy_workflow_builds_and_installs_with_room_for_the_flight_record() {
         TemplateKind::Servo,
         &gains,
         &GainSource::CommandLine,
-        &config,
+        &nxtbal::nxc::generate::ProgramSpec::from_config(&config),
         NOW,
     )
     .unwrap();
@@ -673,7 +679,7 @@ fn the_deploy_workflow_names_a_missing_compiler() {
         TemplateKind::Seed,
         &[19800.0, 630.0],
         &GainSource::CommandLine,
-        &Config::seed(),
+        &nxtbal::nxc::generate::ProgramSpec::from_config(&Config::seed()),
         NOW,
     )
     .unwrap();

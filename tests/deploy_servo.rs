@@ -23,7 +23,7 @@ fn servo(gains: &[f64]) -> Result<Program, GenerateError> {
         TemplateKind::Servo,
         gains,
         &GainSource::CommandLine,
-        &Config::seed(),
+        &nxtbal::nxc::generate::ProgramSpec::from_config(&Config::seed()),
         NOW,
     )
 }
@@ -83,7 +83,7 @@ fn servo_compiles_at_4_ms_with_the_other_motor_sign() {
         TemplateKind::Servo,
         &NXTWAY_GS_KK,
         &GainSource::ServoDesign,
-        &config,
+        &nxtbal::nxc::generate::ProgramSpec::from_config(&config),
         NOW,
     )
     .unwrap();

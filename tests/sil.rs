@@ -49,7 +49,14 @@ const QUIET_GYRO: [&str; 7] = [
 ];
 
 fn compile(config: &Config, kind: TemplateKind, gains: &[f64]) -> Vec<u8> {
-    let program = balance_program(kind, gains, &GainSource::CommandLine, config, "test").unwrap();
+    let program = balance_program(
+        kind,
+        gains,
+        &GainSource::CommandLine,
+        &nxtbal::nxc::generate::ProgramSpec::from_config(config),
+        "test",
+    )
+    .unwrap();
     Nbc::locate("")
         .expect("nbc is installed")
         .compile(&program.source, "sil.nxc")

@@ -402,7 +402,7 @@ fn the_shipped_templates_busy_time_per_period_is_reported() {
             kind,
             &gains,
             &GainSource::CommandLine,
-            &config,
+            &nxtbal::nxc::generate::ProgramSpec::from_config(&config),
             "2026-01-01T00:00:00Z",
         )
         .unwrap();

@@ -9,7 +9,7 @@ use nxtbal::control::program::ProgramGains;
 use nxtbal::control::robust::RobotConfig;
 use nxtbal::control::servo::{LqrDesign, ServoLqrSettings};
 use nxtbal::model::nxtway::NxtwayParams;
-use nxtbal::nxc::generate::{gain_names, program_for, GainSource};
+use nxtbal::nxc::generate::{gain_names, program_for, GainSource, ProgramSpec};
 use nxtbal::nxc::nbc::NbcError;
 use nxtbal::nxc::upload::Phase;
 use nxtbal::nxt::brick::Brick;
@@ -105,8 +105,13 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
             kind.name()
         );
     }
-    let program = program_for(&gains, &source, &config, &nxtbal::io::utc_now_iso())
-        .context("generating the NXC program")?;
+    let program = program_for(
+        &gains,
+        &source,
+        &ProgramSpec::from_config(&config),
+        &nxtbal::io::utc_now_iso(),
+    )
+    .context("generating the NXC program")?;
     if kind == TemplateKind::Servo && config.deploy.loop_period_ms != 4 && !args.json {
         eprintln!(
             "note: NXTway-GS runs its servo loop every 4 ms; deploy.loop_period_ms is {} \

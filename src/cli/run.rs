@@ -422,7 +422,7 @@ fn run_brick_watched(
         let program = nxtbal::nxc::generate::program_for(
             &gains,
             &source,
-            &config,
+            &nxtbal::nxc::generate::ProgramSpec::from_config(&config),
             &nxtbal::io::utc_now_iso(),
         )
         .context("generating the NXC program")?;

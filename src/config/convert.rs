@@ -12,6 +12,7 @@ use crate::control::tune::SeedProblem;
 use crate::model::gyro::GyroParams;
 use crate::model::nxtway::NxtwayParams;
 use crate::model::{deg2m, ActuatorLimits, SeedPlant, SimSetup};
+use crate::nxc::generate::ProgramSpec;
 
 impl SeedPlant {
     /// Builds A and B from the physical constants exactly as simplebalance_env.m does.
@@ -190,6 +191,17 @@ impl Cost {
             kind,
             q: [config.tune.lqr.q[0], config.tune.lqr.q[1]],
             r: config.tune.lqr.r,
+        }
+    }
+}
+
+impl<'a> ProgramSpec<'a> {
+    /// What a config builds its balancing programs with: `[deploy]`, its wheel, its hash.
+    pub fn from_config(config: &'a Config) -> ProgramSpec<'a> {
+        ProgramSpec {
+            deploy: &config.deploy,
+            wheel_diameter_mm: config.wheel_diameter_mm(),
+            config_hash: config.hash_hex(),
         }
     }
 }

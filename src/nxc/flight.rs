@@ -10,8 +10,8 @@
 //! deg/s), gyro offset (f32 counts), raw gyro (u16 counts), battery (u16 mV), power (i8 %),
 //! phase (u8).
 
-use crate::config::TemplateKind;
 use crate::control::deployed::Phase;
+use crate::control::program::TemplateKind;
 
 /// Bytes in a block: one flash page (`SECTORSIZE` in the firmware's d_loader.h).
 pub const BLOCK_BYTES: usize = 256;

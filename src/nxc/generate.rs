@@ -5,12 +5,13 @@
 //! through [`brick_float`], so it reaches the brick's 32-bit floats exactly and the header says
 //! what the brick holds.
 
+use super::deploy::Deploy;
 use super::literal::{brick_float, float_literal, BrickFloat, LiteralError};
-use crate::config::{Config, TemplateKind};
 use crate::control::deployed::{
     CALIBRATION_MAX_ATTEMPTS, CALIBRATION_MAX_RANGE_COUNTS, CALIBRATION_PERIOD_MS,
     CALIBRATION_SAMPLES, PHASE_MAILBOX,
 };
+use crate::control::program::TemplateKind;
 use crate::control::program::{GainsError, ProgramGains};
 
 /// Constants and tasks shared by the balancing templates.
@@ -258,23 +259,35 @@ pub fn balance_program(
     kind: TemplateKind,
     gains: &[f64],
     source: &GainSource,
-    config: &Config,
+    spec: &ProgramSpec<'_>,
     created_utc: &str,
 ) -> Result<Program, GenerateError> {
     let gains = ProgramGains::from_values(kind, gains)?;
-    program_for(&gains, source, config, created_utc)
+    program_for(&gains, source, spec, created_utc)
+}
+
+/// What a balancing program is built with besides its gains: `[deploy]`, the wheel, and the
+/// hash of the config it came from (written in the program's header).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ProgramSpec<'a> {
+    /// The `[deploy]` settings.
+    pub deploy: &'a Deploy,
+    /// The wheel diameter, mm (the seed's deg2m, HTWay's RATIO_WHEEL).
+    pub wheel_diameter_mm: f64,
+    /// The config's hash, as `config.hash_hex()` gives it.
+    pub config_hash: String,
 }
 
 /// The balancing program running `gains` (the template's constants, named and explained by its
-/// table, [`TemplateKind::gains`]), the config's `[deploy]` and wheel diameter, and a provenance
+/// table, [`TemplateKind::gains`]), `spec`'s `[deploy]` and wheel diameter, and a provenance
 /// header naming `source` and `created_utc`.
 pub fn program_for(
     gains: &ProgramGains,
     source: &GainSource,
-    config: &Config,
+    spec: &ProgramSpec<'_>,
     created_utc: &str,
 ) -> Result<Program, GenerateError> {
-    let d = &config.deploy;
+    let d = spec.deploy;
     let kind = gains.kind();
     let template = match kind {
         TemplateKind::Seed => SEED_TEMPLATE,
@@ -291,7 +304,7 @@ pub fn program_for(
             spec.meaning,
         ));
     }
-    let wheel_mm = config.wheel_diameter_mm();
+    let wheel_mm = spec.wheel_diameter_mm;
     match kind {
         TemplateKind::Seed => {
             let deg2m = crate::model::deg2m(wheel_mm);
@@ -381,7 +394,7 @@ pub fn program_for(
             format!("Gains from {}: {}", source.describe(), gain_text.join(", ")),
             format!(
                 "Config hash {}; wheel {} mm; loop {} ms; gyro S{}; motors {} (left) and {} (right).",
-                config.hash_hex(),
+                spec.config_hash,
                 float_literal(wheel_mm).unwrap_or_default(),
                 d.loop_period_ms,
                 d.gyro_port,
@@ -712,9 +725,19 @@ mod tests {
 
     const NOW: &str = "2024-05-01T12:00:00Z";
 
+    /// `deploy` on the seed's 81.6 mm wheel, from a config whose hash is `c0ffee`.
+    fn spec(deploy: &Deploy) -> ProgramSpec<'_> {
+        ProgramSpec {
+            deploy,
+            wheel_diameter_mm: 81.6,
+            config_hash: "c0ffee".into(),
+        }
+    }
+
     #[test]
     fn seed_program_carries_gains_and_provenance() {
-        let c = Config::seed();
+        let d = Deploy::default();
+        let c = spec(&d);
         let p = balance_program(
             TemplateKind::Seed,
             &[19800.0, -630.5],
@@ -729,7 +752,7 @@ mod tests {
             .source
             .contains("Gains from --gains: K1 = 19800.0, K2 = -630.5"));
         assert!(p.source.contains(NOW));
-        assert!(p.source.contains(&c.hash_hex()));
+        assert!(p.source.contains(&c.config_hash));
         assert!(!p.source.contains('@'), "unfilled placeholder");
         // The calibration is bounded as the simulated program's, and the phase is reported.
         assert!(
@@ -746,7 +769,8 @@ mod tests {
 
     #[test]
     fn htway_takes_four_gains() {
-        let c = Config::seed();
+        let d = Deploy::default();
+        let c = spec(&d);
         let e = balance_program(
             TemplateKind::Htway,
             &[1.0, 2.0],
@@ -758,7 +782,7 @@ mod tests {
         assert!(e.to_string().contains("takes 4 gains"), "{e}");
         let p = balance_program(
             TemplateKind::Htway,
-            &c.deploy.htway_gains,
+            &d.htway_gains,
             &GainSource::Config,
             &c,
             NOW,
@@ -770,7 +794,8 @@ mod tests {
 
     #[test]
     fn servo_takes_five_gains_and_the_battery_constants() {
-        let c = Config::seed();
+        let d = Deploy::default();
+        let c = spec(&d);
         let e = balance_program(
             TemplateKind::Servo,
             &[1.0, 2.0, 3.0, 4.0],
@@ -818,7 +843,7 @@ mod tests {
             TemplateKind::Seed,
             &[1e39, 1.0],
             &GainSource::CommandLine,
-            &Config::seed(),
+            &spec(&Deploy::default()),
             NOW,
         )
         .unwrap_err();

@@ -10,20 +10,21 @@
 //!
 //! ```
 //! use nxtbal::config::{Config, TemplateKind};
-//! use nxtbal::nxc::generate::{balance_program, GainSource};
+//! use nxtbal::nxc::generate::{balance_program, GainSource, ProgramSpec};
 //!
 //! let config = Config::seed();
 //! let program = balance_program(
 //!     TemplateKind::Seed,
 //!     &[19800.0, 630.0],
 //!     &GainSource::CommandLine,
-//!     &config,
+//!     &ProgramSpec::from_config(&config),
 //!     "2024-01-01T00:00:00Z",
 //! )
 //! .unwrap();
 //! assert!(program.source.contains("K1 = 19800.0;"));
 //! ```
 
+pub mod deploy;
 pub mod flight;
 pub mod generate;
 pub mod literal;
