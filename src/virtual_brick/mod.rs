@@ -9,7 +9,7 @@
 //! The motor shafts and the gyro's rate come from the shared [`crate::model`] layer, through a
 //! [`Body`] that a simulated robot can replace.
 
-pub mod fs;
+pub use crate::vm::fs;
 pub mod hardware;
 pub mod server;
 
@@ -18,11 +18,14 @@ use crate::model::gyro::{Gyro, GyroParams};
 use crate::model::motor::{DcMotorParams, Drive, MotorModel, MotorParams};
 use crate::model::nxtway::NxtwayParams;
 use crate::nxt::clock::Clock;
+use crate::nxt::protocol::BrickStatus;
 use crate::nxt::transport::{Transport, TransportError};
+pub use crate::vm::io::{normalize, scale};
+use crate::vm::io::{Input, Io, Kept, LowSpeed, Modules};
 use crate::vm::rxe::Program;
-use crate::vm::{Fault, Status as VmStatus, Vm, VmSettings};
+use crate::vm::{Fault, Interpreter, Status as VmStatus, VmSettings};
 use fs::Flash;
-use hardware::{Hardware, Input, LowSpeed, Output, World};
+use hardware::{BrickWorld, Hardware, Scene};
 pub use hardware::{RobotWorld, RobotWorldState};
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -127,19 +130,15 @@ pub struct ProgramOutcome {
     pub end: ProgramEnd,
 }
 
-/// The hardware, idle or under a running program's VM.
-enum Machine {
-    Idle(Box<Hardware>),
-    Running(Box<Vm<Hardware>>),
-    /// Only while switching between the two, inside one method.
-    Switching,
-}
-
 /// The virtual brick's firmware and hardware.
 pub struct Firmware {
     name: String,
     bt_address: [u8; 6],
-    machine: Machine,
+    /// The brick's modules over its world: the firmware owns them and lends them to the
+    /// running program's VM for each frame.
+    modules: Box<Hardware>,
+    /// The running program's VM.
+    vm: Option<Box<Interpreter>>,
     /// The running program's name and start time.
     program: Option<(String, f64)>,
     last_outcome: Option<ProgramOutcome>,
@@ -243,6 +242,12 @@ impl From<u8> for Fail {
     }
 }
 
+impl From<BrickStatus> for Fail {
+    fn from(status: BrickStatus) -> Fail {
+        Fail::from(status.code())
+    }
+}
+
 /// The most data one READ reply carries on a 64-byte link.
 const MAX_READ_DATA: usize = 58;
 
@@ -272,16 +277,12 @@ impl Firmware {
         };
         let seed = config.seed;
         let battery_mv = config.battery_mv.min(u32::from(u16::MAX)) as u16;
-        let hardware = Hardware {
-            now_s: 0.0,
-            next_frame_ms: 0,
+        let motor_params = motors.at_battery(f64::from(battery_mv));
+        let world = BrickWorld {
             battery_mv,
             motor_model: motors,
-            motor_params: motors.at_battery(f64::from(battery_mv)),
-            outputs: [Output::default(); 3],
-            inputs: [Input::default(); 4],
-            adc: [1023; 4],
-            lowspeed: Default::default(),
+            motor_params,
+            motors: Default::default(),
             gyro: Gyro::new(
                 GyroParams::from_virtual(&config.gyro),
                 // The gyro's noise has its own stream.
@@ -289,14 +290,10 @@ impl Firmware {
             ),
             gyro_port: usize::from(config.gyro_port.saturating_sub(1)),
             accel_port: usize::from(config.accel_port.saturating_sub(1)),
-            world: World::Bench(Box::new(Resting)),
-            flash: Flash::new(config.flash_bytes as usize),
-            tones: Vec::new(),
-            sound_files: Vec::new(),
-            screen: Default::default(),
-            texts: VecDeque::new(),
-            program_handles: Vec::new(),
+            scene: Scene::Bench(Box::new(Resting)),
         };
+        let flash = Flash::new(config.flash_bytes as usize);
+        let modules = Modules::with_world(world, flash, Kept::BRICK);
         Firmware {
             name: config.name.clone(),
             // LEGO's OUI 00:16:53, then three bytes from the seed.
@@ -308,7 +305,8 @@ impl Firmware {
                 (seed >> 8) as u8,
                 seed as u8,
             ],
-            machine: Machine::Idle(Box::new(hardware)),
+            modules: Box::new(modules),
+            vm: None,
             program: None,
             last_outcome: None,
             vm_settings: VmSettings {
@@ -320,19 +318,11 @@ impl Firmware {
     }
 
     fn hw(&self) -> &Hardware {
-        match &self.machine {
-            Machine::Idle(h) => h,
-            Machine::Running(vm) => &vm.io,
-            Machine::Switching => unreachable!("the machine is switched within one method"),
-        }
+        &self.modules
     }
 
     fn hw_mut(&mut self) -> &mut Hardware {
-        match &mut self.machine {
-            Machine::Idle(h) => h,
-            Machine::Running(vm) => &mut vm.io,
-            Machine::Switching => unreachable!("the machine is switched within one method"),
-        }
+        &mut self.modules
     }
 
     /// The flash file system.
@@ -348,7 +338,7 @@ impl Firmware {
     /// Replaces what moves the sensors on the bench (e.g. a simulated pendulum); the robot is
     /// held and its motors spin free.
     pub fn set_body(&mut self, body: Box<dyn Body>) {
-        self.hw_mut().world = World::Bench(body);
+        self.hw_mut().world.scene = Scene::Bench(body);
     }
 
     /// Stands the brick in a robot on the floor (`virtual.world = "robot"`): two of its motors
@@ -356,22 +346,22 @@ impl Firmware {
     /// robot's.
     pub fn set_robot(&mut self, robot: RobotWorld, battery_mv: u16) {
         self.set_battery_mv(battery_mv);
-        self.hw_mut().world = World::Robot(Box::new(robot));
+        self.hw_mut().world.scene = Scene::Robot(Box::new(robot));
     }
 
     /// The gyro's constants (what a measurement of it should find).
     pub fn gyro_params(&self) -> GyroParams {
-        *self.hw().gyro.params()
+        *self.hw().world.gyro.params()
     }
 
     /// Replaces the gyro (e.g. by the one `run --sim` simulates), with the seed of its noise.
     pub fn set_gyro(&mut self, params: GyroParams, seed: u64) {
-        self.hw_mut().gyro = Gyro::new(params, seed);
+        self.hw_mut().world.gyro = Gyro::new(params, seed);
     }
 
     /// The robot world's state, when the brick stands in one.
     pub fn robot_state(&self) -> Option<RobotWorldState> {
-        self.hw().robot_state()
+        self.hw().world.robot_state()
     }
 
     /// The settings of the VM that runs programs (its timing estimate, its random seed).
@@ -391,20 +381,18 @@ impl Firmware {
 
     /// The motor model of the three ports.
     pub fn motor_model(&self) -> &MotorModel {
-        &self.hw().motor_model
+        &self.hw().world.motor_model
     }
 
     /// The battery voltage GET BATTERY LEVEL reports, mV.
     pub fn battery_mv(&self) -> u16 {
-        self.hw().battery_mv
+        self.hw().world.battery_mv
     }
 
     /// Changes the battery voltage: what GET BATTERY LEVEL reports and, for DC motors, what
     /// drives them from now on.
     pub fn set_battery_mv(&mut self, battery_mv: u16) {
-        let hw = self.hw_mut();
-        hw.battery_mv = battery_mv;
-        hw.motor_params = hw.motor_model.at_battery(f64::from(battery_mv));
+        self.hw_mut().world.set_battery_mv(battery_mv);
     }
 
     /// The simulated time, s.
@@ -414,13 +402,17 @@ impl Firmware {
 
     /// The last tones played (frequency Hz, duration ms), by direct commands and programs (at
     /// most [`hardware::TONES_KEPT`]).
-    pub fn tones(&self) -> &[(u16, u16)] {
-        &self.hw().tones
+    pub fn tones(&self) -> Vec<(u16, u16)> {
+        let tones = self.hw().tones.iter();
+        tones.map(|t| (t.frequency_hz, t.duration_ms)).collect()
     }
 
     /// The sound files programs asked to play (name, looped, volume 0..=4), oldest first.
-    pub fn sound_files(&self) -> &[(String, bool, u8)] {
-        &self.hw().sound_files
+    pub fn sound_files(&self) -> Vec<(String, bool, u8)> {
+        let files = self.hw().sound_files.iter();
+        files
+            .map(|f| (f.name.clone(), f.looped, f.volume))
+            .collect()
     }
 
     /// The power a motor port is driven at (0 when idle), %.
@@ -433,7 +425,7 @@ impl Firmware {
 
     /// The shaft speed of a motor, deg/s.
     pub fn motor_speed_deg_s(&self, port: usize) -> f64 {
-        self.hw().outputs[port].motor.speed_deg_s
+        self.hw().world.motors[port].speed_deg_s
     }
 
     /// The running program's name, if any.
@@ -473,23 +465,18 @@ impl Firmware {
         }
     }
 
-    /// One 1 ms frame.
+    /// One 1 ms frame: the modules' pass, then the running program's VM, on the modules the
+    /// firmware lends it.
     fn frame(&mut self, tick_ms: u32) {
-        let ended = match &mut self.machine {
-            Machine::Running(vm) => {
-                vm.frame();
-                match vm.status() {
-                    VmStatus::Running => None,
-                    VmStatus::Finished => Some(ProgramEnd::Finished),
-                    VmStatus::Faulted(f) => Some(ProgramEnd::Faulted(f.clone())),
-                }
-            }
-            Machine::Idle(hw) => {
-                use crate::vm::io::Io;
-                hw.frame(tick_ms);
-                None
-            }
-            Machine::Switching => None,
+        let Some(vm) = self.vm.as_mut() else {
+            self.modules.frame(tick_ms);
+            return;
+        };
+        vm.frame(&mut *self.modules);
+        let ended = match vm.status() {
+            VmStatus::Running => None,
+            VmStatus::Finished => Some(ProgramEnd::Finished),
+            VmStatus::Faulted(f) => Some(ProgramEnd::Faulted(f.clone())),
         };
         if let Some(end) = ended {
             self.end_program(end);
@@ -502,12 +489,8 @@ impl Firmware {
         if self.program.is_some() {
             self.end_program(ProgramEnd::Stopped);
         }
-        let mut hw = match std::mem::replace(&mut self.machine, Machine::Switching) {
-            Machine::Idle(h) => h,
-            Machine::Running(vm) => Box::new(vm.into_io()),
-            Machine::Switching => unreachable!("the machine is switched within one method"),
-        };
-        if let Some(robot) = hw.robot_mut() {
+        let hw = &mut *self.modules;
+        if let Some(robot) = hw.world.robot_mut() {
             robot.restart();
         }
         // The firmware holds the program's file open while it runs (`c_cmd.c`
@@ -521,22 +504,20 @@ impl Firmware {
             start_tick_ms: hw.next_frame_ms as u32,
             ..self.vm_settings.clone()
         };
-        let vm = Vm::new(std::sync::Arc::new(program), *hw, settings);
-        self.machine = Machine::Running(Box::new(vm));
+        let vm = Interpreter::new(std::sync::Arc::new(program), hw, settings);
+        self.vm = Some(Box::new(vm));
         self.program = Some((name, now));
     }
 
-    /// Ends the running program (the VM resets the devices) and records how.
+    /// Ends the running program (its devices are reset) and records how.
     fn end_program(&mut self, end: ProgramEnd) {
-        let hw = match std::mem::replace(&mut self.machine, Machine::Switching) {
-            Machine::Idle(h) => h,
-            Machine::Running(vm) => Box::new(vm.into_io()),
-            Machine::Switching => unreachable!("the machine is switched within one method"),
-        };
+        if let Some(mut vm) = self.vm.take() {
+            vm.stop(&mut *self.modules);
+        }
+        let hw = &mut *self.modules;
         let now = hw.now_s;
-        self.machine = Machine::Idle(hw);
-        self.hw_mut().close_program_files();
-        if let Some(robot) = self.hw_mut().robot_mut() {
+        hw.close_program_files();
+        if let Some(robot) = hw.world.robot_mut() {
             robot.stop();
         }
         if let Some((name, started)) = self.program.take() {
@@ -552,9 +533,9 @@ impl Firmware {
 
     /// The mailboxes the direct commands use: the running program's, or the brick's own.
     fn mailboxes_mut(&mut self) -> &mut [VecDeque<Vec<u8>>] {
-        match &mut self.machine {
-            Machine::Running(vm) => &mut vm.mailboxes[..],
-            _ => &mut self.mailboxes[..],
+        match &mut self.vm {
+            Some(vm) => &mut vm.mailboxes[..],
+            None => &mut self.mailboxes[..],
         }
     }
 
@@ -599,9 +580,9 @@ impl Firmware {
     }
 
     /// An error status whose reply still carries a payload (e.g. LS GET STATUS's byte count).
-    fn with_status(status: u8, payload: Vec<u8>) -> Result<Vec<u8>, Fail> {
+    fn with_status(status: impl Into<BrickStatus>, payload: Vec<u8>) -> Result<Vec<u8>, Fail> {
         Err(Fail {
-            status,
+            status: status.into().code(),
             payload: Some(payload),
         })
     }
@@ -961,34 +942,6 @@ impl Firmware {
             _ => Err(status::UNKNOWN_COMMAND.into()),
         }
     }
-}
-
-/// The firmware's normalized value for a sensor type (integer math on the 10-bit ADC).
-pub fn normalize(sensor_type: u8, raw: u16) -> u16 {
-    let full_scale = |min: i32, pct: i32| {
-        let n = ((i32::from(raw) - min) * 100 / pct).clamp(0, 1023);
-        (1023 - n) as u16
-    };
-    match sensor_type {
-        0x05 | 0x06 => full_scale(200, 68),
-        0x07 | 0x08 => full_scale(162, 83),
-        0x03 => full_scale(476, 41),
-        _ => raw,
-    }
-}
-
-/// The firmware's scaled value for a sensor mode.
-pub fn scale(mode: u8, normalized: u16) -> i16 {
-    let n = i32::from(normalized);
-    let v = match mode & 0xE0 {
-        0x00 => n,
-        0x20 => i32::from(n <= 460),
-        0x80 => n * 100 / 1023,
-        0xA0 => n * 900 / 1023 - 200,
-        0xC0 => (n * 900 / 1023 - 200) * 9 / 5 + 320,
-        _ => 0,
-    };
-    v as i16
 }
 
 /// The virtual brick in process: a [`Transport`] on a simulated clock.

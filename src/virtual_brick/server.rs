@@ -400,7 +400,7 @@ fn answer(shared: &Shared, id: u64, telegram: &[u8]) -> Option<Vec<u8>> {
         {
             // Another session's handle: this one may not touch it.
             let op = telegram[1];
-            let mut reply = vec![0x02, op, ILLEGAL_HANDLE];
+            let mut reply = vec![0x02, op, ILLEGAL_HANDLE.code()];
             reply.resize(3 + reply_payload_len(true, op), 0);
             return wants_reply.then_some(reply);
         }
@@ -410,7 +410,7 @@ fn answer(shared: &Shared, id: u64, telegram: &[u8]) -> Option<Vec<u8>> {
     {
         // The session's quota is used up: the other handles are for the other sessions.
         let op = telegram[1];
-        let mut reply = vec![0x02, op, NO_MORE_HANDLES];
+        let mut reply = vec![0x02, op, NO_MORE_HANDLES.code()];
         reply.resize(3 + reply_payload_len(true, op), 0);
         return wants_reply.then_some(reply);
     }

@@ -9,7 +9,7 @@ use super::dataspace::Place;
 use super::io::{INPUT_FIELDS, INPUT_PORTS, OUTPUT_FIELDS, OUTPUT_PORTS};
 use super::opcodes::{op, Instr, Short};
 use super::rxe::{TypeCode, NOT_A_DS_ID};
-use super::{Fault, FaultKind, Flow, Io, Queue, Vm};
+use super::{Exec, Fault, FaultKind, Flow, Io, Queue};
 
 const NA: u16 = NOT_A_DS_ID;
 
@@ -122,7 +122,7 @@ fn binop_f32(code: u8, cc: u8, l: f32, r: f32) -> f32 {
     }
 }
 
-impl<I: Io> Vm<I> {
+impl<I: Io> Exec<'_, I> {
     /// Executes the instruction at `pc` of clump `c`, whose code is `start..end`.
     pub(super) fn step(
         &mut self,
@@ -178,7 +178,8 @@ impl<I: Io> Vm<I> {
                     }
                     op::GETTICK => {
                         self.check_ids(&[a(0)])?;
-                        self.ds.set(top(a(0)), self.tick())?;
+                        let tick = self.tick();
+                        self.ds.set(top(a(0)), tick)?;
                         Ok(Flow::Next(len))
                     }
                     op::STOP => {
@@ -275,7 +276,8 @@ impl<I: Io> Vm<I> {
                         };
                         if a(0) != NA {
                             self.check_ids(&[a(0)])?;
-                            self.ds.set(top(a(0)), self.tick())?;
+                            let tick = self.tick();
+                            self.ds.set(top(a(0)), tick)?;
                         }
                         if ms == 0 {
                             Ok(Flow::Rotate(len))

@@ -1,16 +1,25 @@
-//! The IO map behind a trait: what the VM reads and writes outside its dataspace (the input and
-//! output modules' fields, the battery, buttons, sound, the screen, files). The virtual brick
-//! can implement [`Io`] over its own motors and sensors; [`HeadlessIo`] is a simple world for
-//! tests and `nxtbal vm run`: first-order motors, sensors with constant raw values.
+//! The IO map and the modules behind it: what the VM reads and writes outside its dataspace (the
+//! input and output modules' fields, the battery, buttons, sound, the screen, files).
+//!
+//! [`Modules`] is the one implementation of the brick's output, input and file-system modules,
+//! with the speaker's and the screen's logs; both the headless VM (`nxtbal vm run`, the tests)
+//! and the virtual brick use it, so a program and the direct commands see the same fields. What
+//! the modules sit in, the motors' shafts and what the sensors sense, is the [`World`]: the
+//! virtual brick's bench or robot, or the [`HeadlessWorld`] (first-order motors, sensors with
+//! constant raw values).
 //!
 //! Timing as in the firmware's 1 ms loop (`m_sched.c`): [`Io::frame`] runs the other modules
-//! once per millisecond before the VM. The output module applies the update flags that the
-//! program set during the previous frame; the ARM and the AVR exchange PWM (even ticks) and A/D
-//! values (odd ticks) every 2 ms each; encoders are published every 1 ms.
+//! once per millisecond before the VM: encoders are published every 1 ms; the output module
+//! applies the update flags that were set since the last frame, and the PWM reaches the
+//! H-bridges on the next even frame; A/D values are latched on odd frames. So a power set takes
+//! 1–3 ms to act and an analog reading is up to 2 ms old, whether a program or a direct command
+//! set or reads it.
 
+use super::fs::{self, Flash, Status};
 use super::rxe::TypeCode;
 use crate::model::motor::{Drive, MotorParams, MotorState};
-use std::collections::BTreeMap;
+use crate::nxt::protocol::BrickStatus;
+use std::collections::{BTreeMap, VecDeque};
 
 /// Input fields per port (`IO_IN_FPP`), with their types.
 pub const INPUT_FIELDS: [(&str, TypeCode); 6] = [
@@ -138,25 +147,25 @@ pub mod in_field {
 /// The handle the running program holds on a brick where nothing else is open.
 pub const PROGRAM_HANDLE: u8 = 0;
 
-/// NXT loader status words for file syscalls (`modules.h`).
-#[allow(missing_docs)]
-pub mod file_status {
-    pub const SUCCESS: u16 = 0x0000;
-    pub const NO_MORE_HANDLES: u16 = 0x8100;
-    pub const NO_SPACE: u16 = 0x8200;
-    pub const END_OF_FILE: u16 = 0x8500;
-    pub const FILE_NOT_FOUND: u16 = 0x8700;
-    pub const HANDLE_ALREADY_CLOSED: u16 = 0x8800;
-    pub const EOF_EXPECTED: u16 = 0x8400;
-    pub const FILE_IS_BUSY: u16 = 0x8B00;
-    pub const FILE_IS_FULL: u16 = 0x8E00;
-    pub const FILE_EXISTS: u16 = 0x8F00;
-    pub const ILLEGAL_FILENAME: u16 = 0x9200;
-    pub const ILLEGAL_HANDLE: u16 = 0x9300;
-}
+/// Output mode bit MOTORON.
+pub const MOTORON: u8 = 0x01;
+/// Run state idle.
+pub const RUN_IDLE: u8 = 0x00;
+/// Update flags the output module acts on (the counts' resets are 0x08, 0x20, 0x40).
+pub const UPDATE_MODE: u8 = 0x01;
+/// UPDATE_SPEED: take the power and the run state.
+pub const UPDATE_SPEED: u8 = 0x02;
+/// UPDATE_TACHO_LIMIT: take the limit.
+pub const UPDATE_TACHO_LIMIT: u8 = 0x04;
+
+/// Sensor type LOWSPEED (I2C).
+pub const LOWSPEED: u8 = 0x0A;
+/// Sensor type LOWSPEED_9V (I2C, powered).
+pub const LOWSPEED_9V: u8 = 0x0B;
 
 /// What the VM needs from the brick around it. Field values are raw bits of the field's width
-/// (see [`INPUT_FIELDS`], [`OUTPUT_FIELDS`]); the VM does every conversion.
+/// (see [`INPUT_FIELDS`], [`OUTPUT_FIELDS`]); the VM does every conversion. The file calls
+/// answer with the loader's status ([`fs::Status`], the brick's own status byte).
 pub trait Io {
     /// The other modules' pass at the start of frame `tick_ms` (input, output, AVR exchange).
     fn frame(&mut self, tick_ms: u32);
@@ -182,34 +191,27 @@ pub trait Io {
     fn draw_text(&mut self, x: i16, y: i16, text: &str, clear: bool);
     /// The screen was cleared (DrawPoint/others with the clear option).
     fn clear_screen(&mut self);
-    /// Creates a file of `size` bytes for writing: handle or status.
-    fn file_open_write(&mut self, name: &str, size: u32) -> Result<u8, u16>;
-    /// Opens a file for reading: handle and length, or status.
-    fn file_open_read(&mut self, name: &str) -> Result<(u8, u32), u16>;
-    /// Opens a file to append: handle and bytes still free, or status.
-    fn file_open_append(&mut self, name: &str) -> Result<(u8, u32), u16>;
+    /// Creates a data file of `size` bytes for writing: the handle.
+    fn file_open_write(&mut self, name: &str, size: u32) -> Result<u8, Status>;
+    /// Opens a file for reading: handle and length.
+    fn file_open_read(&mut self, name: &str) -> Result<(u8, u32), Status>;
+    /// Opens a file to append: handle and bytes still free.
+    fn file_open_append(&mut self, name: &str) -> Result<(u8, u32), Status>;
     /// Reads up to `len` bytes.
-    fn file_read(&mut self, handle: u8, len: u32) -> (u16, Vec<u8>);
+    fn file_read(&mut self, handle: u8, len: u32) -> (Status, Vec<u8>);
     /// Writes bytes: (status, bytes written).
-    fn file_write(&mut self, handle: u8, bytes: &[u8]) -> (u16, u32);
+    fn file_write(&mut self, handle: u8, bytes: &[u8]) -> (Status, u32);
     /// Closes a handle.
-    fn file_close(&mut self, handle: u8) -> u16;
+    fn file_close(&mut self, handle: u8) -> Status;
     /// Deletes a file.
-    fn file_delete(&mut self, name: &str) -> u16;
+    fn file_delete(&mut self, name: &str) -> Status;
     /// CommLSWrite: starts an I2C transaction on a port (bytes to send, bytes to read back);
     /// the firmware's result (0, or e.g. −32 channel not ready, −19 bad size, −35 bus error).
-    /// The default: nothing answers on the bus.
-    fn ls_write(&mut self, _port: usize, _tx: &[u8], _rx_len: u8) -> i8 {
-        LS_BUS_ERROR
-    }
+    fn ls_write(&mut self, port: usize, tx: &[u8], rx_len: u8) -> i8;
     /// CommLSCheckStatus: (0 done, 32 pending, or an error; bytes ready).
-    fn ls_check_status(&mut self, _port: usize) -> (i8, u8) {
-        (LS_BUS_ERROR, 0)
-    }
+    fn ls_check_status(&mut self, port: usize) -> (i8, u8);
     /// CommLSRead: (result, the bytes read, at most `len`).
-    fn ls_read(&mut self, _port: usize, _len: u8) -> (i8, Vec<u8>) {
-        (LS_BUS_ERROR, Vec::new())
-    }
+    fn ls_read(&mut self, port: usize, len: u8) -> (i8, Vec<u8>);
 }
 
 /// The low-speed results of the firmware (`ERR_COMM_*`, `STAT_COMM_PENDING`).
@@ -220,6 +222,682 @@ pub const LS_CHANNEL_NOT_READY: i8 = -32;
 pub const LS_PENDING: i8 = 32;
 /// More than 16 bytes asked for.
 pub const LS_INVALID_SIZE: i8 = -19;
+
+/// What the modules sit in: the motors' shafts, what the sensors sense, the battery. The
+/// modules step it between frames and read it at theirs.
+pub trait World {
+    /// Moves the world on by `dt_s` (at most 1 ms, within one frame) from `now_s`, the
+    /// H-bridges doing `drives`.
+    fn advance(&mut self, now_s: f64, dt_s: f64, drives: [Drive; OUTPUT_PORTS]);
+    /// A motor's shaft angle now, deg (what its encoder counts).
+    fn shaft_deg(&self, port: usize) -> f64;
+    /// What the A/D converter reads now on an input port configured as `sensor_type`, 0..=1023.
+    fn adc(&mut self, port: usize, sensor_type: u8, now_s: f64) -> u16;
+    /// The battery, mV.
+    fn battery_mv(&self) -> u16;
+    /// The answer to an I2C transaction on a port (the bytes read back), or None when nothing
+    /// answers (a bus error when it completes).
+    fn i2c(&mut self, _port: usize, _tx: &[u8], _rx_len: usize) -> Option<Vec<u8>> {
+        None
+    }
+    /// A program set a port's update flags (non-zero) while its fields ask the motor to run
+    /// (`running`: MOTORON and a run state), at `now_s`.
+    fn output_updated(&mut self, _port: usize, _running: bool, _now_s: f64) {}
+}
+
+/// One output port's IO map fields, as the output module keeps them.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Output {
+    /// Power, %.
+    pub power: i8,
+    /// OutputMode.
+    pub mode: u8,
+    /// RegMode.
+    pub regulation_mode: u8,
+    /// TurnRatio.
+    pub turn_ratio: i8,
+    /// RunState.
+    pub run_state: u8,
+    /// TachoLimit.
+    pub tacho_limit: u32,
+    /// UpdateFlags.
+    pub update_flags: u8,
+    /// What the output module took from the fields.
+    pub taken: TakenOutput,
+    /// The fields the output module stores without acting on them (PID values, options...).
+    pub other: [u32; 18],
+    /// What the output module computed last frame, waiting for the next PWM send.
+    pub pending: Option<Drive>,
+    /// What the H-bridge does now.
+    pub applied: Option<Drive>,
+    /// The shaft angle the encoders published last, deg.
+    pub published_deg: f64,
+    /// Where TachoCount counts from, deg.
+    pub tacho_zero_deg: f64,
+    /// Where BlockTachoCount counts from, deg.
+    pub block_zero_deg: f64,
+    /// Where RotationCount counts from, deg.
+    pub rotation_zero_deg: f64,
+}
+
+impl Output {
+    /// What the H-bridge does.
+    pub fn drive(&self) -> Drive {
+        self.applied.unwrap_or(Drive::Coast)
+    }
+
+    /// A published count since `zero`, whole degrees.
+    pub fn count(&self, zero: f64) -> i32 {
+        (self.published_deg - zero).floor() as i32
+    }
+}
+
+/// One input port's settings.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Input {
+    /// Type.
+    pub sensor_type: u8,
+    /// InputMode.
+    pub mode: u8,
+    /// When the readings become valid after a type change, s.
+    pub valid_at_s: f64,
+    /// A program set InvalidData: cleared by the input module's next pass.
+    pub invalid: bool,
+}
+
+impl Input {
+    /// The port as SET INPUT MODE (or a program's Type write) leaves it: its readings invalid
+    /// for the period `c_input.c` cInputSetupType gives the type (InvalidTimer, in 1 ms frames:
+    /// INVALID_RELOAD_SOUND 300 for the sound types, INVALID_RELOAD_COLOR 400 for the colour
+    /// ones, INVALID_RELOAD_NORMAL 20 for the others).
+    pub fn configured(sensor_type: u8, mode: u8, now_s: f64) -> Input {
+        let settle_s = match sensor_type {
+            0x07 | 0x08 => 0.300,
+            0x0D..=0x11 => 0.400,
+            _ => 0.020,
+        };
+        Input {
+            sensor_type,
+            mode,
+            valid_at_s: now_s + settle_s,
+            invalid: false,
+        }
+    }
+}
+
+/// One port's I2C transaction.
+#[derive(Debug, Clone, Default)]
+pub struct LowSpeed {
+    /// When the running transaction completes, s.
+    pub done_at_s: f64,
+    /// The bytes read back.
+    pub data: Vec<u8>,
+    /// Nothing answered.
+    pub error: bool,
+}
+
+/// A sound file the program asked for (nothing plays: it is logged).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SoundFile {
+    /// When, ms.
+    pub tick_ms: u32,
+    /// The file name as the program gave it.
+    pub name: String,
+    /// Played in a loop.
+    pub looped: bool,
+    /// Volume, 0..=4.
+    pub volume: u8,
+}
+
+/// A tone played (by a program or PLAY TONE).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Tone {
+    /// When, ms.
+    pub tick_ms: u32,
+    /// Frequency, Hz.
+    pub frequency_hz: u16,
+    /// Duration, ms.
+    pub duration_ms: u16,
+}
+
+/// How many drawn texts and sounds (tones, sound files) the modules keep; past it the oldest
+/// go (a program that beeps in a loop must not grow a served brick for ever).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Kept {
+    /// Texts drawn.
+    pub texts: usize,
+    /// Tones, and sound files.
+    pub sounds: usize,
+}
+
+impl Kept {
+    /// The virtual brick's: the last 64 texts and 256 sounds.
+    pub const BRICK: Kept = Kept {
+        texts: 64,
+        sounds: 256,
+    };
+    /// A bounded run's: everything.
+    pub const ALL: Kept = Kept {
+        texts: usize::MAX,
+        sounds: usize::MAX,
+    };
+}
+
+/// One row of the IO-map trace of a headless run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IoSample {
+    /// Milliseconds since the program started.
+    pub t_ms: u32,
+    /// Per output port: (Power field, applied power or None, TachoCount, RotationCount).
+    pub outputs: [(i8, Option<i8>, i32, i32); OUTPUT_PORTS],
+    /// Per input port: (Type, RawValue).
+    pub inputs: [(u8, u16); INPUT_PORTS],
+}
+
+/// The brick's output, input and file-system modules, its speaker's and screen's logs, over a
+/// [`World`] (see the module documentation). The clock is the modules': `now_s` moves with the
+/// world's steps, and the frames come at every whole millisecond.
+pub struct Modules<W: World> {
+    /// What the motors and sensors sit in.
+    pub world: W,
+    /// The time, s since power-on.
+    pub now_s: f64,
+    /// The tick of the next frame, ms since power-on.
+    pub next_frame_ms: u64,
+    /// The output ports' fields.
+    pub outputs: [Output; OUTPUT_PORTS],
+    /// The input ports' settings.
+    pub inputs: [Input; INPUT_PORTS],
+    /// The A/D values latched at the last receive frame.
+    pub adc: [u16; INPUT_PORTS],
+    /// The ports' I2C transactions.
+    pub lowspeed: [LowSpeed; INPUT_PORTS],
+    /// The flash file system.
+    pub flash: Flash,
+    /// The file handles the running program opened: the firmware closes them when it ends.
+    pub program_handles: Vec<u8>,
+    /// The screen as 8 text lines of 16 characters (line 0 at the top, y = 56).
+    pub screen: [String; 8],
+    /// The last texts drawn (x, y, text), oldest first.
+    pub texts: VecDeque<(i16, i16, String)>,
+    /// The last tones played, oldest first.
+    pub tones: VecDeque<Tone>,
+    /// The last sound files asked for, oldest first.
+    pub sound_files: VecDeque<SoundFile>,
+    /// Button press counts (exit, right, left, enter).
+    pub button_counts: [u8; 4],
+    kept: Kept,
+}
+
+impl<W: World> Modules<W> {
+    /// The modules of a brick just powered on in `world`, with `flash`, keeping `kept` of the
+    /// logs.
+    pub fn with_world(world: W, flash: Flash, kept: Kept) -> Modules<W> {
+        Modules {
+            world,
+            now_s: 0.0,
+            next_frame_ms: 0,
+            outputs: [Output::default(); OUTPUT_PORTS],
+            inputs: [Input::default(); INPUT_PORTS],
+            adc: [1023; INPUT_PORTS],
+            lowspeed: Default::default(),
+            flash,
+            program_handles: Vec::new(),
+            screen: Default::default(),
+            texts: VecDeque::new(),
+            tones: VecDeque::new(),
+            sound_files: VecDeque::new(),
+            button_counts: [0; 4],
+            kept,
+        }
+    }
+
+    /// Moves the world on by `dt_s` (within one frame), the H-bridges doing what they do. The
+    /// clock is the caller's to move ([`Modules::now_s`]).
+    pub fn physics(&mut self, dt_s: f64) {
+        let drives = self.outputs.map(|o| o.drive());
+        self.world.advance(self.now_s, dt_s, drives);
+    }
+
+    /// Moves the world and the clock on to `t_s` in steps of at most 1 ms (no frame runs).
+    fn physics_to(&mut self, t_s: f64) {
+        while t_s - self.now_s > 1e-9 {
+            let dt = (t_s - self.now_s).min(0.001);
+            self.physics(dt);
+            self.now_s = if dt < 0.001 { t_s } else { self.now_s + dt };
+        }
+    }
+
+    /// The other modules' pass of frame `tick_ms`: encoders published, the input module, the
+    /// output module, then the AVR exchange (PWM on even ticks, A/D on odd ones).
+    fn modules(&mut self, tick_ms: u32) {
+        let now = self.now_s;
+        for (p, o) in self.outputs.iter_mut().enumerate() {
+            o.published_deg = self.world.shaft_deg(p);
+        }
+        for i in &mut self.inputs {
+            if i.invalid && now >= i.valid_at_s {
+                i.invalid = false;
+            }
+        }
+        for o in &mut self.outputs {
+            let flags = o.update_flags;
+            if flags != 0 {
+                o.taken
+                    .update(flags, o.mode, o.run_state, o.power, o.tacho_limit);
+                if flags & 0x08 != 0 {
+                    o.tacho_zero_deg = o.published_deg;
+                }
+                if flags & 0x20 != 0 {
+                    o.block_zero_deg = o.published_deg;
+                }
+                if flags & 0x40 != 0 {
+                    o.rotation_zero_deg = o.published_deg;
+                }
+                o.update_flags = 0;
+            }
+            let limit = o.taken.tacho_limit;
+            if limit != 0
+                && o.taken.run_state != RUN_IDLE
+                && (o.published_deg - o.tacho_zero_deg).abs() >= f64::from(limit)
+            {
+                o.run_state = RUN_IDLE;
+                o.taken.run_state = RUN_IDLE;
+            }
+            o.pending = Some(o.taken.drive());
+        }
+        if tick_ms.is_multiple_of(2) {
+            for o in &mut self.outputs {
+                o.applied = o.pending;
+            }
+        } else {
+            for p in 0..INPUT_PORTS {
+                let t = self.inputs[p].sensor_type;
+                self.adc[p] = self.world.adc(p, t, now).min(1023);
+            }
+        }
+    }
+
+    /// Resets the outputs and inputs as the firmware does when a program starts or stops:
+    /// motors off (coasting), counts zeroed, sensors unconfigured.
+    pub fn reset_io(&mut self) {
+        let now = self.now_s;
+        for (p, o) in self.outputs.iter_mut().enumerate() {
+            let angle = self.world.shaft_deg(p);
+            *o = Output {
+                applied: o.applied,
+                published_deg: o.published_deg,
+                tacho_zero_deg: angle,
+                block_zero_deg: angle,
+                rotation_zero_deg: angle,
+                ..Output::default()
+            };
+        }
+        self.inputs = [Input::configured(0, 0, now); INPUT_PORTS];
+        self.lowspeed = Default::default();
+    }
+
+    /// Closes the files the program left open (a data file keeps what was written).
+    pub fn close_program_files(&mut self) {
+        for h in std::mem::take(&mut self.program_handles) {
+            let _ = self.flash.close(h);
+        }
+    }
+
+    fn opened(&mut self, handle: u8) -> u8 {
+        self.program_handles.push(handle);
+        handle
+    }
+
+    /// The tick now, ms since power-on.
+    fn tick_now(&self) -> u32 {
+        (self.now_s * 1000.0).round() as u32
+    }
+
+    /// Records a tone (by a program or PLAY TONE), keeping the last [`Kept::sounds`].
+    pub fn tone(&mut self, frequency_hz: u16, duration_ms: u16) {
+        let tick_ms = self.tick_now();
+        keep(
+            &mut self.tones,
+            self.kept.sounds,
+            Tone {
+                tick_ms,
+                frequency_hz,
+                duration_ms,
+            },
+        );
+    }
+
+    /// Whether a port's readings are valid now.
+    pub fn input_valid(&self, port: usize) -> bool {
+        let i = &self.inputs[port];
+        self.now_s >= i.valid_at_s && !i.invalid
+    }
+
+    /// The port, if it is configured for I2C and settled; else CHANNEL NOT READY.
+    pub fn lowspeed_port(&self, p: usize) -> Result<usize, BrickStatus> {
+        let input = self.inputs[p];
+        if !matches!(input.sensor_type, LOWSPEED | LOWSPEED_9V) || self.now_s < input.valid_at_s {
+            return Err(BrickStatus::ChannelNotReady);
+        }
+        Ok(p)
+    }
+
+    /// LS WRITE: starts a transaction (the world answers it, or it is a bus error when it
+    /// completes).
+    pub fn ls_start(&mut self, port: usize, tx: &[u8], rx_len: usize) -> Result<(), BrickStatus> {
+        let p = self.lowspeed_port(port)?;
+        if tx.len() > 16 || rx_len > 16 {
+            return Err(BrickStatus::IllegalSize);
+        }
+        let response = self.world.i2c(p, tx, rx_len);
+        // About a millisecond a byte on the NXT's slow bus.
+        let done_at_s = self.now_s + 0.001 * (tx.len() + rx_len) as f64;
+        self.lowspeed[p] = LowSpeed {
+            done_at_s,
+            error: response.is_none(),
+            data: response.unwrap_or_default(),
+        };
+        Ok(())
+    }
+
+    /// LS GET STATUS: the bytes ready, or PENDING / BUS ERROR / CHANNEL NOT READY.
+    pub fn ls_status(&self, port: usize) -> Result<u8, BrickStatus> {
+        let p = self.lowspeed_port(port)?;
+        let ls = &self.lowspeed[p];
+        if self.now_s < ls.done_at_s {
+            return Err(BrickStatus::Pending);
+        }
+        if ls.error {
+            return Err(BrickStatus::CommBusError);
+        }
+        Ok(ls.data.len() as u8)
+    }
+
+    /// LS READ: the bytes the transaction read (taken), or the status of
+    /// [`Modules::ls_status`].
+    pub fn ls_take(&mut self, port: usize) -> Result<Vec<u8>, BrickStatus> {
+        self.ls_status(port)?;
+        Ok(std::mem::take(&mut self.lowspeed[port].data))
+    }
+
+    /// A direct command's low-speed status as a program's result.
+    fn ls_result(status: BrickStatus) -> i8 {
+        match status {
+            BrickStatus::Pending => LS_PENDING,
+            BrickStatus::CommBusError => LS_BUS_ERROR,
+            BrickStatus::IllegalSize => LS_INVALID_SIZE,
+            _ => LS_CHANNEL_NOT_READY,
+        }
+    }
+
+    /// The power the H-bridge applies now (None: braking or coasting).
+    pub fn applied_power(&self, port: usize) -> Option<i8> {
+        match self.outputs[port].applied {
+            Some(Drive::Power(p)) => Some(p as i8),
+            _ => None,
+        }
+    }
+
+    /// The IO map now, `t_ms` after the program started.
+    pub fn sample(&self, t_ms: u32) -> IoSample {
+        let mut outputs = [(0i8, None, 0i32, 0i32); OUTPUT_PORTS];
+        for (p, o) in outputs.iter_mut().enumerate() {
+            let f = &self.outputs[p];
+            *o = (
+                f.power,
+                self.applied_power(p),
+                f.count(f.tacho_zero_deg),
+                f.count(f.rotation_zero_deg),
+            );
+        }
+        let mut inputs = [(0u8, 0u16); INPUT_PORTS];
+        for (p, i) in inputs.iter_mut().enumerate() {
+            *i = (self.inputs[p].sensor_type, self.adc[p]);
+        }
+        IoSample {
+            t_ms,
+            outputs,
+            inputs,
+        }
+    }
+}
+
+/// Appends `item` to `log`, keeping the last `max`.
+fn keep<T>(log: &mut VecDeque<T>, max: usize, item: T) {
+    if log.len() >= max {
+        log.pop_front();
+    }
+    log.push_back(item);
+}
+
+impl<W: World> Io for Modules<W> {
+    fn frame(&mut self, tick_ms: u32) {
+        // A world nobody stepped up to this frame (a headless run) is stepped here.
+        self.physics_to(f64::from(tick_ms) / 1000.0);
+        self.modules(tick_ms);
+    }
+
+    fn reset_devices(&mut self) {
+        self.reset_io();
+    }
+
+    fn input(&self, port: usize, field: usize) -> u32 {
+        let i = &self.inputs[port];
+        let raw = self.adc[port];
+        let normalized = normalize(i.sensor_type, raw);
+        match field {
+            in_field::TYPE => u32::from(i.sensor_type),
+            in_field::MODE => u32::from(i.mode),
+            in_field::RAW => u32::from(raw),
+            in_field::NORMALIZED => u32::from(normalized),
+            in_field::SCALED => scale(i.mode, normalized) as u16 as u32,
+            in_field::INVALID => u32::from(!self.input_valid(port)),
+            _ => 0,
+        }
+    }
+
+    fn set_input(&mut self, port: usize, field: usize, value: u32) {
+        let now = self.now_s;
+        let i = &mut self.inputs[port];
+        match field {
+            in_field::TYPE if value as u8 != i.sensor_type => {
+                *i = Input::configured(value as u8, i.mode, now);
+                self.lowspeed[port] = LowSpeed::default();
+            }
+            in_field::MODE => i.mode = value as u8,
+            in_field::INVALID => i.invalid = value != 0,
+            _ => {}
+        }
+    }
+
+    fn output(&self, port: usize, field: usize) -> u32 {
+        let o = &self.outputs[port];
+        match field {
+            out_field::UPDATE_FLAGS => u32::from(o.update_flags),
+            out_field::MODE => u32::from(o.mode),
+            out_field::POWER => o.power as u8 as u32,
+            // Unregulated, the firmware reports the speed byte it runs at, unclamped.
+            out_field::ACTUAL_SPEED => o.taken.actual_speed(matches!(o.drive(), Drive::Power(_))),
+            out_field::TACHO_COUNT => o.count(o.tacho_zero_deg) as u32,
+            out_field::TACHO_LIMIT => o.tacho_limit,
+            out_field::RUN_STATE => u32::from(o.run_state),
+            7 => o.turn_ratio as u8 as u32,
+            8 => u32::from(o.regulation_mode),
+            out_field::BLOCK_TACHO_COUNT => o.count(o.block_zero_deg) as u32,
+            out_field::ROTATION_COUNT => o.count(o.rotation_zero_deg) as u32,
+            f => o.other.get(f).copied().unwrap_or(0),
+        }
+    }
+
+    fn set_output(&mut self, port: usize, field: usize, value: u32) {
+        if field == out_field::UPDATE_FLAGS && value != 0 {
+            let o = &self.outputs[port];
+            let running = o.mode & MOTORON != 0 && o.run_state != RUN_IDLE;
+            self.world.output_updated(port, running, self.now_s);
+        }
+        let o = &mut self.outputs[port];
+        match field {
+            out_field::UPDATE_FLAGS => o.update_flags = value as u8,
+            out_field::MODE => o.mode = value as u8,
+            out_field::POWER => o.power = value as u8 as i8,
+            out_field::TACHO_LIMIT => o.tacho_limit = value,
+            out_field::RUN_STATE => o.run_state = value as u8,
+            7 => o.turn_ratio = value as u8 as i8,
+            8 => o.regulation_mode = value as u8,
+            // Counts and the speed are the firmware's to write.
+            out_field::ACTUAL_SPEED
+            | out_field::TACHO_COUNT
+            | out_field::BLOCK_TACHO_COUNT
+            | out_field::ROTATION_COUNT => {}
+            f => {
+                if let Some(slot) = o.other.get_mut(f) {
+                    *slot = value;
+                }
+            }
+        }
+    }
+
+    fn battery_mv(&self) -> u16 {
+        self.world.battery_mv()
+    }
+
+    fn button(&mut self, index: u8, reset: bool) -> (bool, u8) {
+        let i = (index as usize).min(3);
+        let count = self.button_counts[i];
+        if reset {
+            self.button_counts[i] = 0;
+        }
+        (false, count)
+    }
+
+    fn play_file(&mut self, tick_ms: u32, name: &str, looped: bool, volume: u8) {
+        let file = SoundFile {
+            tick_ms,
+            name: name.to_string(),
+            looped,
+            volume,
+        };
+        keep(&mut self.sound_files, self.kept.sounds, file);
+    }
+
+    fn play_tone(&mut self, tick_ms: u32, frequency_hz: u16, duration_ms: u16, _volume: u8) {
+        let tone = Tone {
+            tick_ms,
+            frequency_hz,
+            duration_ms,
+        };
+        keep(&mut self.tones, self.kept.sounds, tone);
+    }
+
+    fn draw_text(&mut self, x: i16, y: i16, text: &str, clear: bool) {
+        if clear {
+            self.clear_screen();
+        }
+        place_text(&mut self.screen, x, y, text);
+        keep(&mut self.texts, self.kept.texts, (x, y, text.to_string()));
+    }
+
+    fn clear_screen(&mut self) {
+        self.screen = Default::default();
+    }
+
+    fn file_open_write(&mut self, name: &str, size: u32) -> Result<u8, Status> {
+        let h = self.flash.open_write(name, size, false, true)?;
+        Ok(self.opened(h))
+    }
+
+    fn file_open_read(&mut self, name: &str) -> Result<(u8, u32), Status> {
+        let (h, n) = self.flash.open_read(name)?;
+        Ok((self.opened(h), n))
+    }
+
+    fn file_open_append(&mut self, name: &str) -> Result<(u8, u32), Status> {
+        let (h, n) = self.flash.open_append(name)?;
+        Ok((self.opened(h), n))
+    }
+
+    fn file_read(&mut self, handle: u8, len: u32) -> (Status, Vec<u8>) {
+        match self.flash.read(handle, len as usize) {
+            Ok((data, st)) => (st, data),
+            Err(st) => (st, Vec::new()),
+        }
+    }
+
+    fn file_write(&mut self, handle: u8, bytes: &[u8]) -> (Status, u32) {
+        match self.flash.write(handle, bytes) {
+            Ok((n, st)) => (st, n as u32),
+            Err(st) => (st, 0),
+        }
+    }
+
+    fn file_close(&mut self, handle: u8) -> Status {
+        self.program_handles.retain(|h| *h != handle);
+        match self.flash.close(handle) {
+            Ok(()) => fs::OK,
+            Err(st) => st,
+        }
+    }
+
+    fn file_delete(&mut self, name: &str) -> Status {
+        match self.flash.delete(name) {
+            Ok(()) => fs::OK,
+            Err(st) => st,
+        }
+    }
+
+    fn ls_write(&mut self, port: usize, tx: &[u8], rx_len: u8) -> i8 {
+        match self.ls_start(port, tx, usize::from(rx_len)) {
+            Ok(()) => 0,
+            Err(st) => Self::ls_result(st),
+        }
+    }
+
+    fn ls_check_status(&mut self, port: usize) -> (i8, u8) {
+        match self.ls_status(port) {
+            Ok(n) => (0, n),
+            Err(st) => (Self::ls_result(st), 0),
+        }
+    }
+
+    fn ls_read(&mut self, port: usize, len: u8) -> (i8, Vec<u8>) {
+        match self.ls_take(port) {
+            Ok(mut data) => {
+                data.truncate(usize::from(len));
+                (0, data)
+            }
+            Err(st) => (Self::ls_result(st), Vec::new()),
+        }
+    }
+}
+
+/// The firmware's normalized value for a sensor type (integer math on the 10-bit ADC).
+pub fn normalize(sensor_type: u8, raw: u16) -> u16 {
+    let full_scale = |min: i32, pct: i32| {
+        let n = ((i32::from(raw) - min) * 100 / pct).clamp(0, 1023);
+        (1023 - n) as u16
+    };
+    match sensor_type {
+        0x05 | 0x06 => full_scale(200, 68),
+        0x07 | 0x08 => full_scale(162, 83),
+        0x03 => full_scale(476, 41),
+        _ => raw,
+    }
+}
+
+/// The firmware's scaled value for a sensor mode.
+pub fn scale(mode: u8, normalized: u16) -> i16 {
+    let n = i32::from(normalized);
+    let v = match mode & 0xE0 {
+        0x00 => n,
+        0x20 => i32::from(n <= 460),
+        0x80 => n * 100 / 1023,
+        0xA0 => n * 900 / 1023 - 200,
+        0xC0 => (n * 900 / 1023 - 200) * 9 / 5 + 320,
+        _ => 0,
+    };
+    v as i16
+}
 
 /// A sensor attached to an input port of the headless world.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -272,76 +950,90 @@ impl HeadlessSettings {
     }
 }
 
-/// One row of the IO-map trace of a headless run.
-#[derive(Debug, Clone, PartialEq)]
-pub struct IoSample {
-    /// Milliseconds since the program started.
-    pub t_ms: u32,
-    /// Per output port: (Power field, applied power or None, TachoCount, RotationCount).
-    pub outputs: [(i8, Option<i8>, i32, i32); OUTPUT_PORTS],
-    /// Per input port: (Type, RawValue).
-    pub inputs: [(u8, u16); INPUT_PORTS],
+/// The headless world: first-order motors spinning free, sensors with constant A/D values.
+#[derive(Debug, Clone)]
+pub struct HeadlessWorld {
+    settings: HeadlessSettings,
+    motors: [MotorState; OUTPUT_PORTS],
 }
 
-impl HeadlessIo {
-    /// The IO map now.
-    pub fn sample(&self, t_ms: u32) -> IoSample {
-        let mut outputs = [(0i8, None, 0i32, 0i32); OUTPUT_PORTS];
-        for (p, o) in outputs.iter_mut().enumerate() {
-            let f = &self.motors[p].fields;
-            *o = (
-                f[out_field::POWER] as u8 as i8,
-                self.applied_power(p),
-                f[out_field::TACHO_COUNT] as i32,
-                f[out_field::ROTATION_COUNT] as i32,
-            );
+impl World for HeadlessWorld {
+    fn advance(&mut self, _now_s: f64, dt_s: f64, drives: [Drive; OUTPUT_PORTS]) {
+        let params = self.settings.motor;
+        for (m, d) in self.motors.iter_mut().zip(drives) {
+            m.step(&params, d, dt_s);
         }
-        let mut inputs = [(0u8, 0u16); INPUT_PORTS];
-        for (p, i) in inputs.iter_mut().enumerate() {
-            let f = &self.sensors[p].fields;
-            *i = (f[in_field::TYPE] as u8, f[in_field::RAW] as u16);
-        }
-        IoSample {
-            t_ms,
-            outputs,
-            inputs,
+    }
+
+    fn shaft_deg(&self, port: usize) -> f64 {
+        self.motors[port].angle_deg
+    }
+
+    fn adc(&mut self, port: usize, _sensor_type: u8, _now_s: f64) -> u16 {
+        self.settings.sensors[port].raw
+    }
+
+    fn battery_mv(&self) -> u16 {
+        self.settings.battery_mv
+    }
+}
+
+/// The headless brick: the modules over a [`HeadlessWorld`].
+pub type HeadlessIo = Modules<HeadlessWorld>;
+
+/// Flash capacity of the headless brick, bytes (an NXT 1.29 has about 64 KB free).
+pub const HEADLESS_FLASH_BYTES: u32 = 64 * 1024;
+
+impl Modules<HeadlessWorld> {
+    /// A headless brick: `settings`' world, an empty flash of [`HEADLESS_FLASH_BYTES`], every
+    /// log kept. The running program holds the flash's first handle (its file is not on this
+    /// flash: the run loads it from outside), so its own files get the next ones, as on a brick.
+    pub fn new(settings: HeadlessSettings) -> HeadlessIo {
+        let world = HeadlessWorld {
+            settings,
+            motors: Default::default(),
+        };
+        let mut flash = Flash::new(HEADLESS_FLASH_BYTES as usize);
+        // An empty flash has all its handles free.
+        let _ = flash.hold_handle();
+        let mut io = Modules::with_world(world, flash, Kept::ALL);
+        io.reset_io();
+        io
+    }
+
+    /// Changes the A/D value a port delivers from the next exchange on.
+    pub fn set_sensor_raw(&mut self, port: usize, raw: u16) {
+        self.world.settings.sensors[port].raw = raw;
+    }
+
+    /// Encoder count of a motor (whole degrees since power-on).
+    pub fn encoder(&self, port: usize) -> i64 {
+        self.world.motors[port].angle_deg.floor() as i64
+    }
+
+    /// What the run leaves: the screen, the logs and the files.
+    pub fn end_of_run(&self) -> EndOfRun {
+        EndOfRun {
+            screen: self.screen.clone(),
+            texts: self.texts.iter().cloned().collect(),
+            tones: self.tones.iter().copied().collect(),
+            sound_files: self.sound_files.iter().cloned().collect(),
+            files: self
+                .flash
+                .files()
+                .map(|(name, bytes, reserved)| {
+                    let file = FlashFile {
+                        bytes: bytes.to_vec(),
+                        capacity: reserved as u32,
+                    };
+                    (name.to_string(), file)
+                })
+                .collect(),
         }
     }
 }
 
-#[derive(Debug, Clone, Default)]
-struct Motor {
-    fields: [u32; 18],
-    /// What the output module last computed, waiting for the next AVR send.
-    pending: DriveState,
-    /// What the H-bridge does now.
-    applied: DriveState,
-    state: MotorState,
-    /// What the output module took from the fields.
-    taken: TakenOutput,
-    /// Encoder count at the last TachoCount / BlockTachoCount / RotationCount reset.
-    zero_tacho: i64,
-    zero_block: i64,
-    zero_rotation: i64,
-}
-
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-enum DriveState {
-    #[default]
-    Coast,
-    Brake,
-    Power(i8),
-}
-
-#[derive(Debug, Clone, Default)]
-struct Sensor {
-    fields: [u32; 6],
-    adc_latched: u16,
-    invalid_timer: u16,
-    old_type: u32,
-}
-
-/// A file of the headless flash.
+/// A file of a headless run's flash, as the run left it.
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct FlashFile {
     /// Bytes written so far.
@@ -350,46 +1042,9 @@ pub struct FlashFile {
     pub capacity: u32,
 }
 
-#[derive(Debug, Clone)]
-struct Handle {
-    name: String,
-    write: bool,
-    pos: usize,
-}
-
-/// A sound file the program asked for (nothing plays: it is logged).
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct SoundFile {
-    /// When, ms.
-    pub tick_ms: u32,
-    /// The file name as the program gave it.
-    pub name: String,
-    /// Played in a loop.
-    pub looped: bool,
-    /// Volume, 0..=4.
-    pub volume: u8,
-}
-
-/// A tone the program played.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Tone {
-    /// When, ms.
-    pub tick_ms: u32,
-    /// Frequency, Hz.
-    pub frequency_hz: u16,
-    /// Duration, ms.
-    pub duration_ms: u16,
-}
-
-/// The headless world: first-order motors, constant sensors, a flash of files, a text screen.
-#[derive(Debug, Clone)]
-pub struct HeadlessIo {
-    settings: HeadlessSettings,
-    motors: [Motor; OUTPUT_PORTS],
-    sensors: [Sensor; INPUT_PORTS],
-    /// Files in the flash.
-    pub files: BTreeMap<String, FlashFile>,
-    handles: Vec<Option<Handle>>,
+/// What a headless run leaves: the screen, what was drawn and played, and the files.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EndOfRun {
     /// The screen as 8 text lines of 16 characters (line 0 at the top, y = 56).
     pub screen: [String; 8],
     /// Every text drawn, in order: (x, y, text).
@@ -398,362 +1053,8 @@ pub struct HeadlessIo {
     pub tones: Vec<Tone>,
     /// Sound files that would have played.
     pub sound_files: Vec<SoundFile>,
-    /// Button press counts (exit, right, left, enter).
-    pub button_counts: [u8; 4],
-}
-
-/// Flash capacity of the headless brick, bytes (an NXT 1.29 has about 64 KB free).
-pub const HEADLESS_FLASH_BYTES: u32 = 64 * 1024;
-
-impl HeadlessIo {
-    /// A new world.
-    pub fn new(settings: HeadlessSettings) -> HeadlessIo {
-        let mut io = HeadlessIo {
-            settings,
-            motors: Default::default(),
-            sensors: Default::default(),
-            files: BTreeMap::new(),
-            handles: vec![None; 16],
-            screen: Default::default(),
-            texts: Vec::new(),
-            tones: Vec::new(),
-            sound_files: Vec::new(),
-            button_counts: [0; 4],
-        };
-        io.reset_devices();
-        io
-    }
-
-    /// Changes the A/D value a port delivers from the next exchange on.
-    pub fn set_sensor_raw(&mut self, port: usize, raw: u16) {
-        self.settings.sensors[port].raw = raw;
-    }
-
-    /// Encoder count of a motor (whole degrees since power-on).
-    pub fn encoder(&self, port: usize) -> i64 {
-        self.motors[port].state.angle_deg.floor() as i64
-    }
-
-    /// The power the H-bridge applies now (None: braking or coasting).
-    pub fn applied_power(&self, port: usize) -> Option<i8> {
-        match self.motors[port].applied {
-            DriveState::Power(p) => Some(p),
-            _ => None,
-        }
-    }
-
-    fn publish_encoders(&mut self) {
-        for m in &mut self.motors {
-            let enc = m.state.angle_deg.floor() as i64;
-            m.fields[out_field::TACHO_COUNT] = (enc - m.zero_tacho) as i32 as u32;
-            m.fields[out_field::BLOCK_TACHO_COUNT] = (enc - m.zero_block) as i32 as u32;
-            m.fields[out_field::ROTATION_COUNT] = (enc - m.zero_rotation) as i32 as u32;
-            // Unregulated, the firmware reports the speed byte it runs at.
-            let driven = matches!(m.applied, DriveState::Power(_));
-            m.fields[out_field::ACTUAL_SPEED] = m.taken.actual_speed(driven);
-        }
-    }
-
-    fn output_module(&mut self) {
-        for m in &mut self.motors {
-            let flags = m.fields[out_field::UPDATE_FLAGS];
-            let enc = m.state.angle_deg.floor() as i64;
-            if flags != 0 {
-                m.taken.update(
-                    flags as u8,
-                    m.fields[out_field::MODE] as u8,
-                    m.fields[out_field::RUN_STATE] as u8,
-                    m.fields[out_field::POWER] as u8 as i8,
-                    m.fields[out_field::TACHO_LIMIT],
-                );
-                if flags & 0x08 != 0 {
-                    m.zero_tacho = enc;
-                }
-                if flags & 0x20 != 0 {
-                    m.zero_block = enc;
-                }
-                if flags & 0x40 != 0 {
-                    m.zero_rotation = enc;
-                }
-                m.fields[out_field::UPDATE_FLAGS] = 0;
-            }
-            let limit = m.taken.tacho_limit;
-            let tacho = (enc - m.zero_tacho).unsigned_abs();
-            if limit != 0 && tacho >= u64::from(limit) && m.taken.run_state != 0 {
-                m.fields[out_field::RUN_STATE] = 0;
-                m.taken.run_state = 0;
-            }
-            m.pending = match m.taken.drive() {
-                Drive::Power(p) => DriveState::Power(p as i8),
-                Drive::Brake => DriveState::Brake,
-                Drive::Coast => DriveState::Coast,
-            };
-        }
-    }
-}
-
-impl Io for HeadlessIo {
-    fn frame(&mut self, tick_ms: u32) {
-        // Input module: A/D values latched on the last receive frame; the invalid timer.
-        for s in &mut self.sensors {
-            if s.fields[in_field::TYPE] != s.old_type {
-                s.old_type = s.fields[in_field::TYPE];
-                s.fields[in_field::INVALID] = 1;
-                s.invalid_timer = 20;
-            } else if s.invalid_timer > 0 {
-                s.invalid_timer -= 1;
-                if s.invalid_timer == 0 {
-                    s.fields[in_field::INVALID] = 0;
-                }
-            } else {
-                s.fields[in_field::INVALID] = 0;
-            }
-            if s.fields[in_field::INVALID] == 0 {
-                s.fields[in_field::RAW] = s.adc_latched as u32;
-                s.fields[in_field::NORMALIZED] = s.adc_latched as u32;
-                s.fields[in_field::SCALED] = s.adc_latched as u32;
-            }
-        }
-        self.output_module();
-        // The AVR exchange: send PWM on even ticks, receive A/D on odd ones.
-        if tick_ms.is_multiple_of(2) {
-            for m in &mut self.motors {
-                m.applied = m.pending;
-            }
-        } else {
-            for (s, c) in self.sensors.iter_mut().zip(self.settings.sensors) {
-                s.adc_latched = c.raw.min(1023);
-            }
-        }
-        // The motors turn for this millisecond; encoders are published every 1 ms.
-        let params = self.settings.motor;
-        for m in &mut self.motors {
-            let drive = match m.applied {
-                DriveState::Power(p) => Drive::Power(p as f64),
-                DriveState::Brake => Drive::Brake,
-                DriveState::Coast => Drive::Coast,
-            };
-            m.state.step(&params, drive, 0.001);
-        }
-        self.publish_encoders();
-    }
-
-    fn reset_devices(&mut self) {
-        for m in &mut self.motors {
-            m.fields = [0; 18];
-            m.taken = TakenOutput::default();
-            m.pending = DriveState::Coast;
-            m.applied = DriveState::Coast;
-            let enc = m.state.angle_deg.floor() as i64;
-            m.zero_tacho = enc;
-            m.zero_block = enc;
-            m.zero_rotation = enc;
-        }
-        for s in &mut self.sensors {
-            s.fields = [0; 6];
-            s.old_type = 0;
-        }
-        self.publish_encoders();
-    }
-
-    fn input(&self, port: usize, field: usize) -> u32 {
-        self.sensors[port].fields[field]
-    }
-
-    fn set_input(&mut self, port: usize, field: usize, value: u32) {
-        self.sensors[port].fields[field] = value;
-    }
-
-    fn output(&self, port: usize, field: usize) -> u32 {
-        self.motors[port].fields[field]
-    }
-
-    fn set_output(&mut self, port: usize, field: usize, value: u32) {
-        self.motors[port].fields[field] = value;
-    }
-
-    fn battery_mv(&self) -> u16 {
-        self.settings.battery_mv
-    }
-
-    fn button(&mut self, index: u8, reset: bool) -> (bool, u8) {
-        let i = (index as usize).min(3);
-        let count = self.button_counts[i];
-        if reset {
-            self.button_counts[i] = 0;
-        }
-        (false, count)
-    }
-
-    fn play_file(&mut self, tick_ms: u32, name: &str, looped: bool, volume: u8) {
-        self.sound_files.push(SoundFile {
-            tick_ms,
-            name: name.to_string(),
-            looped,
-            volume,
-        });
-    }
-
-    fn play_tone(&mut self, tick_ms: u32, frequency_hz: u16, duration_ms: u16, _volume: u8) {
-        self.tones.push(Tone {
-            tick_ms,
-            frequency_hz,
-            duration_ms,
-        });
-    }
-
-    fn draw_text(&mut self, x: i16, y: i16, text: &str, clear: bool) {
-        if clear {
-            self.clear_screen();
-        }
-        self.texts.push((x, y, text.to_string()));
-        place_text(&mut self.screen, x, y, text);
-    }
-
-    fn clear_screen(&mut self) {
-        self.screen = Default::default();
-    }
-
-    fn file_open_write(&mut self, name: &str, size: u32) -> Result<u8, u16> {
-        if !valid_name(name) {
-            return Err(file_status::ILLEGAL_FILENAME);
-        }
-        if self.files.contains_key(name) {
-            return Err(file_status::FILE_EXISTS);
-        }
-        let used: u32 = self.files.values().map(|f| f.capacity).sum();
-        if used
-            .checked_add(size)
-            .is_none_or(|total| total > HEADLESS_FLASH_BYTES)
-        {
-            return Err(file_status::NO_SPACE);
-        }
-        let slot = self.free_handle()?;
-        self.files.insert(
-            name.to_string(),
-            FlashFile {
-                bytes: Vec::new(),
-                capacity: size,
-            },
-        );
-        self.handles[slot] = Some(Handle {
-            name: name.to_string(),
-            write: true,
-            pos: 0,
-        });
-        Ok(slot as u8)
-    }
-
-    fn file_open_read(&mut self, name: &str) -> Result<(u8, u32), u16> {
-        let len = self
-            .files
-            .get(name)
-            .ok_or(file_status::FILE_NOT_FOUND)?
-            .bytes
-            .len() as u32;
-        let slot = self.free_handle()?;
-        self.handles[slot] = Some(Handle {
-            name: name.to_string(),
-            write: false,
-            pos: 0,
-        });
-        Ok((slot as u8, len))
-    }
-
-    fn file_open_append(&mut self, name: &str) -> Result<(u8, u32), u16> {
-        let f = self.files.get(name).ok_or(file_status::FILE_NOT_FOUND)?;
-        let free = f.capacity.saturating_sub(f.bytes.len() as u32);
-        if free == 0 {
-            return Err(file_status::FILE_IS_FULL);
-        }
-        let pos = f.bytes.len();
-        let slot = self.free_handle()?;
-        self.handles[slot] = Some(Handle {
-            name: name.to_string(),
-            write: true,
-            pos,
-        });
-        Ok((slot as u8, free))
-    }
-
-    fn file_read(&mut self, handle: u8, len: u32) -> (u16, Vec<u8>) {
-        let Some(Some(h)) = self.handles.get_mut(handle as usize) else {
-            return (file_status::ILLEGAL_HANDLE, Vec::new());
-        };
-        if h.write {
-            return (file_status::ILLEGAL_HANDLE, Vec::new());
-        }
-        let data = &self.files[&h.name].bytes;
-        let end = (h.pos + len as usize).min(data.len());
-        let out = data[h.pos..end].to_vec();
-        h.pos = end;
-        let status = if (out.len() as u32) < len {
-            file_status::END_OF_FILE
-        } else {
-            file_status::SUCCESS
-        };
-        (status, out)
-    }
-
-    fn file_write(&mut self, handle: u8, bytes: &[u8]) -> (u16, u32) {
-        let Some(Some(h)) = self.handles.get_mut(handle as usize) else {
-            return (file_status::ILLEGAL_HANDLE, 0);
-        };
-        if !h.write {
-            return (file_status::ILLEGAL_HANDLE, 0);
-        }
-        let Some(f) = self.files.get_mut(&h.name) else {
-            return (file_status::ILLEGAL_HANDLE, 0);
-        };
-        let room = f.capacity as usize - f.bytes.len().min(f.capacity as usize);
-        let n = bytes.len().min(room);
-        f.bytes.extend_from_slice(&bytes[..n]);
-        h.pos += n;
-        if n < bytes.len() {
-            // d_loader.c dLoaderWriteData: a write past the declared size writes up to it and
-            // answers EOFEXSPECTED (also for every later write).
-            (file_status::EOF_EXPECTED, n as u32)
-        } else {
-            (file_status::SUCCESS, n as u32)
-        }
-    }
-
-    fn file_close(&mut self, handle: u8) -> u16 {
-        match self.handles.get_mut(handle as usize) {
-            Some(slot @ Some(_)) => {
-                *slot = None;
-                file_status::SUCCESS
-            }
-            Some(None) => file_status::HANDLE_ALREADY_CLOSED,
-            None => file_status::ILLEGAL_HANDLE,
-        }
-    }
-
-    fn file_delete(&mut self, name: &str) -> u16 {
-        if self.handles.iter().flatten().any(|h| h.name == name) {
-            // d_loader.c dLoaderDelete → dLoaderDeleteFilePtr → dLoaderCheckFiles: another
-            // handle on the file gives FILEISBUSY.
-            return file_status::FILE_IS_BUSY;
-        }
-        match self.files.remove(name) {
-            Some(_) => file_status::SUCCESS,
-            None => file_status::FILE_NOT_FOUND,
-        }
-    }
-}
-
-impl HeadlessIo {
-    fn free_handle(&self) -> Result<usize, u16> {
-        // Handle 0 is the running program's: the firmware opens the program with the lowest
-        // free handle and holds it while it runs (`c_cmd.c` cCmdActivateProgram keeps
-        // ActiveProgHandle; `d_loader.c` dLoaderGetFreeHandle takes the lowest FREE one).
-        self.handles
-            .iter()
-            .skip(PROGRAM_HANDLE as usize + 1)
-            .position(Option::is_none)
-            .map(|i| i + PROGRAM_HANDLE as usize + 1)
-            .ok_or(file_status::NO_MORE_HANDLES)
-    }
+    /// The files on the flash, by name.
+    pub files: BTreeMap<String, FlashFile>,
 }
 
 /// Draws `text` at pixel (x, y) on a screen of 8 text lines of 16 characters: lines are 8
@@ -774,23 +1075,10 @@ pub fn place_text(screen: &mut [String; 8], x: i16, y: i16, text: &str) {
     }
 }
 
-/// The NXT's file-name rule: 1–15 characters before a 3-letter extension, printable ASCII
-/// without spaces or wildcards.
-fn valid_name(name: &str) -> bool {
-    let Some((stem, ext)) = name.rsplit_once('.') else {
-        return false;
-    };
-    !stem.is_empty()
-        && name.len() <= 19
-        && ext.len() == 3
-        && name
-            .bytes()
-            .all(|b| b.is_ascii_graphic() && b != b'*' && b != b'?')
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::vm::fs::loader_word;
 
     #[test]
     fn output_flags_act_one_frame_later_and_pwm_on_the_next_send() {
@@ -861,23 +1149,87 @@ mod tests {
     fn files_have_a_fixed_size_and_the_nxt_status_codes() {
         let mut io = HeadlessIo::new(HeadlessSettings::default());
         let h = io.file_open_write("log.txt", 4).unwrap();
-        assert_eq!(
-            io.file_open_write("log.txt", 4),
-            Err(file_status::FILE_EXISTS)
-        );
+        assert_eq!(io.file_open_write("log.txt", 4), Err(fs::FILE_EXISTS));
         // The running program holds handle 0 (c_cmd.c cCmdActivateProgram).
         assert_eq!(h, 1, "the first free handle after the program's");
         // d_loader.c dLoaderWriteData: cut to the size, EOFEXSPECTED, again on a full file.
-        assert_eq!(io.file_write(h, b"abcdef"), (file_status::EOF_EXPECTED, 4));
-        assert_eq!(io.file_write(h, b"g"), (file_status::EOF_EXPECTED, 0));
+        assert_eq!(io.file_write(h, b"abcdef"), (fs::EOF_EXPECTED, 4));
+        assert_eq!(io.file_write(h, b"g"), (fs::EOF_EXPECTED, 0));
         // d_loader.c dLoaderCheckFiles: FILEISBUSY while a handle is open on it.
-        assert_eq!(io.file_delete("log.txt"), file_status::FILE_IS_BUSY);
-        assert_eq!(io.file_close(h), file_status::SUCCESS);
-        assert_eq!(io.file_close(h), file_status::HANDLE_ALREADY_CLOSED);
-        assert_eq!(io.files["log.txt"].bytes, b"abcd");
+        assert_eq!(io.file_delete("log.txt"), fs::FILE_BUSY);
+        assert_eq!(io.file_close(h), fs::OK);
+        assert_eq!(io.file_close(h), fs::HANDLE_CLOSED);
+        assert_eq!(io.flash.contents("log.txt"), Some(&b"abcd"[..]));
+        // d_loader.c dLoaderFind: a name longer than FILENAME_LENGTH (19) is ILLEGALFILENAME.
         assert_eq!(
-            io.file_open_write("bad name", 4),
-            Err(file_status::ILLEGAL_FILENAME)
+            io.file_open_write("twenty_chars_long.xx", 4),
+            Err(fs::ILLEGAL_NAME)
         );
+    }
+
+    /// Frames `from..to` of a headless brick.
+    fn frames(io: &mut HeadlessIo, from: u32, to: u32) {
+        for t in from..to {
+            io.frame(t);
+        }
+    }
+
+    #[test]
+    fn headless_sensors_are_invalid_for_the_firmwares_period_by_type() {
+        // c_input.c (lego-1.29) cInputSetupType: InvalidTimer = INVALID_RELOAD_NORMAL (20)
+        // for the plain types such as LIGHT_INACTIVE (0x06), INVALID_RELOAD_SOUND (300) for
+        // SOUND_DB and SOUND_DBA (0x07, 0x08), INVALID_RELOAD_COLOR (400) for the colour types
+        // (0x0D..); cInputCtrl counts it down once a 1 ms frame and clears INVALID_DATA at 0.
+        // (The headless world had 20 frames for every type.) The type is written between
+        // frames, so the model is held to the period within one frame either way.
+        for (sensor_type, period_ms) in [(0x06, 20), (0x07, 300), (0x08, 300), (0x0D, 400)] {
+            let mut io = HeadlessIo::new(HeadlessSettings::default());
+            frames(&mut io, 0, 30); // past the reset's own invalid period
+            assert_eq!(io.input(0, in_field::INVALID), 0);
+            io.set_input(0, in_field::TYPE, sensor_type);
+            frames(&mut io, 30, 30 + period_ms - 1);
+            assert_eq!(io.input(0, in_field::INVALID), 1, "type {sensor_type:#x}");
+            frames(&mut io, 30 + period_ms - 1, 30 + period_ms + 1);
+            assert_eq!(io.input(0, in_field::INVALID), 0, "type {sensor_type:#x}");
+        }
+    }
+
+    #[test]
+    fn the_headless_flash_holds_the_firmwares_127_files() {
+        // d_loader.c / d_loader.h (lego-1.29): FILETABLE_SIZE = (2 * SECTORSIZE) / 4 = 128
+        // pointers with SECTORSIZE 256, the last the version entry, so MAX_FILES = 127;
+        // dLoaderAvailFileNo refuses another with NOMOREFILES, 0x8300 in modules.h. (The
+        // headless flash had no table.)
+        let mut io = HeadlessIo::new(HeadlessSettings::default());
+        for i in 0..127 {
+            let h = io.file_open_write(&format!("f{i}.txt"), 1).unwrap();
+            assert_eq!(io.file_write(h, b"x"), (fs::OK, 1));
+            assert_eq!(io.file_close(h), fs::OK);
+        }
+        let refused = io.file_open_write("more.txt", 1).unwrap_err();
+        assert_eq!(loader_word(refused), 0x8300);
+        assert_eq!(io.file_delete("f0.txt"), fs::OK);
+        assert!(
+            io.file_open_write("more.txt", 1).is_ok(),
+            "a deleted file frees its slot"
+        );
+    }
+
+    #[test]
+    fn headless_file_calls_get_the_loaders_codes() {
+        let mut io = HeadlessIo::new(HeadlessSettings::default());
+        // d_loader.c dLoaderOpenAppend: a data file with no room left is FILEISFULL (0x8E00).
+        let h = io.file_open_write("full.txt", 2).unwrap();
+        io.file_write(h, b"ab");
+        io.file_close(h);
+        let full = io.file_open_append("full.txt").unwrap_err();
+        assert_eq!(loader_word(full), 0x8E00);
+        // d_loader.c dLoaderFind checks only the name's length (FILENAME_LENGTH, 19): a name
+        // without an extension is a name. (The headless flash asked for a 3-letter one.)
+        let h = io.file_open_write("no extension", 1).unwrap();
+        assert_eq!(io.file_close(h), fs::OK);
+        // d_loader.c dLoaderFind: a missing file is FILENOTFOUND (0x8700).
+        let missing = io.file_open_read("none.txt").unwrap_err();
+        assert_eq!(loader_word(missing), 0x8700);
     }
 }

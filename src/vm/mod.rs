@@ -5,19 +5,26 @@
 //!   pool.
 //! - [`opcodes`]: the one opcode table, the decoder and the disassembler.
 //! - the interpreter (`interp`) and the system calls (`syscall`), private.
-//! - [`io`]: the IO map behind the [`io::Io`] trait, and a headless world.
+//! - [`io`]: the IO map behind the [`io::Io`] trait: the brick's output, input and file-system
+//!   modules ([`io::Modules`]) over a world of motors and sensors, and a headless world.
+//! - [`fs`]: the flash file system as the firmware's loader keeps it.
+//!
+//! [`Interpreter`] is a running program without the IO map: whoever owns the modules (the
+//! virtual brick's firmware) lends them to it for each frame ([`Interpreter::frame`]). [`Vm`] is
+//! an interpreter that owns its IO map (a headless run, the tests).
 //!
 //! The scheduler is the firmware's (`cCmdCtrl`, `cCmdInterpFromClump`): the system runs in
 //! 1 ms frames; each frame first lets the other modules run ([`io::Io::frame`]), wakes the
 //! sleeping clumps whose time has come, then runs the head of the run queue for up to 20
 //! instructions, rotates it to the tail, and so on until the frame's time is used up. How long
 //! each instruction takes is an **estimate**: a cost per opcode class ([`timing::CostTable`],
-//! [`VmSettings::costs`]); [`Vm::timing`] reports the time a run used.
+//! [`VmSettings::costs`]); [`Interpreter::timing`] reports the time a run used.
 //!
-//! The VM depends only on `model` (for the headless motors); the virtual brick uses it, not the
-//! reverse.
+//! The VM depends only on `model` (for the headless motors) and `nxt` (the brick's status
+//! codes); the virtual brick uses it, not the reverse.
 
 pub mod dataspace;
+pub mod fs;
 mod interp;
 pub mod io;
 pub mod opcodes;
@@ -32,6 +39,7 @@ use rand_xoshiro::rand_core::SeedableRng;
 use rand_xoshiro::Xoshiro256PlusPlus;
 use rxe::{Program, NOT_A_CLUMP};
 use std::collections::{HashMap, VecDeque};
+use std::ops::{Deref, DerefMut};
 use std::sync::Arc;
 
 /// The firmware's fatal status codes.
@@ -171,8 +179,9 @@ pub const MAILBOXES: usize = 20;
 /// Messages a mailbox holds; a new one drops the oldest.
 pub const MESSAGES_PER_MAILBOX: usize = 5;
 
-/// A running program.
-pub struct Vm<I: Io> {
+/// A running program, without the IO map it reads and writes: the modules' owner lends them
+/// for each frame ([`Interpreter::frame`]).
+pub struct Interpreter {
     program: Arc<Program>,
     ds: Dataspace,
     clumps: Vec<ClumpState>,
@@ -181,8 +190,6 @@ pub struct Vm<I: Io> {
     rest_q: Vec<u8>,
     waits: HashMap<usize, VecDeque<u8>>,
     cache: Vec<Option<Cached>>,
-    /// The IO map.
-    pub io: I,
     settings: VmSettings,
     tick_ms: u32,
     start_tick_ms: u32,
@@ -200,9 +207,95 @@ pub struct Vm<I: Io> {
     pub mailboxes: [VecDeque<Vec<u8>>; MAILBOXES],
 }
 
+/// A program and the IO map it owns (a headless run): an [`Interpreter`] (its accessors are
+/// reached through `Deref`) with its `io`.
+pub struct Vm<I: Io> {
+    interpreter: Interpreter,
+    /// The IO map.
+    pub io: I,
+}
+
+impl<I: Io> Deref for Vm<I> {
+    type Target = Interpreter;
+    fn deref(&self) -> &Interpreter {
+        &self.interpreter
+    }
+}
+
+impl<I: Io> DerefMut for Vm<I> {
+    fn deref_mut(&mut self) -> &mut Interpreter {
+        &mut self.interpreter
+    }
+}
+
 impl<I: Io> Vm<I> {
-    /// Activates a program: resets the devices, queues the clumps with fire count 0.
+    /// Activates a program on `io`: resets the devices, queues the clumps with fire count 0.
     pub fn new(program: Arc<Program>, mut io: I, settings: VmSettings) -> Vm<I> {
+        Vm {
+            interpreter: Interpreter::new(program, &mut io, settings),
+            io,
+        }
+    }
+
+    /// Ends the VM and gives back its IO. A program still running is stopped as the firmware
+    /// stops it: its devices are reset.
+    pub fn into_io(mut self) -> I {
+        self.interpreter.stop(&mut self.io);
+        self.io
+    }
+
+    /// Runs frames for `ms` milliseconds or until the program ends.
+    pub fn run_ms(&mut self, ms: u32) -> &Status {
+        for _ in 0..ms {
+            if self.interpreter.status != Status::Running {
+                break;
+            }
+            self.frame();
+        }
+        &self.interpreter.status
+    }
+
+    /// Runs frames until the program ends, `max_ms` pass or `max_instructions` have run
+    /// (checked after each frame, so at most one frame's worth more).
+    pub fn run_bounded(&mut self, max_ms: u32, max_instructions: u64) -> &Status {
+        for _ in 0..max_ms {
+            let vm = &self.interpreter;
+            if vm.status != Status::Running || vm.instructions >= max_instructions {
+                break;
+            }
+            self.frame();
+        }
+        &self.interpreter.status
+    }
+
+    /// One 1 ms frame (see [`Interpreter::frame`]).
+    pub fn frame(&mut self) {
+        self.interpreter.frame(&mut self.io);
+    }
+}
+
+/// The interpreter at work in one frame, with the IO map lent to it.
+struct Exec<'a, I: Io> {
+    vm: &'a mut Interpreter,
+    io: &'a mut I,
+}
+
+impl<I: Io> Deref for Exec<'_, I> {
+    type Target = Interpreter;
+    fn deref(&self) -> &Interpreter {
+        self.vm
+    }
+}
+
+impl<I: Io> DerefMut for Exec<'_, I> {
+    fn deref_mut(&mut self) -> &mut Interpreter {
+        self.vm
+    }
+}
+
+impl Interpreter {
+    /// Activates a program: resets the devices of `io`, queues the clumps with fire count 0.
+    pub fn new<I: Io>(program: Arc<Program>, io: &mut I, settings: VmSettings) -> Interpreter {
         io.reset_devices();
         let clumps: Vec<ClumpState> = program
             .clumps
@@ -221,7 +314,7 @@ impl<I: Io> Vm<I> {
                 queued[i] = Queue::Run;
             }
         }
-        Vm {
+        Interpreter {
             ds: Dataspace::new(&program),
             cache: vec![None; program.code.len()],
             clumps,
@@ -229,7 +322,6 @@ impl<I: Io> Vm<I> {
             run_q,
             rest_q: Vec::new(),
             waits: HashMap::new(),
-            io,
             tick_ms: settings.start_tick_ms,
             start_tick_ms: settings.start_tick_ms,
             activating: true,
@@ -279,40 +371,23 @@ impl<I: Io> Vm<I> {
         &self.program
     }
 
-    /// Ends the VM and gives back its IO (e.g. the brick's hardware after STOP PROGRAM). A
-    /// program still running is stopped as the firmware stops it: its devices are reset.
-    pub fn into_io(mut self) -> I {
+    /// Stops the program as the firmware stops it (STOP PROGRAM, a new START): if it still
+    /// runs, the devices of `io` are reset. Its status stays as it was.
+    pub fn stop<I: Io>(&mut self, io: &mut I) {
         if self.status == Status::Running {
-            self.io.reset_devices();
+            io.reset_devices();
         }
-        self.io
     }
 
-    /// Runs frames for `ms` milliseconds or until the program ends.
-    pub fn run_ms(&mut self, ms: u32) -> &Status {
-        for _ in 0..ms {
-            if self.status != Status::Running {
-                break;
-            }
-            self.frame();
-        }
-        &self.status
+    /// One 1 ms frame on the lent IO map: the other modules, then the VM until the frame's
+    /// time is used up.
+    pub fn frame<I: Io>(&mut self, io: &mut I) {
+        Exec { vm: self, io }.frame();
     }
+}
 
-    /// Runs frames until the program ends, `max_ms` pass or `max_instructions` have run
-    /// (checked after each frame, so at most one frame's worth more).
-    pub fn run_bounded(&mut self, max_ms: u32, max_instructions: u64) -> &Status {
-        for _ in 0..max_ms {
-            if self.status != Status::Running || self.instructions >= max_instructions {
-                break;
-            }
-            self.frame();
-        }
-        &self.status
-    }
-
-    /// One 1 ms frame: the other modules, then the VM until the frame's time is used up.
-    pub fn frame(&mut self) {
+impl<I: Io> Exec<'_, I> {
+    fn frame(&mut self) {
         if self.status != Status::Running {
             return;
         }
@@ -377,24 +452,6 @@ impl<I: Io> Vm<I> {
         self.io.reset_devices();
     }
 
-    fn rotate(&mut self) {
-        if let Some(h) = self.run_q.pop_front() {
-            self.run_q.push_back(h);
-        }
-    }
-
-    fn enqueue_run(&mut self, c: u8) {
-        self.run_q.push_back(c);
-        self.queued[c as usize] = Queue::Run;
-    }
-
-    fn dequeue_run(&mut self, c: u8) {
-        if let Some(i) = self.run_q.iter().position(|&x| x == c) {
-            self.run_q.remove(i);
-        }
-        self.queued[c as usize] = Queue::None;
-    }
-
     /// Runs clump `c` (the run queue's head) for up to one slice or until the budget ends.
     /// Rotation for a full slice is reported as `Flow::Rotate`; a budget that runs out ends
     /// the frame (TIMES_UP, the firmware rotates then too).
@@ -431,9 +488,10 @@ impl<I: Io> Vm<I> {
             match flow {
                 Flow::Next(d) => advance(self, d)?,
                 Flow::Done => {
+                    let fire = self.program.clumps[c as usize].fire_count;
                     let cs = &mut self.clumps[c as usize];
                     cs.pc = start;
-                    cs.fire = self.program.clumps[c as usize].fire_count;
+                    cs.fire = fire;
                     return Ok(flow);
                 }
                 Flow::Suspend(d) | Flow::Rotate(d) => {
@@ -451,6 +509,26 @@ impl<I: Io> Vm<I> {
                 return Ok(Flow::Rotate(0));
             }
         }
+    }
+}
+
+impl Interpreter {
+    fn rotate(&mut self) {
+        if let Some(h) = self.run_q.pop_front() {
+            self.run_q.push_back(h);
+        }
+    }
+
+    fn enqueue_run(&mut self, c: u8) {
+        self.run_q.push_back(c);
+        self.queued[c as usize] = Queue::Run;
+    }
+
+    fn dequeue_run(&mut self, c: u8) {
+        if let Some(i) = self.run_q.iter().position(|&x| x == c) {
+            self.run_q.remove(i);
+        }
+        self.queued[c as usize] = Queue::None;
     }
 
     /// Decodes (once) the instruction at `pc`, bounded by its clump's code.
@@ -536,8 +614,8 @@ pub struct HeadlessRun {
     pub instructions: u64,
     /// The time the run used, as the cost table estimates it.
     pub timing: timing::TimingReport,
-    /// The world at the end: screen, texts, tones, files.
-    pub io: io::HeadlessIo,
+    /// What the run left: screen, texts, tones, files.
+    pub io: io::EndOfRun,
     /// The IO map every `sample_ms`.
     pub trace: Vec<io::IoSample>,
     /// Messages left in the mailboxes.
@@ -577,7 +655,7 @@ pub fn run_headless(
             .filter(|(_, q)| !q.is_empty())
             .map(|(i, q)| (i, q.iter().cloned().collect()))
             .collect(),
-        io: vm.io,
+        io: vm.io.end_of_run(),
         trace,
     }
 }

@@ -3,9 +3,9 @@
 //! the firmware's 48 ends the program with a fault that names it.
 
 use super::dataspace::Place;
-use super::io::file_status;
+use super::fs::{self, loader_word};
 use super::rxe::TypeCode;
-use super::{Fault, FaultKind, Io, Vm, MAILBOXES, MESSAGES_PER_MAILBOX};
+use super::{Exec, Fault, FaultKind, Io, MAILBOXES, MESSAGES_PER_MAILBOX};
 
 /// The firmware's system-call names, by id (LEGO 1.29, `SysCallFuncs`).
 pub const SYSCALL_NAMES: [&str; 48] = [
@@ -73,7 +73,7 @@ pub const SOUND_IOMAP_SIZE: usize = 30;
 /// The offset of IOMAPSOUND's Volume.
 pub const SOUND_VOLUME: usize = 29;
 
-impl<I: Io> Vm<I> {
+impl<I: Io> Exec<'_, I> {
     pub(super) fn syscall(&mut self, id: u16, cluster: u16) -> Result<(), Fault> {
         let args = self.syscall_args(cluster)?;
         let name = SYSCALL_NAMES.get(id as usize).copied().ok_or_else(|| {
@@ -95,75 +95,74 @@ impl<I: Io> Vm<I> {
                 Ok(())
             }
         };
-        let ds = &mut self.ds;
         match id {
             0 | 2 => {
                 need(4)?;
-                let file = ds.string(args[2])?;
+                let file = self.ds.string(args[2])?;
                 let r = if id == 0 {
                     self.io.file_open_read(&file)
                 } else {
                     self.io.file_open_append(&file)
                 };
                 let (status, handle, len) = match r {
-                    Ok((h, n)) => (file_status::SUCCESS, h, n),
+                    Ok((h, n)) => (fs::OK, h, n),
                     Err(s) => (s, 0, 0),
                 };
-                self.ds.set(args[0], status as u32)?;
+                self.ds.set(args[0], u32::from(loader_word(status)))?;
                 self.ds.set(args[1], handle as u32)?;
                 self.ds.set(args[3], len)?;
             }
             1 => {
                 need(4)?;
-                let file = ds.string(args[2])?;
-                let size = ds.get(args[3])?;
+                let file = self.ds.string(args[2])?;
+                let size = self.ds.get(args[3])?;
                 let (status, handle) = match self.io.file_open_write(&file, size) {
-                    Ok(h) => (file_status::SUCCESS, h),
+                    Ok(h) => (fs::OK, h),
                     Err(s) => (s, 0),
                 };
-                self.ds.set(args[0], status as u32)?;
+                self.ds.set(args[0], u32::from(loader_word(status)))?;
                 self.ds.set(args[1], handle as u32)?;
             }
             3 => {
                 need(4)?;
-                let handle = ds.get(args[1])? as u8;
-                let len = ds.get(args[3])?;
+                let handle = self.ds.get(args[1])? as u8;
+                let len = self.ds.get(args[3])?;
                 let (status, bytes) = self.io.file_read(handle, len);
                 let mut buf = bytes.clone();
                 buf.push(0);
                 self.ds.set_bytes(args[2], &buf)?;
                 self.ds.set(args[3], bytes.len() as u32)?;
-                self.ds.set(args[0], status as u32)?;
+                self.ds.set(args[0], u32::from(loader_word(status)))?;
             }
             4 => {
                 need(4)?;
-                let handle = ds.get(args[1])? as u8;
-                let data = ds.array_bytes(args[2])?;
-                let len = (ds.get(args[3])? as usize).min(data.len());
+                let handle = self.ds.get(args[1])? as u8;
+                let data = self.ds.array_bytes(args[2])?;
+                let len = (self.ds.get(args[3])? as usize).min(data.len());
                 let data = data[..len].to_vec();
                 let (status, written) = self.io.file_write(handle, &data);
                 self.ds.set(args[3], written)?;
-                self.ds.set(args[0], status as u32)?;
+                self.ds.set(args[0], u32::from(loader_word(status)))?;
             }
             5 => {
                 need(2)?;
-                let handle = ds.get(args[1])? as u8;
+                let handle = self.ds.get(args[1])? as u8;
                 let status = self.io.file_close(handle);
-                self.ds.set(args[0], status as u32)?;
+                self.ds.set(args[0], u32::from(loader_word(status)))?;
             }
             8 => {
                 need(2)?;
-                let file = ds.string(args[1])?;
+                let file = self.ds.string(args[1])?;
                 let status = self.io.file_delete(&file);
-                self.ds.set(args[0], status as u32)?;
+                self.ds.set(args[0], u32::from(loader_word(status)))?;
             }
             9 => {
                 // c_cmd.c cCmdWrapSoundPlayFile: name, loop flag, volume capped at 4; it does
                 // not look for the file and always answers NO_ERR. Nothing plays: it is logged.
                 need(4)?;
-                let file = ds.string(args[1])?;
-                let looped = ds.get(args[2])? as u8 != 0;
-                let vol = (ds.get(args[3])? as u8).min(4);
+                let file = self.ds.string(args[1])?;
+                let looped = self.ds.get(args[2])? as u8 != 0;
+                let vol = (self.ds.get(args[3])? as u8).min(4);
                 let tick = self.tick();
                 self.io.play_file(tick, &file, looped, vol);
                 self.sound_map[SOUND_VOLUME] = vol;
@@ -171,9 +170,9 @@ impl<I: Io> Vm<I> {
             }
             10 => {
                 need(5)?;
-                let freq = ds.get(args[1])? as u16;
-                let dur = ds.get(args[2])? as u16;
-                let vol = ds.get(args[4])? as u8;
+                let freq = self.ds.get(args[1])? as u16;
+                let dur = self.ds.get(args[2])? as u16;
+                let vol = self.ds.get(args[4])? as u8;
                 let tick = self.tick();
                 self.io.play_tone(tick, freq, dur, vol);
                 self.ds.set(args[0], 0)?;
@@ -181,12 +180,12 @@ impl<I: Io> Vm<I> {
             11 => {
                 need(2)?;
                 // Sound state: idle (tones are not timed in the headless world).
-                ds.set(args[0], 0)?;
-                ds.set(args[1], 0)?;
+                self.ds.set(args[0], 0)?;
+                self.ds.set(args[1], 0)?;
             }
             12 => {
                 need(1)?;
-                ds.set(args[0], 0)?;
+                self.ds.set(args[0], 0)?;
             }
             13 => {
                 need(4)?;
@@ -210,28 +209,28 @@ impl<I: Io> Vm<I> {
             }
             19 => {
                 need(1)?;
-                ds.set(args[0], 0)?;
+                self.ds.set(args[0], 0)?;
             }
             20 => {
                 need(5)?;
-                let index = ds.get(args[1])?;
+                let index = self.ds.get(args[1])?;
                 if index < 4 {
-                    let reset = ds.get(args[4])? != 0;
+                    let reset = self.ds.get(args[4])? != 0;
                     let (pressed, count) = self.io.button(index as u8, reset);
                     self.ds.set(args[2], pressed as u32)?;
                     self.ds.set(args[3], count as u32)?;
                     self.ds.set(args[0], 0)?;
                 } else {
-                    ds.set(args[0], ERR_INVALID_PORT as u32)?;
-                    ds.set(args[2], 0)?;
-                    ds.set(args[3], 0)?;
+                    self.ds.set(args[0], ERR_INVALID_PORT as u32)?;
+                    self.ds.set(args[2], 0)?;
+                    self.ds.set(args[3], 0)?;
                 }
             }
             21 => {
                 need(4)?;
-                let port = ds.get(args[1])? as usize;
-                let tx = ds.array_bytes(args[2])?.to_vec();
-                let rx_len = ds.get(args[3])? as u8;
+                let port = self.ds.get(args[1])? as usize;
+                let tx = self.ds.array_bytes(args[2])?.to_vec();
+                let rx_len = self.ds.get(args[3])? as u8;
                 let r = if port < super::io::INPUT_PORTS {
                     self.io.ls_write(port, &tx, rx_len)
                 } else {
@@ -241,8 +240,8 @@ impl<I: Io> Vm<I> {
             }
             22 => {
                 need(4)?;
-                let port = ds.get(args[1])? as usize;
-                let len = ds.get(args[3])? as u8;
+                let port = self.ds.get(args[1])? as usize;
+                let len = self.ds.get(args[3])? as u8;
                 // As cCmdWrapCommLSRead: the buffer holds min(BufferLen, bytes ready) bytes,
                 // and is emptied on an error or when nothing is ready.
                 let (r, data) = if port < super::io::INPUT_PORTS {
@@ -255,7 +254,7 @@ impl<I: Io> Vm<I> {
             }
             23 => {
                 need(3)?;
-                let port = ds.get(args[1])? as usize;
+                let port = self.ds.get(args[1])? as usize;
                 let (r, ready) = if port < super::io::INPUT_PORTS {
                     self.io.ls_check_status(port)
                 } else {
@@ -272,12 +271,12 @@ impl<I: Io> Vm<I> {
             25 => {
                 need(1)?;
                 let t = self.start_tick_ms;
-                ds.set(args[0], t)?;
+                self.ds.set(args[0], t)?;
             }
             26 => {
                 need(3)?;
-                let q = ds.get(args[1])? as usize;
-                let msg = ds.array_bytes(args[2])?.to_vec();
+                let q = self.ds.get(args[1])? as usize;
+                let msg = self.ds.array_bytes(args[2])?.to_vec();
                 let status = if q >= MAILBOXES {
                     ERR_INVALID_QUEUE
                 } else if msg.len() > MAX_MESSAGE_SIZE {
@@ -294,8 +293,8 @@ impl<I: Io> Vm<I> {
             }
             27 => {
                 need(4)?;
-                let q = ds.get(args[1])? as usize;
-                let remove = ds.get(args[2])? != 0;
+                let q = self.ds.get(args[1])? as usize;
+                let remove = self.ds.get(args[2])? != 0;
                 let status = if q >= MAILBOXES {
                     self.ds.set_bytes(args[3], &[0])?;
                     ERR_INVALID_QUEUE
@@ -321,13 +320,13 @@ impl<I: Io> Vm<I> {
             31 => {
                 need(1)?;
                 // KeepAlive answers the sleep timeout in ms; the headless brick never sleeps.
-                ds.set(args[0], 0)?;
+                self.ds.set(args[0], 0)?;
             }
             32 => {
                 need(5)?;
-                let module = ds.string(args[1])?;
-                let offset = ds.get(args[2])?;
-                let count = ds.get(args[3])?;
+                let module = self.ds.string(args[1])?;
+                let offset = self.ds.get(args[2])?;
+                let count = self.ds.get(args[3])?;
                 // The UI module's BatteryVoltage (UWORD at offset 4) is what NXC's BatteryLevel
                 // reads; nothing else of any module is modelled.
                 if module.eq_ignore_ascii_case("Ui.mod") && offset == 4 && count == 2 {
@@ -349,7 +348,8 @@ impl<I: Io> Vm<I> {
                     self.ds.set(args[0], ERR_INVALID_FIELD as u8 as u32)?;
                 }
             }
-            33 if ds
+            33 if self
+                .ds
                 .string(args[1])
                 .is_ok_and(|m| m.eq_ignore_ascii_case("Sound.mod")) =>
             {
@@ -359,8 +359,8 @@ impl<I: Io> Vm<I> {
                 // the result is LOADER_ERR_BYTE of it. More than MAX_IOM_BUFFER_SIZE bytes is
                 // ERR_INVALID_SIZE. The IOMAPSOUND layout is c_sound.iom's.
                 need(4)?;
-                let offset = ds.get(args[2])? as usize;
-                let bytes = ds.array_bytes(args[3])?.to_vec();
+                let offset = self.ds.get(args[2])? as usize;
+                let bytes = self.ds.array_bytes(args[3])?.to_vec();
                 let status = if bytes.len() > MAX_IOM_BUFFER_SIZE {
                     ERR_INVALID_SIZE as u8
                 } else if offset + bytes.len() <= SOUND_IOMAP_SIZE {

@@ -3,38 +3,48 @@
 //!
 //! It lives in memory only: nothing here touches the host's file system.
 
-/// A loader status (the firmware's file-system error codes).
-pub type Status = u8;
+use crate::nxt::protocol::BrickStatus;
+
+/// A loader status: the brick's own status byte ([`BrickStatus`]), which the loader answers a
+/// client with and a program's file calls get as the high byte of their result word.
+pub type Status = BrickStatus;
 
 /// Success.
-pub const OK: Status = 0x00;
+pub const OK: Status = BrickStatus::Success;
 /// No more handles.
-pub const NO_MORE_HANDLES: Status = 0x81;
+pub const NO_MORE_HANDLES: Status = BrickStatus::NoMoreHandles;
 /// No space.
-pub const NO_SPACE: Status = 0x82;
+pub const NO_SPACE: Status = BrickStatus::NoSpace;
 /// No more files: the file table is full (`NOMOREFILES`, 0x8300 in firmware 1.29's
 /// `modules.h`, of which the loader replies with the high byte).
-pub const NO_MORE_FILES: Status = 0x83;
+pub const NO_MORE_FILES: Status = BrickStatus::NoMoreFiles;
 /// End of file expected: a write past the declared size (`d_loader.c` dLoaderWriteData).
-pub const EOF_EXPECTED: Status = 0x84;
+pub const EOF_EXPECTED: Status = BrickStatus::EndOfFileExpected;
 /// End of file.
-pub const END_OF_FILE: Status = 0x85;
+pub const END_OF_FILE: Status = BrickStatus::EndOfFile;
 /// File not found (also "no more files" for FIND NEXT).
-pub const FILE_NOT_FOUND: Status = 0x87;
+pub const FILE_NOT_FOUND: Status = BrickStatus::FileNotFound;
 /// Handle already closed.
-pub const HANDLE_CLOSED: Status = 0x88;
-/// Append not possible.
-pub const APPEND_NOT_POSSIBLE: Status = 0x8D;
-/// File is full.
-pub const FILE_FULL: Status = 0x8E;
+pub const HANDLE_CLOSED: Status = BrickStatus::HandleAlreadyClosed;
+/// Append not possible: not a data file (`d_loader.c` dLoaderOpenAppend).
+pub const APPEND_NOT_POSSIBLE: Status = BrickStatus::AppendNotPossible;
+/// File is full: a data file with no room left to append (`d_loader.c` dLoaderOpenAppend).
+pub const FILE_FULL: Status = BrickStatus::FileFull;
 /// File exists.
-pub const FILE_EXISTS: Status = 0x8F;
+pub const FILE_EXISTS: Status = BrickStatus::FileExists;
 /// Illegal file name.
-pub const ILLEGAL_NAME: Status = 0x92;
+pub const ILLEGAL_NAME: Status = BrickStatus::IllegalFileName;
 /// Illegal handle.
-pub const ILLEGAL_HANDLE: Status = 0x93;
+pub const ILLEGAL_HANDLE: Status = BrickStatus::IllegalHandle;
 /// File is busy (open elsewhere).
-pub const FILE_BUSY: Status = 0x8B;
+pub const FILE_BUSY: Status = BrickStatus::FileBusy;
+
+/// The word a program's file call gets: the loader's status in the high byte (`modules.h`:
+/// `SUCCESS` 0x0000, `FILENOTFOUND` 0x8700, ...), the handle's byte below it being the call's
+/// own output.
+pub fn loader_word(status: Status) -> u16 {
+    u16::from(status.code()) << 8
+}
 
 /// How many handles the firmware has.
 pub const MAX_HANDLES: usize = 16;
@@ -97,6 +107,8 @@ enum Handle {
         pattern: String,
         next: usize,
     },
+    /// Held for a program whose file is not on this flash ([`Flash::hold_handle`]).
+    Held,
 }
 
 /// A file found by FIND FIRST / FIND NEXT.
@@ -144,7 +156,7 @@ impl Flash {
     fn is_open(&self, file: usize) -> bool {
         self.handles.iter().flatten().any(|h| match h {
             Handle::Read { file: f, .. } | Handle::Write { file: f, .. } => *f == file,
-            Handle::Find { .. } => false,
+            Handle::Find { .. } | Handle::Held => false,
         })
     }
 
@@ -295,8 +307,13 @@ impl Flash {
             return Err(FILE_BUSY);
         }
         let f = self.files[file].as_ref().ok_or(FILE_NOT_FOUND)?;
-        if f.kind != Kind::Data || f.data.len() >= f.reserved {
+        // d_loader.c dLoaderOpenAppend: a file that is not a data file cannot take an
+        // append; a data file with no room left is full.
+        if f.kind != Kind::Data {
             return Err(APPEND_NOT_POSSIBLE);
+        }
+        if f.data.len() >= f.reserved {
+            return Err(FILE_FULL);
         }
         let (declared, available) = (f.reserved, (f.reserved - f.data.len()) as u32);
         let h = self.alloc_handle(Handle::Write {
@@ -431,6 +448,23 @@ impl Flash {
             next: i + 1,
         });
         Ok(Found { handle, name, size })
+    }
+
+    /// Holds the lowest free handle for a running program whose file is not on this flash (a
+    /// headless run loads its program from outside), as the firmware holds the program's file
+    /// open while it runs (`c_cmd.c` cCmdActivateProgram keeps ActiveProgHandle; `d_loader.c`
+    /// dLoaderGetFreeHandle takes the lowest free one). CLOSE frees it.
+    pub fn hold_handle(&mut self) -> Result<u8, Status> {
+        self.alloc_handle(Handle::Held)
+    }
+
+    /// Every file on the flash, those being written included: name, bytes written, bytes
+    /// reserved.
+    pub fn files(&self) -> impl Iterator<Item = (&str, &[u8], usize)> {
+        self.files
+            .iter()
+            .flatten()
+            .map(|f| (f.name.as_str(), f.data.as_slice(), f.reserved))
     }
 
     /// Handles in use (for tests: a listing must close its FIND handle).
