@@ -291,6 +291,52 @@ impl PowerStats {
     }
 }
 
+/// What a closed loop tallies as its robot moves, from the start: the pushes given, the pitch
+/// over the physics steps, the fall. The driver's loop and the virtual brick's robot world
+/// (`virtual_brick::RobotWorld`) both keep one.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Tallies {
+    /// How many of the pushes have been given.
+    pub pushed: usize,
+    /// The sum of the squared true pitch over the physics steps, deg².
+    pub sum_sq_pitch_deg2: f64,
+    /// Physics steps counted.
+    pub steps: u64,
+    /// When |pitch| passed the fall angle (or stopped being a number), in the caller's clock, s.
+    pub fell_at_s: Option<f64>,
+}
+
+impl Tallies {
+    /// The pushes of `pushes` (`(when, pitch-rate change)`, sorted by time) due by `t` and not
+    /// given yet, in order; `t` and the times are in the caller's unit. They count as given.
+    pub fn due_pushes<'a>(&mut self, pushes: &'a [(f64, f64)], t: f64) -> &'a [(f64, f64)] {
+        let first = self.pushed.min(pushes.len());
+        let due = pushes[first..]
+            .iter()
+            .take_while(|(at, _)| *at <= t)
+            .count();
+        self.pushed = first + due;
+        &pushes[first..first + due]
+    }
+
+    /// Counts one physics step that ended at `t_s` with the true pitch `psi_rad`; true when the
+    /// robot has fallen (|pitch| past `fall_rad`, or not a number), which is then recorded.
+    pub fn pitch_step(&mut self, psi_rad: f64, t_s: f64, fall_rad: f64) -> bool {
+        self.sum_sq_pitch_deg2 += psi_rad.to_degrees().powi(2);
+        self.steps += 1;
+        let fell = !psi_rad.is_finite() || psi_rad.abs() > fall_rad;
+        if fell {
+            self.fell_at_s = Some(t_s);
+        }
+        fell
+    }
+
+    /// RMS of the true pitch over the steps counted, deg (0 before any).
+    pub fn rms_pitch_deg(&self) -> f64 {
+        (self.sum_sq_pitch_deg2 / self.steps.max(1) as f64).sqrt()
+    }
+}
+
 /// What a run did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DriveOutcome {
@@ -517,15 +563,12 @@ pub fn drive_timed(
     let overhead_ticks = timing.overhead_ticks();
     let dt_s = period_ticks as f64 * PHYSICS_DT_S;
     let total_ticks = (setup.duration_s.max(0.0) / PHYSICS_DT_S).round() as u64;
-    let push_ticks: Vec<(u64, f64)> = pushes
+    // The pushes in whole physics steps after the start, in time order.
+    let mut push_ticks: Vec<(f64, f64)> = pushes
         .iter()
-        .map(|p| {
-            (
-                (p.at_s.max(0.0) / PHYSICS_DT_S).round() as u64,
-                p.pitch_rate_deg_s,
-            )
-        })
+        .map(|p| ((p.at_s.max(0.0) / PHYSICS_DT_S).round(), p.pitch_rate_deg_s))
         .collect();
+    push_ticks.sort_by(|a, b| a.0.total_cmp(&b.0));
     let fall_rad = setup.fall_angle_deg.to_radians();
     // Outputs on their way to the motors: (when, in physics steps, possibly fractional; drive),
     // in the order the loops computed them.
@@ -538,7 +581,7 @@ pub fn drive_timed(
     let mut next_loop = 0u64;
     let mut last_at = 0.0f64;
     let mut stats = PowerStats::default();
-    let (mut sum_sq, mut steps) = (0.0, 0usize);
+    let mut tallies = Tallies::default();
     let mut outcome = DriveOutcome {
         fell_at_s: None,
         program_stopped_at_s: None,
@@ -622,10 +665,8 @@ pub fn drive_timed(
                 pending.push_back((at, drive));
             }
         }
-        for &(at, rate_deg_s) in &push_ticks {
-            if at == tick {
-                body.push(rate_deg_s.to_radians());
-            }
+        for &(_, rate_deg_s) in tallies.due_pushes(&push_ticks, tick as f64) {
+            body.push(rate_deg_s.to_radians());
         }
         // An output due inside this step splits it (a delay in fractions of a step).
         let mut done = 0.0;
@@ -645,17 +686,14 @@ pub fn drive_timed(
             body.advance_by((1.0 - done) * PHYSICS_DT_S);
         }
         tick += 1;
-        let psi = body.state()[1];
-        sum_sq += psi.to_degrees().powi(2);
-        steps += 1;
-        if !psi.is_finite() || psi.abs() > fall_rad {
-            outcome.fell_at_s = Some(tick as f64 * PHYSICS_DT_S);
+        if tallies.pitch_step(body.state()[1], tick as f64 * PHYSICS_DT_S, fall_rad) {
             break;
         }
     }
+    outcome.fell_at_s = tallies.fell_at_s;
     outcome.ran_s = tick as f64 * PHYSICS_DT_S;
     outcome.power = stats;
-    outcome.rms_pitch_deg = (sum_sq / steps.max(1) as f64).sqrt();
+    outcome.rms_pitch_deg = tallies.rms_pitch_deg();
     outcome.final_state = body.state();
     outcome
 }
@@ -809,5 +847,22 @@ mod tests {
         assert!(loops > 0, "the program carried on to its loop");
         let (outcome, _) = run(0.0);
         assert_eq!(outcome.calibration_attempts, 1);
+    }
+
+    #[test]
+    fn tallies_give_each_push_once_and_the_rms_of_the_steps() {
+        let mut t = Tallies::default();
+        let pushes = [(0.2, 10.0), (0.5, -5.0)];
+        assert!(t.due_pushes(&pushes, 0.1).is_empty());
+        assert_eq!(t.due_pushes(&pushes, 0.3), &[(0.2, 10.0)]);
+        assert!(t.due_pushes(&pushes, 0.4).is_empty(), "given once");
+        assert_eq!(t.due_pushes(&pushes, 1.0), &[(0.5, -5.0)]);
+        assert!(!t.pitch_step(3f64.to_radians(), 0.001, 1.0));
+        assert!(!t.pitch_step((-4f64).to_radians(), 0.002, 1.0));
+        // sqrt((3² + 4²) / 2) deg.
+        assert!((t.rms_pitch_deg() - 12.5f64.sqrt()).abs() < 1e-12);
+        assert_eq!(t.fell_at_s, None);
+        assert!(t.pitch_step(f64::NAN, 0.003, 1.0), "not a number: fallen");
+        assert_eq!(t.fell_at_s, Some(0.003));
     }
 }

@@ -4,7 +4,7 @@
 //! this is what they drive and read: [`BrickWorld`] implements [`World`].
 
 use super::Body;
-use crate::control::driver::RobotBody;
+use crate::control::driver::{RobotBody, Tallies};
 use crate::model::gyro::Gyro;
 use crate::model::motor::{Drive, MotorModel, MotorParams, MotorState};
 pub use crate::vm::io::{Kept, UPDATE_MODE, UPDATE_SPEED, UPDATE_TACHO_LIMIT};
@@ -39,18 +39,15 @@ pub struct RobotWorld {
     /// with the time it was applied from, oldest first.
     delayed: std::collections::VecDeque<(f64, f64)>,
     /// What happened since the robot was last stood up.
-    run: Tallies,
+    run: RunTallies,
 }
 
-/// A run's tallies in the robot world, from the moment the robot is stood up.
+/// A run's tallies in the robot world, from the moment the robot is stood up: the driver's
+/// (pushes, pitch, fall, counted from the release), and what only a program on the brick shows.
 #[derive(Debug, Clone, Copy, Default)]
-struct Tallies {
+struct RunTallies {
     released_at_s: Option<f64>,
-    fell_at_s: Option<f64>,
-    /// How many of the pushes have been given.
-    pushed: usize,
-    sum_sq_pitch: f64,
-    steps: u64,
+    loop_tallies: Tallies,
     max_power: i32,
     /// The program's writes to the left wheel's output (count, first and last time, s) since
     /// the release: one a loop.
@@ -101,7 +98,7 @@ impl RobotWorld {
             mount,
             gyro_sign,
             fall_rad: fall_angle_deg.to_radians(),
-            run: Tallies::default(),
+            run: RunTallies::default(),
         }
     }
 
@@ -110,7 +107,7 @@ impl RobotWorld {
     pub fn restart(&mut self) {
         self.body = self.standing;
         self.idle = false;
-        self.run = Tallies::default();
+        self.run = RunTallies::default();
         self.delayed.clear();
     }
 
@@ -135,9 +132,9 @@ impl RobotWorld {
         let r = &self.run;
         RobotWorldState {
             released_at_s: r.released_at_s,
-            fell_at_s: r.fell_at_s,
+            fell_at_s: r.loop_tallies.fell_at_s,
             state: self.body.state(),
-            rms_pitch_deg: (r.sum_sq_pitch / r.steps.max(1) as f64).sqrt(),
+            rms_pitch_deg: r.loop_tallies.rms_pitch_deg(),
             max_power: r.max_power,
             loop_period_ms: (r.writes.0 >= 2)
                 .then(|| 1000.0 * (r.writes.2 - r.writes.1) / (r.writes.0 - 1) as f64),
@@ -202,7 +199,7 @@ impl BrickWorld {
         match &self.scene {
             Scene::Bench(body) => body.gyro_rate_deg_s(),
             Scene::Robot(robot) => {
-                if robot.run.released_at_s.is_none() || robot.run.fell_at_s.is_some() {
+                if robot.run.released_at_s.is_none() || robot.run.loop_tallies.fell_at_s.is_some() {
                     0.0
                 } else {
                     robot.gyro_sign * robot.body.state()[3].to_degrees()
@@ -267,15 +264,12 @@ impl World for BrickWorld {
                 if robot.run.released_at_s.is_none() && driven && !robot.idle {
                     robot.run.released_at_s = Some(now_s);
                 }
+                let tallies = &mut robot.run.loop_tallies;
                 if let (Some(released), None, false) =
-                    (robot.run.released_at_s, robot.run.fell_at_s, robot.idle)
+                    (robot.run.released_at_s, tallies.fell_at_s, robot.idle)
                 {
-                    while let Some(&(at_s, rate)) = robot.pushes.get(robot.run.pushed) {
-                        if now_s - released < at_s {
-                            break;
-                        }
+                    for &(_, rate) in tallies.due_pushes(&robot.pushes, now_s - released) {
                         robot.body.push(rate.to_radians());
-                        robot.run.pushed += 1;
                     }
                     robot.run.max_power = robot.run.max_power.max(mean.abs().round() as i32);
                     // The power the wheels feel: the one applied `output_delay_s` ago (none
@@ -296,17 +290,13 @@ impl World for BrickWorld {
                     robot.body.apply(drive);
                     robot.body.advance_by(dt_s);
                     let psi = robot.body.state()[1];
-                    robot.run.sum_sq_pitch += psi.to_degrees().powi(2);
-                    robot.run.steps += 1;
-                    if !psi.is_finite() || psi.abs() > robot.fall_rad {
-                        robot.run.fell_at_s = Some(now_s + dt_s);
-                    }
+                    tallies.pitch_step(psi, now_s + dt_s, robot.fall_rad);
                 }
                 let (angle, speed) = robot.shaft_deg();
                 for p in [l, r] {
                     self.motors[p] = MotorState {
                         angle_deg: angle,
-                        speed_deg_s: if robot.run.fell_at_s.is_some() {
+                        speed_deg_s: if robot.run.loop_tallies.fell_at_s.is_some() {
                             0.0
                         } else {
                             speed
