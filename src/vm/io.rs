@@ -144,9 +144,6 @@ pub mod in_field {
     pub const INVALID: usize = 5;
 }
 
-/// The handle the running program holds on a brick where nothing else is open.
-pub const PROGRAM_HANDLE: u8 = 0;
-
 /// Output mode bit MOTORON.
 pub const MOTORON: u8 = 0x01;
 /// Run state idle.
