@@ -14,7 +14,8 @@
 //! - [`virtual_brick`]: a brick that answers like the firmware, in process or over TCP.
 //! - [`nxc`]: NXC program generation, the `nbc` compiler and safe upload to a brick.
 //! - [`vm`]: the NXT bytecode VM: RXE loader, dataspace, interpreter and scheduler behind an
-//!   IO-map trait.
+//!   IO-map trait, and the brick's output, input and file-system modules (`vm::io::Modules`)
+//!   that the headless VM and the virtual brick share.
 //!
 //! ```
 //! use nxtbal::config::Config;
