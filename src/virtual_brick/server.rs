@@ -31,6 +31,7 @@
 use super::fs::{ILLEGAL_HANDLE, MAX_HANDLES, NO_MORE_HANDLES};
 use super::{status, Firmware};
 use crate::nxt::protocol::opcode::SET_OUTPUT_STATE;
+use crate::nxt::protocol::BrickStatus;
 use crate::nxt::protocol::{
     request_spec, Command, CommandSpec, Family, Handles, OutputSettings, RequestLayout,
     ALL_OUTPUTS, TYPE_REPLY,
@@ -365,8 +366,8 @@ fn handle_operand(spec: &CommandSpec, telegram: &[u8]) -> Option<u8> {
 }
 
 /// A reply-less "no" to `spec`'s telegram: `status`, the payload zero-filled to its length.
-fn refusal(spec: &CommandSpec, status: u8) -> Vec<u8> {
-    let mut reply = vec![TYPE_REPLY, spec.opcode, status];
+fn refusal(spec: &CommandSpec, status: BrickStatus) -> Vec<u8> {
+    let mut reply = vec![TYPE_REPLY, spec.opcode, status.code()];
     reply.resize(3 + spec.reply.min_payload(), 0);
     reply
 }
