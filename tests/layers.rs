@@ -7,15 +7,7 @@ use std::collections::BTreeSet;
 use std::path::Path;
 
 /// Edges that still point up, each with the reason and who closes it. Keep this list short.
-const ALLOWED_UPWARD: &[(&str, &str)] = &[
-    // Issue 18, closing in this session: the virtual brick's and the headless VM's settings
-    // (`Firmware::new(&config::VirtualBrick)`, `HeadlessSettings::from_config`) wait for the one
-    // set of IO modules; `nxc::generate` takes `&Config` and `TemplateKind` until
-    // `control::program` lands.
-    ("vm", "config"),
-    ("virtual_brick", "config"),
-    ("nxc", "config"),
-];
+const ALLOWED_UPWARD: &[(&str, &str)] = &[];
 
 /// The layers, bottom up: the first backticked name of each `→`-separated part of the first
 /// paragraph under `## Layers`.

@@ -10,9 +10,12 @@ use crate::control::driver::LoopTiming;
 use crate::control::robust::{DeployedLoop, RobotConfig};
 use crate::control::tune::SeedProblem;
 use crate::model::gyro::GyroParams;
+use crate::model::motor::{DcMotorParams, MotorModel, MotorParams};
 use crate::model::nxtway::NxtwayParams;
 use crate::model::{deg2m, ActuatorLimits, SeedPlant, SimSetup};
 use crate::nxc::generate::ProgramSpec;
+use crate::virtual_brick::{self, BrickSettings, Firmware};
+use crate::vm::io::{HeadlessSettings, SensorConstant, INPUT_PORTS};
 
 impl SeedPlant {
     /// Builds A and B from the physical constants exactly as simplebalance_env.m does.
@@ -215,6 +218,103 @@ impl ProgramSettings {
             wheel_diameter_mm,
             power_per_deg_s: d.power_per_deg_s,
         }
+    }
+}
+
+impl HeadlessSettings {
+    /// The virtual brick's motors and battery from the config, its gyro at rest (the offset,
+    /// rounded) on `virtual.gyro_port`; the other ports read 1023 (nothing attached).
+    pub fn from_config(v: &super::VirtualBrick) -> HeadlessSettings {
+        let mut sensors = [SensorConstant { raw: 1023 }; INPUT_PORTS];
+        let port = (v.gyro_port as usize).clamp(1, INPUT_PORTS) - 1;
+        sensors[port].raw = v.gyro.offset_counts.round().clamp(0.0, 1023.0) as u16;
+        HeadlessSettings {
+            motor: MotorParams {
+                no_load_speed_deg_s: v.motor.no_load_speed_deg_s,
+                time_constant_s: v.motor.time_constant_s,
+                coast_time_constant_s: v.motor.coast_time_constant_s,
+            },
+            sensors,
+            battery_mv: v.battery_mv.min(u16::MAX as u32) as u16,
+        }
+    }
+}
+
+impl From<&super::VirtualBrick> for BrickSettings {
+    fn from(v: &super::VirtualBrick) -> BrickSettings {
+        BrickSettings {
+            seed: v.seed,
+            name: v.name.clone(),
+            battery_mv: v.battery_mv,
+            command_latency_ms: v.command_latency_ms,
+            bench_load_inertia_kg_m2: v.bench_load_inertia_kg_m2,
+            flash_bytes: v.flash_bytes,
+            gyro_port: v.gyro_port,
+            accel_port: v.accel_port,
+            gyro: GyroParams::from_virtual(&v.gyro),
+            motor: MotorParams {
+                no_load_speed_deg_s: v.motor.no_load_speed_deg_s,
+                time_constant_s: v.motor.time_constant_s,
+                coast_time_constant_s: v.motor.coast_time_constant_s,
+            },
+        }
+    }
+}
+
+/// The motors of the brick a config describes: the seed's first-order `[virtual.motor]`, or on a
+/// robot file the DC motors of the brick's own robot ([`Config::virtual_robot`], the truth,
+/// never the file's `[robot]`), each turning its wheel in the air. Either way they run on the
+/// battery the brick reports, `[virtual] battery_mv`.
+fn virtual_motors(config: &Config) -> MotorModel {
+    match config.virtual_robot() {
+        Some(robot) => MotorModel::Dc(DcMotorParams::from_nxtway(&NxtwayParams::from_robot(
+            &robot,
+        ))),
+        None => BrickSettings::from(&config.virtual_brick).first_order_motors(),
+    }
+}
+
+impl Firmware {
+    /// A brick as `config` describes it, at time 0, holding still, with the first-order motors
+    /// of its `[virtual.motor]`.
+    pub fn new(config: &super::VirtualBrick) -> Firmware {
+        let settings = BrickSettings::from(config);
+        Firmware::from_settings(&settings, settings.first_order_motors())
+    }
+
+    /// The brick a whole config describes: `[virtual]`, with the robot's DC motors on a robot
+    /// file (the truth, `[virtual.robot]`), else `[virtual.motor]`.
+    pub fn from_config(config: &Config) -> Firmware {
+        Firmware::from_settings(&(&config.virtual_brick).into(), virtual_motors(config))
+    }
+
+    /// A brick as `config` describes it whose three motors are `motors`.
+    pub fn with_motors(config: &super::VirtualBrick, motors: MotorModel) -> Firmware {
+        Firmware::from_settings(&config.into(), motors)
+    }
+}
+
+impl virtual_brick::VirtualBrick {
+    /// A brick as the config's `[virtual]` section describes.
+    pub fn new(config: &super::VirtualBrick) -> virtual_brick::VirtualBrick {
+        let settings = BrickSettings::from(config);
+        virtual_brick::VirtualBrick::from_settings(&settings, settings.first_order_motors())
+    }
+
+    /// The brick a whole config describes (see [`Firmware::from_config`]).
+    pub fn from_config(config: &Config) -> virtual_brick::VirtualBrick {
+        virtual_brick::VirtualBrick::from_settings(
+            &(&config.virtual_brick).into(),
+            virtual_motors(config),
+        )
+    }
+
+    /// A brick as `[virtual]` describes whose motors are `motors`.
+    pub fn with_motors(
+        config: &super::VirtualBrick,
+        motors: MotorModel,
+    ) -> virtual_brick::VirtualBrick {
+        virtual_brick::VirtualBrick::from_settings(&config.into(), motors)
     }
 }
 

@@ -310,16 +310,18 @@ impl Default for VirtualServer {
 }
 
 impl Default for VirtualBrick {
+    /// The firmware's defaults ([`crate::virtual_brick::BrickSettings`]'s).
     fn default() -> Self {
+        let b = crate::virtual_brick::BrickSettings::default();
         VirtualBrick {
-            seed: 1,
-            name: "NXT".into(),
-            battery_mv: 8200,
-            command_latency_ms: 2.0,
-            bench_load_inertia_kg_m2: 0.0,
-            flash_bytes: 131_072,
-            gyro_port: 4,
-            accel_port: 1,
+            seed: b.seed,
+            name: b.name,
+            battery_mv: b.battery_mv,
+            command_latency_ms: b.command_latency_ms,
+            bench_load_inertia_kg_m2: b.bench_load_inertia_kg_m2,
+            flash_bytes: b.flash_bytes,
+            gyro_port: b.gyro_port,
+            accel_port: b.accel_port,
             motor: VirtualMotor::default(),
             robot: VirtualRobot::default(),
             gyro: VirtualGyro::default(),
@@ -346,10 +348,11 @@ pub struct VirtualMotor {
 
 impl Default for VirtualMotor {
     fn default() -> Self {
+        let m = crate::virtual_brick::BrickSettings::default().motor;
         VirtualMotor {
-            no_load_speed_deg_s: 900.0,
-            time_constant_s: 0.1,
-            coast_time_constant_s: 0.5,
+            no_load_speed_deg_s: m.no_load_speed_deg_s,
+            time_constant_s: m.time_constant_s,
+            coast_time_constant_s: m.coast_time_constant_s,
         }
     }
 }
@@ -370,11 +373,12 @@ pub struct VirtualGyro {
 
 impl Default for VirtualGyro {
     fn default() -> Self {
+        let g = crate::virtual_brick::BrickSettings::default().gyro;
         VirtualGyro {
-            offset_counts: 599.6,
-            noise_std_counts: 0.2,
-            drift_counts_per_min: 1.0,
-            counts_per_deg_s: 1.0,
+            offset_counts: g.offset_counts,
+            noise_std_counts: g.noise_std_counts,
+            drift_counts_per_min: g.drift_counts_per_min,
+            counts_per_deg_s: g.counts_per_deg_s,
         }
     }
 }

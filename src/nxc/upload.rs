@@ -523,8 +523,16 @@ pub fn parse_motor_test_dc_csv(csv: &[u8]) -> Result<Vec<MotorTestSample>, CsvEr
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Config;
-    use crate::virtual_brick::VirtualBrick;
+    use crate::virtual_brick::{BrickSettings, VirtualBrick};
+
+    /// The seed file's virtual brick (the firmware's defaults) with `flash_bytes` of flash.
+    fn virtual_brick(flash_bytes: u32) -> VirtualBrick {
+        let settings = BrickSettings {
+            flash_bytes,
+            ..BrickSettings::default()
+        };
+        VirtualBrick::from_settings(&settings, settings.first_order_motors())
+    }
 
     fn rxe(len: usize) -> Vec<u8> {
         let mut b = b"MindstormsNXT\0\x00\x06".to_vec();
@@ -534,7 +542,7 @@ mod tests {
 
     #[test]
     fn installs_and_verifies_on_the_virtual_brick() {
-        let vb = VirtualBrick::new(&Config::seed().virtual_brick);
+        let vb = virtual_brick(BrickSettings::default().flash_bytes);
         let fw = vb.shared();
         let mut brick = Brick::new(Box::new(vb));
         let program = rxe(3000);
@@ -556,9 +564,7 @@ mod tests {
 
     #[test]
     fn refuses_bad_names_and_full_flash_before_writing() {
-        let mut config = Config::seed().virtual_brick;
-        config.flash_bytes = 2000;
-        let vb = VirtualBrick::new(&config);
+        let vb = virtual_brick(2000);
         let fw = vb.shared();
         let mut brick = Brick::new(Box::new(vb));
         let e = install(

@@ -15,10 +15,8 @@ pub use crate::vm::fs;
 pub mod hardware;
 pub mod server;
 
-use crate::config::VirtualBrick as VirtualConfig;
 use crate::model::gyro::{Gyro, GyroParams};
 use crate::model::motor::{DcMotorParams, Drive, MotorModel, MotorParams};
-use crate::model::nxtway::NxtwayParams;
 use crate::nxt::clock::Clock;
 use crate::nxt::protocol::{
     opcode, request_spec, BrickStatus, Command, Family, OutputSettings, ProtocolError, Reply,
@@ -91,24 +89,62 @@ impl Body for Resting {
     }
 }
 
-/// The motors of the brick a config describes: the seed's first-order `[virtual.motor]`, or on a
-/// robot file the DC motors of the brick's own robot ([`crate::config::Config::virtual_robot`],
-/// the truth, never the file's `[robot]`), each turning its wheel in the air. Either way they run
-/// on the battery the brick reports, `[virtual] battery_mv`.
-pub fn motors_of(config: &crate::config::Config) -> MotorModel {
-    match config.virtual_robot() {
-        Some(robot) => MotorModel::Dc(DcMotorParams::from_nxtway(&NxtwayParams::from_robot(
-            &robot,
-        ))),
-        None => MotorModel::FirstOrder(first_order_of(&config.virtual_brick)),
+/// The brick's own constants, typed: what `[virtual]` gives the firmware (the config layer
+/// builds them from the robot file; [`Default`] is the file's defaults).
+#[derive(Debug, Clone, PartialEq)]
+pub struct BrickSettings {
+    /// Seed of the brick's noise streams.
+    pub seed: u64,
+    /// Brick name.
+    pub name: String,
+    /// Battery voltage, mV.
+    pub battery_mv: u32,
+    /// Simulated time one command round trip takes in process, ms.
+    pub command_latency_ms: f64,
+    /// An inertia clamped on each DC motor's shaft on the bench, kg m².
+    pub bench_load_inertia_kg_m2: f64,
+    /// User flash, bytes.
+    pub flash_bytes: u32,
+    /// Sensor port of the HiTechnic gyro, 1..=4.
+    pub gyro_port: u8,
+    /// Sensor port of the HiTechnic accelerometer, 1..=4.
+    pub accel_port: u8,
+    /// The gyro (the truth).
+    pub gyro: GyroParams,
+    /// The seed's first-order motors (all three alike).
+    pub motor: MotorParams,
+}
+
+impl Default for BrickSettings {
+    fn default() -> BrickSettings {
+        BrickSettings {
+            seed: 1,
+            name: "NXT".into(),
+            battery_mv: 8200,
+            command_latency_ms: 2.0,
+            bench_load_inertia_kg_m2: 0.0,
+            flash_bytes: 131_072,
+            gyro_port: 4,
+            accel_port: 1,
+            gyro: GyroParams {
+                offset_counts: 599.6,
+                noise_std_counts: 0.2,
+                drift_counts_per_min: 1.0,
+                counts_per_deg_s: 1.0,
+            },
+            motor: MotorParams {
+                no_load_speed_deg_s: 900.0,
+                time_constant_s: 0.1,
+                coast_time_constant_s: 0.5,
+            },
+        }
     }
 }
 
-fn first_order_of(v: &VirtualConfig) -> MotorParams {
-    MotorParams {
-        no_load_speed_deg_s: v.motor.no_load_speed_deg_s,
-        time_constant_s: v.motor.time_constant_s,
-        coast_time_constant_s: v.motor.coast_time_constant_s,
+impl BrickSettings {
+    /// The first-order motors of [`BrickSettings::motor`], all three alike.
+    pub fn first_order_motors(&self) -> MotorModel {
+        MotorModel::FirstOrder(self.motor)
     }
 }
 
@@ -197,22 +233,10 @@ impl From<BrickStatus> for Fail {
 const MAX_READ_DATA: usize = 58;
 
 impl Firmware {
-    /// A brick as `config` describes it, at time 0, holding still, with the first-order motors of
-    /// its `[virtual.motor]`.
-    pub fn new(config: &VirtualConfig) -> Firmware {
-        let motors = MotorModel::FirstOrder(first_order_of(config));
-        Firmware::with_motors(config, motors)
-    }
-
-    /// The brick a whole config describes: `[virtual]`, with the motors [`motors_of`] picks.
-    pub fn from_config(config: &crate::config::Config) -> Firmware {
-        Firmware::with_motors(&config.virtual_brick, motors_of(config))
-    }
-
-    /// A brick as `config` describes it whose three motors are `motors` (e.g. the robot's DC
-    /// motors instead of `[virtual.motor]`).
-    /// On the bench a DC motor's shaft also turns `virtual.bench_load_inertia_kg_m2`.
-    pub fn with_motors(config: &VirtualConfig, motors: MotorModel) -> Firmware {
+    /// A brick with `settings`, at time 0, holding still, whose three motors are `motors` (the
+    /// seed's first-order motors, [`BrickSettings::first_order_motors`], or the robot's DC motors).
+    /// On the bench a DC motor's shaft also turns `settings.bench_load_inertia_kg_m2`.
+    pub fn from_settings(config: &BrickSettings, motors: MotorModel) -> Firmware {
         let motors = match motors {
             MotorModel::Dc(dc) => MotorModel::Dc(DcMotorParams {
                 inertia_kg_m2: dc.inertia_kg_m2 + config.bench_load_inertia_kg_m2.max(0.0),
@@ -229,7 +253,7 @@ impl Firmware {
             motor_params,
             motors: Default::default(),
             gyro: Gyro::new(
-                GyroParams::from_virtual(&config.gyro),
+                config.gyro,
                 // The gyro's noise has its own stream.
                 seed ^ 0x6779_726f,
             ),
@@ -986,22 +1010,12 @@ pub struct VirtualBrick {
 }
 
 impl VirtualBrick {
-    /// A brick as the config's `[virtual]` section describes.
-    pub fn new(config: &VirtualConfig) -> VirtualBrick {
-        VirtualBrick::from_firmware(Firmware::new(config), config)
+    /// A brick with `settings` whose motors are `motors` (see [`Firmware::from_settings`]).
+    pub fn from_settings(settings: &BrickSettings, motors: MotorModel) -> VirtualBrick {
+        VirtualBrick::from_firmware(Firmware::from_settings(settings, motors), settings)
     }
 
-    /// The brick a whole config describes (see [`Firmware::from_config`]).
-    pub fn from_config(config: &crate::config::Config) -> VirtualBrick {
-        VirtualBrick::with_motors(&config.virtual_brick, motors_of(config))
-    }
-
-    /// A brick as `[virtual]` describes whose motors are `motors` (see [`Firmware::with_motors`]).
-    pub fn with_motors(config: &VirtualConfig, motors: MotorModel) -> VirtualBrick {
-        VirtualBrick::from_firmware(Firmware::with_motors(config, motors), config)
-    }
-
-    fn from_firmware(firmware: Firmware, config: &VirtualConfig) -> VirtualBrick {
+    fn from_firmware(firmware: Firmware, config: &BrickSettings) -> VirtualBrick {
         VirtualBrick {
             firmware: Arc::new(Mutex::new(firmware)),
             latency_s: config.command_latency_ms / 1000.0,

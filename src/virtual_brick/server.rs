@@ -575,7 +575,8 @@ mod tests {
         let start = Instant::now()
             .checked_sub(behind)
             .expect("the machine has been up for two minutes");
-        let fw = Firmware::new(&crate::config::Config::seed().virtual_brick);
+        let settings = super::super::BrickSettings::default();
+        let fw = Firmware::from_settings(&settings, settings.first_order_motors());
         let t0 = fw.now_s();
         let shared = Arc::new(Shared {
             t0,

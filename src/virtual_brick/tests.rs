@@ -1,18 +1,16 @@
 //! The virtual firmware against the protocol reference's byte layouts and behaviours.
 
 use super::*;
-use crate::config::VirtualBrick as VirtualConfig;
+
+fn brick_with(settings: &BrickSettings) -> Firmware {
+    Firmware::from_settings(settings, settings.first_order_motors())
+}
 
 fn brick() -> Firmware {
-    let config = VirtualConfig {
-        gyro: crate::config::VirtualGyro {
-            noise_std_counts: 0.0,
-            drift_counts_per_min: 0.0,
-            ..Default::default()
-        },
-        ..VirtualConfig::default()
-    };
-    Firmware::new(&config)
+    let mut settings = BrickSettings::default();
+    settings.gyro.noise_std_counts = 0.0;
+    settings.gyro.drift_counts_per_min = 0.0;
+    brick_with(&settings)
 }
 
 fn name20(name: &str) -> Vec<u8> {
@@ -361,7 +359,8 @@ const ECHO_RXE: &[u8] = include_bytes!("../../tests/vm/fixtures/echo.rxe");
 
 #[test]
 fn in_process_transport_runs_on_simulated_time() {
-    let mut vb = VirtualBrick::new(&VirtualConfig::default());
+    let settings = BrickSettings::default();
+    let mut vb = VirtualBrick::from_settings(&settings, settings.first_order_motors());
     vb.send(&[0x00, 0x0B]).unwrap();
     assert_eq!(
         vb.recv(Duration::from_millis(100)).unwrap(),

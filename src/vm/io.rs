@@ -928,25 +928,6 @@ impl Default for HeadlessSettings {
     }
 }
 
-impl HeadlessSettings {
-    /// The virtual brick's motors and battery from the config, its gyro at rest (the offset,
-    /// rounded) on `virtual.gyro_port`; the other ports read 1023 (nothing attached).
-    pub fn from_config(v: &crate::config::VirtualBrick) -> HeadlessSettings {
-        let mut sensors = [SensorConstant { raw: 1023 }; INPUT_PORTS];
-        let port = (v.gyro_port as usize).clamp(1, INPUT_PORTS) - 1;
-        sensors[port].raw = v.gyro.offset_counts.round().clamp(0.0, 1023.0) as u16;
-        HeadlessSettings {
-            motor: MotorParams {
-                no_load_speed_deg_s: v.motor.no_load_speed_deg_s,
-                time_constant_s: v.motor.time_constant_s,
-                coast_time_constant_s: v.motor.coast_time_constant_s,
-            },
-            sensors,
-            battery_mv: v.battery_mv.min(u16::MAX as u32) as u16,
-        }
-    }
-}
-
 /// The headless world: first-order motors spinning free, sensors with constant A/D values.
 #[derive(Debug, Clone)]
 pub struct HeadlessWorld {
