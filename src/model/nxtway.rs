@@ -242,7 +242,7 @@ pub fn coefficients(p: &NxtwayParams) -> Coefficients {
 /// `x = [theta, psi, theta_dot, psi_dot]`, `u = [vl, vr]`:
 /// `A = [0 I; -E⁻¹G -E⁻¹F]` (4×4), `B = [0; E⁻¹H]` (4×2).
 ///
-/// E is positive definite for any parameters that pass [`Robot::validate`]; if it is
+/// E is positive definite for any parameters that pass the robot file's validation (`config::Robot::validate`); if it is
 /// singular anyway, A and B are filled with NaN rather than panicking.
 pub fn linear_model(p: &NxtwayParams) -> (DMatrix<f64>, DMatrix<f64>) {
     let c = coefficients(p);
