@@ -10,12 +10,15 @@ macro_rules! usage_bail {
 }
 
 pub mod brick;
+pub mod calibrate;
 pub mod deploy;
 pub mod experiments;
+pub mod gyro_idle;
 pub mod hints;
 pub mod identify;
 pub mod init;
 pub mod live;
+pub mod motor_test;
 pub mod plot;
 pub mod progress;
 pub mod run;
@@ -53,11 +56,11 @@ pub enum Command {
     /// Write a commented robot file (./nxtbal.toml) to start from
     Init(init::InitArgs),
     /// Measure a motor: the seed's saturations, or a robot file's DC motor constants
-    MotorTest(experiments::MotorTestArgs),
+    MotorTest(motor_test::MotorTestArgs),
     /// Log raw gyro readings at rest to study its drift
-    GyroIdle(experiments::GyroIdleArgs),
+    GyroIdle(gyro_idle::GyroIdleArgs),
     /// Find the gyro offset as HTWay does
-    Calibrate(experiments::CalibrateArgs),
+    Calibrate(calibrate::CalibrateArgs),
     /// Tune state-feedback gains on the plant/actuator simulator
     Tune(tune::TuneArgs),
     /// Generate, compile, upload and verify the balancing NXC program
