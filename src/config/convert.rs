@@ -265,12 +265,12 @@ impl From<&super::VirtualBrick> for BrickSettings {
 /// robot file the DC motors of the brick's own robot ([`Config::virtual_robot`], the truth,
 /// never the file's `[robot]`), each turning its wheel in the air. Either way they run on the
 /// battery the brick reports, `[virtual] battery_mv`.
-fn virtual_motors(config: &Config) -> MotorModel {
+fn virtual_motors(config: &Config, settings: &BrickSettings) -> MotorModel {
     match config.virtual_robot() {
         Some(robot) => MotorModel::Dc(DcMotorParams::from_nxtway(&NxtwayParams::from_robot(
             &robot,
         ))),
-        None => BrickSettings::from(&config.virtual_brick).first_order_motors(),
+        None => settings.first_order_motors(),
     }
 }
 
@@ -285,7 +285,8 @@ impl Firmware {
     /// The brick a whole config describes: `[virtual]`, with the robot's DC motors on a robot
     /// file (the truth, `[virtual.robot]`), else `[virtual.motor]`.
     pub fn from_config(config: &Config) -> Firmware {
-        Firmware::from_settings(&(&config.virtual_brick).into(), virtual_motors(config))
+        let settings = BrickSettings::from(&config.virtual_brick);
+        Firmware::from_settings(&settings, virtual_motors(config, &settings))
     }
 
     /// A brick as `config` describes it whose three motors are `motors`.
@@ -303,10 +304,8 @@ impl virtual_brick::VirtualBrick {
 
     /// The brick a whole config describes (see [`Firmware::from_config`]).
     pub fn from_config(config: &Config) -> virtual_brick::VirtualBrick {
-        virtual_brick::VirtualBrick::from_settings(
-            &(&config.virtual_brick).into(),
-            virtual_motors(config),
-        )
+        let settings = BrickSettings::from(&config.virtual_brick);
+        virtual_brick::VirtualBrick::from_settings(&settings, virtual_motors(config, &settings))
     }
 
     /// A brick as `[virtual]` describes whose motors are `motors`.
