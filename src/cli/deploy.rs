@@ -2,14 +2,10 @@
 
 use super::brick::BrickArgs;
 use super::ConfigArgs;
-use anyhow::{bail, Context};
+use anyhow::Context;
 use clap::Args;
 use nxtbal::config::TemplateKind;
-use nxtbal::control::program::ProgramGains;
-use nxtbal::control::robust::RobotConfig;
-use nxtbal::control::servo::{LqrDesign, ServoLqrSettings};
-use nxtbal::model::nxtway::NxtwayParams;
-use nxtbal::nxc::generate::{gain_names, program_for, GainSource, ProgramSpec};
+use nxtbal::nxc::generate::{gain_names, GainSource, ProgramSpec};
 use nxtbal::nxc::nbc::NbcError;
 use nxtbal::nxc::upload::Phase;
 use nxtbal::nxt::brick::Brick;
@@ -66,38 +62,17 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
         nxtbal::nxc::check_program_name(name).map_err(anyhow::Error::msg)?;
         config.deploy.program = name.clone();
     }
-    let result = args
-        .result
-        .as_deref()
-        .zip(with_result.as_ref().map(|w| &w.result));
-    let kind = super::resolve_template(args.template, result, config.deploy.template)?;
-    let (gains, source) = match (result, &args.gains, kind) {
-        (Some((path, r)), _, _) => result_gains(path, r)?,
-        (None, Some(list), _) => (list.program(kind)?, GainSource::CommandLine),
-        (None, None, TemplateKind::Servo) => {
-            // The robot file's own robot and weights; the published NXTway-GS on a seed file.
-            let (params, lqr) = match RobotConfig::from_config(&config) {
-                Ok(robot) => (robot.params, robot.lqr),
-                Err(_) => (NxtwayParams::nxtway_gs(), ServoLqrSettings::default()),
-            };
-            let gains = lqr.design(&params).context("designing the servo LQR")?;
-            (ProgramGains::Servo(gains.vector()), GainSource::ServoDesign)
-        }
-        (None, None, TemplateKind::Htway) => (
-            ProgramGains::Htway(config.deploy.htway_gains),
-            GainSource::Config,
-        ),
-        (None, None, TemplateKind::Seed) => {
-            bail!(
-                "give the gains: --result result.toml (from nxtbal tune) or {}",
-                super::gains_usage(kind)
-            )
-        }
-    };
+    let chosen = super::chosen_gains(
+        args.template,
+        args.result.as_deref().zip(with_result.as_ref()),
+        args.gains.as_ref(),
+        &config,
+    )?;
+    let (kind, gains) = (chosen.template, &chosen.gains);
     if let Some((spec, value)) = gains.unused() {
         eprintln!(
             "note: {} {} = {value} is not in the {} program: it runs without it",
-            match &source {
+            match &chosen.source {
                 GainSource::ResultFile { path, .. } => path.as_str(),
                 _ => "--gains",
             },
@@ -105,13 +80,6 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
             kind.name()
         );
     }
-    let program = program_for(
-        &gains,
-        &source,
-        &ProgramSpec::from_config(&config),
-        &nxtbal::io::utc_now_iso(),
-    )
-    .context("generating the NXC program")?;
     if kind == TemplateKind::Servo && config.deploy.loop_period_ms != 4 && !args.json {
         eprintln!(
             "note: NXTway-GS runs its servo loop every 4 ms; deploy.loop_period_ms is {} \
@@ -132,15 +100,26 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
         (None, true) => Some(super::out_dir(&None, "deploy")?),
         (None, false) => None,
     };
-    if let Some(dir) = &out {
+    let built = deploy::build_balancing(
+        &chosen,
+        &ProgramSpec::from_config(&config),
+        &nxc_name,
+        &nxtbal::io::utc_now_iso(),
+    );
+    // The source is kept even when nbc refuses it, for the user to read.
+    let nxc = match &built {
+        Ok(b) => Some(b.nxc.as_str()),
+        Err(deploy::BuildError::Compile { nxc, .. }) => Some(nxc.as_str()),
+        Err(_) => None,
+    };
+    if let (Some(dir), Some(nxc)) = (&out, nxc) {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("creating the output folder {}", dir.display()))?;
         let path = dir.join(&nxc_name);
-        nxtbal::io::write_atomic(&path, program.source.as_bytes())
+        nxtbal::io::write_atomic(&path, nxc.as_bytes())
             .with_context(|| format!("writing {}", path.display()))?;
     }
-    let compiled = deploy::build(&program, &nxc_name, &config.deploy.nbc_path)
-        .map_err(|e| compile_error(e, out.as_ref(), &nxc_name))?;
+    let compiled = built.map_err(|e| compile_error(e, out.as_ref(), &nxc_name))?;
     for w in &compiled.warnings {
         eprintln!("nbc warning: {w}");
     }
@@ -266,30 +245,11 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The gains a tune result holds for `kind` (a seed result's integral gain dropped, with a
-/// note) and where they come from (the file and its SHA-256).
-/// The gains of a result (its template's, through the one parser) and their provenance: the
-/// file's path and SHA-256 and the config hash it records.
-pub(super) fn result_gains(
-    path: &std::path::Path,
-    r: &nxtbal::config::result::TuneResult,
-) -> anyhow::Result<(ProgramGains, GainSource)> {
-    let gains = r
-        .program_gains()
-        .with_context(|| format!("reading the gains of {}", path.display()))?;
-    let bytes = nxtbal::io::read_input_file(path, nxtbal::io::MAX_INPUT_FILE_BYTES)?;
-    let sha256 = nxtbal::io::sha256_hex(&bytes);
-    Ok((
-        gains,
-        GainSource::ResultFile {
-            path: path.display().to_string(),
-            sha256,
-            config_hash: r.config_hash.clone(),
-        },
-    ))
-}
-
-fn compile_error(e: NbcError, out: Option<&PathBuf>, nxc_name: &str) -> anyhow::Error {
+fn compile_error(e: deploy::BuildError, out: Option<&PathBuf>, nxc_name: &str) -> anyhow::Error {
+    let e = match e {
+        deploy::BuildError::Compile { error, .. } => error,
+        other => return anyhow::Error::new(other),
+    };
     if let NbcError::Compile { errors, .. } = &e {
         let mut text = String::from("nbc could not compile the generated program:");
         for d in errors {

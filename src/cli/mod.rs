@@ -268,28 +268,49 @@ pub fn gains_help(default: &str) -> String {
     )
 }
 
-/// The template a command runs, the same on every subcommand: `--template`, else the result's,
-/// else `deploy.template`. A result that holds another template's gains than `--template` asks
-/// for is refused, naming both.
-pub fn resolve_template(
-    asked: Option<TemplateKind>,
-    result: Option<(&std::path::Path, &nxtbal::config::result::TuneResult)>,
-    default: TemplateKind,
-) -> anyhow::Result<TemplateKind> {
-    match (asked, result) {
-        (Some(asked), Some((path, r))) if asked != r.template => anyhow::bail!(
-            "{} holds {} gains for the {} template, not for --template {} (which takes {}): drop \
-             --template, or give {}",
+/// The template and gains a command runs (the one policy, [`nxtbal::workflows::gains`]): from
+/// `--result` (read with its config, `with_result`), else `--gains`, else the template's default.
+pub fn chosen_gains(
+    template: Option<TemplateKind>,
+    result: Option<(&std::path::Path, &WithResult)>,
+    gains: Option<&GainList>,
+    config: &Config,
+) -> anyhow::Result<nxtbal::workflows::gains::ChosenGains> {
+    use nxtbal::workflows::gains::GainRequest;
+    let request = match (result, gains) {
+        (Some((path, w)), _) => GainRequest::Result {
+            path,
+            result: &w.result,
+        },
+        (None, Some(list)) => GainRequest::Values(&list.0),
+        (None, None) => GainRequest::Default,
+    };
+    nxtbal::workflows::gains::resolve_gains(template, request, config).map_err(gain_error)
+}
+
+/// A gain choice's error in the CLI's words: which flag gives what is missing.
+pub fn gain_error(e: nxtbal::workflows::gains::GainError) -> anyhow::Error {
+    use nxtbal::workflows::gains::GainError;
+    match e {
+        GainError::TemplateMismatch {
+            path,
+            holds,
+            count,
+            asked,
+        } => anyhow::anyhow!(
+            "{} holds {count} gains for the {} template, not for --template {} (which takes {}): \
+             drop --template, or give {}",
             path.display(),
-            r.gains.len(),
-            r.template.name(),
+            holds.name(),
             asked.name(),
             asked.gains().len(),
             gains_usage(asked)
         ),
-        (Some(asked), _) => Ok(asked),
-        (None, Some((_, r))) => Ok(r.template),
-        (None, None) => Ok(default),
+        GainError::NoDefault { template } => usage_error(format!(
+            "give the gains: --result result.toml (from nxtbal tune) or {}",
+            gains_usage(template)
+        )),
+        other => anyhow::Error::new(other),
     }
 }
 

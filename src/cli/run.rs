@@ -7,11 +7,10 @@ use anyhow::{bail, Context};
 use clap::Args;
 use nxtbal::config::{Config, ModelKind, TemplateKind};
 use nxtbal::control::robust::RobotConfig;
-use nxtbal::control::servo::LqrDesign;
 use nxtbal::model::Gains;
 use nxtbal::nxt::select::BrickSpec;
-use nxtbal::workflows::run_nxtway::{run_robot, RobotRunOptions};
-use nxtbal::workflows::run_sim::{run_sim, RunReport, RunSample, RunSimOptions};
+use nxtbal::workflows::run::robot::{run_robot, RobotRunOptions};
+use nxtbal::workflows::run::sim::{run_sim, RunReport, RunSample, RunSimOptions};
 use std::path::PathBuf;
 
 use super::{parse_gain_list, parse_seconds, GainList};
@@ -188,45 +187,24 @@ fn run_sim_watched(args: &RunArgs, watch: &mut Watch) -> anyhow::Result<()> {
         Some(w) => w.config.clone(),
         None => args.config.load()?,
     };
-    let result = args
-        .result
-        .as_deref()
-        .zip(with_result.as_ref().map(|w| &w.result));
-    let template = super::resolve_template(args.template, result, loaded.deploy.template)?;
+    let chosen = super::chosen_gains(
+        args.template,
+        args.result.as_deref().zip(with_result.as_ref()),
+        args.gains.as_ref(),
+        &loaded,
+    )?;
     if loaded.kind() == ModelKind::Nxtway {
-        return run_on_robot(args, watch, loaded, template, with_result.as_ref());
+        return run_on_robot(args, watch, loaded, chosen);
     }
-    if template != TemplateKind::Seed {
+    if chosen.template != TemplateKind::Seed {
         bail!(
             "--template servo and htway run on the NXTway-GS robot: give a robot file \
              (--config data/simplebalance-full.toml, or `nxtbal init --model nxtway`)"
         );
     }
-    let (config, gains, origin) = match (&with_result, &args.gains) {
-        (Some(w), _) => (
-            loaded,
-            seed_gains(w.result.program_gains()?)?,
-            format!(
-                "{} ({})",
-                args.result
-                    .as_deref()
-                    .unwrap_or(std::path::Path::new(""))
-                    .display(),
-                &w.result.config_hash[..12]
-            ),
-        ),
-        (None, Some(g)) => (
-            loaded,
-            seed_gains(g.program(TemplateKind::Seed)?)?,
-            "--gains".to_string(),
-        ),
-        (None, None) => {
-            usage_bail!(
-                "give the gains: --result result.toml (from nxtbal tune) or {}",
-                super::gains_usage(template)
-            )
-        }
-    };
+    let config = loaded;
+    let gains = seed_gains(chosen.gains)?;
+    let origin = gains_origin(args, &chosen.source);
     let options = RunSimOptions {
         gains,
         duration_s: args.duration,
@@ -251,6 +229,21 @@ fn run_sim_watched(args: &RunArgs, watch: &mut Watch) -> anyhow::Result<()> {
         &origin,
         &loop_note,
     )
+}
+
+/// Where a run's gains come from, in the report's words.
+fn gains_origin(args: &RunArgs, source: &nxtbal::nxc::generate::GainSource) -> String {
+    use nxtbal::nxc::generate::GainSource;
+    match source {
+        GainSource::ResultFile {
+            path, config_hash, ..
+        } => format!("{path} ({})", &config_hash[..config_hash.len().min(12)]),
+        GainSource::CommandLine => "--gains".to_string(),
+        GainSource::Config => "deploy.htway_gains".to_string(),
+        GainSource::RobotDesign | GainSource::ServoDesign => {
+            format!("the LQR design of {}", args.config.origin())
+        }
+    }
 }
 
 /// The seed's program's gains (K1, K2 and a tune's KI) of gains parsed for the seed template.
@@ -311,7 +304,7 @@ fn run_brick_watched(
     live: &mut Option<super::live::Live>,
     end: &mut LiveEnd,
 ) -> anyhow::Result<()> {
-    use nxtbal::workflows::run_brick::{run_on_brick, BrickRunOptions, BrickSample, Mode};
+    use nxtbal::workflows::run::brick::{self as on_brick, BrickRunOptions, BrickRunPlan, Mode};
     if !(args.duration.is_finite() && args.duration > 0.0 && args.duration <= MAX_BRICK_RUN_S) {
         usage_bail!(
             "--duration {} must be in (0, {MAX_BRICK_RUN_S}] s on a brick",
@@ -327,41 +320,25 @@ fn run_brick_watched(
         Some(w) => w.config.clone(),
         None => args.config.load()?,
     };
-    let result = args
-        .result
-        .as_deref()
-        .zip(with_result.as_ref().map(|w| &w.result));
-    let mode = if args.host_loop {
-        if let Some(t) = args.template.filter(|t| *t != TemplateKind::Seed) {
-            usage_bail!(
-                "--template {}: --host-loop computes the seed's law on the host; deploy the {} \
-                 program (nxtbal deploy --template {}) and run it without --host-loop",
-                t.name(),
-                t.name(),
-                t.name()
-            );
+    let result = args.result.as_deref().zip(with_result.as_ref());
+    // The program R builds (--brick sim) or was built from: its template and gains, or a clear no.
+    let chosen = match result {
+        Some(_) if !args.host_loop => {
+            Some(super::chosen_gains(args.template, result, None, &config)?)
         }
-        let g = args.gains.clone().ok_or_else(|| {
-            super::usage_error(format!(
-                "--host-loop needs the gains: {}",
-                super::gains_usage(TemplateKind::Seed)
-            ))
-        })?;
-        Mode::HostLoop(seed_gains(g.program(TemplateKind::Seed)?)?)
+        _ => None,
+    };
+    let mode = if args.host_loop {
+        Mode::HostLoop(host_loop_gains(args)?)
     } else {
-        match (args.template, result) {
-            // The program R builds (--brick sim) or was built from: its template, or a clear no.
-            (_, Some(_)) => {
-                super::resolve_template(args.template, result, config.deploy.template)?;
-            }
-            (Some(t), None) => usage_bail!(
+        if let (Some(t), None) = (args.template, result) {
+            usage_bail!(
                 "--template {}: the program on the brick runs the template it was built with; \
                  give --result R (the in-process --brick sim deploys R's program first), or \
                  deploy it with nxtbal deploy --template {} first",
                 t.name(),
                 t.name()
-            ),
-            (None, None) => {}
+            );
         }
         Mode::Program(
             args.program
@@ -369,89 +346,49 @@ fn run_brick_watched(
                 .unwrap_or_else(|| config.deploy.program.clone()),
         )
     };
-    let port = |name: &str, key: &str| {
-        nxtbal::workflows::parse_motor_port(name).map_err(|e| anyhow::anyhow!("deploy.{key}: {e}"))
-    };
-    let options = BrickRunOptions {
-        mode: mode.clone(),
-        duration_s: args.duration,
-        period_s: if args.host_loop {
-            f64::from(config.deploy.loop_period_ms) / 1000.0
-        } else {
-            // Telemetry every 20 ms: fast enough that the gyro integrated from it follows a
-            // balancing robot's wobble (at 50 ms the estimate was 6 times the true RMS).
-            0.02
-        },
-        gyro_port: config.deploy.gyro_port.saturating_sub(1),
-        motor_ports: [
-            port(&config.deploy.left_motor_port, "left_motor_port")?,
-            port(&config.deploy.right_motor_port, "right_motor_port")?,
-        ],
-        wheel_diameter_mm: config.wheel_diameter_mm(),
-        program: config.deploy.clone(),
-    };
     if !args.host_loop && args.gains.is_some() {
         eprintln!(
             "note: --gains is ignored: the deployed program runs with the gains it was built with \
              (add --host-loop to compute the law on the host with these gains, or deploy them)"
         );
     }
+    let options = BrickRunOptions::from_config(&config, mode.clone(), args.duration)
+        .map_err(anyhow::Error::msg)?;
     // The in-process virtual brick is its own truth: the [virtual] of the config in force (see
     // ConfigArgs::world), not R's belief.
-    let truth = match (&with_result, args.brick.spec(&config)?) {
+    let spec = args.brick.spec(&config)?;
+    let truth = match (&with_result, &spec) {
         (Some(w), BrickSpec::Sim) => args.config.world(w, args.json)?,
         _ => config.clone(),
     };
     let conn = args.brick.open(&truth)?;
     let mut brick = nxtbal::nxt::brick::Brick::new(conn.transport);
     let in_process = conn.virtual_brick.clone();
-    if let (Mode::Program(name), Some(fw), Some(w), Some(path)) =
-        (&mode, &in_process, &with_result, &args.result)
-    {
-        // The in-process brick starts empty: deploy R's program to it first, and stand it in
-        // the robot of the config in force (with --push, pushed).
-        let template = w.result.template;
-        nxtbal::workflows::world::apply(
-            &mut fw.lock().unwrap_or_else(|e| e.into_inner()),
-            &truth,
-            template,
-            args.push.map(|t| (t, config.run.push_rate_deg_s)),
-        )
-        .map_err(anyhow::Error::msg)?;
-        let (gains, source) = super::deploy::result_gains(path, &w.result)?;
-        let program = nxtbal::nxc::generate::program_for(
-            &gains,
-            &source,
-            &nxtbal::nxc::generate::ProgramSpec::from_config(&config),
-            &nxtbal::io::utc_now_iso(),
-        )
-        .context("generating the NXC program")?;
-        let built =
-            nxtbal::workflows::deploy::build(&program, "nxtbal_run.nxc", &config.deploy.nbc_path)
-                .context("compiling the program")?;
-        nxtbal::workflows::deploy::install(
-            &mut brick,
-            name,
-            &built,
-            config.deploy.flight_file(),
-            &mut |_, _, _| {},
-            &mut || None,
-        )
-        .with_context(|| format!("deploying {name} to the in-process virtual brick"))?;
-        if !args.json {
-            eprintln!(
-                "deployed {name} ({} template, from {}) to the in-process virtual brick; world: {}",
-                template.name(),
-                path.display(),
-                match truth.virtual_brick.world {
-                    nxtbal::config::WorldKind::Bench =>
-                        "bench (the robot is held: --set virtual.world='\"robot\"' stands it on the floor)",
-                    nxtbal::config::WorldKind::Robot => "the robot on the floor",
-                }
-            );
+    match (&mode, in_process.as_deref(), &chosen) {
+        (Mode::Program(name), Some(fw), Some(chosen)) => {
+            // The in-process brick starts empty: deploy R's program to it first, and stand it in
+            // the robot of the config in force (with --push, pushed).
+            let mut config = config.clone();
+            config.deploy.program = name.clone();
+            let push = args.push.map(|t| (t, config.run.push_rate_deg_s));
+            on_brick::stage_in_process(fw, &mut brick, &truth, &config, chosen, push)?;
+            if !args.json {
+                eprintln!(
+                    "deployed {name} ({} template, from {}) to the in-process virtual brick; world: {}",
+                    chosen.template.name(),
+                    args.result.as_deref().unwrap_or(std::path::Path::new("")).display(),
+                    match truth.virtual_brick.world {
+                        nxtbal::config::WorldKind::Bench =>
+                            "bench (the robot is held: --set virtual.world='\"robot\"' stands it on the floor)",
+                        nxtbal::config::WorldKind::Robot => "the robot on the floor",
+                    }
+                );
+            }
         }
-    } else if args.push.is_some() {
-        usage_bail!("--push on a brick: only the in-process virtual brick (--brick sim --result R) can push its robot");
+        _ if args.push.is_some() => usage_bail!(
+            "--push on a brick: only the in-process virtual brick (--brick sim --result R) can push its robot"
+        ),
+        _ => {}
     }
     if let Some(t) = args.push {
         if truth.virtual_brick.world != nxtbal::config::WorldKind::Robot {
@@ -468,34 +405,13 @@ fn run_brick_watched(
         }
     }
     if let Mode::Program(name) = &mode {
-        // Starting a missing program fails with an opaque status; say what is wrong instead.
-        let present = brick
-            .list_files(name)
-            .with_context(|| format!("looking for {name} on {}", brick.describe()))?;
-        if !present.iter().any(|f| f.name.eq_ignore_ascii_case(name)) {
-            let result = args
-                .result
-                .as_ref()
-                .map_or("result.toml".into(), |p| p.display().to_string());
-            if matches!(args.brick.spec(&config)?, BrickSpec::Sim) {
-                bail!(
-                    "program {name} is not on the brick: the in-process virtual brick (--brick \
-                     sim) starts empty. Give --result {result} to deploy its program first, or \
-                     serve the brick (nxtbal brick serve --sim), deploy, and run on --brick \
-                     tcp:127.0.0.1:2727"
-                );
-            }
-            bail!(
-                "program {name} is not on the brick (deploy it first: nxtbal deploy --result \
-                 {result})"
-            );
-        }
+        check_program_present(args, &mut brick, name, matches!(spec, BrickSpec::Sim))?;
     }
+    let what = match &mode {
+        Mode::HostLoop(_) => "host loop".to_string(),
+        Mode::Program(p) => format!("program {p}"),
+    };
     if let Some(addr) = args.live {
-        let what = match &mode {
-            Mode::HostLoop(_) => "host loop".to_string(),
-            Mode::Program(p) => format!("program {p}"),
-        };
         *live = Some(start_live(
             args,
             addr,
@@ -505,6 +421,15 @@ fn run_brick_watched(
     let dir = out_dir(&args.out, "run")?;
     let csv_path = dir.join("run.csv");
     let mut writer = super::experiments::CsvSink::create(csv_path.clone())?;
+    let plan = BrickRunPlan {
+        options,
+        flight_csv: (args.result.is_some() && config.deploy.flight_recorder)
+            .then(|| dir.join("flight.csv")),
+        counts_per_deg_s: nxtbal::model::gyro::GyroParams::for_run(&config)
+            .0
+            .counts_per_deg_s,
+        fall_time_ms: config.deploy.fall_time_ms,
+    };
     let scope = live.as_ref();
     if !args.json {
         eprintln!(
@@ -517,14 +442,13 @@ fn run_brick_watched(
     if args.quiet || args.json {
         status.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
-    let mut taken: Vec<BrickSample> = Vec::new();
-    let stop = super::experiments::stop_flag();
-    let result = run_on_brick(
+    let ran = on_brick::run(
+        &plan,
         &mut brick,
         conn.clock.as_ref(),
-        &options,
-        stop,
-        &mut |s: &BrickSample| {
+        in_process.as_deref(),
+        super::experiments::stop_flag(),
+        &mut |s| {
             status.set_message(format!(
                 "t {:6.2} s  power {:4}  gyro {:4}  A {:6} C {:6}  battery {} mV  {}{}",
                 s.t_s,
@@ -553,68 +477,38 @@ fn run_brick_watched(
                     s.phase.map(|p| p.name()),
                 );
             }
-            taken.push(s.clone());
             writer.push(s)
         },
     );
     status.finish_and_clear();
-    // The program and motors are stopped (whatever ended the run, Ctrl-C included): pull its
-    // flight record, if it keeps one.
-    let flight = if matches!(mode, Mode::Program(_))
-        && args.result.is_some()
-        && config.deploy.flight_recorder
-    {
-        pull_flight_csv(&mut brick, &dir, args.json)
-    } else {
-        None
-    };
-    let report = result.map_err(|e| {
+    let ran = ran.map_err(|e| {
         let motors = super::brick::motors_note(&brick, &args.brick);
         super::experiments::capture_failed(e, &csv_path, &motors)
     })?;
     super::brick::warn_if_unconfirmed(&brick, &args.brick);
-    let world = in_process
-        .as_ref()
-        .and_then(|fw| fw.lock().unwrap_or_else(|e| e.into_inner()).robot_state());
-    let counts_per_deg_s = nxtbal::model::gyro::GyroParams::for_run(&config)
-        .0
-        .counts_per_deg_s;
-    let bench = in_process.is_some() && world.is_none();
-    let flight_summary = flight.as_ref().map(|f| f.summary.clone());
-    let balance = match &flight_summary {
-        Some(s) if !bench => nxtbal::workflows::run_brick::flight_report(s),
-        _ => nxtbal::workflows::run_brick::balance_report(&taken, &report, counts_per_deg_s, world),
-    };
-    if !taken.is_empty() && taken.iter().all(|s| s.gyro_raw == 1023) && !args.json {
+    if plan.flight_csv.is_some() {
+        tell_no_flight(&ran.flight, args.json);
+    }
+    let flight = ran.flight.as_ref().ok();
+    if ran.gyro_unconnected && !args.json {
         eprintln!(
             "warning: the gyro port (deploy.gyro_port = {}) read 1023 in every record: nothing is \
              connected there, so the program balanced on no signal",
             config.deploy.gyro_port
         );
     }
-    let fault = in_process.as_ref().and_then(|fw| {
-        let fw = fw.lock().unwrap_or_else(|e| e.into_inner());
-        match fw.last_outcome().map(|o| o.end.clone()) {
-            Some(nxtbal::virtual_brick::ProgramEnd::Faulted(f)) => Some(f.to_string()),
-            Some(nxtbal::virtual_brick::ProgramEnd::NotLoaded(e)) => Some(e),
-            _ => None,
-        }
-    });
-    if let Some(f) = &fault {
+    if let Some(f) = &ran.fault {
         eprintln!("the program stopped with an error on the virtual brick: {f}");
     }
-    let verdict = brick_verdict(&taken, &report, config.deploy.fall_time_ms);
+    let (report, balance, bench, verdict) = (&ran.report, &ran.balance, ran.bench, &ran.verdict);
     end.outcome = verdict.clone();
-    let what = match &mode {
-        Mode::HostLoop(_) => "host loop".to_string(),
-        Mode::Program(p) => format!("program {p}"),
+    let program = matches!(mode, Mode::Program(_));
+    let up = match balance.fell_at_s {
+        Some(t) => format!("fell at {t:.2} s"),
+        None if balance.stayed_up => "stayed up".to_string(),
+        None => "never drove the wheels".to_string(),
     };
-    let outcome = if matches!(mode, Mode::Program(_)) && !bench {
-        let up = match balance.fell_at_s {
-            Some(t) => format!("fell at {t:.2} s"),
-            None if balance.stayed_up => "stayed up".to_string(),
-            None => "never drove the wheels".to_string(),
-        };
+    let outcome = if program && !bench {
         format!(
             "{up}, rms pitch {:.2} deg ({})",
             balance.rms_pitch_deg, balance.source
@@ -623,17 +517,20 @@ fn run_brick_watched(
         verdict
             .split([':', ';'])
             .next()
-            .unwrap_or(&verdict)
+            .unwrap_or(verdict)
             .to_string()
     };
     let [svg, png] = brick_chart(
-        &taken,
-        flight.as_ref().map(|f| f.pitch.as_slice()),
+        &ran.samples,
+        flight.map(|f| f.pitch.as_slice()),
         &format!("run of {what} on {}: {outcome}", brick.describe()),
     )
     .write(&dir, "run")?;
+    let next = flight
+        .filter(|_| config.kind() == ModelKind::Nxtway && !bench)
+        .map(|f| super::identify::next_command(&f.path, &args.config));
     if args.json {
-        let mut j = serde_json::to_value(&report)?;
+        let mut j = serde_json::to_value(report)?;
         j["out_dir"] = serde_json::json!(dir);
         j["verdict"] = serde_json::json!(verdict);
         // The period the program (or the host loop) runs at: as deployed, or as achieved
@@ -652,76 +549,52 @@ fn run_brick_watched(
         } else {
             balance.source
         });
-        j["fault"] = serde_json::json!(fault);
-        if let Some(s) = &flight_summary {
-            j["flight"] = serde_json::to_value(s)?;
-            j["saturated_share"] = serde_json::json!(s.saturated_share);
+        j["fault"] = serde_json::json!(ran.fault);
+        if let Some(f) = flight {
+            j["flight"] = serde_json::to_value(&f.summary)?;
+            j["saturated_share"] = serde_json::json!(f.summary.saturated_share);
         }
-        j["flight_csv"] = serde_json::json!(flight.as_ref().map(|f| f.path.clone()));
+        j["flight_csv"] = serde_json::json!(flight.map(|f| f.path.clone()));
         // What learns the robot from this run (docs/flight-recorder.md, README's one round).
-        j["next_command"] = serde_json::json!(flight
-            .as_ref()
-            .filter(|_| config.kind() == ModelKind::Nxtway && !bench)
-            .map(|f| super::identify::next_command(&f.path, &args.config)));
+        j["next_command"] = serde_json::json!(next);
         // The in-process virtual brick's truth beside the program's belief.
-        if let Some(w) = world {
+        if let Some(w) = &ran.world {
             j["true_rms_pitch_deg"] = serde_json::json!(w.rms_pitch_deg);
             j["true_loop_period_ms"] = serde_json::json!(w.loop_period_ms);
         }
         println!("{j}");
         end.lines.push(format!("verdict       {verdict}"));
-        return never_balanced(&report, &taken);
+        return never_balanced(report, &ran.samples);
     }
     end.say(
+        format!("{what} on {}: {} records", brick.describe(), report.samples),
+        true,
+    );
+    end.say(
         format!(
-            "{} on {}: {} records",
-            match &mode {
-                Mode::HostLoop(_) => "host loop".to_string(),
-                Mode::Program(p) => format!("program {p}"),
-            },
-            brick.describe(),
-            report.samples
+            "{}{:.2} ms mean (asked {:.1}, tolerance ±{:.1}: {}), jitter {:.2} ms, longest {:.2} ms",
+            if program { "telemetry     " } else { "period        " },
+            report.period_ms_mean,
+            report.period_ms,
+            report.period_tolerance_ms,
+            if report.within_tolerance { "held" } else { "NOT held" },
+            report.period_ms_jitter,
+            report.period_ms_max
         ),
         true,
     );
-    end.say(
-        format!(
-        "{}{:.2} ms mean (asked {:.1}, tolerance ±{:.1}: {}), jitter {:.2} ms, longest {:.2} ms",
-        if matches!(mode, Mode::Program(_)) {
-            "telemetry     "
-        } else {
-            "period        "
-        },
-        report.period_ms_mean,
-        report.period_ms,
-        report.period_tolerance_ms,
-        if report.within_tolerance {
-            "held"
-        } else {
-            "NOT held"
-        },
-        report.period_ms_jitter,
-        report.period_ms_max
-    ),
-        true,
-    );
     end.say(format!("verdict       {verdict}"), true);
-    if matches!(mode, Mode::Program(_)) && bench {
+    if program && bench {
         end.say(
             "balance       none: the robot is held on the bench (--set 'virtual.world=\"robot\"' \
              stands it on the floor)"
                 .to_string(),
             true,
         );
-    } else if matches!(mode, Mode::Program(_)) {
+    } else if program {
         end.say(
             format!(
-                "balance       {} ({}): rms pitch {:.2} deg, max power {} %{}",
-                match balance.fell_at_s {
-                    Some(t) => format!("fell at {t:.2} s"),
-                    None if balance.stayed_up => "stayed up".to_string(),
-                    None => "never drove the wheels".to_string(),
-                },
+                "balance       {up} ({}): rms pitch {:.2} deg, max power {} %{}",
                 balance.source,
                 balance.rms_pitch_deg,
                 balance.max_power,
@@ -753,91 +626,94 @@ fn run_brick_watched(
             true,
         );
     }
-    if let Some(Flight {
-        path, summary: s, ..
-    }) = &flight
-    {
-        end.say(format!(
-            "flight        {} loops, period {:.2} ms (longest {:.2}), {:.0} % at full power, {} at the end",
-            s.loops,
-            s.loop_period_ms,
-            s.loop_period_max_ms,
-            100.0 * s.saturated_share,
-            s.phase.name()
-        ), true);
-        print_files(&[csv_path, path.clone(), png, svg]);
-        if config.kind() == ModelKind::Nxtway && !bench {
-            end.say(
-                format!(
-                    "next: learn the robot from this run, then tune again:\n  {}",
-                    super::identify::next_command(path, &args.config)
-                ),
-                true,
-            );
+    match flight {
+        Some(f) => {
+            let s = &f.summary;
+            end.say(format!(
+                "flight        {} loops, period {:.2} ms (longest {:.2}), {:.0} % at full power, {} at the end",
+                s.loops,
+                s.loop_period_ms,
+                s.loop_period_max_ms,
+                100.0 * s.saturated_share,
+                s.phase.name()
+            ), true);
+            print_files(&[csv_path, f.path.clone(), png, svg]);
         }
-    } else {
-        print_files(&[csv_path, png, svg]);
+        None => print_files(&[csv_path, png, svg]),
     }
-    never_balanced(&report, &taken)
+    if let Some(next) = next {
+        end.say(
+            format!("next: learn the robot from this run, then tune again:\n  {next}"),
+            true,
+        );
+    }
+    never_balanced(report, &ran.samples)
 }
 
-/// What a flight record gives the run's report and plot: where it was written, its summary, and
-/// the program's pitch with its phase, loop by loop (`t_s` from the record's first loop).
-struct Flight {
-    path: std::path::PathBuf,
-    summary: nxtbal::nxc::flight::FlightSummary,
-    pitch: Vec<(f64, f64, nxtbal::control::deployed::Phase)>,
+/// The host loop's gains: the seed's law, from --gains (a --template other than the seed's is
+/// refused: that program is deployed, not computed on the host).
+fn host_loop_gains(args: &RunArgs) -> anyhow::Result<Gains> {
+    if let Some(t) = args.template.filter(|t| *t != TemplateKind::Seed) {
+        usage_bail!(
+            "--template {}: --host-loop computes the seed's law on the host; deploy the {} \
+             program (nxtbal deploy --template {}) and run it without --host-loop",
+            t.name(),
+            t.name(),
+            t.name()
+        );
+    }
+    let g = args.gains.clone().ok_or_else(|| {
+        super::usage_error(format!(
+            "--host-loop needs the gains: {}",
+            super::gains_usage(TemplateKind::Seed)
+        ))
+    })?;
+    seed_gains(g.program(TemplateKind::Seed)?)
 }
 
-/// Pulls the program's flight record into `dir/flight.csv` and summarizes it; says on stderr
-/// why not when it cannot (and the report falls back to the telemetry).
-fn pull_flight_csv(
+/// Starting a missing program fails with an opaque status; says what is wrong instead.
+fn check_program_present(
+    args: &RunArgs,
     brick: &mut nxtbal::nxt::brick::Brick,
-    dir: &std::path::Path,
+    name: &str,
+    in_process: bool,
+) -> anyhow::Result<()> {
+    let present = brick
+        .list_files(name)
+        .with_context(|| format!("looking for {name} on {}", brick.describe()))?;
+    if present.iter().any(|f| f.name.eq_ignore_ascii_case(name)) {
+        return Ok(());
+    }
+    let result = args
+        .result
+        .as_ref()
+        .map_or("result.toml".into(), |p| p.display().to_string());
+    if in_process {
+        bail!(
+            "program {name} is not on the brick: the in-process virtual brick (--brick \
+             sim) starts empty. Give --result {result} to deploy its program first, or \
+             serve the brick (nxtbal brick serve --sim), deploy, and run on --brick \
+             tcp:127.0.0.1:2727"
+        );
+    }
+    bail!("program {name} is not on the brick (deploy it first: nxtbal deploy --result {result})")
+}
+
+/// Says why a run that should have a flight record has none (its figures then come from the
+/// telemetry).
+fn tell_no_flight(
+    flight: &Result<nxtbal::workflows::run::brick::Flight, nxtbal::workflows::run::brick::NoFlight>,
     quiet: bool,
-) -> Option<Flight> {
-    let name = nxtbal::config::FLIGHT_FILE;
-    match nxtbal::workflows::run_brick::pull_flight(brick) {
-        Ok(Some((_, log))) => {
-            let path = dir.join("flight.csv");
-            if let Err(e) =
-                nxtbal::io::write_atomic(&path, nxtbal::nxc::flight::to_csv(&log).as_bytes())
-            {
-                eprintln!("warning: could not write {}: {e}", path.display());
-                return None;
-            }
-            let t0 = log.records.first().map_or(0, |r| r.tick_ms);
-            let pitch = log
-                .records
-                .iter()
-                .map(|r| {
-                    (
-                        f64::from(r.tick_ms.wrapping_sub(t0)) / 1000.0,
-                        f64::from(r.pitch_deg),
-                        r.phase,
-                    )
-                })
-                .collect();
-            nxtbal::nxc::flight::summarize(&log).map(|summary| Flight {
-                path,
-                summary,
-                pitch,
-            })
-        }
-        Ok(None) => {
-            if !quiet {
-                eprintln!(
-                    "note: no flight record ({name}) on the brick: the figures come from the \
-                     telemetry (was the program deployed with deploy.flight_recorder = false, or \
-                     by an older nxtbal?)"
-                );
-            }
-            None
-        }
-        Err(e) => {
-            eprintln!("warning: the flight record could not be read ({e}); the figures come from the telemetry");
-            None
-        }
+) {
+    use nxtbal::workflows::run::brick::NoFlight;
+    match flight {
+        Ok(_) => {}
+        Err(e @ NoFlight::Absent) if !quiet => eprintln!(
+            "note: {e}: the figures come from the telemetry (was the program deployed with \
+             deploy.flight_recorder = false, or by an older nxtbal?)"
+        ),
+        Err(NoFlight::Absent) => {}
+        Err(e) => eprintln!("warning: {e}; the figures come from the telemetry"),
     }
 }
 
@@ -847,8 +723,8 @@ pub const EXIT_NEVER_BALANCED: i32 = 3;
 /// A run whose program never balanced (it still calibrated at the end) is an error with its
 /// own exit status, [`EXIT_NEVER_BALANCED`].
 fn never_balanced(
-    report: &nxtbal::workflows::run_brick::BrickRunReport,
-    samples: &[nxtbal::workflows::run_brick::BrickSample],
+    report: &nxtbal::workflows::run::brick::BrickRunReport,
+    samples: &[nxtbal::workflows::run::brick::BrickSample],
 ) -> anyhow::Result<()> {
     if !report.never_balanced() {
         return Ok(());
@@ -873,55 +749,14 @@ fn never_balanced(
     }))
 }
 
-/// What a run on a brick shows, in words: the brick reports no pitch, so this reads the program's
-/// end and the power.
-fn brick_verdict(
-    samples: &[nxtbal::workflows::run_brick::BrickSample],
-    report: &nxtbal::workflows::run_brick::BrickRunReport,
-    fall_time_ms: u32,
-) -> String {
-    let saturated = samples.iter().filter(|s| s.power.abs() >= 100).count();
-    let share = 100.0 * saturated as f64 / samples.len().max(1) as f64;
-    let timing = if report.within_tolerance {
-        String::new()
-    } else {
-        format!(
-            "; the link did not hold the {:.1} ms period (mean {:.1} ms)",
-            report.period_ms, report.period_ms_mean
-        )
-    };
-    let end = samples.last().map_or(0.0, |s| s.t_s);
-    let attempt = report.calibration_attempts.unwrap_or(0);
-    if report.never_balanced() && report.program_ended {
-        format!("the program ended while calibrating (attempt {attempt}) after {end:.2} s{timing}")
-    } else if report.never_balanced() {
-        format!(
-            "still calibrating at {end:.1} s (attempt {attempt}): the program never balanced{timing}"
-        )
-    } else if report.program_ended && report.phase == Some(nxtbal::control::deployed::Phase::Fallen)
-    {
-        format!(
-            "the program reported a fall and ended by itself after {end:.2} s: its power stayed \
-             at full scale longer than {fall_time_ms} ms ({share:.0} % of records at ±100){timing}"
-        )
-    } else if report.program_ended {
-        format!(
-            "the program ended by itself after {end:.2} s: the balancing programs stop after \
-             {fall_time_ms} ms at full power, so it probably fell ({share:.0} % of records at ±100){timing}"
-        )
-    } else {
-        format!("ran the whole {end:.2} s; power at ±100 in {share:.0} % of records{timing}")
-    }
-}
-
 /// `run.png` for a run on a brick: the raw gyro with the program's phases, the program's pitch
 /// (from its flight record, where it keeps one), the power of each motor and the wheels.
 fn brick_chart(
-    samples: &[nxtbal::workflows::run_brick::BrickSample],
+    samples: &[nxtbal::workflows::run::brick::BrickSample],
     flight_pitch: Option<&[(f64, f64, nxtbal::control::deployed::Phase)]>,
     title: &str,
 ) -> Chart {
-    use nxtbal::workflows::run_brick::BrickSample;
+    use nxtbal::workflows::run::brick::BrickSample;
     let col = |f: fn(&BrickSample) -> f64| -> Vec<(f64, f64)> {
         samples.iter().map(|s| (s.t_s, f(s))).collect()
     };
@@ -1017,31 +852,14 @@ fn run_on_robot(
     args: &RunArgs,
     watch: &mut Watch,
     config: Config,
-    template: TemplateKind,
-    with_result: Option<&super::WithResult>,
+    chosen: nxtbal::workflows::gains::ChosenGains,
 ) -> anyhow::Result<()> {
     let robot = RobotConfig::from_config(&config)?;
+    let template = chosen.template;
     if args.result.is_some() && template != TemplateKind::Servo {
         bail!("on a robot file, --result is for --template servo (a result of `nxtbal tune --config data/nxtway-gs.toml`)");
     }
-    let program = match (with_result, &args.gains, template) {
-        (Some(w), _, _) => w.result.program_gains()?,
-        (None, Some(list), kind) => list.program(kind)?,
-        (None, None, TemplateKind::Servo) => ProgramGains::Servo(
-            robot
-                .lqr
-                .design(&robot.params)
-                .context("designing the servo LQR")?
-                .vector(),
-        ),
-        (None, None, TemplateKind::Htway) => ProgramGains::Htway(config.deploy.htway_gains),
-        (None, None, TemplateKind::Seed) => {
-            return Err(super::usage_error(format!(
-                "give the seed's gains: {}",
-                super::gains_usage(TemplateKind::Seed)
-            )))
-        }
-    };
+    let program = chosen.gains;
     let label = match &program {
         ProgramGains::Servo(v) => format!(
             "K = [{:.4}, {:.4}, {:.4}, {:.4}], ki = {:.4}",
@@ -1050,12 +868,7 @@ fn run_on_robot(
         ProgramGains::Htway(k) => format!("HTWay gains {k:?}"),
         ProgramGains::Seed(g) => format!("seed program, K = [{}, {}]", g.k1, g.k2),
     };
-    let origin = match (&args.result, &args.gains, template) {
-        (Some(r), _, _) => r.display().to_string(),
-        (None, Some(_), _) => "--gains".to_string(),
-        (None, None, TemplateKind::Htway) => "deploy.htway_gains".to_string(),
-        (None, None, _) => format!("the LQR design of {}", args.config.origin()),
-    };
+    let origin = gains_origin(args, &chosen.source);
     if args.hold {
         bail!("--hold is for the seed's pendulum (a seed config); this is a robot file");
     }
@@ -1338,7 +1151,7 @@ fn show(
 mod tests {
     use super::*;
     use nxtbal::control::deployed::Phase;
-    use nxtbal::workflows::run_brick::BrickSample;
+    use nxtbal::workflows::run::brick::BrickSample;
 
     fn sample(t_s: f64, phase: Option<Phase>) -> BrickSample {
         BrickSample {

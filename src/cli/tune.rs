@@ -99,7 +99,7 @@ pub fn run(args: &TuneArgs) -> anyhow::Result<()> {
     let poles = closed_loop_poles(&setup, outcome.gains);
     let stable = poles.iter().all(|p| p[0] < 0.0);
     let flat = nxtbal::control::tune::cost_is_flat(&outcome.history);
-    let check = nxtbal::workflows::run_sim::deployed_check(&config, outcome.gains, 10.0);
+    let check = nxtbal::workflows::run::sim::deployed_check(&config, outcome.gains, 10.0);
     let check_message = super::hints::with_hint(&check.message, check.hint);
     if args.json {
         let mut deployed_check = serde_json::to_value(&check)?;

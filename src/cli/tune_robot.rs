@@ -13,7 +13,7 @@ use nxtbal::control::driver::Plant;
 use nxtbal::control::program::ProgramGains;
 use nxtbal::control::robust::RobotConfig;
 use nxtbal::control::robust::{tune_with, RobotMethod, RobotTuneInputs, RobotTuneOutcome};
-use nxtbal::workflows::run_sim::run_deployed;
+use nxtbal::workflows::run::sim::run_deployed;
 use std::path::{Path, PathBuf};
 
 /// What `tune` passes on for a robot file.

@@ -63,6 +63,8 @@ pub enum GainSource {
     /// ([`crate::control::servo::ServoLqrSettings::default`] on
     /// [`crate::model::nxtway::NxtwayParams::nxtway_gs`]).
     ServoDesign,
+    /// The servo LQR designed on the robot file's own `[robot]` and `[robot.lqr]`.
+    RobotDesign,
 }
 
 impl GainSource {
@@ -78,6 +80,9 @@ impl GainSource {
             GainSource::ServoDesign => "the NXTway-GS servo LQR (published parameters; Q = \
                  diag(1, 600000, 1, 1, 400), R = 1000 I2; theta_dot gain x 0.85)"
                 .into(),
+            GainSource::RobotDesign => {
+                "the servo LQR designed on the robot file's [robot] and [robot.lqr]".into()
+            }
         }
     }
 }

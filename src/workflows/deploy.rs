@@ -2,11 +2,13 @@
 //! program on a brick shares (`deploy`, `run --brick sim --result R`, the on-brick loggers of
 //! `motor-test`/`gyro-idle --on-brick`, `vm timing-program`).
 //!
-//! [`build`] compiles a generated program with nbc ([`Built`]: its source, `.rxe` and the
+//! [`build_balancing`] generates the balancing program of the chosen gains
+//! ([`super::gains::resolve_gains`]) and compiles it; [`build`] compiles a generated program with nbc ([`Built`]: its source, `.rxe` and the
 //! constants as the brick holds them); [`install`] uploads it with room for the flight record,
 //! reads it back and compares byte for byte, reconnecting once if the link drops.
 
-use crate::nxc::generate::Program;
+use super::gains::ChosenGains;
+use crate::nxc::generate::{program_for, GenerateError, Program, ProgramSpec};
 use crate::nxc::literal::BrickFloat;
 use crate::nxc::nbc::{Diagnostic, Nbc, NbcError, RxeVersion};
 use crate::nxc::upload::{self, InstallError, Installed, Phase};
@@ -27,6 +29,37 @@ pub struct Built {
     pub constants: Vec<(String, BrickFloat)>,
     /// nbc's warnings.
     pub warnings: Vec<Diagnostic>,
+}
+
+/// Why a balancing program could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum BuildError {
+    /// The program could not be generated (a constant the brick cannot hold, say).
+    #[error("generating the NXC program: {0}")]
+    Generate(#[from] GenerateError),
+    /// nbc could not compile it; `nxc` is the source it was given, to keep for the user.
+    #[error("{error}")]
+    Compile {
+        /// The generated source.
+        nxc: String,
+        /// nbc's error.
+        error: NbcError,
+    },
+}
+
+/// Generates the balancing program that runs `chosen`'s gains with `spec`'s `[deploy]`
+/// (provenance dated `created_utc`) and compiles it as `nxc_name`.
+pub fn build_balancing(
+    chosen: &ChosenGains,
+    spec: &ProgramSpec<'_>,
+    nxc_name: &str,
+    created_utc: &str,
+) -> Result<Built, BuildError> {
+    let program = program_for(&chosen.gains, &chosen.source, spec, created_utc)?;
+    build(&program, nxc_name, &spec.deploy.nbc_path).map_err(|error| BuildError::Compile {
+        nxc: program.source,
+        error,
+    })
 }
 
 /// Compiles `program` as `nxc_name` with the nbc that `nbc_path` (`deploy.nbc_path`; empty:

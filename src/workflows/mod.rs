@@ -8,12 +8,11 @@
 pub mod calibrate;
 pub mod connect;
 pub mod deploy;
+pub mod gains;
 pub mod gyro_idle;
 pub mod motor_test;
 pub mod plausible;
-pub mod run_brick;
-pub mod run_nxtway;
-pub mod run_sim;
+pub mod run;
 pub mod tune;
 pub mod world;
 

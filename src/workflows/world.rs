@@ -25,7 +25,7 @@ pub type WorldPush = (f64, f64);
 pub fn true_plant_of(config: &Config) -> Plant {
     match config.virtual_robot() {
         Some(robot) => Plant::Nxtway(NxtwayParams::from_robot(&robot)),
-        None => super::run_sim::pendulum(config, false),
+        None => super::run::sim::pendulum(config, false),
     }
 }
 

@@ -7,7 +7,7 @@
 //! seed's program, which maps the seed's gains onto this robot. The motors are mounted as
 //! `deploy.motor_sign` says; the loop runs at `deploy.loop_period_ms`.
 
-use super::run_sim::{run_deployed, RunReport, RunSample};
+use super::sim::{run_deployed, RunReport, RunSample};
 use crate::config::Config;
 use crate::control::driver::Plant;
 use crate::control::program::ProgramGains;

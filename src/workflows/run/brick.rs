@@ -8,15 +8,21 @@
 //! ends the run (its duration, Ctrl-C, a link fault, a panic), the program and the motors are
 //! stopped and the records kept.
 
-use super::calibrate::{calibrate, CalibrateError, CalibrateOptions};
-use super::{CaptureError, MotorGuard};
 use crate::analysis;
+use crate::config::Config;
 use crate::control::deployed::{Phase, ProgramSettings, SeedController, PHASE_MAILBOX};
 use crate::model::Gains;
+use crate::nxc::flight::FlightSummary;
 use crate::nxt::brick::Brick;
 use crate::nxt::clock::Clock;
 use crate::nxt::protocol::{BrickStatus, OutputSettings};
+use crate::virtual_brick::{Firmware, ProgramEnd, RobotWorldState};
+use crate::workflows::calibrate::{calibrate, CalibrateError, CalibrateOptions};
+use crate::workflows::gains::ChosenGains;
+use crate::workflows::{CaptureError, MotorGuard};
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Mutex;
 
 /// What runs.
 #[derive(Debug, Clone, PartialEq)]
@@ -230,7 +236,8 @@ pub fn run_on_brick(
                 // 90 deg), so the brick itself stops the wheels if no next command comes (a dead
                 // link, `kill -9`). The virtual brick takes each limit from the position at the
                 // command; firmware 1.29 adds back-to-back limits up (docs/design.md).
-                let limit = super::motor_test::segment_tacho_limit_deg(p, options.period_s);
+                let limit =
+                    crate::workflows::motor_test::segment_tacho_limit_deg(p, options.period_s);
                 for port in [pa, pb] {
                     b.set_output_state_no_reply(&OutputSettings {
                         tacho_limit_deg: limit,
@@ -458,6 +465,278 @@ pub fn balance_report(
     }
 }
 
+/// What a run on a brick is asked to do: its options, and what it takes from the config.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BrickRunPlan {
+    /// How to run.
+    pub options: BrickRunOptions,
+    /// Where the program's flight record is written as CSV when the run ends (None: it is not
+    /// pulled).
+    pub flight_csv: Option<PathBuf>,
+    /// The gyro's scale, counts per deg/s (the telemetry's pitch estimate).
+    pub counts_per_deg_s: f64,
+    /// How long the programs run at full power before they stop themselves, ms
+    /// (`deploy.fall_time_ms`).
+    pub fall_time_ms: u32,
+}
+
+impl BrickRunOptions {
+    /// The options of `config`'s program (its ports, period and settings) for `mode`: the host
+    /// loop runs at `deploy.loop_period_ms`; a program is watched every 20 ms.
+    pub fn from_config(config: &Config, mode: Mode, duration_s: f64) -> Result<Self, String> {
+        let port = |name: &str, key: &str| {
+            crate::workflows::parse_motor_port(name).map_err(|e| format!("deploy.{key}: {e}"))
+        };
+        let d = &config.deploy;
+        Ok(BrickRunOptions {
+            period_s: match mode {
+                Mode::HostLoop(_) => f64::from(d.loop_period_ms) / 1000.0,
+                // Telemetry every 20 ms: fast enough that the gyro integrated from it follows a
+                // balancing robot's wobble (at 50 ms the estimate was 6 times the true RMS).
+                Mode::Program(_) => 0.02,
+            },
+            mode,
+            duration_s,
+            gyro_port: d.gyro_port.saturating_sub(1),
+            motor_ports: [
+                port(&d.left_motor_port, "left_motor_port")?,
+                port(&d.right_motor_port, "right_motor_port")?,
+            ],
+            wheel_diameter_mm: config.wheel_diameter_mm(),
+            program: d.clone(),
+        })
+    }
+}
+
+/// A program's flight record, pulled when its run ended.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Flight {
+    /// Where its CSV was written.
+    pub path: PathBuf,
+    /// The figures the run's report takes from it.
+    pub summary: FlightSummary,
+    /// The program's pitch, deg, with its phase, loop by loop (`t_s` from the first loop).
+    pub pitch: Vec<(f64, f64, Phase)>,
+}
+
+/// Why a run has no flight record.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum NoFlight {
+    /// The brick has none: the recorder was off, or the program is an older nxtbal's.
+    #[error("no flight record ({}) on the brick", crate::nxc::flight::FLIGHT_FILE)]
+    Absent,
+    /// It could not be read or decoded.
+    #[error("the flight record could not be read ({0})")]
+    Unreadable(String),
+    /// Its CSV could not be written.
+    #[error("could not write {}: {error}", path.display())]
+    Write {
+        /// The CSV's path.
+        path: PathBuf,
+        /// What went wrong.
+        error: String,
+    },
+}
+
+/// Pulls the program's flight record into `path` (CSV, one row per loop) and summarizes it.
+pub fn pull_flight_csv(brick: &mut Brick, path: &Path) -> Result<Flight, NoFlight> {
+    let log = match pull_flight(brick) {
+        Ok(Some((_, log))) => log,
+        Ok(None) => return Err(NoFlight::Absent),
+        Err(e) => return Err(NoFlight::Unreadable(e)),
+    };
+    crate::io::write_atomic(path, crate::nxc::flight::to_csv(&log).as_bytes()).map_err(|e| {
+        NoFlight::Write {
+            path: path.to_path_buf(),
+            error: e.to_string(),
+        }
+    })?;
+    let t0 = log.records.first().map_or(0, |r| r.tick_ms);
+    let pitch = log
+        .records
+        .iter()
+        .map(|r| {
+            (
+                f64::from(r.tick_ms.wrapping_sub(t0)) / 1000.0,
+                f64::from(r.pitch_deg),
+                r.phase,
+            )
+        })
+        .collect();
+    let summary = crate::nxc::flight::summarize(&log).ok_or(NoFlight::Absent)?;
+    Ok(Flight {
+        path: path.to_path_buf(),
+        summary,
+        pitch,
+    })
+}
+
+/// A finished run on a brick, judged.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BrickRun {
+    /// Every telemetry record.
+    pub samples: Vec<BrickSample>,
+    /// The timing achieved and how the program ended.
+    pub report: BrickRunReport,
+    /// The program's flight record, when it was pulled.
+    pub flight: Result<Flight, NoFlight>,
+    /// How it balanced: from the flight record, the virtual brick's robot world, or the
+    /// telemetry.
+    pub balance: BalanceReport,
+    /// The in-process virtual brick held the robot on the bench: there was no balance to judge.
+    pub bench: bool,
+    /// The in-process virtual brick's truth: its robot world, when it stands in one.
+    pub world: Option<RobotWorldState>,
+    /// How the program ended on the in-process virtual brick, when it faulted or did not load.
+    pub fault: Option<String>,
+    /// What the run shows, in words.
+    pub verdict: String,
+    /// Every record read 1023 on the gyro's port: nothing is connected there.
+    pub gyro_unconnected: bool,
+}
+
+/// Runs `plan` on `brick` ([`run_on_brick`]; `in_process` is the in-process virtual brick, for
+/// its truth), then pulls the program's flight record (after the motors stopped, whatever ended
+/// the run) and judges the run.
+pub fn run(
+    plan: &BrickRunPlan,
+    brick: &mut Brick,
+    clock: &dyn Clock,
+    in_process: Option<&Mutex<Firmware>>,
+    stop: &AtomicBool,
+    on_sample: &mut dyn FnMut(&BrickSample) -> std::io::Result<()>,
+) -> Result<BrickRun, CaptureError> {
+    let mut samples: Vec<BrickSample> = Vec::new();
+    let result = run_on_brick(brick, clock, &plan.options, stop, &mut |s| {
+        samples.push(s.clone());
+        on_sample(s)
+    });
+    let flight = match (&plan.options.mode, &plan.flight_csv) {
+        (Mode::Program(_), Some(path)) => pull_flight_csv(brick, path),
+        _ => Err(NoFlight::Absent),
+    };
+    let report = result?;
+    fn lock(fw: &Mutex<Firmware>) -> std::sync::MutexGuard<'_, Firmware> {
+        fw.lock().unwrap_or_else(|e| e.into_inner())
+    }
+    let world = in_process.and_then(|fw| lock(fw).robot_state());
+    let bench = in_process.is_some() && world.is_none();
+    let balance = match &flight {
+        Ok(f) if !bench => flight_report(&f.summary),
+        _ => balance_report(&samples, &report, plan.counts_per_deg_s, world),
+    };
+    let fault = in_process.and_then(|fw| match lock(fw).last_outcome().map(|o| o.end.clone()) {
+        Some(ProgramEnd::Faulted(f)) => Some(f.to_string()),
+        Some(ProgramEnd::NotLoaded(e)) => Some(e),
+        _ => None,
+    });
+    Ok(BrickRun {
+        verdict: verdict(&samples, &report, plan.fall_time_ms),
+        gyro_unconnected: !samples.is_empty() && samples.iter().all(|s| s.gyro_raw == 1023),
+        samples,
+        report,
+        flight,
+        balance,
+        bench,
+        world,
+        fault,
+    })
+}
+
+/// What a run on a brick shows, in words: the brick reports no pitch, so this reads the
+/// program's end and the power.
+pub fn verdict(samples: &[BrickSample], report: &BrickRunReport, fall_time_ms: u32) -> String {
+    let saturated = samples.iter().filter(|s| s.power.abs() >= 100).count();
+    let share = 100.0 * saturated as f64 / samples.len().max(1) as f64;
+    let timing = if report.within_tolerance {
+        String::new()
+    } else {
+        format!(
+            "; the link did not hold the {:.1} ms period (mean {:.1} ms)",
+            report.period_ms, report.period_ms_mean
+        )
+    };
+    let end = samples.last().map_or(0.0, |s| s.t_s);
+    let attempt = report.calibration_attempts.unwrap_or(0);
+    if report.never_balanced() && report.program_ended {
+        format!("the program ended while calibrating (attempt {attempt}) after {end:.2} s{timing}")
+    } else if report.never_balanced() {
+        format!(
+            "still calibrating at {end:.1} s (attempt {attempt}): the program never balanced{timing}"
+        )
+    } else if report.program_ended && report.phase == Some(Phase::Fallen) {
+        format!(
+            "the program reported a fall and ended by itself after {end:.2} s: its power stayed \
+             at full scale longer than {fall_time_ms} ms ({share:.0} % of records at ±100){timing}"
+        )
+    } else if report.program_ended {
+        format!(
+            "the program ended by itself after {end:.2} s: the balancing programs stop after \
+             {fall_time_ms} ms at full power, so it probably fell ({share:.0} % of records at ±100){timing}"
+        )
+    } else {
+        format!("ran the whole {end:.2} s; power at ±100 in {share:.0} % of records{timing}")
+    }
+}
+
+/// Why the in-process virtual brick could not be made ready for a result's program.
+#[derive(Debug, thiserror::Error)]
+pub enum StageError {
+    /// Its world could not be set up.
+    #[error("{0}")]
+    World(String),
+    /// The program could not be built.
+    #[error(transparent)]
+    Build(#[from] crate::workflows::deploy::BuildError),
+    /// It could not be installed.
+    #[error("deploying {name} to the in-process virtual brick: {source}")]
+    Install {
+        /// The program's name on the brick.
+        name: String,
+        /// What went wrong.
+        source: crate::nxc::upload::InstallError,
+    },
+}
+
+/// Readies the in-process virtual brick (which starts empty) for a run of `chosen`'s program:
+/// stands it in the world of `truth` (the `[virtual]` of the config in force, with `push`
+/// added), then builds the program on `config` (the result's belief) and installs it as
+/// `config.deploy.program`.
+pub fn stage_in_process(
+    firmware: &Mutex<Firmware>,
+    brick: &mut Brick,
+    truth: &Config,
+    config: &Config,
+    chosen: &ChosenGains,
+    push: Option<crate::workflows::world::WorldPush>,
+) -> Result<(), StageError> {
+    {
+        let mut fw = firmware.lock().unwrap_or_else(|e| e.into_inner());
+        crate::workflows::world::apply(&mut fw, truth, chosen.template, push)
+            .map_err(StageError::World)?;
+    }
+    let built = crate::workflows::deploy::build_balancing(
+        chosen,
+        &crate::nxc::generate::ProgramSpec::from_config(config),
+        "nxtbal_run.nxc",
+        &crate::io::utc_now_iso(),
+    )?;
+    let name = &config.deploy.program;
+    crate::workflows::deploy::install(
+        brick,
+        name,
+        &built,
+        config.deploy.flight_file(),
+        &mut |_, _, _| {},
+        &mut || None,
+    )
+    .map_err(|source| StageError::Install {
+        name: name.clone(),
+        source,
+    })?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -502,7 +781,7 @@ mod tests {
             .flash_mut()
             .put(
                 "echo.rxe",
-                include_bytes!("../../tests/vm/fixtures/echo.rxe"),
+                include_bytes!("../../../tests/vm/fixtures/echo.rxe"),
             )
             .unwrap();
         let mut brick = Brick::new(Box::new(vb));

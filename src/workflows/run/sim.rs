@@ -2,7 +2,7 @@
 //! closed-loop driver ([`crate::control::driver`]): HTWay's calibration, the program's own
 //! estimator and law, the loop period and overhead of `[deploy]`/`[run]`, whole-percent power,
 //! and either the seed's pendulum on the first-order motors of `[virtual.motor]` ([`run_sim`],
-//! the seed's program) or the NXTway-GS robot ([`super::run_nxtway::run_robot`], any template).
+//! the seed's program) or the NXTway-GS robot ([`super::robot::run_robot`], any template).
 //!
 //! The loop runs at `deploy.loop_period_ms`, never changed behind the user's back; a loop whose
 //! `run.overhead_ms` is longer runs late, as on the brick, and the report says so. The gyro is
@@ -269,7 +269,7 @@ pub struct DeployedCheck {
     pub message: String,
     /// What to do when it fell.
     #[serde(skip)]
-    pub hint: Option<super::Hint>,
+    pub hint: Option<crate::workflows::Hint>,
 }
 
 /// Runs the seed's program with `gains` on the seed's robot for `duration_s`, as deployed (the
@@ -296,7 +296,7 @@ pub fn deployed_check(config: &Config, gains: Gains, duration_s: f64) -> Deploye
             report.verdict
         )
     };
-    let hint = (!report.stayed_up).then_some(super::Hint::UseNxtwayModel);
+    let hint = (!report.stayed_up).then_some(crate::workflows::Hint::UseNxtwayModel);
     DeployedCheck {
         report,
         message,
