@@ -1022,7 +1022,7 @@ fn the_served_brick_brakes_the_motors_of_a_session_that_dropped_or_timed_out() {
 /// deployed program stops every port, not only the wheel ports (here the program's motor A).
 #[test]
 fn host_loop_commands_carry_a_tacho_limit_and_a_program_run_stops_every_port() {
-    use nxtbal::workflows::run_brick::{run_on_brick, BrickRunOptions, Mode};
+    use nxtbal::workflows::run::brick::{run_on_brick, BrickRunOptions, Mode};
     let config = nxtbal::config::Config::seed();
     let options = |mode| BrickRunOptions {
         mode,

@@ -230,7 +230,7 @@ fn the_guard_sees_an_upward_edge() {
     std::fs::create_dir(dir.path().join("io")).unwrap();
     std::fs::write(
         dir.path().join("io").join("x.rs"),
-        "// crate::nxc in a comment does not count\nuse crate::workflows::run_sim;\n\
+        "// crate::nxc in a comment does not count\nuse crate::workflows::run::sim;\n\
          use crate::{\n    self as me,\n    model::{a, b},\n    nxt,\n};\nlet x = my_crate::vm::y;\n",
     )
     .unwrap();

@@ -448,7 +448,7 @@ impl Transport for HostileNameLink {
 
 #[test]
 fn run_on_a_brick_escapes_the_program_name_it_reports() {
-    use nxtbal::workflows::run_brick::{run_on_brick, BrickRunOptions, Mode};
+    use nxtbal::workflows::run::brick::{run_on_brick, BrickRunOptions, Mode};
     let config = Config::seed();
     let vb = VirtualBrick::new(&config.virtual_brick);
     // A real program that runs until it is stopped (tests/vm/echo.nxc, compiled by nbc).

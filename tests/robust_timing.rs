@@ -309,7 +309,7 @@ fn run_sim_shifts_the_gyro_offset_by_run_gyro_offset_error_counts() {
     use nxtbal::config::Config;
     use nxtbal::control::driver::Plant;
     use nxtbal::control::program::ProgramGains;
-    use nxtbal::workflows::run_sim::run_deployed;
+    use nxtbal::workflows::run::sim::run_deployed;
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data/nxtway-gs.toml");
     let config = Config::load(&path, &[]).unwrap();
     let robot = RobotConfig::from_config(&config).unwrap();

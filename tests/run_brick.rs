@@ -7,7 +7,7 @@ use nxtbal::nxt::brick::Brick;
 use nxtbal::nxt::clock::Clock;
 use nxtbal::nxt::transport::{Transport, TransportError};
 use nxtbal::virtual_brick::VirtualBrick;
-use nxtbal::workflows::run_brick::{run_on_brick, BrickRunOptions, Mode};
+use nxtbal::workflows::run::brick::{run_on_brick, BrickRunOptions, Mode};
 use nxtbal::workflows::CaptureError;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;

@@ -8,7 +8,7 @@ use nxtbal::control::program::ProgramGains;
 use nxtbal::control::robust::RobotConfig;
 use nxtbal::control::servo::{LqrDesign, ServoLqrSettings};
 use nxtbal::model::Gains;
-use nxtbal::workflows::run_nxtway::{run_robot, RobotRunOptions};
+use nxtbal::workflows::run::robot::{run_robot, RobotRunOptions};
 
 fn robot(file: &str) -> RobotConfig {
     load_robot(std::path::Path::new(&format!(

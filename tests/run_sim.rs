@@ -2,7 +2,7 @@
 
 use nxtbal::config::Config;
 use nxtbal::model::{Gains, SeedPlant};
-use nxtbal::workflows::run_sim::{run_sim, RunSimOptions};
+use nxtbal::workflows::run::sim::{run_sim, RunSimOptions};
 
 fn options(config: &Config, gains: Gains, duration_s: f64) -> RunSimOptions {
     RunSimOptions {

@@ -13,8 +13,8 @@ use nxtbal::model::Gains;
 use nxtbal::nxc::generate::{balance_program, GainSource};
 use nxtbal::nxc::nbc::Nbc;
 use nxtbal::virtual_brick::{Firmware, ProgramEnd};
-use nxtbal::workflows::run_nxtway::{run_robot, RobotRunOptions};
-use nxtbal::workflows::run_sim::{run_sim, RunReport, RunSample, RunSimOptions};
+use nxtbal::workflows::run::robot::{run_robot, RobotRunOptions};
+use nxtbal::workflows::run::sim::{run_sim, RunReport, RunSample, RunSimOptions};
 use nxtbal::workflows::world;
 
 fn data(name: &str) -> std::path::PathBuf {
