@@ -39,11 +39,18 @@ fn main() {
             std::process::exit(141);
         }
         eprintln!("error: {err}");
+        let remedy = cli::hints::remedy(&err);
         if let Some(exit) = err.downcast_ref::<cli::Exit>() {
+            if let Some(r) = remedy {
+                eprintln!("  to fix: {r}");
+            }
             std::process::exit(exit.code);
         }
         for cause in err.chain().skip(1) {
             eprintln!("  caused by: {cause}");
+        }
+        if let Some(r) = remedy {
+            eprintln!("  to fix: {r}");
         }
         std::process::exit(1);
     }

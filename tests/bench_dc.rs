@@ -125,7 +125,7 @@ fn the_published_inertia_is_too_small_to_sample_and_motor_test_says_so() {
         report
             .warnings
             .iter()
-            .any(|w| w.contains("motor_inertia_kg_m2")),
+            .any(|w| w.text.contains("motor_inertia_kg_m2")),
         "{:?}",
         report.warnings
     );
@@ -374,7 +374,9 @@ fn an_added_inertia_run_finds_twice_the_assumed_inertia() {
         ["motor_resistance_ohm", "friction_body_motor"],
         "{bare:#?}"
     );
-    assert!(bare.not_measurable.contains("--added-inertia-kg-m2"));
+    assert!(bare
+        .not_measurable
+        .contains("a second run with a known added inertia"));
     let m = bare.measured.unwrap();
     assert!(
         within(m.back_emf_v_s_rad, truth.back_emf_v_s_rad, 0.03),
@@ -434,7 +436,7 @@ fn an_added_inertia_run_finds_twice_the_assumed_inertia() {
         }),
     );
     assert!(
-        bad.warnings.iter().any(|w| w.contains("disagree about J")),
+        bad.warnings.iter().any(|w| w.text.contains("disagree about J")),
         "{:?}",
         bad.warnings
     );

@@ -405,7 +405,7 @@ fn a_link_that_drops_before_verification_never_leaves_an_unverified_copy_silentl
     assert!(matches!(e, InstallError::Unverified { .. }), "{msg}");
     assert!(
         msg.contains("an unverified copy of nxtbal.rxe remains")
-            && msg.contains("nxtbal brick rm nxtbal.rxe"),
+            && e.left_on_brick() == Some("nxtbal.rxe"),
         "{msg}"
     );
     assert_eq!(vb.firmware().flash().contents("nxtbal.rxe"), Some(&rxe[..]));
@@ -549,7 +549,8 @@ fn a_stopped_capture_stops_the_program_and_keeps_its_records_on_the_brick() {
     let started = clock.now_s();
     let e = run_capture(&mut brick, &clock, &capture, &mut |_, _, _| {}).unwrap_err();
     assert!(matches!(e, InstallError::Interrupted { .. }), "{e}");
-    assert!(e.to_string().contains("brick pull gyro_idle.csv"), "{e}");
+    assert!(e.to_string().contains("gyro_idle.csv on the brick"), "{e}");
+    assert_eq!(e.left_on_brick(), Some("gyro_idle.csv"));
     // At the poll after the signal, not after the 30 s timeout.
     assert!(clock.now_s() - started < 2.0, "{}", clock.now_s() - started);
     let fw = fw.lock().unwrap();

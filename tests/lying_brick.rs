@@ -245,7 +245,7 @@ fn a_reply_cut_before_its_handle_is_freed_by_reconnecting_then_deleted() {
     let msg = e.to_string();
     assert!(
         msg.contains("an unverified copy of nxtbal.rxe remains")
-            && msg.contains("nxtbal brick rm nxtbal.rxe"),
+            && e.left_on_brick() == Some("nxtbal.rxe"),
         "{msg}"
     );
     drop(brick);

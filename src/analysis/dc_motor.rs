@@ -555,7 +555,7 @@ pub enum DcIdentifyError {
     #[error(
         "the run with the added inertia has a driven time constant of {:.1} ms, not 2 % longer \
          than the bare run's {:.1} ms: the inertia was not on the shaft, or is too small to show (fix it to the hub and run \
-         again; on the virtual brick, add it with --set virtual.bench_load_inertia_kg_m2=X)",
+         again)",
         .loaded_s * 1000.0,
         .bare_s * 1000.0
     )]

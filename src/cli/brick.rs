@@ -590,8 +590,7 @@ fn serve(
     let listener = TcpListener::bind(listen).map_err(|e| listen_error(listen, e))?;
     let addr = listener.local_addr()?;
     let mut firmware = Firmware::from_config(&config);
-    nxtbal::workflows::world::apply(&mut firmware, &config, template, None)
-        .map_err(anyhow::Error::msg)?;
+    nxtbal::workflows::world::apply(&mut firmware, &config, template, None)?;
     let firmware = Arc::new(Mutex::new(firmware));
     println!(
         "serving the virtual brick on {addr} (nxt-server protocol; world: {}; Ctrl-C stops)",

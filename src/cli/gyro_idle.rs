@@ -296,6 +296,7 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
     }
     if args.json {
         let mut j = serde_json::to_value(&report)?;
+        j["warnings"] = serde_json::json!(super::hints::warnings(&report.warnings));
         j["out_dir"] = serde_json::json!(dir);
         if let Some(truth) = &truth {
             j["truth"] = serde_json::to_value(truth)?;
@@ -303,7 +304,7 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
         println!("{j}");
         return Ok(());
     }
-    for w in &report.warnings {
+    for w in super::hints::warnings(&report.warnings) {
         eprintln!("warning: {w}");
     }
     let wanted = args.period_ms;

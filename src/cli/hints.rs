@@ -5,18 +5,86 @@ use nxtbal::nxt::usb::Diagnosis;
 use nxtbal::workflows::Hint;
 
 /// What to do, for a [`Hint`] of the workflows, as it follows the message it belongs to.
-pub fn words(hint: Hint) -> &'static str {
+pub fn words(hint: Hint) -> String {
     match hint {
-        Hint::UseNxtwayModel => "; try `nxtbal init --model nxtway`",
-        Hint::GiveSensorPort => ", or give the port it is on with --port",
+        Hint::UseNxtwayModel => "; try `nxtbal init --model nxtway`".into(),
+        Hint::GiveSensorPort => ", or give the port it is on with --port".into(),
+        Hint::LongerGyroRecord {
+            samples: Some(n), ..
+        } => format!(
+            ": at least --samples {n} at this period (more if the drift is smaller). \
+             --write-config keeps the file's [gyro] drift_counts_per_min"
+        ),
+        Hint::LongerGyroRecord {
+            samples: None,
+            max_samples,
+        } => format!(
+            ": a drift this small does not cross a count within {max_samples} readings at this \
+             period; lengthen --period-ms. --write-config keeps the file's [gyro] \
+             drift_counts_per_min"
+        ),
+        Hint::UseUsbOrOnBrick => " (use USB, or log on the brick with --on-brick)".into(),
+        Hint::AddBenchLoad => "; on the virtual brick, add the inertia with --set \
+             virtual.bench_load_inertia_kg_m2=X"
+            .into(),
+        Hint::AddedInertiaRun => " (that second run is --added-inertia-kg-m2)".into(),
     }
+}
+
+/// A report's warnings in words, each followed by what to do.
+pub fn warnings(list: &[nxtbal::workflows::Warning]) -> Vec<String> {
+    list.iter().map(|w| with_hint(&w.text, w.hint)).collect()
 }
 
 /// `message`, followed by what to do when there is a hint.
 pub fn with_hint(message: &str, hint: Option<Hint>) -> String {
     match hint {
-        Some(h) => format!("{message}{}", words(h)),
+        Some(h) => message.to_string() + &words(h),
         None => message.to_string(),
+    }
+}
+
+/// What to do about an error the library reports as data, in the CLI's words, from the first
+/// cause in `err`'s chain that has one (None: the message says it all).
+pub fn remedy(err: &anyhow::Error) -> Option<String> {
+    use nxtbal::analysis::dc_motor::DcIdentifyError;
+    use nxtbal::nxc::upload::InstallError;
+    use nxtbal::workflows::world::WorldError;
+    err.chain().find_map(|cause| {
+        if let Some(e) = cause.downcast_ref::<InstallError>() {
+            return install(e);
+        }
+        if let Some(DcIdentifyError::NoLoad { .. }) = cause.downcast_ref::<DcIdentifyError>() {
+            return Some(
+                "on the virtual brick, add the inertia with --set \
+                 virtual.bench_load_inertia_kg_m2=X"
+                    .to_string(),
+            );
+        }
+        match cause.downcast_ref::<WorldError>() {
+            Some(WorldError::CostsFile { .. }) => Some(
+                "make a cost table with `nxtbal vm fit-timing`, or leave virtual.vm_costs_file \
+                 out for the default table"
+                    .to_string(),
+            ),
+            _ => None,
+        }
+    })
+}
+
+/// What to do about an install's error: which `nxtbal brick` command deals with what it left.
+fn install(e: &nxtbal::nxc::upload::InstallError) -> Option<String> {
+    use nxtbal::nxc::upload::InstallError;
+    match e {
+        InstallError::NoSpace { .. } | InstallError::NoSpaceForFile { .. } => {
+            Some("delete files with `nxtbal brick rm NAME` (see `nxtbal brick ls`)".to_string())
+        }
+        InstallError::Interrupted { csv_name, .. } => {
+            Some(format!("fetch them with `nxtbal brick pull {csv_name}`"))
+        }
+        other => other
+            .left_on_brick()
+            .map(|name| format!("remove it with `nxtbal brick rm {name}` (or deploy again)")),
     }
 }
 
@@ -66,6 +134,36 @@ mod tests {
             with_hint("Plug the gyro into S1", Some(Hint::GiveSensorPort)),
             "Plug the gyro into S1, or give the port it is on with --port"
         );
+    }
+
+    #[test]
+    fn an_install_error_names_the_command_that_deals_with_what_it_left() {
+        use nxtbal::nxc::upload::{Cleanup, InstallError};
+        let remains = InstallError::Unverified {
+            program: "nxtbal.rxe".into(),
+            cleanup: Cleanup::Remains {
+                name: "nxtbal.rxe".into(),
+                error: "link dropped".into(),
+            },
+            source: Box::new(nxtbal::nxt::brick::BrickError::Protocol(
+                nxtbal::nxt::protocol::ProtocolError::Status(
+                    nxtbal::nxt::protocol::BrickStatus::FileBusy,
+                ),
+            )),
+        };
+        let err = anyhow::Error::new(remains).context("deploying nxtbal.rxe");
+        assert_eq!(
+            remedy(&err).unwrap(),
+            "remove it with `nxtbal brick rm nxtbal.rxe` (or deploy again)"
+        );
+        let interrupted = anyhow::Error::new(InstallError::Interrupted {
+            program: "nxtbal_gyro.rxe".into(),
+            csv_name: "gyro_idle.csv".into(),
+        });
+        assert!(remedy(&interrupted)
+            .unwrap()
+            .contains("nxtbal brick pull gyro_idle.csv"));
+        assert_eq!(remedy(&anyhow::anyhow!("no data")), None);
     }
 
     #[test]

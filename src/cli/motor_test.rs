@@ -370,6 +370,10 @@ fn motor_test_dc(
     if let Some(path) = stored {
         j["stored_in"] = serde_json::json!(path);
     }
+    // The report's hints in the CLI's words.
+    j["dc"]["warnings"] = serde_json::json!(super::hints::warnings(&report.warnings));
+    j["dc"]["error"] = serde_json::json!(dc_error(&report));
+    j["dc"]["not_measurable"] = serde_json::json!(not_measurable(&report));
     // Kept for a later --baseline.
     let json_path = dir.join("motor_test.json");
     nxtbal::io::write_atomic(&json_path, format!("{j:#}\n").as_bytes())
@@ -380,7 +384,7 @@ fn motor_test_dc(
         }
         println!("{j}");
     } else {
-        for w in &report.warnings {
+        for w in super::hints::warnings(&report.warnings) {
             eprintln!("warning: {w}");
         }
         println!(
@@ -483,7 +487,7 @@ fn motor_test_dc(
                 println!("rest on {what:<28} {}", keys.join(", "));
             }
         }
-        println!("cannot measure     {}", report.not_measurable);
+        println!("cannot measure     {}", not_measurable(&report));
         if let Some(path) = stored {
             println!(
                 "stored them in {} [robot] {}",
@@ -502,20 +506,32 @@ fn motor_test_dc(
         refuse_implausible(e, args.write_config.as_deref(), Some(&csv_path))?;
     }
     if let (Some(path), None) = (&args.write_config, stored) {
-        let why = report
-            .error
-            .clone()
-            .or_else(|| report.warnings.first().cloned())
+        let why = dc_error(&report)
+            .or_else(|| super::hints::warnings(&report.warnings).into_iter().next())
             .unwrap_or_default();
         anyhow::bail!(
             "the motor constants were not stored in {}: {why}",
             path.display()
         );
     }
-    if let Some(e) = &report.error {
+    if let Some(e) = dc_error(&report) {
         anyhow::bail!("no motor constants: {e}");
     }
     Ok(())
+}
+
+/// Why a motor test gives no constants, and what to do, in words.
+fn dc_error(report: &nxtbal::workflows::motor_test::DcReport) -> Option<String> {
+    let e = report.error.as_ref()?;
+    Some(super::hints::with_hint(e, report.error_hint))
+}
+
+/// What no encoder record can tell, and the flag that gives the inertia.
+fn not_measurable(report: &nxtbal::workflows::motor_test::DcReport) -> String {
+    super::hints::with_hint(
+        &report.not_measurable,
+        Some(nxtbal::workflows::Hint::AddedInertiaRun),
+    )
 }
 
 /// Runs `motor-test`.
@@ -677,6 +693,7 @@ pub fn motor_test(args: &MotorTestArgs) -> anyhow::Result<()> {
         .map(|_| super::truth::first_order_motor(&config));
     if args.json {
         let mut j = serde_json::to_value(&report)?;
+        j["warnings"] = serde_json::json!(super::hints::warnings(&report.warnings));
         j["out_dir"] = serde_json::json!(dir);
         if let Some(t) = truth {
             j["truth"] = t;
@@ -684,7 +701,7 @@ pub fn motor_test(args: &MotorTestArgs) -> anyhow::Result<()> {
         println!("{j}");
         return Ok(());
     }
-    for w in &report.warnings {
+    for w in super::hints::warnings(&report.warnings) {
         eprintln!("warning: {w}");
     }
     println!(

@@ -43,7 +43,7 @@ pub enum InstallError {
     /// Not enough free flash.
     #[error(
         "{program} needs {needed_bytes} bytes but the brick has only {free_bytes} bytes of flash \
-         free; delete files with `nxtbal brick rm NAME` (see `nxtbal brick ls`) and try again"
+         free: delete files to make room, and try again"
     )]
     NoSpace {
         /// The program.
@@ -58,7 +58,7 @@ pub enum InstallError {
         "{program} ({program_bytes} bytes) and its flight record {file} ({file_bytes} bytes, \
          deploy.flight_recorder_bytes) need {} bytes but the brick has only {free_bytes} bytes \
          of flash free; lower deploy.flight_recorder_bytes, set deploy.flight_recorder = false, \
-         or delete files with `nxtbal brick rm NAME` (see `nxtbal brick ls`)",
+         or delete files to make room",
         *program_bytes as u64 + u64::from(*file_bytes)
     )]
     NoSpaceForFile {
@@ -90,8 +90,8 @@ pub enum InstallError {
     Upload {
         /// The program.
         program: String,
-        /// "was deleted", or that an unverified copy remains and how to remove it.
-        cleanup: String,
+        /// What became of the copy.
+        cleanup: Cleanup,
         /// Bytes acknowledged before it stopped.
         done_bytes: usize,
         /// Its size.
@@ -108,8 +108,8 @@ pub enum InstallError {
     Unverified {
         /// The program.
         program: String,
-        /// "was deleted", or that an unverified copy remains and how to remove it.
-        cleanup: String,
+        /// What became of the copy.
+        cleanup: Cleanup,
         /// Why the read-back failed.
         #[source]
         source: Box<BrickError>,
@@ -124,14 +124,14 @@ pub enum InstallError {
         program: String,
         /// Where it differs.
         detail: String,
-        /// "was deleted" or why it could not be.
-        cleanup: String,
+        /// What became of the copy.
+        cleanup: Cleanup,
     },
     /// The capture was stopped (a signal set [`Capture::stop`]): the program was stopped and its
     /// CSV, with the records so far, left on the brick.
     #[error(
         "{program} was stopped before it finished; the records it logged so far are in \
-         {csv_name} on the brick (`nxtbal brick pull {csv_name}`)"
+         {csv_name} on the brick"
     )]
     Interrupted {
         /// The program.
@@ -150,6 +150,52 @@ pub enum InstallError {
         /// How long it waited, s.
         waited_s: f64,
     },
+}
+
+/// What became of a copy that was not verified.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Cleanup {
+    /// It was deleted.
+    Deleted,
+    /// It was deleted after reconnecting (the old link held it open).
+    DeletedAfterReconnect,
+    /// It could not be deleted: it remains on the brick under `name`.
+    Remains {
+        /// Its name on the brick.
+        name: String,
+        /// Why the DELETE failed.
+        error: String,
+    },
+}
+
+impl std::fmt::Display for Cleanup {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Cleanup::Deleted => f.write_str("was deleted"),
+            Cleanup::DeletedAfterReconnect => f.write_str("was deleted after reconnecting"),
+            Cleanup::Remains { name, error } => write!(
+                f,
+                "could not be deleted ({error}): an unverified copy of {name} remains on the brick"
+            ),
+        }
+    }
+}
+
+impl InstallError {
+    /// The file this error leaves on the brick for the user to deal with: an unverified copy
+    /// that could not be deleted, or an interrupted capture's records.
+    pub fn left_on_brick(&self) -> Option<&str> {
+        match self {
+            InstallError::Upload { cleanup, .. }
+            | InstallError::Unverified { cleanup, .. }
+            | InstallError::Mismatch { cleanup, .. } => match cleanup {
+                Cleanup::Remains { name, .. } => Some(name),
+                _ => None,
+            },
+            InstallError::Interrupted { csv_name, .. } => Some(csv_name),
+            _ => None,
+        }
+    }
 }
 
 fn brick_step(step: impl Into<String>) -> impl FnOnce(BrickError) -> InstallError {
@@ -179,14 +225,14 @@ fn remove_unverified(
     brick: &mut Brick,
     name: &str,
     reconnect: &mut dyn FnMut() -> Option<Brick>,
-) -> String {
+) -> Cleanup {
     let gone = |r: Result<(), BrickError>| match r {
         Ok(()) => Ok(()),
         Err(e) if e.status() == Some(BrickStatus::FileNotFound) => Ok(()),
         Err(e) => Err(e),
     };
     let err = match gone(brick.delete(name)) {
-        Ok(()) => return "was deleted".into(),
+        Ok(()) => return Cleanup::Deleted,
         Err(e) => e,
     };
     if matches!(err, BrickError::Transport(_)) || err.status() == Some(BrickStatus::FileBusy) {
@@ -199,7 +245,7 @@ fn remove_unverified(
             // The old session's end may reach the brick after the new one's first request.
             for attempt in 0..REDELETE_ATTEMPTS {
                 match gone(brick.delete(name)) {
-                    Ok(()) => return "was deleted after reconnecting".into(),
+                    Ok(()) => return Cleanup::DeletedAfterReconnect,
                     Err(e) if e.status() == Some(BrickStatus::FileBusy) => {
                         if attempt + 1 < REDELETE_ATTEMPTS {
                             std::thread::sleep(std::time::Duration::from_millis(100));
@@ -210,10 +256,10 @@ fn remove_unverified(
             }
         }
     }
-    format!(
-        "could not be deleted ({err}): an unverified copy of {name} remains on the brick; \
-         remove it with `nxtbal brick rm {name}` (or deploy again)"
-    )
+    Cleanup::Remains {
+        name: name.to_string(),
+        error: err.to_string(),
+    }
 }
 
 /// Installs `rxe` as `name`: checks the name, checks free flash (counting the copy it replaces),

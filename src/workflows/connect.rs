@@ -33,8 +33,8 @@ pub enum OpenError {
         diagnosis: Diagnosis,
     },
     /// The virtual brick's world does not fit the config.
-    #[error("{0}")]
-    World(String),
+    #[error(transparent)]
+    World(#[from] super::world::WorldError),
     /// The link could not be opened.
     #[error("cannot open the brick at {spec}")]
     Transport {

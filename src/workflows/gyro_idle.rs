@@ -99,7 +99,7 @@ pub struct GyroIdleReport {
     /// noise).
     pub recommended_ema_weight: f64,
     /// What the figures cannot tell.
-    pub warnings: Vec<String>,
+    pub warnings: Vec<super::Warning>,
 }
 
 /// Logs the readings, handing each to `on_record` as it is taken.
@@ -169,20 +169,20 @@ pub fn analyse(records: &[GyroRecord], loop_period_s: f64) -> GyroIdleReport {
         .map(|(t, y)| y - (intercept + slope_per_s * t))
         .collect();
     let (_, quantized_noise) = analysis::mean_std(&detrended);
-    let mut warnings = Vec::new();
+    let mut warnings: Vec<super::Warning> = Vec::new();
     let finite = |v: f64| v.is_finite().then_some(v);
     let (period_ms_mean, period_ms_jitter) = analysis::period_stats_ms(&t);
     let fit = analysis::quantized::fit_rounded_line(&t, &counts);
     let (offset, drift_per_s, noise, upper_bound) = match &fit {
         Some(fit) => {
             if !fit.identified {
-                warnings.push(format!(
+                warnings.push(super::Warning::new(format!(
                     "the readings' spread is mostly the rounding to whole counts: this record \
                          cannot tell the gyro's noise from a smaller one, so noise_std_counts is \
                          its 95 % upper bound ({:.3} counts); a longer record, or one over which \
                          the offset drifts across whole counts, can tell more",
                     fit.noise_std_counts
-                ));
+                )));
             }
             (
                 fit.offset_counts,
@@ -192,11 +192,11 @@ pub fn analyse(records: &[GyroRecord], loop_period_s: f64) -> GyroIdleReport {
             )
         }
         None => {
-            warnings.push(
+            warnings.push(super::Warning::new(
                 "no fit under the rounding (fewer than two readings, or every reading on a \
                      rail): noise_std_counts is the readings' own spread, an upper bound"
                     .to_string(),
-            );
+            ));
             (intercept, slope_per_s, quantized_noise, true)
         }
     };
@@ -253,22 +253,18 @@ pub fn analyse(records: &[GyroRecord], loop_period_s: f64) -> GyroIdleReport {
             }
             _ => String::new(),
         };
-        let longer = match suggested_samples {
-            Some(n) => {
-                format!("at least --samples {n} at this period (more if the drift is smaller)")
-            }
-            None => format!(
-                "a drift this small does not cross a count within {MAX_SAMPLES} readings at \
-                 this period; lengthen --period-ms"
+        warnings.push(super::Warning::with_hint(
+            format!(
+                "this record cannot determine the drift: it tells the drift only in units of the \
+                 noise{ratio}, and the noise only up to its bound, so the drift is {range}; \
+                 drift_counts_per_min ({:+.3}) is the one at the noise's bound. Take a longer \
+                 record, over which the offset drifts across a whole count",
+                drift_per_s * 60.0,
             ),
-        };
-        warnings.push(format!(
-            "this record cannot determine the drift: it tells the drift only in units of the \
-             noise{ratio}, and the noise only up to its bound, so the drift is {range}; \
-             drift_counts_per_min ({:+.3}) is the one at the noise's bound. Take a longer \
-             record, over which the offset drifts across a whole count: {longer}. \
-             --write-config keeps the file's [gyro] drift_counts_per_min",
-            drift_per_s * 60.0,
+            super::Hint::LongerGyroRecord {
+                samples: suggested_samples,
+                max_samples: MAX_SAMPLES,
+            },
         ));
     }
     let zero_if_nan = |v: f64| if v.is_finite() { v } else { 0.0 };

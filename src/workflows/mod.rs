@@ -29,6 +29,56 @@ pub enum Hint {
     UseNxtwayModel,
     /// Name the sensor port the gyro is on (`--port`).
     GiveSensorPort,
+    /// Take a longer gyro record (`--samples`), or, when even the longest cannot show the
+    /// drift at this period, a longer period (`--period-ms`); the file's drift is kept.
+    LongerGyroRecord {
+        /// The readings that would show the drift at this period (None: no count does).
+        samples: Option<usize>,
+        /// The most readings a record takes.
+        max_samples: usize,
+    },
+    /// The link is too slow for the period asked: use USB, or log on the brick (`--on-brick`).
+    UseUsbOrOnBrick,
+    /// The added inertia did not show: on the virtual brick, give it one
+    /// (`virtual.bench_load_inertia_kg_m2`).
+    AddBenchLoad,
+    /// The inertia itself needs a second run with a known added inertia
+    /// (`--added-inertia-kg-m2`).
+    AddedInertiaRun,
+}
+
+/// A warning in a workflow's report: what it found, in the library's words, and what the user
+/// could do, as data ([`Hint`]; the CLI words it). Serialised as its text alone.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Warning {
+    /// What was found.
+    pub text: String,
+    /// What to do about it.
+    pub hint: Option<Hint>,
+}
+
+impl Warning {
+    /// A warning with nothing to do about it.
+    pub fn new(text: impl Into<String>) -> Warning {
+        Warning {
+            text: text.into(),
+            hint: None,
+        }
+    }
+
+    /// A warning and what to do about it.
+    pub fn with_hint(text: impl Into<String>, hint: Hint) -> Warning {
+        Warning {
+            text: text.into(),
+            hint: Some(hint),
+        }
+    }
+}
+
+impl serde::Serialize for Warning {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&self.text)
+    }
 }
 
 /// Why a capture ended early. Whatever was recorded before stays recorded.

@@ -104,7 +104,7 @@ pub struct MotorTestReport {
     /// RMS residual of the fit, deg.
     pub fit_rms_residual_deg: f64,
     /// Things the user should know (e.g. a link too slow for the period).
-    pub warnings: Vec<String>,
+    pub warnings: Vec<super::Warning>,
 }
 
 /// Runs the test, handing each record to `on_record` as it is captured. The motor is stopped on
@@ -213,8 +213,11 @@ pub struct DcReport {
     pub identified: Option<DcIdentified>,
     /// Why there are no constants, when there are none.
     pub error: Option<String>,
+    /// What to do about the error.
+    #[serde(skip)]
+    pub error_hint: Option<super::Hint>,
     /// Things the user should know (e.g. a time constant too short for the sampling period).
-    pub warnings: Vec<String>,
+    pub warnings: Vec<super::Warning>,
     /// The seed's actuator saturations, from the same capture.
     pub saturations: Saturations,
     /// What the encoder measured without any assumption (of this run's shaft).
@@ -290,7 +293,7 @@ impl DcReport {
 /// What the encoder cannot tell, said once for the text and the JSON.
 pub const NOT_MEASURABLE: &str = "the encoder sees the shaft, whose motion depends only on \
     alpha = n Kt/Rm, beta = n Kt Kb/Rm + fm and J: it measures Kb, alpha/J, beta/J and fm/J. J \
-    itself needs a second run with a known added inertia (--added-inertia-kg-m2), and Kt and Rm \
+    itself needs a second run with a known added inertia, and Kt and Rm \
     individually can never be measured from the encoder (only n Kt/Rm shows): they rest on the \
     file's Kt/Kb (a current or torque measurement would separate them)";
 
@@ -340,6 +343,7 @@ pub fn identify_with(
         fit: None,
         identified: None,
         error: None,
+        error_hint: None,
         warnings: Vec::new(),
         saturations: Saturations {
             max_velocity_deg_s: by_differences(|r| r.velocity_deg_s),
@@ -365,7 +369,7 @@ pub fn identify_with(
     };
     let (period_ms, _) = analysis::period_stats_ms(&t);
     if fit.drive_time_constant_s * 1000.0 < 1.5 * period_ms {
-        report.warnings.push(format!(
+        report.warnings.push(super::Warning::new(format!(
             "the driven time constant ({:.1} ms) is shorter than 1.5 sampling periods ({:.1} ms): \
              the resistance, which only it separates from the back-EMF, is not measured. It assumes \
              an inertia of {:.3e} kg m^2 (robot.motor_inertia_kg_m2 through the gears plus the wheel); \
@@ -373,15 +377,15 @@ pub fn identify_with(
             fit.drive_time_constant_s * 1000.0,
             period_ms,
             config_motor.inertia_kg_m2
-        ));
+        )));
     }
     if fit.model_rms_pct > 5.0 {
-        report.warnings.push(format!(
+        report.warnings.push(super::Warning::new(format!(
             "the steady speeds and the time constants cannot both fit: the steady speeds stray {:.1} % \
              from the fitted model's (and {:.1} % from a straight line through 0 in the voltage); \
              the motor is not the linear DC motor of the model (a load, a stall, or a wheel touching the floor?)",
             fit.model_rms_pct, fit.steady_rms_pct
-        ));
+        )));
     }
     let full_speed_deg_s =
         fit.speed_per_volt_rad_s_v * max_voltage_v * 180.0 / std::f64::consts::PI;
@@ -395,7 +399,7 @@ pub fn identify_with(
                 let gap = |a: f64, b: f64| 100.0 * (a / b - 1.0);
                 let ratios = gap(run.coast_ratio, run.drive_ratio);
                 if ratios.abs() > 5.0 {
-                    report.warnings.push(format!(
+                    report.warnings.push(super::Warning::new(format!(
                         "the two runs disagree about J: the coast-downs say {:.3e} kg m^2 (tau_c2/tau_c1 = {:.3}), \
                          the driven responses {:.3e} (tau_d2/tau_d1 = {:.3}), {ratios:+.1} % apart; the added \
                          inertia ({:.3e} kg m^2) or the motor changed between the runs (did the load slip, or rub?)",
@@ -404,18 +408,18 @@ pub fn identify_with(
                         run.inertia_kg_m2,
                         run.drive_ratio,
                         run.added_inertia_kg_m2
-                    ));
+                    )));
                 }
                 let g = gap(
                     numbers.speed_per_volt_rad_s_v,
                     added.bare.speed_per_volt_rad_s_v,
                 );
                 if g.abs() > 3.0 {
-                    report.warnings.push(format!(
+                    report.warnings.push(super::Warning::new(format!(
                         "the steady speed per volt changed by {g:+.1} % between the runs, though an added \
                          inertia does not change it: the load brakes the shaft, or the battery's level \
                          changed more than its reading says"
-                    ));
+                    )));
                 }
                 assumptions.inertia_kg_m2 = run.inertia_kg_m2;
                 assumptions.inertia_from = "added-inertia run";
@@ -424,16 +428,19 @@ pub fn identify_with(
                 if rotor > 0.0 {
                     report.motor_inertia_kg_m2 = Some(rotor);
                 } else {
-                    report.warnings.push(format!(
+                    report.warnings.push(super::Warning::new(format!(
                         "the measured inertia ({:.3e} kg m^2) is no more than the file's wheel ({:.3e}): \
                          no rotor inertia is left for robot.motor_inertia_kg_m2 (both runs must be with the wheel on, off the floor)",
                         run.inertia_kg_m2, added.wheel_inertia_kg_m2
-                    ));
+                    )));
                 }
                 numbers = added.bare;
                 report.inertia_run = Some(run);
             }
             Err(e) => {
+                if matches!(e, dc_motor::DcIdentifyError::NoLoad { .. }) {
+                    report.error_hint = Some(super::Hint::AddBenchLoad);
+                }
                 report.error = Some(format!("the added-inertia run gives no inertia: {e}"));
                 report.fit = Some(fit);
                 return report;
@@ -695,15 +702,19 @@ pub fn analyse(capture: &MotorCapture, options: &MotorTestOptions) -> MotorTestR
     let mut warnings = Vec::new();
     let wanted_ms = options.period_s * 1000.0;
     if period_ms_mean > wanted_ms * 1.1 {
-        warnings.push(format!(
-            "the link could not keep {wanted_ms:.0} ms: the mean period was {period_ms_mean:.1} ms \
-             (Bluetooth takes about 30 ms a command; use USB or --on-brick); velocities use the real timestamps"
+        warnings.push(super::Warning::with_hint(
+            format!(
+                "the link could not keep {wanted_ms:.0} ms: the mean period was \
+                 {period_ms_mean:.1} ms (Bluetooth takes about 30 ms a command); velocities use \
+                 the real timestamps"
+            ),
+            super::Hint::UseUsbOrOnBrick,
         ));
     }
     if period_ms_jitter > wanted_ms * 0.2 {
-        warnings.push(format!(
+        warnings.push(super::Warning::new(format!(
             "the sample timing jittered by {period_ms_jitter:.1} ms; differences amplify it, trust the fit"
-        ));
+        )));
     }
     MotorTestReport {
         samples: capture.records.len(),

@@ -29,6 +29,30 @@ pub fn true_plant_of(config: &Config) -> Plant {
     }
 }
 
+/// Why the virtual brick's world could not be set up.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum WorldError {
+    /// `virtual.vm_costs_file` could not be read.
+    #[error("virtual.vm_costs_file `{file}` (relative to the current folder): {error}")]
+    CostsFile {
+        /// The file named.
+        file: String,
+        /// Why it could not be read.
+        error: String,
+    },
+    /// `virtual.vm_costs_file` is not a cost table.
+    #[error("virtual.vm_costs_file `{file}`: {error}")]
+    Costs {
+        /// The file named.
+        file: String,
+        /// What is wrong in it.
+        error: String,
+    },
+    /// The robot could not be stood on the floor.
+    #[error("virtual.world = \"robot\": {0}")]
+    Robot(String),
+}
+
 /// Puts `firmware` in the world `config.virtual_brick.world` names, for a program of
 /// `template`, with the pushes of `virtual.pushes` and an optional one more, and gives its VM the cost table of
 /// `virtual.vm_costs_file` when one is named.
@@ -37,21 +61,22 @@ pub fn apply(
     config: &Config,
     template: TemplateKind,
     push: Option<WorldPush>,
-) -> Result<(), String> {
+) -> Result<(), WorldError> {
     let costs_file = &config.virtual_brick.vm_costs_file;
     if !costs_file.is_empty() {
         let bytes = crate::io::read_input_file(
             std::path::Path::new(costs_file),
             crate::io::MAX_INPUT_FILE_BYTES,
         )
-        .map_err(|e| {
-            format!(
-                "virtual.vm_costs_file `{costs_file}` (relative to the current folder): {e}; \
-                 make one with nxtbal vm fit-timing, or leave the key out for the default table"
-            )
+        .map_err(|e| WorldError::CostsFile {
+            file: costs_file.clone(),
+            error: e.to_string(),
         })?;
         let costs = crate::vm::timing::CostTable::from_toml(&String::from_utf8_lossy(&bytes))
-            .map_err(|e| format!("virtual.vm_costs_file `{costs_file}`: {e}"))?;
+            .map_err(|e| WorldError::Costs {
+                file: costs_file.clone(),
+                error: e.to_string(),
+            })?;
         firmware.set_vm_settings(crate::vm::VmSettings {
             seed: config.virtual_brick.seed,
             costs,
@@ -61,8 +86,7 @@ pub fn apply(
     if config.virtual_brick.world == WorldKind::Bench {
         return Ok(());
     }
-    stand_robot(firmware, config, template, push)
-        .map_err(|e| format!("virtual.world = \"robot\": {e}"))
+    stand_robot(firmware, config, template, push).map_err(WorldError::Robot)
 }
 
 fn stand_robot(

@@ -683,8 +683,8 @@ pub fn verdict(samples: &[BrickSample], report: &BrickRunReport, fall_time_ms: u
 #[derive(Debug, thiserror::Error)]
 pub enum StageError {
     /// Its world could not be set up.
-    #[error("{0}")]
-    World(String),
+    #[error(transparent)]
+    World(#[from] crate::workflows::world::WorldError),
     /// The program could not be built.
     #[error(transparent)]
     Build(#[from] crate::workflows::deploy::BuildError),
@@ -694,7 +694,7 @@ pub enum StageError {
         /// The program's name on the brick.
         name: String,
         /// What went wrong.
-        source: crate::nxc::upload::InstallError,
+        source: Box<crate::nxc::upload::InstallError>,
     },
 }
 
@@ -712,8 +712,7 @@ pub fn stage_in_process(
 ) -> Result<(), StageError> {
     {
         let mut fw = firmware.lock().unwrap_or_else(|e| e.into_inner());
-        crate::workflows::world::apply(&mut fw, truth, chosen.template, push)
-            .map_err(StageError::World)?;
+        crate::workflows::world::apply(&mut fw, truth, chosen.template, push)?;
     }
     let built = crate::workflows::deploy::build_balancing(
         chosen,
@@ -732,7 +731,7 @@ pub fn stage_in_process(
     )
     .map_err(|source| StageError::Install {
         name: name.clone(),
-        source,
+        source: Box::new(source),
     })?;
     Ok(())
 }
