@@ -1,6 +1,9 @@
-//! The seed's bench experiments as library functions: `motor-test`, `gyro-idle` and `calibrate`.
+//! The workflows, as library functions: what each subcommand does, from typed settings (or the
+//! config) to a typed result, with no printing: the gain policy ([`gains`]), [`tune`],
+//! [`deploy`], [`run`] (on a simulation or a brick), and the bench experiments `motor-test`,
+//! `gyro-idle` and `calibrate`.
 //!
-//! Each takes a [`Brick`], a [`Clock`] (the wall clock, or the virtual brick's simulated one), a
+//! Each bench experiment takes a [`Brick`], a [`Clock`] (the wall clock, or the virtual brick's simulated one), a
 //! stop flag (set by Ctrl-C) and a record sink that the caller writes to disk as records arrive.
 //! Anything that moves a motor holds a [`MotorGuard`], which stops the motors when it is dropped:
 //! at the end, on an error, on a panic, and after a stop request.
