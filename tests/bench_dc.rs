@@ -436,7 +436,9 @@ fn an_added_inertia_run_finds_twice_the_assumed_inertia() {
         }),
     );
     assert!(
-        bad.warnings.iter().any(|w| w.text.contains("disagree about J")),
+        bad.warnings
+            .iter()
+            .any(|w| w.text.contains("disagree about J")),
         "{:?}",
         bad.warnings
     );

@@ -193,8 +193,6 @@ fn a_run_through_the_library_balances_a_hidden_robot_and_its_flight_record_tells
         "virtual.world=\"robot\"",
         &format!("virtual.robot.body_mass_kg={heavier}"),
         "virtual.pushes=[[2.0, 20.0]]",
-        // Standing upright, so the program's pitch (0 where it calibrates) is the true one.
-        "run.initial_pitch_deg=0.0",
     ]);
     let chosen = resolve_gains(Some(TemplateKind::Servo), GainRequest::Default, &config).unwrap();
     let vb = VirtualBrick::from_config(&truth);
@@ -255,7 +253,8 @@ fn a_run_through_the_library_balances_a_hidden_robot_and_its_flight_record_tells
         (true_period - f64::from(config.deploy.loop_period_ms)).abs() < 0.5,
         "{true_period}"
     );
-    // The program's own pitch estimate (gyro integrated, EMA offset) against the true pitch.
+    // The program's own pitch estimate (gyro integrated, EMA offset) against the true pitch: its
+    // wobble about its mean, since it reads the 1 degree the robot stood at as a lean of -1.
     let (est, tru) = (flight.summary.rms_pitch_deg, world.rms_pitch_deg);
     assert!(
         tru > 0.0 && (est - tru).abs() < 0.1,

@@ -227,7 +227,9 @@ pub struct FlightSummary {
     pub loop_period_ms: f64,
     /// The longest, ms.
     pub loop_period_max_ms: f64,
-    /// RMS of the program's own pitch estimate over the loops, deg.
+    /// RMS of the program's own pitch estimate about its mean over the loops, deg: the wobble.
+    /// The estimate starts at 0 where the program calibrates, so a robot that stood tilted
+    /// then reads that tilt, less, as a constant lean the mean removes.
     pub rms_pitch_deg: f64,
     /// The largest |power|, %.
     pub max_power: i32,
@@ -253,11 +255,13 @@ pub fn summarize(log: &FlightLog) -> Option<FlightSummary> {
     } else {
         gaps.iter().sum::<f64>() / gaps.len() as f64
     };
+    let n = r.len() as f64;
+    let mean_pitch = r.iter().map(|x| f64::from(x.pitch_deg)).sum::<f64>() / n;
     let ms = r
         .iter()
-        .map(|x| f64::from(x.pitch_deg).powi(2))
+        .map(|x| (f64::from(x.pitch_deg) - mean_pitch).powi(2))
         .sum::<f64>()
-        / r.len() as f64;
+        / n;
     let saturated = r.iter().filter(|x| x.power.unsigned_abs() >= 100).count();
     let fell_at_s = (last.phase == Phase::Fallen).then(|| {
         let k = r
