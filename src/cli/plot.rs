@@ -47,6 +47,20 @@ pub struct Panel {
     pub note: Option<String>,
 }
 
+impl Panel {
+    /// A panel of one line, `name`, labelled `y_label`.
+    pub fn one(y_label: &str, name: &str, points: Vec<(f64, f64)>) -> Panel {
+        Panel {
+            y_label: y_label.into(),
+            series: vec![Series {
+                name: name.into(),
+                points,
+            }],
+            ..Default::default()
+        }
+    }
+}
+
 /// Panels stacked over a shared x axis.
 pub struct Chart {
     /// Title at the top.

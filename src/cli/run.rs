@@ -1071,24 +1071,16 @@ fn show(
         panels: vec![
             pitch_panel(samples, marks()),
             power_panel(samples, marks()),
-            Panel {
-                y_label: "wheel speed (deg/s)".into(),
-                series: vec![Series {
-                    name: "wheels".into(),
-                    points: col(|s| s.wheel_speed_deg_s),
-                }],
-                log_y: false,
-                ..Default::default()
-            },
-            Panel {
-                y_label: "gyro offset (counts)".into(),
-                series: vec![Series {
-                    name: "EMA estimate".into(),
-                    points: col(|s| s.offset_est_counts),
-                }],
-                log_y: false,
-                ..Default::default()
-            },
+            Panel::one(
+                "wheel speed (deg/s)",
+                "wheels",
+                col(|s| s.wheel_speed_deg_s),
+            ),
+            Panel::one(
+                "gyro offset (counts)",
+                "EMA estimate",
+                col(|s| s.offset_est_counts),
+            ),
         ],
     };
     let [svg, png] = chart.write(dir, "run")?;

@@ -106,24 +106,8 @@ pub fn write_response(
         x_label: "time (s)".into(),
         log_x: false,
         panels: vec![
-            Panel {
-                y_label: "theta (rad)".into(),
-                series: vec![Series {
-                    name: "theta".into(),
-                    points: col(|s| s.theta_rad),
-                }],
-                log_y: false,
-                ..Default::default()
-            },
-            Panel {
-                y_label: "theta_dot (rad/s)".into(),
-                series: vec![Series {
-                    name: "theta_dot".into(),
-                    points: col(|s| s.theta_dot_rad_s),
-                }],
-                log_y: false,
-                ..Default::default()
-            },
+            Panel::one("theta (rad)", "theta", col(|s| s.theta_rad)),
+            Panel::one("theta_dot (rad/s)", "theta_dot", col(|s| s.theta_dot_rad_s)),
             Panel {
                 y_label: "acceleration (m/s^2)".into(),
                 series: vec![
@@ -139,15 +123,11 @@ pub fn write_response(
                 log_y: false,
                 ..Default::default()
             },
-            Panel {
-                y_label: "base velocity (m/s)".into(),
-                series: vec![Series {
-                    name: "base velocity".into(),
-                    points: col(|s| s.base_velocity_m_s),
-                }],
-                log_y: false,
-                ..Default::default()
-            },
+            Panel::one(
+                "base velocity (m/s)",
+                "base velocity",
+                col(|s| s.base_velocity_m_s),
+            ),
         ],
     };
     let [svg, png] = chart.write(dir, "response")?;
