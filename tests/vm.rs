@@ -36,14 +36,13 @@ fn expected(name: &str) -> Vec<String> {
 
 /// Runs a program headless for up to 5 s and returns the lines of its out.txt.
 fn run_golden(bytes: &[u8]) -> Vec<String> {
+    run_golden_with(bytes, HeadlessSettings::default())
+}
+
+/// [`run_golden`] in a headless world of `settings`.
+fn run_golden_with(bytes: &[u8], settings: HeadlessSettings) -> Vec<String> {
     let program = Arc::new(Program::load(bytes).expect("nbc output passes the loader's checks"));
-    let run = run_headless(
-        program,
-        HeadlessSettings::default(),
-        VmSettings::default(),
-        5_000,
-        0,
-    );
+    let run = run_headless(program, settings, VmSettings::default(), 5_000, 0);
     assert_eq!(run.status, Status::Finished, "the program ends normally");
     let out = run
         .io
@@ -566,4 +565,208 @@ fn a_program_that_plays_a_sound_file_at_start_up_runs_and_logs_it() {
             ("tune.rmd".to_string(), true, 4)
         ]
     );
+}
+
+/// tests/vm/NAME.nxc compiled by nbc now, as tests/vm/make_expected.sh compiles the fixtures.
+fn nbc_compile(name: &str) -> Vec<u8> {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join(format!("{name}.rxe"));
+    let status = std::process::Command::new("nbc")
+        .arg("-sm-")
+        .arg(format!("-O={}", out.display()))
+        .arg(dir().join(format!("{name}.nxc")))
+        .status()
+        .expect("nbc runs");
+    assert!(status.success(), "nbc compiles {name}.nxc");
+    std::fs::read(&out).unwrap()
+}
+
+/// The A/D values tests/vm/input.nxc runs on: S1 183 (a pressed touch sensor), S2 600, S3 20,
+/// S4 1023 (nothing pulling the input down).
+fn input_world() -> HeadlessSettings {
+    let mut settings = HeadlessSettings::default();
+    for (s, raw) in settings.sensors.iter_mut().zip([183, 600, 20, 1023]) {
+        s.raw = raw;
+    }
+    settings
+}
+
+/// The expectations for tests/vm/input.nxc's out.txt, each from the lego-1.29 source
+/// (AT91SAM7S256/Source: c_input.c, c_input.h, c_cmd.c). Abbreviations: CalcValues is
+/// c_input.c cInputCalcSensorValues, CalcValue cInputCalcSensorValue, FullScale
+/// cInputCalcFullScale, Ctrl cInputCtrl.
+fn check_input(lines: &[String], world: &str) {
+    let n: Vec<i64> = lines
+        .iter()
+        .map(|l| {
+            l.parse()
+                .unwrap_or_else(|_| panic!("{world}: {l:?} is a number"))
+        })
+        .collect();
+    assert_eq!(n.len(), 37, "{world}: 37 lines, got {lines:?}");
+    let want: [(usize, i64, &str); 37] = [
+        // c_cmd.c cCmdResetDevices: NO_SENSOR, ADRaw = SensorRaw = SensorValue = 0 at the
+        // start; CalcValues' default case computes nothing for NO_SENSOR.
+        (1, 0, "unconfigured S1 Raw (A/D 183)"),
+        (2, 0, "unconfigured S4 Raw (A/D 1023)"),
+        (3, 0, "unconfigured S2 Normalized"),
+        (4, 0, "unconfigured S3 Scaled"),
+        // CalcValues SWITCH: ADRaw = the A/D value, no full scale, so SensorRaw = A/D.
+        (5, 183, "touch Raw"),
+        (6, 183, "touch Normalized"),
+        // CalcValue, Slope 0: not above THRESHOLD_FALSE (1023*45/100 = 460), so TRUE.
+        (7, 1, "touch pressed, BOOLEANMODE"),
+        // CalcValue RAWMODE: SensorValue = SensorRaw.
+        (8, 183, "touch RAWMODE"),
+        // CalcValue PCTFULLSCALEMODE: 183 * 100 / SENSOR_RESOLUTION (1023) = 17.
+        (9, 17, "touch PCTFULLSCALEMODE"),
+        // CalcValue: 1023 > THRESHOLD_FALSE, FALSE: a released touch reads 0.
+        (10, 0, "touch released, BOOLEANMODE"),
+        (11, 1023, "touch released Raw"),
+        // CalcValues LIGHT_ACTIVE: FullScale(600, NEWLIGHTSENSORMIN 800/(5000/1023) = 200,
+        // NEWLIGHTSENSORPCTDYN (900-200)*100/1023 = 68, inverted): 400*100/68 = 588,
+        // 1023 - 588 = 435.
+        (12, 435, "light Normalized"),
+        (13, 435, "light RAWMODE"),
+        // PCTFULLSCALEMODE: 435 * 100 / 1023 = 42.
+        (14, 42, "light PCTFULLSCALEMODE"),
+        // 435 is not above THRESHOLD_FALSE (460): TRUE.
+        (15, 1, "light BOOLEANMODE"),
+        // FullScale: 20 < 200, so 0; * 100 / 68 = 0; inverted: 1023.
+        (16, 1023, "inactive light below its zero, Normalized"),
+        (17, 100, "inactive light PCTFULLSCALEMODE"),
+        (18, 0, "inactive light BOOLEANMODE"),
+        // CELSIUSMODE: (ULONG)(435 * 900) / 1023 - 200 = 382 - 200 = 182.
+        (19, 182, "light CELSIUSMODE"),
+        // FAHRENHEITMODE: 182, then (180 * 182) / 100 + 320 = 647.
+        (20, 647, "light FAHRENHEITMODE"),
+        // CELSIUSMODE of 20: 20 * 900 / 1023 - 200 = -183 in the SWORD.
+        (21, -183, "touch CELSIUSMODE at A/D 20"),
+        // FAHRENHEITMODE: (ULONG)(SWORD)-183 = 4294967113; 180 * it (mod 2^32) = 4294934356;
+        // / 100 = 42949343; + 320 = 42949663; as an SWORD (its low 16 bits): 23583.
+        (
+            22,
+            23583,
+            "touch FAHRENHEITMODE at A/D 20 (the ULONG wraps)",
+        ),
+        // CalcValues REFLECTION: FullScale(600, REFLECTIONSENSORMIN 1906/4 = 476,
+        // REFLECTIONSENSORPCTDYN (899-476)*100/1023 = 41, inverted): 124*100/41 = 302, 721.
+        (23, 721, "reflection Normalized"),
+        // Ctrl: cInputSetupType sets InvalidTimer = INVALID_RELOAD_SOUND (300) for SOUND_DB.
+        (24, 1, "sound after 150 ms: invalid"),
+        (25, 0, "sound after 350 ms: valid"),
+        // FullScale(600, NEWSOUNDSENSORMIN 650/4 = 162, NEWSOUNDSENSORPCTDYN
+        // (1018-162)*100/1023 = 83, inverted): 438*100/83 = 527, 1023 - 527 = 496.
+        (26, 496, "sound Normalized"),
+        // INVALID_RELOAD_NORMAL (20) for LIGHT_INACTIVE.
+        (27, 1, "light after 10 ms: invalid"),
+        (28, 0, "light after 25 ms: valid"),
+        // TRANSITIONCNTMODE counts a change of the boolean; the count is cleared by the
+        // program only (ClearSensor writes ScaledValue).
+        (29, 0, "transition counter cleared, boolean steady"),
+        // Ctrl on a type change clears InputDebounce but not SensorBoolean (TRUE from the
+        // touch): the light's 1023 is FALSE, a change, counted.
+        (30, 1, "transition counter after TOUCH -> LIGHT_ACTIVE"),
+        (31, 2, "transition counter after LIGHT_ACTIVE -> TOUCH"),
+        // PERIODCOUNTERMODE counts on the second edge (++EdgeCnt > 1) when FALSE, but Ctrl
+        // clears EdgeCnt on each type change: three changes, three first edges, no count.
+        (32, 0, "period counter across three type changes"),
+        // CalcValue, Slope 10: 1023 > ACTUAL_AD_RES - Slope, FALSE.
+        (33, 0, "slope 10 at A/D 1023"),
+        // Slope 30: 20 < Slope, TRUE.
+        (34, 1, "slope 30 at A/D 20"),
+        // RAWMODE writes SensorValue at every pass: a cleared value comes back.
+        (35, 183, "raw value after ClearSensor"),
+        // CalcValues LOWSPEED: nothing computed, ADRaw stays the touch's.
+        (36, 183, "LOWSPEED Raw"),
+        // CalcValues default (NO_SENSOR): SensorRaw stays the light's (FullScale of 600).
+        (37, 435, "NO_SENSOR after a light, Normalized"),
+    ];
+    for (line, value, what) in want {
+        assert_eq!(n[line - 1], value, "{world}: line {line}, {what}");
+    }
+}
+
+#[test]
+fn the_input_module_computes_each_type_and_mode_as_c_input_c() {
+    check_input(
+        &run_golden_with(&fixture("input"), input_world()),
+        "headless",
+    );
+}
+
+#[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
+fn input_compiled_by_nbc_gives_the_firmware_values() {
+    let bytes = nbc_compile("input");
+    check_input(
+        &run_golden_with(&bytes, input_world()),
+        "headless, fresh nbc",
+    );
+}
+
+/// The expectations for tests/vm/convert.nxc's out.txt, from the lego-1.29 source
+/// (AT91SAM7S256/Source/c_cmd.c). A MOV with a float source or destination goes through
+/// cCmdInterpPolyUnop2's float case: cCmdGetValFlt, then cCmdSetValFlt, which stores
+/// `*(ULONG*)pVal = NewVal` for TC_SLONG and TC_ULONG, `(UWORD)NewVal` for the words and
+/// `(UBYTE)NewVal` for the bytes (all truncating toward zero); an SLONG then reads the ULONG's
+/// bits. NXC's float products are a float MUL into a float temporary, then that MOV.
+fn check_convert(lines: &[String], world: &str) {
+    let want: [(&str, &str); 17] = [
+        (
+            "-1294967296",
+            "3e9 into an SLONG: (ULONG)3e9 = 3000000000, read signed",
+        ),
+        (
+            "3000000000",
+            "3e9 into a ULONG (NumToStr prints a ULONG with %u)",
+        ),
+        ("-2147483648", "2^31 into an SLONG"),
+        ("4294967040", "2^32 - 256 into a ULONG"),
+        ("40000", "40000.9 into a UWORD: (UWORD) truncates"),
+        (
+            "-25536",
+            "40000.9 into an SWORD: stored as the UWORD 40000, read signed",
+        ),
+        ("200", "200.7 into a UBYTE"),
+        (
+            "-56",
+            "200.7 into an SBYTE: stored as the UBYTE 200, read signed",
+        ),
+        (
+            "-1094967296",
+            "1.6e9 * 2 into an SLONG: (ULONG)3.2e9 read signed",
+        ),
+        ("4000000000", "1.6e9 * 2.5 into a ULONG"),
+        // OP_STRINGTONUM: sscanf "%f", then cCmdSetValFlt into NXC's SLONG temporary.
+        ("-1294967296", "StrToNum(\"3000000000\") into an SLONG"),
+        (
+            "4000000000",
+            "StrToNum(\"4000000000\"), its SLONG bits moved into a ULONG",
+        ),
+        ("12", "12.9 into an SLONG truncates"),
+        // cCmdGetValFlt TC_ULONG: (ULONG) to float, exact for 4e9; OP_NUMTOSTRING "%.2f"
+        // with both trailing zeros dropped ("%.0f").
+        ("4000000000", "a ULONG 4e9 into a float"),
+        ("-1", "an SLONG -1 into a float"),
+        // cCmdGetSWord sign-extends to a ULONG; cCmdSetLong stores it.
+        ("4294967295", "an SWORD -1 into a ULONG"),
+        ("65535", "a UWORD 65535 into an SLONG"),
+    ];
+    assert_eq!(lines.len(), want.len(), "{world}: {lines:?}");
+    for (i, (line, (value, what))) in lines.iter().zip(want).enumerate() {
+        assert_eq!(line, value, "{world}: line {}, {what}", i + 1);
+    }
+}
+
+#[test]
+fn floats_reach_integers_as_c_cmd_c_converts_them() {
+    check_convert(&run_golden(&fixture("convert")), "headless");
+}
+
+#[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
+fn convert_compiled_by_nbc_gives_the_firmware_values() {
+    let bytes = nbc_compile("convert");
+    check_convert(&run_golden(&bytes), "headless, fresh nbc");
 }

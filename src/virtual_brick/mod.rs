@@ -25,7 +25,7 @@ use crate::nxt::protocol::{
 };
 use crate::nxt::transport::{Transport, TransportError};
 pub use crate::vm::io::{normalize, scale};
-use crate::vm::io::{Input, Io, Kept, LowSpeed, Modules};
+use crate::vm::io::{Io, Kept, Modules};
 use crate::vm::rxe::Program;
 use crate::vm::{Fault, Interpreter, Status as VmStatus, VmSettings};
 use fs::Flash;
@@ -565,16 +565,18 @@ impl Firmware {
                 sensor_mode,
                 slope,
             } => self.port_in(*port).map_err(Fail::from).map(|p| {
-                let hw = self.hw_mut();
                 let mode = sensor_mode.to_byte() | slope;
-                hw.inputs[p] = Input::configured(sensor_type.to_byte(), mode, hw.now_s);
-                hw.lowspeed[p] = LowSpeed::default();
+                self.hw_mut().set_input_mode(p, sensor_type.to_byte(), mode);
                 vec![]
             }),
             Command::GetOutputState { port } => self.output_state(*port),
             Command::GetInputValues { port } => self.input_values(*port),
+            // c_cmd.c RC_RESET_IN_VAL: SensorValue = 0 (Raw and Normalized stay).
             Command::ResetInputScaledValue { port } => {
-                self.port_in(*port).map(|_| vec![]).map_err(Fail::from)
+                self.port_in(*port).map_err(Fail::from).map(|p| {
+                    self.hw_mut().inputs[p].scaled = 0;
+                    vec![]
+                })
             }
             Command::MessageWrite { inbox, message } => {
                 self.message_write_allowed(*inbox).map(|()| {
@@ -784,16 +786,14 @@ impl Firmware {
     fn input_values(&self, port: u8) -> Result<Vec<u8>, Fail> {
         let p = self.port_in(port)?;
         let hw = self.hw();
-        let input = hw.inputs[p];
-        let valid = hw.input_valid(p);
-        let raw = hw.adc[p];
-        let normalized = normalize(input.sensor_type, raw);
-        let scaled = scale(input.mode, normalized);
-        let mut v = vec![p as u8, u8::from(valid), 0, input.sensor_type, input.mode];
-        v.extend_from_slice(&raw.to_le_bytes());
-        v.extend_from_slice(&normalized.to_le_bytes());
-        v.extend_from_slice(&scaled.to_le_bytes());
-        v.extend_from_slice(&(normalized as i16).to_le_bytes());
+        // c_cmd.c RC_GET_IN_VALS: the IO map's fields, the normalized value again in place of
+        // the calibrated one.
+        let i = hw.inputs[p];
+        let mut v = vec![p as u8, u8::from(i.valid()), 0, i.sensor_type, i.mode];
+        v.extend_from_slice(&i.ad_raw.to_le_bytes());
+        v.extend_from_slice(&i.normalized.to_le_bytes());
+        v.extend_from_slice(&i.scaled.to_le_bytes());
+        v.extend_from_slice(&i.normalized.to_le_bytes());
         Ok(v)
     }
 

@@ -3,10 +3,13 @@
 //! 32 KB memory pool.
 //!
 //! Reads follow the firmware's getters: an integer is sign- or zero-extended to 32 bits by its
-//! type; a float read as an integer is **rounded half away from zero** (`cCmdGetFloat`). Writes
-//! truncate to the destination's width; a float written into an integer goes through a signed
-//! 32-bit conversion that **truncates** (`cCmdSetValFlt`). MOV has its own truncating path
-//! (`cCmdMove`), which the interpreter uses.
+//! type; a float read as an integer is **rounded half away from zero** and converted to an
+//! unsigned 32-bit value (`cCmdGetFloat`: `(ULONG)tempVal`). Writes truncate to the
+//! destination's width; a float written into an integer **truncates** (`cCmdSetValFlt`): into a
+//! long or unsigned long through an unsigned 32-bit value (`*(ULONG*)pVal = NewVal`), so
+//! 3e9 stored into an SLONG reads −1294967296; into a word or a byte through `(UWORD)` and
+//! `(UBYTE)`. MOV and the arithmetic with a float operand or destination take this path too.
+//! See [`float_to_ulong`] for what C leaves undefined.
 //!
 //! Memory: the firmware keeps clump records, the dataspace and every array in one 32,768-byte
 //! pool and compacts it when an allocation fails. nxtbal counts the bytes the compacted pool
@@ -237,7 +240,8 @@ impl Dataspace {
     }
 
     /// The firmware's generic getter (`GetProcArray`): integers extended by type, floats rounded
-    /// half away from zero through a signed 32-bit value, aggregates and mutexes 0.
+    /// half away from zero to an unsigned 32-bit value ([`round_to_ulong`]), aggregates and
+    /// mutexes 0.
     pub fn get(&self, p: Place) -> Result<u32, Fault> {
         let t = self.type_of(p.id)?;
         let raw = || self.raw(p, t);
@@ -246,7 +250,7 @@ impl Dataspace {
             TypeCode::SByte => raw()? as u8 as i8 as i32 as u32,
             TypeCode::SWord => raw()? as u16 as i16 as i32 as u32,
             TypeCode::SLong => raw()?,
-            TypeCode::Float => round_to_i32(f32::from_bits(raw()?)) as u32,
+            TypeCode::Float => round_to_ulong(f32::from_bits(raw()?)),
             _ => 0,
         })
     }
@@ -280,12 +284,14 @@ impl Dataspace {
         }
     }
 
-    /// `cCmdSetValFlt`: floats stored, integers through a saturating signed 32-bit conversion
-    /// that truncates toward zero, then cut to the destination's width.
+    /// `cCmdSetValFlt`: floats stored; TC_ULONG and TC_SLONG through an unsigned 32-bit value
+    /// ([`float_to_ulong`]); TC_UWORD, TC_SWORD, TC_UBYTE, TC_SBYTE through `(UWORD)` and
+    /// `(UBYTE)`, truncating toward zero and keeping the low bits.
     pub fn set_f32(&mut self, p: Place, f: f32) -> Result<(), Fault> {
         let t = self.type_of(p.id)?;
         match t {
             TypeCode::Float => self.put_raw(p, 4, f.to_bits()),
+            TypeCode::ULong | TypeCode::SLong => self.put_raw(p, 4, float_to_ulong(f)),
             t if t.is_int() => self.put_raw(p, t.size(), f as i32 as u32),
             _ => Ok(()),
         }
@@ -598,25 +604,56 @@ impl Dataspace {
     }
 }
 
-/// Round half away from zero, then a saturating signed 32-bit conversion (NaN gives 0), as the
-/// ARM build of `cCmdGetFloat` does.
-pub fn round_to_i32(f: f32) -> i32 {
+/// A float converted to `ULONG` as LEGO's ARM build of 1.29 does (`cCmdSetValFlt`,
+/// `cCmdGetFloat`), truncating toward zero.
+///
+/// From 0 to 2^32 C defines the result: values from 2^31 up keep their unsigned value (so an
+/// SLONG reads them wrapped), where a signed conversion would stop at 2147483647. Above 2^32
+/// and for NaN C leaves it undefined; this gives 0xFFFFFFFF and 0, as libgcc's
+/// `__aeabi_f2uiz` does.
+///
+/// A negative float is undefined in C too, and the source cannot settle what IAR's helper
+/// (LEGO built 1.29 with IAR EWARM) gives: libgcc's `__aeabi_f2uiz` answers 0, which would make
+/// every negative float reach an integer (a motor power, a MOV into a long) as 0, and NXT-G
+/// 2.0's float math and NXC's float programs rely on the contrary. nxtbal keeps the signed value
+/// (−12.9 → −12, stored as 0xFFFFFFF4), as before; the golden checks leave negative values out.
+pub fn float_to_ulong(f: f32) -> u32 {
+    if f < 0.0 {
+        f as i32 as u32
+    } else {
+        f as u32
+    }
+}
+
+/// `cCmdGetFloat`: round half away from zero (`+ 0.5` or `- 0.5`), then `(ULONG)`
+/// ([`float_to_ulong`]).
+pub fn round_to_ulong(f: f32) -> u32 {
     let r = if f >= 0.0 { f + 0.5 } else { f - 0.5 };
-    r as i32
+    float_to_ulong(r)
 }
 
 #[cfg(test)]
 mod tests {
-    use super::round_to_i32;
+    use super::{float_to_ulong, round_to_ulong};
 
     #[test]
-    fn the_generic_getter_rounds_half_away_from_zero_and_saturates() {
+    fn the_generic_getter_rounds_half_away_from_zero() {
         // schodet's float.expect: -12.9 read by SETOUT is -13.
-        assert_eq!(round_to_i32(-12.9), -13);
-        assert_eq!(round_to_i32(2.5), 3);
-        assert_eq!(round_to_i32(-2.5), -3);
-        assert_eq!(round_to_i32(0.49), 0);
-        assert_eq!(round_to_i32(3.0e9), i32::MAX);
-        assert_eq!(round_to_i32(f32::NAN), 0);
+        assert_eq!(round_to_ulong(-12.9) as i32, -13);
+        assert_eq!(round_to_ulong(2.5), 3);
+        assert_eq!(round_to_ulong(-2.5) as i32, -3);
+        assert_eq!(round_to_ulong(0.49), 0);
+        assert_eq!(round_to_ulong(f32::NAN), 0);
+    }
+
+    #[test]
+    fn floats_reach_longs_through_an_unsigned_32_bit_value() {
+        // c_cmd.c cCmdGetFloat returns (ULONG)tempVal, cCmdSetValFlt stores
+        // *(ULONG*)pVal = NewVal: 3e9 (exact in a float) is 3000000000, not 2147483647.
+        assert_eq!(round_to_ulong(3.0e9), 3_000_000_000);
+        assert_eq!(float_to_ulong(3.0e9), 3_000_000_000);
+        assert_eq!(float_to_ulong(2_147_483_648.0), 0x8000_0000);
+        assert_eq!(float_to_ulong(4_294_967_040.0), 0xFFFF_FF00);
+        assert_eq!(float_to_ulong(12.9), 12);
     }
 }

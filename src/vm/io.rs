@@ -16,6 +16,8 @@
 //! set or reads it.
 
 use super::fs::{self, Flash, Status};
+use super::input::InputPort;
+pub use super::input::{normalize, scale};
 use super::rxe::TypeCode;
 use crate::model::motor::{Drive, MotorParams, MotorState};
 use crate::nxt::protocol::BrickStatus;
@@ -289,39 +291,6 @@ impl Output {
     }
 }
 
-/// One input port's settings.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct Input {
-    /// Type.
-    pub sensor_type: u8,
-    /// InputMode.
-    pub mode: u8,
-    /// When the readings become valid after a type change, s.
-    pub valid_at_s: f64,
-    /// A program set InvalidData: cleared by the input module's next pass.
-    pub invalid: bool,
-}
-
-impl Input {
-    /// The port as SET INPUT MODE (or a program's Type write) leaves it: its readings invalid
-    /// for the period `c_input.c` cInputSetupType gives the type (InvalidTimer, in 1 ms frames:
-    /// INVALID_RELOAD_SOUND 300 for the sound types, INVALID_RELOAD_COLOR 400 for the colour
-    /// ones, INVALID_RELOAD_NORMAL 20 for the others).
-    pub fn configured(sensor_type: u8, mode: u8, now_s: f64) -> Input {
-        let settle_s = match sensor_type {
-            0x07 | 0x08 => 0.300,
-            0x0D..=0x11 => 0.400,
-            _ => 0.020,
-        };
-        Input {
-            sensor_type,
-            mode,
-            valid_at_s: now_s + settle_s,
-            invalid: false,
-        }
-    }
-}
-
 /// One port's I2C transaction.
 #[derive(Debug, Clone, Default)]
 pub struct LowSpeed {
@@ -403,8 +372,8 @@ pub struct Modules<W: World> {
     pub next_frame_ms: u64,
     /// The output ports' fields.
     pub outputs: [Output; OUTPUT_PORTS],
-    /// The input ports' settings.
-    pub inputs: [Input; INPUT_PORTS],
+    /// The input ports: their IO map fields and the input module's state (`c_input.c`).
+    pub inputs: [InputPort; INPUT_PORTS],
     /// The A/D values latched at the last receive frame.
     pub adc: [u16; INPUT_PORTS],
     /// The ports' I2C transactions.
@@ -435,7 +404,7 @@ impl<W: World> Modules<W> {
             now_s: 0.0,
             next_frame_ms: 0,
             outputs: [Output::default(); OUTPUT_PORTS],
-            inputs: [Input::default(); INPUT_PORTS],
+            inputs: [InputPort::power_on(); INPUT_PORTS],
             adc: [1023; INPUT_PORTS],
             lowspeed: Default::default(),
             flash,
@@ -472,10 +441,8 @@ impl<W: World> Modules<W> {
         for (p, o) in self.outputs.iter_mut().enumerate() {
             o.published_deg = self.world.shaft_deg(p);
         }
-        for i in &mut self.inputs {
-            if i.invalid && now >= i.valid_at_s {
-                i.invalid = false;
-            }
+        for (i, ad) in self.inputs.iter_mut().zip(self.adc) {
+            i.frame(ad);
         }
         for o in &mut self.outputs {
             let flags = o.update_flags;
@@ -518,7 +485,6 @@ impl<W: World> Modules<W> {
     /// Resets the outputs and inputs as the firmware does when a program starts or stops:
     /// motors off (coasting), counts zeroed, sensors unconfigured.
     pub fn reset_io(&mut self) {
-        let now = self.now_s;
         for (p, o) in self.outputs.iter_mut().enumerate() {
             let angle = self.world.shaft_deg(p);
             *o = Output {
@@ -530,7 +496,9 @@ impl<W: World> Modules<W> {
                 ..Output::default()
             };
         }
-        self.inputs = [Input::configured(0, 0, now); INPUT_PORTS];
+        for i in &mut self.inputs {
+            i.reset_by_program();
+        }
         self.lowspeed = Default::default();
     }
 
@@ -565,16 +533,28 @@ impl<W: World> Modules<W> {
         );
     }
 
-    /// Whether a port's readings are valid now.
+    /// Whether a port's readings are valid now (InvalidData clear).
     pub fn input_valid(&self, port: usize) -> bool {
-        let i = &self.inputs[port];
-        self.now_s >= i.valid_at_s && !i.invalid
+        self.inputs[port].valid()
     }
 
-    /// The port, if it is configured for I2C and settled; else CHANNEL NOT READY.
+    /// Sets a port's type and mode as SET INPUT MODE does (`c_cmd.c` RC_SET_IN_MODE: the
+    /// fields written, InvalidData set; the input module sets the type up at its next pass).
+    pub fn set_input_mode(&mut self, port: usize, sensor_type: u8, mode: u8) {
+        let i = &mut self.inputs[port];
+        if sensor_type != i.sensor_type {
+            self.lowspeed[port] = LowSpeed::default();
+        }
+        i.sensor_type = sensor_type;
+        i.mode = mode;
+        i.invalid = true;
+    }
+
+    /// The port, if it is configured for I2C and its data are valid; else CHANNEL NOT READY
+    /// (`c_cmd.c` cCmdLSCheckStatus).
     pub fn lowspeed_port(&self, p: usize) -> Result<usize, BrickStatus> {
         let input = self.inputs[p];
-        if !matches!(input.sensor_type, LOWSPEED | LOWSPEED_9V) || self.now_s < input.valid_at_s {
+        if !matches!(input.sensor_type, LOWSPEED | LOWSPEED_9V) || input.invalid {
             return Err(BrickStatus::ChannelNotReady);
         }
         Ok(p)
@@ -650,7 +630,7 @@ impl<W: World> Modules<W> {
         }
         let mut inputs = [(0u8, 0u16); INPUT_PORTS];
         for (p, i) in inputs.iter_mut().enumerate() {
-            *i = (self.inputs[p].sensor_type, self.adc[p]);
+            *i = (self.inputs[p].sensor_type, self.inputs[p].ad_raw);
         }
         IoSample {
             t_ms,
@@ -681,29 +661,33 @@ impl<W: World> Io for Modules<W> {
 
     fn input(&self, port: usize, field: usize) -> u32 {
         let i = &self.inputs[port];
-        let raw = self.adc[port];
-        let normalized = normalize(i.sensor_type, raw);
         match field {
             in_field::TYPE => u32::from(i.sensor_type),
             in_field::MODE => u32::from(i.mode),
-            in_field::RAW => u32::from(raw),
-            in_field::NORMALIZED => u32::from(normalized),
-            in_field::SCALED => scale(i.mode, normalized) as u16 as u32,
-            in_field::INVALID => u32::from(!self.input_valid(port)),
+            in_field::RAW => u32::from(i.ad_raw),
+            in_field::NORMALIZED => u32::from(i.normalized),
+            in_field::SCALED => i.scaled as u16 as u32,
+            in_field::INVALID => u32::from(i.invalid),
             _ => 0,
         }
     }
 
+    /// The fields as the IO map stores them; the input module acts on a new type at its next
+    /// pass, and overwrites the values it computes.
     fn set_input(&mut self, port: usize, field: usize, value: u32) {
-        let now = self.now_s;
         let i = &mut self.inputs[port];
         match field {
-            in_field::TYPE if value as u8 != i.sensor_type => {
-                *i = Input::configured(value as u8, i.mode, now);
-                self.lowspeed[port] = LowSpeed::default();
+            in_field::TYPE => {
+                if value as u8 != i.sensor_type {
+                    self.lowspeed[port] = LowSpeed::default();
+                }
+                i.sensor_type = value as u8;
             }
             in_field::MODE => i.mode = value as u8,
-            in_field::INVALID => i.invalid = value != 0,
+            in_field::RAW => i.ad_raw = value as u16,
+            in_field::NORMALIZED => i.normalized = value as u16,
+            in_field::SCALED => i.scaled = value as u16 as i16,
+            in_field::INVALID => i.invalid = value as u8 & 0x01 != 0,
             _ => {}
         }
     }
@@ -866,34 +850,6 @@ impl<W: World> Io for Modules<W> {
             Err(st) => (Self::ls_result(st), Vec::new()),
         }
     }
-}
-
-/// The firmware's normalized value for a sensor type (integer math on the 10-bit ADC).
-pub fn normalize(sensor_type: u8, raw: u16) -> u16 {
-    let full_scale = |min: i32, pct: i32| {
-        let n = ((i32::from(raw) - min) * 100 / pct).clamp(0, 1023);
-        (1023 - n) as u16
-    };
-    match sensor_type {
-        0x05 | 0x06 => full_scale(200, 68),
-        0x07 | 0x08 => full_scale(162, 83),
-        0x03 => full_scale(476, 41),
-        _ => raw,
-    }
-}
-
-/// The firmware's scaled value for a sensor mode.
-pub fn scale(mode: u8, normalized: u16) -> i16 {
-    let n = i32::from(normalized);
-    let v = match mode & 0xE0 {
-        0x00 => n,
-        0x20 => i32::from(n <= 460),
-        0x80 => n * 100 / 1023,
-        0xA0 => n * 900 / 1023 - 200,
-        0xC0 => (n * 900 / 1023 - 200) * 9 / 5 + 320,
-        _ => 0,
-    };
-    v as i16
 }
 
 /// A sensor attached to an input port of the headless world.

@@ -25,6 +25,7 @@
 
 pub mod dataspace;
 pub mod fs;
+pub mod input;
 mod interp;
 pub mod io;
 pub mod opcodes;
