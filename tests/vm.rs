@@ -770,3 +770,43 @@ fn convert_compiled_by_nbc_gives_the_firmware_values() {
     let bytes = nbc_compile("convert");
     check_convert(&run_golden(&bytes), "headless, fresh nbc");
 }
+
+#[test]
+fn the_virtual_bricks_touch_and_light_sensors_read_as_the_firmware_computes() {
+    let mut config = nxtbal::config::Config::seed();
+    config.virtual_brick.touch_port = 2;
+    config.virtual_brick.touch_presses = vec![[0.5, 0.7], [1.0, 1.2], [1.5, 1.7]];
+    config.virtual_brick.light_port = 3;
+    config.virtual_brick.light_floor_pct = 30.0;
+    let mut fw = nxtbal::virtual_brick::Firmware::from_config(&config);
+    fw.flash_mut().put("touch.rxe", &fixture("touch")).unwrap();
+    let mut start = vec![0x80, 0x00];
+    start.extend(b"touch.rxe");
+    start.resize(22, 0);
+    fw.handle(&start);
+    assert_eq!(fw.program(), Some("touch.rxe"), "{:?}", fw.last_outcome());
+    fw.advance_to(3.0);
+    assert!(fw.program().is_none(), "{:?}", fw.last_outcome());
+    let out = fw.flash().contents("out.txt").expect("out.txt was written");
+    let n: Vec<i64> = String::from_utf8(out.to_vec())
+        .unwrap()
+        .split("\r\n")
+        .filter(|l| !l.is_empty())
+        .map(|l| l.parse().unwrap())
+        .collect();
+    assert_eq!(n.len(), 5, "{n:?}");
+    // SetSensorTouch: SWITCH, BOOLEANMODE; released the input reads 1023, above
+    // THRESHOLD_FALSE (c_input.c cInputCalcSensorValue): 0.
+    assert_eq!(n[0], 0, "touch released {n:?}");
+    // SetSensorLight: LIGHT_ACTIVE, PCTFULLSCALEMODE: the world's A/D for a 30 % floor is 687;
+    // cInputCalcFullScale (zero 200, 68 %): 487 * 100 / 68 = 716, 1023 - 716 = 307;
+    // 307 * 100 / 1023 = 30.
+    assert_eq!(n[1], 30, "light over a 30 % floor");
+    // Pressed at 0.5 s, released at 0.7 s on the brick's clock: the A/D value reaches the input
+    // module within 2 frames (the AVR exchange on odd frames), the program the frame after.
+    assert!((495..=506).contains(&n[2]), "press seen at {} ms", n[2]);
+    assert!((695..=706).contains(&n[3]), "release seen at {} ms", n[3]);
+    // TRANSITIONCNTMODE counts each change of the boolean (presses 200 ms apart, more than
+    // DEBOUNCERELOAD's 100 frames): two presses, four edges.
+    assert_eq!(n[4], 4, "transitions over two presses");
+}

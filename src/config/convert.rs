@@ -14,7 +14,7 @@ use crate::model::motor::{DcMotorParams, MotorModel, MotorParams};
 use crate::model::nxtway::NxtwayParams;
 use crate::model::{deg2m, ActuatorLimits, SeedPlant, SimSetup};
 use crate::nxc::generate::ProgramSpec;
-use crate::virtual_brick::{self, BrickSettings, Firmware};
+use crate::virtual_brick::{self, BenchSensors, BrickSettings, Firmware};
 use crate::vm::io::{HeadlessSettings, SensorConstant, INPUT_PORTS};
 
 impl SeedPlant {
@@ -223,9 +223,17 @@ impl ProgramSettings {
 
 impl HeadlessSettings {
     /// The virtual brick's motors and battery from the config, its gyro at rest (the offset,
-    /// rounded) on `virtual.gyro_port`; the other ports read 1023 (nothing attached).
+    /// rounded) on `virtual.gyro_port`, its light sensor over the floor on `virtual.light_port`
+    /// (a touch sensor reads released: the headless world's values are constant); the other
+    /// ports read 1023 (nothing attached).
     pub fn from_config(v: &super::VirtualBrick) -> HeadlessSettings {
         let mut sensors = [SensorConstant { raw: 1023 }; INPUT_PORTS];
+        let bench = BrickSettings::from(v).sensors;
+        for (p, s) in sensors.iter_mut().enumerate() {
+            if bench.light_port == Some(p) {
+                s.raw = bench.adc(p, 0.0).unwrap_or(1023);
+            }
+        }
         let port = (v.gyro_port as usize).clamp(1, INPUT_PORTS) - 1;
         sensors[port].raw = v.gyro.offset_counts.round().clamp(0.0, 1023.0) as u16;
         HeadlessSettings {
@@ -251,6 +259,12 @@ impl From<&super::VirtualBrick> for BrickSettings {
             flash_bytes: v.flash_bytes,
             gyro_port: v.gyro_port,
             accel_port: v.accel_port,
+            sensors: BenchSensors {
+                touch_port: (v.touch_port != 0).then(|| usize::from(v.touch_port) - 1),
+                touch_presses: v.touch_presses.iter().map(|p| (p[0], p[1])).collect(),
+                light_port: (v.light_port != 0).then(|| usize::from(v.light_port) - 1),
+                light_floor_pct: v.light_floor_pct,
+            },
             gyro: GyroParams::from_virtual(&v.gyro),
             motor: MotorParams {
                 no_load_speed_deg_s: v.motor.no_load_speed_deg_s,

@@ -239,6 +239,19 @@ pub struct VirtualBrick {
     pub gyro_port: u8,
     /// Sensor port of the HiTechnic accelerometer, 1..=4.
     pub accel_port: u8,
+    /// Sensor port of a touch sensor, 1..=4; 0 (the default): none.
+    #[serde(skip_serializing_if = "is_no_port")]
+    pub touch_port: u8,
+    /// When the touch sensor is held down, each `[on_s, off_s]` on the brick's clock (s since
+    /// it was switched on). Empty (the default): never.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub touch_presses: Vec<[f64; 2]>,
+    /// Sensor port of a light sensor over the floor, 1..=4; 0 (the default): none.
+    #[serde(skip_serializing_if = "is_no_port")]
+    pub light_port: u8,
+    /// The floor's reflectance as the light sensor's percent reading (lamp on), 0..=100.
+    #[serde(skip_serializing_if = "is_default_floor_pct")]
+    pub light_floor_pct: f64,
     /// The seed file's motors (all three alike, first order). On a robot file the motors are
     /// `[virtual.robot]`'s DC motors, and these keys are refused.
     pub motor: VirtualMotor,
@@ -271,6 +284,16 @@ pub struct VirtualBrick {
 
 fn is_zero_ms(n: &u32) -> bool {
     *n == 0
+}
+
+fn is_no_port(p: &u8) -> bool {
+    *p == 0
+}
+
+fn is_default_floor_pct(pct: &f64) -> bool {
+    *pct == crate::virtual_brick::BrickSettings::default()
+        .sensors
+        .light_floor_pct
 }
 
 /// What the virtual brick sits in (`virtual.world`).
@@ -322,6 +345,10 @@ impl Default for VirtualBrick {
             flash_bytes: b.flash_bytes,
             gyro_port: b.gyro_port,
             accel_port: b.accel_port,
+            touch_port: 0,
+            touch_presses: Vec::new(),
+            light_port: 0,
+            light_floor_pct: b.sensors.light_floor_pct,
             motor: VirtualMotor::default(),
             robot: VirtualRobot::default(),
             gyro: VirtualGyro::default(),
@@ -572,6 +599,59 @@ fn invalid(key: &str, value: impl fmt::Debug, rule: &str) -> ConfigError {
         key: key.to_string(),
         value: format!("{value:?}"),
         rule: rule.to_string(),
+    }
+}
+
+impl VirtualBrick {
+    /// `virtual.touch_port`, `virtual.touch_presses`, `virtual.light_port` and
+    /// `virtual.light_floor_pct`: the ports 0 (none) or a port no other sensor uses, the
+    /// presses finite and each released after it is pressed, the floor a percent.
+    fn validate_bench_sensors(&self) -> Result<(), ConfigError> {
+        let taken = [self.gyro_port, self.accel_port];
+        for (key, port) in [
+            ("virtual.touch_port", self.touch_port),
+            ("virtual.light_port", self.light_port),
+        ] {
+            if port > 4 {
+                return Err(invalid(
+                    key,
+                    port,
+                    "must be 0 (none) or a sensor port 1..=4",
+                ));
+            }
+            if port != 0 && taken.contains(&port) {
+                return Err(invalid(
+                    key,
+                    port,
+                    "must differ from virtual.gyro_port and virtual.accel_port",
+                ));
+            }
+        }
+        if self.touch_port != 0 && self.touch_port == self.light_port {
+            return Err(invalid(
+                "virtual.light_port",
+                self.light_port,
+                "must differ from virtual.touch_port",
+            ));
+        }
+        for press in &self.touch_presses {
+            let [on, off] = *press;
+            if !(on.is_finite() && off.is_finite() && on >= 0.0 && off > on) {
+                return Err(invalid(
+                    "virtual.touch_presses",
+                    press,
+                    "each [on_s, off_s] must have 0 <= on_s < off_s, both finite",
+                ));
+            }
+        }
+        if !(0.0..=100.0).contains(&self.light_floor_pct) {
+            return Err(invalid(
+                "virtual.light_floor_pct",
+                self.light_floor_pct,
+                "must be a percent, 0..=100",
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -987,6 +1067,7 @@ impl Config {
                 "must differ from virtual.gyro_port",
             ));
         }
+        v.validate_bench_sensors()?;
         if self.kind() == ModelKind::Nxtway {
             let d = VirtualMotor::default();
             for (key, got, default) in [
@@ -1376,6 +1457,36 @@ fn validate_poles(poles: &[Pole]) -> Result<(), ConfigError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_bench_sensors_keys_are_validated_naming_the_key() {
+        for (arg, key) in [
+            ("virtual.touch_port=5", "virtual.touch_port"),
+            ("virtual.touch_port=4", "virtual.touch_port"), // the gyro's
+            ("virtual.light_port=1", "virtual.light_port"), // the accelerometer's
+            ("virtual.light_floor_pct=101.0", "virtual.light_floor_pct"),
+            (
+                "virtual.touch_presses=[[2.0, 1.0]]",
+                "virtual.touch_presses",
+            ),
+        ] {
+            match Config::from_toml_str(SEED_CONFIG_TOML, "seed", &[arg.into()]).unwrap_err() {
+                ConfigError::Invalid { key: k, .. } => assert_eq!(k, key, "{arg}"),
+                other => panic!("{arg}: unexpected {other:?}"),
+            }
+        }
+        let both = ["virtual.touch_port=2".into(), "virtual.light_port=2".into()];
+        match Config::from_toml_str(SEED_CONFIG_TOML, "seed", &both).unwrap_err() {
+            ConfigError::Invalid { key, .. } => assert_eq!(key, "virtual.light_port"),
+            other => panic!("unexpected {other:?}"),
+        }
+        // Left out at their defaults, so the seed's TOML (and its hash) does not change.
+        let seed = Config::seed().to_toml_string();
+        assert!(
+            !seed.contains("touch_") && !seed.contains("light_"),
+            "{seed}"
+        );
+    }
 
     #[test]
     fn seed_config_parses_and_round_trips() {

@@ -167,6 +167,8 @@ pub struct BrickWorld {
     pub gyro_port: usize,
     /// The accelerometer's input port (0..4).
     pub accel_port: usize,
+    /// The touch and light sensors.
+    pub sensors: super::BenchSensors,
     /// Bench or robot.
     pub scene: Scene,
 }
@@ -317,7 +319,7 @@ impl World for BrickWorld {
             self.gyro.read_raw(now_s, rate)
         } else {
             // Nothing analog connected: the input is pulled up.
-            1023
+            self.sensors.adc(port, now_s).unwrap_or(1023)
         }
     }
 

@@ -113,6 +113,53 @@ pub struct BrickSettings {
     pub gyro: GyroParams,
     /// The seed's first-order motors (all three alike).
     pub motor: MotorParams,
+    /// The analog sensors besides the gyro: a touch sensor and a light sensor.
+    pub sensors: BenchSensors,
+}
+
+/// The analog sensors the brick's world holds besides the gyro (`virtual.touch_port`,
+/// `virtual.light_port`): a touch sensor pressed on a schedule and a light sensor over the
+/// floor. The input module (`vm::input`) turns their A/D values into the readings.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct BenchSensors {
+    /// The touch sensor's port (0..4), if one is attached.
+    pub touch_port: Option<usize>,
+    /// When it is held down: each `(on_s, off_s)` on the brick's clock, s.
+    pub touch_presses: Vec<(f64, f64)>,
+    /// The light sensor's port (0..4), if one is attached.
+    pub light_port: Option<usize>,
+    /// The floor under it, as the percent its lamp-lit reading gives (0..=100).
+    pub light_floor_pct: f64,
+}
+
+/// A touch sensor's A/D value released: nothing pulls the input down.
+pub const TOUCH_RELEASED_AD: u16 = 1023;
+/// A touch sensor's A/D value held down (its switch pulls the input low).
+pub const TOUCH_PRESSED_AD: u16 = 183;
+
+impl BenchSensors {
+    /// What the A/D converter reads on `port` at `now_s`, if one of these sensors is there.
+    /// The light sensor's value is the one whose LIGHT_ACTIVE percent reading is the floor's
+    /// (the inverse of `c_input.c`'s full scale: zero 200, 68 % of full scale), the same with
+    /// the lamp off (no ambient light is modelled).
+    pub fn adc(&self, port: usize, now_s: f64) -> Option<u16> {
+        if self.touch_port == Some(port) {
+            let held = self
+                .touch_presses
+                .iter()
+                .any(|&(on, off)| (on..off).contains(&now_s));
+            Some(if held {
+                TOUCH_PRESSED_AD
+            } else {
+                TOUCH_RELEASED_AD
+            })
+        } else if self.light_port == Some(port) {
+            let normalized = (self.light_floor_pct.clamp(0.0, 100.0) * 1023.0 / 100.0).round();
+            Some((200.0 + (1023.0 - normalized) * 0.68).round() as u16)
+        } else {
+            None
+        }
+    }
 }
 
 impl Default for BrickSettings {
@@ -136,6 +183,10 @@ impl Default for BrickSettings {
                 no_load_speed_deg_s: 900.0,
                 time_constant_s: 0.1,
                 coast_time_constant_s: 0.5,
+            },
+            sensors: BenchSensors {
+                light_floor_pct: 50.0,
+                ..BenchSensors::default()
             },
         }
     }
@@ -259,6 +310,7 @@ impl Firmware {
             ),
             gyro_port: usize::from(config.gyro_port.saturating_sub(1)),
             accel_port: usize::from(config.accel_port.saturating_sub(1)),
+            sensors: config.sensors.clone(),
             scene: Scene::Bench(Box::new(Resting)),
         };
         let flash = Flash::new(config.flash_bytes as usize);
