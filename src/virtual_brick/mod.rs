@@ -25,7 +25,7 @@ use crate::nxt::protocol::{
 };
 use crate::nxt::transport::{Transport, TransportError};
 pub use crate::vm::io::{normalize, scale};
-use crate::vm::io::{Input, Io, Kept, LowSpeed, Modules};
+use crate::vm::io::{Io, Kept, Modules};
 use crate::vm::rxe::Program;
 use crate::vm::{Fault, Interpreter, Status as VmStatus, VmSettings};
 use fs::Flash;
@@ -113,6 +113,53 @@ pub struct BrickSettings {
     pub gyro: GyroParams,
     /// The seed's first-order motors (all three alike).
     pub motor: MotorParams,
+    /// The analog sensors besides the gyro: a touch sensor and a light sensor.
+    pub sensors: BenchSensors,
+}
+
+/// The analog sensors the brick's world holds besides the gyro (`virtual.touch_port`,
+/// `virtual.light_port`): a touch sensor pressed on a schedule and a light sensor over the
+/// floor. The input module (`vm::input`) turns their A/D values into the readings.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct BenchSensors {
+    /// The touch sensor's port (0..4), if one is attached.
+    pub touch_port: Option<usize>,
+    /// When it is held down: each `(on_s, off_s)` on the brick's clock, s.
+    pub touch_presses: Vec<(f64, f64)>,
+    /// The light sensor's port (0..4), if one is attached.
+    pub light_port: Option<usize>,
+    /// The floor under it, as the percent its lamp-lit reading gives (0..=100).
+    pub light_floor_pct: f64,
+}
+
+/// A touch sensor's A/D value released: nothing pulls the input down.
+pub const TOUCH_RELEASED_AD: u16 = 1023;
+/// A touch sensor's A/D value held down (its switch pulls the input low).
+pub const TOUCH_PRESSED_AD: u16 = 183;
+
+impl BenchSensors {
+    /// What the A/D converter reads on `port` at `now_s`, if one of these sensors is there.
+    /// The light sensor's value is the one whose LIGHT_ACTIVE percent reading is the floor's
+    /// (the inverse of `c_input.c`'s full scale: zero 200, 68 % of full scale), the same with
+    /// the lamp off (no ambient light is modelled).
+    pub fn adc(&self, port: usize, now_s: f64) -> Option<u16> {
+        if self.touch_port == Some(port) {
+            let held = self
+                .touch_presses
+                .iter()
+                .any(|&(on, off)| (on..off).contains(&now_s));
+            Some(if held {
+                TOUCH_PRESSED_AD
+            } else {
+                TOUCH_RELEASED_AD
+            })
+        } else if self.light_port == Some(port) {
+            let normalized = (self.light_floor_pct.clamp(0.0, 100.0) * 1023.0 / 100.0).round();
+            Some((200.0 + (1023.0 - normalized) * 0.68).round() as u16)
+        } else {
+            None
+        }
+    }
 }
 
 impl Default for BrickSettings {
@@ -136,6 +183,10 @@ impl Default for BrickSettings {
                 no_load_speed_deg_s: 900.0,
                 time_constant_s: 0.1,
                 coast_time_constant_s: 0.5,
+            },
+            sensors: BenchSensors {
+                light_floor_pct: 50.0,
+                ..BenchSensors::default()
             },
         }
     }
@@ -259,6 +310,7 @@ impl Firmware {
             ),
             gyro_port: usize::from(config.gyro_port.saturating_sub(1)),
             accel_port: usize::from(config.accel_port.saturating_sub(1)),
+            sensors: config.sensors.clone(),
             scene: Scene::Bench(Box::new(Resting)),
         };
         let flash = Flash::new(config.flash_bytes as usize);
@@ -565,16 +617,18 @@ impl Firmware {
                 sensor_mode,
                 slope,
             } => self.port_in(*port).map_err(Fail::from).map(|p| {
-                let hw = self.hw_mut();
                 let mode = sensor_mode.to_byte() | slope;
-                hw.inputs[p] = Input::configured(sensor_type.to_byte(), mode, hw.now_s);
-                hw.lowspeed[p] = LowSpeed::default();
+                self.hw_mut().set_input_mode(p, sensor_type.to_byte(), mode);
                 vec![]
             }),
             Command::GetOutputState { port } => self.output_state(*port),
             Command::GetInputValues { port } => self.input_values(*port),
+            // c_cmd.c RC_RESET_IN_VAL: SensorValue = 0 (Raw and Normalized stay).
             Command::ResetInputScaledValue { port } => {
-                self.port_in(*port).map(|_| vec![]).map_err(Fail::from)
+                self.port_in(*port).map_err(Fail::from).map(|p| {
+                    self.hw_mut().inputs[p].scaled = 0;
+                    vec![]
+                })
             }
             Command::MessageWrite { inbox, message } => {
                 self.message_write_allowed(*inbox).map(|()| {
@@ -784,16 +838,14 @@ impl Firmware {
     fn input_values(&self, port: u8) -> Result<Vec<u8>, Fail> {
         let p = self.port_in(port)?;
         let hw = self.hw();
-        let input = hw.inputs[p];
-        let valid = hw.input_valid(p);
-        let raw = hw.adc[p];
-        let normalized = normalize(input.sensor_type, raw);
-        let scaled = scale(input.mode, normalized);
-        let mut v = vec![p as u8, u8::from(valid), 0, input.sensor_type, input.mode];
-        v.extend_from_slice(&raw.to_le_bytes());
-        v.extend_from_slice(&normalized.to_le_bytes());
-        v.extend_from_slice(&scaled.to_le_bytes());
-        v.extend_from_slice(&(normalized as i16).to_le_bytes());
+        // c_cmd.c RC_GET_IN_VALS: the IO map's fields, the normalized value again in place of
+        // the calibrated one.
+        let i = hw.inputs[p];
+        let mut v = vec![p as u8, u8::from(i.valid()), 0, i.sensor_type, i.mode];
+        v.extend_from_slice(&i.ad_raw.to_le_bytes());
+        v.extend_from_slice(&i.normalized.to_le_bytes());
+        v.extend_from_slice(&i.scaled.to_le_bytes());
+        v.extend_from_slice(&i.normalized.to_le_bytes());
         Ok(v)
     }
 
