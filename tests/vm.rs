@@ -87,7 +87,7 @@ fn golden_programs_compiled_by_nbc_give_the_expected_values() {
 
 #[test]
 fn every_clump_of_every_fixture_decodes_to_its_end() {
-    for name in ["arith", "strings", "tasks", "servo"] {
+    for name in ["arith", "strings", "tasks", "servo", "display"] {
         let p = Program::load(&fixture(name)).unwrap();
         for (i, c) in p.clumps.iter().enumerate() {
             let mut pc = c.code_start;
@@ -566,4 +566,184 @@ fn a_program_that_plays_a_sound_file_at_start_up_runs_and_logs_it() {
             ("tune.rmd".to_string(), true, 4)
         ]
     );
+}
+
+/// The glyph of `c` in the firmware's font (Font.txt, LEGO 1.29: 6 columns per item from ' ',
+/// bit 0 the top row), copied here from the source as the expectation.
+fn font_glyph(c: u8) -> [u8; 6] {
+    match c {
+        b' ' => [0x00; 6],
+        b'A' => [0x7E, 0x11, 0x11, 0x11, 0x7E, 0x00],
+        b'B' => [0x7F, 0x49, 0x49, 0x49, 0x36, 0x00],
+        b'X' => [0x63, 0x14, 0x08, 0x14, 0x63, 0x00],
+        b'D' => [0x7F, 0x41, 0x41, 0x41, 0x3E, 0x00],
+        b'E' => [0x7F, 0x49, 0x49, 0x49, 0x41, 0x00],
+        b'G' => [0x3E, 0x41, 0x49, 0x49, 0x7A, 0x00],
+        0x7F => [0x10, 0x20, 0x40, 0x38, 0x07, 0x00],
+        _ => panic!("no expectation for {c:#x}"),
+    }
+}
+
+/// display.nxc, phase by phase (100 ms apart). The buffer is `IOMapDisplay.Normal`: byte
+/// `line * 100 + x`, bit `row % 8`, row = 63 − y (`TRANSLATE_Y`, c_cmd_drawing.inc).
+#[test]
+fn display_calls_draw_what_the_firmware_draws() {
+    let program = Arc::new(Program::load(&fixture("display")).unwrap());
+    let mut vm = Vm::new(
+        program,
+        HeadlessIo::new(HeadlessSettings::default()),
+        VmSettings::default(),
+    );
+    let column = |vm: &Vm<HeadlessIo>, line: usize, x: usize| -> [u8; 6] {
+        let b = vm.io.display.bytes();
+        b[line * 100 + x..line * 100 + x + 6].try_into().unwrap()
+    };
+    let on = |vm: &Vm<HeadlessIo>, pts: &[(usize, usize)]| {
+        for &(x, y) in pts {
+            assert!(vm.io.display.pixel(x, y), "pixel ({x}, {y}) set");
+        }
+    };
+    let off = |vm: &Vm<HeadlessIo>, pts: &[(usize, usize)]| {
+        for &(x, y) in pts {
+            assert!(!vm.io.display.pixel(x, y), "pixel ({x}, {y}) clear");
+        }
+    };
+
+    // Phase 1: text. c_cmd_drawing.inc cCmdDrawString copies each glyph's 6 columns whole
+    // into the text line of row 63 − y; Font.txt gives the columns.
+    vm.run_ms(50);
+    // Seven glyphs and nothing else: A 18 + B 20 + X 13 + D 18 + E 18 + DEL 9 + G 18 bits set
+    // (Font.txt). "F" at y = 64 and y = −1 (255 as a byte) land on line >= TEXTLINES: nothing.
+    assert_eq!(vm.io.display.lit(), 114);
+    assert_eq!(column(&vm, 0, 0), font_glyph(b'A'));
+    // TRANSLATE_Y: A's first column 0x7E has bit 0 (row 0, y 63) clear, bit 1 (y 62) set.
+    off(&vm, &[(0, 63)]);
+    on(&vm, &[(0, 62)]);
+    // cCmdDrawString: ^A (Item = 1 − ' ' wraps, >= Items) draws nothing and does not move the
+    // destination, so 'B' lands at x 12.
+    assert_eq!(column(&vm, 0, 12), font_glyph(b'B'));
+    // ... but it counts its width against the edge: at x 82, ^A ^A reach 88, 94, and 'C'
+    // would reach 100 >= DISPLAY_WIDTH, so the string ends before it.
+    assert!(vm.io.display.bytes()[82..100].iter().all(|&b| b == 0));
+    // "XY" at 88: X ends at 94 < 100, Y would end at 100: X only; "X" at 94 not at all.
+    assert_eq!(column(&vm, 1, 88), font_glyph(b'X'));
+    assert!(vm.io.display.bytes()[194..200].iter().all(|&b| b == 0));
+    // cCmdWrapDrawText casts X and Y to UBYTE: (262, 296) draws at (6, 40), line 2.
+    assert_eq!(column(&vm, 2, 6), font_glyph(b'D'));
+    // y 44: row 19, (19 & 0xF8) / 8 = line 2, the line's top row, not row 19.
+    assert_eq!(column(&vm, 2, 30), font_glyph(b'E'));
+    // 0x7F is the font's last item (95 < 96 items); 0x80 is past it and moves nothing.
+    assert_eq!(column(&vm, 3, 0), font_glyph(0x7F));
+    assert_eq!(column(&vm, 3, 6), font_glyph(b'G'));
+
+    // Phase 2: points and lines (cCmdDrawLine, cCmdSetPixel, cDisplaySetPixel).
+    vm.run_ms(100);
+    // DRAW_OPT_CLEAR_WHOLE_SCREEN erased phase 1 (cCmdClearScreenIfNeeded): 1 point + 11 + 5
+    // + 5 line pixels.
+    assert_eq!(vm.io.display.lit(), 22);
+    on(&vm, &[(0, 0)]);
+    // (10,10)-(20,13), x dominant: ax = 20, ay = 6, d starts at 6 − 10 = −4 and y steps when
+    // d >= 0, worked by hand from cCmdDrawLine.
+    let line = [
+        (10, 10),
+        (11, 10),
+        (12, 11),
+        (13, 11),
+        (14, 11),
+        (15, 12),
+        (16, 12),
+        (17, 12),
+        (18, 12),
+        (19, 13),
+        (20, 13),
+    ];
+    on(&vm, &line);
+    off(&vm, &[(11, 11), (19, 12)]);
+    // (95,60)-(105,62): d = 4 − 10 = −6; x 100..105 fall off the right edge
+    // (cDisplaySetPixel's X < DISPLAY_WIDTH).
+    on(&vm, &[(95, 60), (96, 60), (97, 60), (98, 61), (99, 61)]);
+    // (250,5)-(260,5): x 256..260 are 0..4 as bytes (cCmdSetPixel's (UBYTE)X), 250..255 clip.
+    on(&vm, &[(0, 5), (1, 5), (2, 5), (3, 5), (4, 5)]);
+    off(&vm, &[(5, 5)]);
+
+    // Phase 3: RectOut(40, 20, 5, 3) and circles, after a clear.
+    vm.run_ms(100);
+    // cCmdDrawRect: the 6 × 4 outline from (40,20) to (45,23), 16 pixels; the circles 16 and 4.
+    assert_eq!(vm.io.display.lit(), 36);
+    on(
+        &vm,
+        &[(40, 20), (45, 20), (40, 23), (45, 23), (42, 23), (45, 21)],
+    );
+    off(&vm, &[(42, 21), (46, 23), (40, 24)]);
+    // cCmdWrapDrawCircle, radius 3, by hand: (x, y) = (0,3), (1,3), (2,2), (3,1), (3,0), each
+    // mirrored four ways: 16 pixels around (20, 40), the centre not among them.
+    let mut ring = Vec::new();
+    for (dx, dy) in [(0i32, 3i32), (1, 3), (2, 2), (3, 1), (3, 0)] {
+        for (sx, sy) in [(1, 1), (-1, -1), (1, -1), (-1, 1)] {
+            ring.push(((20 + sx * dx) as usize, (40 + sy * dy) as usize));
+        }
+    }
+    on(&vm, &ring);
+    off(&vm, &[(20, 40), (22, 43), (23, 42)]);
+    // Radius 2 at (0,0): (0,2), (1,2), (2,1), (2,0) and mirrors; the mirrors at x < 0 are
+    // 255.. as bytes and those at y < 0 are rows 64.., both clipped: 4 pixels.
+    on(&vm, &[(0, 2), (1, 2), (2, 1), (2, 0)]);
+
+    // Phase 4: SetScreenMode(SCREEN_MODE_RESTORE) (cCmdWrapSetScreenMode,
+    // cCmdRestoreDefaultScreen) erases what the program drew.
+    vm.run_ms(100);
+    assert_eq!(vm.io.display.lit(), 0);
+
+    // Phase 5: PointOut (5,5), (6,6); then (7,7) with DRAW_OPT_CLEAR_EXCEPT_STATUS_SCREEN
+    // (0x02, within DRAW_OPT_CLEAR_MODE: erases all in 1.29); then (8,8) with 0x04, outside
+    // DRAW_OPT_CLEAR_MODE: no clear.
+    vm.run_ms(100);
+    assert_eq!(vm.io.display.lit(), 2);
+    off(&vm, &[(5, 5), (6, 6)]);
+    on(&vm, &[(7, 7), (8, 8)]);
+
+    // Phase 6: a line along y 60, then " " at (0, 56): cCmdDrawString replaces the 6 whole
+    // columns of line 0, so 6 of the line's 100 pixels go.
+    vm.run_ms(100);
+    assert_eq!(column(&vm, 0, 0), font_glyph(b' '));
+    assert_eq!(vm.io.display.lit(), 94);
+    off(&vm, &[(0, 60), (5, 60)]);
+    on(&vm, &[(6, 60), (99, 60)]);
+
+    // The program ends; the screen keeps what it drew (the firmware's UI would redraw its own).
+    vm.run_ms(200);
+    assert_eq!(*vm.status(), Status::Finished);
+    assert_eq!(vm.io.display.lit(), 94);
+}
+
+#[test]
+fn vm_run_saves_the_screen_as_a_png() {
+    let out = tempfile::tempdir().unwrap();
+    let png_path = out.path().join("screen.png");
+    nxtbal()
+        .args(["vm", "run"])
+        .arg(dir().join("fixtures/display.rxe"))
+        .args(["--duration", "1", "--json", "--out"])
+        .arg(out.path())
+        .arg("--screen")
+        .arg(&png_path)
+        .assert()
+        .success();
+    let decoder = png::Decoder::new(std::io::BufReader::new(
+        std::fs::File::open(&png_path).unwrap(),
+    ));
+    let mut reader = decoder.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    assert_eq!((info.width, info.height), (100, 64));
+    let channels = info.line_size / info.width as usize;
+    let dark = |x: usize, row: usize| buf[row * info.line_size + x * channels] < 128;
+    // display.nxc leaves the line along y 60 (row 3) without its first 6 pixels.
+    assert!(dark(6, 3) && dark(99, 3));
+    assert!(!dark(0, 3) && !dark(6, 2) && !dark(6, 4));
+    let lit = (0..64)
+        .flat_map(|r| (0..100).map(move |x| (x, r)))
+        .filter(|&(x, r)| dark(x, r))
+        .count();
+    assert_eq!(lit, 94);
 }

@@ -50,6 +50,10 @@ enum VmSub {
         /// Print one JSON object on stdout instead of text
         #[arg(long)]
         json: bool,
+        /// Save the screen the program left as a PNG (100 × 64, one image pixel per LCD pixel,
+        /// set pixels black)
+        #[arg(long, value_name = "PATH.png")]
+        screen: Option<PathBuf>,
     },
     /// Write the timing calibration program (timing.nxc) and compile it (timing.rxe) to run on
     /// a brick; it writes timing.csv there
@@ -109,7 +113,16 @@ pub fn run(args: &VmCommand) -> anyhow::Result<()> {
             out,
             costs,
             json,
-        } => run_program(program, config, *duration, out, costs.as_deref(), *json),
+            screen,
+        } => run_program(
+            program,
+            config,
+            *duration,
+            out,
+            costs.as_deref(),
+            *json,
+            screen.as_deref(),
+        ),
         VmSub::TimingProgram { out, config } => timing_program(out, config),
         VmSub::FitTiming {
             file,
@@ -313,6 +326,7 @@ fn run_program(
     out: &Option<PathBuf>,
     costs: Option<&Path>,
     json: bool,
+    screen: Option<&Path>,
 ) -> anyhow::Result<()> {
     if !(duration_s.is_finite() && duration_s > 0.0 && duration_s <= 86_400.0) {
         usage_bail!("--duration {duration_s}: give a time in seconds, 0 < S <= 86400");
@@ -367,6 +381,10 @@ fn run_program(
         nxtbal::io::write_atomic(&p, &f.bytes)
             .with_context(|| format!("writing {}", p.display()))?;
         written.push((name.clone(), f.bytes.len()));
+    }
+    if let Some(p) = screen {
+        nxtbal::io::write_atomic(p, &screen_png(&result.io.display)?)
+            .with_context(|| format!("writing {}", p.display()))?;
     }
     let (status, fault) = match &result.status {
         Status::Running => ("running", None),
@@ -431,4 +449,25 @@ fn run_program(
         .into());
     }
     Ok(())
+}
+
+/// The screen as a PNG: one image pixel per LCD pixel, set pixels black on white.
+fn screen_png(screen: &nxtbal::vm::display::Screen) -> anyhow::Result<Vec<u8>> {
+    use nxtbal::vm::display::{HEIGHT, WIDTH};
+    use resvg::tiny_skia::{Pixmap, PremultipliedColorU8};
+    let mut pixmap = Pixmap::new(WIDTH as u32, HEIGHT as u32)
+        .ok_or_else(|| anyhow::anyhow!("the screen has no area"))?;
+    let (on, off) = (
+        PremultipliedColorU8::from_rgba(0, 0, 0, 255),
+        PremultipliedColorU8::from_rgba(255, 255, 255, 255),
+    );
+    let (Some(on), Some(off)) = (on, off) else {
+        anyhow::bail!("opaque colours are premultiplied");
+    };
+    for (row, pixels) in screen.rows().iter().enumerate() {
+        for (x, &lit) in pixels.iter().enumerate() {
+            pixmap.pixels_mut()[row * WIDTH + x] = if lit { on } else { off };
+        }
+    }
+    Ok(pixmap.encode_png()?)
 }

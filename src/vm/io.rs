@@ -15,6 +15,7 @@
 //! 1–3 ms to act and an analog reading is up to 2 ms old, whether a program or a direct command
 //! set or reads it.
 
+use super::display::Screen;
 use super::fs::{self, Flash, Status};
 use super::rxe::TypeCode;
 use crate::model::motor::{Drive, MotorParams, MotorState};
@@ -188,6 +189,8 @@ pub trait Io {
     fn draw_text(&mut self, x: i16, y: i16, text: &str, clear: bool);
     /// The screen was cleared (DrawPoint/others with the clear option).
     fn clear_screen(&mut self);
+    /// The display module's screen, for the drawing calls.
+    fn display(&mut self) -> &mut Screen;
     /// Creates a data file of `size` bytes for writing: the handle.
     fn file_open_write(&mut self, name: &str, size: u32) -> Result<u8, Status>;
     /// Opens a file for reading: handle and length.
@@ -415,6 +418,8 @@ pub struct Modules<W: World> {
     pub program_handles: Vec<u8>,
     /// The screen as 8 text lines of 16 characters (line 0 at the top, y = 56).
     pub screen: [String; 8],
+    /// The display module's screen, pixel by pixel.
+    pub display: Screen,
     /// The last texts drawn (x, y, text), oldest first.
     pub texts: VecDeque<(i16, i16, String)>,
     /// The last tones played, oldest first.
@@ -441,6 +446,7 @@ impl<W: World> Modules<W> {
             flash,
             program_handles: Vec::new(),
             screen: Default::default(),
+            display: Screen::default(),
             texts: VecDeque::new(),
             tones: VecDeque::new(),
             sound_files: VecDeque::new(),
@@ -532,6 +538,7 @@ impl<W: World> Modules<W> {
         }
         self.inputs = [Input::configured(0, 0, now); INPUT_PORTS];
         self.lowspeed = Default::default();
+        self.display.release();
     }
 
     /// Closes the files the program left open (a data file keeps what was written).
@@ -799,6 +806,10 @@ impl<W: World> Io for Modules<W> {
         self.screen = Default::default();
     }
 
+    fn display(&mut self) -> &mut Screen {
+        &mut self.display
+    }
+
     fn file_open_write(&mut self, name: &str, size: u32) -> Result<u8, Status> {
         let h = self.flash.open_write(name, size, false, true)?;
         Ok(self.opened(h))
@@ -993,6 +1004,7 @@ impl Modules<HeadlessWorld> {
     pub fn end_of_run(&self) -> EndOfRun {
         EndOfRun {
             screen: self.screen.clone(),
+            display: self.display.clone(),
             texts: self.texts.iter().cloned().collect(),
             tones: self.tones.iter().copied().collect(),
             sound_files: self.sound_files.iter().cloned().collect(),
@@ -1025,6 +1037,8 @@ pub struct FlashFile {
 pub struct EndOfRun {
     /// The screen as 8 text lines of 16 characters (line 0 at the top, y = 56).
     pub screen: [String; 8],
+    /// The screen as the program left it, pixel by pixel.
+    pub display: Screen,
     /// Every text drawn, in order: (x, y, text).
     pub texts: Vec<(i16, i16, String)>,
     /// Tones played.

@@ -24,6 +24,7 @@
 //! codes); the virtual brick uses it, not the reverse.
 
 pub mod dataspace;
+pub mod display;
 pub mod fs;
 mod interp;
 pub mod io;

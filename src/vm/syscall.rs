@@ -193,11 +193,25 @@ impl<I: Io> Exec<'_, I> {
                 let text = self.ds.string(args[2])?;
                 let options = self.ds.get(args[3])?;
                 self.io.draw_text(x, y, &text, options & 0x3 != 0);
+                let bytes = self.ds.array_bytes(args[2])?.to_vec();
+                let screen = self.io.display();
+                screen.clear_if_needed(options);
+                screen.text(x as u8, y as u8, &bytes);
                 self.ds.set(args[0], 0)?;
             }
-            14..=18 => {
+            14..=17 => {
+                let n = if id == 14 { 3 } else { 4 };
+                need(n)?;
+                let options = self.ds.get(args[n - 1])?;
+                if options & 0x3 != 0 {
+                    self.io.clear_screen();
+                }
+                self.draw_shape(id, &args, options)?;
+                self.ds.set(args[0], 0)?;
+            }
+            18 => {
                 need(1)?;
-                // Drawing is not captured; the clear-screen option is.
+                // DrawGraphic: the clear is the firmware's; the RIC file is not drawn.
                 let options = match args.last() {
                     Some(&p) if args.len() >= 3 => self.ds.get(p)?,
                     _ => 0,
@@ -205,10 +219,14 @@ impl<I: Io> Exec<'_, I> {
                 if options & 0x3 != 0 {
                     self.io.clear_screen();
                 }
+                self.io.display().clear_if_needed(options);
                 self.ds.set(args[0], 0)?;
             }
             19 => {
-                need(1)?;
+                need(2)?;
+                // cCmdWrapSetScreenMode reads the first byte of its ULONG argument.
+                let mode = self.ds.get(args[1])?;
+                self.io.display().set_mode(mode);
                 self.ds.set(args[0], 0)?;
             }
             20 => {
@@ -404,6 +422,30 @@ impl<I: Io> Exec<'_, I> {
             m = self.ds.next_id(m);
         }
         Ok(out)
+    }
+
+    /// DrawPoint, DrawLine, DrawCircle, DrawRect (ids 14–17, `c_cmd_drawing.inc`) on the
+    /// screen, after its clear (`cCmdClearScreenIfNeeded`).
+    fn draw_shape(&mut self, id: u16, args: &[Place], options: u32) -> Result<(), Fault> {
+        let (x, y) = self.point(args[1])?;
+        let (x, y) = (i32::from(x), i32::from(y));
+        let second = match id {
+            15 | 17 => {
+                let (a, b) = self.point(args[2])?;
+                (i32::from(a), i32::from(b))
+            }
+            16 => (i32::from(self.ds.get(args[2])? as u8), 0),
+            _ => (0, 0),
+        };
+        let screen = self.io.display();
+        screen.clear_if_needed(options);
+        match id {
+            14 => screen.set_pixel(x, y),
+            15 => screen.line(x, y, second.0, second.1),
+            16 => screen.circle(x, y, second.0 as u8),
+            _ => screen.rect(x, y, second.0, second.1),
+        }
+        Ok(())
     }
 
     /// An IMG_PT cluster {X s16, Y s16}.
