@@ -747,3 +747,71 @@ fn vm_run_saves_the_screen_as_a_png() {
         .count();
     assert_eq!(lit, 94);
 }
+
+/// regulation.nxc on stalled motors (no load speed 0: the encoders never count), so each
+/// ActualSpeed follows from d_output.c by hand. Port A: OnFwdReg(50, speed regulation); B:
+/// OnFwd(40) then Float; C: RAMPUP to 50 with a 100-count limit, unregulated.
+#[test]
+fn output_module_regulates_ramps_and_decays_as_d_output_c() {
+    use nxtbal::vm::io::{out_field, Io};
+    let program = Arc::new(Program::load(&fixture("regulation")).unwrap());
+    let mut world = HeadlessSettings::default();
+    world.motor.no_load_speed_deg_s = 0.0;
+    let mut vm = Vm::new(program, HeadlessIo::new(world), VmSettings::default());
+    let speed = |vm: &Vm<HeadlessIo>, port: usize| vm.io.output(port, out_field::ACTUAL_SPEED);
+    // The flags are taken in frame U (1 or 2); dOutputSetSpeed zeroes RegulationTimeCount as
+    // the target speed was 0, dOutputCtrl counts it up each frame and regulates when it
+    // exceeds REGULATION_TIME (100): at U + 100, U + 201, U + 302, ...
+    vm.run_ms(60);
+    // A: REGSTATE_REGULATED: dOutputTachoLimitControl leaves ActualSpeed to the PID, which has
+    // not run yet.
+    assert_eq!(speed(&vm, 0), 0);
+    assert_eq!(vm.io.output(0, out_field::RUN_STATE), 0x20, "RUNNING");
+    // C: dOutputRampUpFunction starts at MIN_MOVEMENT_POWER (10); the increment is
+    // (100 − 0) / (50 − 10) = 2 counts per step, never reached on a stalled motor, so
+    // unregulated it steps once MotorRampUpCount exceeds 100: 11 from U + 101, 12 from U + 202.
+    assert_eq!(speed(&vm, 2), 10);
+    assert_eq!(vm.io.output(2, out_field::RUN_STATE), 0x10, "RAMPUP");
+    assert_eq!(vm.io.applied_power(2), Some(10), "the ramp's PWM drives C");
+    vm.run_ms(100); // t = 160
+                    // A, first regulation, DeltaCaptureCount 0: PositionError = 0 − 0 + 50 = 50; P = 50 × 3
+                    // (96 / REG_CONST_DIV) = 150 → 100; D = (50 − 0) × 1 = 50; AccError = (0 × 3 + 50) / 4 =
+                    // 12, I = 12; (100 + 12 + 50) / 2 = 81.
+    assert_eq!(speed(&vm, 0), 81);
+    assert_eq!(vm.io.output(0, out_field::OVERLOAD), 0);
+    assert_eq!(speed(&vm, 2), 11);
+    vm.run_ms(100); // t = 260
+                    // Second: PositionError = 50 − 0 + 50 = 100; P → 100; D = 50; AccError = (36 + 100) / 4
+                    // = 34; (100 + 34 + 50) / 2 = 92.
+    assert_eq!(speed(&vm, 0), 92);
+    assert_eq!(vm.io.applied_power(0), Some(92), "the PID's PWM drives A");
+    assert_eq!(speed(&vm, 2), 12);
+    vm.run_ms(100); // t = 360
+                    // Third: PositionError 150; AccError = (102 + 150) / 4 = 63; (100 + 63 + 50) / 2 = 106,
+                    // over MAXIMUM_SPEED_FW: 100 and MotorOverloaded.
+    assert_eq!(speed(&vm, 0), 100);
+    assert_eq!(vm.io.output(0, out_field::OVERLOAD), 1);
+    assert_eq!(speed(&vm, 2), 13);
+    vm.run_ms(500);
+    assert_eq!(*vm.status(), Status::Finished);
+    let end = vm.io.end_of_run();
+    let out = String::from_utf8(end.files.get("out.txt").unwrap().bytes.clone()).unwrap();
+    let v: Vec<i64> = out
+        .split("\r\n")
+        .filter(|l| !l.is_empty())
+        .map(|l| l.parse().unwrap())
+        .collect();
+    // B: unregulated, ActualSpeed = MotorTargetSpeed = 40 (dOutputTachoLimitControl).
+    assert_eq!(v[0], 40);
+    // After Float (UPDATE_MODE without MOTORON: dOutputSetSpeed IDLE), dOutputMotorIdleControl
+    // takes one off per frame: 10 frames apart, 10 less.
+    assert_eq!(v[3], 10, "the two reads are 10 ticks apart");
+    assert_eq!(v[1] - v[2], 10);
+    assert!(
+        (28..=31).contains(&v[1]),
+        "about 10 frames after Float: {}",
+        v[1]
+    );
+    // 120 frames after Float the decay has reached 0 and stays there.
+    assert_eq!(v[4], 0);
+}

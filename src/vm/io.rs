@@ -17,6 +17,7 @@
 
 use super::display::Screen;
 use super::fs::{self, Flash, Status};
+use super::output::{self, Motor, PortFields};
 use super::rxe::TypeCode;
 use crate::model::motor::{Drive, MotorParams, MotorState};
 use crate::nxt::protocol::BrickStatus;
@@ -70,6 +71,7 @@ pub mod out_field {
     pub const TACHO_COUNT: usize = 4;
     pub const TACHO_LIMIT: usize = 5;
     pub const RUN_STATE: usize = 6;
+    pub const OVERLOAD: usize = 9;
     pub const BLOCK_TACHO_COUNT: usize = 13;
     pub const ROTATION_COUNT: usize = 14;
 }
@@ -264,6 +266,10 @@ pub struct Output {
     pub update_flags: u8,
     /// What the output module took from the fields.
     pub taken: TakenOutput,
+    /// The firmware's regulation state of the motor (`d_output.c` MOTORDATA).
+    pub motor: Motor,
+    /// The encoder count the output module read last (whole degrees since power-on).
+    pub read_count: i32,
     /// The fields the output module stores without acting on them (PID values, options...).
     pub other: [u32; 18],
     /// What the output module computed last frame, waiting for the next PWM send.
@@ -281,6 +287,46 @@ pub struct Output {
 }
 
 impl Output {
+    /// The fields the output module reads when update flags are set.
+    fn port_fields(&self) -> PortFields {
+        PortFields {
+            flags: self.update_flags,
+            mode: self.mode,
+            power: self.power,
+            run_state: self.run_state,
+            turn: self.turn_ratio,
+            regulation_mode: self.regulation_mode,
+            tacho_limit: self.tacho_limit,
+            pid: [10, 11, 12].map(|f| self.other[f] as u8),
+        }
+    }
+
+    /// What the output module sends the H-bridge this frame. When the program asks for
+    /// speed regulation or a ramp, the firmware's PWM (ActualSpeed, `d_output.c`); otherwise
+    /// the power the program set, as [`TakenOutput`] took it. (An idle motor's PWM tail, which
+    /// the firmware sends in coast mode while ActualSpeed decays, is not sent: the motor
+    /// models have no coast-mode PWM, and the motor coasts at once.)
+    fn firmware_drive(&mut self, was_engaged: bool) -> Drive {
+        let engaged = self.motor.engaged();
+        if engaged || was_engaged {
+            // cOutputUpdateIomap: the run state the firmware is in (RAMPUP, RUNNING, IDLE...).
+            self.run_state = self.motor.run_state;
+            self.taken.run_state = self.motor.run_state;
+        }
+        if !engaged {
+            return self.taken.drive();
+        }
+        if self.motor.run_state == output::RUN_STATE_IDLE {
+            if self.taken.brake {
+                Drive::Brake
+            } else {
+                Drive::Coast
+            }
+        } else {
+            Drive::Power(f64::from(self.motor.actual_speed.clamp(-100, 100)))
+        }
+    }
+
     /// What the H-bridge does.
     pub fn drive(&self) -> Drive {
         self.applied.unwrap_or(Drive::Coast)
@@ -485,7 +531,11 @@ impl<W: World> Modules<W> {
         }
         for o in &mut self.outputs {
             let flags = o.update_flags;
+            let mut was_engaged = o.motor.engaged();
             if flags != 0 {
+                o.motor.take(&o.port_fields());
+                // A ramp can start and end within one frame: the run state still goes back.
+                was_engaged |= o.motor.engaged();
                 o.taken
                     .update(flags, o.mode, o.run_state, o.power, o.tacho_limit);
                 if flags & 0x08 != 0 {
@@ -507,7 +557,10 @@ impl<W: World> Modules<W> {
                 o.run_state = RUN_IDLE;
                 o.taken.run_state = RUN_IDLE;
             }
-            o.pending = Some(o.taken.drive());
+            let count = o.published_deg.floor() as i32;
+            o.motor.ctrl(count.wrapping_sub(o.read_count));
+            o.read_count = count;
+            o.pending = Some(o.firmware_drive(was_engaged));
         }
         if tick_ms.is_multiple_of(2) {
             for o in &mut self.outputs {
@@ -530,6 +583,7 @@ impl<W: World> Modules<W> {
             *o = Output {
                 applied: o.applied,
                 published_deg: o.published_deg,
+                read_count: o.read_count,
                 tacho_zero_deg: angle,
                 block_zero_deg: angle,
                 rotation_zero_deg: angle,
@@ -722,7 +776,10 @@ impl<W: World> Io for Modules<W> {
             out_field::MODE => u32::from(o.mode),
             out_field::POWER => o.power as u8 as u32,
             // Unregulated, the firmware reports the speed byte it runs at, unclamped.
-            out_field::ACTUAL_SPEED => o.taken.actual_speed(matches!(o.drive(), Drive::Power(_))),
+            // cOutputUpdateIomap: MotorActualSpeed, the stored byte (unclamped; decaying by one
+            // per ms once idle, d_output.c dOutputMotorIdleControl).
+            out_field::ACTUAL_SPEED => o.motor.actual_speed as u8 as u32,
+            out_field::OVERLOAD => u32::from(o.motor.overloaded),
             out_field::TACHO_COUNT => o.count(o.tacho_zero_deg) as u32,
             out_field::TACHO_LIMIT => o.tacho_limit,
             out_field::RUN_STATE => u32::from(o.run_state),
@@ -1119,7 +1176,9 @@ mod tests {
             io.frame(t);
         }
         assert_eq!(io.applied_power(0), None);
-        assert_eq!(io.output(0, out_field::ACTUAL_SPEED), 0);
+        // d_output.c dOutputMotorIdleControl: idle from frame 12, ActualSpeed loses one per
+        // frame, 50 - 4 after frames 12..16.
+        assert_eq!(io.output(0, out_field::ACTUAL_SPEED), 46);
     }
 
     #[test]

@@ -29,6 +29,7 @@ pub mod fs;
 mod interp;
 pub mod io;
 pub mod opcodes;
+pub mod output;
 pub mod rxe;
 mod syscall;
 pub mod timing;

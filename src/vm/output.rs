@@ -1,0 +1,554 @@
+//! The output module as LEGO's 1.29 firmware runs it each millisecond (`c_output.c`
+//! cOutputCtrl, `d_output.c` dOutputCtrl): the update flags taken in the firmware's order, the
+//! run states (RAMPUP, RUNNING, RAMPDOWN, HOLD, IDLE), the tacho limit, the speed regulation
+//! (the PID on the counts of each regulation period) and the decay of ActualSpeed once a motor
+//! is idle.
+//!
+//! Constants from `d_output.h` (the `NEW_MOTOR` build): the PID gains are divided by
+//! `REG_CONST_DIV` = 32 and default to 96, 32, 32 (P 3, I 1, D 1); `MIN_MOVEMENT_POWER` = 10;
+//! `MAX_CAPTURE_COUNT` = 100, so a speed of N asks for N counts per regulation period. The
+//! regulation runs when its counter, counted up every millisecond, exceeds `REGULATION_TIME` =
+//! 100: every 101 ms.
+//!
+//! What this does not do: the synchronisation of two motors (REGSTATE_SYNCHRONE,
+//! `dOutputSyncMotorPosition` and the sync tacho-limit control) is not modelled: a motor with
+//! only the sync bit runs as unregulated. `TACHOCountReset` (the counts not yet read in this
+//! millisecond) is not modelled either: counts are read every millisecond.
+
+use super::io::{MOTORON, UPDATE_MODE, UPDATE_SPEED, UPDATE_TACHO_LIMIT};
+
+/// `REGSTATE_REGULATED`: speed regulation.
+pub const REGSTATE_REGULATED: u8 = 0x01;
+/// `REGSTATE_SYNCHRONE`: synchronisation (not modelled, see the module documentation).
+pub const REGSTATE_SYNCHRONE: u8 = 0x02;
+/// `MOTOR_RUN_STATE_IDLE`.
+pub const RUN_STATE_IDLE: u8 = 0x00;
+/// `MOTOR_RUN_STATE_RAMPUP`.
+pub const RUN_STATE_RAMPUP: u8 = 0x10;
+/// `MOTOR_RUN_STATE_RUNNING`.
+pub const RUN_STATE_RUNNING: u8 = 0x20;
+/// `MOTOR_RUN_STATE_RAMPDOWN`.
+pub const RUN_STATE_RAMPDOWN: u8 = 0x40;
+/// `MOTOR_RUN_STATE_HOLD`.
+pub const RUN_STATE_HOLD: u8 = 0x60;
+
+/// `REG_CONST_DIV`.
+const REG_CONST_DIV: u8 = 32;
+/// `MIN_MOVEMENT_POWER`.
+const MIN_MOVEMENT_POWER: i8 = 10;
+/// `MAX_CAPTURE_COUNT` over `INPUT_SCALE_FACTOR`: counts per period per unit of speed.
+const MAX_CAPTURE_COUNT: i32 = 100;
+const INPUT_SCALE_FACTOR: i32 = 100;
+/// `REGULATION_TIME`, ms.
+const REGULATION_TIME: u8 = 100;
+/// `MAX_COUNT_TO_RUN`.
+const MAX_COUNT_TO_RUN: i32 = 10_000_000;
+
+/// Output mode bit REGULATED (`c_output.iom`).
+const REGULATED: u8 = 0x04;
+/// Update flags UPDATE_RESET_COUNT and UPDATE_PID_VALUES (`c_output.iom`).
+const UPDATE_RESET_COUNT: u8 = 0x08;
+const UPDATE_PID_VALUES: u8 = 0x10;
+
+/// One motor's `MOTORDATA` (`d_output.c`), the fields the modelled paths use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Motor {
+    /// MotorSetSpeed: the speed asked for.
+    pub set_speed: i8,
+    /// MotorTargetSpeed: the speed of the movement now (ramps move it).
+    pub target_speed: i8,
+    /// MotorActualSpeed: what the H-bridge gets, and the IO map's ActualSpeed.
+    pub actual_speed: i8,
+    /// TurnParameter.
+    pub turn: i8,
+    /// RegPParameter, RegIParameter, RegDParameter.
+    pub pid: [u8; 3],
+    /// RegulationTimeCount.
+    pub regulation_time: u8,
+    /// MotorRunState.
+    pub run_state: u8,
+    /// RegulationMode.
+    pub regulation_mode: u8,
+    /// MotorOverloaded.
+    pub overloaded: bool,
+    /// MotorRunForever.
+    pub run_forever: bool,
+    /// MotorRampDownCount, MotorRampDownIncrement.
+    pub ramp_down_count: u16,
+    /// MotorRampDownIncrement.
+    pub ramp_down_increment: i16,
+    /// MotorRampUpCount.
+    pub ramp_up_count: u16,
+    /// MotorRampUpIncrement.
+    pub ramp_up_increment: i16,
+    /// AccError.
+    pub acc_error: i16,
+    /// OldPositionError.
+    pub old_position_error: i16,
+    /// DeltaCaptureCount: counts in this regulation period.
+    pub delta_count: i32,
+    /// CurrentCaptureCount.
+    pub current_count: i32,
+    /// MotorTachoCountToRun.
+    pub count_to_run: i32,
+    /// MotorRampTachoCountOld.
+    pub ramp_count_old: i32,
+    /// MotorRampTachoCountStart.
+    pub ramp_count_start: i32,
+}
+
+impl Default for Motor {
+    /// `dOutputInit`.
+    fn default() -> Self {
+        Motor {
+            set_speed: 0,
+            target_speed: 0,
+            actual_speed: 0,
+            turn: 0,
+            pid: [96, 32, 32],
+            regulation_time: 0,
+            run_state: RUN_STATE_IDLE,
+            regulation_mode: 0,
+            overloaded: false,
+            run_forever: true,
+            ramp_down_count: 0,
+            ramp_down_increment: 0,
+            ramp_up_count: 0,
+            ramp_up_increment: 0,
+            acc_error: 0,
+            old_position_error: 0,
+            delta_count: 0,
+            current_count: 0,
+            count_to_run: 0,
+            ramp_count_old: 0,
+            ramp_count_start: 0,
+        }
+    }
+}
+
+/// The IO map fields of one port that the output module reads when flags are set.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct PortFields {
+    /// UpdateFlags.
+    pub flags: u8,
+    /// OutputMode.
+    pub mode: u8,
+    /// Power (Speed).
+    pub power: i8,
+    /// RunState.
+    pub run_state: u8,
+    /// TurnRatio (SyncTurnParameter).
+    pub turn: i8,
+    /// RegMode.
+    pub regulation_mode: u8,
+    /// TachoLimit.
+    pub tacho_limit: u32,
+    /// RegPValue, RegIValue, RegDValue.
+    pub pid: [u8; 3],
+}
+
+impl Motor {
+    /// Whether the firmware, not the program's power, decides what the H-bridge gets: speed
+    /// regulation, or a ramp.
+    pub fn engaged(&self) -> bool {
+        self.regulation_mode & REGSTATE_REGULATED != 0
+            || matches!(self.run_state, RUN_STATE_RAMPUP | RUN_STATE_RAMPDOWN)
+    }
+
+    /// `cOutputCtrl`'s pass over one port's update flags, in the firmware's order.
+    pub fn take(&mut self, f: &PortFields) {
+        let flags = f.flags;
+        if flags & UPDATE_RESET_COUNT != 0 {
+            self.reset_tacho_limit();
+        }
+        if flags & UPDATE_SPEED != 0 && f.mode & MOTORON != 0 {
+            self.set_speed(f.run_state, f.power, f.turn);
+        }
+        if flags & UPDATE_TACHO_LIMIT != 0 {
+            self.set_tacho_limit(f.tacho_limit);
+        }
+        if flags & UPDATE_MODE != 0 {
+            if f.mode & MOTORON != 0 {
+                if f.mode & REGULATED != 0 {
+                    self.enable_regulation(f.regulation_mode);
+                } else {
+                    self.regulation_mode = 0;
+                }
+            } else {
+                self.set_speed(RUN_STATE_IDLE, 0, 0);
+                self.regulation_mode = 0;
+            }
+        }
+        if flags & UPDATE_PID_VALUES != 0 {
+            self.pid = f.pid;
+        }
+        // UPDATE_RESET_BLOCK_COUNT and UPDATE_RESET_ROTATION_COUNT reset counts the IO map
+        // keeps (`Modules`); nothing of the regulation depends on them.
+    }
+
+    /// `dOutputEnableRegulation`, the unsynchronised part.
+    fn enable_regulation(&mut self, mode: u8) {
+        self.regulation_mode = mode;
+        if mode & REGSTATE_REGULATED != 0
+            && self.set_speed == 0
+            && self.run_state != RUN_STATE_RAMPDOWN
+        {
+            self.acc_error = 0;
+            self.old_position_error = 0;
+        }
+    }
+
+    /// `dOutputResetTachoLimit`.
+    fn reset_tacho_limit(&mut self) {
+        self.current_count = 0;
+        self.count_to_run = 0;
+        self.run_forever = false;
+    }
+
+    /// `dOutputSetTachoLimit`: the limit is added to the counts to run, signed by the speed.
+    fn set_tacho_limit(&mut self, limit: u32) {
+        if limit == 0 {
+            self.run_forever = true;
+            return;
+        }
+        self.run_forever = false;
+        let forward = if self.set_speed == 0 {
+            self.target_speed > 0
+        } else {
+            self.set_speed > 0
+        };
+        let limit = limit as i32;
+        self.count_to_run = if forward {
+            self.count_to_run.wrapping_add(limit)
+        } else {
+            self.count_to_run.wrapping_sub(limit)
+        };
+    }
+
+    /// Starts a ramp (`dOutputSetSpeed`'s common lines for RAMPUP and RAMPDOWN).
+    fn start_ramp(&mut self, speed: i8, turn: i8, up: bool) {
+        self.set_speed = speed;
+        self.turn = turn;
+        self.ramp_count_start = self.current_count;
+        if up {
+            self.ramp_up_increment = 0;
+            self.ramp_up_count = 0;
+        } else {
+            self.ramp_down_increment = 0;
+            self.ramp_down_count = 0;
+        }
+    }
+
+    /// `dOutputSetSpeed`.
+    fn set_speed(&mut self, run_state: u8, speed: i8, turn: i8) {
+        if !(self.set_speed != speed
+            || self.run_state != run_state
+            || run_state == RUN_STATE_IDLE
+            || self.turn != turn)
+        {
+            return;
+        }
+        if self.target_speed == 0 {
+            self.acc_error = 0;
+            self.old_position_error = 0;
+            self.regulation_time = 0;
+            self.delta_count = 0;
+        }
+        let mut new_state = run_state;
+        match run_state {
+            RUN_STATE_IDLE => self.regulation_mode = 0,
+            RUN_STATE_RAMPUP => {
+                let reached = if speed > 0 {
+                    self.set_speed >= speed
+                } else {
+                    self.set_speed <= speed
+                };
+                if self.set_speed != 0 && reached {
+                    new_state = RUN_STATE_RUNNING;
+                } else {
+                    self.start_ramp(speed, turn, true);
+                }
+            }
+            RUN_STATE_RUNNING => {
+                self.set_speed = speed;
+                self.target_speed = speed;
+                self.turn = turn;
+                if speed == 0 {
+                    new_state = RUN_STATE_HOLD;
+                }
+            }
+            RUN_STATE_RAMPDOWN => {
+                let reached = if self.target_speed >= 0 {
+                    self.set_speed <= speed
+                } else {
+                    self.set_speed >= speed
+                };
+                if reached {
+                    new_state = RUN_STATE_RUNNING;
+                } else {
+                    self.start_ramp(speed, turn, false);
+                }
+            }
+            _ => {}
+        }
+        self.run_state = new_state;
+        self.overloaded = false;
+    }
+
+    /// `dOutputCtrl` for this motor, with the counts the encoder gave since the last
+    /// millisecond.
+    pub fn ctrl(&mut self, new_counts: i32) {
+        self.delta_count = self.delta_count.wrapping_add(new_counts);
+        self.current_count = self.current_count.wrapping_add(new_counts);
+        self.regulation_time = self.regulation_time.wrapping_add(1);
+        if self.run_state == RUN_STATE_RAMPUP {
+            self.ramp_up();
+        }
+        if self.run_state == RUN_STATE_RAMPDOWN {
+            self.ramp_down();
+        }
+        if self.run_state == RUN_STATE_RUNNING {
+            self.tacho_limit_control();
+        }
+        if self.run_state == RUN_STATE_IDLE {
+            self.idle_control();
+        }
+        if self.run_state == RUN_STATE_HOLD {
+            self.set_speed = 0;
+            self.actual_speed = 0;
+            self.target_speed = 0;
+            self.regulation_time = 0;
+            self.delta_count = 0;
+            self.run_state = RUN_STATE_RUNNING;
+        }
+        if self.regulation_time > REGULATION_TIME {
+            self.regulation_time = 0;
+            if self.regulation_mode & REGSTATE_REGULATED != 0 {
+                self.regulate();
+            }
+            self.delta_count = 0;
+        }
+    }
+
+    /// The firmware sets ActualSpeed from TargetSpeed where no regulation runs
+    /// (`RegulationMode == REGSTATE_IDLE`; the sync bit alone counts as none here).
+    fn follow_target(&mut self) {
+        if self.regulation_mode & REGSTATE_REGULATED == 0 {
+            self.actual_speed = self.target_speed;
+        }
+    }
+
+    /// `dOutputRampUpFunction`: one step of speed every `ramp_up_increment` counts, from
+    /// MIN_MOVEMENT_POWER; unregulated, one more every 101 ms without that progress.
+    fn ramp_up(&mut self) {
+        let forward = self.set_speed > 0;
+        let dir: i8 = if forward { 1 } else { -1 };
+        if self.target_speed == 0 {
+            self.target_speed = dir * MIN_MOVEMENT_POWER;
+        } else {
+            if self.ramp_up_increment == 0 {
+                let span = self.count_to_run.wrapping_sub(self.ramp_count_start);
+                let steps = i32::from(self.set_speed) - i32::from(self.target_speed);
+                let inc = if steps == 0 { 0 } else { span / steps };
+                self.ramp_up_increment = if forward { inc as i16 } else { (-inc) as i16 };
+                self.ramp_count_old = self.current_count;
+            }
+            let next = self
+                .ramp_count_old
+                .wrapping_add(i32::from(self.ramp_up_increment));
+            let progressed = if forward {
+                self.current_count > next
+            } else {
+                self.current_count < next
+            };
+            if progressed {
+                self.target_speed = self.target_speed.wrapping_add(dir);
+                self.ramp_count_old = self.current_count;
+                self.ramp_up_count = 0;
+            } else if self.regulation_mode & REGSTATE_REGULATED == 0 {
+                self.ramp_up_count = self.ramp_up_count.wrapping_add(1);
+                if self.ramp_up_count > 100 {
+                    self.ramp_up_count = 0;
+                    self.target_speed = self.target_speed.wrapping_add(dir);
+                }
+            }
+        }
+        let done = if forward {
+            self.current_count.wrapping_sub(self.ramp_count_start)
+                >= self.count_to_run.wrapping_sub(self.ramp_count_start)
+        } else {
+            self.current_count.wrapping_add(self.ramp_count_start)
+                <= self.count_to_run.wrapping_add(self.ramp_count_start)
+        };
+        if done {
+            self.target_speed = self.set_speed;
+            self.run_state = RUN_STATE_IDLE;
+        }
+        if (forward && self.target_speed > self.set_speed)
+            || (!forward && self.target_speed < self.set_speed)
+        {
+            self.target_speed = self.set_speed;
+        }
+        self.follow_target();
+    }
+
+    /// `dOutputRampDownFunction`, unsynchronised: one step down every `ramp_down_increment`
+    /// counts, never below MIN_MOVEMENT_POWER; stops at the limit.
+    fn ramp_down(&mut self) {
+        let forward = self.target_speed > 0;
+        if self.ramp_down_increment == 0 {
+            let left = self.count_to_run.wrapping_sub(self.current_count);
+            let mut steps = i32::from(self.target_speed) - i32::from(self.set_speed);
+            if forward && self.target_speed > MIN_MOVEMENT_POWER && self.set_speed == 0 {
+                steps -= i32::from(MIN_MOVEMENT_POWER);
+            }
+            if !forward && self.target_speed < -MIN_MOVEMENT_POWER && self.set_speed == 0 {
+                steps += i32::from(MIN_MOVEMENT_POWER);
+            }
+            let inc = if steps == 0 { 0 } else { left / steps };
+            self.ramp_down_increment = if forward { inc as i16 } else { (-inc) as i16 };
+            self.ramp_count_old = self.current_count;
+        }
+        let inc = i32::from(self.ramp_down_increment);
+        let next = self.ramp_count_old.wrapping_add(inc);
+        let dir: i8 = if forward { 1 } else { -1 };
+        let progressed = if forward {
+            self.current_count > next
+        } else {
+            self.current_count < next
+        };
+        if progressed {
+            self.target_speed = self.target_speed.wrapping_sub(dir);
+            if forward && self.target_speed < MIN_MOVEMENT_POWER {
+                self.target_speed = MIN_MOVEMENT_POWER;
+            }
+            if !forward && self.target_speed > -MIN_MOVEMENT_POWER {
+                self.target_speed = -MIN_MOVEMENT_POWER;
+            }
+            self.ramp_count_old = self.current_count;
+            self.ramp_down_count = 0;
+        } else if self.regulation_mode & REGSTATE_REGULATED == 0 {
+            let inc = if forward { inc } else { -inc };
+            self.ramp_down_count = self.ramp_down_count.wrapping_add(1);
+            if self.ramp_down_count > (30 * inc) as u16 {
+                self.ramp_down_count = (20 * inc) as u16;
+                self.target_speed = self.target_speed.wrapping_add(dir);
+            }
+        }
+        let reached = if self.target_speed > 0 {
+            self.current_count >= self.count_to_run
+        } else {
+            self.current_count <= self.count_to_run
+        };
+        if reached {
+            self.reached_tacho_limit();
+        }
+        self.follow_target();
+    }
+
+    /// `dOutputMotorReachedTachoLimit`, unsynchronised.
+    fn reached_tacho_limit(&mut self) {
+        if self.set_speed == 0 {
+            self.target_speed = 0;
+            self.actual_speed = 0;
+        }
+        self.run_state = RUN_STATE_IDLE;
+        self.regulation_mode = 0;
+    }
+
+    /// `dOutputTachoLimitControl`, unsynchronised: idle once the counts to run are reached
+    /// (the motor then coasts, see [`Motor::idle_control`]); running forever, the counts to run
+    /// follow the count.
+    fn tacho_limit_control(&mut self) {
+        if !self.run_forever {
+            let reached = (self.set_speed > 0 && self.current_count >= self.count_to_run)
+                || (self.set_speed < 0 && self.current_count <= self.count_to_run);
+            if reached {
+                self.run_state = RUN_STATE_IDLE;
+                self.regulation_mode = 0;
+            }
+        } else {
+            if self.current_count > MAX_COUNT_TO_RUN {
+                self.current_count = 0;
+            }
+            if self.target_speed != 0 {
+                self.count_to_run = self.current_count;
+            }
+        }
+        self.follow_target();
+    }
+
+    /// `dOutputMotorIdleControl`: the motor coasts, and ActualSpeed, TargetSpeed and SetSpeed
+    /// each move one step towards 0 per millisecond.
+    fn idle_control(&mut self) {
+        let toward_zero = |v: i8| v - v.signum();
+        self.actual_speed = toward_zero(self.actual_speed);
+        self.target_speed = toward_zero(self.target_speed);
+        self.set_speed = toward_zero(self.set_speed);
+    }
+
+    /// `dOutputCalculateMotorPosition`: the speed PID on the counts of the last period, in the
+    /// firmware's 16-bit arithmetic.
+    fn regulate(&mut self) {
+        let [p, i, d] = self.pid.map(|g| i32::from(g / REG_CONST_DIV));
+        let new_speed_count =
+            (i32::from(self.target_speed) * MAX_CAPTURE_COUNT / INPUT_SCALE_FACTOR) as i16;
+        let mut error = (i32::from(self.old_position_error).wrapping_sub(self.delta_count) as i16)
+            .wrapping_add(new_speed_count);
+        let bound = if self.pid[0] != 0 {
+            (32_000 / i32::from(self.pid[0])) as i16
+        } else {
+            32_000
+        };
+        error = error.clamp(-bound, bound);
+        let clamp_reg = |v: i16| v.clamp(-100, 100);
+        let p_value = clamp_reg((i32::from(error) * p) as i16);
+        let d_value = ((i32::from(error) - i32::from(self.old_position_error)) * d) as i16;
+        self.old_position_error = error;
+        let acc = (i32::from(self.acc_error) * 3 + i32::from(error)) as i16;
+        self.acc_error = acc / 4;
+        self.acc_error = self.acc_error.clamp(-800, 800);
+        let i_value = clamp_reg((i32::from(self.acc_error) * i) as i16);
+        let mut total = ((i32::from(p_value) + i32::from(i_value) + i32::from(d_value)) / 2) as i16;
+        if total > 100 {
+            total = 100;
+            self.overloaded = true;
+        }
+        if total < -100 {
+            total = -100;
+            self.overloaded = true;
+        }
+        self.actual_speed = total as i8;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fields(flags: u8, mode: u8, power: i8, run_state: u8, reg: u8) -> PortFields {
+        PortFields {
+            flags,
+            mode,
+            power,
+            run_state,
+            regulation_mode: reg,
+            pid: [96, 32, 32],
+            ..PortFields::default()
+        }
+    }
+
+    #[test]
+    fn an_idle_motor_loses_one_unit_of_speed_per_ms() {
+        // d_output.c dOutputMotorIdleControl.
+        let mut m = Motor::default();
+        m.take(&fields(0x03, MOTORON, 40, RUN_STATE_RUNNING, 0));
+        m.ctrl(0);
+        assert_eq!(m.actual_speed, 40);
+        m.take(&fields(0x01, 0, 0, RUN_STATE_IDLE, 0));
+        for _ in 0..10 {
+            m.ctrl(0);
+        }
+        assert_eq!(m.actual_speed, 30);
+    }
+}
