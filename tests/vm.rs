@@ -815,3 +815,38 @@ fn output_module_regulates_ramps_and_decays_as_d_output_c() {
     // 120 frames after Float the decay has reached 0 and stays there.
     assert_eq!(v[4], 0);
 }
+
+/// sync.nxc on stalled motors: OnFwdSync(OUT_AB, 50, 0), then at 350 ms OnFwdSync(OUT_AB, 50,
+/// 50). The pair is regulated at A's regulations (U + 100, U + 201, ..., U the frame the flags
+/// were taken, 1 or 2).
+#[test]
+fn synchronised_motors_follow_d_output_c() {
+    use nxtbal::vm::io::{out_field, Io};
+    let program = Arc::new(Program::load(&fixture("sync")).unwrap());
+    let mut world = HeadlessSettings::default();
+    world.motor.no_load_speed_deg_s = 0.0;
+    let mut vm = Vm::new(program, HeadlessIo::new(world), VmSettings::default());
+    let speeds =
+        |vm: &Vm<HeadlessIo>| [0, 1].map(|p| vm.io.output(p, out_field::ACTUAL_SPEED) as u8 as i8);
+    vm.run_ms(60);
+    // RegulationMode is REGSTATE_SYNCHRONE, not IDLE: dOutputTachoLimitControl leaves
+    // ActualSpeed to the synchronisation, which has not run yet.
+    assert_eq!(speeds(&vm), [0, 0]);
+    vm.run_ms(100); // t = 160
+                    // dOutputSyncMotorPosition, turn 0: SyncTachoDif = 0 − 0 + 0, no correction: each motor
+                    // at its target speed.
+    assert_eq!(speeds(&vm), [50, 50]);
+    vm.run_ms(180); // t = 340
+    assert_eq!(speeds(&vm), [50, 50]);
+    vm.run_ms(120); // t = 460, after the regulation at U + 403
+                    // Turn 50, block counts 0: TempTurnParameter = 50; SyncTurnParameter = 50 × 100 / 100 × 2
+                    // = 100 (SyncData was reset by dOutputEnableRegulation); SyncTachoDif = 100; P = 100 × 3,
+                    // I = 100 × 1, D = (100 − 0) × 1; correction (300 + 100 + 100) / 4 = 125. A: 50 − 125 =
+                    // −75, turning with target 50: within ±50, so −50. B: 50 + 125 → 100 → 50.
+    assert_eq!(speeds(&vm), [-50, 50]);
+    assert_eq!(vm.io.applied_power(0), Some(-50), "the correction drives A");
+    vm.run_ms(100); // t = 560, after U + 504
+                    // SyncTurnParameter 200, SyncTachoDif 200: correction (600 + 300 + 100) / 4 = 250: the
+                    // same limits, −50 and 50.
+    assert_eq!(speeds(&vm), [-50, 50]);
+}

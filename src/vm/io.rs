@@ -466,6 +466,8 @@ pub struct Modules<W: World> {
     pub screen: [String; 8],
     /// The display module's screen, pixel by pixel.
     pub display: Screen,
+    /// The output module's synchronisation of two motors.
+    pub sync: output::Sync,
     /// The last texts drawn (x, y, text), oldest first.
     pub texts: VecDeque<(i16, i16, String)>,
     /// The last tones played, oldest first.
@@ -493,6 +495,7 @@ impl<W: World> Modules<W> {
             program_handles: Vec::new(),
             screen: Default::default(),
             display: Screen::default(),
+            sync: output::Sync::default(),
             texts: VecDeque::new(),
             tones: VecDeque::new(),
             sound_files: VecDeque::new(),
@@ -529,11 +532,13 @@ impl<W: World> Modules<W> {
                 i.invalid = false;
             }
         }
-        for o in &mut self.outputs {
+        let mut engaged = [false; OUTPUT_PORTS];
+        let mut sync_due = [false; OUTPUT_PORTS];
+        for (p, o) in self.outputs.iter_mut().enumerate() {
             let flags = o.update_flags;
             let mut was_engaged = o.motor.engaged();
             if flags != 0 {
-                o.motor.take(&o.port_fields());
+                o.motor.take(&o.port_fields(), &mut self.sync);
                 // A ramp can start and end within one frame: the run state still goes back.
                 was_engaged |= o.motor.engaged();
                 o.taken
@@ -558,9 +563,17 @@ impl<W: World> Modules<W> {
                 o.taken.run_state = RUN_IDLE;
             }
             let count = o.published_deg.floor() as i32;
-            o.motor.ctrl(count.wrapping_sub(o.read_count));
+            sync_due[p] = o.motor.ctrl(count.wrapping_sub(o.read_count));
             o.read_count = count;
-            o.pending = Some(o.firmware_drive(was_engaged));
+            engaged[p] = was_engaged;
+        }
+        let mut motors = self.outputs.map(|o| o.motor);
+        for (p, _) in sync_due.iter().enumerate().filter(|(_, due)| **due) {
+            output::synchronise(&mut motors, &mut self.sync, p);
+        }
+        for (p, o) in self.outputs.iter_mut().enumerate() {
+            o.motor = motors[p];
+            o.pending = Some(o.firmware_drive(engaged[p]));
         }
         if tick_ms.is_multiple_of(2) {
             for o in &mut self.outputs {

@@ -10,10 +10,17 @@
 //! regulation runs when its counter, counted up every millisecond, exceeds `REGULATION_TIME` =
 //! 100: every 101 ms.
 //!
-//! What this does not do: the synchronisation of two motors (REGSTATE_SYNCHRONE,
-//! `dOutputSyncMotorPosition` and the sync tacho-limit control) is not modelled: a motor with
-//! only the sync bit runs as unregulated. `TACHOCountReset` (the counts not yet read in this
-//! millisecond) is not modelled either: counts are read every millisecond.
+//! Two motors with REGSTATE_SYNCHRONE are synchronised (`dOutputMotorSyncStatus`,
+//! `dOutputSyncMotorPosition`): at each regulation of the first of the pair, a PID on the
+//! difference of their block counts, plus the turn ratio's share, corrects both speeds.
+//!
+//! What this does not do: a synchronised pair's tacho limit and ramp-down
+//! (`dOutputSyncTachoLimitControl`, `dOutputRampDownSynch`, the pair's stop in
+//! `dOutputMotorReachedTachoLimit`, `dOutputResetSyncMotors`) are not modelled: each motor of
+//! the pair stops at its own limit. `TACHOCountReset` (the counts not yet read in this
+//! millisecond) is not modelled either: counts are read every millisecond. The pair's
+//! regulation runs after every motor's millisecond pass, where the firmware runs it within
+//! the first motor's.
 
 use super::io::{MOTORON, UPDATE_MODE, UPDATE_SPEED, UPDATE_TACHO_LIMIT};
 
@@ -46,9 +53,11 @@ const MAX_COUNT_TO_RUN: i32 = 10_000_000;
 
 /// Output mode bit REGULATED (`c_output.iom`).
 const REGULATED: u8 = 0x04;
-/// Update flags UPDATE_RESET_COUNT and UPDATE_PID_VALUES (`c_output.iom`).
+/// Update flags UPDATE_RESET_COUNT, UPDATE_PID_VALUES, UPDATE_RESET_BLOCK_COUNT
+/// (`c_output.iom`).
 const UPDATE_RESET_COUNT: u8 = 0x08;
 const UPDATE_PID_VALUES: u8 = 0x10;
+const UPDATE_RESET_BLOCK_COUNT: u8 = 0x20;
 
 /// One motor's `MOTORDATA` (`d_output.c`), the fields the modelled paths use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -95,6 +104,21 @@ pub struct Motor {
     pub ramp_count_old: i32,
     /// MotorRampTachoCountStart.
     pub ramp_count_start: i32,
+    /// MotorBlockTachoCount.
+    pub block_count: i32,
+}
+
+/// `SYNCMOTORDATA`: the synchronisation's state, one for the brick.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Sync {
+    /// SyncTachoDif.
+    pub tacho_dif: i32,
+    /// SyncTurnParameter.
+    pub turn: i32,
+    /// SyncOldError.
+    pub old_error: i16,
+    /// SyncAccError.
+    pub acc_error: i16,
 }
 
 impl Default for Motor {
@@ -122,6 +146,7 @@ impl Default for Motor {
             count_to_run: 0,
             ramp_count_old: 0,
             ramp_count_start: 0,
+            block_count: 0,
         }
     }
 }
@@ -151,15 +176,18 @@ impl Motor {
     /// Whether the firmware, not the program's power, decides what the H-bridge gets: speed
     /// regulation, or a ramp.
     pub fn engaged(&self) -> bool {
-        self.regulation_mode & REGSTATE_REGULATED != 0
+        self.regulation_mode & (REGSTATE_REGULATED | REGSTATE_SYNCHRONE) != 0
             || matches!(self.run_state, RUN_STATE_RAMPUP | RUN_STATE_RAMPDOWN)
     }
 
     /// `cOutputCtrl`'s pass over one port's update flags, in the firmware's order.
-    pub fn take(&mut self, f: &PortFields) {
+    pub fn take(&mut self, f: &PortFields, sync: &mut Sync) {
         let flags = f.flags;
         if flags & UPDATE_RESET_COUNT != 0 {
             self.reset_tacho_limit();
+        }
+        if flags & UPDATE_RESET_BLOCK_COUNT != 0 {
+            self.block_count = 0;
         }
         if flags & UPDATE_SPEED != 0 && f.mode & MOTORON != 0 {
             self.set_speed(f.run_state, f.power, f.turn);
@@ -170,7 +198,7 @@ impl Motor {
         if flags & UPDATE_MODE != 0 {
             if f.mode & MOTORON != 0 {
                 if f.mode & REGULATED != 0 {
-                    self.enable_regulation(f.regulation_mode);
+                    self.enable_regulation(f.regulation_mode, sync);
                 } else {
                     self.regulation_mode = 0;
                 }
@@ -182,12 +210,11 @@ impl Motor {
         if flags & UPDATE_PID_VALUES != 0 {
             self.pid = f.pid;
         }
-        // UPDATE_RESET_BLOCK_COUNT and UPDATE_RESET_ROTATION_COUNT reset counts the IO map
-        // keeps (`Modules`); nothing of the regulation depends on them.
+        // UPDATE_RESET_ROTATION_COUNT resets a count the IO map keeps (`Modules`).
     }
 
-    /// `dOutputEnableRegulation`, the unsynchronised part.
-    fn enable_regulation(&mut self, mode: u8) {
+    /// `dOutputEnableRegulation`.
+    fn enable_regulation(&mut self, mode: u8, sync: &mut Sync) {
         self.regulation_mode = mode;
         if mode & REGSTATE_REGULATED != 0
             && self.set_speed == 0
@@ -195,6 +222,11 @@ impl Motor {
         {
             self.acc_error = 0;
             self.old_position_error = 0;
+        }
+        // The firmware's condition (ActualSpeed 0, or TurnParameter non-zero, or zero) holds
+        // whenever the motor is not ramping down.
+        if mode & REGSTATE_SYNCHRONE != 0 && self.run_state != RUN_STATE_RAMPDOWN {
+            *sync = Sync::default();
         }
     }
 
@@ -296,8 +328,10 @@ impl Motor {
     }
 
     /// `dOutputCtrl` for this motor, with the counts the encoder gave since the last
-    /// millisecond.
-    pub fn ctrl(&mut self, new_counts: i32) {
+    /// millisecond. True when a synchronisation is due (`dOutputRegulateMotor` without
+    /// REGSTATE_REGULATED but with REGSTATE_SYNCHRONE): see [`synchronise`].
+    pub fn ctrl(&mut self, new_counts: i32) -> bool {
+        self.block_count = self.block_count.wrapping_add(new_counts);
         self.delta_count = self.delta_count.wrapping_add(new_counts);
         self.current_count = self.current_count.wrapping_add(new_counts);
         self.regulation_time = self.regulation_time.wrapping_add(1);
@@ -321,19 +355,23 @@ impl Motor {
             self.delta_count = 0;
             self.run_state = RUN_STATE_RUNNING;
         }
+        let mut sync_due = false;
         if self.regulation_time > REGULATION_TIME {
             self.regulation_time = 0;
             if self.regulation_mode & REGSTATE_REGULATED != 0 {
                 self.regulate();
+            } else {
+                sync_due = self.regulation_mode & REGSTATE_SYNCHRONE != 0;
             }
             self.delta_count = 0;
         }
+        sync_due
     }
 
     /// The firmware sets ActualSpeed from TargetSpeed where no regulation runs
-    /// (`RegulationMode == REGSTATE_IDLE`; the sync bit alone counts as none here).
+    /// (`RegulationMode == REGSTATE_IDLE`).
     fn follow_target(&mut self) {
-        if self.regulation_mode & REGSTATE_REGULATED == 0 {
+        if self.regulation_mode == 0 {
             self.actual_speed = self.target_speed;
         }
     }
@@ -522,6 +560,79 @@ impl Motor {
     }
 }
 
+/// `dOutputMotorSyncStatus`: the motor synchronised with motor `n` when `n` leads a pair (A
+/// with B, else with C; B with C unless A is synchronised too).
+pub fn sync_partner(motors: &[Motor; 3], n: usize) -> Option<usize> {
+    let synced = |m: usize| motors[m].regulation_mode & REGSTATE_SYNCHRONE != 0;
+    match n {
+        0 if synced(1) => Some(1),
+        0 if synced(2) => Some(2),
+        1 if synced(2) && !synced(0) => Some(2),
+        _ => None,
+    }
+}
+
+/// Motor `n`'s synchronisation, when [`Motor::ctrl`] said it is due: `dOutputRegulateMotor`'s
+/// sync branch.
+pub fn synchronise(motors: &mut [Motor; 3], sync: &mut Sync, n: usize) {
+    if let Some(two) = sync_partner(motors, n) {
+        sync_motor_position(motors, sync, n, two);
+    }
+}
+
+/// `dOutputSyncMotorPosition`: the PID on the pair's block-count difference, with the turn
+/// ratio's share added each period, in the firmware's 16- and 32-bit arithmetic.
+fn sync_motor_position(motors: &mut [Motor; 3], sync: &mut Sync, one: usize, two: usize) {
+    let (m1, m2) = (motors[one], motors[two]);
+    sync.tacho_dif = m1.block_count.wrapping_sub(m2.block_count);
+    let share = |turn: i8, speed: i8| i32::from(turn) * i32::from(speed) / 100;
+    let temp_turn = if m1.turn == 0 {
+        0
+    } else if m1.block_count != 0 || m2.block_count != 0 {
+        match (m1.target_speed >= 0, m1.turn > 0) {
+            (true, true) => share(m2.turn, m2.target_speed),
+            (true, false) => share(m1.turn, m1.target_speed),
+            (false, true) => share(m1.turn, m1.target_speed.wrapping_neg()),
+            (false, false) => share(m2.turn, m2.target_speed.wrapping_neg()),
+        }
+    } else {
+        i32::from(m1.turn)
+    };
+    sync.turn = sync
+        .turn
+        .wrapping_add(temp_turn * MAX_CAPTURE_COUNT / INPUT_SCALE_FACTOR * 2);
+    sync.tacho_dif = sync.tacho_dif.wrapping_add(sync.turn).clamp(-500, 500);
+    let [p, i, d] = m1.pid.map(|g| i32::from(g / REG_CONST_DIV));
+    let dif = sync.tacho_dif as i16;
+    let p_value = (i32::from(dif) * p) as i16;
+    let d_value = ((i32::from(dif) - i32::from(sync.old_error)) * d) as i16;
+    sync.old_error = dif;
+    sync.acc_error = sync.acc_error.wrapping_add(dif).clamp(-900, 900);
+    let i_value = (i32::from(sync.acc_error) * i) as i16;
+    let correction = ((i32::from(p_value) + i32::from(i_value) + i32::from(d_value)) / 4) as i16;
+    // Each motor's new speed, within ±100 and, turning, within ± its own target speed.
+    let limit = |target: i8, speed: i16| -> i8 {
+        let mut s = speed.clamp(-100, 100);
+        let t = i16::from(target);
+        if m1.turn != 0 {
+            if target > 0 {
+                if s > t {
+                    s = t;
+                } else if s < -t {
+                    s = -t;
+                }
+            } else if s < t {
+                s = t;
+            } else if s > -t {
+                s = -t;
+            }
+        }
+        s as i8
+    };
+    motors[one].actual_speed = limit(m1.target_speed, i16::from(m1.target_speed) - correction);
+    motors[two].actual_speed = limit(m2.target_speed, i16::from(m2.target_speed) + correction);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -542,10 +653,11 @@ mod tests {
     fn an_idle_motor_loses_one_unit_of_speed_per_ms() {
         // d_output.c dOutputMotorIdleControl.
         let mut m = Motor::default();
-        m.take(&fields(0x03, MOTORON, 40, RUN_STATE_RUNNING, 0));
+        let mut sync = Sync::default();
+        m.take(&fields(0x03, MOTORON, 40, RUN_STATE_RUNNING, 0), &mut sync);
         m.ctrl(0);
         assert_eq!(m.actual_speed, 40);
-        m.take(&fields(0x01, 0, 0, RUN_STATE_IDLE, 0));
+        m.take(&fields(0x01, 0, 0, RUN_STATE_IDLE, 0), &mut sync);
         for _ in 0..10 {
             m.ctrl(0);
         }
