@@ -635,6 +635,13 @@ fn display_calls_draw_what_the_firmware_draws() {
     // 0x7F is the font's last item (95 < 96 items); 0x80 is past it and moves nothing.
     assert_eq!(column(&vm, 3, 0), font_glyph(0x7F));
     assert_eq!(column(&vm, 3, 6), font_glyph(b'G'));
+    // The text view (`screen`, a character per 6 pixels) places the same characters by the
+    // same rules.
+    assert_eq!(vm.io.screen[0], "A B");
+    assert_eq!(vm.io.screen[1], format!("{:14}X", ""));
+    assert_eq!(vm.io.screen[2], " D   E");
+    assert_eq!(vm.io.screen[3], "\u{7f}G");
+    assert_eq!(vm.io.screen[4..], ["", "", "", ""]);
 
     // Phase 2: points and lines (cCmdDrawLine, cCmdSetPixel, cDisplaySetPixel).
     vm.run_ms(100);

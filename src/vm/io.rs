@@ -15,7 +15,7 @@
 //! 1–3 ms to act and an analog reading is up to 2 ms old, whether a program or a direct command
 //! set or reads it.
 
-use super::display::Screen;
+use super::display::{Screen, GLYPH_WIDTH, HEIGHT, TEXT_LINES, WIDTH};
 use super::fs::{self, Flash, Status};
 use super::output::{self, Motor, PortFields};
 use super::rxe::TypeCode;
@@ -1120,21 +1120,36 @@ pub struct EndOfRun {
 }
 
 /// Draws `text` at pixel (x, y) on a screen of 8 text lines of 16 characters: lines are 8
-/// pixels high, line 0 at y = 56 (LCD_LINE1), characters 6 pixels wide; what falls outside is
-/// clipped.
+/// pixels high, line 0 at y = 56 (LCD_LINE1), characters 6 pixels wide, in the column x / 6.
+/// Where the text goes follows `cCmdDrawString` (`c_cmd_drawing.inc`, as [`Screen::text`]
+/// draws the pixels): x and y are cut to bytes, the line is that of row 63 − y, the text ends
+/// where a character would reach x >= 100, and a character the font lacks (below ' ', above
+/// 0x7F) takes no column but counts its width against that edge.
 pub fn place_text(screen: &mut [String; 8], x: i16, y: i16, text: &str) {
-    if (0..64).contains(&y) && (0..100).contains(&x) {
-        let line = 7 - (y as usize / 8);
-        let col = x as usize / 6;
-        let row = &mut screen[line];
-        let mut chars: Vec<char> = format!("{row:<16}").chars().collect();
-        for (i, c) in text.chars().enumerate() {
-            if col + i < 16 {
-                chars[col + i] = c;
-            }
-        }
-        *row = chars.into_iter().collect::<String>().trim_end().to_string();
+    let (x, y) = (x as u8, y as u8);
+    let row = (HEIGHT as u32 - 1).wrapping_sub(u32::from(y));
+    let line = ((row & 0xF8) / 8) as usize;
+    if line >= TEXT_LINES {
+        return;
     }
+    let col = usize::from(x) / GLYPH_WIDTH;
+    let row = &mut screen[line];
+    let mut chars: Vec<char> = format!("{row:<16}").chars().collect();
+    let mut edge = usize::from(x);
+    let mut at = col;
+    for c in text.chars() {
+        edge += GLYPH_WIDTH;
+        if edge >= WIDTH {
+            break;
+        }
+        if (' '..='\u{7f}').contains(&c) {
+            if at < chars.len() {
+                chars[at] = c;
+            }
+            at += 1;
+        }
+    }
+    *row = chars.into_iter().collect::<String>().trim_end().to_string();
 }
 
 #[cfg(test)]
