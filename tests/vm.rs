@@ -857,3 +857,28 @@ fn synchronised_motors_follow_d_output_c() {
                     // same limits, −50 and 50.
     assert_eq!(speeds(&vm), [-50, 50]);
 }
+
+/// rampdown.nxc on a stalled motor: OnFwd(OUT_A, 50), then at 100 ms RAMPDOWN to 0 over a
+/// 100-count limit, taken in frame U (101 to 103).
+#[test]
+fn a_stalled_ramp_down_gets_the_firmwares_help() {
+    use nxtbal::vm::io::{out_field, Io};
+    let program = Arc::new(Program::load(&fixture("rampdown")).unwrap());
+    let mut world = HeadlessSettings::default();
+    world.motor.no_load_speed_deg_s = 0.0;
+    let mut vm = Vm::new(program, HeadlessIo::new(world), VmSettings::default());
+    let speed = |vm: &Vm<HeadlessIo>| vm.io.output(0, out_field::ACTUAL_SPEED);
+    vm.run_ms(130);
+    // dOutputSetSpeed RAMPDOWN: SetSpeed 0; dOutputSetTachoLimit adds 100 to the counts to run
+    // (the target speed 50 is positive). dOutputRampDownFunction: increment (100 − 0) / (50 −
+    // 0 − MIN_MOVEMENT_POWER) = 2 counts per step down; unregulated, ActualSpeed = the target.
+    assert_eq!(speed(&vm), 50);
+    assert_eq!(vm.io.output(0, out_field::RUN_STATE), 0x40, "RAMPDOWN");
+    // No count comes, so MotorRampDownCount passes 30 × 2 at U + 60: it restarts at 20 × 2 and
+    // the target goes up by one; again 21 frames later.
+    vm.run_ms(41); // t = 171: U + 68..70
+    assert_eq!(speed(&vm), 51);
+    vm.run_ms(21); // t = 192: U + 89..91
+    assert_eq!(speed(&vm), 52);
+    assert_eq!(vm.io.applied_power(0), Some(52), "the ramp's PWM drives A");
+}
