@@ -591,12 +591,22 @@ impl<W: World> Modules<W> {
     /// motors off (coasting), counts zeroed, sensors unconfigured.
     pub fn reset_io(&mut self) {
         let now = self.now_s;
+        // cCmdResetDevices: every field to 0 with the flags for mode, speed, limit and the
+        // counts; the output module's state (a motor's decaying ActualSpeed, its PID values)
+        // carries on through them.
+        let reset = PortFields {
+            flags: 0x6F,
+            ..PortFields::default()
+        };
         for (p, o) in self.outputs.iter_mut().enumerate() {
             let angle = self.world.shaft_deg(p);
+            let mut motor = o.motor;
+            motor.take(&reset, &mut self.sync);
             *o = Output {
                 applied: o.applied,
                 published_deg: o.published_deg,
                 read_count: o.read_count,
+                motor,
                 tacho_zero_deg: angle,
                 block_zero_deg: angle,
                 rotation_zero_deg: angle,
