@@ -15,9 +15,11 @@
 //! 1–3 ms to act and an analog reading is up to 2 ms old, whether a program or a direct command
 //! set or reads it.
 
+use super::display::{Screen, GLYPH_WIDTH, HEIGHT, TEXT_LINES, WIDTH};
 use super::fs::{self, Flash, Status};
 use super::input::InputPort;
 pub use super::input::{normalize, scale};
+use super::output::{self, Motor, PortFields};
 use super::rxe::TypeCode;
 use crate::model::motor::{Drive, MotorParams, MotorState};
 use crate::nxt::protocol::BrickStatus;
@@ -71,6 +73,7 @@ pub mod out_field {
     pub const TACHO_COUNT: usize = 4;
     pub const TACHO_LIMIT: usize = 5;
     pub const RUN_STATE: usize = 6;
+    pub const OVERLOAD: usize = 9;
     pub const BLOCK_TACHO_COUNT: usize = 13;
     pub const ROTATION_COUNT: usize = 14;
 }
@@ -190,6 +193,8 @@ pub trait Io {
     fn draw_text(&mut self, x: i16, y: i16, text: &str, clear: bool);
     /// The screen was cleared (DrawPoint/others with the clear option).
     fn clear_screen(&mut self);
+    /// The display module's screen, for the drawing calls.
+    fn display(&mut self) -> &mut Screen;
     /// Creates a data file of `size` bytes for writing: the handle.
     fn file_open_write(&mut self, name: &str, size: u32) -> Result<u8, Status>;
     /// Opens a file for reading: handle and length.
@@ -263,6 +268,10 @@ pub struct Output {
     pub update_flags: u8,
     /// What the output module took from the fields.
     pub taken: TakenOutput,
+    /// The firmware's regulation state of the motor (`d_output.c` MOTORDATA).
+    pub motor: Motor,
+    /// The encoder count the output module read last (whole degrees since power-on).
+    pub read_count: i32,
     /// The fields the output module stores without acting on them (PID values, options...).
     pub other: [u32; 18],
     /// What the output module computed last frame, waiting for the next PWM send.
@@ -280,6 +289,46 @@ pub struct Output {
 }
 
 impl Output {
+    /// The fields the output module reads when update flags are set.
+    fn port_fields(&self) -> PortFields {
+        PortFields {
+            flags: self.update_flags,
+            mode: self.mode,
+            power: self.power,
+            run_state: self.run_state,
+            turn: self.turn_ratio,
+            regulation_mode: self.regulation_mode,
+            tacho_limit: self.tacho_limit,
+            pid: [10, 11, 12].map(|f| self.other[f] as u8),
+        }
+    }
+
+    /// What the output module sends the H-bridge this frame. When the program asks for
+    /// speed regulation or a ramp, the firmware's PWM (ActualSpeed, `d_output.c`); otherwise
+    /// the power the program set, as [`TakenOutput`] took it. (An idle motor's PWM tail, which
+    /// the firmware sends in coast mode while ActualSpeed decays, is not sent: the motor
+    /// models have no coast-mode PWM, and the motor coasts at once.)
+    fn firmware_drive(&mut self, was_engaged: bool) -> Drive {
+        let engaged = self.motor.engaged();
+        if engaged || was_engaged {
+            // cOutputUpdateIomap: the run state the firmware is in (RAMPUP, RUNNING, IDLE...).
+            self.run_state = self.motor.run_state;
+            self.taken.run_state = self.motor.run_state;
+        }
+        if !engaged {
+            return self.taken.drive();
+        }
+        if self.motor.run_state == output::RUN_STATE_IDLE {
+            if self.taken.brake {
+                Drive::Brake
+            } else {
+                Drive::Coast
+            }
+        } else {
+            Drive::Power(f64::from(self.motor.actual_speed.clamp(-100, 100)))
+        }
+    }
+
     /// What the H-bridge does.
     pub fn drive(&self) -> Drive {
         self.applied.unwrap_or(Drive::Coast)
@@ -384,6 +433,10 @@ pub struct Modules<W: World> {
     pub program_handles: Vec<u8>,
     /// The screen as 8 text lines of 16 characters (line 0 at the top, y = 56).
     pub screen: [String; 8],
+    /// The display module's screen, pixel by pixel.
+    pub display: Screen,
+    /// The output module's synchronisation of two motors.
+    pub sync: output::Sync,
     /// The last texts drawn (x, y, text), oldest first.
     pub texts: VecDeque<(i16, i16, String)>,
     /// The last tones played, oldest first.
@@ -410,6 +463,8 @@ impl<W: World> Modules<W> {
             flash,
             program_handles: Vec::new(),
             screen: Default::default(),
+            display: Screen::default(),
+            sync: output::Sync::default(),
             texts: VecDeque::new(),
             tones: VecDeque::new(),
             sound_files: VecDeque::new(),
@@ -444,9 +499,15 @@ impl<W: World> Modules<W> {
         for (i, ad) in self.inputs.iter_mut().zip(self.adc) {
             i.frame(ad);
         }
-        for o in &mut self.outputs {
+        let mut engaged = [false; OUTPUT_PORTS];
+        let mut sync_due = [false; OUTPUT_PORTS];
+        for (p, o) in self.outputs.iter_mut().enumerate() {
             let flags = o.update_flags;
+            let mut was_engaged = o.motor.engaged();
             if flags != 0 {
+                o.motor.take(&o.port_fields(), &mut self.sync);
+                // A ramp can start and end within one frame: the run state still goes back.
+                was_engaged |= o.motor.engaged();
                 o.taken
                     .update(flags, o.mode, o.run_state, o.power, o.tacho_limit);
                 if flags & 0x08 != 0 {
@@ -468,7 +529,18 @@ impl<W: World> Modules<W> {
                 o.run_state = RUN_IDLE;
                 o.taken.run_state = RUN_IDLE;
             }
-            o.pending = Some(o.taken.drive());
+            let count = o.published_deg.floor() as i32;
+            sync_due[p] = o.motor.ctrl(count.wrapping_sub(o.read_count));
+            o.read_count = count;
+            engaged[p] = was_engaged;
+        }
+        let mut motors = self.outputs.map(|o| o.motor);
+        for (p, _) in sync_due.iter().enumerate().filter(|(_, due)| **due) {
+            output::synchronise(&mut motors, &mut self.sync, p);
+        }
+        for (p, o) in self.outputs.iter_mut().enumerate() {
+            o.motor = motors[p];
+            o.pending = Some(o.firmware_drive(engaged[p]));
         }
         if tick_ms.is_multiple_of(2) {
             for o in &mut self.outputs {
@@ -485,11 +557,22 @@ impl<W: World> Modules<W> {
     /// Resets the outputs and inputs as the firmware does when a program starts or stops:
     /// motors off (coasting), counts zeroed, sensors unconfigured.
     pub fn reset_io(&mut self) {
+        // cCmdResetDevices: every field to 0 with the flags for mode, speed, limit and the
+        // counts; the output module's state (a motor's decaying ActualSpeed, its PID values)
+        // carries on through them.
+        let reset = PortFields {
+            flags: 0x6F,
+            ..PortFields::default()
+        };
         for (p, o) in self.outputs.iter_mut().enumerate() {
             let angle = self.world.shaft_deg(p);
+            let mut motor = o.motor;
+            motor.take(&reset, &mut self.sync);
             *o = Output {
                 applied: o.applied,
                 published_deg: o.published_deg,
+                read_count: o.read_count,
+                motor,
                 tacho_zero_deg: angle,
                 block_zero_deg: angle,
                 rotation_zero_deg: angle,
@@ -500,6 +583,7 @@ impl<W: World> Modules<W> {
             i.reset_by_program();
         }
         self.lowspeed = Default::default();
+        self.display.release();
     }
 
     /// Closes the files the program left open (a data file keeps what was written).
@@ -699,7 +783,10 @@ impl<W: World> Io for Modules<W> {
             out_field::MODE => u32::from(o.mode),
             out_field::POWER => o.power as u8 as u32,
             // Unregulated, the firmware reports the speed byte it runs at, unclamped.
-            out_field::ACTUAL_SPEED => o.taken.actual_speed(matches!(o.drive(), Drive::Power(_))),
+            // cOutputUpdateIomap: MotorActualSpeed, the stored byte (unclamped; decaying by one
+            // per ms once idle, d_output.c dOutputMotorIdleControl).
+            out_field::ACTUAL_SPEED => o.motor.actual_speed as u8 as u32,
+            out_field::OVERLOAD => u32::from(o.motor.overloaded),
             out_field::TACHO_COUNT => o.count(o.tacho_zero_deg) as u32,
             out_field::TACHO_LIMIT => o.tacho_limit,
             out_field::RUN_STATE => u32::from(o.run_state),
@@ -781,6 +868,10 @@ impl<W: World> Io for Modules<W> {
 
     fn clear_screen(&mut self) {
         self.screen = Default::default();
+    }
+
+    fn display(&mut self) -> &mut Screen {
+        &mut self.display
     }
 
     fn file_open_write(&mut self, name: &str, size: u32) -> Result<u8, Status> {
@@ -949,6 +1040,7 @@ impl Modules<HeadlessWorld> {
     pub fn end_of_run(&self) -> EndOfRun {
         EndOfRun {
             screen: self.screen.clone(),
+            display: self.display.clone(),
             texts: self.texts.iter().cloned().collect(),
             tones: self.tones.iter().copied().collect(),
             sound_files: self.sound_files.iter().cloned().collect(),
@@ -981,6 +1073,8 @@ pub struct FlashFile {
 pub struct EndOfRun {
     /// The screen as 8 text lines of 16 characters (line 0 at the top, y = 56).
     pub screen: [String; 8],
+    /// The screen as the program left it, pixel by pixel.
+    pub display: Screen,
     /// Every text drawn, in order: (x, y, text).
     pub texts: Vec<(i16, i16, String)>,
     /// Tones played.
@@ -992,21 +1086,36 @@ pub struct EndOfRun {
 }
 
 /// Draws `text` at pixel (x, y) on a screen of 8 text lines of 16 characters: lines are 8
-/// pixels high, line 0 at y = 56 (LCD_LINE1), characters 6 pixels wide; what falls outside is
-/// clipped.
+/// pixels high, line 0 at y = 56 (LCD_LINE1), characters 6 pixels wide, in the column x / 6.
+/// Where the text goes follows `cCmdDrawString` (`c_cmd_drawing.inc`, as [`Screen::text`]
+/// draws the pixels): x and y are cut to bytes, the line is that of row 63 − y, the text ends
+/// where a character would reach x >= 100, and a character the font lacks (below ' ', above
+/// 0x7F) takes no column but counts its width against that edge.
 pub fn place_text(screen: &mut [String; 8], x: i16, y: i16, text: &str) {
-    if (0..64).contains(&y) && (0..100).contains(&x) {
-        let line = 7 - (y as usize / 8);
-        let col = x as usize / 6;
-        let row = &mut screen[line];
-        let mut chars: Vec<char> = format!("{row:<16}").chars().collect();
-        for (i, c) in text.chars().enumerate() {
-            if col + i < 16 {
-                chars[col + i] = c;
-            }
-        }
-        *row = chars.into_iter().collect::<String>().trim_end().to_string();
+    let (x, y) = (x as u8, y as u8);
+    let row = (HEIGHT as u32 - 1).wrapping_sub(u32::from(y));
+    let line = ((row & 0xF8) / 8) as usize;
+    if line >= TEXT_LINES {
+        return;
     }
+    let col = usize::from(x) / GLYPH_WIDTH;
+    let row = &mut screen[line];
+    let mut chars: Vec<char> = format!("{row:<16}").chars().collect();
+    let mut edge = usize::from(x);
+    let mut at = col;
+    for c in text.chars() {
+        edge += GLYPH_WIDTH;
+        if edge >= WIDTH {
+            break;
+        }
+        if (' '..='\u{7f}').contains(&c) {
+            if at < chars.len() {
+                chars[at] = c;
+            }
+            at += 1;
+        }
+    }
+    *row = chars.into_iter().collect::<String>().trim_end().to_string();
 }
 
 #[cfg(test)]
@@ -1061,7 +1170,9 @@ mod tests {
             io.frame(t);
         }
         assert_eq!(io.applied_power(0), None);
-        assert_eq!(io.output(0, out_field::ACTUAL_SPEED), 0);
+        // d_output.c dOutputMotorIdleControl: idle from frame 12, ActualSpeed loses one per
+        // frame, 50 - 4 after frames 12..16.
+        assert_eq!(io.output(0, out_field::ACTUAL_SPEED), 46);
     }
 
     #[test]

@@ -24,11 +24,13 @@
 //! codes); the virtual brick uses it, not the reverse.
 
 pub mod dataspace;
+pub mod display;
 pub mod fs;
 pub mod input;
 mod interp;
 pub mod io;
 pub mod opcodes;
+pub mod output;
 pub mod rxe;
 mod syscall;
 pub mod timing;
