@@ -5,6 +5,8 @@
 //! - `robust_tune`: a test-sized `tune --robust` (200 evaluations × 8 scenarios, 4 held-out
 //!   scenarios, 5 s margin runs), swarm, held-out check and margins included.
 //!
+//! - `lanes`: the same scenario for 8 particles at once in the lanes kernel
+//!   (`control::robust::lanes`, what the swarm runs), bit for bit the scalar driver's outcomes.
 //! - `seed_kernel`: the seed's laned kernel on one sweep of 156 particles (the unit: one
 //!   particle advanced one 0.1 ms Euler step), in the same run for comparison with the
 //!   NXTway-GS driver's ns per 1 ms physics step (`scenario`: criterion's elements/s are
@@ -15,6 +17,7 @@
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use nxtbal::config::Config;
 use nxtbal::control::cost::{evaluate_batch, Cost};
+use nxtbal::control::robust::lanes::{run_lanes, LANES};
 use nxtbal::control::robust::RobotConfig;
 use nxtbal::control::robust::{
     draw_scenarios, run_scenario, tune_with, CostSetup, RobotMethod, RobotTuneInputs, Scenario,
@@ -51,6 +54,18 @@ fn benches(c: &mut Criterion) {
     };
     g.bench_function("servo_4s_no_timing_error", |b| {
         b.iter(|| run_scenario(&setup, &plain, black_box(&lqr), 4.0))
+    });
+    g.finish();
+
+    // The same scenario for a batch of particles in the lanes kernel: criterion's elements are
+    // physics steps here too (one lane advanced 1 ms), for ns per physics step beside the scalar
+    // driver's.
+    let batch: [[f64; 5]; LANES] =
+        std::array::from_fn(|i| lqr.map(|g| g * (0.9 + 0.025 * i as f64)));
+    let mut g = c.benchmark_group("lanes");
+    g.throughput(Throughput::Elements(steps * LANES as u64));
+    g.bench_function("servo_4s_8_particles", |b| {
+        b.iter(|| run_lanes(&setup, &scenario, black_box(&batch), 4.0))
     });
     g.finish();
 

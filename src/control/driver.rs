@@ -151,6 +151,36 @@ impl TimingError {
     fn random(&self) -> bool {
         self.jitter_ms > 0.0 || self.overrun_probability > 0.0
     }
+
+    /// The stream of the jitter and overrun draws (none when nothing is drawn).
+    pub(crate) fn stream(&self) -> Option<rand_xoshiro::Xoshiro256PlusPlus> {
+        self.random()
+            .then(|| rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(self.seed))
+    }
+
+    /// One loop's output delay, physics steps: `base_ticks` plus the loop's jitter and overrun,
+    /// drawn from `stream`; and how many whole steps late an overrun starts the next loop.
+    pub(crate) fn loop_delay(
+        &self,
+        base_ticks: f64,
+        stream: Option<&mut rand_xoshiro::Xoshiro256PlusPlus>,
+    ) -> (f64, u64) {
+        let mut delay = base_ticks;
+        let mut late = 0;
+        if let Some(rng) = stream {
+            delay += ms_to_ticks(self.jitter_ms) * unit_draw(rng);
+            if unit_draw(rng) < self.overrun_probability {
+                delay += ms_to_ticks(self.overrun_ms);
+                late = ms_to_ticks(self.overrun_ms).round() as u64;
+            }
+        }
+        (delay, late)
+    }
+}
+
+/// A time, ms (negative: none), in physics steps (possibly fractional).
+pub(crate) fn ms_to_ticks(ms: f64) -> f64 {
+    ms.max(0.0) / 1000.0 / PHYSICS_DT_S
 }
 
 /// One run's settings besides the program.
@@ -503,11 +533,8 @@ pub fn drive_timed(
     // Outputs on their way to the motors: (when, in physics steps, possibly fractional; drive),
     // in the order the loops computed them.
     let mut pending: std::collections::VecDeque<(f64, f64)> = std::collections::VecDeque::new();
-    let ms_to_ticks = |ms: f64| ms.max(0.0) / 1000.0 / PHYSICS_DT_S;
     let extra_ticks = ms_to_ticks(timing_error.extra_delay_ms);
-    let mut timing_rng = timing_error
-        .random()
-        .then(|| rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(timing_error.seed));
+    let mut timing_rng = timing_error.stream();
     let mut next_loop = 0u64;
     let mut last_at = 0.0f64;
     let mut stats = PowerStats::default();
@@ -578,14 +605,9 @@ pub fn drive_timed(
                 output: out,
                 voltage_v: body.voltage_of(drive),
             });
-            let mut delay = overhead_ticks as f64 + extra_ticks;
-            if let Some(rng) = timing_rng.as_mut() {
-                delay += ms_to_ticks(timing_error.jitter_ms) * unit_draw(rng);
-                if unit_draw(rng) < timing_error.overrun_probability {
-                    delay += ms_to_ticks(timing_error.overrun_ms);
-                    next_loop += ms_to_ticks(timing_error.overrun_ms).round() as u64;
-                }
-            }
+            let (delay, late) =
+                timing_error.loop_delay(overhead_ticks as f64 + extra_ticks, timing_rng.as_mut());
+            next_loop += late;
             // The outputs keep their order: one computed later never overtakes another.
             let at = (tick as f64 + delay).max(last_at);
             last_at = at;

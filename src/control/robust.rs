@@ -77,6 +77,7 @@ use rand_xoshiro::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
+pub mod lanes;
 mod settings;
 pub use settings::{Aggregate, RobustSettings, Spread};
 
@@ -297,14 +298,13 @@ pub fn physics_steps_so_far() -> u64 {
     PHYSICS_STEPS.load(std::sync::atomic::Ordering::Relaxed)
 }
 
-/// Runs `gains = [k_f(4), k_i]` (the servo template) on one scenario for `duration_s`, in the
-/// deployed loop.
-pub fn run_scenario(
+/// What [`run_scenario`] hands the driver for `scenario` over `duration_s`: the disturbances and
+/// the run's settings (the lanes kernel, [`lanes`], starts from the same).
+pub(crate) fn drive_inputs(
     setup: &CostSetup,
     scenario: &Scenario,
-    gains: &[f64; 5],
     duration_s: f64,
-) -> ScenarioOutcome {
+) -> (Disturbances, DriveSetup) {
     let d = &setup.deployed;
     let mut gyro = d.gyro;
     gyro.drift_counts_per_min += scenario.gyro_drift_counts_per_min;
@@ -323,37 +323,41 @@ pub fn run_scenario(
         duration_s,
         fall_angle_deg: setup.fallen_pitch_rad.to_degrees(),
     };
-    let (q, r) = (setup.q, setup.r);
-    let dt = d.timing.period_ticks() as f64 * crate::control::driver::PHYSICS_DT_S;
-    let (mut quad, mut z) = (0.0, 0.0);
-    let late_from_s = 0.75 * duration_s;
-    let mut late_peak = 0.0f64;
-    let mut late_power = 0i32;
-    let out = drive_timed(
-        &Plant::Nxtway(scenario.params),
-        &ProgramGains::Servo(*gains),
-        &d.program,
-        &disturbances,
-        disturbances.push.as_slice(),
-        &drive_setup,
-        &scenario.timing,
-        &mut |l| {
-            if l.t_s >= late_from_s {
-                late_peak = late_peak.max(l.state[1].abs());
-                late_power = late_power.max(l.output.power.abs());
-            }
-            let x = &l.state;
-            let v = l.voltage_v;
-            let state_cost =
-                q[0] * x[0] * x[0] + q[1] * x[1] * x[1] + q[2] * x[2] * x[2] + q[3] * x[3] * x[3];
-            quad += (state_cost + q[4] * z * z + 2.0 * r * v * v) * dt;
-            z += x[0] * dt;
-        },
-    );
+    (disturbances, drive_setup)
+}
+
+/// The quadratic cost's share of one loop, `(x'Qx + q_i z² + 2 r v²) dt`, for the true state
+/// `x`, the integral `z` of theta and the motor voltage `v`.
+#[inline(always)]
+pub(crate) fn loop_cost(q: &[f64; 5], r: f64, x: &[f64; 4], z: f64, v: f64, dt: f64) -> f64 {
+    let state_cost =
+        q[0] * x[0] * x[0] + q[1] * x[1] * x[1] + q[2] * x[2] * x[2] + q[3] * x[3] * x[3];
+    (state_cost + q[4] * z * z + 2.0 * r * v * v) * dt
+}
+
+/// What a run's loops added up, besides the driver's own outcome.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct LoopTally {
+    /// `∫ (x'Qx + u'Ru) dt` over the loops.
+    pub quad: f64,
+    /// The largest |pitch| at the loops of the last quarter, rad.
+    pub late_peak_rad: f64,
+    /// The largest |power| in the last quarter, %.
+    pub late_power: i32,
+}
+
+/// The scenario outcome of a driven run (`out`) and its loops' tally, over `duration_s`.
+pub(crate) fn scenario_outcome(
+    setup: &CostSetup,
+    duration_s: f64,
+    out: &crate::control::driver::DriveOutcome,
+    tally: &LoopTally,
+) -> ScenarioOutcome {
+    let dt = setup.deployed.timing.period_ticks() as f64 * crate::control::driver::PHYSICS_DT_S;
+    let quad = tally.quad;
     let saturated_s = out.power.saturated as f64 * dt;
     let reversals_per_s = out.power.reversals_per_s(out.ran_s);
     let physics_steps = (out.ran_s / crate::control::driver::PHYSICS_DT_S).round() as u64;
-    PHYSICS_STEPS.fetch_add(physics_steps, std::sync::atomic::Ordering::Relaxed);
     let big = setup.fall_penalty;
     let cost = match out.fell_at_s {
         Some(t) => big * (2.0 - (t / duration_s.max(dt)).clamp(0.0, 1.0)),
@@ -376,10 +380,52 @@ pub fn run_scenario(
         estimate_drift_deg: out.estimate_error_deg - out.first_estimate_error_deg,
         reversals_per_s,
         peak_power_pct: f64::from(out.power.max_power),
-        late_peak_pitch_deg: late_peak.to_degrees(),
-        late_peak_power_pct: f64::from(late_power),
+        late_peak_pitch_deg: tally.late_peak_rad.to_degrees(),
+        late_peak_power_pct: f64::from(tally.late_power),
         physics_steps,
     }
+}
+
+/// Counts `steps` physics steps in [`physics_steps_so_far`].
+pub(crate) fn count_physics_steps(steps: u64) {
+    PHYSICS_STEPS.fetch_add(steps, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// Runs `gains = [k_f(4), k_i]` (the servo template) on one scenario for `duration_s`, in the
+/// deployed loop.
+pub fn run_scenario(
+    setup: &CostSetup,
+    scenario: &Scenario,
+    gains: &[f64; 5],
+    duration_s: f64,
+) -> ScenarioOutcome {
+    let d = &setup.deployed;
+    let (disturbances, drive_setup) = drive_inputs(setup, scenario, duration_s);
+    let (q, r) = (setup.q, setup.r);
+    let dt = d.timing.period_ticks() as f64 * crate::control::driver::PHYSICS_DT_S;
+    let mut z = 0.0;
+    let late_from_s = 0.75 * duration_s;
+    let mut tally = LoopTally::default();
+    let out = drive_timed(
+        &Plant::Nxtway(scenario.params),
+        &ProgramGains::Servo(*gains),
+        &d.program,
+        &disturbances,
+        disturbances.push.as_slice(),
+        &drive_setup,
+        &scenario.timing,
+        &mut |l| {
+            if l.t_s >= late_from_s {
+                tally.late_peak_rad = tally.late_peak_rad.max(l.state[1].abs());
+                tally.late_power = tally.late_power.max(l.output.power.abs());
+            }
+            tally.quad += loop_cost(&q, r, &l.state, z, l.voltage_v, dt);
+            z += l.state[0] * dt;
+        },
+    );
+    let outcome = scenario_outcome(setup, duration_s, &out, &tally);
+    count_physics_steps(outcome.physics_steps);
+    outcome
 }
 
 /// The cost of `gains` on one scenario over the setup's run length.
@@ -461,13 +507,29 @@ impl Problem for RobustProblem {
             out.iter_mut().for_each(|o| *o = f64::INFINITY);
             return;
         }
-        let mut all = vec![0.0; out.len() * n];
-        all.par_iter_mut().enumerate().for_each(|(i, c)| {
-            let p = &xs[(i / n) * 5..(i / n) * 5 + 5];
-            let g = [p[0], p[1], p[2], p[3], p[4]];
-            let s = &self.scenarios[i % n];
-            *c = run_scenario(&self.setup, s, &g, self.setup.duration_s).cost;
-        });
+        // Each task is one scenario for a batch of particles, in the lanes of [`lanes::LANES`].
+        let gains: Vec<[f64; 5]> = xs
+            .chunks_exact(5)
+            .map(|p| [p[0], p[1], p[2], p[3], p[4]])
+            .collect();
+        let m = gains.len();
+        let batches = m.div_ceil(lanes::LANES);
+        let runs: Vec<Vec<ScenarioOutcome>> = (0..n * batches)
+            .into_par_iter()
+            .map(|k| {
+                let (s, b) = (k / batches, k % batches);
+                let batch = &gains[b * lanes::LANES..((b + 1) * lanes::LANES).min(m)];
+                let duration_s = self.setup.duration_s;
+                lanes::outcomes(&self.setup, &self.scenarios[s], batch, duration_s)
+            })
+            .collect();
+        let mut all = vec![0.0; m * n];
+        for (k, batch) in runs.iter().enumerate() {
+            let (s, b) = (k / batches, k % batches);
+            for (j, run) in batch.iter().enumerate() {
+                all[(b * lanes::LANES + j) * n + s] = run.cost;
+            }
+        }
         for (o, chunk) in out.iter_mut().zip(all.chunks(n)) {
             *o = aggregate(self.aggregate, self.quantile, chunk);
         }

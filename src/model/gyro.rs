@@ -17,6 +17,12 @@ pub struct GyroParams {
     pub counts_per_deg_s: f64,
 }
 
+/// The ADC's whole counts of a signal: rounded, within 0..=1023 (a NaN reads 0).
+#[inline(always)]
+pub fn raw_counts(signal_counts: f64) -> u16 {
+    signal_counts.round().clamp(0.0, 1023.0) as u16
+}
+
 /// A gyro with its own seeded noise stream.
 #[derive(Debug, Clone)]
 pub struct Gyro {
@@ -50,9 +56,20 @@ impl Gyro {
 
     /// One raw reading at time `t_s` for a true rate of `rate_deg_s`.
     pub fn read_raw(&mut self, t_s: f64, rate_deg_s: f64) -> u16 {
-        let noise = self.params.noise_std_counts * self.gaussian();
-        let v = self.offset_at(t_s) + self.params.counts_per_deg_s * rate_deg_s + noise;
-        v.round().clamp(0.0, 1023.0) as u16
+        let noise = self.next_noise();
+        raw_counts(self.signal(self.offset_at(t_s), rate_deg_s, noise))
+    }
+
+    /// The next reading's noise, counts (one draw of the stream, as [`Gyro::read_raw`] takes).
+    pub fn next_noise(&mut self) -> f64 {
+        self.params.noise_std_counts * self.gaussian()
+    }
+
+    /// The signal before the ADC rounds it, counts: `offset + sensitivity · rate + noise`, with
+    /// the offset at the reading's time ([`Gyro::offset_at`]).
+    #[inline(always)]
+    pub fn signal(&self, offset_counts: f64, rate_deg_s: f64, noise_counts: f64) -> f64 {
+        offset_counts + self.params.counts_per_deg_s * rate_deg_s + noise_counts
     }
 
     /// A standard normal draw (Box–Muller).

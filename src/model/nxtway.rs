@@ -385,6 +385,9 @@ pub fn small_angle_sin_cos(x: f64) -> (f64, f64) {
     (s, c)
 }
 
+/// `L` states `[theta, psi, theta_dot, psi_dot]` side by side, one array of lanes per variable.
+pub type StateLanes<const L: usize> = [[f64; L]; 4];
+
 /// The nonlinear pitch/wheel model with its constants computed once: the same equations as
 /// [`derivatives`] (no yaw, the same voltage on both motors), cheaper per call. The closed-loop
 /// driver and the tuners integrate this one.
@@ -459,6 +462,63 @@ impl FastModel {
     /// One classical RK4 step over `h` s with `v_sum` held.
     pub fn rk4(&self, x: &[f64; 4], v_sum: f64, h: f64) -> [f64; 4] {
         rk4(|y| self.derivatives(y, v_sum), x, h)
+    }
+
+    /// [`FastModel::rk4`] on `L` states side by side (one array per state variable), each lane
+    /// with its own `v_sum` and step `h`: the same operations in the same order lane by lane,
+    /// the library's sine and cosine included, so a lane's result is the scalar one's bit for
+    /// bit (no multiply-add is contracted in either).
+    #[inline(always)]
+    pub fn rk4_lanes<const L: usize>(
+        &self,
+        x: &StateLanes<L>,
+        v_sum: &[f64; L],
+        h: &[f64; L],
+    ) -> StateLanes<L> {
+        let f = |y: &StateLanes<L>| -> StateLanes<L> {
+            // The library's calls first, lane by lane; the arithmetic after them vectorises.
+            let (mut sin, mut cos) = ([0.0; L], [0.0; L]);
+            for i in 0..L {
+                (sin[i], cos[i]) = y[1][i].sin_cos();
+            }
+            let mut d = [[0.0; L]; 4];
+            for i in 0..L {
+                let (th_d, psi_d, v_sum) = (y[2][i], y[3][i], v_sum[i]);
+                let (s, co) = (sin[i], cos[i]);
+                let f_th = self.alpha * v_sum - 2.0 * (self.beta + self.fw) * th_d
+                    + 2.0 * self.beta * psi_d;
+                let f_psi = -self.alpha * v_sum + 2.0 * self.beta * th_d - 2.0 * self.beta * psi_d;
+                let e12 = self.mlr * co - 2.0 * self.n2jm;
+                let rhs1 = f_th + self.mlr * psi_d * psi_d * s;
+                let rhs2 = f_psi + self.mgl * s;
+                let det = self.e11 * self.e22 - e12 * e12;
+                d[0][i] = th_d;
+                d[1][i] = psi_d;
+                d[2][i] = (self.e22 * rhs1 - e12 * rhs2) / det;
+                d[3][i] = (self.e11 * rhs2 - e12 * rhs1) / det;
+            }
+            d
+        };
+        let add = |a: &StateLanes<L>, k: &StateLanes<L>, scale: f64| -> StateLanes<L> {
+            let mut out = *a;
+            for j in 0..4 {
+                for i in 0..L {
+                    out[j][i] += h[i] / scale * k[j][i];
+                }
+            }
+            out
+        };
+        let k1 = f(x);
+        let k2 = f(&add(x, &k1, 2.0));
+        let k3 = f(&add(x, &k2, 2.0));
+        let k4 = f(&add(x, &k3, 1.0));
+        let mut out = *x;
+        for j in 0..4 {
+            for i in 0..L {
+                out[j][i] += h[i] / 6.0 * (k1[j][i] + 2.0 * k2[j][i] + 2.0 * k3[j][i] + k4[j][i]);
+            }
+        }
+        out
     }
 
     /// The mass matrix `M(psi)` of the generalized coordinates `[theta, psi]`:

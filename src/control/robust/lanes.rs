@@ -1,0 +1,408 @@
+//! The robust tuner's hot path in SIMD lanes: `L` particles' gains run one scenario in lock step,
+//! struct-of-arrays (`[f64; L]` per state variable), with the same arithmetic as
+//! [`super::run_scenario`] (the servo template through [`crate::control::driver::drive_timed`]).
+//!
+//! Why one scenario per batch: everything the driver does that does not depend on the gains is
+//! then the same in every lane and done once — the gyro's calibration and noise draws, the loop
+//! times, the jitter and overrun draws, the output queue's times, the push, the filtered battery.
+//! What depends on the gains (the state, the estimator, the law, the power, the tallies) is per
+//! lane; the branches the driver takes per run (saturation, whole-percent power, the program's
+//! stop, which outputs a lane has queued, a fall) are per-lane masks and selects. Nothing
+//! allocates in the step loop (the output queue is a fixed ring, [`QUEUE`] long).
+//!
+//! The pitch's sine and cosine are the library's, called lane by lane (the rest vectorises), so
+//! every lane is the scalar driver's run bit for bit, whatever the batch width, the lane a run
+//! sits in or its neighbours. A faster series for them was tried and dropped: the sensors'
+//! quantisation (whole gyro counts, whole encoder degrees, whole-percent power) leaves a
+//! difference of an ulp in the true state uncorrected, so it grows at the upright robot's
+//! open-loop rate (about 12/s) until, after 2 s or so, it changes one reading; from there the run
+//! is another run (its cost about 1e-5 off). No tie guard can catch that: by then the difference
+//! is as large as the distance to the boundary it crosses. See `docs/performance.md`.
+
+use super::{
+    drive_inputs, loop_cost, run_scenario, scenario_outcome, CostSetup, LoopTally, Scenario,
+    ScenarioOutcome,
+};
+use crate::control::deployed::{
+    whole_power, ProgramSettings, SERVO_BATTERY_FILTER, SERVO_THETA_DOT_FILTER, SERVO_VMAX_FLOOR_V,
+};
+use crate::control::driver::{
+    calibrate, ms_to_ticks, DriveOutcome, Plant, PowerStats, RobotBody, Tallies, PHYSICS_DT_S,
+};
+use crate::control::program::TemplateKind;
+use crate::model::gyro::{raw_counts, Gyro};
+use crate::model::nxtway::{FastModel, StateLanes};
+use crate::model::nxtway::{PWM_OFFSET_V, PWM_SCALE_V_PER_MV};
+
+/// The batch width: 8 lanes of f64 (two AVX2 registers, one AVX-512 register per variable).
+pub const LANES: usize = 8;
+
+/// Outputs a lane can have on their way to the motors at once; a scenario whose delays could
+/// queue more runs on the scalar driver.
+pub const QUEUE: usize = 16;
+
+/// One output on its way: when (physics steps), which lanes queued it, the drives.
+#[derive(Clone, Copy)]
+struct Queued<const L: usize> {
+    at: f64,
+    owners: u64,
+    drive: [f64; L],
+}
+
+/// Whether `scenario`'s outputs fit the queue (the longest delay over the loop period).
+fn fits_queue(setup: &CostSetup, scenario: &Scenario) -> bool {
+    let timing = &setup.deployed.timing;
+    let t = &scenario.timing;
+    let longest_ms = timing.overhead_ms.max(0.0)
+        + t.extra_delay_ms.max(0.0)
+        + t.jitter_ms.max(0.0)
+        + t.overrun_ms.max(0.0);
+    let period_ms = timing.period_ticks() as f64 * PHYSICS_DT_S * 1000.0;
+    (longest_ms / period_ms).ceil() + 2.0 < QUEUE as f64
+}
+
+/// Runs the servo template with each of `gains` on `scenario` for `duration_s`, as
+/// [`super::run_scenario`] does, all lanes in lock step; `None` when the scenario's delays do
+/// not fit the queue (run it on the scalar driver). Counts no physics steps (the caller counts
+/// the outcomes it keeps).
+pub fn run_lanes<const L: usize>(
+    setup: &CostSetup,
+    scenario: &Scenario,
+    gains: &[[f64; 5]; L],
+    duration_s: f64,
+) -> Option<[ScenarioOutcome; L]> {
+    const { assert!(L <= 64, "the owner masks are u64") };
+    if !fits_queue(setup, scenario) {
+        return None;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above); the kernel has no other requirement.
+        return unsafe { kernel_avx2(setup, scenario, gains, duration_s) };
+    }
+    drive_lanes(setup, scenario, gains, duration_s)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn kernel_avx2<const L: usize>(
+    setup: &CostSetup,
+    scenario: &Scenario,
+    gains: &[[f64; 5]; L],
+    duration_s: f64,
+) -> Option<[ScenarioOutcome; L]> {
+    drive_lanes(setup, scenario, gains, duration_s)
+}
+
+/// The lanes' driver: [`crate::control::driver::drive_timed`] for the servo template on the
+/// NXTway-GS robot, with [`super::run_scenario`]'s loop tally, step for step.
+#[inline(always)]
+fn drive_lanes<const L: usize>(
+    setup: &CostSetup,
+    scenario: &Scenario,
+    gains: &[[f64; 5]; L],
+    duration_s: f64,
+) -> Option<[ScenarioOutcome; L]> {
+    let (disturbances, drive_setup) = drive_inputs(setup, scenario, duration_s);
+    let settings: &ProgramSettings = &setup.deployed.program;
+    let params = scenario.params;
+    // What every lane shares: the calibration, the body's start, the loop's timing.
+    let mut gyro = Gyro::new(disturbances.gyro, disturbances.gyro_seed);
+    let calibration = calibrate(&mut gyro);
+    let t_start = calibration.ended_s;
+    gyro.shift_offset(disturbances.offset_shift_counts);
+    let tilt = disturbances.initial_pitch_deg.to_radians();
+    let plant = Plant::Nxtway(params);
+    let (body, battery_mv, mount) = RobotBody::new(&plant, tilt, settings);
+    let gyro_sign = body.gyro_sign(TemplateKind::Servo.seed_convention());
+    let encoder_zero = body.encoder_deg(mount);
+    let model = FastModel::new(&params);
+    let timing = &drive_setup.timing;
+    let period_ticks = timing.period_ticks();
+    let overhead_ticks = timing.overhead_ticks();
+    let dt_s = period_ticks as f64 * PHYSICS_DT_S;
+    let total_ticks = (drive_setup.duration_s.max(0.0) / PHYSICS_DT_S).round() as u64;
+    let push = disturbances
+        .push
+        .map(|p| ((p.at_s.max(0.0) / PHYSICS_DT_S).round(), p.pitch_rate_deg_s));
+    let fall_rad = drive_setup.fall_angle_deg.to_radians();
+    let timing_error = &scenario.timing;
+    let extra_ticks = ms_to_ticks(timing_error.extra_delay_ms);
+    let mut timing_rng = timing_error.stream();
+    let (q, r) = (setup.q, setup.r);
+    let late_from_s = 0.75 * duration_s;
+    let ema = settings.gyro_ema_weight;
+    let motor_sign = settings.motor_sign;
+
+    // Per lane.
+    let mut x: StateLanes<L> = [[0.0; L], [tilt; L], [0.0; L], [0.0; L]];
+    let mut voltage = [0.0; L];
+    let mut offset = [calibration.offset_counts; L];
+    let mut rate = [0.0; L];
+    let mut angle = [0.0; L];
+    let mut last_theta = [0.0; L];
+    let mut theta_dot = [0.0; L];
+    let mut int_theta = [0.0; L];
+    let mut z = [0.0; L];
+    let mut tally = [LoopTally::default(); L];
+    let mut stats = [PowerStats::default(); L];
+    let mut sum_sq = [0.0; L];
+    let mut steps = [0u64; L];
+    let mut fell_at: [Option<f64>; L] = [None; L];
+    let mut stopped_at: [Option<f64>; L] = [None; L];
+    let mut first_error = [0.0; L];
+    let mut error = [0.0; L];
+    let mut saturated_since = [u64::MAX; L];
+    let mut ran_ticks = [0u64; L];
+    let mut alive = u64::MAX >> (64 - L);
+    let mut running = alive;
+    // Shared.
+    let mut battery_filtered: Option<f64> = None;
+    let mut queue = [Queued {
+        at: 0.0,
+        owners: 0,
+        drive: [0.0; L],
+    }; QUEUE];
+    let (mut head, mut len) = (0usize, 0usize);
+    let mut next_loop = 0u64;
+    let mut last_at = 0.0f64;
+    let mut first_loop = true;
+    let mut pushed = false;
+    let mut tick = 0u64;
+    let apply = |voltage: &mut [f64; L], e: &Queued<L>, mask: u64| {
+        for (i, v) in voltage.iter_mut().enumerate() {
+            if mask >> i & 1 == 1 {
+                *v = e.drive[i];
+            }
+        }
+    };
+    while tick < total_ticks && alive != 0 {
+        while len > 0 && queue[head].at <= tick as f64 {
+            apply(&mut voltage, &queue[head], queue[head].owners);
+            head = (head + 1) % QUEUE;
+            len -= 1;
+        }
+        let looping = running & alive;
+        if looping != 0 && tick == next_loop {
+            next_loop += period_ticks;
+            let t = tick as f64 * PHYSICS_DT_S;
+            let offset_now = gyro.offset_at(t_start + t);
+            let noise = gyro.next_noise();
+            let vb = match battery_filtered {
+                Some(vb) => SERVO_BATTERY_FILTER * vb + (1.0 - SERVO_BATTERY_FILTER) * battery_mv,
+                None => battery_mv,
+            };
+            battery_filtered = Some(vb);
+            let vmax = (PWM_SCALE_V_PER_MV * vb - PWM_OFFSET_V).max(SERVO_VMAX_FLOOR_V);
+            let mut drive = [0.0; L];
+            let mut power = [0i32; L];
+            for i in 0..L {
+                let state = [x[0][i], x[1][i], x[2][i], x[3][i]];
+                let signal = gyro.signal(offset_now, gyro_sign * state[3].to_degrees(), noise);
+                let raw = f64::from(raw_counts(signal));
+                let encoder =
+                    (mount * (state[0] - state[1]).to_degrees()).floor() as i64 - encoder_zero;
+                // The servo law (`ServoController::step`).
+                offset[i] = ema * raw + (1.0 - ema) * offset[i];
+                rate[i] = raw - offset[i];
+                angle[i] += rate[i] * dt_s;
+                let wheel_rad = (motor_sign * encoder as f64).to_radians();
+                let psi = angle[i].to_radians();
+                let psi_dot = rate[i].to_radians();
+                let theta = wheel_rad + psi;
+                let last = if first_loop { wheel_rad } else { last_theta[i] };
+                if dt_s > 0.0 {
+                    let a = SERVO_THETA_DOT_FILTER;
+                    theta_dot[i] = a * theta_dot[i] + (1.0 - a) * (theta - last) / dt_s;
+                }
+                last_theta[i] = theta;
+                let g = &gains[i];
+                let u_v = -(g[0] * theta
+                    + g[1] * psi
+                    + g[2] * theta_dot[i]
+                    + g[3] * psi_dot
+                    + g[4] * int_theta[i]);
+                int_theta[i] += theta * dt_s;
+                power[i] = whole_power(motor_sign * 100.0 * u_v / vmax);
+                let est = angle[i] * gyro_sign;
+                let e = est - state[1].to_degrees();
+                if first_loop {
+                    first_error[i] = e;
+                }
+                if looping >> i & 1 == 1 {
+                    error[i] = e;
+                }
+                drive[i] = mount * params.pwm_to_voltage(f64::from(power[i]));
+            }
+            first_loop = false;
+            for i in 0..L {
+                if looping >> i & 1 == 0 {
+                    continue;
+                }
+                stats[i].add(power[i]);
+                if power[i].abs() >= 100 {
+                    if saturated_since[i] == u64::MAX {
+                        saturated_since[i] = tick;
+                    }
+                    let held_ms = (tick - saturated_since[i]) as f64 * PHYSICS_DT_S * 1000.0;
+                    if held_ms > f64::from(timing.fall_time_ms) {
+                        running &= !(1 << i);
+                        stopped_at[i] = Some(t);
+                    }
+                } else {
+                    saturated_since[i] = u64::MAX;
+                }
+                if running >> i & 1 == 0 {
+                    drive[i] = 0.0;
+                }
+                let state = [x[0][i], x[1][i], x[2][i], x[3][i]];
+                let tl = &mut tally[i];
+                if t >= late_from_s {
+                    tl.late_peak_rad = tl.late_peak_rad.max(state[1].abs());
+                    tl.late_power = tl.late_power.max(power[i].abs());
+                }
+                tl.quad += loop_cost(&q, r, &state, z[i], drive[i], dt_s);
+                z[i] += state[0] * dt_s;
+            }
+            let (delay, late) =
+                timing_error.loop_delay(overhead_ticks as f64 + extra_ticks, timing_rng.as_mut());
+            next_loop += late;
+            let at = (tick as f64 + delay).max(last_at);
+            last_at = at;
+            let e = Queued {
+                at,
+                owners: looping,
+                drive,
+            };
+            if at <= tick as f64 {
+                apply(&mut voltage, &e, looping);
+            } else if len < QUEUE {
+                queue[(head + len) % QUEUE] = e;
+                len += 1;
+            } else {
+                // Cannot happen for a scenario that fits the queue.
+                return None;
+            }
+        }
+        if let Some((at, rate_deg_s)) = push {
+            if !pushed && at <= tick as f64 {
+                pushed = true;
+                for i in 0..L {
+                    let (_, dq) = model.push(x[1][i], rate_deg_s.to_radians());
+                    x[2][i] += dq[0];
+                    x[3][i] += dq[1];
+                }
+            }
+        }
+        // Outputs due inside this step split it, lane by lane (a lane splits only at its own).
+        let mut done = [0.0; L];
+        while len > 0 {
+            let e = queue[head];
+            let frac = e.at - tick as f64;
+            if frac >= 1.0 {
+                break;
+            }
+            let mask = e.owners & alive;
+            if mask != 0 {
+                let mut h = [0.0; L];
+                let mut v_sum = [0.0; L];
+                for i in 0..L {
+                    h[i] = (frac - done[i]) * PHYSICS_DT_S;
+                    v_sum[i] = 2.0 * voltage[i];
+                }
+                let y = model.rk4_lanes(&x, &v_sum, &h);
+                for i in 0..L {
+                    if mask >> i & 1 == 1 {
+                        for j in 0..4 {
+                            x[j][i] = y[j][i];
+                        }
+                        voltage[i] = e.drive[i];
+                        done[i] = frac;
+                    }
+                }
+            }
+            head = (head + 1) % QUEUE;
+            len -= 1;
+        }
+        let mut h = [0.0; L];
+        let mut v_sum = [0.0; L];
+        for i in 0..L {
+            h[i] = if done[i] == 0.0 {
+                PHYSICS_DT_S
+            } else {
+                (1.0 - done[i]) * PHYSICS_DT_S
+            };
+            v_sum[i] = 2.0 * voltage[i];
+        }
+        let y = model.rk4_lanes(&x, &v_sum, &h);
+        tick += 1;
+        let t_end = tick as f64 * PHYSICS_DT_S;
+        for i in 0..L {
+            if alive >> i & 1 == 0 {
+                continue;
+            }
+            for j in 0..4 {
+                x[j][i] = y[j][i];
+            }
+            let psi = x[1][i];
+            sum_sq[i] += psi.to_degrees().powi(2);
+            steps[i] += 1;
+            ran_ticks[i] = tick;
+            if !psi.is_finite() || psi.abs() > fall_rad {
+                fell_at[i] = Some(t_end);
+                alive &= !(1 << i);
+            }
+        }
+    }
+    Some(std::array::from_fn(|i| {
+        let tallies = Tallies {
+            sum_sq_pitch_deg2: sum_sq[i],
+            steps: steps[i],
+            ..Tallies::default()
+        };
+        let out = DriveOutcome {
+            fell_at_s: fell_at[i],
+            program_stopped_at_s: stopped_at[i],
+            ran_s: ran_ticks[i] as f64 * PHYSICS_DT_S,
+            power: stats[i],
+            rms_pitch_deg: tallies.rms_pitch_deg(),
+            estimate_error_deg: error[i],
+            first_estimate_error_deg: first_error[i],
+            final_state: [x[0][i], x[1][i], x[2][i], x[3][i]],
+            period_ms: dt_s * 1000.0,
+            calibration_s: t_start,
+            calibration_attempts: calibration.attempts,
+        };
+        scenario_outcome(setup, duration_s, &out, &tally[i])
+    }))
+}
+
+/// The outcomes of `gains` on `scenario`, in the lanes of [`LANES`] (the last batch padded
+/// with copies of its last gains, whose outcomes are dropped), or on the scalar driver when the
+/// scenario's delays do not fit the queue. Counts the physics steps of the outcomes kept.
+pub fn outcomes(
+    setup: &CostSetup,
+    scenario: &Scenario,
+    gains: &[[f64; 5]],
+    duration_s: f64,
+) -> Vec<ScenarioOutcome> {
+    let mut all = Vec::with_capacity(gains.len());
+    for chunk in gains.chunks(LANES) {
+        let mut batch = [chunk[chunk.len() - 1]; LANES];
+        batch[..chunk.len()].copy_from_slice(chunk);
+        match run_lanes(setup, scenario, &batch, duration_s) {
+            Some(runs) => {
+                for run in &runs[..chunk.len()] {
+                    super::count_physics_steps(run.physics_steps);
+                    all.push(*run);
+                }
+            }
+            None => all.extend(
+                chunk
+                    .iter()
+                    .map(|g| run_scenario(setup, scenario, g, duration_s)),
+            ),
+        }
+    }
+    all
+}
