@@ -95,8 +95,10 @@ unsafe fn kernel_avx2<const L: usize>(
 }
 
 /// The lanes' driver: [`crate::control::driver::drive_timed`] for the servo template on the
-/// NXTway-GS robot, with [`super::run_scenario`]'s loop tally, step for step.
+/// NXTway-GS robot, with [`super::run_scenario`]'s loop tally, step for step. (Every loop over
+/// the lanes indexes them by number, as the arrays of the state are laid out.)
 #[inline(always)]
+#[allow(clippy::needless_range_loop)]
 fn drive_lanes<const L: usize>(
     setup: &CostSetup,
     scenario: &Scenario,
