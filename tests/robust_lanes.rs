@@ -6,7 +6,7 @@
 mod common;
 
 use common::load_robot;
-use nxtbal::control::robust::lanes::{outcomes, run_lanes, LANES};
+use nxtbal::control::robust::lanes::{outcomes, run_lanes, run_lanes_baseline, LANES};
 use nxtbal::control::robust::{
     draw_scenarios, held_out_scenarios, run_scenario, CostSetup, RobotConfig, Scenario,
 };
@@ -84,6 +84,11 @@ fn a_batch_s_outcomes_do_not_depend_on_its_width_or_neighbours() {
     reversed.reverse();
     let back = outcomes(&setup, &scenario, &reversed, 4.0);
     for (i, o) in back.iter().rev().enumerate() {
+        assert_eq!(format!("{o:?}"), format!("{:?}", together[i]));
+    }
+    // The baseline CPU's kernel (no AVX2) gives the same bits as the one dispatched here.
+    let baseline = run_lanes_baseline(&setup, &scenario, &batch, 4.0).unwrap();
+    for (i, o) in baseline.iter().enumerate() {
         assert_eq!(format!("{o:?}"), format!("{:?}", together[i]));
     }
     let one: [[f64; 5]; 1] = [batch[3]];

@@ -83,6 +83,20 @@ pub fn run_lanes<const L: usize>(
     drive_lanes(setup, scenario, gains, duration_s)
 }
 
+/// [`run_lanes`] without the run-time dispatch: the kernel compiled for the baseline CPU (what
+/// runs where AVX2 is missing), which gives the same bits.
+pub fn run_lanes_baseline<const L: usize>(
+    setup: &CostSetup,
+    scenario: &Scenario,
+    gains: &[[f64; 5]; L],
+    duration_s: f64,
+) -> Option<[ScenarioOutcome; L]> {
+    if !fits_queue(setup, scenario) {
+        return None;
+    }
+    drive_lanes(setup, scenario, gains, duration_s)
+}
+
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn kernel_avx2<const L: usize>(
