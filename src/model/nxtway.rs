@@ -444,6 +444,14 @@ impl FastModel {
     ) -> [f64; 4] {
         let [_, psi, th_d, psi_d] = *x;
         let (s, co) = sin_cos(psi);
+        let (th_dd, psi_dd) = self.accelerations(s, co, th_d, psi_d, v_sum);
+        [th_d, psi_d, th_dd, psi_dd]
+    }
+
+    /// `[theta'', psi'']` from the pitch's sine `s` and cosine `co`, the rates and `v_sum`: the
+    /// one place the equations are written, for the scalar and the laned derivatives alike.
+    #[inline(always)]
+    fn accelerations(&self, s: f64, co: f64, th_d: f64, psi_d: f64, v_sum: f64) -> (f64, f64) {
         let f_th =
             self.alpha * v_sum - 2.0 * (self.beta + self.fw) * th_d + 2.0 * self.beta * psi_d;
         let f_psi = -self.alpha * v_sum + 2.0 * self.beta * th_d - 2.0 * self.beta * psi_d;
@@ -451,17 +459,39 @@ impl FastModel {
         let rhs1 = f_th + self.mlr * psi_d * psi_d * s;
         let rhs2 = f_psi + self.mgl * s;
         let det = self.e11 * self.e22 - e12 * e12;
-        [
-            th_d,
-            psi_d,
+        (
             (self.e22 * rhs1 - e12 * rhs2) / det,
             (self.e11 * rhs2 - e12 * rhs1) / det,
-        ]
+        )
     }
 
     /// One classical RK4 step over `h` s with `v_sum` held.
     pub fn rk4(&self, x: &[f64; 4], v_sum: f64, h: f64) -> [f64; 4] {
         rk4(|y| self.derivatives(y, v_sum), x, h)
+    }
+
+    /// [`FastModel::derivatives`] on `L` states side by side, lane by lane the same operations.
+    #[inline(always)]
+    fn derivatives_lanes<const L: usize>(
+        &self,
+        y: &StateLanes<L>,
+        v_sum: &[f64; L],
+    ) -> StateLanes<L> {
+        // The library's calls first, lane by lane; the arithmetic after them vectorises.
+        let (mut sin, mut cos) = ([0.0; L], [0.0; L]);
+        for i in 0..L {
+            (sin[i], cos[i]) = y[1][i].sin_cos();
+        }
+        let mut d = [[0.0; L]; 4];
+        for i in 0..L {
+            let (th_d, psi_d) = (y[2][i], y[3][i]);
+            let (th_dd, psi_dd) = self.accelerations(sin[i], cos[i], th_d, psi_d, v_sum[i]);
+            d[0][i] = th_d;
+            d[1][i] = psi_d;
+            d[2][i] = th_dd;
+            d[3][i] = psi_dd;
+        }
+        d
     }
 
     /// [`FastModel::rk4`] on `L` states side by side (one array per state variable), each lane
@@ -475,30 +505,7 @@ impl FastModel {
         v_sum: &[f64; L],
         h: &[f64; L],
     ) -> StateLanes<L> {
-        let f = |y: &StateLanes<L>| -> StateLanes<L> {
-            // The library's calls first, lane by lane; the arithmetic after them vectorises.
-            let (mut sin, mut cos) = ([0.0; L], [0.0; L]);
-            for i in 0..L {
-                (sin[i], cos[i]) = y[1][i].sin_cos();
-            }
-            let mut d = [[0.0; L]; 4];
-            for i in 0..L {
-                let (th_d, psi_d, v_sum) = (y[2][i], y[3][i], v_sum[i]);
-                let (s, co) = (sin[i], cos[i]);
-                let f_th = self.alpha * v_sum - 2.0 * (self.beta + self.fw) * th_d
-                    + 2.0 * self.beta * psi_d;
-                let f_psi = -self.alpha * v_sum + 2.0 * self.beta * th_d - 2.0 * self.beta * psi_d;
-                let e12 = self.mlr * co - 2.0 * self.n2jm;
-                let rhs1 = f_th + self.mlr * psi_d * psi_d * s;
-                let rhs2 = f_psi + self.mgl * s;
-                let det = self.e11 * self.e22 - e12 * e12;
-                d[0][i] = th_d;
-                d[1][i] = psi_d;
-                d[2][i] = (self.e22 * rhs1 - e12 * rhs2) / det;
-                d[3][i] = (self.e11 * rhs2 - e12 * rhs1) / det;
-            }
-            d
-        };
+        let f = |y: &StateLanes<L>| self.derivatives_lanes(y, v_sum);
         let add = |a: &StateLanes<L>, k: &StateLanes<L>, scale: f64| -> StateLanes<L> {
             let mut out = *a;
             for j in 0..4 {

@@ -163,7 +163,6 @@ fn drive_lanes<const L: usize>(
     let mut tally = [LoopTally::default(); L];
     let mut stats = [PowerStats::default(); L];
     let mut sum_sq = [0.0; L];
-    let mut steps = [0u64; L];
     let mut fell_at: [Option<f64>; L] = [None; L];
     let mut stopped_at: [Option<f64>; L] = [None; L];
     let mut first_error = [0.0; L];
@@ -171,6 +170,7 @@ fn drive_lanes<const L: usize>(
     let mut saturated_since = [u64::MAX; L];
     let mut ran_ticks = [0u64; L];
     let mut alive = u64::MAX >> (64 - L);
+    let mut alive_lane = [true; L];
     let mut running = alive;
     // Shared.
     let mut battery_filtered: Option<f64> = None;
@@ -353,27 +353,35 @@ fn drive_lanes<const L: usize>(
         let y = model.rk4_lanes(&x, &v_sum, &h);
         tick += 1;
         let t_end = tick as f64 * PHYSICS_DT_S;
+        // Branch-free, so that it vectorises: a fallen lane keeps its state and tallies.
+        let mut fell = [false; L];
+        let mut any_fell = false;
         for i in 0..L {
-            if alive >> i & 1 == 0 {
-                continue;
-            }
+            let live = alive_lane[i];
             for j in 0..4 {
-                x[j][i] = y[j][i];
+                x[j][i] = if live { y[j][i] } else { x[j][i] };
             }
             let psi = x[1][i];
-            sum_sq[i] += psi.to_degrees().powi(2);
-            steps[i] += 1;
-            ran_ticks[i] = tick;
-            if !psi.is_finite() || psi.abs() > fall_rad {
-                fell_at[i] = Some(t_end);
-                alive &= !(1 << i);
+            let sq = psi.to_degrees().powi(2);
+            sum_sq[i] = if live { sum_sq[i] + sq } else { sum_sq[i] };
+            ran_ticks[i] = if live { tick } else { ran_ticks[i] };
+            fell[i] = live & (!psi.is_finite() | (psi.abs() > fall_rad));
+            any_fell |= fell[i];
+        }
+        if any_fell {
+            for i in 0..L {
+                if fell[i] {
+                    fell_at[i] = Some(t_end);
+                    alive_lane[i] = false;
+                    alive &= !(1 << i);
+                }
             }
         }
     }
     Some(std::array::from_fn(|i| {
         let tallies = Tallies {
             sum_sq_pitch_deg2: sum_sq[i],
-            steps: steps[i],
+            steps: ran_ticks[i],
             ..Tallies::default()
         };
         let out = DriveOutcome {
