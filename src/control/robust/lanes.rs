@@ -15,7 +15,7 @@
 //! sits in or its neighbours. A faster series for them was tried and dropped: the sensors'
 //! quantisation (whole gyro counts, whole encoder degrees, whole-percent power) leaves a
 //! difference of an ulp in the true state uncorrected, so it grows at the upright robot's
-//! open-loop rate (about 12/s) until, after 2 s or so, it changes one reading; from there the run
+//! open-loop rate (about 12/s) until, after about 3 s, it changes one reading; from there the run
 //! is another run (its cost about 1e-5 off). No tie guard can catch that: by then the difference
 //! is as large as the distance to the boundary it crosses. See `docs/performance.md`.
 
