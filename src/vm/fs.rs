@@ -391,6 +391,30 @@ impl Flash {
         Ok(())
     }
 
+    /// RENAMEFILE as `c_loader.c` cLoaderFileRq does it: the new name is looked up first (an
+    /// illegal one is ILLEGALFILENAME, an existing one FILEEXISTS), then the old one
+    /// (FILENOTFOUND), then `d_loader.c` dLoaderCheckFiles (FILEISBUSY while a handle is open
+    /// on it).
+    pub fn rename(&mut self, old: &str, new: &str) -> Result<(), Status> {
+        if !legal_name(new) {
+            return Err(ILLEGAL_NAME);
+        }
+        if self.find(new).is_some() {
+            return Err(FILE_EXISTS);
+        }
+        if !legal_name(old) {
+            return Err(ILLEGAL_NAME);
+        }
+        let file = self.find(old).ok_or(FILE_NOT_FOUND)?;
+        if self.is_open(file) {
+            return Err(FILE_BUSY);
+        }
+        if let Some(f) = self.files[file].as_mut() {
+            f.name = new.to_string();
+        }
+        Ok(())
+    }
+
     /// Erases every file and closes every handle (DELETE USER FLASH).
     pub fn erase_all(&mut self) {
         self.files.clear();
@@ -431,6 +455,21 @@ impl Flash {
             next: i + 1,
         })?;
         Ok(Found { handle, name, size })
+    }
+
+    /// The names FIND FIRST and FIND NEXT give for `pattern`, in order, without a handle (a
+    /// program's ListFiles); an illegal pattern finds none.
+    pub fn matching(&self, pattern: &str) -> Vec<String> {
+        let mut out = Vec::new();
+        if pattern.is_empty() || pattern.len() > MAX_NAME_LEN {
+            return out;
+        }
+        let mut from = 0;
+        while let Some((i, f)) = self.next_match(pattern, from) {
+            out.push(f.name.clone());
+            from = i + 1;
+        }
+        out
     }
 
     /// FIND NEXT. When there are no more files the handle stays open: the client must CLOSE it.

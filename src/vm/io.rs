@@ -16,7 +16,9 @@
 //! set or reads it.
 
 use super::fs::{self, Flash, Status};
+use super::iomap::Images;
 use super::rxe::TypeCode;
+use super::sound::Sound;
 use crate::model::motor::{Drive, MotorParams, MotorState};
 use crate::nxt::protocol::BrickStatus;
 use std::collections::{BTreeMap, VecDeque};
@@ -209,6 +211,16 @@ pub trait Io {
     fn ls_check_status(&mut self, port: usize) -> (i8, u8);
     /// CommLSRead: (result, the bytes read, at most `len`).
     fn ls_read(&mut self, port: usize, len: u8) -> (i8, Vec<u8>);
+    /// Renames a file (FileRename).
+    fn file_rename(&mut self, old: &str, new: &str) -> Status;
+    /// The names of the files matching a pattern (ListFiles).
+    fn list_files(&self, pattern: &str) -> Vec<String>;
+    /// The sound module (`c_sound.c`): its IO map, run each frame.
+    fn sound(&mut self) -> &mut Sound;
+    /// The bytes of the modules' IO maps that no other part holds (IOMapRead/IOMapWrite).
+    fn iomaps(&mut self) -> &mut Images;
+    /// The loader's FreeUserFlash, bytes.
+    fn free_user_flash(&self) -> u32;
 }
 
 /// The low-speed results of the firmware (`ERR_COMM_*`, `STAT_COMM_PENDING`).
@@ -423,6 +435,10 @@ pub struct Modules<W: World> {
     pub sound_files: VecDeque<SoundFile>,
     /// Button press counts (exit, right, left, enter).
     pub button_counts: [u8; 4],
+    /// The sound module.
+    pub sound: Sound,
+    /// The modules' IO map bytes that no other part holds.
+    pub iomaps: Images,
     kept: Kept,
 }
 
@@ -445,6 +461,8 @@ impl<W: World> Modules<W> {
             tones: VecDeque::new(),
             sound_files: VecDeque::new(),
             button_counts: [0; 4],
+            sound: Sound::new(),
+            iomaps: Images::new(),
             kept,
         }
     }
@@ -503,6 +521,8 @@ impl<W: World> Modules<W> {
             }
             o.pending = Some(o.taken.drive());
         }
+        let flash = &self.flash;
+        self.sound.ctrl(tick_ms, |name| flash.contents(name));
         if tick_ms.is_multiple_of(2) {
             for o in &mut self.outputs {
                 o.applied = o.pending;
@@ -553,6 +573,10 @@ impl<W: World> Modules<W> {
 
     /// Records a tone (by a program or PLAY TONE), keeping the last [`Kept::sounds`].
     pub fn tone(&mut self, frequency_hz: u16, duration_ms: u16) {
+        // c_cmd.c cCmdHandleRemoteCommands RC_PLAY_TONE: Freq, Duration, Mode TONE, UPDATE.
+        let volume = self.sound.map[super::sound::offset::VOLUME];
+        self.sound
+            .request_tone(frequency_hz, duration_ms, false, volume);
         let tick_ms = self.tick_now();
         keep(
             &mut self.tones,
@@ -865,6 +889,29 @@ impl<W: World> Io for Modules<W> {
             }
             Err(st) => (Self::ls_result(st), Vec::new()),
         }
+    }
+
+    fn file_rename(&mut self, old: &str, new: &str) -> Status {
+        match self.flash.rename(old, new) {
+            Ok(()) => fs::OK,
+            Err(st) => st,
+        }
+    }
+
+    fn list_files(&self, pattern: &str) -> Vec<String> {
+        self.flash.matching(pattern)
+    }
+
+    fn sound(&mut self) -> &mut Sound {
+        &mut self.sound
+    }
+
+    fn iomaps(&mut self) -> &mut Images {
+        &mut self.iomaps
+    }
+
+    fn free_user_flash(&self) -> u32 {
+        self.flash.free_bytes() as u32
     }
 }
 

@@ -27,8 +27,10 @@ pub mod dataspace;
 pub mod fs;
 mod interp;
 pub mod io;
+pub mod iomap;
 pub mod opcodes;
 pub mod rxe;
+pub mod sound;
 mod syscall;
 pub mod timing;
 
@@ -41,6 +43,8 @@ use rxe::{Program, NOT_A_CLUMP};
 use std::collections::{HashMap, VecDeque};
 use std::ops::{Deref, DerefMut};
 use std::sync::Arc;
+
+pub use syscall::{SyscallDef, SyscallRecord, SYSCALLS, SYSCALL_NAMES};
 
 /// The firmware's fatal status codes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -117,6 +121,9 @@ pub struct VmSettings {
     pub start_tick_ms: u32,
     /// Seed of the RandomNumber syscall's stream.
     pub seed: u64,
+    /// Record every system call with its arguments and result
+    /// ([`Interpreter::take_syscall_trace`]).
+    pub trace_syscalls: bool,
 }
 
 impl Default for VmSettings {
@@ -126,6 +133,7 @@ impl Default for VmSettings {
             slice: 20,
             start_tick_ms: 0,
             seed: 1,
+            trace_syscalls: false,
         }
     }
 }
@@ -197,8 +205,14 @@ pub struct Interpreter {
     /// and runs its first instruction in the next (`c_cmd.c` cCmdCtrl: VM_IDLE sets
     /// `StartTick = Tick` and waits out the frame; VM_RUN_FREE interprets from the next one).
     activating: bool,
-    /// The sound module's IO map as SoundPlayFile and IOMapWrite leave it (`c_sound.iom`).
-    sound_map: [u8; syscall::SOUND_IOMAP_SIZE],
+    /// The program's file handle table (`c_cmd.c` VarsCmd.FileHandleTable): per handle, opened
+    /// for writing, and the name, for FileResolveHandle.
+    file_table: [Option<(bool, String)>; fs::MAX_HANDLES],
+    /// The firmware's comm state the Bluetooth calls share (see `syscall.rs`).
+    comm: syscall::Comm,
+    /// Every system call, when `settings.trace_syscalls` is on (taken by
+    /// [`Interpreter::take_syscall_trace`]).
+    syscall_trace: Vec<syscall::SyscallRecord>,
     status: Status,
     instructions: u64,
     meter: timing::Meter,
@@ -325,7 +339,9 @@ impl Interpreter {
             tick_ms: settings.start_tick_ms,
             start_tick_ms: settings.start_tick_ms,
             activating: true,
-            sound_map: [0; syscall::SOUND_IOMAP_SIZE],
+            file_table: Default::default(),
+            comm: syscall::Comm::default(),
+            syscall_trace: Vec::new(),
             status: Status::Running,
             instructions: 0,
             meter: timing::Meter::new(&settings.costs, program.code.len()),
@@ -334,6 +350,12 @@ impl Interpreter {
             program,
             mailboxes: Default::default(),
         }
+    }
+
+    /// The system calls recorded since the last call (none unless
+    /// [`VmSettings::trace_syscalls`]), oldest first.
+    pub fn take_syscall_trace(&mut self) -> Vec<syscall::SyscallRecord> {
+        std::mem::take(&mut self.syscall_trace)
     }
 
     /// The program's status.

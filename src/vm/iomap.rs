@@ -1,0 +1,429 @@
+//! The modules' IO maps as IOMapRead and IOMapWrite see them (LEGO firmware 1.29): the module
+//! names (`c_loader.c` cLoaderFindModule: the HEADER's name and ".mod", compared in lower case
+//! by `d_loader.c` dLoaderCheckName), each map's size (the HEADER's `sizeof(IOMAPxxx)`, ARM
+//! layout: fields at their natural alignment, the struct padded to its widest member, IAR's
+//! one-byte enums) and the offsets of the fields other parts of nxtbal hold, from each
+//! module's `.iom` header.
+//!
+//! The bytes no part of nxtbal models (the Comm module's tables, the display's pointers, the
+//! spare bytes...) are kept as written, in an [`Images`] per brick; the fields the VM's other
+//! modules hold (the output and input ports, the sound module, the battery, the tick, the free
+//! flash, the button counts) are read from and written to them through [`Io`].
+
+use super::dataspace::Place;
+use super::io::{in_field, out_field, Io, INPUT_PORTS, OUTPUT_PORTS};
+use super::{sound, Exec, Fault};
+
+/// A module as the loader finds it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Module {
+    /// Its name, as IOMapRead takes it.
+    pub name: &'static str,
+    /// The size of its IO map, bytes.
+    pub size: usize,
+}
+
+/// The modules in `m_sched.c`'s pHeaders order (the order a wildcard search finds them in).
+pub const MODULES: [Module; 11] = [
+    // c_comm.iom IOMAPCOMM: pFunc, pFunc2, BtDeviceTable[30] (31 bytes each) at 8,
+    // BtConnectTable[4] (47) at 938, BrickData (31) at 1126, BtInBuf/BtOutBuf (132) at 1157,
+    // 1289, HsInBuf/HsOutBuf at 1421, 1553, UsbIn/Out/PollBuf (68) at 1685, 1753, 1821,
+    // BtDeviceCnt 1889 .. UsbState 1894; padded to 1896.
+    Module {
+        name: "Comm.mod",
+        size: 1896,
+    },
+    // c_input.iom IOMAPINPUT: INPUTSTRUCT[4] (20 bytes), COLORSTRUCT[4] (84) at 80.
+    Module {
+        name: "Input.mod",
+        size: 416,
+    },
+    // c_button.iom IOMAPBUTTON: BTNCNT[4] (8 bytes), State[4] at 32.
+    Module {
+        name: "Button.mod",
+        size: 36,
+    },
+    // c_display.iom IOMAPDISPLAY: 26 pointers and masks (104 bytes), Display at 104,
+    // StatusIcons[4] 108, StepIcons[5] 112, Flags 117, TextLinesCenterFlags 118,
+    // Normal[8][100] 119, Popup[8][100] 919; padded to 1720.
+    Module {
+        name: "Display.mod",
+        size: 1720,
+    },
+    // c_loader.iom IOMAPLOADER: pFunc, FreeUserFlash at 4.
+    Module {
+        name: "Loader.mod",
+        size: 8,
+    },
+    // c_lowspeed.iom IOMAPLOWSPEED: InBuf[4], OutBuf[4] (19 bytes each), Mode[4] 152,
+    // ChannelState[4] 156, ErrorType[4] 160, State 164, Speed 165, Spare1 166.
+    Module {
+        name: "LowSpeed.mod",
+        size: 167,
+    },
+    // c_output.iom IOMAPOUTPUT: OUTPUT[3] (32 bytes), PwnFreq at 96; padded to 100.
+    Module {
+        name: "Output.mod",
+        size: 100,
+    },
+    Module {
+        name: "Sound.mod",
+        size: sound::SIZE,
+    },
+    // c_ioctrl.iom IOMAPIOCTRL: PowerOn.
+    Module {
+        name: "IOCtrl.mod",
+        size: 2,
+    },
+    // c_cmd.iom IOMAPCMD: FormatString[16], pRCHandler 16, Tick 20, OffsetDS 24, OffsetDVA 26,
+    // ProgStatus 28, Awake 29, ActivateFlag 30, DeactivateFlag 31, FileName[20] 32,
+    // MemoryPool[32768] 52, SyncTime 32820, SyncTick 32824.
+    Module {
+        name: "Command.mod",
+        size: 32_828,
+    },
+    // c_ui.iom IOMAPUI: pMenu, BatteryVoltage 4, LMSfilename[20] 6, Flags 26, State 27,
+    // Button 28, RunState 29, BatteryState 30, BluetoothState 31, UsbState 32, SleepTimeout 33,
+    // SleepTimer 34, Rechargeable 35, Volume 36, Error 37, OBPPointer 38, ForceOff 39.
+    Module {
+        name: "Ui.mod",
+        size: 40,
+    },
+];
+
+/// Module indices in [`MODULES`].
+#[allow(missing_docs)]
+pub mod module {
+    pub const COMM: usize = 0;
+    pub const INPUT: usize = 1;
+    pub const BUTTON: usize = 2;
+    pub const DISPLAY: usize = 3;
+    pub const LOADER: usize = 4;
+    pub const LOWSPEED: usize = 5;
+    pub const OUTPUT: usize = 6;
+    pub const SOUND: usize = 7;
+    pub const IOCTRL: usize = 8;
+    pub const COMMAND: usize = 9;
+    pub const UI: usize = 10;
+}
+
+/// IOMAPUI offsets nxtbal uses.
+pub mod ui {
+    /// BatteryVoltage, mV (UWORD).
+    pub const BATTERY_VOLTAGE: usize = 4;
+    /// RunState.
+    pub const RUN_STATE: usize = 29;
+    /// SleepTimeout, minutes.
+    pub const SLEEP_TIMEOUT: usize = 33;
+    /// Volume, 0..=4.
+    pub const VOLUME: usize = 36;
+}
+
+/// IOMAPCMD offsets nxtbal uses.
+pub mod command {
+    /// FormatString[16].
+    pub const FORMAT_STRING: usize = 0;
+    /// Tick (ULONG).
+    pub const TICK: usize = 20;
+    /// ProgStatus (a one-byte enum: PROG_IDLE, PROG_OK, PROG_RUNNING, ...).
+    pub const PROG_STATUS: usize = 28;
+    /// Awake.
+    pub const AWAKE: usize = 29;
+    /// PROG_RUNNING.
+    pub const PROG_RUNNING: u8 = 2;
+}
+
+/// IOMAPDISPLAY's Flags and their value after cDisplayInit (DISPLAY_REFRESH | DISPLAY_ON).
+pub const DISPLAY_FLAGS: usize = 117;
+const DISPLAY_FLAGS_INIT: u8 = 0x03;
+/// IOMAPLOADER's FreeUserFlash (ULONG).
+pub const LOADER_FREE_USER_FLASH: usize = 4;
+/// Bytes of one OUTPUT and one INPUTSTRUCT.
+const OUTPUT_STRIDE: usize = 32;
+const INPUT_STRIDE: usize = 20;
+/// Bytes of one BTNCNT, and RelCnt's offset in it.
+const BUTTON_STRIDE: usize = 8;
+const BUTTON_REL_CNT: usize = 4;
+
+/// OUTPUT's fields that the output module holds: (offset in the port's 32 bytes, width, the
+/// field id of [`super::io::OUTPUT_FIELDS`]). Flags last: a write takes effect with it.
+const OUTPUT_LAYOUT: [(usize, usize, usize); 14] = [
+    (0, 4, out_field::TACHO_COUNT),
+    (4, 4, out_field::BLOCK_TACHO_COUNT),
+    (8, 4, out_field::ROTATION_COUNT),
+    (12, 4, out_field::TACHO_LIMIT),
+    (19, 1, out_field::MODE),
+    (20, 1, out_field::POWER),
+    (21, 1, out_field::ACTUAL_SPEED),
+    (22, 1, 10), // RegPValue
+    (23, 1, 11), // RegIValue
+    (24, 1, 12), // RegDValue
+    (25, 1, out_field::RUN_STATE),
+    (26, 1, 8), // RegMode
+    (27, 1, 9), // Overload
+    (28, 1, 7), // TurnRatio (SyncTurnParameter)
+];
+/// OUTPUT's Flags.
+const OUTPUT_FLAGS: (usize, usize, usize) = (18, 1, out_field::UPDATE_FLAGS);
+
+/// INPUTSTRUCT's fields that the input module holds: ADRaw is the raw value, SensorRaw the
+/// normalized one, SensorValue the scaled one (`c_input.c` cInputCalcSensorValues).
+const INPUT_LAYOUT: [(usize, usize, usize); 6] = [
+    (2, 2, in_field::RAW),
+    (4, 2, in_field::NORMALIZED),
+    (6, 2, in_field::SCALED),
+    (8, 1, in_field::TYPE),
+    (9, 1, in_field::MODE),
+    (16, 1, in_field::INVALID),
+];
+
+/// `c_loader.c`'s loader codes for IOMapRead/Write, as the call's status byte gets them
+/// (LOADER_ERR_BYTE): MODULENOTFOUND 0x9000, OUTOFBOUNDERY 0x9100 (`modules.h`).
+pub const MODULE_NOT_FOUND: u8 = 0x90;
+/// An offset and count past the map's end.
+pub const OUT_OF_BOUNDARY: u8 = 0x91;
+/// `c_cmd.c` MAX_IOM_BUFFER_SIZE: the most bytes one IOMapRead/IOMapWrite moves.
+pub const MAX_IOM_BUFFER_SIZE: usize = 64;
+/// ERR_INVALID_SIZE as the status byte.
+const INVALID_SIZE: u8 = -19i8 as u8;
+
+/// The module a name finds (`c_loader.c` FINDFIRSTMODULE with `d_loader.c` dLoaderCheckName:
+/// in lower case; "*.*" the first module, "name.*" a prefix, "*.mod" an extension).
+pub fn find(name: &str) -> Option<usize> {
+    let name = name.to_ascii_lowercase();
+    let lower = |m: &Module| m.name.to_ascii_lowercase();
+    if name == "*.*" {
+        return Some(0);
+    }
+    if let Some(prefix) = name.strip_suffix(".*") {
+        return MODULES.iter().position(|m| lower(m).starts_with(prefix));
+    }
+    if let Some(ext) = name.strip_prefix('*') {
+        return MODULES.iter().position(|m| lower(m).contains(ext));
+    }
+    MODULES.iter().position(|m| lower(m) == name)
+}
+
+/// The bytes of every module's IO map that no other part of nxtbal holds, as written.
+#[derive(Debug, Clone)]
+pub struct Images {
+    maps: Vec<Vec<u8>>,
+}
+
+impl Default for Images {
+    fn default() -> Self {
+        Images::new()
+    }
+}
+
+impl Images {
+    /// The maps of a brick just switched on: zeros, but for what the modules' Init functions
+    /// set (cCmdInit's format string and Awake, cDisplayInit's Flags, cUiCtrl's INIT_STARTUP
+    /// RunState and, from a fresh brick's settings (`Functions.inl`: VolumeStep MAX_VOLUME,
+    /// PowerdownCode POWER_OFF_TIME_DEFAULT = 10 min), Volume and SleepTimeout).
+    pub fn new() -> Images {
+        let mut maps: Vec<Vec<u8>> = MODULES.iter().map(|m| vec![0; m.size]).collect();
+        let cmd = &mut maps[module::COMMAND];
+        cmd[command::FORMAT_STRING..command::FORMAT_STRING + 13].copy_from_slice(b"MindstormsNXT");
+        cmd[command::AWAKE] = 1;
+        maps[module::DISPLAY][DISPLAY_FLAGS] = DISPLAY_FLAGS_INIT;
+        let ui = &mut maps[module::UI];
+        ui[ui::RUN_STATE] = 1;
+        ui[ui::VOLUME] = 4;
+        ui[ui::SLEEP_TIMEOUT] = 10;
+        Images { maps }
+    }
+
+    /// A module's bytes.
+    pub fn map(&self, module: usize) -> &[u8] {
+        &self.maps[module]
+    }
+
+    /// A module's bytes, to write.
+    pub fn map_mut(&mut self, module: usize) -> &mut [u8] {
+        &mut self.maps[module]
+    }
+}
+
+fn put(bytes: &mut [u8], at: usize, len: usize, value: u32) {
+    bytes[at..at + len].copy_from_slice(&value.to_le_bytes()[..len]);
+}
+
+fn get(bytes: &[u8], at: usize, len: usize) -> u32 {
+    let mut b = [0u8; 4];
+    b[..len].copy_from_slice(&bytes[at..at + len]);
+    u32::from_le_bytes(b)
+}
+
+/// Whether [at, at + len) meets [from, to).
+fn overlaps(at: usize, len: usize, from: usize, to: usize) -> bool {
+    at < to && from < at + len
+}
+
+impl<I: Io> Exec<'_, I> {
+    /// Brings a module's image up to date with the fields the other modules hold.
+    fn refresh(&mut self, m: usize) {
+        let tick = self.tick();
+        let battery = self.io.battery_mv();
+        let free = self.io.free_user_flash();
+        let mut counts = [0u8; 4];
+        if m == module::BUTTON {
+            for (i, c) in counts.iter_mut().enumerate() {
+                *c = self.io.button(i as u8, false).1;
+            }
+        }
+        let sound = (m == module::SOUND).then(|| self.io.sound().map);
+        let mut fields = Vec::new();
+        match m {
+            module::OUTPUT => {
+                for p in 0..OUTPUT_PORTS {
+                    for &(at, len, f) in OUTPUT_LAYOUT.iter().chain([&OUTPUT_FLAGS]) {
+                        fields.push((p * OUTPUT_STRIDE + at, len, self.io.output(p, f)));
+                    }
+                }
+            }
+            module::INPUT => {
+                for p in 0..INPUT_PORTS {
+                    for &(at, len, f) in &INPUT_LAYOUT {
+                        fields.push((p * INPUT_STRIDE + at, len, self.io.input(p, f)));
+                    }
+                }
+            }
+            _ => {}
+        }
+        let img = self.io.iomaps().map_mut(m);
+        for (at, len, v) in fields {
+            put(img, at, len, v);
+        }
+        match m {
+            module::UI => put(img, ui::BATTERY_VOLTAGE, 2, u32::from(battery)),
+            module::LOADER => put(img, LOADER_FREE_USER_FLASH, 4, free),
+            module::COMMAND => {
+                put(img, command::TICK, 4, tick);
+                img[command::PROG_STATUS] = command::PROG_RUNNING;
+            }
+            module::BUTTON => {
+                for (i, c) in counts.iter().enumerate() {
+                    img[i * BUTTON_STRIDE + BUTTON_REL_CNT] = *c;
+                }
+            }
+            module::SOUND => {
+                if let Some(s) = sound {
+                    img.copy_from_slice(&s);
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// `c_cmd.c` cCmdWrapIOMapRead: (status byte, bytes). More than MAX_IOM_BUFFER_SIZE is
+    /// ERR_INVALID_SIZE; a module not found MODULENOTFOUND's byte, a range past the map's end
+    /// OUTOFBOUNDERY's (`c_loader.c` IOMAPREAD); the buffer is then empty.
+    pub(super) fn iomap_read(&mut self, name: &str, offset: u16, count: u16) -> (u8, Vec<u8>) {
+        let (o, n) = (usize::from(offset), usize::from(count));
+        if n > MAX_IOM_BUFFER_SIZE {
+            return (INVALID_SIZE, Vec::new());
+        }
+        let Some(m) = find(name) else {
+            return (MODULE_NOT_FOUND, Vec::new());
+        };
+        if o + n > MODULES[m].size {
+            return (OUT_OF_BOUNDARY, Vec::new());
+        }
+        self.refresh(m);
+        (0, self.io.iomaps().map(m)[o..o + n].to_vec())
+    }
+
+    /// `c_cmd.c` cCmdWrapIOMapWrite: the status byte, as [`Exec::iomap_read`]'s. The bytes
+    /// written into a field another module holds reach it (the output and input ports, the
+    /// sound module) as a program's write of that field would.
+    pub(super) fn iomap_write(&mut self, name: &str, offset: u16, bytes: &[u8]) -> u8 {
+        let (o, n) = (usize::from(offset), bytes.len());
+        if n > MAX_IOM_BUFFER_SIZE {
+            return INVALID_SIZE;
+        }
+        let Some(m) = find(name) else {
+            return MODULE_NOT_FOUND;
+        };
+        if o + n > MODULES[m].size {
+            return OUT_OF_BOUNDARY;
+        }
+        self.refresh(m);
+        self.io.iomaps().map_mut(m)[o..o + n].copy_from_slice(bytes);
+        let img = self.io.iomaps().map(m).to_vec();
+        let end = o + n;
+        match m {
+            module::OUTPUT => {
+                for p in 0..OUTPUT_PORTS {
+                    for &(at, len, f) in OUTPUT_LAYOUT.iter().chain([&OUTPUT_FLAGS]) {
+                        let at = p * OUTPUT_STRIDE + at;
+                        if overlaps(at, len, o, end) {
+                            self.io.set_output(p, f, get(&img, at, len));
+                        }
+                    }
+                }
+            }
+            module::INPUT => {
+                for p in 0..INPUT_PORTS {
+                    for &(at, len, f) in &INPUT_LAYOUT {
+                        let at = p * INPUT_STRIDE + at;
+                        if overlaps(at, len, o, end) {
+                            self.io.set_input(p, f, get(&img, at, len));
+                        }
+                    }
+                }
+            }
+            module::SOUND => self.io.sound().map.copy_from_slice(&img),
+            _ => {}
+        }
+        0
+    }
+
+    /// IOMapRead's arguments: module name, offset, count; the buffer is written.
+    pub(super) fn syscall_iomap_read(&mut self, args: &[Place]) -> Result<(), Fault> {
+        let module = self.ds.string(args[1])?;
+        let offset = self.ds.get(args[2])? as u16;
+        let count = self.ds.get(args[3])? as u16;
+        let (status, bytes) = self.iomap_read(&module, offset, count);
+        self.ds.set_bytes(args[4], &bytes)?;
+        self.ds.set(args[0], u32::from(status))
+    }
+
+    /// IOMapWrite's arguments: module name, offset, buffer.
+    pub(super) fn syscall_iomap_write(&mut self, args: &[Place]) -> Result<(), Fault> {
+        let module = self.ds.string(args[1])?;
+        let offset = self.ds.get(args[2])? as u16;
+        let bytes = self.ds.array_bytes(args[3])?.to_vec();
+        let status = self.iomap_write(&module, offset, &bytes);
+        self.ds.set(args[0], u32::from(status))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_module_names_find_the_firmwares_modules() {
+        assert_eq!(find("Sound.mod"), Some(module::SOUND));
+        assert_eq!(find("UI.MOD"), Some(module::UI));
+        assert_eq!(find("Command.mod"), Some(module::COMMAND));
+        assert_eq!(find("sound.*"), Some(module::SOUND));
+        assert_eq!(find("*.*"), Some(module::COMM));
+        assert_eq!(find("Speaker.mod"), None);
+    }
+
+    #[test]
+    fn the_maps_have_the_iom_headers_sizes() {
+        // The last field of each struct, by the .iom headers' declarations.
+        let last = |m: usize| MODULES[m].size;
+        assert_eq!(last(module::UI), 40, "ForceOff at 39");
+        assert_eq!(
+            last(module::OUTPUT),
+            100,
+            "PwnFreq at 96, padded to a ULONG"
+        );
+        assert_eq!(last(module::LOWSPEED), 167, "Spare1 at 166");
+        assert_eq!(last(module::BUTTON), 36, "State[4] at 32");
+    }
+}
