@@ -567,3 +567,239 @@ fn a_program_that_plays_a_sound_file_at_start_up_runs_and_logs_it() {
         ]
     );
 }
+
+/// The lines of a virtual brick's out.txt after running a fixture for `seconds`.
+fn run_on_virtual_brick(name: &str, seconds: f64) -> Vec<String> {
+    let mut fw = nxtbal::virtual_brick::Firmware::from_config(&nxtbal::config::Config::seed());
+    let file = format!("{name}.rxe");
+    fw.flash_mut().put(&file, &fixture(name)).unwrap();
+    let mut start = vec![0x80, 0x00];
+    start.extend(file.as_bytes());
+    start.resize(22, 0);
+    fw.handle(&start);
+    assert_eq!(fw.program(), Some(file.as_str()), "{:?}", fw.last_outcome());
+    fw.advance_to(seconds);
+    assert!(fw.program().is_none(), "{:?}", fw.last_outcome());
+    let out = fw.flash().contents("out.txt").expect("out.txt was written");
+    String::from_utf8(out.to_vec())
+        .unwrap()
+        .split("\r\n")
+        .filter(|l| !l.is_empty())
+        .map(str::to_string)
+        .collect()
+}
+
+/// The expectations for tests/vm/syscalls.nxc's out.txt, each from the lego-1.29 firmware source
+/// (dlech/nxt-firmware, AT91SAM7S256/Source), file and function named beside it.
+fn check_syscalls(lines: &[String], world: &str) {
+    let want: [(&str, &str); 68] = [
+        // c_sound.c cSoundInit: State = SOUND_IDLE, Volume = SOUNDVOLUMESTEPS (d_sound.h, 4).
+        ("0", "SoundState at start"),
+        ("4", "SoundVolume at start"),
+        // c_cmd.c cCmdWrapSoundPlayTone: NO_ERR; it only fills IOMAPSOUND and sets SOUND_UPDATE;
+        // c_sound.c cSoundCtrl takes it in the next 1 ms frame (m_sched.c runs the modules
+        // between the VM's slices), so right after the call State is still IDLE, Flags UPDATE.
+        ("0", "PlayToneEx's result"),
+        ("0", "SoundState before the sound module's frame"),
+        (
+            "1",
+            "SoundFlags before the sound module's frame: SOUND_UPDATE",
+        ),
+        // ... Freq, Duration and Volume at c_sound.iom offsets 0, 2 and 29 (IOMapRead).
+        ("440", "SoundFrequency"),
+        ("500", "SoundDuration"),
+        ("3", "SoundVolume after the tone"),
+        // c_sound.c cSoundCtrl: SOUND_UPDATE with SOUND_TONE: State = SOUND_FREQ, and while
+        // d_sound.c SoundReady is FALSE (SoundFreq: ready about 2 ms before the 500 ms end)
+        // Flags |= SOUND_RUNNING.
+        ("3", "SoundState 100 ms into the tone: SOUND_FREQ"),
+        ("2", "SoundFlags 100 ms into the tone: SOUND_RUNNING"),
+        // ... a new update restarts dSoundFreq with the new Freq.
+        ("880", "SoundFrequency of the tone that replaced it"),
+        ("3", "SoundState 100 ms into the new 200 ms tone"),
+        // ... SoundReady: not looped, Flags &= ~SOUND_RUNNING, State = SOUND_IDLE.
+        ("0", "SoundState after the new tone ended"),
+        ("0", "SoundFlags after the new tone ended"),
+        // c_cmd.c cCmdWrapSoundSetState returns the state it set (SOUND_STATE_STOP, 4);
+        // cSoundCtrl case SOUND_STOP: State = SOUND_IDLE.
+        ("4", "StopSound's result"),
+        ("0", "SoundState after StopSound"),
+        // c_cmd.c cCmdWrapSoundPlayFile: always NO_ERR; cSoundCtrl: FINDFIRST fails, so only
+        // SOUND_UPDATE is cleared: nothing plays.
+        ("0", "PlayFileEx of a missing file"),
+        ("0", "SoundState after a missing file"),
+        ("0", "SoundFlags after a missing file"),
+        // c_cmd.c cCmdWrapIOMapRead: LOADER_ERR_BYTE of c_loader.c FINDFIRSTMODULE's
+        // MODULENOTFOUND (modules.h 0x9000) as the SBYTE result.
+        ("-112", "IOMapRead of an unknown module"),
+        // c_loader.c IOMAPREAD: Offset + Count > IoMapSize (sizeof IOMAPSOUND, 30) is
+        // OUTOFBOUNDERY (0x9100).
+        ("-111", "IOMapRead past the sound map's end"),
+        // c_cmd.c cCmdWrapIOMapRead: Count > MAX_IOM_BUFFER_SIZE (64) is ERR_INVALID_SIZE.
+        ("-19", "IOMapRead of 65 bytes"),
+        // c_loader.c IOMAPWRITE: the same bound on IOMAPUI (40 bytes, ForceOff at 39).
+        ("-111", "IOMapWrite past the UI map's end"),
+        // c_cmd.c cCmdInit: strncpy(FormatString, VM_FORMAT_STRING); c_cmd.iom IOMAPCMD.
+        ("MindstormsNXT", "Command.mod FormatString"),
+        // c_cmd.c cCmdCtrl: ProgStatus = PROG_RUNNING (2) when the program starts; cCmdInit:
+        // Awake = TRUE (offsets 28, 29: IAR's one-byte enum).
+        ("2", "Command.mod ProgStatus"),
+        ("1", "Command.mod Awake"),
+        // c_display.c cDisplayInit: Flags = DISPLAY_REFRESH | DISPLAY_ON (offset 117; BUSY
+        // comes and goes with each refresh, so only the low bits are read).
+        ("3", "DisplayFlags & 3"),
+        // c_ui.c cUiCtrl INIT_STARTUP: SleepTimeout = PowerOffTimeSteps[PowerdownCode], a fresh
+        // brick's PowerdownCode being POWER_OFF_TIME_DEFAULT (Functions.inl): 10 min. (A brick
+        // whose owner changed the setting reads its own.)
+        ("10", "SleepTimeout at start"),
+        (
+            "5",
+            "SleepTimeout after SetSleepTimeout(5), an IOMapWrite of Ui.SleepTimeout",
+        ),
+        // c_cmd.c cCmdWrapKeepAlive: SleepTimeout * 60 * 1000.
+        ("300000", "KeepAlive"),
+        // c_cmd.c cCmdWrapSetSleepTimeout: value / 60000, 1 below a minute, 0 for 0.
+        ("2", "SleepTimeout after SysSetSleepTimeout(150000)"),
+        ("1", "SleepTimeout after SysSetSleepTimeout(30000)"),
+        ("0", "SleepTimeout after SysSetSleepTimeout(0)"),
+        // c_cmd.c cCmdBTCheckStatus: no connection's Name: ERR_COMM_CHAN_NOT_READY; a
+        // connection >= SIZE_OF_BT_CONNECT_TABLE (4): ERR_INVALID_PORT.
+        ("-32", "BluetoothStatus(0)"),
+        ("-16", "BluetoothStatus(4)"),
+        // c_cmd.c cCmdWrapCommBTWrite: c_comm.c cCommReq sets *pRetVal (CommStat) = INPROGRESS
+        // before SENDDATA finds the connection unnamed, which changes only its return value:
+        // STAT_COMM_PENDING; nothing completes the request, so CommStat stays INPROGRESS.
+        ("32", "BluetoothWrite with no connection"),
+        ("32", "BluetoothStatus(1) after it"),
+        // c_cmd.c cCmdWrapCommBTConnection: cCommReq CONNECTBYNAME finds no device of the name
+        // (a brick with nothing paired) and fails with BTCONNECTFAIL (0x9500): *pReturnVal is
+        // its SBYTE, 0.
+        ("0", "CommBTConnection to an unknown device"),
+        // c_cmd.c cCmdColorSensorRead: a port whose type is not a colour one is
+        // ERR_COMM_CHAN_NOT_READY; cCmdWrapColorSensorRead sized the arrays to NO_OF_COLORS.
+        ("-32", "ColorSensorRead with no colour sensor"),
+        ("4", "the raw array's length"),
+        // c_cmd.c cCmdWrapReadSemData / cCmdWrapWriteSemData: gUsageSemData, 0 at start
+        // (cCmdInit); OR in 5, clear 4.
+        ("0", "ReadSemData at start"),
+        ("5", "WriteSemData OR 5"),
+        ("1", "WriteSemData clear 4"),
+        ("1", "ReadSemData after"),
+        // c_cmd.c cCmdComputeCalibratedValue: an unknown name is ERR_RC_ILLEGAL_VAL (-64,
+        // stored through a UBYTE*: 192) and raw * 100 / 1023.
+        ("192", "ComputeCalibValue of an unknown name"),
+        ("50", "... its value, 512 * 100 / 1023"),
+        // cCmdWrapUpdateCalibCacheInfo: SUCCESS; then (raw - min) * 100 / (max - min),
+        // clamped to 100.
+        ("0", "UpdateCalibCacheInfo"),
+        ("0", "ComputeCalibValue of a cached name"),
+        ("50", "... (200 - 100) * 100 / 200"),
+        ("100", "... 400, clamped"),
+        // c_cmd.c cCmdDatalogWrite: 3 bytes <= MAX_DATALOG_SIZE, an empty queue: NO_ERR.
+        ("0", "DatalogWrite"),
+        // c_loader.c RENAMEFILE: SUCCESS; the new name found: FILEEXISTS (0x8F00); the old
+        // one missing: FILENOTFOUND (0x8700); open: d_loader.c dLoaderCheckFiles FILEISBUSY
+        // (0x8B00); a 20-character name: d_loader.c dLoaderFind ILLEGALFILENAME (0x9200).
+        ("0", "RenameFile"),
+        ("36608", "RenameFile onto an existing name"),
+        ("34560", "RenameFile of a missing file"),
+        ("35584", "RenameFile of an open file"),
+        ("37376", "RenameFile to a 20-character name"),
+        // c_cmd.c cCmdWrapFileResolveHandle: the handle whose FileHandleTable entry has the
+        // name, 'w' for CreateFile (cCmdWrapFileOpenWrite); else HANDLEALREADYCLOSED (0x8800)
+        // and NOT_A_HANDLE (0xFF).
+        ("0", "ResolveHandle of an open file"),
+        ("1", "... the handle CreateFile gave"),
+        ("1", "... writable"),
+        ("34816", "ResolveHandle of a name not open"),
+        ("255", "... NOT_A_HANDLE"),
+        // c_cmd.c cCmdWrapListFiles: NO_ERR, one name per FINDFIRST/FINDNEXT match.
+        ("0", "ListFiles"),
+        ("1", "ListFiles' count"),
+        ("b.txt", "ListFiles' name"),
+        // c_loader.c IOMAPWRITE into IOMAPOUTPUT (c_output.iom: Flags 18, Mode 19, Speed 20,
+        // RunState 25 of port A): SUCCESS; c_output.c cOutputCtrl takes the flags and
+        // d_output.c gives ActualSpeed = the speed (as fw129.nxc's check); Speed reads back.
+        ("0", "IOMapWrite into the output map"),
+        ("50", "MotorActualSpeed after it"),
+        ("50", "Output.mod Speed read back"),
+        // c_input.iom INPUTSTRUCT: SensorType at offset 8; SENSOR_TYPE_TOUCH is 1.
+        ("1", "Input.mod Type of port 1"),
+    ];
+    assert_eq!(lines.len(), want.len(), "{world}: {lines:?}");
+    for (i, (got, (value, what))) in lines.iter().zip(want).enumerate() {
+        assert_eq!(got, value, "{world}: line {}: {what}", i + 1);
+    }
+}
+
+#[test]
+fn every_system_call_answers_as_the_firmware_headless() {
+    check_syscalls(&run_golden(&fixture("syscalls")), "headless");
+}
+
+#[test]
+fn every_system_call_answers_as_the_firmware_on_the_virtual_brick() {
+    check_syscalls(&run_on_virtual_brick("syscalls", 3.0), "virtual brick");
+}
+
+#[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
+fn syscalls_compiled_by_nbc_give_the_firmware_values() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("syscalls.rxe");
+    let status = std::process::Command::new("nbc")
+        .arg("-sm-")
+        .arg(format!("-O={}", out.display()))
+        .arg(dir().join("syscalls.nxc"))
+        .status()
+        .expect("nbc runs");
+    assert!(status.success(), "nbc compiles syscalls.nxc");
+    check_syscalls(
+        &run_golden(&std::fs::read(&out).unwrap()),
+        "headless, fresh nbc",
+    );
+}
+
+#[test]
+fn vm_run_traces_every_system_call_on_stderr() {
+    let out = tempfile::tempdir().unwrap();
+    let output = nxtbal()
+        .args(["vm", "run"])
+        .arg(dir().join("fixtures/sound.rxe"))
+        .args(["--duration", "1", "--trace-syscalls", "--out"])
+        .arg(out.path())
+        .assert()
+        .success()
+        .get_output()
+        .clone();
+    let err = String::from_utf8(output.stderr).unwrap();
+    let calls: Vec<&str> = err.lines().filter(|l| l.starts_with("syscall ")).collect();
+    // sound.nxc: CreateFile, then per value an IOMapWrite/IOMapRead or PlayFile and a
+    // FileWrite, then CloseFile.
+    assert_eq!(calls.len(), 13, "{err}");
+    assert!(
+        calls[0].contains("FileOpenWrite(status=0, handle=0, filename=\"out.txt\", length=256)")
+            && calls[0].ends_with("-> status=0, handle=1"),
+        "{}",
+        calls[0]
+    );
+    assert!(
+        calls[4].contains("SoundPlayFile(status=0, filename=\"! Startup.rso\", loop=0, volume=2)"),
+        "{}",
+        calls[4]
+    );
+    assert!(calls[12].contains("FileClose("), "{}", calls[12]);
+    // Without the flag nothing is traced.
+    let quiet = nxtbal()
+        .args(["vm", "run"])
+        .arg(dir().join("fixtures/sound.rxe"))
+        .args(["--duration", "1", "--out"])
+        .arg(out.path())
+        .assert()
+        .success()
+        .get_output()
+        .clone();
+    assert!(!String::from_utf8(quiet.stderr)
+        .unwrap()
+        .contains("syscall "));
+}

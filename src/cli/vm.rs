@@ -8,7 +8,7 @@ use nxtbal::vm::io::HeadlessSettings;
 use nxtbal::vm::opcodes::{self, Symbols};
 use nxtbal::vm::rxe::Program;
 use nxtbal::vm::timing::{self, CostTable};
-use nxtbal::vm::{run_headless, Status, VmSettings};
+use nxtbal::vm::{run_headless_traced, Status, VmSettings};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -50,6 +50,11 @@ enum VmSub {
         /// Print one JSON object on stdout instead of text
         #[arg(long)]
         json: bool,
+        /// Print every system call on stderr as it is made, one line each: the tick, the
+        /// call's name, its arguments by name before the call, and what it wrote (or the
+        /// fault it ended the program with)
+        #[arg(long)]
+        trace_syscalls: bool,
     },
     /// Write the timing calibration program (timing.nxc) and compile it (timing.rxe) to run on
     /// a brick; it writes timing.csv there
@@ -109,7 +114,16 @@ pub fn run(args: &VmCommand) -> anyhow::Result<()> {
             out,
             costs,
             json,
-        } => run_program(program, config, *duration, out, costs.as_deref(), *json),
+            trace_syscalls,
+        } => run_program(
+            program,
+            config,
+            *duration,
+            out,
+            costs.as_deref(),
+            *json,
+            *trace_syscalls,
+        ),
         VmSub::TimingProgram { out, config } => timing_program(out, config),
         VmSub::FitTiming {
             file,
@@ -313,6 +327,7 @@ fn run_program(
     out: &Option<PathBuf>,
     costs: Option<&Path>,
     json: bool,
+    trace_syscalls: bool,
 ) -> anyhow::Result<()> {
     if !(duration_s.is_finite() && duration_s > 0.0 && duration_s <= 86_400.0) {
         usage_bail!("--duration {duration_s}: give a time in seconds, 0 < S <= 86400");
@@ -331,14 +346,16 @@ fn run_program(
     let settings = VmSettings {
         seed: cfg.virtual_brick.seed,
         costs: table.clone(),
+        trace_syscalls,
         ..VmSettings::default()
     };
-    let result = run_headless(
+    let result = run_headless_traced(
         program,
         world,
         settings,
         (duration_s * 1000.0).round() as u32,
         10,
+        &mut |call| eprintln!("syscall {call}"),
     );
     let dir = out_dir(out, "vm-run")?;
     let mut csv = String::from(

@@ -653,6 +653,26 @@ pub fn run_headless(
     duration_ms: u32,
     sample_ms: u32,
 ) -> HeadlessRun {
+    run_headless_traced(
+        program,
+        world,
+        settings,
+        duration_ms,
+        sample_ms,
+        &mut |_| {},
+    )
+}
+
+/// [`run_headless`], handing each system call to `on_syscall` as it is made (when
+/// [`VmSettings::trace_syscalls`] is on).
+pub fn run_headless_traced(
+    program: Arc<Program>,
+    world: io::HeadlessSettings,
+    settings: VmSettings,
+    duration_ms: u32,
+    sample_ms: u32,
+    on_syscall: &mut dyn FnMut(&SyscallRecord),
+) -> HeadlessRun {
     let mut vm = Vm::new(program, io::HeadlessIo::new(world), settings);
     let mut trace = Vec::new();
     for t in 0..duration_ms {
@@ -660,6 +680,9 @@ pub fn run_headless(
             trace.push(vm.io.sample(t));
         }
         vm.frame();
+        for r in vm.take_syscall_trace() {
+            on_syscall(&r);
+        }
         if *vm.status() != Status::Running {
             trace.push(vm.io.sample(vm.elapsed_ms()));
             break;

@@ -187,15 +187,14 @@ impl fmt::Display for SyscallRecord {
                 write!(f, ", ")?;
             }
             write!(f, "{n}={before}")?;
-            if after != before {
+            // The first member is the result: always shown; the others when they changed.
+            if i == 0 || after != before {
                 results.push(format!("{n}={after}"));
             }
         }
         write!(f, ")")?;
         if let Some(fault) = &self.fault {
             write!(f, " -> fault: {fault}")
-        } else if results.is_empty() {
-            write!(f, " -> (nothing written)")
         } else {
             write!(f, " -> {}", results.join(", "))
         }
