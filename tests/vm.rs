@@ -592,7 +592,7 @@ fn run_on_virtual_brick(name: &str, seconds: f64) -> Vec<String> {
 /// The expectations for tests/vm/syscalls.nxc's out.txt, each from the lego-1.29 firmware source
 /// (dlech/nxt-firmware, AT91SAM7S256/Source), file and function named beside it.
 fn check_syscalls(lines: &[String], world: &str) {
-    let want: [(&str, &str); 68] = [
+    let want: [(&str, &str); 71] = [
         // c_sound.c cSoundInit: State = SOUND_IDLE, Volume = SOUNDVOLUMESTEPS (d_sound.h, 4).
         ("0", "SoundState at start"),
         ("4", "SoundVolume at start"),
@@ -725,6 +725,14 @@ fn check_syscalls(lines: &[String], world: &str) {
         ("50", "Output.mod Speed read back"),
         // c_input.iom INPUTSTRUCT: SensorType at offset 8; SENSOR_TYPE_TOUCH is 1.
         ("1", "Input.mod Type of port 1"),
+        // c_cmd.c cCmdIOGetSet GETIN: RawValue (2) + port 8 * IO_IN_FPP (6) = 50 >=
+        // IO_OUT_FIELD_COUNT (45): cCmdResolveIODataArg returns NULL, cCmdGetVal(NULL) 0.
+        ("0", "SensorRaw of port 8"),
+        // ... SETIN of the same: cCmdSetVal(NULL, ..) does nothing; the program carries on.
+        ("1", "SetSensorType of port 8 carried on"),
+        // GETOUT: 0x200 | (TachoCount (4) + 100 * IO_OUT_FPP (15)) = 0x7E0, module 3 >
+        // MOD_OUTPUT: NULL, 0.
+        ("0", "MotorTachoCount of port 100"),
     ];
     assert_eq!(lines.len(), want.len(), "{world}: {lines:?}");
     for (i, (got, (value, what))) in lines.iter().zip(want).enumerate() {

@@ -599,8 +599,17 @@ impl Firmware {
                 })
             }
             Command::GetBatteryLevel => Ok(self.battery_mv().to_le_bytes().to_vec()),
-            Command::StopSoundPlayback => Ok(vec![]),
-            Command::KeepAlive => Ok(600_000u32.to_le_bytes().to_vec()),
+            Command::StopSoundPlayback => {
+                // c_cmd.c RC_STOP_SOUND: the sound module's State = SOUND_STOP.
+                self.hw_mut().sound.map[crate::vm::sound::offset::STATE] = crate::vm::sound::STOP;
+                Ok(vec![])
+            }
+            Command::KeepAlive => {
+                // c_cmd.c RC_KEEP_ALIVE: the UI's SleepTimeout (minutes) in ms.
+                let ui = self.hw().iomaps.map(crate::vm::iomap::module::UI);
+                let minutes = u32::from(ui[crate::vm::iomap::ui::SLEEP_TIMEOUT]);
+                Ok((minutes * 60_000).to_le_bytes().to_vec())
+            }
             Command::LsGetStatus { port } => {
                 self.port_in(*port)
                     .map_err(Fail::from)

@@ -736,29 +736,63 @@ impl<I: Io> Exec<'_, I> {
         })
     }
 
-    /// GETOUT, SETIN, GETIN (`cCmdIOGetSet`); a port out of range is refused (the firmware
-    /// would touch stray memory), except GETOUT past the outputs, which reads 0: its field
-    /// index reaches `IO_OUT_FIELD_COUNT`, `cCmdResolveIODataArg` returns NULL and
-    /// `cCmdGetVal(NULL, ..)` returns 0 (`c_cmd.c`).
+    /// GETOUT, SETIN, GETIN (`cCmdIOGetSet`). A port and field in range are the field; any
+    /// other pair is resolved as the firmware does: `c_cmd.c` cCmdIOGetSet forms the UWORD
+    /// `field + port * IO_x_FPP` (GETOUT also sets the module bit 0x200) and
+    /// cCmdResolveIODataArg takes its module ((arg & 0x3FFF) >> 9) and field (arg & 0x1FF): a
+    /// module past MOD_OUTPUT or a field index >= IO_OUT_FIELD_COUNT (45) is NULL, which
+    /// cCmdGetVal reads as 0 and cCmdSetVal skips; a lower index is another port's field
+    /// (LEGO's 15 output, 6 input fields a port). Input indices 24..45 read past the firmware's
+    /// input table (stray memory): they are refused.
     fn io_get_set(&mut self, code: u8, a1: u16, a2: u16, field: u16) -> Result<(), Fault> {
-        let port = self.ds.get(top(a2))? as usize;
-        let f = field as usize;
+        let port_value = self.ds.get(top(a2))?;
+        let mut port = port_value as usize;
+        let mut f = field as usize;
         let (ports, fields) = if code == op::GETOUT {
             (OUTPUT_PORTS, OUTPUT_FIELDS.len())
         } else {
             (INPUT_PORTS, INPUT_FIELDS.len())
         };
-        if code == op::GETOUT && f < fields && port >= ports {
-            // c_cmd.c cCmdResolveIODataArg: FieldID >= IO_OUT_FIELD_COUNT gives NULL.
-            return self.ds.set(top(a1), 0);
-        }
         if port >= ports || f >= fields {
-            return Err(err(
-                FaultKind::Arg,
-                format!(
-                    "IO map port {port}, field {f}: there are {ports} ports of {fields} fields"
-                ),
-            ));
+            let (fpp, module_bit) = if code == op::GETOUT {
+                (15, 0x200)
+            } else {
+                (6, 0)
+            };
+            let arg = module_bit | field.wrapping_add((port_value as u16).wrapping_mul(fpp));
+            let module = (arg & 0x3FFF) >> 9;
+            let index = usize::from(arg & 0x1FF);
+            let is_output = module == 1;
+            if module > 1 || index >= 45 {
+                // NULL: GETOUT/GETIN read 0, SETIN writes nothing.
+                return if code == op::SETIN {
+                    Ok(())
+                } else {
+                    self.ds.set(top(a1), 0)
+                };
+            }
+            if !is_output && index >= 24 {
+                return Err(err(
+                    FaultKind::Arg,
+                    format!(
+                        "IO map port {port}, field {f}: input field index {index} is past the \
+                         firmware's 24 (its pointer would come from stray memory)"
+                    ),
+                ));
+            }
+            if is_output && code != op::GETOUT {
+                // SETIN/GETIN reaching the output module's table (an index past 511).
+                let (p, of) = (index / 15, index % 15);
+                if code == op::SETIN {
+                    let v = self.ds.get(top(a1))?;
+                    self.io.set_output(p, of, cut(v, OUTPUT_FIELDS[of].1));
+                    return Ok(());
+                }
+                let v = extend(self.io.output(p, of), OUTPUT_FIELDS[of].1);
+                return self.ds.set(top(a1), v);
+            }
+            let per = if is_output { 15 } else { 6 };
+            (port, f) = (index / per, index % per);
         }
         match code {
             op::GETOUT => {
@@ -808,20 +842,26 @@ impl<I: Io> Exec<'_, I> {
                 continue;
             }
             for pair in pairs.chunks(2) {
-                let f = pair[0] as usize;
+                let mut f = pair[0] as usize;
+                let mut p = port as usize;
                 if f >= OUTPUT_FIELDS.len() {
-                    return Err(err(
-                        FaultKind::Instr,
-                        format!(
-                            "setout field {f}: there are {} output fields",
-                            OUTPUT_FIELDS.len()
-                        ),
-                    ));
+                    // c_cmd.c cCmdExecuteSetOut: FieldTableIndex = Port * IO_OUT_FPP + field;
+                    // below IO_OUT_FIELD_COUNT it is another port's field, else ERR_INSTR.
+                    let index = p * 15 + f;
+                    if index >= 45 {
+                        return Err(err(
+                            FaultKind::Instr,
+                            format!(
+                                "setout field {f} of port {p}: field index {index} is past the \
+                                 firmware's 45 (c_cmd.c cCmdExecuteSetOut's ERR_INSTR)"
+                            ),
+                        ));
+                    }
+                    (p, f) = (index / 15, index % 15);
                 }
                 self.check_ids(&[pair[1]])?;
                 let v = self.ds.get(top(pair[1]))?;
-                self.io
-                    .set_output(port as usize, f, cut(v, OUTPUT_FIELDS[f].1));
+                self.io.set_output(p, f, cut(v, OUTPUT_FIELDS[f].1));
             }
         }
         Ok(())
