@@ -592,7 +592,7 @@ fn run_on_virtual_brick(name: &str, seconds: f64) -> Vec<String> {
 /// The expectations for tests/vm/syscalls.nxc's out.txt, each from the lego-1.29 firmware source
 /// (dlech/nxt-firmware, AT91SAM7S256/Source), file and function named beside it.
 fn check_syscalls(lines: &[String], world: &str) {
-    let want: [(&str, &str); 71] = [
+    let want: [(&str, &str); 75] = [
         // c_sound.c cSoundInit: State = SOUND_IDLE, Volume = SOUNDVOLUMESTEPS (d_sound.h, 4).
         ("0", "SoundState at start"),
         ("4", "SoundVolume at start"),
@@ -733,6 +733,13 @@ fn check_syscalls(lines: &[String], world: &str) {
         // GETOUT: 0x200 | (TachoCount (4) + 100 * IO_OUT_FPP (15)) = 0x7E0, module 3 >
         // MOD_OUTPUT: NULL, 0.
         ("0", "MotorTachoCount of port 100"),
+        // c_sound.c cSoundCtrl: the file is found (FINDFIRST), its header is FILEFORMAT_SOUND
+        // (modules.h 0x0100): State = SOUND_BUSY (2), Flags |= SOUND_RUNNING while its
+        // buffers play; when the data runs out, SOUND_IDLE (100 ms of samples at 8000 Hz).
+        ("0", "PlayFileEx of a sound file on the flash"),
+        ("2", "SoundState 20 ms into it: SOUND_BUSY"),
+        ("2", "SoundFlags 20 ms into it: SOUND_RUNNING"),
+        ("0", "SoundState after it ended"),
     ];
     assert_eq!(lines.len(), want.len(), "{world}: {lines:?}");
     for (i, (got, (value, what))) in lines.iter().zip(want).enumerate() {
