@@ -547,10 +547,19 @@ impl Firmware {
                 self.end_program(ProgramEnd::Stopped);
                 Ok(vec![])
             }
-            Command::PlaySoundFile { name, .. } => ascii(name)
-                .and_then(|n| self.flash().contents(n))
-                .map(|_| vec![])
-                .ok_or_else(|| status::ILLEGAL_VALUE.into()),
+            Command::PlaySoundFile { name, looping } => {
+                let found = ascii(name).is_some_and(|n| self.flash().contents(n).is_some());
+                if found {
+                    // c_cmd.c RC_PLAY_SOUND_FILE: Mode ONCE or LOOP, the name, SOUND_UPDATE
+                    // (the volume stays as it is).
+                    let sound = &mut self.hw_mut().sound;
+                    let volume = sound.map[crate::vm::sound::offset::VOLUME];
+                    sound.request_file(name, *looping, volume);
+                    Ok(vec![])
+                } else {
+                    Err(status::ILLEGAL_VALUE.into())
+                }
+            }
             Command::PlayTone {
                 frequency_hz,
                 duration_ms,

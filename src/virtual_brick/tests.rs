@@ -439,3 +439,37 @@ fn open_write_past_the_firmwares_file_table_is_no_more_files() {
     assert_eq!(cmd(&mut fw, &delete)[2], 0x00);
     assert_eq!(cmd(&mut fw, &open)[2], 0x00);
 }
+
+#[test]
+fn the_sound_direct_commands_drive_the_sound_module() {
+    use crate::vm::sound::{offset, BUSY, FREQ, IDLE, RUNNING};
+    let mut fw = brick();
+    // c_cmd.c RC_PLAY_TONE: Freq, Duration, Mode TONE, SOUND_UPDATE; c_sound.c cSoundCtrl
+    // plays it (SOUND_FREQ) until d_sound.c reports it ready, about 2 ms before its 500 ms.
+    assert_eq!(fw.handle(&[0x80, 0x03, 0xB8, 0x01, 0xF4, 0x01]), None);
+    fw.advance_to(0.1);
+    let map = fw.hw().sound.map;
+    assert_eq!((map[offset::STATE], map[offset::FLAGS]), (FREQ, RUNNING));
+    // RC_STOP_SOUND: State = SOUND_STOP, which cSoundCtrl turns into SOUND_IDLE.
+    assert_eq!(cmd(&mut fw, &[0x00, 0x0C]), vec![0x02, 0x0C, 0x00]);
+    fw.advance_to(0.102);
+    assert_eq!(fw.hw().sound.map[offset::STATE], IDLE);
+    // RC_PLAY_SOUND_FILE of a file on the flash with a FILEFORMAT_SOUND header: SOUND_BUSY.
+    let mut rso = vec![0x01, 0x00, 0x03, 0x20, 0x1F, 0x40, 0, 0];
+    rso.extend([0x80; 800]);
+    fw.flash_mut().put("t.rso", &rso).unwrap();
+    let mut play = vec![0x00, 0x02, 0x00];
+    play.extend(name20("t.rso"));
+    assert_eq!(cmd(&mut fw, &play), vec![0x02, 0x02, 0x00]);
+    fw.advance_to(0.12);
+    assert_eq!(fw.hw().sound.map[offset::STATE], BUSY);
+    fw.advance_to(0.3);
+    assert_eq!(fw.hw().sound.map[offset::STATE], IDLE, "100 ms of samples");
+    // RC_KEEP_ALIVE: the UI's SleepTimeout in ms (10 min on a fresh brick).
+    let ui = crate::vm::iomap::module::UI;
+    fw.hw_mut().iomaps.map_mut(ui)[crate::vm::iomap::ui::SLEEP_TIMEOUT] = 2;
+    assert_eq!(
+        cmd(&mut fw, &[0x00, 0x0D]),
+        vec![0x02, 0x0D, 0x00, 0xC0, 0xD4, 0x01, 0x00]
+    );
+}
