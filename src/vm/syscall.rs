@@ -360,9 +360,15 @@ impl<I: Io> Exec<'_, I> {
                 // else HANDLEALREADYCLOSED and NOT_A_HANDLE, the write flag untouched.
                 need(4)?;
                 let file = self.ds.string(args[3])?;
-                let found =
-                    self.file_table.iter().enumerate().find_map(|(h, e)| {
-                        e.as_ref().filter(|(_, n)| *n == file).map(|e| (h, e.0))
+                // A closed entry is all zeros: its name is "", which an empty name matches.
+                let found = self
+                    .file_table
+                    .iter()
+                    .enumerate()
+                    .find_map(|(h, e)| match e {
+                        Some((write, n)) if *n == file => Some((h, *write)),
+                        None if file.is_empty() => Some((h, false)),
+                        _ => None,
                     });
                 match found {
                     Some((h, write)) => {
