@@ -121,7 +121,7 @@ pub mod ui {
 
 /// IOMAPCMD offsets nxtbal uses.
 pub mod command {
-    /// FormatString[16].
+    /// FormatString (16 bytes).
     pub const FORMAT_STRING: usize = 0;
     /// Tick (ULONG).
     pub const TICK: usize = 20;
