@@ -599,10 +599,19 @@ impl Firmware {
                 self.end_program(ProgramEnd::Stopped);
                 Ok(vec![])
             }
-            Command::PlaySoundFile { name, .. } => ascii(name)
-                .and_then(|n| self.flash().contents(n))
-                .map(|_| vec![])
-                .ok_or_else(|| status::ILLEGAL_VALUE.into()),
+            Command::PlaySoundFile { name, looping } => {
+                let found = ascii(name).is_some_and(|n| self.flash().contents(n).is_some());
+                if found {
+                    // c_cmd.c RC_PLAY_SOUND_FILE: Mode ONCE or LOOP, the name, SOUND_UPDATE
+                    // (the volume stays as it is).
+                    let sound = &mut self.hw_mut().sound;
+                    let volume = sound.map[crate::vm::sound::offset::VOLUME];
+                    sound.request_file(name, *looping, volume);
+                    Ok(vec![])
+                } else {
+                    Err(status::ILLEGAL_VALUE.into())
+                }
+            }
             Command::PlayTone {
                 frequency_hz,
                 duration_ms,
@@ -653,8 +662,17 @@ impl Firmware {
                 })
             }
             Command::GetBatteryLevel => Ok(self.battery_mv().to_le_bytes().to_vec()),
-            Command::StopSoundPlayback => Ok(vec![]),
-            Command::KeepAlive => Ok(600_000u32.to_le_bytes().to_vec()),
+            Command::StopSoundPlayback => {
+                // c_cmd.c RC_STOP_SOUND: the sound module's State = SOUND_STOP.
+                self.hw_mut().sound.map[crate::vm::sound::offset::STATE] = crate::vm::sound::STOP;
+                Ok(vec![])
+            }
+            Command::KeepAlive => {
+                // c_cmd.c RC_KEEP_ALIVE: the UI's SleepTimeout (minutes) in ms.
+                let ui = self.hw().iomaps.map(crate::vm::iomap::module::UI);
+                let minutes = u32::from(ui[crate::vm::iomap::ui::SLEEP_TIMEOUT]);
+                Ok((minutes * 60_000).to_le_bytes().to_vec())
+            }
             Command::LsGetStatus { port } => {
                 self.port_in(*port)
                     .map_err(Fail::from)

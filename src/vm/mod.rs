@@ -29,9 +29,11 @@ pub mod fs;
 pub mod input;
 mod interp;
 pub mod io;
+pub mod iomap;
 pub mod opcodes;
 pub mod output;
 pub mod rxe;
+pub mod sound;
 mod syscall;
 pub mod timing;
 
@@ -44,6 +46,8 @@ use rxe::{Program, NOT_A_CLUMP};
 use std::collections::{HashMap, VecDeque};
 use std::ops::{Deref, DerefMut};
 use std::sync::Arc;
+
+pub use syscall::{SyscallDef, SyscallRecord, SYSCALLS, SYSCALL_NAMES};
 
 /// The firmware's fatal status codes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -120,6 +124,9 @@ pub struct VmSettings {
     pub start_tick_ms: u32,
     /// Seed of the RandomNumber syscall's stream.
     pub seed: u64,
+    /// Record every system call with its arguments and result
+    /// ([`Interpreter::take_syscall_trace`]).
+    pub trace_syscalls: bool,
 }
 
 impl Default for VmSettings {
@@ -129,6 +136,7 @@ impl Default for VmSettings {
             slice: 20,
             start_tick_ms: 0,
             seed: 1,
+            trace_syscalls: false,
         }
     }
 }
@@ -200,8 +208,14 @@ pub struct Interpreter {
     /// and runs its first instruction in the next (`c_cmd.c` cCmdCtrl: VM_IDLE sets
     /// `StartTick = Tick` and waits out the frame; VM_RUN_FREE interprets from the next one).
     activating: bool,
-    /// The sound module's IO map as SoundPlayFile and IOMapWrite leave it (`c_sound.iom`).
-    sound_map: [u8; syscall::SOUND_IOMAP_SIZE],
+    /// The program's file handle table (`c_cmd.c` VarsCmd.FileHandleTable): per handle, opened
+    /// for writing, and the name, for FileResolveHandle.
+    file_table: [Option<(bool, String)>; fs::MAX_HANDLES],
+    /// The firmware's comm state the Bluetooth calls share (see `syscall.rs`).
+    comm: syscall::Comm,
+    /// Every system call, when `settings.trace_syscalls` is on (taken by
+    /// [`Interpreter::take_syscall_trace`]).
+    syscall_trace: Vec<syscall::SyscallRecord>,
     status: Status,
     instructions: u64,
     meter: timing::Meter,
@@ -328,7 +342,9 @@ impl Interpreter {
             tick_ms: settings.start_tick_ms,
             start_tick_ms: settings.start_tick_ms,
             activating: true,
-            sound_map: [0; syscall::SOUND_IOMAP_SIZE],
+            file_table: Default::default(),
+            comm: syscall::Comm::default(),
+            syscall_trace: Vec::new(),
             status: Status::Running,
             instructions: 0,
             meter: timing::Meter::new(&settings.costs, program.code.len()),
@@ -337,6 +353,12 @@ impl Interpreter {
             program,
             mailboxes: Default::default(),
         }
+    }
+
+    /// The system calls recorded since the last call (none unless
+    /// [`VmSettings::trace_syscalls`]), oldest first.
+    pub fn take_syscall_trace(&mut self) -> Vec<syscall::SyscallRecord> {
+        std::mem::take(&mut self.syscall_trace)
     }
 
     /// The program's status.
@@ -634,6 +656,26 @@ pub fn run_headless(
     duration_ms: u32,
     sample_ms: u32,
 ) -> HeadlessRun {
+    run_headless_traced(
+        program,
+        world,
+        settings,
+        duration_ms,
+        sample_ms,
+        &mut |_| {},
+    )
+}
+
+/// [`run_headless`], handing each system call to `on_syscall` as it is made (when
+/// [`VmSettings::trace_syscalls`] is on).
+pub fn run_headless_traced(
+    program: Arc<Program>,
+    world: io::HeadlessSettings,
+    settings: VmSettings,
+    duration_ms: u32,
+    sample_ms: u32,
+    on_syscall: &mut dyn FnMut(&SyscallRecord),
+) -> HeadlessRun {
     let mut vm = Vm::new(program, io::HeadlessIo::new(world), settings);
     let mut trace = Vec::new();
     for t in 0..duration_ms {
@@ -641,6 +683,9 @@ pub fn run_headless(
             trace.push(vm.io.sample(t));
         }
         vm.frame();
+        for r in vm.take_syscall_trace() {
+            on_syscall(&r);
+        }
         if *vm.status() != Status::Running {
             trace.push(vm.io.sample(vm.elapsed_ms()));
             break;
