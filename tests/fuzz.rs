@@ -148,10 +148,10 @@ fn the_tcp_reply_splitter_never_panics() {
     let mut g = Gen::new(3);
     for _ in 0..N {
         let r = g.telegram(&[0x02]);
-        if let Some(n) = nxtbal::nxt::tcp::reply_len(&r) {
-            if r.len() >= 2 {
-                assert!(n >= 3, "{r:02X?} gave {n}");
-            }
+        if let Some(n) = nxtbal::nxt::tcp::reply_len(&r)
+            && r.len() >= 2
+        {
+            assert!(n >= 3, "{r:02X?} gave {n}");
         }
     }
 }

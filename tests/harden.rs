@@ -207,10 +207,10 @@ fn fake_brick(answer: fn(&[u8]) -> Option<Vec<u8>>) -> String {
                         0x99 => return,
                         _ => answer(&buf[..n]),
                     };
-                    if let Some(r) = reply {
-                        if s.write_all(&r).is_err() {
-                            return;
-                        }
+                    if let Some(r) = reply
+                        && s.write_all(&r).is_err()
+                    {
+                        return;
                     }
                 }
             });

@@ -116,10 +116,10 @@ impl Browser {
                     Ok(0) | Err(_) => return,
                     Ok(_) => {
                         message.pop();
-                        if let Ok(v) = serde_json::from_slice(&message) {
-                            if tx.send(v).is_err() {
-                                return;
-                            }
+                        if let Ok(v) = serde_json::from_slice(&message)
+                            && tx.send(v).is_err()
+                        {
+                            return;
                         }
                     }
                 }

@@ -761,10 +761,8 @@ mod tests {
         };
         let err = inertia_from_runs(&bare, &bare, 1e-3).unwrap_err();
         assert!(matches!(err, DcIdentifyError::NoLoad { .. }), "{err}");
-        assert!(
-            err.to_string().contains("virtual.bench_load_inertia_kg_m2"),
-            "{err}"
-        );
+        // What to do, in the library's words; the CLI adds how to give a virtual brick one.
+        assert!(err.to_string().contains("fix it to the hub"), "{err}");
         // Twice the time constant: the added inertia equals the shaft's.
         let loaded = DcNumbers {
             drive_time_constant_s: 0.060,

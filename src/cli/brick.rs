@@ -510,36 +510,35 @@ fn watch_programs(firmware: Arc<Mutex<Firmware>>, log: BoundedLog) {
                     fw.robot_state(),
                 )
             };
-            if let Some(r) = robot {
-                if let (Some(at), Some(released)) = (r.fell_at_s, r.released_at_s) {
-                    if fell != Some(at) {
-                        log.line(format!(
+            if let Some(r) = robot
+                && let (Some(at), Some(released)) = (r.fell_at_s, r.released_at_s)
+                && fell != Some(at)
+            {
+                log.line(format!(
                             "the robot fell {:.2} s after the program let it go (|pitch| past run.fall_angle_deg)",
                             at - released
                         ));
-                        fell = Some(at);
-                    }
-                }
+                fell = Some(at);
             }
-            if let Some(o) = &last {
-                if ended.as_ref() != Some(o) {
-                    let how = match &o.end {
-                        nxtbal::virtual_brick::ProgramEnd::Finished => "ended".to_string(),
-                        nxtbal::virtual_brick::ProgramEnd::Stopped => "was stopped".to_string(),
-                        nxtbal::virtual_brick::ProgramEnd::Faulted(f) => {
-                            format!("stopped with an error: {f}")
-                        }
-                        nxtbal::virtual_brick::ProgramEnd::NotLoaded(e) => {
-                            format!("did not run (File error!): {e}")
-                        }
-                    };
-                    log.line(format!(
-                        "program {} {how} after {:.2} s",
-                        o.name,
-                        o.ended_at_s - o.started_at_s
-                    ));
-                    ended = last.clone();
-                }
+            if let Some(o) = &last
+                && ended.as_ref() != Some(o)
+            {
+                let how = match &o.end {
+                    nxtbal::virtual_brick::ProgramEnd::Finished => "ended".to_string(),
+                    nxtbal::virtual_brick::ProgramEnd::Stopped => "was stopped".to_string(),
+                    nxtbal::virtual_brick::ProgramEnd::Faulted(f) => {
+                        format!("stopped with an error: {f}")
+                    }
+                    nxtbal::virtual_brick::ProgramEnd::NotLoaded(e) => {
+                        format!("did not run (File error!): {e}")
+                    }
+                };
+                log.line(format!(
+                    "program {} {how} after {:.2} s",
+                    o.name,
+                    o.ended_at_s - o.started_at_s
+                ));
+                ended = last.clone();
             }
             if now != running {
                 if let Some(name) = &now {

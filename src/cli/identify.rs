@@ -61,10 +61,10 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
     let dir = out_dir(&args.out, "identify")?;
     let [svg, png] = chart(&fit).write(&dir, "identify")?;
     let settings = settings_of(&fit);
-    if let Some(path) = &args.write_config {
-        if !settings.is_empty() {
-            update_or_create_config(path, Some(config.model.kind.template()), &settings)?;
-        }
+    if let Some(path) = &args.write_config
+        && !settings.is_empty()
+    {
+        update_or_create_config(path, Some(config.model.kind.template()), &settings)?;
     }
     if args.json {
         let j = serde_json::json!({

@@ -958,10 +958,10 @@ fn record(
     let mut samples = Vec::new();
     let mut write_error = None;
     let report = simulate(&mut |s: &RunSample| {
-        if write_error.is_none() {
-            if let Err(e) = writer.serialize(s) {
-                write_error = Some(e);
-            }
+        if write_error.is_none()
+            && let Err(e) = writer.serialize(s)
+        {
+            write_error = Some(e);
         }
         samples.push(*s);
         if let (Some(scope), Some(stop), None) = (scope, stop, stopped_at_s) {

@@ -956,10 +956,10 @@ impl Config {
                 ))
             }
         }
-        if let Some(target) = t.target_cost {
-            if target.is_nan() {
-                return Err(invalid("tune.target_cost", target, "must be a number"));
-            }
+        if let Some(target) = t.target_cost
+            && target.is_nan()
+        {
+            return Err(invalid("tune.target_cost", target, "must be a number"));
         }
         finite_vec("tune.lqr.q", &t.lqr.q, 2)?;
         if let Some(q) = t.lqr.q.iter().find(|q| **q < 0.0) {
@@ -1188,28 +1188,28 @@ impl Config {
             ));
         }
         if let Some(g) = &self.gyro {
-            if let Some(o) = g.offset_counts {
-                if !(o.is_finite() && (0.0..=1023.0).contains(&o)) {
-                    return Err(invalid(
-                        "gyro.offset_counts",
-                        o,
-                        "must be in 0..=1023 (the 10-bit ADC)",
-                    ));
-                }
+            if let Some(o) = g.offset_counts
+                && !(o.is_finite() && (0.0..=1023.0).contains(&o))
+            {
+                return Err(invalid(
+                    "gyro.offset_counts",
+                    o,
+                    "must be in 0..=1023 (the 10-bit ADC)",
+                ));
             }
-            if let Some(n) = g.noise_std_counts {
-                if !(n.is_finite() && n >= 0.0) {
-                    return Err(invalid(
-                        "gyro.noise_std_counts",
-                        n,
-                        "must be a finite number >= 0",
-                    ));
-                }
+            if let Some(n) = g.noise_std_counts
+                && !(n.is_finite() && n >= 0.0)
+            {
+                return Err(invalid(
+                    "gyro.noise_std_counts",
+                    n,
+                    "must be a finite number >= 0",
+                ));
             }
-            if let Some(d) = g.drift_counts_per_min {
-                if !d.is_finite() {
-                    return Err(invalid("gyro.drift_counts_per_min", d, "must be finite"));
-                }
+            if let Some(d) = g.drift_counts_per_min
+                && !d.is_finite()
+            {
+                return Err(invalid("gyro.drift_counts_per_min", d, "must be finite"));
             }
         }
         Ok(())

@@ -107,10 +107,10 @@ impl Robot {
                 return Err(invalid(key, value, "must be a finite number > 0"));
             }
         }
-        if let Some(l) = self.com_to_axle_m {
-            if !(l.is_finite() && l > 0.0) {
-                return Err(invalid("com_to_axle_m", l, "must be a finite number > 0"));
-            }
+        if let Some(l) = self.com_to_axle_m
+            && !(l.is_finite() && l > 0.0)
+        {
+            return Err(invalid("com_to_axle_m", l, "must be a finite number > 0"));
         }
         let non_negatives = [
             ("motor_inertia_kg_m2", self.motor_inertia_kg_m2),
@@ -268,19 +268,19 @@ impl ServoLqrSettings {
 impl RobustSettings {
     /// Checks every value; errors name the key as `robot.tune.<field>`.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        if let Some(q) = self.q {
-            if q.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
-                return Err(bad(
-                    "q",
-                    format!("{q:?}"),
-                    "every weight must be a finite number >= 0",
-                ));
-            }
+        if let Some(q) = self.q
+            && q.iter().any(|v| !(v.is_finite() && *v >= 0.0))
+        {
+            return Err(bad(
+                "q",
+                format!("{q:?}"),
+                "every weight must be a finite number >= 0",
+            ));
         }
-        if let Some(r) = self.r {
-            if !(r.is_finite() && r >= 0.0) {
-                return Err(bad("r", format!("{r:?}"), "must be a finite number >= 0"));
-            }
+        if let Some(r) = self.r
+            && !(r.is_finite() && r >= 0.0)
+        {
+            return Err(bad("r", format!("{r:?}"), "must be a finite number >= 0"));
         }
         let positives = [
             ("fall_penalty", self.fall_penalty),

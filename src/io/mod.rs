@@ -32,10 +32,10 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     builder.permissions(std::os::unix::fs::PermissionsExt::from_mode(0o666));
     // Dropped on an error before the rename, the temporary file is removed.
     let mut tmp = builder.tempfile_in(dir)?;
-    if let Ok(old) = std::fs::symlink_metadata(path) {
-        if old.is_file() {
-            tmp.as_file().set_permissions(old.permissions())?;
-        }
+    if let Ok(old) = std::fs::symlink_metadata(path)
+        && old.is_file()
+    {
+        tmp.as_file().set_permissions(old.permissions())?;
     }
     tmp.write_all(bytes)?;
     tmp.as_file().sync_all()?;

@@ -253,27 +253,26 @@ pub fn parse_diagnostics(text: &str) -> Vec<Diagnostic> {
             line: None,
             excerpt: None,
         };
-        if let Some(next) = lines.peek() {
-            if let Some(rest) = next.trim().strip_prefix("File \"") {
-                if let Some((file, tail)) = rest.split_once('"') {
-                    d.file = file.to_string();
-                    d.line = tail
-                        .split("line")
-                        .nth(1)
-                        .and_then(|n| n.trim().parse().ok());
+        if let Some(next) = lines.peek()
+            && let Some(rest) = next.trim().strip_prefix("File \"")
+        {
+            if let Some((file, tail)) = rest.split_once('"') {
+                d.file = file.to_string();
+                d.line = tail
+                    .split("line")
+                    .nth(1)
+                    .and_then(|n| n.trim().parse().ok());
+            }
+            lines.next();
+            if let Some(excerpt) = lines.peek()
+                && let Some(x) = excerpt.strip_prefix('#')
+                && !x.starts_with("---")
+            {
+                let x = x.trim();
+                if !x.is_empty() {
+                    d.excerpt = Some(x.to_string());
                 }
                 lines.next();
-                if let Some(excerpt) = lines.peek() {
-                    if let Some(x) = excerpt.strip_prefix('#') {
-                        if !x.starts_with("---") {
-                            let x = x.trim();
-                            if !x.is_empty() {
-                                d.excerpt = Some(x.to_string());
-                            }
-                            lines.next();
-                        }
-                    }
-                }
             }
         }
         out.push(d);

@@ -893,7 +893,7 @@ impl CommandSpec {
 
 macro_rules! nxt_commands {
     ($( $code:literal => $konst:ident, $text:literal, $family:ident,
-        request $request:expr, reply $reply:expr, $handles:ident $(, $variant:ident)?; )*) => {
+        request $request:expr_2021, reply $reply:expr_2021, $handles:ident $(, $variant:ident)?; )*) => {
         /// Opcodes of the direct (< 0x80) and system (≥ 0x80) commands, from [`COMMANDS`].
         pub mod opcode {
             $(
@@ -922,7 +922,7 @@ macro_rules! nxt_commands {
             }
         }
     };
-    (@row $code:literal, $text:literal, $family:ident, $request:expr, $reply:expr, $handles:ident
+    (@row $code:literal, $text:literal, $family:ident, $request:expr_2021, $reply:expr_2021, $handles:ident
         $(, $variant:ident)?) => {
         CommandSpec {
             opcode: $code,

@@ -381,14 +381,13 @@ fn answer(shared: &Shared, id: u64, telegram: &[u8]) -> Option<Vec<u8>> {
     let wants_reply = telegram[0] & 0x80 == 0;
     let spec = request_spec(telegram);
     if let Some(spec) = spec {
-        if let Some(h) = handle_operand(spec, telegram) {
-            if owners
+        if let Some(h) = handle_operand(spec, telegram)
+            && owners
                 .get(usize::from(h))
                 .is_some_and(|o| *o != id && *o != 0)
-            {
-                // Another session's handle: this one may not touch it.
-                return wants_reply.then(|| refusal(spec, ILLEGAL_HANDLE));
-            }
+        {
+            // Another session's handle: this one may not touch it.
+            return wants_reply.then(|| refusal(spec, ILLEGAL_HANDLE));
         }
         if spec.handles == Handles::Returns
             && owners.iter().filter(|o| **o == id).count() >= shared.handles_per_session
@@ -500,10 +499,10 @@ fn serve_client(mut stream: TcpStream, shared: &Shared, stop: &AtomicBool, id: u
                 Next::Telegram(n) => {
                     let telegram: Vec<u8> = buf.drain(..n).collect();
                     last_telegram = Instant::now();
-                    if let Some(reply) = answer(shared, id, &telegram) {
-                        if let Err(end) = send(&mut stream, &reply, timeout, stop) {
-                            return end;
-                        }
+                    if let Some(reply) = answer(shared, id, &telegram)
+                        && let Err(end) = send(&mut stream, &reply, timeout, stop)
+                    {
+                        return end;
                     }
                 }
                 Next::Incomplete => break,

@@ -82,7 +82,7 @@ pub struct OpInfo {
 use Arg::*;
 
 macro_rules! op {
-    ($code:expr, $name:expr, $size:expr, [$($a:expr),*], $class:ident, $cmp:expr) => {
+    ($code:expr_2021, $name:expr_2021, $size:expr_2021, [$($a:expr_2021),*], $class:ident, $cmp:expr_2021) => {
         OpInfo { code: $code, name: $name, size: $size, args: &[$($a),*], class: Class::$class, compares: $cmp }
     };
 }

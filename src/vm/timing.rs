@@ -496,14 +496,14 @@ impl Meter {
         if busy > 0 && self.spell_start.is_none() {
             self.spell_start = Some(self.frames);
         }
-        if left > 0 {
-            if let Some(start) = self.spell_start.take() {
-                // From the VM's start in the first frame to its end in this one.
-                let ns = (self.frames - start) * 1_000_000 + busy.max(0) as u64;
-                self.spells += 1;
-                self.spell_sum_ns += ns;
-                self.spell_max_ns = self.spell_max_ns.max(ns);
-            }
+        if left > 0
+            && let Some(start) = self.spell_start.take()
+        {
+            // From the VM's start in the first frame to its end in this one.
+            let ns = (self.frames - start) * 1_000_000 + busy.max(0) as u64;
+            self.spells += 1;
+            self.spell_sum_ns += ns;
+            self.spell_max_ns = self.spell_max_ns.max(ns);
         }
         self.busy_ns += busy.max(0) as u64;
         self.max_frame_ns = self.max_frame_ns.max(busy);

@@ -300,14 +300,15 @@ fn drive_lanes<const L: usize>(
                 return None;
             }
         }
-        if let Some((at, rate_deg_s)) = push {
-            if !pushed && at <= tick as f64 {
-                pushed = true;
-                for i in 0..L {
-                    let (_, dq) = model.push(x[1][i], rate_deg_s.to_radians());
-                    x[2][i] += dq[0];
-                    x[3][i] += dq[1];
-                }
+        if let Some((at, rate_deg_s)) = push
+            && !pushed
+            && at <= tick as f64
+        {
+            pushed = true;
+            for i in 0..L {
+                let (_, dq) = model.push(x[1][i], rate_deg_s.to_radians());
+                x[2][i] += dq[0];
+                x[3][i] += dq[1];
             }
         }
         // Outputs due inside this step split it, lane by lane (a lane splits only at its own).

@@ -261,10 +261,8 @@ pub fn run_on_brick(
                     }
                     Err(e) => return Err(fail(samples, e)),
                 };
-                if !program_ended {
-                    if let Some(p) = read_phase(b).map_err(|e| fail(samples, e))? {
-                        phase = Some(p);
-                    }
+                if !program_ended && let Some(p) = read_phase(b).map_err(|e| fail(samples, e))? {
+                    phase = Some(p);
                 }
                 (i32::from(a.power_pct), i32::from(c.power_pct), state)
             }

@@ -222,12 +222,11 @@ fn verdict(
              controller balanced around the wrong angle"
         ));
     }
-    if let Some(no_load) = no_load_deg_s {
-        if out.final_state[2].to_degrees().abs() > 0.8 * no_load {
-            parts.push(
-                "the wheels ran up to full speed, leaving nothing to catch the body with".into(),
-            );
-        }
+    if let Some(no_load) = no_load_deg_s
+        && out.final_state[2].to_degrees().abs() > 0.8 * no_load
+    {
+        parts
+            .push("the wheels ran up to full speed, leaving nothing to catch the body with".into());
     }
     if timing.runs_late() && out.fell_at_s.is_some() {
         parts.push(format!(
