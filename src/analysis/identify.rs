@@ -424,14 +424,14 @@ fn predict_window(
             while next < data.len() && arrives(next) <= end {
                 let at = arrives(next);
                 if at > t {
-                    x = model.rk4_small_angle(&x, 2.0 * v, (at - t) / 1000.0);
+                    x = model.rk4(&x, 2.0 * v, (at - t) / 1000.0);
                     t = at;
                 }
                 v = data.volts[next];
                 next += 1;
             }
             if end > t {
-                x = model.rk4_small_angle(&x, 2.0 * v, (end - t) / 1000.0);
+                x = model.rk4(&x, 2.0 * v, (end - t) / 1000.0);
             }
             t = end;
         }

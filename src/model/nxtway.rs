@@ -359,13 +359,24 @@ fn rk4<const N: usize>(f: impl Fn(&[f64; N]) -> [f64; N], x: &[f64; N], h: f64) 
     out
 }
 
-/// `(sin x, cos x)`: by their Taylor series to x¹³ and x¹⁴ for |x| ≤ 0.35 rad (20°), where the
-/// first term left out is below 2·10⁻¹⁹, and by the library beyond.
+/// Beyond this |pitch|, rad (20°), [`small_angle_sin_cos`] is the library's.
+pub const SMALL_ANGLE_RAD: f64 = 0.35;
+
+/// `(sin x, cos x)`: by their Taylor series to x¹³ and x¹⁴ for |x| ≤ [`SMALL_ANGLE_RAD`], where
+/// the first term left out is below 2·10⁻¹⁹, and by the library beyond. The closed-loop driver,
+/// the swarm's lanes and `identify` all integrate with it, so a lane is the scalar run bit for
+/// bit, and the series vectorises where the library's call cannot.
 #[inline(always)]
 pub fn small_angle_sin_cos(x: f64) -> (f64, f64) {
-    if x.abs() > 0.35 {
+    if x.abs() > SMALL_ANGLE_RAD {
         return x.sin_cos();
     }
+    taylor_sin_cos(x)
+}
+
+/// The series of [`small_angle_sin_cos`], at any x (accurate only for |x| ≤ [`SMALL_ANGLE_RAD`]).
+#[inline(always)]
+fn taylor_sin_cos(x: f64) -> (f64, f64) {
     let x2 = x * x;
     // Horner in x², the coefficients (−1)ᵏ/(2k+1)! and (−1)ᵏ/(2k)!.
     let s = x
@@ -429,12 +440,6 @@ impl FastModel {
         self.derivatives_by(x, v_sum, f64::sin_cos)
     }
 
-    /// [`FastModel::rk4`] with the pitch's sine and cosine by [`small_angle_sin_cos`]: the same
-    /// to a few units in the last place, and about twice as fast where the robot balances.
-    pub fn rk4_small_angle(&self, x: &[f64; 4], v_sum: f64, h: f64) -> [f64; 4] {
-        rk4(|y| self.derivatives_by(y, v_sum, small_angle_sin_cos), x, h)
-    }
-
     #[inline(always)]
     fn derivatives_by(
         &self,
@@ -465,9 +470,11 @@ impl FastModel {
         )
     }
 
-    /// One classical RK4 step over `h` s with `v_sum` held.
+    /// One classical RK4 step over `h` s with `v_sum` held, the pitch's sine and cosine by
+    /// [`small_angle_sin_cos`] (the library's to a few units in the last place, and a series that
+    /// vectorises where the robot balances).
     pub fn rk4(&self, x: &[f64; 4], v_sum: f64, h: f64) -> [f64; 4] {
-        rk4(|y| self.derivatives(y, v_sum), x, h)
+        rk4(|y| self.derivatives_by(y, v_sum, small_angle_sin_cos), x, h)
     }
 
     /// [`FastModel::derivatives`] on `L` states side by side, lane by lane the same operations.
@@ -477,10 +484,16 @@ impl FastModel {
         y: &StateLanes<L>,
         v_sum: &[f64; L],
     ) -> StateLanes<L> {
-        // The library's calls first, lane by lane; the arithmetic after them vectorises.
+        // The series in every lane (it vectorises), then the library's call in the rare lane
+        // past the series' range (a robot falling): lane by lane `small_angle_sin_cos`.
         let (mut sin, mut cos) = ([0.0; L], [0.0; L]);
         for i in 0..L {
-            (sin[i], cos[i]) = y[1][i].sin_cos();
+            (sin[i], cos[i]) = taylor_sin_cos(y[1][i]);
+        }
+        for i in 0..L {
+            if y[1][i].abs() > SMALL_ANGLE_RAD {
+                (sin[i], cos[i]) = y[1][i].sin_cos();
+            }
         }
         let mut d = [[0.0; L]; 4];
         for i in 0..L {
@@ -496,7 +509,7 @@ impl FastModel {
 
     /// [`FastModel::rk4`] on `L` states side by side (one array per state variable), each lane
     /// with its own `v_sum` and step `h`: the same operations in the same order lane by lane,
-    /// the library's sine and cosine included, so a lane's result is the scalar one's bit for
+    /// the sine and cosine included, so a lane's result is the scalar one's bit for
     /// bit (no multiply-add is contracted in either).
     #[inline(always)]
     pub fn rk4_lanes<const L: usize>(
