@@ -10,14 +10,14 @@
 //! stop, which outputs a lane has queued, a fall) are per-lane masks and selects. Nothing
 //! allocates in the step loop (the output queue is a fixed ring, [`QUEUE`] long).
 //!
-//! The pitch's sine and cosine are the library's, called lane by lane (the rest vectorises), so
-//! every lane is the scalar driver's run bit for bit, whatever the batch width, the lane a run
-//! sits in or its neighbours. A faster series for them was tried and dropped: the sensors'
-//! quantisation (whole gyro counts, whole encoder degrees, whole-percent power) leaves a
-//! difference of an ulp in the true state uncorrected, so it grows at the upright robot's
-//! open-loop rate (about 12/s) until, after about 3 s, it changes one reading; from there the run
-//! is another run (its cost about 1e-5 off). No tie guard can catch that: by then the difference
-//! is as large as the distance to the boundary it crosses. See `docs/performance.md`.
+//! The pitch's sine and cosine are the scalar driver's own, `model::nxtway::small_angle_sin_cos`
+//! (a series that vectorises; the library's past 0.35 rad), so every lane is the scalar driver's
+//! run bit for bit, whatever the batch width, the lane a run sits in or its neighbours. A sine in
+//! the lanes alone that differed from the driver's by an ulp would not do: the sensors'
+//! quantisation (whole gyro counts, whole encoder degrees, whole-percent power) leaves such a
+//! difference in the true state uncorrected, so it grows at the upright robot's open-loop rate
+//! (about 12/s) until, after about 3 s, it changes one reading; from there the run is another run
+//! (its cost about 1e-5 off). See `docs/performance.md`.
 
 use super::{
     drive_inputs, loop_cost, run_scenario, scenario_outcome, CostSetup, LoopTally, Scenario,
