@@ -248,8 +248,9 @@ fn identify_from_the_command_line_writes_the_determined_parameters_and_the_plot(
 
 /// A quiet record (the first 2.5 s, before either push, the robot settling from its 1° start)
 /// moves the body too little to tell its mass from its centre of mass: identify says M L and M
-/// are not determined, and `--write-config` leaves `body_mass_kg` as the file has it while it
-/// stores what the record does determine.
+/// are not determined (half-width about 59 %), and `--write-config` leaves `body_mass_kg` as the
+/// file has it while it stores what the record does determine (L at least; Jm's ±15 % is not
+/// enough).
 #[test]
 fn a_quiet_record_leaves_the_body_mass_undetermined_and_unwritten() {
     let config = robot_file();
@@ -274,14 +275,24 @@ fn a_quiet_record_leaves_the_body_mass_undetermined_and_unwritten() {
             "{j}"
         );
     }
-    assert_eq!(e(identify::JM_NAME)["determined"], true, "{j}");
+    // What it does determine (L, within 10 % of the truth) is stored, and only that.
+    assert_eq!(e(identify::L_NAME)["determined"], true, "{j}");
     let keys = j["written"]["keys"].as_array().unwrap();
     assert!(!keys.iter().any(|k| k == "robot.body_mass_kg"), "{j}");
-    assert!(keys.iter().any(|k| k == "robot.motor_inertia_kg_m2"), "{j}");
+    assert!(keys.iter().any(|k| k == "robot.com_to_axle_m"), "{j}");
+    for (name, key) in [
+        (identify::JM_NAME, "robot.motor_inertia_kg_m2"),
+        (identify::ALPHA_NAME, "robot.motor_resistance_ohm"),
+    ] {
+        assert_eq!(
+            e(name)["determined"] == true,
+            keys.iter().any(|k| k == key),
+            "{name}: {j}"
+        );
+    }
     let written = Config::load(&robot, &[]).unwrap();
     let r = written.robot.as_ref().unwrap();
     assert_eq!(r.body_mass_kg, 0.6, "the file's mass stays");
-    assert!(
-        (r.motor_inertia_kg_m2 - truth.motor_inertia_kg_m2).abs() < 0.1 * truth.motor_inertia_kg_m2
-    );
+    let l = r.com_to_axle_m.unwrap();
+    assert!((l - truth.com_to_axle()).abs() < 0.1 * truth.com_to_axle());
 }

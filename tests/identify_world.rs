@@ -149,9 +149,11 @@ fn estimate<'a>(fit: &'a serde_json::Value, name: &str) -> &'a serde_json::Value
         .unwrap_or_else(|| panic!("no estimate {name} in {fit}"))
 }
 
-/// Checks every determined estimate against the truth within 10 % (`mass_tolerance` for M L and
-/// M), and that the record determines M L, L, Jm and Kt/Rm.
-fn check_against_truth(fit: &serde_json::Value, mass_tolerance: f64) {
+/// Checks every determined estimate against the truth within 10 %, and that the record
+/// determines L, Jm and Kt/Rm. M L (and so M) is reported either way: over 12 in-process records
+/// (seeds 1-12) its 95 % interval was ±11-26 %, so it is not determined to 10 % and is not
+/// written; where a record does pin it, it is held to 10 % like the rest.
+fn check_against_truth(fit: &serde_json::Value) {
     let mut report = String::new();
     for (name, truth) in truths() {
         let e = estimate(fit, name);
@@ -169,24 +171,14 @@ fn check_against_truth(fit: &serde_json::Value, mass_tolerance: f64) {
         let e = estimate(fit, name);
         if e["determined"] == true {
             let v = e["value"].as_f64().unwrap();
-            let tolerance = if [
-                nxtbal::analysis::identify::ML_NAME,
-                nxtbal::analysis::identify::M_NAME,
-            ]
-            .contains(&name)
-            {
-                mass_tolerance
-            } else {
-                0.1
-            };
             assert!(
-                (v - truth).abs() <= tolerance * truth,
+                (v - truth).abs() <= 0.1 * truth,
                 "{name}: {v} against the truth {truth}\n{report}"
             );
         }
     }
     use nxtbal::analysis::identify as id;
-    for name in [id::ML_NAME, id::L_NAME, id::JM_NAME, id::ALPHA_NAME] {
+    for name in [id::L_NAME, id::JM_NAME, id::ALPHA_NAME] {
         assert_eq!(estimate(fit, name)["determined"], true, "{name}\n{report}");
     }
 }
@@ -252,10 +244,7 @@ fn identify_learns_the_hidden_robot_from_its_flight_record_and_the_new_gains_hol
         "{run}"
     );
     let fit = identify(dir, "run-1/flight.csv", "id-1", true);
-    // M L (and so M) scatters more than its interval says: over the records made while this
-    // test was written (seeds, start phases) it came out between −17 % and +10 %, while L, Jm
-    // and Kt/Rm stayed within 10 %. So M L and M are held to 25 %.
-    check_against_truth(&fit, 0.25);
+    check_against_truth(&fit);
     let delay = fit["delay_ms"].as_f64().unwrap();
     assert!(
         (delay - (base_delay + 2.0)).abs() <= 0.2 * 2.0,
@@ -346,9 +335,8 @@ fn identify_learns_the_hidden_robot_served_over_tcp() {
     // firmware's own delay by about 2 ms (3.0 or 4.8–5.0 ms). In process the start is always on
     // the same phase; over TCP it is wherever real time puts it (seen 3.1, 3.1 and 4.8 ms in
     // three served runs; virtual.command_latency_ms = 1 or 3 moves it in process). So the delay
-    // is held to the hidden 2 ms over either phase, and M L and M, which scatter more on a
-    // real-time brick, to 30 %.
-    check_against_truth(&fit, 0.3);
+    // is held to the hidden 2 ms over either phase.
+    check_against_truth(&fit);
     let delay = fit["delay_ms"].as_f64().unwrap();
     assert!(
         (delay - (base_delay + 2.0)).abs() <= 2.0 + 0.4,

@@ -16,21 +16,29 @@
 //! parameters: its wheel-angle offset (the encoders' whole degrees), wheel rate and pitch rate at
 //! its start. The output delay is a global too, of any fraction of a ms (the 1 ms step a loop's
 //! voltage arrives in is integrated in two parts), in 0..=[`IdentifySetup::max_delay_ms`]; its
-//! cost is not convex, so the full fit starts from the best of one step at every whole ms.
+//! cost is not convex, so the full fit starts from the whole ms whose cost (the locals refitted,
+//! the other globals held) is least.
 //!
-//! The solver is a Levenberg–Marquardt on forward-difference Jacobians (every window's nuisance
-//! columns from one simulation each, the windows being independent). Windows with a push or a
-//! fall in them predict badly; after a first fit, windows whose RMS residual is over 4× the
-//! median are dropped and the fit repeated. A parameter's 95 % interval comes from the wider of
-//! `s² (JᵀJ)⁻¹` (white residuals) and the windows' sandwich (residuals correlated within a
+//! The solver is the `levenberg-marquardt` crate's (MINPACK's trust-region method), on the
+//! globals alone: the windows' nuisances are eliminated by variable projection. Setting the
+//! globals fits each window's three locals to them (a small least-squares problem per window,
+//! solved by the same crate, the windows in parallel), and the globals' Jacobian is the one at
+//! fixed locals with its projection on the locals' columns taken off (Kaufman's), by forward
+//! differences. So the crate's QR works on 8 columns whatever the record's length. Windows with
+//! a push or a fall in them predict badly; after a first fit, windows whose RMS residual is over
+//! 4× the median are dropped and the fit repeated. A parameter's 95 % interval comes from the
+//! wider of `s² (J̃ᵀJ̃)⁻¹` (white residuals; `J̃ᵀJ̃` is the globals' block of the full normal
+//! matrix with the locals eliminated) and the windows' sandwich (residuals correlated within a
 //! window; the windows' disagreement as the measure); it is *determined* when the interval's
-//! half-width is at most [`DETERMINED_RELATIVE`] of its value (the delay: that or 0.5 ms, and not
-//! reaching the search's end; the gyro offset error: at most 0.5 count). Where the model errs
-//! the intervals are still optimistic: on the virtual brick a 95 % interval of the motor inertia
-//! (±6 %) was seen to miss the truth by 3 %.
+//! half-width is at most [`DETERMINED_RELATIVE`] of its value (the delay: that or 0.5 ms, and
+//! not reaching the search's end; the gyro offset error: at most 0.5 count). Where the model
+//! errs the intervals are still optimistic: on the virtual brick a 95 % interval of the motor
+//! inertia (±6 %) was seen to miss the truth by 3 %, and M L came out 8 % low on average over 12
+//! records (docs/flight-recorder.md).
 
 use crate::model::nxtway::{FastModel, NxtwayParams};
-use nalgebra::{DMatrix, DVector};
+use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
+use nalgebra::{DMatrix, DVector, Dyn, Owned};
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -259,8 +267,9 @@ pub const DRIFT_NAME: &str = "gyro drift (counts/min, nuisance)";
 pub const PITCH0_NAME: &str = "start pitch (deg, nuisance)";
 
 /// A parameter is determined when its 95 % interval's half-width is at most this share of its
-/// value: then a record pins it to about ±25 %, which is worth writing into the robot file.
-pub const DETERMINED_RELATIVE: f64 = 0.25;
+/// value: the record then pins it to about ±10 %, close enough to write into the robot file.
+/// A wider interval is reported but not written.
+pub const DETERMINED_RELATIVE: f64 = 0.10;
 /// The globals: ln(M L), ln L, ln Jm, ln(Kt/Rm) relative to the file, the gyro offset error
 /// (counts), the start pitch (deg), the drift (counts/min) and the output delay (ms).
 const N_GLOBAL: usize = 8;
@@ -443,193 +452,264 @@ fn predict_window(
     }
 }
 
-/// The fit's state.
+/// One window's residuals at the globals `g` and its locals: the encoder and the gyro rate of
+/// each loop, in units of their noise.
+fn window_residuals(
+    data: &Data,
+    model: &FastModel,
+    w: (usize, usize),
+    g: &[f64],
+    local: &[f64],
+    buf: &mut Vec<[f64; 3]>,
+    out: &mut Vec<f64>,
+) {
+    predict_window(data, model, w, g, local, buf);
+    for (i, k) in (w.0..w.1).enumerate() {
+        let e = (buf[i][0] - data.enc[k]) / SIGMA_ENC_DEG;
+        let q = (buf[i][1] - data.gyro_deg_s(k, g)) / SIGMA_GYRO_DEG_S;
+        out.push(if e.is_finite() { e } else { 1e6 });
+        out.push(if q.is_finite() { q } else { 1e6 });
+    }
+}
+
+/// Forward-difference steps: the globals (in `g`'s order), then a window's locals.
+const GLOBAL_STEPS: [f64; N_GLOBAL] = [1e-4, 1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3, 1e-2];
+const LOCAL_STEPS: [f64; N_LOCAL] = [1e-3, 1e-4, 1e-4];
+
+/// One window's locals at fixed globals: a small least-squares problem of its own, solved by
+/// the `levenberg-marquardt` crate.
+struct WindowFit<'a> {
+    data: &'a Data,
+    model: &'a FastModel,
+    w: (usize, usize),
+    g: &'a [f64],
+    local: DVector<f64>,
+    /// The last residuals computed and where.
+    last: std::cell::RefCell<Option<(DVector<f64>, DVector<f64>)>>,
+}
+
+impl WindowFit<'_> {
+    fn residuals_at(&self, local: &[f64]) -> DVector<f64> {
+        let (mut buf, mut out) = (Vec::new(), Vec::new());
+        window_residuals(
+            self.data, self.model, self.w, self.g, local, &mut buf, &mut out,
+        );
+        DVector::from_vec(out)
+    }
+
+    /// `∂r/∂local` by forward differences from `r0`, the residuals at `self.local`.
+    fn local_jacobian(&self, r0: &DVector<f64>) -> DMatrix<f64> {
+        let mut j = DMatrix::zeros(r0.len(), N_LOCAL);
+        for (c, h) in LOCAL_STEPS.iter().enumerate() {
+            let mut l = self.local.clone();
+            l[c] += h;
+            let r = self.residuals_at(l.as_slice());
+            j.set_column(c, &((r - r0) / *h));
+        }
+        j
+    }
+}
+
+impl LeastSquaresProblem<f64, Dyn, Dyn> for WindowFit<'_> {
+    type ResidualStorage = Owned<f64, Dyn>;
+    type JacobianStorage = Owned<f64, Dyn, Dyn>;
+    type ParameterStorage = Owned<f64, Dyn>;
+
+    fn set_params(&mut self, x: &DVector<f64>) {
+        self.local.copy_from(x);
+    }
+
+    fn params(&self) -> DVector<f64> {
+        self.local.clone()
+    }
+
+    fn residuals(&self) -> Option<DVector<f64>> {
+        let r = self.residuals_at(self.local.as_slice());
+        *self.last.borrow_mut() = Some((self.local.clone(), r.clone()));
+        Some(r)
+    }
+
+    /// From the residuals the crate has just had at these locals, when it has.
+    fn jacobian(&self) -> Option<DMatrix<f64>> {
+        let cached = self.last.borrow_mut().take();
+        let r0 = match cached {
+            Some((at, r)) if at == self.local => r,
+            _ => self.residuals_at(self.local.as_slice()),
+        };
+        Some(self.local_jacobian(&r0))
+    }
+}
+
+/// The fit of the globals, each window's locals eliminated (variable projection): setting the
+/// globals fits every window's locals to them, and the Jacobian is the globals' one projected
+/// off the locals' columns (Kaufman's), so the crate's Levenberg–Marquardt works on the eight
+/// globals only, whatever the record's length.
+#[derive(Clone)]
 struct Problem<'a> {
     data: &'a Data,
     start: &'a NxtwayParams,
     /// The output delay's range, ms (0..=this).
     max_delay_ms: f64,
     used: Vec<bool>,
+    g: DVector<f64>,
+    /// Every window's locals (the dropped ones too, for the plot), fitted to `g`.
+    locals: Vec<[f64; N_LOCAL]>,
 }
 
-impl Problem<'_> {
-    fn n_params(&self) -> usize {
-        N_GLOBAL + N_LOCAL * self.data.windows.len()
+/// The inner fits' solver: the locals enter almost linearly, so a few steps do.
+fn local_solver() -> LevenbergMarquardt<f64> {
+    LevenbergMarquardt::new()
+        .with_ftol(1e-6)
+        .with_xtol(1e-6)
+        .with_patience(3)
+}
+
+impl<'a> Problem<'a> {
+    fn new(data: &'a Data, start: &'a NxtwayParams, max_delay_ms: f64, p0: &[f64]) -> Problem<'a> {
+        let locals = p0[N_GLOBAL..]
+            .chunks(N_LOCAL)
+            .map(|c| [c[0], c[1], c[2]])
+            .collect();
+        let mut problem = Problem {
+            data,
+            start,
+            max_delay_ms,
+            used: vec![true; data.windows.len()],
+            g: DVector::from_column_slice(&p0[..N_GLOBAL]),
+            locals,
+        };
+        problem.fit_locals();
+        problem
     }
 
-    fn residuals(&self, p: &[f64]) -> Vec<f64> {
-        let g = &p[..N_GLOBAL];
-        let model = FastModel::new(&params_of(self.start, g));
-        let mut r = Vec::new();
-        let mut buf = Vec::new();
-        for (wi, &w) in self.data.windows.iter().enumerate() {
-            if !self.used[wi] {
-                continue;
-            }
-            let local = &p[N_GLOBAL + N_LOCAL * wi..N_GLOBAL + N_LOCAL * (wi + 1)];
-            predict_window(self.data, &model, w, g, local, &mut buf);
-            for (i, k) in (w.0..w.1).enumerate() {
-                let e = (buf[i][0] - self.data.enc[k]) / SIGMA_ENC_DEG;
-                let q = (buf[i][1] - self.data.gyro_deg_s(k, g)) / SIGMA_GYRO_DEG_S;
-                r.push(if e.is_finite() { e } else { 1e6 });
-                r.push(if q.is_finite() { q } else { 1e6 });
-            }
-        }
-        r
+    fn model(&self) -> FastModel {
+        FastModel::new(&params_of(self.start, self.g.as_slice()))
     }
 
-    /// The Jacobian by forward differences, by its nonzeros: a row depends on the globals and its
-    /// own window's locals only.
-    fn jacobian(&self, p: &[f64], r0: &[f64]) -> Vec<[f64; N_GLOBAL + N_LOCAL]> {
-        // Column c < N_GLOBAL moves global c; column N_GLOBAL + l moves local l of every window
-        // at once (the windows are independent, so one simulation gives all their columns).
-        const STEPS: [f64; N_GLOBAL + N_LOCAL] = [
-            1e-4, 1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3, 1e-2, 1e-3, 1e-4, 1e-4,
-        ];
-        let columns: Vec<Vec<f64>> = (0..N_GLOBAL + N_LOCAL)
-            .into_par_iter()
-            .map(|c| {
-                let h = STEPS[c];
-                let mut pp = p.to_vec();
-                if c < N_GLOBAL {
-                    pp[c] += h;
+    /// Fits every window's locals to the globals, from where they were (in parallel; each
+    /// window's fit is its own, so the result does not depend on the thread count).
+    fn fit_locals(&mut self) {
+        let model = self.model();
+        let g = self.g.as_slice();
+        let data = self.data;
+        self.locals = data
+            .windows
+            .par_iter()
+            .zip(self.locals.par_iter())
+            .map(|(&w, l)| {
+                let fit = WindowFit {
+                    data,
+                    model: &model,
+                    w,
+                    g,
+                    local: DVector::from_column_slice(l),
+                    last: Default::default(),
+                };
+                let (fit, _) = local_solver().minimize(fit);
+                let l = fit.local;
+                if l.iter().all(|v| v.is_finite()) {
+                    [l[0], l[1], l[2]]
                 } else {
-                    for wi in 0..self.data.windows.len() {
-                        pp[N_GLOBAL + N_LOCAL * wi + c - N_GLOBAL] += h;
-                    }
+                    [0.0; N_LOCAL]
                 }
-                let r = self.residuals(&pp);
-                r.iter().zip(r0).map(|(a, b)| (a - b) / h).collect()
             })
             .collect();
-        let mut j = vec![[0.0; N_GLOBAL + N_LOCAL]; r0.len()];
-        for (c, column) in columns.iter().enumerate() {
-            for (row, v) in j.iter_mut().zip(column) {
-                row[c] = *v;
-            }
-        }
-        j
     }
 
-    /// `JᵀJ`, `Jᵀr` and each used window's share of `Jᵀr` (its score), from the Jacobian's
-    /// nonzeros (a dense product would cost rows × columns²).
-    fn normal_equations(
-        &self,
-        j: &[[f64; N_GLOBAL + N_LOCAL]],
-        r: &[f64],
-    ) -> (DMatrix<f64>, DVector<f64>, Vec<DVector<f64>>) {
-        let n = self.n_params();
-        let mut jtj = DMatrix::zeros(n, n);
-        let mut jtr = DVector::zeros(n);
-        let mut scores = Vec::new();
-        let mut cols = [0usize; N_GLOBAL + N_LOCAL];
-        for (c, slot) in cols.iter_mut().enumerate().take(N_GLOBAL) {
-            *slot = c;
-        }
-        let mut row = 0;
-        for (wi, w) in self.data.windows.iter().enumerate() {
-            if !self.used[wi] {
-                continue;
-            }
-            for l in 0..N_LOCAL {
-                cols[N_GLOBAL + l] = N_GLOBAL + N_LOCAL * wi + l;
-            }
-            // This window's block, summed small, then added once.
-            let mut block = [[0.0; N_GLOBAL + N_LOCAL]; N_GLOBAL + N_LOCAL];
-            let mut rhs = [0.0; N_GLOBAL + N_LOCAL];
-            for _ in 0..2 * (w.1 - w.0) {
-                let jr = &j[row];
-                for a in 0..N_GLOBAL + N_LOCAL {
-                    let ja = jr[a];
-                    if ja == 0.0 {
-                        continue;
-                    }
-                    rhs[a] += ja * r[row];
-                    for b in 0..N_GLOBAL + N_LOCAL {
-                        block[a][b] += ja * jr[b];
-                    }
-                }
-                row += 1;
-            }
-            let mut score = DVector::zeros(n);
-            for a in 0..N_GLOBAL + N_LOCAL {
-                jtr[cols[a]] += rhs[a];
-                score[cols[a]] = rhs[a];
-                for b in 0..N_GLOBAL + N_LOCAL {
-                    jtj[(cols[a], cols[b])] += block[a][b];
-                }
-            }
-            scores.push(score);
-        }
-        (jtj, jtr, scores)
-    }
-
-    /// Levenberg–Marquardt from `p`, at most `iterations` steps: the parameters and the cost
-    /// (Σ r²).
-    fn solve(&self, mut p: Vec<f64>, iterations: usize) -> (Vec<f64>, f64) {
-        let cost = |r: &[f64]| r.iter().map(|v| v * v).sum::<f64>();
-        let mut r = self.residuals(&p);
-        let mut c = cost(&r);
-        let mut lambda = 1e-3;
-        for _ in 0..iterations {
-            let j = self.jacobian(&p, &r);
-            let (jtj, jtr, _) = self.normal_equations(&j, &r);
-            let mut improved = false;
-            for _ in 0..10 {
-                let mut a = jtj.clone();
-                for d in 0..a.nrows() {
-                    a[(d, d)] += lambda * jtj[(d, d)].max(1e-9);
-                }
-                let Some(delta) = a.cholesky().map(|ch| ch.solve(&(-&jtr))) else {
-                    lambda *= 10.0;
-                    continue;
-                };
-                let mut trial: Vec<f64> = p.iter().zip(delta.iter()).map(|(a, b)| a + b).collect();
-                for v in trial.iter_mut().take(4) {
-                    *v = v.clamp(-3.0, 3.0);
-                }
-                trial[7] = trial[7].clamp(0.0, self.max_delay_ms);
-                let rt = self.residuals(&trial);
-                let ct = cost(&rt);
-                if ct < c {
-                    let gain = (c - ct) / c.max(1e-300);
-                    p = trial;
-                    r = rt;
-                    c = ct;
-                    lambda = (lambda / 3.0).max(1e-9);
-                    improved = gain > 1e-5;
-                    break;
-                }
-                lambda *= 4.0;
-            }
-            // Converged: no step, or one that changed the cost by less than 1e-5 of itself.
-            if !improved {
-                break;
-            }
-        }
-        (p, c)
-    }
-
-    fn window_rms(&self, p: &[f64]) -> Vec<f64> {
-        let g = &p[..N_GLOBAL];
-        let model = FastModel::new(&params_of(self.start, g));
-        let mut buf = Vec::new();
+    fn used_windows(&self) -> impl Iterator<Item = (usize, (usize, usize))> + '_ {
         self.data
             .windows
             .iter()
+            .copied()
             .enumerate()
-            .map(|(wi, &w)| {
-                let local = &p[N_GLOBAL + N_LOCAL * wi..N_GLOBAL + N_LOCAL * (wi + 1)];
-                predict_window(self.data, &model, w, g, local, &mut buf);
-                let s: f64 = (w.0..w.1)
-                    .enumerate()
-                    .map(|(i, k)| {
-                        ((buf[i][0] - self.data.enc[k]) / SIGMA_ENC_DEG).powi(2)
-                            + ((buf[i][1] - self.data.gyro_deg_s(k, g)) / SIGMA_GYRO_DEG_S).powi(2)
-                    })
-                    .sum();
-                let v = (s / (2 * (w.1 - w.0)) as f64).sqrt();
-                if v.is_finite() {
+            .filter(|(wi, _)| self.used[*wi])
+    }
+
+    /// Window `wi`'s residuals at the globals and its locals, appended to `out`.
+    fn window_residuals(
+        &self,
+        model: &FastModel,
+        wi: usize,
+        buf: &mut Vec<[f64; 3]>,
+        out: &mut Vec<f64>,
+    ) {
+        let (g, w) = (self.g.as_slice(), self.data.windows[wi]);
+        window_residuals(self.data, model, w, g, &self.locals[wi], buf, out);
+    }
+
+    fn all_residuals(&self) -> DVector<f64> {
+        let model = self.model();
+        let (mut buf, mut out) = (Vec::new(), Vec::new());
+        for (wi, _) in self.used_windows() {
+            self.window_residuals(&model, wi, &mut buf, &mut out);
+        }
+        DVector::from_vec(out)
+    }
+
+    fn cost(&self) -> f64 {
+        self.all_residuals().norm_squared()
+    }
+
+    /// The projected Jacobian of every used window (rows in the residuals' order) and each
+    /// window's residuals.
+    fn projected_jacobians(&self) -> Vec<(DMatrix<f64>, DVector<f64>)> {
+        let g = self.g.as_slice();
+        let models: Vec<FastModel> = std::iter::once(self.model())
+            .chain((0..N_GLOBAL).map(|c| {
+                let mut gp = g.to_vec();
+                gp[c] += GLOBAL_STEPS[c];
+                FastModel::new(&params_of(self.start, &gp))
+            }))
+            .collect();
+        let windows: Vec<(usize, (usize, usize))> = self.used_windows().collect();
+        windows
+            .par_iter()
+            .map(|&(wi, w)| {
+                let fit = WindowFit {
+                    data: self.data,
+                    model: &models[0],
+                    w,
+                    g,
+                    local: DVector::from_column_slice(&self.locals[wi]),
+                    last: Default::default(),
+                };
+                let r0 = fit.residuals_at(&self.locals[wi]);
+                let jl = fit.local_jacobian(&r0);
+                let mut jg = DMatrix::zeros(r0.len(), N_GLOBAL);
+                for c in 0..N_GLOBAL {
+                    let mut gp = g.to_vec();
+                    gp[c] += GLOBAL_STEPS[c];
+                    let perturbed = WindowFit {
+                        model: &models[c + 1],
+                        g: &gp,
+                        local: fit.local.clone(),
+                        last: Default::default(),
+                        ..fit
+                    };
+                    let r = perturbed.residuals_at(&self.locals[wi]);
+                    jg.set_column(c, &((r - &r0) / GLOBAL_STEPS[c]));
+                }
+                // J_g less its projection on the locals' columns.
+                let jtj = jl.transpose() * &jl;
+                let projected = match jtj.cholesky() {
+                    Some(ch) => &jg - &jl * ch.solve(&(jl.transpose() * &jg)),
+                    None => jg,
+                };
+                (projected, r0)
+            })
+            .collect()
+    }
+
+    /// The windows' RMS residuals, every window (∞ where the model fails).
+    fn window_rms(&self) -> Vec<f64> {
+        let model = self.model();
+        let (mut buf, mut out) = (Vec::new(), Vec::new());
+        (0..self.data.windows.len())
+            .map(|wi| {
+                out.clear();
+                self.window_residuals(&model, wi, &mut buf, &mut out);
+                let v = (out.iter().map(|r| r * r).sum::<f64>() / out.len() as f64).sqrt();
+                if v.is_finite() && out.iter().all(|r| r.abs() < 1e6) {
                     v
                 } else {
                     f64::INFINITY
@@ -637,9 +717,58 @@ impl Problem<'_> {
             })
             .collect()
     }
+
+    /// Levenberg–Marquardt (the crate's) from the current globals, at most about `iterations`
+    /// Jacobians; the problem is left at the fit.
+    fn solve(self, iterations: usize) -> Problem<'a> {
+        let (fitted, _) = LevenbergMarquardt::new()
+            .with_ftol(1e-6)
+            .with_xtol(1e-6)
+            .with_patience(iterations.max(1))
+            .minimize(self);
+        fitted
+    }
 }
 
-/// The starting vector: globals at the file's values, each window's rates from the record.
+impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_> {
+    type ResidualStorage = Owned<f64, Dyn>;
+    type JacobianStorage = Owned<f64, Dyn, Dyn>;
+    type ParameterStorage = Owned<f64, Dyn>;
+
+    /// Takes the globals within their bounds (the log-scales to ±3, the delay to its range) and
+    /// fits the locals to them.
+    fn set_params(&mut self, x: &DVector<f64>) {
+        self.g.copy_from(x);
+        for v in self.g.iter_mut().take(4) {
+            *v = v.clamp(-3.0, 3.0);
+        }
+        self.g[7] = self.g[7].clamp(0.0, self.max_delay_ms);
+        self.fit_locals();
+    }
+
+    fn params(&self) -> DVector<f64> {
+        self.g.clone()
+    }
+
+    fn residuals(&self) -> Option<DVector<f64>> {
+        Some(self.all_residuals())
+    }
+
+    fn jacobian(&self) -> Option<DMatrix<f64>> {
+        let blocks = self.projected_jacobians();
+        let rows = blocks.iter().map(|(j, _)| j.nrows()).sum();
+        let mut j = DMatrix::zeros(rows, N_GLOBAL);
+        let mut row = 0;
+        for (b, _) in &blocks {
+            j.rows_mut(row, b.nrows()).copy_from(b);
+            row += b.nrows();
+        }
+        Some(j)
+    }
+}
+
+/// The starting vector: globals at the file's values (the delay `delay_ms`), each window's
+/// locals (wheel-angle offset, wheel rate, pitch rate) from the record.
 fn initial_vector(data: &Data, delay_ms: f64) -> Vec<f64> {
     let mut g = [0.0; N_GLOBAL];
     g[7] = delay_ms;
@@ -678,45 +807,39 @@ pub fn identify(
     }
     let max_delay = f64::from(setup.max_delay_ms);
     let d0 = start_delay_ms.clamp(0.0, max_delay);
-    let p0 = initial_vector(&data, d0);
-    let mut used = vec![true; data.windows.len()];
     // A rough first fit from the file's delay, to find the windows the model cannot predict.
-    let first = Problem {
-        data: &data,
-        start,
-        max_delay_ms: max_delay,
-        used: used.clone(),
-    };
-    let (p1, _) = first.solve(p0.clone(), setup.max_iterations / 4);
-    let rms = first.window_rms(&p1);
+    let first = Problem::new(&data, start, max_delay, &initial_vector(&data, d0))
+        .solve(setup.max_iterations / 4);
+    let rms = first.window_rms();
     let mut sorted: Vec<f64> = rms.iter().copied().filter(|v| v.is_finite()).collect();
     sorted.sort_by(f64::total_cmp);
     let median = sorted.get(sorted.len() / 2).copied().unwrap_or(1.0);
-    for (u, v) in used.iter_mut().zip(&rms) {
+    let mut problem = first;
+    for (u, v) in problem.used.iter_mut().zip(&rms) {
         *u = *v <= 4.0 * median;
     }
-    let problem = Problem {
-        data: &data,
-        start,
-        max_delay_ms: max_delay,
-        used: used.clone(),
-    };
-    // The cost is not convex in the delay (a loop period away a delay can look alike), so one
-    // step from the first fit at every whole ms, in parallel, picks where the fit starts; the
-    // result does not depend on the thread count.
-    let (_, p_start) = (0..=setup.max_delay_ms)
+    // The cost is not convex in the delay (a loop period away a delay can look alike), so the
+    // cost with the locals refitted at every whole ms, the other globals held, picks where the
+    // fit starts; each is its own, so the choice does not depend on the thread count.
+    let start_delay = (0..=setup.max_delay_ms)
         .into_par_iter()
         .map(|d| {
-            let mut p = p1.clone();
-            p[7] = f64::from(d);
-            let (p, c) = problem.solve(p, 1);
-            (c, p)
+            let mut p = problem.clone();
+            let mut g = p.g.clone();
+            g[7] = f64::from(d);
+            p.set_params(&g);
+            (p.cost(), d)
         })
         .collect::<Vec<_>>()
         .into_iter()
         .min_by(|a, b| a.0.total_cmp(&b.0))
-        .unwrap_or((0.0, p1.clone()));
-    let (p, cost) = problem.solve(p_start, setup.max_iterations);
+        .map_or(problem.g[7], |(_, d)| f64::from(d));
+    let mut g = problem.g.clone();
+    g[7] = start_delay;
+    problem.set_params(&g);
+    let problem = problem.solve(setup.max_iterations);
+    let used = problem.used.clone();
+    let cost = problem.cost();
     let n_res = 2 * data
         .windows
         .iter()
@@ -724,12 +847,19 @@ pub fn identify(
         .filter(|(_, u)| **u)
         .map(|(w, _)| w.1 - w.0)
         .sum::<usize>();
-    let dof = n_res.saturating_sub(p.len()).max(1);
+    let n_used = used.iter().filter(|u| **u).count();
+    let dof = n_res.saturating_sub(N_GLOBAL + N_LOCAL * n_used).max(1);
     let s2 = cost / dof as f64;
-    // The linearisation at the fit, for the intervals.
-    let r = problem.residuals(&p);
-    let (jtj, _, scores) = problem.normal_equations(&problem.jacobian(&p, &r), &r);
-    let n = jtj.nrows();
+    // The linearisation at the fit, for the intervals: the projected Jacobian's normal matrix is
+    // the globals' block of the full one with the locals eliminated (its Schur complement).
+    let blocks = problem.projected_jacobians();
+    let mut jtj = DMatrix::zeros(N_GLOBAL, N_GLOBAL);
+    let mut scores = Vec::new();
+    for (j, r) in &blocks {
+        jtj += j.transpose() * j;
+        scores.push(j.transpose() * r);
+    }
+    let n = N_GLOBAL;
     let mut reg = jtj.clone();
     let trace = (0..n).map(|i| jtj[(i, i)]).sum::<f64>() / n as f64;
     for i in 0..n {
@@ -759,7 +889,8 @@ pub fn identify(
     });
     let sd = |i: usize| cov[(i, i)].max(0.0).sqrt();
     let z = 1.96;
-    let params = params_of(start, &p[..N_GLOBAL]);
+    let p: Vec<f64> = problem.g.iter().copied().collect();
+    let params = params_of(start, &p);
     let mut estimates = Vec::new();
     let log_estimate = |name, start_v: f64, value: f64, sigma: f64| {
         let (lo, hi) = (value * (-z * sigma).exp(), value * (z * sigma).exp());
@@ -803,7 +934,7 @@ pub fn identify(
         alpha(&params),
         sd(3),
     ));
-    // The delay: determined when its interval is within a quarter of it or ±0.5 ms, and does
+    // The delay: determined when its interval is within a tenth of it or ±0.5 ms, and does
     // not reach the search's end (0 is a true bound).
     let (delay, delay_half) = (p[7], z * sd(7));
     estimates.push(ParamEstimate {
@@ -830,14 +961,13 @@ pub fn identify(
         });
     }
     // The prediction beside the record, every window.
-    let g = &p[..N_GLOBAL];
+    let g = &p[..];
     let model = FastModel::new(&params);
     let mut prediction = Vec::new();
     let (mut se, mut sg, mut count) = (0.0, 0.0, 0usize);
     let mut buf = Vec::new();
     for (wi, &w) in data.windows.iter().enumerate() {
-        let local = &p[N_GLOBAL + N_LOCAL * wi..N_GLOBAL + N_LOCAL * (wi + 1)];
-        predict_window(&data, &model, w, g, local, &mut buf);
+        predict_window(&data, &model, w, g, &problem.locals[wi], &mut buf);
         for (i, k) in (w.0..w.1).enumerate() {
             let s = PredictionSample {
                 t_s: (data.tick[k] - data.tick[0]) as f64 / 1000.0,

@@ -114,8 +114,9 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
         );
     }
     println!(
-        "  (determined: the 95 % interval's half-width is at most a quarter of the value; for \
-         the gyro, at most 0.5 count. Parameters not determined are left as the file has them.)"
+        "  (determined: the 95 % interval's half-width is at most {:.0} % of the value; for \
+         the gyro, at most 0.5 count. Parameters not determined are left as the file has them.)",
+        100.0 * identify::DETERMINED_RELATIVE
     );
     if let Some(path) = &args.write_config {
         if settings.is_empty() {
