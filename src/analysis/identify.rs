@@ -719,11 +719,12 @@ impl<'a> Problem<'a> {
     }
 
     /// Levenberg–Marquardt (the crate's) from the current globals, at most about `iterations`
-    /// Jacobians; the problem is left at the fit.
-    fn solve(self, iterations: usize) -> Problem<'a> {
+    /// Jacobians, to a relative `tolerance` of the cost and the step; the problem is left at the
+    /// fit.
+    fn solve(self, iterations: usize, tolerance: f64) -> Problem<'a> {
         let (fitted, _) = LevenbergMarquardt::new()
-            .with_ftol(1e-6)
-            .with_xtol(1e-6)
+            .with_ftol(tolerance)
+            .with_xtol(tolerance)
             .with_patience(iterations.max(1))
             .minimize(self);
         fitted
@@ -808,8 +809,10 @@ pub fn identify(
     let max_delay = f64::from(setup.max_delay_ms);
     let d0 = start_delay_ms.clamp(0.0, max_delay);
     // A rough first fit from the file's delay, to find the windows the model cannot predict.
+    // (to a thousandth of the cost: it only has to tell the windows apart)
+    const ROUGH: f64 = 1e-3;
     let first = Problem::new(&data, start, max_delay, &initial_vector(&data, d0))
-        .solve(setup.max_iterations / 4);
+        .solve(setup.max_iterations / 4, ROUGH);
     let rms = first.window_rms();
     let mut sorted: Vec<f64> = rms.iter().copied().filter(|v| v.is_finite()).collect();
     sorted.sort_by(f64::total_cmp);
@@ -837,7 +840,7 @@ pub fn identify(
     let mut g = problem.g.clone();
     g[7] = start_delay;
     problem.set_params(&g);
-    let problem = problem.solve(setup.max_iterations);
+    let problem = problem.solve(setup.max_iterations, 1e-6);
     let used = problem.used.clone();
     let cost = problem.cost();
     let n_res = 2 * data
