@@ -396,6 +396,18 @@ fn taylor_sin_cos(x: f64) -> (f64, f64) {
     (s, c)
 }
 
+/// The library's sine and cosine in the lanes of `psi` past [`SMALL_ANGLE_RAD`] (the rest of
+/// [`small_angle_sin_cos`] for the lanes; rare: a robot falling).
+#[cold]
+#[inline(never)]
+fn library_sin_cos_beyond<const L: usize>(psi: &[f64; L], sin: &mut [f64; L], cos: &mut [f64; L]) {
+    for i in 0..L {
+        if psi[i].abs() > SMALL_ANGLE_RAD {
+            (sin[i], cos[i]) = psi[i].sin_cos();
+        }
+    }
+}
+
 /// `L` states `[theta, psi, theta_dot, psi_dot]` side by side, one array of lanes per variable.
 pub type StateLanes<const L: usize> = [[f64; L]; 4];
 
@@ -486,14 +498,16 @@ impl FastModel {
     ) -> StateLanes<L> {
         // The series in every lane (it vectorises), then the library's call in the rare lane
         // past the series' range (a robot falling): lane by lane `small_angle_sin_cos`.
+        // The test is an or over the lanes and the calls sit in a cold function, so that the
+        // compiler cannot fuse the two into one branch per lane (which scalarises the series).
         let (mut sin, mut cos) = ([0.0; L], [0.0; L]);
+        let mut far = false;
         for i in 0..L {
             (sin[i], cos[i]) = taylor_sin_cos(y[1][i]);
+            far |= y[1][i].abs() > SMALL_ANGLE_RAD;
         }
-        for i in 0..L {
-            if y[1][i].abs() > SMALL_ANGLE_RAD {
-                (sin[i], cos[i]) = y[1][i].sin_cos();
-            }
+        if far {
+            library_sin_cos_beyond(&y[1], &mut sin, &mut cos);
         }
         let mut d = [[0.0; L]; 4];
         for i in 0..L {
