@@ -679,20 +679,36 @@ pub fn margins(
         })
     };
     let limit = settings.margin_drift_limit_counts_per_min;
-    let calm = run_scenario(setup, &tilted, gains, dur);
+    // The four searches are independent (pure runs): on the pool's threads side by side.
+    let ((calm, delay_margin_ms), (max_push_deg_s, max_drift_counts_per_min)) = rayon::join(
+        || {
+            rayon::join(
+                || run_scenario(setup, &tilted, gains, dur),
+                || delay_margin_ms(setup, settings, &tilted, gains),
+            )
+        },
+        || {
+            rayon::join(
+                || {
+                    max_push(
+                        setup,
+                        &base,
+                        settings.margin_push_time_s,
+                        settings.margin_push_limit_deg_s,
+                        gains,
+                        dur,
+                    )
+                },
+                || bisect(limit, 1e-3 * limit, drift),
+            )
+        },
+    );
     Margins {
-        delay_margin_ms: delay_margin_ms(setup, settings, &tilted, gains),
+        delay_margin_ms,
         reversals_per_s: calm.reversals_per_s,
         peak_power_pct: calm.peak_power_pct,
-        max_push_deg_s: max_push(
-            setup,
-            &base,
-            settings.margin_push_time_s,
-            settings.margin_push_limit_deg_s,
-            gains,
-            dur,
-        ),
-        max_drift_counts_per_min: bisect(limit, 1e-3 * limit, drift),
+        max_push_deg_s,
+        max_drift_counts_per_min,
         duration_s: dur,
     }
 }
@@ -766,47 +782,34 @@ pub fn held_out_figures(
     use rayon::prelude::*;
     let dur = settings.margin_duration_s;
     let limit = settings.margin_push_limit_deg_s;
-    let runs: Vec<(ScenarioOutcome, f64, f64)> = scenarios
-        .par_iter()
-        .map(|s| {
-            let run = run_scenario(setup, s, gains, dur);
-            let calm = Scenario {
-                push_deg_s: 0.0,
-                ..*s
-            };
-            (
-                run,
-                max_push(setup, &calm, s.push_time_s, limit, gains, dur),
-                delay_margin_ms(setup, settings, &calm, gains),
-            )
-        })
-        .collect();
+    // Every scenario's run and its two bisections, the margins and the battery's bisection are
+    // independent (pure runs): all on the pool's threads at once, so no core idles at the end.
+    let scenario_runs = || -> Vec<(ScenarioOutcome, f64, f64)> {
+        scenarios
+            .par_iter()
+            .map(|s| {
+                let calm = Scenario {
+                    push_deg_s: 0.0,
+                    ..*s
+                };
+                let (run, (push, delay)) = rayon::join(
+                    || run_scenario(setup, s, gains, dur),
+                    || {
+                        rayon::join(
+                            || max_push(setup, &calm, s.push_time_s, limit, gains, dur),
+                            || delay_margin_ms(setup, settings, &calm, gains),
+                        )
+                    },
+                );
+                (run, push, delay)
+            })
+            .collect()
+    };
+    let ((runs, m), min_battery_mv) = rayon::join(
+        || rayon::join(scenario_runs, || margins(params, setup, settings, gains)),
+        || min_battery_mv(params, setup, settings, gains),
+    );
     let worst_push = runs.iter().map(|r| r.1).fold(f64::INFINITY, f64::min);
-    let m = margins(params, setup, settings, gains);
-    let push = settings.spread.push_deg_s;
-    let nominal = *params;
-    let battery_ok = |mv: f64| {
-        let mut p = nominal;
-        p.battery_mv = mv;
-        [push, -push].iter().all(|size| {
-            let sc = Scenario {
-                push_deg_s: *size,
-                push_time_s: settings.margin_push_time_s,
-                ..Scenario::nominal(&p, 0.0)
-            };
-            survives(setup, &sc, gains, dur)
-        })
-    };
-    // From the flattest battery that still drives to the nominal one, to within 10 mV.
-    let floor_mv = params.pwm_offset_v / params.pwm_scale_v_per_mv;
-    let span = (params.battery_mv - floor_mv).max(0.0);
-    let min_battery_mv = if battery_ok(floor_mv + 1.0) {
-        floor_mv + 1.0
-    } else if !battery_ok(params.battery_mv) {
-        f64::INFINITY
-    } else {
-        params.battery_mv - bisect(span, 10.0, |down| battery_ok(params.battery_mv - down))
-    };
     HeldOutFigures {
         falls: runs.iter().filter(|r| r.0.fall_s.is_some()).count(),
         worst_max_push_deg_s: worst_push,
@@ -825,6 +828,41 @@ pub fn held_out_figures(
         reversals_per_s: runs.iter().map(|r| r.0.reversals_per_s).sum::<f64>()
             / runs.len().max(1) as f64,
         peak_power_pct: runs.iter().map(|r| r.0.peak_power_pct).fold(0.0, f64::max),
+    }
+}
+
+/// The lowest battery, mV, at which the nominal robot survives the spread's largest push (both
+/// signs, at `margin_push_time_s`): [`HeldOutFigures::min_battery_mv`].
+fn min_battery_mv(
+    params: &NxtwayParams,
+    setup: &CostSetup,
+    settings: &RobustSettings,
+    gains: &[f64; 5],
+) -> f64 {
+    let dur = settings.margin_duration_s;
+    let push = settings.spread.push_deg_s;
+    let nominal = *params;
+    let battery_ok = |mv: f64| {
+        let mut p = nominal;
+        p.battery_mv = mv;
+        [push, -push].iter().all(|size| {
+            let sc = Scenario {
+                push_deg_s: *size,
+                push_time_s: settings.margin_push_time_s,
+                ..Scenario::nominal(&p, 0.0)
+            };
+            survives(setup, &sc, gains, dur)
+        })
+    };
+    // From the flattest battery that still drives to the nominal one, to within 10 mV.
+    let floor_mv = params.pwm_offset_v / params.pwm_scale_v_per_mv;
+    let span = (params.battery_mv - floor_mv).max(0.0);
+    if battery_ok(floor_mv + 1.0) {
+        floor_mv + 1.0
+    } else if !battery_ok(params.battery_mv) {
+        f64::INFINITY
+    } else {
+        params.battery_mv - bisect(span, 10.0, |down| battery_ok(params.battery_mv - down))
     }
 }
 
@@ -1088,8 +1126,10 @@ pub fn tune_with(
     let held_out = if robust && method == RobotMethod::Pso && settings.held_out_scenarios > 0 {
         let seed = inputs.held_out_seed();
         let unseen = held_out_scenarios(params, settings, seed);
-        let tuned = held_out_figures(params, &setup, settings, &unseen, &gains);
-        let base = held_out_figures(params, &setup, settings, &unseen, &lqr_gains);
+        let (tuned, base) = rayon::join(
+            || held_out_figures(params, &setup, settings, &unseen, &gains),
+            || held_out_figures(params, &setup, settings, &unseen, &lqr_gains),
+        );
         let failed = failed_criteria(&tuned, &base);
         let tuned_beats_lqr = failed.is_empty();
         let swarm_gains = gains;
