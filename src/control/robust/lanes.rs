@@ -34,8 +34,11 @@ use crate::model::gyro::{raw_counts, Gyro};
 use crate::model::nxtway::{FastModel, StateLanes};
 use crate::model::nxtway::{PWM_OFFSET_V, PWM_SCALE_V_PER_MV};
 
-/// The batch width: 8 lanes of f64 (two AVX2 registers, one AVX-512 register per variable).
-pub const LANES: usize = 8;
+/// The batch width, lanes of f64. Measured on the default tune (AVX2, 2026-12-24): 4 lanes took
+/// 19.1 s of CPU, 8 lanes 12.4 s, 16 lanes 7.7–8.2 s, 32 lanes 7.8 s (the wider batch shares the
+/// per-scenario work — gyro draws, loop times, queue — over more lanes, and the compiler keeps
+/// the lanes' state in memory either way). The default swarm (63 particles) pads one lane.
+pub const LANES: usize = 32;
 
 /// Outputs a lane can have on their way to the motors at once; a scenario whose delays could
 /// queue more runs on the scalar driver.
