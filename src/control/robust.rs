@@ -35,7 +35,7 @@
 //! [robot.tune]
 //! scenarios = 24              # drawn scenarios for --robust
 //! aggregate = "worst"         # or "quantile" (with quantile = 0.9) or "mean"
-//! evaluations = 2000          # swarm budget (each evaluation runs every scenario)
+//! evaluations = 4000          # swarm budget (each evaluation runs every scenario)
 //! seed = 1
 //! held_out_scenarios = 12     # the held-out check, drawn with held_out_seed (default: from seed)
 //! duration_s = 4.0            # tuning runs

@@ -182,7 +182,10 @@ pub struct RobustSettings {
     /// below this, deg, and the power off ±100 % (a loop made unstable by the delay limit-cycles
     /// against saturation, or falls).
     pub delay_margin_settled_pitch_deg: f64,
-    /// The swarm's evaluation budget (one evaluation = one gain vector on every scenario).
+    /// The swarm's evaluation budget (one evaluation = one gain vector on every scenario). The
+    /// default, 4000, is where the held-out result stopped improving on `data/nxtway-gs.toml`
+    /// (3 seeds, 250 to 8000 evaluations: `scripts/budget_curve.py`, `docs/budget-curve.csv`,
+    /// `docs/performance.md`).
     pub evaluations: u64,
     /// Seed of the scenario draws and of the swarm.
     pub seed: u64,
@@ -224,7 +227,7 @@ impl Default for RobustSettings {
             reversal_penalty_per_reversal_per_s: 3000.0,
             delay_margin_limit_ms: 40.0,
             delay_margin_settled_pitch_deg: 2.0,
-            evaluations: 2000,
+            evaluations: 4000,
             seed: 1,
             variant: Variant::A,
             init_scale_min: 0.3,
