@@ -396,18 +396,6 @@ fn taylor_sin_cos(x: f64) -> (f64, f64) {
     (s, c)
 }
 
-/// The library's sine and cosine in the lanes of `psi` past [`SMALL_ANGLE_RAD`] (the rest of
-/// [`small_angle_sin_cos`] for the lanes; rare: a robot falling).
-#[cold]
-#[inline(never)]
-fn library_sin_cos_beyond<const L: usize>(psi: &[f64; L], sin: &mut [f64; L], cos: &mut [f64; L]) {
-    for i in 0..L {
-        if psi[i].abs() > SMALL_ANGLE_RAD {
-            (sin[i], cos[i]) = psi[i].sin_cos();
-        }
-    }
-}
-
 /// `L` states `[theta, psi, theta_dot, psi_dot]` side by side, one array of lanes per variable.
 pub type StateLanes<const L: usize> = [[f64; L]; 4];
 
@@ -489,42 +477,13 @@ impl FastModel {
         rk4(|y| self.derivatives_by(y, v_sum, small_angle_sin_cos), x, h)
     }
 
-    /// [`FastModel::derivatives`] on `L` states side by side, lane by lane the same operations.
-    #[inline(always)]
-    fn derivatives_lanes<const L: usize>(
-        &self,
-        y: &StateLanes<L>,
-        v_sum: &[f64; L],
-    ) -> StateLanes<L> {
-        // The series in every lane (it vectorises), then the library's call in the rare lane
-        // past the series' range (a robot falling): lane by lane `small_angle_sin_cos`.
-        // The test is an or over the lanes and the calls sit in a cold function, so that the
-        // compiler cannot fuse the two into one branch per lane (which scalarises the series).
-        let (mut sin, mut cos) = ([0.0; L], [0.0; L]);
-        let mut far = false;
-        for i in 0..L {
-            (sin[i], cos[i]) = taylor_sin_cos(y[1][i]);
-            far |= y[1][i].abs() > SMALL_ANGLE_RAD;
-        }
-        if far {
-            library_sin_cos_beyond(&y[1], &mut sin, &mut cos);
-        }
-        let mut d = [[0.0; L]; 4];
-        for i in 0..L {
-            let (th_d, psi_d) = (y[2][i], y[3][i]);
-            let (th_dd, psi_dd) = self.accelerations(sin[i], cos[i], th_d, psi_d, v_sum[i]);
-            d[0][i] = th_d;
-            d[1][i] = psi_d;
-            d[2][i] = th_dd;
-            d[3][i] = psi_dd;
-        }
-        d
-    }
-
     /// [`FastModel::rk4`] on `L` states side by side (one array per state variable), each lane
-    /// with its own `v_sum` and step `h`: the same operations in the same order lane by lane,
-    /// the sine and cosine included, so a lane's result is the scalar one's bit for
-    /// bit (no multiply-add is contracted in either).
+    /// with its own `v_sum` and step `h`: lane by lane the scalar step's operations in the same
+    /// order, so a lane's result is the scalar one's bit for bit (no multiply-add is contracted
+    /// in either). Each lane is first stepped with the series at every stage (a loop over the
+    /// lanes whose body is the whole step, which the compiler vectorises with the step's
+    /// temporaries in registers); a lane where a stage's pitch passed [`SMALL_ANGLE_RAD`] (a robot
+    /// falling; rare) is then stepped again by [`FastModel::rk4`], the library's sine there.
     #[inline(always)]
     pub fn rk4_lanes<const L: usize>(
         &self,
@@ -532,27 +491,47 @@ impl FastModel {
         v_sum: &[f64; L],
         h: &[f64; L],
     ) -> StateLanes<L> {
-        let f = |y: &StateLanes<L>| self.derivatives_lanes(y, v_sum);
-        let add = |a: &StateLanes<L>, k: &StateLanes<L>, scale: f64| -> StateLanes<L> {
-            let mut out = *a;
+        let mut out = [[0.0; L]; 4];
+        let mut beyond = [false; L];
+        let mut any = false;
+        for i in 0..L {
+            let xi = [x[0][i], x[1][i], x[2][i], x[3][i]];
+            let far = std::cell::Cell::new(false);
+            let f = |y: &[f64; 4]| {
+                far.set(far.get() | (y[1].abs() > SMALL_ANGLE_RAD));
+                self.derivatives_by(y, v_sum[i], taylor_sin_cos)
+            };
+            let y = rk4(f, &xi, h[i]);
             for j in 0..4 {
-                for i in 0..L {
-                    out[j][i] += h[i] / scale * k[j][i];
-                }
+                out[j][i] = y[j];
             }
-            out
-        };
-        let k1 = f(x);
-        let k2 = f(&add(x, &k1, 2.0));
-        let k3 = f(&add(x, &k2, 2.0));
-        let k4 = f(&add(x, &k3, 1.0));
-        let mut out = *x;
-        for j in 0..4 {
-            for i in 0..L {
-                out[j][i] += h[i] / 6.0 * (k1[j][i] + 2.0 * k2[j][i] + 2.0 * k3[j][i] + k4[j][i]);
-            }
+            beyond[i] = far.get();
+            any |= far.get();
+        }
+        if any {
+            self.rk4_lanes_beyond(x, v_sum, h, &beyond, &mut out);
         }
         out
+    }
+
+    /// The lanes of [`FastModel::rk4_lanes`] marked `beyond`, stepped again by
+    /// [`FastModel::rk4`].
+    #[cold]
+    #[inline(never)]
+    fn rk4_lanes_beyond<const L: usize>(
+        &self,
+        x: &StateLanes<L>,
+        v_sum: &[f64; L],
+        h: &[f64; L],
+        beyond: &[bool; L],
+        out: &mut StateLanes<L>,
+    ) {
+        for i in (0..L).filter(|&i| beyond[i]) {
+            let y = self.rk4(&[x[0][i], x[1][i], x[2][i], x[3][i]], v_sum[i], h[i]);
+            for j in 0..4 {
+                out[j][i] = y[j];
+            }
+        }
     }
 
     /// The mass matrix `M(psi)` of the generalized coordinates `[theta, psi]`:
