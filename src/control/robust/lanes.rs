@@ -34,8 +34,11 @@ use crate::model::gyro::{raw_counts, Gyro};
 use crate::model::nxtway::{FastModel, StateLanes};
 use crate::model::nxtway::{PWM_OFFSET_V, PWM_SCALE_V_PER_MV};
 
-/// The batch width: 8 lanes of f64 (two AVX2 registers, one AVX-512 register per variable).
-pub const LANES: usize = 8;
+/// The batch width, lanes of f64. Measured on the default tune (AVX2, 2026-12-24): 4 lanes took
+/// 19.1 s of CPU, 8 lanes 12.4 s, 16 lanes 7.7–8.2 s, 32 lanes 7.8 s (the wider batch shares the
+/// per-scenario work — gyro draws, loop times, queue — over more lanes, and the compiler keeps
+/// the lanes' state in memory either way). The default swarm (63 particles) pads one lane.
+pub const LANES: usize = 32;
 
 /// Outputs a lane can have on their way to the motors at once; a scenario whose delays could
 /// queue more runs on the scalar driver.
@@ -327,7 +330,7 @@ fn drive_lanes<const L: usize>(
                     h[i] = (frac - done[i]) * PHYSICS_DT_S;
                     v_sum[i] = 2.0 * voltage[i];
                 }
-                let y = model.rk4_lanes(&x, &v_sum, &h);
+                let y = model.rk4_lanes(&live_states(&x, &alive_lane), &v_sum, &h);
                 for i in 0..L {
                     if mask >> i & 1 == 1 {
                         for j in 0..4 {
@@ -351,7 +354,7 @@ fn drive_lanes<const L: usize>(
             };
             v_sum[i] = 2.0 * voltage[i];
         }
-        let y = model.rk4_lanes(&x, &v_sum, &h);
+        let y = model.rk4_lanes(&live_states(&x, &alive_lane), &v_sum, &h);
         tick += 1;
         let t_end = tick as f64 * PHYSICS_DT_S;
         // Branch-free, so that it vectorises: a fallen lane keeps its state and tallies.
@@ -400,6 +403,20 @@ fn drive_lanes<const L: usize>(
         };
         scenario_outcome(setup, duration_s, &out, &tally[i])
     }))
+}
+
+/// `x` with the fallen lanes' states replaced by the upright rest state: what the integrator
+/// steps (a fallen lane's result is dropped, and past the series' range its sine would be the
+/// library's call at every stage).
+#[inline(always)]
+fn live_states<const L: usize>(x: &StateLanes<L>, alive: &[bool; L]) -> StateLanes<L> {
+    let mut out = [[0.0; L]; 4];
+    for j in 0..4 {
+        for i in 0..L {
+            out[j][i] = if alive[i] { x[j][i] } else { 0.0 };
+        }
+    }
+    out
 }
 
 /// The outcomes of `gains` on `scenario`, in the lanes of [`LANES`] (the last batch padded
