@@ -461,3 +461,108 @@ fn template_is_refused_where_it_cannot_apply_naming_both_templates() {
             "--host-loop computes the seed's law on the host",
         ));
 }
+
+/// `brick serve --sim` with stdin and stderr piped, `extra` arguments after the listen address:
+/// the server, its address, its stdin and its log's lines.
+fn serve_with_stdin(
+    extra: &[&str],
+) -> (
+    common::KillOnDrop,
+    String,
+    std::process::ChildStdin,
+    std::sync::mpsc::Receiver<String>,
+) {
+    use std::io::BufRead;
+    let mut server = std::process::Command::new(assert_cmd::cargo::cargo_bin("nxtbal"))
+        .args(["brick", "serve", "--sim", "--listen", "127.0.0.1:0"])
+        .args(extra)
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stdin = server.stdin.take().unwrap();
+    let stdout = server.stdout.take().unwrap();
+    let stderr = server.stderr.take().unwrap();
+    let server = common::KillOnDrop(server);
+    let mut line = String::new();
+    std::io::BufReader::new(stdout)
+        .read_line(&mut line)
+        .unwrap();
+    let addr = line
+        .split_whitespace()
+        .find(|w| w.starts_with("127.0.0.1:"))
+        .unwrap_or_else(|| panic!("no address in {line:?}"))
+        .to_string();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(stderr).lines() {
+            let Ok(line) = line else { break };
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    (server, addr, stdin, rx)
+}
+
+/// The next log line that contains `what`, within 10 s.
+fn log_line(log: &std::sync::mpsc::Receiver<String>, what: &str) -> String {
+    let until = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    loop {
+        let left = until.saturating_duration_since(std::time::Instant::now());
+        match log.recv_timeout(left) {
+            Ok(line) if line.contains(what) => return line,
+            Ok(_) => {}
+            Err(e) => panic!("no log line with {what:?}: {e}"),
+        }
+    }
+}
+
+#[test]
+fn brick_serve_stdin_presses_the_touch_sensor() {
+    use nxtbal::nxt::brick::Brick;
+    use nxtbal::nxt::protocol::{SensorMode, SensorType};
+    use nxtbal::nxt::tcp::TcpTransport;
+    use std::io::Write;
+    use std::time::{Duration, Instant};
+    let (_server, addr, mut stdin, log) = serve_with_stdin(&["--set", "virtual.touch_port=2"]);
+    let t = TcpTransport::connect(&addr.parse().unwrap(), Duration::from_secs(2)).unwrap();
+    let mut brick = Brick::new(Box::new(t));
+    brick
+        .set_input_mode(1, SensorType::Switch, SensorMode::Boolean)
+        .unwrap();
+    // The boolean reading once the input module has valid data again (c_input.c: SET INPUT MODE
+    // marks the port invalid for a while).
+    let mut boolean = |want: i16| {
+        let until = Instant::now() + Duration::from_secs(5);
+        loop {
+            let v = brick.get_input_values(1).unwrap();
+            if v.valid && v.scaled == want {
+                return v;
+            }
+            assert!(Instant::now() < until, "never read {want}: {v:?}");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    };
+    // Released, A/D 1023 (nothing pulls the input down): c_input.c, cInputCalcSensorValue,
+    // BOOLEANMODE: 1023 > THRESHOLD_FALSE (1023 * 45 / 100 = 460), so FALSE.
+    assert_eq!(boolean(0).raw_adc, 1023);
+    writeln!(stdin, "press").unwrap();
+    assert!(log_line(&log, "stdin:").contains("the touch sensor on port 2 pressed"));
+    // Held, A/D 183 (the switch pulls the input low): 183 < THRESHOLD_TRUE (1023 * 55 / 100 =
+    // 562), so TRUE.
+    assert_eq!(boolean(1).raw_adc, 183);
+    writeln!(stdin, "release").unwrap();
+    assert!(log_line(&log, "stdin:").contains("the touch sensor on port 2 released"));
+    assert_eq!(boolean(0).raw_adc, 1023);
+    writeln!(stdin, "push it").unwrap();
+    assert!(log_line(&log, "stdin:").contains("\"push it\" is not a command"));
+
+    // A brick with no touch sensor says so and serves on.
+    let (_plain, addr, mut stdin, log) = serve_with_stdin(&[]);
+    writeln!(stdin, "press").unwrap();
+    assert!(log_line(&log, "stdin:").contains("the brick has no touch sensor"));
+    let t = TcpTransport::connect(&addr.parse().unwrap(), Duration::from_secs(2)).unwrap();
+    assert!(Brick::new(Box::new(t)).get_battery_level_mv().is_ok());
+}

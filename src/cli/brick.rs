@@ -171,6 +171,10 @@ enum BrickSub {
         brick: BrickArgs,
     },
     /// Serve the virtual brick over TCP with nxt-python's nxt-server protocol
+    ///
+    /// Its stdin works the touch sensor (virtual.touch_port) by hand, one word a line: `press`
+    /// holds it down, `release` lets it go (its schedule, virtual.touch_presses, presses it as
+    /// well). The log on stderr says what each line did.
     Serve {
         #[command(flatten)]
         config: ConfigArgs,
@@ -550,6 +554,51 @@ fn watch_programs(firmware: Arc<Mutex<Firmware>>, log: BoundedLog) {
     });
 }
 
+/// What a line of `brick serve`'s stdin asks of the touch sensor: `Some(true)` to hold it down,
+/// `Some(false)` to let it go, `None` for a line that is neither `press` nor `release`.
+fn touch_command(line: &str) -> Option<bool> {
+    match line.trim().to_ascii_lowercase().as_str() {
+        "press" => Some(true),
+        "release" => Some(false),
+        _ => None,
+    }
+}
+
+/// Works the served brick's touch sensor from stdin (`press`, `release`), saying in the log what
+/// each line did; at the end of stdin (none, or closed) it stops reading and the server carries on.
+fn read_touch_commands(firmware: Arc<Mutex<Firmware>>, log: BoundedLog) {
+    std::thread::spawn(move || {
+        for line in std::io::stdin().lines() {
+            let Ok(line) = line else { break };
+            if line.trim().is_empty() {
+                continue;
+            }
+            let Some(held) = touch_command(&line) else {
+                log.line(format!(
+                    "stdin: \"{}\" is not a command: `press` holds the touch sensor down, `release` lets it go",
+                    printable(line.trim())
+                ));
+                continue;
+            };
+            let port = firmware
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .set_touch_held(held);
+            log.line(match port {
+                Some(p) => format!(
+                    "stdin: the touch sensor on port {} {}",
+                    p + 1,
+                    if held { "pressed" } else { "released" }
+                ),
+                None => format!(
+                    "stdin: {:?}: the brick has no touch sensor (set virtual.touch_port, 1..=4)",
+                    line.trim()
+                ),
+            });
+        }
+    });
+}
+
 /// Why `brick serve` cannot listen on `listen`, with the way out when the port is taken.
 fn listen_error(listen: &str, e: std::io::Error) -> anyhow::Error {
     if e.kind() == std::io::ErrorKind::AddrInUse {
@@ -604,6 +653,7 @@ fn serve(
     // reading (or goes away) costs log lines, counted, never the server.
     let log = BoundedLog::stderr();
     watch_programs(firmware.clone(), log.clone());
+    read_touch_commands(firmware.clone(), log.clone());
     let options = server::ServeOptions {
         idle_timeout: Duration::from_secs_f64(config.virtual_brick.server.idle_timeout_s),
         handles_per_session: config.virtual_brick.server.handles_per_session,

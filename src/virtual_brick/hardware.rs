@@ -169,6 +169,8 @@ pub struct BrickWorld {
     pub accel_port: usize,
     /// The touch and light sensors.
     pub sensors: super::BenchSensors,
+    /// The touch sensor held down by hand (`brick serve`'s stdin), besides its schedule.
+    pub touch_held_by_hand: bool,
     /// Bench or robot.
     pub scene: Scene,
 }
@@ -318,6 +320,9 @@ impl World for BrickWorld {
             let rate = self.gyro_rate_deg_s();
             self.gyro.read_raw(now_s, rate)
         } else {
+            if self.touch_held_by_hand && self.sensors.touch_port == Some(port) {
+                return super::TOUCH_PRESSED_AD;
+            }
             // Nothing analog connected: the input is pulled up.
             self.sensors.adc(port, now_s).unwrap_or(1023)
         }

@@ -311,6 +311,7 @@ impl Firmware {
             gyro_port: usize::from(config.gyro_port.saturating_sub(1)),
             accel_port: usize::from(config.accel_port.saturating_sub(1)),
             sensors: config.sensors.clone(),
+            touch_held_by_hand: false,
             scene: Scene::Bench(Box::new(Resting)),
         };
         let flash = Flash::new(config.flash_bytes as usize);
@@ -368,6 +369,16 @@ impl Firmware {
     pub fn set_robot(&mut self, robot: RobotWorld, battery_mv: u16) {
         self.set_battery_mv(battery_mv);
         self.hw_mut().world.scene = Scene::Robot(Box::new(robot));
+    }
+
+    /// Holds the touch sensor (`virtual.touch_port`) down by hand, or lets it go; its schedule
+    /// (`virtual.touch_presses`) presses it as well. Returns the sensor's port (0..4), or `None`
+    /// (and changes nothing) when the brick has no touch sensor.
+    pub fn set_touch_held(&mut self, held: bool) -> Option<usize> {
+        let world = &mut self.hw_mut().world;
+        let port = world.sensors.touch_port?;
+        world.touch_held_by_hand = held;
+        Some(port)
     }
 
     /// The gyro's constants (what a measurement of it should find).
