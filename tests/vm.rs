@@ -1101,6 +1101,49 @@ fn synchronised_motors_follow_d_output_c() {
     assert_eq!(speeds(&vm), [-50, 50]);
 }
 
+/// synclimit.nxc on moving motors (the headless world's first-order motors): a synchronised
+/// pair ends its movement together, however far the other motor's own limit is.
+#[test]
+fn a_synchronised_pair_stops_together_as_d_output_c() {
+    let program = Arc::new(Program::load(&fixture("synclimit")).unwrap());
+    let mut vm = Vm::new(
+        program,
+        HeadlessIo::new(HeadlessSettings::default()),
+        VmSettings::default(),
+    );
+    vm.run_ms(5000);
+    assert_eq!(*vm.status(), Status::Finished);
+    let end = vm.io.end_of_run();
+    let out = String::from_utf8(end.files.get("out.txt").unwrap().bytes.clone()).unwrap();
+    let v: Vec<i64> = out
+        .split("\r\n")
+        .filter(|l| !l.is_empty())
+        .map(|l| l.parse().unwrap())
+        .collect();
+    assert_eq!(v.len(), 11, "{out}");
+    // c_output.c cOutputUpdateIomap copies MotorRunState: RUNNING (0x20) once the flags are
+    // taken.
+    assert_eq!(v[0], 0x20, "A running");
+    assert_eq!(v[1], 0x20, "B running");
+    // d_output.c dOutputTachoLimitControl -> dOutputSyncTachoLimitControl, turn 0, SetSpeed
+    // 50: when A's CurrentCaptureCount reaches its counts to run (180), both motors go IDLE in
+    // the same pass, so B is idle as soon as A is ...
+    assert_eq!(v[2], 0, "B idle when A is");
+    assert!(v[3] >= 180, "A stopped at its limit: {}", v[3]);
+    // ... far short of its own 720 (how far short depends on the motors, not the firmware).
+    assert!(v[4] < 720, "B stopped with A: {}", v[4]);
+    // dOutputSetSpeed RAMPDOWN (target 50, set 0): MOTOR_RUN_STATE_RAMPDOWN (0x40) for both.
+    assert_eq!(v[5], 0x40, "A ramping down");
+    assert_eq!(v[6], 0x40, "B ramping down");
+    // dOutputRampDownFunction, synchronised without a turn: A at its counts to run calls
+    // dOutputMotorReachedTachoLimit, which with REGSTATE_SYNCHRONE on A and B sets both motors'
+    // SetSpeed, TargetSpeed and ActualSpeed to 0 and their run state IDLE.
+    assert_eq!(v[7], 0, "B idle when A is");
+    assert_eq!(v[8], 0, "A's ActualSpeed");
+    assert_eq!(v[9], 0, "B's ActualSpeed");
+    assert!(v[10] < 720, "B ramped down with A: {} counts", v[10]);
+}
+
 /// rampdown.nxc on a stalled motor: OnFwd(OUT_A, 50), then at 100 ms RAMPDOWN to 0 over a
 /// 100-count limit, taken in frame U (101 to 103).
 #[test]

@@ -518,14 +518,16 @@ impl<W: World> Modules<W> {
             i.frame(ad);
         }
         let mut engaged = [false; OUTPUT_PORTS];
-        let mut sync_due = [false; OUTPUT_PORTS];
+        let mut counts = [0; OUTPUT_PORTS];
+        let mut motors = self.outputs.map(|o| o.motor);
+        // cOutputCtrl: every port's flags, then dOutputCtrl over the motors together.
         for (p, o) in self.outputs.iter_mut().enumerate() {
             let flags = o.update_flags;
-            let mut was_engaged = o.motor.engaged();
+            let mut was_engaged = motors[p].engaged();
             if flags != 0 {
-                o.motor.take(&o.port_fields(), &mut self.sync);
+                output::take(&mut motors, p, &o.port_fields(), &mut self.sync);
                 // A ramp can start and end within one frame: the run state still goes back.
-                was_engaged |= o.motor.engaged();
+                was_engaged |= motors[p].engaged();
                 o.taken
                     .update(flags, o.mode, o.run_state, o.power, o.tacho_limit);
                 if flags & 0x08 != 0 {
@@ -548,14 +550,11 @@ impl<W: World> Modules<W> {
                 o.taken.run_state = RUN_IDLE;
             }
             let count = o.published_deg.floor() as i32;
-            sync_due[p] = o.motor.ctrl(count.wrapping_sub(o.read_count));
+            counts[p] = count.wrapping_sub(o.read_count);
             o.read_count = count;
             engaged[p] = was_engaged;
         }
-        let mut motors = self.outputs.map(|o| o.motor);
-        for (p, _) in sync_due.iter().enumerate().filter(|(_, due)| **due) {
-            output::synchronise(&mut motors, &mut self.sync, p);
-        }
+        output::ctrl(&mut motors, &mut self.sync, counts);
         for (p, o) in self.outputs.iter_mut().enumerate() {
             o.motor = motors[p];
             o.pending = Some(o.firmware_drive(engaged[p]));
@@ -584,15 +583,15 @@ impl<W: World> Modules<W> {
             flags: 0x6F,
             ..PortFields::default()
         };
+        let mut motors = self.outputs.map(|o| o.motor);
         for (p, o) in self.outputs.iter_mut().enumerate() {
             let angle = self.world.shaft_deg(p);
-            let mut motor = o.motor;
-            motor.take(&reset, &mut self.sync);
+            output::take(&mut motors, p, &reset, &mut self.sync);
             *o = Output {
                 applied: o.applied,
                 published_deg: o.published_deg,
                 read_count: o.read_count,
-                motor,
+                motor: motors[p],
                 tacho_zero_deg: angle,
                 block_zero_deg: angle,
                 rotation_zero_deg: angle,

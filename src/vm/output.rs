@@ -12,21 +12,24 @@
 //!
 //! Two motors with REGSTATE_SYNCHRONE are synchronised (`dOutputMotorSyncStatus`,
 //! `dOutputSyncMotorPosition`): at each regulation of the first of the pair, a PID on the
-//! difference of their block counts, plus the turn ratio's share, corrects both speeds.
+//! difference of their block counts, plus the turn ratio's share, corrects both speeds. The
+//! pair also ends its movement together (`dOutputSyncTachoLimitControl`: running, the pair goes
+//! idle when either motor reaches its counts to run, or with a turn ratio when the motor the
+//! ratio names does, and the other takes its counts; ramping down, `dOutputMotorReachedTachoLimit`
+//! stops both at once), steps the partner's target speed back towards the ramp's direction
+//! (`dOutputRampDownSynch`), and resets both counts when one's is reset
+//! (`dOutputResetSyncMotors`).
 //!
-//! What this does not do: a synchronised pair's tacho limit and ramp-down
-//! (`dOutputSyncTachoLimitControl`, `dOutputRampDownSynch`, the pair's stop in
-//! `dOutputMotorReachedTachoLimit`, `dOutputResetSyncMotors`) are not modelled: each motor of
-//! the pair stops at its own limit. `TACHOCountReset` (the counts not yet read in this
-//! millisecond) is not modelled either: counts are read every millisecond. The pair's
-//! regulation runs after every motor's millisecond pass, where the firmware runs it within
-//! the first motor's.
+//! What this does not do: `TACHOCountReset` (the counts not yet read in this millisecond) is
+//! not modelled: counts are read every millisecond. The counts a synchronised stop copies from
+//! one motor to the other (CurrentCaptureCount) are the output module's own; the IO map's
+//! TachoCount is counted from the encoder by `vm::io`, so it does not show the copy.
 
 use super::io::{MOTORON, UPDATE_MODE, UPDATE_SPEED, UPDATE_TACHO_LIMIT};
 
 /// `REGSTATE_REGULATED`: speed regulation.
 pub const REGSTATE_REGULATED: u8 = 0x01;
-/// `REGSTATE_SYNCHRONE`: synchronisation (not modelled, see the module documentation).
+/// `REGSTATE_SYNCHRONE`: synchronisation.
 pub const REGSTATE_SYNCHRONE: u8 = 0x02;
 /// `MOTOR_RUN_STATE_IDLE`.
 pub const RUN_STATE_IDLE: u8 = 0x00;
@@ -180,12 +183,10 @@ impl Motor {
             || matches!(self.run_state, RUN_STATE_RAMPUP | RUN_STATE_RAMPDOWN)
     }
 
-    /// `cOutputCtrl`'s pass over one port's update flags, in the firmware's order.
-    pub fn take(&mut self, f: &PortFields, sync: &mut Sync) {
+    /// `cOutputCtrl`'s pass over one port's update flags after UPDATE_RESET_COUNT (see
+    /// [`take`]), in the firmware's order.
+    fn take_after_reset(&mut self, f: &PortFields, sync: &mut Sync) {
         let flags = f.flags;
-        if flags & UPDATE_RESET_COUNT != 0 {
-            self.reset_tacho_limit();
-        }
         if flags & UPDATE_RESET_BLOCK_COUNT != 0 {
             self.block_count = 0;
         }
@@ -228,13 +229,6 @@ impl Motor {
         if mode & REGSTATE_SYNCHRONE != 0 && self.run_state != RUN_STATE_RAMPDOWN {
             *sync = Sync::default();
         }
-    }
-
-    /// `dOutputResetTachoLimit`.
-    fn reset_tacho_limit(&mut self) {
-        self.current_count = 0;
-        self.count_to_run = 0;
-        self.run_forever = false;
     }
 
     /// `dOutputSetTachoLimit`: the limit is added to the counts to run, signed by the speed.
@@ -327,47 +321,6 @@ impl Motor {
         self.overloaded = false;
     }
 
-    /// `dOutputCtrl` for this motor, with the counts the encoder gave since the last
-    /// millisecond. True when a synchronisation is due (`dOutputRegulateMotor` without
-    /// REGSTATE_REGULATED but with REGSTATE_SYNCHRONE): see [`synchronise`].
-    pub fn ctrl(&mut self, new_counts: i32) -> bool {
-        self.block_count = self.block_count.wrapping_add(new_counts);
-        self.delta_count = self.delta_count.wrapping_add(new_counts);
-        self.current_count = self.current_count.wrapping_add(new_counts);
-        self.regulation_time = self.regulation_time.wrapping_add(1);
-        if self.run_state == RUN_STATE_RAMPUP {
-            self.ramp_up();
-        }
-        if self.run_state == RUN_STATE_RAMPDOWN {
-            self.ramp_down();
-        }
-        if self.run_state == RUN_STATE_RUNNING {
-            self.tacho_limit_control();
-        }
-        if self.run_state == RUN_STATE_IDLE {
-            self.idle_control();
-        }
-        if self.run_state == RUN_STATE_HOLD {
-            self.set_speed = 0;
-            self.actual_speed = 0;
-            self.target_speed = 0;
-            self.regulation_time = 0;
-            self.delta_count = 0;
-            self.run_state = RUN_STATE_RUNNING;
-        }
-        let mut sync_due = false;
-        if self.regulation_time > REGULATION_TIME {
-            self.regulation_time = 0;
-            if self.regulation_mode & REGSTATE_REGULATED != 0 {
-                self.regulate();
-            } else {
-                sync_due = self.regulation_mode & REGSTATE_SYNCHRONE != 0;
-            }
-            self.delta_count = 0;
-        }
-        sync_due
-    }
-
     /// The firmware sets ActualSpeed from TargetSpeed where no regulation runs
     /// (`RegulationMode == REGSTATE_IDLE`).
     fn follow_target(&mut self) {
@@ -430,9 +383,10 @@ impl Motor {
         self.follow_target();
     }
 
-    /// `dOutputRampDownFunction`, unsynchronised: one step down every `ramp_down_increment`
-    /// counts, never below MIN_MOVEMENT_POWER; stops at the limit.
-    fn ramp_down(&mut self) {
+    /// `dOutputRampDownFunction`'s step: one step down every `ramp_down_increment` counts,
+    /// never below MIN_MOVEMENT_POWER. True when the speed stepped down with the counts (where
+    /// the firmware calls `dOutputRampDownSynch`).
+    fn ramp_down_step(&mut self) -> bool {
         let forward = self.target_speed > 0;
         if self.ramp_down_increment == 0 {
             let left = self.count_to_run.wrapping_sub(self.current_count);
@@ -465,7 +419,9 @@ impl Motor {
             }
             self.ramp_count_old = self.current_count;
             self.ramp_down_count = 0;
-        } else if self.regulation_mode & REGSTATE_REGULATED == 0 {
+            return true;
+        }
+        if self.regulation_mode & REGSTATE_REGULATED == 0 {
             let inc = if forward { inc } else { -inc };
             self.ramp_down_count = self.ramp_down_count.wrapping_add(1);
             if self.ramp_down_count > (30 * inc) as u16 {
@@ -473,47 +429,31 @@ impl Motor {
                 self.target_speed = self.target_speed.wrapping_add(dir);
             }
         }
-        let reached = if self.target_speed > 0 {
+        false
+    }
+
+    /// Whether the counts to run are reached in the direction of `speed`.
+    fn reached(&self, speed: i8) -> bool {
+        if speed > 0 {
             self.current_count >= self.count_to_run
         } else {
             self.current_count <= self.count_to_run
-        };
-        if reached {
-            self.reached_tacho_limit();
         }
-        self.follow_target();
     }
 
-    /// `dOutputMotorReachedTachoLimit`, unsynchronised.
-    fn reached_tacho_limit(&mut self) {
-        if self.set_speed == 0 {
-            self.target_speed = 0;
-            self.actual_speed = 0;
-        }
+    /// `dOutputMotorReachedTachoLimit`'s stop of a synchronised motor: no speed left, idle,
+    /// unregulated.
+    fn stop(&mut self) {
+        self.set_speed = 0;
+        self.target_speed = 0;
+        self.actual_speed = 0;
         self.run_state = RUN_STATE_IDLE;
         self.regulation_mode = 0;
     }
 
-    /// `dOutputTachoLimitControl`, unsynchronised: idle once the counts to run are reached
-    /// (the motor then coasts, see [`Motor::idle_control`]); running forever, the counts to run
-    /// follow the count.
-    fn tacho_limit_control(&mut self) {
-        if !self.run_forever {
-            let reached = (self.set_speed > 0 && self.current_count >= self.count_to_run)
-                || (self.set_speed < 0 && self.current_count <= self.count_to_run);
-            if reached {
-                self.run_state = RUN_STATE_IDLE;
-                self.regulation_mode = 0;
-            }
-        } else {
-            if self.current_count > MAX_COUNT_TO_RUN {
-                self.current_count = 0;
-            }
-            if self.target_speed != 0 {
-                self.count_to_run = self.current_count;
-            }
-        }
-        self.follow_target();
+    /// Whether the motor has REGSTATE_SYNCHRONE.
+    fn synced(&self) -> bool {
+        self.regulation_mode & REGSTATE_SYNCHRONE != 0
     }
 
     /// `dOutputMotorIdleControl`: the motor coasts, and ActualSpeed, TargetSpeed and SetSpeed
@@ -560,23 +500,227 @@ impl Motor {
     }
 }
 
+/// `cOutputCtrl`'s pass over port `n`'s update flags, in the firmware's order:
+/// UPDATE_RESET_COUNT (`dOutputResetTachoLimit`, with `dOutputResetSyncMotors` for a
+/// synchronised motor), then the block count, speed, tacho limit, mode and PID values.
+pub fn take(motors: &mut [Motor; 3], n: usize, f: &PortFields, sync: &mut Sync) {
+    if f.flags & UPDATE_RESET_COUNT != 0 {
+        let m = &mut motors[n];
+        m.current_count = 0;
+        m.count_to_run = 0;
+        if m.synced() {
+            reset_sync_motors(motors, n);
+        }
+        motors[n].run_forever = false;
+    }
+    motors[n].take_after_reset(f, sync);
+}
+
+/// `dOutputCtrl`: each motor in turn takes its new counts and runs its state (ramps, the tacho
+/// limit, idle decay, hold), then its regulation when due: the speed PID, or the pair's
+/// synchronisation led by the first of the pair. A synchronised motor's state reaches into its
+/// partner's, which is why the motors go through together.
+pub fn ctrl(motors: &mut [Motor; 3], sync: &mut Sync, new_counts: [i32; 3]) {
+    for (n, counts) in new_counts.into_iter().enumerate() {
+        let m = &mut motors[n];
+        m.block_count = m.block_count.wrapping_add(counts);
+        m.delta_count = m.delta_count.wrapping_add(counts);
+        m.current_count = m.current_count.wrapping_add(counts);
+        m.regulation_time = m.regulation_time.wrapping_add(1);
+        if m.run_state == RUN_STATE_RAMPUP {
+            m.ramp_up();
+        }
+        if motors[n].run_state == RUN_STATE_RAMPDOWN {
+            ramp_down(motors, n);
+        }
+        if motors[n].run_state == RUN_STATE_RUNNING {
+            tacho_limit_control(motors, n);
+        }
+        let m = &mut motors[n];
+        if m.run_state == RUN_STATE_IDLE {
+            m.idle_control();
+        }
+        if m.run_state == RUN_STATE_HOLD {
+            m.set_speed = 0;
+            m.actual_speed = 0;
+            m.target_speed = 0;
+            m.regulation_time = 0;
+            m.delta_count = 0;
+            m.run_state = RUN_STATE_RUNNING;
+        }
+        if m.regulation_time > REGULATION_TIME {
+            m.regulation_time = 0;
+            if m.regulation_mode & REGSTATE_REGULATED != 0 {
+                m.regulate();
+            } else if m.synced()
+                && let Some(two) = sync_partner(motors, n)
+            {
+                sync_motor_position(motors, sync, n, two);
+            }
+            motors[n].delta_count = 0;
+        }
+    }
+}
+
+/// `dOutputRampDownFunction`: the step down (and `dOutputRampDownSynch` when it stepped),
+/// then the limit: a synchronised pair with a turn ratio by `dOutputSyncTachoLimitControl`,
+/// any other motor at its own counts to run; `dOutputMotorReachedTachoLimit` stops it (and a
+/// synchronised partner).
+fn ramp_down(motors: &mut [Motor; 3], n: usize) {
+    if motors[n].ramp_down_step() {
+        ramp_down_synch(motors, n);
+    }
+    let m = motors[n];
+    if m.synced() && m.turn != 0 {
+        sync_tacho_limit_control(motors, n);
+        if motors[n].run_state == RUN_STATE_IDLE {
+            reached_tacho_limit(motors, n);
+        }
+    } else if m.reached(m.target_speed) {
+        reached_tacho_limit(motors, n);
+    }
+    motors[n].follow_target();
+}
+
+/// `dOutputTachoLimitControl`: idle once the counts to run are reached (the motor then coasts,
+/// see [`Motor::idle_control`]), a synchronised motor with its partner
+/// (`dOutputSyncTachoLimitControl`); running forever, the counts to run follow the count.
+fn tacho_limit_control(motors: &mut [Motor; 3], n: usize) {
+    let m = &mut motors[n];
+    if !m.run_forever {
+        if m.synced() {
+            sync_tacho_limit_control(motors, n);
+        } else if m.set_speed != 0 && m.reached(m.set_speed) {
+            m.run_state = RUN_STATE_IDLE;
+            m.regulation_mode = 0;
+        }
+    } else {
+        if m.current_count > MAX_COUNT_TO_RUN {
+            m.current_count = 0;
+        }
+        if m.target_speed != 0 {
+            m.count_to_run = m.current_count;
+        }
+    }
+    motors[n].follow_target();
+}
+
+/// `dOutputMotorReachedTachoLimit`. Unsynchronised, the motor goes idle (its speeds zeroed only
+/// when it was ramping to 0). Synchronised, it stops, and so do: for A, B if synchronised, else
+/// C if synchronised; for B and C, each other synchronised motor.
+fn reached_tacho_limit(motors: &mut [Motor; 3], n: usize) {
+    if !motors[n].synced() {
+        let m = &mut motors[n];
+        if m.set_speed == 0 {
+            m.target_speed = 0;
+            m.actual_speed = 0;
+        }
+        m.run_state = RUN_STATE_IDLE;
+        m.regulation_mode = 0;
+        return;
+    }
+    let synced = motors.map(|m| m.synced());
+    motors[n].stop();
+    let partners: &[usize] = match n {
+        0 if synced[1] => &[1],
+        0 if synced[2] => &[2],
+        0 => &[],
+        1 => &[0, 2],
+        _ => &[0, 1],
+    };
+    for &p in partners {
+        if synced[p] {
+            motors[p].stop();
+        }
+    }
+}
+
+/// The partner of motor `n` in `dOutputSyncTachoLimitControl`, `dOutputRampDownSynch` and
+/// `dOutputResetSyncMotors`: the first other synchronised motor, A before B before C (so B
+/// pairs with A where `dOutputMotorSyncStatus` would not pair them again).
+fn pair(motors: &[Motor; 3], n: usize) -> Option<usize> {
+    (0..3).filter(|&m| m != n).find(|&m| motors[m].synced())
+}
+
+/// `dOutputSyncTachoLimitControl`: both motors of the pair go idle (keeping REGSTATE_SYNCHRONE)
+/// when the movement is done. With a turn ratio, the motor that decides is the partner for a
+/// positive ratio going forward or a negative one going back, else `n`; the other takes its
+/// counts. Without, either motor reaching its counts to run ends it.
+fn sync_tacho_limit_control(motors: &mut [Motor; 3], n: usize) {
+    let Some(two) = pair(motors, n) else {
+        return;
+    };
+    let one = n;
+    let turn = motors[one].turn;
+    let (decides, follows, forward) = if turn > 0 {
+        let forward = motors[two].target_speed >= 0;
+        if forward {
+            (two, one, true)
+        } else {
+            (one, two, false)
+        }
+    } else if turn < 0 {
+        let forward = motors[one].target_speed >= 0;
+        if forward {
+            (one, two, true)
+        } else {
+            (two, one, false)
+        }
+    } else {
+        let speed = motors[one].set_speed;
+        if speed != 0 && (motors[one].reached(speed) || motors[two].reached(speed)) {
+            motors[one].run_state = RUN_STATE_IDLE;
+            motors[two].run_state = RUN_STATE_IDLE;
+        }
+        return;
+    };
+    if motors[decides].reached(if forward { 1 } else { -1 }) {
+        motors[one].run_state = RUN_STATE_IDLE;
+        motors[two].run_state = RUN_STATE_IDLE;
+        motors[follows].current_count = motors[decides].current_count;
+        motors[follows].count_to_run = motors[decides].count_to_run;
+    }
+}
+
+/// `dOutputRampDownSynch`: with a turn ratio, the partner's target speed steps once towards
+/// the direction `n` moves in while the partner's ActualSpeed runs against it (the firmware's
+/// two branches on the ratio's sign do the same).
+fn ramp_down_synch(motors: &mut [Motor; 3], n: usize) {
+    let Some(two) = pair(motors, n) else {
+        return;
+    };
+    if motors[n].turn == 0 {
+        return;
+    }
+    let forward = motors[n].target_speed >= 0;
+    let p = &mut motors[two];
+    if forward {
+        if p.actual_speed < 0 {
+            p.target_speed = p.target_speed.wrapping_sub(1);
+        }
+    } else if p.actual_speed > 0 {
+        p.target_speed = p.target_speed.wrapping_add(1);
+    }
+}
+
+/// `dOutputResetSyncMotors`: both motors' counts and counts to run are reset (only `n`'s when
+/// it has no partner).
+fn reset_sync_motors(motors: &mut [Motor; 3], n: usize) {
+    for m in [Some(n), pair(motors, n)].into_iter().flatten() {
+        motors[m].current_count = 0;
+        motors[m].count_to_run = 0;
+    }
+}
+
 /// `dOutputMotorSyncStatus`: the motor synchronised with motor `n` when `n` leads a pair (A
 /// with B, else with C; B with C unless A is synchronised too).
 pub fn sync_partner(motors: &[Motor; 3], n: usize) -> Option<usize> {
-    let synced = |m: usize| motors[m].regulation_mode & REGSTATE_SYNCHRONE != 0;
+    let synced = |m: usize| motors[m].synced();
     match n {
         0 if synced(1) => Some(1),
         0 if synced(2) => Some(2),
         1 if synced(2) && !synced(0) => Some(2),
         _ => None,
-    }
-}
-
-/// Motor `n`'s synchronisation, when [`Motor::ctrl`] said it is due: `dOutputRegulateMotor`'s
-/// sync branch.
-pub fn synchronise(motors: &mut [Motor; 3], sync: &mut Sync, n: usize) {
-    if let Some(two) = sync_partner(motors, n) {
-        sync_motor_position(motors, sync, n, two);
     }
 }
 
@@ -652,15 +796,140 @@ mod tests {
     #[test]
     fn an_idle_motor_loses_one_unit_of_speed_per_ms() {
         // d_output.c dOutputMotorIdleControl.
-        let mut m = Motor::default();
+        let mut m = [Motor::default(); 3];
         let mut sync = Sync::default();
-        m.take(&fields(0x03, MOTORON, 40, RUN_STATE_RUNNING, 0), &mut sync);
-        m.ctrl(0);
-        assert_eq!(m.actual_speed, 40);
-        m.take(&fields(0x01, 0, 0, RUN_STATE_IDLE, 0), &mut sync);
+        take(
+            &mut m,
+            0,
+            &fields(0x03, MOTORON, 40, RUN_STATE_RUNNING, 0),
+            &mut sync,
+        );
+        ctrl(&mut m, &mut sync, [0; 3]);
+        assert_eq!(m[0].actual_speed, 40);
+        take(&mut m, 0, &fields(0x01, 0, 0, RUN_STATE_IDLE, 0), &mut sync);
         for _ in 0..10 {
-            m.ctrl(0);
+            ctrl(&mut m, &mut sync, [0; 3]);
         }
-        assert_eq!(m.actual_speed, 30);
+        assert_eq!(m[0].actual_speed, 30);
+    }
+
+    /// A synchronised motor running at 50 with `turn`, its counts at `count` of `to_run`.
+    fn synced(turn: i8, count: i32, to_run: i32) -> Motor {
+        Motor {
+            set_speed: 50,
+            target_speed: 50,
+            actual_speed: 50,
+            turn,
+            run_state: RUN_STATE_RUNNING,
+            regulation_mode: REGSTATE_SYNCHRONE,
+            run_forever: false,
+            current_count: count,
+            count_to_run: to_run,
+            ..Motor::default()
+        }
+    }
+
+    #[test]
+    fn a_turning_pair_ends_when_the_motor_the_ratio_names_does() {
+        // d_output.c dOutputSyncTachoLimitControl, TurnParameter > 0, going forward: the
+        // partner's counts decide. dOutputCtrl runs A before B, so B's count arriving in a
+        // pass is seen by A's check in the next one.
+        let mut m = [synced(50, 60, 100), synced(50, 99, 100), Motor::default()];
+        let mut sync = Sync::default();
+        ctrl(&mut m, &mut sync, [0, 1, 0]);
+        assert_eq!([m[0].run_state, m[1].run_state], [RUN_STATE_RUNNING; 2]);
+        assert_eq!(m[1].current_count, 100);
+        ctrl(&mut m, &mut sync, [0, 0, 0]);
+        assert_eq!([m[0].run_state, m[1].run_state], [RUN_STATE_IDLE; 2]);
+        // ... and A takes B's CurrentCaptureCount and MotorTachoCountToRun.
+        assert_eq!((m[0].current_count, m[0].count_to_run), (100, 100));
+        // REGSTATE_SYNCHRONE stays; the idle pass takes one off each speed (50 -> 49).
+        assert_eq!(m[0].regulation_mode, REGSTATE_SYNCHRONE);
+        assert_eq!([m[0].actual_speed, m[1].actual_speed], [49, 49]);
+
+        // TurnParameter < 0 going forward: A's own counts decide, in A's pass, and B takes them.
+        let mut m = [synced(-50, 99, 100), synced(-50, 40, 200), Motor::default()];
+        ctrl(&mut m, &mut sync, [1, 0, 0]);
+        assert_eq!([m[0].run_state, m[1].run_state], [RUN_STATE_IDLE; 2]);
+        assert_eq!((m[1].current_count, m[1].count_to_run), (100, 100));
+    }
+
+    #[test]
+    fn a_pair_without_a_turn_ends_when_either_motor_does() {
+        // dOutputSyncTachoLimitControl, TurnParameter 0, SetSpeed > 0: either motor's count.
+        // B's pass (one = B, two = A) sees its own count reach 200 and sets both IDLE.
+        let mut m = [synced(0, 10, 100), synced(0, 199, 200), Motor::default()];
+        let mut sync = Sync::default();
+        ctrl(&mut m, &mut sync, [0, 1, 0]);
+        assert_eq!([m[0].run_state, m[1].run_state], [RUN_STATE_IDLE; 2]);
+        // A's pass came first, so only B had its idle pass (dOutputMotorIdleControl, 50 -> 49).
+        assert_eq!([m[0].actual_speed, m[1].actual_speed], [50, 49]);
+        // No counts are copied without a turn.
+        assert_eq!(m[0].current_count, 10);
+    }
+
+    #[test]
+    fn a_synchronised_ramp_down_stops_the_pair_and_steps_the_partner() {
+        // dOutputRampDownFunction on C (paired with B, A unsynchronised), TurnParameter 0: C at
+        // its counts to run calls dOutputMotorReachedTachoLimit, which for MOTOR_C stops C and
+        // the synchronised B: speeds 0, IDLE, REGSTATE_IDLE.
+        let ramping = |m: Motor| Motor {
+            run_state: RUN_STATE_RAMPDOWN,
+            set_speed: 0,
+            ramp_down_increment: 5,
+            ..m
+        };
+        let a = Motor {
+            regulation_mode: 0,
+            run_forever: true,
+            ..synced(0, 0, 0)
+        };
+        let mut m = [a, synced(0, 20, 500), ramping(synced(0, 99, 100))];
+        let mut sync = Sync::default();
+        ctrl(&mut m, &mut sync, [0, 0, 1]);
+        for p in [1, 2] {
+            assert_eq!(m[p].run_state, RUN_STATE_IDLE, "motor {p}");
+            assert_eq!(m[p].regulation_mode, 0, "motor {p}");
+            assert_eq!(
+                (m[p].set_speed, m[p].target_speed, m[p].actual_speed),
+                (0, 0, 0)
+            );
+        }
+        assert_eq!(m[0].run_state, RUN_STATE_RUNNING, "A is not in the pair");
+
+        // With a turn, a step down of A (count 6 past the old 0 + increment 5: target 30 ->
+        // 29) calls dOutputRampDownSynch: A going forward and B's ActualSpeed negative, B's
+        // target speed steps down too.
+        let mut a = ramping(synced(50, 5, 1000));
+        a.target_speed = 30;
+        let mut b = synced(50, 0, 1000);
+        b.target_speed = 30;
+        b.actual_speed = -20;
+        b.run_forever = true;
+        let mut m = [a, b, Motor::default()];
+        ctrl(&mut m, &mut sync, [1, 0, 0]);
+        assert_eq!(m[0].target_speed, 29);
+        assert_eq!(m[0].run_state, RUN_STATE_RAMPDOWN);
+        assert_eq!(m[1].target_speed, 29);
+    }
+
+    #[test]
+    fn resetting_a_synchronised_count_resets_the_partners() {
+        // c_output.c cOutputCtrl UPDATE_RESET_COUNT -> d_output.c dOutputResetTachoLimit ->
+        // dOutputResetSyncMotors: A and B synchronised, both counts and counts to run to 0;
+        // C, not synchronised, keeps its own.
+        let mut m = [synced(0, 40, 100), synced(0, 50, 100), synced(0, 60, 100)];
+        m[2].regulation_mode = 0;
+        let mut sync = Sync::default();
+        let reset = PortFields {
+            flags: UPDATE_RESET_COUNT,
+            ..PortFields::default()
+        };
+        take(&mut m, 0, &reset, &mut sync);
+        for p in [0, 1] {
+            assert_eq!((m[p].current_count, m[p].count_to_run), (0, 0), "motor {p}");
+        }
+        assert_eq!((m[2].current_count, m[2].count_to_run), (60, 100));
+        assert!(!m[0].run_forever);
     }
 }
