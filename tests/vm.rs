@@ -687,6 +687,69 @@ fn check_input(lines: &[String], world: &str) {
     }
 }
 
+/// tests/vm/tempcolor.nxc on [`input_world`]: the RCX temperature sensor through c_input.c
+/// TempConvTable, and a colour type with no colour sensor attached. TempConvTable[i] is the
+/// table's entry i (lego-1.29 c_input.c, counted from 0).
+fn check_tempcolor(lines: &[String], world: &str) {
+    let n: Vec<i64> = lines.iter().map(|l| l.parse().unwrap()).collect();
+    let want: [(usize, i64, &str); 12] = [
+        // cInputCalcSensorValues TEMPERATURE: ADRaw is the A/D value itself ...
+        (1, 600, "temperature Raw"),
+        // ... within 290..=928, TempConvTable[600 - 197] = 210, + 200 = 410, * 1023 / 900 = 466.
+        (2, 466, "temperature Normalized"),
+        // cInputCalcSensorValue CELSIUSMODE: 466 * 900 / 1023 = 409, - 200 = 209 (20.9 °C).
+        (3, 209, "temperature Celsius"),
+        // FAHRENHEITMODE: 209, then 180 * 209 / 100 = 376, + 320 = 696 (69.6 °F).
+        (4, 696, "temperature Fahrenheit"),
+        // A/D 20 is raised to 290: TempConvTable[93] = 700, + 200 = 900, -> 1023; 1023 * 900 /
+        // 1023 - 200 = 700.
+        (5, 700, "temperature Celsius below the table"),
+        // A/D 1023 is lowered to 928: TempConvTable[731] = -200, + 200 = 0, -> 0; -200.
+        (6, -200, "temperature Celsius above the table"),
+        // cInputSetupType COLORFULL: CalibrationState = SENSORCAL; cInputCtrl runs
+        // cInputCalcSensorValues while InvalidTimer counts; cInputInitColorSensor's first step
+        // returns dInputCheckColorStatus, FALSE at A/D 1023 (d_input.r CHECKColorState: above
+        // 50), so SENSOROFF, which reloads InvalidTimer (INVALID_RELOAD_COLOR) and keeps
+        // INVALID_DATA every frame.
+        (7, 1, "colour type with no sensor after 1 s: invalid"),
+        // Nothing is computed: ADRaw keeps the temperature type's 1023.
+        (8, 1023, "colour type Raw"),
+        // cInputSetupType from COLORFULL to NO_SENSOR: *pType = COLOREXIT; its
+        // cInputInitColorSensor fails too and sets NO_SENSOR, which the next frame's setup turns
+        // into COLOREXIT again: both values, nothing else.
+        (
+            9,
+            3,
+            "the type after leaving a colour type: COLOREXIT and NO_SENSOR in turn",
+        ),
+        (10, 1, "leaving a colour type with no sensor: invalid"),
+        // A program's new type (SWITCH) is set up as any: INVALID_RELOAD_NORMAL, then valid.
+        (11, 1, "type after SetSensorType(TOUCH)"),
+        (12, 0, "touch after ResetSensor: valid"),
+    ];
+    assert_eq!(n.len(), want.len(), "{world}: {lines:?}");
+    for (line, value, what) in want {
+        assert_eq!(n[line - 1], value, "{world}: line {line}, {what}");
+    }
+}
+
+#[test]
+fn the_temperature_table_and_a_missing_colour_sensor_read_as_c_input_c() {
+    check_tempcolor(
+        &run_golden_with(&fixture("tempcolor"), input_world()),
+        "headless",
+    );
+}
+
+#[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
+fn tempcolor_compiled_by_nbc_gives_the_firmware_values() {
+    check_tempcolor(
+        &run_golden_with(&nbc_compile("tempcolor"), input_world()),
+        "nbc",
+    );
+}
+
 #[test]
 fn the_input_module_computes_each_type_and_mode_as_c_input_c() {
     check_input(

@@ -12,10 +12,16 @@
 //! - In a slope (dynamic) mode, when the value moved by no more than the slope and lies inside
 //!   `[slope, 1023 - slope]`, `cInputCalcSensorValue` leaves its local `PresentBoolean`
 //!   uninitialised; nxtbal keeps the previous boolean.
-//! - The colour sensor's start-up exchange (`cInputInitColorSensor`) is not modelled: a colour
-//!   type is invalid for `INVALID_RELOAD_COLOR` frames, then valid, and computes nothing.
-//! - The RCX temperature sensor's conversion table (`TempConvTable`) is not carried: TEMPERATURE
-//!   computes nothing (its fields stay as they were).
+//! - No colour sensor is ever attached (no world holds one): `dInputCheckColorStatus` answers
+//!   FALSE, as it does on a brick whose port reads above 50 on the A/D (`d_input.r`
+//!   CHECKColorState), so the start-up exchange (`cInputInitColorSensor`) ends in its first step
+//!   and a colour type stays SENSOROFF, its data invalid for good; leaving it for NO_SENSOR goes
+//!   through COLOREXIT, whose exchange fails the same way, so the port's type goes back and forth
+//!   between COLOREXIT and NO_SENSOR each frame until a program sets another type. What a
+//!   colour sensor would send (its calibration bytes, its colours) is not modelled.
+//! - The RCX temperature sensor converts through the firmware's table (`TempConvTable`, the
+//!   tenths of a degree Celsius for each A/D value from 290 to 928; below or above, the end
+//!   value).
 //! - CUSTOM divides by the IO map's CustomPctFullScale, which only IOMapWrite sets; at its
 //!   default 0 the ARM's division helper answers 0 (as the interpreter assumes for its own
 //!   divisions), so the normalized value is 0.
@@ -37,6 +43,9 @@ pub mod sensor_type {
     pub const LOWSPEED_9V: u8 = 11;
     pub const HIGHSPEED: u8 = 12;
     pub const COLORFULL: u8 = 13;
+    pub const COLORRED: u8 = 14;
+    pub const COLORGREEN: u8 = 15;
+    pub const COLORBLUE: u8 = 16;
     pub const COLORNONE: u8 = 17;
     pub const COLOREXIT: u8 = 18;
 }
@@ -71,13 +80,72 @@ const ANGLE_LIMITS: [u16; 3] = [450, 675, 910];
 const ROT_SLOW_SPEED: u8 = 30;
 const ROT_OV_SAMPLING: u8 = 7;
 
+/// `c_input.c` TempConvTable from index 93 (A/D 290) to 731 (A/D 928), the only entries
+/// `cInputCalcSensorValues` reaches: tenths of a degree Celsius.
+const TEMPERATURE_TENTHS_C: [i16; 639] = [
+    700, 696, 694, 690, 688, 684, 682, 678, 674, 672, 668, 666, 662, 660, 656, 654, 650, 648, 644,
+    642, 640, 638, 634, 632, 630, 628, 624, 622, 620, 616, 614, 612, 610, 608, 604, 602, 600, 598,
+    596, 592, 590, 588, 586, 584, 582, 580, 578, 576, 574, 572, 570, 568, 564, 562, 560, 558, 556,
+    554, 552, 550, 548, 546, 544, 542, 540, 538, 536, 534, 532, 530, 528, 526, 524, 522, 520, 518,
+    516, 514, 512, 510, 508, 508, 506, 504, 502, 500, 498, 496, 494, 494, 492, 490, 488, 486, 486,
+    484, 482, 480, 478, 476, 476, 474, 472, 470, 468, 468, 466, 464, 462, 460, 458, 458, 456, 454,
+    452, 450, 448, 448, 446, 444, 442, 442, 440, 438, 436, 436, 434, 432, 432, 430, 428, 426, 426,
+    424, 422, 420, 420, 418, 416, 416, 414, 412, 410, 408, 408, 406, 404, 404, 402, 400, 398, 398,
+    396, 394, 394, 392, 390, 390, 388, 386, 386, 384, 382, 382, 380, 378, 378, 376, 374, 374, 372,
+    370, 370, 368, 366, 366, 364, 362, 362, 360, 358, 358, 356, 354, 354, 352, 350, 350, 348, 348,
+    346, 344, 344, 342, 340, 340, 338, 338, 336, 334, 334, 332, 332, 330, 328, 328, 326, 326, 324,
+    322, 322, 320, 320, 318, 316, 316, 314, 314, 312, 310, 310, 308, 308, 306, 304, 304, 302, 300,
+    300, 298, 298, 296, 296, 294, 292, 292, 290, 290, 288, 286, 286, 284, 284, 282, 282, 280, 280,
+    278, 278, 276, 274, 274, 272, 272, 270, 270, 268, 268, 266, 264, 264, 262, 262, 260, 260, 258,
+    258, 256, 254, 254, 252, 252, 250, 250, 248, 248, 246, 244, 244, 242, 240, 240, 240, 238, 238,
+    236, 236, 234, 234, 232, 230, 230, 228, 228, 226, 226, 224, 224, 222, 220, 220, 218, 218, 216,
+    216, 214, 214, 212, 212, 210, 210, 208, 208, 206, 204, 204, 202, 202, 200, 200, 198, 198, 196,
+    196, 194, 194, 192, 190, 190, 188, 188, 186, 186, 184, 184, 182, 182, 180, 180, 178, 178, 176,
+    176, 174, 174, 172, 172, 170, 170, 168, 168, 166, 166, 164, 164, 162, 162, 160, 160, 158, 156,
+    156, 154, 154, 152, 152, 150, 150, 148, 148, 146, 146, 144, 144, 142, 142, 140, 140, 138, 136,
+    136, 136, 134, 134, 132, 130, 130, 128, 128, 126, 126, 124, 124, 122, 122, 120, 120, 118, 118,
+    116, 116, 114, 114, 112, 110, 110, 108, 108, 106, 106, 104, 104, 102, 102, 100, 100, 98, 98,
+    96, 94, 94, 92, 92, 90, 90, 88, 88, 86, 86, 84, 82, 82, 80, 80, 78, 78, 76, 76, 74, 74, 72, 72,
+    70, 70, 68, 68, 66, 66, 64, 62, 62, 60, 60, 58, 56, 56, 54, 54, 52, 52, 50, 50, 48, 48, 46, 46,
+    44, 44, 42, 40, 40, 38, 38, 36, 34, 34, 32, 32, 30, 30, 28, 28, 26, 24, 24, 22, 22, 20, 20, 18,
+    16, 16, 14, 14, 12, 12, 10, 10, 8, 6, 6, 4, 2, 2, 0, 0, -2, -4, -4, -6, -6, -8, -10, -10, -12,
+    -12, -14, -16, -16, -18, -20, -20, -22, -22, -24, -26, -26, -28, -30, -30, -32, -34, -34, -36,
+    -36, -38, -40, -40, -42, -42, -44, -46, -46, -48, -50, -50, -52, -54, -54, -56, -58, -58, -60,
+    -60, -62, -64, -66, -66, -68, -70, -70, -72, -74, -76, -76, -78, -80, -80, -82, -84, -86, -86,
+    -88, -90, -90, -92, -94, -94, -96, -98, -98, -100, -102, -104, -106, -106, -108, -110, -112,
+    -114, -114, -116, -118, -120, -120, -122, -124, -126, -128, -130, -130, -132, -134, -136, -138,
+    -140, -142, -144, -146, -146, -148, -150, -152, -154, -156, -158, -160, -162, -164, -166, -166,
+    -168, -170, -172, -174, -176, -178, -180, -182, -184, -186, -188, -190, -192, -194, -196, -196,
+    -198, -200,
+];
+
+/// `cInputCalcSensorValues` TEMPERATURE: the A/D value limited to 290..=928, the table's tenths
+/// of a degree, plus 200, times 1023 over 900 (so 0..=1023 spans −20.0 to 70.0 °C).
+pub fn temperature(ad: u16) -> u16 {
+    let tenths = TEMPERATURE_TENTHS_C[usize::from(ad.clamp(290, 928) - 290)];
+    // The table's entries run from −200 to 700: the UWORD sum is never negative.
+    let v = (tenths + 200) as u16;
+    (u32::from(v) * 1023 / 900) as u16
+}
+
+/// `IOMapInput.Colors[].CalibrationState` SENSORCAL and SENSOROFF (`c_input.iom`).
+pub const SENSOR_CAL: u8 = 0x01;
+/// SENSOROFF.
+pub const SENSOR_OFF: u8 = 0x02;
+
+/// The colour types `cInputCalcSensorValues` runs while the data are still invalid.
+fn colour_type(t: u8) -> bool {
+    (sensor_type::COLORFULL..=sensor_type::COLOREXIT).contains(&t)
+}
+
 /// The invalid-data period of a type, in 1 ms frames (`cInputSetupType`):
 /// INVALID_RELOAD_SOUND (300) for the sound types, INVALID_RELOAD_COLOR (400) for the colour
 /// ones, INVALID_RELOAD_NORMAL (20) for the others.
 pub fn invalid_period_frames(sensor_type: u8) -> u16 {
     match sensor_type {
         sensor_type::SOUND_DB | sensor_type::SOUND_DBA => 300,
-        sensor_type::COLORFULL..=sensor_type::COLOREXIT => 400,
+        // COLOREXIT set by a program has no case of its own: the normal period.
+        sensor_type::COLORFULL..=sensor_type::COLORNONE => 400,
         _ => 20,
     }
 }
@@ -189,6 +257,9 @@ pub struct InputPort {
     pub last_angle: u8,
     /// SampleCnt.
     pub sample_count: u8,
+    /// `IOMapInput.Colors[].CalibrationState`: 0 at power-on, SENSORCAL when a colour type is
+    /// set up, SENSOROFF once the start-up finds no sensor.
+    pub calibration_state: u8,
 }
 
 impl Default for InputPort {
@@ -217,6 +288,7 @@ impl InputPort {
             edge_count: 0,
             last_angle: 0,
             sample_count: 0,
+            calibration_state: 0,
         }
     }
 
@@ -246,18 +318,14 @@ impl InputPort {
             self.edge_count = 0;
             self.last_angle = 0;
             self.sample_count = 0;
-            // cInputSetupType: leaving a colour type for NO_SENSOR also waits the colour period.
-            let leaving_colour = (sensor_type::COLORFULL..=sensor_type::COLOREXIT)
-                .contains(&self.old_type)
-                && self.sensor_type == sensor_type::NO_SENSOR;
-            self.invalid_timer = if leaving_colour {
-                400
-            } else {
-                invalid_period_frames(self.sensor_type)
-            };
+            self.setup_type();
             self.invalid = true;
             self.old_type = self.sensor_type;
         } else if self.invalid_timer > 0 {
+            // The colour sensor's start-up runs while the data are invalid.
+            if colour_type(self.sensor_type) {
+                self.calc(ad.min(RESOLUTION));
+            }
             self.invalid_timer -= 1;
             if self.invalid_timer == 0 {
                 self.invalid = false;
@@ -271,10 +339,52 @@ impl InputPort {
         }
     }
 
+    /// `cInputSetupType`'s timer and colour state for the new type. Leaving a colour type
+    /// (COLORFULL, the single colours or COLOREXIT, not COLORNONE) for NO_SENSOR becomes
+    /// COLOREXIT, with the colour period.
+    fn setup_type(&mut self) {
+        let leaving_colour = matches!(
+            self.old_type,
+            sensor_type::COLORFULL..=sensor_type::COLORBLUE | sensor_type::COLOREXIT
+        ) && self.sensor_type == sensor_type::NO_SENSOR;
+        if leaving_colour {
+            self.sensor_type = sensor_type::COLOREXIT;
+            self.invalid_timer = 400;
+            return;
+        }
+        self.invalid_timer = invalid_period_frames(self.sensor_type);
+        if (sensor_type::COLORFULL..=sensor_type::COLORNONE).contains(&self.sensor_type) {
+            self.calibration_state = SENSOR_CAL;
+        }
+    }
+
+    /// `cInputCalcSensorValues` for a colour type, with no colour sensor attached
+    /// (`dInputCheckColorStatus` FALSE): SENSORCAL's first step of `cInputInitColorSensor`
+    /// finds none and goes SENSOROFF, which holds the data invalid; COLOREXIT's gives up and
+    /// sets NO_SENSOR.
+    fn calc_colour(&mut self) {
+        if self.sensor_type == sensor_type::COLOREXIT {
+            self.sensor_type = sensor_type::NO_SENSOR;
+            return;
+        }
+        if self.calibration_state == SENSOR_OFF {
+            self.invalid_timer = 400;
+            self.invalid = true;
+        }
+        // SENSORCAL: the exchange's first step, then the check fails. The calibrated state
+        // (0), reached only after a sensor answered, would check too and fail the same way.
+        self.calibration_state = SENSOR_OFF;
+    }
+
     /// `cInputCalcSensorValues` for the port's type.
     fn calc(&mut self, ad: u16) {
+        if colour_type(self.sensor_type) {
+            self.calc_colour();
+            return;
+        }
         let value = match self.sensor_type {
             sensor_type::SWITCH | sensor_type::ANGLE => ad,
+            sensor_type::TEMPERATURE => temperature(ad),
             sensor_type::CUSTOM => {
                 full_scale(ad, self.custom_zero, self.custom_pct_full_scale, false)
             }
@@ -394,6 +504,60 @@ mod tests {
             p.frame(ad);
         }
         p
+    }
+
+    #[test]
+    fn the_temperature_table_gives_tenths_of_a_degree() {
+        // c_input.c TempConvTable: entries 93 (A/D 290) = 700, 403 (A/D 600) = 210, 731 (A/D
+        // 928) = -200; cInputCalcSensorValues adds 200 and scales by 1023 / 900.
+        assert_eq!(temperature(290), 1023);
+        assert_eq!(temperature(0), 1023, "below 290: 290's");
+        assert_eq!(temperature(600), 466);
+        assert_eq!(temperature(928), 0);
+        assert_eq!(temperature(1023), 0, "above 928: 928's");
+        // Entry 500 - 197 = 303 is 322: 522 * 1023 / 900 = 593; Celsius 593 * 900 / 1023 - 200.
+        assert_eq!(temperature(500), 593);
+        assert_eq!(scale(sensor_mode::CELSIUS, 593), 321);
+        // The table falls as the A/D value rises (the NTC's resistance with temperature).
+        assert!(TEMPERATURE_TENTHS_C.windows(2).all(|w| w[0] >= w[1]));
+    }
+
+    #[test]
+    fn a_colour_type_without_a_sensor_never_gets_valid_data() {
+        // c_input.c cInputSetupType COLORFULL: SENSORCAL, INVALID_RELOAD_COLOR; the next frame's
+        // cInputInitColorSensor finds no sensor (d_input.r CHECKColorState: A/D above 50):
+        // SENSOROFF, which reloads the timer every frame.
+        let mut p = InputPort::power_on();
+        p.sensor_type = sensor_type::COLORFULL;
+        p.frame(1023);
+        assert_eq!((p.calibration_state, p.invalid_timer), (SENSOR_CAL, 400));
+        p.frame(1023);
+        assert_eq!((p.calibration_state, p.invalid_timer), (SENSOR_OFF, 399));
+        for _ in 0..1000 {
+            p.frame(1023);
+        }
+        assert!(p.invalid);
+        assert_eq!(p.invalid_timer, 399);
+        // Leaving it: COLOREXIT, then NO_SENSOR, then COLOREXIT again, frame by frame.
+        p.sensor_type = sensor_type::NO_SENSOR;
+        let types: Vec<u8> = (0..4)
+            .map(|_| {
+                p.frame(1023);
+                p.sensor_type
+            })
+            .collect();
+        assert_eq!(types, [18, 0, 18, 0]);
+        assert!(p.invalid);
+        // COLORNONE is not among cInputSetupType's old types: leaving it is a plain NO_SENSOR.
+        let mut p = InputPort::power_on();
+        p.sensor_type = sensor_type::COLORNONE;
+        p.frame(1023);
+        p.sensor_type = sensor_type::NO_SENSOR;
+        for _ in 0..=20 {
+            p.frame(1023);
+        }
+        assert_eq!(p.sensor_type, sensor_type::NO_SENSOR);
+        assert!(p.valid());
     }
 
     #[test]

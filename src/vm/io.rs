@@ -1269,11 +1269,12 @@ mod tests {
     fn headless_sensors_are_invalid_for_the_firmwares_period_by_type() {
         // c_input.c (lego-1.29) cInputSetupType: InvalidTimer = INVALID_RELOAD_NORMAL (20)
         // for the plain types such as LIGHT_INACTIVE (0x06), INVALID_RELOAD_SOUND (300) for
-        // SOUND_DB and SOUND_DBA (0x07, 0x08), INVALID_RELOAD_COLOR (400) for the colour types
-        // (0x0D..); cInputCtrl counts it down once a 1 ms frame and clears INVALID_DATA at 0.
-        // (The headless world had 20 frames for every type.) The type is written between
-        // frames, so the model is held to the period within one frame either way.
-        for (sensor_type, period_ms) in [(0x06, 20), (0x07, 300), (0x08, 300), (0x0D, 400)] {
+        // SOUND_DB and SOUND_DBA (0x07, 0x08); cInputCtrl counts it down once a 1 ms frame and
+        // clears INVALID_DATA at 0. (The headless world had 20 frames for every type.) The
+        // type is written between frames, so the model is held to the period within one frame
+        // either way. (A colour type, INVALID_RELOAD_COLOR, never gets valid data without a
+        // colour sensor: see vm::input.)
+        for (sensor_type, period_ms) in [(0x06, 20), (0x07, 300), (0x08, 300)] {
             let mut io = HeadlessIo::new(HeadlessSettings::default());
             frames(&mut io, 0, 30); // past the reset's own invalid period
             assert_eq!(io.input(0, in_field::INVALID), 0);
