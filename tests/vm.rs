@@ -1061,6 +1061,52 @@ fn vm_run_saves_the_screen_as_a_png() {
     assert_eq!(lit, 94);
 }
 
+/// The fixture `name` run headless on the default world for `ms` until it ends: the VM and
+/// its out.txt's lines as numbers.
+fn run_to_end(name: &str, ms: u32) -> (Vm<HeadlessIo>, Vec<i64>) {
+    let program = Arc::new(Program::load(&fixture(name)).unwrap());
+    let mut vm = Vm::new(
+        program,
+        HeadlessIo::new(HeadlessSettings::default()),
+        VmSettings::default(),
+    );
+    vm.run_ms(ms);
+    assert_eq!(*vm.status(), Status::Finished, "{name}");
+    let end = vm.io.end_of_run();
+    let out = String::from_utf8(end.files.get("out.txt").unwrap().bytes.clone()).unwrap();
+    let v = out
+        .split("\r\n")
+        .filter(|l| !l.is_empty())
+        .map(|l| l.parse().unwrap())
+        .collect();
+    (vm, v)
+}
+
+/// dispmap.nxc: Display.mod's Normal and Popup buffers through IOMapRead and IOMapWrite
+/// (NXC's GetDisplayNormal/SetDisplayNormal, GetDisplayPopup/SetDisplayPopup: offsets
+/// 119 + line * 100 + x and 919 + line * 100 + x, c_display.iom IOMAPDISPLAY).
+#[test]
+fn display_mod_reads_and_writes_the_screen_buffer() {
+    let (vm, v) = run_to_end("dispmap", 300);
+    // c_cmd_drawing.inc cCmdSetPixel: Y = TRANSLATE_Y(60) = 63 - 60 = 3; c_display.c
+    // cDisplaySetPixel: Display[(3 / 8) * 100 + 5] |= 1 << (3 % 8), Display pointing at Normal
+    // (cDisplayInit).
+    assert_eq!(v[0], 8, "Normal[0][5] after PointOut(5, 60)");
+    // DISP_BUFFER_P is Normal: the program's drawing never reaches Popup.
+    assert_eq!(v[1], 0, "Popup[0][5]");
+    // c_loader.c IOMAPWRITE copies the bytes into the map: Popup keeps them, Normal does not
+    // get them.
+    assert_eq!(v[2], 0xFF, "Popup[2][20] written");
+    assert_eq!(v[3], 0, "Normal[2][20]");
+    assert_eq!(v[4], 0x81, "Normal[7][10] written");
+    // The byte written is the screen's: column 10, rows 56 and 63 (y 7 and 0 as programs
+    // count), and the point drawn before it stays.
+    assert!(vm.io.display.pixel(10, 7) && vm.io.display.pixel(10, 0));
+    assert!(!vm.io.display.pixel(10, 1));
+    assert!(vm.io.display.pixel(5, 60));
+    assert_eq!(vm.io.display.lit(), 3);
+}
+
 /// regulation.nxc on stalled motors (no load speed 0: the encoders never count), so each
 /// ActualSpeed follows from d_output.c by hand. Port A: OnFwdReg(50, speed regulation); B:
 /// OnFwd(40) then Float; C: RAMPUP to 50 with a 100-count limit, unregulated.
@@ -1168,22 +1214,8 @@ fn synchronised_motors_follow_d_output_c() {
 /// pair ends its movement together, however far the other motor's own limit is.
 #[test]
 fn a_synchronised_pair_stops_together_as_d_output_c() {
-    let program = Arc::new(Program::load(&fixture("synclimit")).unwrap());
-    let mut vm = Vm::new(
-        program,
-        HeadlessIo::new(HeadlessSettings::default()),
-        VmSettings::default(),
-    );
-    vm.run_ms(5000);
-    assert_eq!(*vm.status(), Status::Finished);
-    let end = vm.io.end_of_run();
-    let out = String::from_utf8(end.files.get("out.txt").unwrap().bytes.clone()).unwrap();
-    let v: Vec<i64> = out
-        .split("\r\n")
-        .filter(|l| !l.is_empty())
-        .map(|l| l.parse().unwrap())
-        .collect();
-    assert_eq!(v.len(), 11, "{out}");
+    let (_, v) = run_to_end("synclimit", 5000);
+    assert_eq!(v.len(), 11, "{v:?}");
     // c_output.c cOutputUpdateIomap copies MotorRunState: RUNNING (0x20) once the flags are
     // taken.
     assert_eq!(v[0], 0x20, "A running");

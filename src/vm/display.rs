@@ -168,6 +168,13 @@ impl Screen {
         &self.bytes
     }
 
+    /// Replaces the buffer (IOMapWrite into `Display.mod`'s Normal): `bytes` as [`Screen::bytes`]
+    /// gives them; a shorter slice replaces the start only.
+    pub fn set_bytes(&mut self, bytes: &[u8]) {
+        let n = bytes.len().min(self.bytes.len());
+        self.bytes[..n].copy_from_slice(&bytes[..n]);
+    }
+
     /// A new program starts with the screen not yet its own (`VarsCmd.DirtyDisplay = FALSE`);
     /// what is on it stays.
     pub fn release(&mut self) {

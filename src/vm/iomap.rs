@@ -8,7 +8,8 @@
 //! The bytes no part of nxtbal models (the Comm module's tables, the display's pointers, the
 //! spare bytes...) are kept as written, in an [`Images`] per brick; the fields the VM's other
 //! modules hold (the output and input ports, the sound module, the battery, the tick, the free
-//! flash, the button counts) are read from and written to them through [`Io`].
+//! flash, the button counts, the display's Normal buffer) are read from and written to them
+//! through [`Io`].
 
 use super::dataspace::Place;
 use super::io::{in_field, out_field, Io, INPUT_PORTS, OUTPUT_PORTS};
@@ -132,6 +133,12 @@ pub mod command {
     /// PROG_RUNNING.
     pub const PROG_RUNNING: u8 = 2;
 }
+
+/// IOMAPDISPLAY's Normal[8][100], the buffer the program draws into (`c_cmd_drawing.inc`
+/// DISP_BUFFER_P) and `cDisplayInit` points Display at; Popup[8][100] follows it.
+pub const DISPLAY_NORMAL: usize = 119;
+/// The size of Normal (and of Popup), bytes.
+pub const DISPLAY_BUFFER_BYTES: usize = 800;
 
 /// IOMAPDISPLAY's Flags and their value after cDisplayInit (DISPLAY_REFRESH | DISPLAY_ON).
 pub const DISPLAY_FLAGS: usize = 117;
@@ -273,6 +280,7 @@ impl<I: Io> Exec<'_, I> {
             }
         }
         let sound = (m == module::SOUND).then(|| self.io.sound().map);
+        let normal = (m == module::DISPLAY).then(|| self.io.display().bytes().to_vec());
         let mut fields = Vec::new();
         match m {
             module::OUTPUT => {
@@ -310,6 +318,11 @@ impl<I: Io> Exec<'_, I> {
             module::SOUND => {
                 if let Some(s) = sound {
                     img.copy_from_slice(&s);
+                }
+            }
+            module::DISPLAY => {
+                if let Some(n) = normal {
+                    img[DISPLAY_NORMAL..DISPLAY_NORMAL + DISPLAY_BUFFER_BYTES].copy_from_slice(&n);
                 }
             }
             _ => {}
@@ -374,6 +387,10 @@ impl<I: Io> Exec<'_, I> {
                 }
             }
             module::SOUND => self.io.sound().map.copy_from_slice(&img),
+            module::DISPLAY if overlaps(DISPLAY_NORMAL, DISPLAY_BUFFER_BYTES, o, end) => self
+                .io
+                .display()
+                .set_bytes(&img[DISPLAY_NORMAL..DISPLAY_NORMAL + DISPLAY_BUFFER_BYTES]),
             _ => {}
         }
         0
