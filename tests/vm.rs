@@ -1107,6 +1107,25 @@ fn display_mod_reads_and_writes_the_screen_buffer() {
     assert_eq!(vm.io.display.lit(), 3);
 }
 
+/// commmap.nxc: Comm.mod's Bluetooth tables through IOMapRead (NXC's BTConnectionHandleNum,
+/// BTConnectionStreamStatus, BTConnectionLinkQuality, BTDeviceCount, BTDeviceStatus: c_comm.iom
+/// IOMAPCOMM offsets 8 + 31 i, 938 + 47 c, BtDeviceCnt 1889) on a brick with no connection.
+#[test]
+fn comm_mod_tables_read_as_a_brick_with_no_connection() {
+    let (_, v) = run_to_end("commmap", 300);
+    // c_comm.c cCommInit -> cCommClrConnTable -> CLEARConnEntry: HandleNr =
+    // BLUETOOTH_HANDLE_UNDEFIEND (c_comm.h, 0xFF), StreamStatus and LinkQuality 0.
+    assert_eq!(v[..4], [255; 4], "HandleNr of connections 0-3");
+    assert_eq!(v[4], 0, "StreamStatus");
+    assert_eq!(v[5], 0, "LinkQuality");
+    // cCommInit: BtDeviceCnt = 0, every DeviceStatus BT_DEVICE_EMPTY (c_comm.iom, 0x00).
+    assert_eq!(
+        v[6..9],
+        [0; 3],
+        "BtDeviceCnt, DeviceStatus of entries 0 and 3"
+    );
+}
+
 /// regulation.nxc on stalled motors (no load speed 0: the encoders never count), so each
 /// ActualSpeed follows from d_output.c by hand. Port A: OnFwdReg(50, speed regulation); B:
 /// OnFwd(40) then Float; C: RAMPUP to 50 with a 100-count limit, unregulated.

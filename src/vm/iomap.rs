@@ -5,8 +5,8 @@
 //! one-byte enums) and the offsets of the fields other parts of nxtbal hold, from each
 //! module's `.iom` header.
 //!
-//! The bytes no part of nxtbal models (the Comm module's tables, the display's pointers, the
-//! spare bytes...) are kept as written, in an [`Images`] per brick; the fields the VM's other
+//! The bytes no part of nxtbal models (the Comm module's tables, which start as a brick with no
+//! Bluetooth connection has them, the display's pointers, the spare bytes...) are kept as written, in an [`Images`] per brick; the fields the VM's other
 //! modules hold (the output and input ports, the sound module, the battery, the tick, the free
 //! flash, the button counts, the display's Normal buffer) are read from and written to them
 //! through [`Io`].
@@ -134,6 +134,16 @@ pub mod command {
     pub const PROG_RUNNING: u8 = 2;
 }
 
+/// IOMAPCOMM's BtConnectTable[4] at 938, 47 bytes each (Name 16, ClassOfDevice 4, PinCode
+/// 16, BdAddr 7, then HandleNr at 43).
+pub const COMM_CONNECT_TABLE: usize = 938;
+/// The size of one BDCONNECTTABLE entry, bytes.
+pub const COMM_CONNECT_ENTRY: usize = 47;
+/// HandleNr's offset in a BDCONNECTTABLE entry.
+pub const COMM_CONNECT_HANDLE: usize = 43;
+/// `c_comm.h` BLUETOOTH_HANDLE_UNDEFIEND: the HandleNr of a connection that is not there.
+pub const BT_HANDLE_UNDEFINED: u8 = 0xFF;
+
 /// IOMAPDISPLAY's Normal[8][100], the buffer the program draws into (`c_cmd_drawing.inc`
 /// DISP_BUFFER_P) and `cDisplayInit` points Display at; Popup[8][100] follows it.
 pub const DISPLAY_NORMAL: usize = 119;
@@ -227,13 +237,22 @@ impl Images {
     /// The maps of a brick just switched on: zeros, but for what the modules' Init functions
     /// set (cCmdInit's format string and Awake, cDisplayInit's Flags, cUiCtrl's INIT_STARTUP
     /// RunState and, from a fresh brick's settings (`Functions.inl`: VolumeStep MAX_VOLUME,
-    /// PowerdownCode POWER_OFF_TIME_DEFAULT = 10 min), Volume and SleepTimeout).
+    /// PowerdownCode POWER_OFF_TIME_DEFAULT = 10 min), Volume and SleepTimeout; cCommInit's
+    /// tables of a brick with no Bluetooth connection: every BtDeviceTable entry
+    /// BT_DEVICE_EMPTY (0) and BtDeviceCnt 0, every BtConnectTable entry cleared by
+    /// `cCommClrConnTable` (CLEARConnEntry: zeros, HandleNr BLUETOOTH_HANDLE_UNDEFIEND).
+    /// BrickData is left at zeros: the Bluetooth chip's answers to the reset sequence fill it,
+    /// which the source cannot settle.
     pub fn new() -> Images {
         let mut maps: Vec<Vec<u8>> = MODULES.iter().map(|m| vec![0; m.size]).collect();
         let cmd = &mut maps[module::COMMAND];
         cmd[command::FORMAT_STRING..command::FORMAT_STRING + 13].copy_from_slice(b"MindstormsNXT");
         cmd[command::AWAKE] = 1;
         maps[module::DISPLAY][DISPLAY_FLAGS] = DISPLAY_FLAGS_INIT;
+        for c in 0..4 {
+            maps[module::COMM][COMM_CONNECT_TABLE + c * COMM_CONNECT_ENTRY + COMM_CONNECT_HANDLE] =
+                BT_HANDLE_UNDEFINED;
+        }
         let ui = &mut maps[module::UI];
         ui[ui::RUN_STATE] = 1;
         ui[ui::VOLUME] = 4;
