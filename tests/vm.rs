@@ -1126,6 +1126,42 @@ fn comm_mod_tables_read_as_a_brick_with_no_connection() {
     );
 }
 
+/// openfail.nxc: what a failed FileOpenRead, FileOpenWrite (CreateFile) or FileOpenAppend leaves
+/// in its handle (c_cmd.c cCmdWrapFileOpenRead/Write/Append: the loader status's low byte), the
+/// codes from modules.h.
+#[test]
+fn a_failed_open_gives_the_handle_the_loader_took() {
+    let (_, v) = run_to_end("openfail", 1000);
+    let want: [(i64, &str); 12] = [
+        // The running program holds handle 0 (d_loader.c dLoaderOpenRead of the .rxe).
+        (1, "out.txt's handle"),
+        // dLoaderFind takes the lowest free handle (dLoaderGetFreeHandle: 2) and dLoaderFindNext
+        // returns Handle | FILENOTFOUND; c_loader.c closes it, cCmdWrapFileOpenRead stores the
+        // low byte.
+        (0x8700, "missing file: FILENOTFOUND"),
+        (2, "missing file: the handle the search took"),
+        // dLoaderCreateFileHeader: ErrorCode |= FILEEXISTS, returned | Handle.
+        (0x8F00, "existing file: FILEEXISTS"),
+        (2, "existing file: handle"),
+        // dLoaderFind: FILENAME_LENGTH (19) < strlen: Handle |= ILLEGALFILENAME.
+        (0x9200, "name too long: ILLEGALFILENAME"),
+        (2, "name too long: handle"),
+        // dLoaderOpenAppend: dLoaderCheckDownload finds out.txt being written: Handle |
+        // FILEISBUSY.
+        (0x8B00, "append to a file being written: FILEISBUSY"),
+        (2, "append to a file being written: handle"),
+        // With handles 2..15 taken, dLoaderGetFreeHandle returns NOMOREHANDLES (0x8100, no
+        // handle in its low byte), before any name is looked at.
+        (0x8100, "no handle left: NOMOREHANDLES"),
+        (0, "no handle left: handle 0"),
+        (15, "the last handle taken (MAX_HANDLES 16)"),
+    ];
+    assert_eq!(v.len(), want.len(), "{v:?}");
+    for (i, (value, what)) in want.iter().enumerate() {
+        assert_eq!(v[i], *value, "line {}: {what}", i + 1);
+    }
+}
+
 /// regulation.nxc on stalled motors (no load speed 0: the encoders never count), so each
 /// ActualSpeed follows from d_output.c by hand. Port A: OnFwdReg(50, speed regulation); B:
 /// OnFwd(40) then Float; C: RAMPUP to 50 with a 100-count limit, unregulated.

@@ -202,6 +202,14 @@ impl Flash {
         Ok(slot as u8)
     }
 
+    /// The lowest free handle (`d_loader.c` dLoaderGetFreeHandle), if any.
+    pub fn free_handle(&self) -> Option<u8> {
+        self.handles
+            .iter()
+            .position(Option::is_none)
+            .map(|h| h as u8)
+    }
+
     /// The contents of a complete file, by name (for tests and on-brick programs).
     pub fn contents(&self, name: &str) -> Option<&[u8]> {
         self.find(name)
@@ -237,8 +245,15 @@ impl Flash {
         Ok(())
     }
 
+    /// `d_loader.c` dLoaderFind takes a free handle before it looks at the name: with none
+    /// left, every open fails NOMOREHANDLES, whatever the name.
+    fn need_handle(&self) -> Result<(), Status> {
+        self.free_handle().map(|_| ()).ok_or(NO_MORE_HANDLES)
+    }
+
     /// OPEN READ: the handle and the file's size.
     pub fn open_read(&mut self, name: &str) -> Result<(u8, u32), Status> {
+        self.need_handle()?;
         if !legal_name(name) {
             return Err(ILLEGAL_NAME);
         }
@@ -259,6 +274,7 @@ impl Flash {
         linear: bool,
         data: bool,
     ) -> Result<u8, Status> {
+        self.need_handle()?;
         if !legal_name(name) || (data && is_linear_kind(name)) {
             return Err(ILLEGAL_NAME);
         }
@@ -280,9 +296,6 @@ impl Flash {
         } else {
             Kind::Normal
         };
-        if self.handles.iter().all(Option::is_some) {
-            return Err(NO_MORE_HANDLES);
-        }
         // The declared size comes from the client: the data grows as it is written.
         let file = self.store(File {
             name: name.to_string(),
@@ -299,6 +312,7 @@ impl Flash {
 
     /// OPEN APPEND DATA: the handle and the bytes still available.
     pub fn open_append(&mut self, name: &str) -> Result<(u8, u32), Status> {
+        self.need_handle()?;
         if !legal_name(name) {
             return Err(ILLEGAL_NAME);
         }

@@ -203,6 +203,8 @@ pub trait Io {
     fn file_open_read(&mut self, name: &str) -> Result<(u8, u32), Status>;
     /// Opens a file to append: handle and bytes still free.
     fn file_open_append(&mut self, name: &str) -> Result<(u8, u32), Status>;
+    /// The lowest free file handle (`d_loader.c` dLoaderGetFreeHandle), if any.
+    fn free_handle(&self) -> Option<u8>;
     /// Reads up to `len` bytes.
     fn file_read(&mut self, handle: u8, len: u32) -> (Status, Vec<u8>);
     /// Writes bytes: (status, bytes written).
@@ -910,6 +912,10 @@ impl<W: World> Io for Modules<W> {
     fn file_open_append(&mut self, name: &str) -> Result<(u8, u32), Status> {
         let (h, n) = self.flash.open_append(name)?;
         Ok((self.opened(h), n))
+    }
+
+    fn free_handle(&self) -> Option<u8> {
+        self.flash.free_handle()
     }
 
     fn file_read(&mut self, handle: u8, len: u32) -> (Status, Vec<u8>) {

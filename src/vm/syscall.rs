@@ -301,7 +301,7 @@ impl<I: Io> Exec<'_, I> {
                 };
                 let (status, handle, len) = match r {
                     Ok((h, n)) => (fs::OK, h, n),
-                    Err(s) => (s, 0, 0),
+                    Err(s) => (s, self.failed_open_handle(s), 0),
                 };
                 if status == fs::OK {
                     self.file_table[usize::from(handle) % fs::MAX_HANDLES] = Some((id == 2, file));
@@ -316,7 +316,7 @@ impl<I: Io> Exec<'_, I> {
                 let size = self.ds.get(args[3])?;
                 let (status, handle) = match self.io.file_open_write(&file, size) {
                     Ok(h) => (fs::OK, h),
-                    Err(s) => (s, 0),
+                    Err(s) => (s, self.failed_open_handle(s)),
                 };
                 if status == fs::OK {
                     self.file_table[usize::from(handle) % fs::MAX_HANDLES] = Some((true, file));
@@ -802,6 +802,20 @@ impl<I: Io> Exec<'_, I> {
             _ => screen.rect(x, y, second.0, second.1),
         }
         Ok(())
+    }
+
+    /// The handle a failed FileOpenRead, FileOpenWrite or FileOpenAppend gives back: `c_cmd.c`
+    /// cCmdWrapFileOpenRead/Write/Append store the loader status's low byte. `d_loader.c`
+    /// dLoaderFind takes the lowest free handle (dLoaderGetFreeHandle) before it searches, and
+    /// dLoaderFindNext, dLoaderCreateFileHeader and dLoaderOpenAppend keep it in the low byte
+    /// of their error (`c_loader.c` then closes it): so the lowest free handle, and 0 with
+    /// NOMOREHANDLES, whose word has no handle in it.
+    fn failed_open_handle(&self, status: fs::Status) -> u8 {
+        if status == fs::NO_MORE_HANDLES {
+            0
+        } else {
+            self.io.free_handle().unwrap_or(0)
+        }
     }
 
     /// `c_cmd.c` cCmdBTCheckStatus on a brick with no connection.
