@@ -134,7 +134,7 @@ pub mod command {
     pub const PROG_RUNNING: u8 = 2;
 }
 
-/// IOMAPCOMM's BtConnectTable[4] at 938, 47 bytes each (Name 16, ClassOfDevice 4, PinCode
+/// IOMAPCOMM's `BtConnectTable[4]` at 938, 47 bytes each (Name 16, ClassOfDevice 4, PinCode
 /// 16, BdAddr 7, then HandleNr at 43).
 pub const COMM_CONNECT_TABLE: usize = 938;
 /// The size of one BDCONNECTTABLE entry, bytes.
@@ -144,8 +144,8 @@ pub const COMM_CONNECT_HANDLE: usize = 43;
 /// `c_comm.h` BLUETOOTH_HANDLE_UNDEFIEND: the HandleNr of a connection that is not there.
 pub const BT_HANDLE_UNDEFINED: u8 = 0xFF;
 
-/// IOMAPDISPLAY's Normal[8][100], the buffer the program draws into (`c_cmd_drawing.inc`
-/// DISP_BUFFER_P) and `cDisplayInit` points Display at; Popup[8][100] follows it.
+/// IOMAPDISPLAY's `Normal[8][100]`, the buffer the program draws into (`c_cmd_drawing.inc`
+/// DISP_BUFFER_P) and `cDisplayInit` points Display at; `Popup[8][100]` follows it.
 pub const DISPLAY_NORMAL: usize = 119;
 /// The size of Normal (and of Popup), bytes.
 pub const DISPLAY_BUFFER_BYTES: usize = 800;
