@@ -1162,6 +1162,72 @@ fn a_failed_open_gives_the_handle_the_loader_took() {
     }
 }
 
+/// A RIC picture built here byte by byte (c_cmd_drawing.inc's IMG_OP structures, little-endian
+/// UWORDs, each operation's OpSize counting the bytes after it).
+fn test_picture() -> Vec<u8> {
+    let words = |w: &[u16]| -> Vec<u8> { w.iter().flat_map(|v| v.to_le_bytes()).collect() };
+    let mut ric = Vec::new();
+    // IMG_OP_DESCRIPTION: Options 0, Width 16, Height 3 (ignored).
+    ric.extend(words(&[8, 0, 0, 16, 3]));
+    // IMG_OP_SPRITE at DataAddr 1: Rows 3, RowBytes 2, the rows top first.
+    ric.extend(words(&[14, 1, 1, 3, 2]));
+    ric.extend([0xF0, 0x0F, 0x81, 0x80, 0xFF, 0xFF]);
+    // IMG_OP_COPYBITS: CopyOptions 0, DataAddr 1, Src (0, 0) 16 x 3, Dst (0, 0).
+    ric.extend(words(&[18, 3, 0, 1, 0, 0, 16, 3, 0, 0]));
+    // IMG_OP_PIXEL: X 0x1000 (variable 0, no map), Y 5.
+    ric.extend(words(&[10, 4, 0, 0x1000, 5, 0]));
+    // IMG_OP_VARMAP at DataAddr 2: MapCount 2, (0, 0) and (100, 50).
+    ric.extend(words(&[14, 2, 2, 2, 0, 0, 100, 50]));
+    // IMG_OP_PIXEL: X 0x1201 (variable 1 through map 2), Y 0.
+    ric.extend(words(&[10, 4, 0, 0x1201, 0, 0]));
+    ric
+}
+
+/// ric.nxc draws [`test_picture`] with GraphicOutEx(10, 20, "pic.ric", {30, 40}); the expected
+/// screen is worked out here from the picture's bytes.
+#[test]
+fn draw_graphic_draws_a_ric_file_as_c_cmd_drawing_inc() {
+    let program = Arc::new(Program::load(&fixture("ric")).unwrap());
+    let mut io = HeadlessIo::new(HeadlessSettings::default());
+    io.flash.put("pic.ric", &test_picture()).unwrap();
+    let mut vm = Vm::new(program, io, VmSettings::default());
+    vm.run_ms(300);
+    assert_eq!(*vm.status(), Status::Finished);
+    let out = String::from_utf8(vm.io.flash.contents("out.txt").unwrap().to_vec()).unwrap();
+    let v: Vec<i64> = out.lines().map(|l| l.trim().parse().unwrap()).collect();
+    // cCmdWrapDrawPicture: OPENREADLINEAR fails; the loader's error byte, FILENOTFOUND
+    // (modules.h 0x8700), as the SBYTE status.
+    assert_eq!(v[0], 0x87 - 0x100, "a missing picture");
+    // The loop stops with ERR_FILE (c_cmd.iom, -3) when fewer than sizeof(IMG_OP_CORE) bytes
+    // are left: a picture drawn to its end answers ERR_FILE.
+    assert_eq!(v[1], -3, "a picture drawn whole");
+    // cCmdCopyBitMapBits from (10, 20) up: the sprite's bottom row (Rows - 1 - sy, sy = 0)
+    // first, bit 7 of each byte the leftmost pixel.
+    let mut want = std::collections::BTreeSet::new();
+    let rows: [[u8; 2]; 3] = [[0xFF, 0xFF], [0x81, 0x80], [0xF0, 0x0F]]; // bottom first
+    for (sy, row) in rows.iter().enumerate() {
+        for sx in 0..16 {
+            if row[sx / 8] & (0x80 >> (sx % 8)) != 0 {
+                want.insert((10 + sx, 20 + sy));
+            }
+        }
+    }
+    // cCmdResolveValue: 0x1000 is variable 0 with no map (30); 0x1201 is variable 1 (40)
+    // through map 2: 0 + (40 - 0) * (50 - 0) / (100 - 0) = 20. Both offset by (10, 20).
+    want.insert((40, 25));
+    want.insert((30, 20));
+    let mut got = std::collections::BTreeSet::new();
+    for x in 0..100 {
+        for y in 0..64 {
+            if vm.io.display.pixel(x, y) {
+                got.insert((x, y));
+            }
+        }
+    }
+    assert_eq!(got, want);
+    assert_eq!(want.len(), 29);
+}
+
 /// regulation.nxc on stalled motors (no load speed 0: the encoders never count), so each
 /// ActualSpeed follows from d_output.c by hand. Port A: OnFwdReg(50, speed regulation); B:
 /// OnFwd(40) then Float; C: RAMPUP to 50 with a 100-count limit, unregulated.

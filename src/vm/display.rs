@@ -223,6 +223,49 @@ impl Screen {
         self.set_raw(x as u8, row as u8);
     }
 
+    /// `cCmdCopyBitMapBits`: the rectangle of a sprite (rows top first, 8 pixels a byte, the
+    /// leftmost in bit 7) whose bottom left is (`src_x`, `src_y`), `width` × `height`, copied
+    /// with its bottom left at (`dst_x`, `dst_y`): set bits set pixels, clear bits clear them.
+    /// The destination is clipped at the left, bottom, right and top edges, the source moved
+    /// with it. `pixel(sx, sy)` reads the source, `sy` counted from the sprite's bottom row.
+    pub fn copy_bits(
+        &mut self,
+        (mut dst_x, mut dst_y): (i32, i32),
+        (mut src_x, mut src_y): (i32, i32),
+        (mut width, mut height): (i32, i32),
+        pixel: impl Fn(i32, i32) -> bool,
+    ) {
+        if dst_x < 0 {
+            src_x = src_x.wrapping_sub(dst_x);
+            width = width.wrapping_add(dst_x);
+            dst_x = 0;
+        }
+        let last_x = dst_x.wrapping_add(width).min(WIDTH as i32);
+        if dst_y < 0 {
+            src_y = src_y.wrapping_sub(dst_y);
+            height = height.wrapping_add(dst_y);
+            dst_y = 0;
+        }
+        let last_y = dst_y.wrapping_add(height).min(HEIGHT as i32);
+        // TRANSLATE_Y: rows from the top; the copy runs from the bottom row up.
+        let (first_row, last_row) = (HEIGHT as i32 - 1 - dst_y, HEIGHT as i32 - 1 - last_y);
+        let mut sy = src_y;
+        let mut row = first_row;
+        while row > last_row {
+            for (i, x) in (dst_x..last_x).enumerate() {
+                let (x, r) = (x as usize, row as usize);
+                let bit = 1 << (r % 8);
+                if pixel(src_x.wrapping_add(i as i32), sy) {
+                    self.bytes[(r / 8) * WIDTH + x] |= bit;
+                } else {
+                    self.bytes[(r / 8) * WIDTH + x] &= !bit;
+                }
+            }
+            sy = sy.wrapping_add(1);
+            row -= 1;
+        }
+    }
+
     /// `cCmdDrawLine`: Bresenham from (x1, y1) to (x2, y2), both ends drawn, the dominant
     /// axis stepping every pixel (x when |dx| > |dy|, else y); clipping is per pixel.
     pub fn line(&mut self, x1: i32, y1: i32, x2: i32, y2: i32) {

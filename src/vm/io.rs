@@ -205,6 +205,8 @@ pub trait Io {
     fn file_open_append(&mut self, name: &str) -> Result<(u8, u32), Status>;
     /// The lowest free file handle (`d_loader.c` dLoaderGetFreeHandle), if any.
     fn free_handle(&self) -> Option<u8>;
+    /// A whole file's bytes, as OPENREADLINEAR maps them, if it is on the flash.
+    fn file_data(&self, name: &str) -> Option<Vec<u8>>;
     /// Reads up to `len` bytes.
     fn file_read(&mut self, handle: u8, len: u32) -> (Status, Vec<u8>);
     /// Writes bytes: (status, bytes written).
@@ -916,6 +918,10 @@ impl<W: World> Io for Modules<W> {
 
     fn free_handle(&self) -> Option<u8> {
         self.flash.free_handle()
+    }
+
+    fn file_data(&self, name: &str) -> Option<Vec<u8>> {
+        self.flash.contents(name).map(<[u8]>::to_vec)
     }
 
     fn file_read(&mut self, handle: u8, len: u32) -> (Status, Vec<u8>) {

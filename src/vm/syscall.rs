@@ -7,7 +7,7 @@
 use super::dataspace::Place;
 use super::fs::{self, loader_word};
 use super::rxe::TypeCode;
-use super::{iomap, sound, Exec, Fault, FaultKind, Io, MAILBOXES, MESSAGES_PER_MAILBOX};
+use super::{iomap, ric, sound, Exec, Fault, FaultKind, Io, MAILBOXES, MESSAGES_PER_MAILBOX};
 use std::fmt;
 
 /// One system call of the firmware's table: its name and its cluster's members, in order (the
@@ -461,17 +461,8 @@ impl<I: Io> Exec<'_, I> {
                 self.ds.set(args[0], 0)?;
             }
             18 => {
-                need(1)?;
-                // DrawGraphic: the clear is the firmware's; the RIC file is not drawn.
-                let options = match args.last() {
-                    Some(&p) if args.len() >= 3 => self.ds.get(p)?,
-                    _ => 0,
-                };
-                if options & 0x3 != 0 {
-                    self.io.clear_screen();
-                }
-                self.io.display().clear_if_needed(options);
-                self.ds.set(args[0], 0)?;
+                need(5)?;
+                self.draw_graphic(&args)?;
             }
             19 => {
                 need(2)?;
@@ -802,6 +793,31 @@ impl<I: Io> Exec<'_, I> {
             _ => screen.rect(x, y, second.0, second.1),
         }
         Ok(())
+    }
+
+    /// `c_cmd_drawing.inc` cCmdWrapDrawPicture (DrawGraphic): the clear, then the RIC file
+    /// opened (a missing one answers the loader's error byte) and drawn by [`ric::draw`] at
+    /// the location with the program's variables.
+    fn draw_graphic(&mut self, args: &[Place]) -> Result<(), Fault> {
+        let options = self.ds.get(args[4])?;
+        if options & 0x3 != 0 {
+            self.io.clear_screen();
+        }
+        self.io.display().clear_if_needed(options);
+        let name = self.ds.string(args[2])?;
+        let Some(file) = self.io.file_data(&name) else {
+            let status = (loader_word(fs::FILE_NOT_FOUND) >> 8) as u8;
+            return self.ds.set(args[0], u32::from(status));
+        };
+        let at = self.point(args[1])?;
+        let vars: Vec<i32> = self
+            .ds
+            .array_bytes(args[3])?
+            .chunks_exact(4)
+            .map(|c| i32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
+        let status = ric::draw(self.io.display(), &file, at, &vars);
+        self.ds.set(args[0], u32::from(status as u8))
     }
 
     /// The handle a failed FileOpenRead, FileOpenWrite or FileOpenAppend gives back: `c_cmd.c`
