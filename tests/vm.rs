@@ -687,6 +687,69 @@ fn check_input(lines: &[String], world: &str) {
     }
 }
 
+/// tests/vm/tempcolor.nxc on [`input_world`]: the RCX temperature sensor through c_input.c
+/// TempConvTable, and a colour type with no colour sensor attached. TempConvTable[i] is the
+/// table's entry i (lego-1.29 c_input.c, counted from 0).
+fn check_tempcolor(lines: &[String], world: &str) {
+    let n: Vec<i64> = lines.iter().map(|l| l.parse().unwrap()).collect();
+    let want: [(usize, i64, &str); 12] = [
+        // cInputCalcSensorValues TEMPERATURE: ADRaw is the A/D value itself ...
+        (1, 600, "temperature Raw"),
+        // ... within 290..=928, TempConvTable[600 - 197] = 210, + 200 = 410, * 1023 / 900 = 466.
+        (2, 466, "temperature Normalized"),
+        // cInputCalcSensorValue CELSIUSMODE: 466 * 900 / 1023 = 409, - 200 = 209 (20.9 °C).
+        (3, 209, "temperature Celsius"),
+        // FAHRENHEITMODE: 209, then 180 * 209 / 100 = 376, + 320 = 696 (69.6 °F).
+        (4, 696, "temperature Fahrenheit"),
+        // A/D 20 is raised to 290: TempConvTable[93] = 700, + 200 = 900, -> 1023; 1023 * 900 /
+        // 1023 - 200 = 700.
+        (5, 700, "temperature Celsius below the table"),
+        // A/D 1023 is lowered to 928: TempConvTable[731] = -200, + 200 = 0, -> 0; -200.
+        (6, -200, "temperature Celsius above the table"),
+        // cInputSetupType COLORFULL: CalibrationState = SENSORCAL; cInputCtrl runs
+        // cInputCalcSensorValues while InvalidTimer counts; cInputInitColorSensor's first step
+        // returns dInputCheckColorStatus, FALSE at A/D 1023 (d_input.r CHECKColorState: above
+        // 50), so SENSOROFF, which reloads InvalidTimer (INVALID_RELOAD_COLOR) and keeps
+        // INVALID_DATA every frame.
+        (7, 1, "colour type with no sensor after 1 s: invalid"),
+        // Nothing is computed: ADRaw keeps the temperature type's 1023.
+        (8, 1023, "colour type Raw"),
+        // cInputSetupType from COLORFULL to NO_SENSOR: *pType = COLOREXIT; its
+        // cInputInitColorSensor fails too and sets NO_SENSOR, which the next frame's setup turns
+        // into COLOREXIT again: both values, nothing else.
+        (
+            9,
+            3,
+            "the type after leaving a colour type: COLOREXIT and NO_SENSOR in turn",
+        ),
+        (10, 1, "leaving a colour type with no sensor: invalid"),
+        // A program's new type (SWITCH) is set up as any: INVALID_RELOAD_NORMAL, then valid.
+        (11, 1, "type after SetSensorType(TOUCH)"),
+        (12, 0, "touch after ResetSensor: valid"),
+    ];
+    assert_eq!(n.len(), want.len(), "{world}: {lines:?}");
+    for (line, value, what) in want {
+        assert_eq!(n[line - 1], value, "{world}: line {line}, {what}");
+    }
+}
+
+#[test]
+fn the_temperature_table_and_a_missing_colour_sensor_read_as_c_input_c() {
+    check_tempcolor(
+        &run_golden_with(&fixture("tempcolor"), input_world()),
+        "headless",
+    );
+}
+
+#[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
+fn tempcolor_compiled_by_nbc_gives_the_firmware_values() {
+    check_tempcolor(
+        &run_golden_with(&nbc_compile("tempcolor"), input_world()),
+        "nbc",
+    );
+}
+
 #[test]
 fn the_input_module_computes_each_type_and_mode_as_c_input_c() {
     check_input(
@@ -998,6 +1061,173 @@ fn vm_run_saves_the_screen_as_a_png() {
     assert_eq!(lit, 94);
 }
 
+/// The fixture `name` run headless on the default world for `ms` until it ends: the VM and
+/// its out.txt's lines as numbers.
+fn run_to_end(name: &str, ms: u32) -> (Vm<HeadlessIo>, Vec<i64>) {
+    let program = Arc::new(Program::load(&fixture(name)).unwrap());
+    let mut vm = Vm::new(
+        program,
+        HeadlessIo::new(HeadlessSettings::default()),
+        VmSettings::default(),
+    );
+    vm.run_ms(ms);
+    assert_eq!(*vm.status(), Status::Finished, "{name}");
+    let end = vm.io.end_of_run();
+    let out = String::from_utf8(end.files.get("out.txt").unwrap().bytes.clone()).unwrap();
+    let v = out
+        .split("\r\n")
+        .filter(|l| !l.is_empty())
+        .map(|l| l.parse().unwrap())
+        .collect();
+    (vm, v)
+}
+
+/// dispmap.nxc: Display.mod's Normal and Popup buffers through IOMapRead and IOMapWrite
+/// (NXC's GetDisplayNormal/SetDisplayNormal, GetDisplayPopup/SetDisplayPopup: offsets
+/// 119 + line * 100 + x and 919 + line * 100 + x, c_display.iom IOMAPDISPLAY).
+#[test]
+fn display_mod_reads_and_writes_the_screen_buffer() {
+    let (vm, v) = run_to_end("dispmap", 300);
+    // c_cmd_drawing.inc cCmdSetPixel: Y = TRANSLATE_Y(60) = 63 - 60 = 3; c_display.c
+    // cDisplaySetPixel: Display[(3 / 8) * 100 + 5] |= 1 << (3 % 8), Display pointing at Normal
+    // (cDisplayInit).
+    assert_eq!(v[0], 8, "Normal[0][5] after PointOut(5, 60)");
+    // DISP_BUFFER_P is Normal: the program's drawing never reaches Popup.
+    assert_eq!(v[1], 0, "Popup[0][5]");
+    // c_loader.c IOMAPWRITE copies the bytes into the map: Popup keeps them, Normal does not
+    // get them.
+    assert_eq!(v[2], 0xFF, "Popup[2][20] written");
+    assert_eq!(v[3], 0, "Normal[2][20]");
+    assert_eq!(v[4], 0x81, "Normal[7][10] written");
+    // The byte written is the screen's: column 10, rows 56 and 63 (y 7 and 0 as programs
+    // count), and the point drawn before it stays.
+    assert!(vm.io.display.pixel(10, 7) && vm.io.display.pixel(10, 0));
+    assert!(!vm.io.display.pixel(10, 1));
+    assert!(vm.io.display.pixel(5, 60));
+    assert_eq!(vm.io.display.lit(), 3);
+}
+
+/// commmap.nxc: Comm.mod's Bluetooth tables through IOMapRead (NXC's BTConnectionHandleNum,
+/// BTConnectionStreamStatus, BTConnectionLinkQuality, BTDeviceCount, BTDeviceStatus: c_comm.iom
+/// IOMAPCOMM offsets 8 + 31 i, 938 + 47 c, BtDeviceCnt 1889) on a brick with no connection.
+#[test]
+fn comm_mod_tables_read_as_a_brick_with_no_connection() {
+    let (_, v) = run_to_end("commmap", 300);
+    // c_comm.c cCommInit -> cCommClrConnTable -> CLEARConnEntry: HandleNr =
+    // BLUETOOTH_HANDLE_UNDEFIEND (c_comm.h, 0xFF), StreamStatus and LinkQuality 0.
+    assert_eq!(v[..4], [255; 4], "HandleNr of connections 0-3");
+    assert_eq!(v[4], 0, "StreamStatus");
+    assert_eq!(v[5], 0, "LinkQuality");
+    // cCommInit: BtDeviceCnt = 0, every DeviceStatus BT_DEVICE_EMPTY (c_comm.iom, 0x00).
+    assert_eq!(
+        v[6..9],
+        [0; 3],
+        "BtDeviceCnt, DeviceStatus of entries 0 and 3"
+    );
+}
+
+/// openfail.nxc: what a failed FileOpenRead, FileOpenWrite (CreateFile) or FileOpenAppend leaves
+/// in its handle (c_cmd.c cCmdWrapFileOpenRead/Write/Append: the loader status's low byte), the
+/// codes from modules.h.
+#[test]
+fn a_failed_open_gives_the_handle_the_loader_took() {
+    let (_, v) = run_to_end("openfail", 1000);
+    let want: [(i64, &str); 12] = [
+        // The running program holds handle 0 (d_loader.c dLoaderOpenRead of the .rxe).
+        (1, "out.txt's handle"),
+        // dLoaderFind takes the lowest free handle (dLoaderGetFreeHandle: 2) and dLoaderFindNext
+        // returns Handle | FILENOTFOUND; c_loader.c closes it, cCmdWrapFileOpenRead stores the
+        // low byte.
+        (0x8700, "missing file: FILENOTFOUND"),
+        (2, "missing file: the handle the search took"),
+        // dLoaderCreateFileHeader: ErrorCode |= FILEEXISTS, returned | Handle.
+        (0x8F00, "existing file: FILEEXISTS"),
+        (2, "existing file: handle"),
+        // dLoaderFind: FILENAME_LENGTH (19) < strlen: Handle |= ILLEGALFILENAME.
+        (0x9200, "name too long: ILLEGALFILENAME"),
+        (2, "name too long: handle"),
+        // dLoaderOpenAppend: dLoaderCheckDownload finds out.txt being written: Handle |
+        // FILEISBUSY.
+        (0x8B00, "append to a file being written: FILEISBUSY"),
+        (2, "append to a file being written: handle"),
+        // With handles 2..15 taken, dLoaderGetFreeHandle returns NOMOREHANDLES (0x8100, no
+        // handle in its low byte), before any name is looked at.
+        (0x8100, "no handle left: NOMOREHANDLES"),
+        (0, "no handle left: handle 0"),
+        (15, "the last handle taken (MAX_HANDLES 16)"),
+    ];
+    assert_eq!(v.len(), want.len(), "{v:?}");
+    for (i, (value, what)) in want.iter().enumerate() {
+        assert_eq!(v[i], *value, "line {}: {what}", i + 1);
+    }
+}
+
+/// A RIC picture built here byte by byte (c_cmd_drawing.inc's IMG_OP structures, little-endian
+/// UWORDs, each operation's OpSize counting the bytes after it).
+fn test_picture() -> Vec<u8> {
+    let words = |w: &[u16]| -> Vec<u8> { w.iter().flat_map(|v| v.to_le_bytes()).collect() };
+    let mut ric = Vec::new();
+    // IMG_OP_DESCRIPTION: Options 0, Width 16, Height 3 (ignored).
+    ric.extend(words(&[8, 0, 0, 16, 3]));
+    // IMG_OP_SPRITE at DataAddr 1: Rows 3, RowBytes 2, the rows top first.
+    ric.extend(words(&[14, 1, 1, 3, 2]));
+    ric.extend([0xF0, 0x0F, 0x81, 0x80, 0xFF, 0xFF]);
+    // IMG_OP_COPYBITS: CopyOptions 0, DataAddr 1, Src (0, 0) 16 x 3, Dst (0, 0).
+    ric.extend(words(&[18, 3, 0, 1, 0, 0, 16, 3, 0, 0]));
+    // IMG_OP_PIXEL: X 0x1000 (variable 0, no map), Y 5.
+    ric.extend(words(&[10, 4, 0, 0x1000, 5, 0]));
+    // IMG_OP_VARMAP at DataAddr 2: MapCount 2, (0, 0) and (100, 50).
+    ric.extend(words(&[14, 2, 2, 2, 0, 0, 100, 50]));
+    // IMG_OP_PIXEL: X 0x1201 (variable 1 through map 2), Y 0.
+    ric.extend(words(&[10, 4, 0, 0x1201, 0, 0]));
+    ric
+}
+
+/// ric.nxc draws [`test_picture`] with GraphicOutEx(10, 20, "pic.ric", {30, 40}); the expected
+/// screen is worked out here from the picture's bytes.
+#[test]
+fn draw_graphic_draws_a_ric_file_as_c_cmd_drawing_inc() {
+    let program = Arc::new(Program::load(&fixture("ric")).unwrap());
+    let mut io = HeadlessIo::new(HeadlessSettings::default());
+    io.flash.put("pic.ric", &test_picture()).unwrap();
+    let mut vm = Vm::new(program, io, VmSettings::default());
+    vm.run_ms(300);
+    assert_eq!(*vm.status(), Status::Finished);
+    let out = String::from_utf8(vm.io.flash.contents("out.txt").unwrap().to_vec()).unwrap();
+    let v: Vec<i64> = out.lines().map(|l| l.trim().parse().unwrap()).collect();
+    // cCmdWrapDrawPicture: OPENREADLINEAR fails; the loader's error byte, FILENOTFOUND
+    // (modules.h 0x8700), as the SBYTE status.
+    assert_eq!(v[0], 0x87 - 0x100, "a missing picture");
+    // The loop stops with ERR_FILE (c_cmd.iom, -3) when fewer than sizeof(IMG_OP_CORE) bytes
+    // are left: a picture drawn to its end answers ERR_FILE.
+    assert_eq!(v[1], -3, "a picture drawn whole");
+    // cCmdCopyBitMapBits from (10, 20) up: the sprite's bottom row (Rows - 1 - sy, sy = 0)
+    // first, bit 7 of each byte the leftmost pixel.
+    let mut want = std::collections::BTreeSet::new();
+    let rows: [[u8; 2]; 3] = [[0xFF, 0xFF], [0x81, 0x80], [0xF0, 0x0F]]; // bottom first
+    for (sy, row) in rows.iter().enumerate() {
+        for sx in 0..16 {
+            if row[sx / 8] & (0x80 >> (sx % 8)) != 0 {
+                want.insert((10 + sx, 20 + sy));
+            }
+        }
+    }
+    // cCmdResolveValue: 0x1000 is variable 0 with no map (30); 0x1201 is variable 1 (40)
+    // through map 2: 0 + (40 - 0) * (50 - 0) / (100 - 0) = 20. Both offset by (10, 20).
+    want.insert((40, 25));
+    want.insert((30, 20));
+    let mut got = std::collections::BTreeSet::new();
+    for x in 0..100 {
+        for y in 0..64 {
+            if vm.io.display.pixel(x, y) {
+                got.insert((x, y));
+            }
+        }
+    }
+    assert_eq!(got, want);
+    assert_eq!(want.len(), 29);
+}
+
 /// regulation.nxc on stalled motors (no load speed 0: the encoders never count), so each
 /// ActualSpeed follows from d_output.c by hand. Port A: OnFwdReg(50, speed regulation); B:
 /// OnFwd(40) then Float; C: RAMPUP to 50 with a 100-count limit, unregulated.
@@ -1099,6 +1329,35 @@ fn synchronised_motors_follow_d_output_c() {
                     // SyncTurnParameter 200, SyncTachoDif 200: correction (600 + 300 + 100) / 4 = 250: the
                     // same limits, −50 and 50.
     assert_eq!(speeds(&vm), [-50, 50]);
+}
+
+/// synclimit.nxc on moving motors (the headless world's first-order motors): a synchronised
+/// pair ends its movement together, however far the other motor's own limit is.
+#[test]
+fn a_synchronised_pair_stops_together_as_d_output_c() {
+    let (_, v) = run_to_end("synclimit", 5000);
+    assert_eq!(v.len(), 11, "{v:?}");
+    // c_output.c cOutputUpdateIomap copies MotorRunState: RUNNING (0x20) once the flags are
+    // taken.
+    assert_eq!(v[0], 0x20, "A running");
+    assert_eq!(v[1], 0x20, "B running");
+    // d_output.c dOutputTachoLimitControl -> dOutputSyncTachoLimitControl, turn 0, SetSpeed
+    // 50: when A's CurrentCaptureCount reaches its counts to run (180), both motors go IDLE in
+    // the same pass, so B is idle as soon as A is ...
+    assert_eq!(v[2], 0, "B idle when A is");
+    assert!(v[3] >= 180, "A stopped at its limit: {}", v[3]);
+    // ... far short of its own 720 (how far short depends on the motors, not the firmware).
+    assert!(v[4] < 720, "B stopped with A: {}", v[4]);
+    // dOutputSetSpeed RAMPDOWN (target 50, set 0): MOTOR_RUN_STATE_RAMPDOWN (0x40) for both.
+    assert_eq!(v[5], 0x40, "A ramping down");
+    assert_eq!(v[6], 0x40, "B ramping down");
+    // dOutputRampDownFunction, synchronised without a turn: A at its counts to run calls
+    // dOutputMotorReachedTachoLimit, which with REGSTATE_SYNCHRONE on A and B sets both motors'
+    // SetSpeed, TargetSpeed and ActualSpeed to 0 and their run state IDLE.
+    assert_eq!(v[7], 0, "B idle when A is");
+    assert_eq!(v[8], 0, "A's ActualSpeed");
+    assert_eq!(v[9], 0, "B's ActualSpeed");
+    assert!(v[10] < 720, "B ramped down with A: {} counts", v[10]);
 }
 
 /// rampdown.nxc on a stalled motor: OnFwd(OUT_A, 50), then at 100 ms RAMPDOWN to 0 over a

@@ -203,6 +203,10 @@ pub trait Io {
     fn file_open_read(&mut self, name: &str) -> Result<(u8, u32), Status>;
     /// Opens a file to append: handle and bytes still free.
     fn file_open_append(&mut self, name: &str) -> Result<(u8, u32), Status>;
+    /// The lowest free file handle (`d_loader.c` dLoaderGetFreeHandle), if any.
+    fn free_handle(&self) -> Option<u8>;
+    /// A whole file's bytes, as OPENREADLINEAR maps them, if it is on the flash.
+    fn file_data(&self, name: &str) -> Option<Vec<u8>>;
     /// Reads up to `len` bytes.
     fn file_read(&mut self, handle: u8, len: u32) -> (Status, Vec<u8>);
     /// Writes bytes: (status, bytes written).
@@ -518,14 +522,16 @@ impl<W: World> Modules<W> {
             i.frame(ad);
         }
         let mut engaged = [false; OUTPUT_PORTS];
-        let mut sync_due = [false; OUTPUT_PORTS];
+        let mut counts = [0; OUTPUT_PORTS];
+        let mut motors = self.outputs.map(|o| o.motor);
+        // cOutputCtrl: every port's flags, then dOutputCtrl over the motors together.
         for (p, o) in self.outputs.iter_mut().enumerate() {
             let flags = o.update_flags;
-            let mut was_engaged = o.motor.engaged();
+            let mut was_engaged = motors[p].engaged();
             if flags != 0 {
-                o.motor.take(&o.port_fields(), &mut self.sync);
+                output::take(&mut motors, p, &o.port_fields(), &mut self.sync);
                 // A ramp can start and end within one frame: the run state still goes back.
-                was_engaged |= o.motor.engaged();
+                was_engaged |= motors[p].engaged();
                 o.taken
                     .update(flags, o.mode, o.run_state, o.power, o.tacho_limit);
                 if flags & 0x08 != 0 {
@@ -548,14 +554,11 @@ impl<W: World> Modules<W> {
                 o.taken.run_state = RUN_IDLE;
             }
             let count = o.published_deg.floor() as i32;
-            sync_due[p] = o.motor.ctrl(count.wrapping_sub(o.read_count));
+            counts[p] = count.wrapping_sub(o.read_count);
             o.read_count = count;
             engaged[p] = was_engaged;
         }
-        let mut motors = self.outputs.map(|o| o.motor);
-        for (p, _) in sync_due.iter().enumerate().filter(|(_, due)| **due) {
-            output::synchronise(&mut motors, &mut self.sync, p);
-        }
+        output::ctrl(&mut motors, &mut self.sync, counts);
         for (p, o) in self.outputs.iter_mut().enumerate() {
             o.motor = motors[p];
             o.pending = Some(o.firmware_drive(engaged[p]));
@@ -584,15 +587,15 @@ impl<W: World> Modules<W> {
             flags: 0x6F,
             ..PortFields::default()
         };
+        let mut motors = self.outputs.map(|o| o.motor);
         for (p, o) in self.outputs.iter_mut().enumerate() {
             let angle = self.world.shaft_deg(p);
-            let mut motor = o.motor;
-            motor.take(&reset, &mut self.sync);
+            output::take(&mut motors, p, &reset, &mut self.sync);
             *o = Output {
                 applied: o.applied,
                 published_deg: o.published_deg,
                 read_count: o.read_count,
-                motor,
+                motor: motors[p],
                 tacho_zero_deg: angle,
                 block_zero_deg: angle,
                 rotation_zero_deg: angle,
@@ -911,6 +914,14 @@ impl<W: World> Io for Modules<W> {
     fn file_open_append(&mut self, name: &str) -> Result<(u8, u32), Status> {
         let (h, n) = self.flash.open_append(name)?;
         Ok((self.opened(h), n))
+    }
+
+    fn free_handle(&self) -> Option<u8> {
+        self.flash.free_handle()
+    }
+
+    fn file_data(&self, name: &str) -> Option<Vec<u8>> {
+        self.flash.contents(name).map(<[u8]>::to_vec)
     }
 
     fn file_read(&mut self, handle: u8, len: u32) -> (Status, Vec<u8>) {
@@ -1270,11 +1281,12 @@ mod tests {
     fn headless_sensors_are_invalid_for_the_firmwares_period_by_type() {
         // c_input.c (lego-1.29) cInputSetupType: InvalidTimer = INVALID_RELOAD_NORMAL (20)
         // for the plain types such as LIGHT_INACTIVE (0x06), INVALID_RELOAD_SOUND (300) for
-        // SOUND_DB and SOUND_DBA (0x07, 0x08), INVALID_RELOAD_COLOR (400) for the colour types
-        // (0x0D..); cInputCtrl counts it down once a 1 ms frame and clears INVALID_DATA at 0.
-        // (The headless world had 20 frames for every type.) The type is written between
-        // frames, so the model is held to the period within one frame either way.
-        for (sensor_type, period_ms) in [(0x06, 20), (0x07, 300), (0x08, 300), (0x0D, 400)] {
+        // SOUND_DB and SOUND_DBA (0x07, 0x08); cInputCtrl counts it down once a 1 ms frame and
+        // clears INVALID_DATA at 0. (The headless world had 20 frames for every type.) The
+        // type is written between frames, so the model is held to the period within one frame
+        // either way. (A colour type, INVALID_RELOAD_COLOR, never gets valid data without a
+        // colour sensor: see vm::input.)
+        for (sensor_type, period_ms) in [(0x06, 20), (0x07, 300), (0x08, 300)] {
             let mut io = HeadlessIo::new(HeadlessSettings::default());
             frames(&mut io, 0, 30); // past the reset's own invalid period
             assert_eq!(io.input(0, in_field::INVALID), 0);
