@@ -473,27 +473,9 @@ fn serve_with_stdin(
     std::sync::mpsc::Receiver<String>,
 ) {
     use std::io::BufRead;
-    let mut server = std::process::Command::new(assert_cmd::cargo::cargo_bin("nxtbal"))
-        .args(["brick", "serve", "--sim", "--listen", "127.0.0.1:0"])
-        .args(extra)
-        .stdin(std::process::Stdio::piped())
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let stdin = server.stdin.take().unwrap();
-    let stdout = server.stdout.take().unwrap();
-    let stderr = server.stderr.take().unwrap();
-    let server = common::KillOnDrop(server);
-    let mut line = String::new();
-    std::io::BufReader::new(stdout)
-        .read_line(&mut line)
-        .unwrap();
-    let addr = line
-        .split_whitespace()
-        .find(|w| w.starts_with("127.0.0.1:"))
-        .unwrap_or_else(|| panic!("no address in {line:?}"))
-        .to_string();
+    let served = common::serve_virtual_brick_piped(std::path::Path::new("."), extra, true, true);
+    let (server, addr) = (served.server, served.addr);
+    let (stdin, stderr) = (served.stdin.unwrap(), served.stderr.unwrap());
     let (tx, rx) = std::sync::mpsc::channel();
     std::thread::spawn(move || {
         for line in std::io::BufReader::new(stderr).lines() {

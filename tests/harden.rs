@@ -587,27 +587,8 @@ fn simulate_bounds_its_logged_samples() {
 /// `nxtbal brick serve --sim` on a free loopback port with its stderr a pipe the caller holds
 /// (and may never read, or close).
 fn serve_with_stderr(extra: &[&str]) -> (common::KillOnDrop, String, std::process::ChildStderr) {
-    use std::io::BufRead;
-    let mut server = std::process::Command::new(assert_cmd::cargo::cargo_bin("nxtbal"))
-        .args(["brick", "serve", "--sim", "--listen", "127.0.0.1:0"])
-        .args(extra)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let stdout = server.stdout.take().unwrap();
-    let stderr = server.stderr.take().unwrap();
-    let server = common::KillOnDrop(server);
-    let mut line = String::new();
-    std::io::BufReader::new(stdout)
-        .read_line(&mut line)
-        .unwrap();
-    let addr = line
-        .split_whitespace()
-        .find(|w| w.starts_with("127.0.0.1:"))
-        .unwrap_or_else(|| panic!("no address in {line:?}"))
-        .to_string();
-    (server, addr, stderr)
+    let served = common::serve_virtual_brick_piped(std::path::Path::new("."), extra, false, true);
+    (served.server, served.addr, served.stderr.unwrap())
 }
 
 /// GET DEVICE INFO: a 2-byte request with a 33-byte reply.

@@ -51,15 +51,43 @@ pub fn serve_virtual_brick_with(extra: &[&str]) -> (KillOnDrop, String) {
 
 /// As [`serve_virtual_brick_with`], served from `dir` (where it finds `./nxtbal.toml`).
 pub fn serve_virtual_brick_in(dir: &std::path::Path, extra: &[&str]) -> (KillOnDrop, String) {
+    let served = serve_virtual_brick_piped(dir, extra, false, false);
+    (served.server, served.addr)
+}
+
+/// A served virtual brick with the pipes asked for.
+pub struct Served {
+    /// The server.
+    pub server: KillOnDrop,
+    /// Its `HOST:PORT`.
+    pub addr: String,
+    /// Its stdin, when piped.
+    pub stdin: Option<std::process::ChildStdin>,
+    /// Its stderr (the log), when piped.
+    pub stderr: Option<std::process::ChildStderr>,
+}
+
+/// `nxtbal brick serve --sim` from `dir` on a free loopback port, `extra` arguments after the
+/// listen address, stdin and stderr piped when asked (else closed and dropped).
+pub fn serve_virtual_brick_piped(
+    dir: &std::path::Path,
+    extra: &[&str],
+    stdin: bool,
+    stderr: bool,
+) -> Served {
+    use std::process::Stdio;
+    let pipe = |yes: bool| if yes { Stdio::piped() } else { Stdio::null() };
     let mut server = std::process::Command::new(assert_cmd::cargo::cargo_bin("nxtbal"))
         .current_dir(dir)
         .args(["brick", "serve", "--sim", "--listen", "127.0.0.1:0"])
         .args(extra)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::null())
+        .stdin(pipe(stdin))
+        .stdout(Stdio::piped())
+        .stderr(pipe(stderr))
         .spawn()
         .expect("nxtbal starts");
     let stdout = server.stdout.take().expect("piped stdout");
+    let (stdin, stderr) = (server.stdin.take(), server.stderr.take());
     let server = KillOnDrop(server);
     let mut line = String::new();
     std::io::BufReader::new(stdout)
@@ -70,7 +98,12 @@ pub fn serve_virtual_brick_in(dir: &std::path::Path, extra: &[&str]) -> (KillOnD
         .find(|w| w.starts_with("127.0.0.1:"))
         .unwrap_or_else(|| panic!("no address in {line:?}"))
         .to_string();
-    (server, addr)
+    Served {
+        server,
+        addr,
+        stdin,
+        stderr,
+    }
 }
 
 /// The typed robot of a robot file.
