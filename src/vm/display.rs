@@ -277,26 +277,27 @@ impl Screen {
         // The two branches of cCmdDrawLine, one with the axes named major and minor.
         let x_major = ax > ay;
         let (major, minor) = if x_major { (ax, ay) } else { (ay, ax) };
-        let mut d = minor - (major >> 1);
+        let mut d = minor.wrapping_sub(major >> 1);
         loop {
             self.set_pixel(x, y);
             if (x_major && x == x2) || (!x_major && y == y2) {
                 return;
             }
+            // Wrapping, as the ARM build's SLONG arithmetic does at the ends of the range.
             if d >= 0 {
                 if x_major {
-                    y += sy;
+                    y = y.wrapping_add(sy);
                 } else {
-                    x += sx;
+                    x = x.wrapping_add(sx);
                 }
-                d -= major;
+                d = d.wrapping_sub(major);
             }
             if x_major {
-                x += sx;
+                x = x.wrapping_add(sx);
             } else {
-                y += sy;
+                y = y.wrapping_add(sy);
             }
-            d += minor;
+            d = d.wrapping_add(minor);
         }
     }
 
@@ -317,10 +318,12 @@ impl Screen {
         let (mut x, mut y) = (0i32, i32::from(radius));
         let mut dp = 2 * (1 - y);
         while y >= 0 {
-            self.set_pixel(cx + x, cy + y);
-            self.set_pixel(cx - x, cy - y);
-            self.set_pixel(cx + x, cy - y);
-            self.set_pixel(cx - x, cy + y);
+            let (xp, xm) = (cx.wrapping_add(x), cx.wrapping_sub(x));
+            let (yp, ym) = (cy.wrapping_add(y), cy.wrapping_sub(y));
+            self.set_pixel(xp, yp);
+            self.set_pixel(xm, ym);
+            self.set_pixel(xp, ym);
+            self.set_pixel(xm, yp);
             if dp < 0 {
                 let delta = 2 * dp + 2 * y - 1;
                 x += 1;

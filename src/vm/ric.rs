@@ -122,40 +122,47 @@ pub fn draw(screen: &mut Screen, file: &[u8], at: (i16, i16), vars: &[i32]) -> i
                     let rows = i32::from(word(file, s + 6));
                     let row_bytes = i32::from(word(file, s + 8));
                     let bit = |sx: i32, sy: i32| {
-                        let row = rows - 1 - sy;
-                        let at = row * row_bytes + (sx >> 3);
+                        // In i64: a file's rows × row bytes can pass i32.
+                        let row = i64::from(rows) - 1 - i64::from(sy);
+                        let at = row * i64::from(row_bytes) + i64::from(sx >> 3);
                         usize::try_from(at)
                             .ok()
                             .and_then(|a| file.get(s + 10 + a))
                             .is_some_and(|b| b & (0x80 >> (sx & 7)) != 0)
                     };
                     screen.copy_bits(
-                        (p.resolve(f(16)) + px, p.resolve(f(18)) + py),
+                        (
+                            p.resolve(f(16)).wrapping_add(px),
+                            p.resolve(f(18)).wrapping_add(py),
+                        ),
                         (p.resolve(f(8)), p.resolve(f(10))),
                         (p.resolve(f(12)), p.resolve(f(14))),
                         bit,
                     );
                 }
             }
-            4 if size >= 12 => screen.set_pixel(p.resolve(f(6)) + px, p.resolve(f(8)) + py),
+            4 if size >= 12 => screen.set_pixel(
+                p.resolve(f(6)).wrapping_add(px),
+                p.resolve(f(8)).wrapping_add(py),
+            ),
             5 if size >= 14 => screen.line(
-                p.resolve(f(6)) + px,
-                p.resolve(f(8)) + py,
-                p.resolve(f(10)) + px,
-                p.resolve(f(12)) + py,
+                p.resolve(f(6)).wrapping_add(px),
+                p.resolve(f(8)).wrapping_add(py),
+                p.resolve(f(10)).wrapping_add(px),
+                p.resolve(f(12)).wrapping_add(py),
             ),
             // The firmware checks sizeof(IMG_OP_LINE), 14, as IMG_OP_RECT's is.
             6 if size >= 14 => screen.rect(
-                i32::from((p.resolve(f(6)) + px) as i16),
-                i32::from((p.resolve(f(8)) + py) as i16),
+                i32::from((p.resolve(f(6)).wrapping_add(px)) as i16),
+                i32::from((p.resolve(f(8)).wrapping_add(py)) as i16),
                 i32::from(p.resolve(f(10)) as i16),
                 i32::from(p.resolve(f(12)) as i16),
             ),
             8 if size >= 12 => {
                 let text = p.resolve(f(10)).to_string();
                 screen.text(
-                    (p.resolve(f(6)) + px) as u8,
-                    (p.resolve(f(8)) + py) as u8,
+                    (p.resolve(f(6)).wrapping_add(px)) as u8,
+                    (p.resolve(f(8)).wrapping_add(py)) as u8,
                     text.as_bytes(),
                 );
             }
@@ -216,5 +223,42 @@ mod tests {
         draw(&mut s, &ric, (0, 0), &vars);
         assert!(s.pixel(50, 0) && s.pixel(52, 0));
         assert_eq!(s.lit(), 2);
+    }
+
+    #[test]
+    fn a_huge_sprite_header_or_an_extreme_variable_draws_nothing_and_does_not_panic() {
+        // A sprite that claims 65535 rows of 65535 bytes (the product passes i32) with two
+        // bytes behind it: the bits past the file read as unlit.
+        let mut ric = words(&[10, 1, 1, 0xFFFF, 0xFFFF]);
+        ric.extend([0x00, 0x00]);
+        ric.extend(words(&[18, 3, 0, 1, 0, 0, 8, 1, 0, 0]));
+        // A pixel at variable 0 (0xF000: map 0, which is never kept), i32::MAX, drawn at x 5:
+        // the sum wraps (i32::MIN + 4) and cCmdSetPixel cuts it to its low byte, 4.
+        ric.extend(words(&[10, 4, 0, 0xF000, 1, 0]));
+        let mut s = Screen::default();
+        assert_eq!(draw(&mut s, &ric, (5, 0), &[i32::MAX]), ERR_FILE);
+        assert_eq!(s.lit(), 1);
+        assert!(s.pixel(4, 1));
+    }
+
+    #[test]
+    fn fields_at_the_ends_of_the_range_wrap_and_do_not_panic() {
+        // cCmdWrapDrawPicture adds the call's location to each resolved SLONG: at the ends of
+        // the range the sums wrap (the ARM build's arithmetic). Variables (0xF000 | v: map 0,
+        // never kept): 0 = i32::MAX, 1 = i32::MAX - 2, 2 = i32::MIN, 3 = 0.
+        let vars = [i32::MAX, i32::MAX - 2, i32::MIN, 0];
+        let v = |i: u16| 0xF000 | i;
+        let mut ric = words(&[10, 1, 1, 1, 2]);
+        ric.extend([0xFF, 0xFF]);
+        // COPYBITS of a huge source rectangle to a huge destination.
+        ric.extend(words(&[18, 3, 0, 1, v(2), v(2), v(0), v(0), v(0), v(1)]));
+        // A short LINE whose ends pass i32::MAX once the location is added.
+        ric.extend(words(&[12, 5, 0, v(1), v(3), v(0), v(3)]));
+        // A RECT cut to SWORD, a NUMBOX of i32::MIN, a PIXEL at i32::MAX.
+        ric.extend(words(&[12, 6, 0, v(0), v(2), 3, 3]));
+        ric.extend(words(&[10, 8, 0, v(0), v(1), v(2)]));
+        ric.extend(words(&[10, 4, 0, v(0), v(0), 0]));
+        let mut s = Screen::default();
+        assert_eq!(draw(&mut s, &ric, (3, 3), &vars), ERR_FILE);
     }
 }
