@@ -808,8 +808,8 @@ pub fn identify(
     }
     let max_delay = f64::from(setup.max_delay_ms);
     let d0 = start_delay_ms.clamp(0.0, max_delay);
-    // A rough first fit from the file's delay, to find the windows the model cannot predict.
-    // (to a thousandth of the cost: it only has to tell the windows apart)
+    // A rough first fit from the file's delay, to a thousandth of the cost: it only has to find
+    // the windows the model cannot predict.
     const ROUGH: f64 = 1e-3;
     let first = Problem::new(&data, start, max_delay, &initial_vector(&data, d0))
         .solve(setup.max_iterations / 4, ROUGH);
