@@ -768,6 +768,15 @@ fn input_compiled_by_nbc_gives_the_firmware_values() {
     );
 }
 
+/// `lines`, a program's output, line by line against `want` (each expected line with what it
+/// checks), in `world`.
+fn assert_lines(lines: &[String], want: &[(&str, &str)], world: &str) {
+    assert_eq!(lines.len(), want.len(), "{world}: {lines:?}");
+    for (i, (got, (value, what))) in lines.iter().zip(want).enumerate() {
+        assert_eq!(got, value, "{world}: line {}: {what}", i + 1);
+    }
+}
+
 /// The expectations for tests/vm/convert.nxc's out.txt, from the lego-1.29 source
 /// (AT91SAM7S256/Source/c_cmd.c). A MOV with a float source or destination goes through
 /// cCmdInterpPolyUnop2's float case: cCmdGetValFlt, then cCmdSetValFlt, which stores
@@ -816,10 +825,7 @@ fn check_convert(lines: &[String], world: &str) {
         ("4294967295", "an SWORD -1 into a ULONG"),
         ("65535", "a UWORD 65535 into an SLONG"),
     ];
-    assert_eq!(lines.len(), want.len(), "{world}: {lines:?}");
-    for (i, (line, (value, what))) in lines.iter().zip(want).enumerate() {
-        assert_eq!(line, value, "{world}: line {}, {what}", i + 1);
-    }
+    assert_lines(lines, &want, world);
 }
 
 #[test]
@@ -1558,10 +1564,7 @@ fn check_syscalls(lines: &[String], world: &str) {
         ("2", "SoundFlags 20 ms into it: SOUND_RUNNING"),
         ("0", "SoundState after it ended"),
     ];
-    assert_eq!(lines.len(), want.len(), "{world}: {lines:?}");
-    for (i, (got, (value, what))) in lines.iter().zip(want).enumerate() {
-        assert_eq!(got, value, "{world}: line {}: {what}", i + 1);
-    }
+    assert_lines(lines, &want, world);
 }
 
 #[test]
