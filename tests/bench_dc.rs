@@ -38,9 +38,10 @@ fn within(got: f64, want: f64, rel: f64) -> bool {
 }
 
 /// The tests of this file take turns: the TCP one runs in real time, and the in-process fits and
-/// the on-brick VM run beside it (they take every core) spread the served brick's reply delays
-/// enough to move a 10 ms time constant by 3-4 % (seen 3.7 % with builds running beside it,
-/// within 1.5 % alone).
+/// the on-brick VM run beside it (they take every core) delay many of the served brick's replies.
+/// Before the fit left late reads out and fitted late commands' own times, that moved a 10 ms
+/// time constant by 3-4 % (seen 3.7 % with builds running beside it); now within 1.8 % with two
+/// busy loops beside it and 42 % of the reads late, as alone.
 static TURNS: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 /// This test's turn (a test that failed in its turn does not hold the others up).

@@ -13,9 +13,8 @@ mod common;
 use common::{nxtbal_in as nxtbal, run_json};
 
 /// The tests of this file take turns: motor-test over TCP runs in real time, and a tune in a
-/// parallel test (it takes every core) delays the served brick's replies by milliseconds, which
-/// shows as a dead time the bench then trades against the driven time constant (seen: 5 ms and
-/// Kt/Rm 7 % off while a tune ran beside it; 1 ms and within 1.5 % alone).
+/// parallel test (it takes every core) delays the served brick's replies by milliseconds. The fit
+/// copes with late replies (see [`measure_and_tune`]), but the fewer the better.
 static TURNS: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 /// This test's turn (a test that failed in its turn does not hold the others up).
@@ -84,11 +83,12 @@ fn measure_and_tune(dir: &Path) {
     let kt = hidden("virtual.robot.torque_constant_n_m_a");
     let rm = hidden("virtual.robot.motor_resistance_ohm");
     let fm = hidden("virtual.robot.friction_body_motor");
-    // Issue 21's goals are Kb, Kt/Rm, Kt Kb/Rm + fm and fm within 3 % over TCP, which
-    // tests/bench_dc.rs holds the fit to (seen within 1.5 % on a quiet machine). Here the served
-    // brick answers in real time while other test binaries' builds or a tune may load both cores,
-    // and the link's delay spread then moves a 25 ms time constant by up to about 4 % (seen 3.6 %
-    // with two builds running): this end-to-end test allows 5 %.
+    // Issue 21's goals: Kb, Kt/Rm, Kt Kb/Rm + fm and fm within 3 % over TCP. The served brick
+    // answers in real time, and when other work loads both cores (a build, a tune, a noisy
+    // machine) many of its replies wait a scheduler slice: the fit leaves the late reads out and
+    // fits each late command's own time (motor_test::LATE_READ_S). Seen within 0.6 % with three
+    // busy loops beside this test and 768-889 of 1921 reads late; fitted at their midpoints
+    // instead, such a run was 7 % off.
     let alpha = |kt: f64, rm: f64| kt / rm;
     let beta = |kt: f64, kb: f64, rm: f64, fm: f64| kt * kb / rm + fm;
     let measured_alpha = alpha(got("torque_constant_n_m_a"), got("motor_resistance_ohm"));
@@ -104,8 +104,13 @@ fn measure_and_tune(dir: &Path) {
         ("Kt/Rm", measured_alpha, alpha(kt, rm)),
         ("Kt Kb/Rm + fm", measured_beta, beta(kt, kb, rm, fm)),
     ] {
+        eprintln!(
+            "motor-test over TCP: {what} {:+.2} % ({} late reads)",
+            100.0 * (got / want - 1.0),
+            m["dc"]["late_reads"]
+        );
         assert!(
-            (got - want).abs() < 0.05 * want,
+            (got - want).abs() < 0.03 * want,
             "{what}: measured {got} against the hidden {want}: {m}"
         );
     }

@@ -94,30 +94,39 @@ fn delayed_response(
     out
 }
 
-/// The model's shape for `p = [ln τd, ln τc, dead time]` (or a dead time for each command): the least-squares `(offset, weight)` of the unit
-/// response (deg per deg/s/V of speed per volt) and the residuals.
+/// The model's shape for `p = [ln τd, ln τc, dead time, then one shift for each command of
+/// `unsure` in order]`: the least-squares `(offset, weight)` of the unit response (deg per deg/s/V
+/// of speed per volt) and the residuals.
 struct Shape {
     offset: f64,
     weight: f64,
     residuals: Vec<f64>,
 }
 
-fn shape(t_s: &[f64], y: &[f64], steps: &[DriveStep], max_voltage_v: f64, p: &[f64]) -> Shape {
+fn shape(
+    t_s: &[f64],
+    y: &[f64],
+    steps: &[DriveStep],
+    unsure: &[Unsure],
+    max_voltage_v: f64,
+    p: &[f64],
+) -> Shape {
     let unit = MotorParams {
         no_load_speed_deg_s: max_voltage_v,
         time_constant_s: p[0].exp(),
         coast_time_constant_s: p[1].exp(),
     };
-    let shifted: Vec<DriveStep> = steps
+    let mut ordered: Vec<DriveStep> = steps
         .iter()
-        .enumerate()
-        .map(|(k, s)| DriveStep {
-            t_s: s.t_s + p.get(2 + k).copied().unwrap_or(p[2]),
+        .map(|s| DriveStep {
+            t_s: s.t_s + p[2],
             drive: s.drive,
         })
         .collect();
-    // Dead times that differ may reorder two commands a moment apart: keep the order.
-    let mut ordered = shifted;
+    for (u, shift) in unsure.iter().zip(&p[3..]) {
+        ordered[u.step].t_s += shift;
+    }
+    // Shifts may reorder two commands a moment apart: keep the order.
     for k in 1..ordered.len() {
         if ordered[k].t_s < ordered[k - 1].t_s {
             ordered[k].t_s = ordered[k - 1].t_s;
@@ -146,13 +155,25 @@ fn sum_sq(r: &[f64]) -> f64 {
     }
 }
 
-/// Bounds of parameter `k` of the search: ln τd (0.2 ms to 10 s), ln τc (1 ms to 100 s), then
-/// the dead time (−20 to 50 ms).
-fn bounds(k: usize) -> (f64, f64) {
+/// A command whose time is unsure: it took effect up to `half_width_s` before or after its
+/// step's time.
+#[derive(Debug, Clone, Copy)]
+struct Unsure {
+    step: usize,
+    half_width_s: f64,
+}
+
+/// Bounds of parameter `k` of the search: ln τd (0.2 ms to 10 s), ln τc (1 ms to 100 s), the
+/// dead time (−20 to 50 ms), then each unsure command's shift (within its half-width).
+fn bounds(k: usize, unsure: &[Unsure]) -> (f64, f64) {
     match k {
         0 => (0.0002f64.ln(), 10f64.ln()),
         1 => (0.001f64.ln(), 100f64.ln()),
-        _ => (-0.02, 0.05),
+        2 => (-0.02, 0.05),
+        _ => {
+            let w = unsure[k - 3].half_width_s;
+            (-w, w)
+        }
     }
 }
 
@@ -162,19 +183,20 @@ fn refine(
     t_s: &[f64],
     y: &[f64],
     steps: &[DriveStep],
+    unsure: &[Unsure],
     max_voltage_v: f64,
     start: Vec<f64>,
 ) -> Vec<f64> {
     let n = start.len();
     let clamp = |p: &mut [f64]| {
         for (k, v) in p.iter_mut().enumerate() {
-            let (lo, hi) = bounds(k);
+            let (lo, hi) = bounds(k, unsure);
             *v = v.clamp(lo, hi);
         }
     };
     let mut p = start;
     clamp(&mut p);
-    let mut cur = shape(t_s, y, steps, max_voltage_v, &p);
+    let mut cur = shape(t_s, y, steps, unsure, max_voltage_v, &p);
     let mut cost = sum_sq(&cur.residuals);
     let mut lambda = 1e-3;
     let h = |k: usize| if k < 2 { 1e-4 } else { 1e-5 };
@@ -184,7 +206,7 @@ fn refine(
             .map(|k| {
                 let mut q = p.clone();
                 q[k] += h(k);
-                let s = shape(t_s, y, steps, max_voltage_v, &q);
+                let s = shape(t_s, y, steps, unsure, max_voltage_v, &q);
                 s.residuals
                     .iter()
                     .zip(&cur.residuals)
@@ -218,7 +240,7 @@ fn refine(
             };
             let mut q: Vec<f64> = p.iter().zip(&d).map(|(a, b)| a + b).collect();
             clamp(&mut q);
-            let s = shape(t_s, y, steps, max_voltage_v, &q);
+            let s = shape(t_s, y, steps, unsure, max_voltage_v, &q);
             let c = sum_sq(&s.residuals);
             if c < cost {
                 let small = (0..n).all(|k| (q[k] - p[k]).abs() < h(k) * 1e-2);
@@ -271,14 +293,22 @@ fn solve(mut m: Vec<Vec<f64>>, mut b: Vec<f64>) -> Option<Vec<f64>> {
 /// where power 100 % gives `max_voltage_v`. `None` with fewer than 8 samples, lengths that
 /// differ, or no driven step.
 ///
+/// `unsure_s` says, for each step, how far either side of its time the command may have taken
+/// effect, s (empty, or 0 for a step: known). A command sent over a link is known to have taken
+/// effect between its request and its reply; when that round trip was long (a busy computer or
+/// link), the step's own shift within it is fitted too, since one dead time for every command
+/// would smear the steps and show as a slower, earlier response (seen: Kt/Rm −7 %, a dead time of
+/// −1.6 ms).
+///
 /// The time constants start from nested golden-section searches without dead time, then all
-/// three (and the dead time) are refined together by Levenberg–Marquardt. Without the dead time a
-/// command's latency (the link, the firmware's next frame, the even-tick PWM update) shows as a
-/// longer driven time constant.
+/// three (and the dead time, and the unsure commands' shifts) are refined together by
+/// Levenberg–Marquardt. Without the dead time a command's latency (the link, the firmware's next
+/// frame, the even-tick PWM update) shows as a longer driven time constant.
 pub fn fit_dc(
     t_s: &[f64],
     angle_deg: &[f64],
     steps: &[DriveStep],
+    unsure_s: &[f64],
     max_voltage_v: f64,
 ) -> Option<DcFit> {
     let driven = |s: &DriveStep| matches!(s.drive, Drive::Power(p) if p != 0.0);
@@ -289,21 +319,25 @@ pub fn fit_dc(
         return None;
     }
     let y: Vec<f64> = angle_deg.iter().map(|a| a - angle_deg[0]).collect();
-    let cost = |p: [f64; 3]| sum_sq(&shape(t_s, &y, steps, max_voltage_v, &p).residuals);
-    let ((lo_d, hi_d), (lo_c, hi_c)) = (bounds(0), bounds(1));
+    let unsure: Vec<Unsure> = unsure_s
+        .iter()
+        .enumerate()
+        .take(steps.len())
+        .filter(|(_, w)| **w > 0.0 && w.is_finite())
+        .map(|(step, &half_width_s)| Unsure { step, half_width_s })
+        .collect();
+    let cost = |p: [f64; 3]| sum_sq(&shape(t_s, &y, steps, &[], max_voltage_v, &p).residuals);
+    let ((lo_d, hi_d), (lo_c, hi_c)) = (bounds(0, &[]), bounds(1, &[]));
     let best_drive = |log_tau_c: f64| golden_min(|x| cost([x, log_tau_c, 0.0]), lo_d, hi_d, 30);
     let (log_tau_c, _) = golden_min(|c| best_drive(c).1, lo_c, hi_c, 30);
     let (log_tau_d, _) = best_drive(log_tau_c);
     // One dead time for all commands: fitting one for each lets each segment trade its dead
-    // time against the time constant, which costs more than the latency's spread.
-    let p = refine(
-        t_s,
-        &y,
-        steps,
-        max_voltage_v,
-        vec![log_tau_d, log_tau_c, 0.0],
-    );
-    let s = shape(t_s, &y, steps, max_voltage_v, &p);
+    // time against the time constant, which costs more than the latency's spread. Only a
+    // command whose time is unsure gets its own shift, within what its round trip allows.
+    let mut start = vec![log_tau_d, log_tau_c, 0.0];
+    start.resize(3 + unsure.len(), 0.0);
+    let p = refine(t_s, &y, steps, &unsure, max_voltage_v, start);
+    let s = shape(t_s, &y, steps, &unsure, max_voltage_v, &p);
     let w_deg = s.weight;
     let model: Vec<f64> = y
         .iter()
@@ -697,7 +731,7 @@ mod tests {
         let battery_mv = 7600.0;
         let steps = schedule();
         let (t, a) = record(&dc, battery_mv, &steps);
-        let fit = fit_dc(&t, &a, &steps, dc.max_voltage_v(battery_mv)).unwrap();
+        let fit = fit_dc(&t, &a, &steps, &[], dc.max_voltage_v(battery_mv)).unwrap();
         let beta = dc.beta();
         assert!(
             (fit.drive_time_constant_s - dc.inertia_kg_m2 / beta).abs()
@@ -721,6 +755,44 @@ mod tests {
         assert!(close(id.torque_constant_n_m_a, 0.35), "{id:?}");
         assert!(close(id.motor_resistance_ohm, 5.4), "{id:?}");
         assert!(close(id.friction_body_motor, 0.0031), "{id:?}");
+    }
+
+    /// Commands that took effect away from their recorded times (a busy link: the test shifts
+    /// four of them by 2-3.5 ms, the fit sees only the recorded times and how unsure each is):
+    /// fitted with their own shifts the time constants stay within 2 %; with one dead time for all
+    /// they do not.
+    #[test]
+    fn commands_of_unsure_time_are_fitted_within_their_round_trips() {
+        let dc = hidden();
+        let battery_mv = 7600.0;
+        let recorded = schedule();
+        let shifts_s = [0.0, 0.0035, 0.0, -0.002, 0.003, 0.0, 0.0, -0.0025];
+        let took_effect: Vec<DriveStep> = recorded
+            .iter()
+            .zip(shifts_s)
+            .map(|(s, d)| DriveStep {
+                t_s: s.t_s + d,
+                ..*s
+            })
+            .collect();
+        let (t, a) = record(&dc, battery_mv, &took_effect);
+        let unsure: Vec<f64> = shifts_s
+            .iter()
+            .map(|d| if *d == 0.0 { 0.0 } else { 0.004 })
+            .collect();
+        let v = dc.max_voltage_v(battery_mv);
+        let tau_d = dc.inertia_kg_m2 / dc.beta();
+        let tau_c = dc.inertia_kg_m2 / dc.friction_n_m_s_rad;
+        let error = |fit: &DcFit| {
+            [
+                fit.drive_time_constant_s / tau_d - 1.0,
+                fit.coast_time_constant_s / tau_c - 1.0,
+            ]
+        };
+        let [drive, coast] = error(&fit_dc(&t, &a, &recorded, &unsure, v).unwrap());
+        assert!(drive.abs() < 0.02 && coast.abs() < 0.02, "{drive} {coast}");
+        let [blind, _] = error(&fit_dc(&t, &a, &recorded, &[], v).unwrap());
+        assert!(blind.abs() > 2.0 * drive.abs(), "{blind} against {drive}");
     }
 
     #[test]

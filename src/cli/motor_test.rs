@@ -437,6 +437,14 @@ fn motor_test_dc(
                 fit.dead_time_s * 1000.0
             );
         }
+        if report.late_reads > 0 {
+            println!(
+                "late reads        {} of {} took over {:.1} ms longer than most (a busy computer or link) and are left out of the fit",
+                report.late_reads,
+                capture.records.len(),
+                motor_test::LATE_READ_S * 1000.0
+            );
+        }
         if let Some(m) = &report.measured {
             println!(
                 "measured          Kb {:.4} V s/rad, alpha/J {:.1} rad/s^2 per V, beta/J {:.2} 1/s, fm/J {:.3} 1/s (no assumption)",

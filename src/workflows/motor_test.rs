@@ -77,9 +77,18 @@ pub struct MotorCapture {
     /// For each record, the midpoint of its GET OUTPUT STATE's request and reply, s (empty when
     /// the brick logged by itself: then the records' times are exact).
     pub read_mid_s: Vec<f64>,
+    /// For each record, its GET OUTPUT STATE's round trip, s (empty when the brick logged by
+    /// itself). A read that took much longer than most was held up somewhere (a busy computer, a
+    /// busy link), and its midpoint is then unsure by half the round trip: the fit leaves it out
+    /// ([`LATE_READ_S`]).
+    pub read_round_trip_s: Vec<f64>,
     /// For each command, the midpoint of its SET OUTPUT STATE's request and reply, s (empty
     /// when the brick applied the schedule itself).
     pub command_mid_s: Vec<f64>,
+    /// For each command, its SET OUTPUT STATE's round trip, s (empty when the brick applied the
+    /// schedule itself). A command that took much longer than most is fitted with its own time
+    /// within it ([`LATE_READ_S`]).
+    pub command_round_trip_s: Vec<f64>,
 }
 
 /// The test's results.
@@ -218,6 +227,9 @@ pub struct DcReport {
     pub error_hint: Option<super::Hint>,
     /// Things the user should know (e.g. a time constant too short for the sampling period).
     pub warnings: Vec<super::Warning>,
+    /// Reads the fit left out because their round trip was more than [`LATE_READ_S`] over the
+    /// median (0 when the brick logged by itself).
+    pub late_reads: usize,
     /// The seed's actuator saturations, from the same capture.
     pub saturations: Saturations,
     /// What the encoder measured without any assumption (of this run's shaft).
@@ -297,6 +309,48 @@ pub const NOT_MEASURABLE: &str = "the encoder sees the shaft, whose motion depen
     individually can never be measured from the encoder (only n Kt/Rm shows): they rest on the \
     file's Kt/Kb (a current or torque measurement would separate them)";
 
+/// How much longer than the median round trip a request may take and still count as on time, s.
+/// Idle, a served virtual brick answers in about 0.1 ms (99 % within 0.2 ms); with both cores
+/// busy beside it, 10-45 % of the reads wait a scheduler slice (2-10 ms) while the rest stay
+/// near 0.1 ms. A late read's time is unsure by half its round trip, so the fit leaves it out; a
+/// late command is fitted with its own time within its round trip. Fitted at their midpoints
+/// instead, such requests moved Kt/Rm by up to 7 % (a 25 ms time constant); this way, with two
+/// busy loops beside the test, within the 2 % that idle runs spread.
+pub const LATE_READ_S: f64 = 0.001;
+
+/// The round trip over which a request was late: [`LATE_READ_S`] over the median of
+/// `round_trips_s` (`None` when it is not one per request of `n`, or empty).
+fn late_bound_s(round_trips_s: &[f64], n: usize) -> Option<f64> {
+    if round_trips_s.len() != n || n == 0 {
+        return None;
+    }
+    let mut sorted = round_trips_s.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    Some(sorted[n / 2] + LATE_READ_S)
+}
+
+/// Which of `n` reads to fit: all when `round_trips_s` is not one per read (the brick logged by
+/// itself), else those that were not late.
+fn on_time_reads(round_trips_s: &[f64], n: usize) -> Vec<bool> {
+    match late_bound_s(round_trips_s, n) {
+        Some(bound) => round_trips_s.iter().map(|&rt| rt <= bound).collect(),
+        None => vec![true; n],
+    }
+}
+
+/// For each of `n` commands, how far either side of its midpoint it may have taken effect: half
+/// its round trip when it was late, else 0 (its midpoint is its time; empty when the brick
+/// applied the schedule itself).
+fn unsure_commands_s(round_trips_s: &[f64], n: usize) -> Vec<f64> {
+    match late_bound_s(round_trips_s, n) {
+        Some(bound) => round_trips_s
+            .iter()
+            .map(|&rt| if rt > bound { rt / 2.0 } else { 0.0 })
+            .collect(),
+        None => Vec::new(),
+    }
+}
+
 /// Identifies the motor of `capture` (taken with [`capture_identify`]); `config_motor` gives the
 /// PWM mapping and the assumptions (inertia and Kt/Kb).
 pub fn identify(capture: &MotorCapture, config_motor: &DcMotorParams) -> DcReport {
@@ -315,6 +369,17 @@ pub fn identify_with(
     } else {
         capture.records.iter().map(|r| r.t_s).collect()
     };
+    let angle: Vec<f64> = capture.records.iter().map(|r| r.rotation_deg).collect();
+    let on_time = on_time_reads(&capture.read_round_trip_s, t.len());
+    let late_reads = on_time.iter().filter(|&&k| !k).count();
+    let keep = |v: &[f64]| -> Vec<f64> {
+        v.iter()
+            .zip(&on_time)
+            .filter_map(|(x, &k)| k.then_some(*x))
+            .collect()
+    };
+    let (period_ms, _) = analysis::period_stats_ms(&t);
+    let (t, angle) = (keep(&t), keep(&angle));
     let steps: Vec<DriveStep> = if capture.command_mid_s.len() == capture.steps.len() {
         capture
             .steps
@@ -325,7 +390,6 @@ pub fn identify_with(
     } else {
         capture.steps.clone()
     };
-    let angle: Vec<f64> = capture.records.iter().map(|r| r.rotation_deg).collect();
     let max_voltage_v = config_motor.max_voltage_v(f64::from(capture.battery_mv));
     let mut assumptions = DcAssumptions {
         inertia_kg_m2: config_motor.inertia_kg_m2,
@@ -345,6 +409,7 @@ pub fn identify_with(
         error: None,
         error_hint: None,
         warnings: Vec::new(),
+        late_reads,
         saturations: Saturations {
             max_velocity_deg_s: by_differences(|r| r.velocity_deg_s),
             max_accel_deg_s2: by_differences(|r| r.accel_deg_s2),
@@ -357,7 +422,8 @@ pub fn identify_with(
         rests_on: Vec::new(),
         not_measurable: NOT_MEASURABLE.to_string(),
     };
-    let Some(fit) = dc_motor::fit_dc(&t, &angle, &steps, max_voltage_v) else {
+    let unsure = unsure_commands_s(&capture.command_round_trip_s, steps.len());
+    let Some(fit) = dc_motor::fit_dc(&t, &angle, &steps, &unsure, max_voltage_v) else {
         report.error = Some(format!(
             "no DC fit: {} samples, {} commands, {:.2} V at full power on {} mV (a record needs at least 8 samples, a driven step and a battery above about 0.6 V)",
             t.len(),
@@ -367,7 +433,6 @@ pub fn identify_with(
         ));
         return report;
     };
-    let (period_ms, _) = analysis::period_stats_ms(&t);
     if fit.drive_time_constant_s * 1000.0 < 1.5 * period_ms {
         report.warnings.push(super::Warning::new(format!(
             "the driven time constant ({:.1} ms) is shorter than 1.5 sampling periods ({:.1} ms): \
@@ -595,11 +660,14 @@ fn capture_plan(
                 drive,
             });
             out.command_mid_s.push((sent_at + replied_at) / 2.0);
+            out.command_round_trip_s.push(replied_at - sent_at);
             next_segment += 1;
         }
         let t = clock.now_s() - t0;
         let state = brick.get_output_state(port).map_err(|e| fail(&out, e))?;
-        out.read_mid_s.push((t + clock.now_s() - t0) / 2.0);
+        let replied_at = clock.now_s() - t0;
+        out.read_mid_s.push((t + replied_at) / 2.0);
+        out.read_round_trip_s.push(replied_at - t);
         let rotation = f64::from(state.rotation_count_deg);
         let record = next_record(&out.records, t, rotation, power);
         on_record(&record).map_err(|source| CaptureError::Record {
