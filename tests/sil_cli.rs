@@ -74,6 +74,61 @@ fn run_brick_sim_deploys_the_result_and_reports_as_run_sim_does() {
     assert_eq!(held["phase"], "fallen", "{held}");
 }
 
+/// The in-process virtual brick starts empty at every run, so when a result's program and its
+/// flight record do not fit its flash, deleting files cannot help: the error says what did not
+/// fit once, and the remedy names the two keys that do help; the size it names is enough.
+#[test]
+#[ignore = "needs nbc (apt-get install nbc)"]
+fn a_program_too_big_for_the_in_process_brick_says_which_key_makes_room() {
+    let dir = tempfile::tempdir().unwrap();
+    let result = lqr_result(dir.path());
+    let run = |flash: &str| {
+        nxtbal(dir.path())
+            .args([
+                "run",
+                "--brick",
+                "sim",
+                "--result",
+                &result,
+                "--duration",
+                "1",
+            ])
+            .args(["--set", &format!("virtual.flash_bytes={flash}")])
+            .output()
+            .unwrap()
+    };
+    let out = run("20000");
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(
+        stderr.matches("20000 bytes of flash free").count(),
+        1,
+        "{stderr}"
+    );
+    let fix = stderr
+        .lines()
+        .find_map(|l| l.strip_prefix("  to fix: "))
+        .unwrap_or_else(|| panic!("no remedy: {stderr}"));
+    assert!(
+        fix.contains("--set virtual.flash_bytes=N") && fix.contains("deploy.flight_recorder_bytes"),
+        "{fix}"
+    );
+    assert!(!fix.contains("brick rm"), "{fix}");
+    // "N above X": X is what the program and its record need, and a little more is enough.
+    let needed: u64 = fix
+        .split("N above ")
+        .nth(1)
+        .and_then(|rest| rest.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("{fix}"));
+    let out = run(&(needed + 256).to_string());
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 /// The rows of a flight.csv: (tick_ms, pitch_deg, phase).
 fn flight_rows(path: &Path) -> Vec<(i64, f64, String)> {
     let text = std::fs::read_to_string(path).unwrap();

@@ -49,8 +49,12 @@ pub fn with_hint(message: &str, hint: Option<Hint>) -> String {
 pub fn remedy(err: &anyhow::Error) -> Option<String> {
     use nxtbal::analysis::dc_motor::DcIdentifyError;
     use nxtbal::nxc::upload::InstallError;
+    use nxtbal::workflows::run::brick::StageError;
     use nxtbal::workflows::world::WorldError;
     err.chain().find_map(|cause| {
+        if let Some(StageError::Install { source, .. }) = cause.downcast_ref::<StageError>() {
+            return in_process_install(source);
+        }
         if let Some(e) = cause.downcast_ref::<InstallError>() {
             return install(e);
         }
@@ -86,6 +90,27 @@ fn install(e: &nxtbal::nxc::upload::InstallError) -> Option<String> {
             .left_on_brick()
             .map(|name| format!("remove it with `nxtbal brick rm {name}` (or deploy again)")),
     }
+}
+
+/// What to do when the in-process virtual brick, which starts empty at every run, cannot take a
+/// result's program: there is nothing on it to delete, so the remedy is its flash or the record.
+fn in_process_install(e: &nxtbal::nxc::upload::InstallError) -> Option<String> {
+    use nxtbal::nxc::upload::InstallError;
+    let needed = match e {
+        InstallError::NoSpace { needed_bytes, .. } => *needed_bytes as u64,
+        InstallError::NoSpaceForFile {
+            program_bytes,
+            file_bytes,
+            ..
+        } => *program_bytes as u64 + u64::from(*file_bytes),
+        _ => return None,
+    };
+    Some(format!(
+        "the in-process virtual brick starts empty, so there is nothing to delete: give it more \
+         flash (--set virtual.flash_bytes=N, N above {needed} and at most {}, an NXT's) or a \
+         smaller flight record (--set deploy.flight_recorder_bytes=N)",
+        nxtbal::nxt::brick::NXT_FLASH_BYTES
+    ))
 }
 
 /// The command that installs nxtbal's udev rule (`nxtbal brick udev-rule` prints the rule built

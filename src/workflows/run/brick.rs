@@ -686,8 +686,8 @@ pub enum StageError {
     /// The program could not be built.
     #[error(transparent)]
     Build(#[from] crate::workflows::deploy::BuildError),
-    /// It could not be installed.
-    #[error("deploying {name} to the in-process virtual brick: {source}")]
+    /// It could not be installed (the cause follows in the error's chain).
+    #[error("deploying {name} to the in-process virtual brick")]
     Install {
         /// The program's name on the brick.
         name: String,
