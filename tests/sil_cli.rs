@@ -208,6 +208,29 @@ fn the_servo_program_records_its_flight_on_the_virtual_robot() {
     let rows = flight_rows(&dir.path().join(small["flight_csv"].as_str().unwrap()));
     assert_eq!(rows.len(), 64);
     assert_eq!(small["stayed_up"], true, "{small}");
+    // A full record says so (it covers 0.26 s of the 6 s run); the 6 s one is not full.
+    assert_eq!(small["flight_full"], true, "{small}");
+    assert_eq!(full["flight_full"], false, "{full}");
+    let told = nxtbal(dir.path())
+        .args([
+            "run",
+            "--brick",
+            "sim",
+            "--result",
+            &result,
+            "--duration",
+            "6",
+        ])
+        .args(world)
+        .args(["--set", "deploy.flight_recorder_bytes=2048"])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&told.stdout) + String::from_utf8_lossy(&told.stderr);
+    assert!(
+        text.contains("the flight record is full: 64 loops, the first 0.3 s of the run")
+            && text.contains("raise deploy.flight_recorder_bytes"),
+        "{text}"
+    );
     // Off: no record, the telemetry's figures (the robot world's, in process).
     let off = run(&["--set", "deploy.flight_recorder=false"]);
     assert_eq!(off["report_source"], "robot world", "{off}");

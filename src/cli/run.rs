@@ -526,6 +526,9 @@ fn run_brick_watched(
         &format!("run of {what} on {}: {outcome}", brick.describe()),
     )
     .write(&dir, "run")?;
+    // A full record stops before the run does: say so, or a short flight.csv looks like the run.
+    let capacity = nxtbal::nxc::flight::capacity_loops(config.deploy.flight_recorder_bytes);
+    let full = flight.is_some_and(|f| f.summary.loops >= capacity);
     let next = flight
         .filter(|_| config.kind() == ModelKind::Nxtway && !bench)
         .map(|f| super::identify::next_command(&f.path, &args.config));
@@ -552,6 +555,7 @@ fn run_brick_watched(
         j["fault"] = serde_json::json!(ran.fault);
         if let Some(f) = flight {
             j["flight"] = serde_json::to_value(&f.summary)?;
+            j["flight_full"] = serde_json::json!(full);
             j["saturated_share"] = serde_json::json!(f.summary.saturated_share);
         }
         j["flight_csv"] = serde_json::json!(flight.map(|f| f.path.clone()));
@@ -637,6 +641,19 @@ fn run_brick_watched(
                 100.0 * s.saturated_share,
                 s.phase.name()
             ), true);
+            if full {
+                end.say(
+                    format!(
+                        "note: the flight record is full: {} loops, the first {:.1} s of the run \
+                         (deploy.flight_recorder_bytes = {}); the rest is not in flight.csv. To \
+                         record longer, raise deploy.flight_recorder_bytes and deploy again",
+                        s.loops,
+                        s.loops as f64 * s.loop_period_ms / 1000.0,
+                        config.deploy.flight_recorder_bytes
+                    ),
+                    true,
+                );
+            }
             print_files(&[csv_path, f.path.clone(), png, svg]);
         }
         None => print_files(&[csv_path, png, svg]),

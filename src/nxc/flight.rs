@@ -23,6 +23,12 @@ pub const RECORD_BYTES: usize = 30;
 pub const HEADER_BYTES: usize = 16;
 /// The first four bytes of every block.
 pub const MAGIC: [u8; 4] = *b"NXFR";
+
+/// The loops a record file of `file_bytes` holds: whole blocks of [`RECORDS_PER_BLOCK`] (32
+/// bytes a loop, the block's header shared).
+pub fn capacity_loops(file_bytes: u32) -> usize {
+    file_bytes as usize / BLOCK_BYTES * RECORDS_PER_BLOCK
+}
 /// The layout's version.
 pub const VERSION: u8 = 1;
 
