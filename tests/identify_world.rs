@@ -258,6 +258,17 @@ fn identify_learns_the_hidden_robot_from_its_flight_record_and_the_new_gains_hol
     ] {
         assert!(written.iter().any(|k| k == key), "{key} not written: {fit}");
     }
+    // The VM's delay (the firmware's own 3-5 ms and the hidden 2 ms) is longer than the 4 ms
+    // loop: run.overhead_ms takes one period (more would simulate a slower loop), and says so.
+    let file = nxtbal::config::Config::load(&dir.join("nxtbal.toml"), &[]).unwrap();
+    let period = f64::from(file.deploy.loop_period_ms);
+    assert!(delay > period, "{delay} ms: {fit}");
+    assert_eq!(file.run.overhead_ms, period, "{fit}");
+    let note = fit["notes"][0].as_str().unwrap_or_default();
+    assert!(
+        note.contains("longer than the 4 ms loop") && note.contains("stored as 4.0 ms"),
+        "{fit}"
+    );
     let learned = common::load_robot(&dir.join("nxtbal.toml")).unwrap().params;
     let jm_truth = belief().motor_inertia_kg_m2 * 2.0;
     assert!((learned.motor_inertia_kg_m2 - jm_truth).abs() <= 0.1 * jm_truth);

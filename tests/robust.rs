@@ -7,8 +7,8 @@ use assert_cmd::Command;
 use common::{load_robot, parse_robot};
 use nxtbal::control::robust::RobotConfig;
 use nxtbal::control::robust::{
-    draw_scenarios, margins, run_scenario, tune_robot, Aggregate, CostSetup, RobotMethod,
-    RobustProblem, Scenario,
+    draw_scenarios, failed_criteria, margins, run_scenario, tune_robot, Aggregate, CostSetup,
+    HeldOutFigures, RobotMethod, RobustProblem, Scenario,
 };
 use serde_json::Value;
 use std::path::PathBuf;
@@ -301,4 +301,47 @@ fn a_robust_result_beats_or_equals_lqr_on_held_out_scenarios_on_any_thread_count
         assert!(beats(&kept, &lqr));
     }
     assert_eq!(inputs.held_out_seed(), h.seed);
+}
+
+/// Issue 17 item 3, on a robot file made as README's workflow makes one (`init`, then the three
+/// bench commands on the in-process virtual brick, each `--write-config`), at the default
+/// budget: the result beats LQR on the held-out set on at least one criterion and loses on none.
+/// Here the swarm's own gains fell once where LQR's did not, and the result keeps a blend of the
+/// two that passes; whichever gains it keeps, their figures are held to the criteria.
+#[test]
+fn on_a_readme_workflow_file_the_default_tune_beats_lqr_without_losing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let nxtbal = |args: &[&str]| {
+        common::nxtbal_in(dir).args(args).assert().success();
+    };
+    nxtbal(&["init", "--model", "nxtway"]);
+    for bench in ["motor-test", "gyro-idle", "calibrate"] {
+        nxtbal(&[bench, "--brick", "sim", "--write-config", "nxtbal.toml"]);
+    }
+    let json = common::run_json(dir, &["tune", "--robust", "--json", "-q", "--out", "t"]);
+    let h = &json["held_out"];
+    assert_eq!(h["kept_lqr"], false, "{json}");
+    let kept = if h["blended"].is_null() {
+        &h["tuned"]
+    } else {
+        &h["blended"]["figures"]
+    };
+    let figures = |v: &Value| -> HeldOutFigures {
+        serde_json::from_value(v.clone()).unwrap_or_else(|e| panic!("{e}: {v}"))
+    };
+    let (kept, lqr) = (figures(kept), figures(&h["lqr"]));
+    assert!(
+        failed_criteria(&kept, &lqr).is_empty(),
+        "{kept:?} vs {lqr:?}"
+    );
+    assert!(kept.falls <= lqr.falls && kept.worst_push_deg_s >= lqr.worst_push_deg_s);
+    // The result's gains are the kept ones.
+    let k_f: Vec<f64> = serde_json::from_value(json["k_f"].clone()).unwrap();
+    let want: Vec<f64> = if h["blended"].is_null() {
+        serde_json::from_value(h["swarm_gains"].clone()).unwrap()
+    } else {
+        serde_json::from_value(h["blended"]["gains"].clone()).unwrap()
+    };
+    assert_eq!(k_f[..], want[..4], "{json}");
 }

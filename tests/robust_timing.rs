@@ -11,8 +11,8 @@ use nalgebra::DMatrix;
 use nxtbal::control::deployed::SERVO_THETA_DOT_FILTER;
 use nxtbal::control::robust::RobotConfig;
 use nxtbal::control::robust::{
-    beats, delay_margin_ms, draw_scenarios, failed_criteria, held_out_scenarios, tune_robot,
-    CostSetup, HeldOutFigures, RobotMethod, Scenario, DELAY_MARGIN_STEP_MS,
+    beats, blend_toward_lqr, delay_margin_ms, draw_scenarios, failed_criteria, held_out_scenarios,
+    tune_robot, CostSetup, HeldOutFigures, RobotMethod, Scenario, DELAY_MARGIN_STEP_MS,
 };
 use nxtbal::control::servo::LqrDesign;
 use nxtbal::model::nxtway::{linear_model, NxtwayParams};
@@ -261,9 +261,18 @@ fn tune_with_timing_scenarios_is_bit_identical_on_one_and_two_threads() {
     }
     // The verdict is the rule's, and a lost criterion keeps the LQR gains.
     assert_eq!(h1.failed_criteria, failed_criteria(&h1.tuned, &h1.lqr));
-    assert_eq!(h1.kept_lqr, !h1.failed_criteria.is_empty());
+    assert_eq!(
+        h1.kept_lqr,
+        !h1.failed_criteria.is_empty() && h1.blended.is_none()
+    );
     if h1.kept_lqr {
         assert_eq!(bits(one.gains()), bits(one.lqr_gains));
+    }
+    // A blend is kept only where the swarm's gains lost, and only if it passes every criterion.
+    if let Some(b) = &h1.blended {
+        assert!(!h1.failed_criteria.is_empty());
+        assert_eq!(bits(one.gains()), bits(b.gains));
+        assert!(failed_criteria(&b.figures, &h1.lqr).is_empty(), "{b:?}");
     }
     // At least the swarm's own runs: evaluations x scenarios x 4 s of 1 ms steps.
     assert!(one.physics_steps >= 60 * 4 * 4000, "{}", one.physics_steps);
@@ -302,6 +311,42 @@ fn the_swarm_that_loses_on_one_criterion_gives_way_to_lqr_and_says_which() {
     assert!(failed_criteria(&better, &lqr).is_empty() && beats(&better, &lqr));
     // A tie is no reason to leave the LQR gains.
     assert_eq!(failed_criteria(&lqr, &lqr), ["no_better"]);
+}
+
+/// Swarm gains that lose on a criterion: the blends toward LQR are tried from the swarm's side,
+/// and the first that passes every criterion is the one kept, with its own figures; none, when
+/// none passes. Figures here are made up as a function of the blend's first gain, so the test
+/// knows which share passes.
+#[test]
+fn a_losing_swarm_gives_way_to_the_first_blend_that_passes_else_to_lqr() {
+    let lqr_gains = [1.0, 2.0, 3.0, 4.0, 5.0];
+    let swarm_gains = [5.0, 6.0, 7.0, 8.0, 9.0];
+    let lqr = figures(200.0, 16.0, 18.0);
+    // Share s gives first gain 1 + 4 s: a fall above s = 0.6, better than LQR below it.
+    let by_share = |g: &[f64; 5]| {
+        let share = (g[0] - 1.0) / 4.0;
+        HeldOutFigures {
+            falls: usize::from(share > 0.6),
+            ..figures(200.0 + 20.0 * share, 17.0, 15.0)
+        }
+    };
+    let tried = std::cell::RefCell::new(Vec::new());
+    let b = blend_toward_lqr(&lqr_gains, &swarm_gains, &lqr, |g| {
+        tried.borrow_mut().push(g[0]);
+        by_share(g)
+    })
+    .expect("a share of 0.5 passes");
+    assert_eq!(b.swarm_share, 0.5);
+    assert_eq!(b.gains, [3.0, 4.0, 5.0, 6.0, 7.0]);
+    assert_eq!(b.figures, by_share(&b.gains));
+    // 0.75 was tried first (and fell), and nothing after 0.5.
+    assert_eq!(*tried.borrow(), [4.0, 3.0]);
+    // Every blend falls: none.
+    let all_fall = |_: &[f64; 5]| HeldOutFigures { falls: 1, ..lqr };
+    assert_eq!(
+        blend_toward_lqr(&lqr_gains, &swarm_gains, &lqr, all_fall),
+        None
+    );
 }
 
 #[test]
@@ -405,7 +450,7 @@ fn cli_tune_robust_states_the_criteria_in_json_and_result_toml() {
     let failed = h["failed_criteria"].as_array().unwrap();
     assert_eq!(
         h["kept_lqr"].as_bool().unwrap(),
-        !failed.is_empty(),
+        !failed.is_empty() && h["blended"].is_null(),
         "{json}"
     );
     let text = std::fs::read_to_string(dir.path().join("t/result.toml")).unwrap();

@@ -60,7 +60,7 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
         .with_context(|| format!("identifying from {}", args.flight.display()))?;
     let dir = out_dir(&args.out, "identify")?;
     let [svg, png] = chart(&fit).write(&dir, "identify")?;
-    let settings = settings_of(&fit);
+    let (settings, capped) = settings_of(&fit, config.deploy.loop_period_ms);
     if let Some(path) = &args.write_config
         && !settings.is_empty()
     {
@@ -75,6 +75,7 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
             "rms_gyro_deg_s": fit.rms_gyro_deg_s,
             "windows_used": fit.windows_used,
             "windows_dropped": fit.windows_dropped,
+            "notes": capped.iter().collect::<Vec<_>>(),
             "written": args.write_config.as_ref().map(|p| serde_json::json!({
                 "config": p,
                 "keys": settings
@@ -118,6 +119,9 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
          the gyro, at most 0.5 count. Parameters not determined are left as the file has them.)",
         100.0 * identify::DETERMINED_RELATIVE
     );
+    if let Some(note) = &capped {
+        println!("note: {note}");
+    }
     if let Some(path) = &args.write_config {
         if settings.is_empty() {
             println!(
@@ -135,8 +139,13 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The config keys of the determined parameters.
-fn settings_of(fit: &Identification) -> Vec<Setting<'static>> {
+/// The config keys of the determined parameters, and a note when the output delay is longer
+/// than the `period_ms` loop and so stored as one period: the loop model (`control::driver`)
+/// reads `run.overhead_ms` as the loop's own time, and a longer one would make the simulated loop
+/// run late, slower than the program's `deploy.loop_period_ms`. (A real NXT's output path, the
+/// AVR's 2 ms exchange among it, makes 3-5 ms common at 4 ms; the robust tune's
+/// `robot.tune.output_delay_max_ms` draws delays beyond the stored one.)
+fn settings_of(fit: &Identification, period_ms: u32) -> (Vec<Setting<'static>>, Option<String>) {
     let determined = |name: &str| fit.estimate(name).is_some_and(|e| e.determined);
     let mut out = Vec::new();
     let p = &fit.params;
@@ -162,15 +171,27 @@ fn settings_of(fit: &Identification) -> Vec<Setting<'static>> {
             });
         }
     }
+    let mut note = None;
     if determined(identify::DELAY_NAME) {
+        // The driver and the tuners take it to the tenth of a ms.
+        let delay = (fit.delay_ms * 10.0).round() / 10.0;
+        let period = f64::from(period_ms);
+        if delay > period {
+            note = Some(format!(
+                "the output delay, {delay:.1} ms, is longer than the {period_ms} ms loop \
+                 (deploy.loop_period_ms); run.overhead_ms is stored as {period:.1} ms, since \
+                 nxtbal's loop model reads it as the loop's own time and a longer one would \
+                 simulate a loop slower than the program's; robot.tune.output_delay_max_ms draws \
+                 delays beyond it in the robust tune"
+            ));
+        }
         out.push(Setting {
             section: "run",
             key: "overhead_ms",
-            // The driver and the tuners take it to the tenth of a ms.
-            value: (fit.delay_ms * 10.0).round() / 10.0,
+            value: delay.min(period),
         });
     }
-    out
+    (out, note)
 }
 
 fn round_sig(v: f64, digits: i32) -> f64 {

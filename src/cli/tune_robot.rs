@@ -363,7 +363,11 @@ fn print_held_out(h: &nxtbal::control::robust::HeldOut, limits: &nxtbal::config:
         "held out     {} unseen scenarios (seed {}, the spread times robot.tune.held_out_spread = {}):",
         h.scenarios, h.seed, limits.held_out_spread
     );
-    for (name, f) in [("tuned", &h.tuned), ("LQR", &h.lqr)] {
+    let blend_row = h.blended.as_ref().map(|b| ("blend", &b.figures));
+    for (name, f) in [("tuned", &h.tuned), ("LQR", &h.lqr)]
+        .into_iter()
+        .chain(blend_row)
+    {
         println!(
             "  {name:<6}     {} fell; worst-case push survived {}; drift survived {}; \
              estimate drift up to {:.1} deg; battery down to {:.0} mV",
@@ -398,9 +402,17 @@ fn print_held_out(h: &nxtbal::control::robust::HeldOut, limits: &nxtbal::config:
     if h.kept_lqr {
         println!(
             "verdict      the swarm's gains did not beat the LQR baseline on the held-out set \
-             (failed: {}): the result keeps the LQR gains (try more evaluations or scenarios in \
-             [robot.tune])",
+             (failed: {}), nor did a blend of the two: the result keeps the LQR gains (try more \
+             evaluations or scenarios in [robot.tune])",
             h.failed_criteria.join(", ")
+        );
+    } else if let Some(b) = &h.blended {
+        println!(
+            "verdict      the swarm's gains did not beat the LQR baseline on the held-out set \
+             (failed: {}); {:.0} % of their step from the LQR gains does (the blend row): the \
+             result keeps that blend",
+            h.failed_criteria.join(", "),
+            100.0 * b.swarm_share
         );
     } else {
         println!("verdict      the swarm's gains beat the LQR baseline on the held-out set");
