@@ -1132,6 +1132,42 @@ fn comm_mod_tables_read_as_a_brick_with_no_connection() {
     );
 }
 
+/// inputmap.nxc: Input.mod's fields that no opcode names, through IOMapRead and IOMapWrite
+/// (c_input.iom IOMAPINPUT: INPUTSTRUCT[4] of 20 bytes, CustomZeroOffset +0, SensorRaw +4,
+/// SensorBoolean +10, CustomPctFullScale +14; COLORSTRUCT[4] of 84 bytes at 80,
+/// CalibrationState +80), every A/D at 1023 (the headless world's default).
+#[test]
+fn input_mod_serves_calibration_state_boolean_and_custom_scaling() {
+    let (_, v) = run_to_end("inputmap", 400);
+    // c_input.c cInputInit: memset(IOMapInput.Colors, 0, ...).
+    assert_eq!(v[0], 0, "port 1's CalibrationState at power-on");
+    // cInputCtrl, the frame after the type changed: cInputSetupType (COLORFULL) sets
+    // CalibrationState = SENSORCAL (c_input.iom 0x01); the next frame's cInputCalcSensorValues
+    // runs cInputInitColorSensor, whose dInputCheckColorStatus fails with no colour sensor on
+    // the port: SENSOROFF (0x02).
+    assert_eq!(
+        v[1], 1,
+        "SENSORCAL one frame after SetSensorType(COLORFULL)"
+    );
+    assert_eq!(v[2], 2, "SENSOROFF with no colour sensor");
+    // cInputCalcSensorValues, LIGHT_ACTIVE: cInputCalcFullScale(1023, NEWLIGHTSENSORMIN 200,
+    // NEWLIGHTSENSORPCTDYN 68, TRUE) = 1023 - min(823 * 100 / 68, 1023) = 0; then
+    // cInputCalcSensorValue, slope 0: 0 < THRESHOLD_TRUE (c_input.h, 1023 * 55 / 100 = 562),
+    // SensorBoolean TRUE.
+    assert_eq!(v[3], 1, "a light sensor's SensorBoolean at A/D 1023");
+    // IOMAPWRITE (c_loader.c) stores the bytes; cInputInit had set both to 0.
+    assert_eq!(v[4], 700, "CustomZeroOffset read back");
+    assert_eq!(v[5], 50, "CustomPctFullScale read back");
+    // CUSTOM: cInputCalcFullScale(1023, 700, 50, FALSE) = (1023 - 700) * 100 / 50 = 646,
+    // stored in SensorRaw; 646 > THRESHOLD_FALSE (1023 * 45 / 100 = 460): SensorBoolean FALSE.
+    assert_eq!(v[6], 646, "a custom sensor's SensorRaw");
+    assert_eq!(v[7], 0, "a custom sensor's SensorBoolean");
+    assert_eq!(
+        v[8], 646,
+        "SensorNormalized(S3), the opcodes' NormalizedValue"
+    );
+}
+
 /// openfail.nxc: what a failed FileOpenRead, FileOpenWrite (CreateFile) or FileOpenAppend leaves
 /// in its handle (c_cmd.c cCmdWrapFileOpenRead/Write/Append: the loader status's low byte), the
 /// codes from modules.h.

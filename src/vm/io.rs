@@ -149,6 +149,11 @@ pub mod in_field {
     pub const NORMALIZED: usize = 3;
     pub const SCALED: usize = 4;
     pub const INVALID: usize = 5;
+    // Past INPUT_FIELDS: the IO map's fields no opcode names (IOMapRead/IOMapWrite only).
+    pub const BOOLEAN: usize = 6;
+    pub const CUSTOM_ZERO: usize = 7;
+    pub const CUSTOM_PCT_FULL_SCALE: usize = 8;
+    pub const CALIBRATION_STATE: usize = 9;
 }
 
 /// Output mode bit MOTORON.
@@ -779,6 +784,10 @@ impl<W: World> Io for Modules<W> {
             in_field::NORMALIZED => u32::from(i.normalized),
             in_field::SCALED => i.scaled as u16 as u32,
             in_field::INVALID => u32::from(i.invalid),
+            in_field::BOOLEAN => u32::from(i.boolean),
+            in_field::CUSTOM_ZERO => u32::from(i.custom_zero),
+            in_field::CUSTOM_PCT_FULL_SCALE => u32::from(i.custom_pct_full_scale),
+            in_field::CALIBRATION_STATE => u32::from(i.calibration_state),
             _ => 0,
         }
     }
@@ -799,6 +808,10 @@ impl<W: World> Io for Modules<W> {
             in_field::NORMALIZED => i.normalized = value as u16,
             in_field::SCALED => i.scaled = value as u16 as i16,
             in_field::INVALID => i.invalid = value as u8 & 0x01 != 0,
+            in_field::BOOLEAN => i.boolean = value as u8,
+            in_field::CUSTOM_ZERO => i.custom_zero = value as u16,
+            in_field::CUSTOM_PCT_FULL_SCALE => i.custom_pct_full_scale = value as u8,
+            in_field::CALIBRATION_STATE => i.calibration_state = value as u8,
             _ => {}
         }
     }

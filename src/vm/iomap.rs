@@ -183,16 +183,42 @@ const OUTPUT_LAYOUT: [(usize, usize, usize); 14] = [
 /// OUTPUT's Flags.
 const OUTPUT_FLAGS: (usize, usize, usize) = (18, 1, out_field::UPDATE_FLAGS);
 
-/// INPUTSTRUCT's fields that the input module holds: ADRaw is the raw value, SensorRaw the
-/// normalized one, SensorValue the scaled one (`c_input.c` cInputCalcSensorValues).
-const INPUT_LAYOUT: [(usize, usize, usize); 6] = [
+/// INPUTSTRUCT's fields that the input module holds (`c_input.iom`): CustomZeroOffset, ADRaw
+/// the raw value, SensorRaw the normalized one, SensorValue the scaled one (`c_input.c`
+/// cInputCalcSensorValues), SensorType, SensorMode, SensorBoolean, CustomPctFullScale,
+/// InvalidData. DigiPinsDir/In/Out (11..13), CustomActiveStatus (15) and the spares are kept as
+/// written: no world drives the digital pins or a custom sensor's supply.
+const INPUT_LAYOUT: [(usize, usize, usize); 9] = [
+    (0, 2, in_field::CUSTOM_ZERO),
     (2, 2, in_field::RAW),
     (4, 2, in_field::NORMALIZED),
     (6, 2, in_field::SCALED),
     (8, 1, in_field::TYPE),
     (9, 1, in_field::MODE),
+    (10, 1, in_field::BOOLEAN),
+    (14, 1, in_field::CUSTOM_PCT_FULL_SCALE),
     (16, 1, in_field::INVALID),
 ];
+/// IOMAPINPUT's `Colors[4]` (COLORSTRUCT, 84 bytes each) at 80: Calibration[3][4] (ULONG) 0,
+/// CalLimits[2] 48, ADRaw[4] 52, SensorRaw[4] 60, SensorValue[4] 68, Boolean[4] 76,
+/// CalibrationState 80. With no colour sensor ever attached the calibration and colour values
+/// stay as cInputInit's memset left them (0); CalibrationState is the input module's.
+const COLOR_BASE: usize = 80;
+const COLOR_STRIDE: usize = 84;
+const COLOR_LAYOUT: [(usize, usize, usize); 1] = [(80, 1, in_field::CALIBRATION_STATE)];
+
+/// Every input field of the map: (offset in IOMAPINPUT, width, port, field id).
+fn input_fields() -> impl Iterator<Item = (usize, usize, usize, usize)> {
+    (0..INPUT_PORTS).flat_map(|p| {
+        let port = INPUT_LAYOUT
+            .iter()
+            .map(move |&(at, len, f)| (p * INPUT_STRIDE + at, len, p, f));
+        let colour = COLOR_LAYOUT
+            .iter()
+            .map(move |&(at, len, f)| (COLOR_BASE + p * COLOR_STRIDE + at, len, p, f));
+        port.chain(colour)
+    })
+}
 
 /// `c_loader.c`'s loader codes for IOMapRead/Write, as the call's status byte gets them
 /// (LOADER_ERR_BYTE): MODULENOTFOUND 0x9000, OUTOFBOUNDERY 0x9100 (`modules.h`).
@@ -310,10 +336,8 @@ impl<I: Io> Exec<'_, I> {
                 }
             }
             module::INPUT => {
-                for p in 0..INPUT_PORTS {
-                    for &(at, len, f) in &INPUT_LAYOUT {
-                        fields.push((p * INPUT_STRIDE + at, len, self.io.input(p, f)));
-                    }
+                for (at, len, p, f) in input_fields() {
+                    fields.push((at, len, self.io.input(p, f)));
                 }
             }
             _ => {}
@@ -396,12 +420,9 @@ impl<I: Io> Exec<'_, I> {
                 }
             }
             module::INPUT => {
-                for p in 0..INPUT_PORTS {
-                    for &(at, len, f) in &INPUT_LAYOUT {
-                        let at = p * INPUT_STRIDE + at;
-                        if overlaps(at, len, o, end) {
-                            self.io.set_input(p, f, get(&img, at, len));
-                        }
+                for (at, len, p, f) in input_fields() {
+                    if overlaps(at, len, o, end) {
+                        self.io.set_input(p, f, get(&img, at, len));
                     }
                 }
             }
