@@ -1168,6 +1168,69 @@ fn input_mod_serves_calibration_state_boolean_and_custom_scaling() {
     );
 }
 
+/// memmap.nxc: Command.mod's MemoryPool through IOMapRead and IOMapWrite: the program finds
+/// its dataspace at OffsetDS, its dope vectors at OffsetDVA, reads its variables there and
+/// writes them (c_cmd.iom IOMAPCMD: OffsetDS 24, OffsetDVA 26, MemoryPool at 52).
+#[test]
+fn command_mod_serves_the_running_programs_dataspace_in_the_pool() {
+    let (_, v) = run_to_end("memmap", 2000);
+    let file = fixture("memmap");
+    let word = |at: usize| usize::from(u16::from_le_bytes([file[at], file[at + 1]]));
+    // The file's header (the order cCmdReadFileHeader reads it in): DataspaceCount 16,
+    // DataspaceSize 18, DSStaticSize 20, DynamicDefaults 24, DopeVectorOffset 32, clump
+    // count 34; the TOC (4 bytes an entry) at 38, the defaults after it at an even offset.
+    let (ds_count, ds_size, static_size) = (word(16), word(18), word(20));
+    let (dyn_defaults, dva_offset, clumps) = (word(24), word(32), word(34));
+    let defaults = 38 + ds_count * 4;
+    let dva_in_file = defaults + dyn_defaults + dva_offset - static_size;
+    let dv_count = word(dva_in_file + 4);
+    // cCmdReadFileHeader: the clump records (CLUMP_REC, 28 bytes on the ARM) first, the
+    // dataspace after them aligned to POOL_ALIGN (4); OffsetDS counts from IOMapCmd's start.
+    let ods = 52 + (clumps * 28).div_ceil(4) * 4;
+    assert_eq!(v[0] as usize, ods, "OffsetDS");
+    // cCmdActivateProgram -> cCmdGrowDopeVectorArray(min(Count / 2, 200)): the DV array
+    // moves to the pool's end, PoolSize aligned to 4 (SIZE_ULONG).
+    let dva = ds_size.div_ceil(4) * 4;
+    assert_eq!(v[1] as usize, ods + dva, "OffsetDVA");
+    // magic's DSOffset in nbc's symbol file.
+    let sym = std::fs::read_to_string(dir().join("fixtures").join("memmap.sym")).unwrap();
+    let magic: i64 = sym
+        .lines()
+        .map(|l| l.split('\t').collect::<Vec<_>>())
+        .find(|f| f.get(1) == Some(&"magic"))
+        .and_then(|f| f[4].parse().ok())
+        .unwrap();
+    assert_eq!(v[2], magic, "magic's bytes at OffsetDS + its DSOffset");
+    assert_eq!(
+        v[3], 0x600D_F00D,
+        "the value the program stored, read through the map"
+    );
+    assert_eq!(
+        v[4], 0x1234_5678,
+        "the variable after IOMapWrite into the pool"
+    );
+    // Dope vector 0 describes the DV array: its Offset in the dataspace, ElemSize
+    // sizeof(DOPE_VECTOR) = 10, Count the file's plus the primed free ones.
+    assert_eq!(v[5] as usize, dva, "DV 0's Offset");
+    assert_eq!(v[6], 10, "DV 0's ElemSize");
+    assert_eq!(
+        v[7] as usize,
+        dv_count + (dv_count / 2).min(200),
+        "DV 0's Count"
+    );
+    // arr's eight bytes, found in the pool, and the dope vector pointing at them.
+    assert!(
+        v[8] >= 0 && v[9] >= 1,
+        "arr's data {} and dope vector {}",
+        v[8],
+        v[9]
+    );
+    assert_eq!((v[10], v[11]), (1, 8), "arr's ElemSize and Count");
+    assert_eq!(v[12], 0x55, "arr[2] after IOMapWrite into its data");
+    // cCmdInitPool fills the pool with 0xDEADBEEF; nothing wrote its last word.
+    assert_eq!(v[13], 0xDEAD_BEEFu32 as i32 as i64, "the pool's last word");
+}
+
 /// openfail.nxc: what a failed FileOpenRead, FileOpenWrite (CreateFile) or FileOpenAppend leaves
 /// in its handle (c_cmd.c cCmdWrapFileOpenRead/Write/Append: the loader status's low byte), the
 /// codes from modules.h.

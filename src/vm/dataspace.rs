@@ -17,6 +17,7 @@
 //! array) and refuses an allocation past the limit with ERR_MEM, which is what the firmware
 //! answers once compaction cannot help.
 
+use super::pool::Pool;
 use super::rxe::{Program, TypeCode, CLUMP_REC_SIZE, DV_SIZE, POOL_MAX_SIZE};
 use super::{Fault, FaultKind};
 
@@ -75,6 +76,8 @@ pub struct Dataspace {
     free: Vec<u16>,
     fixed_bytes: usize,
     array_bytes: usize,
+    /// Where the firmware's memory manager would keep each array (Command.mod's pool).
+    pool: Pool,
 }
 
 fn align4(n: usize) -> usize {
@@ -115,12 +118,28 @@ impl Dataspace {
             dvs,
             free: Vec::new(),
             array_bytes,
+            pool: Pool::new(program),
         }
     }
 
     /// Bytes of the pool in use (after compaction).
     pub fn pool_bytes(&self) -> usize {
         self.fixed_bytes + self.array_bytes + align4(self.dvs.len() * DV_SIZE)
+    }
+
+    /// The memory manager's bookkeeping (OffsetDS, OffsetDVA).
+    pub fn pool(&self) -> &Pool {
+        &self.pool
+    }
+
+    /// Command.mod's MemoryPool as IOMapRead sees it now.
+    pub fn pool_image(&mut self) -> &[u8] {
+        self.pool.render(&self.stat, &self.dvs)
+    }
+
+    /// IOMapWrite's bytes at `at` in Command.mod's MemoryPool.
+    pub fn pool_write(&mut self, at: usize, bytes: &[u8]) {
+        self.pool.write(at, bytes, &mut self.stat, &mut self.dvs);
     }
 
     /// Number of TOC entries.
@@ -391,6 +410,7 @@ impl Dataspace {
             d.data.resize(new_len, 0);
             d.count = count;
         }
+        self.pool.resize(dv, count);
         self.array_bytes = self.array_bytes - align4(old_len) + align4(new_len);
         if nested && count > old {
             for i in old..count {
@@ -438,6 +458,7 @@ impl Dataspace {
                 self.resize_dv(dv, id + 1, 0)?;
                 self.dvs[dv as usize] = None;
                 self.free.push(dv);
+                self.pool.free(dv);
                 Ok(())
             }
             TypeCode::Cluster => {
@@ -461,6 +482,7 @@ impl Dataspace {
         };
         if let Some(i) = self.free.pop() {
             self.dvs[i as usize] = Some(dv);
+            self.pool.alloc(i, elem_size);
             return Ok(i);
         }
         if self.dvs.len() >= 0xFFFE || self.pool_bytes() + DV_SIZE > POOL_MAX_SIZE {
@@ -470,7 +492,9 @@ impl Dataspace {
             ));
         }
         self.dvs.push(Some(dv));
-        Ok((self.dvs.len() - 1) as u16)
+        let i = (self.dvs.len() - 1) as u16;
+        self.pool.alloc(i, elem_size);
+        Ok(i)
     }
 
     /// Copies an array's raw bytes into another of the same element type (`memmove` path).

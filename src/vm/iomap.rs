@@ -13,6 +13,7 @@
 
 use super::dataspace::Place;
 use super::io::{in_field, out_field, Io, INPUT_PORTS, OUTPUT_PORTS};
+use super::rxe::POOL_MAX_SIZE;
 use super::{sound, Exec, Fault};
 
 /// A module as the loader finds it.
@@ -126,12 +127,18 @@ pub mod command {
     pub const FORMAT_STRING: usize = 0;
     /// Tick (ULONG).
     pub const TICK: usize = 20;
+    /// OffsetDS (UWORD): the dataspace's offset in IOMAPCMD.
+    pub const OFFSET_DS: usize = 24;
+    /// OffsetDVA (UWORD): the dope-vector array's offset in IOMAPCMD.
+    pub const OFFSET_DVA: usize = 26;
     /// ProgStatus (a one-byte enum: PROG_IDLE, PROG_OK, PROG_RUNNING, ...).
     pub const PROG_STATUS: usize = 28;
     /// Awake.
     pub const AWAKE: usize = 29;
     /// PROG_RUNNING.
     pub const PROG_RUNNING: u8 = 2;
+    /// MemoryPool (POOL_MAX_SIZE bytes, ULONG-aligned): see [`super::super::pool`].
+    pub const MEMORY_POOL: usize = 52;
 }
 
 /// IOMAPCOMM's `BtConnectTable[4]` at 938, 47 bytes each (Name 16, ClassOfDevice 4, PinCode
@@ -316,6 +323,7 @@ impl<I: Io> Exec<'_, I> {
     /// Brings a module's image up to date with the fields the other modules hold.
     fn refresh(&mut self, m: usize) {
         let tick = self.tick();
+        let (offset_ds, offset_dva) = (self.ds.pool().offset_ds(), self.ds.pool().offset_dva());
         let battery = self.io.battery_mv();
         let free = self.io.free_user_flash();
         let mut counts = [0u8; 4];
@@ -351,6 +359,8 @@ impl<I: Io> Exec<'_, I> {
             module::LOADER => put(img, LOADER_FREE_USER_FLASH, 4, free),
             module::COMMAND => {
                 put(img, command::TICK, 4, tick);
+                put(img, command::OFFSET_DS, 2, offset_ds as u32);
+                put(img, command::OFFSET_DVA, 2, offset_dva as u32);
                 img[command::PROG_STATUS] = command::PROG_RUNNING;
             }
             module::BUTTON => {
@@ -387,6 +397,11 @@ impl<I: Io> Exec<'_, I> {
             return (OUT_OF_BOUNDARY, Vec::new());
         }
         self.refresh(m);
+        let pool = command::MEMORY_POOL..command::MEMORY_POOL + POOL_MAX_SIZE;
+        if m == module::COMMAND && overlaps(o, n, pool.start, pool.end) {
+            let img = self.vm.ds.pool_image();
+            self.io.iomaps().map_mut(m)[pool].copy_from_slice(img);
+        }
         (0, self.io.iomaps().map(m)[o..o + n].to_vec())
     }
 
@@ -427,6 +442,19 @@ impl<I: Io> Exec<'_, I> {
                 }
             }
             module::SOUND => self.io.sound().map.copy_from_slice(&img),
+            module::COMMAND
+                if overlaps(
+                    o,
+                    n,
+                    command::MEMORY_POOL,
+                    command::MEMORY_POOL + POOL_MAX_SIZE,
+                ) =>
+            {
+                let from = o.max(command::MEMORY_POOL);
+                let to = end.min(command::MEMORY_POOL + POOL_MAX_SIZE);
+                self.ds
+                    .pool_write(from - command::MEMORY_POOL, &img[from..to]);
+            }
             module::DISPLAY if overlaps(DISPLAY_NORMAL, DISPLAY_BUFFER_BYTES, o, end) => self
                 .io
                 .display()

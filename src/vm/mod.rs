@@ -32,6 +32,7 @@ pub mod io;
 pub mod iomap;
 pub mod opcodes;
 pub mod output;
+pub mod pool;
 pub mod ric;
 pub mod rxe;
 pub mod sound;

@@ -291,6 +291,13 @@ pub struct Program {
     pub static_data: Vec<u8>,
     /// Dope vectors by index; 0 is the DV array itself (empty here).
     pub dope_vectors: Vec<DopeVector>,
+    /// The file's dynamic defaults (DynDSDefaultsSize bytes), which `cCmdActivateProgram`
+    /// copies to the dataspace at DSStaticSize: the arrays' initial data and the DV array.
+    pub dynamic_defaults: Vec<u8>,
+    /// DVArrayOffset: where the DV array is in the dataspace.
+    pub dv_array_offset: u16,
+    /// MemMgrHead: the first dope vector of the memory manager's list.
+    pub mem_head: u16,
     /// Clump records.
     pub clumps: Vec<ClumpRecord>,
     /// Code words.
@@ -495,6 +502,9 @@ impl Program {
             ds_size,
             static_data,
             dope_vectors,
+            dynamic_defaults: dyn_bytes.to_vec(),
+            dv_array_offset,
+            mem_head,
             clumps,
             code,
         };
