@@ -9,7 +9,8 @@
 //! Bluetooth connection has them, the display's pointers, the spare bytes...) are kept as written, in an [`Images`] per brick; the fields the VM's other
 //! modules hold (the output and input ports, the sound module, the battery, the tick, the free
 //! flash, the button counts, the display's Normal buffer) are read from and written to them
-//! through [`Io`].
+//! through [`Io`]; Command.mod's OffsetDS, OffsetDVA and MemoryPool come from the dataspace
+//! (see [`super::pool`]).
 
 use super::dataspace::Place;
 use super::io::{in_field, out_field, Io, INPUT_PORTS, OUTPUT_PORTS};

@@ -331,6 +331,9 @@ impl Pool {
     /// `cCmdGrowDopeVectorArray`: `n` more free dope vectors, the array moved to the pool's end.
     fn grow(&mut self, n: usize) -> bool {
         let old = self.nodes.len();
+        if old == 0 {
+            return false;
+        }
         let Some(at) = self.take((old + n) * DV_SIZE) else {
             return false;
         };
@@ -465,5 +468,166 @@ impl Pool {
         let delta = self.ds_size.saturating_sub(new_offset);
         self.pool_size -= delta;
         self.ds_size -= delta;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::vm::rxe::{ClumpRecord, DopeVector};
+
+    fn word(v: u16) -> [u8; 2] {
+        v.to_le_bytes()
+    }
+
+    /// A program of one clump and a dataspace of 32 bytes: an array of UBYTE at 0 (dope vector
+    /// 1, three bytes at 8), padding at 2..4, an SLONG at 4; the dynamic part the array's data
+    /// and, at 12, the DV array (DV 1 then DV 0 in the memory manager's list).
+    fn program() -> Program {
+        let entry = |type_code, desc| TocEntry {
+            type_code,
+            flags: 0,
+            desc,
+        };
+        let dv = |elem_size, count| DopeVector {
+            elem_size,
+            count,
+            data: Vec::new(),
+        };
+        let mut dynamic = vec![0xA, 0xB, 0xC, 0];
+        for node in [[12, 10, 2, 0xFFFF, 0xFFFF], [8, 1, 3, 0xFFFF, 0]] {
+            for f in node {
+                dynamic.extend(word(f));
+            }
+        }
+        Program {
+            version: (0, 6),
+            toc: vec![
+                entry(TypeCode::Array, 0),
+                entry(TypeCode::UByte, 0),
+                entry(TypeCode::SLong, 4),
+            ],
+            next: vec![2, 2, 3],
+            elem_size: vec![1, 0, 0],
+            ds_size: 32,
+            static_data: vec![1, 0, 0, 0, 0x11, 0x22, 0x33, 0x44],
+            dope_vectors: vec![dv(10, 0), dv(1, 3)],
+            dynamic_defaults: dynamic,
+            dv_array_offset: 12,
+            mem_head: 1,
+            clumps: vec![ClumpRecord {
+                fire_count: 0,
+                code_start: 0,
+                code_end: 1,
+                dependents: Vec::new(),
+            }],
+            code: vec![0],
+        }
+    }
+
+    fn dvs(counts: &[(u16, u16)]) -> Vec<Option<Dv>> {
+        counts
+            .iter()
+            .map(|&(elem_size, count)| {
+                Some(Dv {
+                    elem_size,
+                    count,
+                    data: vec![0x5A; usize::from(elem_size * count)],
+                })
+            })
+            .collect()
+    }
+
+    #[test]
+    fn activation_lays_out_the_pool_as_the_loader_does() {
+        let p = program();
+        let mut pool = Pool::new(&p);
+        // cCmdReadFileHeader: one CLUMP_REC (28 bytes), the dataspace at 28; OffsetDS from
+        // IOMapCmd's start (MemoryPool at 52).
+        assert_eq!(pool.offset_ds(), 80);
+        // cCmdGrowDopeVectorArray(2 / 2): PoolSize 28 + 32 = 60, the DV array (3 x 10 bytes)
+        // moved there, DataspaceSize 62, PoolSize 90; the new DV 2 the free list's head.
+        assert_eq!(pool.offset_dva(), 80 + 32);
+        assert_eq!((pool.ds_size, pool.pool_size, pool.free_head), (62, 90, 2));
+        assert_eq!((pool.head, pool.tail), (1, 0));
+        assert_eq!(pool.nodes[1].back, NOT_A_DS_ID);
+        assert_eq!(pool.nodes[0].back, 1, "fix memmgr links");
+        let stat = p.static_data.clone();
+        let img = pool.render(&stat, &dvs(&[(10, 0), (1, 3)])).to_vec();
+        let fill = FILL.to_le_bytes();
+        // The clump record: InitFireCount, CurrFireCount, DependentCount 0, pDependents NULL;
+        // CodeStart (a flash address) keeps cCmdInitPool's fill.
+        assert_eq!(img[12..14], [0, 0]);
+        assert_eq!((img[24], &img[16..20]), (0, &[0u8; 4][..]));
+        assert_eq!(img[0..4], fill);
+        // cCmdInflateDSDefaults writes the entries, not the padding between them.
+        assert_eq!(img[28..30], [1, 0]);
+        assert_eq!(img[30..32], fill[2..4]);
+        assert_eq!(img[32..36], [0x11, 0x22, 0x33, 0x44]);
+        // The array's data where its dope vector puts it; the old DV array's copy stays.
+        assert_eq!(img[36..39], [0x5A; 3]);
+        assert_eq!(img[40..42], word(12));
+        // The DV array at OffsetDVA: DV 0 (Offset 32, ElemSize 10, Count 3, BackLink 1, Link
+        // none), then the free DV 2 (NOT_AN_OFFSET, 0, 0).
+        assert_eq!(img[60..70], [32, 0, 10, 0, 3, 0, 1, 0, 0xFF, 0xFF]);
+        assert_eq!(img[80..86], [0xFF, 0xFF, 0, 0, 0, 0]);
+    }
+
+    #[test]
+    fn arrays_grow_in_place_move_to_the_end_and_compact_as_the_memory_manager_does() {
+        let p = program();
+        let mut pool = Pool::new(&p);
+        // cCmdAllocDopeVector: DV 2 off the free list, at the list's tail.
+        pool.alloc(2, 4);
+        assert_eq!(
+            (pool.free_head, pool.tail, pool.nodes[2].back),
+            (NOT_A_DS_ID, 2, 0)
+        );
+        // cCmdDVArrayAlloc, never allocated: PoolSize 90 -> 92 and DataspaceSize 62 -> 64
+        // (SIZE_ULONG), the array at 64.
+        pool.resize(2, 2);
+        assert_eq!((pool.nodes[2].offset, pool.ds_size), (64, 72));
+        // DV 1 at 8, the next DV (0) at 32: 24 bytes in place.
+        pool.resize(1, 24);
+        assert_eq!(pool.nodes[1].offset, 8);
+        // 30 do not fit: to the pool's end (100 - 28 = 72), DV 1 to the tail.
+        pool.resize(1, 30);
+        assert_eq!(
+            (pool.nodes[1].offset, pool.ds_size, pool.pool_size),
+            (72, 102, 130)
+        );
+        assert_eq!((pool.head, pool.tail), (0, 1));
+        // cCmdDSCompact from DSStaticSize 8, in list order: DV 0 (30 bytes) to 8, DV 2 to 40,
+        // DV 1 to 48; DataspaceSize 78, PoolSize 106; the bytes left behind 0xFF.
+        pool.compact();
+        let offsets = [0, 2, 1].map(|i| pool.nodes[i].offset);
+        assert_eq!(offsets, [8, 40, 48]);
+        assert_eq!((pool.ds_size, pool.pool_size), (78, 106));
+        assert_eq!(pool.offset_dva(), 80 + 8);
+        let img = pool
+            .render(&p.static_data, &dvs(&[(10, 0), (1, 30), (4, 2)]))
+            .to_vec();
+        assert_eq!(img[28 + 38..28 + 40], [0xFF, 0xFF], "DV 0's old bytes");
+        assert!(img[28 + 78..28 + 102].iter().all(|&b| b == 0xFF), "DV 1's");
+        assert_eq!(img[28 + 102..28 + 104], FILL.to_le_bytes()[2..4]);
+        // cCmdFreeDopeVector: out of the list, onto the free list.
+        pool.free(2);
+        assert_eq!(
+            (pool.free_head, pool.nodes[0].link, pool.nodes[1].back),
+            (2, 1, 0)
+        );
+        assert_eq!(pool.nodes[2].offset, NOT_AN_OFFSET);
+    }
+
+    #[test]
+    fn a_write_reaches_the_entries_and_the_arrays_but_not_the_padding() {
+        let p = program();
+        let mut pool = Pool::new(&p);
+        let mut stat = p.static_data.clone();
+        let mut arrays = dvs(&[(10, 0), (1, 3)]);
+        // Pool offsets: the SLONG at 28 + 4, the padding at 28 + 2, DV 1's data at 28 + 8.
+        pool.write(28 + 2, &[7, 7, 1, 2, 3, 4, 9], &mut stat, &mut arrays);
+        assert_eq!(stat, [1, 0, 0, 0, 1, 2, 3, 4]);
+        assert_eq!(arrays[1].as_ref().unwrap().data, [9, 0x5A, 0x5A]);
     }
 }

@@ -18,5 +18,7 @@ for src in *.nxc; do  # echo.nxc, accel.nxc: the virtual brick's program tests
 done
 # The timing calibration program, as `nxtbal vm timing-program` compiles it.
 nbc -sm- -O=fixtures/timing.rxe ../../data/nxc/timing.nxc
-# One symbol file, for the disassembler's names.
+# The symbol files: the disassembler's names.
 nbc -sm- -O=/tmp/tasks.rxe -Y=fixtures/tasks.sym tasks.nxc
+# memmap.nxc's, for the DSOffset of its variable.
+nbc -sm- -O=/tmp/memmap.rxe -Y=fixtures/memmap.sym memmap.nxc
