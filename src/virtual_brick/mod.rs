@@ -531,6 +531,15 @@ impl Firmware {
         if let Ok((h, _)) = hw.flash.open_read(&name) {
             hw.program_handles.push(h);
         }
+        // The UI's EXECUTE_FILE (`Functions.inl`): strcpy(pMapCmd->FileName, the file's name),
+        // then ActivateFlag, which cCmdCtrl clears as it activates the program.
+        {
+            use crate::vm::iomap::{command, module};
+            let cmd = hw.iomaps.map_mut(module::COMMAND);
+            let n = name.len().min(command::FILE_NAME_BYTES - 1);
+            cmd[command::FILE_NAME..command::FILE_NAME + n].copy_from_slice(&name.as_bytes()[..n]);
+            cmd[command::FILE_NAME + n] = 0;
+        }
         let now = hw.now_s;
         let settings = VmSettings {
             start_tick_ms: hw.next_frame_ms as u32,
@@ -798,6 +807,17 @@ impl Firmware {
     /// START PROGRAM: the firmware replies as soon as the file exists; its UI then loads the
     /// program, or shows "File error!" and runs nothing.
     fn start(&mut self, name: &str) -> Result<Vec<u8>, Fail> {
+        if ascii(name).and_then(|n| self.flash().contents(n)).is_none() {
+            return Err(status::ILLEGAL_VALUE.into());
+        }
+        // c_cmd.c RC_START_PROGRAM: strncpy(pMapUi->LMSfilename, name, FILENAME_LENGTH + 1),
+        // the rest of the 20 bytes NUL.
+        let mut lms = [0u8; 20];
+        let n = name.len().min(lms.len());
+        lms[..n].copy_from_slice(&name.as_bytes()[..n]);
+        let at = crate::vm::iomap::ui::LMS_FILENAME;
+        self.hw_mut().iomaps.map_mut(crate::vm::iomap::module::UI)[at..at + 20]
+            .copy_from_slice(&lms);
         let Some(bytes) = ascii(name).and_then(|n| self.flash().contents(n)) else {
             return Err(status::ILLEGAL_VALUE.into());
         };

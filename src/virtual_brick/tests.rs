@@ -256,6 +256,14 @@ fn programs_and_mailboxes() {
     fw.advance_to(0.05);
     let name = cmd(&mut fw, &[0x00, 0x11]);
     assert_eq!(&name[3..11], b"echo.rxe");
+    // Functions.inl, the UI's EXECUTE_FILE: strcpy(pMapCmd->FileName, ...), FileName at 32 of
+    // IOMAPCMD (c_cmd.iom).
+    let command = fw.hw().iomaps.map(crate::vm::iomap::module::COMMAND);
+    assert_eq!(&command[32..41], b"echo.rxe\0", "Command.mod's FileName");
+    // c_cmd.c RC_START_PROGRAM: strncpy into Ui.mod's LMSfilename (c_ui.iom, at 6), NUL-padded
+    // to 20 bytes.
+    let ui = fw.hw().iomaps.map(crate::vm::iomap::module::UI);
+    assert_eq!(&ui[6..26], b"echo.rxe\0\0\0\0\0\0\0\0\0\0\0\0");
     assert_eq!(fw.screen()[0], "echo", "the program drew its text");
     // Mailbox 2 is not read by the program: a sixth message drops the oldest.
     for i in 0..6u8 {

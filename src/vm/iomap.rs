@@ -114,6 +114,8 @@ pub mod module {
 pub mod ui {
     /// BatteryVoltage, mV (UWORD).
     pub const BATTERY_VOLTAGE: usize = 4;
+    /// LMSfilename[FILENAME_LENGTH + 1] (20 bytes): the program a START PROGRAM asked for.
+    pub const LMS_FILENAME: usize = 6;
     /// RunState.
     pub const RUN_STATE: usize = 29;
     /// SleepTimeout, minutes.
@@ -136,6 +138,10 @@ pub mod command {
     pub const PROG_STATUS: usize = 28;
     /// Awake.
     pub const AWAKE: usize = 29;
+    /// FileName[FILENAME_LENGTH + 1] (20 bytes): the program the UI activated.
+    pub const FILE_NAME: usize = 32;
+    /// FileName's size, its NUL included.
+    pub const FILE_NAME_BYTES: usize = 20;
     /// PROG_RUNNING.
     pub const PROG_RUNNING: u8 = 2;
     /// MemoryPool (POOL_MAX_SIZE bytes, ULONG-aligned): see [`super::super::pool`].
