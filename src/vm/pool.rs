@@ -35,6 +35,11 @@
 //! - A write into the dope vectors or the clump records is kept in the image only (the next
 //!   read rewrites the dope vectors): on a brick it would corrupt the memory manager or the
 //!   scheduler, which the VM does not follow.
+//! - The firmware keeps the mailboxes' messages (`cCmdMessageWrite`) and the datalog queue in
+//!   dope vectors of the pool too; the VM keeps them outside the dataspace, so a program that
+//!   receives messages sees the pool as a brick that received none would lay it out.
+//! - ClumpScalarDispatchHints (a clump record's byte 15) is left out: the VM dispatches
+//!   without it.
 
 use super::dataspace::Dv;
 use super::rxe::{
