@@ -1218,13 +1218,14 @@ fn command_mod_serves_the_running_programs_dataspace_in_the_pool() {
         dv_count + (dv_count / 2).min(200),
         "DV 0's Count"
     );
-    // arr's eight bytes, found in the pool, and the dope vector pointing at them.
-    assert!(
-        v[8] >= 0 && v[9] >= 1,
-        "arr's data {} and dope vector {}",
-        v[8],
-        v[9]
-    );
+    // arr's eight bytes, found in the pool, and the dope vector pointing at them. nbc's code
+    // starts with `arrinit __GraphicOutEmptyVars, 0, 256` (sdword[]: 1024 bytes), then
+    // `arrinit arr, 0, 8`; neither array was allocated (NOT_AN_OFFSET), so cCmdDVArrayAlloc
+    // puts each at the pool's end, aligned to 4: after the primed DV array, then after the
+    // 1024 bytes.
+    let dva_end = (dva + 10 * (dv_count + (dv_count / 2).min(200))).div_ceil(4) * 4;
+    assert_eq!(v[8] as usize, dva_end + 1024, "arr's data in the dataspace");
+    assert!(v[9] >= 1, "a dope vector points at arr's data");
     assert_eq!((v[10], v[11]), (1, 8), "arr's ElemSize and Count");
     assert_eq!(v[12], 0x55, "arr[2] after IOMapWrite into its data");
     // cCmdInitPool fills the pool with 0xDEADBEEF; nothing wrote its last word.
