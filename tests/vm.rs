@@ -1132,6 +1132,106 @@ fn comm_mod_tables_read_as_a_brick_with_no_connection() {
     );
 }
 
+/// inputmap.nxc: Input.mod's fields that no opcode names, through IOMapRead and IOMapWrite
+/// (c_input.iom IOMAPINPUT: INPUTSTRUCT[4] of 20 bytes, CustomZeroOffset +0, SensorRaw +4,
+/// SensorBoolean +10, CustomPctFullScale +14; COLORSTRUCT[4] of 84 bytes at 80,
+/// CalibrationState +80), every A/D at 1023 (the headless world's default).
+#[test]
+fn input_mod_serves_calibration_state_boolean_and_custom_scaling() {
+    let (_, v) = run_to_end("inputmap", 400);
+    // c_input.c cInputInit: memset(IOMapInput.Colors, 0, ...).
+    assert_eq!(v[0], 0, "port 1's CalibrationState at power-on");
+    // cInputCtrl, the frame after the type changed: cInputSetupType (COLORFULL) sets
+    // CalibrationState = SENSORCAL (c_input.iom 0x01); the next frame's cInputCalcSensorValues
+    // runs cInputInitColorSensor, whose dInputCheckColorStatus fails with no colour sensor on
+    // the port: SENSOROFF (0x02).
+    assert_eq!(
+        v[1], 1,
+        "SENSORCAL one frame after SetSensorType(COLORFULL)"
+    );
+    assert_eq!(v[2], 2, "SENSOROFF with no colour sensor");
+    // cInputCalcSensorValues, LIGHT_ACTIVE: cInputCalcFullScale(1023, NEWLIGHTSENSORMIN 200,
+    // NEWLIGHTSENSORPCTDYN 68, TRUE) = 1023 - min(823 * 100 / 68, 1023) = 0; then
+    // cInputCalcSensorValue, slope 0: 0 < THRESHOLD_TRUE (c_input.h, 1023 * 55 / 100 = 562),
+    // SensorBoolean TRUE.
+    assert_eq!(v[3], 1, "a light sensor's SensorBoolean at A/D 1023");
+    // IOMAPWRITE (c_loader.c) stores the bytes; cInputInit had set both to 0.
+    assert_eq!(v[4], 700, "CustomZeroOffset read back");
+    assert_eq!(v[5], 50, "CustomPctFullScale read back");
+    // CUSTOM: cInputCalcFullScale(1023, 700, 50, FALSE) = (1023 - 700) * 100 / 50 = 646,
+    // stored in SensorRaw; 646 > THRESHOLD_FALSE (1023 * 45 / 100 = 460): SensorBoolean FALSE.
+    assert_eq!(v[6], 646, "a custom sensor's SensorRaw");
+    assert_eq!(v[7], 0, "a custom sensor's SensorBoolean");
+    assert_eq!(
+        v[8], 646,
+        "SensorNormalized(S3), the opcodes' NormalizedValue"
+    );
+}
+
+/// memmap.nxc: Command.mod's MemoryPool through IOMapRead and IOMapWrite: the program finds
+/// its dataspace at OffsetDS, its dope vectors at OffsetDVA, reads its variables there and
+/// writes them (c_cmd.iom IOMAPCMD: OffsetDS 24, OffsetDVA 26, MemoryPool at 52).
+#[test]
+fn command_mod_serves_the_running_programs_dataspace_in_the_pool() {
+    let (_, v) = run_to_end("memmap", 2000);
+    let file = fixture("memmap");
+    let word = |at: usize| usize::from(u16::from_le_bytes([file[at], file[at + 1]]));
+    // The file's header (the order cCmdReadFileHeader reads it in): DataspaceCount 16,
+    // DataspaceSize 18, DSStaticSize 20, DynamicDefaults 24, DopeVectorOffset 32, clump
+    // count 34; the TOC (4 bytes an entry) at 38, the defaults after it at an even offset.
+    let (ds_count, ds_size, static_size) = (word(16), word(18), word(20));
+    let (dyn_defaults, dva_offset, clumps) = (word(24), word(32), word(34));
+    let defaults = 38 + ds_count * 4;
+    let dva_in_file = defaults + dyn_defaults + dva_offset - static_size;
+    let dv_count = word(dva_in_file + 4);
+    // cCmdReadFileHeader: the clump records (CLUMP_REC, 28 bytes on the ARM) first, the
+    // dataspace after them aligned to POOL_ALIGN (4); OffsetDS counts from IOMapCmd's start.
+    let ods = 52 + (clumps * 28).div_ceil(4) * 4;
+    assert_eq!(v[0] as usize, ods, "OffsetDS");
+    // cCmdActivateProgram -> cCmdGrowDopeVectorArray(min(Count / 2, 200)): the DV array
+    // moves to the pool's end, PoolSize aligned to 4 (SIZE_ULONG).
+    let dva = ds_size.div_ceil(4) * 4;
+    assert_eq!(v[1] as usize, ods + dva, "OffsetDVA");
+    // magic's DSOffset in nbc's symbol file.
+    let sym = std::fs::read_to_string(dir().join("fixtures").join("memmap.sym")).unwrap();
+    let magic: i64 = sym
+        .lines()
+        .map(|l| l.split('\t').collect::<Vec<_>>())
+        .find(|f| f.get(1) == Some(&"magic"))
+        .and_then(|f| f[4].parse().ok())
+        .unwrap();
+    assert_eq!(v[2], magic, "magic's bytes at OffsetDS + its DSOffset");
+    assert_eq!(
+        v[3], 0x600D_F00D,
+        "the value the program stored, read through the map"
+    );
+    assert_eq!(
+        v[4], 0x1234_5678,
+        "the variable after IOMapWrite into the pool"
+    );
+    // Dope vector 0 describes the DV array: its Offset in the dataspace, ElemSize
+    // sizeof(DOPE_VECTOR) = 10, Count the file's plus the primed free ones.
+    assert_eq!(v[5] as usize, dva, "DV 0's Offset");
+    assert_eq!(v[6], 10, "DV 0's ElemSize");
+    assert_eq!(
+        v[7] as usize,
+        dv_count + (dv_count / 2).min(200),
+        "DV 0's Count"
+    );
+    // arr's eight bytes, found in the pool, and the dope vector pointing at them. nbc's code
+    // starts with `arrinit __GraphicOutEmptyVars, 0, 256` (sdword[]: 1024 bytes), then
+    // `arrinit arr, 0, 8`; neither array was allocated (NOT_AN_OFFSET), so cCmdDVArrayAlloc
+    // puts each at the pool's end, aligned to 4: after the primed DV array, then after the
+    // 1024 bytes.
+    let dva_end = (dva + 10 * (dv_count + (dv_count / 2).min(200))).div_ceil(4) * 4;
+    assert_eq!(v[8] as usize, dva_end + 1024, "arr's data in the dataspace");
+    assert!(v[9] >= 1, "a dope vector points at arr's data");
+    assert_eq!((v[10], v[11]), (1, 8), "arr's ElemSize and Count");
+    assert_eq!(v[12], 0x55, "arr[2] after IOMapWrite into its data");
+    // cCmdInitPool fills the pool with 0xDEADBEEF; nothing wrote its last word.
+    assert_eq!(v[13], 0xDEAD_BEEFu32 as i32 as i64, "the pool's last word");
+}
+
 /// openfail.nxc: what a failed FileOpenRead, FileOpenWrite (CreateFile) or FileOpenAppend leaves
 /// in its handle (c_cmd.c cCmdWrapFileOpenRead/Write/Append: the loader status's low byte), the
 /// codes from modules.h.

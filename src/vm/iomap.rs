@@ -9,10 +9,12 @@
 //! Bluetooth connection has them, the display's pointers, the spare bytes...) are kept as written, in an [`Images`] per brick; the fields the VM's other
 //! modules hold (the output and input ports, the sound module, the battery, the tick, the free
 //! flash, the button counts, the display's Normal buffer) are read from and written to them
-//! through [`Io`].
+//! through [`Io`]; Command.mod's OffsetDS, OffsetDVA and MemoryPool come from the dataspace
+//! (see [`super::pool`]).
 
 use super::dataspace::Place;
 use super::io::{in_field, out_field, Io, INPUT_PORTS, OUTPUT_PORTS};
+use super::rxe::POOL_MAX_SIZE;
 use super::{sound, Exec, Fault};
 
 /// A module as the loader finds it.
@@ -112,6 +114,8 @@ pub mod module {
 pub mod ui {
     /// BatteryVoltage, mV (UWORD).
     pub const BATTERY_VOLTAGE: usize = 4;
+    /// LMSfilename[FILENAME_LENGTH + 1] (20 bytes): the program a START PROGRAM asked for.
+    pub const LMS_FILENAME: usize = 6;
     /// RunState.
     pub const RUN_STATE: usize = 29;
     /// SleepTimeout, minutes.
@@ -126,12 +130,22 @@ pub mod command {
     pub const FORMAT_STRING: usize = 0;
     /// Tick (ULONG).
     pub const TICK: usize = 20;
+    /// OffsetDS (UWORD): the dataspace's offset in IOMAPCMD.
+    pub const OFFSET_DS: usize = 24;
+    /// OffsetDVA (UWORD): the dope-vector array's offset in IOMAPCMD.
+    pub const OFFSET_DVA: usize = 26;
     /// ProgStatus (a one-byte enum: PROG_IDLE, PROG_OK, PROG_RUNNING, ...).
     pub const PROG_STATUS: usize = 28;
     /// Awake.
     pub const AWAKE: usize = 29;
+    /// FileName[FILENAME_LENGTH + 1] (20 bytes): the program the UI activated.
+    pub const FILE_NAME: usize = 32;
+    /// FileName's size, its NUL included.
+    pub const FILE_NAME_BYTES: usize = 20;
     /// PROG_RUNNING.
     pub const PROG_RUNNING: u8 = 2;
+    /// MemoryPool (POOL_MAX_SIZE bytes, ULONG-aligned): see [`super::super::pool`].
+    pub const MEMORY_POOL: usize = 52;
 }
 
 /// IOMAPCOMM's `BtConnectTable[4]` at 938, 47 bytes each (Name 16, ClassOfDevice 4, PinCode
@@ -183,16 +197,42 @@ const OUTPUT_LAYOUT: [(usize, usize, usize); 14] = [
 /// OUTPUT's Flags.
 const OUTPUT_FLAGS: (usize, usize, usize) = (18, 1, out_field::UPDATE_FLAGS);
 
-/// INPUTSTRUCT's fields that the input module holds: ADRaw is the raw value, SensorRaw the
-/// normalized one, SensorValue the scaled one (`c_input.c` cInputCalcSensorValues).
-const INPUT_LAYOUT: [(usize, usize, usize); 6] = [
+/// INPUTSTRUCT's fields that the input module holds (`c_input.iom`): CustomZeroOffset, ADRaw
+/// the raw value, SensorRaw the normalized one, SensorValue the scaled one (`c_input.c`
+/// cInputCalcSensorValues), SensorType, SensorMode, SensorBoolean, CustomPctFullScale,
+/// InvalidData. DigiPinsDir/In/Out (11..13), CustomActiveStatus (15) and the spares are kept as
+/// written: no world drives the digital pins or a custom sensor's supply.
+const INPUT_LAYOUT: [(usize, usize, usize); 9] = [
+    (0, 2, in_field::CUSTOM_ZERO),
     (2, 2, in_field::RAW),
     (4, 2, in_field::NORMALIZED),
     (6, 2, in_field::SCALED),
     (8, 1, in_field::TYPE),
     (9, 1, in_field::MODE),
+    (10, 1, in_field::BOOLEAN),
+    (14, 1, in_field::CUSTOM_PCT_FULL_SCALE),
     (16, 1, in_field::INVALID),
 ];
+/// IOMAPINPUT's `Colors[4]` (COLORSTRUCT, 84 bytes each) at 80: Calibration[3][4] (ULONG) 0,
+/// CalLimits[2] 48, ADRaw[4] 52, SensorRaw[4] 60, SensorValue[4] 68, Boolean[4] 76,
+/// CalibrationState 80. With no colour sensor ever attached the calibration and colour values
+/// stay as cInputInit's memset left them (0); CalibrationState is the input module's.
+const COLOR_BASE: usize = 80;
+const COLOR_STRIDE: usize = 84;
+const COLOR_LAYOUT: [(usize, usize, usize); 1] = [(80, 1, in_field::CALIBRATION_STATE)];
+
+/// Every input field of the map: (offset in IOMAPINPUT, width, port, field id).
+fn input_fields() -> impl Iterator<Item = (usize, usize, usize, usize)> {
+    (0..INPUT_PORTS).flat_map(|p| {
+        let port = INPUT_LAYOUT
+            .iter()
+            .map(move |&(at, len, f)| (p * INPUT_STRIDE + at, len, p, f));
+        let colour = COLOR_LAYOUT
+            .iter()
+            .map(move |&(at, len, f)| (COLOR_BASE + p * COLOR_STRIDE + at, len, p, f));
+        port.chain(colour)
+    })
+}
 
 /// `c_loader.c`'s loader codes for IOMapRead/Write, as the call's status byte gets them
 /// (LOADER_ERR_BYTE): MODULENOTFOUND 0x9000, OUTOFBOUNDERY 0x9100 (`modules.h`).
@@ -290,6 +330,7 @@ impl<I: Io> Exec<'_, I> {
     /// Brings a module's image up to date with the fields the other modules hold.
     fn refresh(&mut self, m: usize) {
         let tick = self.tick();
+        let (offset_ds, offset_dva) = (self.ds.pool().offset_ds(), self.ds.pool().offset_dva());
         let battery = self.io.battery_mv();
         let free = self.io.free_user_flash();
         let mut counts = [0u8; 4];
@@ -310,10 +351,8 @@ impl<I: Io> Exec<'_, I> {
                 }
             }
             module::INPUT => {
-                for p in 0..INPUT_PORTS {
-                    for &(at, len, f) in &INPUT_LAYOUT {
-                        fields.push((p * INPUT_STRIDE + at, len, self.io.input(p, f)));
-                    }
+                for (at, len, p, f) in input_fields() {
+                    fields.push((at, len, self.io.input(p, f)));
                 }
             }
             _ => {}
@@ -327,6 +366,8 @@ impl<I: Io> Exec<'_, I> {
             module::LOADER => put(img, LOADER_FREE_USER_FLASH, 4, free),
             module::COMMAND => {
                 put(img, command::TICK, 4, tick);
+                put(img, command::OFFSET_DS, 2, offset_ds as u32);
+                put(img, command::OFFSET_DVA, 2, offset_dva as u32);
                 img[command::PROG_STATUS] = command::PROG_RUNNING;
             }
             module::BUTTON => {
@@ -363,6 +404,11 @@ impl<I: Io> Exec<'_, I> {
             return (OUT_OF_BOUNDARY, Vec::new());
         }
         self.refresh(m);
+        let pool = command::MEMORY_POOL..command::MEMORY_POOL + POOL_MAX_SIZE;
+        if m == module::COMMAND && overlaps(o, n, pool.start, pool.end) {
+            let img = self.vm.ds.pool_image();
+            self.io.iomaps().map_mut(m)[pool].copy_from_slice(img);
+        }
         (0, self.io.iomaps().map(m)[o..o + n].to_vec())
     }
 
@@ -396,16 +442,26 @@ impl<I: Io> Exec<'_, I> {
                 }
             }
             module::INPUT => {
-                for p in 0..INPUT_PORTS {
-                    for &(at, len, f) in &INPUT_LAYOUT {
-                        let at = p * INPUT_STRIDE + at;
-                        if overlaps(at, len, o, end) {
-                            self.io.set_input(p, f, get(&img, at, len));
-                        }
+                for (at, len, p, f) in input_fields() {
+                    if overlaps(at, len, o, end) {
+                        self.io.set_input(p, f, get(&img, at, len));
                     }
                 }
             }
             module::SOUND => self.io.sound().map.copy_from_slice(&img),
+            module::COMMAND
+                if overlaps(
+                    o,
+                    n,
+                    command::MEMORY_POOL,
+                    command::MEMORY_POOL + POOL_MAX_SIZE,
+                ) =>
+            {
+                let from = o.max(command::MEMORY_POOL);
+                let to = end.min(command::MEMORY_POOL + POOL_MAX_SIZE);
+                self.ds
+                    .pool_write(from - command::MEMORY_POOL, &img[from..to]);
+            }
             module::DISPLAY if overlaps(DISPLAY_NORMAL, DISPLAY_BUFFER_BYTES, o, end) => self
                 .io
                 .display()
