@@ -106,9 +106,33 @@ fn a_tcp_brick_is_described_in_words() {
     // The virtual brick's server reports a USB link, as nxt-server does for a brick on USB.
     assert!(
         text.contains(&format!(
-            "tcp:{addr} (an nxt-server, linked to its brick over USB)"
+            "tcp:{addr} (an nxt-server; it says its brick is on USB)"
         )),
         "{text}"
     );
     assert!(!text.contains("(usb)"), "{text}");
+}
+
+/// gyro-idle on a port with nothing plugged in (the virtual brick's gyro is on S4): the error
+/// says what to do and nothing about motors, which gyro-idle never moves, nor about records
+/// kept when none were.
+#[test]
+fn gyro_idle_on_an_empty_port_says_nothing_of_motors() {
+    let dir = tempfile::tempdir().unwrap();
+    nxtbal(dir.path())
+        .args(["init", "--model", "nxtway"])
+        .assert()
+        .success();
+    let out = nxtbal(dir.path())
+        .args(["gyro-idle", "--brick", "sim", "--port", "S1"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("nothing seems plugged into S1") && err.contains("--port"),
+        "{err}"
+    );
+    assert!(!err.contains("motors"), "{err}");
+    assert!(err.contains("nothing was recorded"), "{err}");
 }

@@ -99,7 +99,8 @@ impl CsvSink {
 }
 
 /// Turns a capture that ended early into the message and exit code a user needs.
-/// `motors` is what to say about the motors ([`super::brick::motors_note`]).
+/// `motors` is what to say about the motors ([`super::brick::motors_note`]; empty for a
+/// capture that moves none, as gyro-idle's).
 pub fn capture_failed(err: CaptureError, csv: &Path, motors: &str) -> anyhow::Error {
     let kept = err.samples();
     let interrupted = matches!(err, CaptureError::Interrupted { .. });
@@ -111,12 +112,19 @@ pub fn capture_failed(err: CaptureError, csv: &Path, motors: &str) -> anyhow::Er
     if let Some(source) = std::error::Error::source(&err) {
         message.push_str(&format!(": {source}"));
     }
+    let motors = if motors.is_empty() {
+        String::new()
+    } else {
+        format!(" {motors};")
+    };
+    let kept = if kept == 0 {
+        format!("nothing was recorded ({} is empty)", csv.display())
+    } else {
+        format!("{kept} records are kept in {}", csv.display())
+    };
     anyhow::Error::new(Exit {
         code,
-        message: format!(
-            "{message}. {motors}; {kept} records are kept in {}",
-            csv.display()
-        ),
+        message: format!("{message}.{motors} {kept}"),
     })
 }
 

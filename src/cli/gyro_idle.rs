@@ -183,13 +183,8 @@ pub fn gyro_idle(args: &GyroIdleArgs) -> anyhow::Result<()> {
             },
         );
         bar.finish_and_clear();
-        records.map_err(|e| {
-            capture_failed(
-                e,
-                &sink.path,
-                &super::brick::motors_note(&brick, &args.brick),
-            )
-        })?
+        // The gyro's capture moves no motor: nothing to say about motors.
+        records.map_err(|e| capture_failed(e, &sink.path, ""))?
     };
     if let Err(e) = plausible::gyro(
         records

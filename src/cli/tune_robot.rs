@@ -320,12 +320,19 @@ fn write_response(
         None => format!("stayed up for {} s", t.duration_s),
     };
     let marks = || run_marks(None, report.fell_at_s);
+    // Which gains the result kept: after the held-out check, the swarm's, a blend, or LQR's.
+    let kept = match &outcome.held_out {
+        Some(h) if h.kept_lqr => "LQR (kept: the swarm's lost on the held-out set)".to_string(),
+        Some(h) => match &h.blended {
+            Some(b) => format!("{:.0} % swarm, LQR blend", 100.0 * b.swarm_share),
+            None => outcome.method.name().to_string(),
+        },
+        None => outcome.method.name().to_string(),
+    };
     let chart = Chart {
         title: format!(
-            "{} gains on the nominal robot, {} deg tilt, {:.0} ms deployed loop: {ended}",
-            outcome.method.name(),
-            t.nominal_tilt_deg,
-            report.loop_period_ms
+            "{kept} gains on the nominal robot, {} deg tilt, {:.0} ms deployed loop: {ended}",
+            t.nominal_tilt_deg, report.loop_period_ms
         ),
         x_label: "time (s)".into(),
         log_x: false,

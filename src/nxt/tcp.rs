@@ -387,14 +387,14 @@ impl Transport for TcpTransport {
     }
 
     fn describe(&self) -> String {
-        // The link kind is the server's own link to its brick (nxt-server says which), in words.
+        // The link kind is the server's own link to its brick, as it says (nxt-server, or `nxtbal brick serve`, which says USB as nxt-server does with a USB brick), in words.
         let link = match self.link_kind.as_str() {
             "usb" => "USB",
             "bluetooth" => "Bluetooth",
             other => other,
         };
         format!(
-            "tcp:{} (an nxt-server, linked to its brick over {link})",
+            "tcp:{} (an nxt-server; it says its brick is on {link})",
             self.addr
         )
     }
