@@ -246,6 +246,62 @@ fn identify_from_the_command_line_writes_the_determined_parameters_and_the_plot(
     assert!(text.contains("# M"), "the comments are kept:\n{text}");
 }
 
+/// What the record agrees with stays as the file has it: the hidden robot's Kt/Rm is the file's
+/// (only M, L, Jm and the delay are hidden), so its determined estimate's interval holds the
+/// file's value and `motor_resistance_ohm` is not rewritten (a bench's sharper value survives);
+/// and a second identify from the same record, on the file the first one wrote, writes nothing.
+#[test]
+fn identify_leaves_what_the_record_agrees_with_as_the_file_has_it() {
+    let config = robot_file();
+    let (samples, _, _) = hidden_flight(&config);
+    let (dir, first) = identify_cli(&samples);
+    let written = |j: &serde_json::Value| -> Vec<String> {
+        serde_json::from_value(j["written"]["keys"].clone()).unwrap()
+    };
+    let agreed = |j: &serde_json::Value| -> Vec<String> {
+        serde_json::from_value(j["agrees_with_file"].clone()).unwrap()
+    };
+    assert!(
+        agreed(&first).iter().any(|n| n == identify::ALPHA_NAME),
+        "{first}"
+    );
+    assert!(
+        !written(&first)
+            .iter()
+            .any(|k| k == "robot.motor_resistance_ohm"),
+        "{first}"
+    );
+    assert!(
+        written(&first)
+            .iter()
+            .any(|k| k == "robot.motor_inertia_kg_m2"),
+        "{first}"
+    );
+    let before = std::fs::read_to_string(dir.path().join("nxtbal.toml")).unwrap();
+    let again = assert_cmd::Command::cargo_bin("nxtbal")
+        .unwrap()
+        .current_dir(dir.path())
+        .args([
+            "identify",
+            "flight.csv",
+            "--write-config",
+            "nxtbal.toml",
+            "--json",
+        ])
+        .args(["--out", "out2"])
+        .assert()
+        .success();
+    let second: serde_json::Value = serde_json::from_slice(&again.get_output().stdout).unwrap();
+    for name in [identify::L_NAME, identify::JM_NAME, identify::ALPHA_NAME] {
+        assert!(
+            agreed(&second).iter().any(|n| n == name),
+            "{name}: {second}"
+        );
+    }
+    let after = std::fs::read_to_string(dir.path().join("nxtbal.toml")).unwrap();
+    assert_eq!(before, after, "{second}");
+}
+
 /// A quiet record (the first 2.5 s, before either push, the robot settling from its 1° start)
 /// moves the body too little to tell its mass from its centre of mass: identify says M L and M
 /// are not determined (half-width about 59 %), and `--write-config` leaves `body_mass_kg` as the

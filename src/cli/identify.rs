@@ -76,6 +76,7 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
             "windows_used": fit.windows_used,
             "windows_dropped": fit.windows_dropped,
             "notes": capped.iter().collect::<Vec<_>>(),
+            "agrees_with_file": agreed(&fit),
             "written": args.write_config.as_ref().map(|p| serde_json::json!({
                 "config": p,
                 "keys": settings
@@ -119,13 +120,20 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
          the gyro, at most 0.5 count. Parameters not determined are left as the file has them.)",
         100.0 * identify::DETERMINED_RELATIVE
     );
+    let agree = agreed(&fit);
+    if !agree.is_empty() {
+        println!(
+            "  (the file's value is within the interval, so it stays: {})",
+            agree.join("; ")
+        );
+    }
     if let Some(note) = &capped {
         println!("note: {note}");
     }
     if let Some(path) = &args.write_config {
         if settings.is_empty() {
             println!(
-                "nothing determined, so {} was left as it was",
+                "{} was left as it was: nothing the record determines differs from it",
                 path.display()
             );
         } else {
@@ -145,8 +153,15 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
 /// run late, slower than the program's `deploy.loop_period_ms`. (A real NXT's output path, the
 /// AVR's 2 ms exchange among it, makes 3-5 ms common at 4 ms; the robust tune's
 /// `robot.tune.output_delay_max_ms` draws delays beyond the stored one.)
+///
+/// A determined parameter whose 95 % interval holds the file's value is not stored either: the
+/// record agrees with the file, whose value may be a sharper bench measurement (motor-test's
+/// Kt/Rm is within 0.1 % of the virtual brick's; a balancing record's, 5-8 %).
 fn settings_of(fit: &Identification, period_ms: u32) -> (Vec<Setting<'static>>, Option<String>) {
-    let determined = |name: &str| fit.estimate(name).is_some_and(|e| e.determined);
+    let determined = |name: &str| {
+        fit.estimate(name)
+            .is_some_and(|e| e.determined && !agrees(e))
+    };
     let mut out = Vec::new();
     let p = &fit.params;
     for (name, key, value) in [
@@ -192,6 +207,27 @@ fn settings_of(fit: &Identification, period_ms: u32) -> (Vec<Setting<'static>>, 
         });
     }
     (out, note)
+}
+
+/// Whether the file's value lies within the estimate's 95 % interval.
+fn agrees(e: &identify::ParamEstimate) -> bool {
+    (e.ci_low..=e.ci_high).contains(&e.start)
+}
+
+/// The determined parameters the record agrees with the file on (left as the file has them).
+fn agreed(fit: &Identification) -> Vec<&'static str> {
+    let stored = [
+        identify::M_NAME,
+        identify::L_NAME,
+        identify::JM_NAME,
+        identify::ALPHA_NAME,
+        identify::DELAY_NAME,
+    ];
+    fit.estimates
+        .iter()
+        .filter(|e| e.determined && agrees(e) && stored.contains(&e.name))
+        .map(|e| e.name)
+        .collect()
 }
 
 fn round_sig(v: f64, digits: i32) -> f64 {
