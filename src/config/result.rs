@@ -223,6 +223,21 @@ impl TuneResult {
                      nxtbal (or use the nxtbal that wrote it)"
                 )))
             }
+            // A config, not a result: a robot file or a seed config has a [model] or [robot]
+            // table and no gains.
+            None if ["model", "robot", "deploy", "physical", "actuator", "sim"]
+                .iter()
+                .any(|k| table.get(*k).is_some_and(toml::Value::is_table))
+                && !table.contains_key("gains")
+                && !table.contains_key("k_f") =>
+            {
+                return Err(schema_error(
+                    "missing: this is a config (a robot file or a seed config), not a tune's \
+                     result; give it with --config, or tune it (`nxtbal tune --config FILE`) and \
+                     pass the result.toml that writes to --result"
+                        .into(),
+                ));
+            }
             None => {
                 let what = if table.contains_key("k_f") {
                     "a robot tune's result"
@@ -389,6 +404,27 @@ mod tests {
                     assert_eq!(key, "schema");
                     assert!(
                         message.contains(what) && message.contains("older"),
+                        "{message}"
+                    );
+                }
+                other => panic!("unexpected {other:?}"),
+            }
+        }
+    }
+
+    /// A config given as a result (the robot file, the embedded seed config) is named as a
+    /// config, with what to do, not as an older result.
+    #[test]
+    fn a_config_given_as_a_result_is_named_a_config() {
+        for text in [
+            crate::config::NXTWAY_CONFIG_TOML,
+            crate::config::SEED_CONFIG_TOML,
+        ] {
+            match TuneResult::from_toml_str(text, "nxtbal.toml").unwrap_err() {
+                ConfigError::Schema { key, message, .. } => {
+                    assert_eq!(key, "schema");
+                    assert!(
+                        message.contains("this is a config") && message.contains("--config"),
                         "{message}"
                     );
                 }
