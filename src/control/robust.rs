@@ -361,16 +361,7 @@ pub(crate) fn scenario_outcome(
     let big = setup.fall_penalty;
     let cost = match out.fell_at_s {
         Some(t) => big * (2.0 - (t / duration_s.max(dt)).clamp(0.0, 1.0)),
-        None => {
-            let c = quad
-                + setup.saturation_penalty_per_s * saturated_s
-                + setup.reversal_penalty_per_reversal_per_s * reversals_per_s;
-            if c.is_finite() {
-                big * c / (c + big)
-            } else {
-                big
-            }
-        }
+        None => upright_cost(setup, quad, saturated_s, reversals_per_s),
     };
     ScenarioOutcome {
         cost,
@@ -383,6 +374,27 @@ pub(crate) fn scenario_outcome(
         late_peak_pitch_deg: tally.late_peak_rad.to_degrees(),
         late_peak_power_pct: f64::from(tally.late_power),
         physics_steps,
+    }
+}
+
+/// The cost of a run that stays up: `quad + saturation_penalty_per_s * saturated_s +
+/// reversal_penalty_per_reversal_per_s * reversals_per_s`, squashed below the fall penalty.
+/// Non-decreasing in each argument (the weights are at least 0), up to a few ulps of rounding.
+#[inline(always)]
+pub(crate) fn upright_cost(
+    setup: &CostSetup,
+    quad: f64,
+    saturated_s: f64,
+    reversals_per_s: f64,
+) -> f64 {
+    let big = setup.fall_penalty;
+    let c = quad
+        + setup.saturation_penalty_per_s * saturated_s
+        + setup.reversal_penalty_per_reversal_per_s * reversals_per_s;
+    if c.is_finite() {
+        big * c / (c + big)
+    } else {
+        big
     }
 }
 
@@ -500,6 +512,15 @@ impl Problem for RobustProblem {
         5
     }
     fn evaluate(&self, xs: &[f64], out: &mut [f64]) {
+        self.evaluate_bounded(xs, &vec![f64::INFINITY; out.len()], out);
+    }
+    /// With the worst-case aggregate, a particle's run on one scenario stops as soon as its
+    /// cost there is sure to end above the particle's bound ([`lanes::run_lanes_bounded`]):
+    /// the largest cost is then above it too, and the particle's value is at least that sure
+    /// floor (so above its bound). Each (scenario, batch) task stops its own runs from what it
+    /// alone knows, so the values, and `physics_steps`, do not depend on the thread count. With
+    /// the mean or a quantile nothing stops early: one scenario's cost does not decide them.
+    fn evaluate_bounded(&self, xs: &[f64], bounds: &[f64], out: &mut [f64]) {
         use rayon::prelude::*;
         let n = self.scenarios.len();
         if n == 0 {
@@ -518,9 +539,14 @@ impl Problem for RobustProblem {
             .into_par_iter()
             .map(|k| {
                 let (s, b) = (k / batches, k % batches);
-                let batch = &gains[b * lanes::LANES..((b + 1) * lanes::LANES).min(m)];
+                let range = b * lanes::LANES..((b + 1) * lanes::LANES).min(m);
+                let beat = match self.aggregate {
+                    Aggregate::Worst => bounds.get(range.clone()).unwrap_or(&[]),
+                    Aggregate::Mean | Aggregate::Quantile => &[],
+                };
                 let duration_s = self.setup.duration_s;
-                lanes::outcomes(&self.setup, &self.scenarios[s], batch, duration_s)
+                let scenario = &self.scenarios[s];
+                lanes::outcomes_bounded(&self.setup, scenario, &gains[range], beat, duration_s)
             })
             .collect();
         let mut all = vec![0.0; m * n];

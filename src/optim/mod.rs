@@ -27,6 +27,15 @@ pub trait Problem: Sync {
     /// Costs of `out.len()` points stored row by row in `xs` (`out.len() * dim()` values).
     /// Lower is better; NaN is treated as +inf.
     fn evaluate(&self, xs: &[f64], out: &mut [f64]);
+    /// As [`Problem::evaluate`], told for each point the cost it must beat to change anything
+    /// (`bounds[i]` for point `i`: the swarm compares the cost only with it). Where the cost of
+    /// point `i` is sure to be above `bounds[i]`, `out[i]` may be any value above `bounds[i]`
+    /// instead of the cost (the work can stop early); where it is not, `out[i]` is the cost. The
+    /// default evaluates every point in full.
+    fn evaluate_bounded(&self, xs: &[f64], bounds: &[f64], out: &mut [f64]) {
+        let _ = bounds;
+        self.evaluate(xs, out);
+    }
 }
 
 /// A [`Problem`] from a function of one point, evaluated point by point on rayon's pool.
@@ -307,6 +316,7 @@ pub fn minimize(
     observer.on_iter(&history[0], budget);
     let reached = |fg: f64| settings.target_cost.is_some_and(|t| fg <= t);
 
+    let mut to_beat = vec![f64::INFINITY; s];
     let mut iteration = 0;
     while evaluations < budget && !reached(fg) {
         iteration += 1;
@@ -333,7 +343,16 @@ pub fn minimize(
         if let Some((lo, hi)) = &settings.bounds {
             clip(&mut x[..m * n], n, lo, hi);
         }
-        problem.evaluate(&x[..m * n], &mut f[..m]);
+        // A cost only counts if it beats what it is compared with: PSO's personal best (which is
+        // never below the swarm's), MOL's swarm best. Nothing else reads it (the history holds
+        // the swarm's best), so a cost sure to be above its bound need not be known exactly.
+        for (i, b) in to_beat[..m].iter_mut().enumerate() {
+            *b = match settings.algorithm {
+                Algorithm::Pso => fp[i],
+                Algorithm::Mol => fg,
+            };
+        }
+        problem.evaluate_bounded(&x[..m * n], &to_beat[..m], &mut f[..m]);
         evaluations += m as u64;
         for i in 0..m {
             let fi = nan_worst(f[i]);
@@ -472,6 +491,44 @@ mod tests {
         let mut s = settings(Algorithm::Pso, row.params, 400);
         s.params.swarm_size = 0;
         assert!(minimize(&problem, &s, &mut ()).is_err());
+    }
+
+    /// Rosenbrock that answers any point whose cost is above its bound with a value further
+    /// above it (as a problem that stops such evaluations early may).
+    struct Truncated;
+
+    impl Problem for Truncated {
+        fn dim(&self) -> usize {
+            2
+        }
+        fn evaluate(&self, xs: &[f64], out: &mut [f64]) {
+            for (o, x) in out.iter_mut().zip(xs.chunks(2)) {
+                *o = rosenbrock(x);
+            }
+        }
+        fn evaluate_bounded(&self, xs: &[f64], bounds: &[f64], out: &mut [f64]) {
+            self.evaluate(xs, out);
+            for (o, b) in out.iter_mut().zip(bounds) {
+                if *o > *b {
+                    *o = 2.0 * *b + 1.0;
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_cost_above_its_bound_may_be_any_value_above_it() {
+        let plain = FnProblem::new(2, rosenbrock);
+        for (alg, table) in [
+            (Algorithm::Pso, pedersen::PSO_TABLE),
+            (Algorithm::Mol, pedersen::MOL_TABLE),
+        ] {
+            let row = pedersen::choose(table, 2, 4000, pedersen::Variant::A);
+            let s = settings(alg, row.params, 4000);
+            let exact = minimize(&plain, &s, &mut ()).unwrap();
+            let truncated = minimize(&Truncated, &s, &mut ()).unwrap();
+            assert_eq!(exact, truncated, "{alg:?}");
+        }
     }
 
     #[test]

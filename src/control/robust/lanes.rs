@@ -20,8 +20,8 @@
 //! (its cost about 1e-5 off). See `docs/performance.md`.
 
 use super::{
-    drive_inputs, loop_cost, run_scenario, scenario_outcome, CostSetup, LoopTally, Scenario,
-    ScenarioOutcome,
+    drive_inputs, loop_cost, run_scenario, scenario_outcome, upright_cost, CostSetup, LoopTally,
+    Scenario, ScenarioOutcome,
 };
 use crate::control::deployed::{
     whole_power, ProgramSettings, SERVO_BATTERY_FILTER, SERVO_THETA_DOT_FILTER, SERVO_VMAX_FLOOR_V,
@@ -74,6 +74,31 @@ pub fn run_lanes<const L: usize>(
     gains: &[[f64; 5]; L],
     duration_s: f64,
 ) -> Option<[ScenarioOutcome; L]> {
+    run_lanes_bounded(setup, scenario, gains, &[f64::INFINITY; L], duration_s)
+}
+
+/// Relative margin by which a lane's sure cost floor must pass its bound before the lane stops:
+/// far above the few ulps by which [`upright_cost`]'s rounding can make a larger argument give a
+/// smaller cost.
+pub const BOUND_MARGIN: f64 = 1e-9;
+
+/// As [`run_lanes`], but lane `i` stops as soon as its cost is sure to end above `beat[i]`: at
+/// a loop, when the cost of a run that stayed up with the tallies so far
+/// ([`super::upright_cost`] of the quadratic cost, the saturated seconds and the reversals over
+/// the whole run) is above `beat[i] (1 + BOUND_MARGIN)`. The tallies only grow (every weight is
+/// at least 0), the upright cost grows with them and stays below the fall penalty, and a fall
+/// costs at least the fall penalty, so the run's cost can only end above that floor. A stopped
+/// lane's outcome has that floor as its `cost` (above `beat[i]`, and at most the cost the full
+/// run would give, to rounding), `physics_steps` the steps it ran, and its other fields as far
+/// as it ran. An infinite or NaN bound never stops a lane; nor does any bound when a weight of
+/// `setup` is negative. The other lanes' outcomes do not depend on it.
+pub fn run_lanes_bounded<const L: usize>(
+    setup: &CostSetup,
+    scenario: &Scenario,
+    gains: &[[f64; 5]; L],
+    beat: &[f64; L],
+    duration_s: f64,
+) -> Option<[ScenarioOutcome; L]> {
     const { assert!(L <= 64, "the owner masks are u64") };
     if !fits_queue(setup, scenario) {
         return None;
@@ -81,9 +106,9 @@ pub fn run_lanes<const L: usize>(
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2 (checked just above); the kernel has no other requirement.
-        return unsafe { kernel_avx2(setup, scenario, gains, duration_s) };
+        return unsafe { kernel_avx2(setup, scenario, gains, beat, duration_s) };
     }
-    drive_lanes(setup, scenario, gains, duration_s)
+    drive_lanes(setup, scenario, gains, beat, duration_s)
 }
 
 /// [`run_lanes`] without the run-time dispatch: the kernel compiled for the baseline CPU (what
@@ -97,7 +122,7 @@ pub fn run_lanes_baseline<const L: usize>(
     if !fits_queue(setup, scenario) {
         return None;
     }
-    drive_lanes(setup, scenario, gains, duration_s)
+    drive_lanes(setup, scenario, gains, &[f64::INFINITY; L], duration_s)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -106,9 +131,10 @@ unsafe fn kernel_avx2<const L: usize>(
     setup: &CostSetup,
     scenario: &Scenario,
     gains: &[[f64; 5]; L],
+    beat: &[f64; L],
     duration_s: f64,
 ) -> Option<[ScenarioOutcome; L]> {
-    drive_lanes(setup, scenario, gains, duration_s)
+    drive_lanes(setup, scenario, gains, beat, duration_s)
 }
 
 /// The lanes' driver: [`crate::control::driver::drive_timed`] for the servo template on the
@@ -120,6 +146,7 @@ fn drive_lanes<const L: usize>(
     setup: &CostSetup,
     scenario: &Scenario,
     gains: &[[f64; 5]; L],
+    beat: &[f64; L],
     duration_s: f64,
 ) -> Option<[ScenarioOutcome; L]> {
     let (disturbances, drive_setup) = drive_inputs(setup, scenario, duration_s);
@@ -152,6 +179,15 @@ fn drive_lanes<const L: usize>(
     let late_from_s = 0.75 * duration_s;
     let ema = settings.gyro_ema_weight;
     let motor_sign = settings.motor_sign;
+    // The early stop (see `run_lanes_bounded`): each lane's bound with the margin, and the run's
+    // length a lane that stays up reaches (its reversals per second are over that).
+    let monotone = setup.q.iter().chain([&setup.r]).all(|w| *w >= 0.0)
+        && setup.saturation_penalty_per_s >= 0.0
+        && setup.reversal_penalty_per_reversal_per_s >= 0.0;
+    let stop_above: [f64; L] = std::array::from_fn(|i| beat[i] + beat[i].abs() * BOUND_MARGIN);
+    let bounded = monotone && stop_above.iter().any(|b| *b < f64::INFINITY);
+    let full_run_s = total_ticks as f64 * PHYSICS_DT_S;
+    let mut floor_at_stop: [Option<f64>; L] = [None; L];
 
     // Per lane.
     let mut x: StateLanes<L> = [[0.0; L], [tilt; L], [0.0; L], [0.0; L]];
@@ -283,6 +319,23 @@ fn drive_lanes<const L: usize>(
                 tl.quad += loop_cost(&q, r, &state, z[i], drive[i], dt_s);
                 z[i] += state[0] * dt_s;
             }
+            if bounded {
+                let mut stop = 0u64;
+                for i in 0..L {
+                    let floor = upright_cost(
+                        setup,
+                        tally[i].quad,
+                        stats[i].saturated as f64 * dt_s,
+                        stats[i].reversals_per_s(full_run_s),
+                    );
+                    if looping >> i & 1 == 1 && floor > stop_above[i] {
+                        stop |= 1 << i;
+                        floor_at_stop[i] = Some(floor);
+                        alive_lane[i] = false;
+                    }
+                }
+                alive &= !stop;
+            }
             let (delay, late) =
                 timing_error.loop_delay(overhead_ticks as f64 + extra_ticks, timing_rng.as_mut());
             next_loop += late;
@@ -401,7 +454,14 @@ fn drive_lanes<const L: usize>(
             calibration_s: t_start,
             calibration_attempts: calibration.attempts,
         };
-        scenario_outcome(setup, duration_s, &out, &tally[i])
+        let outcome = scenario_outcome(setup, duration_s, &out, &tally[i]);
+        match floor_at_stop[i] {
+            Some(floor) => ScenarioOutcome {
+                cost: floor,
+                ..outcome
+            },
+            None => outcome,
+        }
     }))
 }
 
@@ -428,11 +488,35 @@ pub fn outcomes(
     gains: &[[f64; 5]],
     duration_s: f64,
 ) -> Vec<ScenarioOutcome> {
+    outcomes_bounded(
+        setup,
+        scenario,
+        gains,
+        &vec![f64::INFINITY; gains.len()],
+        duration_s,
+    )
+}
+
+/// As [`outcomes`], with run `i` stopped early once its cost is sure to end above `beat[i]`
+/// ([`run_lanes_bounded`]; a run without a bound, or on the scalar driver, runs in full).
+pub fn outcomes_bounded(
+    setup: &CostSetup,
+    scenario: &Scenario,
+    gains: &[[f64; 5]],
+    beat: &[f64],
+    duration_s: f64,
+) -> Vec<ScenarioOutcome> {
     let mut all = Vec::with_capacity(gains.len());
-    for chunk in gains.chunks(LANES) {
+    for (c, chunk) in gains.chunks(LANES).enumerate() {
         let mut batch = [chunk[chunk.len() - 1]; LANES];
         batch[..chunk.len()].copy_from_slice(chunk);
-        match run_lanes(setup, scenario, &batch, duration_s) {
+        // The padding copies the last run's bound; a run without one is not bounded.
+        let bound = |j: usize| {
+            let k = c * LANES + j.min(chunk.len() - 1);
+            beat.get(k).copied().unwrap_or(f64::INFINITY)
+        };
+        let batch_beat: [f64; LANES] = std::array::from_fn(bound);
+        match run_lanes_bounded(setup, scenario, &batch, &batch_beat, duration_s) {
             Some(runs) => {
                 for run in &runs[..chunk.len()] {
                     super::count_physics_steps(run.physics_steps);
