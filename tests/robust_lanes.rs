@@ -6,7 +6,9 @@
 mod common;
 
 use common::load_robot;
-use nxtbal::control::robust::lanes::{outcomes, run_lanes, run_lanes_baseline, LANES};
+use nxtbal::control::robust::lanes::{
+    outcomes, run_lanes, run_lanes_baseline, run_lanes_bounded, LANES,
+};
 use nxtbal::control::robust::{
     draw_scenarios, held_out_scenarios, run_scenario, CostSetup, RobotConfig, Scenario,
 };
@@ -95,4 +97,37 @@ fn a_batch_s_outcomes_do_not_depend_on_its_width_or_neighbours() {
     let narrow = run_lanes(&setup, &scenario, &one, 4.0).unwrap();
     let wide = run_lanes(&setup, &scenario, &batch, 4.0).unwrap();
     assert_eq!(format!("{:?}", narrow[0]), format!("{:?}", wide[3]));
+}
+
+#[test]
+fn the_lanes_left_when_the_others_stop_run_as_the_scalar_driver_does() {
+    // All but three lanes stop at the first loop (a bound of 0), so the three go on in
+    // narrower batches (16, 8, then 4 lanes): each must still be the scalar driver's run.
+    let config = robot();
+    let setup = CostSetup::from_robot(&config);
+    let lqr = config.lqr.design(&config.params).unwrap().vector();
+    let gains: [[f64; 5]; LANES] =
+        std::array::from_fn(|i| lqr.map(|g| g * (0.5 + i as f64 / LANES as f64)));
+    let kept = [5, 17, LANES - 1];
+    let beat: [f64; LANES] = std::array::from_fn(|i| {
+        if kept.contains(&i) {
+            f64::INFINITY
+        } else {
+            0.0
+        }
+    });
+    for scenario in &draw_scenarios(&config.params, &config.tune.spread, 4, 9) {
+        let bounded = run_lanes_bounded(&setup, scenario, &gains, &beat, 4.0).unwrap();
+        for (i, b) in bounded.iter().enumerate() {
+            if kept.contains(&i) {
+                assert_eq!(
+                    *b,
+                    run_scenario(&setup, scenario, &gains[i], 4.0),
+                    "lane {i}"
+                );
+            } else {
+                assert!(b.cost > 0.0 && b.physics_steps < 10, "lane {i}: {b:?}");
+            }
+        }
+    }
 }

@@ -31,7 +31,7 @@ use crate::control::driver::{
 };
 use crate::control::program::TemplateKind;
 use crate::model::gyro::{raw_counts, Gyro};
-use crate::model::nxtway::{FastModel, StateLanes};
+use crate::model::nxtway::{FastModel, NxtwayParams, StateLanes};
 use crate::model::nxtway::{PWM_OFFSET_V, PWM_SCALE_V_PER_MV};
 
 /// The batch width, lanes of f64. Measured on the default tune (AVX2, 2026-12-24): 4 lanes took
@@ -137,93 +137,282 @@ unsafe fn kernel_avx2<const L: usize>(
     drive_lanes(setup, scenario, gains, beat, duration_s)
 }
 
-/// The lanes' driver: [`crate::control::driver::drive_timed`] for the servo template on the
+/// What a scenario's run fixes before its first step, the same for every lane.
+struct Run<'a> {
+    setup: &'a CostSetup,
+    scenario: &'a Scenario,
+    duration_s: f64,
+    params: NxtwayParams,
+    model: FastModel,
+    mount: f64,
+    gyro_sign: f64,
+    encoder_zero: i64,
+    battery_mv: f64,
+    t_start: f64,
+    calibration_attempts: u32,
+    period_ticks: u64,
+    overhead_ticks: u64,
+    fall_time_ms: u32,
+    dt_s: f64,
+    total_ticks: u64,
+    push: Option<(f64, f64)>,
+    fall_rad: f64,
+    extra_ticks: f64,
+    late_from_s: f64,
+    /// Whether any lane has a bound to stop at (see [`run_lanes_bounded`]).
+    bounded: bool,
+    /// The run's length a lane that stays up reaches (its reversals per second are over that).
+    full_run_s: f64,
+}
+
+/// What changes as the run goes and every lane shares: the gyro's draws, the loop's times.
+struct Shared {
+    gyro: Gyro,
+    timing_rng: Option<rand_xoshiro::Xoshiro256PlusPlus>,
+    battery_filtered: Option<f64>,
+    next_loop: u64,
+    last_at: f64,
+    first_loop: bool,
+    pushed: bool,
+    tick: u64,
+}
+
+/// The lanes' own state, `L` of them: each lane's run, where it came from in the batch, and the
+/// outputs on their way (one queue: when an output takes effect is the same for every lane).
+struct Lanes<const L: usize> {
+    /// The lane's index in the caller's batch (`usize::MAX`: padding).
+    origin: [usize; L],
+    gains: [[f64; 5]; L],
+    stop_above: [f64; L],
+    x: StateLanes<L>,
+    voltage: [f64; L],
+    offset: [f64; L],
+    rate: [f64; L],
+    angle: [f64; L],
+    last_theta: [f64; L],
+    theta_dot: [f64; L],
+    int_theta: [f64; L],
+    z: [f64; L],
+    tally: [LoopTally; L],
+    stats: [PowerStats; L],
+    sum_sq: [f64; L],
+    fell_at: [Option<f64>; L],
+    stopped_at: [Option<f64>; L],
+    floor_at_stop: [Option<f64>; L],
+    first_error: [f64; L],
+    error: [f64; L],
+    saturated_since: [u64; L],
+    ran_ticks: [u64; L],
+    alive: u64,
+    alive_lane: [bool; L],
+    running: u64,
+    queue: [Queued<L>; QUEUE],
+    head: usize,
+    len: usize,
+}
+
+impl<const L: usize> Lanes<L> {
+    /// Lanes at rest: padding, never alive, until lanes are moved in.
+    fn empty() -> Lanes<L> {
+        Lanes {
+            origin: [usize::MAX; L],
+            gains: [[0.0; 5]; L],
+            stop_above: [f64::INFINITY; L],
+            x: [[0.0; L]; 4],
+            voltage: [0.0; L],
+            offset: [0.0; L],
+            rate: [0.0; L],
+            angle: [0.0; L],
+            last_theta: [0.0; L],
+            theta_dot: [0.0; L],
+            int_theta: [0.0; L],
+            z: [0.0; L],
+            tally: [LoopTally::default(); L],
+            stats: [PowerStats::default(); L],
+            sum_sq: [0.0; L],
+            fell_at: [None; L],
+            stopped_at: [None; L],
+            floor_at_stop: [None; L],
+            first_error: [0.0; L],
+            error: [0.0; L],
+            saturated_since: [u64::MAX; L],
+            ran_ticks: [0; L],
+            alive: 0,
+            alive_lane: [false; L],
+            running: 0,
+            queue: [Queued {
+                at: 0.0,
+                owners: 0,
+                drive: [0.0; L],
+            }; QUEUE],
+            head: 0,
+            len: 0,
+        }
+    }
+
+    /// Whether the run is over for every lane.
+    fn done(&self, run: &Run, shared: &Shared) -> bool {
+        shared.tick >= run.total_ticks || self.alive == 0
+    }
+
+    /// Lane `i`'s outcome as it stands.
+    fn outcome(&self, run: &Run, i: usize) -> ScenarioOutcome {
+        let tallies = Tallies {
+            sum_sq_pitch_deg2: self.sum_sq[i],
+            steps: self.ran_ticks[i],
+            ..Tallies::default()
+        };
+        let x = &self.x;
+        let out = DriveOutcome {
+            fell_at_s: self.fell_at[i],
+            program_stopped_at_s: self.stopped_at[i],
+            ran_s: self.ran_ticks[i] as f64 * PHYSICS_DT_S,
+            power: self.stats[i],
+            rms_pitch_deg: tallies.rms_pitch_deg(),
+            estimate_error_deg: self.error[i],
+            first_estimate_error_deg: self.first_error[i],
+            final_state: [x[0][i], x[1][i], x[2][i], x[3][i]],
+            period_ms: run.dt_s * 1000.0,
+            calibration_s: run.t_start,
+            calibration_attempts: run.calibration_attempts,
+        };
+        let outcome = scenario_outcome(run.setup, run.duration_s, &out, &self.tally[i]);
+        match self.floor_at_stop[i] {
+            Some(floor) => ScenarioOutcome {
+                cost: floor,
+                ..outcome
+            },
+            None => outcome,
+        }
+    }
+
+    /// Writes the outcomes of the lanes in `mask` to their places in `out`.
+    fn write_outcomes(&self, run: &Run, mask: u64, out: &mut [ScenarioOutcome]) {
+        for i in 0..L {
+            if mask >> i & 1 == 1
+                && let Some(o) = out.get_mut(self.origin[i])
+            {
+                *o = self.outcome(run, i);
+            }
+        }
+    }
+
+    /// The alive lanes moved to the first of `M` lanes, in order (the rest padding); every
+    /// other lane's outcome written to `out` first.
+    fn narrow<const M: usize>(&self, run: &Run, out: &mut [ScenarioOutcome]) -> Lanes<M> {
+        let all = u64::MAX >> (64 - L);
+        self.write_outcomes(run, all & !self.alive, out);
+        let mut n = Lanes::<M>::empty();
+        let mut j = 0;
+        let mut from = [0usize; M];
+        for i in 0..L {
+            if self.alive >> i & 1 == 1 && j < M {
+                from[j] = i;
+                j += 1;
+            }
+        }
+        for (k, &i) in from.iter().enumerate().take(j) {
+            n.origin[k] = self.origin[i];
+            n.gains[k] = self.gains[i];
+            n.stop_above[k] = self.stop_above[i];
+            for v in 0..4 {
+                n.x[v][k] = self.x[v][i];
+            }
+            n.voltage[k] = self.voltage[i];
+            n.offset[k] = self.offset[i];
+            n.rate[k] = self.rate[i];
+            n.angle[k] = self.angle[i];
+            n.last_theta[k] = self.last_theta[i];
+            n.theta_dot[k] = self.theta_dot[i];
+            n.int_theta[k] = self.int_theta[i];
+            n.z[k] = self.z[i];
+            n.tally[k] = self.tally[i];
+            n.stats[k] = self.stats[i];
+            n.sum_sq[k] = self.sum_sq[i];
+            n.fell_at[k] = self.fell_at[i];
+            n.stopped_at[k] = self.stopped_at[i];
+            n.floor_at_stop[k] = self.floor_at_stop[i];
+            n.first_error[k] = self.first_error[i];
+            n.error[k] = self.error[i];
+            n.saturated_since[k] = self.saturated_since[i];
+            n.ran_ticks[k] = self.ran_ticks[i];
+            n.alive_lane[k] = true;
+            n.alive |= 1 << k;
+            n.running |= (self.running >> i & 1) << k;
+            for (e, old) in n.queue.iter_mut().zip(&self.queue) {
+                e.at = old.at;
+                e.owners |= (old.owners >> i & 1) << k;
+                e.drive[k] = old.drive[i];
+            }
+        }
+        n.head = self.head;
+        n.len = self.len;
+        n
+    }
+}
+
+/// Runs the lanes on while more than `narrow_at` of them are alive; then, or at the end, the
+/// caller takes over. [`crate::control::driver::drive_timed`] for the servo template on the
 /// NXTway-GS robot, with [`super::run_scenario`]'s loop tally, step for step. (Every loop over
 /// the lanes indexes them by number, as the arrays of the state are laid out.)
 #[inline(always)]
 #[allow(clippy::needless_range_loop)]
-fn drive_lanes<const L: usize>(
-    setup: &CostSetup,
-    scenario: &Scenario,
-    gains: &[[f64; 5]; L],
-    beat: &[f64; L],
-    duration_s: f64,
-) -> Option<[ScenarioOutcome; L]> {
-    let (disturbances, drive_setup) = drive_inputs(setup, scenario, duration_s);
+fn drive_segment<const L: usize>(
+    run: &Run,
+    shared: &mut Shared,
+    lanes: &mut Lanes<L>,
+    narrow_at: u32,
+) -> Option<()> {
+    let setup = run.setup;
     let settings: &ProgramSettings = &setup.deployed.program;
-    let params = scenario.params;
-    // What every lane shares: the calibration, the body's start, the loop's timing.
-    let mut gyro = Gyro::new(disturbances.gyro, disturbances.gyro_seed);
-    let calibration = calibrate(&mut gyro);
-    let t_start = calibration.ended_s;
-    gyro.shift_offset(disturbances.offset_shift_counts);
-    let tilt = disturbances.initial_pitch_deg.to_radians();
-    let plant = Plant::Nxtway(params);
-    let (body, battery_mv, mount) = RobotBody::new(&plant, tilt, settings);
-    let gyro_sign = body.gyro_sign(TemplateKind::Servo.seed_convention());
-    let encoder_zero = body.encoder_deg(mount);
-    let model = FastModel::new(&params);
-    let timing = &drive_setup.timing;
-    let period_ticks = timing.period_ticks();
-    let overhead_ticks = timing.overhead_ticks();
-    let dt_s = period_ticks as f64 * PHYSICS_DT_S;
-    let total_ticks = (drive_setup.duration_s.max(0.0) / PHYSICS_DT_S).round() as u64;
-    let push = disturbances
-        .push
-        .map(|p| ((p.at_s.max(0.0) / PHYSICS_DT_S).round(), p.pitch_rate_deg_s));
-    let fall_rad = drive_setup.fall_angle_deg.to_radians();
-    let timing_error = &scenario.timing;
-    let extra_ticks = ms_to_ticks(timing_error.extra_delay_ms);
-    let mut timing_rng = timing_error.stream();
+    let params = &run.params;
+    let model = &run.model;
+    let (mount, gyro_sign, encoder_zero) = (run.mount, run.gyro_sign, run.encoder_zero);
+    let (period_ticks, dt_s) = (run.period_ticks, run.dt_s);
+    let timing_error = &run.scenario.timing;
     let (q, r) = (setup.q, setup.r);
-    let late_from_s = 0.75 * duration_s;
     let ema = settings.gyro_ema_weight;
     let motor_sign = settings.motor_sign;
-    // The early stop (see `run_lanes_bounded`): each lane's bound with the margin, and the run's
-    // length a lane that stays up reaches (its reversals per second are over that).
-    let monotone = setup.q.iter().chain([&setup.r]).all(|w| *w >= 0.0)
-        && setup.saturation_penalty_per_s >= 0.0
-        && setup.reversal_penalty_per_reversal_per_s >= 0.0;
-    let stop_above: [f64; L] = std::array::from_fn(|i| beat[i] + beat[i].abs() * BOUND_MARGIN);
-    let bounded = monotone && stop_above.iter().any(|b| *b < f64::INFINITY);
-    let full_run_s = total_ticks as f64 * PHYSICS_DT_S;
-    let mut floor_at_stop: [Option<f64>; L] = [None; L];
-
-    // Per lane.
-    let mut x: StateLanes<L> = [[0.0; L], [tilt; L], [0.0; L], [0.0; L]];
-    let mut voltage = [0.0; L];
-    let mut offset = [calibration.offset_counts; L];
-    let mut rate = [0.0; L];
-    let mut angle = [0.0; L];
-    let mut last_theta = [0.0; L];
-    let mut theta_dot = [0.0; L];
-    let mut int_theta = [0.0; L];
-    let mut z = [0.0; L];
-    let mut tally = [LoopTally::default(); L];
-    let mut stats = [PowerStats::default(); L];
-    let mut sum_sq = [0.0; L];
-    let mut fell_at: [Option<f64>; L] = [None; L];
-    let mut stopped_at: [Option<f64>; L] = [None; L];
-    let mut first_error = [0.0; L];
-    let mut error = [0.0; L];
-    let mut saturated_since = [u64::MAX; L];
-    let mut ran_ticks = [0u64; L];
-    let mut alive = u64::MAX >> (64 - L);
-    let mut alive_lane = [true; L];
-    let mut running = alive;
-    // Shared.
-    let mut battery_filtered: Option<f64> = None;
-    let mut queue = [Queued {
-        at: 0.0,
-        owners: 0,
-        drive: [0.0; L],
-    }; QUEUE];
-    let (mut head, mut len) = (0usize, 0usize);
-    let mut next_loop = 0u64;
-    let mut last_at = 0.0f64;
-    let mut first_loop = true;
-    let mut pushed = false;
-    let mut tick = 0u64;
+    let Shared {
+        gyro,
+        timing_rng,
+        battery_filtered,
+        next_loop,
+        last_at,
+        first_loop,
+        pushed,
+        tick,
+    } = shared;
+    let Lanes {
+        origin: _,
+        gains,
+        stop_above,
+        x,
+        voltage,
+        offset,
+        rate,
+        angle,
+        last_theta,
+        theta_dot,
+        int_theta,
+        z,
+        tally,
+        stats,
+        sum_sq,
+        fell_at,
+        stopped_at,
+        floor_at_stop,
+        first_error,
+        error,
+        saturated_since,
+        ran_ticks,
+        alive,
+        alive_lane,
+        running,
+        queue,
+        head,
+        len,
+    } = lanes;
     let apply = |voltage: &mut [f64; L], e: &Queued<L>, mask: u64| {
         for (i, v) in voltage.iter_mut().enumerate() {
             if mask >> i & 1 == 1 {
@@ -231,23 +420,25 @@ fn drive_lanes<const L: usize>(
             }
         }
     };
-    while tick < total_ticks && alive != 0 {
-        while len > 0 && queue[head].at <= tick as f64 {
-            apply(&mut voltage, &queue[head], queue[head].owners);
-            head = (head + 1) % QUEUE;
-            len -= 1;
+    while *tick < run.total_ticks && *alive != 0 && alive.count_ones() > narrow_at {
+        while *len > 0 && queue[*head].at <= *tick as f64 {
+            apply(&mut *voltage, &queue[*head], queue[*head].owners);
+            *head = (*head + 1) % QUEUE;
+            *len -= 1;
         }
-        let looping = running & alive;
-        if looping != 0 && tick == next_loop {
-            next_loop += period_ticks;
-            let t = tick as f64 * PHYSICS_DT_S;
-            let offset_now = gyro.offset_at(t_start + t);
+        let looping = *running & *alive;
+        if looping != 0 && *tick == *next_loop {
+            *next_loop += period_ticks;
+            let t = *tick as f64 * PHYSICS_DT_S;
+            let offset_now = gyro.offset_at(run.t_start + t);
             let noise = gyro.next_noise();
-            let vb = match battery_filtered {
-                Some(vb) => SERVO_BATTERY_FILTER * vb + (1.0 - SERVO_BATTERY_FILTER) * battery_mv,
-                None => battery_mv,
+            let vb = match *battery_filtered {
+                Some(vb) => {
+                    SERVO_BATTERY_FILTER * vb + (1.0 - SERVO_BATTERY_FILTER) * run.battery_mv
+                }
+                None => run.battery_mv,
             };
-            battery_filtered = Some(vb);
+            *battery_filtered = Some(vb);
             let vmax = (PWM_SCALE_V_PER_MV * vb - PWM_OFFSET_V).max(SERVO_VMAX_FLOOR_V);
             let mut drive = [0.0; L];
             let mut power = [0i32; L];
@@ -265,7 +456,11 @@ fn drive_lanes<const L: usize>(
                 let psi = angle[i].to_radians();
                 let psi_dot = rate[i].to_radians();
                 let theta = wheel_rad + psi;
-                let last = if first_loop { wheel_rad } else { last_theta[i] };
+                let last = if *first_loop {
+                    wheel_rad
+                } else {
+                    last_theta[i]
+                };
                 if dt_s > 0.0 {
                     let a = SERVO_THETA_DOT_FILTER;
                     theta_dot[i] = a * theta_dot[i] + (1.0 - a) * (theta - last) / dt_s;
@@ -281,7 +476,7 @@ fn drive_lanes<const L: usize>(
                 power[i] = whole_power(motor_sign * 100.0 * u_v / vmax);
                 let est = angle[i] * gyro_sign;
                 let e = est - state[1].to_degrees();
-                if first_loop {
+                if *first_loop {
                     first_error[i] = e;
                 }
                 if looping >> i & 1 == 1 {
@@ -289,7 +484,7 @@ fn drive_lanes<const L: usize>(
                 }
                 drive[i] = mount * params.pwm_to_voltage(f64::from(power[i]));
             }
-            first_loop = false;
+            *first_loop = false;
             for i in 0..L {
                 if looping >> i & 1 == 0 {
                     continue;
@@ -297,36 +492,36 @@ fn drive_lanes<const L: usize>(
                 stats[i].add(power[i]);
                 if power[i].abs() >= 100 {
                     if saturated_since[i] == u64::MAX {
-                        saturated_since[i] = tick;
+                        saturated_since[i] = *tick;
                     }
-                    let held_ms = (tick - saturated_since[i]) as f64 * PHYSICS_DT_S * 1000.0;
-                    if held_ms > f64::from(timing.fall_time_ms) {
-                        running &= !(1 << i);
+                    let held_ms = (*tick - saturated_since[i]) as f64 * PHYSICS_DT_S * 1000.0;
+                    if held_ms > f64::from(run.fall_time_ms) {
+                        *running &= !(1 << i);
                         stopped_at[i] = Some(t);
                     }
                 } else {
                     saturated_since[i] = u64::MAX;
                 }
-                if running >> i & 1 == 0 {
+                if *running >> i & 1 == 0 {
                     drive[i] = 0.0;
                 }
                 let state = [x[0][i], x[1][i], x[2][i], x[3][i]];
                 let tl = &mut tally[i];
-                if t >= late_from_s {
+                if t >= run.late_from_s {
                     tl.late_peak_rad = tl.late_peak_rad.max(state[1].abs());
                     tl.late_power = tl.late_power.max(power[i].abs());
                 }
                 tl.quad += loop_cost(&q, r, &state, z[i], drive[i], dt_s);
                 z[i] += state[0] * dt_s;
             }
-            if bounded {
+            if run.bounded {
                 let mut stop = 0u64;
                 for i in 0..L {
                     let floor = upright_cost(
                         setup,
                         tally[i].quad,
                         stats[i].saturated as f64 * dt_s,
-                        stats[i].reversals_per_s(full_run_s),
+                        stats[i].reversals_per_s(run.full_run_s),
                     );
                     if looping >> i & 1 == 1 && floor > stop_above[i] {
                         stop |= 1 << i;
@@ -334,33 +529,35 @@ fn drive_lanes<const L: usize>(
                         alive_lane[i] = false;
                     }
                 }
-                alive &= !stop;
+                *alive &= !stop;
             }
-            let (delay, late) =
-                timing_error.loop_delay(overhead_ticks as f64 + extra_ticks, timing_rng.as_mut());
-            next_loop += late;
-            let at = (tick as f64 + delay).max(last_at);
-            last_at = at;
+            let (delay, late) = timing_error.loop_delay(
+                run.overhead_ticks as f64 + run.extra_ticks,
+                timing_rng.as_mut(),
+            );
+            *next_loop += late;
+            let at = (*tick as f64 + delay).max(*last_at);
+            *last_at = at;
             let e = Queued {
                 at,
                 owners: looping,
                 drive,
             };
-            if at <= tick as f64 {
-                apply(&mut voltage, &e, looping);
-            } else if len < QUEUE {
-                queue[(head + len) % QUEUE] = e;
-                len += 1;
+            if at <= *tick as f64 {
+                apply(&mut *voltage, &e, looping);
+            } else if *len < QUEUE {
+                queue[(*head + *len) % QUEUE] = e;
+                *len += 1;
             } else {
                 // Cannot happen for a scenario that fits the queue.
                 return None;
             }
         }
-        if let Some((at, rate_deg_s)) = push
-            && !pushed
-            && at <= tick as f64
+        if let Some((at, rate_deg_s)) = run.push
+            && !*pushed
+            && at <= *tick as f64
         {
-            pushed = true;
+            *pushed = true;
             for i in 0..L {
                 let (_, dq) = model.push(x[1][i], rate_deg_s.to_radians());
                 x[2][i] += dq[0];
@@ -369,13 +566,13 @@ fn drive_lanes<const L: usize>(
         }
         // Outputs due inside this step split it, lane by lane (a lane splits only at its own).
         let mut done = [0.0; L];
-        while len > 0 {
-            let e = queue[head];
-            let frac = e.at - tick as f64;
+        while *len > 0 {
+            let e = queue[*head];
+            let frac = e.at - *tick as f64;
             if frac >= 1.0 {
                 break;
             }
-            let mask = e.owners & alive;
+            let mask = e.owners & *alive;
             if mask != 0 {
                 let mut h = [0.0; L];
                 let mut v_sum = [0.0; L];
@@ -383,7 +580,7 @@ fn drive_lanes<const L: usize>(
                     h[i] = (frac - done[i]) * PHYSICS_DT_S;
                     v_sum[i] = 2.0 * voltage[i];
                 }
-                let y = model.rk4_lanes(&live_states(&x, &alive_lane), &v_sum, &h);
+                let y = model.rk4_lanes(&live_states(x, alive_lane), &v_sum, &h);
                 for i in 0..L {
                     if mask >> i & 1 == 1 {
                         for j in 0..4 {
@@ -394,8 +591,8 @@ fn drive_lanes<const L: usize>(
                     }
                 }
             }
-            head = (head + 1) % QUEUE;
-            len -= 1;
+            *head = (*head + 1) % QUEUE;
+            *len -= 1;
         }
         let mut h = [0.0; L];
         let mut v_sum = [0.0; L];
@@ -407,9 +604,9 @@ fn drive_lanes<const L: usize>(
             };
             v_sum[i] = 2.0 * voltage[i];
         }
-        let y = model.rk4_lanes(&live_states(&x, &alive_lane), &v_sum, &h);
-        tick += 1;
-        let t_end = tick as f64 * PHYSICS_DT_S;
+        let y = model.rk4_lanes(&live_states(x, alive_lane), &v_sum, &h);
+        *tick += 1;
+        let t_end = *tick as f64 * PHYSICS_DT_S;
         // Branch-free, so that it vectorises: a fallen lane keeps its state and tallies.
         let mut fell = [false; L];
         let mut any_fell = false;
@@ -421,8 +618,8 @@ fn drive_lanes<const L: usize>(
             let psi = x[1][i];
             let sq = psi.to_degrees().powi(2);
             sum_sq[i] = if live { sum_sq[i] + sq } else { sum_sq[i] };
-            ran_ticks[i] = if live { tick } else { ran_ticks[i] };
-            fell[i] = live & (!psi.is_finite() | (psi.abs() > fall_rad));
+            ran_ticks[i] = if live { *tick } else { ran_ticks[i] };
+            fell[i] = live & (!psi.is_finite() | (psi.abs() > run.fall_rad));
             any_fell |= fell[i];
         }
         if any_fell {
@@ -430,40 +627,128 @@ fn drive_lanes<const L: usize>(
                 if fell[i] {
                     fell_at[i] = Some(t_end);
                     alive_lane[i] = false;
-                    alive &= !(1 << i);
+                    *alive &= !(1 << i);
                 }
             }
         }
     }
-    Some(std::array::from_fn(|i| {
-        let tallies = Tallies {
-            sum_sq_pitch_deg2: sum_sq[i],
-            steps: ran_ticks[i],
-            ..Tallies::default()
-        };
-        let out = DriveOutcome {
-            fell_at_s: fell_at[i],
-            program_stopped_at_s: stopped_at[i],
-            ran_s: ran_ticks[i] as f64 * PHYSICS_DT_S,
-            power: stats[i],
-            rms_pitch_deg: tallies.rms_pitch_deg(),
-            estimate_error_deg: error[i],
-            first_estimate_error_deg: first_error[i],
-            final_state: [x[0][i], x[1][i], x[2][i], x[3][i]],
-            period_ms: dt_s * 1000.0,
-            calibration_s: t_start,
-            calibration_attempts: calibration.attempts,
-        };
-        let outcome = scenario_outcome(setup, duration_s, &out, &tally[i]);
-        match floor_at_stop[i] {
-            Some(floor) => ScenarioOutcome {
-                cost: floor,
-                ..outcome
-            },
-            None => outcome,
-        }
-    }))
+    Some(())
 }
+
+/// Runs `lanes` to the end if `M` lanes would not be narrower; else until at most `M` are alive,
+/// and returns those moved into `M` lanes (`None` when the run is over, every outcome written).
+#[inline(always)]
+fn stage<const L: usize, const M: usize>(
+    run: &Run,
+    shared: &mut Shared,
+    lanes: &mut Lanes<L>,
+    out: &mut [ScenarioOutcome],
+) -> Option<Option<Lanes<M>>> {
+    let narrow_at = if M < L { M as u32 } else { 0 };
+    drive_segment(run, shared, lanes, narrow_at)?;
+    if lanes.done(run, shared) {
+        lanes.write_outcomes(run, u64::MAX >> (64 - L), out);
+        return Some(None);
+    }
+    Some(Some(lanes.narrow::<M>(run, out)))
+}
+
+/// The lanes' driver: the run's start, then [`drive_segment`] on `L` lanes, and on 16, 8 and 4
+/// as the lanes still alive fit them (a lane's run does not depend on the batch's width, so a
+/// fallen or stopped lane is dropped from the step loop at no change to the others).
+#[inline(always)]
+fn drive_lanes<const L: usize>(
+    setup: &CostSetup,
+    scenario: &Scenario,
+    gains: &[[f64; 5]; L],
+    beat: &[f64; L],
+    duration_s: f64,
+) -> Option<[ScenarioOutcome; L]> {
+    let (disturbances, drive_setup) = drive_inputs(setup, scenario, duration_s);
+    let settings: &ProgramSettings = &setup.deployed.program;
+    let params = scenario.params;
+    // What every lane shares: the calibration, the body's start, the loop's timing.
+    let mut gyro = Gyro::new(disturbances.gyro, disturbances.gyro_seed);
+    let calibration = calibrate(&mut gyro);
+    gyro.shift_offset(disturbances.offset_shift_counts);
+    let tilt = disturbances.initial_pitch_deg.to_radians();
+    let plant = Plant::Nxtway(params);
+    let (body, battery_mv, mount) = RobotBody::new(&plant, tilt, settings);
+    let timing = &drive_setup.timing;
+    let total_ticks = (drive_setup.duration_s.max(0.0) / PHYSICS_DT_S).round() as u64;
+    // The early stop (see `run_lanes_bounded`): each lane's bound with the margin.
+    let monotone = setup.q.iter().chain([&setup.r]).all(|w| *w >= 0.0)
+        && setup.saturation_penalty_per_s >= 0.0
+        && setup.reversal_penalty_per_reversal_per_s >= 0.0;
+    let stop_above: [f64; L] = std::array::from_fn(|i| beat[i] + beat[i].abs() * BOUND_MARGIN);
+    let run = Run {
+        setup,
+        scenario,
+        duration_s,
+        params,
+        model: FastModel::new(&params),
+        mount,
+        gyro_sign: body.gyro_sign(TemplateKind::Servo.seed_convention()),
+        encoder_zero: body.encoder_deg(mount),
+        battery_mv,
+        t_start: calibration.ended_s,
+        calibration_attempts: calibration.attempts,
+        period_ticks: timing.period_ticks(),
+        overhead_ticks: timing.overhead_ticks(),
+        fall_time_ms: timing.fall_time_ms,
+        dt_s: timing.period_ticks() as f64 * PHYSICS_DT_S,
+        total_ticks,
+        push: disturbances
+            .push
+            .map(|p| ((p.at_s.max(0.0) / PHYSICS_DT_S).round(), p.pitch_rate_deg_s)),
+        fall_rad: drive_setup.fall_angle_deg.to_radians(),
+        extra_ticks: ms_to_ticks(scenario.timing.extra_delay_ms),
+        late_from_s: 0.75 * duration_s,
+        bounded: monotone && stop_above.iter().any(|b| *b < f64::INFINITY),
+        full_run_s: total_ticks as f64 * PHYSICS_DT_S,
+    };
+    let mut shared = Shared {
+        gyro,
+        timing_rng: scenario.timing.stream(),
+        battery_filtered: None,
+        next_loop: 0,
+        last_at: 0.0,
+        first_loop: true,
+        pushed: false,
+        tick: 0,
+    };
+    let mut lanes = Lanes::<L>::empty();
+    lanes.origin = std::array::from_fn(|i| i);
+    lanes.gains = *gains;
+    lanes.stop_above = stop_above;
+    lanes.x = [[0.0; L], [tilt; L], [0.0; L], [0.0; L]];
+    lanes.offset = [calibration.offset_counts; L];
+    lanes.alive = u64::MAX >> (64 - L);
+    lanes.alive_lane = [true; L];
+    lanes.running = lanes.alive;
+    let mut out = [NOT_RUN; L];
+    if let Some(mut l16) = stage::<L, 16>(&run, &mut shared, &mut lanes, &mut out)?
+        && let Some(mut l8) = stage::<16, 8>(&run, &mut shared, &mut l16, &mut out)?
+        && let Some(mut l4) = stage::<8, 4>(&run, &mut shared, &mut l8, &mut out)?
+    {
+        stage::<4, 4>(&run, &mut shared, &mut l4, &mut out)?;
+    }
+    Some(out)
+}
+
+/// A placeholder outcome, every one overwritten before [`drive_lanes`] returns.
+const NOT_RUN: ScenarioOutcome = ScenarioOutcome {
+    cost: f64::INFINITY,
+    quadratic: f64::INFINITY,
+    saturated_s: 0.0,
+    fall_s: None,
+    estimate_drift_deg: 0.0,
+    reversals_per_s: 0.0,
+    peak_power_pct: 0.0,
+    late_peak_pitch_deg: 0.0,
+    late_peak_power_pct: 0.0,
+    physics_steps: 0,
+};
 
 /// `x` with the fallen lanes' states replaced by the upright rest state: what the integrator
 /// steps (a fallen lane's result is dropped, and past the series' range its sine would be the
