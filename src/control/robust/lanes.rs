@@ -78,13 +78,13 @@ pub fn run_lanes<const L: usize>(
 }
 
 /// Relative margin by which a lane's sure cost floor must pass its bound before the lane stops:
-/// far above the few ulps by which [`upright_cost`]'s rounding can make a larger argument give a
+/// far above the few ulps by which the upright cost's rounding can make a larger argument give a
 /// smaller cost.
 pub const BOUND_MARGIN: f64 = 1e-9;
 
 /// As [`run_lanes`], but lane `i` stops as soon as its cost is sure to end above `beat[i]`: at
 /// a loop, when the cost of a run that stayed up with the tallies so far
-/// ([`super::upright_cost`] of the quadratic cost, the saturated seconds and the reversals over
+/// (`upright_cost` of the quadratic cost, the saturated seconds and the reversals over
 /// the whole run) is above `beat[i] (1 + BOUND_MARGIN)`. The tallies only grow (every weight is
 /// at least 0), the upright cost grows with them and stays below the fall penalty, and a fall
 /// costs at least the fall penalty, so the run's cost can only end above that floor. A stopped
