@@ -10,6 +10,10 @@
 //! stop, which outputs a lane has queued, a fall) are per-lane masks and selects. Nothing
 //! allocates in the step loop (the output queue is a fixed ring, [`QUEUE`] long).
 //!
+//! A lane is done when it falls, when its run ends, or when its cost is sure to end above the
+//! bound the swarm gave it ([`run_lanes_bounded`]); once at most 16, 8 or 4 lanes are left, they
+//! go on in a batch that wide, so a done lane stops costing its share of the step loop.
+//!
 //! The pitch's sine and cosine are the scalar driver's own, `model::nxtway::small_angle_sin_cos`
 //! (a series that vectorises; the library's past 0.35 rad), so every lane is the scalar driver's
 //! run bit for bit, whatever the batch width, the lane a run sits in or its neighbours. A sine in
