@@ -1168,6 +1168,32 @@ fn input_mod_serves_calibration_state_boolean_and_custom_scaling() {
     );
 }
 
+/// deactivate.nxc: a program that writes TRUE into Command.mod's DeactivateFlag (c_cmd.iom
+/// IOMAPCMD offset 31) through IOMapWrite is aborted at the start of the next frame: c_cmd.c
+/// cCmdCtrl, VM_RUN_FREE: `if (IOMapCmd.DeactivateFlag == TRUE ...)` clears the flag, sets
+/// VM_RESET1 and ProgStatus = PROG_ABORT before any instruction of that frame runs. So what it
+/// wrote before stays and nothing after its Wait(5) runs.
+#[test]
+fn a_program_that_sets_deactivate_flag_is_aborted_at_the_next_frame() {
+    let program = Arc::new(Program::load(&fixture("deactivate")).unwrap());
+    let mut vm = Vm::new(
+        program,
+        HeadlessIo::new(HeadlessSettings::default()),
+        VmSettings::default(),
+    );
+    vm.run_ms(50);
+    assert_eq!(*vm.status(), Status::Aborted);
+    // cCmdCtrl cleared the flag as it aborted.
+    assert_eq!(
+        vm.io.iomaps.map(nxtbal::vm::iomap::module::COMMAND)
+            [nxtbal::vm::iomap::command::DEACTIVATE_FLAG],
+        0
+    );
+    let end = vm.io.end_of_run();
+    let out = &end.files.get("out.txt").unwrap().bytes;
+    assert_eq!(out, b"1\r\n");
+}
+
 /// memmap.nxc: Command.mod's MemoryPool through IOMapRead and IOMapWrite: the program finds
 /// its dataspace at OffsetDS, its dope vectors at OffsetDVA, reads its variables there and
 /// writes them (c_cmd.iom IOMAPCMD: OffsetDS 24, OffsetDVA 26, MemoryPool at 52).

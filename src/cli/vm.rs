@@ -416,6 +416,7 @@ fn run_program(
     let (status, fault) = match &result.status {
         Status::Running => ("running", None),
         Status::Finished => ("finished", None),
+        Status::Aborted => ("aborted", None),
         Status::Faulted(f) => ("faulted", Some(f.to_string())),
     };
     if json {

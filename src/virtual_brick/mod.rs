@@ -509,6 +509,9 @@ impl Firmware {
             VmStatus::Running => None,
             VmStatus::Finished => Some(ProgramEnd::Finished),
             VmStatus::Faulted(f) => Some(ProgramEnd::Faulted(f.clone())),
+            // The program asked for its own stop through the IO map: as STOP PROGRAM, whose
+            // handler (c_cmd.c) sets the same DeactivateFlag.
+            VmStatus::Aborted => Some(ProgramEnd::Stopped),
         };
         if let Some(end) = ended {
             self.end_program(end);

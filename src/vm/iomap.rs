@@ -138,6 +138,9 @@ pub mod command {
     pub const PROG_STATUS: usize = 28;
     /// Awake.
     pub const AWAKE: usize = 29;
+    /// DeactivateFlag: TRUE (1) asks the running program to stop; `c_cmd.c` cCmdCtrl reads it at
+    /// the start of the next frame, clears it and aborts the program (PROG_ABORT).
+    pub const DEACTIVATE_FLAG: usize = 31;
     /// FileName[FILENAME_LENGTH + 1] (20 bytes): the program the UI activated.
     pub const FILE_NAME: usize = 32;
     /// FileName's size, its NUL included.

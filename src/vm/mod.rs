@@ -152,6 +152,9 @@ pub enum Status {
     Finished,
     /// Ended with a fault (PROG_ERROR).
     Faulted(Fault),
+    /// Stopped by a deactivation request (PROG_ABORT): Command.mod's DeactivateFlag set to TRUE
+    /// through the IO map, as `c_cmd.c` cCmdCtrl honours it at the start of a frame.
+    Aborted,
 }
 
 #[derive(Debug, Clone)]
@@ -425,6 +428,14 @@ impl<I: Io> Exec<'_, I> {
             // sees a tick at least one past the start tick.
             self.activating = false;
             self.tick_ms = tick.wrapping_add(1);
+            return;
+        }
+        // c_cmd.c cCmdCtrl, first thing in a running frame: a DeactivateFlag of TRUE is cleared
+        // and the program aborted (VM_RESET1, PROG_ABORT) before any instruction runs.
+        let cmd = self.io.iomaps().map_mut(iomap::module::COMMAND);
+        if cmd[iomap::command::DEACTIVATE_FLAG] == 1 {
+            cmd[iomap::command::DEACTIVATE_FLAG] = 0;
+            self.finish(Status::Aborted);
             return;
         }
         // Wake the resting clumps whose time has come, in rest-queue order.
