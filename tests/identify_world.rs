@@ -266,7 +266,8 @@ fn identify_learns_the_hidden_robot_from_its_flight_record_and_the_new_gains_hol
     assert_eq!(file.run.overhead_ms, period, "{fit}");
     let note = fit["notes"][0].as_str().unwrap_or_default();
     assert!(
-        note.contains("longer than the 4 ms loop") && note.contains("stored as 4.0 ms"),
+        note.contains("longer than the 4 ms loop")
+            && note.contains("takes it as one period, 4.0 ms"),
         "{fit}"
     );
     let learned = common::load_robot(&dir.join("nxtbal.toml")).unwrap().params;

@@ -344,4 +344,5 @@ fn on_a_readme_workflow_file_the_default_tune_beats_lqr_without_losing() {
         serde_json::from_value(h["blended"]["gains"].clone()).unwrap()
     };
     assert_eq!(k_f[..], want[..4], "{json}");
+    assert_eq!(json["k_i"].as_f64(), Some(want[4]), "{json}");
 }

@@ -105,11 +105,16 @@ fn in_process_install(e: &nxtbal::nxc::upload::InstallError) -> Option<String> {
         } => *program_bytes as u64 + u64::from(*file_bytes),
         _ => return None,
     };
+    let nxt = nxtbal::nxt::brick::NXT_FLASH_BYTES as u64;
+    let more_flash = if needed < nxt {
+        format!("more flash (--set virtual.flash_bytes=N, N above {needed} and at most {nxt}, an NXT's) or ")
+    } else {
+        String::new()
+    };
     Some(format!(
-        "the in-process virtual brick starts empty, so there is nothing to delete: give it more \
-         flash (--set virtual.flash_bytes=N, N above {needed} and at most {}, an NXT's) or a \
-         smaller flight record (--set deploy.flight_recorder_bytes=N)",
-        nxtbal::nxt::brick::NXT_FLASH_BYTES
+        "the in-process virtual brick starts empty at every run, so deleting files cannot help \
+         (whatever the cause above says): give it {more_flash}a smaller flight record (--set \
+         deploy.flight_recorder_bytes=N)"
     ))
 }
 

@@ -76,7 +76,7 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
             "windows_used": fit.windows_used,
             "windows_dropped": fit.windows_dropped,
             "notes": capped.iter().collect::<Vec<_>>(),
-            "agrees_with_file": agreed(&fit),
+            "agrees_with_file": agreed(&fit, config.deploy.loop_period_ms),
             "written": args.write_config.as_ref().map(|p| serde_json::json!({
                 "config": p,
                 "keys": settings
@@ -120,7 +120,7 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
          the gyro, at most 0.5 count. Parameters not determined are left as the file has them.)",
         100.0 * identify::DETERMINED_RELATIVE
     );
-    let agree = agreed(&fit);
+    let agree = agreed(&fit, config.deploy.loop_period_ms);
     if !agree.is_empty() {
         println!(
             "  (the file's value is within the interval, so it stays: {})",
@@ -132,10 +132,12 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
     }
     if let Some(path) = &args.write_config {
         if settings.is_empty() {
-            println!(
-                "{} was left as it was: nothing the record determines differs from it",
-                path.display()
-            );
+            let why = if fit.estimates.iter().any(|e| e.determined) {
+                "nothing the record determines differs from it"
+            } else {
+                "the record determines nothing"
+            };
+            println!("{} was left as it was: {why}", path.display());
         } else {
             println!("stored in {}:", path.display());
             for s in &settings {
@@ -160,7 +162,7 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
 fn settings_of(fit: &Identification, period_ms: u32) -> (Vec<Setting<'static>>, Option<String>) {
     let determined = |name: &str| {
         fit.estimate(name)
-            .is_some_and(|e| e.determined && !agrees(e))
+            .is_some_and(|e| e.determined && !agrees(e, period_ms))
     };
     let mut out = Vec::new();
     let p = &fit.params;
@@ -186,36 +188,47 @@ fn settings_of(fit: &Identification, period_ms: u32) -> (Vec<Setting<'static>>, 
             });
         }
     }
-    let mut note = None;
+    let delay = fit.estimate(identify::DELAY_NAME);
+    let note = delay
+        .filter(|e| e.determined && e.value > f64::from(period_ms))
+        .map(|e| {
+            format!(
+                "the output delay, {:.1} ms, is longer than the {period_ms} ms loop \
+                 (deploy.loop_period_ms); run.overhead_ms takes it as one period, {period_ms}.0 \
+                 ms, since nxtbal's loop model reads it as the loop's own time and a longer one \
+                 would simulate a loop slower than the program's; robot.tune.output_delay_max_ms \
+                 draws delays beyond it in the robust tune",
+                e.value
+            )
+        });
     if determined(identify::DELAY_NAME) {
-        // The driver and the tuners take it to the tenth of a ms.
-        let delay = (fit.delay_ms * 10.0).round() / 10.0;
-        let period = f64::from(period_ms);
-        if delay > period {
-            note = Some(format!(
-                "the output delay, {delay:.1} ms, is longer than the {period_ms} ms loop \
-                 (deploy.loop_period_ms); run.overhead_ms is stored as {period:.1} ms, since \
-                 nxtbal's loop model reads it as the loop's own time and a longer one would \
-                 simulate a loop slower than the program's; robot.tune.output_delay_max_ms draws \
-                 delays beyond it in the robust tune"
-            ));
-        }
         out.push(Setting {
             section: "run",
             key: "overhead_ms",
-            value: delay.min(period),
+            value: stored_delay_ms(fit.delay_ms, period_ms),
         });
     }
     (out, note)
 }
 
-/// Whether the file's value lies within the estimate's 95 % interval.
-fn agrees(e: &identify::ParamEstimate) -> bool {
+/// The delay as `run.overhead_ms` stores it: to the tenth of a ms (the driver and the tuners
+/// take no finer), at most one `period_ms`.
+fn stored_delay_ms(delay_ms: f64, period_ms: u32) -> f64 {
+    ((delay_ms * 10.0).round() / 10.0).min(f64::from(period_ms))
+}
+
+/// Whether the file's value lies within the estimate's 95 % interval; for the output delay,
+/// within it as stored (a delay longer than the `period_ms` loop is stored as one period, so a
+/// file holding that period agrees, and one holding more does not).
+fn agrees(e: &identify::ParamEstimate, period_ms: u32) -> bool {
+    if e.name == identify::DELAY_NAME && e.value > f64::from(period_ms) {
+        return (e.start - stored_delay_ms(e.value, period_ms)).abs() < 0.05;
+    }
     (e.ci_low..=e.ci_high).contains(&e.start)
 }
 
 /// The determined parameters the record agrees with the file on (left as the file has them).
-fn agreed(fit: &Identification) -> Vec<&'static str> {
+fn agreed(fit: &Identification, period_ms: u32) -> Vec<&'static str> {
     let stored = [
         identify::M_NAME,
         identify::L_NAME,
@@ -225,7 +238,7 @@ fn agreed(fit: &Identification) -> Vec<&'static str> {
     ];
     fit.estimates
         .iter()
-        .filter(|e| e.determined && agrees(e) && stored.contains(&e.name))
+        .filter(|e| e.determined && agrees(e, period_ms) && stored.contains(&e.name))
         .map(|e| e.name)
         .collect()
 }
@@ -336,5 +349,36 @@ pub(super) fn next_command(flight_csv: &std::path::Path, config: &super::ConfigA
             "nxtbal identify {} --config ROBOT.toml --write-config ROBOT.toml",
             quote(flight_csv)
         ),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn delay(start: f64, value: f64) -> identify::ParamEstimate {
+        identify::ParamEstimate {
+            name: identify::DELAY_NAME,
+            start,
+            value,
+            ci_low: value - 0.1,
+            ci_high: value + 0.1,
+            relative_ci: 0.1 / value,
+            determined: true,
+        }
+    }
+
+    /// A delay longer than the 4 ms loop is stored as 4.0: a file holding 4.0 agrees (nothing
+    /// to write again), one holding the delay itself (7.0, within the interval) does not (it
+    /// is brought down to the period); within the period the interval decides.
+    #[test]
+    fn the_output_delay_agrees_with_the_file_as_stored() {
+        assert_eq!(stored_delay_ms(7.04, 4), 4.0);
+        assert_eq!(stored_delay_ms(3.04, 4), 3.0);
+        assert!(agrees(&delay(4.0, 7.0), 4));
+        assert!(!agrees(&delay(7.0, 7.0), 4));
+        assert!(!agrees(&delay(1.0, 7.0), 4));
+        assert!(agrees(&delay(3.05, 3.0), 4));
+        assert!(!agrees(&delay(1.0, 3.0), 4));
     }
 }
