@@ -152,8 +152,8 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
 /// The config keys of the determined parameters, and a note when the output delay is longer
 /// than the `period_ms` loop and so stored as one period: the loop model (`control::driver`)
 /// reads `run.overhead_ms` as the loop's own time, and a longer one would make the simulated loop
-/// run late, slower than the program's `deploy.loop_period_ms`. (A real NXT's output path, the
-/// AVR's 2 ms exchange among it, makes 3-5 ms common at 4 ms; the robust tune's
+/// run late, slower than the program's `deploy.loop_period_ms`. (On the VM the firmware's own
+/// output path, the AVR's 2 ms exchange among it, makes 3-5 ms at 4 ms; the robust tune's
 /// `robot.tune.output_delay_max_ms` draws delays beyond the stored one.)
 ///
 /// A determined parameter whose 95 % interval holds the file's value is not stored either: the
