@@ -17,7 +17,7 @@
 //! array) and refuses an allocation past the limit with ERR_MEM, which is what the firmware
 //! answers once compaction cannot help.
 
-use super::pool::Pool;
+use super::pool::{align4, Pool};
 use super::rxe::{Program, TypeCode, CLUMP_REC_SIZE, DV_SIZE, POOL_MAX_SIZE};
 use super::{Fault, FaultKind};
 
@@ -78,10 +78,6 @@ pub struct Dataspace {
     array_bytes: usize,
     /// Where the firmware's memory manager would keep each array (Command.mod's pool).
     pool: Pool,
-}
-
-fn align4(n: usize) -> usize {
-    n.div_ceil(4) * 4
 }
 
 fn fault(kind: FaultKind, msg: String) -> Fault {

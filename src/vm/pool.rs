@@ -93,7 +93,8 @@ pub struct Pool {
     free_head: u16,
 }
 
-fn align4(n: usize) -> usize {
+/// `n` rounded up to a multiple of 4 (the firmware's ULONG alignment).
+pub(super) fn align4(n: usize) -> usize {
     n.div_ceil(4) * 4
 }
 
