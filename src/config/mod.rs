@@ -1320,6 +1320,7 @@ fn from_table(table: &toml::Table, origin: &str) -> Result<Config, ConfigError> 
             Some(field) if !path.ends_with(&field) => format!("{path}.{field}"),
             _ => path,
         };
+        let message = with_suggestion(&key, message);
         ConfigError::Schema {
             origin: origin.to_string(),
             key,
@@ -1331,6 +1332,35 @@ fn from_table(table: &toml::Table, origin: &str) -> Result<Config, ConfigError> 
 fn unknown_field_name(message: &str) -> Option<String> {
     let rest = message.strip_prefix("unknown field `")?;
     Some(rest.split('`').next()?.to_string())
+}
+
+/// serde's "unknown field `x`, expected one of `a`, `b`" with the nearest of its keys
+/// suggested, as the dotted key to type (`key` is the unknown one's): "unknown field `x` (did you
+/// mean `section.a`?), expected …". Unchanged when no key is close.
+fn with_suggestion(key: &str, message: String) -> String {
+    let Some(field) = unknown_field_name(&message) else {
+        return message;
+    };
+    let Some((head, expected)) = message.split_once("`, expected") else {
+        return message;
+    };
+    let known = expected.split('`').skip(1).step_by(2);
+    let Some(near) = nearest_key(&field, known) else {
+        return message;
+    };
+    let section = key.strip_suffix(&field).unwrap_or("");
+    format!("{head}` (did you mean `{section}{near}`?), expected{expected}")
+}
+
+/// The key of `known` nearest `typed` by edit distance (transpositions count one), when it is
+/// close: at most one edit for every three characters of the longer name, rounded up from two
+/// (`rr` is near `r`, `x` near nothing). The first of equals wins.
+fn nearest_key<'a>(typed: &str, known: impl Iterator<Item = &'a str>) -> Option<&'a str> {
+    known
+        .map(|k| (strsim::damerau_levenshtein(typed, k), k))
+        .filter(|&(d, k)| d > 0 && 3 * d <= typed.chars().count().max(k.chars().count()) + 1)
+        .min_by_key(|&(d, _)| d)
+        .map(|(_, k)| k)
 }
 
 fn missing_field_name(message: &str) -> Option<String> {
@@ -1659,6 +1689,34 @@ mod tests {
         let e = Config::from_toml_str(SEED_CONFIG_TOML, "seed", &["model.kind=\"segway\"".into()])
             .unwrap_err();
         assert_eq!(schema_key(e).0, "model.kind");
+    }
+
+    #[test]
+    fn a_mistyped_key_suggests_the_nearest_of_its_table_and_a_far_one_nothing() {
+        let said = |set: &str| {
+            let e = Config::from_toml_str(NXTWAY_CONFIG_TOML, "gs", &[set.into()]).unwrap_err();
+            schema_key(e).1
+        };
+        // A letter left out, a letter doubled, two swapped, a section misspelt.
+        for (set, meant) in [
+            ("robot.tune.evaluatons=100", "robot.tune.evaluations"),
+            ("robot.body_masss_kg=0.7", "robot.body_mass_kg"),
+            ("robot.lqr.rr=1.0", "robot.lqr.r"),
+            ("robot.gaer_ratio=1.0", "robot.gear_ratio"),
+            ("robto.body_mass_kg=0.7", "robot"),
+        ] {
+            let m = said(set);
+            assert!(
+                m.contains(&format!("did you mean `{meant}`?")),
+                "{set}: {m}"
+            );
+            assert!(m.contains("expected one of"), "{set}: {m}");
+        }
+        // Nothing near: no guess.
+        for set in ["robot.tune.colour=1", "robot.lqr.x=1.0"] {
+            let m = said(set);
+            assert!(!m.contains("did you mean"), "{set}: {m}");
+        }
     }
 
     #[test]
