@@ -307,6 +307,10 @@ fn run_sim_result_runs_the_period_the_result_was_tuned_for_and_names_an_override
     let (j, stderr) = run(&["--set", "deploy.loop_period_ms=10"]);
     assert_eq!(j["loop_period_ms"], 10.0, "{j}");
     assert!(stderr.contains("deploy.loop_period_ms: 4 → 10"), "{stderr}");
+    assert!(stderr.contains("tuned for the first value"), "{stderr}");
+    // The virtual brick's world is its truth, which no tune reads: no note about it.
+    let (_, stderr) = run(&["--set", "virtual.world=\"robot\""]);
+    assert!(!stderr.contains("virtual.world"), "{stderr}");
 }
 
 #[test]

@@ -176,9 +176,13 @@ impl ConfigArgs {
             );
         }
         let differences = config_differences(&tuned, &config);
-        for d in &differences {
+        // `[virtual]` is the virtual brick's truth (its world, motors, gyro), which a tune never
+        // reads: set apart from R's on purpose, it cannot change what R's gains were tuned for,
+        // and `world` says which one a virtual brick plays.
+        for d in differences.iter().filter(|d| !d.starts_with("virtual.")) {
             eprintln!(
-                "note: differs from what {} was tuned for: {d}",
+                "note: {d} (the config {} was tuned on → the one in force): its gains were \
+                 tuned for the first value, so they may behave differently here",
                 path.display()
             );
         }
