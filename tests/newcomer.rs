@@ -136,3 +136,46 @@ fn gyro_idle_on_an_empty_port_says_nothing_of_motors() {
     assert!(!err.contains("motors"), "{err}");
     assert!(err.contains("nothing was recorded"), "{err}");
 }
+
+/// `--brick tcp:` at a port nothing listens on, and at one where a plain TCP echo answers: the
+/// error says what was tried, what (if anything) answered, and how to start a brick server.
+#[test]
+fn a_tcp_brick_where_no_nxt_server_answers_says_how_to_start_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let said = |addr: &str| {
+        let out = nxtbal(dir.path())
+            .args(["brick", "info", "--brick", &format!("tcp:{addr}")])
+            .assert()
+            .failure()
+            .get_output()
+            .clone();
+        let err = String::from_utf8_lossy(&out.stderr).to_string();
+        for part in [
+            addr,
+            "nxtbal brick serve --sim",
+            "nxt-server",
+            "check the port",
+        ] {
+            assert!(err.contains(part), "{part}: {err}");
+        }
+        err
+    };
+    // A port taken and let go again: nothing listens there.
+    let free = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = free.local_addr().unwrap().to_string();
+    drop(free);
+    let err = said(&addr);
+    assert!(err.contains("nothing listens there"), "{err}");
+    // An echo: it answers the handshake byte 0x98 with itself.
+    let echo = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = echo.local_addr().unwrap().to_string();
+    std::thread::spawn(move || {
+        for mut s in echo.incoming().flatten() {
+            let mut r = s.try_clone().unwrap();
+            std::thread::spawn(move || std::io::copy(&mut r, &mut s));
+        }
+    });
+    let err = said(&addr);
+    assert!(err.contains("does not speak the NXT protocol"), "{err}");
+    assert!(err.contains("handshake 0x98 with 0x98"), "{err}");
+}

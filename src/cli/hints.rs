@@ -65,6 +65,9 @@ pub fn remedy(err: &anyhow::Error) -> Option<String> {
                     .to_string(),
             );
         }
+        if let Some(e) = cause.downcast_ref::<nxtbal::workflows::connect::OpenError>() {
+            return tcp(e);
+        }
         match cause.downcast_ref::<WorldError>() {
             Some(WorldError::CostsFile { .. }) => Some(
                 "make a cost table with `nxtbal vm fit-timing`, or leave virtual.vm_costs_file \
@@ -74,6 +77,30 @@ pub fn remedy(err: &anyhow::Error) -> Option<String> {
             _ => None,
         }
     })
+}
+
+/// What to do when nothing, or not an nxt-server, answers at a `--brick tcp:HOST:PORT`.
+fn tcp(e: &nxtbal::workflows::connect::OpenError) -> Option<String> {
+    use nxtbal::nxt::select::BrickSpec;
+    use nxtbal::nxt::transport::TransportError;
+    use nxtbal::workflows::connect::OpenError;
+    let OpenError::Transport { spec, source } = e else {
+        return None;
+    };
+    let Ok(BrickSpec::Tcp(addr)) = spec.parse::<BrickSpec>() else {
+        return None;
+    };
+    match source {
+        TransportError::NotFound { .. }
+        | TransportError::Framing(_)
+        | TransportError::Timeout { .. }
+        | TransportError::Disconnected => Some(format!(
+            "start a brick server first: `nxtbal brick serve --sim` (a virtual brick) or \
+             nxt-python's `nxt-server` (a real brick on this machine's USB), then give \
+             --brick tcp:HOST:PORT the address it printed (tried {addr}: check the port)"
+        )),
+        _ => None,
+    }
 }
 
 /// What to do about an install's error: which `nxtbal brick` command deals with what it left.

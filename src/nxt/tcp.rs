@@ -202,7 +202,9 @@ impl TcpTransport {
             return Err(match last_err {
                 Some(e) if e.kind() == io::ErrorKind::ConnectionRefused => {
                     TransportError::NotFound {
-                        what: format!("no nxt-server at {addr} (connection refused)"),
+                        what: format!(
+                            "no nxt-server at {addr}: nothing listens there (connection refused)"
+                        ),
                     }
                 }
                 Some(e) => map_io_error(e, &addr.to_string(), timeout_ms),
@@ -247,8 +249,12 @@ impl TcpTransport {
                 && !BUSY.starts_with(&got)
                 && !LINK_KINDS.iter().any(|k| k.as_bytes().starts_with(&got))
             {
+                let bytes: Vec<String> = got.iter().map(|b| format!("0x{b:02X}")).collect();
                 return Err(TransportError::Framing(format!(
-                    "nxt-server handshake reply \"{}\" is neither \"usb\" nor \"bluetooth\"",
+                    "what answers at {} does not speak the NXT protocol: it answered the \
+                     nxt-server handshake 0x98 with {} (\"{}\"), neither \"usb\" nor \"bluetooth\"",
+                    self.addr,
+                    bytes.join(" "),
                     super::brick::printable(&String::from_utf8_lossy(&got))
                 )));
             }
