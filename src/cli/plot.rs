@@ -182,13 +182,9 @@ fn draw_panel(
     } else {
         ticks(y0, y1)
     };
-    for t in y_ticks {
+    let y_labels = tick_labels(&y_ticks, log_y);
+    for (t, label) in y_ticks.into_iter().zip(y_labels) {
         let y = py(t);
-        let label = if log_y {
-            fmt_tick(10f64.powf(t))
-        } else {
-            fmt_tick(t)
-        };
         let _ = write!(
             s,
             r##"<line x1="{LEFT}" x2="{}" y1="{y:.1}" y2="{y:.1}" stroke="#ddd"/><text x="{}" y="{:.1}" text-anchor="end">{label}</text>"##,
@@ -202,18 +198,14 @@ fn draw_panel(
     } else {
         ticks(x0, x1)
     };
-    for t in x_ticks {
+    let x_labels = tick_labels(&x_ticks, log_x);
+    for (t, label) in x_ticks.into_iter().zip(x_labels) {
         let x = px(t);
         let _ = write!(
             s,
-            r##"<line x1="{x:.1}" x2="{x:.1}" y1="{top}" y2="{}" stroke="#eee"/><text x="{x:.1}" y="{}" text-anchor="middle">{}</text>"##,
+            r##"<line x1="{x:.1}" x2="{x:.1}" y1="{top}" y2="{}" stroke="#eee"/><text x="{x:.1}" y="{}" text-anchor="middle">{label}</text>"##,
             top + PANEL_H,
             top + PANEL_H + 16.0,
-            if log_x {
-                fmt_tick(10f64.powf(t))
-            } else {
-                fmt_tick(t)
-            }
         );
     }
     let _ = write!(
@@ -370,12 +362,31 @@ fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
     }
 }
 
-fn fmt_tick(v: f64) -> String {
+/// The labels of an axis's ticks (log10 values when `log`): each as [`fmt_tick_with`] writes it,
+/// with as many more digits as make every label differ from its neighbours (a narrow axis, 123400 to
+/// 123600, is 1.234e5 and 1.236e5, never 1.2e5 twice).
+fn tick_labels(ticks: &[f64], log: bool) -> Vec<String> {
+    let values: Vec<f64> = if log {
+        ticks.iter().map(|t| 10f64.powf(*t)).collect()
+    } else {
+        ticks.to_vec()
+    };
+    let labels =
+        |extra: usize| -> Vec<String> { values.iter().map(|v| fmt_tick_with(*v, extra)).collect() };
+    (0..=12)
+        .map(labels)
+        .find(|l| l.windows(2).all(|w| w[0] != w[1]))
+        .unwrap_or_else(|| labels(12))
+}
+
+/// `v` with `extra` more digits than a tick's usual: one after the point in scientific notation
+/// (outside 1e-3..1e5), else up to four decimals, trailing zeros dropped.
+fn fmt_tick_with(v: f64, extra: usize) -> String {
     let a = v.abs();
     if a != 0.0 && !(1e-3..1e5).contains(&a) {
-        format!("{v:.1e}")
+        format!("{v:.*e}", 1 + extra)
     } else {
-        let s = format!("{v:.4}");
+        let s = format!("{v:.*}", 4 + extra);
         let s = s.trim_end_matches('0').trim_end_matches('.');
         if s == "-0" {
             "0".into()
@@ -440,10 +451,7 @@ mod tests {
     #[test]
     fn log_ticks_are_round_numbers() {
         let labels = |lo: f64, hi: f64| -> Vec<String> {
-            log_ticks(lo.log10(), hi.log10())
-                .into_iter()
-                .map(|t| fmt_tick(10f64.powf(t)))
-                .collect()
+            tick_labels(&log_ticks(lo.log10(), hi.log10()), true)
         };
         assert_eq!(labels(0.01, 10.0), ["0.01", "0.1", "1", "10"]);
         assert_eq!(labels(0.039, 0.41), ["0.05", "0.1", "0.2"]);
@@ -455,6 +463,47 @@ mod tests {
         // steps, 1000 apart, not 10 to the round steps of their logarithms (36307.8055, ...).
         assert_eq!(labels(36307.8, 39810.7), ["37000", "38000", "39000"]);
         assert_eq!(labels(1.021, 1.09), ["1.04", "1.06", "1.08"]);
+    }
+
+    #[test]
+    fn tick_labels_differ_on_a_narrow_axis() {
+        // A robust tune's worst cost converging from 131000 to 121000 on its log axis: 2000
+        // apart, which one digit after the point (1.2e5, 1.2e5, 1.3e5, ...) cannot tell apart.
+        let log = |lo: f64, hi: f64| tick_labels(&log_ticks(lo.log10(), hi.log10()), true);
+        assert_eq!(
+            log(121000.0, 131000.0),
+            ["1.22e5", "1.24e5", "1.26e5", "1.28e5", "1.30e5"]
+        );
+        // The same on a linear axis, below 1e-3 and near 1 (four decimals give "1" four times).
+        let linear = |lo: f64, hi: f64| tick_labels(&ticks(lo, hi), false);
+        assert_eq!(
+            linear(121000.0, 131000.0),
+            ["1.22e5", "1.24e5", "1.26e5", "1.28e5", "1.30e5"]
+        );
+        assert_eq!(
+            linear(1.00001, 1.00009),
+            ["1.00002", "1.00004", "1.00006", "1.00008"]
+        );
+        assert_eq!(
+            linear(0.000121, 0.000131),
+            ["1.22e-4", "1.24e-4", "1.26e-4", "1.28e-4", "1.30e-4"]
+        );
+        // A wide axis keeps its short labels.
+        assert_eq!(
+            linear(0.0, 200000.0),
+            ["0", "50000", "1.0e5", "1.5e5", "2.0e5"]
+        );
+        // And the convergence plot, as tune draws it, writes each y label once.
+        let mut c = chart("convergence");
+        c.panels[0].log_y = true;
+        c.panels[0].series[0].points = vec![(63.0, 131000.0), (300.0, 121000.0)];
+        let svg = c.to_svg();
+        let labels: Vec<&str> = svg
+            .split(r#"text-anchor="end">"#)
+            .skip(1)
+            .map(|t| t.split('<').next().unwrap())
+            .collect();
+        assert_eq!(labels, ["1.22e5", "1.24e5", "1.26e5", "1.28e5", "1.30e5"]);
     }
 
     fn chart(title: &str) -> Chart {
