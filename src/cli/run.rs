@@ -797,11 +797,31 @@ fn brick_chart(
             label: "program ended".into(),
         });
     }
+    // A brick reads 0 until its sensor is valid (a run's first sample): those leading readings
+    // stay off the panel, which they would stretch down to 0, flattening the signal at its top.
+    // All 0 is a reading in itself (nothing valid ever came) and is drawn.
+    let invalid = match samples.iter().take_while(|s| s.gyro_raw == 0).count() {
+        n if n == samples.len() => 0,
+        n => n,
+    };
+    let gyro_name = match invalid {
+        0 => "gyro".to_string(),
+        1 => "gyro (its first reading, 0 before the sensor was valid, left out)".to_string(),
+        n => format!("gyro (its first {n} readings, 0 before the sensor was valid, left out)"),
+    };
+    let gyro = samples.iter().enumerate().map(|(k, s)| {
+        let raw = if k < invalid {
+            f64::NAN
+        } else {
+            f64::from(s.gyro_raw)
+        };
+        (s.t_s, raw)
+    });
     let mut panels = vec![Panel {
         y_label: "raw gyro (counts)".into(),
         series: vec![Series {
-            name: "gyro".into(),
-            points: col(|s| f64::from(s.gyro_raw)),
+            name: gyro_name,
+            points: gyro.collect(),
         }],
         marks: marks.clone(),
         ..Default::default()
@@ -1234,5 +1254,50 @@ mod tests {
         // Without a flight record, no pitch panel.
         let chart = brick_chart(&samples, None, "title");
         assert_eq!(chart.panels.len(), 3);
+    }
+
+    #[test]
+    fn the_raw_gyro_panel_is_scaled_on_the_valid_readings() {
+        // The first sample reads 0 (the sensor not yet valid), the rest 600 ± 4 counts.
+        let samples: Vec<BrickSample> = (0..50)
+            .map(|k| BrickSample {
+                gyro_raw: if k == 0 { 0 } else { 596 + (k % 9) as u16 },
+                ..sample(k as f64 * 0.02, Some(Phase::Balancing))
+            })
+            .collect();
+        let chart = brick_chart(&samples, None, "title");
+        let gyro = &chart.panels[0].series[0];
+        let drawn: Vec<f64> = gyro
+            .points
+            .iter()
+            .map(|p| p.1)
+            .filter(|y| y.is_finite())
+            .collect();
+        assert_eq!(drawn.len(), 49);
+        let lo = drawn.iter().cloned().fold(f64::INFINITY, f64::min);
+        assert_eq!(lo, 596.0);
+        assert!(gyro.name.contains("first reading") && gyro.name.contains("left out"));
+        // The axis the SVG draws: ticks between 596 and 604, none at 0.
+        let svg = chart.to_svg();
+        let first = svg.split("raw gyro (counts)").next().unwrap();
+        let ticks: Vec<&str> = first
+            .split(r#"text-anchor="end">"#)
+            .skip(1)
+            .map(|t| t.split('<').next().unwrap())
+            .collect();
+        assert!(!ticks.is_empty() && !ticks.contains(&"0"), "{ticks:?}");
+        // Every reading valid: all drawn, the legend as it was.
+        let chart = brick_chart(&samples[1..], None, "title");
+        assert_eq!(chart.panels[0].series[0].name, "gyro");
+        // All 0 (nothing valid came): drawn as read.
+        let zeros: Vec<BrickSample> = samples
+            .iter()
+            .map(|s| BrickSample {
+                gyro_raw: 0,
+                ..s.clone()
+            })
+            .collect();
+        let chart = brick_chart(&zeros, None, "title");
+        assert!(chart.panels[0].series[0].points.iter().all(|p| p.1 == 0.0));
     }
 }
