@@ -287,6 +287,41 @@ fn bad_configs_name_the_key() {
         .stderr(predicate::str::contains("cannot read it: No such file"));
 }
 
+/// A mistyped key, on the command line or in the robot file: the error suggests the key meant,
+/// as a dotted key to type; a key near none gets no guess.
+#[test]
+fn a_mistyped_key_is_answered_with_the_key_meant() {
+    let robot = concat!(env!("CARGO_MANIFEST_DIR"), "/data/nxtway-gs.toml");
+    let said = |config: &Path, set: &[&str]| {
+        let out = nxtbal()
+            .args(["tune", "--quiet", "--config"])
+            .arg(config)
+            .args(set)
+            .assert()
+            .code(1)
+            .get_output()
+            .clone();
+        String::from_utf8_lossy(&out.stderr).to_string()
+    };
+    let err = said(Path::new(robot), &["--set", "robot.tune.evaluatons=100"]);
+    assert!(
+        err.contains("did you mean `robot.tune.evaluations`?"),
+        "{err}"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("robot.toml");
+    let text = std::fs::read_to_string(robot).unwrap();
+    assert!(text.contains("\nbody_mass_kg"));
+    std::fs::write(&bad, text.replace("\nbody_mass_kg", "\nbody_mas_kg")).unwrap();
+    let err = said(&bad, &[]);
+    assert!(err.contains("did you mean `robot.body_mass_kg`?"), "{err}");
+    let err = said(Path::new(robot), &["--set", "robot.tune.colour=1"]);
+    assert!(
+        err.contains("robot.tune.colour") && !err.contains("did you mean"),
+        "{err}"
+    );
+}
+
 #[test]
 fn brick_info_on_the_virtual_brick() {
     let out = nxtbal()
