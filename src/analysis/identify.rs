@@ -768,6 +768,60 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_> {
     }
 }
 
+/// The estimates' covariance from the error in each window's start pitch, which the fit takes
+/// as known (errors in variables).
+///
+/// The program's pitch is its gyro integrated, so each reading's white error (noise and the
+/// whole counts) adds up to a random walk: `Var(δψ_k) = σ² Σ_{j<k} dt_j²`, σ² the gyro
+/// residuals' variance (an upper bound: it holds the model's misfit too). Windows err together
+/// (`Cov(δψ_w, δψ_v) = Var(δψ_{min(w, v)})`), which the windows' sandwich cannot see; the fitted
+/// start pitch, offset error and drift take out only its mean and trend. A start pitch `δψ_w`
+/// moves the globals by `−(J̃ᵀJ̃)⁻¹ b_w δψ_w`, `b_w = J̃_wᵀ J̃_w e₅` (column 5, the start pitch, is
+/// the window's own pitch shift), so the covariance is `(J̃ᵀJ̃)⁻¹ Σ_{w,v} b_w b_vᵀ C_wv (J̃ᵀJ̃)⁻¹`,
+/// summed as `Σ_i (V_i − V_{i−1}) S_i S_iᵀ` with `S_i = Σ_{w≥i} b_w`.
+fn pitch_walk_covariance(
+    data: &Data,
+    problem: &Problem,
+    blocks: &[(DMatrix<f64>, DVector<f64>)],
+    inverse: &DMatrix<f64>,
+) -> DMatrix<f64> {
+    let (mut sum_sq, mut count) = (0.0, 0usize);
+    for (_, r) in blocks {
+        for q in r.iter().skip(1).step_by(2) {
+            sum_sq += (q * SIGMA_GYRO_DEG_S).powi(2);
+            count += 1;
+        }
+    }
+    let sigma2 = sum_sq / count.max(1) as f64;
+    let mut walk = Vec::with_capacity(data.len());
+    let mut acc = 0.0;
+    for k in 0..data.len() {
+        walk.push(acc);
+        if let Some(next) = data.tick.get(k + 1) {
+            acc += ((next - data.tick[k]) as f64 / 1000.0).powi(2);
+        }
+    }
+    let starts: Vec<usize> = problem.used_windows().map(|(_, (a, _))| a).collect();
+    let b: Vec<DVector<f64>> = blocks
+        .iter()
+        .map(|(j, _)| j.transpose() * j.column(5))
+        .collect();
+    let mut meat = DMatrix::zeros(N_GLOBAL, N_GLOBAL);
+    let mut tail = DVector::zeros(N_GLOBAL);
+    let mut later = vec![DVector::zeros(N_GLOBAL); b.len()];
+    for i in (0..b.len()).rev() {
+        tail += &b[i];
+        later[i] = tail.clone();
+    }
+    let mut previous = 0.0;
+    for (i, s) in later.iter().enumerate() {
+        let v = sigma2 * walk[starts[i]];
+        meat += s * s.transpose() * (v - previous);
+        previous = v;
+    }
+    inverse * meat * inverse
+}
+
 /// The starting vector: globals at the file's values (the delay `delay_ms`), each window's
 /// locals (wheel-angle offset, wheel rate, pitch rate) from the record.
 fn initial_vector(data: &Data, delay_ms: f64) -> Vec<f64> {
@@ -889,7 +943,7 @@ pub fn identify(
         } else {
             white[(i, j)]
         }
-    });
+    }) + pitch_walk_covariance(&data, &problem, &blocks, &inverse);
     let sd = |i: usize| cov[(i, i)].max(0.0).sqrt();
     let z = 1.96;
     let p: Vec<f64> = problem.g.iter().copied().collect();
