@@ -1764,3 +1764,75 @@ fn vm_run_traces_every_system_call_on_stderr() {
         .unwrap()
         .contains("syscall "));
 }
+
+/// mailmap.nxc: mailbox messages live in Command.mod's memory pool as the firmware keeps them
+/// (c_cmd.c cCmdMessageWrite, cCmdMessageGetSize, cCmdMessageRead, cCmdWrapMessageWrite,
+/// cCmdWrapMessageRead), read back through IOMapRead of the pool's dope vectors.
+#[test]
+fn mailbox_messages_are_dope_vectors_in_the_pool() {
+    let (_, v) = run_to_end("mailmap", 2000);
+    let file = fixture("mailmap");
+    let word = |at: usize| usize::from(u16::from_le_bytes([file[at], file[at + 1]]));
+    // The file's DV count (its DV array's DV 0 Count), as in memmap's test.
+    let (ds_count, static_size, dyn_defaults, dva_offset) =
+        (word(16), word(20), word(24), word(32));
+    let dv_count = word(38 + ds_count * 4 + dyn_defaults + dva_offset - static_size + 4) as i64;
+    let primed = (dv_count / 2).min(200);
+    let want: [(i64, &str); 33] = [
+        // cCmdActivateProgram: cCmdGrowDopeVectorArray(min(Count / 2, 200)).
+        (dv_count + primed, "DV 0's Count after activation"),
+        (0, "SendMessage: NO_ERR"),
+        // cCmdMessageWrite: an empty write slot, cCmdAllocDopeVector(.., 1) takes FreeHead, the
+        // first of the DVs the activation primed (cCmdGrowDopeVectorArray links them in order).
+        (dv_count, "the message's dope vector: the free list's head"),
+        (1, "its ElemSize: 1"),
+        // cCmdWrapMessageWrite: Length is the array's Count, the NUL with it.
+        (4, "its Count: \"abc\" and the NUL"),
+        (dv_count + 1, "the second message's dope vector"),
+        // cCmdDVArrayAlloc of a never-allocated array: at PoolSize aligned to 4, right after
+        // the 8-byte array allocated the same way just before.
+        (8, "its Offset: 8 past the array allocated before it"),
+        // cCmdAllocDopeVector: cCmdMemMgrInsertAtTail, after the array moved to the tail.
+        (0, "its BackLink: that array's dope vector"),
+        (0xFFFF, "its Link: NOT_A_DS_ID (the list's tail)"),
+        (0, "DV 0's Count: the free list had room"),
+        (0, "ReceiveMessage: NO_ERR"),
+        (3 * 1000 + 97, "the oldest message read: \"abc\""),
+        // cCmdMessageRead with Remove: cCmdFreeDopeVector resets the fields.
+        (0xFFFF, "the read message's DV: Offset NOT_AN_OFFSET"),
+        (0, "its ElemSize and Count: 0"),
+        // cCmdFreeDopeVector pushes it on the free list's head; the next message takes it.
+        (0, "the next message reuses the freed dope vector"),
+        // A full queue: the write slot still holds the oldest; ReadIndex moves on (dropping it)
+        // and its dope vector is reused, cCmdDVArrayAlloc with OldCount == NewCount.
+        (0, "a sixth message into a full mailbox: NO_ERR"),
+        (0, "it reuses the oldest message's dope vector"),
+        (0, "in place"),
+        (i64::from(b'2'), "the oldest was dropped: m2 first"),
+        (i64::from(b'3'), "m3"),
+        (i64::from(b'4'), "m4"),
+        (i64::from(b'5'), "m5"),
+        (i64::from(b'6'), "m6"),
+        // cCmdMessageGetSize: no message, STAT_MSG_EMPTY_MAILBOX; cCmdWrapMessageRead leaves
+        // the destination one NUL.
+        (64, "an empty mailbox: STAT_MSG_EMPTY_MAILBOX"),
+        (0, "and an empty string"),
+        // QueueID >= MESSAGE_QUEUE_COUNT (20): ERR_INVALID_QUEUE, both ways.
+        (-18, "SendMessage to mailbox 20: ERR_INVALID_QUEUE"),
+        (-18, "ReceiveMessage from mailbox 20: ERR_INVALID_QUEUE"),
+        // Length > MAX_MESSAGE_SIZE (59, the NUL counted): ERR_INVALID_SIZE.
+        (-19, "60 bytes: ERR_INVALID_SIZE"),
+        (0, "59 bytes: NO_ERR"),
+        // A 0-byte message is stored (cCmdDVArrayAlloc to 0 does nothing); cCmdWrapMessageRead
+        // reads only a message of MessageSize > 0, so it answers NO_ERR with an empty string
+        // and leaves it: it stays at the head, and the message after it is never reached.
+        (0, "a message of no bytes: NO_ERR"),
+        (0, "read: NO_ERR, empty"),
+        (0, "read again: it is still there"),
+        (0, "a message after it is not reached"),
+    ];
+    assert_eq!(v.len(), want.len(), "{v:?}");
+    for (i, (value, what)) in want.iter().enumerate() {
+        assert_eq!(v[i], *value, "line {}: {what}", i + 1);
+    }
+}

@@ -238,8 +238,6 @@ pub struct Firmware {
     program: Option<(String, f64)>,
     last_outcome: Option<ProgramOutcome>,
     vm_settings: VmSettings,
-    /// Mailboxes while no program runs (a running program's VM holds them).
-    mailboxes: Vec<VecDeque<Vec<u8>>>,
 }
 
 impl std::fmt::Debug for Firmware {
@@ -335,7 +333,6 @@ impl Firmware {
                 seed,
                 ..VmSettings::default()
             },
-            mailboxes: vec![VecDeque::new(); 20],
         }
     }
 
@@ -575,14 +572,6 @@ impl Firmware {
         self.hw_mut().reset_io();
     }
 
-    /// The mailboxes the direct commands use: the running program's, or the brick's own.
-    fn mailboxes_mut(&mut self) -> &mut [VecDeque<Vec<u8>>] {
-        match &mut self.vm {
-            Some(vm) => &mut vm.mailboxes[..],
-            None => &mut self.mailboxes[..],
-        }
-    }
-
     /// Handles one telegram as the firmware does; `None` when no reply goes back (a no-reply
     /// command, an unknown type byte, or a telegram too short to have an opcode).
     pub fn handle(&mut self, telegram: &[u8]) -> Option<Vec<u8>> {
@@ -662,17 +651,7 @@ impl Firmware {
                     vec![]
                 })
             }
-            Command::MessageWrite { inbox, message } => {
-                self.message_write_allowed(*inbox).map(|()| {
-                    let q = &mut self.mailboxes_mut()[usize::from(*inbox)];
-                    if q.len() == 5 {
-                        q.pop_front();
-                    }
-                    // The mailbox keeps the message with its NUL, as the telegram carried it.
-                    q.push_back([&message[..], &[0]].concat());
-                    vec![]
-                })
-            }
+            Command::MessageWrite { inbox, message } => self.message_write(*inbox, message),
             Command::ResetMotorPosition { port, relative } => {
                 self.port_out(*port).map_err(Fail::from).map(|p| {
                     let o = &mut self.hw_mut().outputs[p];
@@ -827,7 +806,6 @@ impl Firmware {
         let name = name.to_string();
         match Program::load(bytes) {
             Ok(program) => {
-                self.mailboxes.iter_mut().for_each(VecDeque::clear);
                 self.start_program(name, program);
             }
             Err(e) => {
@@ -901,38 +879,48 @@ impl Firmware {
         Ok(v)
     }
 
-    /// MESSAGE WRITE's checks before its message's: a program runs, the mailbox is 0..=19.
+    /// MESSAGE WRITE's checks before its message's, in `c_cmd.c` cCmdMessageWrite's order: the
+    /// mailbox is 0..=19, a program runs.
     fn message_write_allowed(&self, inbox: u8) -> Result<(), Fail> {
-        self.program.as_ref().ok_or(status::NO_PROGRAM)?;
         if inbox >= MAILBOX_COUNT {
             return Err(status::INVALID_QUEUE.into());
         }
+        self.program.as_ref().ok_or(status::NO_PROGRAM)?;
         Ok(())
     }
 
+    /// RC_MESSAGE_WRITE: the message, with the NUL the telegram carried, into the running
+    /// program's mailbox, in its pool (`vm::mailbox`); a full pool is ERR_MEM (the firmware
+    /// compacts and tries again first, which the VM's pool count already includes).
+    fn message_write(&mut self, inbox: u8, message: &[u8]) -> Result<Vec<u8>, Fail> {
+        self.message_write_allowed(inbox)?;
+        let vm = self.vm.as_mut().ok_or(status::NO_PROGRAM)?;
+        let st = vm
+            .message_write(usize::from(inbox), &[message, &[0]].concat())
+            .unwrap_or_else(|f| f.kind.code());
+        match st {
+            0 => Ok(vec![]),
+            st => Err((st as u8).into()),
+        }
+    }
+
+    /// RC_MESSAGE_READ: cCmdMessageGetSize (no program, then the mailbox's range, checked
+    /// first), then cCmdMessageRead; the reply carries the local mailbox, the count and the
+    /// message padded to MAX_MESSAGE_SIZE.
     fn message_read(&mut self, remote: u8, local: u8, remove: bool) -> Result<Vec<u8>, Fail> {
-        self.program.as_ref().ok_or(status::NO_PROGRAM)?;
+        let vm = self.vm.as_mut().ok_or(status::NO_PROGRAM)?;
         if remote >= MAILBOX_COUNT {
             return Err(status::INVALID_QUEUE.into());
         }
-        let q = &mut self.mailboxes_mut()[usize::from(remote)];
-        let msg = if remove {
-            q.pop_front()
-        } else {
-            q.front().cloned()
-        };
-        match msg {
-            Some(m) => {
-                let mut v = vec![local, m.len() as u8];
-                v.extend_from_slice(&m);
-                v.resize(61, 0);
-                Ok(v)
-            }
-            None => {
-                let mut v = vec![local, 0];
-                v.resize(61, 0);
-                Firmware::with_status(status::MAILBOX_EMPTY, v)
-            }
+        let (st, m) = vm
+            .message_read(usize::from(remote), remove)
+            .unwrap_or_else(|f| (f.kind.code(), Vec::new()));
+        let mut v = vec![local, m.len() as u8];
+        v.extend_from_slice(&m);
+        v.resize(61, 0);
+        match st as u8 {
+            status::OK => Ok(v),
+            st => Firmware::with_status(st, v),
         }
     }
 

@@ -366,11 +366,12 @@ impl Dataspace {
     /// freed.
     pub fn resize(&mut self, p: Place, count: u16) -> Result<(), Fault> {
         let dv = self.dv_index(p)?;
-        self.resize_dv(dv, p.id + 1, count)
+        self.resize_dv(dv, Some(p.id + 1), count)
     }
 
-    /// Resizes dope vector `dv` whose elements are described by entry `elem_id`.
-    pub fn resize_dv(&mut self, dv: u16, elem_id: u16, count: u16) -> Result<(), Fault> {
+    /// Resizes dope vector `dv` whose elements are described by entry `elem_id` (None: a
+    /// byte array of the firmware's own, such as a mailbox message, with no entry).
+    pub fn resize_dv(&mut self, dv: u16, elem_id: Option<u16>, count: u16) -> Result<(), Fault> {
         let (old, size) = {
             let d = self.dv(dv)?;
             (d.count, d.elem_size as usize)
@@ -389,8 +390,8 @@ impl Dataspace {
                 ),
             ));
         }
-        let nested = self.has_nested_arrays(elem_id);
-        if nested && count < old {
+        let nested = elem_id.filter(|&id| self.has_nested_arrays(id));
+        if let Some(elem_id) = nested.filter(|_| count < old) {
             for i in count..old {
                 self.free_nested(
                     elem_id,
@@ -408,7 +409,7 @@ impl Dataspace {
         }
         self.pool.resize(dv, count);
         self.array_bytes = self.array_bytes - align4(old_len) + align4(new_len);
-        if nested && count > old {
+        if let Some(elem_id) = nested.filter(|_| count > old) {
             for i in old..count {
                 self.alloc_nested(
                     elem_id,
@@ -451,11 +452,7 @@ impl Dataspace {
             TypeCode::Array => {
                 let p = Place { id, base };
                 let dv = self.dv_index(p)?;
-                self.resize_dv(dv, id + 1, 0)?;
-                self.dvs[dv as usize] = None;
-                self.free.push(dv);
-                self.pool.free(dv);
-                Ok(())
+                self.free_dv(dv, Some(id + 1))
             }
             TypeCode::Cluster => {
                 let mut m = id + 1;
@@ -467,6 +464,29 @@ impl Dataspace {
             }
             _ => Ok(()),
         }
+    }
+
+    /// Frees dope vector `dv` (its elements described by `elem_id`, as in [`Self::resize_dv`])
+    /// and the arrays inside it (`cCmdFreeDopeVector`): it goes back on the free list.
+    pub fn free_dv(&mut self, dv: u16, elem_id: Option<u16>) -> Result<(), Fault> {
+        self.resize_dv(dv, elem_id, 0)?;
+        self.dvs[dv as usize] = None;
+        self.free.push(dv);
+        self.pool.free(dv);
+        Ok(())
+    }
+
+    /// Sets byte array `dv` (no entry describes it) to `bytes`.
+    pub fn set_dv_bytes(&mut self, dv: u16, bytes: &[u8]) -> Result<(), Fault> {
+        let count = u16::try_from(bytes.len()).map_err(|_| {
+            fault(
+                FaultKind::Memory,
+                format!("a byte array of {} bytes is longer than 65535", bytes.len()),
+            )
+        })?;
+        self.resize_dv(dv, None, count)?;
+        self.dv_mut(dv)?.data.copy_from_slice(bytes);
+        Ok(())
     }
 
     /// A new empty dope vector.

@@ -30,6 +30,7 @@ pub mod input;
 mod interp;
 pub mod io;
 pub mod iomap;
+pub mod mailbox;
 pub mod opcodes;
 pub mod output;
 pub mod pool;
@@ -190,10 +191,7 @@ enum Flow {
 
 type Cached = Result<Arc<(Instr, usize)>, Fault>;
 
-/// Mailbox queues shared with the direct commands (20 queues of 5 messages).
-pub const MAILBOXES: usize = 20;
-/// Messages a mailbox holds; a new one drops the oldest.
-pub const MESSAGES_PER_MAILBOX: usize = 5;
+pub use mailbox::{MAILBOXES, MESSAGES_PER_MAILBOX};
 
 /// A running program, without the IO map it reads and writes: the modules' owner lends them
 /// for each frame ([`Interpreter::frame`]).
@@ -225,8 +223,11 @@ pub struct Interpreter {
     instructions: u64,
     meter: timing::Meter,
     rng: Xoshiro256PlusPlus,
-    /// Mailboxes: 0–9 the PC writes and the program reads, 10–19 the other way.
-    pub mailboxes: [VecDeque<Vec<u8>>; MAILBOXES],
+    /// Mailboxes: 0–9 the PC writes and the program reads, 10–19 the other way; the messages
+    /// are arrays in the pool (`mailbox`).
+    messages: [mailbox::MsgQueue<MESSAGES_PER_MAILBOX>; MAILBOXES],
+    /// The datalog buffer (DatalogWrite; nobody reads it headless).
+    datalog: mailbox::MsgQueue<{ mailbox::DATALOG_QUEUE_DEPTH }>,
 }
 
 /// A program and the IO map it owns (a headless run): an [`Interpreter`] (its accessors are
@@ -356,7 +357,8 @@ impl Interpreter {
             rng: Xoshiro256PlusPlus::seed_from_u64(settings.seed),
             settings,
             program,
-            mailboxes: Default::default(),
+            messages: Default::default(),
+            datalog: Default::default(),
         }
     }
 
@@ -709,13 +711,7 @@ pub fn run_headless_traced(
         elapsed_ms: vm.elapsed_ms(),
         instructions: vm.instructions(),
         timing: vm.timing(),
-        mailboxes: vm
-            .mailboxes
-            .iter()
-            .enumerate()
-            .filter(|(_, q)| !q.is_empty())
-            .map(|(i, q)| (i, q.iter().cloned().collect()))
-            .collect(),
+        mailboxes: vm.mailboxes(),
         io: vm.io.end_of_run(),
         trace,
     }

@@ -20,6 +20,8 @@
 //!   (`cCmdAllocDopeVector`); a freed one goes back on it (`cCmdFreeDopeVector`); when the pool
 //!   is full the dataspace is compacted (`cCmdDSCompact`: every array in list order moved down
 //!   to the next 4-byte boundary, the bytes it left filled with 0xFF).
+//! - The mailboxes' messages and the datalog queue's are byte arrays of the pool too
+//!   (`cCmdMessageWrite`, [`super::mailbox`]), allocated, reused and freed the same way.
 //!
 //! [`Pool`] keeps that bookkeeping (every dope vector's offset and links, the pool and
 //! dataspace sizes) beside the [`Dataspace`](super::dataspace::Dataspace), which still holds the
@@ -35,9 +37,6 @@
 //! - A write into the dope vectors or the clump records is kept in the image only (the next
 //!   read rewrites the dope vectors): on a brick it would corrupt the memory manager or the
 //!   scheduler, which the VM does not follow.
-//! - The firmware keeps the mailboxes' messages (`cCmdMessageWrite`) and the datalog queue in
-//!   dope vectors of the pool too; the VM keeps them outside the dataspace, so a program that
-//!   receives messages sees the pool as a brick that received none would lay it out.
 //! - ClumpScalarDispatchHints (a clump record's byte 15) is left out: the VM dispatches
 //!   without it.
 

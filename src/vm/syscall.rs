@@ -6,8 +6,12 @@
 
 use super::dataspace::Place;
 use super::fs::{self, loader_word};
+use super::mailbox::{
+    ERR_INVALID_QUEUE, ERR_INVALID_SIZE, MAX_DATALOG_SIZE, STAT_MSG_BUFFERWRAP,
+    STAT_MSG_EMPTY_MAILBOX,
+};
 use super::rxe::TypeCode;
-use super::{iomap, ric, sound, Exec, Fault, FaultKind, Io, MAILBOXES, MESSAGES_PER_MAILBOX};
+use super::{iomap, ric, sound, Exec, Fault, FaultKind, Io};
 use std::fmt;
 
 /// One system call of the firmware's table: its name and its cluster's members, in order (the
@@ -121,18 +125,10 @@ const fn names() -> [&'static str; 48] {
 /// The firmware's system-call names, by id ([`SYSCALLS`]).
 pub const SYSCALL_NAMES: [&str; 48] = names();
 
-const STAT_MSG_EMPTY_MAILBOX: i8 = 64;
-const STAT_MSG_BUFFERWRAP: i8 = 16;
 const STAT_COMM_PENDING: i8 = 32;
-const ERR_INVALID_QUEUE: i8 = -18;
-const ERR_INVALID_SIZE: i8 = -19;
 const ERR_INVALID_PORT: i8 = -16;
 const ERR_COMM_CHAN_NOT_READY: i8 = -32;
 const ERR_RC_ILLEGAL_VAL: i8 = -64;
-const MAX_MESSAGE_SIZE: usize = 59;
-/// `c_cmd.h` MAX_DATALOG_SIZE and DATALOG_QUEUE_DEPTH.
-const MAX_DATALOG_SIZE: usize = 60;
-const DATALOG_QUEUE_DEPTH: u32 = 30;
 /// `c_cmd.h` NOT_A_HANDLE; `modules.h` HANDLEALREADYCLOSED.
 const NOT_A_HANDLE: u32 = 0xFF;
 const HANDLE_ALREADY_CLOSED: u32 = 0x8800;
@@ -159,8 +155,6 @@ pub struct Comm {
     sem: [u8; 2],
     /// The calibration cache: (name, min, max).
     calib: Vec<(String, i16, i16)>,
-    /// Datalog messages queued (nobody reads them headless).
-    datalogs: u32,
 }
 
 /// One system call as `vm run --trace-syscalls` prints it: its arguments before the call and
@@ -536,45 +530,39 @@ impl<I: Io> Exec<'_, I> {
                 self.ds.set(args[0], t)?;
             }
             26 => {
+                // cCmdWrapMessageWrite: the message is the whole array (its NUL too), stored
+                // in the pool (`mailbox`); ERR_MEM is fatal.
                 need(3)?;
-                let q = self.ds.get(args[1])? as usize;
+                let q = self.ds.get(args[1])? as u8;
                 let msg = self.ds.array_bytes(args[2])?.to_vec();
-                let status = if q >= MAILBOXES {
-                    ERR_INVALID_QUEUE
-                } else if msg.len() > MAX_MESSAGE_SIZE {
-                    ERR_INVALID_SIZE
-                } else {
-                    let mb = &mut self.mailboxes[q];
-                    if mb.len() == MESSAGES_PER_MAILBOX {
-                        mb.pop_front();
-                    }
-                    mb.push_back(msg);
-                    0
-                };
+                let status = self.message_write(usize::from(q), &msg)?;
                 self.ds.set(args[0], status as u8 as u32)?;
             }
             27 => {
+                // cCmdWrapMessageRead: cCmdMessageGetSize; a message of at least one byte is
+                // read into the destination, sized first (before the message's dope vector
+                // is freed); otherwise the destination is one NUL and the status stays
+                // (NO_ERR for a 0-byte message, which is left in place). No slave is
+                // connected, so an empty mailbox asks none.
                 need(4)?;
-                let q = self.ds.get(args[1])? as usize;
-                let remove = self.ds.get(args[2])? != 0;
-                let status = if q >= MAILBOXES {
-                    self.ds.set_bytes(args[3], &[0])?;
-                    ERR_INVALID_QUEUE
-                } else {
-                    let msg = if remove {
-                        self.mailboxes[q].pop_front()
-                    } else {
-                        self.mailboxes[q].front().cloned()
-                    };
-                    match msg {
-                        Some(m) if !m.is_empty() => {
-                            self.ds.set_bytes(args[3], &m)?;
-                            0
-                        }
-                        _ => {
-                            self.ds.set_bytes(args[3], &[0])?;
-                            STAT_MSG_EMPTY_MAILBOX
-                        }
+                let q = usize::from(self.ds.get(args[1])? as u8);
+                let remove = self.ds.get(args[2])? as u8 != 0;
+                let size = match self.messages.get(q) {
+                    None => Err(ERR_INVALID_QUEUE),
+                    Some(mb) => mb.size(&self.ds).ok_or(STAT_MSG_EMPTY_MAILBOX),
+                };
+                let status = match size {
+                    Ok(n) if n > 0 => {
+                        let dst = self.ds.dv_index(args[3])?;
+                        self.ds.resize_dv(dst, Some(args[3].id + 1), n)?;
+                        let vm = &mut *self.vm;
+                        let msg = vm.messages[q].read(&mut vm.ds, remove)?;
+                        self.ds.set_bytes(args[3], &msg.unwrap_or_default())?;
+                        0
+                    }
+                    other => {
+                        self.ds.set_bytes(args[3], &[0])?;
+                        other.err().unwrap_or(0)
                     }
                 };
                 self.ds.set(args[0], status as u8 as u32)?;
@@ -697,17 +685,16 @@ impl<I: Io> Exec<'_, I> {
             }
             44 => {
                 // cCmdDatalogWrite: more than MAX_DATALOG_SIZE bytes (the string with its
-                // NUL) is ERR_INVALID_SIZE; once the queue's DATALOG_QUEUE_DEPTH slots are
-                // full (nobody reads them here) each write drops the oldest:
-                // STAT_MSG_BUFFERWRAP.
+                // NUL) is ERR_INVALID_SIZE; the message goes into the pool as a mailbox's
+                // does (`mailbox`); once the queue's DATALOG_QUEUE_DEPTH slots are full
+                // (nobody reads them here) each write drops the oldest: STAT_MSG_BUFFERWRAP.
                 need(2)?;
-                let len = self.ds.array_bytes(args[1])?.len();
-                let status = if len > MAX_DATALOG_SIZE {
+                let msg = self.ds.array_bytes(args[1])?.to_vec();
+                let status = if msg.len() > MAX_DATALOG_SIZE {
                     ERR_INVALID_SIZE
-                } else if self.comm.datalogs >= DATALOG_QUEUE_DEPTH {
+                } else if self.vm.datalog.write(&mut self.vm.ds, &msg)? {
                     STAT_MSG_BUFFERWRAP
                 } else {
-                    self.comm.datalogs += 1;
                     0
                 };
                 self.ds.set(args[0], status as u8 as u32)?;
