@@ -205,7 +205,17 @@ fn brick_api_end_to_end_over_tcp() {
     let mut brick = server.brick();
     exercise(&mut brick);
     drop(brick);
-    assert_eq!(server.firmware.lock().unwrap().flash().open_handles(), 0);
+    // STOP PROGRAM ends the program at the brick's next frame (c_cmd.c: DeactivateFlag, then
+    // cCmdCtrl), which closes its file; served, the brick's clock follows real time.
+    let mut handles = 1;
+    for _ in 0..100 {
+        handles = server.firmware.lock().unwrap().flash().open_handles();
+        if handles == 0 {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert_eq!(handles, 0);
 }
 
 #[test]

@@ -506,8 +506,10 @@ impl Firmware {
             VmStatus::Running => None,
             VmStatus::Finished => Some(ProgramEnd::Finished),
             VmStatus::Faulted(f) => Some(ProgramEnd::Faulted(f.clone())),
-            // The program asked for its own stop through the IO map: as STOP PROGRAM, whose
-            // handler (c_cmd.c) sets the same DeactivateFlag.
+            // DeactivateFlag (STOP PROGRAM, or the program through the IO map): the devices
+            // are reset in this frame. The firmware resets them one pass later (VM_RESET1,
+            // which also ends ActiveProgHandle), so motors stop here up to 1 ms sooner and
+            // GET CURRENT PROGRAM NAME answers ERR_NO_PROG a pass sooner.
             VmStatus::Aborted => Some(ProgramEnd::Stopped),
         };
         if let Some(end) = ended {
@@ -557,6 +559,10 @@ impl Firmware {
         }
         let hw = &mut *self.modules;
         let now = hw.now_s;
+        // A STOP PROGRAM not yet acted on was for this program (cCmdCtrl would have consumed
+        // it before the next one ran): it must not abort the next.
+        let at = crate::vm::iomap::command::DEACTIVATE_FLAG;
+        hw.iomaps.map_mut(crate::vm::iomap::module::COMMAND)[at] = 0;
         hw.close_program_files();
         if let Some(robot) = hw.world.robot_mut() {
             robot.stop();
@@ -608,7 +614,15 @@ impl Firmware {
             Command::StartProgram { name } => self.start(name),
             Command::StopProgram if self.program.is_none() => Err(status::NO_PROGRAM.into()),
             Command::StopProgram => {
-                self.end_program(ProgramEnd::Stopped);
+                // c_cmd.c RC_STOP_PROGRAM sets Command.mod's DeactivateFlag and answers at
+                // once; the program runs no further instruction: cCmdCtrl, next in the same
+                // scheduler pass (m_sched.c runs Comm first, Cmd after it), aborts it
+                // (PROG_ABORT), so here the next frame does (`frame`: VmStatus::Aborted), and
+                // until then it is still the current program.
+                let at = crate::vm::iomap::command::DEACTIVATE_FLAG;
+                self.hw_mut()
+                    .iomaps
+                    .map_mut(crate::vm::iomap::module::COMMAND)[at] = 1;
                 Ok(vec![])
             }
             Command::PlaySoundFile { name, looping } => {

@@ -285,10 +285,25 @@ fn programs_and_mailboxes() {
     fw.advance_to(now + 0.03);
     let r = cmd(&mut fw, &[0x00, 0x13, 11, 0, 1]);
     assert_eq!(&r[2..10], &[0x00, 0, 6, b'r', b'e', b':', b'h', b'i']);
-    // STOP PROGRAM stops it; a new start runs it afresh, and "quit" ends it by itself.
+    // STOP PROGRAM (c_cmd.c RC_STOP_PROGRAM) answers OK and sets DeactivateFlag; the program
+    // is still the current one (ActiveProgHandle) until cCmdCtrl aborts it at the next frame.
+    // A new start runs it afresh, and "quit" ends it by itself.
     assert_eq!(cmd(&mut fw, &[0x00, 0x01]), vec![0x02, 0x01, 0x00]);
-    assert_eq!(cmd(&mut fw, &[0x00, 0x11])[2], 0xEC);
+    let name = cmd(&mut fw, &[0x00, 0x11]);
+    assert_eq!((name[2], &name[3..11]), (0x00, &b"echo.rxe"[..]));
+    let now = fw.now_s();
+    fw.advance_to(now + 0.001);
+    assert_eq!(
+        cmd(&mut fw, &[0x00, 0x11])[2],
+        0xEC,
+        "aborted at the next frame"
+    );
     assert_eq!(fw.last_outcome().unwrap().end, ProgramEnd::Stopped);
+    assert_eq!(
+        cmd(&mut fw, &[0x00, 0x01])[2],
+        0xEC,
+        "nothing runs: ERR_NO_PROG"
+    );
     assert_eq!(cmd(&mut fw, &start), vec![0x02, 0x00, 0x00]);
     let mut quit = vec![0x00, 0x09, 1, 5];
     quit.extend(b"quit\0");
@@ -323,8 +338,18 @@ fn a_program_that_faults_is_stopped_and_reported_and_starts_and_stops_reset_the_
     fw.advance_to(0.12);
     assert_eq!(fw.motor_power(0), 100);
     assert_eq!(cmd(&mut fw, &[0x00, 0x01])[2], 0x00);
-    fw.advance_to(0.13);
-    assert_eq!(fw.motor_power(0), 0, "STOP PROGRAM stops the motors");
+    // The next frame aborts the program and resets the outputs' fields (c_cmd.c
+    // cCmdResetDevices); the output module applies them in the frame after (c_output.c, the
+    // next cOutputCtrl). The firmware takes a pass more: it resets in VM_RESET1, the pass
+    // after the abort.
+    fw.advance_to(0.121);
+    assert_eq!(fw.motor_power(0), 100, "the abort frame");
+    fw.advance_to(0.122);
+    assert_eq!(
+        fw.motor_power(0),
+        0,
+        "STOP PROGRAM stops the motors 2 ms later"
+    );
     // tests/vm/memory.nxc asks for 40 000 bytes of the 32 KB pool: ERR_MEM ends it.
     fw.flash_mut().put("memory.rxe", MEMORY_RXE).unwrap();
     let mut start = vec![0x00, 0x00];
