@@ -596,6 +596,12 @@ impl Firmware {
         }
         Family::of_type_byte(telegram[0])?;
         let reply = match Command::decode_fields(telegram) {
+            // c_cmd.c RC_MESSAGE_READ does all its work inside `if (SendResponse == TRUE)`:
+            // asked for no reply, it reads (and removes) nothing.
+            Ok((Command::MessageRead { .. }, _)) if telegram[0] & NO_REPLY_FLAG != 0 => {
+                let spec = request_spec(telegram)?;
+                Firmware::reply(spec.opcode, 0, Ok(vec![0; spec.reply.min_payload()]))
+            }
             Ok((command, _)) => self.execute(&command),
             Err(error) => {
                 let result = self.refuse(telegram, &error);

@@ -275,6 +275,9 @@ fn programs_and_mailboxes() {
         0xC0,
         "not NUL-terminated"
     );
+    // RC_MESSAGE_READ without a reply (0x80) does nothing (c_cmd.c: its work is inside
+    // `if (SendResponse == TRUE)`): the oldest stays.
+    assert_eq!(fw.handle(&[0x80, 0x13, 2, 1, 1]), None);
     let r = cmd(&mut fw, &[0x00, 0x13, 2, 1, 1]);
     assert_eq!(r.len(), 64);
     assert_eq!(&r[3..7], &[1, 2, b'1', 0], "the oldest of six was dropped");

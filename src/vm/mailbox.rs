@@ -154,3 +154,53 @@ impl super::Interpreter {
             .collect()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::vm::io::{HeadlessIo, HeadlessSettings};
+    use crate::vm::iomap::command::MEMORY_POOL;
+    use crate::vm::rxe::Program;
+    use crate::vm::{Vm, VmSettings};
+    use std::sync::Arc;
+
+    /// tests/vm/echo.nxc, compiled by nbc.
+    const ECHO_RXE: &[u8] = include_bytes!("../../tests/vm/fixtures/echo.rxe");
+
+    /// Dope vector `i` as the pool holds it: Offset, ElemSize, Count, BackLink, Link.
+    fn dv(vm: &mut Vm<HeadlessIo>, i: usize) -> [u16; 5] {
+        let at = vm.ds.pool().offset_dva() - MEMORY_POOL + 10 * i;
+        let img = vm.ds.pool_image();
+        std::array::from_fn(|f| u16::from_le_bytes([img[at + 2 * f], img[at + 2 * f + 1]]))
+    }
+
+    #[test]
+    fn a_direct_message_takes_a_dope_vector_off_the_free_list_and_a_read_frees_it() {
+        let program = Arc::new(Program::load(ECHO_RXE).unwrap());
+        let file_dvs = program.dope_vectors.len();
+        let mut vm = Vm::new(
+            program,
+            HeadlessIo::new(HeadlessSettings::default()),
+            VmSettings::default(),
+        );
+        // RC_MESSAGE_WRITE -> cCmdMessageWrite: cCmdAllocDopeVector(.., 1) takes FreeHead, the
+        // first of the dope vectors cCmdGrowDopeVectorArray primed at activation; the message
+        // is the telegram's bytes, its NUL too; the dope vector is the list's tail.
+        assert_eq!(vm.message_write(2, b"hi\0").unwrap(), 0);
+        let d = dv(&mut vm, file_dvs);
+        assert_eq!((d[1], d[2], d[4]), (1, 3, NOT_A_DS_ID));
+        let ds_at = vm.ds.pool().offset_ds() - MEMORY_POOL;
+        let data = ds_at + usize::from(d[0]);
+        assert_eq!(vm.ds.pool_image()[data..data + 3], *b"hi\0");
+        // cCmdMessageRead without Remove leaves it; with Remove cCmdFreeDopeVector resets it.
+        assert_eq!(vm.message_read(2, false).unwrap(), (0, b"hi\0".to_vec()));
+        assert_eq!(dv(&mut vm, file_dvs)[2], 3);
+        assert_eq!(vm.message_read(2, true).unwrap(), (0, b"hi\0".to_vec()));
+        assert_eq!(dv(&mut vm, file_dvs)[..3], [0xFFFF, 0, 0]);
+        assert_eq!(vm.message_read(2, true).unwrap().0, STAT_MSG_EMPTY_MAILBOX);
+        // QueueID >= MESSAGE_QUEUE_COUNT; Length > MAX_MESSAGE_SIZE.
+        assert_eq!(vm.message_write(20, b"x\0").unwrap(), ERR_INVALID_QUEUE);
+        assert_eq!(vm.message_write(0, &[b'a'; 60]).unwrap(), ERR_INVALID_SIZE);
+        assert!(vm.mailboxes().is_empty());
+    }
+}
