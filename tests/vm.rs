@@ -1778,7 +1778,7 @@ fn mailbox_messages_are_dope_vectors_in_the_pool() {
         (word(16), word(20), word(24), word(32));
     let dv_count = word(38 + ds_count * 4 + dyn_defaults + dva_offset - static_size + 4) as i64;
     let primed = (dv_count / 2).min(200);
-    let want: [(i64, &str); 33] = [
+    let want: [(i64, &str); 36] = [
         // cCmdActivateProgram: cCmdGrowDopeVectorArray(min(Count / 2, 200)).
         (dv_count + primed, "DV 0's Count after activation"),
         (0, "SendMessage: NO_ERR"),
@@ -1830,6 +1830,14 @@ fn mailbox_messages_are_dope_vectors_in_the_pool() {
         (0, "read: NO_ERR, empty"),
         (0, "read again: it is still there"),
         (0, "a message after it is not reached"),
+        // cCmdDatalogWrite: the same allocation (cCmdAllocDopeVector(.., 1), then
+        // cCmdDVArrayAlloc to the array's Count) into the datalog queue.
+        (0, "DatalogWrite: NO_ERR"),
+        (
+            1,
+            "its dope vector is one the activation primed, not the file's",
+        ),
+        (1005, "ElemSize 1, Count 5"),
     ];
     assert_eq!(v.len(), want.len(), "{v:?}");
     for (i, (value, what)) in want.iter().enumerate() {
