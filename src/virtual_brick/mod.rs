@@ -238,8 +238,6 @@ pub struct Firmware {
     program: Option<(String, f64)>,
     last_outcome: Option<ProgramOutcome>,
     vm_settings: VmSettings,
-    /// Mailboxes while no program runs (a running program's VM holds them).
-    mailboxes: Vec<VecDeque<Vec<u8>>>,
 }
 
 impl std::fmt::Debug for Firmware {
@@ -335,7 +333,6 @@ impl Firmware {
                 seed,
                 ..VmSettings::default()
             },
-            mailboxes: vec![VecDeque::new(); 20],
         }
     }
 
@@ -509,8 +506,10 @@ impl Firmware {
             VmStatus::Running => None,
             VmStatus::Finished => Some(ProgramEnd::Finished),
             VmStatus::Faulted(f) => Some(ProgramEnd::Faulted(f.clone())),
-            // The program asked for its own stop through the IO map: as STOP PROGRAM, whose
-            // handler (c_cmd.c) sets the same DeactivateFlag.
+            // DeactivateFlag (STOP PROGRAM, or the program through the IO map): the devices
+            // are reset in this frame. The firmware resets them one pass later (VM_RESET1,
+            // which also ends ActiveProgHandle), so motors stop here up to 1 ms sooner and
+            // GET CURRENT PROGRAM NAME answers ERR_NO_PROG a pass sooner.
             VmStatus::Aborted => Some(ProgramEnd::Stopped),
         };
         if let Some(end) = ended {
@@ -560,6 +559,10 @@ impl Firmware {
         }
         let hw = &mut *self.modules;
         let now = hw.now_s;
+        // A STOP PROGRAM not yet acted on was for this program (cCmdCtrl would have consumed
+        // it before the next one ran): it must not abort the next.
+        let at = crate::vm::iomap::command::DEACTIVATE_FLAG;
+        hw.iomaps.map_mut(crate::vm::iomap::module::COMMAND)[at] = 0;
         hw.close_program_files();
         if let Some(robot) = hw.world.robot_mut() {
             robot.stop();
@@ -573,14 +576,6 @@ impl Firmware {
             });
         }
         self.hw_mut().reset_io();
-    }
-
-    /// The mailboxes the direct commands use: the running program's, or the brick's own.
-    fn mailboxes_mut(&mut self) -> &mut [VecDeque<Vec<u8>>] {
-        match &mut self.vm {
-            Some(vm) => &mut vm.mailboxes[..],
-            None => &mut self.mailboxes[..],
-        }
     }
 
     /// Handles one telegram as the firmware does; `None` when no reply goes back (a no-reply
@@ -601,6 +596,12 @@ impl Firmware {
         }
         Family::of_type_byte(telegram[0])?;
         let reply = match Command::decode_fields(telegram) {
+            // c_cmd.c RC_MESSAGE_READ does all its work inside `if (SendResponse == TRUE)`:
+            // asked for no reply, it reads (and removes) nothing.
+            Ok((Command::MessageRead { .. }, _)) if telegram[0] & NO_REPLY_FLAG != 0 => {
+                let spec = request_spec(telegram)?;
+                Firmware::reply(spec.opcode, 0, Ok(vec![0; spec.reply.min_payload()]))
+            }
             Ok((command, _)) => self.execute(&command),
             Err(error) => {
                 let result = self.refuse(telegram, &error);
@@ -619,7 +620,15 @@ impl Firmware {
             Command::StartProgram { name } => self.start(name),
             Command::StopProgram if self.program.is_none() => Err(status::NO_PROGRAM.into()),
             Command::StopProgram => {
-                self.end_program(ProgramEnd::Stopped);
+                // c_cmd.c RC_STOP_PROGRAM sets Command.mod's DeactivateFlag and answers at
+                // once; the program runs no further instruction: cCmdCtrl, next in the same
+                // scheduler pass (m_sched.c runs Comm first, Cmd after it), aborts it
+                // (PROG_ABORT), so here the next frame does (`frame`: VmStatus::Aborted), and
+                // until then it is still the current program.
+                let at = crate::vm::iomap::command::DEACTIVATE_FLAG;
+                self.hw_mut()
+                    .iomaps
+                    .map_mut(crate::vm::iomap::module::COMMAND)[at] = 1;
                 Ok(vec![])
             }
             Command::PlaySoundFile { name, looping } => {
@@ -662,17 +671,7 @@ impl Firmware {
                     vec![]
                 })
             }
-            Command::MessageWrite { inbox, message } => {
-                self.message_write_allowed(*inbox).map(|()| {
-                    let q = &mut self.mailboxes_mut()[usize::from(*inbox)];
-                    if q.len() == 5 {
-                        q.pop_front();
-                    }
-                    // The mailbox keeps the message with its NUL, as the telegram carried it.
-                    q.push_back([&message[..], &[0]].concat());
-                    vec![]
-                })
-            }
+            Command::MessageWrite { inbox, message } => self.message_write(*inbox, message),
             Command::ResetMotorPosition { port, relative } => {
                 self.port_out(*port).map_err(Fail::from).map(|p| {
                     let o = &mut self.hw_mut().outputs[p];
@@ -827,7 +826,6 @@ impl Firmware {
         let name = name.to_string();
         match Program::load(bytes) {
             Ok(program) => {
-                self.mailboxes.iter_mut().for_each(VecDeque::clear);
                 self.start_program(name, program);
             }
             Err(e) => {
@@ -901,38 +899,48 @@ impl Firmware {
         Ok(v)
     }
 
-    /// MESSAGE WRITE's checks before its message's: a program runs, the mailbox is 0..=19.
+    /// MESSAGE WRITE's checks before its message's, in `c_cmd.c` cCmdMessageWrite's order: the
+    /// mailbox is 0..=19, a program runs.
     fn message_write_allowed(&self, inbox: u8) -> Result<(), Fail> {
-        self.program.as_ref().ok_or(status::NO_PROGRAM)?;
         if inbox >= MAILBOX_COUNT {
             return Err(status::INVALID_QUEUE.into());
         }
+        self.program.as_ref().ok_or(status::NO_PROGRAM)?;
         Ok(())
     }
 
+    /// RC_MESSAGE_WRITE: the message, with the NUL the telegram carried, into the running
+    /// program's mailbox, in its pool (`vm::mailbox`); a full pool is ERR_MEM (the firmware
+    /// compacts and tries again first, which the VM's pool count already includes).
+    fn message_write(&mut self, inbox: u8, message: &[u8]) -> Result<Vec<u8>, Fail> {
+        self.message_write_allowed(inbox)?;
+        let vm = self.vm.as_mut().ok_or(status::NO_PROGRAM)?;
+        let st = vm
+            .message_write(usize::from(inbox), &[message, &[0]].concat())
+            .unwrap_or_else(|f| f.kind.code());
+        match st {
+            0 => Ok(vec![]),
+            st => Err((st as u8).into()),
+        }
+    }
+
+    /// RC_MESSAGE_READ: cCmdMessageGetSize (no program, then the mailbox's range, checked
+    /// first), then cCmdMessageRead; the reply carries the local mailbox, the count and the
+    /// message padded to MAX_MESSAGE_SIZE.
     fn message_read(&mut self, remote: u8, local: u8, remove: bool) -> Result<Vec<u8>, Fail> {
-        self.program.as_ref().ok_or(status::NO_PROGRAM)?;
+        let vm = self.vm.as_mut().ok_or(status::NO_PROGRAM)?;
         if remote >= MAILBOX_COUNT {
             return Err(status::INVALID_QUEUE.into());
         }
-        let q = &mut self.mailboxes_mut()[usize::from(remote)];
-        let msg = if remove {
-            q.pop_front()
-        } else {
-            q.front().cloned()
-        };
-        match msg {
-            Some(m) => {
-                let mut v = vec![local, m.len() as u8];
-                v.extend_from_slice(&m);
-                v.resize(61, 0);
-                Ok(v)
-            }
-            None => {
-                let mut v = vec![local, 0];
-                v.resize(61, 0);
-                Firmware::with_status(status::MAILBOX_EMPTY, v)
-            }
+        let (st, m) = vm
+            .message_read(usize::from(remote), remove)
+            .unwrap_or_else(|f| (f.kind.code(), Vec::new()));
+        let mut v = vec![local, m.len() as u8];
+        v.extend_from_slice(&m);
+        v.resize(61, 0);
+        match st as u8 {
+            status::OK => Ok(v),
+            st => Firmware::with_status(st, v),
         }
     }
 
