@@ -452,6 +452,9 @@ pub struct RobustProblem {
     scenarios: Vec<Scenario>,
     aggregate: Aggregate,
     quantile: f64,
+    /// For each point index, the scenario of its largest cost at its last evaluation: where
+    /// [`Problem::evaluate_bounded`] runs it first (a guess that only sets how much is run).
+    worst_at: std::sync::Mutex<Vec<usize>>,
 }
 
 impl RobustProblem {
@@ -467,6 +470,7 @@ impl RobustProblem {
             scenarios: scenarios.to_vec(),
             aggregate,
             quantile,
+            worst_at: std::sync::Mutex::new(Vec::new()),
         }
     }
 
@@ -518,47 +522,107 @@ impl Problem for RobustProblem {
     /// With the worst-case aggregate, a particle's run on one scenario stops as soon as its
     /// cost there is sure to end above the particle's bound ([`lanes::run_lanes_bounded`]):
     /// the largest cost is then above it too, and the particle's value is at least that sure
-    /// floor (so above its bound). Each (scenario, batch) task stops its own runs from what it
-    /// alone knows, so the values, and `physics_steps`, do not depend on the thread count. With
-    /// the mean or a quantile nothing stops early: one scenario's cost does not decide them.
+    /// floor (so above its bound). It runs in two waves: first each particle on the scenario
+    /// that was its worst at its last evaluation; a particle that ends above its bound there is
+    /// decided (its value is that cost, above the bound) and runs nothing more; the others then
+    /// run every other scenario, each bounded as before. The largest cost of a particle that
+    /// stays within its bound is so still exact. Each (scenario, batch) task stops its own runs
+    /// from what it alone knows, and the waves and their batches follow from the previous calls
+    /// alone, so the values, and `physics_steps`, do not depend on the thread count. With the
+    /// mean or a quantile nothing stops early: one scenario's cost does not decide them.
     fn evaluate_bounded(&self, xs: &[f64], bounds: &[f64], out: &mut [f64]) {
-        use rayon::prelude::*;
         let n = self.scenarios.len();
         if n == 0 {
             // No scenario, no evidence: every point ranks worst.
             out.iter_mut().for_each(|o| *o = f64::INFINITY);
             return;
         }
-        // Each task is one scenario for a batch of particles, in the lanes of [`lanes::LANES`].
         let gains: Vec<[f64; 5]> = xs
             .chunks_exact(5)
             .map(|p| [p[0], p[1], p[2], p[3], p[4]])
             .collect();
         let m = gains.len();
-        let batches = m.div_ceil(lanes::LANES);
-        let runs: Vec<Vec<ScenarioOutcome>> = (0..n * batches)
-            .into_par_iter()
-            .map(|k| {
-                let (s, b) = (k / batches, k % batches);
-                let range = b * lanes::LANES..((b + 1) * lanes::LANES).min(m);
-                let beat = match self.aggregate {
-                    Aggregate::Worst => bounds.get(range.clone()).unwrap_or(&[]),
-                    Aggregate::Mean | Aggregate::Quantile => &[],
-                };
-                let duration_s = self.setup.duration_s;
-                let scenario = &self.scenarios[s];
-                lanes::outcomes_bounded(&self.setup, scenario, &gains[range], beat, duration_s)
-            })
-            .collect();
-        let mut all = vec![0.0; m * n];
-        for (k, batch) in runs.iter().enumerate() {
-            let (s, b) = (k / batches, k % batches);
-            for (j, run) in batch.iter().enumerate() {
-                all[(b * lanes::LANES + j) * n + s] = run.cost;
+        let worst = self.aggregate == Aggregate::Worst;
+        let bounded = worst && bounds.iter().take(m).any(|b| *b < f64::INFINITY);
+        let mut worst_at = match self.worst_at.lock() {
+            Ok(w) => w,
+            Err(poisoned) => poisoned.into_inner(),
+        };
+        let known = worst_at.len().max(m);
+        worst_at.resize(known, 0);
+        // costs[i * n + s]: point i on scenario s (NaN: not run).
+        let mut costs = vec![f64::NAN; m * n];
+        let beat = |i: usize| match bounded {
+            true => bounds.get(i).copied().unwrap_or(f64::INFINITY),
+            false => f64::INFINITY,
+        };
+        if bounded {
+            // The first wave: each point on the scenario that was its worst last time.
+            let first: Vec<(usize, usize)> = (0..m).map(|i| (i, worst_at[i].min(n - 1))).collect();
+            self.run_wave(&gains, &first, &beat, &mut costs);
+            // The second: the other scenarios of the points the first left in doubt.
+            let rest: Vec<(usize, usize)> = first
+                .iter()
+                .filter(|&&(i, s)| costs[i * n + s] <= beat(i))
+                .flat_map(|&(i, s1)| (0..n).filter(move |s| *s != s1).map(move |s| (i, s)))
+                .collect();
+            self.run_wave(&gains, &rest, &beat, &mut costs);
+        } else {
+            let all: Vec<(usize, usize)> =
+                (0..m).flat_map(|i| (0..n).map(move |s| (i, s))).collect();
+            self.run_wave(&gains, &all, &beat, &mut costs);
+        }
+        for (i, (o, chunk)) in out.iter_mut().zip(costs.chunks(n)).enumerate() {
+            let run: Vec<f64> = chunk.iter().copied().filter(|c| !c.is_nan()).collect();
+            *o = aggregate(self.aggregate, self.quantile, &run);
+            if let Some((s, _)) = chunk
+                .iter()
+                .enumerate()
+                .filter(|(_, c)| !c.is_nan())
+                .max_by(|a, b| a.1.total_cmp(b.1))
+            {
+                worst_at[i] = s;
             }
         }
-        for (o, chunk) in out.iter_mut().zip(all.chunks(n)) {
-            *o = aggregate(self.aggregate, self.quantile, chunk);
+    }
+}
+
+impl RobustProblem {
+    /// Runs the `(point, scenario)` pairs of `pairs`, point `i` stopped once its cost is sure to
+    /// end above `beat(i)`, into `costs[i * n + s]`: one task per scenario and batch of
+    /// [`lanes::LANES`] of its points, in the order the pairs come (so the batches, and what each
+    /// run gives, do not depend on the thread count).
+    fn run_wave(
+        &self,
+        gains: &[[f64; 5]],
+        pairs: &[(usize, usize)],
+        beat: &(impl Fn(usize) -> f64 + Sync),
+        costs: &mut [f64],
+    ) {
+        use rayon::prelude::*;
+        let n = self.scenarios.len();
+        let mut by_scenario: Vec<Vec<usize>> = vec![Vec::new(); n];
+        for &(i, s) in pairs {
+            by_scenario[s].push(i);
+        }
+        let tasks: Vec<(usize, &[usize])> = by_scenario
+            .iter()
+            .enumerate()
+            .flat_map(|(s, points)| points.chunks(lanes::LANES).map(move |c| (s, c)))
+            .collect();
+        let runs: Vec<Vec<ScenarioOutcome>> = tasks
+            .par_iter()
+            .map(|&(s, points)| {
+                let g: Vec<[f64; 5]> = points.iter().map(|&i| gains[i]).collect();
+                let b: Vec<f64> = points.iter().map(|&i| beat(i)).collect();
+                let duration_s = self.setup.duration_s;
+                lanes::outcomes_bounded(&self.setup, &self.scenarios[s], &g, &b, duration_s)
+            })
+            .collect();
+        for (&(s, points), batch) in tasks.iter().zip(&runs) {
+            for (&i, run) in points.iter().zip(batch) {
+                costs[i * n + s] = run.cost;
+            }
         }
     }
 }

@@ -103,6 +103,20 @@ pub fn run_lanes_bounded<const L: usize>(
     beat: &[f64; L],
     duration_s: f64,
 ) -> Option<[ScenarioOutcome; L]> {
+    run_first_lanes(setup, scenario, gains, beat, L, duration_s)
+}
+
+/// As [`run_lanes_bounded`], with only the first `live` lanes run: the others are padding, done
+/// from the start (their outcomes are meaningless), so that a batch of a few runs narrows at
+/// once and costs what a batch that narrow does.
+fn run_first_lanes<const L: usize>(
+    setup: &CostSetup,
+    scenario: &Scenario,
+    gains: &[[f64; 5]; L],
+    beat: &[f64; L],
+    live: usize,
+    duration_s: f64,
+) -> Option<[ScenarioOutcome; L]> {
     const { assert!(L <= 64, "the owner masks are u64") };
     if !fits_queue(setup, scenario) {
         return None;
@@ -110,9 +124,9 @@ pub fn run_lanes_bounded<const L: usize>(
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2 (checked just above); the kernel has no other requirement.
-        return unsafe { kernel_avx2(setup, scenario, gains, beat, duration_s) };
+        return unsafe { kernel_avx2(setup, scenario, gains, beat, live, duration_s) };
     }
-    drive_lanes(setup, scenario, gains, beat, duration_s)
+    drive_lanes(setup, scenario, gains, beat, live, duration_s)
 }
 
 /// [`run_lanes`] without the run-time dispatch: the kernel compiled for the baseline CPU (what
@@ -126,7 +140,7 @@ pub fn run_lanes_baseline<const L: usize>(
     if !fits_queue(setup, scenario) {
         return None;
     }
-    drive_lanes(setup, scenario, gains, &[f64::INFINITY; L], duration_s)
+    drive_lanes(setup, scenario, gains, &[f64::INFINITY; L], L, duration_s)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -136,9 +150,10 @@ unsafe fn kernel_avx2<const L: usize>(
     scenario: &Scenario,
     gains: &[[f64; 5]; L],
     beat: &[f64; L],
+    live: usize,
     duration_s: f64,
 ) -> Option<[ScenarioOutcome; L]> {
-    drive_lanes(setup, scenario, gains, beat, duration_s)
+    drive_lanes(setup, scenario, gains, beat, live, duration_s)
 }
 
 /// What a scenario's run fixes before its first step, the same for every lane.
@@ -657,15 +672,17 @@ fn stage<const L: usize, const M: usize>(
     Some(Some(lanes.narrow::<M>(run, out)))
 }
 
-/// The lanes' driver: the run's start, then [`drive_segment`] on `L` lanes, and on 16, 8 and 4
-/// as the lanes still alive fit them (a lane's run does not depend on the batch's width, so a
-/// fallen or stopped lane is dropped from the step loop at no change to the others).
+/// The lanes' driver: the run's start, then [`drive_segment`] on `L` lanes (the first `live` of
+/// them alive), and on 16, 8 and 4 as the lanes still alive fit them (a lane's run does not
+/// depend on the batch's width, so a fallen or stopped lane is dropped from the step loop at no
+/// change to the others).
 #[inline(always)]
 fn drive_lanes<const L: usize>(
     setup: &CostSetup,
     scenario: &Scenario,
     gains: &[[f64; 5]; L],
     beat: &[f64; L],
+    live: usize,
     duration_s: f64,
 ) -> Option<[ScenarioOutcome; L]> {
     let (disturbances, drive_setup) = drive_inputs(setup, scenario, duration_s);
@@ -727,8 +744,8 @@ fn drive_lanes<const L: usize>(
     lanes.stop_above = stop_above;
     lanes.x = [[0.0; L], [tilt; L], [0.0; L], [0.0; L]];
     lanes.offset = [calibration.offset_counts; L];
-    lanes.alive = u64::MAX >> (64 - L);
-    lanes.alive_lane = [true; L];
+    lanes.alive = u64::MAX >> (64 - L.min(live.max(1)));
+    lanes.alive_lane = std::array::from_fn(|i| lanes.alive >> i & 1 == 1);
     lanes.running = lanes.alive;
     let mut out = [NOT_RUN; L];
     if let Some(mut l16) = stage::<L, 16>(&run, &mut shared, &mut lanes, &mut out)?
@@ -769,7 +786,7 @@ fn live_states<const L: usize>(x: &StateLanes<L>, alive: &[bool; L]) -> StateLan
 }
 
 /// The outcomes of `gains` on `scenario`, in the lanes of [`LANES`] (the last batch padded
-/// with copies of its last gains, whose outcomes are dropped), or on the scalar driver when the
+/// with copies of its last gains, done from the start and dropped), or on the scalar driver when the
 /// scenario's delays do not fit the queue. Counts the physics steps of the outcomes kept.
 pub fn outcomes(
     setup: &CostSetup,
@@ -805,7 +822,14 @@ pub fn outcomes_bounded(
             beat.get(k).copied().unwrap_or(f64::INFINITY)
         };
         let batch_beat: [f64; LANES] = std::array::from_fn(bound);
-        match run_lanes_bounded(setup, scenario, &batch, &batch_beat, duration_s) {
+        match run_first_lanes(
+            setup,
+            scenario,
+            &batch,
+            &batch_beat,
+            chunk.len(),
+            duration_s,
+        ) {
             Some(runs) => {
                 for run in &runs[..chunk.len()] {
                     super::count_physics_steps(run.physics_steps);
