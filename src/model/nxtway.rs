@@ -327,7 +327,7 @@ pub fn derivatives_with_yaw(p: &NxtwayParams, state: &[f64; 6], voltages: [f64; 
 
 /// One classical RK4 step of [`derivatives`] over `dt_s` with the voltages held.
 pub fn step(p: &NxtwayParams, state: &[f64; 4], voltages: [f64; 2], dt_s: f64) -> [f64; 4] {
-    rk4(|x| derivatives(p, x, voltages), state, dt_s)
+    rk4(&|x: &[f64; 4]| derivatives(p, x, voltages), state, dt_s)
 }
 
 /// One classical RK4 step of [`derivatives_with_yaw`] over `dt_s` with the voltages held.
@@ -337,10 +337,19 @@ pub fn step_with_yaw(
     voltages: [f64; 2],
     dt_s: f64,
 ) -> [f64; 6] {
-    rk4(|x| derivatives_with_yaw(p, x, voltages), state, dt_s)
+    rk4(
+        &|x: &[f64; 6]| derivatives_with_yaw(p, x, voltages),
+        state,
+        dt_s,
+    )
 }
 
-fn rk4<const N: usize>(f: impl Fn(&[f64; N]) -> [f64; N], x: &[f64; N], h: f64) -> [f64; N] {
+/// One classical RK4 step of `x' = f(x)` over `h`. Always inlined: the lanes' step
+/// ([`FastModel::rk4_lanes`]) vectorises only with the whole step, `f` included, in its lane
+/// loop, and compiled for the caller's CPU features (AVX2 in the tuner's kernel); called out of
+/// line, it and `f` ran scalar, for the baseline CPU.
+#[inline(always)]
+fn rk4<const N: usize>(f: &impl Field<N>, x: &[f64; N], h: f64) -> [f64; N] {
     let add = |a: &[f64; N], k: &[f64; N], s: f64| -> [f64; N] {
         let mut out = *a;
         for i in 0..N {
@@ -348,15 +357,46 @@ fn rk4<const N: usize>(f: impl Fn(&[f64; N]) -> [f64; N], x: &[f64; N], h: f64) 
         }
         out
     };
-    let k1 = f(x);
-    let k2 = f(&add(x, &k1, h / 2.0));
-    let k3 = f(&add(x, &k2, h / 2.0));
-    let k4 = f(&add(x, &k3, h));
+    let k1 = f.at(x);
+    let k2 = f.at(&add(x, &k1, h / 2.0));
+    let k3 = f.at(&add(x, &k2, h / 2.0));
+    let k4 = f.at(&add(x, &k3, h));
     let mut out = *x;
     for i in 0..N {
         out[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
     }
     out
+}
+
+/// The right-hand side `x' = f(x)` that [`rk4`] integrates: any closure, or a type whose
+/// `at` is always inlined (a closure's body is inlined only as LLVM sees fit, and in the lanes'
+/// large kernel it was not).
+trait Field<const N: usize> {
+    fn at(&self, x: &[f64; N]) -> [f64; N];
+}
+
+impl<const N: usize, F: Fn(&[f64; N]) -> [f64; N]> Field<N> for F {
+    #[inline(always)]
+    fn at(&self, x: &[f64; N]) -> [f64; N] {
+        self(x)
+    }
+}
+
+/// One lane's derivatives in [`FastModel::rk4_lanes`]: the series' sine and cosine, and whether
+/// a stage's pitch passed [`SMALL_ANGLE_RAD`] (`far`).
+struct LaneField<'a> {
+    model: &'a FastModel,
+    v_sum: f64,
+    far: std::cell::Cell<bool>,
+}
+
+impl Field<4> for LaneField<'_> {
+    #[inline(always)]
+    fn at(&self, y: &[f64; 4]) -> [f64; 4] {
+        self.far
+            .set(self.far.get() | (y[1].abs() > SMALL_ANGLE_RAD));
+        self.model.derivatives_by(y, self.v_sum, taylor_sin_cos)
+    }
 }
 
 /// Beyond this |pitch|, rad (20°), [`small_angle_sin_cos`] is the library's.
@@ -474,7 +514,11 @@ impl FastModel {
     /// [`small_angle_sin_cos`] (the library's to a few units in the last place, and a series that
     /// vectorises where the robot balances).
     pub fn rk4(&self, x: &[f64; 4], v_sum: f64, h: f64) -> [f64; 4] {
-        rk4(|y| self.derivatives_by(y, v_sum, small_angle_sin_cos), x, h)
+        rk4(
+            &|y: &[f64; 4]| self.derivatives_by(y, v_sum, small_angle_sin_cos),
+            x,
+            h,
+        )
     }
 
     /// [`FastModel::rk4`] on `L` states side by side (one array per state variable), each lane
@@ -496,17 +540,17 @@ impl FastModel {
         let mut any = false;
         for i in 0..L {
             let xi = [x[0][i], x[1][i], x[2][i], x[3][i]];
-            let far = std::cell::Cell::new(false);
-            let f = |y: &[f64; 4]| {
-                far.set(far.get() | (y[1].abs() > SMALL_ANGLE_RAD));
-                self.derivatives_by(y, v_sum[i], taylor_sin_cos)
+            let f = LaneField {
+                model: self,
+                v_sum: v_sum[i],
+                far: std::cell::Cell::new(false),
             };
-            let y = rk4(f, &xi, h[i]);
+            let y = rk4(&f, &xi, h[i]);
             for j in 0..4 {
                 out[j][i] = y[j];
             }
-            beyond[i] = far.get();
-            any |= far.get();
+            beyond[i] = f.far.get();
+            any |= f.far.get();
         }
         if any {
             self.rk4_lanes_beyond(x, v_sum, h, &beyond, &mut out);
