@@ -84,6 +84,16 @@ fn hidden_flight(config: &Config) -> (Vec<FlightSample>, nxtbal::model::nxtway::
     (samples, truth, true_delay_ms)
 }
 
+/// identify's setup for the file's program, with a `window_s` horizon.
+fn setup_for(config: &Config, window_s: f64) -> IdentifySetup {
+    IdentifySetup {
+        motor_sign: f64::from(config.deploy.motor_sign),
+        max_delay_ms: 2 * config.deploy.loop_period_ms,
+        window_s,
+        ..IdentifySetup::default()
+    }
+}
+
 #[test]
 fn identify_recovers_the_hidden_robot_from_a_flight_record() {
     let config = robot_file();
@@ -94,11 +104,7 @@ fn identify_recovers_the_hidden_robot_from_a_flight_record() {
         &samples,
         &belief,
         config.run.overhead_ms,
-        &IdentifySetup {
-            motor_sign: f64::from(config.deploy.motor_sign),
-            max_delay_ms: 2 * config.deploy.loop_period_ms,
-            ..IdentifySetup::default()
-        },
+        &setup_for(&config, IdentifySetup::default().window_s),
     )
     .unwrap();
     let alpha = |p: &nxtbal::model::nxtway::NxtwayParams| {
@@ -168,6 +174,41 @@ fn identify_recovers_the_hidden_robot_from_a_flight_record() {
     );
     assert!(determined >= 4, "{report}");
     assert!(fit.windows_dropped <= 4, "{report}");
+}
+
+/// The program's pitch is its gyro integrated, whole counts and all, so it errs slowly by more
+/// than the gyro's noise: taken as exact, that error biased M L low, the more so the longer the
+/// window (at 0.5 s on this record's robot, three gyro seeds gave −10.5 … −11.7 % with
+/// half-widths of 7–9 %: determined and wrong). The fit's pitch walk takes it up; the truth is
+/// the hidden robot's.
+#[test]
+fn the_integrated_gyros_error_leaves_the_body_mass_unbiased_over_longer_windows() {
+    let config = robot_file();
+    let (samples, truth, _) = hidden_flight(&config);
+    let belief = RobotConfig::from_config(&config).unwrap().params;
+    let fit = identify::identify(
+        &samples,
+        &belief,
+        config.run.overhead_ms,
+        &setup_for(&config, 0.5),
+    )
+    .unwrap();
+    let ml = fit.estimate(identify::ML_NAME).unwrap();
+    let true_ml = truth.body_mass_kg * truth.com_to_axle();
+    eprintln!(
+        "M L {:+.2} %, half-width {:.1} %",
+        100.0 * (ml.value / true_ml - 1.0),
+        100.0 * ml.relative_ci
+    );
+    assert!(
+        (ml.value - true_ml).abs() <= 0.06 * true_ml,
+        "M L {} against the truth {true_ml}: {ml:?}",
+        ml.value
+    );
+    assert!(
+        ml.ci_low <= true_ml && true_ml <= ml.ci_high,
+        "the interval holds the truth: {ml:?}"
+    );
 }
 
 /// `flight.csv` as `run --brick --result` writes it (docs/flight-recorder.md).

@@ -151,7 +151,7 @@ fn estimate<'a>(fit: &'a serde_json::Value, name: &str) -> &'a serde_json::Value
 
 /// Checks every determined estimate against the truth within 10 %, and that the record
 /// determines L, Jm and Kt/Rm. M L (and so M) is reported either way: over 12 in-process records
-/// (seeds 1-12) its 95 % interval was ±11-26 %, so it is not determined to 10 % and is not
+/// (seeds 1-12) its 95 % interval was ±12-32 %, so it is not determined to 10 % and is not
 /// written; where a record does pin it, it is held to 10 % like the rest.
 fn check_against_truth(fit: &serde_json::Value) {
     let mut report = String::new();

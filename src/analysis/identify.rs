@@ -12,7 +12,14 @@
 //! inertia `M L²/3`), the motor inertia Jm, alpha = Kt/Rm (through Rm), the gyro offset error
 //! (the true offset minus the program's mean estimate, counts, at the record's middle), the
 //! gyro's drift (counts/min, a nuisance) and the pitch at the record's start (a nuisance: the
-//! program starts its integral at 0). Each window adds three nuisance
+//! program starts its integral at 0). The pitch itself is the program's gyro integrated, whole
+//! counts and all, which errs slowly by far more than the gyro's noise (a small rate can read as
+//! one count for a second): taken as exact, that error made M L come out low (errors in
+//! variables: 8 % on average over 12 virtual-brick records, 11 % at a 0.5 s window on the
+//! closed-loop driver's own model). So the fit also takes a *pitch walk*, a correction linear
+//! between knots a second apart (0 at the record's start), each knot's step held by a prior
+//! [`WALK_PRIOR_WIDTH`] times wider than the gyro's white error integrated over it; the knots are
+//! globals whose columns are the start pitch's, weighted. Each window adds three nuisance
 //! parameters: its wheel-angle offset (the encoders' whole degrees), wheel rate and pitch rate at
 //! its start. The output delay is a global too, of any fraction of a ms (the 1 ms step a loop's
 //! voltage arrives in is integrated in two parts), in 0..=[`IdentifySetup::max_delay_ms`]; its
@@ -24,17 +31,18 @@
 //! globals fits each window's three locals to them (a small least-squares problem per window,
 //! solved by the same crate, the windows in parallel), and the globals' Jacobian is the one at
 //! fixed locals with its projection on the locals' columns taken off (Kaufman's), by forward
-//! differences. So the crate's QR works on 8 columns whatever the record's length. Windows with
-//! a push or a fall in them predict badly; after a first fit, windows whose RMS residual is over
-//! 4× the median are dropped and the fit repeated. A parameter's 95 % interval comes from the
+//! differences. So the crate's QR works on 8 columns and a knot a second, whatever the windows.
+//! Windows with a push or a fall in them predict badly; after a first fit, windows whose RMS
+//! residual is over 4× the median are dropped and the fit repeated. A parameter's 95 % interval comes from the
 //! wider of `s² (J̃ᵀJ̃)⁻¹` (white residuals; `J̃ᵀJ̃` is the globals' block of the full normal
 //! matrix with the locals eliminated) and the windows' sandwich (residuals correlated within a
 //! window; the windows' disagreement as the measure); it is *determined* when the interval's
 //! half-width is at most [`DETERMINED_RELATIVE`] of its value (the delay: that or 0.5 ms, and
 //! not reaching the search's end; the gyro offset error: at most 0.5 count). Where the model
 //! errs the intervals are still optimistic: on the virtual brick a 95 % interval of the motor
-//! inertia (±6 %) was seen to miss the truth by 3 %, and M L came out 8 % low on average over 12
-//! records (docs/flight-recorder.md).
+//! inertia (±6 %) was seen to miss the truth by 3 %; M L's interval (12–32 % on the virtual
+//! brick) is wider than 10 %, so a balancing record reports it and does not write it
+//! (docs/flight-recorder.md).
 
 use crate::model::nxtway::{FastModel, NxtwayParams};
 use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
@@ -274,6 +282,13 @@ pub const DETERMINED_RELATIVE: f64 = 0.10;
 /// (counts), the start pitch (deg), the drift (counts/min) and the output delay (ms).
 const N_GLOBAL: usize = 8;
 const N_LOCAL: usize = 3;
+/// The spacing of the pitch walk's knots, s (see the module's notes).
+pub const KNOT_SPACING_S: f64 = 1.0;
+/// How much wider the walk's prior is than the gyro's white error integrated alone would make
+/// it: the whole counts are not white where the rate is small (a reading can stay on one count
+/// for a second), so the integrated pitch errs by far more than `σ √Σ dt²` (see
+/// docs/flight-recorder.md).
+pub const WALK_PRIOR_WIDTH: f64 = 10.0;
 const SIGMA_ENC_DEG: f64 = 0.5;
 const SIGMA_GYRO_DEG_S: f64 = 0.5;
 
@@ -296,6 +311,10 @@ struct Data {
     /// The record's middle, s (the drift's zero).
     mid_s: f64,
     windows: Vec<(usize, usize)>,
+    /// The pitch walk's knots: times, s, from the record's start (the first at the spacing,
+    /// the last at or past the end; the walk is 0 at the start, where the start pitch takes
+    /// over), and each knot's prior weight `1 / (σ √Σ dt²)` over its interval, per deg.
+    knots: Vec<(f64, f64)>,
 }
 
 impl Data {
@@ -343,7 +362,24 @@ impl Data {
             }
             a = b;
         }
+        let spacing = KNOT_SPACING_S;
+        let mut knots = Vec::new();
+        let (mut sum_dt2, mut next_knot) = (0.0, spacing);
+        for k in 0..n {
+            let dt = s
+                .get(k + 1)
+                .map_or(dt_prog, |nx| (nx.tick_ms - s[k].tick_ms) as f64 / 1000.0);
+            sum_dt2 += dt * dt;
+            let t = elapsed[k] + dt;
+            if t >= next_knot - 1e-9 || k + 1 == n {
+                let weight = 1.0 / (WALK_PRIOR_WIDTH * SIGMA_GYRO_DEG_S * sum_dt2.sqrt());
+                knots.push((next_knot.max(t), weight));
+                sum_dt2 = 0.0;
+                next_knot += spacing;
+            }
+        }
         Data {
+            knots,
             tick: s.iter().map(|r| r.tick_ms).collect(),
             enc: s
                 .iter()
@@ -375,7 +411,40 @@ impl Data {
     fn pitch_deg(&self, k: usize, g: &[f64]) -> f64 {
         let t = self.elapsed[k];
         let drift = g[6] / 60.0 * (t * t / 2.0 - self.mid_s * t);
-        self.pitch_base[k] + g[5] + self.offset_integral[k] - g[4] * t - drift
+        let walk: f64 = self
+            .knot_weights(t)
+            .map(|(i, w)| w * g.get(N_GLOBAL + i).copied().unwrap_or(0.0))
+            .sum();
+        self.pitch_base[k] + g[5] + self.offset_integral[k] - g[4] * t - drift + walk
+    }
+
+    /// The pitch walk at `t` s as weights of its knots: linear between them, from 0 at the
+    /// record's start (at most two knots).
+    fn knot_weights(&self, t: f64) -> impl Iterator<Item = (usize, f64)> + '_ {
+        let i = self
+            .knots
+            .partition_point(|&(kt, _)| kt < t)
+            .min(self.knots.len() - 1);
+        let t0 = if i == 0 { 0.0 } else { self.knots[i - 1].0 };
+        let t1 = self.knots[i].0;
+        let f = if t1 > t0 {
+            ((t - t0) / (t1 - t0)).clamp(0.0, 1.0)
+        } else {
+            1.0
+        };
+        let before = (i > 0).then(|| (i - 1, 1.0 - f));
+        before.into_iter().chain(std::iter::once((i, f)))
+    }
+
+    /// The walk's prior: each knot's step from the one before (the first from 0), in units
+    /// of the gyro's white error integrated over the step, appended to `out`.
+    fn walk_prior(&self, g: &[f64], out: &mut Vec<f64>) {
+        let mut before = 0.0;
+        for (i, &(_, weight)) in self.knots.iter().enumerate() {
+            let c = g[N_GLOBAL + i];
+            out.push((c - before) * weight);
+            before = c;
+        }
     }
 
     fn gyro_deg_s(&self, k: usize, g: &[f64]) -> f64 {
@@ -575,7 +644,13 @@ impl<'a> Problem<'a> {
             start,
             max_delay_ms,
             used: vec![true; data.windows.len()],
-            g: DVector::from_column_slice(&p0[..N_GLOBAL]),
+            g: DVector::from_iterator(
+                N_GLOBAL + data.knots.len(),
+                p0[..N_GLOBAL]
+                    .iter()
+                    .copied()
+                    .chain(std::iter::repeat_n(0.0, data.knots.len())),
+            ),
             locals,
         };
         problem.fit_locals();
@@ -643,6 +718,7 @@ impl<'a> Problem<'a> {
         for (wi, _) in self.used_windows() {
             self.window_residuals(&model, wi, &mut buf, &mut out);
         }
+        self.data.walk_prior(self.g.as_slice(), &mut out);
         DVector::from_vec(out)
     }
 
@@ -698,6 +774,31 @@ impl<'a> Problem<'a> {
                 (projected, r0)
             })
             .collect()
+    }
+
+    /// The Jacobian of every residual (the used windows', then the walk's prior) in every
+    /// parameter, from the windows' projected blocks: a knot moves a window's start pitch by
+    /// its weight there, so its column is the start pitch's (column 5) times that weight.
+    fn full_jacobian(&self, blocks: &[(DMatrix<f64>, DVector<f64>)]) -> DMatrix<f64> {
+        let knots = &self.data.knots;
+        let rows: usize = blocks.iter().map(|(j, _)| j.nrows()).sum::<usize>() + knots.len();
+        let mut j = DMatrix::zeros(rows, N_GLOBAL + knots.len());
+        let mut row = 0;
+        for ((b, _), (_, (a, _))) in blocks.iter().zip(self.used_windows()) {
+            j.view_mut((row, 0), (b.nrows(), N_GLOBAL)).copy_from(b);
+            for (i, w) in self.data.knot_weights(self.data.elapsed[a]) {
+                let mut col = j.view_mut((row, N_GLOBAL + i), (b.nrows(), 1));
+                col += b.column(5) * w;
+            }
+            row += b.nrows();
+        }
+        for (i, &(_, weight)) in knots.iter().enumerate() {
+            j[(row + i, N_GLOBAL + i)] = weight;
+            if i > 0 {
+                j[(row + i, N_GLOBAL + i - 1)] = -weight;
+            }
+        }
+        j
     }
 
     /// The windows' RMS residuals, every window (∞ where the model fails).
@@ -756,70 +857,8 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_> {
     }
 
     fn jacobian(&self) -> Option<DMatrix<f64>> {
-        let blocks = self.projected_jacobians();
-        let rows = blocks.iter().map(|(j, _)| j.nrows()).sum();
-        let mut j = DMatrix::zeros(rows, N_GLOBAL);
-        let mut row = 0;
-        for (b, _) in &blocks {
-            j.rows_mut(row, b.nrows()).copy_from(b);
-            row += b.nrows();
-        }
-        Some(j)
+        Some(self.full_jacobian(&self.projected_jacobians()))
     }
-}
-
-/// The estimates' covariance from the error in each window's start pitch, which the fit takes
-/// as known (errors in variables).
-///
-/// The program's pitch is its gyro integrated, so each reading's white error (noise and the
-/// whole counts) adds up to a random walk: `Var(δψ_k) = σ² Σ_{j<k} dt_j²`, σ² the gyro
-/// residuals' variance (an upper bound: it holds the model's misfit too). Windows err together
-/// (`Cov(δψ_w, δψ_v) = Var(δψ_{min(w, v)})`), which the windows' sandwich cannot see; the fitted
-/// start pitch, offset error and drift take out only its mean and trend. A start pitch `δψ_w`
-/// moves the globals by `−(J̃ᵀJ̃)⁻¹ b_w δψ_w`, `b_w = J̃_wᵀ J̃_w e₅` (column 5, the start pitch, is
-/// the window's own pitch shift), so the covariance is `(J̃ᵀJ̃)⁻¹ Σ_{w,v} b_w b_vᵀ C_wv (J̃ᵀJ̃)⁻¹`,
-/// summed as `Σ_i (V_i − V_{i−1}) S_i S_iᵀ` with `S_i = Σ_{w≥i} b_w`.
-fn pitch_walk_covariance(
-    data: &Data,
-    problem: &Problem,
-    blocks: &[(DMatrix<f64>, DVector<f64>)],
-    inverse: &DMatrix<f64>,
-) -> DMatrix<f64> {
-    let (mut sum_sq, mut count) = (0.0, 0usize);
-    for (_, r) in blocks {
-        for q in r.iter().skip(1).step_by(2) {
-            sum_sq += (q * SIGMA_GYRO_DEG_S).powi(2);
-            count += 1;
-        }
-    }
-    let sigma2 = sum_sq / count.max(1) as f64;
-    let mut walk = Vec::with_capacity(data.len());
-    let mut acc = 0.0;
-    for k in 0..data.len() {
-        walk.push(acc);
-        if let Some(next) = data.tick.get(k + 1) {
-            acc += ((next - data.tick[k]) as f64 / 1000.0).powi(2);
-        }
-    }
-    let starts: Vec<usize> = problem.used_windows().map(|(_, (a, _))| a).collect();
-    let b: Vec<DVector<f64>> = blocks
-        .iter()
-        .map(|(j, _)| j.transpose() * j.column(5))
-        .collect();
-    let mut meat = DMatrix::zeros(N_GLOBAL, N_GLOBAL);
-    let mut tail = DVector::zeros(N_GLOBAL);
-    let mut later = vec![DVector::zeros(N_GLOBAL); b.len()];
-    for i in (0..b.len()).rev() {
-        tail += &b[i];
-        later[i] = tail.clone();
-    }
-    let mut previous = 0.0;
-    for (i, s) in later.iter().enumerate() {
-        let v = sigma2 * walk[starts[i]];
-        meat += s * s.transpose() * (v - previous);
-        previous = v;
-    }
-    inverse * meat * inverse
 }
 
 /// The starting vector: globals at the file's values (the delay `delay_ms`), each window's
@@ -909,14 +948,18 @@ pub fn identify(
     let s2 = cost / dof as f64;
     // The linearisation at the fit, for the intervals: the projected Jacobian's normal matrix is
     // the globals' block of the full one with the locals eliminated (its Schur complement).
+    // The pitch walk's knots are parameters too (the prior's rows are information, not a
+    // window's data, so they are in JᵀJ and not in the sandwich's scores).
     let blocks = problem.projected_jacobians();
-    let mut jtj = DMatrix::zeros(N_GLOBAL, N_GLOBAL);
+    let full = problem.full_jacobian(&blocks);
+    let jtj = full.transpose() * &full;
     let mut scores = Vec::new();
-    for (j, r) in &blocks {
-        jtj += j.transpose() * j;
-        scores.push(j.transpose() * r);
+    let mut row = 0;
+    for (b, r) in &blocks {
+        scores.push(full.rows(row, b.nrows()).transpose() * r);
+        row += b.nrows();
     }
-    let n = N_GLOBAL;
+    let n = jtj.nrows();
     let mut reg = jtj.clone();
     let trace = (0..n).map(|i| jtj[(i, i)]).sum::<f64>() / n as f64;
     for i in 0..n {
@@ -943,7 +986,7 @@ pub fn identify(
         } else {
             white[(i, j)]
         }
-    }) + pitch_walk_covariance(&data, &problem, &blocks, &inverse);
+    });
     let sd = |i: usize| cov[(i, i)].max(0.0).sqrt();
     let z = 1.96;
     let p: Vec<f64> = problem.g.iter().copied().collect();
