@@ -33,10 +33,11 @@
 //! fixed locals with its projection on the locals' columns taken off (Kaufman's), by forward
 //! differences. So the crate's QR works on 8 columns and a knot a second, whatever the windows.
 //! Windows with a push or a fall in them predict badly; after a first fit, windows whose RMS
-//! residual is over 4× the median are dropped and the fit repeated. A parameter's 95 % interval comes from the
-//! wider of `s² (J̃ᵀJ̃)⁻¹` (white residuals; `J̃ᵀJ̃` is the globals' block of the full normal
-//! matrix with the locals eliminated) and the windows' sandwich (residuals correlated within a
-//! window; the windows' disagreement as the measure); it is *determined* when the interval's
+//! residual is over 4× the median are dropped and the fit repeated. A parameter's 95 % interval
+//! comes from the wider of the white-residual covariance (`J̃ᵀJ̃`, the globals' and knots' block
+//! of the full normal matrix with the locals eliminated, plus the walk's prior) and the windows'
+//! sandwich (residuals correlated within a window; the windows' disagreement as the measure),
+//! each with the walk's own width added; it is *determined* when the interval's
 //! half-width is at most [`DETERMINED_RELATIVE`] of its value (the delay: that or 0.5 ms, and
 //! not reaching the search's end; the gyro offset error: at most 0.5 count). Where the model
 //! errs the intervals are still optimistic: on the virtual brick a 95 % interval of the motor
@@ -166,7 +167,8 @@ pub struct IdentifySetup {
     pub window_s: f64,
     /// The largest output delay tried, ms (0..=this).
     pub max_delay_ms: u32,
-    /// Levenberg–Marquardt iterations per fit at most.
+    /// The Levenberg–Marquardt budget per fit: the crate's patience (at most this × (the
+    /// parameters + 1) evaluations of the residuals; the fits usually end well before it).
     pub max_iterations: usize,
 }
 
@@ -311,9 +313,9 @@ struct Data {
     /// The record's middle, s (the drift's zero).
     mid_s: f64,
     windows: Vec<(usize, usize)>,
-    /// The pitch walk's knots: times, s, from the record's start (the first at the spacing,
-    /// the last at or past the end; the walk is 0 at the start, where the start pitch takes
-    /// over), and each knot's prior weight `1 / (σ √Σ dt²)` over its interval, per deg.
+    /// The pitch walk's knots: times, s, from the record's start (one a spacing, the last at
+    /// the record's end; the walk is 0 at the start, where the start pitch takes over), and
+    /// each knot's prior weight `1 / (WALK_PRIOR_WIDTH σ √Σ dt²)` over its interval, per deg.
     knots: Vec<(f64, f64)>,
 }
 
@@ -372,10 +374,15 @@ impl Data {
             sum_dt2 += dt * dt;
             let t = elapsed[k] + dt;
             if t >= next_knot - 1e-9 || k + 1 == n {
-                let weight = 1.0 / (WALK_PRIOR_WIDTH * SIGMA_GYRO_DEG_S * sum_dt2.sqrt());
-                knots.push((next_knot.max(t), weight));
+                // The last knot is at the record's end, its prior over the time since the one
+                // before; a gap in the ticks makes one knot, not one per spacing it spans.
+                let weight = 1.0
+                    / (WALK_PRIOR_WIDTH * SIGMA_GYRO_DEG_S * sum_dt2.max(dt_prog * dt_prog).sqrt());
+                knots.push((t, weight));
                 sum_dt2 = 0.0;
-                next_knot += spacing;
+                while next_knot <= t + 1e-9 {
+                    next_knot += spacing;
+                }
             }
         }
         Data {
@@ -421,10 +428,11 @@ impl Data {
     /// The pitch walk at `t` s as weights of its knots: linear between them, from 0 at the
     /// record's start (at most two knots).
     fn knot_weights(&self, t: f64) -> impl Iterator<Item = (usize, f64)> + '_ {
-        let i = self
-            .knots
-            .partition_point(|&(kt, _)| kt < t)
-            .min(self.knots.len() - 1);
+        let last = self.knots.len().saturating_sub(1);
+        let i = self.knots.partition_point(|&(kt, _)| kt < t).min(last);
+        if self.knots.is_empty() {
+            return None.into_iter().chain(None);
+        }
         let t0 = if i == 0 { 0.0 } else { self.knots[i - 1].0 };
         let t1 = self.knots[i].0;
         let f = if t1 > t0 {
@@ -433,11 +441,12 @@ impl Data {
             1.0
         };
         let before = (i > 0).then(|| (i - 1, 1.0 - f));
-        before.into_iter().chain(std::iter::once((i, f)))
+        before.into_iter().chain(Some((i, f)))
     }
 
     /// The walk's prior: each knot's step from the one before (the first from 0), in units
-    /// of the gyro's white error integrated over the step, appended to `out`.
+    /// of [`WALK_PRIOR_WIDTH`] times the gyro's white error integrated over the step, appended
+    /// to `out`.
     fn walk_prior(&self, g: &[f64], out: &mut Vec<f64>) {
         let mut before = 0.0;
         for (i, &(_, weight)) in self.knots.iter().enumerate() {
@@ -612,7 +621,7 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for WindowFit<'_> {
 /// The fit of the globals, each window's locals eliminated (variable projection): setting the
 /// globals fits every window's locals to them, and the Jacobian is the globals' one projected
 /// off the locals' columns (Kaufman's), so the crate's Levenberg–Marquardt works on the eight
-/// globals only, whatever the record's length.
+/// globals and the pitch walk's knots (one a second) only, whatever the windows.
 #[derive(Clone)]
 struct Problem<'a> {
     data: &'a Data,
@@ -819,9 +828,9 @@ impl<'a> Problem<'a> {
             .collect()
     }
 
-    /// Levenberg–Marquardt (the crate's) from the current globals, at most about `iterations`
-    /// Jacobians, to a relative `tolerance` of the cost and the step; the problem is left at the
-    /// fit.
+    /// Levenberg–Marquardt (the crate's) from the current globals, with a patience of
+    /// `iterations` (see [`IdentifySetup::max_iterations`]), to a relative `tolerance` of the
+    /// cost and the step; the problem is left at the fit.
     fn solve(self, iterations: usize, tolerance: f64) -> Problem<'a> {
         let (fitted, _) = LevenbergMarquardt::new()
             .with_ftol(tolerance)
@@ -969,17 +978,22 @@ pub fn identify(
         .try_inverse()
         .unwrap_or_else(|| DMatrix::from_element(n, n, f64::INFINITY));
     // Two covariances, and the wider of the two for each parameter: the textbook one, which
-    // takes the residuals as white (s² (JᵀJ)⁻¹), and the windows' sandwich, which lets the
-    // residuals be correlated within a window (the limit cycle, the gyro's whole counts) and
-    // takes the windows' disagreement as the measure: (JᵀJ)⁻¹ (Σ_w g_w g_wᵀ) (JᵀJ)⁻¹ · G/(G−1),
-    // g_w the window's score Jᵀr at the fit.
-    let white = &inverse * s2;
+    // takes the residuals as white, and the windows' sandwich, which lets the residuals be
+    // correlated within a window (the limit cycle, the gyro's whole counts) and takes the
+    // windows' disagreement as the measure (Σ_w g_w g_wᵀ · G/(G−1), g_w the window's score Jᵀr
+    // at the fit). Both are H⁻¹ M H⁻¹ with H = JᵀJ (the data's rows and the walk's prior), and
+    // M the data's part (s² J_dᵀJ_d, or the scores') plus the prior's own J_pᵀJ_p: the walk's
+    // width, which the prior knows and the residuals do not.
+    let rows_d = full.nrows() - data.knots.len();
+    let prior = full.rows(rows_d, data.knots.len());
+    let prior_info = prior.transpose() * prior;
+    let white = &inverse * ((&jtj - &prior_info) * s2 + &prior_info) * &inverse;
     let groups = scores.len().max(2) as f64;
     let mut meat = DMatrix::zeros(n, n);
     for g in &scores {
         meat += g * g.transpose();
     }
-    let sandwich = &inverse * meat * &inverse * (groups / (groups - 1.0));
+    let sandwich = &inverse * (meat * (groups / (groups - 1.0)) + &prior_info) * &inverse;
     let cov = DMatrix::from_fn(n, n, |i, j| {
         if sandwich[(i, i)] > white[(i, i)] && sandwich[(j, j)] > white[(j, j)] {
             sandwich[(i, j)]
