@@ -402,11 +402,20 @@ fn the_files_a_stopped_program_left_open_are_closed_and_keep_what_was_written() 
     fw.advance_to(1.0);
     // The program's own file (held open while it runs, c_cmd.c cCmdActivateProgram) and its log.
     assert_eq!(fw.flash().open_handles(), 2, "the program and its log");
+    // STOP PROGRAM sets Command.mod's DeactivateFlag and answers at once (c_cmd.c,
+    // cCmdHandleRemoteCommands RC_STOP_PROGRAM); the next frame's cCmdCtrl ends the program,
+    // and with it its files.
     fw.handle(&[0x80, 0x01]);
     assert_eq!(
         fw.flash().open_handles(),
+        2,
+        "still running until the next frame"
+    );
+    fw.advance_to(1.001);
+    assert_eq!(
+        fw.flash().open_handles(),
         0,
-        "STOP closed the program's file"
+        "STOP closed the program's file at the next frame"
     );
     let csv = fw.flash().contents("gyro_idle.csv").unwrap();
     let lines = csv.split(|b| *b == b'\n').filter(|l| !l.is_empty()).count();
