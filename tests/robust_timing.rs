@@ -333,7 +333,7 @@ fn a_losing_swarm_gives_way_to_the_first_blend_that_passes_else_to_lqr() {
     let tried = std::cell::RefCell::new(Vec::new());
     let b = blend_toward_lqr(&lqr_gains, &swarm_gains, &lqr, |g| {
         tried.borrow_mut().push(g[0]);
-        by_share(g)
+        Some(by_share(g))
     })
     .expect("a share of 0.5 passes");
     assert_eq!(b.swarm_share, 0.5);
@@ -341,8 +341,12 @@ fn a_losing_swarm_gives_way_to_the_first_blend_that_passes_else_to_lqr() {
     assert_eq!(b.figures, by_share(&b.gains));
     // 0.75 was tried first (and fell), and nothing after 0.5.
     assert_eq!(*tried.borrow(), [4.0, 3.0]);
+    // A blend whose check stopped early (sure to lose) is passed over like one that lost.
+    let stopped_early = |g: &[f64; 5]| Some(by_share(g)).filter(|f| f.falls == 0);
+    let c = blend_toward_lqr(&lqr_gains, &swarm_gains, &lqr, stopped_early);
+    assert_eq!(c, Some(b));
     // Every blend falls: none.
-    let all_fall = |_: &[f64; 5]| HeldOutFigures { falls: 1, ..lqr };
+    let all_fall = |_: &[f64; 5]| Some(HeldOutFigures { falls: 1, ..lqr });
     assert_eq!(
         blend_toward_lqr(&lqr_gains, &swarm_gains, &lqr, all_fall),
         None

@@ -907,6 +907,8 @@ pub const BLEND_SHARES: [f64; 3] = [0.75, 0.5, 0.25];
 
 /// The first blend of `lqr` and `swarm` (in [`BLEND_SHARES`]' order) whose held-out figures
 /// pass every criterion against `lqr_figures` ([`failed_criteria`]); `None` when none does.
+/// `figures_of` gives a blend's figures, or `None` when it is already sure they fail one
+/// ([`held_out_figures_against`]).
 /// On a file made by the README workflow the swarm's 4000-evaluation gains fell once on the
 /// held-out set where LQR's did not; three quarters of their step from LQR's beat LQR on worst
 /// push (83.5 against 76.9 deg/s), delay margin (40 against 27.2 ms) and chatter (15.0 against
@@ -915,11 +917,11 @@ pub fn blend_toward_lqr(
     lqr: &[f64; 5],
     swarm: &[f64; 5],
     lqr_figures: &HeldOutFigures,
-    figures_of: impl Fn(&[f64; 5]) -> HeldOutFigures,
+    figures_of: impl Fn(&[f64; 5]) -> Option<HeldOutFigures>,
 ) -> Option<Blended> {
     BLEND_SHARES.iter().find_map(|&share| {
         let gains: [f64; 5] = std::array::from_fn(|k| lqr[k] + share * (swarm[k] - lqr[k]));
-        let figures = figures_of(&gains);
+        let figures = figures_of(&gains)?;
         failed_criteria(&figures, lqr_figures)
             .is_empty()
             .then_some(Blended {
@@ -939,28 +941,16 @@ pub fn held_out_figures(
     gains: &[f64; 5],
 ) -> HeldOutFigures {
     use rayon::prelude::*;
-    let dur = settings.margin_duration_s;
-    let limit = settings.margin_push_limit_deg_s;
     // Every scenario's run and its two bisections, the margins and the battery's bisection are
     // independent (pure runs): all on the pool's threads at once, so no core idles at the end.
-    let scenario_runs = || -> Vec<(ScenarioOutcome, f64, f64)> {
+    let scenario_runs = || -> Vec<(ScenarioOutcome, (f64, f64))> {
         scenarios
             .par_iter()
             .map(|s| {
-                let calm = Scenario {
-                    push_deg_s: 0.0,
-                    ..*s
-                };
-                let (run, (push, delay)) = rayon::join(
-                    || run_scenario(setup, s, gains, dur),
-                    || {
-                        rayon::join(
-                            || max_push(setup, &calm, s.push_time_s, limit, gains, dur),
-                            || delay_margin_ms(setup, settings, &calm, gains),
-                        )
-                    },
-                );
-                (run, push, delay)
+                rayon::join(
+                    || run_scenario(setup, s, gains, settings.margin_duration_s),
+                    || push_and_delay_margins(setup, settings, s, gains),
+                )
             })
             .collect()
     };
@@ -968,25 +958,126 @@ pub fn held_out_figures(
         || rayon::join(scenario_runs, || margins(params, setup, settings, gains)),
         || min_battery_mv(params, setup, settings, gains),
     );
-    let worst_push = runs.iter().map(|r| r.1).fold(f64::INFINITY, f64::min);
+    let (runs, searched): (Vec<_>, Vec<_>) = runs.into_iter().unzip();
+    assemble_figures(&runs, &searched, &m, min_battery_mv)
+}
+
+/// Held-out scenarios whose push and delay bisections [`held_out_figures_against`] runs before
+/// it looks again whether the gains have already lost (a fixed number, so that the work done,
+/// and `physics_steps`, are the same on any thread count).
+const SEARCHES_PER_CHECK: usize = 2;
+
+/// [`held_out_figures`] for gains that matter only if they pass every criterion against
+/// `lqr`'s figures ([`failed_criteria`]), as a blend does: `None` as soon as they are sure to
+/// fail one, `Some` with the same figures as [`held_out_figures`] otherwise. The runs as drawn
+/// come first (they decide falls and chatter), then the scenarios' push and delay bisections
+/// [`SEARCHES_PER_CHECK`] at a time (each can only lower the worst push and the delay margin),
+/// and the margins and the battery last. On the shipped file the default tune's three blends
+/// all lose on worst push, and most of their held-out work is never run.
+pub fn held_out_figures_against(
+    params: &NxtwayParams,
+    setup: &CostSetup,
+    settings: &RobustSettings,
+    scenarios: &[Scenario],
+    gains: &[f64; 5],
+    lqr: &HeldOutFigures,
+) -> Option<HeldOutFigures> {
+    use rayon::prelude::*;
+    let runs: Vec<ScenarioOutcome> = scenarios
+        .par_iter()
+        .map(|s| run_scenario(setup, s, gains, settings.margin_duration_s))
+        .collect();
+    let falls = runs.iter().filter(|r| r.fall_s.is_some()).count();
+    if falls > lqr.falls || mean_reversals_per_s(&runs) > lqr.reversals_per_s {
+        return None;
+    }
+    let mut searched = Vec::with_capacity(scenarios.len());
+    for chunk in scenarios.chunks(SEARCHES_PER_CHECK) {
+        let found: Vec<(f64, f64)> = chunk
+            .par_iter()
+            .map(|s| push_and_delay_margins(setup, settings, s, gains))
+            .collect();
+        searched.extend(found);
+        let (worst_push, delay_margin) = worst_of(&searched);
+        if worst_push < lqr.worst_push_deg_s || delay_margin < lqr.delay_margin_ms {
+            return None;
+        }
+    }
+    let (m, min_battery_mv) = rayon::join(
+        || margins(params, setup, settings, gains),
+        || min_battery_mv(params, setup, settings, gains),
+    );
+    Some(assemble_figures(&runs, &searched, &m, min_battery_mv))
+}
+
+/// The largest push survived (both signs, at the scenario's push time) and the delay margin of
+/// `gains` on held-out scenario `s`, both from `s` without its push.
+fn push_and_delay_margins(
+    setup: &CostSetup,
+    settings: &RobustSettings,
+    s: &Scenario,
+    gains: &[f64; 5],
+) -> (f64, f64) {
+    let dur = settings.margin_duration_s;
+    let calm = Scenario {
+        push_deg_s: 0.0,
+        ..*s
+    };
+    rayon::join(
+        || {
+            max_push(
+                setup,
+                &calm,
+                s.push_time_s,
+                settings.margin_push_limit_deg_s,
+                gains,
+                dur,
+            )
+        },
+        || delay_margin_ms(setup, settings, &calm, gains),
+    )
+}
+
+/// The mean power reversals per second over `runs`: the held-out chatter.
+fn mean_reversals_per_s(runs: &[ScenarioOutcome]) -> f64 {
+    runs.iter().map(|r| r.reversals_per_s).sum::<f64>() / runs.len().max(1) as f64
+}
+
+/// The worst push and the smallest delay margin over the scenarios' `(push, delay)` searches.
+fn worst_of(searched: &[(f64, f64)]) -> (f64, f64) {
+    searched
+        .iter()
+        .fold((f64::INFINITY, f64::INFINITY), |(p, d), s| {
+            (p.min(s.0), d.min(s.1))
+        })
+}
+
+/// The held-out figures from the runs as drawn, the scenarios' `(push, delay)` searches, the
+/// margins and the battery's bisection.
+fn assemble_figures(
+    runs: &[ScenarioOutcome],
+    searched: &[(f64, f64)],
+    m: &Margins,
+    min_battery_mv: f64,
+) -> HeldOutFigures {
+    let (worst_push, delay_margin_ms) = worst_of(searched);
     HeldOutFigures {
-        falls: runs.iter().filter(|r| r.0.fall_s.is_some()).count(),
+        falls: runs.iter().filter(|r| r.fall_s.is_some()).count(),
         worst_max_push_deg_s: worst_push,
         worst_estimate_drift_deg: runs
             .iter()
-            .map(|r| r.0.estimate_drift_deg.abs())
+            .map(|r| r.estimate_drift_deg.abs())
             .fold(0.0, f64::max),
         max_drift_counts_per_min: m.max_drift_counts_per_min,
         min_battery_mv,
         worst_cost: runs
             .iter()
-            .map(|r| r.0.cost)
+            .map(|r| r.cost)
             .fold(f64::NEG_INFINITY, f64::max),
         worst_push_deg_s: worst_push,
-        delay_margin_ms: runs.iter().map(|r| r.2).fold(f64::INFINITY, f64::min),
-        reversals_per_s: runs.iter().map(|r| r.0.reversals_per_s).sum::<f64>()
-            / runs.len().max(1) as f64,
-        peak_power_pct: runs.iter().map(|r| r.0.peak_power_pct).fold(0.0, f64::max),
+        delay_margin_ms,
+        reversals_per_s: mean_reversals_per_s(runs),
+        peak_power_pct: runs.iter().map(|r| r.peak_power_pct).fold(0.0, f64::max),
     }
 }
 
@@ -1297,7 +1388,7 @@ pub fn tune_with(
             None
         } else {
             blend_toward_lqr(&lqr_gains, &swarm_gains, &base, |g| {
-                held_out_figures(params, &setup, settings, &unseen, g)
+                held_out_figures_against(params, &setup, settings, &unseen, g, &base)
             })
         };
         if !tuned_beats_lqr {
