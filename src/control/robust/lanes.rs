@@ -11,8 +11,10 @@
 //! allocates in the step loop (the output queue is a fixed ring, [`QUEUE`] long).
 //!
 //! A lane is done when it falls, when its run ends, or when its cost is sure to end above the
-//! bound the swarm gave it ([`run_lanes_bounded`]); once at most 16, 8 or 4 lanes are left, they
-//! go on in a batch that wide, so a done lane stops costing its share of the step loop.
+//! bound the swarm gave it ([`run_lanes_bounded`]); once at most 24, 16, 12, 8 or 4 lanes are
+//! left, they go on in a batch that wide, so a done lane stops costing its share of the step loop
+//! (the steps of the default tune's swarm ran 85 % of their lanes live, 78 % without the 24 and
+//! 12).
 //!
 //! The pitch's sine and cosine are the scalar driver's own, `model::nxtway::small_angle_sin_cos`
 //! (a series that vectorises; the library's past 0.35 rad), so every lane is the scalar driver's
@@ -673,9 +675,9 @@ fn stage<const L: usize, const M: usize>(
 }
 
 /// The lanes' driver: the run's start, then [`drive_segment`] on `L` lanes (the first `live` of
-/// them alive), and on 16, 8 and 4 as the lanes still alive fit them (a lane's run does not
-/// depend on the batch's width, so a fallen or stopped lane is dropped from the step loop at no
-/// change to the others).
+/// them alive), and on 24, 16, 12, 8 and 4 as the lanes still alive fit them (a lane's run does
+/// not depend on the batch's width, so a fallen or stopped lane is dropped from the step loop at
+/// no change to the others).
 #[inline(always)]
 fn drive_lanes<const L: usize>(
     setup: &CostSetup,
@@ -748,8 +750,10 @@ fn drive_lanes<const L: usize>(
     lanes.alive_lane = std::array::from_fn(|i| lanes.alive >> i & 1 == 1);
     lanes.running = lanes.alive;
     let mut out = [NOT_RUN; L];
-    if let Some(mut l16) = stage::<L, 16>(&run, &mut shared, &mut lanes, &mut out)?
-        && let Some(mut l8) = stage::<16, 8>(&run, &mut shared, &mut l16, &mut out)?
+    if let Some(mut l24) = stage::<L, 24>(&run, &mut shared, &mut lanes, &mut out)?
+        && let Some(mut l16) = stage::<24, 16>(&run, &mut shared, &mut l24, &mut out)?
+        && let Some(mut l12) = stage::<16, 12>(&run, &mut shared, &mut l16, &mut out)?
+        && let Some(mut l8) = stage::<12, 8>(&run, &mut shared, &mut l12, &mut out)?
         && let Some(mut l4) = stage::<8, 4>(&run, &mut shared, &mut l8, &mut out)?
     {
         stage::<4, 4>(&run, &mut shared, &mut l4, &mut out)?;
