@@ -131,3 +131,38 @@ fn the_lanes_left_when_the_others_stop_run_as_the_scalar_driver_does() {
         }
     }
 }
+
+/// The push bisections' lanes (`run_pushes`): one gain set, each lane its own push at the
+/// scenario's push time, is the scalar driver on the scenario with that push, bit for bit: no
+/// push, small and large pushes both ways (some fall), on training and held-out scenarios, with
+/// padding lanes after the live ones.
+#[test]
+fn pushes_side_by_side_are_the_scalar_driver_s_runs() {
+    use nxtbal::control::robust::lanes::run_pushes;
+    let config = robot();
+    let setup = CostSetup::from_robot(&config);
+    let lqr = config.lqr.design(&config.params).unwrap().vector();
+    let (mut runs, mut fell) = (0, 0);
+    for (k, scenario) in scenarios(&config, 4).iter().enumerate() {
+        let pushes = [0.0, 40.0, -40.0, 160.0, -160.0, 900.0, -0.5, 7.0];
+        let live = 6 + k % 3;
+        let lanes = run_pushes(&setup, scenario, &lqr, &pushes, live, 4.0).expect("fits");
+        for i in 0..live {
+            let pushed = Scenario {
+                push_deg_s: pushes[i],
+                ..*scenario
+            };
+            let scalar = run_scenario(&setup, &pushed, &lqr, 4.0);
+            assert_eq!(
+                format!("{:?}", lanes[i]),
+                format!("{scalar:?}"),
+                "scenario {k}, lane {i}, push {}",
+                pushes[i]
+            );
+            runs += 1;
+            fell += usize::from(scalar.fall_s.is_some());
+        }
+    }
+    // Both kinds of run were compared.
+    assert!(fell > 0 && fell < runs, "{fell} of {runs} fell");
+}

@@ -746,8 +746,103 @@ fn bisect(limit: f64, tolerance: f64, mut ok: impl FnMut(f64) -> bool) -> f64 {
     lo
 }
 
+/// [`bisect`] with the candidates of two levels at a time: `ok` is asked about the midpoint
+/// and, where the search would go on, the next midpoint either way, all at once (so that a
+/// caller can run them side by side). The same probes on the path, so the same answer as
+/// [`bisect`] with the same `ok`.
+fn bisect_two_levels(limit: f64, tolerance: f64, mut ok: impl FnMut(&[f64]) -> Vec<bool>) -> f64 {
+    let ends = ok(&[0.0, limit]);
+    if !ends[0] {
+        return 0.0;
+    }
+    if ends[1] {
+        return limit;
+    }
+    let (mut lo, mut hi) = (0.0, limit);
+    while hi - lo > tolerance {
+        let mid = (lo + hi) / 2.0;
+        let (up, down) = ((mid + hi) / 2.0, (lo + mid) / 2.0);
+        let (go_up, go_down) = (hi - mid > tolerance, mid - lo > tolerance);
+        let mut xs = vec![mid];
+        xs.extend(go_up.then_some(up));
+        xs.extend(go_down.then_some(down));
+        let held = ok(&xs);
+        if held[0] {
+            lo = mid;
+            if go_up {
+                if held[1] {
+                    lo = up;
+                } else {
+                    hi = up;
+                }
+            }
+        } else {
+            hi = mid;
+            if go_down {
+                if held[xs.len() - 1] {
+                    lo = down;
+                } else {
+                    hi = down;
+                }
+            }
+        }
+    }
+    lo
+}
+
+/// Whether `gains` survive each push size in `sizes`, both ways, from `base` (at
+/// `push_time_s`, over `dur`): the runs side by side in the lanes
+/// ([`lanes::run_pushes`], two lanes a size), on the scalar driver when the scenario's delays do
+/// not fit them.
+fn survive_pushes(
+    setup: &CostSetup,
+    base: &Scenario,
+    push_time_s: f64,
+    sizes: &[f64],
+    gains: &[f64; 5],
+    dur: f64,
+) -> Vec<bool> {
+    const BATCH: usize = 8;
+    let sc = Scenario {
+        push_time_s,
+        ..*base
+    };
+    let mut held = Vec::with_capacity(sizes.len());
+    for chunk in sizes.chunks(BATCH / 2) {
+        let mut pushes = [0.0; BATCH];
+        for (k, size) in chunk.iter().enumerate() {
+            pushes[2 * k] = *size;
+            pushes[2 * k + 1] = -size;
+        }
+        let live = 2 * chunk.len();
+        match lanes::run_pushes(setup, &sc, gains, &pushes, live, dur) {
+            Some(runs) => {
+                for run in &runs[..live] {
+                    count_physics_steps(run.physics_steps);
+                }
+                held.extend(
+                    runs[..live]
+                        .chunks(2)
+                        .map(|pair| pair.iter().all(|r| r.fall_s.is_none())),
+                );
+            }
+            None => held.extend(chunk.iter().map(|size| {
+                [*size, -size].iter().all(|s| {
+                    let one = Scenario {
+                        push_deg_s: *s,
+                        ..sc
+                    };
+                    survives(setup, &one, gains, dur)
+                })
+            })),
+        }
+    }
+    held
+}
+
 /// The largest push (both signs, at the scenario's push time or `push_time_s`) survived from
-/// `base`, to within 1 deg/s.
+/// `base`, to within 1 deg/s: a bisection, its candidates run side by side
+/// ([`bisect_two_levels`], [`survive_pushes`]).
 fn max_push(
     setup: &CostSetup,
     base: &Scenario,
@@ -756,15 +851,8 @@ fn max_push(
     gains: &[f64; 5],
     dur: f64,
 ) -> f64 {
-    bisect(limit, 1.0, |size| {
-        [size, -size].iter().all(|s| {
-            let sc = Scenario {
-                push_deg_s: *s,
-                push_time_s,
-                ..*base
-            };
-            survives(setup, &sc, gains, dur)
-        })
+    bisect_two_levels(limit, 1.0, |sizes| {
+        survive_pushes(setup, base, push_time_s, sizes, gains, dur)
     })
 }
 
@@ -1095,14 +1183,15 @@ fn min_battery_mv(
     let battery_ok = |mv: f64| {
         let mut p = nominal;
         p.battery_mv = mv;
-        [push, -push].iter().all(|size| {
-            let sc = Scenario {
-                push_deg_s: *size,
-                push_time_s: settings.margin_push_time_s,
-                ..Scenario::nominal(&p, 0.0)
-            };
-            survives(setup, &sc, gains, dur)
-        })
+        let base = Scenario::nominal(&p, 0.0);
+        survive_pushes(
+            setup,
+            &base,
+            settings.margin_push_time_s,
+            &[push],
+            gains,
+            dur,
+        )[0]
     };
     // From the flattest battery that still drives to the nominal one, to within 10 mV.
     let floor_mv = params.pwm_offset_v / params.pwm_scale_v_per_mv;
@@ -1463,6 +1552,40 @@ pub struct RobotConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Two levels at a time take the same path as one at a time, on monotone and on
+    /// non-monotone predicates, and ask at most the one-at-a-time probes plus the other branch.
+    #[test]
+    fn bisecting_two_levels_at_a_time_finds_what_bisecting_finds() {
+        let predicates: [&dyn Fn(f64) -> bool; 4] = [
+            &|x| x <= 118.3,
+            &|x| x < 0.2,
+            &|_| true,
+            // Not monotone: holds below 700 except on (300, 400).
+            &|x| x < 700.0 && !(300.0 < x && x < 400.0),
+        ];
+        for ok in predicates {
+            for (limit, tolerance) in [(3000.0, 1.0), (600.0, 0.6), (40.0, 0.5), (1.0, 2.0)] {
+                let one = bisect(limit, tolerance, ok);
+                let mut asked = 0;
+                let two = bisect_two_levels(limit, tolerance, |xs| {
+                    asked += 1;
+                    xs.iter().map(|x| ok(*x)).collect()
+                });
+                assert_eq!(
+                    one.to_bits(),
+                    two.to_bits(),
+                    "limit {limit}, tol {tolerance}"
+                );
+                // About half the rounds of asking.
+                let levels = (limit / tolerance).log2().ceil().max(0.0) as usize;
+                assert!(
+                    asked <= 1 + levels.div_ceil(2),
+                    "{asked} rounds for {levels} levels"
+                );
+            }
+        }
+    }
 
     #[test]
     fn fall_costs_more_than_upright_and_more_when_earlier() {

@@ -105,7 +105,8 @@ pub fn run_lanes_bounded<const L: usize>(
     beat: &[f64; L],
     duration_s: f64,
 ) -> Option<[ScenarioOutcome; L]> {
-    run_first_lanes(setup, scenario, gains, beat, L, duration_s)
+    let pushes = [scenario.push_deg_s; L];
+    run_first_lanes(setup, scenario, gains, beat, &pushes, L, duration_s)
 }
 
 /// As [`run_lanes_bounded`], with only the first `live` lanes run: the others are padding, done
@@ -116,6 +117,7 @@ fn run_first_lanes<const L: usize>(
     scenario: &Scenario,
     gains: &[[f64; 5]; L],
     beat: &[f64; L],
+    pushes: &[f64; L],
     live: usize,
     duration_s: f64,
 ) -> Option<[ScenarioOutcome; L]> {
@@ -126,9 +128,9 @@ fn run_first_lanes<const L: usize>(
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2 (checked just above); the kernel has no other requirement.
-        return unsafe { kernel_avx2(setup, scenario, gains, beat, live, duration_s) };
+        return unsafe { kernel_avx2(setup, scenario, gains, beat, pushes, live, duration_s) };
     }
-    drive_lanes(setup, scenario, gains, beat, live, duration_s)
+    drive_lanes(setup, scenario, gains, beat, pushes, live, duration_s)
 }
 
 /// [`run_lanes`] without the run-time dispatch: the kernel compiled for the baseline CPU (what
@@ -142,7 +144,41 @@ pub fn run_lanes_baseline<const L: usize>(
     if !fits_queue(setup, scenario) {
         return None;
     }
-    drive_lanes(setup, scenario, gains, &[f64::INFINITY; L], L, duration_s)
+    let pushes = [scenario.push_deg_s; L];
+    drive_lanes(
+        setup,
+        scenario,
+        gains,
+        &[f64::INFINITY; L],
+        &pushes,
+        L,
+        duration_s,
+    )
+}
+
+/// Runs `gains` on `scenario` with each lane's push `pushes[i]` (deg/s on the pitch rate, at
+/// the scenario's push time; 0: none) in place of the scenario's own, the first `live` lanes
+/// (the others are padding, done from the start, their outcomes meaningless): lane `i` is
+/// [`super::run_scenario`] on `Scenario { push_deg_s: pushes[i], ..*scenario }` bit for bit. The
+/// push bisections of the held-out check and the margins run their candidates side by side in
+/// these. `None` when the scenario's delays do not fit the queue. Counts no physics steps.
+pub fn run_pushes<const L: usize>(
+    setup: &CostSetup,
+    scenario: &Scenario,
+    gains: &[f64; 5],
+    pushes: &[f64; L],
+    live: usize,
+    duration_s: f64,
+) -> Option<[ScenarioOutcome; L]> {
+    run_first_lanes(
+        setup,
+        scenario,
+        &[*gains; L],
+        &[f64::INFINITY; L],
+        pushes,
+        live,
+        duration_s,
+    )
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -152,10 +188,11 @@ unsafe fn kernel_avx2<const L: usize>(
     scenario: &Scenario,
     gains: &[[f64; 5]; L],
     beat: &[f64; L],
+    pushes: &[f64; L],
     live: usize,
     duration_s: f64,
 ) -> Option<[ScenarioOutcome; L]> {
-    drive_lanes(setup, scenario, gains, beat, live, duration_s)
+    drive_lanes(setup, scenario, gains, beat, pushes, live, duration_s)
 }
 
 /// What a scenario's run fixes before its first step, the same for every lane.
@@ -176,7 +213,8 @@ struct Run<'a> {
     fall_time_ms: u32,
     dt_s: f64,
     total_ticks: u64,
-    push: Option<(f64, f64)>,
+    /// The push's physics step, when any lane is pushed (each lane's size is its own).
+    push_at: Option<f64>,
     fall_rad: f64,
     extra_ticks: f64,
     late_from_s: f64,
@@ -205,6 +243,8 @@ struct Lanes<const L: usize> {
     origin: [usize; L],
     gains: [[f64; 5]; L],
     stop_above: [f64; L],
+    /// The lane's push, deg/s on the pitch rate (0: none).
+    push_deg_s: [f64; L],
     x: StateLanes<L>,
     voltage: [f64; L],
     offset: [f64; L],
@@ -239,6 +279,7 @@ impl<const L: usize> Lanes<L> {
             origin: [usize::MAX; L],
             gains: [[0.0; 5]; L],
             stop_above: [f64::INFINITY; L],
+            push_deg_s: [0.0; L],
             x: [[0.0; L]; 4],
             voltage: [0.0; L],
             offset: [0.0; L],
@@ -336,6 +377,7 @@ impl<const L: usize> Lanes<L> {
             n.origin[k] = self.origin[i];
             n.gains[k] = self.gains[i];
             n.stop_above[k] = self.stop_above[i];
+            n.push_deg_s[k] = self.push_deg_s[i];
             for v in 0..4 {
                 n.x[v][k] = self.x[v][i];
             }
@@ -408,6 +450,7 @@ fn drive_segment<const L: usize>(
         origin: _,
         gains,
         stop_above,
+        push_deg_s,
         x,
         voltage,
         offset,
@@ -574,13 +617,13 @@ fn drive_segment<const L: usize>(
                 return None;
             }
         }
-        if let Some((at, rate_deg_s)) = run.push
+        if let Some(at) = run.push_at
             && !*pushed
             && at <= *tick as f64
         {
             *pushed = true;
             for i in 0..L {
-                let (_, dq) = model.push(x[1][i], rate_deg_s.to_radians());
+                let (_, dq) = model.push(x[1][i], push_deg_s[i].to_radians());
                 x[2][i] += dq[0];
                 x[3][i] += dq[1];
             }
@@ -684,6 +727,7 @@ fn drive_lanes<const L: usize>(
     scenario: &Scenario,
     gains: &[[f64; 5]; L],
     beat: &[f64; L],
+    pushes: &[f64; L],
     live: usize,
     duration_s: f64,
 ) -> Option<[ScenarioOutcome; L]> {
@@ -721,9 +765,10 @@ fn drive_lanes<const L: usize>(
         fall_time_ms: timing.fall_time_ms,
         dt_s: timing.period_ticks() as f64 * PHYSICS_DT_S,
         total_ticks,
-        push: disturbances
-            .push
-            .map(|p| ((p.at_s.max(0.0) / PHYSICS_DT_S).round(), p.pitch_rate_deg_s)),
+        push_at: pushes
+            .iter()
+            .any(|p| *p != 0.0)
+            .then(|| (scenario.push_time_s.max(0.0) / PHYSICS_DT_S).round()),
         fall_rad: drive_setup.fall_angle_deg.to_radians(),
         extra_ticks: ms_to_ticks(scenario.timing.extra_delay_ms),
         late_from_s: 0.75 * duration_s,
@@ -744,6 +789,7 @@ fn drive_lanes<const L: usize>(
     lanes.origin = std::array::from_fn(|i| i);
     lanes.gains = *gains;
     lanes.stop_above = stop_above;
+    lanes.push_deg_s = *pushes;
     lanes.x = [[0.0; L], [tilt; L], [0.0; L], [0.0; L]];
     lanes.offset = [calibration.offset_counts; L];
     lanes.alive = u64::MAX >> (64 - L.min(live.max(1)));
@@ -831,6 +877,7 @@ pub fn outcomes_bounded(
             scenario,
             &batch,
             &batch_beat,
+            &[scenario.push_deg_s; LANES],
             chunk.len(),
             duration_s,
         ) {
