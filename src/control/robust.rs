@@ -719,7 +719,8 @@ pub fn delay_margin_ms(
     if !holds(0.0) {
         return 0.0;
     }
-    overhead_ms + bisect(limit, DELAY_MARGIN_STEP_MS, holds)
+    // The bisection's own first question is the one just answered.
+    overhead_ms + bisect(limit, DELAY_MARGIN_STEP_MS, |x| x == 0.0 || holds(x))
 }
 
 fn survives(setup: &CostSetup, s: &Scenario, g: &[f64; 5], dur: f64) -> bool {
@@ -870,7 +871,9 @@ pub fn margins(
     // up blind).
     let tilted = Scenario::nominal(params, settings.nominal_tilt_deg);
     let drift = |size: f64| {
-        [size, -size].iter().all(|s| {
+        // No drift either way is one run.
+        let signs: &[f64] = if size == 0.0 { &[0.0] } else { &[size, -size] };
+        signs.iter().all(|s| {
             let sc = Scenario {
                 gyro_drift_counts_per_min: *s,
                 ..tilted
