@@ -1062,7 +1062,7 @@ const SEARCHES_PER_CHECK: usize = 2;
 /// `lqr`'s figures ([`failed_criteria`]), as a blend does: `None` as soon as they are sure to
 /// fail one, `Some` with the same figures as [`held_out_figures`] otherwise. The runs as drawn
 /// come first (they decide falls and chatter), then the scenarios' push and delay bisections
-/// [`SEARCHES_PER_CHECK`] at a time (each can only lower the worst push and the delay margin),
+/// two scenarios at a time (each can only lower the worst push and the delay margin),
 /// and the margins and the battery last. On the shipped file the default tune's three blends
 /// all lose on worst push, and most of their held-out work is never run.
 pub fn held_out_figures_against(
