@@ -1557,7 +1557,7 @@ mod tests {
     use super::*;
 
     /// Two levels at a time take the same path as one at a time, on monotone and on
-    /// non-monotone predicates, and ask at most the one-at-a-time probes plus the other branch.
+    /// non-monotone predicates, in about half the rounds of asking.
     #[test]
     fn bisecting_two_levels_at_a_time_finds_what_bisecting_finds() {
         let predicates: [&dyn Fn(f64) -> bool; 4] = [

@@ -796,12 +796,17 @@ fn drive_lanes<const L: usize>(
     lanes.alive_lane = std::array::from_fn(|i| lanes.alive >> i & 1 == 1);
     lanes.running = lanes.alive;
     let mut out = [NOT_RUN; L];
-    if let Some(mut l24) = stage::<L, 24>(&run, &mut shared, &mut lanes, &mut out)?
-        && let Some(mut l16) = stage::<24, 16>(&run, &mut shared, &mut l24, &mut out)?
-        && let Some(mut l12) = stage::<16, 12>(&run, &mut shared, &mut l16, &mut out)?
-        && let Some(mut l8) = stage::<12, 8>(&run, &mut shared, &mut l12, &mut out)?
-        && let Some(mut l4) = stage::<8, 4>(&run, &mut shared, &mut l8, &mut out)?
-    {
+    if L > 8 {
+        if let Some(mut l24) = stage::<L, 24>(&run, &mut shared, &mut lanes, &mut out)?
+            && let Some(mut l16) = stage::<24, 16>(&run, &mut shared, &mut l24, &mut out)?
+            && let Some(mut l12) = stage::<16, 12>(&run, &mut shared, &mut l16, &mut out)?
+            && let Some(mut l8) = stage::<12, 8>(&run, &mut shared, &mut l12, &mut out)?
+            && let Some(mut l4) = stage::<8, 4>(&run, &mut shared, &mut l8, &mut out)?
+        {
+            stage::<4, 4>(&run, &mut shared, &mut l4, &mut out)?;
+        }
+    } else if let Some(mut l4) = stage::<L, 4>(&run, &mut shared, &mut lanes, &mut out)? {
+        // A batch of 8 (the push bisections') narrows to 4 as well.
         stage::<4, 4>(&run, &mut shared, &mut l4, &mut out)?;
     }
     Some(out)
