@@ -528,10 +528,14 @@ impl FastModel {
     /// lanes whose body is the whole step, which the compiler vectorises with the step's
     /// temporaries in registers); a lane where a stage's pitch passed [`SMALL_ANGLE_RAD`] (a robot
     /// falling; rare) is then stepped again by [`FastModel::rk4`], the library's sine there.
+    /// A lane not `live` is stepped from the upright rest state instead of its own (its result
+    /// is for the caller to drop; a fallen robot's pitch would take the library's sine at every
+    /// stage).
     #[inline(always)]
     pub fn rk4_lanes<const L: usize>(
         &self,
         x: &StateLanes<L>,
+        live: &[bool; L],
         v_sum: &[f64; L],
         h: &[f64; L],
     ) -> StateLanes<L> {
@@ -539,7 +543,11 @@ impl FastModel {
         let mut beyond = [false; L];
         let mut any = false;
         for i in 0..L {
-            let xi = [x[0][i], x[1][i], x[2][i], x[3][i]];
+            let xi = if live[i] {
+                [x[0][i], x[1][i], x[2][i], x[3][i]]
+            } else {
+                [0.0; 4]
+            };
             let f = LaneField {
                 model: self,
                 v_sum: v_sum[i],

@@ -644,7 +644,7 @@ fn drive_segment<const L: usize>(
                     h[i] = (frac - done[i]) * PHYSICS_DT_S;
                     v_sum[i] = 2.0 * voltage[i];
                 }
-                let y = model.rk4_lanes(&live_states(x, alive_lane), &v_sum, &h);
+                let y = model.rk4_lanes(x, alive_lane, &v_sum, &h);
                 for i in 0..L {
                     if mask >> i & 1 == 1 {
                         for j in 0..4 {
@@ -668,7 +668,7 @@ fn drive_segment<const L: usize>(
             };
             v_sum[i] = 2.0 * voltage[i];
         }
-        let y = model.rk4_lanes(&live_states(x, alive_lane), &v_sum, &h);
+        let y = model.rk4_lanes(x, alive_lane, &v_sum, &h);
         *tick += 1;
         let t_end = *tick as f64 * PHYSICS_DT_S;
         // Branch-free, so that it vectorises: a fallen lane keeps its state and tallies.
@@ -825,20 +825,6 @@ const NOT_RUN: ScenarioOutcome = ScenarioOutcome {
     late_peak_power_pct: 0.0,
     physics_steps: 0,
 };
-
-/// `x` with the fallen lanes' states replaced by the upright rest state: what the integrator
-/// steps (a fallen lane's result is dropped, and past the series' range its sine would be the
-/// library's call at every stage).
-#[inline(always)]
-fn live_states<const L: usize>(x: &StateLanes<L>, alive: &[bool; L]) -> StateLanes<L> {
-    let mut out = [[0.0; L]; 4];
-    for j in 0..4 {
-        for i in 0..L {
-            out[j][i] = if alive[i] { x[j][i] } else { 0.0 };
-        }
-    }
-    out
-}
 
 /// The outcomes of `gains` on `scenario`, in the lanes of [`LANES`] (the last batch padded
 /// with copies of its last gains, done from the start and dropped), or on the scalar driver when the
