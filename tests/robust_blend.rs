@@ -24,8 +24,8 @@ fn robot() -> RobotConfig {
     c
 }
 
-/// A blend's held-out check stops once the blend is sure to lose to LQR: for gains from LQR's
-/// to twice and a tenth of them, `held_out_figures_against` is `None` exactly when the full
+/// A blend's held-out check stops once the blend is sure to lose to LQR: for LQR's gains scaled
+/// by 0.1 to 2.1, `held_out_figures_against` is `None` exactly when the full
 /// figures fail a criterion that can only get worse as more scenarios are searched (falls,
 /// chatter, worst push, delay margin), and otherwise the full figures to the bit, on one and two
 /// threads, with the same physics steps on both.
