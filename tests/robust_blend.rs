@@ -6,17 +6,15 @@
 
 mod common;
 
-use common::load_robot;
+use common::shipped_robot;
 use nxtbal::control::robust::{
     failed_criteria, held_out_figures, held_out_figures_against, held_out_scenarios,
     physics_steps_so_far, CostSetup, RobotConfig, RobotTuneInputs,
 };
 use nxtbal::control::servo::LqrDesign;
-use std::path::PathBuf;
 
 fn robot() -> RobotConfig {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data/nxtway-gs.toml");
-    let mut c = load_robot(&path).unwrap();
+    let mut c = shipped_robot();
     let t = &mut c.tune;
     t.held_out_scenarios = 4;
     t.margin_duration_s = 4.0;

@@ -9,7 +9,7 @@
 
 mod common;
 
-use common::load_robot;
+use common::shipped_robot;
 use nxtbal::control::robust::lanes::{run_lanes, run_lanes_bounded, LANES};
 use nxtbal::control::robust::{
     draw_scenarios, failed_criteria, held_out_figures, held_out_scenarios, physics_steps_so_far,
@@ -18,11 +18,9 @@ use nxtbal::control::robust::{
 };
 use nxtbal::control::servo::LqrDesign;
 use nxtbal::optim::{self, Problem};
-use std::path::PathBuf;
 
 fn robot() -> RobotConfig {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data/nxtway-gs.toml");
-    let mut c = load_robot(&path).unwrap();
+    let mut c = shipped_robot();
     let t = &mut c.tune;
     t.evaluations = 320;
     t.scenarios = 6;

@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::load_robot;
+use common::shipped_robot;
 use nxtbal::control::robust::lanes::{
     outcomes, run_lanes, run_lanes_baseline, run_lanes_bounded, LANES,
 };
@@ -15,11 +15,9 @@ use nxtbal::control::robust::{
 use nxtbal::control::servo::LqrDesign;
 use rand_xoshiro::rand_core::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
-use std::path::PathBuf;
 
 fn robot() -> RobotConfig {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data/nxtway-gs.toml");
-    load_robot(&path).unwrap()
+    shipped_robot()
 }
 
 /// Training and held-out scenarios (the latter wider, a third with delays beyond the training

@@ -6,7 +6,7 @@
 
 mod common;
 
-use common::load_robot;
+use common::shipped_robot;
 use nalgebra::DMatrix;
 use nxtbal::control::deployed::SERVO_THETA_DOT_FILTER;
 use nxtbal::control::robust::RobotConfig;
@@ -19,8 +19,7 @@ use nxtbal::model::nxtway::{linear_model, NxtwayParams};
 use std::path::PathBuf;
 
 fn robot() -> RobotConfig {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data/nxtway-gs.toml");
-    load_robot(&path).unwrap()
+    shipped_robot()
 }
 
 /// `Φ(h) = e^{Ah}` and `Γ(h) = ∫₀ʰ e^{As} ds b` from the exponential of `[[A, b], [0, 0]] h`.

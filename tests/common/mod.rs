@@ -113,6 +113,12 @@ pub fn load_robot(
     nxtbal::control::robust::RobotConfig::from_config(&nxtbal::config::Config::load(path, &[])?)
 }
 
+/// The typed robot of the shipped `data/nxtway-gs.toml` (the published NXTway-GS parameters).
+pub fn shipped_robot() -> nxtbal::control::robust::RobotConfig {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/nxtway-gs.toml");
+    load_robot(&path).expect("data/nxtway-gs.toml loads")
+}
+
 /// The typed robot of robot-file text.
 pub fn parse_robot(
     text: &str,
